@@ -1,0 +1,186 @@
+//! Loading a configuration: TOML text (a file or the built-in default) → `--set`
+//! overrides → validation, with errors that name the file, line, column and dotted key.
+
+use super::ConfigError;
+use super::schema::Config;
+use super::validate::{Problem, validate};
+use serde::Deserialize;
+use std::path::Path;
+use toml::de::{DeTable, DeValue};
+
+/// A configuration with where it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadedConfig {
+    /// The validated configuration.
+    pub config: Config,
+    /// The file it was read from, or `None` for the built-in default.
+    pub path: Option<String>,
+    /// The `--set` overrides applied, in order.
+    pub overrides: Vec<String>,
+}
+
+/// Loads `path` (or the built-in default), applies `overrides` (`key.path=value`, the value
+/// in TOML syntax or a bare word for a string) and validates the result.
+pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LoadedConfig, ConfigError> {
+    let (name, text) = match path {
+        Some(p) => {
+            let name = p.display().to_string();
+            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read { path: name.clone(), source })?;
+            (Some(name), text)
+        }
+        None => (None, String::new()),
+    };
+    let display_name = name.clone().unwrap_or_else(|| "<built-in default>".to_owned());
+    let mut config: Config = toml::from_str(&text).map_err(|e| parse_error(&display_name, &text, &e))?;
+    let mut overridden = Vec::new();
+    for spec in overrides {
+        let (key, value) = parse_override(spec)?;
+        config = apply_override(&config, spec, &key, value)?;
+        overridden.push(key);
+    }
+    if let Err(problem) = validate(&config) {
+        return Err(locate(problem, &display_name, &text, overrides, &overridden));
+    }
+    Ok(LoadedConfig { config, path: name, overrides: overrides.to_vec() })
+}
+
+/// Loads and validates TOML text (for tests and embedded configs).
+pub fn from_str(name: &str, text: &str) -> Result<Config, ConfigError> {
+    let config: Config = toml::from_str(text).map_err(|e| parse_error(name, text, &e))?;
+    validate(&config).map_err(|p| locate(p, name, text, &[], &[]))?;
+    Ok(config)
+}
+
+fn parse_error(name: &str, text: &str, error: &toml::de::Error) -> ConfigError {
+    let (location, key) = match error.span() {
+        Some(span) => {
+            let (line, column) = line_column(text, span.start);
+            let key = key_at(text, span.start).unwrap_or_else(|| "(document)".to_owned());
+            (format!("{name}:{line}:{column}"), key)
+        }
+        None => (name.to_owned(), "(document)".to_owned()),
+    };
+    ConfigError::Invalid { location, key, message: one_line(error.message()) }
+}
+
+fn one_line(message: &str) -> String {
+    message.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+fn parse_override(spec: &str) -> Result<(String, toml::Value), ConfigError> {
+    let invalid = |message: &str| ConfigError::Invalid {
+        location: format!("--set {spec}"),
+        key: spec.split('=').next().unwrap_or(spec).trim().to_owned(),
+        message: message.to_owned(),
+    };
+    let (key, raw) = spec.split_once('=').ok_or_else(|| invalid("expected key.path=value"))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(invalid("expected a dotted key such as mpc.horizon"));
+    }
+    let raw = raw.trim();
+    let value = match toml::from_str::<toml::Table>(&format!("value = {raw}")) {
+        Ok(mut table) => table.remove("value").unwrap_or(toml::Value::String(raw.to_owned())),
+        Err(_) => toml::Value::String(raw.to_owned()),
+    };
+    Ok((key.to_owned(), value))
+}
+
+fn apply_override(config: &Config, spec: &str, key: &str, value: toml::Value) -> Result<Config, ConfigError> {
+    let fail =
+        |message: String| ConfigError::Invalid { location: format!("--set {spec}"), key: key.to_owned(), message };
+    let mut root = toml::Value::try_from(config).map_err(|e| fail(e.to_string()))?;
+    let segments: Vec<&str> = key.split('.').collect();
+    let mut table = root.as_table_mut().ok_or_else(|| fail("configuration is not a table".into()))?;
+    for (i, segment) in segments.iter().enumerate() {
+        if i + 1 == segments.len() {
+            table.insert((*segment).to_owned(), value);
+            break;
+        }
+        let known: Vec<String> = table.keys().cloned().collect();
+        table = match table.get_mut(*segment).and_then(toml::Value::as_table_mut) {
+            Some(t) => t,
+            None => {
+                return Err(fail(format!(
+                    "unknown table `{}`, expected one of {}",
+                    segments[..=i].join("."),
+                    known.iter().map(|k| format!("`{k}`")).collect::<Vec<_>>().join(", ")
+                )));
+            }
+        };
+    }
+    Config::deserialize(root).map_err(|e| fail(one_line(e.message())))
+}
+
+fn locate(problem: Problem, name: &str, text: &str, specs: &[String], overridden: &[String]) -> ConfigError {
+    let candidates = std::iter::once(problem.key.as_str()).chain(problem.related.iter().map(String::as_str));
+    let mut location = None;
+    for key in candidates {
+        if let Some(i) = overridden.iter().rposition(|k| k == key) {
+            location = Some(format!("--set {}", specs[i]));
+            break;
+        }
+        if let Some(offset) = key_offset(text, key) {
+            let (line, column) = line_column(text, offset);
+            location = Some(format!("{name}:{line}:{column}"));
+            break;
+        }
+    }
+    ConfigError::Invalid {
+        location: location.unwrap_or_else(|| format!("{name} (default value)")),
+        key: problem.key,
+        message: problem.message,
+    }
+}
+
+/// 1-based line and column of a byte offset.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
+}
+
+/// The dotted key whose key or value span contains `offset`.
+fn key_at(text: &str, offset: usize) -> Option<String> {
+    let root = DeTable::parse(text).ok()?;
+    let mut path = Vec::new();
+    descend(root.get_ref(), offset, &mut path).then(|| path.join("."))
+}
+
+/// A table opened by a `[header]` spans only its header, so every table is searched,
+/// whether or not its own span contains the offset.
+fn descend(table: &DeTable<'_>, offset: usize, path: &mut Vec<String>) -> bool {
+    for (key, value) in table.iter() {
+        path.push(key.get_ref().to_string());
+        if let DeValue::Table(inner) = value.get_ref()
+            && descend(inner, offset, path)
+        {
+            return true;
+        }
+        let span = value.span();
+        if key.span().contains(&offset) || (span.start <= offset && offset <= span.end) {
+            return true;
+        }
+        path.pop();
+    }
+    false
+}
+
+/// Byte offset of the key `dotted` in the text, if the text sets it.
+fn key_offset(text: &str, dotted: &str) -> Option<usize> {
+    let root = DeTable::parse(text).ok()?;
+    let mut table = root.get_ref();
+    let segments: Vec<&str> = dotted.split('.').collect();
+    for (i, segment) in segments.iter().enumerate() {
+        let (key, value) = table.iter().find(|(k, _)| k.get_ref() == segment)?;
+        if i + 1 == segments.len() {
+            return Some(key.span().start);
+        }
+        match value.get_ref() {
+            DeValue::Table(inner) => table = inner,
+            _ => return None,
+        }
+    }
+    None
+}

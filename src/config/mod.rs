@@ -1,0 +1,183 @@
+//! Typed configuration: the TOML schema ([`schema`]), loading with `--set` overrides and
+//! located errors ([`load`]), value checks ([`validate`]), and the translation into the
+//! library's settings (this module).
+
+pub mod load;
+pub mod schema;
+pub mod validate;
+
+pub use load::{LoadedConfig, load};
+pub use schema::*;
+
+use crate::control::nmpc::{LmSettings, NmpcSettings};
+use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
+use crate::control::{AnyController, MpcSettings, Scheme};
+use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
+use crate::model::state::state_from_parts;
+use crate::model::{
+    ControlModel, ControlModelParameters, DisturbanceParameters, InputLimits, InputVector, PlantParameters,
+    StateMatrix, StateVector,
+};
+use crate::predict::Horizon;
+use nalgebra::{Matrix3, Vector3};
+
+/// A configuration that cannot be used. Displays as one line:
+/// `<file>:<line>:<column>: <key>: <what is wrong>` (or `--set …` / `(default value)`).
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: cannot read the configuration")]
+    Read {
+        /// The path as given.
+        path: String,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A syntax error, an unknown key, a wrong type or an invalid value.
+    #[error("{location}: {key}: {message}")]
+    Invalid {
+        /// `file:line:column`, `--set key=value`, or `file (default value)`.
+        location: String,
+        /// The dotted key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl Config {
+    /// x(0) = (η₀, ν₀).
+    pub fn initial_state(&self) -> StateVector {
+        state_from_parts(self.scenario.initial_position, self.scenario.initial_velocity)
+    }
+
+    /// The set-point x_ref = (η_d, ν_d).
+    pub fn reference(&self) -> StateVector {
+        state_from_parts(self.scenario.setpoint_position, self.scenario.setpoint_velocity)
+    }
+
+    /// Actuator limits.
+    pub fn input_limits(&self) -> InputLimits {
+        InputLimits { lower: InputVector::from(self.plant.tau_min), upper: InputVector::from(self.plant.tau_max) }
+    }
+
+    /// The simulated vehicle's parameters.
+    pub fn plant_parameters(&self) -> PlantParameters {
+        let p = &self.plant;
+        PlantParameters {
+            mass: Matrix3::from_fn(|r, c| p.mass[r][c]),
+            damping: Matrix3::from_fn(|r, c| p.damping[r][c]),
+            limits: self.input_limits(),
+            substeps: p.substeps,
+        }
+    }
+
+    /// The disturbance model's parameters.
+    pub fn disturbance_parameters(&self) -> DisturbanceParameters {
+        let d = &self.disturbance;
+        DisturbanceParameters {
+            drift_std: d.drift_std,
+            drift_time_constant: d.drift_time_constant,
+            drift_initial: d.drift_initial,
+            random_force_scale: d.random_force_scale,
+        }
+    }
+
+    /// The controllers' model.
+    pub fn control_model(&self) -> ControlModel {
+        ControlModel::new(ControlModelParameters { mass: self.model.mass, damping: self.model.damping })
+    }
+
+    /// Settings shared by the three MPC schemes.
+    pub fn mpc_settings(&self) -> MpcSettings {
+        MpcSettings {
+            horizon: Horizon { prediction: self.mpc.horizon, control: self.mpc.control_horizon },
+            ts: self.scenario.ts,
+            state_weight: self.mpc.state_weight,
+            input_rate_weight: self.mpc.input_rate_weight,
+            limits: self.input_limits(),
+            yaw_rate_max: self.mpc.yaw_rate_max,
+            discretization: self.model.discretization,
+            substeps: self.model.substeps,
+        }
+    }
+
+    /// NMPC settings.
+    pub fn nmpc_settings(&self) -> NmpcSettings {
+        let n = &self.nmpc;
+        NmpcSettings {
+            lm: LmSettings {
+                max_iterations: n.max_iterations,
+                gradient_tolerance: n.gradient_tolerance,
+                cost_tolerance: n.cost_tolerance,
+                step_tolerance: n.step_tolerance,
+                initial_damping: n.initial_damping,
+            },
+            yaw_rate_penalty: self.mpc.yaw_rate_penalty,
+            jacobian: n.jacobian,
+            warm_start: n.warm_start,
+        }
+    }
+
+    /// MPC-RNN settings.
+    pub fn rnn_settings(&self) -> RnnSettings {
+        let r = &self.rnn;
+        RnnSettings {
+            network: NetworkSettings {
+                step: r.step,
+                tolerance: r.tolerance,
+                max_iterations: r.max_iterations,
+                time_budget_ns: None,
+            },
+            layout: QpLayout {
+                amplitude_rows: r.amplitude_rows,
+                rate_limit: r.rate_limit,
+                yaw_rate_rows: r.yaw_rate_rows.unwrap_or(self.mpc.horizon),
+                yaw_rate_penalty: self.mpc.yaw_rate_penalty,
+            },
+            warm_start: r.warm_start,
+            prediction: r.linearization,
+        }
+    }
+
+    /// The controller of `scheme`.
+    pub fn controller(&self, scheme: Scheme) -> AnyController {
+        AnyController::new(scheme, self.mpc_settings(), self.nmpc_settings(), self.rnn_settings(), self.control_model())
+    }
+
+    /// The estimator feeding `scheme`: the configured filter, or the chapter's pairing.
+    pub fn filter_choice(&self, scheme: Scheme) -> FilterChoice {
+        match (self.estimator.filter, scheme) {
+            (FilterChoice::Auto, Scheme::Lmpc) => FilterChoice::Kf,
+            (FilterChoice::Auto, _) => FilterChoice::Ekf,
+            (choice, _) => choice,
+        }
+    }
+
+    /// Filter settings for a KF or EKF.
+    pub fn filter_settings(&self, kind: FilterKind) -> FilterSettings {
+        let e = &self.estimator;
+        let q = e.process_noise_std.unwrap_or_else(|| e.profile.process_noise_std());
+        let r = e.measurement_noise_std.unwrap_or(self.sensor.noise_std);
+        FilterSettings {
+            kind,
+            process_noise: StateMatrix::from_diagonal(&StateVector::from(q.map(|s| s * s))),
+            measurement_noise: Matrix3::from_diagonal(&Vector3::from(r.map(|s| s * s))),
+            initial_covariance: StateMatrix::identity() * e.initial_covariance,
+            jacobian: e.jacobian,
+            ts: self.scenario.ts,
+            substeps: e.substeps,
+        }
+    }
+
+    /// The estimator for `choice` (`Auto` must have been resolved by [`Self::filter_choice`]).
+    pub fn estimator(&self, choice: FilterChoice) -> Estimator {
+        let kind = match choice {
+            FilterChoice::Truth => return Estimator::Truth,
+            FilterChoice::Kf => FilterKind::Kf,
+            FilterChoice::Ekf | FilterChoice::Auto => FilterKind::Ekf,
+        };
+        Estimator::Filter(KalmanFilter::new(self.control_model(), self.filter_settings(kind), self.initial_state()))
+    }
+}

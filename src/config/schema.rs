@@ -1,0 +1,310 @@
+//! The configuration schema. Every table rejects unknown keys and every key has a default:
+//! the defaults are the chapter's experiment-1 scenario (§3.4.1), also written out in
+//! `config/exp1.toml`. Units are SI; positions are in the earth frame, velocities and forces
+//! in the body frame, angles in rad.
+
+use crate::control::nmpc::JacobianMethod;
+use crate::control::rnn::AmplitudeRows;
+use crate::estimate::{NoiseProfile, TransitionJacobian};
+use crate::model::discretize::Discretization;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
+/// The whole configuration of a closed loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Timing, start and set-point.
+    pub scenario: ScenarioConfig,
+    /// The simulated vehicle.
+    pub plant: PlantConfig,
+    /// Ocean-current drift and random force.
+    pub disturbance: DisturbanceConfig,
+    /// The position/heading sensor.
+    pub sensor: SensorConfig,
+    /// The state estimator.
+    pub estimator: EstimatorConfig,
+    /// The controllers' internal model.
+    pub model: ModelConfig,
+    /// Horizons and weights shared by the three controllers.
+    pub mpc: MpcConfig,
+    /// Levenberg–Marquardt NMPC.
+    pub nmpc: NmpcConfig,
+    /// MPC-RNN.
+    pub rnn: RnnConfig,
+}
+
+/// `[scenario]`: timing, initial state and set-point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScenarioConfig {
+    /// Sampling interval Ts (s), > 0.
+    pub ts: f64,
+    /// Closed-loop ticks K (K·Ts is the simulated time), ≥ 1.
+    pub ticks: u64,
+    /// η₀ = (x m, y m, ψ rad). The chapter prints "15π"; it means π/15.
+    pub initial_position: [f64; 3],
+    /// ν₀ = (u m/s, v m/s, r rad/s).
+    pub initial_velocity: [f64; 3],
+    /// η_d = (x m, y m, ψ rad), the set-point.
+    pub setpoint_position: [f64; 3],
+    /// ν_d = (u m/s, v m/s, r rad/s) at the set-point.
+    pub setpoint_velocity: [f64; 3],
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self {
+            ts: 0.2,
+            ticks: 100,
+            initial_position: [0.0, 0.0, PI / 15.0],
+            initial_velocity: [0.0; 3],
+            setpoint_position: [2.4, 2.0, PI / 4.0],
+            setpoint_velocity: [0.0; 3],
+        }
+    }
+}
+
+/// `[plant]`: the simulated vehicle, M ν̇ + C(ν)ν + Dν = sat(τ) + τ_d + w.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantConfig {
+    /// M = M_RB + M_A, rows (kg, kg·m, kg·m²); symmetric positive definite. C(ν) is built from it.
+    pub mass: [[f64; 3]; 3],
+    /// Linear damping D, rows; its symmetric part must be positive definite.
+    pub damping: [[f64; 3]; 3],
+    /// Lower actuator limits (N, N, N·m), each < the upper limit and ≤ 0.
+    pub tau_min: [f64; 3],
+    /// Upper actuator limits (N, N, N·m), each ≥ 0.
+    pub tau_max: [f64; 3],
+    /// RK4 substeps per interval, ≥ 1.
+    pub substeps: usize,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            mass: [[25.8, 0.0, 0.0], [0.0, 33.8, 1.0115], [0.0, 1.0115, 2.76]],
+            damping: [[2.0, 0.0, 0.0], [0.0, 7.0, 0.1], [0.0, 0.1, 0.5]],
+            tau_min: [-400.0, -400.0, -100.0],
+            tau_max: [400.0, 400.0, 100.0],
+            substeps: 10,
+        }
+    }
+}
+
+/// `[disturbance]`: drift force b (earth frame, Gauss–Markov) and random force w (body frame).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceConfig {
+    /// Stationary standard deviation σ_b of the X/Y drift force (N), ≥ 0; 0 freezes b at b(0).
+    pub drift_std: [f64; 2],
+    /// Correlation time T_b of the drift (s), > 0.
+    pub drift_time_constant: f64,
+    /// b(0), the drift force at t = 0 (N, earth frame).
+    pub drift_initial: [f64; 2],
+    /// σ_w of the random force w = σ_w ⊙ U(0,1)³ (N, N, N·m), ≥ 0 (the chapter's
+    /// diag(sqrt(Rc))·rand).
+    pub random_force_scale: [f64; 3],
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        Self {
+            drift_std: [1.0, 1.0],
+            drift_time_constant: 200.0,
+            drift_initial: [0.0, 0.0],
+            random_force_scale: [0.05, 0.05, 0.05],
+        }
+    }
+}
+
+/// `[sensor]`: y = (x, y, ψ) + v, v ~ N(0, diag(σ²)).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorConfig {
+    /// σ of the measurement noise (m, m, rad), ≥ 0.
+    pub noise_std: [f64; 3],
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self { noise_std: crate::estimate::noise::SEED_MEASUREMENT_STD }
+    }
+}
+
+/// Which estimator feeds the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterChoice {
+    /// The chapter's pairing: KF for linear MPC, EKF for NMPC and MPC-RNN.
+    #[default]
+    Auto,
+    /// Linear KF.
+    Kf,
+    /// EKF.
+    Ekf,
+    /// Perfect state feedback x̂ = x.
+    Truth,
+}
+
+/// `[estimator]`: the KF/EKF.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// `auto` | `kf` | `ekf` | `truth`.
+    pub filter: FilterChoice,
+    /// Process noise Q_c: `tuned` (the chapter's × 1e6) or `seed` (the chapter's).
+    pub profile: NoiseProfile,
+    /// If set, √diag(Q_c) per interval (m, m, rad, m/s, m/s, rad/s), replacing the profile.
+    pub process_noise_std: Option<[f64; 6]>,
+    /// If set, √diag(R_c) (m, m, rad); by default the sensor's true σ.
+    pub measurement_noise_std: Option<[f64; 3]>,
+    /// Φ in the covariance prediction: `euler` (the chapter's), `zoh` or `exact`.
+    pub jacobian: TransitionJacobian,
+    /// P(0|−1) = value·I (state units²), > 0.
+    pub initial_covariance: f64,
+    /// RK4 substeps per interval in the EKF prediction, ≥ 1.
+    pub substeps: usize,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            filter: FilterChoice::Auto,
+            profile: NoiseProfile::Tuned,
+            process_noise_std: None,
+            measurement_noise_std: None,
+            jacobian: TransitionJacobian::Euler,
+            initial_covariance: 1e-4,
+            substeps: 1,
+        }
+    }
+}
+
+/// `[model]`: the controllers' diagonal model (eq. 3.19).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    /// (m_u kg, m_v kg, m_r kg·m²), each > 0.
+    pub mass: [f64; 3],
+    /// (d_u N·s/m, d_v N·s/m, d_r N·m·s), each ≥ 0.
+    pub damping: [f64; 3],
+    /// Linearization: `euler` (A_d = I + Ts·A_c, the chapter's) or `zoh`.
+    pub discretization: Discretization,
+    /// RK4 substeps per interval in the predictions, ≥ 1.
+    pub substeps: usize,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self { mass: [25.8, 33.8, 2.76], damping: [2.0, 7.0, 0.5], discretization: Discretization::Euler, substeps: 1 }
+    }
+}
+
+/// `[mpc]`: horizons and weights of J = Σ‖x − x_ref‖²_Q + Σ‖Δu‖²_R.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcConfig {
+    /// Prediction horizon N (intervals), ≥ 1.
+    pub horizon: usize,
+    /// Control horizon Nu (free moves), 1 ≤ Nu ≤ N.
+    pub control_horizon: usize,
+    /// diag(Q) on (x, y, ψ, u, v, r) errors, each ≥ 0.
+    pub state_weight: [f64; 6],
+    /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each > 0.
+    pub input_rate_weight: [f64; 3],
+    /// Yaw-rate limit r_max (rad/s), > 0 (Table 3.1: π/6).
+    pub yaw_rate_max: f64,
+    /// ρ_r, weight of the squared yaw-rate excess max(0, |r| − r_max)² (per (rad/s)²), ≥ 0:
+    /// the NMPC penalty and the MPC-RNN slack cost.
+    pub yaw_rate_penalty: f64,
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        Self {
+            horizon: 9,
+            control_horizon: 1,
+            state_weight: [1e4; 6],
+            input_rate_weight: [1.0; 3],
+            yaw_rate_max: PI / 6.0,
+            yaw_rate_penalty: 1e4,
+        }
+    }
+}
+
+/// `[nmpc]`: the Levenberg–Marquardt solver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NmpcConfig {
+    /// Iteration cap, ≥ 1.
+    pub max_iterations: u32,
+    /// ε_g: stop when ‖x − P(x − ∇F)‖∞ ≤ ε_g·max(1, F), > 0.
+    pub gradient_tolerance: f64,
+    /// ε_F: stop when an accepted step reduced F (actual and predicted) by ≤ ε_F·F, > 0.
+    pub cost_tolerance: f64,
+    /// ε_x: stop when an accepted step is ≤ ε_x(‖U‖ + ε_x), > 0.
+    pub step_tolerance: f64,
+    /// τ in μ₀ = τ·max diag(JᵀJ), > 0.
+    pub initial_damping: f64,
+    /// `analytic` (exact RK4 sensitivities) or `forward_difference`.
+    pub jacobian: JacobianMethod,
+    /// Start from the previous solution shifted by one move.
+    pub warm_start: bool,
+}
+
+impl Default for NmpcConfig {
+    fn default() -> Self {
+        let lm = crate::control::nmpc::LmSettings::default();
+        Self {
+            max_iterations: lm.max_iterations,
+            gradient_tolerance: lm.gradient_tolerance,
+            cost_tolerance: lm.cost_tolerance,
+            step_tolerance: lm.step_tolerance,
+            initial_damping: lm.initial_damping,
+            jacobian: JacobianMethod::Analytic,
+            warm_start: true,
+        }
+    }
+}
+
+/// `[rnn]`: the QP and the recurrent network that solves it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RnnConfig {
+    /// α = h/ε, the Euler step of the network on the row-scaled QP, in (0, 2).
+    pub step: f64,
+    /// Stop when ‖Δu‖∞ ≤ tolerance·max(1, ‖u‖∞) (u: the network state), > 0.
+    pub tolerance: f64,
+    /// Iteration cap, ≥ 1.
+    pub max_iterations: u32,
+    /// `control_horizon` (3·Nu rows) or `prediction_horizon` (3·N rows, the chapter's "N·m neurons").
+    pub amplitude_rows: AmplitudeRows,
+    /// Predicted steps carrying a soft yaw-rate row, 0 ≤ n ≤ N; absent means all N.
+    pub yaw_rate_rows: Option<usize>,
+    /// If set, hard |Δu| limits per move (N, N, N·m), each > 0.
+    pub rate_limit: Option<[f64; 3]>,
+    /// Start from the previous tick's multipliers.
+    pub warm_start: bool,
+    /// G of the QP: `free_trajectory` (sensitivities along the nonlinear free response,
+    /// MPC-NPLT) or `current_point` (linearization at (x̂, u(k−1)), MPC-NPL; diverges for
+    /// Nu > 1 in experiment 2).
+    pub linearization: crate::control::condensed::PredictionModel,
+}
+
+impl Default for RnnConfig {
+    fn default() -> Self {
+        let n = crate::control::rnn::NetworkSettings::default();
+        Self {
+            step: n.step,
+            tolerance: n.tolerance,
+            max_iterations: n.max_iterations,
+            amplitude_rows: AmplitudeRows::ControlHorizon,
+            yaw_rate_rows: None,
+            rate_limit: None,
+            warm_start: true,
+            linearization: crate::control::condensed::PredictionModel::PlannedTrajectory,
+        }
+    }
+}

@@ -1,0 +1,136 @@
+//! NMPC (paired with the EKF): the nonlinear tracking problem of [`problem`] solved every
+//! tick by the projected Levenberg–Marquardt method of [`lm`], warm-started from the
+//! previous solution shifted by one move.
+
+pub mod lm;
+pub mod problem;
+
+pub use lm::{LeastSquares, LevenbergMarquardt, LmReport, LmSettings};
+pub use problem::{JacobianMethod, TrackingResiduals};
+
+use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus};
+use crate::clock::Stopwatch;
+use crate::model::control_model::ControlModel;
+use nalgebra::DVector;
+
+/// Settings of the NMPC beyond the shared MPC ones.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NmpcSettings {
+    /// Stopping rules and damping of LM.
+    pub lm: LmSettings,
+    /// ρ_r, the weight of the yaw-rate penalty residual (per (rad/s)²).
+    pub yaw_rate_penalty: f64,
+    /// Analytic or forward-difference Jacobian.
+    pub jacobian: JacobianMethod,
+    /// Start from the previous solution shifted by one move (else from u(k−1)).
+    pub warm_start: bool,
+}
+
+impl Default for NmpcSettings {
+    fn default() -> Self {
+        Self { lm: LmSettings::default(), yaw_rate_penalty: 1e4, jacobian: JacobianMethod::Analytic, warm_start: true }
+    }
+}
+
+/// The NMPC controller.
+#[derive(Debug, Clone)]
+pub struct Nmpc {
+    settings: MpcSettings,
+    nmpc: NmpcSettings,
+    problem: TrackingResiduals,
+    solver: LevenbergMarquardt,
+    decision: DVector<f64>,
+    previous: DVector<f64>,
+    has_previous: bool,
+    lower: DVector<f64>,
+    upper: DVector<f64>,
+    last_report: Option<LmReport>,
+}
+
+impl Nmpc {
+    /// Allocates the workspace for the settings' horizon.
+    pub fn new(settings: MpcSettings, nmpc: NmpcSettings, model: ControlModel) -> Self {
+        let problem = TrackingResiduals::new(settings, model, nmpc.yaw_rate_penalty, nmpc.jacobian);
+        let n = problem.dimension();
+        let solver = LevenbergMarquardt::new(nmpc.lm, n, problem.residual_count());
+        let lower = DVector::from_fn(n, |i, _| settings.limits.lower[i % 3]);
+        let upper = DVector::from_fn(n, |i, _| settings.limits.upper[i % 3]);
+        Self {
+            settings,
+            nmpc,
+            problem,
+            solver,
+            decision: DVector::zeros(n),
+            previous: DVector::zeros(n),
+            has_previous: false,
+            lower,
+            upper,
+            last_report: None,
+        }
+    }
+
+    /// U of the last solve (absolute inputs, N, N, N·m).
+    pub fn decision(&self) -> &DVector<f64> {
+        &self.decision
+    }
+
+    /// LM's report of the last solve.
+    pub fn last_report(&self) -> Option<LmReport> {
+        self.last_report
+    }
+
+    /// The residual function as set up for the last tick (for cross-checks).
+    pub fn problem_mut(&mut self) -> &mut TrackingResiduals {
+        &mut self.problem
+    }
+
+    /// Box bounds of the decision.
+    pub fn bounds(&self) -> (&DVector<f64>, &DVector<f64>) {
+        (&self.lower, &self.upper)
+    }
+
+    fn initial_guess(&mut self, input: &ControlInput) {
+        let n = self.decision.len();
+        if self.has_previous && self.nmpc.warm_start {
+            // Shift: move j of this tick starts from move j+1 of the last one.
+            for i in 0..n {
+                self.decision[i] = self.previous[(i + 3).min(n - 3 + i % 3)];
+            }
+        } else {
+            for i in 0..n {
+                self.decision[i] = input.applied_previous[i % 3];
+            }
+        }
+    }
+}
+
+impl Controller for Nmpc {
+    fn scheme(&self) -> Scheme {
+        Scheme::Nmpc
+    }
+
+    fn step(&mut self, input: &ControlInput) -> ControlOutput {
+        if !input.is_finite() {
+            return ControlOutput::hold(input);
+        }
+        self.problem.set_tick(input.estimate, input.reference, input.applied_previous);
+        self.initial_guess(input);
+        let clock = Stopwatch::start();
+        let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
+        let solve_ns = clock.elapsed_ns();
+        self.last_report = Some(report);
+        let usable = report.status != SolveStatus::NumericalError && self.decision.iter().all(|u| u.is_finite());
+        let command = if usable {
+            self.previous.copy_from(&self.decision);
+            self.has_previous = true;
+            self.settings.limits.saturate(&nalgebra::Vector3::new(self.decision[0], self.decision[1], self.decision[2]))
+        } else {
+            input.applied_previous
+        };
+        ControlOutput { command, iterations: report.iterations, status: report.status, solve_ns }
+    }
+
+    fn reset(&mut self) {
+        self.has_previous = false;
+    }
+}

@@ -1,0 +1,153 @@
+//! The Kalman recursion shared by the linear KF and the EKF.
+//!
+//! Prediction (time update) over one interval with τ(k) held:
+//!   x̂⁻(k+1) = F(x̂(k), τ(k)),   P⁻(k+1) = Φ P(k) Φᵀ + Q_c
+//! where F is the filter's transition:
+//! - **KF** (paired with linear MPC): the affine Taylor model at the operating point
+//!   (x̂(k), τ(k)) with Euler discretization, which evaluated at x̂ is x̂ + Ts·f(x̂, τ);
+//! - **EKF** (paired with NMPC and MPC-RNN): RK4 on the controller model (seed Algorithm 1).
+//!
+//! and Φ the transition Jacobian: Euler I + Ts·A_c (the chapter's), ZOH e^{A_c Ts}, or the
+//! exact derivative of the transition (for the KF that is the Euler one).
+//!
+//! Update with y = Hx + v, H = [I₃ 0], v ~ N(0, R_c):
+//!   S = H P⁻ Hᵀ + R_c,  K = P⁻ Hᵀ S⁻¹,  x̂ = x̂⁻ + K·wrap(y − H x̂⁻)   (heading wrapped)
+//!   P = (I − KH) P⁻ (I − KH)ᵀ + K R_c Kᵀ                               (Joseph form)
+//!
+//! The Joseph form keeps P symmetric positive semi-definite in floating point for any gain.
+
+use crate::model::discretize::{Discretization, discretize};
+use crate::model::process::ProcessModel;
+use crate::model::state::{InputVector, PSI, StateMatrix, StateVector, wrap_angle};
+use nalgebra::{Matrix3, SMatrix, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Which filter runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterKind {
+    /// Linear Kalman filter on the affine Euler model at the current operating point.
+    Kf,
+    /// Extended Kalman filter with RK4 prediction.
+    Ekf,
+}
+
+/// How Φ, the transition Jacobian in the covariance prediction, is formed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TransitionJacobian {
+    /// Φ = I + Ts·A_c(x̂) (the chapter's Algorithm 1).
+    #[default]
+    Euler,
+    /// Φ = e^{A_c(x̂) Ts}.
+    Zoh,
+    /// Φ = ∂F/∂x, the exact derivative of the filter's own transition F.
+    Exact,
+}
+
+/// Settings of a filter: noise covariances, initial covariance, discretization.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterSettings {
+    /// KF or EKF.
+    pub kind: FilterKind,
+    /// Process noise covariance Q_c per interval (state units²).
+    pub process_noise: StateMatrix,
+    /// Measurement noise covariance R_c (m², m², rad²).
+    pub measurement_noise: Matrix3<f64>,
+    /// P(0|−1), the covariance of the initial guess.
+    pub initial_covariance: StateMatrix,
+    /// How Φ is formed.
+    pub jacobian: TransitionJacobian,
+    /// Sampling interval Ts (s).
+    pub ts: f64,
+    /// RK4 substeps per interval in the EKF prediction.
+    pub substeps: usize,
+}
+
+/// A Kalman filter (KF or EKF) over a [`ProcessModel`].
+#[derive(Debug, Clone)]
+pub struct KalmanFilter<M> {
+    model: M,
+    settings: FilterSettings,
+    mean: StateVector,
+    covariance: StateMatrix,
+}
+
+impl<M: ProcessModel> KalmanFilter<M> {
+    /// A filter whose prior for tick 0 is `initial` with the settings' initial covariance.
+    pub fn new(model: M, settings: FilterSettings, initial: StateVector) -> Self {
+        Self { model, settings, mean: initial, covariance: settings.initial_covariance }
+    }
+
+    /// The current mean x̂.
+    pub fn mean(&self) -> &StateVector {
+        &self.mean
+    }
+
+    /// The current covariance P.
+    pub fn covariance(&self) -> &StateMatrix {
+        &self.covariance
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &FilterSettings {
+        &self.settings
+    }
+
+    /// Time update over one interval with τ held at `applied` (the saturated input that
+    /// actually acted on the vehicle).
+    pub fn predict(&mut self, applied: &InputVector) {
+        let s = &self.settings;
+        let x = self.mean;
+        let (next, phi) = match (s.kind, s.jacobian) {
+            (FilterKind::Ekf, TransitionJacobian::Exact) => {
+                let (next, phi_x, _) = self.model.step_with_sensitivities(&x, applied, s.ts, s.substeps);
+                (next, phi_x)
+            }
+            (kind, jacobian) => {
+                let next = match kind {
+                    FilterKind::Kf => x + self.model.derivative(&x, applied) * s.ts,
+                    FilterKind::Ekf => self.model.step(&x, applied, s.ts, s.substeps),
+                };
+                let a_c = self.model.state_jacobian(&x);
+                let phi = match jacobian {
+                    TransitionJacobian::Zoh => {
+                        discretize(&a_c, &self.model.input_jacobian(), &StateVector::zeros(), s.ts, Discretization::Zoh)
+                            .a
+                    }
+                    // For the KF, Euler is also the exact derivative of its transition.
+                    TransitionJacobian::Euler | TransitionJacobian::Exact => StateMatrix::identity() + a_c * s.ts,
+                };
+                (next, phi)
+            }
+        };
+        self.mean = next;
+        self.mean[PSI] = wrap_angle(self.mean[PSI]);
+        self.covariance = phi * self.covariance * phi.transpose() + s.process_noise;
+    }
+
+    /// Measurement update with y = (x, y, ψ) + v. Returns the innovation y − Hx̂⁻ (heading
+    /// wrapped), or `None` (state unchanged) if the innovation covariance is not positive
+    /// definite, which only a corrupted covariance can cause.
+    pub fn update(&mut self, y: &Vector3<f64>) -> Option<Vector3<f64>> {
+        let p = &self.covariance;
+        let ph_t: SMatrix<f64, 6, 3> = p.fixed_view::<6, 3>(0, 0).into_owned();
+        let s = p.fixed_view::<3, 3>(0, 0) + self.settings.measurement_noise;
+        let s_chol = s.cholesky()?;
+        // K = P Hᵀ S⁻¹, computed as (S⁻¹ H P)ᵀ since S and P are symmetric.
+        let gain: SMatrix<f64, 6, 3> = s_chol.solve(&ph_t.transpose()).transpose();
+        let mut innovation = y - self.mean.fixed_rows::<3>(0);
+        innovation[2] = wrap_angle(innovation[2]);
+        self.mean += gain * innovation;
+        self.mean[PSI] = wrap_angle(self.mean[PSI]);
+        let mut i_kh = StateMatrix::identity();
+        for r in 0..6 {
+            for c in 0..3 {
+                i_kh[(r, c)] -= gain[(r, c)];
+            }
+        }
+        self.covariance =
+            i_kh * self.covariance * i_kh.transpose() + gain * self.settings.measurement_noise * gain.transpose();
+        Some(innovation)
+    }
+}

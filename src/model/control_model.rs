@@ -1,0 +1,201 @@
+//! The controllers' internal model: the diagonal 3-DOF model of seed eq. 3.19 with the sway
+//! sign fixed.
+//!
+//! ẋ = u cos ψ − v sin ψ,  ẏ = u sin ψ + v cos ψ,  ψ̇ = r                     (3.19a–c)
+//! m_u u̇ − m_v v r + d_u u = τ_u                                              (3.19d)
+//! m_v v̇ + m_u u r + d_v v = τ_v                                              (3.19e)
+//! m_r ṙ + (m_v − m_u) u v + d_r r = τ_r                                      (3.19f)
+//!
+//! The chapter prints "−m_u u r" in (3.19e), but its own A_k and its C(ν) both say "+"; we
+//! follow A_k. The off-diagonal terms of the plant's M and D are dropped on purpose: the
+//! plant/model mismatch is part of the study.
+
+use super::process::ProcessModel;
+use super::state::{InputMatrix, InputVector, PSI, R, StateMatrix, StateVector, U, V, X, Y};
+
+/// Coefficients of the diagonal model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlModelParameters {
+    /// (m_u, m_v, m_r): surge and sway mass (kg), yaw inertia (kg·m²), added mass included.
+    pub mass: [f64; 3],
+    /// (d_u, d_v, d_r): linear damping (N·s/m, N·s/m, N·m·s).
+    pub damping: [f64; 3],
+}
+
+impl Default for ControlModelParameters {
+    /// The diagonal of the seed's M and D.
+    fn default() -> Self {
+        Self { mass: [25.8, 33.8, 2.76], damping: [2.0, 7.0, 0.5] }
+    }
+}
+
+/// The controllers' model ẋ = f(x, τ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlModel {
+    p: ControlModelParameters,
+}
+
+impl ControlModel {
+    /// A model with the given coefficients (masses must be positive; configs validate it).
+    pub fn new(p: ControlModelParameters) -> Self {
+        Self { p }
+    }
+
+    /// The coefficients.
+    pub fn parameters(&self) -> &ControlModelParameters {
+        &self.p
+    }
+}
+
+impl ProcessModel for ControlModel {
+    /// f(x, τ) of eq. 3.19.
+    #[inline]
+    fn derivative(&self, x: &StateVector, tau: &InputVector) -> StateVector {
+        let [mu, mv, mr] = self.p.mass;
+        let [du, dv, dr] = self.p.damping;
+        let (s, c) = x[PSI].sin_cos();
+        let (u, v, r) = (x[U], x[V], x[R]);
+        StateVector::from_column_slice(&[
+            u * c - v * s,
+            u * s + v * c,
+            r,
+            (tau[0] + mv * v * r - du * u) / mu,
+            (tau[1] - mu * u * r - dv * v) / mv,
+            (tau[2] - (mv - mu) * u * v - dr * r) / mr,
+        ])
+    }
+
+    /// A_c = ∂f/∂x (the seed's A_k, continuous time). It does not depend on τ, which
+    /// enters f linearly.
+    #[inline]
+    fn state_jacobian(&self, x: &StateVector) -> StateMatrix {
+        let [mu, mv, mr] = self.p.mass;
+        let [du, dv, dr] = self.p.damping;
+        let (s, c) = x[PSI].sin_cos();
+        let (u, v, r) = (x[U], x[V], x[R]);
+        let mut a = StateMatrix::zeros();
+        a[(X, PSI)] = -u * s - v * c;
+        a[(X, U)] = c;
+        a[(X, V)] = -s;
+        a[(Y, PSI)] = u * c - v * s;
+        a[(Y, U)] = s;
+        a[(Y, V)] = c;
+        a[(PSI, R)] = 1.0;
+        a[(U, U)] = -du / mu;
+        a[(U, V)] = mv * r / mu;
+        a[(U, R)] = mv * v / mu;
+        a[(V, U)] = -mu * r / mv;
+        a[(V, V)] = -dv / mv;
+        a[(V, R)] = -mu * u / mv;
+        a[(R, U)] = -(mv - mu) * v / mr;
+        a[(R, V)] = -(mv - mu) * u / mr;
+        a[(R, R)] = -dr / mr;
+        a
+    }
+
+    /// B_c = ∂f/∂τ = [0; diag(1/m_u, 1/m_v, 1/m_r)] (the seed's B_k).
+    #[inline]
+    fn input_jacobian(&self) -> InputMatrix {
+        let mut b = InputMatrix::zeros();
+        for i in 0..3 {
+            b[(U + i, i)] = 1.0 / self.p.mass[i];
+        }
+        b
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::state::state_from_parts;
+
+    /// Central differences with step 1e-6 have truncation error O(h²·f''') ≈ 1e-12 and
+    /// rounding error O(ε/h) ≈ 1e-10 on these O(1) quantities; 1e-7 leaves margin for both.
+    const FD_TOL: f64 = 1e-7;
+
+    fn sample_states() -> Vec<StateVector> {
+        vec![
+            state_from_parts([0.0, 0.0, 0.2], [0.0, 0.0, 0.0]),
+            state_from_parts([1.2, -0.7, 2.9], [1.4, -0.6, 0.5]),
+            state_from_parts([-3.0, 4.0, -1.7], [-0.3, 0.9, -0.8]),
+        ]
+    }
+
+    #[test]
+    fn state_jacobian_matches_central_differences() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(120.0, -40.0, 7.0);
+        for x in sample_states() {
+            let a = m.state_jacobian(&x);
+            for j in 0..6 {
+                let h = 1e-6;
+                let mut xp = x;
+                let mut xm = x;
+                xp[j] += h;
+                xm[j] -= h;
+                let fd = (m.derivative(&xp, &tau) - m.derivative(&xm, &tau)) / (2.0 * h);
+                for i in 0..6 {
+                    assert!((a[(i, j)] - fd[i]).abs() < FD_TOL, "A[{i},{j}] = {} vs fd {}", a[(i, j)], fd[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn input_jacobian_matches_central_differences() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let x = sample_states()[1];
+        let b = m.input_jacobian();
+        for j in 0..3 {
+            let h = 1e-3; // f is affine in τ: any step is exact up to rounding
+            let mut tp = InputVector::new(10.0, 20.0, 3.0);
+            let mut tm = tp;
+            tp[j] += h;
+            tm[j] -= h;
+            let fd = (m.derivative(&x, &tp) - m.derivative(&x, &tm)) / (2.0 * h);
+            for i in 0..6 {
+                assert!((b[(i, j)] - fd[i]).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn rk4_sensitivities_match_central_differences() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(300.0, -150.0, 40.0);
+        for x in sample_states() {
+            let (_, phi_x, phi_u) = m.step_with_sensitivities(&x, &tau, 0.2, 2);
+            for j in 0..6 {
+                let h = 1e-6;
+                let mut xp = x;
+                let mut xm = x;
+                xp[j] += h;
+                xm[j] -= h;
+                let fd = (m.step(&xp, &tau, 0.2, 2) - m.step(&xm, &tau, 0.2, 2)) / (2.0 * h);
+                for i in 0..6 {
+                    assert!((phi_x[(i, j)] - fd[i]).abs() < FD_TOL, "Φx[{i},{j}]");
+                }
+            }
+            for j in 0..3 {
+                let h = 1e-4; // τ is O(100): relative step 1e-6
+                let mut tp = tau;
+                let mut tm = tau;
+                tp[j] += h;
+                tm[j] -= h;
+                let fd = (m.step(&x, &tp, 0.2, 2) - m.step(&x, &tm, 0.2, 2)) / (2.0 * h);
+                for i in 0..6 {
+                    assert!((phi_u[(i, j)] - fd[i]).abs() < 1e-9, "Φu[{i},{j}]: {} vs {}", phi_u[(i, j)], fd[i]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn sway_equation_has_the_corrected_sign() {
+        // With u, r > 0 and no thrust, the Munk/Coriolis term −m_u u r must push v negative.
+        let m = ControlModel::new(ControlModelParameters::default());
+        let x = state_from_parts([0.0; 3], [1.0, 0.0, 0.5]);
+        let f = m.derivative(&x, &InputVector::zeros());
+        assert!((f[V] - (-25.8 * 0.5 / 33.8)).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,70 @@
+//! The interface the filters and predictors need from a continuous-time model
+//! ẋ = f(x, τ), with the RK4 discretization every consumer shares.
+
+use super::rk4::rk4_integrate;
+use super::state::{InputMatrix, InputVector, StateMatrix, StateVector};
+
+/// A continuous-time model ẋ = f(x, τ) that is affine in τ.
+pub trait ProcessModel {
+    /// f(x, τ).
+    fn derivative(&self, x: &StateVector, tau: &InputVector) -> StateVector;
+
+    /// A_c = ∂f/∂x at x (independent of τ because f is affine in τ).
+    fn state_jacobian(&self, x: &StateVector) -> StateMatrix;
+
+    /// B_c = ∂f/∂τ (constant because f is affine in τ).
+    fn input_jacobian(&self) -> InputMatrix;
+
+    /// x after `ts` seconds with τ held, by `substeps` RK4 steps.
+    #[inline]
+    fn step(&self, x: &StateVector, tau: &InputVector, ts: f64, substeps: usize) -> StateVector {
+        rk4_integrate(|s| self.derivative(s, tau), x, ts, substeps)
+    }
+
+    /// The RK4 map of [`Self::step`] together with its exact derivatives Φ_x = ∂x⁺/∂x and
+    /// Φ_u = ∂x⁺/∂τ, obtained by differentiating every RK4 stage (chain rule through
+    /// k₁…k₄). Jacobians built from it are exact for the discrete predictor, not an Euler
+    /// approximation of it.
+    fn step_with_sensitivities(
+        &self,
+        x: &StateVector,
+        tau: &InputVector,
+        ts: f64,
+        substeps: usize,
+    ) -> (StateVector, StateMatrix, InputMatrix) {
+        let h = ts / substeps as f64;
+        let b = self.input_jacobian();
+        let mut state = *x;
+        let mut phi_x = StateMatrix::identity();
+        let mut phi_u = InputMatrix::zeros();
+        for _ in 0..substeps {
+            let k1 = self.derivative(&state, tau);
+            let a1 = self.state_jacobian(&state);
+            let k1x = a1 * phi_x;
+            let k1u = a1 * phi_u + b;
+
+            let s2 = state + k1 * (0.5 * h);
+            let k2 = self.derivative(&s2, tau);
+            let a2 = self.state_jacobian(&s2);
+            let k2x = a2 * (phi_x + k1x * (0.5 * h));
+            let k2u = a2 * (phi_u + k1u * (0.5 * h)) + b;
+
+            let s3 = state + k2 * (0.5 * h);
+            let k3 = self.derivative(&s3, tau);
+            let a3 = self.state_jacobian(&s3);
+            let k3x = a3 * (phi_x + k2x * (0.5 * h));
+            let k3u = a3 * (phi_u + k2u * (0.5 * h)) + b;
+
+            let s4 = state + k3 * h;
+            let k4 = self.derivative(&s4, tau);
+            let a4 = self.state_jacobian(&s4);
+            let k4x = a4 * (phi_x + k3x * h);
+            let k4u = a4 * (phi_u + k3u * h) + b;
+
+            state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+            phi_x += (k1x + (k2x + k3x) * 2.0 + k4x) * (h / 6.0);
+            phi_u += (k1u + (k2u + k3u) * 2.0 + k4u) * (h / 6.0);
+        }
+        (state, phi_x, phi_u)
+    }
+}

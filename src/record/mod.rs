@@ -1,0 +1,9 @@
+//! Files a run writes: trajectory and timing CSVs, QP dumps.
+
+pub mod qp_dump;
+pub mod timing;
+pub mod trajectory;
+
+pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
+pub use timing::{TIMING_HEADER, TimingRow, TimingWriter};
+pub use trajectory::{TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, read_trajectory};

@@ -1,0 +1,128 @@
+//! `trajectory.csv`: one row per tick, nothing measured by a clock, numbers in shortest
+//! round-trip form — so the same seed gives the same bytes, and integrating row k's state
+//! with row k's inputs reproduces row k+1's state exactly.
+
+use crate::control::SolveStatus;
+use crate::model::{InputVector, StateVector};
+use nalgebra::{Vector2, Vector3};
+use std::io::{self, BufRead, Write};
+
+/// The CSV header.
+pub const TRAJECTORY_HEADER: &str = "tick,t,x,y,psi,u,v,r,xhat,yhat,psihat,uhat,vhat,rhat,\
+tau_x,tau_y,tau_n,du_x,du_y,du_n,drift_x,drift_y,w_x,w_y,w_n,controller,iterations,status";
+
+/// One tick of a closed loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryRow {
+    /// k.
+    pub tick: u64,
+    /// t = k·Ts (s).
+    pub t: f64,
+    /// The true state x(k).
+    pub state: StateVector,
+    /// The estimate x̂(k) the controller used.
+    pub estimate: StateVector,
+    /// τ(k), saturated, applied over [kTs, (k+1)Ts) (N, N, N·m).
+    pub command: InputVector,
+    /// Δu(k) = τ(k) − τ(k−1), with τ(−1) = 0 (N, N, N·m).
+    pub delta: InputVector,
+    /// Drift force b(k) over the interval (N, earth frame).
+    pub drift: Vector2<f64>,
+    /// Random force w(k) over the interval (N, N, N·m, body frame).
+    pub random_force: Vector3<f64>,
+    /// Id of the controller whose command was applied.
+    pub controller: u32,
+    /// Its solver iterations.
+    pub iterations: u32,
+    /// Its solve status.
+    pub status: SolveStatus,
+}
+
+/// Writes f64 so that parsing gives back the same bits (Rust's `{:?}` is the shortest
+/// representation that round-trips).
+fn push_number(line: &mut String, value: f64) {
+    use std::fmt::Write as _;
+    let _ = write!(line, "{value:?},");
+}
+
+impl TrajectoryRow {
+    /// The CSV line (without newline).
+    pub fn to_csv(&self) -> String {
+        use std::fmt::Write as _;
+        let mut line = String::with_capacity(512);
+        let _ = write!(line, "{},", self.tick);
+        push_number(&mut line, self.t);
+        for v in self.state.iter().chain(self.estimate.iter()) {
+            push_number(&mut line, *v);
+        }
+        for v in self.command.iter().chain(self.delta.iter()).chain(self.drift.iter()).chain(self.random_force.iter()) {
+            push_number(&mut line, *v);
+        }
+        let _ = write!(line, "{},{},{}", self.controller, self.iterations, self.status.name());
+        line
+    }
+
+    /// Parses a line written by [`Self::to_csv`].
+    pub fn from_csv(line: &str) -> Result<Self, String> {
+        let fields: Vec<&str> = line.trim_end().split(',').collect();
+        if fields.len() != 28 {
+            return Err(format!("expected 28 fields, found {}", fields.len()));
+        }
+        let num = |i: usize| fields[i].parse::<f64>().map_err(|e| format!("field {i} `{}`: {e}", fields[i]));
+        let int = |i: usize| fields[i].parse::<u64>().map_err(|e| format!("field {i} `{}`: {e}", fields[i]));
+        let mut values = [0.0; 23];
+        for (j, slot) in values.iter_mut().enumerate() {
+            *slot = num(j + 2)?;
+        }
+        Ok(Self {
+            tick: int(0)?,
+            t: num(1)?,
+            state: StateVector::from_column_slice(&values[0..6]),
+            estimate: StateVector::from_column_slice(&values[6..12]),
+            command: InputVector::from_column_slice(&values[12..15]),
+            delta: InputVector::from_column_slice(&values[15..18]),
+            drift: Vector2::from_column_slice(&values[18..20]),
+            random_force: Vector3::from_column_slice(&values[20..23]),
+            controller: u32::try_from(int(25)?).map_err(|e| e.to_string())?,
+            iterations: u32::try_from(int(26)?).map_err(|e| e.to_string())?,
+            status: SolveStatus::from_name(fields[27]).ok_or_else(|| format!("unknown status `{}`", fields[27]))?,
+        })
+    }
+}
+
+/// Streams rows to a CSV file, flushing each so that a killed run keeps every completed tick.
+#[derive(Debug)]
+pub struct TrajectoryWriter<W: Write> {
+    out: W,
+}
+
+impl<W: Write> TrajectoryWriter<W> {
+    /// Writes the header.
+    pub fn new(mut out: W) -> io::Result<Self> {
+        writeln!(out, "{TRAJECTORY_HEADER}")?;
+        out.flush()?;
+        Ok(Self { out })
+    }
+
+    /// Appends one row and flushes.
+    pub fn write(&mut self, row: &TrajectoryRow) -> io::Result<()> {
+        writeln!(self.out, "{}", row.to_csv())?;
+        self.out.flush()
+    }
+}
+
+/// Reads a trajectory CSV.
+pub fn read_trajectory(input: impl BufRead) -> Result<Vec<TrajectoryRow>, String> {
+    let mut rows = Vec::new();
+    for (i, line) in input.lines().enumerate() {
+        let line = line.map_err(|e| e.to_string())?;
+        if i == 0 {
+            if line.trim_end() != TRAJECTORY_HEADER {
+                return Err("not a trajectory.csv: unexpected header".into());
+            }
+            continue;
+        }
+        rows.push(TrajectoryRow::from_csv(&line).map_err(|e| format!("line {}: {e}", i + 1))?);
+    }
+    Ok(rows)
+}

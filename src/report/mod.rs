@@ -1,0 +1,5 @@
+//! Reports of runs.
+
+pub mod summary;
+
+pub use summary::RunSummary;

@@ -1,0 +1,85 @@
+//! The per-run summary: what `auvctl sim` (and later `auvctl run`) prints and writes to
+//! `summary.json`.
+
+use crate::metrics::{LatencySummary, RunMetrics};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Everything a run reports about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// `lmpc`, `nmpc` or `rnn`.
+    pub scheme: String,
+    /// The estimator that fed it (`kf`, `ekf`, `truth`).
+    pub filter: String,
+    /// The run seed.
+    pub seed: u64,
+    /// K.
+    pub ticks: u64,
+    /// Ts (s).
+    pub ts: f64,
+    /// N.
+    pub horizon: usize,
+    /// Nu.
+    pub control_horizon: usize,
+    /// Neurons of MPC-RNN's network (rows of E), if the scheme is `rnn`.
+    pub neurons: Option<usize>,
+    /// |x(K) − x_ref| for x (m), y (m), ψ (rad) at t = K·Ts, after the last interval.
+    pub final_error: [f64; 3],
+    /// Metrics over the recorded ticks.
+    pub metrics: RunMetrics,
+    /// Estimate received → command ready (µs).
+    pub compute_us: LatencySummary,
+    /// Solver only (µs).
+    pub solve_us: LatencySummary,
+}
+
+fn row(f: &mut fmt::Formatter<'_>, label: &str, v: &[f64; 3]) -> fmt::Result {
+    writeln!(f, "  {label:<26}{:>13.4e}{:>13.4e}{:>13.4e}", v[0], v[1], v[2])
+}
+
+impl fmt::Display for RunSummary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let m = &self.metrics;
+        writeln!(
+            f,
+            "{} with {} | seed {} | {} ticks × {} s | N = {}, Nu = {}{}",
+            self.scheme,
+            self.filter,
+            self.seed,
+            self.ticks,
+            self.ts,
+            self.horizon,
+            self.control_horizon,
+            self.neurons.map(|n| format!(" | {n} neurons")).unwrap_or_default()
+        )?;
+        writeln!(f, "  {:<26}{:>13}{:>13}{:>13}", "", "x [m]", "y [m]", "psi [rad]")?;
+        row(f, &format!("final |error| at {:.1} s", self.ticks as f64 * self.ts), &self.final_error)?;
+        row(f, "MSE, tracking x - x_ref", &m.tracking.mse)?;
+        row(f, "MSE, estimation x - xhat", &m.estimation.mse)?;
+        row(f, "e_ss, tracking", &m.tracking.steady_state)?;
+        row(f, "e_ss, estimation", &m.estimation.steady_state)?;
+        writeln!(
+            f,
+            "  control cost J_c        X {:.4e}  Y {:.4e}  N {:.4e}  total {:.4e}",
+            m.control_cost[0], m.control_cost[1], m.control_cost[2], m.control_cost_total
+        )?;
+        let c = &self.compute_us;
+        let s = &self.solve_us;
+        writeln!(
+            f,
+            "  compute [µs]            mean {:.1}  p50 {:.1}  p99 {:.1}  max {:.1}",
+            c.mean, c.p50, c.p99, c.max
+        )?;
+        writeln!(
+            f,
+            "  solver  [µs]            mean {:.1}  p50 {:.1}  p99 {:.1}  max {:.1}",
+            s.mean, s.p50, s.p99, s.max
+        )?;
+        write!(
+            f,
+            "  iterations              mean {:.1}  max {}  | ticks not solved: {}",
+            m.iterations_mean, m.iterations_max, m.unsolved_ticks
+        )
+    }
+}

@@ -1,0 +1,316 @@
+//! The closed loop in one process, over the same stages the pipeline runs as separate
+//! processes: [`VehicleSimulator`] (the plant process), [`EstimationStage`] (the
+//! estimator process) and a controller. `auvctl sim` runs it; the pipeline must reproduce its
+//! `trajectory.csv` bit for bit.
+//!
+//! Tick k: the plant holds x(k) → the sensor draws y(k) and the filter forms x̂(k) (after
+//! predicting with τ(k−1)) → the controller computes τ(k) from x̂(k) and u(k−1) = τ(k−1) →
+//! the plant applies sat(τ(k)), b(k) and w(k) over [kTs, (k+1)Ts).
+
+use crate::clock::Stopwatch;
+use crate::config::{Config, FilterChoice};
+use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Scheme};
+use crate::estimate::{Estimator, Sensor};
+use crate::metrics::{LatencySummary, run_metrics};
+use crate::model::{Disturbance, DisturbanceSample, InputVector, Plant, PlantForces, StateVector};
+use crate::record::{QpDumpWriter, TimingWriter, TrajectoryWriter, qp_record};
+use crate::record::{TimingRow, TrajectoryRow};
+use crate::report::RunSummary;
+use crate::rng::{Stream, stream};
+use std::fs::{self, File};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// The truth: the vehicle, its disturbances and its state.
+#[derive(Debug, Clone)]
+pub struct VehicleSimulator {
+    plant: Plant,
+    disturbance: Disturbance,
+    state: StateVector,
+    ts: f64,
+    tick: u64,
+    applied: InputVector,
+}
+
+impl VehicleSimulator {
+    /// The vehicle at x(0) with the run's disturbance stream.
+    pub fn new(config: &Config, seed: u64) -> Self {
+        let plant = Plant::new(config.plant_parameters()).expect("validated: plant.mass is positive definite");
+        let disturbance = Disturbance::new(
+            config.disturbance_parameters(),
+            config.scenario.ts,
+            stream(seed, Stream::PlantDisturbance),
+        );
+        Self {
+            plant,
+            disturbance,
+            state: config.initial_state(),
+            ts: config.scenario.ts,
+            tick: 0,
+            applied: InputVector::zeros(),
+        }
+    }
+
+    /// x(k).
+    pub fn state(&self) -> &StateVector {
+        &self.state
+    }
+
+    /// k.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// τ(k−1), the input applied over the last interval (zero before the first).
+    pub fn applied(&self) -> &InputVector {
+        &self.applied
+    }
+
+    /// Saturates τ(k), draws b(k), w(k), and integrates to x(k+1). Returns the saturated τ(k)
+    /// and the disturbance that acted.
+    pub fn advance(&mut self, command: &InputVector) -> (InputVector, DisturbanceSample) {
+        let applied = self.plant.saturate(command);
+        let disturbance = self.disturbance.next_interval();
+        let forces =
+            PlantForces { thrust: applied, drift_earth: disturbance.drift_earth, random_body: disturbance.random_body };
+        self.state = self.plant.step(&self.state, &forces, self.ts);
+        self.applied = applied;
+        self.tick += 1;
+        (applied, disturbance)
+    }
+}
+
+/// The sensor and the filter.
+#[derive(Debug, Clone)]
+pub struct EstimationStage {
+    sensor: Sensor,
+    estimator: Estimator,
+    started: bool,
+}
+
+impl EstimationStage {
+    /// The stage for `filter` (already resolved from `auto`) with the run's sensor stream.
+    pub fn new(config: &Config, filter: FilterChoice, seed: u64) -> Self {
+        Self {
+            sensor: Sensor::new(config.sensor.noise_std, stream(seed, Stream::SensorNoise)),
+            estimator: config.estimator(filter),
+            started: false,
+        }
+    }
+
+    /// x̂(k) from the true x(k) (measured here) and τ(k−1).
+    pub fn estimate(&mut self, truth: &StateVector, applied_previous: &InputVector) -> StateVector {
+        let y = self.sensor.measure(truth);
+        let previous = self.started.then_some(applied_previous);
+        self.started = true;
+        self.estimator.step(truth, &y, previous)
+    }
+}
+
+/// What one tick produced.
+#[derive(Debug, Clone, Copy)]
+pub struct TickRecord {
+    /// The trajectory row.
+    pub row: TrajectoryRow,
+    /// The timing row.
+    pub timing: TimingRow,
+    /// The controller's full output.
+    pub output: ControlOutput,
+}
+
+/// A closed loop of one scheme.
+#[derive(Debug, Clone)]
+pub struct ClosedLoop {
+    vehicle: VehicleSimulator,
+    estimation: EstimationStage,
+    controller: AnyController,
+    controller_id: u32,
+    reference: StateVector,
+    ticks: u64,
+}
+
+impl ClosedLoop {
+    /// The loop of `scheme` with the run's `seed`; its controller reports as `controller_id`.
+    pub fn new(config: &Config, scheme: Scheme, seed: u64, controller_id: u32) -> Self {
+        Self {
+            vehicle: VehicleSimulator::new(config, seed),
+            estimation: EstimationStage::new(config, config.filter_choice(scheme), seed),
+            controller: config.controller(scheme),
+            controller_id,
+            reference: config.reference(),
+            ticks: config.scenario.ticks,
+        }
+    }
+
+    /// True once K ticks have run.
+    pub fn finished(&self) -> bool {
+        self.vehicle.tick() >= self.ticks
+    }
+
+    /// The controller.
+    pub fn controller(&self) -> &AnyController {
+        &self.controller
+    }
+
+    /// The vehicle.
+    pub fn vehicle(&self) -> &VehicleSimulator {
+        &self.vehicle
+    }
+
+    /// Runs tick k.
+    pub fn step(&mut self, ts: f64) -> TickRecord {
+        let tick = self.vehicle.tick();
+        let state = *self.vehicle.state();
+        let previous = *self.vehicle.applied();
+        let estimate = self.estimation.estimate(&state, &previous);
+        let input = ControlInput { tick, estimate, reference: self.reference, applied_previous: previous };
+        let clock = Stopwatch::start();
+        let output = self.controller.step(&input);
+        let compute_ns = clock.elapsed_ns();
+        let (applied, disturbance) = self.vehicle.advance(&output.command);
+        let row = TrajectoryRow {
+            tick,
+            t: tick as f64 * ts,
+            state,
+            estimate,
+            command: applied,
+            delta: applied - previous,
+            drift: disturbance.drift_earth,
+            random_force: disturbance.random_body,
+            controller: self.controller_id,
+            iterations: output.iterations,
+            status: output.status,
+        };
+        let timing = TimingRow { tick, controller: self.controller_id, compute_ns, solve_ns: output.solve_ns };
+        TickRecord { row, timing, output }
+    }
+}
+
+/// Options of [`run_to_directory`].
+#[derive(Debug, Clone, Default)]
+pub struct SimOptions {
+    /// Write MPC-RNN's QP of every tick as JSON lines to this file.
+    pub dump_qp: Option<PathBuf>,
+    /// Overwrite a non-empty output directory.
+    pub force: bool,
+    /// Id recorded in the `controller` column.
+    pub controller_id: u32,
+}
+
+/// Why a run could not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The output directory holds files and `force` was not given.
+    #[error("{0}: the output directory is not empty; choose a new one or pass --force")]
+    NotEmpty(PathBuf),
+    /// `--dump-qp` was given for a scheme without a QP.
+    #[error("--dump-qp needs the rnn scheme (only MPC-RNN solves a QP), got {0}")]
+    NoQp(Scheme),
+    /// A file could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
+    move |source| SimError::Io { path: path.to_path_buf(), source }
+}
+
+/// Runs the closed loop of `scheme` for the configured K ticks and writes `config.toml`,
+/// `trajectory.csv`, `timing.csv` and `summary.json` into `out` (rows are flushed as they
+/// are produced, so an interrupted run keeps every completed tick).
+pub fn run_to_directory(
+    config: &Config,
+    scheme: Scheme,
+    seed: u64,
+    out: &Path,
+    options: &SimOptions,
+) -> Result<RunSummary, SimError> {
+    if options.dump_qp.is_some() && scheme != Scheme::Rnn {
+        return Err(SimError::NoQp(scheme));
+    }
+    if out.exists() && !options.force && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
+        return Err(SimError::NotEmpty(out.to_path_buf()));
+    }
+    fs::create_dir_all(out).map_err(io_error(out))?;
+    let config_path = out.join("config.toml");
+    let resolved = toml::to_string(config).expect("the configuration serializes to TOML");
+    fs::write(&config_path, resolved).map_err(io_error(&config_path))?;
+
+    let create = |name: &str| {
+        let path = out.join(name);
+        File::create(&path).map(BufWriter::new).map_err(|source| SimError::Io { path, source })
+    };
+    let trajectory_path = out.join("trajectory.csv");
+    let timing_path = out.join("timing.csv");
+    let mut trajectory = TrajectoryWriter::new(create("trajectory.csv")?).map_err(io_error(&trajectory_path))?;
+    let mut timing = TimingWriter::new(create("timing.csv")?).map_err(io_error(&timing_path))?;
+    let mut dump = match &options.dump_qp {
+        Some(path) => {
+            if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+                fs::create_dir_all(parent).map_err(io_error(parent))?;
+            }
+            Some(QpDumpWriter::new(BufWriter::new(File::create(path).map_err(io_error(path))?)))
+        }
+        None => None,
+    };
+
+    let mut closed_loop = ClosedLoop::new(config, scheme, seed, options.controller_id);
+    let ts = config.scenario.ts;
+    let mut rows = Vec::with_capacity(config.scenario.ticks as usize);
+    let mut compute = Vec::with_capacity(rows.capacity());
+    let mut solve = Vec::with_capacity(rows.capacity());
+    while !closed_loop.finished() {
+        let record = closed_loop.step(ts);
+        trajectory.write(&record.row).map_err(io_error(&trajectory_path))?;
+        timing.write(&record.timing).map_err(io_error(&timing_path))?;
+        if let (Some(writer), AnyController::Rnn(rnn)) = (dump.as_mut(), closed_loop.controller()) {
+            let value =
+                qp_record(record.row.tick, rnn.qp(), rnn.solution(), record.output.iterations, record.output.status);
+            let path = options.dump_qp.as_deref().unwrap_or(out);
+            writer.write(&value).map_err(io_error(path))?;
+        }
+        compute.push(record.timing.compute_ns);
+        solve.push(record.timing.solve_ns);
+        rows.push(record.row);
+    }
+    let reference = config.reference();
+    let final_state = closed_loop.vehicle().state();
+    let final_error = crate::model::state_difference(final_state, &reference);
+    let summary = RunSummary {
+        scheme: scheme.name().to_owned(),
+        filter: filter_name(config.filter_choice(scheme)).to_owned(),
+        seed,
+        ticks: config.scenario.ticks,
+        ts,
+        horizon: config.mpc.horizon,
+        control_horizon: config.mpc.control_horizon,
+        neurons: match closed_loop.controller() {
+            AnyController::Rnn(rnn) => Some(rnn.neurons()),
+            _ => None,
+        },
+        final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
+        metrics: run_metrics(&rows, &reference, ts),
+        compute_us: LatencySummary::from_nanoseconds(&compute),
+        solve_us: LatencySummary::from_nanoseconds(&solve),
+    };
+    let summary_path = out.join("summary.json");
+    let json = serde_json::to_string_pretty(&summary).expect("the summary serializes to JSON");
+    fs::write(&summary_path, json + "\n").map_err(io_error(&summary_path))?;
+    Ok(summary)
+}
+
+/// The short name of an estimator choice.
+pub fn filter_name(choice: FilterChoice) -> &'static str {
+    match choice {
+        FilterChoice::Auto => "auto",
+        FilterChoice::Kf => "kf",
+        FilterChoice::Ekf => "ekf",
+        FilterChoice::Truth => "truth",
+    }
+}
