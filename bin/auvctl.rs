@@ -3,7 +3,7 @@
 use anyhow::Context;
 use auvmpc::config::{ConfigError, load};
 use auvmpc::control::Scheme;
-use auvmpc::sim::{SimOptions, run_to_directory};
+use auvmpc::sim::{SimError, SimOptions, run_to_directory};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -17,9 +17,18 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             eprintln!("auvctl: {error:#}");
-            if error.downcast_ref::<ConfigError>().is_some() { ExitCode::from(2) } else { ExitCode::FAILURE }
+            ExitCode::from(exit_code(&error))
         }
     }
+}
+
+/// 2 for input the user can fix (configuration, arguments, output directory), 1 otherwise.
+fn exit_code(error: &anyhow::Error) -> u8 {
+    let bad_input = error.chain().any(|cause| {
+        cause.downcast_ref::<ConfigError>().is_some()
+            || matches!(cause.downcast_ref::<SimError>(), Some(SimError::NoQp(_) | SimError::NotEmpty(_)))
+    });
+    if bad_input { 2 } else { 1 }
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {

@@ -160,7 +160,9 @@ pub struct EstimatorConfig {
     pub process_noise_std: Option<[f64; 6]>,
     /// If set, √diag(R_c) (m, m, rad); by default the sensor's true σ.
     pub measurement_noise_std: Option<[f64; 3]>,
-    /// Φ in the covariance prediction: `euler` (the chapter's), `zoh` or `exact`.
+    /// Φ in the covariance prediction: `exact` (∂ of the filter's own transition; consistent in
+    /// Monte Carlo NEES tests), `euler` (I + Ts·A_c, the chapter's; with the EKF's RK4 mean it
+    /// makes P conservative) or `zoh`.
     pub jacobian: TransitionJacobian,
     /// P(0|−1) = value·I (state units²), > 0.
     pub initial_covariance: f64,
@@ -175,7 +177,7 @@ impl Default for EstimatorConfig {
             profile: NoiseProfile::Tuned,
             process_noise_std: None,
             measurement_noise_std: None,
-            jacobian: TransitionJacobian::Euler,
+            jacobian: TransitionJacobian::Exact,
             initial_covariance: 1e-4,
             substeps: 1,
         }

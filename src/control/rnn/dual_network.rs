@@ -10,8 +10,13 @@
 //!
 //! In software the network is integrated by forward Euler, u ← u + α(g(Ez − u) − Ez), so only
 //! α = step/ε matters (the chapter's λ_RNN = 1/ε = 100 only rescales network time). Unscaled,
-//! the eigenvalues of EW⁻¹Eᵀ spread over many decades and no single α works; with each row
-//! scaled so that diag(EW⁻¹Eᵀ) = 1, α = 1 converges in tens of iterations on the MPC QPs.
+//! the eigenvalues of M = EW⁻¹Eᵀ spread over many decades and no single α works. We scale each
+//! row so that diag(M) = 1 and take α = min(step, 1.9/λ_max(M)): on the active rows the
+//! iteration is u ← (I − αM_AA)u + const, stable only for α < 2/λ_max(M_AA), and strongly
+//! coupled rows (λ_max up to m) would otherwise make it diverge; inactive rows just decay as
+//! (1 − α)u. λ_max is bounded by Gershgorin and, when that bound exceeds 1.9, estimated by
+//! power iteration. On the MPC QPs this leaves α = 1 or close to it, and the network
+//! converges in tens of iterations.
 //! Stopping: ‖Δu‖∞ ≤ tol·max(1, ‖u‖∞), an iteration cap, or (realtime only) a time budget.
 //! An infeasible QP has no equilibrium: the dual then drifts along a fixed direction, which
 //! is how infeasibility is recognized.
@@ -66,6 +71,7 @@ pub struct DualNetwork {
     lower: DVector<f64>,
     upper: DVector<f64>,
     dual: DVector<f64>,
+    power: DVector<f64>,
     activation: DVector<f64>,
     increment: DVector<f64>,
     previous_increment: DVector<f64>,
@@ -86,6 +92,7 @@ impl DualNetwork {
             lower: DVector::zeros(m),
             upper: DVector::zeros(m),
             dual: DVector::zeros(m),
+            power: DVector::zeros(m),
             activation: DVector::zeros(m),
             increment: DVector::zeros(m),
             previous_increment: DVector::zeros(m),
@@ -157,7 +164,7 @@ impl DualNetwork {
         for i in 0..m {
             self.dual[i] = warm[i] / self.row_scale[i];
         }
-        let alpha = self.settings.step;
+        let alpha = self.settings.step.min(1.9 / self.largest_eigenvalue());
         let mut status = SolveStatus::MaxIterations;
         let mut iterations = 0;
         if crossed {
@@ -220,6 +227,30 @@ impl DualNetwork {
             }
         }
         NetworkReport { status, iterations }
+    }
+
+    /// An upper estimate of λ_max of the scaled coupling matrix (symmetric, PSD): the
+    /// Gershgorin bound, tightened by 30 power iterations when it exceeds 1.9 (the estimate is
+    /// raised by 5 % since power iteration approaches λ_max from below).
+    fn largest_eigenvalue(&mut self) -> f64 {
+        let m = self.coupling.nrows();
+        let gershgorin = (0..m).map(|i| (0..m).map(|j| self.coupling[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+        if gershgorin <= 1.9 {
+            return gershgorin;
+        }
+        self.power.fill(1.0);
+        let mut estimate = 0.0;
+        for _ in 0..30 {
+            self.activation.gemv(1.0, &self.coupling, &self.power, 0.0);
+            let norm = self.activation.norm();
+            if norm == 0.0 {
+                return 0.0;
+            }
+            estimate = self.power.dot(&self.activation) / self.power.norm_squared();
+            self.power.copy_from(&self.activation);
+            self.power /= norm;
+        }
+        (1.05 * estimate).min(gershgorin)
     }
 
     /// True if the last two increments are the same non-vanishing vector: the dual moves

@@ -1,0 +1,91 @@
+//! After warm-up, a closed-loop tick — estimator, controller and plant — allocates nothing.
+//!
+//! A counting global allocator (this test binary only) counts the allocations made on the
+//! test's own thread while ticks run; the harness's other threads are not counted.
+
+use auvmpc::config::Config;
+use auvmpc::control::Scheme;
+use auvmpc::sim::ClosedLoop;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+fn allocations_per_tick(config: &Config, scheme: Scheme) -> u64 {
+    let mut closed_loop = ClosedLoop::new(config, scheme, 9, 1);
+    for _ in 0..10 {
+        closed_loop.step(config.scenario.ts);
+    }
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|c| c.set(true));
+    let mut ticks = 0;
+    while !closed_loop.finished() {
+        closed_loop.step(config.scenario.ts);
+        ticks += 1;
+    }
+    COUNTING.with(|c| c.set(false));
+    assert!(ticks > 50);
+    COUNT.with(Cell::get)
+}
+
+#[test]
+fn closed_loop_ticks_allocate_nothing_after_warm_up() {
+    for (horizon, control, rows) in [(9, 1, None), (11, 5, None), (9, 3, Some(0))] {
+        let mut config = Config::default();
+        config.mpc.horizon = horizon;
+        config.mpc.control_horizon = control;
+        config.rnn.yaw_rate_rows = rows;
+        config.mpc.yaw_rate_max = 0.1; // keep the yaw rows active so the network iterates
+        for scheme in Scheme::ALL {
+            let count = allocations_per_tick(&config, scheme);
+            assert_eq!(count, 0, "{scheme} at N = {horizon}, Nu = {control}: {count} allocations");
+        }
+    }
+}
+
+#[test]
+fn the_other_jacobians_and_discretizations_allocate_nothing_either() {
+    let mut config = Config::default();
+    config.nmpc.jacobian = auvmpc::control::nmpc::JacobianMethod::ForwardDifference;
+    config.model.discretization = auvmpc::model::Discretization::Zoh;
+    config.estimator.jacobian = auvmpc::estimate::TransitionJacobian::Zoh;
+    for scheme in Scheme::ALL {
+        assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme}");
+    }
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|c| c.set(true));
+    let v: Vec<u64> = std::hint::black_box((0..100).collect());
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(v.len(), 100);
+    assert!(COUNT.with(Cell::get) >= 1, "the counting allocator must notice a Vec");
+}

@@ -1,0 +1,130 @@
+//! `auvctl` as a user meets it: exit codes, one-line errors, nothing written on bad input,
+//! and the QP dump.
+
+use crate::util::{clarabel_solve, relative_error, run_auvctl, temp_dir};
+use auvmpc::record::parse_qp_record;
+use std::fs;
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn bad_configurations_exit_2_with_one_line_and_write_nothing() {
+    let tmp = temp_dir();
+    let cases = [
+        ("unknown.toml", "[mpc]\nhorizn = 9\n", ":2:1: mpc.horizn:"),
+        ("type.toml", "[mpc]\nhorizon = \"nine\"\n", ":2:11: mpc.horizon:"),
+        ("horizon.toml", "[mpc]\nhorizon = 0\n", ":2:1: mpc.horizon:"),
+        ("nu.toml", "[mpc]\nhorizon = 3\ncontrol_horizon = 4\n", ":3:1: mpc.control_horizon:"),
+        ("ts.toml", "[scenario]\nts = -1\n", ":2:1: scenario.ts:"),
+        ("weights.toml", "[mpc]\nstate_weight = [1, 1, 1, 1, 1, -1]\n", ":2:1: mpc.state_weight:"),
+        ("limits.toml", "[plant]\ntau_min = [-1, 400, -1]\n", ":2:1: plant.tau_max:"),
+    ];
+    for (name, text, expected) in cases {
+        let file = tmp.path().join(name);
+        fs::write(&file, text).unwrap();
+        let out_dir = tmp.path().join(format!("out-{name}"));
+        let out = run_auvctl(&[
+            "sim",
+            "--scheme",
+            "rnn",
+            "--config",
+            file.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
+        let message = stderr(&out);
+        assert_eq!(message.lines().count(), 1, "{name}: one line, got {message:?}");
+        assert!(message.contains(&format!("{}{expected}", file.display())), "{name}: {message}");
+        assert!(!out_dir.exists(), "{name}: nothing may be written");
+    }
+}
+
+#[test]
+fn bad_arguments_and_overrides_exit_2() {
+    let tmp = temp_dir();
+    let out_dir = tmp.path().join("out");
+    let out = out_dir.to_str().unwrap();
+    for args in [
+        vec!["sim", "--scheme", "pid", "--out", out],
+        vec!["sim", "--out", out],
+        vec!["sim", "--scheme", "rnn", "--out", out, "--seed", "minus-one"],
+        vec!["sim", "--scheme", "rnn", "--out", out, "--set", "mpc.horizon=0"],
+        vec!["sim", "--scheme", "rnn", "--out", out, "--set", "mpc.horizn=9"],
+        vec!["sim", "--scheme", "lmpc", "--out", out, "--dump-qp", "/tmp/never.jsonl"],
+        vec!["sim", "--scheme", "rnn", "--out", out, "--config", "/nonexistent/exp.toml"],
+    ] {
+        let result = run_auvctl(&args);
+        assert_eq!(result.status.code(), Some(2), "{args:?}: {}", stderr(&result));
+        assert!(!out_dir.exists(), "{args:?} wrote output");
+    }
+}
+
+#[test]
+fn a_non_empty_output_directory_is_not_overwritten_without_force() {
+    let tmp = temp_dir();
+    let out = tmp.path().join("run");
+    let args = ["sim", "--scheme", "lmpc", "--out", out.to_str().unwrap()];
+    assert!(run_auvctl(&args).status.success());
+    let refused = run_auvctl(&args);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(stderr(&refused).contains("--force"));
+    let forced = run_auvctl(&[&args[..], &["--force"]].concat());
+    assert!(forced.status.success(), "{}", stderr(&forced));
+}
+
+#[test]
+fn sim_prints_a_summary_and_writes_the_run_directory() {
+    let tmp = temp_dir();
+    let out = tmp.path().join("run");
+    let result = run_auvctl(&["sim", "--scheme", "nmpc", "--seed", "3", "--out", out.to_str().unwrap()]);
+    assert!(result.status.success(), "{}", stderr(&result));
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    for words in ["nmpc with ekf", "final |error|", "MSE, tracking", "compute [µs]", "iterations"] {
+        assert!(stdout.contains(words), "summary lacks {words:?}:\n{stdout}");
+    }
+    for file in ["trajectory.csv", "timing.csv", "config.toml", "summary.json"] {
+        assert!(out.join(file).is_file(), "{file} missing");
+    }
+    let timing = fs::read_to_string(out.join("timing.csv")).unwrap();
+    assert_eq!(timing.lines().next(), Some("tick,controller,compute_ns,solve_ns"));
+    assert_eq!(timing.lines().count(), 101);
+    let resolved = auvmpc::config::load(Some(&out.join("config.toml")), &[]).expect("the resolved config reloads");
+    assert_eq!(resolved.config, auvmpc::config::Config::default());
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["scheme"], "nmpc");
+    assert_eq!(summary["compute_us"]["count"], 100);
+}
+
+#[test]
+fn dump_qp_writes_one_checkable_qp_per_tick() {
+    let tmp = temp_dir();
+    let out = tmp.path().join("run");
+    let dump = tmp.path().join("qps.jsonl");
+    let result = run_auvctl(&[
+        "sim",
+        "--scheme",
+        "rnn",
+        "--out",
+        out.to_str().unwrap(),
+        "--dump-qp",
+        dump.to_str().unwrap(),
+        "--set",
+        "mpc.yaw_rate_max=0.05",
+    ]);
+    assert!(result.status.success(), "{}", stderr(&result));
+    let text = fs::read_to_string(&dump).unwrap();
+    let records: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).expect("JSON line")).collect();
+    assert_eq!(records.len(), 100);
+    for (k, record) in records.iter().enumerate().step_by(10) {
+        assert_eq!(record["tick"], k);
+        assert_eq!(record["neurons"], 12);
+        assert!(record["status"].is_string() && record["iterations"].is_u64());
+        let (qp, solution) = parse_qp_record(record).expect("a complete QP");
+        let (reference, _) = clarabel_solve(&qp);
+        assert!(relative_error(&solution, &reference) < 1e-6, "tick {k}");
+    }
+}

@@ -1,0 +1,171 @@
+//! The dynamic matrix against brute-force simulation, and linear MPC against Clarabel.
+
+use crate::util::{calm_config, clarabel_solve, recorded_inputs, relative_error, run_loop};
+use auvmpc::control::condensed::{CondensedProblem, PredictionModel};
+use auvmpc::control::rnn::DenseQp;
+use auvmpc::control::{AnyController, Controller, Scheme};
+use auvmpc::model::discretize::{Discretization, discretize};
+use auvmpc::model::state::state_from_parts;
+use auvmpc::model::{InputVector, ProcessModel, StateVector};
+use auvmpc::predict::{Horizon, StepResponse};
+use clarabel::solver::SolverStatus;
+use nalgebra::{DMatrix, DVector};
+
+/// Simulates the affine model x⁺ = x̂ + A(x − x̂) + B(u − ū) + d for N steps with the moves
+/// ΔU (held after Nu) and returns the stacked states.
+fn simulate_affine(
+    a: &nalgebra::SMatrix<f64, 6, 6>,
+    b: &nalgebra::SMatrix<f64, 6, 3>,
+    d: &StateVector,
+    xhat: &StateVector,
+    horizon: Horizon,
+    moves: &DVector<f64>,
+) -> DVector<f64> {
+    let mut x = *xhat;
+    let mut u_offset = InputVector::zeros();
+    let mut out = DVector::zeros(6 * horizon.prediction);
+    for i in 0..horizon.prediction {
+        if i < horizon.control {
+            u_offset += InputVector::new(moves[3 * i], moves[3 * i + 1], moves[3 * i + 2]);
+        }
+        x = xhat + a * (x - xhat) + b * u_offset + d;
+        out.rows_mut(6 * i, 6).copy_from(&x);
+    }
+    out
+}
+
+#[test]
+fn step_response_matrix_equals_brute_force_simulation() {
+    let config = calm_config();
+    let model = config.control_model();
+    let xhat = state_from_parts([0.5, -0.3, 0.9], [1.2, -0.4, 0.3]);
+    let ubar = InputVector::new(80.0, -30.0, 5.0);
+    for (n, nu) in [(1, 1), (9, 1), (8, 3), (11, 5), (6, 6)] {
+        let horizon = Horizon { prediction: n, control: nu };
+        for method in [Discretization::Euler, Discretization::Zoh] {
+            let lin = discretize(
+                &model.state_jacobian(&xhat),
+                &model.input_jacobian(),
+                &model.derivative(&xhat, &ubar),
+                0.2,
+                method,
+            );
+            let mut g = StepResponse::new(horizon);
+            g.fill(&lin.a, &lin.b);
+            let free = simulate_affine(&lin.a, &lin.b, &lin.offset, &xhat, horizon, &DVector::zeros(3 * nu));
+            // Column j of G is the response to the unit move e_j; the model is linear in ΔU,
+            // so the difference is exact up to rounding (1e-12 relative).
+            for j in 0..3 * nu {
+                let mut unit = DVector::zeros(3 * nu);
+                unit[j] = 1.0;
+                let response = simulate_affine(&lin.a, &lin.b, &lin.offset, &xhat, horizon, &unit) - &free;
+                let column = g.matrix().column(j).into_owned();
+                assert!(relative_error(&column, &response) < 1e-12, "N {n} Nu {nu} {method:?} column {j}");
+            }
+        }
+    }
+}
+
+#[test]
+fn trajectory_linearization_matches_finite_differences_of_the_rollout() {
+    // For MPC-RNN's `planned_trajectory` prediction, X(ΔU) ≈ X_free + G ΔU to first order;
+    // check G against central differences of the nonlinear RK4 rollout (step 1e-3 N on inputs
+    // of O(100) N: truncation O(h²) ≈ 1e-9 relative, far below the 1e-6 tolerance).
+    let mut config = calm_config();
+    config.mpc.horizon = 8;
+    config.mpc.control_horizon = 3;
+    let settings = config.mpc_settings();
+    let model = config.control_model();
+    let mut problem = CondensedProblem::new(settings, model);
+    let input = auvmpc::control::ControlInput {
+        tick: 0,
+        estimate: state_from_parts([0.3, 0.1, 0.4], [0.9, 0.2, 0.25]),
+        reference: config.reference(),
+        applied_previous: InputVector::new(60.0, 20.0, -3.0),
+    };
+    let nominal = [10.0, -5.0, 1.0, 4.0, 2.0, -0.5, -3.0, 1.0, 0.2];
+    problem.build(&input, PredictionModel::PlannedTrajectory, &nominal);
+    let rollout = |moves: &[f64]| {
+        let mut x = input.estimate;
+        let mut u = input.applied_previous;
+        let mut out = DVector::zeros(6 * 8);
+        for i in 0..8 {
+            if i < 3 {
+                u += InputVector::new(moves[3 * i], moves[3 * i + 1], moves[3 * i + 2]);
+            }
+            x = model.step(&x, &u, 0.2, 1);
+            out.rows_mut(6 * i, 6).copy_from(&x);
+        }
+        out
+    };
+    let g = problem.step_response();
+    for j in 0..9 {
+        let h = 1e-3;
+        let (mut plus, mut minus) = (nominal, nominal);
+        plus[j] += h;
+        minus[j] -= h;
+        let fd = (rollout(&plus) - rollout(&minus)) / (2.0 * h);
+        let column = g.column(j).into_owned();
+        assert!(relative_error(&column, &fd) < 1e-6, "column {j}: {:e}", relative_error(&column, &fd));
+    }
+    // And X_free is the linear extrapolation X(ΔU⁰) − G ΔU⁰.
+    let x_nominal = rollout(&nominal);
+    let shift = g * DVector::from_column_slice(&nominal);
+    for (i, x) in problem.free_response().iter().enumerate() {
+        for k in 0..6 {
+            assert!((x[k] - (x_nominal[6 * i + k] - shift[6 * i + k])).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
+    // Closed-loop ticks of linear MPC at two horizons. The reference QP is built without the
+    // controller's code: G and X_free by brute-force simulation of the Euler-discretized
+    // affine model, then min ‖√Q̄(X_free + GΔU − X_ref)‖² + ‖√R̄ΔU‖² by Clarabel. The moves
+    // must agree to 1e-6 relative (the bar; Clarabel is good to ~1e-9 here).
+    for (n, nu) in [(9, 1), (11, 5)] {
+        let mut config = calm_config();
+        config.mpc.horizon = n;
+        config.mpc.control_horizon = nu;
+        let horizon = Horizon { prediction: n, control: nu };
+        let model = config.control_model();
+        let q = config.mpc.state_weight;
+        let r = config.mpc.input_rate_weight;
+        let (rows, _) = run_loop(&config, Scheme::Lmpc, 4);
+        let mut controller = config.controller(Scheme::Lmpc);
+        for (k, input) in recorded_inputs(&config, &rows).iter().enumerate() {
+            controller.step(input);
+            let AnyController::Lmpc(lmpc) = &controller else { unreachable!() };
+            let xhat = input.estimate;
+            let lin = discretize(
+                &model.state_jacobian(&xhat),
+                &model.input_jacobian(),
+                &model.derivative(&xhat, &input.applied_previous),
+                config.scenario.ts,
+                Discretization::Euler,
+            );
+            let free = simulate_affine(&lin.a, &lin.b, &lin.offset, &xhat, horizon, &DVector::zeros(3 * nu));
+            let g = DMatrix::from_fn(6 * n, 3 * nu, |row, j| {
+                let mut unit = DVector::zeros(3 * nu);
+                unit[j] = 1.0;
+                simulate_affine(&lin.a, &lin.b, &lin.offset, &xhat, horizon, &unit)[row] - free[row]
+            });
+            let target = auvmpc::model::state::reference_near(&input.reference, &xhat);
+            let error = DVector::from_fn(6 * n, |row, _| target[row % 6] - free[row]);
+            let q_bar = DMatrix::from_fn(6 * n, 6 * n, |a, b| if a == b { q[a % 6] } else { 0.0 });
+            let r_bar = DMatrix::from_fn(3 * nu, 3 * nu, |a, b| if a == b { r[a % 3] } else { 0.0 });
+            let qp = DenseQp {
+                w: (g.transpose() * &q_bar * &g + r_bar) * 2.0,
+                c: -(g.transpose() * &q_bar * error) * 2.0,
+                e: DMatrix::zeros(0, 3 * nu),
+                lower: DVector::zeros(0),
+                upper: DVector::zeros(0),
+            };
+            let (reference, status) = clarabel_solve(&qp);
+            assert_eq!(status, SolverStatus::Solved);
+            let gap = relative_error(lmpc.moves(), &reference);
+            assert!(gap < 1e-6, "N {n} Nu {nu} tick {k}: {gap:e}");
+        }
+    }
+}

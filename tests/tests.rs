@@ -1,0 +1,13 @@
+//! Integration tests of auvmpc: each module checks one piece against an independent
+//! reference (another solver, a plain implementation, a brute-force simulation, or a
+//! physical property). Tolerances are named where they are used, with the reason.
+
+mod util;
+
+mod cli;
+mod closed_loop;
+mod config;
+mod filters;
+mod nmpc;
+mod prediction;
+mod qp_solver;
