@@ -1,75 +1,10 @@
 //! Levenberg–Marquardt NMPC against OpEn's PANOC on closed-loop problems.
 
-use crate::util::{calm_config, recorded_inputs, run_loop};
+use crate::util::{calm_config, panoc_solve, recorded_inputs, run_loop};
 use auvmpc::config::Config;
 use auvmpc::control::nmpc::{JacobianMethod, LeastSquares, TrackingResiduals};
 use auvmpc::control::{AnyController, Controller, Scheme, SolveStatus};
 use nalgebra::{DMatrix, DVector};
-use optimization_engine::constraints::Rectangle;
-use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
-use optimization_engine::Problem;
-use std::cell::RefCell;
-
-/// F(U) = ‖ρ(U)‖² of the NMPC problem at one tick and its gradient 2Jᵀρ, for OpEn.
-///
-/// PANOC's line search may try points far outside the box, where the RK4 rollout of a
-/// thrust of 1e4 N overflows; outside the box the function is therefore extended as
-/// F(P(U)) + κ‖U − P(U)‖² (κ = 1e4). It equals F on the box, so the box-constrained
-/// minimizer — the thing compared — is unchanged.
-fn cost_and_gradient(
-    problem: &RefCell<TrackingResiduals>,
-    bounds: (&[f64], &[f64]),
-    u: &[f64],
-    gradient: Option<&mut [f64]>,
-) -> f64 {
-    const KAPPA: f64 = 1e4;
-    let mut p = problem.borrow_mut();
-    let m = p.residual_count();
-    let n = p.dimension();
-    let clamped = DVector::from_fn(n, |i, _| u[i].clamp(bounds.0[i], bounds.1[i]));
-    let mut r = DVector::zeros(m);
-    let mut j = DMatrix::zeros(m, n);
-    p.residual_and_jacobian(&clamped, &mut r, &mut j);
-    let outside = DVector::from_fn(n, |i, _| u[i] - clamped[i]);
-    if let Some(g) = gradient {
-        let grad = j.transpose() * &r * 2.0;
-        for i in 0..n {
-            g[i] = if outside[i] == 0.0 { grad[i] } else { 2.0 * KAPPA * outside[i] };
-        }
-    }
-    r.norm_squared() + KAPPA * outside.norm_squared()
-}
-
-/// Runs PANOC (L-BFGS memory 10) from u(k−1) to a fixed-point residual of 1e-6, tight
-/// enough that its cost is ~1e-12 relative from the optimum at these scales (F ~ 1e2–1e6).
-fn panoc_cost(config: &Config, input: &auvmpc::control::ControlInput) -> (f64, Vec<f64>) {
-    let settings = config.mpc_settings();
-    let mut residuals =
-        TrackingResiduals::new(settings, config.control_model(), config.mpc.yaw_rate_penalty, JacobianMethod::Analytic);
-    residuals.set_tick(input.estimate, input.reference, input.applied_previous);
-    let problem_cell = RefCell::new(residuals);
-    let n = 3 * settings.horizon.control;
-    let lower: Vec<f64> = (0..n).map(|i| settings.limits.lower[i % 3]).collect();
-    let upper: Vec<f64> = (0..n).map(|i| settings.limits.upper[i % 3]).collect();
-    let bounds = Rectangle::new(Some(&lower), Some(&upper));
-    let box_bounds = (lower.as_slice(), upper.as_slice());
-    let problem = Problem::new(
-        &bounds,
-        |u: &[f64], grad: &mut [f64]| {
-            cost_and_gradient(&problem_cell, box_bounds, u, Some(grad));
-            Ok(())
-        },
-        |u: &[f64], cost: &mut f64| {
-            *cost = cost_and_gradient(&problem_cell, box_bounds, u, None);
-            Ok(())
-        },
-    );
-    let mut cache = PANOCCache::new(n, 1e-6, 10);
-    let mut u: Vec<f64> = (0..n).map(|i| input.applied_previous[i % 3]).collect();
-    let status = PANOCOptimizer::new(problem, &mut cache).with_max_iter(20_000).solve(&mut u).expect("PANOC runs");
-    assert!(status.has_converged(), "PANOC did not converge: {status:?}");
-    (cost_and_gradient(&problem_cell, box_bounds, &u, None), u)
-}
 
 fn check_against_panoc(config: &Config, seed: u64) -> usize {
     let (rows, _) = run_loop(config, Scheme::Nmpc, seed);
@@ -88,7 +23,7 @@ fn check_against_panoc(config: &Config, seed: u64) -> usize {
             assert!(u >= limits.lower[i % 3] && u <= limits.upper[i % 3], "tick {k}: U[{i}] = {u} outside the box");
             at_bound += usize::from(u == limits.lower[i % 3] || u == limits.upper[i % 3]);
         }
-        let (open_cost, _) = panoc_cost(config, input);
+        let (open_cost, _) = panoc_solve(config, input).unwrap_or_else(|e| panic!("tick {k}: {e}"));
         worst = worst.max((lm_cost - open_cost) / open_cost.max(1e-12));
         // 1e-6 relative: the bar. LM may end marginally below PANOC; only LM being
         // worse counts.

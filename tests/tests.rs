@@ -2,6 +2,8 @@
 //! reference (another solver, a plain implementation, a brute-force simulation, or a
 //! physical property). Tolerances are named where they are used, with the reason.
 
+#[path = "support/reference.rs"]
+mod reference;
 mod util;
 
 mod cli;

@@ -3,15 +3,12 @@
 #![allow(dead_code)]
 
 use auvmpc::config::Config;
-use auvmpc::control::rnn::DenseQp;
 use auvmpc::control::{ControlInput, Scheme};
 use auvmpc::record::TrajectoryRow;
 use auvmpc::sim::ClosedLoop;
-use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT,
-};
 use nalgebra::DVector;
+
+pub use crate::reference::{clarabel_solve, panoc_solve};
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -67,57 +64,6 @@ pub fn recorded_inputs(config: &Config, rows: &[TrajectoryRow]) -> Vec<ControlIn
             input
         })
         .collect()
-}
-
-/// Solution of a dense QP by Clarabel (interior point), the independent reference for the
-/// network. Tolerances 1e-10 (gap and feasibility) leave the reference ~1e-9 accurate, three
-/// orders below the 1e-6 the network is held to.
-pub fn clarabel_solve(qp: &DenseQp) -> (DVector<f64>, SolverStatus) {
-    let n = qp.variables();
-    let mut rows: Vec<Vec<f64>> = Vec::new();
-    let mut b = Vec::new();
-    let mut equalities = Vec::new();
-    let mut equality_b = Vec::new();
-    for i in 0..qp.rows() {
-        let e: Vec<f64> = (0..n).map(|j| qp.e[(i, j)]).collect();
-        if qp.lower[i] == qp.upper[i] {
-            equalities.push(e);
-            equality_b.push(qp.upper[i]);
-            continue;
-        }
-        if qp.upper[i].is_finite() {
-            rows.push(e.clone());
-            b.push(qp.upper[i]);
-        }
-        if qp.lower[i].is_finite() {
-            rows.push(e.iter().map(|v| -v).collect());
-            b.push(-qp.lower[i]);
-        }
-    }
-    let mut cones: Vec<SupportedConeT<f64>> = Vec::new();
-    if !equalities.is_empty() {
-        cones.push(ZeroConeT(equalities.len()));
-    }
-    if !rows.is_empty() {
-        cones.push(NonnegativeConeT(rows.len()));
-    }
-    let all_rows: Vec<Vec<f64>> = equalities.into_iter().chain(rows).collect();
-    let all_b: Vec<f64> = equality_b.into_iter().chain(b).collect();
-    let a = if all_rows.is_empty() { CscMatrix::zeros((0, n)) } else { CscMatrix::from(&all_rows) };
-    let w_rows: Vec<Vec<f64>> = (0..n).map(|r| (0..n).map(|c| qp.w[(r, c)]).collect()).collect();
-    let p = CscMatrix::from(&w_rows).to_triu();
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .tol_gap_abs(1e-10)
-        .tol_gap_rel(1e-10)
-        .tol_feas(1e-10)
-        .max_iter(200)
-        .build()
-        .expect("valid Clarabel settings");
-    let q: Vec<f64> = qp.c.iter().copied().collect();
-    let mut solver = DefaultSolver::new(&p, &q, &a, &all_b, &cones, settings).expect("Clarabel accepts the QP");
-    solver.solve();
-    (DVector::from_vec(solver.solution.x.clone()), solver.solution.status)
 }
 
 /// ‖a − b‖∞ / max(1, ‖b‖∞).

@@ -14,9 +14,10 @@
 //! row so that diag(M) = 1 and take α = min(step, 1.9/λ_max(M)): on the active rows the
 //! iteration is u ← (I − αM_AA)u + const, stable only for α < 2/λ_max(M_AA), and strongly
 //! coupled rows (λ_max up to m) would otherwise make it diverge; inactive rows just decay as
-//! (1 − α)u. λ_max is bounded by Gershgorin and, when that bound exceeds 1.9, estimated by
-//! power iteration. On the MPC QPs this leaves α = 1 or close to it, and the network
-//! converges in tens of iterations.
+//! (1 − α)u. λ_max is bounded above by min(Gershgorin, Frobenius norm) — both cheap, neither
+//! ever below λ_max, the first tight for weakly coupled rows, the second for blocks of
+//! strongly correlated ones (consecutive yaw-rate rows). On the MPC QPs this leaves α close
+//! to 1, and the network converges in tens of iterations.
 //! Stopping: ‖Δu‖∞ ≤ tol·max(1, ‖u‖∞), an iteration cap, or (realtime only) a time budget.
 //! An infeasible QP has no equilibrium: the dual then drifts along a fixed direction, which
 //! is how infeasibility is recognized.
@@ -71,7 +72,6 @@ pub struct DualNetwork {
     lower: DVector<f64>,
     upper: DVector<f64>,
     dual: DVector<f64>,
-    power: DVector<f64>,
     activation: DVector<f64>,
     increment: DVector<f64>,
     previous_increment: DVector<f64>,
@@ -92,7 +92,6 @@ impl DualNetwork {
             lower: DVector::zeros(m),
             upper: DVector::zeros(m),
             dual: DVector::zeros(m),
-            power: DVector::zeros(m),
             activation: DVector::zeros(m),
             increment: DVector::zeros(m),
             previous_increment: DVector::zeros(m),
@@ -229,28 +228,12 @@ impl DualNetwork {
         NetworkReport { status, iterations }
     }
 
-    /// An upper estimate of λ_max of the scaled coupling matrix (symmetric, PSD): the
-    /// Gershgorin bound, tightened by 30 power iterations when it exceeds 1.9 (the estimate is
-    /// raised by 5 % since power iteration approaches λ_max from below).
-    fn largest_eigenvalue(&mut self) -> f64 {
+    /// An upper bound on λ_max of the scaled coupling matrix M (symmetric PSD):
+    /// min(max_i Σ_j |M_ij|, ‖M‖_F).
+    fn largest_eigenvalue(&self) -> f64 {
         let m = self.coupling.nrows();
         let gershgorin = (0..m).map(|i| (0..m).map(|j| self.coupling[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
-        if gershgorin <= 1.9 {
-            return gershgorin;
-        }
-        self.power.fill(1.0);
-        let mut estimate = 0.0;
-        for _ in 0..30 {
-            self.activation.gemv(1.0, &self.coupling, &self.power, 0.0);
-            let norm = self.activation.norm();
-            if norm == 0.0 {
-                return 0.0;
-            }
-            estimate = self.power.dot(&self.activation) / self.power.norm_squared();
-            self.power.copy_from(&self.activation);
-            self.power /= norm;
-        }
-        (1.05 * estimate).min(gershgorin)
+        gershgorin.min(self.coupling.norm())
     }
 
     /// True if the last two increments are the same non-vanishing vector: the dual moves

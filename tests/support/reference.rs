@@ -1,0 +1,135 @@
+//! Independent reference solvers, shared by the integration tests and the benches:
+//! Clarabel (interior point) for QPs and OpEn's PANOC for the NMPC problem.
+
+#![allow(dead_code)]
+
+use auvmpc::config::Config;
+use auvmpc::control::ControlInput;
+use auvmpc::control::nmpc::{JacobianMethod, LeastSquares, TrackingResiduals};
+use auvmpc::control::rnn::DenseQp;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT,
+};
+use nalgebra::{DMatrix, DVector};
+use optimization_engine::Problem;
+use optimization_engine::constraints::Rectangle;
+use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
+use std::cell::RefCell;
+
+/// Solution of a dense QP by Clarabel (interior point), the independent reference for the
+/// network. Tolerances 1e-10 (gap and feasibility) leave the reference ~1e-9 accurate, three
+/// orders below the 1e-6 the network is held to.
+pub fn clarabel_solve(qp: &DenseQp) -> (DVector<f64>, SolverStatus) {
+    let n = qp.variables();
+    let mut rows: Vec<Vec<f64>> = Vec::new();
+    let mut b = Vec::new();
+    let mut equalities = Vec::new();
+    let mut equality_b = Vec::new();
+    for i in 0..qp.rows() {
+        let e: Vec<f64> = (0..n).map(|j| qp.e[(i, j)]).collect();
+        if qp.lower[i] == qp.upper[i] {
+            equalities.push(e);
+            equality_b.push(qp.upper[i]);
+            continue;
+        }
+        if qp.upper[i].is_finite() {
+            rows.push(e.clone());
+            b.push(qp.upper[i]);
+        }
+        if qp.lower[i].is_finite() {
+            rows.push(e.iter().map(|v| -v).collect());
+            b.push(-qp.lower[i]);
+        }
+    }
+    let mut cones: Vec<SupportedConeT<f64>> = Vec::new();
+    if !equalities.is_empty() {
+        cones.push(ZeroConeT(equalities.len()));
+    }
+    if !rows.is_empty() {
+        cones.push(NonnegativeConeT(rows.len()));
+    }
+    let all_rows: Vec<Vec<f64>> = equalities.into_iter().chain(rows).collect();
+    let all_b: Vec<f64> = equality_b.into_iter().chain(b).collect();
+    let a = if all_rows.is_empty() { CscMatrix::zeros((0, n)) } else { CscMatrix::from(&all_rows) };
+    let w_rows: Vec<Vec<f64>> = (0..n).map(|r| (0..n).map(|c| qp.w[(r, c)]).collect()).collect();
+    let p = CscMatrix::from(&w_rows).to_triu();
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-10)
+        .tol_gap_rel(1e-10)
+        .tol_feas(1e-10)
+        .max_iter(200)
+        .build()
+        .expect("valid Clarabel settings");
+    let q: Vec<f64> = qp.c.iter().copied().collect();
+    let mut solver = DefaultSolver::new(&p, &q, &a, &all_b, &cones, settings).expect("Clarabel accepts the QP");
+    solver.solve();
+    (DVector::from_vec(solver.solution.x.clone()), solver.solution.status)
+}
+
+/// F(U) = ‖ρ(U)‖² of the NMPC problem at one tick and its gradient 2Jᵀρ, for OpEn.
+///
+/// PANOC's line search may try points far outside the box, where the RK4 rollout of a
+/// thrust of 1e4 N overflows; outside the box the function is therefore extended as
+/// F(P(U)) + κ‖U − P(U)‖² (κ = 1e4). It equals F on the box, so the box-constrained
+/// minimizer — the thing compared — is unchanged.
+fn cost_and_gradient(
+    problem: &RefCell<TrackingResiduals>,
+    bounds: (&[f64], &[f64]),
+    u: &[f64],
+    gradient: Option<&mut [f64]>,
+) -> f64 {
+    const KAPPA: f64 = 1e4;
+    let mut p = problem.borrow_mut();
+    let m = p.residual_count();
+    let n = p.dimension();
+    let clamped = DVector::from_fn(n, |i, _| u[i].clamp(bounds.0[i], bounds.1[i]));
+    let mut r = DVector::zeros(m);
+    let mut j = DMatrix::zeros(m, n);
+    p.residual_and_jacobian(&clamped, &mut r, &mut j);
+    let outside = DVector::from_fn(n, |i, _| u[i] - clamped[i]);
+    if let Some(g) = gradient {
+        let grad = j.transpose() * &r * 2.0;
+        for i in 0..n {
+            g[i] = if outside[i] == 0.0 { grad[i] } else { 2.0 * KAPPA * outside[i] };
+        }
+    }
+    r.norm_squared() + KAPPA * outside.norm_squared()
+}
+
+/// Runs PANOC (L-BFGS memory 10) from u(k−1) to a fixed-point residual of 1e-6, tight
+/// enough that its cost is ~1e-12 relative from the optimum at these scales (F ~ 1e2–1e6).
+pub fn panoc_solve(config: &Config, input: &ControlInput) -> Result<(f64, Vec<f64>), String> {
+    let settings = config.mpc_settings();
+    let mut residuals =
+        TrackingResiduals::new(settings, config.control_model(), config.mpc.yaw_rate_penalty, JacobianMethod::Analytic);
+    residuals.set_tick(input.estimate, input.reference, input.applied_previous);
+    let problem_cell = RefCell::new(residuals);
+    let n = 3 * settings.horizon.control;
+    let lower: Vec<f64> = (0..n).map(|i| settings.limits.lower[i % 3]).collect();
+    let upper: Vec<f64> = (0..n).map(|i| settings.limits.upper[i % 3]).collect();
+    let bounds = Rectangle::new(Some(&lower), Some(&upper));
+    let box_bounds = (lower.as_slice(), upper.as_slice());
+    let problem = Problem::new(
+        &bounds,
+        |u: &[f64], grad: &mut [f64]| {
+            cost_and_gradient(&problem_cell, box_bounds, u, Some(grad));
+            Ok(())
+        },
+        |u: &[f64], cost: &mut f64| {
+            *cost = cost_and_gradient(&problem_cell, box_bounds, u, None);
+            Ok(())
+        },
+    );
+    let mut cache = PANOCCache::new(n, 1e-6, 10);
+    let mut u: Vec<f64> = (0..n).map(|i| input.applied_previous[i % 3]).collect();
+    let status = PANOCOptimizer::new(problem, &mut cache)
+        .with_max_iter(20_000)
+        .solve(&mut u)
+        .map_err(|e| format!("PANOC failed: {e:?}"))?;
+    if !status.has_converged() {
+        return Err(format!("PANOC did not converge: {status:?}"));
+    }
+    Ok((cost_and_gradient(&problem_cell, box_bounds, &u, None), u))
+}
