@@ -4,8 +4,8 @@
 //! Run: `cargo bench --bench controllers` (release; run alone, the machine is shared).
 //! Every controller bench replays the estimates of a recorded closed loop of its own scheme
 //! tick by tick, so warm starts evolve as in the loop. `controller::*` is one tick of
-//! linearize + predict + solve; `solver::*` is the QP or NLP solve alone, ours and the
-//! reference's, on the QPs/problems those same ticks produced.
+//! linearize + predict + solve; `solver::*` is the QP solve alone (the network and Clarabel
+//! on the QPs those ticks produced) and OpEn's PANOC on the NMPC's problems.
 
 #[path = "../tests/support/reference.rs"]
 mod reference;
@@ -173,14 +173,8 @@ mod solver {
         });
     }
 
-    /// Levenberg–Marquardt alone on the NMPC's recorded problems (the controller minus
-    /// bookkeeping).
-    #[divan::bench(args = CASES)]
-    fn levenberg_marquardt(bencher: Bencher, case: &str) {
-        replay(bencher, case, Scheme::Nmpc);
-    }
-
-    /// OpEn's PANOC (L-BFGS memory 10, fixed-point tolerance 1e-6) on the same problems.
+    /// OpEn's PANOC (L-BFGS memory 10, fixed-point tolerance 1e-6) on the problems of
+    /// `controller::nmpc` (whose time is Levenberg–Marquardt's, bookkeeping aside).
     /// Ticks where PANOC cannot run (its Lipschitz probe of an extreme held thrust overflows
     /// the rollout) are left out.
     #[divan::bench(args = CASES, sample_count = 20)]
