@@ -45,20 +45,7 @@ fn recorded(config: &Config, scheme: Scheme) -> (Vec<TrajectoryRow>, Vec<Control
     while !closed_loop.finished() {
         rows.push(closed_loop.step(config.scenario.ts).row);
     }
-    let mut previous = nalgebra::Vector3::zeros();
-    let inputs = rows
-        .iter()
-        .map(|row| {
-            let input = ControlInput {
-                tick: row.tick,
-                estimate: row.estimate,
-                reference: config.reference(),
-                applied_previous: previous,
-            };
-            previous = row.command;
-            input
-        })
-        .collect();
+    let inputs = auvmpc::record::controller_inputs(&rows, &config.reference());
     (rows, inputs)
 }
 

@@ -51,19 +51,7 @@ pub fn run_loop(config: &Config, scheme: Scheme, seed: u64) -> (Vec<TrajectoryRo
 
 /// The controller inputs a recorded loop presented at every tick.
 pub fn recorded_inputs(config: &Config, rows: &[TrajectoryRow]) -> Vec<ControlInput> {
-    let mut previous = nalgebra::Vector3::zeros();
-    rows.iter()
-        .map(|row| {
-            let input = ControlInput {
-                tick: row.tick,
-                estimate: row.estimate,
-                reference: config.reference(),
-                applied_previous: previous,
-            };
-            previous = row.command;
-            input
-        })
-        .collect()
+    auvmpc::record::controller_inputs(rows, &config.reference())
 }
 
 /// ‖a − b‖∞ / max(1, ‖b‖∞).

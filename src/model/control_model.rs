@@ -121,6 +121,25 @@ mod tests {
         ]
     }
 
+    /// Column j of the central-difference Jacobian of `f` at `at` with step `h`.
+    fn central<const N: usize>(
+        f: impl Fn(&nalgebra::SVector<f64, N>) -> StateVector,
+        at: &nalgebra::SVector<f64, N>,
+        j: usize,
+        h: f64,
+    ) -> StateVector {
+        let (mut plus, mut minus) = (*at, *at);
+        plus[j] += h;
+        minus[j] -= h;
+        (f(&plus) - f(&minus)) / (2.0 * h)
+    }
+
+    fn assert_close<const C: usize>(analytic: &nalgebra::SMatrix<f64, 6, C>, j: usize, fd: &StateVector, tol: f64) {
+        for i in 0..6 {
+            assert!((analytic[(i, j)] - fd[i]).abs() < tol, "[{i},{j}]: {} vs fd {}", analytic[(i, j)], fd[i]);
+        }
+    }
+
     #[test]
     fn state_jacobian_matches_central_differences() {
         let m = ControlModel::new(ControlModelParameters::default());
@@ -128,15 +147,7 @@ mod tests {
         for x in sample_states() {
             let a = m.state_jacobian(&x);
             for j in 0..6 {
-                let h = 1e-6;
-                let mut xp = x;
-                let mut xm = x;
-                xp[j] += h;
-                xm[j] -= h;
-                let fd = (m.derivative(&xp, &tau) - m.derivative(&xm, &tau)) / (2.0 * h);
-                for i in 0..6 {
-                    assert!((a[(i, j)] - fd[i]).abs() < FD_TOL, "A[{i},{j}] = {} vs fd {}", a[(i, j)], fd[i]);
-                }
+                assert_close(&a, j, &central(|s| m.derivative(s, &tau), &x, j, 1e-6), FD_TOL);
             }
         }
     }
@@ -146,16 +157,10 @@ mod tests {
         let m = ControlModel::new(ControlModelParameters::default());
         let x = sample_states()[1];
         let b = m.input_jacobian();
+        let tau = InputVector::new(10.0, 20.0, 3.0);
         for j in 0..3 {
-            let h = 1e-3; // f is affine in τ: any step is exact up to rounding
-            let mut tp = InputVector::new(10.0, 20.0, 3.0);
-            let mut tm = tp;
-            tp[j] += h;
-            tm[j] -= h;
-            let fd = (m.derivative(&x, &tp) - m.derivative(&x, &tm)) / (2.0 * h);
-            for i in 0..6 {
-                assert!((b[(i, j)] - fd[i]).abs() < 1e-12);
-            }
+            // f is affine in τ: any step is exact up to rounding.
+            assert_close(&b, j, &central(|t| m.derivative(&x, t), &tau, j, 1e-3), 1e-12);
         }
     }
 
@@ -166,26 +171,11 @@ mod tests {
         for x in sample_states() {
             let (_, phi_x, phi_u) = m.step_with_sensitivities(&x, &tau, 0.2, 2);
             for j in 0..6 {
-                let h = 1e-6;
-                let mut xp = x;
-                let mut xm = x;
-                xp[j] += h;
-                xm[j] -= h;
-                let fd = (m.step(&xp, &tau, 0.2, 2) - m.step(&xm, &tau, 0.2, 2)) / (2.0 * h);
-                for i in 0..6 {
-                    assert!((phi_x[(i, j)] - fd[i]).abs() < FD_TOL, "Φx[{i},{j}]");
-                }
+                assert_close(&phi_x, j, &central(|s| m.step(s, &tau, 0.2, 2), &x, j, 1e-6), FD_TOL);
             }
             for j in 0..3 {
-                let h = 1e-4; // τ is O(100): relative step 1e-6
-                let mut tp = tau;
-                let mut tm = tau;
-                tp[j] += h;
-                tm[j] -= h;
-                let fd = (m.step(&x, &tp, 0.2, 2) - m.step(&x, &tm, 0.2, 2)) / (2.0 * h);
-                for i in 0..6 {
-                    assert!((phi_u[(i, j)] - fd[i]).abs() < 1e-9, "Φu[{i},{j}]: {} vs {}", phi_u[(i, j)], fd[i]);
-                }
+                // τ is O(100): step 1e-4 is relative 1e-6.
+                assert_close(&phi_u, j, &central(|t| m.step(&x, t, 0.2, 2), &tau, j, 1e-4), 1e-9);
             }
         }
     }

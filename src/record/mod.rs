@@ -6,4 +6,4 @@ pub mod trajectory;
 
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter};
-pub use trajectory::{TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, read_trajectory};
+pub use trajectory::{TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, read_trajectory};

@@ -2,7 +2,7 @@
 //! round-trip form — so the same seed gives the same bytes, and integrating row k's state
 //! with row k's inputs reproduces row k+1's state exactly.
 
-use crate::control::SolveStatus;
+use crate::control::{ControlInput, SolveStatus};
 use crate::model::{InputVector, StateVector};
 use nalgebra::{Vector2, Vector3};
 use std::io::{self, BufRead, Write};
@@ -125,4 +125,22 @@ pub fn read_trajectory(input: impl BufRead) -> Result<Vec<TrajectoryRow>, String
         rows.push(TrajectoryRow::from_csv(&line).map_err(|e| format!("line {}: {e}", i + 1))?);
     }
     Ok(rows)
+}
+
+/// What the controller saw at each recorded tick: x̂(k), the set-point and the applied
+/// τ(k−1) (zero before the first tick) — the inputs to replay a controller on a recording.
+pub fn controller_inputs(rows: &[TrajectoryRow], reference: &StateVector) -> Vec<ControlInput> {
+    let mut previous = InputVector::zeros();
+    rows.iter()
+        .map(|row| {
+            let input = ControlInput {
+                tick: row.tick,
+                estimate: row.estimate,
+                reference: *reference,
+                applied_previous: previous,
+            };
+            previous = row.command;
+            input
+        })
+        .collect()
 }
