@@ -1,7 +1,7 @@
-//! MPC-RNN (paired with the EKF): the free response from the nonlinear model, G from the
-//! linearization at (x̂, u(k−1)) ("MPC-NPL", Ławryńczuk 2014), the QP of [`qp`] solved every
-//! tick by the recurrent network of [`dual_network`], warm-started from the previous
-//! multipliers.
+//! MPC-RNN (paired with the EKF): the free response from the nonlinear model and G from its
+//! linearization (by default along the previous plan, see
+//! [`PredictionModel::PlannedTrajectory`]), the QP of [`qp`] solved every tick by the
+//! recurrent network of [`dual_network`], warm-started from the previous multipliers.
 
 pub mod dual_network;
 pub mod qp;
@@ -24,7 +24,8 @@ pub struct RnnSettings {
     pub layout: QpLayout,
     /// Start from the previous tick's multipliers (else from zero).
     pub warm_start: bool,
-    /// How X_free and G are formed (MPC-NPL at the current point, or along the free trajectory).
+    /// How X_free and G are formed (along the planned or the free trajectory, or MPC-NPL at
+    /// the current point).
     pub prediction: PredictionModel,
 }
 
@@ -87,9 +88,7 @@ impl MpcRnn {
         s.time_budget_ns = budget_ns;
         self.network.set_settings(s);
     }
-}
 
-impl MpcRnn {
     /// ΔU⁰ for this tick: the last plan's absolute inputs shifted by one move, relative to
     /// the applied u(k−1) (zeros without a plan).
     fn shift_plan(&mut self, input: &ControlInput) {
