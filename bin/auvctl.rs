@@ -1,18 +1,19 @@
 //! `auvctl`: run and inspect auvmpc closed loops.
+#![forbid(unsafe_code)]
 
 use anyhow::Context;
-use auvmpc::config::{ConfigError, load};
+use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, init_logging};
+use auvmpc::config::ConfigError;
 use auvmpc::control::Scheme;
+use auvmpc::pipeline::PipelineError;
+use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
 use auvmpc::sim::{SimError, SimOptions, run_to_directory};
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
-        .with_writer(std::io::stderr)
-        .init();
+    init_logging();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
@@ -22,28 +23,64 @@ fn main() -> ExitCode {
     }
 }
 
-/// 2 for input the user can fix (configuration, arguments, output directory), 1 otherwise.
+/// 2 for input the user can fix (configuration, arguments, output directory), the pipeline's
+/// own codes for its failures, 1 otherwise.
 fn exit_code(error: &anyhow::Error) -> u8 {
-    let bad_input = error.chain().any(|cause| {
-        cause.downcast_ref::<ConfigError>().is_some()
-            || matches!(cause.downcast_ref::<SimError>(), Some(SimError::NoQp(_) | SimError::NotEmpty(_)))
-    });
-    if bad_input { 2 } else { 1 }
+    for cause in error.chain() {
+        if cause.downcast_ref::<ConfigError>().is_some() {
+            return 2;
+        }
+        if let Some(SimError::NoQp(_) | SimError::NotEmpty(_)) = cause.downcast_ref::<SimError>() {
+            return 2;
+        }
+        if let Some(e) = cause.downcast_ref::<PipelineError>() {
+            return e.exit_code();
+        }
+    }
+    1
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Sim(args) => {
-            let loaded = load(args.config.config.as_deref(), &args.config.set)?;
+            let loaded = args.config.load()?;
             let options = SimOptions { dump_qp: args.dump_qp, force: args.force, controller_id: args.id };
-            let summary = run_to_directory(&loaded.config, args.scheme.into(), args.seed, &args.out, &options)
-                .with_context(|| format!("simulating {} into {}", args.scheme.name(), args.out.display()))?;
+            let scheme: Scheme = args.scheme.into();
+            let summary = run_to_directory(&loaded.config, scheme, args.seed, &args.out, &options)
+                .with_context(|| format!("simulating {scheme} into {}", args.out.display()))?;
             println!("{summary}");
             println!("  wrote {}/{{trajectory.csv, timing.csv, config.toml, summary.json}}", args.out.display());
             Ok(())
         }
+        Command::Run(args) => {
+            let loaded = args.config.load()?;
+            let bin_dir = std::env::current_exe()
+                .context("locating auvctl")?
+                .parent()
+                .map(PathBuf::from)
+                .context("locating the auv-* binaries")?;
+            let scheme: Scheme = args.scheme.into();
+            let options = RunOptions {
+                scheme,
+                seed: args.seed,
+                out: args.out.clone(),
+                force: args.force,
+                clock: args.clock,
+                noop_controller: args.noop_controller,
+                bin_dir,
+                controller_id: args.id,
+            };
+            let summary = run_pipeline(&loaded.config, &options)
+                .with_context(|| format!("running {scheme} through the pipeline into {}", args.out.display()))?;
+            println!("{summary}");
+            println!(
+                "  wrote {}/ (trajectory.csv, timing.csv, run.log, latency/, summary.json, logs/)",
+                args.out.display()
+            );
+            Ok(())
+        }
         Command::Config(ConfigCommand::Show(args)) => {
-            let loaded = load(args.config.as_deref(), &args.set)?;
+            let loaded = args.load()?;
             print!("{}", toml::to_string(&loaded.config).context("serializing the configuration")?);
             Ok(())
         }
@@ -71,6 +108,15 @@ enum Command {
     /// the same bytes), DIR/timing.csv (compute and solver ns per tick), DIR/config.toml
     /// (the resolved configuration) and DIR/summary.json, and prints a summary.
     Sim(SimArgs),
+    /// Run one closed loop as separate processes over iceoryx2 and write its run directory.
+    ///
+    /// Starts auv-plant, auv-estimator and auv-controller in a fresh iceoryx2 domain, waits
+    /// until they are ready, runs K ticks, stops and reaps them. DIR gets the same
+    /// trajectory.csv and timing.csv as `auvctl sim` (with --clock lockstep, byte-identical
+    /// for the same seed), run.log (postcard, one record per tick), latency/*.hgrm and
+    /// *.hlog (HDR histograms), logs/ (each process's stderr), config.toml, plant.json and
+    /// summary.json.
+    Run(RunArgs),
     /// Print the resolved configuration as TOML.
     #[command(subcommand)]
     Config(ConfigCommand),
@@ -80,17 +126,6 @@ enum Command {
 enum ConfigCommand {
     /// Load, override and validate a configuration, then print every key with its value.
     Show(ConfigArgs),
-}
-
-#[derive(Debug, Args)]
-struct ConfigArgs {
-    /// TOML configuration file [default: the built-in experiment-1 scenario].
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Override a key, e.g. `--set mpc.horizon=11` or `--set estimator.filter=truth`;
-    /// repeatable, applied in order after the file.
-    #[arg(long, value_name = "KEY=VALUE")]
-    set: Vec<String>,
 }
 
 #[derive(Debug, Args)]
@@ -118,28 +153,28 @@ struct SimArgs {
     force: bool,
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum SchemeArg {
-    /// Linear MPC, closed form, with a KF.
-    Lmpc,
-    /// Nonlinear MPC by Levenberg–Marquardt, with an EKF.
-    Nmpc,
-    /// MPC-RNN: QP solved by a recurrent (simplified dual) network, with an EKF.
-    Rnn,
-}
-
-impl SchemeArg {
-    fn name(self) -> &'static str {
-        Scheme::from(self).name()
-    }
-}
-
-impl From<SchemeArg> for Scheme {
-    fn from(s: SchemeArg) -> Self {
-        match s {
-            SchemeArg::Lmpc => Scheme::Lmpc,
-            SchemeArg::Nmpc => Scheme::Nmpc,
-            SchemeArg::Rnn => Scheme::Rnn,
-        }
-    }
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// Controller scheme.
+    #[arg(long, value_enum)]
+    scheme: SchemeArg,
+    /// Run seed: the disturbance and sensor-noise streams derive from it.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (created; must be empty unless --force).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(flatten)]
+    clock: ClockArgs,
+    /// Controller id.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    id: u32,
+    /// Use the no-op controller (answers u(k−1) at once) to measure the transport alone.
+    #[arg(long)]
+    noop_controller: bool,
+    /// Overwrite the files of a non-empty output directory.
+    #[arg(long)]
+    force: bool,
 }

@@ -1,13 +1,16 @@
 //! auvmpc — model-predictive control of a 3-DOF underwater vehicle.
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)] // only ipc::samples allows it, for iceoryx2's ZeroCopySend derive
 
+pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod control;
 pub mod estimate;
+pub mod ipc;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+pub mod pipeline;
 pub mod predict;
 pub mod record;
 pub mod report;

@@ -298,6 +298,7 @@ pub fn run_to_directory(
         metrics: run_metrics(&rows, &reference, ts),
         compute_us: LatencySummary::from_nanoseconds(&compute),
         solve_us: LatencySummary::from_nanoseconds(&solve),
+        pipeline: None,
     };
     let summary_path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes to JSON");

@@ -43,6 +43,16 @@ impl Scheme {
     /// All schemes, in the chapter's order.
     pub const ALL: [Scheme; 3] = [Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn];
 
+    /// A small integer code for fixed-layout samples (0, 1, 2).
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+
+    /// The scheme of [`Self::code`] `code`.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.code() == code)
+    }
+
     /// The short name used on the command line and in files.
     pub fn name(self) -> &'static str {
         match self {
@@ -83,6 +93,8 @@ pub enum SolveStatus {
     Infeasible,
     /// A factorization failed or a non-finite number appeared; a fallback was used.
     NumericalError,
+    /// No valid command arrived in time; the plant held τ(k−1) (pipeline only).
+    Held,
 }
 
 impl SolveStatus {
@@ -94,6 +106,7 @@ impl SolveStatus {
             SolveStatus::MaxTime => "max_time",
             SolveStatus::Infeasible => "infeasible",
             SolveStatus::NumericalError => "numerical_error",
+            SolveStatus::Held => "held",
         }
     }
 
@@ -105,9 +118,24 @@ impl SolveStatus {
             SolveStatus::MaxTime,
             SolveStatus::Infeasible,
             SolveStatus::NumericalError,
+            SolveStatus::Held,
         ]
         .into_iter()
         .find(|s| s.name() == name)
+    }
+
+    /// The status of [`Self::code`] `code`.
+    pub fn from_code(code: u32) -> Option<Self> {
+        [
+            SolveStatus::Solved,
+            SolveStatus::MaxIterations,
+            SolveStatus::MaxTime,
+            SolveStatus::Infeasible,
+            SolveStatus::NumericalError,
+            SolveStatus::Held,
+        ]
+        .into_iter()
+        .find(|s| s.code() == code)
     }
 
     /// A small integer code for fixed-layout samples.

@@ -1,6 +1,8 @@
 //! Files a run writes: trajectory and timing CSVs, QP dumps.
 
+pub mod latency;
 pub mod qp_dump;
+pub mod run_log;
 pub mod timing;
 pub mod trajectory;
 

@@ -32,6 +32,45 @@ pub struct RunSummary {
     pub compute_us: LatencySummary,
     /// Solver only (µs).
     pub solve_us: LatencySummary,
+    /// What only a run through the process pipeline has (absent for `auvctl sim`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pipeline: Option<PipelineSummary>,
+}
+
+/// Per-controller latency of a pipeline run, from its HDR histograms (µs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerLatency {
+    /// Controller id.
+    pub id: u32,
+    /// Its scheme (`noop` for the transport benchmark's).
+    pub scheme: String,
+    /// Estimate received → command ready.
+    pub compute_us: LatencySummary,
+    /// The solver alone.
+    pub solve_us: LatencySummary,
+}
+
+/// The process pipeline's own numbers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PipelineSummary {
+    /// `lockstep` or `realtime`.
+    pub clock: String,
+    /// Realtime tick period (ms).
+    pub period_ms: Option<f64>,
+    /// Wall time from the start order to the plant's exit (s).
+    pub wall_time_s: f64,
+    /// Ticks whose command missed its deadline (τ held).
+    pub missed_ticks: u64,
+    /// Commands rejected as invalid.
+    pub rejected_commands: u64,
+    /// Commands that arrived after their tick.
+    pub late_commands: u64,
+    /// State published → active command received, from `latency/plant.loop.hlog`.
+    pub loop_latency_us: LatencySummary,
+    /// The estimator's step, from `latency/estimator.hlog`.
+    pub estimator_us: LatencySummary,
+    /// Each controller's latency.
+    pub controllers: Vec<ControllerLatency>,
 }
 
 fn row(f: &mut fmt::Formatter<'_>, label: &str, v: &[f64; 3]) -> fmt::Result {
@@ -80,6 +119,23 @@ impl fmt::Display for RunSummary {
             f,
             "  iterations              mean {:.1}  max {}  | ticks not solved: {}",
             m.iterations_mean, m.iterations_max, m.unsolved_ticks
-        )
+        )?;
+        if let Some(p) = &self.pipeline {
+            let l = &p.loop_latency_us;
+            write!(
+                f,
+                "\n  pipeline ({}{})         {:.2} s wall | missed ticks {} | rejected {} | late {}\n  loop latency [µs]       p50 {:.1}  p99 {:.1}  max {:.1}  (state published → command received)",
+                p.clock,
+                p.period_ms.map(|ms| format!(", {ms} ms")).unwrap_or_default(),
+                p.wall_time_s,
+                p.missed_ticks,
+                p.rejected_commands,
+                p.late_commands,
+                l.p50,
+                l.p99,
+                l.max
+            )?;
+        }
+        Ok(())
     }
 }

@@ -1,0 +1,46 @@
+//! Inter-process communication over iceoryx2: the sample layouts ([`samples`]), the services
+//! with their pinned QoS and ports ([`services`]), and the per-run domain ([`domain`]).
+
+pub mod domain;
+pub mod samples;
+pub mod services;
+
+pub use domain::Domain;
+pub use samples::{Command, CommandHeader, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Rejection, Supervisor};
+pub use services::{Inbox, Outbox, Services, Topic};
+
+/// A failure of the transport.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// Creating a node, service or port failed.
+    #[error("iceoryx2: {what}: {source}")]
+    Setup {
+        /// What was being set up.
+        what: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// Sending, receiving or waiting failed.
+    #[error("iceoryx2: {what}: {source}")]
+    Runtime {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// A domain name outside `[a-z0-9-]{1,16}`.
+    #[error("domain name `{0}` must be 1–16 characters of a-z, 0-9 and -")]
+    BadDomain(String),
+}
+
+impl IpcError {
+    pub(crate) fn setup(what: String, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Setup { what, source: Box::new(source) }
+    }
+
+    pub(crate) fn runtime(what: String, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self::Runtime { what, source: Box::new(source) }
+    }
+}

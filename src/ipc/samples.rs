@@ -1,0 +1,253 @@
+//! The fixed-layout samples exchanged over iceoryx2.
+//!
+//! Every sample is `#[repr(C)]`, holds only fixed-size numbers (no pointers), pads explicitly
+//! to its alignment, carries [`LAYOUT_VERSION`] first, and has an explicit iceoryx2 type name
+//! so that a C or Python (ctypes) reader with the same layout can open the services. The
+//! layouts (field, offset, type, unit) are tabulated in the README and pinned by tests.
+//!
+//! This is the one module of the library that allows `unsafe`: iceoryx2's `ZeroCopySend`
+//! derive emits an `unsafe impl` (the promise that the type is self-contained). Nothing here
+//! is written by hand as `unsafe`.
+#![allow(unsafe_code)]
+
+use crate::model::{InputVector, StateVector};
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Version of every layout in this module; bumped on any change.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// `auv/plant/state`: the true state at the start of tick k.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("auvmpc::PlantState")]
+#[repr(C)]
+pub struct PlantState {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Bit flags, [`PlantState::FINISHED`].
+    pub flags: u32,
+    /// k.
+    pub tick: u64,
+    /// t = k·Ts (s).
+    pub time: f64,
+    /// x(k) = (x m, y m, ψ rad) earth frame, (u m/s, v m/s, r rad/s) body frame.
+    pub state: [f64; 6],
+    /// τ(k−1), the saturated input applied over the last interval (N, N, N·m).
+    pub applied: [f64; 3],
+    /// Id of the controller whose command was applied over the last interval (0: none/held).
+    pub applied_by: u32,
+    /// Explicit padding to 8-byte alignment; always 0.
+    pub padding: u32,
+}
+
+impl PlantState {
+    /// Set on the sample after the last tick: the run is over.
+    pub const FINISHED: u32 = 1;
+}
+
+/// `auv/estimate`: x̂(k) and what the controllers need besides it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("auvmpc::Estimate")]
+#[repr(C)]
+pub struct Estimate {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Which estimator: 0 truth, 1 KF, 2 EKF.
+    pub filter: u32,
+    /// k.
+    pub tick: u64,
+    /// x̂(k), same units and frames as [`PlantState::state`].
+    pub estimate: [f64; 6],
+    /// u(k−1), the input applied over the last interval (N, N, N·m).
+    pub applied_previous: [f64; 3],
+    /// The set-point x_ref (same units as the state).
+    pub reference: [f64; 6],
+}
+
+/// User header of `auv/command`: who sent it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::CommandHeader")]
+#[repr(C)]
+pub struct CommandHeader {
+    /// The controller's id (`auv-controller --id`), ≥ 1.
+    pub controller_id: u32,
+    /// Incremented each time a process with this id starts.
+    pub generation: u32,
+}
+
+/// `auv/command`: a controller's answer for tick k.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("auvmpc::Command")]
+#[repr(C)]
+pub struct Command {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// [`crate::control::SolveStatus::code`].
+    pub status: u32,
+    /// k, the tick of the estimate this answers.
+    pub tick: u64,
+    /// τ(k), saturated (N, N, N·m).
+    pub tau: [f64; 3],
+    /// Δu(k) = τ(k) − u(k−1) (N, N, N·m).
+    pub delta: [f64; 3],
+    /// Estimate received → command ready to publish (ns).
+    pub compute_ns: u64,
+    /// The solver alone (ns).
+    pub solve_ns: u64,
+    /// Solver iterations.
+    pub iterations: u32,
+    /// 0 lmpc, 1 nmpc, 2 rnn, 255 no-op (transport benchmarks).
+    pub scheme: u32,
+}
+
+/// `auv/supervisor` (history 1): what the supervisor wants.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::Supervisor")]
+#[repr(C)]
+pub struct Supervisor {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// [`Supervisor::WAIT`], [`Supervisor::RUN`] or [`Supervisor::STOP`].
+    pub mode: u32,
+    /// Id of the controller whose commands the plant applies.
+    pub active_id: u32,
+    /// Incremented with every change of `active_id` or `mode`.
+    pub generation: u32,
+    /// K, the ticks the plant runs.
+    pub ticks: u64,
+    /// Tick from which `active_id` applies (0: from the start).
+    pub effective_tick: u64,
+}
+
+impl Supervisor {
+    /// Get ready; do not tick yet.
+    pub const WAIT: u32 = 0;
+    /// Run the loop.
+    pub const RUN: u32 = 1;
+    /// Finish the current tick and exit.
+    pub const STOP: u32 = 2;
+}
+
+/// `auv/status`: each process's heartbeat, published on every state change and at least
+/// once per second.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::NodeStatus")]
+#[repr(C)]
+pub struct NodeStatus {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// [`NodeStatus::PLANT`], [`NodeStatus::ESTIMATOR`] or [`NodeStatus::CONTROLLER`].
+    pub role: u32,
+    /// The controller id (0 for the other roles).
+    pub id: u32,
+    /// [`NodeStatus::READY`], [`NodeStatus::RUNNING`], [`NodeStatus::FINISHED`] or
+    /// [`NodeStatus::FAILED`].
+    pub phase: u32,
+    /// The last tick handled.
+    pub tick: u64,
+    /// The process id.
+    pub pid: u32,
+    /// The controller's scheme code ([`Command::scheme`]); 0 for other roles.
+    pub scheme: u32,
+    /// Deadline misses (plant) or ticks without an answer (controller).
+    pub misses: u64,
+    /// Samples rejected as invalid (non-finite, wrong version, unexpected tick).
+    pub rejected: u64,
+    /// p99 of the role's per-tick latency so far (ns): compute for controllers, loop for the plant.
+    pub p99_ns: u64,
+}
+
+impl NodeStatus {
+    /// The plant process.
+    pub const PLANT: u32 = 1;
+    /// The estimator process.
+    pub const ESTIMATOR: u32 = 2;
+    /// A controller process.
+    pub const CONTROLLER: u32 = 3;
+    /// Ports open, waiting for the supervisor.
+    pub const READY: u32 = 1;
+    /// Ticking.
+    pub const RUNNING: u32 = 2;
+    /// Done; files written.
+    pub const FINISHED: u32 = 3;
+    /// Stopped on an error.
+    pub const FAILED: u32 = 4;
+}
+
+/// Why a received sample was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    /// Written by a different layout version.
+    #[error("layout version {0}, expected {LAYOUT_VERSION}")]
+    LayoutVersion(u32),
+    /// A NaN or infinite number.
+    #[error("non-finite number")]
+    NonFinite,
+    /// Not the tick the receiver is working on.
+    #[error("tick {got}, expected {expected}")]
+    UnexpectedTick {
+        /// The sample's tick.
+        got: u64,
+        /// The receiver's tick.
+        expected: u64,
+    },
+}
+
+fn check(version: u32, numbers: &[&[f64]], tick: u64, expected: Option<u64>) -> Result<(), Rejection> {
+    if version != LAYOUT_VERSION {
+        return Err(Rejection::LayoutVersion(version));
+    }
+    if !numbers.iter().all(|part| part.iter().all(|v| v.is_finite())) {
+        return Err(Rejection::NonFinite);
+    }
+    match expected {
+        Some(expected) if expected != tick => Err(Rejection::UnexpectedTick { got: tick, expected }),
+        _ => Ok(()),
+    }
+}
+
+impl PlantState {
+    /// Checks version, finiteness and (if given) the tick.
+    pub fn validate(&self, expected_tick: Option<u64>) -> Result<(), Rejection> {
+        check(self.layout_version, &[&[self.time], &self.state, &self.applied], self.tick, expected_tick)
+    }
+
+    /// x(k).
+    pub fn state_vector(&self) -> StateVector {
+        StateVector::from(self.state)
+    }
+
+    /// τ(k−1).
+    pub fn applied_vector(&self) -> InputVector {
+        InputVector::from(self.applied)
+    }
+}
+
+impl Estimate {
+    /// Checks version, finiteness and (if given) the tick.
+    pub fn validate(&self, expected_tick: Option<u64>) -> Result<(), Rejection> {
+        check(self.layout_version, &[&self.estimate, &self.applied_previous, &self.reference], self.tick, expected_tick)
+    }
+}
+
+impl Command {
+    /// Checks version, finiteness and (if given) the tick.
+    pub fn validate(&self, expected_tick: Option<u64>) -> Result<(), Rejection> {
+        check(self.layout_version, &[&self.tau, &self.delta], self.tick, expected_tick)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn validation_rejects_nan_versions_and_ticks() {
+        let good = Command { layout_version: LAYOUT_VERSION, tick: 4, ..Command::default() };
+        assert_eq!(good.validate(Some(4)), Ok(()));
+        assert_eq!(good.validate(Some(5)), Err(Rejection::UnexpectedTick { got: 4, expected: 5 }));
+        assert_eq!(Command { layout_version: 9, ..good }.validate(None), Err(Rejection::LayoutVersion(9)));
+        let mut nan = good;
+        nan.tau[1] = f64::NAN;
+        assert_eq!(nan.validate(Some(4)), Err(Rejection::NonFinite));
+    }
+}

@@ -1,0 +1,229 @@
+//! Service names, pinned QoS, and the ports built on them.
+//!
+//! Every topic is a publish-subscribe service plus an event service of the same name: the
+//! publisher sends, then notifies; consumers block on a WaitSet attached to the listener and
+//! drain the subscriber (no busy polling). All QoS values live here, so every process opens
+//! every service with the same settings (iceoryx2 treats an opener's QoS as minimum
+//! requirements, and a mismatch is an error).
+
+use super::IpcError;
+use super::domain::Domain;
+use super::samples::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supervisor};
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{NodeBuilder, NodeName, ServiceName, ZeroCopySend, ipc};
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::fmt::Debug;
+
+/// `auv/plant/state`.
+pub const PLANT_STATE: &str = "auv/plant/state";
+/// `auv/estimate`.
+pub const ESTIMATE: &str = "auv/estimate";
+/// `auv/command`.
+pub const COMMAND: &str = "auv/command";
+/// `auv/supervisor`.
+pub const SUPERVISOR: &str = "auv/supervisor";
+/// `auv/status`.
+pub const STATUS: &str = "auv/status";
+
+/// Pinned QoS of one topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicQos {
+    /// Publishers allowed at once.
+    pub max_publishers: usize,
+    /// Subscribers allowed at once.
+    pub max_subscribers: usize,
+    /// Samples a late subscriber receives on joining.
+    pub history: usize,
+    /// Samples a subscriber buffers (the oldest is overwritten when full).
+    pub buffer: usize,
+}
+
+/// The QoS of `name`.
+pub fn qos(name: &str) -> TopicQos {
+    match name {
+        // One plant; a late joiner (monitor, new controller) wants the latest state.
+        PLANT_STATE => TopicQos { max_publishers: 2, max_subscribers: 16, history: 1, buffer: 4 },
+        ESTIMATE => TopicQos { max_publishers: 2, max_subscribers: 16, history: 1, buffer: 4 },
+        // Every controller publishes here, so a tick can carry several commands.
+        COMMAND => TopicQos { max_publishers: 16, max_subscribers: 4, history: 0, buffer: 32 },
+        SUPERVISOR => TopicQos { max_publishers: 4, max_subscribers: 32, history: 1, buffer: 4 },
+        // History so that a supervisor or monitor that joins late sees who is up.
+        STATUS => TopicQos { max_publishers: 32, max_subscribers: 8, history: 16, buffer: 64 },
+        other => panic!("no QoS for unknown topic {other}"),
+    }
+}
+
+/// A topic's two services.
+pub struct Topic<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
+    name: &'static str,
+    data: publish_subscribe::PortFactory<ipc::Service, T, H>,
+    event: event::PortFactory<ipc::Service>,
+}
+
+/// A publisher and its notifier.
+pub struct Outbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
+    name: &'static str,
+    publisher: Publisher<ipc::Service, T, H>,
+    notifier: Notifier<ipc::Service>,
+}
+
+/// A subscriber and its listener.
+pub struct Inbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
+    name: &'static str,
+    subscriber: Subscriber<ipc::Service, T, H>,
+    listener: Listener<ipc::Service>,
+}
+
+fn open_topic<T, H>(node: &Node<ipc::Service>, name: &'static str) -> Result<Topic<T, H>, IpcError>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    let service_name: ServiceName = name.try_into().map_err(|e| IpcError::setup(format!("service name {name}"), e))?;
+    let q = qos(name);
+    let data = node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .user_header::<H>()
+        .max_publishers(q.max_publishers)
+        .max_subscribers(q.max_subscribers)
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| IpcError::setup(format!("opening {name}"), e))?;
+    let event = node
+        .service_builder(&service_name)
+        .event()
+        .max_notifiers(q.max_publishers + 2)
+        .max_listeners(q.max_subscribers + 2)
+        .open_or_create()
+        .map_err(|e| IpcError::setup(format!("opening the event service {name}"), e))?;
+    Ok(Topic { name, data, event })
+}
+
+impl<T, H> Topic<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    /// A publisher (and notifier) on this topic.
+    pub fn outbox(&self) -> Result<Outbox<T, H>, IpcError> {
+        let publisher = self
+            .data
+            .publisher_builder()
+            .create()
+            .map_err(|e| IpcError::setup(format!("publisher on {}", self.name), e))?;
+        let notifier = self
+            .event
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::setup(format!("notifier on {}", self.name), e))?;
+        Ok(Outbox { name: self.name, publisher, notifier })
+    }
+
+    /// A subscriber (and listener) on this topic.
+    pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
+        let subscriber = self
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| IpcError::setup(format!("subscriber on {}", self.name), e))?;
+        let listener = self
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::setup(format!("listener on {}", self.name), e))?;
+        Ok(Inbox { name: self.name, subscriber, listener })
+    }
+}
+
+impl<T, H> Outbox<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    /// Sends `value` with `header` and wakes the listeners.
+    pub fn send_with_header(&self, header: H, value: T) -> Result<(), IpcError> {
+        let mut sample =
+            self.publisher.loan_uninit().map_err(|e| IpcError::runtime(format!("loaning on {}", self.name), e))?;
+        *sample.user_header_mut() = header;
+        sample.write_payload(value).send().map_err(|e| IpcError::runtime(format!("sending on {}", self.name), e))?;
+        self.notifier.notify().map_err(|e| IpcError::runtime(format!("notifying on {}", self.name), e))?;
+        Ok(())
+    }
+
+    /// Sends `value` (default header) and wakes the listeners.
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        self.send_with_header(H::default(), value)
+    }
+}
+
+impl<T, H> Inbox<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    /// The listener, to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Clears pending wake-ups and hands every buffered sample (oldest first) to `f`.
+    pub fn drain(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {}", self.name), e))?;
+        while let Some(sample) =
+            self.subscriber.receive().map_err(|e| IpcError::runtime(format!("receiving on {}", self.name), e))?
+        {
+            f(*sample.user_header(), *sample);
+        }
+        Ok(())
+    }
+}
+
+/// A node of the run's domain with every topic opened.
+pub struct Services {
+    node: Node<ipc::Service>,
+    /// `auv/plant/state`.
+    pub plant_state: Topic<PlantState>,
+    /// `auv/estimate`.
+    pub estimate: Topic<Estimate>,
+    /// `auv/command`.
+    pub command: Topic<Command, CommandHeader>,
+    /// `auv/supervisor`.
+    pub supervisor: Topic<Supervisor>,
+    /// `auv/status`.
+    pub status: Topic<NodeStatus>,
+}
+
+impl Services {
+    /// Creates the node `node_name` in `domain` (cleaning up what dead nodes of the domain
+    /// left behind) and opens every topic.
+    pub fn open(domain: &Domain, node_name: &str) -> Result<Self, IpcError> {
+        let config = domain.iceoryx_config()?;
+        let name = NodeName::new(node_name).map_err(|e| IpcError::setup(format!("node name {node_name}"), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| IpcError::setup(format!("node {node_name} in domain {}", domain.name()), e))?;
+        Ok(Self {
+            plant_state: open_topic(&node, PLANT_STATE)?,
+            estimate: open_topic(&node, ESTIMATE)?,
+            command: open_topic(&node, COMMAND)?,
+            supervisor: open_topic(&node, SUPERVISOR)?,
+            status: open_topic(&node, STATUS)?,
+            node,
+        })
+    }
+
+    /// The node.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+}

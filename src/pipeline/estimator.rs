@@ -1,0 +1,110 @@
+//! The estimator process: the sensor model and the filter. It turns each `PlantState` into an
+//! `Estimate` and records its own step time in `latency/estimator.*`.
+
+use super::{ParentWatch, PipelineError, Signals, StatusReporter, Woke, attach, io_error, new_waitset, wait};
+use crate::clock::Stopwatch;
+use crate::config::{Config, FilterChoice};
+use crate::ipc::{Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor};
+use crate::record::latency::LatencyRecorder;
+use crate::sim::EstimationStage;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// What the estimator needs to run.
+#[derive(Debug, Clone)]
+pub struct EstimatorOptions {
+    /// The resolved configuration.
+    pub config: Config,
+    /// The run seed (sensor-noise stream).
+    pub seed: u64,
+    /// KF, EKF or truth.
+    pub filter: FilterChoice,
+    /// Where `latency/` goes.
+    pub run_dir: PathBuf,
+    /// The run's iceoryx2 domain.
+    pub domain: Domain,
+}
+
+fn filter_code(filter: FilterChoice) -> u32 {
+    match filter {
+        FilterChoice::Truth => 0,
+        FilterChoice::Kf => 1,
+        FilterChoice::Ekf | FilterChoice::Auto => 2,
+    }
+}
+
+/// Runs until the plant's last state, a STOP, a signal or the parent's exit. Returns the
+/// number of states rejected (non-finite, wrong version, or not the next tick).
+pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
+    let services = Services::open(&options.domain, "estimator")?;
+    let states = services.plant_state.inbox()?;
+    let estimate_out = services.estimate.outbox()?;
+    let supervisor = services.supervisor.inbox()?;
+    let mut status = StatusReporter::new(&services, NodeStatus::ESTIMATOR, 0, 0)?;
+    let waitset = new_waitset()?;
+    let _state_guard = attach(&waitset, states.listener())?;
+    let _supervisor_guard = attach(&waitset, supervisor.listener())?;
+    let signals = Signals::register()?;
+    let parent = ParentWatch::new();
+    let mut stage = EstimationStage::new(&options.config, options.filter, options.seed);
+    let reference: [f64; 6] = options.config.reference().into();
+    let mut step_time = LatencyRecorder::new("estimator", Duration::from_secs(1));
+    let latency_dir = options.run_dir.join("latency");
+    let mut next_tick = 0u64;
+    let mut rejected = 0u64;
+    let mut finished = false;
+    let mut stop = false;
+    let mut failure = None;
+    status.phase(NodeStatus::READY)?;
+
+    while !(finished || stop) {
+        if parent.orphaned() || wait(&waitset, Duration::from_millis(500))? == Woke::Terminate {
+            break;
+        }
+        status.heartbeat()?;
+        supervisor
+            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        states.drain(|_, s: PlantState| {
+            if failure.is_some() || finished {
+                return;
+            }
+            if s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0 {
+                finished = true;
+                return;
+            }
+            if s.validate(Some(next_tick)).is_err() {
+                rejected += 1;
+                return;
+            }
+            let clock = Stopwatch::start();
+            let xhat = stage.estimate(&s.state_vector(), &s.applied_vector());
+            let sample = Estimate {
+                layout_version: LAYOUT_VERSION,
+                filter: filter_code(options.filter),
+                tick: s.tick,
+                estimate: xhat.into(),
+                applied_previous: s.applied,
+                reference,
+            };
+            if let Err(e) = estimate_out.send(sample) {
+                failure = Some(e);
+            }
+            step_time.record(clock.elapsed_ns());
+            next_tick += 1;
+        })?;
+        if let Some(e) = failure.take() {
+            return Err(e.into());
+        }
+        step_time.roll_if_due();
+        if signals.take_dump_request() {
+            step_time.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+        }
+        status.progress(next_tick.saturating_sub(1), 0, rejected, step_time.total().value_at_quantile(0.99))?;
+    }
+    if next_tick > 0 {
+        std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+        step_time.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+    }
+    status.phase(NodeStatus::FINISHED)?;
+    Ok(rejected)
+}

@@ -1,0 +1,177 @@
+//! `run.log`: the pipeline's binary per-tick log, in postcard.
+//!
+//! The file is a header record followed by one record per tick, each appended and flushed as
+//! the tick completes, so a killed run keeps every completed tick; a record cut short by the
+//! kill fails to decode and is reported as a truncated tail. postcard is not self-describing,
+//! so the record types use no `flatten`, untagged enums or skipped fields.
+
+use crate::record::TrajectoryRow;
+use serde::{Deserialize, Serialize};
+use std::io::{self, Write};
+
+/// First bytes of every run log.
+pub const MAGIC: [u8; 8] = *b"AUVMPCLG";
+/// Version of the record types below.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// One record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum LogRecord {
+    /// The first record.
+    Header(LogHeader),
+    /// One tick.
+    Tick(TickLog),
+}
+
+/// What the run was.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogHeader {
+    /// [`MAGIC`].
+    pub magic: [u8; 8],
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The run seed.
+    pub seed: u64,
+    /// `lockstep` or `realtime`.
+    pub clock: String,
+    /// The resolved configuration, as TOML.
+    pub config_toml: String,
+}
+
+/// A command received for a tick (from the active controller or a standby).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandLog {
+    /// Controller id.
+    pub controller: u32,
+    /// τ(k) it proposed (N, N, N·m).
+    pub tau: [f64; 3],
+    /// Its compute time (ns).
+    pub compute_ns: u64,
+    /// Its solver time (ns).
+    pub solve_ns: u64,
+    /// Its solver iterations.
+    pub iterations: u32,
+    /// Its status code.
+    pub status: u32,
+}
+
+/// One tick: the trajectory row, plus what only the pipeline knows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TickLog {
+    /// k.
+    pub tick: u64,
+    /// t = k·Ts (s).
+    pub t: f64,
+    /// x(k).
+    pub state: [f64; 6],
+    /// x̂(k).
+    pub estimate: [f64; 6],
+    /// τ(k) applied (N, N, N·m).
+    pub command: [f64; 3],
+    /// Δu(k).
+    pub delta: [f64; 3],
+    /// b(k) (N, earth frame).
+    pub drift: [f64; 2],
+    /// w(k) (N, N, N·m, body frame).
+    pub random_force: [f64; 3],
+    /// Id of the applied controller (0: none, τ held).
+    pub controller: u32,
+    /// Its iterations.
+    pub iterations: u32,
+    /// Its status code.
+    pub status: u32,
+    /// True if no valid active command arrived in time and τ(k−1) was held.
+    pub missed: bool,
+    /// State published → active command received (ns); `None` on a miss.
+    pub loop_latency_ns: Option<u64>,
+    /// Every command received for this tick.
+    pub commands: Vec<CommandLog>,
+}
+
+impl TickLog {
+    /// The log of `row` with the pipeline's extras.
+    pub fn from_row(
+        row: &TrajectoryRow,
+        missed: bool,
+        loop_latency_ns: Option<u64>,
+        commands: Vec<CommandLog>,
+    ) -> Self {
+        let arr3 = |v: &nalgebra::Vector3<f64>| [v[0], v[1], v[2]];
+        Self {
+            tick: row.tick,
+            t: row.t,
+            state: row.state.into(),
+            estimate: row.estimate.into(),
+            command: arr3(&row.command),
+            delta: arr3(&row.delta),
+            drift: [row.drift[0], row.drift[1]],
+            random_force: arr3(&row.random_force),
+            controller: row.controller,
+            iterations: row.iterations,
+            status: row.status.code(),
+            missed,
+            loop_latency_ns,
+            commands,
+        }
+    }
+}
+
+/// Appends records, flushing each.
+#[derive(Debug)]
+pub struct RunLogWriter<W: Write> {
+    out: W,
+}
+
+impl<W: Write> RunLogWriter<W> {
+    /// Writes the header.
+    pub fn new(mut out: W, header: &LogHeader) -> io::Result<Self> {
+        write_record(&mut out, &LogRecord::Header(header.clone()))?;
+        Ok(Self { out })
+    }
+
+    /// Appends one tick and flushes.
+    pub fn append(&mut self, tick: &TickLog) -> io::Result<()> {
+        write_record(&mut self.out, &LogRecord::Tick(tick.clone()))
+    }
+}
+
+fn write_record(out: &mut impl Write, record: &LogRecord) -> io::Result<()> {
+    postcard::to_io(record, &mut *out).map_err(|e| io::Error::other(format!("postcard: {e}")))?;
+    out.flush()
+}
+
+/// A decoded run log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunLog {
+    /// The header.
+    pub header: LogHeader,
+    /// The ticks, in order.
+    pub ticks: Vec<TickLog>,
+    /// Bytes at the end that do not decode (a record cut short by a kill).
+    pub truncated_bytes: usize,
+}
+
+/// Decodes a run log.
+pub fn read_run_log(bytes: &[u8]) -> Result<RunLog, String> {
+    let (first, mut rest) =
+        postcard::take_from_bytes::<LogRecord>(bytes).map_err(|e| format!("not a run log (header: {e})"))?;
+    let LogRecord::Header(header) = first else { return Err("not a run log: no header record".into()) };
+    if header.magic != MAGIC {
+        return Err("not a run log: bad magic".into());
+    }
+    if header.format_version != FORMAT_VERSION {
+        return Err(format!("run log format {}, this build reads {FORMAT_VERSION}", header.format_version));
+    }
+    let mut ticks = Vec::new();
+    while !rest.is_empty() {
+        match postcard::take_from_bytes::<LogRecord>(rest) {
+            Ok((LogRecord::Tick(t), tail)) => {
+                ticks.push(t);
+                rest = tail;
+            }
+            Ok((LogRecord::Header(_), _)) => return Err("a second header inside the log".into()),
+            Err(_) => break,
+        }
+    }
+    Ok(RunLog { header, ticks, truncated_bytes: rest.len() })
+}

@@ -1,0 +1,184 @@
+//! Spawning the real binaries in tests, and making sure none of them outlives its test.
+
+#![allow(dead_code)]
+
+use auvmpc::ipc::{Domain, LAYOUT_VERSION, NodeStatus, Services};
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The path of one of this package's binaries.
+pub fn bin(name: &str) -> PathBuf {
+    let path = match name {
+        "auvctl" => env!("CARGO_BIN_EXE_auvctl"),
+        "auv-plant" => env!("CARGO_BIN_EXE_auv-plant"),
+        "auv-estimator" => env!("CARGO_BIN_EXE_auv-estimator"),
+        "auv-controller" => env!("CARGO_BIN_EXE_auv-controller"),
+        other => panic!("no binary {other}"),
+    };
+    PathBuf::from(path)
+}
+
+/// Runs `auvctl` to completion.
+pub fn run_auvctl(args: &[&str]) -> Output {
+    Command::new(bin("auvctl")).args(args).output().expect("auvctl starts")
+}
+
+/// A running child whose stderr goes to a file; killed and reaped on drop.
+pub struct Child {
+    child: std::process::Child,
+    stderr: tempfile::NamedTempFile,
+    status: Option<ExitStatus>,
+}
+
+impl Child {
+    /// Starts `command` with stdout discarded and stderr captured.
+    pub fn spawn(mut command: Command) -> Self {
+        let stderr = tempfile::NamedTempFile::new().unwrap();
+        let child = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr.reopen().unwrap())
+            .spawn()
+            .expect("the binary starts");
+        Self { child, stderr, status: None }
+    }
+
+    /// Sends `signal`.
+    pub fn signal(&self, signal: nix::sys::signal::Signal) {
+        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+        nix::sys::signal::kill(pid, signal).expect("signal delivered");
+    }
+
+    /// Waits for the exit; kills the child and fails the test if that takes longer than `limit`.
+    pub fn wait_timeout(&mut self, limit: Duration) -> ExitStatus {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.status {
+                return status;
+            }
+            if let Some(status) = self.child.try_wait().unwrap() {
+                self.status = Some(status);
+                return status;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!("the process did not exit within {limit:?}: {}", self.stderr());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// What it wrote to stderr so far.
+    pub fn stderr(&self) -> String {
+        fs::read_to_string(self.stderr.path()).unwrap_or_default()
+    }
+}
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        if self.status.is_none() && self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Starts `auvctl` without waiting.
+pub fn spawn_auvctl(args: &[&str]) -> Child {
+    let mut command = Command::new(bin("auvctl"));
+    command.args(args);
+    Child::spawn(command)
+}
+
+/// Processes whose command line mentions `path`, with their command lines.
+pub fn pids_mentioning(path: &Path) -> Vec<(i32, String)> {
+    let needle = path.to_string_lossy().into_owned();
+    let mut found = Vec::new();
+    for entry in fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+        if pid == std::process::id() as i32 {
+            continue;
+        }
+        let Ok(raw) = fs::read(entry.path().join("cmdline")) else { continue };
+        let cmdline = String::from_utf8_lossy(&raw).replace('\0', " ");
+        let zombie = fs::read_to_string(entry.path().join("stat")).map(|s| s.contains(") Z ")).unwrap_or(false);
+        if cmdline.contains(&needle) && !zombie {
+            found.push((pid, cmdline));
+        }
+    }
+    found
+}
+
+/// A temporary directory for a test's runs that, when the test ends, checks that no process
+/// started with a path inside it is still alive (and kills any it finds).
+pub struct Leftovers {
+    dir: tempfile::TempDir,
+}
+
+impl Leftovers {
+    /// A fresh directory.
+    pub fn guard() -> Self {
+        Self { dir: tempfile::Builder::new().prefix("auvmpc-pipe-").tempdir().unwrap() }
+    }
+
+    /// Its path.
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl Drop for Leftovers {
+    fn drop(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut left = pids_mentioning(self.dir.path());
+        while !left.is_empty() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+            left = pids_mentioning(self.dir.path());
+        }
+        for (pid, _) in &left {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(*pid), nix::sys::signal::Signal::SIGKILL);
+        }
+        if !left.is_empty() && !std::thread::panicking() {
+            panic!("processes outlived the test: {left:?}");
+        }
+    }
+}
+
+/// Waits until `file` has at least `rows` lines after its header.
+pub fn wait_for_lines(file: &Path, rows: usize, limit: Duration) {
+    let deadline = Instant::now() + limit;
+    loop {
+        let lines = fs::read_to_string(file).map(|t| t.lines().count()).unwrap_or(0);
+        if lines > rows {
+            return;
+        }
+        assert!(Instant::now() < deadline, "{} reached only {lines} lines", file.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits until a process of each of `roles` ([`NodeStatus::PLANT`], …) has reported ready
+/// in `domain`.
+pub fn wait_until_ready(domain: &Domain, roles: &[u32], limit: Duration) {
+    let probe = Services::open(domain, "test-probe").expect("probe node");
+    let status = probe.status.inbox().unwrap();
+    let deadline = Instant::now() + limit;
+    let mut seen = Vec::new();
+    loop {
+        status
+            .drain(|_, s: NodeStatus| {
+                if s.layout_version == LAYOUT_VERSION && s.phase >= NodeStatus::READY {
+                    seen.push(s.role);
+                }
+            })
+            .unwrap();
+        if roles.iter().all(|r| seen.contains(r)) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "roles {roles:?} not all ready in domain {} (saw {seen:?})", domain.name());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
