@@ -43,6 +43,7 @@ fn main() -> ExitCode {
                 generation: args.generation,
                 run_dir: args.process.run_dir.clone(),
                 domain: args.process.domain()?,
+                waiting: args.process.waiting(),
             };
             let report = run(&options)?;
             tracing::info!(?report, "controller finished");

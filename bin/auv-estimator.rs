@@ -50,6 +50,7 @@ fn main() -> ExitCode {
                 },
                 run_dir: args.process.run_dir.clone(),
                 domain: args.process.domain()?,
+                waiting: args.process.waiting(),
             };
             let rejected = run(&options)?;
             tracing::info!(rejected, "estimator finished");

@@ -36,6 +36,7 @@ fn main() -> ExitCode {
                 seed: args.seed,
                 run_dir: args.process.run_dir.clone(),
                 domain: args.process.domain()?,
+                waiting: args.process.waiting(),
             };
             let report = run(&options)?;
             tracing::info!(?report, "plant finished");

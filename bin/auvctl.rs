@@ -69,6 +69,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 noop_controller: args.noop_controller,
                 bin_dir,
                 controller_id: args.id,
+                busy_poll: args.busy_poll,
             };
             let summary = run_pipeline(&loaded.config, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.out.display()))?;
@@ -174,6 +175,10 @@ struct RunArgs {
     /// Use the no-op controller (answers u(k−1) at once) to measure the transport alone.
     #[arg(long)]
     noop_controller: bool,
+    /// Make every process poll instead of sleeping on its WaitSet (transport benchmarks
+    /// only: each process then burns a core).
+    #[arg(long)]
+    busy_poll: bool,
     /// Overwrite the files of a non-empty output directory.
     #[arg(long)]
     force: bool,

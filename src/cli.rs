@@ -159,12 +159,21 @@ pub struct ProcessArgs {
     pub run_dir: PathBuf,
     #[command(flatten)]
     pub config: ConfigArgs,
+    /// Poll for samples instead of sleeping on the WaitSet (transport benchmarks only: the
+    /// process then burns a core).
+    #[arg(long)]
+    pub busy_poll: bool,
 }
 
 impl ProcessArgs {
     /// The domain.
     pub fn domain(&self) -> Result<Domain, crate::ipc::IpcError> {
         Domain::new(&self.domain)
+    }
+
+    /// How the process waits.
+    pub fn waiting(&self) -> crate::pipeline::Waiting {
+        if self.busy_poll { crate::pipeline::Waiting::Spin } else { crate::pipeline::Waiting::Block }
     }
 }
 

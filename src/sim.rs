@@ -105,6 +105,14 @@ impl EstimationStage {
         self.started = true;
         self.estimator.step(truth, &y, previous)
     }
+
+    /// Accounts for a tick whose plant state never arrived (realtime overload): the filter
+    /// coasts through that interval with `applied` as its input. Draws no random numbers.
+    pub fn skip_tick(&mut self, applied: &InputVector) {
+        if self.started {
+            self.estimator.coast(applied);
+        }
+    }
 }
 
 /// What one tick produced.

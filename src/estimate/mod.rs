@@ -41,4 +41,12 @@ impl Estimator {
             Estimator::Truth => *truth,
         }
     }
+
+    /// Propagates through an interval whose measurement never arrived (the filter predicts
+    /// with `applied`, the best guess of the input that acted, and skips the update).
+    pub fn coast(&mut self, applied: &InputVector) {
+        if let Estimator::Filter(filter) = self {
+            filter.predict(applied);
+        }
+    }
 }

@@ -46,10 +46,12 @@ pub struct TopicQos {
 pub fn qos(name: &str) -> TopicQos {
     match name {
         // One plant; a late joiner (monitor, new controller) wants the latest state.
-        PLANT_STATE => TopicQos { max_publishers: 2, max_subscribers: 16, history: 1, buffer: 4 },
-        ESTIMATE => TopicQos { max_publishers: 2, max_subscribers: 16, history: 1, buffer: 4 },
+        // Buffers hold a few hundred ms of a fast realtime loop, so a consumer descheduled
+        // while the plant catches up loses nothing.
+        PLANT_STATE => TopicQos { max_publishers: 2, max_subscribers: 16, history: 1, buffer: 64 },
+        ESTIMATE => TopicQos { max_publishers: 2, max_subscribers: 16, history: 1, buffer: 64 },
         // Every controller publishes here, so a tick can carry several commands.
-        COMMAND => TopicQos { max_publishers: 16, max_subscribers: 4, history: 0, buffer: 32 },
+        COMMAND => TopicQos { max_publishers: 16, max_subscribers: 4, history: 0, buffer: 256 },
         SUPERVISOR => TopicQos { max_publishers: 4, max_subscribers: 32, history: 1, buffer: 4 },
         // History so that a supervisor or monitor that joins late sees who is up.
         STATUS => TopicQos { max_publishers: 32, max_subscribers: 8, history: 16, buffer: 64 },

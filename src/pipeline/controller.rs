@@ -31,6 +31,8 @@ pub struct ControllerOptions {
     pub run_dir: PathBuf,
     /// The run's iceoryx2 domain.
     pub domain: Domain,
+    /// Block (default) or spin while waiting.
+    pub waiting: super::Waiting,
 }
 
 /// How a controller run went.
@@ -70,7 +72,8 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
     status.phase(NodeStatus::READY)?;
 
     while !stop {
-        if parent.orphaned() || wait(&waitset, Duration::from_millis(500))? == Woke::Terminate {
+        if parent.orphaned() || wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate
+        {
             break;
         }
         status.heartbeat()?;

@@ -23,6 +23,8 @@ pub struct EstimatorOptions {
     pub run_dir: PathBuf,
     /// The run's iceoryx2 domain.
     pub domain: Domain,
+    /// Block (default) or spin while waiting.
+    pub waiting: super::Waiting,
 }
 
 fn filter_code(filter: FilterChoice) -> u32 {
@@ -34,7 +36,8 @@ fn filter_code(filter: FilterChoice) -> u32 {
 }
 
 /// Runs until the plant's last state, a STOP, a signal or the parent's exit. Returns the
-/// number of states rejected (non-finite, wrong version, or not the next tick).
+/// number of states rejected (non-finite, wrong version, or an old tick). States that never
+/// arrived are coasted through and reported as `misses` in the status.
 pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
     let services = Services::open(&options.domain, "estimator")?;
     let states = services.plant_state.inbox()?;
@@ -52,13 +55,15 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
     let latency_dir = options.run_dir.join("latency");
     let mut next_tick = 0u64;
     let mut rejected = 0u64;
+    let mut skipped = 0u64;
     let mut finished = false;
     let mut stop = false;
     let mut failure = None;
     status.phase(NodeStatus::READY)?;
 
     while !(finished || stop) {
-        if parent.orphaned() || wait(&waitset, Duration::from_millis(500))? == Woke::Terminate {
+        if parent.orphaned() || wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate
+        {
             break;
         }
         status.heartbeat()?;
@@ -72,9 +77,15 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
                 finished = true;
                 return;
             }
-            if s.validate(Some(next_tick)).is_err() {
+            if s.validate(None).is_err() || s.tick < next_tick {
                 rejected += 1;
                 return;
+            }
+            // A realtime plant that catches up after a stall can outrun the subscriber's
+            // buffer; coast through the lost ticks rather than waiting for them forever.
+            for _ in next_tick..s.tick {
+                stage.skip_tick(&s.applied_vector());
+                skipped += 1;
             }
             let clock = Stopwatch::start();
             let xhat = stage.estimate(&s.state_vector(), &s.applied_vector());
@@ -90,7 +101,7 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
                 failure = Some(e);
             }
             step_time.record(clock.elapsed_ns());
-            next_tick += 1;
+            next_tick = s.tick + 1;
         })?;
         if let Some(e) = failure.take() {
             return Err(e.into());
@@ -99,7 +110,7 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
         if signals.take_dump_request() {
             step_time.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
         }
-        status.progress(next_tick.saturating_sub(1), 0, rejected, step_time.total().value_at_quantile(0.99))?;
+        status.progress(next_tick.saturating_sub(1), skipped, rejected, step_time.total().value_at_quantile(0.99))?;
     }
     if next_tick > 0 {
         std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;

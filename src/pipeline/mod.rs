@@ -222,6 +222,26 @@ impl StatusReporter {
     }
 }
 
+/// How a process waits for its next sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Waiting {
+    /// Sleep on the WaitSet until a listener fires (the default; no CPU while idle).
+    #[default]
+    Block,
+    /// Poll without sleeping (transport benchmarks only: each process burns a core).
+    Spin,
+}
+
+impl Waiting {
+    /// The timeout to give the WaitSet: `timeout` when blocking, zero when spinning.
+    pub(crate) fn timeout(self, timeout: Duration) -> Duration {
+        match self {
+            Waiting::Block => timeout,
+            Waiting::Spin => Duration::ZERO,
+        }
+    }
+}
+
 /// What a bounded wait on a WaitSet ended with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Woke {

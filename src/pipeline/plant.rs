@@ -30,6 +30,8 @@ pub struct PlantOptions {
     pub run_dir: PathBuf,
     /// The run's iceoryx2 domain.
     pub domain: Domain,
+    /// Block (default) or spin while waiting.
+    pub waiting: super::Waiting,
 }
 
 /// How a plant run went (also written to `plant.json` in the run directory).
@@ -214,7 +216,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             if now >= deadline {
                 break;
             }
-            if parent.orphaned() || wait(&waitset, deadline - now)? == Woke::Terminate {
+            if parent.orphaned() || wait(&waitset, options.waiting.timeout(deadline - now))? == Woke::Terminate {
                 stop = true;
                 break;
             }

@@ -39,6 +39,8 @@ pub struct RunOptions {
     pub bin_dir: PathBuf,
     /// The controller's id.
     pub controller_id: u32,
+    /// Make every process poll instead of sleeping (transport benchmarks).
+    pub busy_poll: bool,
 }
 
 /// A child process that is killed and reaped if it is still running when dropped, so that
@@ -198,7 +200,10 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     };
     orders.send(supervisor)?;
 
-    let common = common_args(&domain, out);
+    let mut common = common_args(&domain, out);
+    if options.busy_poll {
+        common.push("--busy-poll".into());
+    }
     let logs = out.join("logs");
     let seed = ["--seed".to_owned(), options.seed.to_string()];
     let filter = filter_name(config.filter_choice(options.scheme));
