@@ -6,8 +6,11 @@ use auvmpc::ipc::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supe
 use std::collections::BTreeMap;
 use std::mem::{align_of, offset_of, size_of};
 
-/// (size, align, [(field, offset, type)]) of each type name, as the README tables say.
-fn readme_layouts() -> BTreeMap<String, (usize, usize, Vec<(String, usize, String)>)> {
+/// (field, offset, type) rows of one table.
+type Fields = Vec<(String, usize, String)>;
+
+/// (size, align, fields) of each type name, as the README tables say.
+fn readme_layouts() -> BTreeMap<String, (usize, usize, Fields)> {
     let text = std::fs::read_to_string(repo_path("README.md")).unwrap();
     let mut layouts = BTreeMap::new();
     let mut current: Option<String> = None;
