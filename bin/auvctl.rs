@@ -5,8 +5,10 @@ use anyhow::Context;
 use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, init_logging};
 use auvmpc::config::ConfigError;
 use auvmpc::control::Scheme;
+use auvmpc::experiment::{ExperimentError, ExperimentOptions};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
+use auvmpc::report::experiment::{main_table, write_report};
 use auvmpc::sim::{SimError, SimOptions, run_to_directory};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -36,8 +38,20 @@ fn exit_code(error: &anyhow::Error) -> u8 {
         if let Some(e) = cause.downcast_ref::<PipelineError>() {
             return e.exit_code();
         }
+        if let Some(e) = cause.downcast_ref::<ExperimentError>() {
+            return e.exit_code();
+        }
     }
     1
+}
+
+/// The directory of this executable, where the `auv-*` binaries are installed beside it.
+fn bin_dir() -> anyhow::Result<PathBuf> {
+    std::env::current_exe()
+        .context("locating auvctl")?
+        .parent()
+        .map(PathBuf::from)
+        .context("locating the auv-* binaries")
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -54,11 +68,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Run(args) => {
             let loaded = args.config.load()?;
-            let bin_dir = std::env::current_exe()
-                .context("locating auvctl")?
-                .parent()
-                .map(PathBuf::from)
-                .context("locating the auv-* binaries")?;
+            let bin_dir = bin_dir()?;
             let scheme: Scheme = args.scheme.into();
             let options = RunOptions {
                 scheme,
@@ -77,6 +87,33 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!(
                 "  wrote {}/ (trajectory.csv, timing.csv, run.log, latency/, summary.json, logs/)",
                 args.out.display()
+            );
+            Ok(())
+        }
+        Command::Exp(args) => {
+            let loaded = args.config.load()?;
+            let cores = auvmpc::experiment::cores();
+            let jobs = usize::try_from(args.jobs).unwrap_or(usize::MAX);
+            if jobs > cores {
+                eprintln!("auvctl: note: --jobs {} capped at the {cores} cores of this machine", args.jobs);
+            }
+            let options = ExperimentOptions {
+                out: args.out.clone(),
+                jobs,
+                resume: args.resume.clone(),
+                bin_dir: bin_dir()?,
+                progress: !args.quiet,
+                config_path: args.config.config.clone(),
+            };
+            let runs = auvmpc::experiment::run(&loaded.config, &options)?;
+            let summary =
+                write_report(&loaded.config, &runs).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
+            print!("{}", main_table(&summary));
+            println!(
+                "{} loops in {:.1} s; report: {}",
+                runs.results.len(),
+                runs.wall.as_secs_f64(),
+                runs.dir.join("report.md").display()
             );
             Ok(())
         }
@@ -118,6 +155,15 @@ enum Command {
     /// *.hlog (HDR histograms), logs/ (each process's stderr), config.toml, plant.json and
     /// summary.json.
     Run(RunArgs),
+    /// Run every closed loop of an experiment through the pipeline and write its report.
+    ///
+    /// Runs scheme × N × Nu × seed as listed in the configuration's [experiment] table, each
+    /// as three processes over iceoryx2 (lockstep), into a new directory OUT/<name>/<UTC
+    /// timestamp>/ (OUT/<name>/latest points at the newest), then writes report.md (the
+    /// chapter's tables with our numbers beside), summary.json, figures/*.svg and merged
+    /// latency histograms there, and prints the main table. Ctrl-C stops the running loops
+    /// and keeps the finished ones; --resume DIR reruns only what is missing.
+    Exp(ExpArgs),
     /// Print the resolved configuration as TOML.
     #[command(subcommand)]
     Config(ConfigCommand),
@@ -182,4 +228,23 @@ struct RunArgs {
     /// Overwrite the files of a non-empty output directory.
     #[arg(long)]
     force: bool,
+}
+
+#[derive(Debug, Args)]
+struct ExpArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Root of the experiment directories.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    out: PathBuf,
+    /// Closed loops run at once (each is three processes); capped at the number of cores.
+    /// One keeps the latency measurements free of the others' load.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    jobs: u64,
+    /// Finish an interrupted experiment directory (rerunning only runs without a summary).
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }

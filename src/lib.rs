@@ -6,6 +6,7 @@ pub mod clock;
 pub mod config;
 pub mod control;
 pub mod estimate;
+pub mod experiment;
 pub mod ipc;
 pub mod linalg;
 pub mod metrics;

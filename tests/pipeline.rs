@@ -406,3 +406,237 @@ fn parallel_runs_do_not_interfere() {
         );
     }
 }
+
+/// Independent recomputation of a run's metrics from its trajectory.csv (plain arithmetic on
+/// the CSV columns, not the library's metrics code).
+fn csv_metrics(dir: &Path, reference: [f64; 3], ts: f64) -> serde_json::Value {
+    let text = fs::read_to_string(dir.join("trajectory.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        text.lines().skip(1).map(|l| l.split(',').take(25).map(|v| v.parse().unwrap()).collect()).collect();
+    let wrap = |a: f64| {
+        let w = a.rem_euclid(std::f64::consts::TAU);
+        if w > std::f64::consts::PI { w - std::f64::consts::TAU } else { w }
+    };
+    let k = rows.len() as f64;
+    let mut out = serde_json::Map::new();
+    for (name, other) in [("track", None), ("est", Some(8usize))] {
+        let mut mse = [0.0; 3];
+        let mut ess = [0.0; 3];
+        let mut jt = [0.0; 3];
+        for row in &rows {
+            for i in 0..3 {
+                let target = other.map_or(reference[i], |c| row[c + i]);
+                let mut e = row[2 + i] - target;
+                if i == 2 {
+                    e = wrap(e);
+                }
+                mse[i] += e * e / k;
+                jt[i] += e * e * ts;
+                ess[i] = e.abs();
+            }
+        }
+        out.insert(format!("mse_{name}"), serde_json::json!(mse));
+        out.insert(format!("ess_{name}"), serde_json::json!(ess));
+        out.insert(format!("jt_{name}"), serde_json::json!(jt));
+    }
+    let jc: Vec<f64> = (0..3).map(|i| rows.iter().map(|r| r[17 + i] * r[17 + i]).sum::<f64>() / k).collect();
+    out.insert("jc".into(), serde_json::json!(jc));
+    serde_json::Value::Object(out)
+}
+
+fn latest(root: &Path, name: &str) -> std::path::PathBuf {
+    fs::canonicalize(root.join(name).join("latest")).unwrap()
+}
+
+#[test]
+fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("runs");
+    let args = [
+        "exp",
+        "--config",
+        "config/exp1.toml",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "experiment.seeds=2",
+        "--set",
+        "scenario.ticks=30",
+    ];
+    let result = Process::new(bin("auvctl")).args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(stdout.contains("report: "), "{stdout}");
+    let dir = latest(&out, "exp1");
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let report = fs::read_to_string(dir.join("report.md")).unwrap();
+    let config = auvmpc::config::Config::default();
+    let reference = config.scenario.setpoint_position;
+    for scheme in ["lmpc", "nmpc", "rnn"] {
+        let s = &summary["schemes"][scheme];
+        assert_eq!(s["seeds"], 2);
+        let per_run: Vec<serde_json::Value> = (1..=2)
+            .map(|seed| {
+                csv_metrics(&dir.join(format!("runs/{scheme}-N9-Nu1-s{seed:03}")), reference, config.scenario.ts)
+            })
+            .collect();
+        for key in ["mse_est", "mse_track", "ess_est", "ess_track", "jt_est", "jt_track", "jc"] {
+            for i in 0..3 {
+                let values: Vec<f64> = per_run.iter().map(|m| m[key][i].as_f64().unwrap()).collect();
+                let (mean, std) = auvmpc::report::experiment::mean_std(&values);
+                let reported = s[key][i].as_f64().unwrap();
+                // Same arithmetic in another order: agreement to 1e-12 relative.
+                assert!(
+                    (reported - mean).abs() <= 1e-12 * mean.abs().max(1e-300),
+                    "{scheme} {key}[{i}]: {reported} vs {mean}"
+                );
+                let std_reported = s[format!("{key}_std")][i].as_f64().unwrap();
+                assert!((std_reported - std).abs() <= 1e-9 * std.abs().max(1e-300), "{scheme} {key}_std[{i}]");
+                if key != "jc" {
+                    let cell = auvmpc::report::experiment::shown(reported, std_reported);
+                    assert!(report.contains(&cell), "{scheme} {key}[{i}]: report.md lacks {cell}");
+                }
+            }
+        }
+        // Runtime: merged HDR histogram over both seeds' ticks; its median agrees with the
+        // exact timing.csv median to the histogram's 3 significant digits.
+        let runtime = &s["runtime_us"];
+        let mut exact: Vec<u64> = Vec::new();
+        for seed in 1..=2 {
+            let timing = fs::read_to_string(dir.join(format!("runs/{scheme}-N9-Nu1-s{seed:03}/timing.csv"))).unwrap();
+            exact.extend(timing.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse::<u64>().unwrap()));
+        }
+        exact.sort_unstable();
+        let exact_p50 = exact[(exact.len() as f64 * 0.5).ceil() as usize - 1] as f64 / 1e3;
+        let p50 = runtime["p50"].as_f64().unwrap();
+        assert!((p50 - exact_p50).abs() <= 2e-3 * exact_p50 + 1e-3, "{scheme}: HDR p50 {p50} vs exact {exact_p50}");
+        let (merged, runs) =
+            read_interval_log(&fs::read(dir.join(format!("latency/{scheme}.compute.hlog"))).unwrap()).unwrap();
+        assert_eq!((merged.len(), runs), (60, 2), "{scheme}: merged histogram of 2 × 30 ticks");
+    }
+    for figure in ["positions", "inputs", "velocities", "estimation_errors", "latency"] {
+        let svg = fs::read_to_string(dir.join(format!("figures/{figure}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("</svg>"), "{figure}.svg");
+        assert!(report.contains(&format!("figures/{figure}.svg")), "report links {figure}");
+    }
+    for table in ["Table 3.2", "Table 3.3", "Table 3.4", "Table 3.5", "Table 3.6", "How to recompute"] {
+        assert!(report.contains(table), "report lacks {table}");
+    }
+    // A second invocation never overwrites: a new directory, and `latest` moves to it.
+    let again = Process::new(bin("auvctl")).args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    assert!(again.status.success());
+    let second = latest(&out, "exp1");
+    assert_ne!(second, dir);
+    assert!(dir.join("report.md").exists(), "the first experiment is untouched");
+}
+
+#[test]
+fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("runs");
+    let config = repo_config("config/exp1.toml");
+    let mut exp = spawn_auvctl(&[
+        "exp",
+        "--config",
+        &config,
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "experiment.seeds=8",
+        "--set",
+        "scenario.ticks=200",
+    ]);
+    let runs = out.join("exp1/latest/runs");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while fs::read_dir(&runs)
+        .map(|d| d.flatten().filter(|e| e.path().join("summary.json").exists()).count())
+        .unwrap_or(0)
+        < 3
+    {
+        assert!(Instant::now() < deadline, "no runs finished");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    exp.signal(nix::sys::signal::Signal::SIGINT);
+    let status = exp.wait_timeout(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130), "{}", exp.stderr());
+    let stderr = exp.stderr();
+    assert!(stderr.contains("interrupted after") && stderr.contains("--resume"), "{stderr}");
+    let dir = latest(&out, "exp1");
+    let finished: Vec<_> =
+        fs::read_dir(dir.join("runs")).unwrap().flatten().filter(|e| e.path().join("summary.json").exists()).collect();
+    assert!(finished.len() >= 3 && finished.len() < 24, "{} finished", finished.len());
+    assert!(!dir.join("report.md").exists(), "no report for an unfinished experiment");
+    let kept: Vec<_> = finished.iter().map(|e| fs::read(e.path().join("trajectory.csv")).unwrap()).collect();
+
+    let resumed = Process::new(bin("auvctl"))
+        .args([
+            "exp",
+            "--config",
+            &config,
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+            "--set",
+            "experiment.seeds=8",
+            "--set",
+            "scenario.ticks=200",
+            "--resume",
+            dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    for scheme in ["lmpc", "nmpc", "rnn"] {
+        assert_eq!(summary["schemes"][scheme]["seeds"], 8);
+    }
+    for (entry, bytes) in finished.iter().zip(kept) {
+        assert_eq!(fs::read(entry.path().join("trajectory.csv")).unwrap(), bytes, "finished runs are kept, not rerun");
+    }
+}
+
+fn repo_config(relative: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(relative).to_string_lossy().into_owned()
+}
+
+#[test]
+fn experiment_input_errors_are_reported_clearly() {
+    let tmp = Leftovers::guard();
+    let bad = tmp.path().join("bad.toml");
+    fs::write(&bad, "[experiment]\nseeds = 0\n").unwrap();
+    let out = tmp.path().join("runs");
+    let result = run_auvctl(&["exp", "--config", bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(result.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(stderr.contains(&format!("{}:2:1: experiment.seeds", bad.display())), "{stderr}");
+    assert!(!out.exists(), "nothing written");
+    fs::write(&bad, "[experiment]\nschemes = [\"pid\"]\n").unwrap();
+    let result = run_auvctl(&["exp", "--config", bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(result.status.code(), Some(2), "{}", String::from_utf8_lossy(&result.stderr));
+    let result =
+        run_auvctl(&["exp", "--config", &repo_config("config/exp1.toml"), "--resume", tmp.path().to_str().unwrap()]);
+    assert_eq!(result.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&result.stderr).contains("not an experiment directory"));
+    let capped = run_auvctl(&[
+        "exp",
+        "--config",
+        &repo_config("config/exp1.toml"),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--jobs",
+        "64",
+        "--set",
+        "experiment.seeds=1",
+        "--set",
+        "scenario.ticks=5",
+        "--set",
+        "experiment.schemes=[\"lmpc\"]",
+    ]);
+    assert!(capped.status.success(), "{}", String::from_utf8_lossy(&capped.stderr));
+    assert!(String::from_utf8_lossy(&capped.stderr).contains("capped at"), "a note on the capped --jobs");
+}

@@ -32,6 +32,8 @@ pub struct Config {
     pub nmpc: NmpcConfig,
     /// MPC-RNN.
     pub rnn: RnnConfig,
+    /// What `auvctl exp` runs (ignored by `auvctl sim` and `auvctl run`).
+    pub experiment: ExperimentConfig,
 }
 
 /// `[scenario]`: timing, initial state and set-point.
@@ -307,6 +309,55 @@ impl Default for RnnConfig {
             rate_limit: None,
             warm_start: true,
             linearization: crate::control::condensed::PredictionModel::PlannedTrajectory,
+        }
+    }
+}
+
+/// Which report an experiment writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ReportKind {
+    /// The chapter's experiment 1: Tables 3.2–3.6 and Figures 3.3–3.11.
+    #[default]
+    Tracking,
+    /// The chapter's experiment 2: Table 3.7, runtime against N and Nu.
+    Horizons,
+}
+
+/// `[experiment]`: the closed loops `auvctl exp` runs — every scheme × N × Nu × seed — and
+/// the report it writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Name: the runs go to `<out>/<name>/<timestamp>/` (1–32 of a-z, 0-9, -, _).
+    pub name: String,
+    /// `tracking` (Tables 3.2–3.6) or `horizons` (Table 3.7).
+    pub report: ReportKind,
+    /// Schemes to run, each with its filter (`estimator.filter = "auto"`: KF for lmpc, EKF
+    /// otherwise).
+    pub schemes: Vec<crate::control::Scheme>,
+    /// Seeds per cell, ≥ 1.
+    pub seeds: u64,
+    /// The first seed: seeds are first_seed … first_seed + seeds − 1.
+    pub first_seed: u64,
+    /// Prediction horizons N to sweep; empty means `[mpc.horizon]`.
+    pub horizons: Vec<usize>,
+    /// Control horizons Nu to sweep; empty means `[mpc.control_horizon]`; each ≤ every N.
+    pub control_horizons: Vec<usize>,
+}
+
+impl Default for ExperimentConfig {
+    /// The chapter's experiment 1: the three schemes, 20 seeds, N = 9, Nu = 1 (from `[mpc]`).
+    fn default() -> Self {
+        use crate::control::Scheme;
+        Self {
+            name: "exp1".into(),
+            report: ReportKind::Tracking,
+            schemes: vec![Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn],
+            seeds: 20,
+            first_seed: 1,
+            horizons: Vec::new(),
+            control_horizons: Vec::new(),
         }
     }
 }

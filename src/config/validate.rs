@@ -169,5 +169,31 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     if let Some(limit) = &r.rate_limit {
         k.positive("rnn.rate_limit", limit);
     }
+    let x = &c.experiment;
+    let name_ok = !x.name.is_empty()
+        && x.name.len() <= 32
+        && x.name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+    k.check(name_ok, "experiment.name", || format!("must be 1–32 of a-z, 0-9, - and _, got {:?}", x.name));
+    k.check(!x.schemes.is_empty(), "experiment.schemes", || "must name at least one scheme".into());
+    k.at_least_one("experiment.seeds", x.seeds);
+    k.check(x.first_seed.checked_add(x.seeds).is_some(), "experiment.first_seed", || {
+        "first_seed + seeds overflows".into()
+    });
+    k.check(x.horizons.iter().all(|&n| n >= 1), "experiment.horizons", || {
+        format!("each N must be ≥ 1, got {:?}", x.horizons)
+    });
+    k.check(x.control_horizons.iter().all(|&nu| nu >= 1), "experiment.control_horizons", || {
+        format!("each Nu must be ≥ 1, got {:?}", x.control_horizons)
+    });
+    let smallest_n = x.horizons.iter().copied().min().unwrap_or(h.horizon);
+    let largest_nu = x.control_horizons.iter().copied().max().unwrap_or(h.control_horizon);
+    k.check_related(largest_nu <= smallest_n, "experiment.control_horizons", "experiment.horizons", || {
+        format!("every Nu must be ≤ every N; the largest Nu {largest_nu} exceeds the smallest N {smallest_n}")
+    });
+    if let Some(rows) = r.yaw_rate_rows {
+        k.check_related(rows <= smallest_n, "rnn.yaw_rate_rows", "experiment.horizons", || {
+            format!("must be ≤ the smallest swept N = {smallest_n}, got {rows}")
+        });
+    }
     k.0.map_or(Ok(()), Err)
 }

@@ -91,7 +91,7 @@ impl ChildProcess {
                 if let Some(status) = self.poll() {
                     return status;
                 }
-                std::thread::sleep(Duration::from_millis(5));
+                std::thread::sleep(Duration::from_millis(1));
             }
         }
         self.child.wait().unwrap_or_else(|_| std::process::ExitStatus::default())
@@ -200,6 +200,7 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     };
     orders.send(supervisor)?;
 
+    let spawned = Instant::now();
     let mut common = common_args(&domain, out);
     if options.busy_poll {
         common.push("--busy-poll".into());
@@ -259,24 +260,29 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     }
 
     let started = Instant::now();
+    let startup = started - spawned;
     supervisor.mode = Supervisor::RUN;
     supervisor.generation += 1;
     orders.send(supervisor)?;
     let mut interrupted = false;
-    let plant_exit = loop {
-        if let Some(status) = plant.poll() {
-            break Some(status);
-        }
+    // The plant's last status (finished or failed) arrives as an event just before it exits;
+    // the exit itself is polled as a fallback for a plant that dies without one.
+    let mut plant_done = false;
+    while !plant_done && plant.poll().is_none() {
         if wait(&waitset, Duration::from_millis(100))? == Woke::Terminate {
             interrupted = true;
-            break None;
+            break;
         }
-        status_in.drain(|_, _| {})?;
-    };
+        status_in.drain(|_, s: NodeStatus| {
+            plant_done |= s.layout_version == LAYOUT_VERSION
+                && s.role == NodeStatus::PLANT
+                && matches!(s.phase, NodeStatus::FINISHED | NodeStatus::FAILED);
+        })?;
+    }
     supervisor.mode = Supervisor::STOP;
     supervisor.generation += 1;
     orders.send(supervisor)?;
-    let plant_exit = plant_exit.unwrap_or_else(|| plant.finish(Duration::from_secs(2)));
+    let plant_exit = plant.finish(Duration::from_secs(2));
     estimator.finish(Duration::from_secs(2));
     controller.finish(Duration::from_secs(2));
     let wall = started.elapsed();
@@ -310,7 +316,7 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
             out.display()
         )));
     }
-    let summary = summarize_run(config, options, &clock, &report, wall)?;
+    let summary = summarize_run(config, options, &clock, &report, startup, wall)?;
     let path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(io_error(path))?;
@@ -332,6 +338,7 @@ fn summarize_run(
     options: &RunOptions,
     clock: &super::Clock,
     report: &PlantReport,
+    startup: Duration,
     wall: Duration,
 ) -> Result<RunSummary, PipelineError> {
     let out = &options.out;
@@ -379,6 +386,7 @@ fn summarize_run(
                 super::Clock::Realtime { period, .. } => Some(period.as_secs_f64() * 1e3),
                 super::Clock::Lockstep { .. } => None,
             },
+            startup_s: startup.as_secs_f64(),
             wall_time_s: wall.as_secs_f64(),
             missed_ticks: report.misses,
             rejected_commands: report.rejected,

@@ -1,5 +1,8 @@
 //! Reports of runs.
 
+pub mod chapter;
+pub mod experiment;
+pub mod figures;
 pub mod summary;
 
 pub use summary::RunSummary;

@@ -57,6 +57,9 @@ pub struct PipelineSummary {
     pub clock: String,
     /// Realtime tick period (ms).
     pub period_ms: Option<f64>,
+    /// Wall time from spawning the processes to all of them being ready (s).
+    #[serde(default)]
+    pub startup_s: f64,
     /// Wall time from the start order to the plant's exit (s).
     pub wall_time_s: f64,
     /// Ticks whose command missed its deadline (τ held).

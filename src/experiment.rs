@@ -1,0 +1,377 @@
+//! `auvctl exp`: every closed loop of an experiment — scheme × N × Nu × seed — through the
+//! process pipeline (lockstep), then its report.
+//!
+//! An experiment directory `<out>/<name>/<UTC timestamp>/` is never overwritten;
+//! `<out>/<name>/latest` points at the newest. Each loop is an ordinary run directory under
+//! `runs/`. An interrupted experiment keeps its finished runs and can be resumed with
+//! `--resume DIR`, which reruns only the runs without a `summary.json`.
+
+use crate::cli::{ClockArg, ClockArgs};
+use crate::config::Config;
+use crate::control::Scheme;
+use crate::pipeline::PipelineError;
+use crate::pipeline::supervisor::{RunOptions, run as run_loop};
+use crate::report::RunSummary;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// One closed loop of an experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct RunSpec {
+    /// The scheme.
+    pub scheme: Scheme,
+    /// N.
+    pub horizon: usize,
+    /// Nu.
+    pub control_horizon: usize,
+    /// The seed.
+    pub seed: u64,
+}
+
+impl RunSpec {
+    /// The run's directory name, e.g. `rnn-N9-Nu1-s007`.
+    pub fn dir_name(&self) -> String {
+        format!("{}-N{}-Nu{}-s{:03}", self.scheme, self.horizon, self.control_horizon, self.seed)
+    }
+
+    /// The experiment's configuration with this run's horizons.
+    pub fn config(&self, experiment: &Config) -> Config {
+        let mut c = experiment.clone();
+        c.mpc.horizon = self.horizon;
+        c.mpc.control_horizon = self.control_horizon;
+        c
+    }
+}
+
+/// Every run of the experiment, in the order they are run (cell by cell, seeds inside).
+pub fn plan(config: &Config) -> Vec<RunSpec> {
+    let x = &config.experiment;
+    let horizons = if x.horizons.is_empty() { vec![config.mpc.horizon] } else { x.horizons.clone() };
+    let controls =
+        if x.control_horizons.is_empty() { vec![config.mpc.control_horizon] } else { x.control_horizons.clone() };
+    let mut runs = Vec::new();
+    for &control_horizon in &controls {
+        for &horizon in &horizons {
+            for &scheme in &x.schemes {
+                for seed in x.first_seed..x.first_seed + x.seeds {
+                    runs.push(RunSpec { scheme, horizon, control_horizon, seed });
+                }
+            }
+        }
+    }
+    runs
+}
+
+/// What `auvctl exp` was asked for.
+#[derive(Debug, Clone)]
+pub struct ExperimentOptions {
+    /// Where `<name>/<timestamp>/` goes.
+    pub out: PathBuf,
+    /// Loops run at once (capped at the number of cores).
+    pub jobs: usize,
+    /// Continue this experiment directory instead of starting a new one.
+    pub resume: Option<PathBuf>,
+    /// Where the `auv-*` binaries are.
+    pub bin_dir: PathBuf,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+    /// The configuration file, for the resume hint.
+    pub config_path: Option<PathBuf>,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// What it was.
+    pub spec: RunSpec,
+    /// Its run directory.
+    pub dir: PathBuf,
+    /// Its summary.
+    pub summary: RunSummary,
+}
+
+/// Why an experiment did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A file could not be written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// `--resume` named something that is not an experiment directory of this experiment.
+    #[error("{0}")]
+    BadResume(String),
+    /// Ctrl-C or SIGTERM.
+    #[error(
+        "interrupted after {done} of {total} runs; the finished runs are kept in {}. Resume with: auvctl exp {}--resume {}",
+        dir.display(),
+        config.as_ref().map(|c| format!("--config {} ", c.display())).unwrap_or_default(),
+        dir.display()
+    )]
+    Interrupted {
+        /// Runs finished.
+        done: usize,
+        /// Runs planned.
+        total: usize,
+        /// The experiment directory.
+        dir: PathBuf,
+        /// The configuration file.
+        config: Option<PathBuf>,
+    },
+    /// Some runs failed; the others are reported.
+    #[error("{failed} of {total} runs failed (first: {first}); their logs are in {}", dir.display())]
+    RunsFailed {
+        /// Runs that failed.
+        failed: usize,
+        /// Runs planned.
+        total: usize,
+        /// The first failure.
+        first: String,
+        /// The experiment directory.
+        dir: PathBuf,
+    },
+    /// Writing the report failed.
+    #[error("writing the report: {0}")]
+    Report(String),
+}
+
+impl ExperimentError {
+    /// 2 for a bad `--resume`, 130 for an interrupt, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ExperimentError::BadResume(_) => 2,
+            ExperimentError::Interrupted { .. } => 130,
+            _ => 1,
+        }
+    }
+}
+
+fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> ExperimentError {
+    let path = path.into();
+    move |source| ExperimentError::Io { path, source }
+}
+
+/// `YYYYmmdd-HHMMSS` in UTC (civil-from-days, Hinnant 2013).
+fn timestamp(now: SystemTime) -> String {
+    let secs = now.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}{month:02}{day:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+/// A new experiment directory that did not exist before (a suffix is added within a second).
+fn new_directory(root: &Path) -> Result<PathBuf, ExperimentError> {
+    fs::create_dir_all(root).map_err(io(root))?;
+    let stamp = timestamp(SystemTime::now());
+    for attempt in 0..100 {
+        let name = if attempt == 0 { stamp.clone() } else { format!("{stamp}-{attempt}") };
+        let dir = root.join(name);
+        match fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(io(dir)(e)),
+        }
+    }
+    Err(ExperimentError::Report(format!("{}: no free directory name", root.display())))
+}
+
+/// Points `<root>/latest` at `dir` (replacing the link atomically).
+fn point_latest(root: &Path, dir: &Path) -> Result<(), ExperimentError> {
+    let target = dir.file_name().map(PathBuf::from).unwrap_or_else(|| dir.to_path_buf());
+    let tmp = root.join(".latest.tmp");
+    let _ = fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(&target, &tmp).map_err(io(tmp.clone()))?;
+    fs::rename(&tmp, root.join("latest")).map_err(io(root.join("latest")))
+}
+
+fn read_summary(dir: &Path) -> Option<RunSummary> {
+    serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).ok()?).ok()
+}
+
+/// The cores of this machine.
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
+}
+
+/// Where the experiment's runs went and how long they took.
+#[derive(Debug, Clone)]
+pub struct ExperimentRuns {
+    /// The experiment directory.
+    pub dir: PathBuf,
+    /// Every finished run, in plan order.
+    pub results: Vec<RunResult>,
+    /// Wall time of this invocation's runs.
+    pub wall: Duration,
+    /// Loops run at once.
+    pub jobs: usize,
+}
+
+/// Runs (or resumes) the experiment's loops. The report is written by
+/// [`crate::report::experiment::write_report`].
+pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRuns, ExperimentError> {
+    let root = options.out.join(&config.experiment.name);
+    let dir = match &options.resume {
+        Some(dir) => {
+            let stored = fs::read_to_string(dir.join("config.toml")).map_err(|_| {
+                ExperimentError::BadResume(format!("{}: not an experiment directory (no config.toml)", dir.display()))
+            })?;
+            let stored: Config = toml::from_str(&stored)
+                .map_err(|e| ExperimentError::BadResume(format!("{}/config.toml: {}", dir.display(), e.message())))?;
+            if &stored != config {
+                return Err(ExperimentError::BadResume(format!(
+                    "{} was run with another configuration; resume it with its own {}/config.toml",
+                    dir.display(),
+                    dir.display()
+                )));
+            }
+            dir.clone()
+        }
+        None => {
+            let dir = new_directory(&root)?;
+            let path = dir.join("config.toml");
+            fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(io(path))?;
+            point_latest(&root, &dir)?;
+            dir
+        }
+    };
+    let runs_dir = dir.join("runs");
+    fs::create_dir_all(&runs_dir).map_err(io(runs_dir.clone()))?;
+
+    let planned = plan(config);
+    let mut todo = Vec::new();
+    for spec in &planned {
+        let run_dir = runs_dir.join(spec.dir_name());
+        if read_summary(&run_dir).is_none() {
+            if run_dir.exists() {
+                // An unfinished run of an interrupted invocation: ours to redo.
+                fs::remove_dir_all(&run_dir).map_err(io(run_dir.clone()))?;
+            }
+            todo.push(*spec);
+        }
+    }
+    let jobs = options.jobs.clamp(1, cores());
+    let bar = if options.progress {
+        let bar = indicatif::ProgressBar::new(planned.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} runs, ETA {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_message(config.experiment.name.clone());
+        bar.set_position((planned.len() - todo.len()) as u64);
+        bar
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+
+    let started = Instant::now();
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let failures: Mutex<Vec<(RunSpec, String)>> = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                while !stop.load(Ordering::Relaxed) {
+                    let Some(spec) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else { break };
+                    let run_options = RunOptions {
+                        scheme: spec.scheme,
+                        seed: spec.seed,
+                        out: runs_dir.join(spec.dir_name()),
+                        force: false,
+                        clock: ClockArgs {
+                            clock: ClockArg::Lockstep,
+                            period_ms: None,
+                            deadline_ms: None,
+                            timeout_ms: 2000.0,
+                            max_misses: 3,
+                        },
+                        noop_controller: false,
+                        bin_dir: options.bin_dir.clone(),
+                        controller_id: 1,
+                        busy_poll: false,
+                    };
+                    match run_loop(&spec.config(config), &run_options) {
+                        Ok(_) => bar.inc(1),
+                        Err(PipelineError::Interrupted { .. }) => stop.store(true, Ordering::Relaxed),
+                        Err(e) => {
+                            bar.inc(1);
+                            let mut message = e.to_string();
+                            let mut source = std::error::Error::source(&e);
+                            while let Some(cause) = source {
+                                message.push_str(&format!(": {cause}"));
+                                source = cause.source();
+                            }
+                            failures.lock().expect("no poisoned lock").push((*spec, message));
+                        }
+                    }
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let wall = started.elapsed();
+
+    let results: Vec<RunResult> = planned
+        .iter()
+        .filter_map(|spec| {
+            let run_dir = runs_dir.join(spec.dir_name());
+            read_summary(&run_dir).map(|summary| RunResult { spec: *spec, dir: run_dir, summary })
+        })
+        .collect();
+    if stop.load(Ordering::Relaxed) {
+        return Err(ExperimentError::Interrupted {
+            done: results.len(),
+            total: planned.len(),
+            dir,
+            config: options.config_path.clone(),
+        });
+    }
+    let failures = failures.into_inner().expect("no poisoned lock");
+    if let Some((spec, message)) = failures.first() {
+        return Err(ExperimentError::RunsFailed {
+            failed: failures.len(),
+            total: planned.len(),
+            first: format!("{}: {message}", spec.dir_name()),
+            dir,
+        });
+    }
+    Ok(ExperimentRuns { dir, results, wall, jobs })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timestamps_are_civil_utc() {
+        // 2026-12-13 08:48:55 UTC
+        assert_eq!(timestamp(UNIX_EPOCH + Duration::from_secs(1_797_151_735)), "20261213-084855");
+        assert_eq!(timestamp(UNIX_EPOCH), "19700101-000000");
+        assert_eq!(timestamp(UNIX_EPOCH + Duration::from_secs(951_782_400)), "20000229-000000");
+    }
+
+    #[test]
+    fn the_plans_have_the_chapters_sizes() {
+        assert_eq!(plan(&Config::default()).len(), 60);
+        let exp2 = crate::config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/exp2.toml"))), &[])
+            .unwrap();
+        let runs = plan(&exp2.config);
+        assert_eq!(runs.len(), 4 * 3 * 3 * 5);
+        assert!(runs.iter().all(|r| r.control_horizon <= r.horizon));
+    }
+}
