@@ -1,7 +1,7 @@
 //! `auv-plant`: the simulated vehicle and the clock of one closed loop.
 #![forbid(unsafe_code)]
 
-use auvmpc::cli::{ClockArgs, ProcessArgs, exit_with, init_logging};
+use auvmpc::cli::{ClockArgs, ProcessArgs, SwapAt, exit_with, init_logging};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::plant::{PlantOptions, run};
 use clap::Parser;
@@ -21,6 +21,10 @@ struct Args {
     seed: u64,
     #[command(flatten)]
     clock: ClockArgs,
+    /// Planned swap: from tick TICK apply controller ID's commands (repeatable). The plant
+    /// holds the plan itself, so a lockstep run switches at exactly that tick.
+    #[arg(long, value_name = "TICK:ID")]
+    swap_at: Vec<SwapAt>,
 }
 
 fn main() -> ExitCode {
@@ -37,6 +41,7 @@ fn main() -> ExitCode {
                 run_dir: args.process.run_dir.clone(),
                 domain: args.process.domain()?,
                 waiting: args.process.waiting(),
+                planned_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
             let report = run(&options)?;
             tracing::info!(?report, "plant finished");

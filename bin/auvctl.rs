@@ -2,11 +2,13 @@
 #![forbid(unsafe_code)]
 
 use anyhow::Context;
-use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, init_logging};
+use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, init_logging};
 use auvmpc::config::ConfigError;
 use auvmpc::control::Scheme;
 use auvmpc::experiment::{ExperimentError, ExperimentOptions};
+use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
+use auvmpc::pipeline::client::{domain_of_run, format_controllers};
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
 use auvmpc::report::experiment::{main_table, write_report};
 use auvmpc::sim::{SimError, SimOptions, run_to_directory};
@@ -41,9 +43,31 @@ fn exit_code(error: &anyhow::Error) -> u8 {
         if let Some(e) = cause.downcast_ref::<ExperimentError>() {
             return e.exit_code();
         }
+        if cause.downcast_ref::<Refused>().is_some() {
+            return 2;
+        }
     }
     1
 }
+
+/// Sends a control request to the loop named by `target`; a refusal is an error (exit 2).
+fn control(target: &Target, request: ControlRequest) -> anyhow::Result<ControlResponse> {
+    let domain = match (&target.run, &target.domain) {
+        (Some(dir), _) => domain_of_run(dir)?,
+        (None, Some(name)) => auvmpc::ipc::Domain::new(name).map_err(PipelineError::from)?,
+        (None, None) => anyhow::bail!("name the loop with --run DIR or --domain NAME"),
+    };
+    let answer = auvmpc::pipeline::client::request(&domain, request, std::time::Duration::from_secs(5))?;
+    if answer.status != 0 {
+        return Err(Refused(answer.message()).into());
+    }
+    Ok(answer)
+}
+
+/// The supervisor refused a request.
+#[derive(Debug, thiserror::Error)]
+#[error("refused: {0}")]
+struct Refused(String);
 
 /// The directory of this executable, where the `auv-*` binaries are installed beside it.
 fn bin_dir() -> anyhow::Result<PathBuf> {
@@ -80,6 +104,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bin_dir,
                 controller_id: args.id,
                 busy_poll: args.busy_poll,
+                standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
+                scheduled_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
             let summary = run_pipeline(&loaded.config, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.out.display()))?;
@@ -116,6 +142,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 runs.dir.join("report.md").display()
             );
             Ok(())
+        }
+        Command::Controllers(target) => {
+            let answer = control(&target, ControlRequest { op: ControlRequest::LIST, ..ControlRequest::default() })?;
+            print!("{}", format_controllers(&answer));
+            Ok(())
+        }
+        Command::StartController(args) => {
+            let request = ControlRequest {
+                op: ControlRequest::START,
+                id: args.id,
+                scheme: Scheme::from(args.scheme).code(),
+                ..ControlRequest::default()
+            };
+            control(&args.target, request).map(|a| println!("{}", a.message()))
+        }
+        Command::Swap(args) => {
+            let request = ControlRequest {
+                op: ControlRequest::SWAP,
+                id: args.to,
+                at_tick: args.at_tick.unwrap_or(0),
+                ..ControlRequest::default()
+            };
+            control(&args.target, request).map(|a| println!("{}", a.message()))
+        }
+        Command::StopController(args) => {
+            let request = ControlRequest {
+                op: ControlRequest::STOP,
+                id: args.id,
+                flags: if args.force { ControlRequest::FORCE } else { 0 },
+                ..ControlRequest::default()
+            };
+            control(&args.target, request).map(|a| println!("{}", a.message()))
         }
         Command::Config(ConfigCommand::Show(args)) => {
             let loaded = args.load()?;
@@ -164,6 +222,23 @@ enum Command {
     /// latency histograms there, and prints the main table. Ctrl-C stops the running loops
     /// and keeps the finished ones; --resume DIR reruns only what is missing.
     Exp(ExpArgs),
+    /// List the controllers of a running loop: id, scheme, role, pid, last tick, p99 compute.
+    Controllers(Target),
+    /// Start another controller process on a running loop, as a standby.
+    ///
+    /// It computes every tick from the latest estimate and the applied input (so a later
+    /// swap to it is bumpless); its commands are not applied until `auvctl swap --to ID`.
+    StartController(StartArgs),
+    /// Make another controller the active one, from the next tick (or --at-tick).
+    ///
+    /// Refused, with the reason, if the controller is unknown, has exited, or has not yet
+    /// produced a valid command.
+    Swap(SwapArgs),
+    /// Stop a controller process of a running loop.
+    ///
+    /// Refused for the active controller unless --force, which first fails over to the
+    /// first ready standby.
+    StopController(StopArgs),
     /// Print the resolved configuration as TOML.
     #[command(subcommand)]
     Config(ConfigCommand),
@@ -225,6 +300,12 @@ struct RunArgs {
     /// only: each process then burns a core).
     #[arg(long)]
     busy_poll: bool,
+    /// Also start a standby controller with the loop: SCHEME:ID (repeatable).
+    #[arg(long, value_name = "SCHEME:ID")]
+    standby: Vec<StandbySpec>,
+    /// Plan a swap: from tick TICK apply controller ID (repeatable, in tick order).
+    #[arg(long, value_name = "TICK:ID")]
+    swap_at: Vec<SwapAt>,
     /// Overwrite the files of a non-empty output directory.
     #[arg(long)]
     force: bool,
@@ -247,4 +328,70 @@ struct ExpArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+/// Which running loop.
+#[derive(Debug, Args)]
+struct Target {
+    /// The loop's run directory (as given to `auvctl run --out`).
+    #[arg(long, value_name = "DIR", conflicts_with = "domain")]
+    run: Option<PathBuf>,
+    /// The loop's iceoryx2 domain name.
+    #[arg(long, value_name = "NAME")]
+    domain: Option<String>,
+}
+
+#[derive(Debug, Args)]
+struct StartArgs {
+    #[command(flatten)]
+    target: Target,
+    /// Controller scheme.
+    #[arg(long, value_enum)]
+    scheme: SchemeArg,
+    /// Its id (≥ 1), unique on the loop.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    id: u32,
+}
+
+#[derive(Debug, Args)]
+struct SwapArgs {
+    #[command(flatten)]
+    target: Target,
+    /// The controller to make active.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    to: u32,
+    /// The first tick to apply it (default: the next tick).
+    #[arg(long, value_name = "K")]
+    at_tick: Option<u64>,
+}
+
+#[derive(Debug, Args)]
+struct StopArgs {
+    #[command(flatten)]
+    target: Target,
+    /// The controller to stop.
+    #[arg(value_parser = clap::value_parser!(u32).range(1..))]
+    id: u32,
+    /// Also stop the active controller, after failing over to a standby.
+    #[arg(long)]
+    force: bool,
+}
+
+/// `SCHEME:ID`, e.g. `rnn:2`.
+#[derive(Debug, Clone)]
+struct StandbySpec {
+    scheme: SchemeArg,
+    id: u32,
+}
+
+impl std::str::FromStr for StandbySpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        use clap::ValueEnum;
+        let (scheme, id) = s.split_once(':').ok_or("expected SCHEME:ID, e.g. rnn:2")?;
+        let scheme =
+            SchemeArg::from_str(scheme, true).map_err(|_| format!("unknown scheme `{scheme}` (lmpc, nmpc, rnn)"))?;
+        let id = id.parse::<u32>().ok().filter(|&i| i >= 1).ok_or("the id must be an integer ≥ 1")?;
+        Ok(Self { scheme, id })
+    }
 }

@@ -203,3 +203,23 @@ pub fn exit_with(program: &str, result: Result<(), crate::pipeline::PipelineErro
         }
     }
 }
+
+/// `TICK:ID`, e.g. `50:2`: from tick TICK apply controller ID.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SwapAt {
+    /// The first tick the controller applies to.
+    pub tick: u64,
+    /// The controller id (≥ 1).
+    pub id: u32,
+}
+
+impl std::str::FromStr for SwapAt {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (tick, id) = s.split_once(':').ok_or("expected TICK:ID, e.g. 50:2")?;
+        let tick = tick.parse::<u64>().map_err(|_| format!("TICK must be a tick number, got `{tick}`"))?;
+        let id =
+            id.parse::<u32>().ok().filter(|&i| i >= 1).ok_or(format!("the id must be an integer ≥ 1, got `{id}`"))?;
+        Ok(Self { tick, id })
+    }
+}

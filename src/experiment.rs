@@ -304,6 +304,8 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
                         bin_dir: options.bin_dir.clone(),
                         controller_id: 1,
                         busy_poll: false,
+                        standbys: Vec::new(),
+                        scheduled_swaps: Vec::new(),
                     };
                     match run_loop(&spec.config(config), &run_options) {
                         Ok(_) => bar.inc(1),

@@ -126,13 +126,15 @@ pub struct TickRecord {
     pub output: ControlOutput,
 }
 
-/// A closed loop of one scheme.
+/// A closed loop: one vehicle, one estimator, and one or more controllers that all compute
+/// every tick (the standbys in shadow) while a schedule says whose command is applied — the
+/// in-process twin of a pipeline run with standbys and swaps.
 #[derive(Debug, Clone)]
 pub struct ClosedLoop {
     vehicle: VehicleSimulator,
     estimation: EstimationStage,
-    controller: AnyController,
-    controller_id: u32,
+    controllers: Vec<(u32, AnyController)>,
+    schedule: Vec<(u64, u32)>,
     reference: StateVector,
     ticks: u64,
 }
@@ -140,11 +142,27 @@ pub struct ClosedLoop {
 impl ClosedLoop {
     /// The loop of `scheme` with the run's `seed`; its controller reports as `controller_id`.
     pub fn new(config: &Config, scheme: Scheme, seed: u64, controller_id: u32) -> Self {
+        Self::with_controllers(config, seed, &[(controller_id, scheme)], &[(0, controller_id)])
+    }
+
+    /// A loop whose estimator is the first controller's pairing; `schedule` lists
+    /// (first tick, active id) in increasing tick order, starting at tick 0.
+    ///
+    /// # Panics
+    /// If the schedule is empty, does not start at 0, or names an id without a controller.
+    pub fn with_controllers(
+        config: &Config,
+        seed: u64,
+        controllers: &[(u32, Scheme)],
+        schedule: &[(u64, u32)],
+    ) -> Self {
+        assert!(schedule.first().is_some_and(|&(tick, _)| tick == 0), "the schedule starts at tick 0");
+        assert!(schedule.iter().all(|(_, id)| controllers.iter().any(|(c, _)| c == id)), "every scheduled id runs");
         Self {
             vehicle: VehicleSimulator::new(config, seed),
-            estimation: EstimationStage::new(config, config.filter_choice(scheme), seed),
-            controller: config.controller(scheme),
-            controller_id,
+            estimation: EstimationStage::new(config, config.filter_choice(controllers[0].1), seed),
+            controllers: controllers.iter().map(|&(id, scheme)| (id, config.controller(scheme))).collect(),
+            schedule: schedule.to_vec(),
             reference: config.reference(),
             ticks: config.scenario.ticks,
         }
@@ -155,9 +173,14 @@ impl ClosedLoop {
         self.vehicle.tick() >= self.ticks
     }
 
-    /// The controller.
+    /// The first controller.
     pub fn controller(&self) -> &AnyController {
-        &self.controller
+        &self.controllers[0].1
+    }
+
+    /// The controller with `id`.
+    pub fn controller_with_id(&self, id: u32) -> Option<&AnyController> {
+        self.controllers.iter().find(|(c, _)| *c == id).map(|(_, c)| c)
     }
 
     /// The vehicle.
@@ -165,16 +188,30 @@ impl ClosedLoop {
         &self.vehicle
     }
 
-    /// Runs tick k.
+    fn active_at(&self, tick: u64) -> u32 {
+        self.schedule.iter().rev().find(|(from, _)| *from <= tick).map_or(self.schedule[0].1, |&(_, id)| id)
+    }
+
+    /// Runs tick k: every controller computes from x̂(k) and the applied u(k−1); the
+    /// scheduled one's command is applied. The record's timing and output are the applied
+    /// controller's.
     pub fn step(&mut self, ts: f64) -> TickRecord {
         let tick = self.vehicle.tick();
         let state = *self.vehicle.state();
         let previous = *self.vehicle.applied();
         let estimate = self.estimation.estimate(&state, &previous);
         let input = ControlInput { tick, estimate, reference: self.reference, applied_previous: previous };
-        let clock = Stopwatch::start();
-        let output = self.controller.step(&input);
-        let compute_ns = clock.elapsed_ns();
+        let active = self.active_at(tick);
+        let mut chosen = None;
+        for (id, controller) in &mut self.controllers {
+            let clock = Stopwatch::start();
+            let output = controller.step(&input);
+            let compute_ns = clock.elapsed_ns();
+            if *id == active {
+                chosen = Some((output, compute_ns));
+            }
+        }
+        let (output, compute_ns) = chosen.expect("the active controller runs");
         let (applied, disturbance) = self.vehicle.advance(&output.command);
         let row = TrajectoryRow {
             tick,
@@ -185,11 +222,11 @@ impl ClosedLoop {
             delta: applied - previous,
             drift: disturbance.drift_earth,
             random_force: disturbance.random_body,
-            controller: self.controller_id,
+            controller: active,
             iterations: output.iterations,
             status: output.status,
         };
-        let timing = TimingRow { tick, controller: self.controller_id, compute_ns, solve_ns: output.solve_ns };
+        let timing = TimingRow { tick, controller: active, compute_ns, solve_ns: output.solve_ns };
         TickRecord { row, timing, output }
     }
 }

@@ -2,7 +2,10 @@
 //! size, alignment, field offset and type to them.
 
 use crate::util::repo_path;
-use auvmpc::ipc::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supervisor};
+use auvmpc::ipc::{
+    Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, NodeStatus, PlantState,
+    Supervisor, SwitchEvent,
+};
 use std::collections::BTreeMap;
 use std::mem::{align_of, offset_of, size_of};
 
@@ -84,7 +87,38 @@ fn readme_tables_match_the_compiled_layouts() {
             active_id: "u32",
             generation: "u32",
             ticks: "u64",
-            effective_tick: "u64"
+            effective_tick: "u64",
+            reason: "u32",
+            padding: "u32"
+        }),
+        layout!(SwitchEvent {
+            layout_version: "u32",
+            reason: "u32",
+            tick: "u64",
+            from: "u32",
+            to: "u32",
+            time_ns: "u64"
+        }),
+        layout!(ControlRequest {
+            layout_version: "u32",
+            op: "u32",
+            request_id: "u64",
+            id: "u32",
+            scheme: "u32",
+            at_tick: "u64",
+            flags: "u32",
+            padding: "u32"
+        }),
+        layout!(ControllerEntry { id: "u32", scheme: "u32", role: "u32", pid: "u32", last_tick: "u64", p99_ns: "u64" }),
+        layout!(ControlResponse {
+            layout_version: "u32",
+            status: "u32",
+            request_id: "u64",
+            count: "u32",
+            active_id: "u32",
+            tick: "u64",
+            controllers: "[ControllerEntry; 12]",
+            message: "[u8; 240]"
         }),
         layout!(NodeStatus {
             layout_version: "u32",
@@ -112,6 +146,8 @@ fn readme_tables_match_the_compiled_layouts() {
             "u64" | "f64" => 8,
             "[f64; 3]" => 24,
             "[f64; 6]" => 48,
+            "[ControllerEntry; 12]" => 12 * size_of::<ControllerEntry>(),
+            "[u8; 240]" => 240,
             other => panic!("unknown type {other}"),
         };
         let mut end = 0;
@@ -132,6 +168,10 @@ fn type_names_are_the_documented_ones() {
     assert_eq!(type_name_of::<CommandHeader>(), "auvmpc::CommandHeader");
     assert_eq!(type_name_of::<Supervisor>(), "auvmpc::Supervisor");
     assert_eq!(type_name_of::<NodeStatus>(), "auvmpc::NodeStatus");
+    assert_eq!(type_name_of::<SwitchEvent>(), "auvmpc::SwitchEvent");
+    assert_eq!(type_name_of::<ControlRequest>(), "auvmpc::ControlRequest");
+    assert_eq!(type_name_of::<ControllerEntry>(), "auvmpc::ControllerEntry");
+    assert_eq!(type_name_of::<ControlResponse>(), "auvmpc::ControlResponse");
 
     fn type_name_of<T: ZeroCopySend>() -> &'static str {
         // SAFETY: this only reads the name; the layout it vouches for is what the test above

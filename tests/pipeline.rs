@@ -94,8 +94,9 @@ fn latency_files_decode_and_agree_with_the_summary() {
 
 #[test]
 fn a_realtime_run_keeps_its_cadence_without_misses() {
-    // A generous deadline (40 ms against ~0.1 ms of work): this checks that the realtime clock
-    // ticks on schedule and applies every command, not how fast the machine is.
+    // The chapter's tick and a generous deadline (150 ms against ~0.1 ms of work): this checks
+    // that the realtime clock ticks on schedule and applies every command, not how fast the
+    // machine is. (This VM stalls for 40+ ms a few times a minute; shorter deadlines miss.)
     let tmp = Leftovers::guard();
     for scheme in ["lmpc", "rnn"] {
         let run = tmp.path().join(scheme);
@@ -109,11 +110,11 @@ fn a_realtime_run_keeps_its_cadence_without_misses() {
             "--clock",
             "realtime",
             "--period-ms",
-            "50",
+            "200",
             "--deadline-ms",
-            "40",
+            "150",
             "--set",
-            "scenario.ticks=30",
+            "scenario.ticks=15",
         ]);
         let wall = started.elapsed();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -121,10 +122,10 @@ fn a_realtime_run_keeps_its_cadence_without_misses() {
         assert_eq!(s["pipeline"]["clock"], "realtime");
         assert_eq!(s["pipeline"]["missed_ticks"], 0, "{scheme}: {s}");
         let ticking = s["pipeline"]["wall_time_s"].as_f64().unwrap();
-        // 30 ticks on a 50 ms schedule: the last starts at 1.45 s.
-        assert!((1.45..2.5).contains(&ticking), "{scheme}: 30 ticks took {ticking} s");
-        assert!(wall >= Duration::from_millis(1450));
-        assert_eq!(read_rows(&run).len(), 30);
+        // 15 ticks on a 200 ms schedule: the last starts at 2.8 s.
+        assert!((2.8..4.0).contains(&ticking), "{scheme}: 15 ticks took {ticking} s");
+        assert!(wall >= Duration::from_millis(2800));
+        assert_eq!(read_rows(&run).len(), 15);
     }
 }
 
@@ -277,6 +278,8 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
             generation: 1,
             ticks,
             effective_tick: 0,
+            reason: 0,
+            padding: 0,
         })
         .unwrap();
     let mut controller = config.controller(Scheme::Rnn);
@@ -321,6 +324,8 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
             generation: 2,
             ticks,
             effective_tick: 0,
+            reason: 0,
+            padding: 0,
         })
         .unwrap();
     estimator.wait_timeout(Duration::from_secs(5));

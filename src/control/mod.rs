@@ -98,6 +98,16 @@ pub enum SolveStatus {
 }
 
 impl SolveStatus {
+    /// Every status, in code order.
+    pub const ALL: [SolveStatus; 6] = [
+        SolveStatus::Solved,
+        SolveStatus::MaxIterations,
+        SolveStatus::MaxTime,
+        SolveStatus::Infeasible,
+        SolveStatus::NumericalError,
+        SolveStatus::Held,
+    ];
+
     /// The name used in files.
     pub fn name(self) -> &'static str {
         match self {
@@ -112,30 +122,12 @@ impl SolveStatus {
 
     /// Parses [`Self::name`].
     pub fn from_name(name: &str) -> Option<Self> {
-        [
-            SolveStatus::Solved,
-            SolveStatus::MaxIterations,
-            SolveStatus::MaxTime,
-            SolveStatus::Infeasible,
-            SolveStatus::NumericalError,
-            SolveStatus::Held,
-        ]
-        .into_iter()
-        .find(|s| s.name() == name)
+        Self::ALL.into_iter().find(|s| s.name() == name)
     }
 
     /// The status of [`Self::code`] `code`.
     pub fn from_code(code: u32) -> Option<Self> {
-        [
-            SolveStatus::Solved,
-            SolveStatus::MaxIterations,
-            SolveStatus::MaxTime,
-            SolveStatus::Infeasible,
-            SolveStatus::NumericalError,
-            SolveStatus::Held,
-        ]
-        .into_iter()
-        .find(|s| s.code() == code)
+        Self::ALL.into_iter().find(|s| s.code() == code)
     }
 
     /// A small integer code for fixed-layout samples.

@@ -6,7 +6,10 @@ pub mod samples;
 pub mod services;
 
 pub use domain::Domain;
-pub use samples::{Command, CommandHeader, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Rejection, Supervisor};
+pub use samples::{
+    Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, LAYOUT_VERSION,
+    MAX_CONTROLLERS, NodeStatus, PlantState, Rejection, Supervisor, SwitchEvent,
+};
 pub use services::{Inbox, Outbox, Services, Topic};
 
 /// A failure of the transport.

@@ -14,7 +14,7 @@ use crate::model::{InputVector, StateVector};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of every layout in this module; bumped on any change.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// `auv/plant/state`: the true state at the start of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -114,8 +114,12 @@ pub struct Supervisor {
     pub generation: u32,
     /// K, the ticks the plant runs.
     pub ticks: u64,
-    /// Tick from which `active_id` applies (0: from the start).
+    /// First tick `active_id` applies to (0: at once, for the tick being decided).
     pub effective_tick: u64,
+    /// Why `active_id` changed: [`SwitchEvent::MANUAL`] or [`SwitchEvent::FAILOVER`].
+    pub reason: u32,
+    /// Explicit padding; always 0.
+    pub padding: u32,
 }
 
 impl Supervisor {
@@ -125,6 +129,164 @@ impl Supervisor {
     pub const RUN: u32 = 1;
     /// Finish the current tick and exit.
     pub const STOP: u32 = 2;
+}
+
+/// `auv/switch` (history 16): the plant tells everyone whose commands it applies from now on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::SwitchEvent")]
+#[repr(C)]
+pub struct SwitchEvent {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// [`SwitchEvent::MANUAL`] or [`SwitchEvent::FAILOVER`].
+    pub reason: u32,
+    /// The first tick whose command came from `to`.
+    pub tick: u64,
+    /// The controller applied before.
+    pub from: u32,
+    /// The controller applied from `tick` on.
+    pub to: u32,
+    /// Wall clock when the plant applied it (ns since the Unix epoch).
+    pub time_ns: u64,
+}
+
+impl SwitchEvent {
+    /// Ordered by the supervisor (`auvctl swap`).
+    pub const MANUAL: u32 = 0;
+    /// The active controller missed a command or died; a standby's command was applied.
+    pub const FAILOVER: u32 = 1;
+
+    /// `manual` or `failover`.
+    pub fn reason_name(reason: u32) -> &'static str {
+        if reason == Self::FAILOVER { "failover" } else { "manual" }
+    }
+}
+
+/// Most controllers one loop tracks (and one control response lists).
+pub const MAX_CONTROLLERS: usize = 12;
+
+/// `auv/control/request`: an `auvctl` command for the running supervisor.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::ControlRequest")]
+#[repr(C)]
+pub struct ControlRequest {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// [`ControlRequest::LIST`], [`ControlRequest::START`], [`ControlRequest::SWAP`] or
+    /// [`ControlRequest::STOP`].
+    pub op: u32,
+    /// Chosen by the requester; echoed in the response.
+    pub request_id: u64,
+    /// The controller id concerned.
+    pub id: u32,
+    /// For START: the scheme code ([`Command::scheme`]).
+    pub scheme: u32,
+    /// For SWAP: the first tick to apply (0: the next one).
+    pub at_tick: u64,
+    /// Bit 0: force (STOP of the active controller fails over first).
+    pub flags: u32,
+    /// Explicit padding; always 0.
+    pub padding: u32,
+}
+
+impl ControlRequest {
+    /// List the controllers.
+    pub const LIST: u32 = 1;
+    /// Start a controller process as a standby.
+    pub const START: u32 = 2;
+    /// Make a controller the active one.
+    pub const SWAP: u32 = 3;
+    /// Stop a controller process.
+    pub const STOP: u32 = 4;
+    /// [`ControlRequest::flags`]: also stop the active controller (after failing over).
+    pub const FORCE: u32 = 1;
+}
+
+/// One controller as the supervisor sees it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::ControllerEntry")]
+#[repr(C)]
+pub struct ControllerEntry {
+    /// Controller id.
+    pub id: u32,
+    /// Scheme code.
+    pub scheme: u32,
+    /// [`ControllerEntry::ACTIVE`], [`ControllerEntry::STANDBY`], [`ControllerEntry::STARTING`]
+    /// or [`ControllerEntry::EXITED`].
+    pub role: u32,
+    /// Process id.
+    pub pid: u32,
+    /// The last tick it answered (u64::MAX: none yet).
+    pub last_tick: u64,
+    /// p99 of its compute time so far (ns).
+    pub p99_ns: u64,
+}
+
+impl ControllerEntry {
+    /// Its commands are applied.
+    pub const ACTIVE: u32 = 1;
+    /// Computing in shadow.
+    pub const STANDBY: u32 = 2;
+    /// Started, no valid command yet.
+    pub const STARTING: u32 = 3;
+    /// The process has exited.
+    pub const EXITED: u32 = 4;
+}
+
+/// `auv/control/response`: the supervisor's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::ControlResponse")]
+#[repr(C)]
+pub struct ControlResponse {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// 0: done; 1: refused (see `message`).
+    pub status: u32,
+    /// The request's id.
+    pub request_id: u64,
+    /// Entries used in `controllers`.
+    pub count: u32,
+    /// The active controller's id.
+    pub active_id: u32,
+    /// The plant's latest tick.
+    pub tick: u64,
+    /// The controllers, `count` of them.
+    pub controllers: [ControllerEntry; MAX_CONTROLLERS],
+    /// A UTF-8 message, NUL-padded.
+    pub message: [u8; 240],
+}
+
+impl Default for ControlResponse {
+    fn default() -> Self {
+        Self {
+            layout_version: LAYOUT_VERSION,
+            status: 0,
+            request_id: 0,
+            count: 0,
+            active_id: 0,
+            tick: 0,
+            controllers: [ControllerEntry::default(); MAX_CONTROLLERS],
+            message: [0; 240],
+        }
+    }
+}
+
+impl ControlResponse {
+    /// Sets the message (truncated at a character boundary to fit).
+    pub fn set_message(&mut self, text: &str) {
+        let mut end = text.len().min(self.message.len());
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.message = [0; 240];
+        self.message[..end].copy_from_slice(&text.as_bytes()[..end]);
+    }
+
+    /// The message.
+    pub fn message(&self) -> String {
+        let end = self.message.iter().position(|&b| b == 0).unwrap_or(self.message.len());
+        String::from_utf8_lossy(&self.message[..end]).into_owned()
+    }
 }
 
 /// `auv/status`: each process's heartbeat, published on every state change and at least

@@ -8,7 +8,9 @@
 
 use super::IpcError;
 use super::domain::Domain;
-use super::samples::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supervisor};
+use super::samples::{
+    Command, CommandHeader, ControlRequest, ControlResponse, Estimate, NodeStatus, PlantState, Supervisor, SwitchEvent,
+};
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -28,6 +30,12 @@ pub const COMMAND: &str = "auv/command";
 pub const SUPERVISOR: &str = "auv/supervisor";
 /// `auv/status`.
 pub const STATUS: &str = "auv/status";
+/// `auv/switch`.
+pub const SWITCH: &str = "auv/switch";
+/// `auv/control/request`.
+pub const CONTROL_REQUEST: &str = "auv/control/request";
+/// `auv/control/response`.
+pub const CONTROL_RESPONSE: &str = "auv/control/response";
 
 /// Pinned QoS of one topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,6 +63,9 @@ pub fn qos(name: &str) -> TopicQos {
         SUPERVISOR => TopicQos { max_publishers: 4, max_subscribers: 32, history: 1, buffer: 4 },
         // History so that a supervisor or monitor that joins late sees who is up.
         STATUS => TopicQos { max_publishers: 32, max_subscribers: 8, history: 16, buffer: 64 },
+        SWITCH => TopicQos { max_publishers: 2, max_subscribers: 8, history: 16, buffer: 16 },
+        CONTROL_REQUEST => TopicQos { max_publishers: 8, max_subscribers: 2, history: 0, buffer: 16 },
+        CONTROL_RESPONSE => TopicQos { max_publishers: 2, max_subscribers: 8, history: 0, buffer: 16 },
         other => panic!("no QoS for unknown topic {other}"),
     }
 }
@@ -200,6 +211,12 @@ pub struct Services {
     pub supervisor: Topic<Supervisor>,
     /// `auv/status`.
     pub status: Topic<NodeStatus>,
+    /// `auv/switch`.
+    pub switch: Topic<SwitchEvent>,
+    /// `auv/control/request`.
+    pub control_request: Topic<ControlRequest>,
+    /// `auv/control/response`.
+    pub control_response: Topic<ControlResponse>,
 }
 
 impl Services {
@@ -220,6 +237,9 @@ impl Services {
             command: open_topic(&node, COMMAND)?,
             supervisor: open_topic(&node, SUPERVISOR)?,
             status: open_topic(&node, STATUS)?,
+            switch: open_topic(&node, SWITCH)?,
+            control_request: open_topic(&node, CONTROL_REQUEST)?,
+            control_response: open_topic(&node, CONTROL_RESPONSE)?,
             node,
         })
     }

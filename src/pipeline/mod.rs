@@ -19,8 +19,10 @@
 //! `bin/` only parse arguments and call [`plant::run`], [`estimator::run`] or
 //! [`controller::run`]; `auvctl run` calls [`supervisor::run`].
 
+pub mod client;
 pub mod controller;
 pub mod estimator;
+pub mod fleet;
 pub mod plant;
 pub mod supervisor;
 
@@ -68,6 +70,9 @@ pub enum PipelineError {
     /// A command-line value that makes no sense.
     #[error(transparent)]
     Clock(#[from] crate::cli::ClockError),
+    /// Run options that contradict each other (what, and how to fix it).
+    #[error("{0}")]
+    Usage(String),
     /// SIGINT/SIGTERM stopped the run.
     #[error("interrupted at tick {ticks}: the run directory {} keeps every completed tick; rerun the same command with a new --out to start over", dir.display())]
     Interrupted {
@@ -83,7 +88,10 @@ impl PipelineError {
     /// run stopped for lack of commands, 130 for an interrupt, 1 otherwise.
     pub fn exit_code(&self) -> u8 {
         match self {
-            PipelineError::Config(_) | PipelineError::NotEmpty(_) | PipelineError::Clock(_) => 2,
+            PipelineError::Config(_)
+            | PipelineError::NotEmpty(_)
+            | PipelineError::Clock(_)
+            | PipelineError::Usage(_) => 2,
             PipelineError::Ipc(IpcError::BadDomain(_)) => 2,
             PipelineError::NoCommand { .. } => 3,
             PipelineError::Interrupted { .. } => 130,
@@ -262,6 +270,39 @@ pub(crate) fn wait(
         Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => Ok(Woke::Terminate),
         Ok(_) => Ok(Woke::Events),
         Err(e) => Err(IpcError::runtime("waiting on the WaitSet".into(), e)),
+    }
+}
+
+/// Sleeps until `until` in slices of at most `slice`, calling `between` after each; returns
+/// [`Woke::Terminate`] as soon as SIGINT/SIGTERM arrive or `between` returns true. A plain
+/// sleep, not the WaitSet: its timeouts have epoll's 1 ms granularity, too coarse for
+/// millisecond periods.
+pub(crate) fn sleep_until(
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    until: std::time::Instant,
+    slice: Duration,
+    mut between: impl FnMut() -> Result<bool, IpcError>,
+) -> Result<Woke, IpcError> {
+    use iceoryx2::node::NodeWaitFailure;
+    loop {
+        let now = std::time::Instant::now();
+        if now >= until {
+            return Ok(Woke::Events);
+        }
+        match node.wait((until - now).min(slice)) {
+            Ok(()) => {}
+            Err(NodeWaitFailure::TerminationRequest) => return Ok(Woke::Terminate),
+            // Any signal cuts the sleep short (SIGUSR1 too); a zero wait tells whether it
+            // was a termination request.
+            Err(NodeWaitFailure::Interrupt) => {
+                if node.wait(Duration::ZERO).is_err() {
+                    return Ok(Woke::Terminate);
+                }
+            }
+        }
+        if between()? {
+            return Ok(Woke::Terminate);
+        }
     }
 }
 

@@ -5,8 +5,12 @@ use super::{PipelineError, Woke, attach, io_error, new_waitset, wait};
 use crate::cli::ClockArgs;
 use crate::config::Config;
 use crate::control::Scheme;
-use crate::ipc::{Domain, LAYOUT_VERSION, NodeStatus, Services, Supervisor};
+use crate::ipc::{
+    ControlRequest, ControlResponse, Domain, LAYOUT_VERSION, MAX_CONTROLLERS, NodeStatus, Services, Supervisor,
+    SwitchEvent,
+};
 use crate::metrics::{LatencySummary, run_metrics};
+use crate::pipeline::fleet::{Fleet, start_error};
 use crate::pipeline::plant::PlantReport;
 use crate::record::latency::{read_interval_log, summarize};
 use crate::record::read_trajectory;
@@ -41,11 +45,15 @@ pub struct RunOptions {
     pub controller_id: u32,
     /// Make every process poll instead of sleeping (transport benchmarks).
     pub busy_poll: bool,
+    /// Extra controllers started with the loop as standbys: (scheme, id).
+    pub standbys: Vec<(Scheme, u32)>,
+    /// Swaps planned ahead: (first tick, controller id), in tick order.
+    pub scheduled_swaps: Vec<(u64, u32)>,
 }
 
 /// A child process that is killed and reaped if it is still running when dropped, so that
 /// no process outlives the supervisor's run.
-struct ChildProcess {
+pub(crate) struct ChildProcess {
     name: &'static str,
     child: Child,
     log: PathBuf,
@@ -53,10 +61,25 @@ struct ChildProcess {
 }
 
 impl ChildProcess {
-    fn spawn(name: &'static str, bin_dir: &Path, args: &[String], logs: &Path) -> Result<Self, PipelineError> {
+    pub(crate) fn spawn(
+        name: &'static str,
+        bin_dir: &Path,
+        args: &[String],
+        logs: &Path,
+    ) -> Result<Self, PipelineError> {
+        Self::spawn_logged(name, bin_dir, args, &logs.join(format!("{name}.log")))
+    }
+
+    /// Starts `name` with stdout and stderr appended to `log`.
+    pub(crate) fn spawn_logged(
+        name: &'static str,
+        bin_dir: &Path,
+        args: &[String],
+        log: &Path,
+    ) -> Result<Self, PipelineError> {
         let program = bin_dir.join(name);
-        let log = logs.join(format!("{name}.log"));
-        let file = fs::File::create(&log).map_err(io_error(log.clone()))?;
+        let log = log.to_path_buf();
+        let file = fs::OpenOptions::new().create(true).append(true).open(&log).map_err(io_error(log.clone()))?;
         let err = file.try_clone().map_err(io_error(log.clone()))?;
         let child = Command::new(&program)
             .args(args)
@@ -68,12 +91,12 @@ impl ChildProcess {
         Ok(Self { name, child, log, exit: None })
     }
 
-    fn pid(&self) -> Pid {
+    pub(crate) fn pid(&self) -> Pid {
         Pid::from_raw(i32::try_from(self.child.id()).unwrap_or(i32::MAX))
     }
 
     /// The exit status if the process has exited (reaping it).
-    fn poll(&mut self) -> Option<ExitStatus> {
+    pub(crate) fn poll(&mut self) -> Option<ExitStatus> {
         if self.exit.is_none() {
             self.exit = self.child.try_wait().ok().flatten();
         }
@@ -81,7 +104,7 @@ impl ChildProcess {
     }
 
     /// Waits up to `grace` for the process to exit, then sends SIGTERM, then SIGKILL.
-    fn finish(&mut self, grace: Duration) -> ExitStatus {
+    pub(crate) fn finish(&mut self, grace: Duration) -> ExitStatus {
         for signal in [None, Some(Signal::SIGTERM), Some(Signal::SIGKILL)] {
             if let Some(signal) = signal {
                 let _ = kill(self.pid(), signal);
@@ -97,7 +120,7 @@ impl ChildProcess {
         self.child.wait().unwrap_or_else(|_| std::process::ExitStatus::default())
     }
 
-    fn log_tail(&self) -> String {
+    pub(crate) fn log_tail(&self) -> String {
         let text = fs::read_to_string(&self.log).unwrap_or_default();
         let lines: Vec<&str> = text.lines().collect();
         lines[lines.len().saturating_sub(5)..].join(" | ")
@@ -160,6 +183,41 @@ fn domain_has_live_nodes(domain: &Domain) -> bool {
     alive || listed.is_err()
 }
 
+/// Distinct ids, at most [`MAX_CONTROLLERS`], and planned swaps to known controllers at
+/// ticks the run reaches, in order.
+fn check_controllers(options: &RunOptions, ticks: u64) -> Result<(), PipelineError> {
+    let usage = |m: String| Err(PipelineError::Usage(m));
+    let mut ids = vec![options.controller_id];
+    for &(scheme, id) in &options.standbys {
+        if ids.contains(&id) {
+            return usage(format!(
+                "--standby {}:{id}: id {id} is taken; give each controller its own id",
+                scheme.name()
+            ));
+        }
+        ids.push(id);
+    }
+    if ids.len() > MAX_CONTROLLERS {
+        return usage(format!("{} controllers; at most {MAX_CONTROLLERS} fit one loop", ids.len()));
+    }
+    let mut previous = 0;
+    for &(tick, id) in &options.scheduled_swaps {
+        if !ids.contains(&id) {
+            return usage(format!(
+                "--swap-at {tick}:{id}: no controller {id} (ids {ids:?}); start it with --standby SCHEME:{id}"
+            ));
+        }
+        if tick == 0 || tick >= ticks {
+            return usage(format!("--swap-at {tick}:{id}: the tick must be in 1..{ticks} (the run's ticks)"));
+        }
+        if tick <= previous {
+            return usage(format!("--swap-at {tick}:{id}: planned swaps must be in increasing tick order"));
+        }
+        previous = tick;
+    }
+    Ok(())
+}
+
 fn common_args(domain: &Domain, out: &Path) -> Vec<String> {
     vec![
         "--domain".into(),
@@ -174,6 +232,7 @@ fn common_args(domain: &Domain, out: &Path) -> Vec<String> {
 /// Runs one closed loop as three processes; returns its summary (also in `summary.json`).
 pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, PipelineError> {
     let clock = options.clock.clock(config.scenario.ts)?;
+    check_controllers(options, config.scenario.ticks)?;
     let out = &options.out;
     prepare_directory(out, options.force)?;
     let config_path = out.join("config.toml");
@@ -186,19 +245,29 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
 
     let services = Services::open(&domain, "auvctl")?;
     let status_in = services.status.inbox()?;
+    let commands_in = services.command.inbox()?;
+    let states_in = services.plant_state.inbox()?;
+    let switches_in = services.switch.inbox()?;
+    let requests_in = services.control_request.inbox()?;
+    let responses = services.control_response.outbox()?;
     let orders = services.supervisor.outbox()?;
     let waitset = new_waitset()?;
     let _status_guard = attach(&waitset, status_in.listener())?;
+    let _switch_guard = attach(&waitset, switches_in.listener())?;
+    let _request_guard = attach(&waitset, requests_in.listener())?;
     let id = options.controller_id;
-    let mut supervisor = Supervisor {
+    let mut order = Supervisor {
         layout_version: LAYOUT_VERSION,
         mode: Supervisor::WAIT,
         active_id: id,
         generation: 1,
         ticks: config.scenario.ticks,
         effective_tick: 0,
+        reason: SwitchEvent::MANUAL,
+        padding: 0,
     };
-    orders.send(supervisor)?;
+    orders.send(order)?;
+    let mut events = EventLog::create(&out.join("events.jsonl"))?;
 
     let spawned = Instant::now();
     let mut common = common_args(&domain, out);
@@ -208,10 +277,15 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     let logs = out.join("logs");
     let seed = ["--seed".to_owned(), options.seed.to_string()];
     let filter = filter_name(config.filter_choice(options.scheme));
+    let planned: Vec<String> = options
+        .scheduled_swaps
+        .iter()
+        .flat_map(|(tick, id)| ["--swap-at".to_owned(), format!("{tick}:{id}")])
+        .collect();
     let mut plant = ChildProcess::spawn(
         "auv-plant",
         &options.bin_dir,
-        &[&common[..], &seed, &options.clock.to_args()].concat(),
+        &[&common[..], &seed, &options.clock.to_args(), &planned].concat(),
         &logs,
     )?;
     let mut estimator = ChildProcess::spawn(
@@ -220,19 +294,24 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
         &[&common[..], &seed, &["--filter".to_owned(), filter.to_owned()]].concat(),
         &logs,
     )?;
-    let mut controller_args =
-        [&common[..], &["--scheme".to_owned(), options.scheme.name().to_owned(), "--id".to_owned(), id.to_string()]]
-            .concat();
-    if options.noop_controller {
-        controller_args.push("--noop".into());
+    let mut fleet = Fleet::new(options.bin_dir.clone(), common.clone(), logs.clone());
+    let primary = (!options.noop_controller).then_some(options.scheme);
+    fleet.start(id, primary).map_err(|e| start_error(id, e))?;
+    events.write(0, "start_controller", id, fleet.scheme_name(id), "at start, active")?;
+    for &(scheme, standby) in &options.standbys {
+        fleet.start(standby, Some(scheme)).map_err(|e| start_error(standby, e))?;
+        events.write(0, "start_controller", standby, scheme.name(), "at start, standby")?;
     }
-    let mut controller = ChildProcess::spawn("auv-controller", &options.bin_dir, &controller_args, &logs)?;
+    for &(tick, to) in &options.scheduled_swaps {
+        events.write(0, "swap_planned", to, fleet.scheme_name(to), &format!("from tick {tick}"))?;
+    }
 
     // Ready: every process has its ports open.
-    let mut ready = [false; 3];
+    let mut expected: Vec<(u32, u32)> = vec![(NodeStatus::PLANT, 0), (NodeStatus::ESTIMATOR, 0)];
+    expected.extend(fleet.running().into_iter().map(|c| (NodeStatus::CONTROLLER, c)));
     let ready_by = Instant::now() + Duration::from_secs(30);
-    while ready.iter().any(|r| !r) {
-        for child in [&mut plant, &mut estimator, &mut controller] {
+    while !expected.is_empty() {
+        for child in [&mut plant, &mut estimator] {
             if let Some(status) = child.poll() {
                 return Err(PipelineError::Process(format!(
                     "{} exited before it was ready ({status}): {}",
@@ -241,56 +320,171 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
                 )));
             }
         }
+        if let Some((gone, status)) = fleet.reap().first() {
+            return Err(PipelineError::Process(format!(
+                "controller {gone} exited before it was ready ({status}): {}",
+                fleet.log_tail(*gone)
+            )));
+        }
         if Instant::now() > ready_by {
-            return Err(PipelineError::Process("the processes did not report ready within 30 s".into()));
+            return Err(PipelineError::Process(format!("not ready within 30 s: {expected:?} (role, id)")));
         }
         if wait(&waitset, Duration::from_millis(100))? == Woke::Terminate {
             return Err(PipelineError::Interrupted { ticks: 0, dir: out.clone() });
         }
         status_in.drain(|_, s: NodeStatus| {
             if s.layout_version == LAYOUT_VERSION && s.phase >= NodeStatus::READY {
-                match (s.role, s.id) {
-                    (NodeStatus::PLANT, _) => ready[0] = true,
-                    (NodeStatus::ESTIMATOR, _) => ready[1] = true,
-                    (NodeStatus::CONTROLLER, i) if i == id => ready[2] = true,
-                    _ => {}
-                }
+                let key = (s.role, if s.role == NodeStatus::CONTROLLER { s.id } else { 0 });
+                expected.retain(|e| *e != key);
             }
         })?;
     }
 
     let started = Instant::now();
     let startup = started - spawned;
-    supervisor.mode = Supervisor::RUN;
-    supervisor.generation += 1;
-    orders.send(supervisor)?;
-    let mut interrupted = false;
-    // The plant's last status (finished or failed) arrives as an event just before it exits;
-    // the exit itself is polled as a fallback for a plant that dies without one.
+    order.mode = Supervisor::RUN;
+    order.generation += 1;
+    orders.send(order)?;
+    let mut plant_tick = 0u64;
     let mut plant_done = false;
+    let mut interrupted = false;
+    let mut stop_after_switch: Option<u32> = None;
+    // The last answers, for clients that resend a request before its answer reached them.
+    let mut answered: std::collections::VecDeque<(u64, ControlResponse)> =
+        std::collections::VecDeque::with_capacity(32);
     while !plant_done && plant.poll().is_none() {
-        if wait(&waitset, Duration::from_millis(100))? == Woke::Terminate {
+        if wait(&waitset, Duration::from_millis(50))? == Woke::Terminate {
             interrupted = true;
             break;
         }
         status_in.drain(|_, s: NodeStatus| {
-            plant_done |= s.layout_version == LAYOUT_VERSION
-                && s.role == NodeStatus::PLANT
-                && matches!(s.phase, NodeStatus::FINISHED | NodeStatus::FAILED);
+            if s.layout_version != LAYOUT_VERSION {
+                return;
+            }
+            fleet.note_status(&s);
+            plant_done |= s.role == NodeStatus::PLANT && matches!(s.phase, NodeStatus::FINISHED | NodeStatus::FAILED);
         })?;
+        commands_in.drain(|h, c| {
+            if c.validate(None).is_ok() {
+                fleet.note_command(h.controller_id, h.generation, c.tick);
+            }
+        })?;
+        states_in.drain(|_, s| plant_tick = plant_tick.max(s.tick))?;
+        let mut switched = Vec::new();
+        switches_in.drain(|_, e: SwitchEvent| {
+            if e.layout_version == LAYOUT_VERSION {
+                switched.push(e);
+            }
+        })?;
+        for e in switched {
+            events.write(
+                e.tick,
+                "switch",
+                e.to,
+                fleet.scheme_name(e.to),
+                &format!("from {} ({})", e.from, SwitchEvent::reason_name(e.reason)),
+            )?;
+            if order.active_id != e.to {
+                // The plant failed over by itself: follow it, so that later orders agree.
+                order.active_id = e.to;
+                order.generation += 1;
+                order.effective_tick = 0;
+                order.reason = e.reason;
+                orders.send(order)?;
+            }
+            if stop_after_switch.is_some_and(|old| old == e.from) {
+                fleet.terminate(e.from);
+                events.write(
+                    e.tick,
+                    "stop_controller",
+                    e.from,
+                    fleet.scheme_name(e.from),
+                    "after the forced switch",
+                )?;
+                stop_after_switch = None;
+            }
+        }
+        for (gone, status) in fleet.reap() {
+            events.write(plant_tick, "controller_exited", gone, fleet.scheme_name(gone), &status.to_string())?;
+            if gone == order.active_id {
+                match fleet.healthy_standby(gone, plant_tick) {
+                    Some(to) => {
+                        order.active_id = to;
+                        order.generation += 1;
+                        order.effective_tick = 0;
+                        order.reason = SwitchEvent::FAILOVER;
+                        orders.send(order)?;
+                        events.write(
+                            plant_tick,
+                            "failover_ordered",
+                            to,
+                            fleet.scheme_name(to),
+                            &format!("controller {gone} died"),
+                        )?;
+                    }
+                    None => {
+                        tracing::warn!(
+                            controller = gone,
+                            "the active controller died and no standby is ready; the plant holds τ"
+                        );
+                        events.write(plant_tick, "no_standby", gone, fleet.scheme_name(gone), "τ is held")?;
+                    }
+                }
+            }
+        }
+        let mut requests = Vec::new();
+        requests_in.drain(|_, r: ControlRequest| requests.push(r))?;
+        for request in requests {
+            if let Some((_, earlier)) = answered.iter().find(|(id, _)| *id == request.request_id) {
+                responses.send(*earlier)?;
+                continue;
+            }
+            let mut answer = ControlResponse { request_id: request.request_id, ..ControlResponse::default() };
+            let outcome = handle_request(&request, &mut fleet, &mut order, plant_tick, &mut stop_after_switch);
+            match &outcome {
+                Ok(message) => answer.set_message(message),
+                Err(refusal) => {
+                    answer.status = 1;
+                    answer.set_message(refusal);
+                }
+            }
+            if let Ok(message) = &outcome
+                && request.op != ControlRequest::LIST
+            {
+                events.write(
+                    plant_tick,
+                    request_name(request.op),
+                    request.id,
+                    fleet.scheme_name(request.id),
+                    message,
+                )?;
+                if matches!(request.op, ControlRequest::SWAP | ControlRequest::STOP) {
+                    orders.send(order)?;
+                }
+            }
+            let entries = fleet.entries(order.active_id);
+            answer.count = entries.len() as u32;
+            answer.controllers[..entries.len()].copy_from_slice(&entries);
+            answer.active_id = order.active_id;
+            answer.tick = plant_tick;
+            responses.send(answer)?;
+            if answered.len() == 32 {
+                answered.pop_front();
+            }
+            answered.push_back((request.request_id, answer));
+        }
     }
-    supervisor.mode = Supervisor::STOP;
-    supervisor.generation += 1;
-    orders.send(supervisor)?;
+    order.mode = Supervisor::STOP;
+    order.generation += 1;
+    orders.send(order)?;
     let plant_exit = plant.finish(Duration::from_secs(2));
     estimator.finish(Duration::from_secs(2));
-    controller.finish(Duration::from_secs(2));
+    fleet.finish_all(Duration::from_secs(2));
     let wall = started.elapsed();
     // The supervisor's own ports go before the domain's files.
-    drop(_status_guard);
+    drop((_status_guard, _switch_guard, _request_guard));
     drop(waitset);
-    drop(status_in);
-    drop(orders);
+    drop((status_in, commands_in, states_in, switches_in, requests_in, responses, orders));
     drop(services);
     if let Err(e) = domain.remove_files() {
         tracing::warn!("could not remove the files of domain {}: {e}", domain.name());
@@ -323,8 +517,133 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     Ok(summary)
 }
 
+fn request_name(op: u32) -> &'static str {
+    match op {
+        ControlRequest::START => "start_request",
+        ControlRequest::SWAP => "swap_request",
+        ControlRequest::STOP => "stop_request",
+        _ => "list_request",
+    }
+}
+
+/// Carries out one `auvctl` request on the running loop; `Ok` holds the reply, `Err` the
+/// reason for refusing (nothing changed then). A swap or forced stop changes `order`, which
+/// the caller publishes.
+fn handle_request(
+    request: &ControlRequest,
+    fleet: &mut Fleet,
+    order: &mut Supervisor,
+    plant_tick: u64,
+    stop_after_switch: &mut Option<u32>,
+) -> Result<String, String> {
+    if request.layout_version != LAYOUT_VERSION {
+        return Err(format!(
+            "request layout {} does not match this supervisor's {LAYOUT_VERSION}",
+            request.layout_version
+        ));
+    }
+    let id = request.id;
+    let running = || {
+        let ids = fleet.running();
+        if ids.is_empty() { "none".to_owned() } else { ids.iter().map(u32::to_string).collect::<Vec<_>>().join(", ") }
+    };
+    match request.op {
+        ControlRequest::LIST => Ok(format!("{} controllers; active {}", fleet.running().len(), order.active_id)),
+        ControlRequest::START => {
+            let scheme = if request.scheme == crate::pipeline::controller::NOOP_SCHEME {
+                None
+            } else {
+                Some(
+                    Scheme::from_code(request.scheme)
+                        .ok_or_else(|| format!("unknown scheme code {}", request.scheme))?,
+                )
+            };
+            let pid = fleet.start(id, scheme)?;
+            Ok(format!(
+                "started controller {id} ({}, pid {pid}) as a standby; it answers from the next estimate",
+                fleet.scheme_name(id)
+            ))
+        }
+        ControlRequest::SWAP => {
+            if !fleet.known(id) {
+                return Err(format!("no controller {id}; running: {}", running()));
+            }
+            if !fleet.alive(id) {
+                return Err(format!("controller {id} has exited; running: {}", running()));
+            }
+            if fleet.last_tick(id).is_none() {
+                return Err(format!("controller {id} has not produced a valid command yet; try again in a tick"));
+            }
+            if order.active_id == id {
+                return Err(format!("controller {id} is already the active one"));
+            }
+            let tick = request.at_tick.max(plant_tick + 1);
+            order.active_id = id;
+            order.generation += 1;
+            order.effective_tick = tick;
+            order.reason = SwitchEvent::MANUAL;
+            Ok(format!("controller {id} becomes active from tick {tick}"))
+        }
+        ControlRequest::STOP => {
+            if !fleet.alive(id) {
+                return Err(format!("no running controller {id}; running: {}", running()));
+            }
+            if order.active_id != id {
+                fleet.terminate(id);
+                return Ok(format!("stopping standby controller {id}"));
+            }
+            if request.flags & ControlRequest::FORCE == 0 {
+                return Err(format!(
+                    "controller {id} is the active one; swap first, or pass --force to fail over and stop it"
+                ));
+            }
+            let to = fleet
+                .healthy_standby(id, plant_tick)
+                .ok_or_else(|| format!("controller {id} is active and no standby is ready to take over"))?;
+            order.active_id = to;
+            order.generation += 1;
+            order.effective_tick = plant_tick + 1;
+            order.reason = SwitchEvent::FAILOVER;
+            *stop_after_switch = Some(id);
+            Ok(format!("failing over from {id} to {to} at tick {}, then stopping {id}", plant_tick + 1))
+        }
+        other => Err(format!("unknown request {other}")),
+    }
+}
+
+/// `events.jsonl`: what the supervisor did and saw, one JSON object per line, flushed.
+struct EventLog {
+    file: std::io::BufWriter<fs::File>,
+    path: PathBuf,
+}
+
+impl EventLog {
+    fn create(path: &Path) -> Result<Self, PipelineError> {
+        let file = fs::File::create(path).map_err(io_error(path))?;
+        Ok(Self { file: std::io::BufWriter::new(file), path: path.to_path_buf() })
+    }
+
+    fn write(&mut self, tick: u64, event: &str, id: u32, scheme: &str, detail: &str) -> Result<(), PipelineError> {
+        use std::io::Write;
+        let time_ns =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let line = serde_json::json!({"time_ns": time_ns, "tick": tick, "event": event, "id": id, "scheme": scheme, "detail": detail});
+        writeln!(self.file, "{line}").and_then(|()| self.file.flush()).map_err(io_error(self.path.clone()))
+    }
+}
+
 fn read_plant_report(out: &Path) -> Option<PlantReport> {
     serde_json::from_str(&fs::read_to_string(out.join("plant.json")).ok()?).ok()
+}
+
+/// The scheme of a controller started during the run, from the supervisor's event log.
+fn scheme_from_log(out: &Path, id: u32) -> String {
+    let text = fs::read_to_string(out.join("events.jsonl")).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|e| e["event"] == "start_request" && e["id"] == id)
+        .and_then(|e| e["scheme"].as_str().map(str::to_owned))
+        .unwrap_or_else(|| "?".into())
 }
 
 fn hdr_summary(path: &Path) -> LatencySummary {
@@ -363,6 +682,32 @@ fn summarize_run(
     let final_error = crate::model::state_difference(&crate::model::StateVector::from(report.final_state), &reference);
     let latency = out.join("latency");
     let id = options.controller_id;
+    let mut controllers = Vec::new();
+    for entry in fs::read_dir(&latency).map_err(io_error(latency.clone()))?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(number) = name.strip_prefix("controller-").and_then(|n| n.strip_suffix(".compute.hlog")) else {
+            continue;
+        };
+        let Ok(cid) = number.parse::<u32>() else { continue };
+        let scheme = if cid == id && options.noop_controller {
+            "noop".to_owned()
+        } else if cid == id {
+            options.scheme.name().to_owned()
+        } else {
+            options
+                .standbys
+                .iter()
+                .find(|(_, s)| *s == cid)
+                .map_or_else(|| scheme_from_log(out, cid), |(s, _)| s.name().to_owned())
+        };
+        controllers.push(ControllerLatency {
+            id: cid,
+            scheme,
+            compute_us: hdr_summary(&latency.join(format!("controller-{cid}.compute.hlog"))),
+            solve_us: hdr_summary(&latency.join(format!("controller-{cid}.solve.hlog"))),
+        });
+    }
+    controllers.sort_by_key(|c| c.id);
     let neurons = match config.controller(options.scheme) {
         crate::control::AnyController::Rnn(rnn) => Some(rnn.neurons()),
         _ => None,
@@ -391,14 +736,11 @@ fn summarize_run(
             missed_ticks: report.misses,
             rejected_commands: report.rejected,
             late_commands: report.late,
+            covered_ticks: report.covered,
+            swaps: report.swaps.clone(),
             loop_latency_us: hdr_summary(&latency.join("plant.loop.hlog")),
             estimator_us: hdr_summary(&latency.join("estimator.hlog")),
-            controllers: vec![ControllerLatency {
-                id,
-                scheme: if options.noop_controller { "noop".into() } else { options.scheme.name().into() },
-                compute_us: hdr_summary(&latency.join(format!("controller-{id}.compute.hlog"))),
-                solve_us: hdr_summary(&latency.join(format!("controller-{id}.solve.hlog"))),
-            }],
+            controllers,
         }),
     })
 }

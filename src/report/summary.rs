@@ -66,8 +66,14 @@ pub struct PipelineSummary {
     pub missed_ticks: u64,
     /// Commands rejected as invalid.
     pub rejected_commands: u64,
-    /// Commands that arrived after their tick.
+    /// Commands of the active controller that arrived after their tick's deadline.
     pub late_commands: u64,
+    /// Ticks a standby covered for the active controller.
+    #[serde(default)]
+    pub covered_ticks: u64,
+    /// Every switch of the applied controller.
+    #[serde(default)]
+    pub swaps: Vec<crate::pipeline::plant::SwapRecord>,
     /// State published → active command received, from `latency/plant.loop.hlog`.
     pub loop_latency_us: LatencySummary,
     /// The estimator's step, from `latency/estimator.hlog`.
@@ -127,17 +133,21 @@ impl fmt::Display for RunSummary {
             let l = &p.loop_latency_us;
             write!(
                 f,
-                "\n  pipeline ({}{})         {:.2} s wall | missed ticks {} | rejected {} | late {}\n  loop latency [µs]       p50 {:.1}  p99 {:.1}  max {:.1}  (state published → command received)",
+                "\n  pipeline ({}{})         {:.2} s wall | missed ticks {} | covered {} | rejected {} | late {}\n  loop latency [µs]       p50 {:.1}  p99 {:.1}  max {:.1}  (state published → command received)",
                 p.clock,
                 p.period_ms.map(|ms| format!(", {ms} ms")).unwrap_or_default(),
                 p.wall_time_s,
                 p.missed_ticks,
+                p.covered_ticks,
                 p.rejected_commands,
                 p.late_commands,
                 l.p50,
                 l.p99,
                 l.max
             )?;
+            for swap in &p.swaps {
+                write!(f, "\n  switch at tick {:<11} {} → {} ({})", swap.tick, swap.from, swap.to, swap.reason)?;
+            }
         }
         Ok(())
     }
