@@ -11,6 +11,7 @@ use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers};
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
 use auvmpc::report::experiment::{main_table, write_report};
+use auvmpc::report::swaps::write_run_report;
 use auvmpc::sim::{SimError, SimOptions, run_to_directory};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -175,6 +176,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             control(&args.target, request).map(|a| println!("{}", a.message()))
         }
+        Command::Report(args) => {
+            let report =
+                write_run_report(&args.dir).map_err(|e| anyhow::anyhow!("reporting on {}: {e}", args.dir.display()))?;
+            println!(
+                "{} ticks, {} missed, {} switches; report: {}",
+                report.ticks,
+                report.missed_ticks,
+                report.switches.len(),
+                args.dir.join("report/report.md").display()
+            );
+            Ok(())
+        }
         Command::Config(ConfigCommand::Show(args)) => {
             let loaded = args.load()?;
             print!("{}", toml::to_string(&loaded.config).context("serializing the configuration")?);
@@ -239,9 +252,26 @@ enum Command {
     /// Refused for the active controller unless --force, which first fails over to the
     /// first ready standby.
     StopController(StopArgs),
+    /// Write the report of a finished `auvctl run`: timeline, switches, latency.
+    ///
+    /// Reads DIR's trajectory.csv, run.log, plant.json, events.jsonl (and injected.jsonl, if
+    /// a scenario wrote one) and latency/*.hlog, and writes DIR/report/report.md (the
+    /// timeline of controllers starting, stopping and switching; Δu at each switch; missed
+    /// ticks; swap latency, request → first applied command of the new controller; failover
+    /// latency, death → first standby command applied; per-controller latency percentiles),
+    /// report.json (the same numbers), trajectory.svg (coloured by the applied controller,
+    /// switches marked) and latency.svg (per-controller percentile plot).
+    Report(ReportArgs),
     /// Print the resolved configuration as TOML.
     #[command(subcommand)]
     Config(ConfigCommand),
+}
+
+#[derive(Debug, Args)]
+struct ReportArgs {
+    /// The run directory.
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
 }
 
 #[derive(Debug, Subcommand)]

@@ -29,7 +29,7 @@ echo "== realtime, 1 ms period, 10000 ticks: misses and compute µs (pipeline HD
 for scheme in lmpc rnn nmpc; do
     "$auvctl" run --scheme "$scheme" --out "$out/load-$scheme" --clock realtime --period-ms 1 --set scenario.ticks=10000 >/dev/null
     s="$out/load-$scheme/summary.json"
-    echo "$scheme: missed $(field "$s" 'd["pipeline"]["missed_ticks"]') / 10000, compute p50 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p50"]') p99 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p99"]'), loop p99 $(field "$s" 'd["pipeline"]["loop_latency_us"]["p99"]')"
+    echo "$scheme: missed $(field "$s" 'd["missed_ticks"]') / 10000, compute p50 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p50"]') p99 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p99"]'), loop p99 $(field "$s" 'd["pipeline"]["loop_latency_us"]["p99"]')"
 done
 
 echo "== misses per 1000 realtime ticks by period (deadline = period/2)"
@@ -38,7 +38,7 @@ for period in 20 10 5 2 1 0.5; do
     printf '%-8s' "$period"
     for scheme in lmpc rnn nmpc; do
         "$auvctl" run --scheme "$scheme" --out "$out/period-$scheme-$period" --clock realtime --period-ms "$period" --set scenario.ticks=1000 >/dev/null
-        printf '%8s' "$(field "$out/period-$scheme-$period/summary.json" 'd["pipeline"]["missed_ticks"]')"
+        printf '%8s' "$(field "$out/period-$scheme-$period/summary.json" 'd["missed_ticks"]')"
     done
     # The same machine's baseline, without auvmpc: 1000 sleeps of one period, counting those
     # that overshoot by more than half a period (what would be a miss).

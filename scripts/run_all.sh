@@ -3,19 +3,85 @@
 # controller processes over iceoryx2 — and writes their reports beside the thesis's numbers.
 #
 #   scripts/run_all.sh exp1 | exp2 | all [auvctl exp flags: --jobs J, --out DIR, --set k=v, --quiet]
+#   scripts/run_all.sh swap [--out DIR]
 #
 # exp1: Tables 3.2–3.6 and Figures 3.3–3.11 (config/exp1.toml); exp2: Table 3.7
 # (config/exp2.toml). Reports go to runs/<exp>/<timestamp>/report.md (runs/<exp>/latest is the
 # newest). The release binaries are built first if they are missing or stale.
+#
+# swap: the hot-swap scenario, 20 s in real time at the chapter's tick and set-point: NMPC
+# active from the start; an MPC-RNN standby joins at 5 s; swap to it at 10 s; the NMPC
+# process is stopped at 12 s; a linear MPC process joins at 14 s; the active MPC-RNN process
+# is SIGKILLed at 16 s (failover to linear MPC). Every step is an `auvctl` command on the
+# running loop, timed by the loop's own ticks. The run and its report (auvctl report) go to
+# runs/swap/<timestamp>/ (or --out DIR); it exits 3 if any tick was missed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 usage() {
     echo "usage: scripts/run_all.sh exp1|exp2|all [--jobs J] [--out DIR] [--set key=value ...] [--quiet]" >&2
+    echo "       scripts/run_all.sh swap [--out DIR]" >&2
+}
+
+# AUVCTL=path/to/auvctl uses that build (its sibling binaries too) instead of building one.
+auvctl=${AUVCTL:-target/release/auvctl}
+
+# The swap scenario; $1 is the run directory.
+swap_scenario() {
+    local dir=$1
+    "$auvctl" run --scheme nmpc --id 1 --clock realtime --seed 1 --config config/exp1.toml \
+        --set scenario.ticks=100 --out "$dir" &
+    local run_pid=$!
+    trap 'kill -INT "$run_pid" 2>/dev/null; wait "$run_pid"; exit 130' INT TERM
+
+    # Waits until the plant has recorded tick $1 (the header is the first line).
+    at_tick() {
+        while [ ! -f "$dir/trajectory.csv" ] || [ "$(wc -l <"$dir/trajectory.csv")" -lt $(($1 + 2)) ]; do
+            if ! kill -0 "$run_pid" 2>/dev/null; then
+                echo "run_all: the loop ended before tick $1; see $dir/logs/" >&2
+                exit 1
+            fi
+            sleep 0.01
+        done
+        echo "run_all: t = $(($1 / 5)) s (tick $1): ${*:2}" >&2
+    }
+    ctl() { "$auvctl" "$1" --run "$dir" "${@:2}"; }
+
+    at_tick 25 "start an MPC-RNN standby"
+    ctl start-controller --scheme rnn --id 2
+    at_tick 50 "swap to it"
+    ctl swap --to 2
+    at_tick 60 "stop the NMPC process"
+    ctl stop-controller 1
+    at_tick 70 "start a linear MPC standby"
+    ctl start-controller --scheme lmpc --id 3
+    at_tick 80 "SIGKILL the active MPC-RNN process"
+    local pid
+    pid=$(ctl controllers | awk '$1 == 2 && $3 == "active" { print $4 }')
+    if [ -z "$pid" ]; then
+        echo "run_all: controller 2 is not the active one at tick 80:" >&2
+        ctl controllers >&2
+        exit 1
+    fi
+    local now
+    now=$(date +%s%N)
+    kill -KILL "$pid"
+    printf '{"time_ns":%s,"tick":%s,"event":"sigkill","id":2,"scheme":"rnn","detail":"kill -9 %s by scripts/run_all.sh swap"}\n' \
+        "$now" "$(($(wc -l <"$dir/trajectory.csv") - 2))" "$pid" >"$dir/injected.jsonl"
+    wait "$run_pid"
+    trap - INT TERM
+    "$auvctl" report "$dir"
+    local missed
+    missed=$(sed -n 's/^  "missed_ticks": \([0-9]*\),*$/\1/p' "$dir/report/report.json")
+    if [ "$missed" != 0 ]; then
+        echo "run_all: $missed missed tick(s) in the swap scenario (see $dir/report/report.md)" >&2
+        exit 3
+    fi
 }
 
 case "${1:-}" in
     exp1 | exp2) experiments=("$1") ;;
+    swap) experiments=(swap) ;;
     all) experiments=(exp1 exp2) ;;
     -h | --help)
         usage
@@ -28,10 +94,28 @@ case "${1:-}" in
 esac
 shift
 
-echo "run_all: building the release binaries (skipped when up to date)" >&2
-cargo build --release --quiet --bins
+if [ -z "${AUVCTL:-}" ]; then
+    echo "run_all: building the release binaries (skipped when up to date)" >&2
+    cargo build --release --quiet --bins
+fi
+
+if [ "${experiments[0]}" = swap ]; then
+    out=runs/swap/$(date -u +%Y%m%dT%H%M%SZ)
+    case "${1:-}" in
+        --out) out=${2:?--out needs a directory} ;;
+        "") ;;
+        *)
+            usage
+            exit 2
+            ;;
+    esac
+    mkdir -p "$(dirname "$out")"
+    swap_scenario "$out"
+    [ "$out" = "runs/swap/${out#runs/swap/}" ] && ln -sfn "${out#runs/swap/}" runs/swap/latest
+    exit 0
+fi
 
 for experiment in "${experiments[@]}"; do
     echo "run_all: $experiment" >&2
-    target/release/auvctl exp --config "config/$experiment.toml" "$@"
+    "$auvctl" exp --config "config/$experiment.toml" "$@"
 done

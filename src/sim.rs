@@ -344,6 +344,8 @@ pub fn run_to_directory(
         compute_us: LatencySummary::from_nanoseconds(&compute),
         solve_us: LatencySummary::from_nanoseconds(&solve),
         pipeline: None,
+        swaps: None,
+        missed_ticks: None,
     };
     let summary_path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes to JSON");

@@ -39,7 +39,7 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
             fs::read(run.join("trajectory.csv")).unwrap(),
             "{scheme}: the pipeline must reproduce auvctl sim byte for byte"
         );
-        assert_eq!(summary(&run)["pipeline"]["missed_ticks"], 0);
+        assert_eq!(summary(&run)["missed_ticks"], 0);
     }
 }
 
@@ -120,7 +120,7 @@ fn a_realtime_run_keeps_its_cadence_without_misses() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let s = summary(&run);
         assert_eq!(s["pipeline"]["clock"], "realtime");
-        assert_eq!(s["pipeline"]["missed_ticks"], 0, "{scheme}: {s}");
+        assert_eq!(s["missed_ticks"], 0, "{scheme}: {s}");
         let ticking = s["pipeline"]["wall_time_s"].as_f64().unwrap();
         // 15 ticks on a 200 ms schedule: the last starts at 2.8 s.
         assert!((2.8..4.0).contains(&ticking), "{scheme}: 15 ticks took {ticking} s");
@@ -134,7 +134,7 @@ fn find_pid(run_dir: &Path, program: &str) -> Option<i32> {
 }
 
 #[test]
-fn killing_the_controller_holds_tau_counts_misses_and_stops_clearly() {
+fn killing_the_only_controller_holds_tau_counts_misses_and_stops_clearly() {
     let tmp = Leftovers::guard();
     let run = tmp.path().join("run");
     let mut auvctl = spawn_auvctl(&[
@@ -169,6 +169,11 @@ fn killing_the_controller_holds_tau_counts_misses_and_stops_clearly() {
     assert_eq!(log.ticks.iter().filter(|t| t.missed).count(), 3);
     let report: serde_json::Value = serde_json::from_str(&fs::read_to_string(run.join("plant.json")).unwrap()).unwrap();
     assert_eq!(report["misses"], 3);
+    // With no standby to fail over to, both the plant and the supervisor say so.
+    let plant_log = fs::read_to_string(run.join("logs/auv-plant.log")).unwrap();
+    assert!(plant_log.contains("no valid command in time and no standby; holding τ"), "{plant_log}");
+    let events = fs::read_to_string(run.join("events.jsonl")).unwrap();
+    assert!(events.contains("\"no_standby\""), "{events}");
 }
 
 fn spawn_alone(program: &str, domain: &Domain, dir: &Path, extra: &[&str]) -> processes::Child {

@@ -57,17 +57,13 @@ fn a_lockstep_swap_equals_the_in_process_loop_and_is_bumpless() {
         run.to_str().unwrap(),
     ]);
     let s = summary(&run);
-    assert_eq!(s["pipeline"]["swaps"].as_array().unwrap().len(), 1);
+    assert_eq!(s["swaps"].as_array().unwrap().len(), 1);
     assert_eq!(
-        (
-            s["pipeline"]["swaps"][0]["tick"].as_u64(),
-            s["pipeline"]["swaps"][0]["from"].as_u64(),
-            s["pipeline"]["swaps"][0]["to"].as_u64()
-        ),
+        (s["swaps"][0]["tick"].as_u64(), s["swaps"][0]["from"].as_u64(), s["swaps"][0]["to"].as_u64()),
         (Some(50), Some(1), Some(2))
     );
-    assert_eq!(s["pipeline"]["swaps"][0]["reason"], "manual");
-    assert_eq!(s["pipeline"]["missed_ticks"], 0);
+    assert_eq!(s["swaps"][0]["reason"], "manual");
+    assert_eq!(s["missed_ticks"], 0);
 
     // The in-process loop whose controller changes at tick 50 (the standby computing in
     // shadow from the start, as the process did) gives the same bytes.
@@ -132,8 +128,8 @@ fn killing_the_active_controller_fails_over_without_a_missed_tick() {
         .unwrap();
     assert_eq!(auvctl.wait_timeout(Duration::from_secs(30)).code(), Some(0), "{}", auvctl.stderr());
     let s = summary(&run);
-    assert_eq!(s["pipeline"]["missed_ticks"], 0, "{s}");
-    let swaps = s["pipeline"]["swaps"].as_array().unwrap();
+    assert_eq!(s["missed_ticks"], 0, "{s}");
+    let swaps = s["swaps"].as_array().unwrap();
     assert_eq!(swaps.len(), 1, "{swaps:?}");
     assert_eq!((swaps[0]["from"].as_u64(), swaps[0]["to"].as_u64()), (Some(1), Some(2)));
     assert_eq!(swaps[0]["reason"], "failover");
@@ -142,35 +138,106 @@ fn killing_the_active_controller_fails_over_without_a_missed_tick() {
     assert_eq!(recorded.len(), 600, "the loop finishes");
     assert!(recorded[..tick].iter().all(|r| r.controller == 1) && recorded[tick..].iter().all(|r| r.controller == 2));
     assert!(recorded.iter().all(|r| r.status != SolveStatus::Held));
+
+    // The report finds the failover and times it from the supervisor's notice of the exit
+    // (no injected kill time here) to the standby's first applied command.
+    ok(&["report", run.to_str().unwrap()]);
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("report/report.json")).unwrap()).unwrap();
+    let failover = &report["failover_latency"][0];
+    assert_eq!(
+        (failover["from"].as_u64(), failover["to"].as_u64(), failover["cause"].as_str()),
+        (Some(1), Some(2), Some("exit"))
+    );
+    assert_eq!(failover["first_standby_tick"].as_u64(), Some(tick as u64));
+    assert!(failover["latency_us"].as_f64().unwrap() > 0.0);
+    let applied: Vec<u64> =
+        report["controllers"].as_array().unwrap().iter().map(|c| c["applied_ticks"].as_u64().unwrap()).collect();
+    assert_eq!(applied, vec![tick as u64, 600 - tick as u64]);
 }
 
 #[test]
-fn without_a_standby_the_plant_holds_tau_and_says_so() {
+fn the_report_recomputes_switches_and_latency_from_the_run_files() {
     let tmp = Leftovers::guard();
     let run = tmp.path().join("run");
-    let mut auvctl = spawn_auvctl(&[
+    ok(&[
         "run",
         "--scheme",
-        "rnn",
+        "lmpc",
+        "--standby",
+        "rnn:2",
+        "--standby",
+        "nmpc:3",
+        "--swap-at",
+        "30:2",
+        "--swap-at",
+        "60:3",
         "--out",
         run.to_str().unwrap(),
-        "--timeout-ms",
-        "150",
-        "--max-misses",
-        "4",
-        "--set",
-        "scenario.ticks=100000",
     ]);
-    wait_for_lines(&run.join("trajectory.csv"), 50, Duration::from_secs(20));
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(find_pid(&run, "--id 1 ")), nix::sys::signal::Signal::SIGKILL)
-        .unwrap();
-    assert_eq!(auvctl.wait_timeout(Duration::from_secs(30)).code(), Some(1));
-    let plant_log = fs::read_to_string(run.join("logs/auv-plant.log")).unwrap();
-    assert!(plant_log.contains("no valid command in time and no standby; holding τ"), "{plant_log}");
-    let events = fs::read_to_string(run.join("events.jsonl")).unwrap();
-    assert!(events.contains("\"no_standby\""), "{events}");
+    let printed = ok(&["report", run.to_str().unwrap()]);
+    assert!(printed.contains("100 ticks, 0 missed, 2 switches"), "{printed}");
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("report/report.json")).unwrap()).unwrap();
     let recorded = rows(&run);
-    assert_eq!(recorded.iter().filter(|r| r.status == SolveStatus::Held).count(), 4);
+    for (switch, (tick, from, to)) in report["switches"].as_array().unwrap().iter().zip([(30, 1, 2), (60, 2, 3)]) {
+        assert_eq!(
+            (switch["tick"].as_u64(), switch["from"].as_u64(), switch["to"].as_u64()),
+            (Some(tick), Some(from), Some(to))
+        );
+        let delta: Vec<f64> = switch["delta"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let expected = recorded[tick as usize].command - recorded[tick as usize - 1].command;
+        assert_eq!(delta, expected.as_slice(), "Δu at tick {tick} is τ(k) − τ(k−1)");
+    }
+    // Planned swaps carry no request, so no swap latency; no failover either.
+    assert_eq!(report["swap_latency"].as_array().unwrap().len(), 0);
+    assert_eq!(report["failover_latency"].as_array().unwrap().len(), 0);
+    // Every controller computed in shadow too, not only on the ticks it was applied (a
+    // lockstep standby that falls behind skips to the freshest estimate, so not every tick).
+    for c in report["controllers"].as_array().unwrap() {
+        assert!(c["compute_us"]["count"].as_u64().unwrap() > c["applied_ticks"].as_u64().unwrap(), "{c}");
+    }
+    let md = fs::read_to_string(run.join("report/report.md")).unwrap();
+    assert!(md.contains("| 30 | 1 lmpc → 2 rnn | manual |"), "{md}");
+    for figure in ["trajectory.svg", "latency.svg"] {
+        let svg = fs::read_to_string(run.join("report").join(figure)).unwrap();
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{figure}");
+    }
+    // A directory that is not a run is refused with the file it lacks.
+    let out = run_auvctl(&["report", tmp.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("config.toml"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// `scripts/run_all.sh swap`, the 20 s scenario, end to end.
+#[test]
+fn the_swap_scenario_runs_with_no_missed_tick_and_reports_its_latencies() {
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("swap");
+    let out = std::process::Command::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/run_all.sh"))
+        .args(["swap", "--out", run.to_str().unwrap()])
+        .env("AUVCTL", processes::bin("auvctl"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("report/report.json")).unwrap()).unwrap();
+    assert_eq!(report["missed_ticks"], 0);
+    let switches: Vec<(u64, u64, String)> = report["switches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (s["from"].as_u64().unwrap(), s["to"].as_u64().unwrap(), s["reason"].as_str().unwrap().to_owned()))
+        .collect();
+    assert_eq!(switches, vec![(1, 2, "manual".to_owned()), (2, 3, "failover".to_owned())]);
+    let swap = &report["swap_latency"][0];
+    assert!(swap["ticks"].as_u64().unwrap() <= 2, "{swap}");
+    let failover = &report["failover_latency"][0];
+    assert_eq!(failover["cause"], "sigkill");
+    assert!(failover["ticks"].as_u64().unwrap() <= 2, "{failover}");
+    let recorded = rows(&run);
+    assert_eq!(recorded.len(), 100);
+    assert!(recorded.iter().all(|r| r.controller != 0));
 }
 
 /// A realtime loop with generous timing (the deadline is 4/5 of the period, 160 ms at the
@@ -266,12 +333,12 @@ fn manual_swap_and_forced_stop_on_a_running_loop() {
     assert!(forced.contains("failing over from 2 to 1"), "{forced}");
     auvctl.wait_timeout(Duration::from_secs(30));
     let s = summary(&run);
-    let swaps = s["pipeline"]["swaps"].as_array().unwrap();
+    let swaps = s["swaps"].as_array().unwrap();
     assert_eq!(swaps.len(), 2, "{swaps:?}");
     assert_eq!(swaps[0]["tick"], tick);
     assert_eq!((swaps[0]["to"].as_u64(), swaps[0]["reason"].as_str()), (Some(2), Some("manual")));
     assert_eq!((swaps[1]["from"].as_u64(), swaps[1]["to"].as_u64()), (Some(2), Some(1)));
-    assert_eq!(s["pipeline"]["missed_ticks"], 0);
+    assert_eq!(s["missed_ticks"], 0);
     let recorded = rows(&run);
     assert_eq!(recorded[tick as usize].controller, 2);
     assert_eq!(recorded.last().unwrap().controller, 1);

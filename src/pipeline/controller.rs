@@ -62,9 +62,13 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
     let parent = ParentWatch::new();
     let mut controller = options.scheme.map(|s| options.config.controller(s));
     let header = CommandHeader { controller_id: options.id, generation: options.generation };
-    let mut compute = LatencyRecorder::new(&format!("{node_name}.compute"), Duration::from_secs(1));
-    let mut solve = LatencyRecorder::new(&format!("{node_name}.solve"), Duration::from_secs(1));
     let latency_dir = options.run_dir.join("latency");
+    std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+    let recorder = |what: &str| {
+        LatencyRecorder::create(&latency_dir, &format!("{node_name}.{what}"), Duration::from_secs(1))
+            .map_err(io_error(latency_dir.clone()))
+    };
+    let (mut compute, mut solve) = (recorder("compute")?, recorder("solve")?);
     let mut report = ControllerReport::default();
     let mut last_tick: Option<u64> = None;
     let mut pending: Option<(Estimate, Stopwatch)> = None;
@@ -121,19 +125,13 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
         solve.record(solve_ns);
         last_tick = Some(estimate.tick);
         report.answered += 1;
-        compute.roll_if_due();
-        solve.roll_if_due();
+        compute.roll_if_due().and_then(|()| solve.roll_if_due()).map_err(io_error(latency_dir.clone()))?;
         if signals.take_dump_request() {
-            compute.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-            solve.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+            compute.flush().and_then(|()| solve.flush()).map_err(io_error(latency_dir.clone()))?;
         }
         status.progress(estimate.tick, report.skipped, report.rejected, compute.total().value_at_quantile(0.99))?;
     }
-    if report.answered > 0 {
-        std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-        compute.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-        solve.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-    }
+    compute.flush().and_then(|()| solve.flush()).map_err(io_error(latency_dir))?;
     status.phase(NodeStatus::FINISHED)?;
     Ok(report)
 }

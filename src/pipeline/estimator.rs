@@ -51,8 +51,10 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
     let parent = ParentWatch::new();
     let mut stage = EstimationStage::new(&options.config, options.filter, options.seed);
     let reference: [f64; 6] = options.config.reference().into();
-    let mut step_time = LatencyRecorder::new("estimator", Duration::from_secs(1));
     let latency_dir = options.run_dir.join("latency");
+    std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+    let mut step_time = LatencyRecorder::create(&latency_dir, "estimator", Duration::from_secs(1))
+        .map_err(io_error(latency_dir.clone()))?;
     let mut next_tick = 0u64;
     let mut rejected = 0u64;
     let mut skipped = 0u64;
@@ -106,16 +108,13 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
         if let Some(e) = failure.take() {
             return Err(e.into());
         }
-        step_time.roll_if_due();
+        step_time.roll_if_due().map_err(io_error(latency_dir.clone()))?;
         if signals.take_dump_request() {
-            step_time.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+            step_time.flush().map_err(io_error(latency_dir.clone()))?;
         }
         status.progress(next_tick.saturating_sub(1), skipped, rejected, step_time.total().value_at_quantile(0.99))?;
     }
-    if next_tick > 0 {
-        std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-        step_time.write_files(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-    }
+    step_time.flush().map_err(io_error(latency_dir))?;
     status.phase(NodeStatus::FINISHED)?;
     Ok(rejected)
 }

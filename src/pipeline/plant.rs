@@ -209,6 +209,11 @@ impl Selection {
     }
 }
 
+/// The `timing.csv` row of a command (every valid command, applied or not, late or not).
+fn timing_row(tick: u64, controller: u32, c: &Command) -> TimingRow {
+    TimingRow { tick, controller, compute_ns: c.compute_ns, solve_ns: c.solve_ns }
+}
+
 fn now_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
@@ -239,13 +244,14 @@ impl Files {
             trajectory: TrajectoryWriter::new(open("trajectory.csv")?).map_err(io_error(dir.join("trajectory.csv")))?,
             timing: TimingWriter::new(open("timing.csv")?).map_err(io_error(dir.join("timing.csv")))?,
             log: RunLogWriter::new(open("run.log")?, &header).map_err(io_error(dir.join("run.log")))?,
-            loop_latency: LatencyRecorder::new("plant.loop", Duration::from_secs(1)),
+            loop_latency: LatencyRecorder::create(&dir.join("latency"), "plant.loop", Duration::from_secs(1))
+                .map_err(io_error(dir.join("latency")))?,
         })
     }
 
     fn write_latency(&mut self, options: &PlantOptions) -> Result<(), PipelineError> {
         let dir = options.run_dir.join("latency");
-        self.loop_latency.write_files(&dir).map_err(io_error(dir))
+        self.loop_latency.flush().map_err(io_error(dir))
     }
 }
 
@@ -349,6 +355,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             padding: 0,
         })?;
         let published = Instant::now();
+        let published_ns = now_ns();
         let deadline = published
             + match options.clock {
                 Clock::Lockstep { timeout, .. } => timeout,
@@ -366,13 +373,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             let (active_now, active_since) = (selection.active(), selection.active_since());
             commands.drain(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
                 Ok(()) => {
-                    let timing = TimingRow {
-                        tick: k,
-                        controller: header.controller_id,
-                        compute_ns: c.compute_ns,
-                        solve_ns: c.solve_ns,
-                    };
-                    let _ = files.timing.write(&timing);
+                    let _ = files.timing.write(&timing_row(k, header.controller_id, &c));
                     if in_time {
                         received.push((header.controller_id, c));
                     } else if header.controller_id == active_now {
@@ -382,13 +383,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
                 Err(Rejection::UnexpectedTick { got, .. }) if got < k => {
                     // A standby slower than the active one is normal; only the active's count.
                     late_active += u64::from(header.controller_id == active_now && got >= active_since);
-                    let timing = TimingRow {
-                        tick: got,
-                        controller: header.controller_id,
-                        compute_ns: c.compute_ns,
-                        solve_ns: c.solve_ns,
-                    };
-                    let _ = files.timing.write(&timing);
+                    let _ = files.timing.write(&timing_row(got, header.controller_id, &c));
                 }
                 Err(_) => report.rejected += 1,
             })?;
@@ -433,6 +428,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             }
         })?;
 
+        let applied_ns = now_ns();
         let chosen = match selection.choose(k, &received) {
             Choice::Active(c) => Some((c, selection.active())),
             Choice::Covered { by, command } => {
@@ -501,11 +497,11 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             })
             .collect();
         let latency = chosen.and(in_time_latency);
-        let tick_log = TickLog::from_row(&row, chosen.is_none(), latency, commands_log);
+        let tick_log = TickLog::from_row(&row, chosen.is_none(), latency, commands_log, (published_ns, applied_ns));
         files.log.append(&tick_log).map_err(io_error(dir.join("run.log")))?;
         report.ticks = k + 1;
 
-        files.loop_latency.roll_if_due();
+        files.loop_latency.roll_if_due().map_err(io_error(dir.join("latency")))?;
         if signals.take_dump_request() {
             files.write_latency(options)?;
         }

@@ -12,6 +12,7 @@ use crate::ipc::{
 use crate::metrics::{LatencySummary, run_metrics};
 use crate::pipeline::fleet::{Fleet, start_error};
 use crate::pipeline::plant::PlantReport;
+use crate::record::events::{EventWriter, read_events};
 use crate::record::latency::{read_interval_log, summarize};
 use crate::record::read_trajectory;
 use crate::report::summary::{ControllerLatency, PipelineSummary, RunSummary};
@@ -136,9 +137,36 @@ impl Drop for ChildProcess {
     }
 }
 
+/// What a run writes into its directory: `--force` removes these first, so that nothing of
+/// an earlier run (a latency log, an injected event) is mistaken for this one's.
+const RUN_FILES: [&str; 12] = [
+    "trajectory.csv",
+    "timing.csv",
+    "run.log",
+    "plant.json",
+    "summary.json",
+    "events.jsonl",
+    "injected.jsonl",
+    "config.toml",
+    "latency",
+    "logs",
+    "config",
+    "report",
+];
+
 fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineError> {
-    if out.exists() && !force && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
-        return Err(PipelineError::NotEmpty(out.to_path_buf()));
+    if out.exists() && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
+        if !force {
+            return Err(PipelineError::NotEmpty(out.to_path_buf()));
+        }
+        for name in RUN_FILES {
+            let path = out.join(name);
+            let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
+            match removed {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_error(path)(e)),
+                _ => {}
+            }
+        }
     }
     for dir in [out.to_path_buf(), out.join("latency"), out.join("logs"), out.join("config")] {
         fs::create_dir_all(&dir).map_err(io_error(dir))?;
@@ -611,24 +639,19 @@ fn handle_request(
     }
 }
 
-/// `events.jsonl`: what the supervisor did and saw, one JSON object per line, flushed.
+/// `events.jsonl`, with errors that name it.
 struct EventLog {
-    file: std::io::BufWriter<fs::File>,
+    writer: EventWriter,
     path: PathBuf,
 }
 
 impl EventLog {
     fn create(path: &Path) -> Result<Self, PipelineError> {
-        let file = fs::File::create(path).map_err(io_error(path))?;
-        Ok(Self { file: std::io::BufWriter::new(file), path: path.to_path_buf() })
+        Ok(Self { writer: EventWriter::create(path).map_err(io_error(path))?, path: path.to_path_buf() })
     }
 
     fn write(&mut self, tick: u64, event: &str, id: u32, scheme: &str, detail: &str) -> Result<(), PipelineError> {
-        use std::io::Write;
-        let time_ns =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
-        let line = serde_json::json!({"time_ns": time_ns, "tick": tick, "event": event, "id": id, "scheme": scheme, "detail": detail});
-        writeln!(self.file, "{line}").and_then(|()| self.file.flush()).map_err(io_error(self.path.clone()))
+        self.writer.write(tick, event, id, scheme, detail).map_err(io_error(self.path.clone()))
     }
 }
 
@@ -638,12 +661,11 @@ fn read_plant_report(out: &Path) -> Option<PlantReport> {
 
 /// The scheme of a controller started during the run, from the supervisor's event log.
 fn scheme_from_log(out: &Path, id: u32) -> String {
-    let text = fs::read_to_string(out.join("events.jsonl")).unwrap_or_default();
-    text.lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .find(|e| e["event"] == "start_request" && e["id"] == id)
-        .and_then(|e| e["scheme"].as_str().map(str::to_owned))
-        .unwrap_or_else(|| "?".into())
+    read_events(&out.join("events.jsonl"))
+        .unwrap_or_default()
+        .into_iter()
+        .find(|e| e.event == "start_request" && e.id == id)
+        .map_or_else(|| "?".into(), |e| e.scheme)
 }
 
 fn hdr_summary(path: &Path) -> LatencySummary {
@@ -725,6 +747,8 @@ fn summarize_run(
         metrics: run_metrics(&rows, &reference, config.scenario.ts),
         compute_us: LatencySummary::from_nanoseconds(&compute),
         solve_us: LatencySummary::from_nanoseconds(&solve),
+        swaps: Some(report.swaps.clone()),
+        missed_ticks: Some(report.misses),
         pipeline: Some(PipelineSummary {
             clock: clock.name().to_owned(),
             period_ms: match clock {
@@ -733,11 +757,9 @@ fn summarize_run(
             },
             startup_s: startup.as_secs_f64(),
             wall_time_s: wall.as_secs_f64(),
-            missed_ticks: report.misses,
             rejected_commands: report.rejected,
             late_commands: report.late,
             covered_ticks: report.covered,
-            swaps: report.swaps.clone(),
             loop_latency_us: hdr_summary(&latency.join("plant.loop.hlog")),
             estimator_us: hdr_summary(&latency.join("estimator.hlog")),
             controllers,

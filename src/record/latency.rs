@@ -2,71 +2,101 @@
 //!
 //! Values are recorded in ns with 3 significant digits between 1 ns and 10 s. A process keeps
 //! one histogram for the whole run and one per interval (1 s of wall time by default), and
-//! writes, at exit and on SIGUSR1:
-//! - `<tag>.hgrm` — HdrHistogram's percentile-distribution text (as Java's
-//!   `outputPercentileDistribution` prints it, values in µs), which the HdrHistogram plotter
-//!   reads;
+//! writes into the run's `latency/` directory:
 //! - `<tag>.hlog` — an HdrHistogram interval log, each interval V2-deflate compressed (values
 //!   in ns; `MaxValueDivisor` 1000 makes the max column µs), which Java's HistogramLogReader
-//!   and Python's `hdrh` read.
-//!
-//! Files are written to a temporary name and renamed, so a reader never sees half a file.
+//!   and Python's `hdrh` read. Each interval is appended and flushed as it closes, so a
+//!   process killed with SIGKILL loses at most its last interval. A process that takes over
+//!   the tag of an earlier one (a controller id started again) appends to its log.
+//! - `<tag>.hgrm` — HdrHistogram's percentile-distribution text of the whole log (as Java's
+//!   `outputPercentileDistribution` prints it, values in µs), which the HdrHistogram plotter
+//!   reads; written at exit and on SIGUSR1, to a temporary name and renamed, so a reader
+//!   never sees half a file.
 
 use crate::metrics::LatencySummary;
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::interval_log::{
     IntervalLogHistogram, IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag,
 };
-use hdrhistogram::serialization::{Deserializer, Serializer, V2DeflateSerializer};
+use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
+use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
-use std::path::Path;
-use std::time::{Duration, Instant, SystemTime};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Significant digits of every latency histogram.
 pub const SIGNIFICANT_DIGITS: u8 = 3;
 /// Largest recordable latency (ns); larger values are clamped to it.
 pub const MAX_LATENCY_NS: u64 = 10_000_000_000;
+/// The interval log's max column is in µs.
+const MAX_VALUE_DIVISOR: f64 = 1000.0;
 
 /// An empty latency histogram (ns, 1 ns … 10 s, 3 significant digits).
 pub fn new_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, MAX_LATENCY_NS, SIGNIFICANT_DIGITS).expect("valid histogram bounds")
 }
 
-struct EncodedInterval {
-    start: Duration,
-    length: Duration,
-    bytes: Vec<u8>,
-}
-
-/// Records one latency per cycle and writes the run's `.hgrm` and `.hlog`.
+/// Records one latency per cycle into `<tag>.hlog` and `<tag>.hgrm`.
 pub struct LatencyRecorder {
     tag: String,
+    hgrm_path: PathBuf,
+    log: File,
+    /// The log's StartTime: interval timestamps count from it.
+    log_start: SystemTime,
     total: Histogram<u64>,
     interval: Histogram<u64>,
-    log_start: SystemTime,
-    run_start: Instant,
-    interval_start: Instant,
+    interval_start: (Instant, SystemTime),
     interval_length: Duration,
-    intervals: Vec<EncodedInterval>,
     serializer: V2DeflateSerializer,
+    line: Vec<u8>,
 }
 
 impl LatencyRecorder {
-    /// A recorder whose files are named `<tag>.hgrm` / `<tag>.hlog` (tag: letters, digits,
-    /// `-`, `_`, `.`), closing an interval every `interval_length`.
-    pub fn new(tag: &str, interval_length: Duration) -> Self {
-        let now = Instant::now();
-        Self {
+    /// A recorder writing `dir/<tag>.hlog` (tag: letters, digits, `-`, `_`, `.`), closing an
+    /// interval every `interval_length`. An existing log of the tag is continued: its
+    /// intervals count in the totals and new ones are appended.
+    pub fn create(dir: &Path, tag: &str, interval_length: Duration) -> io::Result<Self> {
+        let hlog_path = dir.join(format!("{tag}.hlog"));
+        let mut total = new_histogram();
+        let mut log_start = None;
+        if let Ok(bytes) = std::fs::read(&hlog_path)
+            && !bytes.is_empty()
+        {
+            let (earlier, _) = read_interval_log(&bytes)
+                .map_err(|e| io::Error::other(format!("{}: cannot continue it: {e}", hlog_path.display())))?;
+            total.add(&earlier).map_err(|e| io::Error::other(format!("{e:?}")))?;
+            log_start = start_time(&bytes).map(|since_epoch| UNIX_EPOCH + since_epoch);
+        }
+        let mut log = OpenOptions::new().create(true).append(true).open(&hlog_path)?;
+        let now = (Instant::now(), SystemTime::now());
+        let log_start = match log_start {
+            Some(start) => start,
+            None => {
+                let mut header = Vec::new();
+                let mut builder = IntervalLogWriterBuilder::new();
+                builder
+                    .add_comment(&format!("auvmpc latency `{tag}`: values in ns"))
+                    .with_start_time(now.1)
+                    .with_base_time(now.1)
+                    .with_max_value_divisor(MAX_VALUE_DIVISOR);
+                drop(builder.begin_log_with(&mut header, &mut V2DeflateSerializer::new())?);
+                log.write_all(&header)?;
+                log.flush()?;
+                now.1
+            }
+        };
+        Ok(Self {
             tag: tag.to_owned(),
-            total: new_histogram(),
+            hgrm_path: dir.join(format!("{tag}.hgrm")),
+            log,
+            log_start,
+            total,
             interval: new_histogram(),
-            log_start: SystemTime::now(),
-            run_start: now,
             interval_start: now,
             interval_length,
-            intervals: Vec::new(),
             serializer: V2DeflateSerializer::new(),
-        }
+            line: Vec::with_capacity(4096),
+        })
     }
 
     /// Records one value (ns), clamped to [1, 10 s]. Allocation-free.
@@ -77,66 +107,61 @@ impl LatencyRecorder {
         self.interval.saturating_record(v);
     }
 
-    /// The whole run so far.
+    /// The whole log so far.
     pub fn total(&self) -> &Histogram<u64> {
         &self.total
     }
 
     /// Closes the current interval if it has lasted `interval_length`. Call it outside the
-    /// timed part of a cycle: encoding takes tens of µs, once per interval.
-    pub fn roll_if_due(&mut self) {
-        if self.interval_start.elapsed() >= self.interval_length {
-            self.close_interval();
-        }
+    /// timed part of a cycle: encoding and appending take tens of µs, once per interval.
+    pub fn roll_if_due(&mut self) -> io::Result<()> {
+        if self.interval_start.0.elapsed() >= self.interval_length { self.close_interval() } else { Ok(()) }
     }
 
-    fn close_interval(&mut self) {
-        let now = Instant::now();
+    /// Appends the current interval (if it has values) to the log and flushes it.
+    fn close_interval(&mut self) -> io::Result<()> {
+        let now = (Instant::now(), SystemTime::now());
+        let started = std::mem::replace(&mut self.interval_start, now);
         if self.interval.is_empty() {
-            self.interval_start = now;
-            return;
+            return Ok(());
         }
-        let mut bytes = Vec::new();
-        if self.serializer.serialize(&self.interval, &mut bytes).is_ok() {
-            self.intervals.push(EncodedInterval {
-                start: self.interval_start - self.run_start,
-                length: now - self.interval_start,
-                bytes,
-            });
+        // A header-less writer for one line: the builder adds only the divisor comment,
+        // which is dropped so the log keeps one header.
+        self.line.clear();
+        {
+            let mut builder = IntervalLogWriterBuilder::new();
+            builder.with_max_value_divisor(MAX_VALUE_DIVISOR);
+            let mut writer = builder.begin_log_with(&mut self.line, &mut self.serializer)?;
+            let start = started.1.duration_since(self.log_start).unwrap_or_default();
+            writer
+                .write_histogram(&self.interval, start, now.0 - started.0, Tag::new(&self.tag))
+                .map_err(|e| io::Error::other(format!("encoding an interval: {e}")))?;
         }
+        let mut body = 0;
+        while self.line.get(body) == Some(&b'#') {
+            body += self.line[body..].iter().position(|&b| b == b'\n').map_or(self.line.len() - body, |p| p + 1);
+        }
+        self.log.write_all(&self.line[body..])?;
+        self.log.flush()?;
         self.interval.reset();
-        self.interval_start = now;
+        Ok(())
     }
 
-    /// Closes the current interval and writes `<tag>.hgrm` and `<tag>.hlog` into `dir`.
-    pub fn write_files(&mut self, dir: &Path) -> io::Result<()> {
-        self.close_interval();
+    /// Closes the current interval and writes `<tag>.hgrm` (the whole log so far).
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.close_interval()?;
         let mut hgrm = Vec::new();
         write_percentile_distribution(&self.total, &mut hgrm, 1000.0)?;
-        write_atomically(&dir.join(format!("{}.hgrm", self.tag)), &hgrm)?;
-
-        let mut hlog = Vec::new();
-        let mut serializer = V2DeflateSerializer::new();
-        let mut builder = IntervalLogWriterBuilder::new();
-        builder
-            .add_comment(&format!("auvmpc latency `{}`: values in ns", self.tag))
-            .with_start_time(self.log_start)
-            .with_base_time(self.log_start)
-            .with_max_value_divisor(1000.0);
-        let mut writer = builder.begin_log_with(&mut hlog, &mut serializer)?;
-        let tag = Tag::new(&self.tag);
-        let mut deserializer = Deserializer::new();
-        for interval in &self.intervals {
-            let h: Histogram<u64> = deserializer
-                .deserialize(&mut interval.bytes.as_slice())
-                .map_err(|e| io::Error::other(format!("re-reading an interval: {e:?}")))?;
-            writer
-                .write_histogram(&h, interval.start, interval.length, tag)
-                .map_err(|e| io::Error::other(format!("writing an interval: {e}")))?;
-        }
-        drop(writer);
-        write_atomically(&dir.join(format!("{}.hlog", self.tag)), &hlog)
+        write_atomically(&self.hgrm_path, &hgrm)
     }
+}
+
+/// The first StartTime of an interval log (since the Unix epoch).
+fn start_time(bytes: &[u8]) -> Option<Duration> {
+    IntervalLogIterator::new(bytes).find_map(|entry| match entry {
+        Ok(LogEntry::StartTime(t)) => Some(t),
+        _ => None,
+    })
 }
 
 fn write_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
@@ -274,25 +299,51 @@ mod tests {
 
     #[test]
     fn files_round_trip() {
-        let dir = std::env::temp_dir().join(format!("auvmpc-latency-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let mut recorder = LatencyRecorder::new("unit", Duration::from_millis(1));
+        let dir = tempfile::tempdir().unwrap();
+        let mut recorder = LatencyRecorder::create(dir.path(), "unit", Duration::from_millis(1)).unwrap();
         for i in 1..=1000u64 {
             recorder.record(i * 1000);
             if i % 250 == 0 {
                 std::thread::sleep(Duration::from_millis(2));
-                recorder.roll_if_due();
+                recorder.roll_if_due().unwrap();
             }
         }
-        recorder.write_files(&dir).unwrap();
-        let (merged, intervals) = read_interval_log(&std::fs::read(dir.join("unit.hlog")).unwrap()).unwrap();
+        recorder.flush().unwrap();
+        let (merged, intervals) = read_interval_log(&std::fs::read(dir.path().join("unit.hlog")).unwrap()).unwrap();
         assert_eq!(merged.len(), 1000);
         assert!(intervals >= 4, "{intervals} intervals");
         assert_eq!(merged.value_at_quantile(0.99), recorder.total().value_at_quantile(0.99));
-        let table = parse_percentile_distribution(&std::fs::read_to_string(dir.join("unit.hgrm")).unwrap()).unwrap();
+        let table =
+            parse_percentile_distribution(&std::fs::read_to_string(dir.path().join("unit.hgrm")).unwrap()).unwrap();
         assert_eq!(table.total_count, 1000);
         assert!((table.max - 1000.0).abs() <= 1.0, "max {} µs", table.max);
         assert_eq!(table.rows.last().map(|r| r.2), Some(1000));
-        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn closed_intervals_survive_a_kill_and_a_restart_continues_the_log() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.hlog");
+        let mut first = LatencyRecorder::create(dir.path(), "c", Duration::ZERO).unwrap();
+        for v in [10_000, 20_000, 30_000] {
+            first.record(v);
+            first.roll_if_due().unwrap();
+        }
+        first.record(99_000_000); // in the open interval: lost with the process
+        drop(first); // no flush, as after SIGKILL
+        let (kept, intervals) = read_interval_log(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!((kept.len(), intervals), (3, 3));
+        assert!(kept.max() < 31_000);
+
+        let mut second = LatencyRecorder::create(dir.path(), "c", Duration::ZERO).unwrap();
+        assert_eq!(second.total().len(), 3, "the earlier intervals count in the totals");
+        second.record(40_000);
+        second.flush().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text.matches("#[StartTime").count(), 1, "one header:\n{text}");
+        let (merged, intervals) = read_interval_log(text.as_bytes()).unwrap();
+        assert_eq!((merged.len(), intervals), (4, 4));
+        let hgrm = parse_percentile_distribution(&std::fs::read_to_string(dir.path().join("c.hgrm")).unwrap()).unwrap();
+        assert_eq!(hgrm.total_count, 4);
     }
 }

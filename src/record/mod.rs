@@ -1,5 +1,7 @@
-//! Files a run writes: trajectory and timing CSVs, QP dumps.
+//! Files a run writes: trajectory and timing CSVs, QP dumps, the binary run log, latency
+//! histograms and the supervisor's event log.
 
+pub mod events;
 pub mod latency;
 pub mod qp_dump;
 pub mod run_log;

@@ -12,7 +12,7 @@ use std::io::{self, Write};
 /// First bytes of every run log.
 pub const MAGIC: [u8; 8] = *b"AUVMPCLG";
 /// Version of the record types below.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// One record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -86,6 +86,11 @@ pub struct TickLog {
     pub loop_latency_ns: Option<u64>,
     /// Every command received for this tick.
     pub commands: Vec<CommandLog>,
+    /// Wall clock when x(k) was published (ns since the Unix epoch).
+    pub published_ns: u64,
+    /// Wall clock when τ(k) was chosen and applied (ns since the Unix epoch): the instant a
+    /// switch or failover took effect.
+    pub applied_ns: u64,
 }
 
 impl TickLog {
@@ -95,6 +100,7 @@ impl TickLog {
         missed: bool,
         loop_latency_ns: Option<u64>,
         commands: Vec<CommandLog>,
+        (published_ns, applied_ns): (u64, u64),
     ) -> Self {
         let arr3 = |v: &nalgebra::Vector3<f64>| [v[0], v[1], v[2]];
         Self {
@@ -112,6 +118,8 @@ impl TickLog {
             missed,
             loop_latency_ns,
             commands,
+            published_ns,
+            applied_ns,
         }
     }
 }

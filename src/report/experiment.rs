@@ -353,7 +353,7 @@ fn tracking_report(
                 jc_total,
                 runtime_us: summarize(&compute).into(),
                 iterations_mean: mean_std(&rs.iter().map(|r| r.summary.metrics.iterations_mean).collect::<Vec<_>>()).0,
-                missed_ticks: rs.iter().filter_map(|r| r.summary.pipeline.as_ref()).map(|p| p.missed_ticks).sum(),
+                missed_ticks: rs.iter().filter_map(|r| r.summary.missed_ticks).sum(),
                 mse_est_std,
                 mse_track_std,
                 ess_est_std,
@@ -479,7 +479,7 @@ fn latency_figure(
     for s in present {
         let path = dir.join("latency").join(format!("{s}.compute.hlog"));
         let (h, _) = read_interval_log(&fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?)?;
-        curves.push((s.title().to_owned(), h));
+        curves.push((s.title().to_owned(), figures::CurveColour::Scheme(*s), h));
     }
     figures::latency_percentiles(&curves, &dir.join("figures/latency.svg"))?;
     let _ = writeln!(report, "## Figures\n");

@@ -226,14 +226,23 @@ fn percentile_label(x: &f64) -> String {
     }
 }
 
+/// A curve's colour in [`latency_percentiles`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CurveColour {
+    /// The scheme's, as in the tracking figures.
+    Scheme(Scheme),
+    /// The controller id's, as in [`switch_timeline`].
+    Controller(u32),
+}
+
 /// The HdrHistogram percentile plot: latency against 1/(1 − p), both on log axes.
-pub fn latency_percentiles(curves: &[(String, Histogram<u64>)], path: &Path) -> Result<(), String> {
+pub fn latency_percentiles(curves: &[(String, CurveColour, Histogram<u64>)], path: &Path) -> Result<(), String> {
     let root = SVGBackend::new(path, (1200, 760)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut points = Vec::new();
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     let mut x_max: f64 = 10.0;
-    for (name, h) in curves {
+    for (name, c, h) in curves {
         let mut curve = Vec::new();
         for v in h.iter_quantiles(5) {
             let q = v.quantile_iterated_to();
@@ -247,7 +256,11 @@ pub fn latency_percentiles(curves: &[(String, Histogram<u64>)], path: &Path) -> 
             x_max = x_max.max(x);
             curve.push((x, y));
         }
-        points.push((name.clone(), curve));
+        let c = match *c {
+            CurveColour::Scheme(scheme) => colour(scheme),
+            CurveColour::Controller(id) => controller_colour(id),
+        };
+        points.push((name.clone(), c, curve));
     }
     if !lo.is_finite() {
         (lo, hi) = (0.1, 10.0);
@@ -269,10 +282,7 @@ pub fn latency_percentiles(curves: &[(String, Histogram<u64>)], path: &Path) -> 
         .axis_desc_style(("sans-serif", 18))
         .draw()
         .map_err(err)?;
-    let palette = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189)];
-    for (i, (name, curve)) in points.into_iter().enumerate() {
-        let scheme = Scheme::ALL.into_iter().find(|s| s.title() == name);
-        let c = scheme.map_or(palette[i % palette.len()], colour);
+    for (name, c, curve) in points {
         chart
             .draw_series(LineSeries::new(curve, c.stroke_width(2)))
             .map_err(err)?
@@ -385,6 +395,96 @@ pub fn runtime_vs_horizon(
                 .collect();
             if !published.is_empty() {
                 chart.draw_series(DashedLineSeries::new(published, 8, 6, c.stroke_width(2))).map_err(err)?;
+            }
+        }
+    }
+    root.present().map_err(err)
+}
+
+/// Colours for controller ids in one run's figures (id 0, τ held, is grey).
+pub fn controller_colour(id: u32) -> RGBColor {
+    const PALETTE: [RGBColor; 6] = [
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+    ];
+    if id == 0 { RGBColor(128, 128, 128) } else { PALETTE[(id as usize - 1) % PALETTE.len()] }
+}
+
+/// One run against time, coloured by the controller applied at each tick, with the switch
+/// instants as dashed verticals: x, y, ψ against the set-point and the applied τ.
+/// `controllers` are the (id, label) pairs of the legend; `switches` (t, label) pairs.
+pub fn switch_timeline(
+    path: &Path,
+    title: &str,
+    rows: &[TrajectoryRow],
+    reference: &crate::model::StateVector,
+    controllers: &[(u32, String)],
+    switches: &[(f64, String)],
+) -> Result<(), String> {
+    let panels: [(&str, Pick, Option<f64>); 6] = [
+        ("x [m]", |r| r.state[0], Some(reference[0])),
+        ("y [m]", |r| r.state[1], Some(reference[1])),
+        ("ψ [rad]", |r| r.state[2], Some(reference[2])),
+        ("τ_X [N]", |r| r.command[0], None),
+        ("τ_Y [N]", |r| r.command[1], None),
+        ("τ_N [N·m]", |r| r.command[2], None),
+    ];
+    let root = SVGBackend::new(path, (1400, 230 * panels.len() as u32 + 110)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (top, body) = root.split_vertically(50);
+    top.titled(title, ("sans-serif", 24)).map_err(err)?;
+    let (strip, body) = body.split_vertically(44);
+    let mut entries: Vec<(String, RGBColor, bool)> =
+        controllers.iter().map(|(id, label)| (label.clone(), controller_colour(*id), false)).collect();
+    entries.push(("switch".into(), BLACK, true));
+    legend_strip(&strip, &entries)?;
+    let t_end = rows.last().map_or(1.0, |r| r.t.max(1e-9));
+    for (index, (area, (label, pick, reference))) in body.split_evenly((panels.len(), 1)).iter().zip(panels).enumerate()
+    {
+        let values = rows.iter().map(pick).chain(reference).filter(|v| v.is_finite());
+        let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (-1.0, 1.0) };
+        let pad = ((hi - lo) * 0.08).max(1e-9);
+        let mut chart = ChartBuilder::on(area)
+            .margin(10)
+            .x_label_area_size(if index + 1 == panels.len() { 44 } else { 24 })
+            .y_label_area_size(80)
+            .build_cartesian_2d(0.0..t_end, (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc(if index + 1 == panels.len() { "t [s]" } else { "" })
+            .y_desc(label)
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()
+            .map_err(err)?;
+        // Each segment takes the colour of the controller applied at its end tick.
+        chart
+            .draw_series(rows.windows(2).map(|w| {
+                PathElement::new(
+                    vec![(w[0].t, pick(&w[0])), (w[1].t, pick(&w[1]))],
+                    controller_colour(w[1].controller).stroke_width(2),
+                )
+            }))
+            .map_err(err)?;
+        if let Some(r) = reference {
+            chart
+                .draw_series(DashedLineSeries::new(vec![(0.0, r), (t_end, r)], 8, 6, BLACK.mix(0.5).stroke_width(1)))
+                .map_err(err)?;
+        }
+        for (t, text) in switches {
+            chart
+                .draw_series(DashedLineSeries::new(vec![(*t, lo - pad), (*t, hi + pad)], 6, 4, BLACK.stroke_width(1)))
+                .map_err(err)?;
+            if index == 0 {
+                chart
+                    .draw_series(std::iter::once(Text::new(text.clone(), (*t, hi + pad * 0.2), ("sans-serif", 14))))
+                    .map_err(err)?;
             }
         }
     }

@@ -4,5 +4,6 @@ pub mod chapter;
 pub mod experiment;
 pub mod figures;
 pub mod summary;
+pub mod swaps;
 
 pub use summary::RunSummary;

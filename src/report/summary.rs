@@ -35,6 +35,13 @@ pub struct RunSummary {
     /// What only a run through the process pipeline has (absent for `auvctl sim`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pipeline: Option<PipelineSummary>,
+    /// Every switch of the applied controller (pipeline runs; `trajectory.csv`'s
+    /// `controller` column shows the id applied each tick).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub swaps: Option<Vec<crate::pipeline::plant::SwapRecord>>,
+    /// Ticks without a valid command in time, τ held (pipeline runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub missed_ticks: Option<u64>,
 }
 
 /// Per-controller latency of a pipeline run, from its HDR histograms (µs).
@@ -62,8 +69,6 @@ pub struct PipelineSummary {
     pub startup_s: f64,
     /// Wall time from the start order to the plant's exit (s).
     pub wall_time_s: f64,
-    /// Ticks whose command missed its deadline (τ held).
-    pub missed_ticks: u64,
     /// Commands rejected as invalid.
     pub rejected_commands: u64,
     /// Commands of the active controller that arrived after their tick's deadline.
@@ -71,9 +76,6 @@ pub struct PipelineSummary {
     /// Ticks a standby covered for the active controller.
     #[serde(default)]
     pub covered_ticks: u64,
-    /// Every switch of the applied controller.
-    #[serde(default)]
-    pub swaps: Vec<crate::pipeline::plant::SwapRecord>,
     /// State published → active command received, from `latency/plant.loop.hlog`.
     pub loop_latency_us: LatencySummary,
     /// The estimator's step, from `latency/estimator.hlog`.
@@ -137,7 +139,7 @@ impl fmt::Display for RunSummary {
                 p.clock,
                 p.period_ms.map(|ms| format!(", {ms} ms")).unwrap_or_default(),
                 p.wall_time_s,
-                p.missed_ticks,
+                self.missed_ticks.unwrap_or(0),
                 p.covered_ticks,
                 p.rejected_commands,
                 p.late_commands,
@@ -145,7 +147,7 @@ impl fmt::Display for RunSummary {
                 l.p99,
                 l.max
             )?;
-            for swap in &p.swaps {
+            for swap in self.swaps.iter().flatten() {
                 write!(f, "\n  switch at tick {:<11} {} → {} ({})", swap.tick, swap.from, swap.to, swap.reason)?;
             }
         }

@@ -1,0 +1,88 @@
+//! `events.jsonl`: what the supervisor did and saw during a run (controllers started and
+//! stopped, requests carried out, switches, deaths), one JSON object per line, each flushed
+//! as it happens. Scenario scripts add what they injected (a SIGKILL) to `injected.jsonl`
+//! in the same format.
+
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::Path;
+
+/// One event.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Event {
+    /// Wall clock (ns since the Unix epoch).
+    pub time_ns: u64,
+    /// The plant's latest tick when it happened.
+    pub tick: u64,
+    /// What: `start_controller`, `swap_planned`, `start_request`, `swap_request`,
+    /// `stop_request`, `switch`, `controller_exited`, `failover_ordered`, `no_standby`,
+    /// `stop_controller`, or (injected) `sigkill`.
+    pub event: String,
+    /// The controller concerned.
+    pub id: u32,
+    /// Its scheme (`lmpc`, `nmpc`, `rnn`, `noop`; `?` if unknown).
+    pub scheme: String,
+    /// Free text.
+    pub detail: String,
+}
+
+/// Appends events to a file, flushing each.
+#[derive(Debug)]
+pub struct EventWriter {
+    out: BufWriter<File>,
+}
+
+impl EventWriter {
+    /// Creates (truncates) `path`.
+    pub fn create(path: &Path) -> io::Result<Self> {
+        Ok(Self { out: BufWriter::new(File::create(path)?) })
+    }
+
+    /// Appends one event stamped now.
+    pub fn write(&mut self, tick: u64, event: &str, id: u32, scheme: &str, detail: &str) -> io::Result<()> {
+        let time_ns =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let record =
+            Event { time_ns, tick, event: event.to_owned(), id, scheme: scheme.to_owned(), detail: detail.to_owned() };
+        let line = serde_json::to_string(&record).map_err(io::Error::other)?;
+        writeln!(self.out, "{line}")?;
+        self.out.flush()
+    }
+}
+
+/// Reads an events file; a missing file is no events. A line that does not parse (a crash
+/// mid-write leaves at most the last one cut short) is an error naming its line.
+pub fn read_events(path: &Path) -> Result<Vec<Event>, String> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(format!("{}: {e}", path.display())),
+    };
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(n, l)| serde_json::from_str(l).map_err(|e| format!("{}:{}: {e}", path.display(), n + 1)))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn events_round_trip_and_bad_lines_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("events.jsonl");
+        let mut w = EventWriter::create(&path).unwrap();
+        w.write(3, "switch", 2, "rnn", "from 1 (manual)").unwrap();
+        w.write(9, "controller_exited", 1, "nmpc", "signal: 9").unwrap();
+        let events = read_events(&path).unwrap();
+        assert_eq!(events.len(), 2);
+        assert_eq!((events[0].tick, events[0].event.as_str(), events[0].id), (3, "switch", 2));
+        assert!(events[0].time_ns <= events[1].time_ns);
+        std::fs::write(&path, "{\"time_ns\": 1}\n").unwrap();
+        assert!(read_events(&path).unwrap_err().contains("events.jsonl:1:"));
+        assert_eq!(read_events(&dir.path().join("none.jsonl")).unwrap(), Vec::new());
+    }
+}
