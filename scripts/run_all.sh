@@ -46,15 +46,28 @@ swap_scenario() {
         echo "run_all: t = $(($1 / 5)) s (tick $1): ${*:2}" >&2
     }
     ctl() { "$auvctl" "$1" --run "$dir" "${@:2}"; }
+    # Waits until controller $1 answers as a standby: start-controller returns once the
+    # process is spawned, and on a loaded machine its first command can take several ticks.
+    ready() {
+        until ctl controllers | awk -v id="$1" '$1 == id && $3 == "standby" { found = 1 } END { exit !found }'; do
+            if ! kill -0 "$run_pid" 2>/dev/null; then
+                echo "run_all: the loop ended before controller $1 answered; see $dir/logs/" >&2
+                exit 1
+            fi
+            sleep 0.05
+        done
+    }
 
     at_tick 25 "start an MPC-RNN standby"
     ctl start-controller --scheme rnn --id 2
+    ready 2
     at_tick 50 "swap to it"
     ctl swap --to 2
     at_tick 60 "stop the NMPC process"
     ctl stop-controller 1
     at_tick 70 "start a linear MPC standby"
     ctl start-controller --scheme lmpc --id 3
+    ready 3
     at_tick 80 "SIGKILL the active MPC-RNN process"
     local pid
     pid=$(ctl controllers | awk '$1 == 2 && $3 == "active" { print $4 }')
@@ -75,6 +88,7 @@ swap_scenario() {
     missed=$(sed -n 's/^  "missed_ticks": \([0-9]*\),*$/\1/p' "$dir/report/report.json")
     if [ "$missed" != 0 ]; then
         echo "run_all: $missed missed tick(s) in the swap scenario (see $dir/report/report.md)" >&2
+        grep -h WARN "$dir/logs/auv-plant.log" | head -20 >&2
         exit 3
     fi
 }
