@@ -10,6 +10,9 @@ use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers};
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
+use auvmpc::record::export::{ExportFormat, export};
+use auvmpc::record::run_log::read_run_log;
+use auvmpc::replay::{ReplayError, ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
 use auvmpc::report::swaps::write_run_report;
 use auvmpc::sim::{SimError, SimOptions, run_to_directory};
@@ -44,8 +47,11 @@ fn exit_code(error: &anyhow::Error) -> u8 {
         if let Some(e) = cause.downcast_ref::<ExperimentError>() {
             return e.exit_code();
         }
-        if cause.downcast_ref::<Refused>().is_some() {
+        if cause.downcast_ref::<Refused>().is_some() || cause.downcast_ref::<ReplayError>().is_some() {
             return 2;
+        }
+        if cause.downcast_ref::<Mismatch>().is_some() {
+            return 3;
         }
     }
     1
@@ -69,6 +75,11 @@ fn control(target: &Target, request: ControlRequest) -> anyhow::Result<ControlRe
 #[derive(Debug, thiserror::Error)]
 #[error("refused: {0}")]
 struct Refused(String);
+
+/// A replay found a command that differs from the recorded one.
+#[derive(Debug, thiserror::Error)]
+#[error("the replay differs from the recording")]
+struct Mismatch;
 
 /// The directory of this executable, where the `auv-*` binaries are installed beside it.
 fn bin_dir() -> anyhow::Result<PathBuf> {
@@ -188,6 +199,37 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Command::Replay(args) => {
+            let options = ReplayOptions {
+                id: args.id,
+                scheme: args.scheme.map(Scheme::from),
+                overrides: args.set,
+                out: args.out,
+            };
+            let outcome = replay(&args.dir, &options)?;
+            println!("{outcome}");
+            match outcome {
+                ReplayOutcome::Differs { .. } => Err(Mismatch.into()),
+                _ => Ok(()),
+            }
+        }
+        Command::Export(args) => {
+            let path = args.dir.join("run.log");
+            let bytes =
+                std::fs::read(&path).map_err(|e| ReplayError::File { path: path.clone(), message: e.to_string() })?;
+            let log = read_run_log(&bytes).map_err(|message| ReplayError::File { path: path.clone(), message })?;
+            let out = args.out.unwrap_or_else(|| args.dir.join("export"));
+            let files = export(&log, args.format.into(), &out).map_err(anyhow::Error::msg)?;
+            let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+            println!("exported {} ticks: {}", log.ticks.len(), names.join(", "));
+            if log.truncated_bytes > 0 {
+                println!(
+                    "  ({} bytes at the end of run.log are a partial record, as a crash leaves; skipped)",
+                    log.truncated_bytes
+                );
+            }
+            Ok(())
+        }
         Command::Config(ConfigCommand::Show(args)) => {
             let loaded = args.load()?;
             print!("{}", toml::to_string(&loaded.config).context("serializing the configuration")?);
@@ -262,6 +304,22 @@ enum Command {
     /// report.json (the same numbers), trajectory.svg (coloured by the applied controller,
     /// switches marked) and latency.svg (per-controller percentile plot).
     Report(ReportArgs),
+    /// Re-run a recorded controller on the run's recorded estimates and compare its commands.
+    ///
+    /// Rebuilds each tick's controller input from DIR/run.log (the estimate the plant
+    /// received, the applied τ(k−1)) and DIR/config.toml, steps controller --id on the ticks
+    /// it answered (timing.csv), and compares every command it had in time bit for bit
+    /// (τ, iterations, status). Prints "bit-identical" or the first difference (tick, field,
+    /// recorded and replayed values) and exits 3 then. --set changes the configuration first
+    /// (to see which tick a change affects). With --scheme, runs that scheme on the same
+    /// inputs instead and writes a counterfactual CSV (its τ beside the applied τ).
+    Replay(ReplayArgs),
+    /// Write the postcard run log (DIR/run.log) as CSV or JSON.
+    ///
+    /// csv: OUT/ticks.csv (trajectory.csv's columns, then missed, loop_latency_ns,
+    /// published_ns, applied_ns), OUT/commands.csv (every command received in time, active
+    /// and standbys) and OUT/header.json; json: OUT/run.json. OUT defaults to DIR/export.
+    Export(ExportArgs),
     /// Print the resolved configuration as TOML.
     #[command(subcommand)]
     Config(ConfigCommand),
@@ -272,6 +330,53 @@ struct ReportArgs {
     /// The run directory.
     #[arg(value_name = "DIR")]
     dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct ReplayArgs {
+    /// The run directory (of `auvctl run`).
+    #[arg(value_name = "RUN_DIR")]
+    dir: PathBuf,
+    /// The recorded controller to replay.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    id: u32,
+    /// Run this scheme on the recorded inputs instead and write the counterfactual CSV.
+    #[arg(long, value_enum)]
+    scheme: Option<SchemeArg>,
+    /// Override a key of the run's configuration: KEY=VALUE (repeatable).
+    #[arg(long, value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Where the counterfactual CSV goes [default: RUN_DIR/replay-SCHEME.csv].
+    #[arg(long, value_name = "FILE", requires = "scheme")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct ExportArgs {
+    /// The run directory (of `auvctl run`).
+    #[arg(value_name = "RUN_DIR")]
+    dir: PathBuf,
+    /// Output format.
+    #[arg(long, value_enum)]
+    format: FormatArg,
+    /// Output directory [default: RUN_DIR/export].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum FormatArg {
+    Csv,
+    Json,
+}
+
+impl From<FormatArg> for ExportFormat {
+    fn from(f: FormatArg) -> Self {
+        match f {
+            FormatArg::Csv => ExportFormat::Csv,
+            FormatArg::Json => ExportFormat::Json,
+        }
+    }
 }
 
 #[derive(Debug, Subcommand)]

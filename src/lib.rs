@@ -14,6 +14,7 @@ pub mod model;
 pub mod pipeline;
 pub mod predict;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod rng;
 pub mod sim;

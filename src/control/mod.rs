@@ -53,6 +53,11 @@ impl Scheme {
         Self::ALL.into_iter().find(|s| s.code() == code)
     }
 
+    /// Parses [`Self::name`].
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+
     /// The short name used on the command line and in files.
     pub fn name(self) -> &'static str {
         match self {

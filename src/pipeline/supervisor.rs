@@ -14,13 +14,13 @@ use crate::pipeline::fleet::{Fleet, start_error};
 use crate::pipeline::plant::PlantReport;
 use crate::record::events::{EventWriter, read_events};
 use crate::record::latency::{read_interval_log, summarize};
-use crate::record::read_trajectory;
+use crate::record::{read_timing, read_trajectory};
 use crate::report::summary::{ControllerLatency, PipelineSummary, RunSummary};
 use crate::sim::filter_name;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::fs;
-use std::io::{BufRead, BufReader};
+use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -689,17 +689,9 @@ fn summarize_run(
         .map_err(|e| PipelineError::Process(format!("{}: {e}", trajectory_path.display())))?;
     let timing_path = out.join("timing.csv");
     let timing = fs::File::open(&timing_path).map_err(io_error(timing_path.clone()))?;
-    let (mut compute, mut solve) = (Vec::new(), Vec::new());
-    for line in BufReader::new(timing).lines().skip(1) {
-        let line = line.map_err(io_error(timing_path.clone()))?;
-        let fields: Vec<u64> = line.split(',').filter_map(|f| f.parse().ok()).collect();
-        if let [_, controller, compute_ns, solve_ns] = fields[..]
-            && controller == u64::from(options.controller_id)
-        {
-            compute.push(compute_ns);
-            solve.push(solve_ns);
-        }
-    }
+    let timing = read_timing(timing).map_err(|e| PipelineError::Process(format!("{}: {e}", timing_path.display())))?;
+    let own = timing.iter().filter(|r| r.controller == options.controller_id);
+    let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
     let reference = config.reference();
     let final_error = crate::model::state_difference(&crate::model::StateVector::from(report.final_state), &reference);
     let latency = out.join("latency");

@@ -2,6 +2,7 @@
 //! histograms and the supervisor's event log.
 
 pub mod events;
+pub mod export;
 pub mod latency;
 pub mod qp_dump;
 pub mod run_log;
@@ -9,5 +10,5 @@ pub mod timing;
 pub mod trajectory;
 
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
-pub use timing::{TIMING_HEADER, TimingRow, TimingWriter};
+pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
 pub use trajectory::{TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, read_trajectory};

@@ -124,6 +124,27 @@ impl TickLog {
     }
 }
 
+impl TickLog {
+    /// The `trajectory.csv` row this record holds (the inverse of [`TickLog::from_row`]).
+    pub fn row(&self) -> Result<TrajectoryRow, String> {
+        use crate::model::{InputVector, StateVector};
+        Ok(TrajectoryRow {
+            tick: self.tick,
+            t: self.t,
+            state: StateVector::from(self.state),
+            estimate: StateVector::from(self.estimate),
+            command: InputVector::from(self.command),
+            delta: InputVector::from(self.delta),
+            drift: nalgebra::Vector2::from(self.drift),
+            random_force: nalgebra::Vector3::from(self.random_force),
+            controller: self.controller,
+            iterations: self.iterations,
+            status: crate::control::SolveStatus::from_code(self.status)
+                .ok_or_else(|| format!("tick {}: unknown status code {}", self.tick, self.status))?,
+        })
+    }
+}
+
 /// Appends records, flushing each.
 #[derive(Debug)]
 pub struct RunLogWriter<W: Write> {

@@ -38,3 +38,48 @@ impl<W: Write> TimingWriter<W> {
         self.out.flush()
     }
 }
+
+/// Reads a `timing.csv`. A last line without its newline is a row a kill cut short: it is
+/// skipped if it does not parse; any other bad line is an error naming it.
+pub fn read_timing(mut input: impl io::Read) -> Result<Vec<TimingRow>, String> {
+    let mut text = String::new();
+    input.read_to_string(&mut text).map_err(|e| e.to_string())?;
+    let mut rows = Vec::new();
+    for (n, line) in text.split_inclusive('\n').enumerate() {
+        let complete = line.ends_with('\n');
+        let line = line.trim_end();
+        if n == 0 {
+            if line != TIMING_HEADER {
+                return Err(format!("line 1: expected the header `{TIMING_HEADER}`"));
+            }
+            continue;
+        }
+        let fields: Vec<u64> = line.split(',').filter_map(|f| f.trim().parse().ok()).collect();
+        let [tick, controller, compute_ns, solve_ns] = fields[..] else {
+            if !complete {
+                break;
+            }
+            return Err(format!("line {}: expected 4 integers, got `{line}`", n + 1));
+        };
+        let controller = u32::try_from(controller).map_err(|_| format!("line {}: controller id too large", n + 1))?;
+        rows.push(TimingRow { tick, controller, compute_ns, solve_ns });
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_round_trip_and_bad_lines_are_named() {
+        let mut out = TimingWriter::new(Vec::new()).unwrap();
+        let row = TimingRow { tick: 7, controller: 2, compute_ns: 1234, solve_ns: 567 };
+        out.write(&row).unwrap();
+        assert_eq!(read_timing(out.out.as_slice()).unwrap(), vec![row]);
+        let bad = format!("{TIMING_HEADER}\n1,2,3\n");
+        assert!(read_timing(bad.as_bytes()).unwrap_err().starts_with("line 2:"));
+        let cut = format!("{TIMING_HEADER}\n1,2,3,4\n2,2,3");
+        assert_eq!(read_timing(cut.as_bytes()).unwrap().len(), 1);
+    }
+}

@@ -1,0 +1,250 @@
+//! `auvctl replay`: a controller re-run, in this process, on the estimates a pipeline run
+//! recorded, to debug it without the vehicle.
+//!
+//! The inputs of tick k are rebuilt from `run.log`: x̂(k) as the plant received it, the
+//! set-point of the run's configuration, and the applied τ(k−1) (zero at k = 0) — what the
+//! estimator forwarded to every controller. The controller steps on exactly the ticks the
+//! recorded process answered (`timing.csv` lists every command the plant received, late ones
+//! included), so its warm starts evolve as they did. Each answer is compared bit for bit with
+//! the recorded command (`run.log` holds the ones received in time).
+//!
+//! With another scheme, the replay is a counterfactual: that controller on the same estimates
+//! and the same applied inputs at every tick, written as CSV beside what was applied.
+
+use crate::config::{Config, ConfigError};
+use crate::control::{ControlInput, Controller, Scheme};
+use crate::record::events::read_events;
+use crate::record::run_log::{RunLog, read_run_log};
+use crate::record::{controller_inputs, read_timing};
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Why a replay could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// A file of the run is missing or unreadable.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// The run's configuration, or a `--set` override, is bad.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The controller id never ran in this run.
+    #[error("controller {id} never ran in {dir}; its controllers: {known}")]
+    UnknownController {
+        /// The id asked for.
+        id: u32,
+        /// The run directory.
+        dir: PathBuf,
+        /// The ids and schemes that did run.
+        known: String,
+    },
+}
+
+/// What to replay.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayOptions {
+    /// The recorded controller to check (or whose estimates a counterfactual uses).
+    pub id: u32,
+    /// Another scheme: write the counterfactual instead of checking.
+    pub scheme: Option<Scheme>,
+    /// `key=value` overrides on the run's configuration (to see which tick a change affects).
+    pub overrides: Vec<String>,
+    /// Where the counterfactual CSV goes [default: RUN_DIR/replay-<scheme>.csv].
+    pub out: Option<PathBuf>,
+}
+
+/// How the replay went.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ReplayOutcome {
+    /// Every compared command equal, bit for bit.
+    Identical {
+        /// The controller.
+        id: u32,
+        /// Its scheme.
+        scheme: Scheme,
+        /// Ticks stepped.
+        stepped: usize,
+        /// Ticks compared (answered in time, so in `run.log`).
+        compared: usize,
+    },
+    /// The first difference.
+    Differs {
+        /// The controller.
+        id: u32,
+        /// Its scheme.
+        scheme: Scheme,
+        /// The tick.
+        tick: u64,
+        /// `tau_x`, `tau_y`, `tau_n`, `iterations` or `status`.
+        field: &'static str,
+        /// The recorded value.
+        recorded: String,
+        /// The replayed value.
+        replayed: String,
+        /// Ticks compared equal before it.
+        equal_before: usize,
+    },
+    /// The counterfactual was written.
+    Counterfactual {
+        /// The scheme run.
+        scheme: Scheme,
+        /// The CSV.
+        path: PathBuf,
+        /// Ticks.
+        ticks: usize,
+        /// Largest |τ_counterfactual − τ_applied| per input (N, N, N·m).
+        max_abs_difference: [f64; 3],
+    },
+}
+
+fn file_error(path: &Path) -> impl FnOnce(String) -> ReplayError + '_ {
+    move |message| ReplayError::File { path: path.to_path_buf(), message }
+}
+
+/// The schemes of the run's controllers, from its `events.jsonl`.
+fn schemes(dir: &Path) -> Result<BTreeMap<u32, Scheme>, ReplayError> {
+    let path = dir.join("events.jsonl");
+    let events = read_events(&path).map_err(file_error(&path))?;
+    Ok(events
+        .iter()
+        .filter(|e| e.event == "start_controller" || e.event == "start_request")
+        .filter_map(|e| Some((e.id, Scheme::from_name(&e.scheme)?)))
+        .collect())
+}
+
+/// Replays controller `options.id` of the run in `dir`.
+pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
+    let config_path = dir.join("config.toml");
+    if !config_path.exists() {
+        return Err(ReplayError::File {
+            path: config_path,
+            message: "missing: is this the run directory of an `auvctl run`?".into(),
+        });
+    }
+    let config = crate::config::load(Some(&config_path), &options.overrides)?.config;
+    let log_path = dir.join("run.log");
+    let bytes =
+        std::fs::read(&log_path).map_err(|e| ReplayError::File { path: log_path.clone(), message: e.to_string() })?;
+    let log = read_run_log(&bytes).map_err(file_error(&log_path))?;
+    let rows = log.ticks.iter().map(|t| t.row()).collect::<Result<Vec<_>, _>>().map_err(file_error(&log_path))?;
+    let inputs = controller_inputs(&rows, &config.reference());
+
+    if let Some(scheme) = options.scheme {
+        return counterfactual(dir, &config, &log, &inputs, scheme, options);
+    }
+    let known = schemes(dir)?;
+    let Some(&scheme) = known.get(&options.id) else {
+        let list: Vec<String> = known.iter().map(|(id, s)| format!("{id} {s}")).collect();
+        return Err(ReplayError::UnknownController {
+            id: options.id,
+            dir: dir.to_path_buf(),
+            known: if list.is_empty() { "none recorded".into() } else { list.join(", ") },
+        });
+    };
+    let timing_path = dir.join("timing.csv");
+    let timing = std::fs::File::open(&timing_path)
+        .map_err(|e| e.to_string())
+        .and_then(read_timing)
+        .map_err(file_error(&timing_path))?;
+    let answered: BTreeSet<u64> = timing.iter().filter(|r| r.controller == options.id).map(|r| r.tick).collect();
+
+    let mut controller = config.controller(scheme);
+    let (mut stepped, mut compared) = (0, 0);
+    for input in inputs.iter().filter(|i| answered.contains(&i.tick)) {
+        let out = controller.step(input);
+        stepped += 1;
+        let Some(recorded) =
+            log.ticks.get(input.tick as usize).and_then(|t| t.commands.iter().find(|c| c.controller == options.id))
+        else {
+            continue; // answered late: not in run.log, but stepped to keep the warm start
+        };
+        let differs = |field, recorded: String, replayed: String| ReplayOutcome::Differs {
+            id: options.id,
+            scheme,
+            tick: input.tick,
+            field,
+            recorded,
+            replayed,
+            equal_before: compared,
+        };
+        for (i, field) in ["tau_x", "tau_y", "tau_n"].into_iter().enumerate() {
+            if recorded.tau[i].to_bits() != out.command[i].to_bits() {
+                return Ok(differs(field, format!("{:?}", recorded.tau[i]), format!("{:?}", out.command[i])));
+            }
+        }
+        if recorded.iterations != out.iterations {
+            return Ok(differs("iterations", recorded.iterations.to_string(), out.iterations.to_string()));
+        }
+        if recorded.status != out.status.code() {
+            let name = |code| crate::control::SolveStatus::from_code(code).map_or("unknown", |s| s.name());
+            return Ok(differs("status", name(recorded.status).into(), out.status.name().into()));
+        }
+        compared += 1;
+    }
+    Ok(ReplayOutcome::Identical { id: options.id, scheme, stepped, compared })
+}
+
+/// The counterfactual CSV header.
+pub const COUNTERFACTUAL_HEADER: &str =
+    "tick,t,tau_x,tau_y,tau_n,applied_tau_x,applied_tau_y,applied_tau_n,applied_by,iterations,status";
+
+fn counterfactual(
+    dir: &Path,
+    config: &Config,
+    log: &RunLog,
+    inputs: &[ControlInput],
+    scheme: Scheme,
+    options: &ReplayOptions,
+) -> Result<ReplayOutcome, ReplayError> {
+    let path = options.out.clone().unwrap_or_else(|| dir.join(format!("replay-{scheme}.csv")));
+    let mut controller = config.controller(scheme);
+    let mut csv = format!("{COUNTERFACTUAL_HEADER}\n");
+    let mut max_abs_difference = [0.0f64; 3];
+    for (input, tick) in inputs.iter().zip(&log.ticks) {
+        let out = controller.step(input);
+        let c = out.command;
+        let a = tick.command;
+        for (i, m) in max_abs_difference.iter_mut().enumerate() {
+            *m = m.max((c[i] - a[i]).abs());
+        }
+        let _ = writeln!(
+            csv,
+            "{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}",
+            tick.tick, tick.t, c[0], c[1], c[2], a[0], a[1], a[2], tick.controller, out.iterations, out.status
+        );
+    }
+    std::fs::write(&path, csv).map_err(|e| ReplayError::File { path: path.clone(), message: e.to_string() })?;
+    Ok(ReplayOutcome::Counterfactual { scheme, path, ticks: inputs.len(), max_abs_difference })
+}
+
+impl std::fmt::Display for ReplayOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ReplayOutcome::Identical { id, scheme, stepped, compared } => write!(
+                f,
+                "controller {id} ({scheme}): bit-identical — {compared} recorded commands compared \
+                 (τ, iterations, status), {stepped} ticks stepped"
+            ),
+            ReplayOutcome::Differs { id, scheme, tick, field, recorded, replayed, equal_before } => write!(
+                f,
+                "controller {id} ({scheme}): first difference at tick {tick}, {field}: recorded {recorded}, \
+                 replayed {replayed} ({equal_before} commands equal before it)"
+            ),
+            ReplayOutcome::Counterfactual { scheme, path, ticks, max_abs_difference: d } => write!(
+                f,
+                "{scheme} on the recorded inputs, {ticks} ticks: {}\n  largest |τ − τ applied|: \
+                 X {:.3} N, Y {:.3} N, N {:.3} N·m",
+                path.display(),
+                d[0],
+                d[1],
+                d[2]
+            ),
+        }
+    }
+}

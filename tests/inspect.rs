@@ -1,0 +1,193 @@
+//! Seeing inside a run with the real processes: `auvctl replay` against the recording, and
+//! `auvctl export` against the CSVs the plant wrote. The independent reference is always
+//! `trajectory.csv` (text), not the postcard `run.log` the commands read.
+
+#[path = "support/processes.rs"]
+mod processes;
+
+use auvmpc::config::Config;
+use auvmpc::control::{Controller, Scheme};
+use auvmpc::record::{TrajectoryRow, controller_inputs, read_trajectory};
+use processes::{Leftovers, run_auvctl};
+use std::fs;
+use std::path::Path;
+
+fn rows(dir: &Path) -> Vec<TrajectoryRow> {
+    read_trajectory(std::io::BufReader::new(fs::File::open(dir.join("trajectory.csv")).unwrap())).unwrap()
+}
+
+fn run_config(dir: &Path, overrides: &[String]) -> Config {
+    auvmpc::config::load(Some(&dir.join("config.toml")), overrides).unwrap().config
+}
+
+/// `auvctl ARGS`: (exit code, stdout, stderr).
+fn auvctl(args: &[&str]) -> (Option<i32>, String, String) {
+    let out = run_auvctl(args);
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn lockstep_run(dir: &Path, scheme: &str, ticks: u32, extra: &[&str]) {
+    let ticks = format!("scenario.ticks={ticks}");
+    let mut args = vec!["run", "--scheme", scheme, "--seed", "5", "--set", &ticks, "--out", dir.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let (code, _, err) = auvctl(&args);
+    assert_eq!(code, Some(0), "{err}");
+}
+
+#[test]
+fn replay_of_every_schemes_run_is_bit_identical() {
+    let tmp = Leftovers::guard();
+    for scheme in ["lmpc", "nmpc", "rnn"] {
+        let run = tmp.path().join(scheme);
+        lockstep_run(&run, scheme, 40, &[]);
+        let (code, out, err) = auvctl(&["replay", run.to_str().unwrap()]);
+        assert_eq!(code, Some(0), "{scheme}: {out}{err}");
+        assert!(out.contains(&format!("controller 1 ({scheme}): bit-identical — 40 recorded commands")), "{out}");
+    }
+}
+
+#[test]
+fn replay_checks_every_controller_of_a_swap_run() {
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("swap");
+    lockstep_run(
+        &run,
+        "nmpc",
+        60,
+        &["--standby", "rnn:2", "--standby", "lmpc:3", "--swap-at", "20:2", "--swap-at", "40:3"],
+    );
+    let applied: Vec<u32> = rows(&run).iter().map(|r| r.controller).collect();
+    assert_eq!((applied[19], applied[20], applied[40]), (1, 2, 3));
+    for (id, scheme) in [(1, "nmpc"), (2, "rnn"), (3, "lmpc")] {
+        let (code, out, err) = auvctl(&["replay", run.to_str().unwrap(), "--id", &id.to_string()]);
+        assert_eq!(code, Some(0), "{out}{err}");
+        assert!(out.contains(&format!("controller {id} ({scheme}): bit-identical")), "{out}");
+        // Shadow commands are compared too, not only the applied ones (20 ticks each).
+        let compared: usize = out.split("— ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
+        assert!(compared > 20, "controller {id} compared only {compared}: {out}");
+    }
+    let (code, _, err) = auvctl(&["replay", run.to_str().unwrap(), "--id", "7"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("controller 7 never ran") && err.contains("1 nmpc, 2 rnn, 3 lmpc"), "{err}");
+}
+
+/// The first tick at which `scheme`, configured by `config`, commands something other than
+/// what `recorded` applied (all ticks applied by the one controller).
+fn first_differing_tick(config: &Config, scheme: Scheme, recorded: &[TrajectoryRow]) -> Option<u64> {
+    let mut controller = config.controller(scheme);
+    controller_inputs(recorded, &config.reference()).iter().zip(recorded).find_map(|(input, row)| {
+        let out = controller.step(input);
+        let same = (0..3).all(|i| out.command[i].to_bits() == row.command[i].to_bits());
+        (!same || out.iterations != row.iterations).then_some(row.tick)
+    })
+}
+
+#[test]
+fn a_changed_config_makes_replay_report_the_first_differing_tick() {
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("rnn");
+    lockstep_run(&run, "rnn", 40, &[]);
+    // The warm-started network needs one iteration at tick 0 but ~20 at tick 1 (the
+    // set-point step lands then), so an iteration cap below that changes a later tick.
+    let change = "rnn.max_iterations=15".to_owned();
+    let expected = first_differing_tick(&run_config(&run, std::slice::from_ref(&change)), Scheme::Rnn, &rows(&run))
+        .expect("the cap changes some tick");
+    assert!(expected > 0, "the change should leave tick 0 alone");
+    assert_eq!(first_differing_tick(&run_config(&run, &[]), Scheme::Rnn, &rows(&run)), None);
+
+    let (code, out, err) = auvctl(&["replay", run.to_str().unwrap(), "--set", &change]);
+    assert_eq!(code, Some(3), "{out}{err}");
+    assert!(out.contains(&format!("first difference at tick {expected}, ")), "expected tick {expected}: {out}");
+    assert!(out.contains(&format!("({expected} commands equal before it)")), "{out}");
+
+    let (code, _, err) = auvctl(&["replay", run.to_str().unwrap(), "--set", "rnn.no_such_key=1"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("rnn.no_such_key"), "{err}");
+}
+
+#[test]
+fn a_counterfactual_is_that_scheme_on_the_recorded_inputs() {
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("nmpc");
+    lockstep_run(&run, "nmpc", 30, &[]);
+    let csv = tmp.path().join("what-if.csv");
+    let (code, out, err) =
+        auvctl(&["replay", run.to_str().unwrap(), "--scheme", "lmpc", "--out", csv.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.contains("lmpc on the recorded inputs, 30 ticks"), "{out}");
+
+    let recorded = rows(&run);
+    let config = run_config(&run, &[]);
+    let mut lmpc = config.controller(Scheme::Lmpc);
+    let text = fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(auvmpc::replay::COUNTERFACTUAL_HEADER));
+    let inputs = controller_inputs(&recorded, &config.reference());
+    let mut count = 0;
+    for ((line, input), row) in lines.zip(&inputs).zip(&recorded) {
+        let fields: Vec<f64> = line.split(',').take(8).map(|f| f.parse().unwrap()).collect();
+        let expected = lmpc.step(input).command;
+        for i in 0..3 {
+            assert_eq!(fields[2 + i].to_bits(), expected[i].to_bits(), "tick {} τ{i}", row.tick);
+            assert_eq!(fields[5 + i].to_bits(), row.command[i].to_bits(), "tick {} applied τ{i}", row.tick);
+        }
+        count += 1;
+    }
+    assert_eq!(count, recorded.len());
+}
+
+#[test]
+fn export_gives_everything_in_the_run_log_as_csv_and_json() {
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("run");
+    lockstep_run(&run, "rnn", 30, &["--standby", "lmpc:2"]);
+    let (code, out, err) = auvctl(&["export", run.to_str().unwrap(), "--format", "csv"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.starts_with("exported 30 ticks"), "{out}");
+
+    // ticks.csv carries trajectory.csv byte for byte in its first 28 columns.
+    let trajectory = fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    let ticks = fs::read_to_string(run.join("export/ticks.csv")).unwrap();
+    assert_eq!(ticks.lines().count(), trajectory.lines().count());
+    for (exported, written) in ticks.lines().zip(trajectory.lines()) {
+        let columns = written.split(',').count();
+        assert_eq!(columns, 28);
+        assert_eq!(exported.split(',').take(columns).collect::<Vec<_>>().join(","), written);
+    }
+    // commands.csv has the active's and the standby's command of every tick (lockstep: all in time).
+    let commands = fs::read_to_string(run.join("export/commands.csv")).unwrap();
+    let per_id = |id: &str| commands.lines().skip(1).filter(|l| l.split(',').nth(1) == Some(id)).count();
+    assert_eq!(per_id("1"), 30);
+    assert!(per_id("2") > 0, "{commands}");
+
+    let (code, _, err) =
+        auvctl(&["export", run.to_str().unwrap(), "--format", "json", "--out", tmp.path().join("j").to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{err}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(tmp.path().join("j/run.json")).unwrap()).unwrap();
+    let recorded = rows(&run);
+    let json_ticks = doc["ticks"].as_array().unwrap();
+    assert_eq!(json_ticks.len(), recorded.len());
+    for (t, row) in json_ticks.iter().zip(&recorded) {
+        let command: Vec<f64> = t["command"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(command, row.command.as_slice(), "tick {}", row.tick);
+    }
+    assert_eq!(doc["header"]["seed"], 5);
+
+    // A run log cut mid-record (as a crash leaves it) still exports what it holds.
+    let log = fs::read(run.join("run.log")).unwrap();
+    let cut = tmp.path().join("cut");
+    fs::create_dir(&cut).unwrap();
+    fs::write(cut.join("run.log"), &log[..log.len() - 7]).unwrap();
+    let (code, out, err) = auvctl(&["export", cut.to_str().unwrap(), "--format", "csv"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.starts_with("exported 29 ticks") && out.contains("partial record"), "{out}");
+
+    let (code, _, err) = auvctl(&["export", tmp.path().to_str().unwrap(), "--format", "csv"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("run.log"), "{err}");
+}
