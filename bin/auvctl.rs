@@ -116,6 +116,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bin_dir,
                 controller_id: args.id,
                 busy_poll: args.busy_poll,
+                wait_for_readers: args.wait_for_readers,
                 standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
                 scheduled_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
@@ -441,6 +442,10 @@ struct RunArgs {
     /// Plan a swap: from tick TICK apply controller ID (repeatable, in tick order).
     #[arg(long, value_name = "TICK:ID")]
     swap_at: Vec<SwapAt>,
+    /// Hold tick 0 until N outside readers (e.g. scripts/watch_state.py --run DIR) are
+    /// subscribed to auv/plant/state and auv/estimate, so they see every tick (waits ≤ 60 s).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    wait_for_readers: usize,
     /// Overwrite the files of a non-empty output directory.
     #[arg(long)]
     force: bool,

@@ -304,6 +304,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
                         bin_dir: options.bin_dir.clone(),
                         controller_id: 1,
                         busy_poll: false,
+                        wait_for_readers: 0,
                         standbys: Vec::new(),
                         scheduled_swaps: Vec::new(),
                     };

@@ -191,3 +191,66 @@ fn export_gives_everything_in_the_run_log_as_csv_and_json() {
     assert_eq!(code, Some(2));
     assert!(err.contains("run.log"), "{err}");
 }
+
+/// `--wait-for-readers 1` holds tick 0 until an outside reader is on both topics; then the
+/// reader gets every tick, with the values the plant wrote to `trajectory.csv`.
+#[test]
+fn a_run_waits_for_its_readers_and_they_see_every_tick() {
+    use auvmpc::ipc::{Estimate, PlantState, Services};
+    use std::time::{Duration, Instant};
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("run");
+    let mut auvctl = processes::spawn_auvctl(&[
+        "run",
+        "--scheme",
+        "lmpc",
+        "--seed",
+        "6",
+        "--set",
+        "scenario.ticks=40",
+        "--wait-for-readers",
+        "1",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    let iox = run.join("config/iceoryx2.toml");
+    let limit = Instant::now() + Duration::from_secs(20);
+    while !iox.exists() {
+        assert!(Instant::now() < limit, "no {}: {}", iox.display(), auvctl.stderr());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let domain = auvmpc::pipeline::client::domain_of_run(&run).unwrap();
+    // Every process ready, and still no tick 300 ms later (a 40-tick lockstep run takes
+    // ~20 ms here once it starts).
+    use auvmpc::ipc::NodeStatus;
+    processes::wait_until_ready(
+        &domain,
+        &[NodeStatus::PLANT, NodeStatus::ESTIMATOR, NodeStatus::CONTROLLER],
+        Duration::from_secs(20),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let written = fs::read_to_string(run.join("trajectory.csv")).unwrap_or_default();
+    assert!(written.lines().count() <= 1, "ticked without its reader: {written}");
+
+    let reader = Services::open(&domain, "test-reader").unwrap();
+    let (states_in, estimates_in) = (reader.plant_state.inbox().unwrap(), reader.estimate.inbox().unwrap());
+    let (mut states, mut estimates) = (Vec::new(), Vec::new());
+    while auvctl.try_status().is_none() {
+        assert!(Instant::now() < limit + Duration::from_secs(20), "the run did not finish: {}", auvctl.stderr());
+        states_in.drain(|_, s: PlantState| states.push(s)).unwrap();
+        estimates_in.drain(|_, e: Estimate| estimates.push(e)).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    states_in.drain(|_, s: PlantState| states.push(s)).unwrap();
+    estimates_in.drain(|_, e: Estimate| estimates.push(e)).unwrap();
+    assert_eq!(auvctl.wait_timeout(Duration::from_secs(5)).code(), Some(0), "{}", auvctl.stderr());
+
+    let recorded = rows(&run);
+    states.retain(|s| s.flags & PlantState::FINISHED == 0);
+    assert_eq!(states.iter().map(|s| s.tick).collect::<Vec<_>>(), (0..40).collect::<Vec<_>>());
+    assert_eq!(estimates.iter().map(|e| e.tick).collect::<Vec<_>>(), (0..40).collect::<Vec<_>>());
+    for ((s, e), row) in states.iter().zip(&estimates).zip(&recorded) {
+        assert_eq!(s.state, <[f64; 6]>::from(row.state), "tick {}", row.tick);
+        assert_eq!(e.estimate, <[f64; 6]>::from(row.estimate), "tick {}", row.tick);
+    }
+}

@@ -124,6 +124,12 @@ where
     T: Debug + ZeroCopySend + Copy + 'static,
     H: Debug + ZeroCopySend + Copy + Default + 'static,
 {
+    /// Subscribers on this topic now, over every process of the domain.
+    pub fn subscribers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.data.dynamic_config().number_of_subscribers()
+    }
+
     /// A publisher (and notifier) on this topic.
     pub fn outbox(&self) -> Result<Outbox<T, H>, IpcError> {
         let publisher = self

@@ -5,6 +5,7 @@ use super::{PipelineError, Woke, attach, io_error, new_waitset, wait};
 use crate::cli::ClockArgs;
 use crate::config::Config;
 use crate::control::Scheme;
+use crate::ipc::services::{ESTIMATE, PLANT_STATE};
 use crate::ipc::{
     ControlRequest, ControlResponse, Domain, LAYOUT_VERSION, MAX_CONTROLLERS, NodeStatus, Services, Supervisor,
     SwitchEvent,
@@ -50,6 +51,9 @@ pub struct RunOptions {
     pub standbys: Vec<(Scheme, u32)>,
     /// Swaps planned ahead: (first tick, controller id), in tick order.
     pub scheduled_swaps: Vec<(u64, u32)>,
+    /// Outside readers (e.g. `scripts/watch_state.py`) to wait for, subscribed to both
+    /// `auv/plant/state` and `auv/estimate`, before tick 0.
+    pub wait_for_readers: usize,
 }
 
 /// A child process that is killed and reaped if it is still running when dropped, so that
@@ -368,6 +372,8 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
         })?;
     }
 
+    wait_for_readers(&services, options.wait_for_readers, fleet.running().len(), &waitset, out)?;
+
     let started = Instant::now();
     let startup = started - spawned;
     order.mode = Supervisor::RUN;
@@ -543,6 +549,48 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(io_error(path))?;
     Ok(summary)
+}
+
+/// How long `--wait-for-readers` waits.
+const READERS_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Holds tick 0 until `readers` outside subscribers are on both the state and the estimate
+/// topic, so that they see every tick. Our own subscribers are known: the state topic has
+/// this supervisor's and the estimator's, the estimate topic the plant's and one per
+/// controller.
+fn wait_for_readers(
+    services: &Services,
+    readers: usize,
+    controllers: usize,
+    waitset: &iceoryx2::waitset::WaitSet<iceoryx2::prelude::ipc::Service>,
+    out: &Path,
+) -> Result<(), PipelineError> {
+    if readers == 0 {
+        return Ok(());
+    }
+    let (state_needed, estimate_needed) = (2 + readers, 1 + controllers + readers);
+    tracing::info!(readers, "waiting for outside readers on {PLANT_STATE} and {ESTIMATE}");
+    let limit = Instant::now() + READERS_TIMEOUT;
+    loop {
+        let (states, estimates) = (services.plant_state.subscribers(), services.estimate.subscribers());
+        if states >= state_needed && estimates >= estimate_needed {
+            return Ok(());
+        }
+        if Instant::now() > limit {
+            return Err(PipelineError::Process(format!(
+                "--wait-for-readers {readers}: after {} s, {} on {PLANT_STATE} and {} on {ESTIMATE}; \
+                 start the readers with --run {} (they find the domain in config/iceoryx2.toml)",
+                READERS_TIMEOUT.as_secs(),
+                states.saturating_sub(2),
+                estimates.saturating_sub(1 + controllers),
+                out.display()
+            )));
+        }
+        // Subscribing raises no event, so this is a slow poll, before the first tick only.
+        if wait(waitset, Duration::from_millis(20))? == Woke::Terminate {
+            return Err(PipelineError::Interrupted { ticks: 0, dir: out.to_path_buf() });
+        }
+    }
 }
 
 fn request_name(op: u32) -> &'static str {

@@ -71,6 +71,14 @@ impl Child {
         }
     }
 
+    /// The exit status, if it has exited.
+    pub fn try_status(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().unwrap();
+        }
+        self.status
+    }
+
     /// What it wrote to stderr so far.
     pub fn stderr(&self) -> String {
         fs::read_to_string(self.stderr.path()).unwrap_or_default()

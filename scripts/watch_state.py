@@ -1,0 +1,633 @@
+#!/usr/bin/env python3
+"""Watch a live auvmpc loop: print x(k) and x̂(k) of every tick, read over iceoryx2.
+
+    watch_state.py (--run DIR | --domain NAME) [--ticks N] [--timeout S] [--wait]
+                   [--csv FILE] [--plot] [--plot-file PNG] [--quiet]
+
+Subscribes to `auv/plant/state` (auvmpc::PlantState) and `auv/estimate` (auvmpc::Estimate)
+of the run's iceoryx2 domain, sleeps on their event services with a WaitSet (no busy
+polling) and prints one line per tick: tick, t, the true state x y psi u v r and the
+estimate xhat ... rhat (estimate k paired with state k).
+
+It stops at the plant's "finished" sample (flags bit 0, sent after the last tick), after
+--ticks ticks, when no sample has arrived for --timeout seconds, or on Ctrl-C.
+
+Exit codes: 0 the run finished or --ticks were printed; 1 nothing arrived, the loop went
+silent before finishing, or an iceoryx2 error; 2 bad arguments, run directory or
+config/iceoryx2.toml; 130 interrupted.
+
+Needs the PyPI binding that matches the Rust side exactly: pip install iceoryx2==0.10.0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import math
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+LAYOUT_VERSION = 2
+FINISHED = 1  # PlantState.flags bit 0
+PLANT_STATE = "auv/plant/state"
+ESTIMATE = "auv/estimate"
+NODE_NAME = "watch_state"
+STATE_COLUMNS = ["x", "y", "psi", "u", "v", "r"]
+CSV_HEADER = ["tick", "t", *STATE_COLUMNS, *(c + "hat" for c in STATE_COLUMNS)]
+
+# QoS of both topics, exactly as src/ipc/services.rs pins them. iceoryx2 treats an opener's
+# QoS as minimum requirements: asking for more than the service has is an open error.
+TOPIC_QOS = dict(max_publishers=2, max_subscribers=16, history=1, buffer=64)
+
+
+# ----------------------------------------------------------------------------------------
+# Sample layouts (README "Sample layouts", layout version 2). Type identity in iceoryx2 is
+# type name + size + alignment, so the names must be exactly the Rust #[type_name]s.
+# ----------------------------------------------------------------------------------------
+class PlantState(ctypes.Structure):
+    """auvmpc::PlantState on auv/plant/state: the true state at the start of tick k."""
+
+    _fields_ = [
+        ("layout_version", ctypes.c_uint32),  # 0
+        ("flags", ctypes.c_uint32),  # 4, bit 0: finished
+        ("tick", ctypes.c_uint64),  # 8
+        ("time", ctypes.c_double),  # 16, s
+        ("state", ctypes.c_double * 6),  # 24, x y psi (earth) u v r (body)
+        ("applied", ctypes.c_double * 3),  # 72, tau(k-1)
+        ("applied_by", ctypes.c_uint32),  # 96
+        ("padding", ctypes.c_uint32),  # 100
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "auvmpc::PlantState"
+
+
+class Estimate(ctypes.Structure):
+    """auvmpc::Estimate on auv/estimate: x̂(k)."""
+
+    _fields_ = [
+        ("layout_version", ctypes.c_uint32),  # 0
+        ("filter", ctypes.c_uint32),  # 4, 0 truth 1 KF 2 EKF
+        ("tick", ctypes.c_uint64),  # 8
+        ("estimate", ctypes.c_double * 6),  # 16
+        ("applied_previous", ctypes.c_double * 3),  # 64
+        ("reference", ctypes.c_double * 6),  # 88
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "auvmpc::Estimate"
+
+
+def _check_layout(cls, size: int, offsets: dict[str, int]) -> None:
+    assert ctypes.sizeof(cls) == size, f"{cls.__name__}: size {ctypes.sizeof(cls)} != {size}"
+    assert ctypes.alignment(cls) == 8, f"{cls.__name__}: alignment {ctypes.alignment(cls)} != 8"
+    for field, offset in offsets.items():
+        got = getattr(cls, field).offset
+        assert got == offset, f"{cls.__name__}.{field}: offset {got} != {offset}"
+
+
+_check_layout(PlantState, 104, dict(layout_version=0, flags=4, tick=8, time=16, state=24,
+                                    applied=72, applied_by=96, padding=100))
+_check_layout(Estimate, 136, dict(layout_version=0, filter=4, tick=8, estimate=16,
+                                  applied_previous=64, reference=88))
+
+
+class UserError(Exception):
+    """An expected failure: printed as one clear message, no traceback."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+def log(msg: str) -> None:
+    print(f"watch_state: {msg}", file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------------------
+# Where the run's domain is
+# ----------------------------------------------------------------------------------------
+def domain_of_name(name: str) -> tuple[str, str, str]:
+    """(label, prefix, root) as auvmpc's src/ipc/domain.rs derives them from a domain name."""
+    if not (1 <= len(name) <= 16 and all(c.islower() or c.isdigit() or c == "-" for c in name)
+            and name.isascii()):
+        raise UserError(f"--domain {name!r}: a domain name is 1-16 of a-z 0-9 '-' "
+                        "(e.g. r23936a1f, see the prefix in DIR/config/iceoryx2.toml)", 2)
+    # The prefix has '-' replaced by '_'; the root path keeps the name as given.
+    return name, f"auv_{name.replace('-', '_')}_", f"/tmp/auvmpc/{name}/"
+
+
+def domain_of_run(run: Path) -> tuple[str, str, str]:
+    """(label, prefix, root) read from RUN/config/iceoryx2.toml."""
+    if not run.exists():
+        raise UserError(f"run directory {run} does not exist: pass the --out DIR of an "
+                        "`auvctl run` (or use --wait to wait for it to appear)", 2)
+    if not run.is_dir():
+        raise UserError(f"{run} is not a directory: pass the --out DIR of an `auvctl run`", 2)
+    toml_path = run / "config" / "iceoryx2.toml"
+    if not toml_path.is_file():
+        raise UserError(f"{toml_path} not found: {run} is not an `auvctl run` directory, or the run "
+                        "has not started yet (use --wait to wait for it)", 2)
+    try:
+        with open(toml_path, "rb") as f:
+            doc = tomllib.load(f)
+        prefix = doc["global"]["prefix"]
+        root = doc["global"]["root-path"]
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise UserError(f"cannot read {toml_path}: {e}", 2) from None
+    except (KeyError, TypeError):
+        raise UserError(f"{toml_path} has no [global] prefix and root-path: it is not the "
+                        "iceoryx2.toml auvctl writes", 2) from None
+    if not isinstance(prefix, str) or not isinstance(root, str):
+        raise UserError(f"{toml_path}: [global] prefix and root-path must be strings", 2)
+    return f"{prefix} (from {toml_path})", prefix, root
+
+
+def resolve_domain(args, deadline: float) -> tuple[str, str, str]:
+    """The domain, waiting (with --wait) until a run directory with a live domain appears."""
+    while True:
+        try:
+            if args.run is not None:
+                label, prefix, root = domain_of_run(Path(args.run))
+            else:
+                label, prefix, root = domain_of_name(args.domain)
+            if os.path.isdir(root):
+                return label, prefix, root
+            problem = UserError(
+                f"domain {label} is not live: its root path {root} does not exist. The loop is not "
+                "running (auvctl removes a run's iceoryx2 files when it ends); start it with "
+                "`auvctl run ... --out DIR` and pass --run DIR while it runs", 1)
+        except UserError as e:
+            if e.code == 2 and (args.domain is not None or not args.wait):
+                raise
+            problem = e
+        if not args.wait or time.monotonic() >= deadline:
+            raise problem
+        # Waiting for a run to appear is a start-up poll of the file system (20 Hz), not
+        # of samples. A stale toml left by an earlier --force run has no live root, so it
+        # is read again until auvctl has written the new one.
+        time.sleep(0.05)
+
+
+# ----------------------------------------------------------------------------------------
+# iceoryx2
+# ----------------------------------------------------------------------------------------
+def import_iceoryx2():
+    try:
+        import iceoryx2 as iox2
+    except ImportError:
+        raise UserError("the Python module iceoryx2 is missing: pip install iceoryx2==0.10.0 "
+                        "(it must match the Rust crate's 0.10.0 exactly)", 2) from None
+    return iox2
+
+
+def open_error_hint(err: str) -> str:
+    hints = {
+        "DoesNotExist": "the service does not exist (yet): is the loop running?",
+        "IncompatibleTypes": "type name/size/alignment differ: the run was built with another "
+                             "layout or iceoryx2 version than this script (layout 2, iceoryx2 0.10.0)",
+        "DoesNotSupportRequestedAmountOfSubscribers": "all 16 subscriber slots are taken (or dead "
+                                                      "readers still hold them: see iox2 node list)",
+        "DoesNotSupportRequestedAmountOfListeners": "all listener slots are taken",
+        "ExceedsMaxNumberOfNodes": "the service's node limit is reached",
+    }
+    for key, hint in hints.items():
+        if key in err:
+            return hint
+    return "the QoS this script asks for differs from src/ipc/services.rs"
+
+
+class Reader:
+    """A node with a subscriber and a listener on both topics, attached to one WaitSet."""
+
+    def __init__(self, iox2, prefix: str, root: str, deadline: float):
+        self.iox2 = iox2
+        cfg = iox2.config.default()
+        cfg.global_cfg.prefix = iox2.FileName.new(prefix)
+        cfg.global_cfg.root_path = iox2.Path.new(root)
+        self.node = iox2.NodeBuilder.new().name(iox2.NodeName.new(NODE_NAME)).config(cfg) \
+            .create(iox2.ServiceType.Ipc)
+        # The state subscriber is created before the estimate subscriber so that any estimate
+        # k received has its state k received too.
+        self.state_sub, self.state_listener = self._open(PlantState, PLANT_STATE, deadline)
+        self.est_sub, self.est_listener = self._open(Estimate, ESTIMATE, deadline)
+        self.waitset = iox2.WaitSetBuilder.new().create(iox2.ServiceType.Ipc)
+        self.state_guard = self.waitset.attach_notification(self.state_listener)
+        self.est_guard = self.waitset.attach_notification(self.est_listener)
+
+    def _open(self, payload, name: str, deadline: float):
+        iox2 = self.iox2
+        service_name = iox2.ServiceName.new(name)
+        q = TOPIC_QOS
+        while True:
+            try:
+                # open(), not open_or_create(): a reader must never create the run's services.
+                data = (self.node.service_builder(service_name).publish_subscribe(payload)
+                        .max_publishers(q["max_publishers"]).max_subscribers(q["max_subscribers"])
+                        .history_size(q["history"]).subscriber_max_buffer_size(q["buffer"])
+                        .enable_safe_overflow(True).open())
+                event = (self.node.service_builder(service_name).event()
+                         .max_notifiers(q["max_publishers"] + 2)
+                         .max_listeners(q["max_subscribers"] + 2).open())
+                break
+            except (iox2.PublishSubscribeOpenError, iox2.EventOpenError) as e:
+                err = str(e.args[0] if e.args else e)
+                kind = "event service" if isinstance(e, iox2.EventOpenError) else "service"
+                if "DoesNotExist" in err and time.monotonic() < deadline:
+                    time.sleep(0.05)  # start-up only: the loop may be creating its services
+                    continue
+                raise UserError(f"cannot open the {kind} {name}: {err}: {open_error_hint(err)}") from None
+        port_name = iox2.PortName.new(NODE_NAME)
+        try:
+            sub = data.subscriber_builder().name(port_name).buffer_size(q["buffer"]).create()
+        except TypeError:
+            sub = data.subscriber_builder().buffer_size(q["buffer"]).create()
+        try:
+            listener = event.listener_builder().name(port_name).create()
+        except (TypeError, AttributeError):
+            listener = event.listener_builder().create()
+        return sub, listener
+
+    def wait(self, timeout_s: float):
+        """Blocks until a listener fires or timeout_s; returns (woke_state, woke_est, result)."""
+        iox2 = self.iox2
+        ms = max(1, int(timeout_s * 1000))
+        ids, result = self.waitset.wait_and_process_with_timeout(iox2.Duration.from_millis(ms))
+        ws, we = False, False
+        for a in ids:
+            ws |= a.has_event_from(self.state_guard)
+            we |= a.has_event_from(self.est_guard)
+        return ws, we, result
+
+    @staticmethod
+    def _drain(listener, sub, convert):
+        listener.try_wait()  # clear the wake-ups first, then read until empty
+        out = []
+        while (s := sub.receive()) is not None:
+            try:
+                out.append(convert(s.payload().contents))
+            finally:
+                s.delete()  # release the shared-memory sample at once
+        return out
+
+    def drain_states(self):
+        return self._drain(self.state_listener, self.state_sub,
+                           lambda p: (p.layout_version, p.flags, p.tick, p.time, tuple(p.state)))
+
+    def drain_estimates(self):
+        return self._drain(self.est_listener, self.est_sub,
+                           lambda p: (p.layout_version, p.tick, tuple(p.estimate)))
+
+    def close(self):
+        """Drops every port, then the node, so that the node ends Alive→gone (not Dead)."""
+        for attr in ("state_guard", "est_guard", "waitset", "state_listener", "est_listener",
+                     "state_sub", "est_sub"):
+            obj = self.__dict__.pop(attr, None)
+            if obj is not None and hasattr(obj, "delete"):
+                try:
+                    obj.delete()
+                except Exception:  # already gone with the run's files
+                    pass
+        self.__dict__.pop("node", None)
+        gc.collect()
+
+
+# ----------------------------------------------------------------------------------------
+# Output
+# ----------------------------------------------------------------------------------------
+class Plot:
+    """Live matplotlib figure: x-y path and the six states over time, truth vs estimate."""
+
+    def __init__(self, file: str | None):
+        try:
+            import matplotlib
+            import matplotlib.pyplot as plt
+        except ImportError:
+            raise UserError("--plot needs matplotlib: pip install matplotlib", 2) from None
+        self.plt = plt
+        self.interactive = matplotlib.get_backend().lower() not in ("agg", "pdf", "ps", "svg",
+                                                                   "cairo", "template")
+        self.file = file or (None if self.interactive else "watch_state.png")
+        if not self.interactive:
+            log(f"no display (matplotlib backend {matplotlib.get_backend()}): the plot is saved "
+                f"to {self.file} at the end instead of shown live")
+        self.fig, axes = plt.subplots(2, 4, figsize=(14, 6))
+        self.fig.suptitle("auvmpc: true state (solid) and estimate (dashed)")
+        self.ax_xy = axes[0][0]
+        self.ax_xy.set_xlabel("y [m] (east)")
+        self.ax_xy.set_ylabel("x [m] (north)")
+        self.ax_xy.set_aspect("equal", adjustable="datalim")
+        (self.l_xy,) = self.ax_xy.plot([], [], "-", label="x")
+        (self.l_xy_hat,) = self.ax_xy.plot([], [], "--", label="x̂")
+        self.ax_xy.legend(loc="best", fontsize="small")
+        self.ax_ts = [axes[0][1], axes[0][2], axes[0][3], axes[1][1], axes[1][2], axes[1][3]]
+        units = ["m", "m", "rad", "m/s", "m/s", "rad/s"]
+        self.lines = []
+        for ax, name, unit in zip(self.ax_ts, STATE_COLUMNS, units):
+            ax.set_title(f"{name} [{unit}]", fontsize="small")
+            (a,) = ax.plot([], [], "-")
+            (b,) = ax.plot([], [], "--")
+            self.lines.append((a, b))
+        axes[1][0].axis("off")
+        self.t, self.x, self.xhat = [], [], []
+        self.last_draw = 0.0
+        self.fig.tight_layout()
+        if self.interactive:
+            plt.ion()
+            plt.show(block=False)
+
+    def add(self, t: float, x, xhat) -> None:
+        self.t.append(t)
+        self.x.append(x if x is not None else (math.nan,) * 6)
+        self.xhat.append(xhat if xhat is not None else (math.nan,) * 6)
+
+    def redraw(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not self.t or (not force and now - self.last_draw < 0.25):
+            return
+        self.last_draw = now
+        col = lambda rows, i: [r[i] for r in rows]  # noqa: E731
+        self.l_xy.set_data(col(self.x, 1), col(self.x, 0))
+        self.l_xy_hat.set_data(col(self.xhat, 1), col(self.xhat, 0))
+        for i, (a, b) in enumerate(self.lines):
+            a.set_data(self.t, col(self.x, i))
+            b.set_data(self.t, col(self.xhat, i))
+        for ax in [self.ax_xy, *self.ax_ts]:
+            ax.relim()
+            ax.autoscale_view()
+        if self.interactive:
+            self.fig.canvas.draw_idle()
+            self.fig.canvas.flush_events()
+
+    def finish(self) -> None:
+        self.redraw(force=True)
+        if self.file:
+            self.fig.savefig(self.file, dpi=90)
+            log(f"plot saved to {self.file}")
+        if self.interactive:
+            log("close the plot window to exit")
+            self.plt.ioff()
+            self.plt.show()
+
+
+def fmt_row(tick: int, t: float, x, xhat) -> str:
+    f = lambda v: "           -" if v is None else f"{v: 12.6f}"  # noqa: E731
+    xs = x if x is not None else (None,) * 6
+    hs = xhat if xhat is not None else (None,) * 6
+    return (f"{tick:6d} {t:9.3f} " + " ".join(f(v) for v in xs) + "  | " +
+            " ".join(f(v) for v in hs))
+
+
+def print_header(out) -> None:
+    cols = "".join(f"{c:>13}" for c in STATE_COLUMNS)
+    hats = "".join(f"{c + 'hat':>13}" for c in STATE_COLUMNS)
+    print(f"{'tick':>6} {'t':>9}{cols}  |{hats}", file=out, flush=True)
+
+
+# ----------------------------------------------------------------------------------------
+# Pairing estimate k with state k
+# ----------------------------------------------------------------------------------------
+class Pairer:
+    """Collects states and estimates by tick and releases ticks in order.
+
+    Both topics deliver in tick order, so once a later tick has arrived on a topic the
+    missing earlier tick of that topic is lost (an overflow of the subscriber buffer): the
+    tick is released with that half missing and counted."""
+
+    def __init__(self):
+        self.states: dict[int, tuple[float, tuple]] = {}
+        self.estimates: dict[int, tuple] = {}
+        self.first_tick: int | None = None
+        self.max_state = -1
+        self.max_est = -1
+        self.missing_state = 0
+        self.missing_est = 0
+
+    def add_state(self, tick: int, t: float, x: tuple) -> None:
+        if self.first_tick is None:
+            self.first_tick = tick
+            for k in [k for k in self.estimates if k < tick]:
+                del self.estimates[k]  # estimates of ticks before we saw any state
+        self.states[tick] = (t, x)
+        self.max_state = max(self.max_state, tick)
+
+    def add_estimate(self, tick: int, xhat: tuple) -> None:
+        if self.first_tick is not None and tick < self.first_tick:
+            return
+        self.estimates[tick] = xhat
+        self.max_est = max(self.max_est, tick)
+
+    def ready(self, final: bool = False):
+        """Yields (tick, t, x or None, xhat or None) in tick order as far as known."""
+        if self.first_tick is None:
+            return
+        while self.states or self.estimates:
+            k = min(min(self.states, default=math.inf), min(self.estimates, default=math.inf))
+            s, e = self.states.get(k), self.estimates.get(k)
+            if s is not None and e is not None:
+                pass
+            elif s is not None and (final or self.max_est > k):
+                self.missing_est += 1
+            elif e is not None and (final or self.max_state > k):
+                self.missing_state += 1
+            else:
+                return
+            self.states.pop(k, None)
+            self.estimates.pop(k, None)
+            yield k, (s[0] if s else math.nan), (s[1] if s else None), e
+
+
+# ----------------------------------------------------------------------------------------
+def parse_args(argv):
+    p = argparse.ArgumentParser(
+        prog="watch_state.py",
+        description="Print the true state and the estimate of every tick of a live auvmpc loop "
+                    "(iceoryx2 topics auv/plant/state and auv/estimate).")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--run", metavar="DIR", help="the run directory (auvctl run --out DIR); "
+                       "its config/iceoryx2.toml names the domain")
+    where.add_argument("--domain", metavar="NAME", help="the domain name, e.g. r23936a1f "
+                       "(prefix auv_NAME_, root /tmp/auvmpc/NAME/)")
+    p.add_argument("--ticks", type=int, metavar="N", help="stop after N ticks")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+                   help="give up when nothing has arrived for this long (default 10; also bounds "
+                        "waiting for the services and, with --wait, for the run to appear)")
+    p.add_argument("--wait", action="store_true",
+                   help="wait (up to --timeout) for the run directory and its domain to appear, "
+                        "e.g. when started together with auvctl run")
+    p.add_argument("--csv", metavar="FILE", help="write tick,t,x..r,xhat..rhat rows (full precision)")
+    p.add_argument("--plot", action="store_true", help="plot live with matplotlib")
+    p.add_argument("--plot-file", metavar="PNG", help="with --plot: also save the figure here at the end")
+    p.add_argument("--quiet", action="store_true", help="no per-tick lines, only the summary")
+    args = p.parse_args(argv)
+    if args.ticks is not None and args.ticks < 1:
+        p.error("--ticks must be at least 1")
+    if not args.timeout > 0:
+        p.error("--timeout must be positive")
+    return args
+
+
+def run(args) -> int:
+    start = time.monotonic()
+    label, prefix, root = resolve_domain(args, start + args.timeout)
+    iox2 = import_iceoryx2()
+    csv_file = None
+    if args.csv:
+        try:
+            csv_file = open(args.csv, "w", encoding="utf-8")
+        except OSError as e:
+            raise UserError(f"cannot write --csv {args.csv}: {e.strerror}", 2) from None
+        csv_file.write(",".join(CSV_HEADER) + "\n")
+    plot = Plot(args.plot_file) if args.plot else None
+
+    try:
+        reader = Reader(iox2, prefix, root, start + args.timeout)
+    except iox2.NodeCreationFailure as e:
+        raise UserError(f"cannot create a node in domain {label} (root {root}): {e}") from None
+    except (iox2.SubscriberCreateError, iox2.ListenerCreateError) as e:
+        raise UserError(f"cannot subscribe in domain {label}: {e!r} (are 16 readers attached "
+                        "already, or dead ones left? see `iox2 node list`)") from None
+    if not args.quiet:
+        log(f"attached to domain {label}; waiting for ticks")
+        print_header(sys.stdout)
+
+    pairer = Pairer()
+    printed = invalid = 0
+    first = last = None
+    finished_tick = None
+    stop_reason = None
+    last_arrival = time.monotonic()
+    code = 0
+
+    def emit(final=False):
+        nonlocal printed, first, last
+        for k, t, x, xhat in pairer.ready(final):
+            if args.ticks is not None and printed >= args.ticks:
+                return
+            printed += 1
+            first = k if first is None else first
+            last = k
+            if not args.quiet:
+                print(fmt_row(k, t, x, xhat), flush=True)
+            if csv_file:
+                vals = [*(x or ("",) * 6), *(xhat or ("",) * 6)]
+                csv_file.write(",".join([str(k), repr(t) if x else ""] +
+                                        [repr(v) if v != "" else "" for v in vals]) + "\n")
+            if plot:
+                plot.add(t, x, xhat)
+
+    debug = os.environ.get("WATCH_STATE_DEBUG") == "1"
+
+    def take(states, estimates):
+        nonlocal invalid, finished_tick, last_arrival
+        if debug and (states or estimates):
+            log(f"debug: states {[s[2] for s in states]} estimates {[e[1] for e in estimates]}")
+        if states or estimates:
+            last_arrival = time.monotonic()
+        for version, flags, tick, t, x in states:
+            if version != LAYOUT_VERSION:
+                invalid += 1
+                continue
+            if flags & FINISHED:
+                finished_tick = tick
+                continue
+            pairer.add_state(tick, t, x)
+        for version, tick, xhat in estimates:
+            if version != LAYOUT_VERSION:
+                invalid += 1
+                continue
+            pairer.add_estimate(tick, xhat)
+
+    try:
+        while True:
+            idle = time.monotonic() - last_arrival
+            if idle >= args.timeout:
+                stop_reason = "timeout"
+                break
+            wait_s = args.timeout - idle
+            if plot:
+                wait_s = min(wait_s, 0.1)
+            _, _, result = reader.wait(wait_s)
+            if result in (iox2.WaitSetRunResult.Interrupt, iox2.WaitSetRunResult.TerminationRequest):
+                stop_reason = "interrupted"
+                break
+            # Drain both on any wake-up: a sample can be in the buffer without its own wake-up
+            # (sent between our subscriber's and our listener's creation). States first: a
+            # PlantState k is always sent before the Estimate k.
+            take(reader.drain_states(), reader.drain_estimates())
+            emit()
+            if plot:
+                plot.redraw()
+            if args.ticks is not None and printed >= args.ticks:
+                stop_reason = "ticks"
+                break
+            if finished_tick is not None:
+                # The last estimate was sent before the finished state; allow a short grace
+                # for one that is still on its way, then release what is left.
+                grace_end = time.monotonic() + 0.5
+                while pairer.max_est < finished_tick - 1 and pairer.states and \
+                        time.monotonic() < grace_end:
+                    reader.wait(grace_end - time.monotonic())
+                    take([], reader.drain_estimates())
+                emit(final=True)
+                stop_reason = "finished"
+                break
+        if stop_reason in ("timeout", "interrupted"):
+            emit(final=True)
+    finally:
+        reader.close()
+        if csv_file:
+            csv_file.close()
+
+    ticks = f"{printed} ticks" + (f" ({first}..{last})" if printed else "")
+    extra = []
+    if pairer.missing_state or pairer.missing_est:
+        extra.append(f"{pairer.missing_state} without state, {pairer.missing_est} without estimate "
+                     "(subscriber buffer overflowed)")
+    if invalid:
+        extra.append(f"{invalid} samples with a layout version other than {LAYOUT_VERSION} skipped")
+    extra = ("; " + "; ".join(extra)) if extra else ""
+    if stop_reason == "finished":
+        log(f"run finished after tick {finished_tick - 1}: received {ticks}{extra}")
+    elif stop_reason == "ticks":
+        log(f"stopped after {ticks}{extra}")
+    elif stop_reason == "interrupted":
+        log(f"interrupted: received {ticks}{extra}")
+        code = 130
+    elif printed == 0:
+        log(f"nothing arrived from domain {label} within {args.timeout:g} s: is the loop running "
+            "and ticking? (check --run/--domain; a lockstep run may be over before attaching)")
+        code = 1
+    else:
+        log(f"no sample for {args.timeout:g} s after tick {last}, and no finished sample: the loop "
+            f"stopped or stalled; received {ticks}{extra}")
+        code = 1
+    if args.csv:
+        log(f"wrote {args.csv}")
+    if plot:
+        plot.finish()
+    return code
+
+
+def main(argv=None) -> int:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        return run(args)
+    except UserError as e:
+        log(f"error: {e}")
+        return e.code
+    except KeyboardInterrupt:
+        log("interrupted")
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
