@@ -59,16 +59,70 @@ fn exit_code(error: &anyhow::Error) -> u8 {
 
 /// Sends a control request to the loop named by `target`; a refusal is an error (exit 2).
 fn control(target: &Target, request: ControlRequest) -> anyhow::Result<ControlResponse> {
-    let domain = match (&target.run, &target.domain) {
-        (Some(dir), _) => domain_of_run(dir)?,
-        (None, Some(name)) => auvmpc::ipc::Domain::new(name).map_err(PipelineError::from)?,
-        (None, None) => anyhow::bail!("name the loop with --run DIR or --domain NAME"),
-    };
+    let domain = target.domain()?;
     let answer = auvmpc::pipeline::client::request(&domain, request, std::time::Duration::from_secs(5))?;
     if answer.status != 0 {
         return Err(Refused(answer.message()).into());
     }
     Ok(answer)
+}
+
+impl Target {
+    fn domain(&self) -> anyhow::Result<auvmpc::ipc::Domain> {
+        Ok(match (&self.run, &self.domain) {
+            (Some(dir), _) => domain_of_run(dir)?,
+            (None, Some(name)) => auvmpc::ipc::Domain::new(name).map_err(PipelineError::from)?,
+            (None, None) => anyhow::bail!("name the loop with --run DIR or --domain NAME"),
+        })
+    }
+}
+
+/// `auvctl monitor`: the interactive screen on a terminal, text snapshots otherwise.
+fn monitor(args: &MonitorArgs) -> anyhow::Result<()> {
+    use auvmpc::monitor::feed::{Ended, Flow, watch};
+    use auvmpc::monitor::{render, to_text};
+    use std::io::IsTerminal;
+    use std::time::Duration;
+    let domain = args.target.domain()?;
+    let (width, height) = (args.width, args.height);
+    let ended = if args.plain || !std::io::stdout().is_terminal() {
+        let every = Duration::from_secs_f64(args.interval);
+        watch(&domain, every, |state| {
+            println!("{}", to_text(state, width, height));
+            Flow::Continue
+        })?
+    } else {
+        use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
+        let mut terminal = ratatui::try_init().context("opening the terminal (try --plain)")?;
+        let mut last = None;
+        let ended = watch(&domain, Duration::from_millis(100), |state| {
+            last = Some(to_text(state, width, height));
+            if terminal.draw(|f| render(state, f.area(), f.buffer_mut())).is_err() {
+                return Flow::Stop;
+            }
+            while event::poll(Duration::ZERO).unwrap_or(false) {
+                if let Ok(Event::Key(key)) = event::read() {
+                    let ctrl_c = key.code == KeyCode::Char('c') && key.modifiers.contains(KeyModifiers::CONTROL);
+                    if ctrl_c || matches!(key.code, KeyCode::Char('q') | KeyCode::Esc) {
+                        return Flow::Stop;
+                    }
+                }
+            }
+            Flow::Continue
+        });
+        ratatui::restore();
+        // The last screen stays readable after the terminal is restored.
+        if let Some(text) = last {
+            println!("{text}");
+        }
+        ended?
+    };
+    match ended {
+        Ended::Finished => println!("the loop finished"),
+        Ended::Gone => println!("the loop stopped without finishing (its iceoryx2 files are gone)"),
+        Ended::Detached | Ended::Interrupted => println!("detached; the loop goes on"),
+    }
+    Ok(())
 }
 
 /// The supervisor refused a request.
@@ -200,6 +254,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Command::Monitor(args) => monitor(&args),
         Command::Replay(args) => {
             let options = ReplayOptions {
                 id: args.id,
@@ -305,6 +360,14 @@ enum Command {
     /// report.json (the same numbers), trajectory.svg (coloured by the applied controller,
     /// switches marked) and latency.svg (per-controller percentile plot).
     Report(ReportArgs),
+    /// Watch a running loop live: tick and time, x vs x̂ vs x_ref, the applied τ, the
+    /// controllers (role, last tick, p50/p99/max compute latency), misses and switches.
+    ///
+    /// Read-only: it only subscribes (and can attach, detach or be killed at any time without
+    /// touching the loop). On a terminal it draws a screen (q, Esc or Ctrl-C detach);
+    /// otherwise, or with --plain, it prints a text snapshot every --interval seconds. It
+    /// ends when the loop finishes.
+    Monitor(MonitorArgs),
     /// Re-run a recorded controller on the run's recorded estimates and compare its commands.
     ///
     /// Rebuilds each tick's controller input from DIR/run.log (the estimate the plant
@@ -331,6 +394,32 @@ struct ReportArgs {
     /// The run directory.
     #[arg(value_name = "DIR")]
     dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct MonitorArgs {
+    #[command(flatten)]
+    target: Target,
+    /// Print text snapshots instead of the interactive screen (the default when stdout is
+    /// not a terminal).
+    #[arg(long)]
+    plain: bool,
+    /// Seconds between --plain snapshots.
+    #[arg(long, default_value_t = 1.0, value_parser = positive_seconds)]
+    interval: f64,
+    /// Width of a text snapshot (characters).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u16).range(60..=500))]
+    width: u16,
+    /// Height of a text snapshot (lines).
+    #[arg(long, default_value_t = 24, value_parser = clap::value_parser!(u16).range(16..=200))]
+    height: u16,
+}
+
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.01 => Ok(v),
+        _ => Err(format!("`{s}` is not a number of seconds ≥ 0.01")),
+    }
 }
 
 #[derive(Debug, Args)]

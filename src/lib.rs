@@ -11,6 +11,7 @@ pub mod ipc;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
+pub mod monitor;
 pub mod pipeline;
 pub mod predict;
 pub mod record;

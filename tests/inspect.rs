@@ -254,3 +254,72 @@ fn a_run_waits_for_its_readers_and_they_see_every_tick() {
         assert_eq!(e.estimate, <[f64; 6]>::from(row.estimate), "tick {}", row.tick);
     }
 }
+
+/// Monitors attach to a realtime run, one is SIGKILLed mid-run, another watches to the end:
+/// no tick is missed, and the trajectory is byte for byte the in-process loop's (with every
+/// command in time, a realtime run computes exactly what a lockstep one does).
+#[test]
+fn monitors_attach_and_die_without_touching_a_realtime_loop() {
+    use nix::sys::signal::Signal;
+    use std::time::Duration;
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("run");
+    let dir = run.to_str().unwrap();
+    let mut looping = processes::spawn_auvctl(&[
+        "run",
+        "--scheme",
+        "rnn",
+        "--seed",
+        "8",
+        "--clock",
+        "realtime",
+        "--period-ms",
+        "100",
+        "--set",
+        "scenario.ticks=50",
+        "--out",
+        dir,
+    ]);
+    let monitor = || processes::spawn_auvctl(&["monitor", "--run", dir, "--plain", "--interval", "0.1"]);
+    processes::wait_for_lines(&run.join("trajectory.csv"), 5, Duration::from_secs(20));
+    let killed = monitor();
+    processes::wait_for_lines(&run.join("trajectory.csv"), 15, Duration::from_secs(20));
+    killed.signal(Signal::SIGKILL);
+    let watcher = std::process::Command::new(processes::bin("auvctl"))
+        .args(["monitor", "--run", dir, "--interval", "0.1"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    assert_eq!(looping.wait_timeout(Duration::from_secs(30)).code(), Some(0), "{}", looping.stderr());
+    // Not a terminal: text snapshots, the last one at the finish.
+    let out = watcher.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.trim_end().ends_with("the loop finished"), "{text}");
+    let last = text.rsplit(" auvmpc monitor │").next().unwrap();
+    assert!(last.contains("│ tick 49 │ t 9.8 s │ finished") && last.contains("missed ticks 0"), "{last}");
+    // Active while it ran; at the finish the controller has reported its exit.
+    assert!(text.contains("│1    rnn     active") && last.contains("│1    rnn     exited"), "{last}");
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["missed_ticks"], 0, "{summary}");
+    let sim = tmp.path().join("sim");
+    let (code, _, err) = auvctl(&[
+        "sim",
+        "--scheme",
+        "rnn",
+        "--seed",
+        "8",
+        "--set",
+        "scenario.ticks=50",
+        "--out",
+        sim.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        fs::read(run.join("trajectory.csv")).unwrap() == fs::read(sim.join("trajectory.csv")).unwrap(),
+        "the monitored realtime run differs from the in-process loop"
+    );
+}

@@ -530,12 +530,13 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
         applied_by,
         padding: 0,
     })?;
+    let p99 = files.loop_latency.total().value_at_quantile(0.99);
     files.write_latency(options)?;
     report.final_state = (*vehicle.state()).into();
     let report_path = options.run_dir.join("plant.json");
     let json = serde_json::to_string_pretty(&report).expect("the report serializes");
     fs::write(&report_path, json + "\n").map_err(io_error(report_path))?;
-    status.progress(report.ticks, report.misses, report.rejected, 0)?;
+    status.progress(report.ticks, report.misses, report.rejected, p99)?;
     status.phase(if outcome.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
     outcome.map(|()| report)
 }

@@ -1,0 +1,116 @@
+//! Subscribing a monitor to a running loop: subscribers and listeners only (no publisher,
+//! no service created), so attaching or detaching — or being killed — cannot change what the
+//! loop does. The topics overwrite a slow subscriber's oldest samples rather than block.
+
+use super::MonitorState;
+use crate::ipc::{
+    Command, CommandHeader, Domain, Estimate, IpcError, NodeStatus, PlantState, Services, Supervisor, SwitchEvent,
+};
+use crate::pipeline::{Woke, attach, new_waitset, wait};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// A controller without a heartbeat for this long is shown as silent (they beat ≥ 1/s).
+pub const SILENT_AFTER: Duration = Duration::from_secs(3);
+
+/// Why watching stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum MonitorError {
+    /// No loop runs in the domain.
+    #[error(
+        "no running loop in domain {0}: its iceoryx2 root {1} does not exist (the loop has ended, or \
+         not started yet; `auvctl run --out DIR` names it in DIR/config/iceoryx2.toml)"
+    )]
+    NoLoop(String, String),
+    /// iceoryx2 failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// What the caller wants after an update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep watching.
+    Continue,
+    /// Detach.
+    Stop,
+}
+
+/// How watching ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ended {
+    /// The plant sent its "finished" sample.
+    Finished,
+    /// The loop's iceoryx2 files went away (it stopped without finishing).
+    Gone,
+    /// The caller asked to stop.
+    Detached,
+    /// SIGINT or SIGTERM.
+    Interrupted,
+}
+
+/// Watches the loop in `domain`, calling `update` with the folded state at most every
+/// `refresh` (and once more at the end), until `update` says stop, the loop ends, or a
+/// termination signal arrives.
+pub fn watch(
+    domain: &Domain,
+    refresh: Duration,
+    mut update: impl FnMut(&MonitorState) -> Flow,
+) -> Result<Ended, MonitorError> {
+    let root = domain.root_path();
+    let gone = || !root.exists();
+    if gone() {
+        return Err(MonitorError::NoLoop(domain.name().to_owned(), root.display().to_string()));
+    }
+    let services = Services::open(domain, "auvctl-monitor")?;
+    let states = services.plant_state.inbox()?;
+    let estimates = services.estimate.inbox()?;
+    let statuses = services.status.inbox()?;
+    let commands = services.command.inbox()?;
+    let switches = services.switch.inbox()?;
+    let orders = services.supervisor.inbox()?;
+    let waitset = new_waitset()?;
+    let _state_guard = attach(&waitset, states.listener())?;
+    let _status_guard = attach(&waitset, statuses.listener())?;
+
+    let mut state = MonitorState::new(domain.name());
+    let mut heard: BTreeMap<u32, Instant> = BTreeMap::new();
+    let mut last_update = Instant::now() - refresh;
+    loop {
+        let woke = wait(&waitset, refresh)?;
+        states.drain(|_, s: PlantState| state.on_state(&s))?;
+        estimates.drain(|_, e: Estimate| state.on_estimate(&e))?;
+        statuses.drain(|_, s: NodeStatus| {
+            if s.role == NodeStatus::CONTROLLER {
+                heard.insert(s.id, Instant::now());
+            }
+            state.on_status(&s);
+        })?;
+        commands.drain(|h: CommandHeader, c: Command| state.on_command(&h, &c))?;
+        switches.drain(|_, s: SwitchEvent| state.on_switch(&s))?;
+        orders.drain(|_, s: Supervisor| state.on_supervisor(&s))?;
+        for (id, at) in &heard {
+            if at.elapsed() > SILENT_AFTER {
+                state.mark_silent(*id);
+            }
+        }
+        let ended = if woke == Woke::Terminate {
+            Some(Ended::Interrupted)
+        } else if state.finished {
+            Some(Ended::Finished)
+        } else if gone() {
+            Some(Ended::Gone)
+        } else {
+            None
+        };
+        if ended.is_some() || last_update.elapsed() >= refresh {
+            last_update = Instant::now();
+            if update(&state) == Flow::Stop {
+                return Ok(Ended::Detached);
+            }
+        }
+        if let Some(ended) = ended {
+            return Ok(ended);
+        }
+    }
+}
