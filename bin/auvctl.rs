@@ -79,49 +79,27 @@ impl Target {
 
 /// `auvctl monitor`: the interactive screen on a terminal, text snapshots otherwise.
 fn monitor(args: &MonitorArgs) -> anyhow::Result<()> {
-    use auvmpc::monitor::feed::{Ended, Flow, watch};
-    use auvmpc::monitor::{render, to_text};
-    use std::io::IsTerminal;
-    use std::time::Duration;
+    use auvmpc::monitor::feed::Ended;
+    use auvmpc::monitor::terminal::{interactive, plain};
+    use std::io::{IsTerminal, Write};
     let domain = args.target.domain()?;
-    let (width, height) = (args.width, args.height);
+    let size = (args.width, args.height);
     let ended = if args.plain || !std::io::stdout().is_terminal() {
-        let every = Duration::from_secs_f64(args.interval);
-        watch(&domain, every, |state| {
-            println!("{}", to_text(state, width, height));
-            Flow::Continue
-        })?
+        plain(&domain, std::time::Duration::from_secs_f64(args.interval), size, &mut std::io::stdout().lock())?
     } else {
-        use ratatui::crossterm::event::{self, Event, KeyCode, KeyModifiers};
-        let mut terminal = ratatui::try_init().context("opening the terminal (try --plain)")?;
-        let mut last = None;
-        let ended = watch(&domain, Duration::from_millis(100), |state| {
-            last = Some(to_text(state, width, height));
-            if terminal.draw(|f| render(state, f.area(), f.buffer_mut())).is_err() {
-                return Flow::Stop;
-            }
-            while event::poll(Duration::ZERO).unwrap_or(false) {
-                if let Ok(Event::Key(key)) = event::read() {
-                    let ctrl_c = key.code == KeyCode::Char('c') && key.modifiers.contains(KeyModifiers::CONTROL);
-                    if ctrl_c || matches!(key.code, KeyCode::Char('q') | KeyCode::Esc) {
-                        return Flow::Stop;
-                    }
-                }
-            }
-            Flow::Continue
-        });
-        ratatui::restore();
-        // The last screen stays readable after the terminal is restored.
+        let (ended, last) = interactive(&domain, size)?;
         if let Some(text) = last {
             println!("{text}");
         }
-        ended?
+        ended
     };
-    match ended {
-        Ended::Finished => println!("the loop finished"),
-        Ended::Gone => println!("the loop stopped without finishing (its iceoryx2 files are gone)"),
-        Ended::Detached | Ended::Interrupted => println!("detached; the loop goes on"),
-    }
+    let how = match ended {
+        Ended::Finished => "the loop finished",
+        Ended::Gone => "the loop stopped without finishing",
+        Ended::Detached | Ended::Interrupted => "detached; the loop goes on",
+    };
+    // stdout may be a pipe its reader closed (`| head`): that is a way to detach, not an error.
+    let _ = writeln!(std::io::stdout(), "{how}");
     Ok(())
 }
 

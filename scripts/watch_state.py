@@ -334,6 +334,8 @@ class Plot:
             (a,) = ax.plot([], [], "-")
             (b,) = ax.plot([], [], "--")
             self.lines.append((a, b))
+        for ax in self.ax_ts[3:]:
+            ax.set_xlabel("t [s]")
         axes[1][0].axis("off")
         self.t, self.x, self.xhat = [], [], []
         self.last_draw = 0.0

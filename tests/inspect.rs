@@ -235,15 +235,18 @@ fn a_run_waits_for_its_readers_and_they_see_every_tick() {
     let reader = Services::open(&domain, "test-reader").unwrap();
     let (states_in, estimates_in) = (reader.plant_state.inbox().unwrap(), reader.estimate.inbox().unwrap());
     let (mut states, mut estimates) = (Vec::new(), Vec::new());
-    while auvctl.try_status().is_none() {
+    // Until the plant's "finished" sample; the estimate of the last tick precedes it.
+    while !states.iter().any(|s: &PlantState| s.flags & PlantState::FINISHED != 0) {
         assert!(Instant::now() < limit + Duration::from_secs(20), "the run did not finish: {}", auvctl.stderr());
         states_in.drain(|_, s: PlantState| states.push(s)).unwrap();
         estimates_in.drain(|_, e: Estimate| estimates.push(e)).unwrap();
         std::thread::sleep(Duration::from_millis(5));
     }
-    states_in.drain(|_, s: PlantState| states.push(s)).unwrap();
     estimates_in.drain(|_, e: Estimate| estimates.push(e)).unwrap();
-    assert_eq!(auvctl.wait_timeout(Duration::from_secs(5)).code(), Some(0), "{}", auvctl.stderr());
+    drop((states_in, estimates_in, reader));
+    assert_eq!(auvctl.wait_timeout(Duration::from_secs(10)).code(), Some(0), "{}", auvctl.stderr());
+    // The reader detached, so the run removed its iceoryx2 files (it waits for readers).
+    assert!(!domain.root_path().exists(), "{} left behind", domain.root_path().display());
 
     let recorded = rows(&run);
     states.retain(|s| s.flags & PlantState::FINISHED == 0);
@@ -257,7 +260,9 @@ fn a_run_waits_for_its_readers_and_they_see_every_tick() {
 
 /// Monitors attach to a realtime run, one is SIGKILLed mid-run, another watches to the end:
 /// no tick is missed, and the trajectory is byte for byte the in-process loop's (with every
-/// command in time, a realtime run computes exactly what a lockstep one does).
+/// command in time, a realtime run computes exactly what a lockstep one does). At the
+/// chapter's 200 ms tick with a 150 ms deadline, like the other realtime tests: this shared VM
+/// stalls for 40+ ms now and then, which is not what this test is about.
 #[test]
 fn monitors_attach_and_die_without_touching_a_realtime_loop() {
     use nix::sys::signal::Signal;
@@ -273,10 +278,10 @@ fn monitors_attach_and_die_without_touching_a_realtime_loop() {
         "8",
         "--clock",
         "realtime",
-        "--period-ms",
-        "100",
+        "--deadline-ms",
+        "150",
         "--set",
-        "scenario.ticks=50",
+        "scenario.ticks=30",
         "--out",
         dir,
     ]);
@@ -298,7 +303,7 @@ fn monitors_attach_and_die_without_touching_a_realtime_loop() {
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.trim_end().ends_with("the loop finished"), "{text}");
     let last = text.rsplit(" auvmpc monitor │").next().unwrap();
-    assert!(last.contains("│ tick 49 │ t 9.8 s │ finished") && last.contains("missed ticks 0"), "{last}");
+    assert!(last.contains("│ tick 29 │ t 5.8 s │ finished") && last.contains("missed ticks 0"), "{last}");
     // Active while it ran; at the finish the controller has reported its exit.
     assert!(text.contains("│1    rnn     active") && last.contains("│1    rnn     exited"), "{last}");
 
@@ -313,7 +318,7 @@ fn monitors_attach_and_die_without_touching_a_realtime_loop() {
         "--seed",
         "8",
         "--set",
-        "scenario.ticks=50",
+        "scenario.ticks=30",
         "--out",
         sim.to_str().unwrap(),
     ]);

@@ -6,6 +6,7 @@ use super::MonitorState;
 use crate::ipc::{
     Command, CommandHeader, Domain, Estimate, IpcError, NodeStatus, PlantState, Services, Supervisor, SwitchEvent,
 };
+use crate::pipeline::supervisor::live_nodes;
 use crate::pipeline::{Woke, attach, new_waitset, wait};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -18,13 +19,16 @@ pub const SILENT_AFTER: Duration = Duration::from_secs(3);
 pub enum MonitorError {
     /// No loop runs in the domain.
     #[error(
-        "no running loop in domain {0}: its iceoryx2 root {1} does not exist (the loop has ended, or \
-         not started yet; `auvctl run --out DIR` names it in DIR/config/iceoryx2.toml)"
+        "no running loop in domain {0} (iceoryx2 root {1}): the loop has ended, or not started yet; \
+         `auvctl run --out DIR` names it in DIR/config/iceoryx2.toml"
     )]
     NoLoop(String, String),
     /// iceoryx2 failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    /// The terminal could not be set up, drawn on or written to.
+    #[error("terminal: {0} (with no terminal, use --plain)")]
+    Terminal(std::io::Error),
 }
 
 /// What the caller wants after an update.
@@ -41,7 +45,8 @@ pub enum Flow {
 pub enum Ended {
     /// The plant sent its "finished" sample.
     Finished,
-    /// The loop's iceoryx2 files went away (it stopped without finishing).
+    /// The loop's iceoryx2 files went away, or it went silent with no node left (it stopped
+    /// without finishing).
     Gone,
     /// The caller asked to stop.
     Detached,
@@ -58,8 +63,7 @@ pub fn watch(
     mut update: impl FnMut(&MonitorState) -> Flow,
 ) -> Result<Ended, MonitorError> {
     let root = domain.root_path();
-    let gone = || !root.exists();
-    if gone() {
+    if !root.exists() || live_nodes(domain) == 0 {
         return Err(MonitorError::NoLoop(domain.name().to_owned(), root.display().to_string()));
     }
     let services = Services::open(domain, "auvctl-monitor")?;
@@ -76,11 +80,16 @@ pub fn watch(
     let mut state = MonitorState::new(domain.name());
     let mut heard: BTreeMap<u32, Instant> = BTreeMap::new();
     let mut last_update = Instant::now() - refresh;
+    let mut last_sample = Instant::now();
     loop {
         let woke = wait(&waitset, refresh)?;
-        states.drain(|_, s: PlantState| state.on_state(&s))?;
+        states.drain(|_, s: PlantState| {
+            last_sample = Instant::now();
+            state.on_state(&s);
+        })?;
         estimates.drain(|_, e: Estimate| state.on_estimate(&e))?;
         statuses.drain(|_, s: NodeStatus| {
+            last_sample = Instant::now();
             if s.role == NodeStatus::CONTROLLER {
                 heard.insert(s.id, Instant::now());
             }
@@ -98,7 +107,8 @@ pub fn watch(
             Some(Ended::Interrupted)
         } else if state.finished {
             Some(Ended::Finished)
-        } else if gone() {
+        } else if !root.exists() || (last_sample.elapsed() > SILENT_AFTER && live_nodes(domain) <= 1) {
+            // The files are gone, or the loop went silent and only this node is left.
             Some(Ended::Gone)
         } else {
             None

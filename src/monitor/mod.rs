@@ -3,9 +3,11 @@
 //! [`MonitorState`] folds the samples a monitor receives (plant state, estimate, node status,
 //! commands, switches, the supervisor's order) into what the screen shows; [`render`] draws it
 //! into a ratatui buffer. Neither touches a clock or the terminal, so the screen for given
-//! samples is fixed (and tested against a fixed buffer). [`feed`] subscribes to a loop.
+//! samples is fixed (and tested against a fixed buffer). [`feed`] subscribes to a loop;
+//! [`terminal`] shows it.
 
 pub mod feed;
+pub mod terminal;
 
 use crate::control::Scheme;
 use crate::ipc::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supervisor, SwitchEvent};

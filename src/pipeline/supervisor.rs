@@ -202,17 +202,46 @@ pub fn clean_stale_domains() {
     }
 }
 
+/// How long a finished run waits for outside readers to detach before leaving its files.
+const READERS_DETACH: Duration = Duration::from_secs(2);
+
+/// Removes the files of a finished run's domain, once no node is alive in it. An outside
+/// reader (a monitor, scripts/watch_state.py, `iox2`) may still be attached, and deleting
+/// the files under a live node corrupts it; if one stays past [`READERS_DETACH`], the files
+/// are left to a later run's [`clean_stale_domains`].
+fn remove_domain_files(domain: &Domain) {
+    let limit = Instant::now() + READERS_DETACH;
+    while domain_has_live_nodes(domain) {
+        if Instant::now() > limit {
+            tracing::info!(
+                domain = domain.name(),
+                "a reader is still attached; leaving the domain's files to a later run"
+            );
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    if let Err(e) = domain.remove_files() {
+        tracing::warn!("could not remove the files of domain {}: {e}", domain.name());
+    }
+}
+
 fn domain_has_live_nodes(domain: &Domain) -> bool {
+    live_nodes(domain) > 0
+}
+
+/// Nodes of `domain` that are (or may be) alive; an unreadable domain counts as one.
+pub(crate) fn live_nodes(domain: &Domain) -> usize {
     use iceoryx2::prelude::{CallbackProgression, NodeState, ipc};
-    let Ok(config) = domain.iceoryx_config() else { return true };
-    let mut alive = false;
+    let Ok(config) = domain.iceoryx_config() else { return 1 };
+    let mut alive = 0;
     let listed = iceoryx2::node::Node::<ipc::Service>::list(&config, |state| {
         if let NodeState::Alive(_) | NodeState::Inaccessible(_) | NodeState::Undefined(_) = state {
-            alive = true;
+            alive += 1;
         }
         CallbackProgression::Continue
     });
-    alive || listed.is_err()
+    if listed.is_err() { alive.max(1) } else { alive }
 }
 
 /// Distinct ids, at most [`MAX_CONTROLLERS`], and planned swaps to known controllers at
@@ -520,9 +549,7 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     drop(waitset);
     drop((status_in, commands_in, states_in, switches_in, requests_in, responses, orders));
     drop(services);
-    if let Err(e) = domain.remove_files() {
-        tracing::warn!("could not remove the files of domain {}: {e}", domain.name());
-    }
+    remove_domain_files(&domain);
 
     let report = read_plant_report(out);
     if interrupted {
