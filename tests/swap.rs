@@ -238,6 +238,12 @@ fn the_swap_scenario_runs_with_no_missed_tick_and_reports_its_latencies() {
     let recorded = rows(&run);
     assert_eq!(recorded.len(), 100);
     assert!(recorded.iter().all(|r| r.controller != 0));
+    // Realtime, three controllers coming and going, one SIGKILLed: each still replays bit
+    // for bit from the recording.
+    for (id, scheme) in [(1, "nmpc"), (2, "rnn"), (3, "lmpc")] {
+        let out = ok(&["replay", run.to_str().unwrap(), "--id", &id.to_string()]);
+        assert!(out.starts_with(&format!("controller {id} ({scheme}): bit-identical")), "{out}");
+    }
 }
 
 /// A realtime loop with generous timing (the deadline is 4/5 of the period, 160 ms at the
