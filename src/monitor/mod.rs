@@ -100,7 +100,7 @@ impl MonitorState {
         self.estimate = Some(*e);
     }
 
-    /// A heartbeat; `silent` marks controllers not heard from for too long (the caller's clock).
+    /// A heartbeat (a controller heard from is no longer silent).
     pub fn on_status(&mut self, s: &NodeStatus) {
         match s.role {
             NodeStatus::PLANT => self.plant = Some((s.misses, s.rejected, s.p99_ns)),
