@@ -8,10 +8,9 @@ use auvmpc::control::Scheme;
 use auvmpc::experiment::{ExperimentError, ExperimentOptions};
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
-use auvmpc::pipeline::client::{domain_of_run, format_controllers};
+use auvmpc::pipeline::client::{domain_of_run, format_controllers, wait_until_answering};
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
-use auvmpc::record::export::{ExportFormat, export};
-use auvmpc::record::run_log::read_run_log;
+use auvmpc::record::export::{ExportError, ExportFormat, export_run};
 use auvmpc::replay::{ReplayError, ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
 use auvmpc::report::swaps::write_run_report;
@@ -47,7 +46,10 @@ fn exit_code(error: &anyhow::Error) -> u8 {
         if let Some(e) = cause.downcast_ref::<ExperimentError>() {
             return e.exit_code();
         }
-        if cause.downcast_ref::<Refused>().is_some() || cause.downcast_ref::<ReplayError>().is_some() {
+        if cause.downcast_ref::<Refused>().is_some()
+            || cause.downcast_ref::<ReplayError>().is_some()
+            || matches!(cause.downcast_ref::<ExportError>(), Some(ExportError::RunLog(_)))
+        {
             return 2;
         }
         if cause.downcast_ref::<Mismatch>().is_some() {
@@ -125,24 +127,24 @@ fn bin_dir() -> anyhow::Result<PathBuf> {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Sim(args) => {
-            let loaded = args.config.load()?;
-            let options = SimOptions { dump_qp: args.dump_qp, force: args.force, controller_id: args.id };
-            let scheme: Scheme = args.scheme.into();
-            let summary = run_to_directory(&loaded.config, scheme, args.seed, &args.out, &options)
-                .with_context(|| format!("simulating {scheme} into {}", args.out.display()))?;
+            let loaded = args.common.config.load()?;
+            let options = SimOptions { dump_qp: args.dump_qp, force: args.common.force, controller_id: args.id };
+            let scheme: Scheme = args.common.scheme.into();
+            let summary = run_to_directory(&loaded.config, scheme, args.common.seed, &args.common.out, &options)
+                .with_context(|| format!("simulating {scheme} into {}", args.common.out.display()))?;
             println!("{summary}");
-            println!("  wrote {}/{{trajectory.csv, timing.csv, config.toml, summary.json}}", args.out.display());
+            println!("  wrote {}/{{trajectory.csv, timing.csv, config.toml, summary.json}}", args.common.out.display());
             Ok(())
         }
         Command::Run(args) => {
-            let loaded = args.config.load()?;
+            let loaded = args.common.config.load()?;
             let bin_dir = bin_dir()?;
-            let scheme: Scheme = args.scheme.into();
+            let scheme: Scheme = args.common.scheme.into();
             let options = RunOptions {
                 scheme,
-                seed: args.seed,
-                out: args.out.clone(),
-                force: args.force,
+                seed: args.common.seed,
+                out: args.common.out.clone(),
+                force: args.common.force,
                 clock: args.clock,
                 noop_controller: args.noop_controller,
                 bin_dir,
@@ -153,11 +155,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 scheduled_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
             let summary = run_pipeline(&loaded.config, &options)
-                .with_context(|| format!("running {scheme} through the pipeline into {}", args.out.display()))?;
+                .with_context(|| format!("running {scheme} through the pipeline into {}", args.common.out.display()))?;
             println!("{summary}");
             println!(
                 "  wrote {}/ (trajectory.csv, timing.csv, run.log, latency/, summary.json, logs/)",
-                args.out.display()
+                args.common.out.display()
             );
             Ok(())
         }
@@ -200,7 +202,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 scheme: Scheme::from(args.scheme).code(),
                 ..ControlRequest::default()
             };
-            control(&args.target, request).map(|a| println!("{}", a.message()))
+            println!("{}", control(&args.target, request)?.message());
+            if args.wait {
+                wait_until_answering(&args.target.domain()?, args.id, std::time::Duration::from_secs(30))?;
+                println!("controller {} answers", args.id);
+            }
+            Ok(())
         }
         Command::Swap(args) => {
             let request = ControlRequest {
@@ -248,18 +255,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Export(args) => {
-            let path = args.dir.join("run.log");
-            let bytes =
-                std::fs::read(&path).map_err(|e| ReplayError::File { path: path.clone(), message: e.to_string() })?;
-            let log = read_run_log(&bytes).map_err(|message| ReplayError::File { path: path.clone(), message })?;
-            let out = args.out.unwrap_or_else(|| args.dir.join("export"));
-            let files = export(&log, args.format.into(), &out).map_err(anyhow::Error::msg)?;
-            let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
-            println!("exported {} ticks: {}", log.ticks.len(), names.join(", "));
-            if log.truncated_bytes > 0 {
+            let exported = export_run(&args.dir, args.format.into(), args.out.as_deref())?;
+            let names: Vec<String> = exported.files.iter().map(|f| f.display().to_string()).collect();
+            println!("exported {} ticks: {}", exported.ticks, names.join(", "));
+            if exported.truncated_bytes > 0 {
                 println!(
                     "  ({} bytes at the end of run.log are a partial record, as a crash leaves; skipped)",
-                    log.truncated_bytes
+                    exported.truncated_bytes
                 );
             }
             Ok(())
@@ -453,8 +455,9 @@ enum ConfigCommand {
     Show(ConfigArgs),
 }
 
+/// What `sim` and `run` share: one closed loop into a run directory.
 #[derive(Debug, Args)]
-struct SimArgs {
+struct LoopArgs {
     /// Controller scheme.
     #[arg(long, value_enum)]
     scheme: SchemeArg,
@@ -466,6 +469,15 @@ struct SimArgs {
     out: PathBuf,
     #[command(flatten)]
     config: ConfigArgs,
+    /// Overwrite the files of a non-empty output directory.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Debug, Args)]
+struct SimArgs {
+    #[command(flatten)]
+    common: LoopArgs,
     /// Also write MPC-RNN's QP of every tick (W, c, E, l, h, solution, iterations, status)
     /// as JSON lines to FILE (rnn only).
     #[arg(long, value_name = "FILE.jsonl")]
@@ -473,24 +485,12 @@ struct SimArgs {
     /// Controller id recorded in the trajectory's `controller` column.
     #[arg(long, default_value_t = 1)]
     id: u32,
-    /// Overwrite the files of a non-empty output directory.
-    #[arg(long)]
-    force: bool,
 }
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Controller scheme.
-    #[arg(long, value_enum)]
-    scheme: SchemeArg,
-    /// Run seed: the disturbance and sensor-noise streams derive from it.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Output directory (created; must be empty unless --force).
-    #[arg(long, value_name = "DIR")]
-    out: PathBuf,
     #[command(flatten)]
-    config: ConfigArgs,
+    common: LoopArgs,
     #[command(flatten)]
     clock: ClockArgs,
     /// Controller id.
@@ -513,9 +513,6 @@ struct RunArgs {
     /// subscribed to auv/plant/state and auv/estimate, so they see every tick (waits ≤ 60 s).
     #[arg(long, value_name = "N", default_value_t = 0)]
     wait_for_readers: usize,
-    /// Overwrite the files of a non-empty output directory.
-    #[arg(long)]
-    force: bool,
 }
 
 #[derive(Debug, Args)]
@@ -558,6 +555,10 @@ struct StartArgs {
     /// Its id (≥ 1), unique on the loop.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     id: u32,
+    /// Return only once it has answered as a standby (at most 30 s), so that a swap to it
+    /// or a failover onto it can follow at once.
+    #[arg(long)]
+    wait: bool,
 }
 
 #[derive(Debug, Args)]

@@ -46,28 +46,16 @@ swap_scenario() {
         echo "run_all: t = $(($1 / 5)) s (tick $1): ${*:2}" >&2
     }
     ctl() { "$auvctl" "$1" --run "$dir" "${@:2}"; }
-    # Waits until controller $1 answers as a standby: start-controller returns once the
-    # process is spawned, and on a loaded machine its first command can take several ticks.
-    ready() {
-        until ctl controllers | awk -v id="$1" '$1 == id && $3 == "standby" { found = 1 } END { exit !found }'; do
-            if ! kill -0 "$run_pid" 2>/dev/null; then
-                echo "run_all: the loop ended before controller $1 answered; see $dir/logs/" >&2
-                exit 1
-            fi
-            sleep 0.05
-        done
-    }
 
     at_tick 25 "start an MPC-RNN standby"
-    ctl start-controller --scheme rnn --id 2
-    ready 2
+    # --wait: on a loaded machine a new process's first command can take several ticks.
+    ctl start-controller --scheme rnn --id 2 --wait
     at_tick 50 "swap to it"
     ctl swap --to 2
     at_tick 60 "stop the NMPC process"
     ctl stop-controller 1
     at_tick 70 "start a linear MPC standby"
-    ctl start-controller --scheme lmpc --id 3
-    ready 3
+    ctl start-controller --scheme lmpc --id 3 --wait
     at_tick 80 "SIGKILL the active MPC-RNN process"
     local pid
     pid=$(ctl controllers | awk '$1 == 2 && $3 == "active" { print $4 }')

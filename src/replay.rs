@@ -13,8 +13,8 @@
 
 use crate::config::{Config, ConfigError};
 use crate::control::{ControlInput, Controller, Scheme};
-use crate::record::events::read_events;
-use crate::record::run_log::{RunLog, read_run_log};
+use crate::record::events::{controller_schemes, read_events};
+use crate::record::run_log::{RunLog, read_run_log_file};
 use crate::record::{controller_inputs, read_timing};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
@@ -23,14 +23,9 @@ use std::path::{Path, PathBuf};
 /// Why a replay could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    /// A file of the run is missing or unreadable.
-    #[error("{path}: {message}")]
-    File {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        message: String,
-    },
+    /// A file of the run is missing, unreadable or malformed (the message names it).
+    #[error("{0}")]
+    File(String),
     /// The run's configuration, or a `--set` override, is bad.
     #[error(transparent)]
     Config(#[from] ConfigError),
@@ -104,41 +99,30 @@ pub enum ReplayOutcome {
 }
 
 fn file_error(path: &Path) -> impl FnOnce(String) -> ReplayError + '_ {
-    move |message| ReplayError::File { path: path.to_path_buf(), message }
-}
-
-/// The schemes of the run's controllers, from its `events.jsonl`.
-fn schemes(dir: &Path) -> Result<BTreeMap<u32, Scheme>, ReplayError> {
-    let path = dir.join("events.jsonl");
-    let events = read_events(&path).map_err(file_error(&path))?;
-    Ok(events
-        .iter()
-        .filter(|e| e.event == "start_controller" || e.event == "start_request")
-        .filter_map(|e| Some((e.id, Scheme::from_name(&e.scheme)?)))
-        .collect())
+    move |message| ReplayError::File(format!("{}: {message}", path.display()))
 }
 
 /// Replays controller `options.id` of the run in `dir`.
 pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
     let config_path = dir.join("config.toml");
     if !config_path.exists() {
-        return Err(ReplayError::File {
-            path: config_path,
-            message: "missing: is this the run directory of an `auvctl run`?".into(),
-        });
+        return Err(file_error(&config_path)("missing: is this the run directory of an `auvctl run`?".into()));
     }
     let config = crate::config::load(Some(&config_path), &options.overrides)?.config;
     let log_path = dir.join("run.log");
-    let bytes =
-        std::fs::read(&log_path).map_err(|e| ReplayError::File { path: log_path.clone(), message: e.to_string() })?;
-    let log = read_run_log(&bytes).map_err(file_error(&log_path))?;
+    let log = read_run_log_file(&log_path).map_err(ReplayError::File)?;
     let rows = log.ticks.iter().map(|t| t.row()).collect::<Result<Vec<_>, _>>().map_err(file_error(&log_path))?;
     let inputs = controller_inputs(&rows, &config.reference());
 
     if let Some(scheme) = options.scheme {
         return counterfactual(dir, &config, &log, &inputs, scheme, options);
     }
-    let known = schemes(dir)?;
+    let events_path = dir.join("events.jsonl");
+    let events = read_events(&events_path).map_err(ReplayError::File)?;
+    let known: BTreeMap<u32, Scheme> = controller_schemes(&events)
+        .into_iter()
+        .filter_map(|(id, name)| Some((id, Scheme::from_name(&name)?)))
+        .collect();
     let Some(&scheme) = known.get(&options.id) else {
         let list: Vec<String> = known.iter().map(|(id, s)| format!("{id} {s}")).collect();
         return Err(ReplayError::UnknownController {
@@ -219,7 +203,7 @@ fn counterfactual(
             tick.tick, tick.t, c[0], c[1], c[2], a[0], a[1], a[2], tick.controller, out.iterations, out.status
         );
     }
-    std::fs::write(&path, csv).map_err(|e| ReplayError::File { path: path.clone(), message: e.to_string() })?;
+    std::fs::write(&path, csv).map_err(|e| file_error(&path)(e.to_string()))?;
     Ok(ReplayOutcome::Counterfactual { scheme, path, ticks: inputs.len(), max_abs_difference })
 }
 

@@ -318,23 +318,11 @@ fn manual_swap_and_forced_stop_on_a_running_loop() {
     let run = tmp.path().join("run");
     let dir = run.to_str().unwrap();
     let mut auvctl = start_realtime(&run, 200, 40);
-    ok(&["start-controller", "--run", dir, "--scheme", "rnn", "--id", "2"]);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let swapped = loop {
-        let out = run_auvctl(&["swap", "--run", dir, "--to", "2"]);
-        if out.status.success() {
-            break String::from_utf8_lossy(&out.stdout).into_owned();
-        }
-        assert!(Instant::now() < deadline, "{}", String::from_utf8_lossy(&out.stderr));
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    ok(&["start-controller", "--run", dir, "--scheme", "rnn", "--id", "2", "--wait"]);
+    let swapped = ok(&["swap", "--run", dir, "--to", "2"]);
     let tick: u64 = swapped.split("from tick ").nth(1).unwrap().trim().parse().unwrap();
-    ok(&["start-controller", "--run", dir, "--scheme", "lmpc", "--id", "3"]);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while ok(&["controllers", "--run", dir]).lines().filter(|l| l.contains("standby")).count() < 2 {
-        assert!(Instant::now() < deadline);
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    ok(&["start-controller", "--run", dir, "--scheme", "lmpc", "--id", "3", "--wait"]);
+    assert_eq!(ok(&["controllers", "--run", dir]).lines().filter(|l| l.contains("standby")).count(), 2);
     let forced = ok(&["stop-controller", "--run", dir, "2", "--force"]);
     assert!(forced.contains("failing over from 2 to 1"), "{forced}");
     auvctl.wait_timeout(Duration::from_secs(30));
@@ -359,15 +347,8 @@ fn controllers_join_and_leave_twenty_times_without_leaks() {
     let mut auvctl = start_realtime(&run, 200, 100_000);
     for cycle in 0..20 {
         let id = (2 + cycle % 5).to_string();
-        ok(&["start-controller", "--run", dir, "--scheme", "lmpc", "--id", &id]);
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while !ok(&["controllers", "--run", dir])
-            .lines()
-            .any(|l| l.trim_start().starts_with(&format!("{id} ")) && l.contains("standby"))
-        {
-            assert!(Instant::now() < deadline, "cycle {cycle}: controller {id} never answered");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        let started = ok(&["start-controller", "--run", dir, "--scheme", "lmpc", "--id", &id, "--wait"]);
+        assert!(started.contains(&format!("controller {id} answers")), "cycle {cycle}: {started}");
         ok(&["stop-controller", "--run", dir, &id]);
         let deadline = Instant::now() + Duration::from_secs(10);
         while ok(&["controllers", "--run", dir])

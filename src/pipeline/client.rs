@@ -67,6 +67,30 @@ pub fn request(
     }
 }
 
+/// Waits until controller `id` of the loop in `domain` has answered (it is a standby or the
+/// active one), asking the supervisor every 50 ms for at most `timeout`. A controller that
+/// exits meanwhile, or does not answer in time, is an error.
+pub fn wait_until_answering(domain: &Domain, id: u32, timeout: Duration) -> Result<(), PipelineError> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let list = ControlRequest { op: ControlRequest::LIST, ..ControlRequest::default() };
+        let answer =
+            request(domain, list, deadline.saturating_duration_since(Instant::now()).max(Duration::from_secs(1)))?;
+        let entry = answer.controllers[..answer.count as usize].iter().find(|e| e.id == id);
+        match entry.map(|e| e.role) {
+            Some(ControllerEntry::STANDBY | ControllerEntry::ACTIVE) => return Ok(()),
+            Some(ControllerEntry::EXITED) | None => {
+                return Err(PipelineError::Process(format!("controller {id} exited before it answered")));
+            }
+            _ => {}
+        }
+        if Instant::now() >= deadline {
+            return Err(PipelineError::Process(format!("controller {id} has not answered within {timeout:?}")));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// The controller table of an answer.
 pub fn format_controllers(answer: &ControlResponse) -> String {
     let mut out = format!("plant at tick {}, active controller {}\n", answer.tick, answer.active_id);

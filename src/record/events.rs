@@ -4,6 +4,7 @@
 //! in the same format.
 
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
@@ -63,6 +64,16 @@ pub fn read_events(path: &Path) -> Result<Vec<Event>, String> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(n, l)| serde_json::from_str(l).map_err(|e| format!("{}:{}: {e}", path.display(), n + 1)))
+        .collect()
+}
+
+/// The scheme name each controller id started with (`start_controller` at the start,
+/// `start_request` later), from a run's events.
+pub fn controller_schemes(events: &[Event]) -> BTreeMap<u32, String> {
+    events
+        .iter()
+        .filter(|e| e.event == "start_controller" || e.event == "start_request")
+        .map(|e| (e.id, e.scheme.clone()))
         .collect()
 }
 

@@ -11,7 +11,7 @@
 
 use crate::control::SolveStatus;
 use crate::record::TRAJECTORY_HEADER;
-use crate::record::run_log::{LogHeader, RunLog};
+use crate::record::run_log::{LogHeader, RunLog, read_run_log_file};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -42,6 +42,36 @@ fn header_json(header: &LogHeader, log: &RunLog) -> serde_json::Value {
 
 fn write(path: &Path, text: &str) -> Result<(), String> {
     std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Why [`export_run`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The run log is missing or is not one (the message names the file).
+    #[error("{0}")]
+    RunLog(String),
+    /// An output could not be written.
+    #[error("{0}")]
+    Write(String),
+}
+
+/// What [`export_run`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Exported {
+    /// Ticks in the run log.
+    pub ticks: usize,
+    /// Bytes at its end that were a partial record (a crash mid-write), skipped.
+    pub truncated_bytes: usize,
+    /// The files written.
+    pub files: Vec<PathBuf>,
+}
+
+/// Exports `dir/run.log` into `out` (default `dir/export`) as `format`.
+pub fn export_run(dir: &Path, format: ExportFormat, out: Option<&Path>) -> Result<Exported, ExportError> {
+    let log = read_run_log_file(&dir.join("run.log")).map_err(ExportError::RunLog)?;
+    let out = out.map_or_else(|| dir.join("export"), Path::to_path_buf);
+    let files = export(&log, format, &out).map_err(ExportError::Write)?;
+    Ok(Exported { ticks: log.ticks.len(), truncated_bytes: log.truncated_bytes, files })
 }
 
 /// Writes `log` into `out` (created) as `format`; returns the files written.

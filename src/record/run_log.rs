@@ -8,6 +8,7 @@
 use crate::record::TrajectoryRow;
 use serde::{Deserialize, Serialize};
 use std::io::{self, Write};
+use std::path::Path;
 
 /// First bytes of every run log.
 pub const MAGIC: [u8; 8] = *b"AUVMPCLG";
@@ -178,6 +179,12 @@ pub struct RunLog {
     pub ticks: Vec<TickLog>,
     /// Bytes at the end that do not decode (a record cut short by a kill).
     pub truncated_bytes: usize,
+}
+
+/// Reads and decodes the run log at `path`; errors name the file.
+pub fn read_run_log_file(path: &Path) -> Result<RunLog, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    read_run_log(&bytes).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// Decodes a run log.

@@ -6,13 +6,12 @@
 use crate::config::Config;
 use crate::metrics::LatencySummary;
 use crate::pipeline::plant::{PlantReport, SwapRecord};
-use crate::record::events::{Event, read_events};
+use crate::record::events::{Event, controller_schemes, read_events};
 use crate::record::latency::{read_interval_log, summarize};
-use crate::record::run_log::{RunLog, TickLog, read_run_log};
+use crate::record::run_log::{RunLog, TickLog, read_run_log_file};
 use crate::record::{TrajectoryRow, read_trajectory};
 use crate::report::figures::{CurveColour, latency_percentiles, switch_timeline};
 use serde::Serialize;
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::Path;
@@ -178,15 +177,12 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, String> {
         .map_err(|e| format!("{}: {e}", dir.join("plant.json").display()))?;
     let rows: Vec<TrajectoryRow> = read_trajectory(std::io::Cursor::new(read(dir, "trajectory.csv")?))
         .map_err(|e| format!("{}: {e}", dir.join("trajectory.csv").display()))?;
-    let log = read_run_log(&read(dir, "run.log")?).map_err(|e| format!("{}: {e}", dir.join("run.log").display()))?;
+    let log = read_run_log_file(&dir.join("run.log"))?;
     let mut events = read_events(&dir.join("events.jsonl"))?;
     events.extend(read_events(&dir.join("injected.jsonl"))?);
     events.sort_by_key(|e| e.time_ns);
 
-    let mut schemes: BTreeMap<u32, String> = BTreeMap::new();
-    for e in events.iter().filter(|e| e.event == "start_controller" || e.event == "start_request") {
-        schemes.insert(e.id, e.scheme.clone());
-    }
+    let mut schemes = controller_schemes(&events);
     for row in &rows {
         schemes.entry(row.controller).or_insert_with(|| "?".into());
     }
