@@ -125,9 +125,10 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
         solve.record(solve_ns);
         last_tick = Some(estimate.tick);
         report.answered += 1;
-        compute.roll_if_due().and_then(|()| solve.roll_if_due()).map_err(io_error(latency_dir.clone()))?;
+        // Lazily: the path is cloned only on an error, not every tick.
+        compute.roll_if_due().and_then(|()| solve.roll_if_due()).map_err(|e| io_error(&latency_dir)(e))?;
         if signals.take_dump_request() {
-            compute.flush().and_then(|()| solve.flush()).map_err(io_error(latency_dir.clone()))?;
+            compute.flush().and_then(|()| solve.flush()).map_err(|e| io_error(&latency_dir)(e))?;
         }
         status.progress(estimate.tick, report.skipped, report.rejected, compute.total().value_at_quantile(0.99))?;
     }

@@ -108,9 +108,10 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
         if let Some(e) = failure.take() {
             return Err(e.into());
         }
-        step_time.roll_if_due().map_err(io_error(latency_dir.clone()))?;
+        // Lazily: the path is cloned only on an error, not every tick.
+        step_time.roll_if_due().map_err(|e| io_error(&latency_dir)(e))?;
         if signals.take_dump_request() {
-            step_time.flush().map_err(io_error(latency_dir.clone()))?;
+            step_time.flush().map_err(|e| io_error(&latency_dir)(e))?;
         }
         status.progress(next_tick.saturating_sub(1), skipped, rejected, step_time.total().value_at_quantile(0.99))?;
     }

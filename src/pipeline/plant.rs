@@ -371,9 +371,16 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             let in_time = Instant::now() <= deadline;
             let mut late_active = 0;
             let (active_now, active_since) = (selection.active(), selection.active_since());
+            // The drain callback cannot return an error; the first failed write is kept.
+            let mut timing_failed = None;
+            let mut log_timing = |tick, id, c: &Command| {
+                if let Err(e) = files.timing.write(&timing_row(tick, id, c)) {
+                    timing_failed.get_or_insert(e);
+                }
+            };
             commands.drain(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
                 Ok(()) => {
-                    let _ = files.timing.write(&timing_row(k, header.controller_id, &c));
+                    log_timing(k, header.controller_id, &c);
                     if in_time {
                         received.push((header.controller_id, c));
                     } else if header.controller_id == active_now {
@@ -383,10 +390,13 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
                 Err(Rejection::UnexpectedTick { got, .. }) if got < k => {
                     // A standby slower than the active one is normal; only the active's count.
                     late_active += u64::from(header.controller_id == active_now && got >= active_since);
-                    let _ = files.timing.write(&timing_row(got, header.controller_id, &c));
+                    log_timing(got, header.controller_id, &c);
                 }
                 Err(_) => report.rejected += 1,
             })?;
+            if let Some(e) = timing_failed {
+                return Err(io_error(dir.join("timing.csv"))(e));
+            }
             report.late += late_active;
             supervisor.drain(|_, s: Supervisor| {
                 if s.layout_version == LAYOUT_VERSION {
@@ -484,7 +494,8 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             iterations,
             status: solve_status,
         };
-        files.trajectory.write(&row).map_err(io_error(dir.join("trajectory.csv")))?;
+        // Lazily: the path is built only on an error, not every tick.
+        files.trajectory.write(&row).map_err(|e| io_error(dir.join("trajectory.csv"))(e))?;
         let commands_log = received
             .iter()
             .map(|(id, c)| CommandLog {
@@ -498,10 +509,10 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             .collect();
         let latency = chosen.and(in_time_latency);
         let tick_log = TickLog::from_row(&row, chosen.is_none(), latency, commands_log, (published_ns, applied_ns));
-        files.log.append(&tick_log).map_err(io_error(dir.join("run.log")))?;
+        files.log.append(&tick_log).map_err(|e| io_error(dir.join("run.log"))(e))?;
         report.ticks = k + 1;
 
-        files.loop_latency.roll_if_due().map_err(io_error(dir.join("latency")))?;
+        files.loop_latency.roll_if_due().map_err(|e| io_error(dir.join("latency"))(e))?;
         if signals.take_dump_request() {
             files.write_latency(options)?;
         }
