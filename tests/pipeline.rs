@@ -10,7 +10,7 @@ use auvmpc::ipc::{Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, Node
 use auvmpc::record::latency::{parse_percentile_distribution, read_interval_log, summarize};
 use auvmpc::record::read_trajectory;
 use auvmpc::record::run_log::read_run_log;
-use processes::{Leftovers, bin, run_auvctl, spawn_auvctl, wait_for_lines};
+use processes::{Leftovers, bin, find_pid, run_auvctl, spawn_auvctl, wait_for_lines};
 use std::fs;
 use std::path::Path;
 use std::process::Command as Process;
@@ -127,10 +127,6 @@ fn a_realtime_run_keeps_its_cadence_without_misses() {
         assert!(wall >= Duration::from_millis(2800));
         assert_eq!(read_rows(&run).len(), 15);
     }
-}
-
-fn find_pid(run_dir: &Path, program: &str) -> Option<i32> {
-    processes::pids_mentioning(run_dir).into_iter().find(|(_, cmdline)| cmdline.contains(program)).map(|(pid, _)| pid)
 }
 
 #[test]

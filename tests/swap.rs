@@ -100,14 +100,6 @@ fn a_lockstep_swap_equals_the_in_process_loop_and_is_bumpless() {
     assert_eq!(recorded[49].controller, 1);
 }
 
-fn find_pid(dir: &Path, needle: &str) -> i32 {
-    processes::pids_mentioning(dir)
-        .into_iter()
-        .find(|(_, c)| c.contains(needle))
-        .map(|(p, _)| p)
-        .unwrap_or_else(|| panic!("no process with {needle}"))
-}
-
 #[test]
 fn killing_the_active_controller_fails_over_without_a_missed_tick() {
     let tmp = Leftovers::guard();
@@ -124,8 +116,11 @@ fn killing_the_active_controller_fails_over_without_a_missed_tick() {
         "scenario.ticks=600",
     ]);
     wait_for_lines(&run.join("trajectory.csv"), 100, Duration::from_secs(20));
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(find_pid(&run, "--id 1 ")), nix::sys::signal::Signal::SIGKILL)
-        .unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(processes::find_pid(&run, "--id 1 ").expect("controller 1 runs")),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
     assert_eq!(auvctl.wait_timeout(Duration::from_secs(30)).code(), Some(0), "{}", auvctl.stderr());
     let s = summary(&run);
     assert_eq!(s["missed_ticks"], 0, "{s}");

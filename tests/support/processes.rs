@@ -101,6 +101,11 @@ pub fn spawn_auvctl(args: &[&str]) -> Child {
     Child::spawn(command)
 }
 
+/// The first process whose command line mentions `path` and contains `needle`.
+pub fn find_pid(path: &Path, needle: &str) -> Option<i32> {
+    pids_mentioning(path).into_iter().find(|(_, cmdline)| cmdline.contains(needle)).map(|(pid, _)| pid)
+}
+
 /// Processes whose command line mentions `path`, with their command lines.
 pub fn pids_mentioning(path: &Path) -> Vec<(i32, String)> {
     let needle = path.to_string_lossy().into_owned();
