@@ -77,6 +77,21 @@ impl Domain {
         )
     }
 
+    /// Nodes of this domain that are (or may be) alive; an unreadable domain counts as one,
+    /// so that nobody removes the files of a run it cannot see into.
+    pub fn live_nodes(&self) -> usize {
+        use iceoryx2::prelude::{CallbackProgression, NodeState, ipc};
+        let Ok(config) = self.iceoryx_config() else { return 1 };
+        let mut alive = 0;
+        let listed = iceoryx2::node::Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Alive(_) | NodeState::Inaccessible(_) | NodeState::Undefined(_) = state {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        });
+        if listed.is_err() { alive.max(1) } else { alive }
+    }
+
     /// Removes this domain's files (the root directory and `/dev/shm/<prefix>*`). Call it only
     /// once every process of the run has exited: removing the files of a live run corrupts it.
     pub fn remove_files(&self) -> std::io::Result<()> {

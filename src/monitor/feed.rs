@@ -6,7 +6,6 @@ use super::MonitorState;
 use crate::ipc::{
     Command, CommandHeader, Domain, Estimate, IpcError, NodeStatus, PlantState, Services, Supervisor, SwitchEvent,
 };
-use crate::pipeline::supervisor::live_nodes;
 use crate::pipeline::{Woke, attach, new_waitset, wait};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -63,7 +62,7 @@ pub fn watch(
     mut update: impl FnMut(&MonitorState) -> Flow,
 ) -> Result<Ended, MonitorError> {
     let root = domain.root_path();
-    if !root.exists() || live_nodes(domain) == 0 {
+    if !root.exists() || domain.live_nodes() == 0 {
         return Err(MonitorError::NoLoop(domain.name().to_owned(), root.display().to_string()));
     }
     let services = Services::open(domain, "auvctl-monitor")?;
@@ -107,7 +106,7 @@ pub fn watch(
             Some(Ended::Interrupted)
         } else if state.finished {
             Some(Ended::Finished)
-        } else if !root.exists() || (last_sample.elapsed() > SILENT_AFTER && live_nodes(domain) <= 1) {
+        } else if !root.exists() || (last_sample.elapsed() > SILENT_AFTER && domain.live_nodes() <= 1) {
             // The files are gone, or the loop went silent and only this node is left.
             Some(Ended::Gone)
         } else {

@@ -193,7 +193,7 @@ pub fn clean_stale_domains() {
             .map(|t| t.elapsed().unwrap_or_default() < STALE_AFTER)
             .unwrap_or(true);
         let Ok(domain) = Domain::new(&entry.file_name().to_string_lossy()) else { continue };
-        if young || domain_has_live_nodes(&domain) {
+        if young || domain.live_nodes() > 0 {
             continue;
         }
         if domain.remove_files().is_ok() {
@@ -211,7 +211,7 @@ const READERS_DETACH: Duration = Duration::from_secs(2);
 /// are left to a later run's [`clean_stale_domains`].
 fn remove_domain_files(domain: &Domain) {
     let limit = Instant::now() + READERS_DETACH;
-    while domain_has_live_nodes(domain) {
+    while domain.live_nodes() > 0 {
         if Instant::now() > limit {
             tracing::info!(
                 domain = domain.name(),
@@ -224,24 +224,6 @@ fn remove_domain_files(domain: &Domain) {
     if let Err(e) = domain.remove_files() {
         tracing::warn!("could not remove the files of domain {}: {e}", domain.name());
     }
-}
-
-fn domain_has_live_nodes(domain: &Domain) -> bool {
-    live_nodes(domain) > 0
-}
-
-/// Nodes of `domain` that are (or may be) alive; an unreadable domain counts as one.
-pub(crate) fn live_nodes(domain: &Domain) -> usize {
-    use iceoryx2::prelude::{CallbackProgression, NodeState, ipc};
-    let Ok(config) = domain.iceoryx_config() else { return 1 };
-    let mut alive = 0;
-    let listed = iceoryx2::node::Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::Alive(_) | NodeState::Inaccessible(_) | NodeState::Undefined(_) = state {
-            alive += 1;
-        }
-        CallbackProgression::Continue
-    });
-    if listed.is_err() { alive.max(1) } else { alive }
 }
 
 /// Distinct ids, at most [`MAX_CONTROLLERS`], and planned swaps to known controllers at
