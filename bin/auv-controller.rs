@@ -1,7 +1,7 @@
 //! `auv-controller`: one MPC scheme answering every estimate with a command.
 #![forbid(unsafe_code)]
 
-use auvmpc::cli::{ProcessArgs, SchemeArg, exit_with, init_logging};
+use auvmpc::cli::{ProcessArgs, SchemeArg, exit_with, init_process};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::controller::{ControllerOptions, run};
 use clap::Parser;
@@ -31,11 +31,11 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    init_logging();
     let args = Args::parse();
     exit_with(
         "auv-controller",
         (|| -> Result<(), PipelineError> {
+            init_process()?;
             let options = ControllerOptions {
                 config: args.process.config.load()?.config,
                 scheme: (!args.noop).then(|| args.scheme.into()),
@@ -45,8 +45,7 @@ fn main() -> ExitCode {
                 domain: args.process.domain()?,
                 waiting: args.process.waiting(),
             };
-            let report = run(&options)?;
-            tracing::info!(?report, "controller finished");
+            run(&options)?;
             Ok(())
         })(),
     )

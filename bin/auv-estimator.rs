@@ -1,7 +1,7 @@
 //! `auv-estimator`: the sensor and the filter of one closed loop.
 #![forbid(unsafe_code)]
 
-use auvmpc::cli::{ProcessArgs, exit_with, init_logging};
+use auvmpc::cli::{ProcessArgs, exit_with, init_process};
 use auvmpc::config::FilterChoice;
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::estimator::{EstimatorOptions, run};
@@ -35,11 +35,11 @@ enum FilterArg {
 }
 
 fn main() -> ExitCode {
-    init_logging();
     let args = Args::parse();
     exit_with(
         "auv-estimator",
         (|| -> Result<(), PipelineError> {
+            init_process()?;
             let options = EstimatorOptions {
                 config: args.process.config.load()?.config,
                 seed: args.seed,
@@ -52,8 +52,7 @@ fn main() -> ExitCode {
                 domain: args.process.domain()?,
                 waiting: args.process.waiting(),
             };
-            let rejected = run(&options)?;
-            tracing::info!(rejected, "estimator finished");
+            run(&options)?;
             Ok(())
         })(),
     )

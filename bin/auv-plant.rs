@@ -1,7 +1,7 @@
 //! `auv-plant`: the simulated vehicle and the clock of one closed loop.
 #![forbid(unsafe_code)]
 
-use auvmpc::cli::{ClockArgs, ProcessArgs, SwapAt, exit_with, init_logging};
+use auvmpc::cli::{ClockArgs, ProcessArgs, SwapAt, exit_with, init_process};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::plant::{PlantOptions, run};
 use clap::Parser;
@@ -28,11 +28,11 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    init_logging();
     let args = Args::parse();
     exit_with(
         "auv-plant",
         (|| -> Result<(), PipelineError> {
+            init_process()?;
             let config = args.process.config.load()?.config;
             let options = PlantOptions {
                 clock: args.clock.clock(config.scenario.ts)?,
@@ -43,8 +43,7 @@ fn main() -> ExitCode {
                 waiting: args.process.waiting(),
                 planned_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
-            let report = run(&options)?;
-            tracing::info!(?report, "plant finished");
+            run(&options)?;
             Ok(())
         })(),
     )

@@ -2,71 +2,40 @@
 #![forbid(unsafe_code)]
 
 use anyhow::Context;
-use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, init_logging};
-use auvmpc::config::ConfigError;
+use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, exit_of, init_logging};
 use auvmpc::control::Scheme;
-use auvmpc::experiment::{ExperimentError, ExperimentOptions};
+use auvmpc::experiment::ExperimentOptions;
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers, wait_until_answering};
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
-use auvmpc::record::export::{ExportError, ExportFormat, export_run};
-use auvmpc::replay::{ReplayError, ReplayOptions, ReplayOutcome, replay};
+use auvmpc::record::export::{ExportFormat, export_run};
+use auvmpc::replay::{ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
 use auvmpc::report::swaps::write_run_report;
-use auvmpc::sim::{SimError, SimOptions, run_to_directory};
+use auvmpc::sim::{SimOptions, run_to_directory};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    init_logging();
-    match run(Cli::parse()) {
+    init_logging("warn");
+    let cli = Cli::parse();
+    let result = auvmpc::signals::install().context("installing the signal handlers").and_then(|()| run(cli));
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("auvctl: {error:#}");
-            ExitCode::from(exit_code(&error))
+            let exit = exit_of(error.as_ref());
+            eprintln!("auvctl: {error:#} (exit {})", exit.code());
+            exit.into()
         }
     }
-}
-
-/// 2 for input the user can fix (configuration, arguments, output directory), the pipeline's
-/// own codes for its failures, 1 otherwise.
-fn exit_code(error: &anyhow::Error) -> u8 {
-    for cause in error.chain() {
-        if cause.downcast_ref::<ConfigError>().is_some() {
-            return 2;
-        }
-        if let Some(SimError::NoQp(_) | SimError::NotEmpty(_)) = cause.downcast_ref::<SimError>() {
-            return 2;
-        }
-        if let Some(e) = cause.downcast_ref::<PipelineError>() {
-            return e.exit_code();
-        }
-        if let Some(e) = cause.downcast_ref::<ExperimentError>() {
-            return e.exit_code();
-        }
-        if cause.downcast_ref::<Refused>().is_some()
-            || cause.downcast_ref::<ReplayError>().is_some()
-            || matches!(cause.downcast_ref::<ExportError>(), Some(ExportError::RunLog(_)))
-        {
-            return 2;
-        }
-        if cause.downcast_ref::<Mismatch>().is_some() {
-            return 3;
-        }
-    }
-    1
 }
 
 /// Sends a control request to the loop named by `target`; a refusal is an error (exit 2).
 fn control(target: &Target, request: ControlRequest) -> anyhow::Result<ControlResponse> {
     let domain = target.domain()?;
-    let answer = auvmpc::pipeline::client::request(&domain, request, std::time::Duration::from_secs(5))?;
-    if answer.status != 0 {
-        return Err(Refused(answer.message()).into());
-    }
-    Ok(answer)
+    Ok(auvmpc::pipeline::client::request(&domain, request, std::time::Duration::from_secs(5))?)
 }
 
 impl Target {
@@ -74,7 +43,7 @@ impl Target {
         Ok(match (&self.run, &self.domain) {
             (Some(dir), _) => domain_of_run(dir)?,
             (None, Some(name)) => auvmpc::ipc::Domain::new(name).map_err(PipelineError::from)?,
-            (None, None) => anyhow::bail!("name the loop with --run DIR or --domain NAME"),
+            (None, None) => return Err(UsageError("name the loop with --run DIR or --domain NAME".into()).into()),
         })
     }
 }
@@ -105,16 +74,6 @@ fn monitor(args: &MonitorArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The supervisor refused a request.
-#[derive(Debug, thiserror::Error)]
-#[error("refused: {0}")]
-struct Refused(String);
-
-/// A replay found a command that differs from the recorded one.
-#[derive(Debug, thiserror::Error)]
-#[error("the replay differs from the recording")]
-struct Mismatch;
-
 /// The directory of this executable, where the `auv-*` binaries are installed beside it.
 fn bin_dir() -> anyhow::Result<PathBuf> {
     std::env::current_exe()
@@ -140,12 +99,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let loaded = args.common.config.load()?;
             let bin_dir = bin_dir()?;
             let scheme: Scheme = args.common.scheme.into();
+            let clock = args.clock.clock(loaded.config.scenario.ts).map_err(PipelineError::from)?;
             let options = RunOptions {
                 scheme,
                 seed: args.common.seed,
                 out: args.common.out.clone(),
                 force: args.common.force,
-                clock: args.clock,
+                clock,
                 noop_controller: args.noop_controller,
                 bin_dir,
                 controller_id: args.id,
@@ -228,6 +188,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             control(&args.target, request).map(|a| println!("{}", a.message()))
         }
         Command::Report(args) => {
+            auvmpc::record::lock::ensure_finished(&args.dir)?;
             let report =
                 write_run_report(&args.dir).map_err(|e| anyhow::anyhow!("reporting on {}: {e}", args.dir.display()))?;
             println!(
@@ -241,6 +202,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Monitor(args) => monitor(&args),
         Command::Replay(args) => {
+            auvmpc::record::lock::ensure_finished(&args.dir)?;
             let options = ReplayOptions {
                 id: args.id,
                 scheme: args.scheme.map(Scheme::from),
@@ -250,11 +212,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let outcome = replay(&args.dir, &options)?;
             println!("{outcome}");
             match outcome {
-                ReplayOutcome::Differs { .. } => Err(Mismatch.into()),
+                ReplayOutcome::Differs { .. } => Err(auvmpc::replay::Differs.into()),
                 _ => Ok(()),
             }
         }
         Command::Export(args) => {
+            auvmpc::record::lock::ensure_finished(&args.dir)?;
             let exported = export_run(&args.dir, args.format.into(), args.out.as_deref())?;
             let names: Vec<String> = exported.files.iter().map(|f| f.display().to_string()).collect();
             println!("exported {} ticks: {}", exported.ticks, names.join(", "));

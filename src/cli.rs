@@ -64,19 +64,22 @@ pub struct ClockArgs {
     /// `lockstep` (deterministic) or `realtime`.
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
-    /// Realtime: wall time per tick in ms [default: Ts]. Shorter periods are load tests; the
-    /// simulation still advances Ts per tick.
+    /// Realtime only: wall time per tick in ms [default: Ts]. Shorter periods are load tests;
+    /// the simulation still advances Ts per tick.
     #[arg(long, value_name = "MS")]
     pub period_ms: Option<f64>,
-    /// Realtime: τ(k) must arrive this long after x(k) is published [default: half the period].
+    /// Realtime only: τ(k) must arrive this long after tick k starts [default: half the period].
     #[arg(long, value_name = "MS")]
     pub deadline_ms: Option<f64>,
-    /// Lockstep: longest wait for one tick's command.
-    #[arg(long, value_name = "MS", default_value_t = 2000.0)]
-    pub timeout_ms: f64,
-    /// Lockstep: stop after this many consecutive ticks without a command.
-    #[arg(long, value_name = "N", default_value_t = 3)]
-    pub max_misses: u64,
+    /// Lockstep only: longest wait for one tick's command, in ms of the plant's running time (a
+    /// pause of the job does not count) [default: 2000].
+    #[arg(long, value_name = "MS")]
+    pub timeout_ms: Option<f64>,
+    /// Stop the loop (exit 3) after this many consecutive ticks without a command [default:
+    /// lockstep 3; realtime the ticks of one second, at least 3]. Ticks a realtime plant
+    /// loses to its own pause do not count.
+    #[arg(long, value_name = "N")]
+    pub max_misses: Option<u64>,
 }
 
 /// A clock flag that makes no sense.
@@ -87,28 +90,53 @@ pub struct ClockError {
     message: String,
 }
 
+/// The lockstep timeout when `--timeout-ms` is not given.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(2);
+/// The lockstep `--max-misses` when not given.
+pub const DEFAULT_LOCKSTEP_MISSES: u64 = 3;
+
 fn positive_ms(flag: &'static str, ms: f64) -> Result<Duration, ClockError> {
-    if ms.is_finite() && ms > 0.0 && ms < 3.6e6 {
-        Ok(Duration::from_secs_f64(ms / 1e3))
+    if ms.is_finite() && ms >= 0.001 && ms <= 3.6e6 {
+        // Whole nanoseconds, so that the clock a child parses is this one exactly.
+        Ok(Duration::from_nanos((ms * 1e6).round() as u64))
     } else {
-        Err(ClockError { flag, message: format!("must be a positive number of milliseconds below one hour, got {ms}") })
+        Err(ClockError {
+            flag,
+            message: format!("must be a number of milliseconds from 0.001 to 3600000 (one hour), got {ms}"),
+        })
     }
 }
 
+fn not_with(flag: &'static str, clock: &str) -> ClockError {
+    ClockError { flag, message: format!("does not apply to --clock {clock}; leave it out") }
+}
+
 impl ClockArgs {
-    /// The clock for sampling interval `ts` (s).
+    /// The clock for sampling interval `ts` (s). Flags of the other clock are refused.
     pub fn clock(&self, ts: f64) -> Result<Clock, ClockError> {
+        let max_misses = |default: u64| match self.max_misses {
+            Some(0) => Err(ClockError { flag: "max-misses", message: "must be ≥ 1".into() }),
+            Some(n) => Ok(n),
+            None => Ok(default),
+        };
         match self.clock {
             ClockArg::Lockstep => {
-                if self.max_misses == 0 {
-                    return Err(ClockError { flag: "max-misses", message: "must be ≥ 1".into() });
+                if self.period_ms.is_some() {
+                    return Err(not_with("period-ms", "lockstep"));
                 }
-                Ok(Clock::Lockstep {
-                    timeout: positive_ms("timeout-ms", self.timeout_ms)?,
-                    max_misses: self.max_misses,
-                })
+                if self.deadline_ms.is_some() {
+                    return Err(not_with("deadline-ms", "lockstep"));
+                }
+                let timeout = match self.timeout_ms {
+                    Some(ms) => positive_ms("timeout-ms", ms)?,
+                    None => DEFAULT_TIMEOUT,
+                };
+                Ok(Clock::Lockstep { timeout, max_misses: max_misses(DEFAULT_LOCKSTEP_MISSES)? })
             }
             ClockArg::Realtime => {
+                if self.timeout_ms.is_some() {
+                    return Err(not_with("timeout-ms", "realtime"));
+                }
                 let period = positive_ms("period-ms", self.period_ms.unwrap_or(ts * 1e3))?;
                 let deadline = match self.deadline_ms {
                     Some(ms) => positive_ms("deadline-ms", ms)?,
@@ -120,30 +148,12 @@ impl ClockArgs {
                         message: format!("must not exceed the period ({} ms)", period.as_secs_f64() * 1e3),
                     });
                 }
-                Ok(Clock::Realtime { period, deadline })
+                // One second of ticks: a pause of the job shorter than that is ridden out.
+                let one_second = Duration::from_secs(1).as_nanos().div_ceil(period.as_nanos().max(1));
+                let default = u64::try_from(one_second).unwrap_or(u64::MAX).max(3);
+                Ok(Clock::Realtime { period, deadline, max_misses: max_misses(default)? })
             }
         }
-    }
-
-    /// The flags that reproduce this clock on a child's command line.
-    pub fn to_args(&self) -> Vec<String> {
-        let mut args = vec![
-            "--clock".to_owned(),
-            self.clock.to_possible_value().map(|v| v.get_name().to_owned()).unwrap_or_default(),
-        ];
-        if let Some(p) = self.period_ms {
-            args.extend(["--period-ms".to_owned(), p.to_string()]);
-        }
-        if let Some(d) = self.deadline_ms {
-            args.extend(["--deadline-ms".to_owned(), d.to_string()]);
-        }
-        args.extend([
-            "--timeout-ms".to_owned(),
-            self.timeout_ms.to_string(),
-            "--max-misses".to_owned(),
-            self.max_misses.to_string(),
-        ]);
-        args
     }
 }
 
@@ -172,34 +182,39 @@ impl ProcessArgs {
     }
 
     /// How the process waits.
-    pub fn waiting(&self) -> crate::pipeline::Waiting {
-        if self.busy_poll { crate::pipeline::Waiting::Spin } else { crate::pipeline::Waiting::Block }
+    pub fn waiting(&self) -> crate::ipc::Waiting {
+        if self.busy_poll { crate::ipc::Waiting::Spin } else { crate::ipc::Waiting::Block }
     }
 }
 
-/// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default: warnings).
-pub fn init_logging() {
+/// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default: `default_level`), with
+/// colours only when stderr is a terminal (a process of a loop writes into `logs/*.log`).
+pub fn init_logging(default_level: &str) {
+    use std::io::IsTerminal;
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default_level.into()))
+        .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
         .init();
 }
 
-/// Runs a process main: prints the error chain as one line prefixed by `program` and maps it
-/// to the exit code [`crate::pipeline::PipelineError::exit_code`] gives (2 for bad input).
+/// Starts a process of a loop: logging at `info` (its stderr is its log file, and it logs
+/// why it exits) and the signal handlers of [`crate::signals`].
+pub fn init_process() -> Result<(), crate::pipeline::PipelineError> {
+    init_logging("info");
+    crate::signals::install()
+        .map_err(|source| crate::pipeline::PipelineError::Io { path: "signal handlers".into(), source })
+}
+
+/// Ends a process main: logs and prints the error chain as one line prefixed by `program`
+/// and exits with its code ([`crate::exit`]).
 pub fn exit_with(program: &str, result: Result<(), crate::pipeline::PipelineError>) -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            let mut message = error.to_string();
-            let mut source = std::error::Error::source(&error);
-            while let Some(cause) = source {
-                message.push_str(": ");
-                message.push_str(&cause.to_string());
-                source = cause.source();
-            }
-            eprintln!("{program}: {message}");
-            std::process::ExitCode::from(error.exit_code())
+            let exit = exit_of(&error);
+            eprintln!("{program}: {} (exit {})", crate::exit::error_chain(&error), exit.code());
+            exit.into()
         }
     }
 }
@@ -222,4 +237,61 @@ impl std::str::FromStr for SwapAt {
             id.parse::<u32>().ok().filter(|&i| i >= 1).ok_or(format!("the id must be an integer ≥ 1, got `{id}`"))?;
         Ok(Self { tick, id })
     }
+}
+
+/// Command-line arguments that do not go together (exit 2); the text says how to fix them.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// The code of the first error in `error`'s chain that has one; [`Exit::Failed`](crate::exit::Exit::Failed) otherwise.
+pub fn exit_of(error: &(dyn std::error::Error + 'static)) -> crate::exit::Exit {
+    let mut cause = Some(error);
+    while let Some(e) = cause {
+        if let Some(exit) = own_code(e) {
+            return exit;
+        }
+        cause = e.source();
+    }
+    crate::exit::Exit::Failed
+}
+
+fn own_code(e: &(dyn std::error::Error + 'static)) -> Option<crate::exit::Exit> {
+    use crate::config::ConfigError;
+    use crate::exit::Exit;
+    use crate::experiment::ExperimentError;
+    use crate::pipeline::PipelineError;
+    use crate::pipeline::client::ClientError;
+    use crate::record::export::ExportError;
+    use crate::record::lock::LockError;
+    use crate::replay::ReplayError;
+    use crate::sim::{Diverged, SimError};
+    if e.is::<ConfigError>() || e.is::<LockError>() || e.is::<UsageError>() || e.is::<ClockError>() {
+        return Some(Exit::Usage);
+    }
+    if e.is::<crate::replay::Differs>() {
+        return Some(Exit::Differs);
+    }
+    if e.is::<Diverged>() || e.is::<crate::sim::EstimateDiverged>() {
+        return Some(Exit::Died);
+    }
+    if let Some(e) = e.downcast_ref::<PipelineError>() {
+        return Some(e.exit());
+    }
+    if let Some(e) = e.downcast_ref::<SimError>() {
+        return Some(e.exit());
+    }
+    if let Some(e) = e.downcast_ref::<ExperimentError>() {
+        return Some(e.exit());
+    }
+    if let Some(e) = e.downcast_ref::<ClientError>() {
+        return Some(e.exit());
+    }
+    if let Some(e) = e.downcast_ref::<ReplayError>() {
+        return Some(e.exit());
+    }
+    if let Some(ExportError::RunLog(_)) = e.downcast_ref::<ExportError>() {
+        return Some(Exit::Usage);
+    }
+    None
 }

@@ -6,7 +6,6 @@
 //! `runs/`. An interrupted experiment keeps its finished runs and can be resumed with
 //! `--resume DIR`, which reruns only the runs without a `summary.json`.
 
-use crate::cli::{ClockArg, ClockArgs};
 use crate::config::Config;
 use crate::control::Scheme;
 use crate::pipeline::PipelineError;
@@ -134,21 +133,29 @@ pub enum ExperimentError {
         total: usize,
         /// The first failure.
         first: String,
+        /// Its exit code: the experiment exits with it.
+        exit: crate::exit::Exit,
         /// The experiment directory.
         dir: PathBuf,
     },
+    /// Another `auvctl exp` holds the experiment directory (a second `--resume` of it).
+    #[error(transparent)]
+    Busy(#[from] crate::record::lock::LockError),
     /// Writing the report failed.
     #[error("writing the report: {0}")]
     Report(String),
 }
 
 impl ExperimentError {
-    /// 2 for a bad `--resume`, 130 for an interrupt, 1 otherwise.
-    pub fn exit_code(&self) -> u8 {
+    /// The exit code ([`crate::exit`]): 2 for a bad or busy `--resume`, 130 for an
+    /// interrupt, a failed run's own code, 1 otherwise.
+    pub fn exit(&self) -> crate::exit::Exit {
+        use crate::exit::Exit;
         match self {
-            ExperimentError::BadResume(_) => 2,
-            ExperimentError::Interrupted { .. } => 130,
-            _ => 1,
+            ExperimentError::BadResume(_) | ExperimentError::Busy(_) => Exit::Usage,
+            ExperimentError::Interrupted { .. } => Exit::Interrupted,
+            ExperimentError::RunsFailed { exit, .. } => *exit,
+            ExperimentError::Io { .. } | ExperimentError::Report(_) => Exit::Failed,
         }
     }
 }
@@ -209,7 +216,7 @@ pub fn cores() -> usize {
 }
 
 /// Where the experiment's runs went and how long they took.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct ExperimentRuns {
     /// The experiment directory.
     pub dir: PathBuf,
@@ -219,6 +226,8 @@ pub struct ExperimentRuns {
     pub wall: Duration,
     /// Loops run at once.
     pub jobs: usize,
+    /// The experiment directory's lock, held until this value is dropped (after the report).
+    pub lock: crate::record::lock::DirLock,
 }
 
 /// Runs (or resumes) the experiment's loops. The report is written by
@@ -249,6 +258,8 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
             dir
         }
     };
+    // Held until the report is written: a second `--resume` of this directory is refused.
+    let lock = crate::record::lock::DirLock::acquire(&dir)?;
     let runs_dir = dir.join("runs");
     fs::create_dir_all(&runs_dir).map_err(io(runs_dir.clone()))?;
 
@@ -282,7 +293,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
     let started = Instant::now();
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let failures: Mutex<Vec<(RunSpec, String)>> = Mutex::new(Vec::new());
+    let failures: Mutex<Vec<(RunSpec, String, crate::exit::Exit)>> = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| {
@@ -293,12 +304,9 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
                         seed: spec.seed,
                         out: runs_dir.join(spec.dir_name()),
                         force: false,
-                        clock: ClockArgs {
-                            clock: ClockArg::Lockstep,
-                            period_ms: None,
-                            deadline_ms: None,
-                            timeout_ms: 2000.0,
-                            max_misses: 3,
+                        clock: crate::pipeline::Clock::Lockstep {
+                            timeout: crate::cli::DEFAULT_TIMEOUT,
+                            max_misses: crate::cli::DEFAULT_LOCKSTEP_MISSES,
                         },
                         noop_controller: false,
                         bin_dir: options.bin_dir.clone(),
@@ -313,13 +321,8 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
                         Err(PipelineError::Interrupted { .. }) => stop.store(true, Ordering::Relaxed),
                         Err(e) => {
                             bar.inc(1);
-                            let mut message = e.to_string();
-                            let mut source = std::error::Error::source(&e);
-                            while let Some(cause) = source {
-                                message.push_str(&format!(": {cause}"));
-                                source = cause.source();
-                            }
-                            failures.lock().expect("no poisoned lock").push((*spec, message));
+                            let failure = (*spec, crate::exit::error_chain(&e), e.exit());
+                            failures.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(failure);
                         }
                     }
                 }
@@ -344,16 +347,17 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
             config: options.config_path.clone(),
         });
     }
-    let failures = failures.into_inner().expect("no poisoned lock");
-    if let Some((spec, message)) = failures.first() {
+    let failures = failures.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some((spec, message, exit)) = failures.first() {
         return Err(ExperimentError::RunsFailed {
             failed: failures.len(),
             total: planned.len(),
             first: format!("{}: {message}", spec.dir_name()),
+            exit: *exit,
             dir,
         });
     }
-    Ok(ExperimentRuns { dir, results, wall, jobs })
+    Ok(ExperimentRuns { dir, results, wall, jobs, lock })
 }
 
 #[cfg(test)]

@@ -41,6 +41,18 @@ pub enum ReplayError {
     },
 }
 
+/// A replayed command differs from the recorded one (the outcome says where); exit 3.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the replay differs from the recording")]
+pub struct Differs;
+
+impl ReplayError {
+    /// The exit code ([`crate::exit`]): every replay error is about its input.
+    pub fn exit(&self) -> crate::exit::Exit {
+        crate::exit::Exit::Usage
+    }
+}
+
 /// What to replay.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayOptions {

@@ -27,6 +27,8 @@ pub struct VehicleSimulator {
     plant: Plant,
     disturbance: Disturbance,
     state: StateVector,
+    /// x(k−1), for the message when x(k) is not finite.
+    previous: StateVector,
     ts: f64,
     tick: u64,
     applied: InputVector,
@@ -45,6 +47,7 @@ impl VehicleSimulator {
             plant,
             disturbance,
             state: config.initial_state(),
+            previous: config.initial_state(),
             ts: config.scenario.ts,
             tick: 0,
             applied: InputVector::zeros(),
@@ -66,6 +69,16 @@ impl VehicleSimulator {
         &self.applied
     }
 
+    /// Checks that x(k) is finite: a plant whose state overflowed is no longer a simulation of
+    /// anything, and every number after it would be NaN.
+    pub fn check_state(&self) -> Result<(), Diverged> {
+        if self.state.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(Diverged { tick: self.tick, state: self.state.into(), previous: self.previous.into() })
+        }
+    }
+
     /// Saturates τ(k), draws b(k), w(k), and integrates to x(k+1). Returns the saturated τ(k)
     /// and the disturbance that acted.
     pub fn advance(&mut self, command: &InputVector) -> (InputVector, DisturbanceSample) {
@@ -73,11 +86,37 @@ impl VehicleSimulator {
         let disturbance = self.disturbance.next_interval();
         let forces =
             PlantForces { thrust: applied, drift_earth: disturbance.drift_earth, random_body: disturbance.random_body };
+        self.previous = self.state;
         self.state = self.plant.step(&self.state, &forces, self.ts);
         self.applied = applied;
         self.tick += 1;
         (applied, disturbance)
     }
+}
+
+/// The plant's state became non-finite at `tick` (x(tick) holds a NaN or an infinity).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
+#[error("plant state diverged at tick {tick}: x({tick}) = {state:?}, from x({}) = {previous:?}", tick.saturating_sub(1))]
+pub struct Diverged {
+    /// The first tick whose state is not finite.
+    pub tick: u64,
+    /// That state: (x m, y m, ψ rad, u m/s, v m/s, r rad/s).
+    pub state: [f64; 6],
+    /// The state one tick before (the last finite one).
+    pub previous: [f64; 6],
+}
+
+/// The filter's estimate x̂(k) became non-finite at `tick` (the filter diverged, e.g. on a
+/// scenario far outside the model it was built on).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
+#[error("the estimate diverged at tick {tick}: x̂({tick}) = {estimate:?} (the true state was {truth:?})")]
+pub struct EstimateDiverged {
+    /// The tick.
+    pub tick: u64,
+    /// x̂(tick).
+    pub estimate: [f64; 6],
+    /// x(tick), the plant's true state then.
+    pub truth: [f64; 6],
 }
 
 /// The sensor and the filter.
@@ -98,7 +137,7 @@ impl EstimationStage {
         }
     }
 
-    /// x̂(k) from the true x(k) (measured here) and τ(k−1).
+    /// x̂(k) from the true x(k) (measured here) and τ(k−1). Check it with [`check_estimate`].
     pub fn estimate(&mut self, truth: &StateVector, applied_previous: &InputVector) -> StateVector {
         let y = self.sensor.measure(truth);
         let previous = self.started.then_some(applied_previous);
@@ -112,6 +151,15 @@ impl EstimationStage {
         if self.started {
             self.estimator.coast(applied);
         }
+    }
+}
+
+/// [`EstimateDiverged`] if x̂(k) is not finite.
+pub fn check_estimate(tick: u64, estimate: &StateVector, truth: &StateVector) -> Result<(), EstimateDiverged> {
+    if estimate.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(EstimateDiverged { tick, estimate: (*estimate).into(), truth: (*truth).into() })
     }
 }
 
@@ -260,6 +308,38 @@ pub enum SimError {
         #[source]
         source: std::io::Error,
     },
+    /// Another run holds the output directory.
+    #[error(transparent)]
+    Busy(#[from] crate::record::lock::LockError),
+    /// The vehicle's state became non-finite; every tick before it is on disk.
+    #[error(transparent)]
+    Diverged(#[from] Diverged),
+    /// The filter's estimate became non-finite; every tick before it is on disk.
+    #[error(transparent)]
+    EstimateDiverged(#[from] EstimateDiverged),
+    /// A stopping signal (SIGINT, SIGTERM, SIGHUP) ended the run early.
+    #[error("interrupted by {by} after {ticks} ticks; {} keeps every completed tick", dir.display())]
+    Interrupted {
+        /// The signal.
+        by: String,
+        /// Ticks completed.
+        ticks: u64,
+        /// The run directory.
+        dir: PathBuf,
+    },
+}
+
+impl SimError {
+    /// The exit code ([`crate::exit`]).
+    pub fn exit(&self) -> crate::exit::Exit {
+        use crate::exit::Exit;
+        match self {
+            SimError::NotEmpty(_) | SimError::NoQp(_) | SimError::Busy(_) => Exit::Usage,
+            SimError::Diverged(_) | SimError::EstimateDiverged(_) => Exit::Died,
+            SimError::Interrupted { .. } => Exit::Interrupted,
+            SimError::Io { .. } => Exit::Failed,
+        }
+    }
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
@@ -268,7 +348,10 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
 
 /// Runs the closed loop of `scheme` for the configured K ticks and writes `config.toml`,
 /// `trajectory.csv`, `timing.csv` and `summary.json` into `out` (rows are flushed as they
-/// are produced, so an interrupted run keeps every completed tick).
+/// are produced, so an interrupted run keeps every completed tick). `out` is locked for the
+/// run ([`crate::record::lock`]). A stopping signal ([`crate::signals`], if installed) or a
+/// diverged plant state ends the loop early with an error; `summary.json` is written only
+/// for a complete run.
 pub fn run_to_directory(
     config: &Config,
     scheme: Scheme,
@@ -279,10 +362,10 @@ pub fn run_to_directory(
     if options.dump_qp.is_some() && scheme != Scheme::Rnn {
         return Err(SimError::NoQp(scheme));
     }
-    if out.exists() && !options.force && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
+    let _lock = crate::record::lock::DirLock::acquire(out)?;
+    if !options.force && !crate::record::lock::is_empty_but_lock(out).map_err(io_error(out))? {
         return Err(SimError::NotEmpty(out.to_path_buf()));
     }
-    fs::create_dir_all(out).map_err(io_error(out))?;
     let config_path = out.join("config.toml");
     let resolved = toml::to_string(config).expect("the configuration serializes to TOML");
     fs::write(&config_path, resolved).map_err(io_error(&config_path))?;
@@ -311,7 +394,15 @@ pub fn run_to_directory(
     let mut compute = Vec::with_capacity(rows.capacity());
     let mut solve = Vec::with_capacity(rows.capacity());
     while !closed_loop.finished() {
+        if let Some(by) = crate::signals::termination() {
+            return Err(SimError::Interrupted {
+                by: by.to_owned(),
+                ticks: closed_loop.vehicle().tick(),
+                dir: out.to_path_buf(),
+            });
+        }
         let record = closed_loop.step(ts);
+        check_estimate(record.row.tick, &record.row.estimate, &record.row.state)?;
         trajectory.write(&record.row).map_err(io_error(&trajectory_path))?;
         timing.write(&record.timing).map_err(io_error(&timing_path))?;
         if let (Some(writer), AnyController::Rnn(rnn)) = (dump.as_mut(), closed_loop.controller()) {
@@ -323,6 +414,7 @@ pub fn run_to_directory(
         compute.push(record.timing.compute_ns);
         solve.push(record.timing.solve_ns);
         rows.push(record.row);
+        closed_loop.vehicle().check_state()?;
     }
     let reference = config.reference();
     let final_state = closed_loop.vehicle().state();

@@ -1,9 +1,11 @@
 //! Inter-process communication over iceoryx2: the sample layouts ([`samples`]), the services
-//! with their pinned QoS and ports ([`services`]), and the per-run domain ([`domain`]).
+//! with their pinned QoS and ports ([`services`]), the per-run domain ([`domain`]) and the
+//! rules for waiting on a WaitSet ([`waiting`]).
 
 pub mod domain;
 pub mod samples;
 pub mod services;
+pub mod waiting;
 
 pub use domain::Domain;
 pub use samples::{
@@ -11,6 +13,7 @@ pub use samples::{
     MAX_CONTROLLERS, NodeStatus, PlantState, Rejection, Supervisor, SwitchEvent,
 };
 pub use services::{Inbox, Outbox, Services, Topic};
+pub use waiting::{RunningTimeout, Waiting, Woke};
 
 /// A failure of the transport.
 #[derive(Debug, thiserror::Error)]

@@ -227,14 +227,14 @@ pub struct Services {
 
 impl Services {
     /// Creates the node `node_name` in `domain` (cleaning up what dead nodes of the domain
-    /// left behind) and opens every topic.
+    /// left behind) and opens every topic. The node leaves signals to [`crate::signals`].
     pub fn open(domain: &Domain, node_name: &str) -> Result<Self, IpcError> {
         let config = domain.iceoryx_config()?;
         let name = NodeName::new(node_name).map_err(|e| IpcError::setup(format!("node name {node_name}"), e))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&config)
-            .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::HandleTerminationRequests)
+            .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| IpcError::setup(format!("node {node_name} in domain {}", domain.name()), e))?;
         Ok(Self {

@@ -3,10 +3,11 @@
 //! loop does. The topics overwrite a slow subscriber's oldest samples rather than block.
 
 use super::MonitorState;
+use crate::ipc::Woke;
+use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
     Command, CommandHeader, Domain, Estimate, IpcError, NodeStatus, PlantState, Services, Supervisor, SwitchEvent,
 };
-use crate::pipeline::{Woke, attach, new_waitset, wait};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 

@@ -2,35 +2,102 @@
 //! `stop-controller`): one request to the running loop's supervisor, one answer.
 
 use super::PipelineError;
-use crate::ipc::{ControlRequest, ControlResponse, ControllerEntry, Domain, LAYOUT_VERSION, Services};
+use crate::exit::Exit;
+use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::{ControlRequest, ControlResponse, ControllerEntry, Domain, LAYOUT_VERSION, Services, Woke};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+/// Why a request to a running loop did not go through.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The supervisor refused it (nothing changed); the reason is its answer.
+    #[error("refused: {0}")]
+    Refused(String),
+    /// The directory is not a run directory (no `config/iceoryx2.toml` naming its domain).
+    #[error("{}: not a run directory of `auvctl run` (no readable config/iceoryx2.toml): {reason}", dir.display())]
+    NotARun {
+        /// The directory.
+        dir: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Nobody answered: the loop has ended, or never ran in this domain.
+    #[error(
+        "no answer from the supervisor of domain {domain} within {timeout:?}: is the loop still running? \
+         (`auvctl run --out DIR` names its domain in DIR/config/iceoryx2.toml)"
+    )]
+    NoAnswer {
+        /// The domain.
+        domain: String,
+        /// How long it waited.
+        timeout: Duration,
+    },
+    /// A stopping signal arrived first.
+    #[error("interrupted by {0} before the supervisor answered")]
+    Interrupted(String),
+    /// The controller waited for exited first.
+    #[error("controller {0} exited before it answered")]
+    Exited(u32),
+    /// The controller waited for did not answer in time.
+    #[error("controller {id} has not answered within {timeout:?}")]
+    Silent {
+        /// The controller.
+        id: u32,
+        /// How long it waited.
+        timeout: Duration,
+    },
+    /// The transport failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+}
+
+impl ClientError {
+    /// The exit code ([`crate::exit`]).
+    pub fn exit(&self) -> Exit {
+        match self {
+            ClientError::Refused(_) | ClientError::NotARun { .. } | ClientError::NoAnswer { .. } => Exit::Usage,
+            ClientError::Interrupted(_) => Exit::Interrupted,
+            ClientError::Exited(_) => Exit::Died,
+            ClientError::Silent { .. } => Exit::Failed,
+            ClientError::Pipeline(e) => e.exit(),
+        }
+    }
+}
+
+impl From<crate::ipc::IpcError> for ClientError {
+    fn from(e: crate::ipc::IpcError) -> Self {
+        ClientError::Pipeline(e.into())
+    }
+}
+
 /// The domain of the loop whose run directory is `dir` (from its `config/iceoryx2.toml`).
-pub fn domain_of_run(dir: &Path) -> Result<Domain, PipelineError> {
+pub fn domain_of_run(dir: &Path) -> Result<Domain, ClientError> {
+    let not_a_run = |reason: String| ClientError::NotARun { dir: dir.to_path_buf(), reason };
     let path = dir.join("config/iceoryx2.toml");
-    let text = std::fs::read_to_string(&path).map_err(|source| PipelineError::Io { path: path.clone(), source })?;
+    let text = std::fs::read_to_string(&path).map_err(|e| not_a_run(e.to_string()))?;
     let prefix = text
         .lines()
         .find_map(|l| l.trim().strip_prefix("prefix = \""))
         .map(|p| p.trim_end_matches('"'))
-        .ok_or_else(|| PipelineError::Process(format!("{}: no prefix line", path.display())))?;
+        .ok_or_else(|| not_a_run("no prefix line".into()))?;
     let name = prefix.strip_prefix("auv_").and_then(|p| p.strip_suffix('_')).unwrap_or(prefix).replace('_', "-");
-    Ok(Domain::new(&name)?)
+    Domain::new(&name).map_err(|e| not_a_run(e.to_string()))
 }
 
-/// Sends `request` to the supervisor of `domain` and waits up to `timeout` for its answer.
+/// Sends `request` to the supervisor of `domain` and waits up to `timeout` for its answer; a
+/// refusal is [`ClientError::Refused`].
 pub fn request(
     domain: &Domain,
     mut request: ControlRequest,
     timeout: Duration,
-) -> Result<ControlResponse, PipelineError> {
+) -> Result<ControlResponse, ClientError> {
     let services = Services::open(domain, &format!("auvctl-client-{}", std::process::id()))?;
     let answers = services.control_response.inbox()?;
     let requests = services.control_request.outbox()?;
-    let waitset = super::new_waitset()?;
-    let _guard = super::attach(&waitset, answers.listener())?;
+    let waitset = new_waitset()?;
+    let _guard = attach(&waitset, answers.listener())?;
     request.layout_version = LAYOUT_VERSION;
     // Unique among the clients of one loop: the process id and the clock's low bits.
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
@@ -52,17 +119,17 @@ pub fn request(
             }
         })?;
         if let Some(answer) = answer {
+            if answer.status != 0 {
+                return Err(ClientError::Refused(answer.message()));
+            }
             return Ok(answer);
         }
         let now = Instant::now();
         if now >= deadline {
-            return Err(PipelineError::Process(format!(
-                "no answer from the supervisor of domain {} within {timeout:?}: is the loop still running?",
-                domain.name()
-            )));
+            return Err(ClientError::NoAnswer { domain: domain.name().to_owned(), timeout });
         }
-        if super::wait(&waitset, (deadline - now).min(Duration::from_millis(200)))? == super::Woke::Terminate {
-            return Err(PipelineError::Process("interrupted before the supervisor answered".into()));
+        if wait(&waitset, (deadline - now).min(Duration::from_millis(200)))? == Woke::Terminate {
+            return Err(ClientError::Interrupted(crate::signals::termination().unwrap_or("a signal").to_owned()));
         }
     }
 }
@@ -70,7 +137,7 @@ pub fn request(
 /// Waits until controller `id` of the loop in `domain` has answered (it is a standby or the
 /// active one), asking the supervisor every 50 ms for at most `timeout`. A controller that
 /// exits meanwhile, or does not answer in time, is an error.
-pub fn wait_until_answering(domain: &Domain, id: u32, timeout: Duration) -> Result<(), PipelineError> {
+pub fn wait_until_answering(domain: &Domain, id: u32, timeout: Duration) -> Result<(), ClientError> {
     let deadline = Instant::now() + timeout;
     loop {
         let list = ControlRequest { op: ControlRequest::LIST, ..ControlRequest::default() };
@@ -79,13 +146,14 @@ pub fn wait_until_answering(domain: &Domain, id: u32, timeout: Duration) -> Resu
         let entry = answer.controllers[..answer.count as usize].iter().find(|e| e.id == id);
         match entry.map(|e| e.role) {
             Some(ControllerEntry::STANDBY | ControllerEntry::ACTIVE) => return Ok(()),
-            Some(ControllerEntry::EXITED) | None => {
-                return Err(PipelineError::Process(format!("controller {id} exited before it answered")));
-            }
+            Some(ControllerEntry::EXITED) | None => return Err(ClientError::Exited(id)),
             _ => {}
         }
         if Instant::now() >= deadline {
-            return Err(PipelineError::Process(format!("controller {id} has not answered within {timeout:?}")));
+            return Err(ClientError::Silent { id, timeout });
+        }
+        if let Some(signal) = crate::signals::termination() {
+            return Err(ClientError::Interrupted(signal.to_owned()));
         }
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -2,11 +2,14 @@
 //! the active controller or a standby (the plant decides which command it applies). It
 //! records its compute and solver times in `latency/controller-<id>.{compute,solve}.*`.
 
-use super::{ParentWatch, PipelineError, Signals, StatusReporter, Woke, attach, io_error, new_waitset, wait};
+use super::{ParentWatch, PipelineError, StatusReporter, io_error};
 use crate::clock::Stopwatch;
 use crate::config::Config;
 use crate::control::{ControlInput, Controller, Scheme};
-use crate::ipc::{Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, Services, Supervisor};
+use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::{
+    Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, Services, Supervisor, Waiting, Woke,
+};
 use crate::model::{InputVector, StateVector};
 use crate::record::latency::LatencyRecorder;
 use std::path::PathBuf;
@@ -32,7 +35,7 @@ pub struct ControllerOptions {
     /// The run's iceoryx2 domain.
     pub domain: Domain,
     /// Block (default) or spin while waiting.
-    pub waiting: super::Waiting,
+    pub waiting: Waiting,
 }
 
 /// How a controller run went.
@@ -46,7 +49,7 @@ pub struct ControllerReport {
     pub skipped: u64,
 }
 
-/// Runs until a STOP, a signal or the parent's exit.
+/// Runs until a STOP, a stopping signal or the parent's exit, and logs which.
 pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineError> {
     let node_name = format!("controller-{}", options.id);
     let services = Services::open(&options.domain, &node_name)?;
@@ -58,7 +61,6 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
     let waitset = new_waitset()?;
     let _estimate_guard = attach(&waitset, estimates.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
-    let signals = Signals::register()?;
     let parent = ParentWatch::new();
     let mut controller = options.scheme.map(|s| options.config.controller(s));
     let header = CommandHeader { controller_id: options.id, generation: options.generation };
@@ -75,10 +77,15 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
     let mut stop = false;
     status.phase(NodeStatus::READY)?;
 
-    while !stop {
-        if parent.orphaned() || wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate
-        {
-            break;
+    let reason = loop {
+        if stop {
+            break "the supervisor's STOP".to_owned();
+        }
+        if parent.orphaned() {
+            break "its parent (auvctl) is gone".to_owned();
+        }
+        if wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate {
+            break crate::signals::termination().unwrap_or("a stopping signal").to_owned();
         }
         status.heartbeat()?;
         supervisor
@@ -92,6 +99,10 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
                 report.skipped += 1;
             }
         })?;
+        // SIGUSR1: the files now, whether or not an estimate is waiting.
+        if crate::signals::take_dump_request() {
+            compute.flush().and_then(|()| solve.flush()).map_err(|e| io_error(&latency_dir)(e))?;
+        }
         let Some((estimate, received)) = pending.take() else { continue };
         let input = ControlInput {
             tick: estimate.tick,
@@ -127,11 +138,9 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
         report.answered += 1;
         // Lazily: the path is cloned only on an error, not every tick.
         compute.roll_if_due().and_then(|()| solve.roll_if_due()).map_err(|e| io_error(&latency_dir)(e))?;
-        if signals.take_dump_request() {
-            compute.flush().and_then(|()| solve.flush()).map_err(|e| io_error(&latency_dir)(e))?;
-        }
         status.progress(estimate.tick, report.skipped, report.rejected, compute.total().value_at_quantile(0.99))?;
-    }
+    };
+    tracing::info!("exiting after {} commands (last tick {:?}): {reason}", report.answered, last_tick);
     compute.flush().and_then(|()| solve.flush()).map_err(io_error(latency_dir))?;
     status.phase(NodeStatus::FINISHED)?;
     Ok(report)

@@ -1,12 +1,13 @@
 //! The estimator process: the sensor model and the filter. It turns each `PlantState` into an
 //! `Estimate` and records its own step time in `latency/estimator.*`.
 
-use super::{ParentWatch, PipelineError, Signals, StatusReporter, Woke, attach, io_error, new_waitset, wait};
+use super::{ParentWatch, PipelineError, StatusReporter, io_error};
 use crate::clock::Stopwatch;
 use crate::config::{Config, FilterChoice};
-use crate::ipc::{Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor};
+use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::{Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor, Waiting, Woke};
 use crate::record::latency::LatencyRecorder;
-use crate::sim::EstimationStage;
+use crate::sim::{EstimationStage, check_estimate};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -24,7 +25,7 @@ pub struct EstimatorOptions {
     /// The run's iceoryx2 domain.
     pub domain: Domain,
     /// Block (default) or spin while waiting.
-    pub waiting: super::Waiting,
+    pub waiting: Waiting,
 }
 
 fn filter_code(filter: FilterChoice) -> u32 {
@@ -35,9 +36,10 @@ fn filter_code(filter: FilterChoice) -> u32 {
     }
 }
 
-/// Runs until the plant's last state, a STOP, a signal or the parent's exit. Returns the
-/// number of states rejected (non-finite, wrong version, or an old tick). States that never
-/// arrived are coasted through and reported as `misses` in the status.
+/// Runs until the plant's last state, a STOP, a stopping signal or the parent's exit, and
+/// logs which. Returns the number of states rejected (non-finite, wrong version, or an old
+/// tick). States that never arrived are coasted through and reported as `misses` in the
+/// status.
 pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
     let services = Services::open(&options.domain, "estimator")?;
     let states = services.plant_state.inbox()?;
@@ -47,7 +49,6 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
     let waitset = new_waitset()?;
     let _state_guard = attach(&waitset, states.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
-    let signals = Signals::register()?;
     let parent = ParentWatch::new();
     let mut stage = EstimationStage::new(&options.config, options.filter, options.seed);
     let reference: [f64; 6] = options.config.reference().into();
@@ -61,18 +62,27 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
     let mut finished = false;
     let mut stop = false;
     let mut failure = None;
+    let mut diverged = None;
     status.phase(NodeStatus::READY)?;
 
-    while !(finished || stop) {
-        if parent.orphaned() || wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate
-        {
-            break;
+    let reason = loop {
+        if finished {
+            break "the plant's last state".to_owned();
+        }
+        if stop {
+            break "the supervisor's STOP".to_owned();
+        }
+        if parent.orphaned() {
+            break "its parent (auvctl) is gone".to_owned();
+        }
+        if wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate {
+            break crate::signals::termination().unwrap_or("a stopping signal").to_owned();
         }
         status.heartbeat()?;
         supervisor
             .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         states.drain(|_, s: PlantState| {
-            if failure.is_some() || finished {
+            if failure.is_some() || diverged.is_some() || finished {
                 return;
             }
             if s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0 {
@@ -91,6 +101,11 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
             }
             let clock = Stopwatch::start();
             let xhat = stage.estimate(&s.state_vector(), &s.applied_vector());
+            if let Err(e) = check_estimate(s.tick, &xhat, &s.state_vector()) {
+                // Never publish it: the controllers would reject it and the loop go open.
+                diverged = Some(e);
+                return;
+            }
             let sample = Estimate {
                 layout_version: LAYOUT_VERSION,
                 filter: filter_code(options.filter),
@@ -108,13 +123,20 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
         if let Some(e) = failure.take() {
             return Err(e.into());
         }
+        if let Some(e) = diverged.take() {
+            tracing::error!("exiting: {e}");
+            step_time.flush().map_err(|e| io_error(&latency_dir)(e))?;
+            status.phase(NodeStatus::FAILED)?;
+            return Err(PipelineError::EstimateDiverged(e));
+        }
         // Lazily: the path is cloned only on an error, not every tick.
         step_time.roll_if_due().map_err(|e| io_error(&latency_dir)(e))?;
-        if signals.take_dump_request() {
+        if crate::signals::take_dump_request() {
             step_time.flush().map_err(|e| io_error(&latency_dir)(e))?;
         }
         status.progress(next_tick.saturating_sub(1), skipped, rejected, step_time.total().value_at_quantile(0.99))?;
-    }
+    };
+    tracing::info!("exiting after tick {}: {reason}", next_tick.saturating_sub(1));
     step_time.flush().map_err(io_error(latency_dir))?;
     status.phase(NodeStatus::FINISHED)?;
     Ok(rejected)

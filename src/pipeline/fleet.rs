@@ -3,7 +3,7 @@
 //! `stop-controller`).
 
 use super::PipelineError;
-use super::supervisor::ChildProcess;
+use super::child::ChildProcess;
 use crate::control::Scheme;
 use crate::ipc::{ControllerEntry, MAX_CONTROLLERS, NodeStatus};
 use crate::pipeline::controller::NOOP_SCHEME;
@@ -88,15 +88,16 @@ impl Fleet {
         }
     }
 
-    /// Reaps controllers that exited since the last call; returns their ids.
-    pub fn reap(&mut self) -> Vec<(u32, ExitStatus)> {
+    /// Reaps controllers that exited since the last call; returns their ids, pids and exit
+    /// statuses.
+    pub fn reap(&mut self) -> Vec<(u32, u32, ExitStatus)> {
         let mut gone = Vec::new();
         for (id, m) in &mut self.members {
             if m.exit.is_none()
                 && let Some(status) = m.child.poll()
             {
                 m.exit = Some(status);
-                gone.push((*id, status));
+                gone.push((*id, m.child.pid().as_raw() as u32, status));
             }
         }
         gone

@@ -19,6 +19,7 @@
 //! `bin/` only parse arguments and call [`plant::run`], [`estimator::run`] or
 //! [`controller::run`]; `auvctl run` calls [`supervisor::run`].
 
+pub(crate) mod child;
 pub mod client;
 pub mod controller;
 pub mod estimator;
@@ -29,8 +30,6 @@ pub mod supervisor;
 use crate::config::ConfigError;
 use crate::ipc::{IpcError, NodeStatus, Outbox, Services};
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Why a pipeline process stopped with an error.
@@ -51,8 +50,11 @@ pub enum PipelineError {
         #[source]
         source: std::io::Error,
     },
-    /// The lockstep plant got no valid command for too many consecutive ticks.
-    #[error("no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick}); stopping")]
+    /// The plant got no valid command for `--max-misses` consecutive ticks.
+    #[error(
+        "the loop stopped: no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick}){}",
+        cause.as_deref().map(|c| format!("; {c}")).unwrap_or_default()
+    )]
     NoCommand {
         /// The active controller.
         controller: u32,
@@ -60,8 +62,33 @@ pub enum PipelineError {
         ticks: u64,
         /// The tick it stopped at.
         tick: u64,
+        /// What the supervisor saw happen to the controller, if anything.
+        cause: Option<String>,
     },
-    /// A process did not become ready, or died.
+    /// The vehicle's state became non-finite.
+    #[error(transparent)]
+    Diverged(#[from] crate::sim::Diverged),
+    /// The filter's estimate became non-finite.
+    #[error(transparent)]
+    EstimateDiverged(#[from] crate::sim::EstimateDiverged),
+    /// A process of the loop died (or exited) before the loop was done.
+    #[error("{process} (pid {pid}) {how} at tick {tick}; the loop cannot go on without it (its log: {})", log.display())]
+    ProcessDied {
+        /// `auv-plant`, `auv-estimator`, …
+        process: String,
+        /// Its process id.
+        pid: u32,
+        /// `was killed by SIGKILL`, `exited with code 1`, …
+        how: String,
+        /// The plant's latest tick when it was noticed.
+        tick: u64,
+        /// Its log file.
+        log: PathBuf,
+    },
+    /// Another run holds the run directory.
+    #[error(transparent)]
+    Busy(#[from] crate::record::lock::LockError),
+    /// Something else went wrong with a process (it did not become ready in time, …).
     #[error("{0}")]
     Process(String),
     /// The output directory holds files.
@@ -73,9 +100,11 @@ pub enum PipelineError {
     /// Run options that contradict each other (what, and how to fix it).
     #[error("{0}")]
     Usage(String),
-    /// SIGINT/SIGTERM stopped the run.
-    #[error("interrupted at tick {ticks}: the run directory {} keeps every completed tick; rerun the same command with a new --out to start over", dir.display())]
+    /// A stopping signal (SIGINT, SIGTERM, SIGHUP) stopped the run.
+    #[error("interrupted by {by} at tick {ticks}: the run directory {} keeps every completed tick; rerun the same command with a new --out to start over", dir.display())]
     Interrupted {
+        /// The signal.
+        by: String,
         /// Ticks completed.
         ticks: u64,
         /// The run directory.
@@ -84,18 +113,22 @@ pub enum PipelineError {
 }
 
 impl PipelineError {
-    /// The process exit code for this error: 2 for input the user can fix, 3 for a lockstep
-    /// run stopped for lack of commands, 130 for an interrupt, 1 otherwise.
-    pub fn exit_code(&self) -> u8 {
+    /// The exit code for this error (the table is [`crate::exit::Exit`]).
+    pub fn exit(&self) -> crate::exit::Exit {
+        use crate::exit::Exit;
         match self {
             PipelineError::Config(_)
             | PipelineError::NotEmpty(_)
             | PipelineError::Clock(_)
-            | PipelineError::Usage(_) => 2,
-            PipelineError::Ipc(IpcError::BadDomain(_)) => 2,
-            PipelineError::NoCommand { .. } => 3,
-            PipelineError::Interrupted { .. } => 130,
-            _ => 1,
+            | PipelineError::Usage(_)
+            | PipelineError::Busy(_)
+            | PipelineError::Ipc(IpcError::BadDomain(_)) => Exit::Usage,
+            PipelineError::NoCommand { .. } => Exit::NoCommand,
+            PipelineError::Diverged(_) | PipelineError::EstimateDiverged(_) | PipelineError::ProcessDied { .. } => {
+                Exit::Died
+            }
+            PipelineError::Interrupted { .. } => Exit::Interrupted,
+            PipelineError::Ipc(_) | PipelineError::Io { .. } | PipelineError::Process(_) => Exit::Failed,
         }
     }
 }
@@ -119,8 +152,11 @@ pub enum Clock {
     Realtime {
         /// Wall time per tick (Ts, or shorter for load tests).
         period: Duration,
-        /// Time from publishing x(k) by which τ(k) must arrive.
+        /// Time from the tick's start (x(k) published) by which τ(k) must arrive.
         deadline: Duration,
+        /// Consecutive ticks without a command after which the plant stops (ticks the plant
+        /// itself lost to a pause do not count).
+        max_misses: u64,
     },
 }
 
@@ -132,27 +168,38 @@ impl Clock {
             Clock::Realtime { .. } => "realtime",
         }
     }
-}
 
-/// Flags set by signals, checked by the loops between waits.
-#[derive(Debug, Clone)]
-pub struct Signals {
-    dump: Arc<AtomicBool>,
-}
-
-impl Signals {
-    /// Registers SIGUSR1 (write latency files now). SIGINT and SIGTERM are iceoryx2's: its
-    /// WaitSet returns them as termination requests, and the loops then flush and exit 0.
-    pub fn register() -> Result<Self, PipelineError> {
-        let dump = Arc::new(AtomicBool::new(false));
-        signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&dump))
-            .map_err(|source| PipelineError::Io { path: "SIGUSR1 handler".into(), source })?;
-        Ok(Self { dump })
+    /// The process arguments that give a plant this clock (`auv-plant --clock …`); the
+    /// durations in whole nanoseconds, so the child's clock equals this one exactly.
+    pub fn to_args(&self) -> Vec<String> {
+        let ms = |d: Duration| format!("{}", d.as_nanos() as f64 / 1e6);
+        match *self {
+            Clock::Lockstep { timeout, max_misses } => vec![
+                "--clock".into(),
+                "lockstep".into(),
+                "--timeout-ms".into(),
+                ms(timeout),
+                "--max-misses".into(),
+                max_misses.to_string(),
+            ],
+            Clock::Realtime { period, deadline, max_misses } => vec![
+                "--clock".into(),
+                "realtime".into(),
+                "--period-ms".into(),
+                ms(period),
+                "--deadline-ms".into(),
+                ms(deadline),
+                "--max-misses".into(),
+                max_misses.to_string(),
+            ],
+        }
     }
 
-    /// True once after each SIGUSR1.
-    pub fn take_dump_request(&self) -> bool {
-        self.dump.swap(false, Ordering::Relaxed)
+    /// Consecutive ticks without a command after which the plant stops the loop.
+    pub fn max_misses(&self) -> u64 {
+        match *self {
+            Clock::Lockstep { max_misses, .. } | Clock::Realtime { max_misses, .. } => max_misses,
+        }
     }
 }
 
@@ -228,95 +275,4 @@ impl StatusReporter {
         self.last = Instant::now();
         self.outbox.send(self.status)
     }
-}
-
-/// How a process waits for its next sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Waiting {
-    /// Sleep on the WaitSet until a listener fires (the default; no CPU while idle).
-    #[default]
-    Block,
-    /// Poll without sleeping (transport benchmarks only: each process burns a core).
-    Spin,
-}
-
-impl Waiting {
-    /// The timeout to give the WaitSet: `timeout` when blocking, zero when spinning.
-    pub(crate) fn timeout(self, timeout: Duration) -> Duration {
-        match self {
-            Waiting::Block => timeout,
-            Waiting::Spin => Duration::ZERO,
-        }
-    }
-}
-
-/// What a bounded wait on a WaitSet ended with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Woke {
-    /// An attachment fired, or the timeout passed.
-    Events,
-    /// SIGINT or SIGTERM: flush and exit.
-    Terminate,
-}
-
-/// Blocks on `waitset` for at most `timeout` (no busy polling); the caller drains its inboxes.
-pub(crate) fn wait(
-    waitset: &iceoryx2::waitset::WaitSet<iceoryx2::prelude::ipc::Service>,
-    timeout: Duration,
-) -> Result<Woke, IpcError> {
-    use iceoryx2::prelude::CallbackProgression;
-    use iceoryx2::waitset::WaitSetRunResult;
-    match waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout) {
-        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => Ok(Woke::Terminate),
-        Ok(_) => Ok(Woke::Events),
-        Err(e) => Err(IpcError::runtime("waiting on the WaitSet".into(), e)),
-    }
-}
-
-/// Sleeps until `until` in slices of at most `slice`, calling `between` after each; returns
-/// [`Woke::Terminate`] as soon as SIGINT/SIGTERM arrive or `between` returns true. A plain
-/// sleep, not the WaitSet: its timeouts have epoll's 1 ms granularity, too coarse for
-/// millisecond periods.
-pub(crate) fn sleep_until(
-    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    until: std::time::Instant,
-    slice: Duration,
-    mut between: impl FnMut() -> Result<bool, IpcError>,
-) -> Result<Woke, IpcError> {
-    use iceoryx2::node::NodeWaitFailure;
-    loop {
-        let now = std::time::Instant::now();
-        if now >= until {
-            return Ok(Woke::Events);
-        }
-        match node.wait((until - now).min(slice)) {
-            Ok(()) => {}
-            Err(NodeWaitFailure::TerminationRequest) => return Ok(Woke::Terminate),
-            // Any signal cuts the sleep short (SIGUSR1 too); a zero wait tells whether it
-            // was a termination request.
-            Err(NodeWaitFailure::Interrupt) => {
-                if node.wait(Duration::ZERO).is_err() {
-                    return Ok(Woke::Terminate);
-                }
-            }
-        }
-        if between()? {
-            return Ok(Woke::Terminate);
-        }
-    }
-}
-
-/// A WaitSet that hands SIGINT/SIGTERM back as [`Woke::Terminate`].
-pub(crate) fn new_waitset() -> Result<iceoryx2::waitset::WaitSet<iceoryx2::prelude::ipc::Service>, IpcError> {
-    iceoryx2::prelude::WaitSetBuilder::new()
-        .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::HandleTerminationRequests)
-        .create::<iceoryx2::prelude::ipc::Service>()
-        .map_err(|e| IpcError::setup("WaitSet".into(), e))
-}
-
-pub(crate) fn attach<'w, 'a>(
-    waitset: &'w iceoryx2::waitset::WaitSet<iceoryx2::prelude::ipc::Service>,
-    listener: &'a iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
-) -> Result<iceoryx2::waitset::WaitSetGuard<'w, 'a, iceoryx2::prelude::ipc::Service>, IpcError> {
-    waitset.attach_notification(listener).map_err(|e| IpcError::setup("attaching a listener".into(), e))
 }

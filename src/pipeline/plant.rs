@@ -1,23 +1,25 @@
 //! The plant process: the truth simulation and the clock of the loop. It writes the run's
 //! `trajectory.csv`, `timing.csv`, `run.log` and `latency/plant.loop.*`.
 
-use super::{
-    Clock, ParentWatch, PipelineError, Signals, StatusReporter, Woke, attach, io_error, new_waitset, sleep_until, wait,
-};
+use super::{Clock, ParentWatch, PipelineError, StatusReporter, io_error};
 use crate::config::Config;
 use crate::control::SolveStatus;
+use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
-    Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Rejection, Services, Supervisor,
-    SwitchEvent,
+    Command, CommandHeader, Domain, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState,
+    Rejection, RunningTimeout, Services, Supervisor, SwitchEvent, Waiting, Woke,
 };
 use crate::model::{InputVector, StateVector};
 use crate::record::latency::LatencyRecorder;
 use crate::record::run_log::{CommandLog, FORMAT_VERSION, LogHeader, MAGIC, RunLogWriter, TickLog};
 use crate::record::{TimingRow, TimingWriter, TrajectoryRow, TrajectoryWriter};
-use crate::sim::VehicleSimulator;
+use crate::sim::{Diverged, VehicleSimulator};
+use iceoryx2::prelude::ipc;
+use iceoryx2::waitset::WaitSet;
 use std::fs::{self, File};
 use std::io::BufWriter;
-use std::path::PathBuf;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// What the plant needs to run.
@@ -34,7 +36,7 @@ pub struct PlantOptions {
     /// The run's iceoryx2 domain.
     pub domain: Domain,
     /// Block (default) or spin while waiting.
-    pub waiting: super::Waiting,
+    pub waiting: Waiting,
     /// Planned swaps: from tick `.0` apply controller `.1`.
     pub planned_swaps: Vec<(u64, u32)>,
 }
@@ -44,20 +46,66 @@ pub struct PlantOptions {
 pub struct PlantReport {
     /// Ticks simulated and recorded.
     pub ticks: u64,
-    /// Ticks without a valid active command in time (τ held).
+    /// Ticks without a valid active command in time (τ held), `lost` ones included.
     pub misses: u64,
+    /// Realtime: ticks whose slot and deadline passed before the plant could publish the
+    /// state (the plant itself was paused or starved); τ was held over them.
+    #[serde(default)]
+    pub lost: u64,
     /// Commands rejected (non-finite, wrong layout version, future tick).
     pub rejected: u64,
     /// Commands of the active controller that arrived after their tick's deadline.
     pub late: u64,
     /// Ticks whose active controller had no command in time and a standby's was applied.
     pub covered: u64,
-    /// True if SIGINT/SIGTERM, a supervisor STOP or the parent's exit ended the run early.
+    /// True if a stopping signal, a supervisor STOP or the parent's exit ended the run early.
     pub interrupted: bool,
+    /// How the run ended.
+    #[serde(default)]
+    pub outcome: PlantOutcome,
     /// x after the last recorded tick (at t = ticks·Ts).
     pub final_state: [f64; 6],
     /// Every switch of the applied controller.
     pub swaps: Vec<SwapRecord>,
+}
+
+/// How the plant's run ended (`plant.json`'s `outcome`, `{"kind": …}`).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PlantOutcome {
+    /// Every tick ran.
+    #[default]
+    Finished,
+    /// A stopping signal, the supervisor's STOP or the parent's exit ended it early.
+    Stopped {
+        /// What stopped it (`SIGTERM`, `the supervisor's STOP`, …).
+        by: String,
+    },
+    /// No valid command came for `max_misses` consecutive ticks.
+    NoCommand {
+        /// The active controller.
+        controller: u32,
+        /// Consecutive ticks without a command.
+        ticks: u64,
+        /// The last of them.
+        tick: u64,
+    },
+    /// The vehicle's state became non-finite.
+    Diverged(Diverged),
+}
+
+impl PlantOutcome {
+    /// One line for logs and messages.
+    pub fn describe(&self) -> String {
+        match self {
+            PlantOutcome::Finished => "finished".into(),
+            PlantOutcome::Stopped { by } => format!("stopped by {by}"),
+            PlantOutcome::NoCommand { controller, ticks, tick } => {
+                format!("no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick})")
+            }
+            PlantOutcome::Diverged(d) => d.to_string(),
+        }
+    }
 }
 
 /// One switch of the applied controller (also in `plant.json` under `swaps`).
@@ -218,7 +266,43 @@ fn now_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
+fn elapsed_ns(since: Instant) -> u64 {
+    u64::try_from(since.elapsed().as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Returns early from a tick step with the stop it came to.
+macro_rules! proceed {
+    ($step:expr) => {
+        if let ControlFlow::Break(stop) = $step? {
+            return Ok(ControlFlow::Break(stop));
+        }
+    };
+}
+
+/// What a step of the loop returns: go on, or the reason to stop; `Err` for a failure.
+type Step = Result<ControlFlow<Stop>, PipelineError>;
+
+/// Why the plant's loop stopped before its last tick.
+#[derive(Debug, Clone, PartialEq)]
+enum Stop {
+    /// A stopping signal, the supervisor's STOP, or the parent's exit (the text says which).
+    Asked(String),
+    /// `max_misses` consecutive ticks without a command.
+    NoCommand {
+        /// The active controller.
+        controller: u32,
+        /// Consecutive misses.
+        ticks: u64,
+        /// The tick it stopped at.
+        tick: u64,
+    },
+    /// x(k) became non-finite.
+    Diverged(Diverged),
+}
+
+/// The files the plant writes, with errors that name them.
 struct Files {
+    dir: PathBuf,
     trajectory: TrajectoryWriter<BufWriter<File>>,
     timing: TimingWriter<BufWriter<File>>,
     log: RunLogWriter<BufWriter<File>>,
@@ -241,6 +325,7 @@ impl Files {
             config_toml: toml::to_string(&options.config).unwrap_or_default(),
         };
         Ok(Self {
+            dir: dir.clone(),
             trajectory: TrajectoryWriter::new(open("trajectory.csv")?).map_err(io_error(dir.join("trajectory.csv")))?,
             timing: TimingWriter::new(open("timing.csv")?).map_err(io_error(dir.join("timing.csv")))?,
             log: RunLogWriter::new(open("run.log")?, &header).map_err(io_error(dir.join("run.log")))?,
@@ -249,254 +334,421 @@ impl Files {
         })
     }
 
-    fn write_latency(&mut self, options: &PlantOptions) -> Result<(), PipelineError> {
-        let dir = options.run_dir.join("latency");
-        self.loop_latency.flush().map_err(io_error(dir))
+    /// An error naming `name` in the run directory (the path is built only on a failure).
+    fn error(dir: &Path, name: &str) -> impl FnOnce(std::io::Error) -> PipelineError {
+        let path = dir.join(name);
+        move |e| io_error(path)(e)
+    }
+
+    fn write_tick(&mut self, row: &TrajectoryRow, log: &TickLog) -> Result<(), PipelineError> {
+        self.trajectory.write(row).map_err(|e| Self::error(&self.dir, "trajectory.csv")(e))?;
+        self.log.append(log).map_err(|e| Self::error(&self.dir, "run.log")(e))
+    }
+
+    /// Closes the latency interval if due, and writes the `.hgrm` too if `dump`.
+    fn roll_latency(&mut self, dump: bool) -> Result<(), PipelineError> {
+        let result = if dump { self.loop_latency.flush() } else { self.loop_latency.roll_if_due() };
+        result.map_err(|e| Self::error(&self.dir, "latency")(e))
     }
 }
 
-/// Runs the plant until K ticks are done, a STOP, a signal, or (lockstep) too many misses.
-pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
-    let services = Services::open(&options.domain, "plant")?;
-    let state_out = services.plant_state.outbox()?;
-    let commands = services.command.inbox()?;
-    let estimates = services.estimate.inbox()?;
-    let supervisor = services.supervisor.inbox()?;
-    let mut status = StatusReporter::new(&services, NodeStatus::PLANT, 0, 0)?;
-    let waitset = new_waitset()?;
-    let _command_guard = attach(&waitset, commands.listener())?;
-    let _supervisor_guard = attach(&waitset, supervisor.listener())?;
-    let signals = Signals::register()?;
-    let parent = ParentWatch::new();
-    let mut report = PlantReport::default();
-    status.phase(NodeStatus::READY)?;
+/// The plant's ports.
+struct Ports {
+    services: Services,
+    state_out: Outbox<PlantState>,
+    switch_out: Outbox<SwitchEvent>,
+    commands: Inbox<Command, CommandHeader>,
+    estimates: Inbox<Estimate>,
+    supervisor: Inbox<Supervisor>,
+}
 
-    // Wait for the supervisor's RUN.
+impl Ports {
+    fn open(domain: &Domain) -> Result<Self, PipelineError> {
+        let services = Services::open(domain, "plant")?;
+        Ok(Self {
+            state_out: services.plant_state.outbox()?,
+            switch_out: services.switch.outbox()?,
+            commands: services.command.inbox()?,
+            estimates: services.estimate.inbox()?,
+            supervisor: services.supervisor.inbox()?,
+            services,
+        })
+    }
+
+    /// Takes the supervisor's orders into `selection`; true if one of them is STOP.
+    fn follow_orders(&self, selection: &mut Selection) -> Result<bool, IpcError> {
+        let mut stop = false;
+        self.supervisor.drain(|_, s: Supervisor| {
+            if s.layout_version == LAYOUT_VERSION {
+                stop |= s.mode == Supervisor::STOP;
+                selection.order(&s);
+            }
+        })?;
+        Ok(stop)
+    }
+
+    /// Publishes x(k) with τ(k−1) and who sent it.
+    fn publish(&self, vehicle: &VehicleSimulator, ts: f64, applied_by: u32, flags: u32) -> Result<(), IpcError> {
+        let tick = vehicle.tick();
+        self.state_out.send(PlantState {
+            layout_version: LAYOUT_VERSION,
+            flags,
+            tick,
+            time: tick as f64 * ts,
+            state: (*vehicle.state()).into(),
+            applied: (*vehicle.applied()).into(),
+            applied_by,
+            padding: 0,
+        })
+    }
+}
+
+/// What ended a wait, if anything: a stopping signal or the parent's exit.
+fn interruption(woke: Woke, parent: &ParentWatch) -> Option<String> {
+    if parent.orphaned() {
+        Some("its parent (auvctl) is gone".into())
+    } else if woke == Woke::Terminate {
+        Some(crate::signals::termination().unwrap_or("a stopping signal").to_owned())
+    } else {
+        None
+    }
+}
+
+/// Waits for the supervisor's RUN order and returns it; `Err` with the reason if told to stop
+/// first.
+fn await_start(
+    ports: &Ports,
+    waitset: &WaitSet<ipc::Service>,
+    status: &mut StatusReporter,
+    parent: &ParentWatch,
+) -> Result<Result<Supervisor, String>, PipelineError> {
     let mut orders = Supervisor::default();
     loop {
-        supervisor.drain(|_, s| {
+        ports.supervisor.drain(|_, s| {
             if s.layout_version == LAYOUT_VERSION {
                 orders = s;
             }
         })?;
         match orders.mode {
-            Supervisor::RUN => break,
-            Supervisor::STOP => {
-                report.interrupted = true;
-                status.phase(NodeStatus::FINISHED)?;
-                return Ok(report);
-            }
+            Supervisor::RUN => return Ok(Ok(orders)),
+            Supervisor::STOP => return Ok(Err("the supervisor's STOP before the start".into())),
             _ => {}
         }
-        if parent.orphaned() || wait(&waitset, Duration::from_millis(200))? == Woke::Terminate {
-            report.interrupted = true;
-            return Ok(report);
+        if let Some(why) = interruption(wait(waitset, Duration::from_millis(200))?, parent) {
+            return Ok(Err(why));
         }
         status.heartbeat()?;
     }
+}
 
-    let config = &options.config;
-    let ts = config.scenario.ts;
-    let ticks = if orders.ticks > 0 { orders.ticks } else { config.scenario.ticks };
-    let mut selection = Selection::new(&orders, &options.planned_swaps);
-    let switch_out = services.switch.outbox()?;
-    let mut files = Files::create(options)?;
-    let mut vehicle = VehicleSimulator::new(config, options.seed);
-    let mut applied_by = 0u32;
-    let mut consecutive_misses = 0u64;
-    let mut received: Vec<(u32, Command)> = Vec::with_capacity(16);
-    let schedule_start = Instant::now();
-    status.phase(NodeStatus::RUNNING)?;
-    let mut outcome = Ok(());
-    let dir = options.run_dir.clone();
-    let record_switch = |report: &mut PlantReport,
-                         tick: u64,
-                         from: u32,
-                         to: u32,
-                         reason: u32|
-     -> Result<(), PipelineError> {
-        let time_ns = now_ns();
-        report.swaps.push(SwapRecord { tick, from, to, reason: SwitchEvent::reason_name(reason).to_owned(), time_ns });
-        tracing::info!(tick, from, to, reason = SwitchEvent::reason_name(reason), "switched controllers");
-        switch_out.send(SwitchEvent { layout_version: LAYOUT_VERSION, reason, tick, from, to, time_ns })?;
-        Ok(())
-    };
+/// When tick k's command must be in hand.
+enum TickDeadline {
+    /// Lockstep: a timeout that a pause of the plant does not use up.
+    Running(RunningTimeout),
+    /// Realtime: the slot's start plus the deadline.
+    At(Instant),
+}
 
-    for k in 0..ticks {
-        // Realtime: start tick k at t₀ + k·period, sleeping meanwhile (commands that arrive
-        // then are drained below, as late) but following a stop order or a signal at once.
-        if let Clock::Realtime { period, .. } = options.clock {
-            let start = schedule_start + period.mul_f64(k as f64);
-            let woke = sleep_until(services.node(), start, Duration::from_millis(50), || {
-                let mut stop = parent.orphaned();
-                supervisor.drain(|_, s: Supervisor| {
-                    if s.layout_version == LAYOUT_VERSION {
-                        stop |= s.mode == Supervisor::STOP;
-                        selection.order(&s);
-                    }
-                })?;
-                Ok(stop)
-            })?;
-            if woke == Woke::Terminate {
-                report.interrupted = true;
-                break;
-            }
+impl TickDeadline {
+    fn remaining(&mut self) -> Duration {
+        match self {
+            TickDeadline::Running(t) => t.remaining(),
+            TickDeadline::At(at) => at.saturating_duration_since(Instant::now()),
         }
-        let state = *vehicle.state();
-        let previous = *vehicle.applied();
-        state_out.send(PlantState {
-            layout_version: LAYOUT_VERSION,
-            flags: 0,
-            tick: k,
-            time: k as f64 * ts,
-            state: state.into(),
-            applied: previous.into(),
-            applied_by,
-            padding: 0,
+    }
+}
+
+/// Tick k as decided: what is applied and what is recorded beside it.
+struct Decided {
+    estimate: StateVector,
+    command: InputVector,
+    controller: u32,
+    iterations: u32,
+    status: SolveStatus,
+    missed: bool,
+    lost: bool,
+    latency: Option<u64>,
+    published_ns: u64,
+    applied_ns: u64,
+}
+
+/// The closed loop as the plant runs it, tick by tick: wait for the slot (realtime), publish
+/// x(k), collect the commands, choose one, apply it, record the tick.
+struct PlantLoop<'a> {
+    options: &'a PlantOptions,
+    ports: &'a Ports,
+    waitset: &'a WaitSet<ipc::Service>,
+    parent: ParentWatch,
+    status: StatusReporter,
+    selection: Selection,
+    vehicle: VehicleSimulator,
+    files: Files,
+    report: PlantReport,
+    /// The controller whose command was applied last (0 before any).
+    applied_by: u32,
+    /// Ticks in a row whose state was published but for which no command came.
+    consecutive_misses: u64,
+    /// Tick k's valid commands that came in time: (controller id, command).
+    received: Vec<(u32, Command)>,
+}
+
+impl PlantLoop<'_> {
+    /// Runs ticks 0 … `ticks` − 1.
+    fn run(&mut self, ticks: u64) -> Step {
+        let schedule_start = Instant::now();
+        for k in 0..ticks {
+            let deadline = match self.options.clock {
+                Clock::Lockstep { timeout, .. } => TickDeadline::Running(RunningTimeout::new(timeout)),
+                Clock::Realtime { period, deadline, .. } => {
+                    let slot = schedule_start + period.mul_f64(k as f64);
+                    proceed!(self.sleep_until(slot));
+                    if Instant::now() >= slot + deadline {
+                        // The plant itself was paused (SIGSTOP, Ctrl-Z) or starved past this
+                        // tick's deadline: the tick is lost and τ is held over it; nobody is
+                        // asked for a command that could no longer be applied in time.
+                        proceed!(self.record_lost());
+                        continue;
+                    }
+                    TickDeadline::At(slot + deadline)
+                }
+            };
+            proceed!(self.tick(k, deadline));
+        }
+        Ok(ControlFlow::Continue(()))
+    }
+
+    /// Realtime: sleeps until `slot`, following orders meanwhile.
+    fn sleep_until(&mut self, slot: Instant) -> Step {
+        let (ports, selection, parent) = (self.ports, &mut self.selection, &self.parent);
+        let mut asked = None;
+        let woke = sleep_until(ports.services.node(), slot, Duration::from_millis(50), || {
+            if parent.orphaned() {
+                asked = Some("its parent (auvctl) is gone".to_owned());
+            } else if ports.follow_orders(selection)? {
+                asked = Some("the supervisor's STOP".to_owned());
+            }
+            Ok(asked.is_some())
         })?;
+        Ok(match asked.or_else(|| interruption(woke, parent)) {
+            Some(why) => ControlFlow::Break(Stop::Asked(why)),
+            None => ControlFlow::Continue(()),
+        })
+    }
+
+    /// Publishes x(k), collects the commands, applies one and records the tick.
+    fn tick(&mut self, k: u64, deadline: TickDeadline) -> Step {
+        self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, 0)?;
         let published = Instant::now();
         let published_ns = now_ns();
-        let deadline = published
-            + match options.clock {
-                Clock::Lockstep { timeout, .. } => timeout,
-                Clock::Realtime { deadline, .. } => deadline,
-            };
+        let (latency, stop) = self.collect(k, deadline, published)?;
+        let active_in_hand = latency.is_some();
+        if let Some(why) = &stop
+            && !active_in_hand
+        {
+            // Stopped before the tick was decided: it is not recorded, so that an interrupted
+            // run's last row is a real one rather than a held τ.
+            return Ok(ControlFlow::Break(Stop::Asked(why.clone())));
+        }
+        let estimate = self.latest_estimate(k)?;
+        let applied_ns = now_ns();
+        let previous = *self.vehicle.applied();
+        let decided = match self.choose(k)? {
+            Some((c, id)) => {
+                if let Some(latency) = latency.filter(|_| id == self.selection.active()) {
+                    self.files.loop_latency.record(latency);
+                }
+                self.consecutive_misses = 0;
+                Decided {
+                    estimate,
+                    command: InputVector::from(c.tau),
+                    controller: id,
+                    iterations: c.iterations,
+                    status: SolveStatus::from_code(c.status).unwrap_or(SolveStatus::NumericalError),
+                    missed: false,
+                    lost: false,
+                    latency,
+                    published_ns,
+                    applied_ns,
+                }
+            }
+            None => {
+                self.consecutive_misses += 1;
+                tracing::warn!(
+                    tick = k,
+                    controller = self.selection.active(),
+                    "no valid command in time and no standby; holding τ"
+                );
+                Decided::held(estimate, previous, false, published_ns, applied_ns)
+            }
+        };
+        proceed!(self.apply_and_record(decided));
+        if let Some(why) = stop {
+            return Ok(ControlFlow::Break(Stop::Asked(why)));
+        }
+        if self.consecutive_misses >= self.options.clock.max_misses() {
+            return Ok(ControlFlow::Break(Stop::NoCommand {
+                controller: self.selection.active(),
+                ticks: self.consecutive_misses,
+                tick: k,
+            }));
+        }
+        Ok(ControlFlow::Continue(()))
+    }
 
-        // Collect the commands for tick k until the active one's is in hand or the deadline
-        // passes; follow supervisor orders that become effective meanwhile.
-        received.clear();
-        let mut stop = false;
-        let mut in_time_latency = None;
+    /// Collects the commands for tick k into `received` until the active one's is in hand or
+    /// the deadline passes, following supervisor orders that become effective meanwhile.
+    /// Returns the loop latency (state published → active command received) if it came, and
+    /// a reason to stop if one arrived.
+    fn collect(
+        &mut self,
+        k: u64,
+        mut deadline: TickDeadline,
+        published: Instant,
+    ) -> Result<(Option<u64>, Option<String>), PipelineError> {
+        self.received.clear();
+        let mut stop = None;
         loop {
-            let in_time = Instant::now() <= deadline;
-            let mut late_active = 0;
-            let (active_now, active_since) = (selection.active(), selection.active_since());
-            // The drain callback cannot return an error; the first failed write is kept.
-            let mut timing_failed = None;
-            let mut log_timing = |tick, id, c: &Command| {
-                if let Err(e) = files.timing.write(&timing_row(tick, id, c)) {
-                    timing_failed.get_or_insert(e);
-                }
-            };
-            commands.drain(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
-                Ok(()) => {
-                    log_timing(k, header.controller_id, &c);
-                    if in_time {
-                        received.push((header.controller_id, c));
-                    } else if header.controller_id == active_now {
-                        late_active += 1;
-                    }
-                }
-                Err(Rejection::UnexpectedTick { got, .. }) if got < k => {
-                    // A standby slower than the active one is normal; only the active's count.
-                    late_active += u64::from(header.controller_id == active_now && got >= active_since);
-                    log_timing(got, header.controller_id, &c);
-                }
-                Err(_) => report.rejected += 1,
-            })?;
-            if let Some(e) = timing_failed {
-                return Err(io_error(dir.join("timing.csv"))(e));
+            let in_time = !deadline.remaining().is_zero();
+            self.drain_commands(k, in_time)?;
+            if self.ports.follow_orders(&mut self.selection)? {
+                stop = Some("the supervisor's STOP".to_owned());
             }
-            report.late += late_active;
-            supervisor.drain(|_, s: Supervisor| {
-                if s.layout_version == LAYOUT_VERSION {
-                    stop |= s.mode == Supervisor::STOP;
-                    selection.order(&s);
-                }
-            })?;
-            if let Some((from, to, reason, since)) = selection.advance_to(k) {
-                record_switch(&mut report, since, from, to, reason)?;
+            if let Some((from, to, reason, since)) = self.selection.advance_to(k) {
+                self.record_switch(since, from, to, reason)?;
             }
-            if received.iter().any(|(id, _)| *id == selection.active()) {
-                in_time_latency = Some(u64::try_from(published.elapsed().as_nanos()).unwrap_or(u64::MAX));
-                break;
+            if self.received.iter().any(|(id, _)| *id == self.selection.active()) {
+                return Ok((Some(elapsed_ns(published)), stop));
             }
-            if stop {
-                break;
+            let left = deadline.remaining();
+            if stop.is_some() || left.is_zero() {
+                return Ok((None, stop));
             }
-            let now = Instant::now();
-            if now >= deadline {
-                break;
-            }
-            if parent.orphaned() || wait(&waitset, options.waiting.timeout(deadline - now))? == Woke::Terminate {
-                stop = true;
-                break;
+            let woke = wait(self.waitset, self.options.waiting.timeout(left))?;
+            if let Some(why) = interruption(woke, &self.parent) {
+                return Ok((None, Some(why)));
             }
         }
+    }
 
-        // Stopped before the tick was decided: it is not recorded, so that an interrupted
-        // run's last row is a real one rather than a held τ.
-        if stop && !received.iter().any(|(id, _)| *id == selection.active()) {
-            report.interrupted = true;
-            break;
+    /// Takes the buffered commands: tick k's valid ones that came in time into `received`,
+    /// the others counted as late or rejected; every valid one goes to `timing.csv`.
+    fn drain_commands(&mut self, k: u64, in_time: bool) -> Result<(), PipelineError> {
+        let (active_now, active_since) = (self.selection.active(), self.selection.active_since());
+        let Self { ports, files, report, received, .. } = self;
+        let mut late_active = 0;
+        // The drain callback cannot return an error; the first failed write is kept.
+        let mut timing_failed = None;
+        let mut log_timing = |tick, id, c: &Command| {
+            if let Err(e) = files.timing.write(&timing_row(tick, id, c)) {
+                timing_failed.get_or_insert(e);
+            }
+        };
+        ports.commands.drain(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
+            Ok(()) => {
+                log_timing(k, header.controller_id, &c);
+                if in_time {
+                    received.push((header.controller_id, c));
+                } else if header.controller_id == active_now {
+                    late_active += 1;
+                }
+            }
+            Err(Rejection::UnexpectedTick { got, .. }) if got < k => {
+                // A standby slower than the active one is normal; only the active's count.
+                late_active += u64::from(header.controller_id == active_now && got >= active_since);
+                log_timing(got, header.controller_id, &c);
+            }
+            Err(_) => report.rejected += 1,
+        })?;
+        if let Some(e) = timing_failed {
+            return Err(Files::error(&files.dir, "timing.csv")(e));
         }
+        report.late += late_active;
+        Ok(())
+    }
 
+    /// The estimator's x̂(k) as the controllers saw it (NaN if it never came).
+    fn latest_estimate(&self, k: u64) -> Result<StateVector, PipelineError> {
         let mut estimate = StateVector::from_element(f64::NAN);
-        estimates.drain(|_, e: Estimate| {
+        self.ports.estimates.drain(|_, e: Estimate| {
             if e.validate(Some(k)).is_ok() {
                 estimate = StateVector::from(e.estimate);
             }
         })?;
+        Ok(estimate)
+    }
 
-        let applied_ns = now_ns();
-        let chosen = match selection.choose(k, &received) {
-            Choice::Active(c) => Some((c, selection.active())),
+    /// The command the plant applies at tick k, and who sent it; `None`: hold τ(k−1).
+    fn choose(&mut self, k: u64) -> Result<Option<(Command, u32)>, PipelineError> {
+        Ok(match self.selection.choose(k, &self.received) {
+            Choice::Active(c) => Some((c, self.selection.active())),
             Choice::Covered { by, command } => {
-                report.covered += 1;
+                self.report.covered += 1;
                 tracing::warn!(
                     tick = k,
-                    active = selection.active(),
+                    active = self.selection.active(),
                     by,
                     "the active controller had no command in time; a standby covered"
                 );
                 Some((command, by))
             }
             Choice::Failover { from, to, command, since } => {
-                record_switch(&mut report, since, from, to, SwitchEvent::FAILOVER)?;
+                self.record_switch(since, from, to, SwitchEvent::FAILOVER)?;
                 Some((command, to))
             }
             Choice::Hold => None,
-        };
-        let (command, controller, iterations, solve_status) = match chosen {
-            Some((c, id)) => {
-                if let Some(latency) = in_time_latency.filter(|_| id == selection.active()) {
-                    files.loop_latency.record(latency);
-                }
-                consecutive_misses = 0;
-                let status = SolveStatus::from_code(c.status).unwrap_or(SolveStatus::NumericalError);
-                (InputVector::from(c.tau), id, c.iterations, status)
-            }
-            None => {
-                report.misses += 1;
-                consecutive_misses += 1;
-                tracing::warn!(
-                    tick = k,
-                    controller = selection.active(),
-                    "no valid command in time and no standby; holding τ"
-                );
-                (previous, 0, 0, SolveStatus::Held)
-            }
-        };
-        let (applied, disturbance) = vehicle.advance(&command);
-        if controller != 0 {
-            applied_by = controller;
+        })
+    }
+
+    fn record_switch(&mut self, tick: u64, from: u32, to: u32, reason: u32) -> Result<(), PipelineError> {
+        let time_ns = now_ns();
+        let name = SwitchEvent::reason_name(reason);
+        self.report.swaps.push(SwapRecord { tick, from, to, reason: name.to_owned(), time_ns });
+        tracing::info!(tick, from, to, reason = name, "switched controllers");
+        self.ports.switch_out.send(SwitchEvent { layout_version: LAYOUT_VERSION, reason, tick, from, to, time_ns })?;
+        Ok(())
+    }
+
+    /// Realtime: the tick's slot and deadline passed before the plant could publish x(k).
+    fn record_lost(&mut self) -> Step {
+        tracing::warn!(
+            tick = self.vehicle.tick(),
+            "the plant was late past this tick's deadline (paused or starved); τ held over it"
+        );
+        let now = now_ns();
+        let held = Decided::held(StateVector::from_element(f64::NAN), *self.vehicle.applied(), true, now, now);
+        self.apply_and_record(held)
+    }
+
+    /// Applies the decided τ(k) over [kTs, (k+1)Ts), records row k and the tick's log, and
+    /// stops if x(k+1) is not finite.
+    fn apply_and_record(&mut self, d: Decided) -> Step {
+        let k = self.vehicle.tick();
+        let ts = self.options.config.scenario.ts;
+        let state = *self.vehicle.state();
+        let previous = *self.vehicle.applied();
+        let (applied, disturbance) = self.vehicle.advance(&d.command);
+        if d.controller != 0 {
+            self.applied_by = d.controller;
+        }
+        if d.missed {
+            self.report.misses += 1;
+            self.report.lost += u64::from(d.lost);
         }
         let row = TrajectoryRow {
             tick: k,
             t: k as f64 * ts,
             state,
-            estimate,
+            estimate: d.estimate,
             command: applied,
             delta: applied - previous,
             drift: disturbance.drift_earth,
             random_force: disturbance.random_body,
-            controller,
-            iterations,
-            status: solve_status,
+            controller: d.controller,
+            iterations: d.iterations,
+            status: d.status,
         };
-        // Lazily: the path is built only on an error, not every tick.
-        files.trajectory.write(&row).map_err(|e| io_error(dir.join("trajectory.csv"))(e))?;
-        let commands_log = received
+        let commands = self
+            .received
             .iter()
             .map(|(id, c)| CommandLog {
                 controller: *id,
@@ -507,49 +759,108 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
                 status: c.status,
             })
             .collect();
-        let latency = chosen.and(in_time_latency);
-        let tick_log = TickLog::from_row(&row, chosen.is_none(), latency, commands_log, (published_ns, applied_ns));
-        files.log.append(&tick_log).map_err(|e| io_error(dir.join("run.log"))(e))?;
-        report.ticks = k + 1;
-
-        files.loop_latency.roll_if_due().map_err(|e| io_error(dir.join("latency"))(e))?;
-        if signals.take_dump_request() {
-            files.write_latency(options)?;
-        }
-        let p99 = files.loop_latency.total().value_at_quantile(0.99);
-        status.progress(k, report.misses, report.rejected, p99)?;
-        if stop {
-            report.interrupted = true;
-            break;
-        }
-        if let Clock::Lockstep { max_misses, .. } = options.clock
-            && consecutive_misses >= max_misses
-        {
-            outcome =
-                Err(PipelineError::NoCommand { controller: selection.active(), ticks: consecutive_misses, tick: k });
-            break;
-        }
+        let log = TickLog::from_row(&row, d.missed, d.lost, d.latency, commands, (d.published_ns, d.applied_ns));
+        self.files.write_tick(&row, &log)?;
+        self.report.ticks = k + 1;
+        self.files.roll_latency(crate::signals::take_dump_request())?;
+        let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
+        self.status.progress(k, self.report.misses, self.report.rejected, p99)?;
+        Ok(match self.vehicle.check_state() {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(diverged) => ControlFlow::Break(Stop::Diverged(diverged)),
+        })
     }
 
-    state_out.send(PlantState {
-        layout_version: LAYOUT_VERSION,
-        flags: PlantState::FINISHED,
-        tick: report.ticks,
-        time: report.ticks as f64 * ts,
-        state: (*vehicle.state()).into(),
-        applied: (*vehicle.applied()).into(),
-        applied_by,
-        padding: 0,
-    })?;
-    let p99 = files.loop_latency.total().value_at_quantile(0.99);
-    files.write_latency(options)?;
-    report.final_state = (*vehicle.state()).into();
-    let report_path = options.run_dir.join("plant.json");
-    let json = serde_json::to_string_pretty(&report).expect("the report serializes");
-    fs::write(&report_path, json + "\n").map_err(io_error(report_path))?;
-    status.progress(report.ticks, report.misses, report.rejected, p99)?;
-    status.phase(if outcome.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
-    outcome.map(|()| report)
+    /// After the last tick (or a stop): the "finished" sample, the latency files and
+    /// `plant.json`.
+    fn finish(&mut self, outcome: PlantOutcome) -> Result<(), PipelineError> {
+        self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, PlantState::FINISHED)?;
+        self.files.roll_latency(true)?;
+        self.report.final_state = (*self.vehicle.state()).into();
+        self.report.interrupted = matches!(outcome, PlantOutcome::Stopped { .. });
+        self.report.outcome = outcome;
+        write_report(&self.options.run_dir, &self.report)?;
+        let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
+        self.status.progress(self.report.ticks, self.report.misses, self.report.rejected, p99)?;
+        Ok(())
+    }
+}
+
+impl Decided {
+    /// τ(k−1) held: no command (or no tick) to apply.
+    fn held(estimate: StateVector, previous: InputVector, lost: bool, published_ns: u64, applied_ns: u64) -> Self {
+        Self {
+            estimate,
+            command: previous,
+            controller: 0,
+            iterations: 0,
+            status: SolveStatus::Held,
+            missed: true,
+            lost,
+            latency: None,
+            published_ns,
+            applied_ns,
+        }
+    }
+}
+
+fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
+    let path = dir.join("plant.json");
+    let json = serde_json::to_string_pretty(report).map_err(|e| PipelineError::Process(format!("plant.json: {e}")))?;
+    fs::write(&path, json + "\n").map_err(io_error(path))
+}
+
+/// Runs the plant until K ticks are done, a stop, or a failure of the loop (no command for
+/// `max_misses` ticks, a diverged state). Every tick it ran is on disk either way.
+pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
+    let ports = Ports::open(&options.domain)?;
+    let mut status = StatusReporter::new(&ports.services, NodeStatus::PLANT, 0, 0)?;
+    let waitset = new_waitset()?;
+    let _command_guard = attach(&waitset, ports.commands.listener())?;
+    let _supervisor_guard = attach(&waitset, ports.supervisor.listener())?;
+    let parent = ParentWatch::new();
+    status.phase(NodeStatus::READY)?;
+    let orders = match await_start(&ports, &waitset, &mut status, &parent)? {
+        Ok(orders) => orders,
+        Err(why) => {
+            tracing::info!("exiting before the first tick: {why}");
+            status.phase(NodeStatus::FINISHED)?;
+            let report =
+                PlantReport { interrupted: true, outcome: PlantOutcome::Stopped { by: why }, ..PlantReport::default() };
+            write_report(&options.run_dir, &report)?;
+            return Ok(report);
+        }
+    };
+    let ticks = if orders.ticks > 0 { orders.ticks } else { options.config.scenario.ticks };
+    let mut plant = PlantLoop {
+        options,
+        ports: &ports,
+        waitset: &waitset,
+        parent,
+        selection: Selection::new(&orders, &options.planned_swaps),
+        vehicle: VehicleSimulator::new(&options.config, options.seed),
+        files: Files::create(options)?,
+        report: PlantReport::default(),
+        status,
+        applied_by: 0,
+        consecutive_misses: 0,
+        received: Vec::with_capacity(16),
+    };
+    plant.status.phase(NodeStatus::RUNNING)?;
+    let stopped = plant.run(ticks)?;
+    let (outcome, result) = match stopped {
+        ControlFlow::Continue(()) => (PlantOutcome::Finished, Ok(())),
+        ControlFlow::Break(Stop::Asked(why)) => (PlantOutcome::Stopped { by: why }, Ok(())),
+        ControlFlow::Break(Stop::NoCommand { controller, ticks, tick }) => (
+            PlantOutcome::NoCommand { controller, ticks, tick },
+            Err(PipelineError::NoCommand { controller, ticks, tick, cause: None }),
+        ),
+        ControlFlow::Break(Stop::Diverged(d)) => (PlantOutcome::Diverged(d), Err(PipelineError::Diverged(d))),
+    };
+    tracing::info!("exiting after {} ticks: {}", plant.report.ticks, outcome.describe());
+    plant.finish(outcome)?;
+    plant.status.phase(if result.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
+    result.map(|()| plant.report.clone())
 }
 
 #[cfg(test)]

@@ -1,29 +1,30 @@
 //! `auvctl run`: starts the three processes of one loop in a fresh domain, waits until they
 //! are ready, runs K ticks, stops and reaps them, and summarizes the run directory.
 
-use super::{PipelineError, Woke, attach, io_error, new_waitset, wait};
-use crate::cli::ClockArgs;
+use super::child::{ChildProcess, describe_exit};
+use super::{Clock, PipelineError, io_error};
 use crate::config::Config;
 use crate::control::Scheme;
 use crate::ipc::services::{ESTIMATE, PLANT_STATE};
+use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
-    ControlRequest, ControlResponse, Domain, LAYOUT_VERSION, MAX_CONTROLLERS, NodeStatus, Services, Supervisor,
-    SwitchEvent,
+    Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, MAX_CONTROLLERS,
+    NodeStatus, Outbox, PlantState, RunningTimeout, Services, Supervisor, SwitchEvent, Woke,
 };
 use crate::metrics::{LatencySummary, run_metrics};
 use crate::pipeline::fleet::{Fleet, start_error};
-use crate::pipeline::plant::PlantReport;
+use crate::pipeline::plant::{PlantOutcome, PlantReport};
 use crate::record::events::{EventWriter, read_events};
 use crate::record::latency::{read_interval_log, summarize};
+use crate::record::lock::{DirLock, LOCK_FILE, is_empty_but_lock};
 use crate::record::{read_timing, read_trajectory};
 use crate::report::summary::{ControllerLatency, PipelineSummary, RunSummary};
 use crate::sim::filter_name;
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use iceoryx2::prelude::ipc;
+use iceoryx2::waitset::WaitSet;
 use std::fs;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 /// What `auvctl run` was asked for.
@@ -37,8 +38,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Overwrite a non-empty run directory.
     pub force: bool,
-    /// The plant's clock flags.
-    pub clock: ClockArgs,
+    /// The plant's clock.
+    pub clock: Clock,
     /// Run the no-op controller (answers u(k−1) at once) to measure the transport alone.
     pub noop_controller: bool,
     /// Where the `auv-*` binaries are.
@@ -54,91 +55,6 @@ pub struct RunOptions {
     /// Outside readers (e.g. `scripts/watch_state.py`) to wait for, subscribed to both
     /// `auv/plant/state` and `auv/estimate`, before tick 0.
     pub wait_for_readers: usize,
-}
-
-/// A child process that is killed and reaped if it is still running when dropped, so that
-/// no process outlives the supervisor's run.
-pub(crate) struct ChildProcess {
-    name: &'static str,
-    child: Child,
-    log: PathBuf,
-    exit: Option<ExitStatus>,
-}
-
-impl ChildProcess {
-    pub(crate) fn spawn(
-        name: &'static str,
-        bin_dir: &Path,
-        args: &[String],
-        logs: &Path,
-    ) -> Result<Self, PipelineError> {
-        Self::spawn_logged(name, bin_dir, args, &logs.join(format!("{name}.log")))
-    }
-
-    /// Starts `name` with stdout and stderr appended to `log`.
-    pub(crate) fn spawn_logged(
-        name: &'static str,
-        bin_dir: &Path,
-        args: &[String],
-        log: &Path,
-    ) -> Result<Self, PipelineError> {
-        let program = bin_dir.join(name);
-        let log = log.to_path_buf();
-        let file = fs::OpenOptions::new().create(true).append(true).open(&log).map_err(io_error(log.clone()))?;
-        let err = file.try_clone().map_err(io_error(log.clone()))?;
-        let child = Command::new(&program)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(file)
-            .stderr(err)
-            .spawn()
-            .map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))?;
-        Ok(Self { name, child, log, exit: None })
-    }
-
-    pub(crate) fn pid(&self) -> Pid {
-        Pid::from_raw(i32::try_from(self.child.id()).unwrap_or(i32::MAX))
-    }
-
-    /// The exit status if the process has exited (reaping it).
-    pub(crate) fn poll(&mut self) -> Option<ExitStatus> {
-        if self.exit.is_none() {
-            self.exit = self.child.try_wait().ok().flatten();
-        }
-        self.exit
-    }
-
-    /// Waits up to `grace` for the process to exit, then sends SIGTERM, then SIGKILL.
-    pub(crate) fn finish(&mut self, grace: Duration) -> ExitStatus {
-        for signal in [None, Some(Signal::SIGTERM), Some(Signal::SIGKILL)] {
-            if let Some(signal) = signal {
-                let _ = kill(self.pid(), signal);
-            }
-            let until = Instant::now() + grace;
-            while Instant::now() < until {
-                if let Some(status) = self.poll() {
-                    return status;
-                }
-                std::thread::sleep(Duration::from_millis(1));
-            }
-        }
-        self.child.wait().unwrap_or_else(|_| std::process::ExitStatus::default())
-    }
-
-    pub(crate) fn log_tail(&self) -> String {
-        let text = fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        lines[lines.len().saturating_sub(5)..].join(" | ")
-    }
-}
-
-impl Drop for ChildProcess {
-    fn drop(&mut self) {
-        if self.poll().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
 }
 
 /// What a run writes into its directory: `--force` removes these first, so that nothing of
@@ -158,8 +74,11 @@ const RUN_FILES: [&str; 12] = [
     "report",
 ];
 
+/// Makes `out` ready for a run: empty (but for its lock), or emptied of an earlier run's
+/// files with `force`. The caller holds the lock, so no live run's files are touched.
 fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineError> {
-    if out.exists() && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
+    debug_assert!(!RUN_FILES.contains(&LOCK_FILE));
+    if !is_empty_but_lock(out).map_err(io_error(out))? {
         if !force {
             return Err(PipelineError::NotEmpty(out.to_path_buf()));
         }
@@ -272,220 +191,334 @@ fn common_args(domain: &Domain, out: &Path) -> Vec<String> {
     ]
 }
 
-/// Runs one closed loop as three processes; returns its summary (also in `summary.json`).
-pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, PipelineError> {
-    let clock = options.clock.clock(config.scenario.ts)?;
-    check_controllers(options, config.scenario.ticks)?;
-    let out = &options.out;
-    prepare_directory(out, options.force)?;
-    let config_path = out.join("config.toml");
-    fs::write(&config_path, toml::to_string(config).expect("the configuration serializes"))
-        .map_err(io_error(config_path))?;
-    clean_stale_domains();
-    let domain = Domain::unique();
-    let iox_path = out.join("config/iceoryx2.toml");
-    fs::write(&iox_path, domain.iceoryx_toml()).map_err(io_error(iox_path))?;
+/// The supervisor's ports on the run's domain.
+struct Ports {
+    services: Services,
+    status_in: Inbox<NodeStatus>,
+    commands_in: Inbox<Command, CommandHeader>,
+    states_in: Inbox<PlantState>,
+    switches_in: Inbox<SwitchEvent>,
+    requests_in: Inbox<ControlRequest>,
+    responses: Outbox<ControlResponse>,
+    orders: Outbox<Supervisor>,
+}
 
-    let services = Services::open(&domain, "auvctl")?;
-    let status_in = services.status.inbox()?;
-    let commands_in = services.command.inbox()?;
-    let states_in = services.plant_state.inbox()?;
-    let switches_in = services.switch.inbox()?;
-    let requests_in = services.control_request.inbox()?;
-    let responses = services.control_response.outbox()?;
-    let orders = services.supervisor.outbox()?;
-    let waitset = new_waitset()?;
-    let _status_guard = attach(&waitset, status_in.listener())?;
-    let _switch_guard = attach(&waitset, switches_in.listener())?;
-    let _request_guard = attach(&waitset, requests_in.listener())?;
-    let id = options.controller_id;
-    let mut order = Supervisor {
-        layout_version: LAYOUT_VERSION,
-        mode: Supervisor::WAIT,
-        active_id: id,
-        generation: 1,
-        ticks: config.scenario.ticks,
-        effective_tick: 0,
-        reason: SwitchEvent::MANUAL,
-        padding: 0,
-    };
-    orders.send(order)?;
-    let mut events = EventLog::create(&out.join("events.jsonl"))?;
+impl Ports {
+    fn open(domain: &Domain) -> Result<Self, PipelineError> {
+        let services = Services::open(domain, "auvctl")?;
+        Ok(Self {
+            status_in: services.status.inbox()?,
+            commands_in: services.command.inbox()?,
+            states_in: services.plant_state.inbox()?,
+            switches_in: services.switch.inbox()?,
+            requests_in: services.control_request.inbox()?,
+            responses: services.control_response.outbox()?,
+            orders: services.supervisor.outbox()?,
+            services,
+        })
+    }
+}
 
-    let spawned = Instant::now();
-    let mut common = common_args(&domain, out);
-    if options.busy_poll {
-        common.push("--busy-poll".into());
-    }
-    let logs = out.join("logs");
-    let seed = ["--seed".to_owned(), options.seed.to_string()];
-    let filter = filter_name(config.filter_choice(options.scheme));
-    let planned: Vec<String> = options
-        .scheduled_swaps
-        .iter()
-        .flat_map(|(tick, id)| ["--swap-at".to_owned(), format!("{tick}:{id}")])
-        .collect();
-    let mut plant = ChildProcess::spawn(
-        "auv-plant",
-        &options.bin_dir,
-        &[&common[..], &seed, &options.clock.to_args(), &planned].concat(),
-        &logs,
-    )?;
-    let mut estimator = ChildProcess::spawn(
-        "auv-estimator",
-        &options.bin_dir,
-        &[&common[..], &seed, &["--filter".to_owned(), filter.to_owned()]].concat(),
-        &logs,
-    )?;
-    let mut fleet = Fleet::new(options.bin_dir.clone(), common.clone(), logs.clone());
-    let primary = (!options.noop_controller).then_some(options.scheme);
-    fleet.start(id, primary).map_err(|e| start_error(id, e))?;
-    events.write(0, "start_controller", id, fleet.scheme_name(id), "at start, active")?;
-    for &(scheme, standby) in &options.standbys {
-        fleet.start(standby, Some(scheme)).map_err(|e| start_error(standby, e))?;
-        events.write(0, "start_controller", standby, scheme.name(), "at start, standby")?;
-    }
-    for &(tick, to) in &options.scheduled_swaps {
-        events.write(0, "swap_planned", to, fleet.scheme_name(to), &format!("from tick {tick}"))?;
+/// The processes of one loop.
+struct Processes {
+    plant: ChildProcess,
+    estimator: ChildProcess,
+    fleet: Fleet,
+}
+
+impl Processes {
+    /// Spawns the plant, the estimator, the active controller and the standbys.
+    fn start(
+        config: &Config,
+        options: &RunOptions,
+        domain: &Domain,
+        events: &mut EventLog,
+    ) -> Result<Self, PipelineError> {
+        let out = &options.out;
+        let mut common = common_args(domain, out);
+        if options.busy_poll {
+            common.push("--busy-poll".into());
+        }
+        let logs = out.join("logs");
+        let seed = ["--seed".to_owned(), options.seed.to_string()];
+        let filter = filter_name(config.filter_choice(options.scheme));
+        let planned: Vec<String> = options
+            .scheduled_swaps
+            .iter()
+            .flat_map(|(tick, id)| ["--swap-at".to_owned(), format!("{tick}:{id}")])
+            .collect();
+        let plant = ChildProcess::spawn(
+            "auv-plant",
+            &options.bin_dir,
+            &[&common[..], &seed, &options.clock.to_args(), &planned].concat(),
+            &logs,
+        )?;
+        let estimator = ChildProcess::spawn(
+            "auv-estimator",
+            &options.bin_dir,
+            &[&common[..], &seed, &["--filter".to_owned(), filter.to_owned()]].concat(),
+            &logs,
+        )?;
+        let mut fleet = Fleet::new(options.bin_dir.clone(), common.clone(), logs.clone());
+        let id = options.controller_id;
+        let primary = (!options.noop_controller).then_some(options.scheme);
+        fleet.start(id, primary).map_err(|e| start_error(id, e))?;
+        events.write(0, "start_controller", id, fleet.scheme_name(id), "at start, active")?;
+        for &(scheme, standby) in &options.standbys {
+            fleet.start(standby, Some(scheme)).map_err(|e| start_error(standby, e))?;
+            events.write(0, "start_controller", standby, scheme.name(), "at start, standby")?;
+        }
+        for &(tick, to) in &options.scheduled_swaps {
+            events.write(0, "swap_planned", to, fleet.scheme_name(to), &format!("from tick {tick}"))?;
+        }
+        Ok(Self { plant, estimator, fleet })
     }
 
-    // Ready: every process has its ports open.
-    let mut expected: Vec<(u32, u32)> = vec![(NodeStatus::PLANT, 0), (NodeStatus::ESTIMATOR, 0)];
-    expected.extend(fleet.running().into_iter().map(|c| (NodeStatus::CONTROLLER, c)));
-    let ready_by = Instant::now() + Duration::from_secs(30);
-    while !expected.is_empty() {
-        for child in [&mut plant, &mut estimator] {
-            if let Some(status) = child.poll() {
+    /// Waits until every process has its ports open (reported `ready`), at most 30 s.
+    fn await_ready(&mut self, ports: &Ports, waitset: &WaitSet<ipc::Service>, out: &Path) -> Result<(), PipelineError> {
+        let mut expected: Vec<(u32, u32)> = vec![(NodeStatus::PLANT, 0), (NodeStatus::ESTIMATOR, 0)];
+        expected.extend(self.fleet.running().into_iter().map(|c| (NodeStatus::CONTROLLER, c)));
+        let mut limit = RunningTimeout::new(Duration::from_secs(30));
+        while !expected.is_empty() {
+            for child in [&mut self.plant, &mut self.estimator] {
+                if let Some(status) = child.poll() {
+                    return Err(died_early(child.name(), child.pid().as_raw() as u32, status, &child.log_tail()));
+                }
+            }
+            if let Some((gone, pid, status)) = self.fleet.reap().first() {
+                let name = format!("auv-controller {gone}");
+                return Err(died_early(&name, *pid, *status, &self.fleet.log_tail(*gone)));
+            }
+            if limit.expired() {
                 return Err(PipelineError::Process(format!(
-                    "{} exited before it was ready ({status}): {}",
-                    child.name,
-                    child.log_tail()
+                    "not ready within 30 s: {expected:?} (role, id); see {}/logs/",
+                    out.display()
                 )));
             }
-        }
-        if let Some((gone, status)) = fleet.reap().first() {
-            return Err(PipelineError::Process(format!(
-                "controller {gone} exited before it was ready ({status}): {}",
-                fleet.log_tail(*gone)
-            )));
-        }
-        if Instant::now() > ready_by {
-            return Err(PipelineError::Process(format!("not ready within 30 s: {expected:?} (role, id)")));
-        }
-        if wait(&waitset, Duration::from_millis(100))? == Woke::Terminate {
-            return Err(PipelineError::Interrupted { ticks: 0, dir: out.clone() });
-        }
-        status_in.drain(|_, s: NodeStatus| {
-            if s.layout_version == LAYOUT_VERSION && s.phase >= NodeStatus::READY {
-                let key = (s.role, if s.role == NodeStatus::CONTROLLER { s.id } else { 0 });
-                expected.retain(|e| *e != key);
+            if wait(waitset, Duration::from_millis(100))? == Woke::Terminate {
+                return Err(interrupted(0, out));
             }
-        })?;
+            ports.status_in.drain(|_, s: NodeStatus| {
+                if s.layout_version == LAYOUT_VERSION && s.phase >= NodeStatus::READY {
+                    let key = (s.role, if s.role == NodeStatus::CONTROLLER { s.id } else { 0 });
+                    expected.retain(|e| *e != key);
+                }
+            })?;
+        }
+        Ok(())
     }
 
-    wait_for_readers(&services, options.wait_for_readers, fleet.running().len(), &waitset, out)?;
+    /// Stops every process: STOP, a grace period, then SIGTERM and SIGKILL; reaps them all.
+    /// Returns the plant's exit status.
+    fn stop_all(&mut self) -> std::process::ExitStatus {
+        let plant = self.plant.finish(Duration::from_secs(2));
+        self.estimator.finish(Duration::from_secs(2));
+        self.fleet.finish_all(Duration::from_secs(2));
+        plant
+    }
+}
 
-    let started = Instant::now();
-    let startup = started - spawned;
-    order.mode = Supervisor::RUN;
-    order.generation += 1;
-    orders.send(order)?;
-    let mut plant_tick = 0u64;
-    let mut plant_done = false;
-    let mut interrupted = false;
-    let mut stop_after_switch: Option<u32> = None;
-    // The last answers, for clients that resend a request before its answer reached them.
-    let mut answered: std::collections::VecDeque<(u64, ControlResponse)> =
-        std::collections::VecDeque::with_capacity(32);
-    while !plant_done && plant.poll().is_none() {
-        if wait(&waitset, Duration::from_millis(50))? == Woke::Terminate {
-            interrupted = true;
-            break;
+fn died_early(name: &str, pid: u32, status: std::process::ExitStatus, tail: &str) -> PipelineError {
+    PipelineError::ProcessDied {
+        process: name.to_owned(),
+        pid,
+        how: format!("{} before it was ready ({tail})", describe_exit(status)),
+        tick: 0,
+        log: PathBuf::new(),
+    }
+}
+
+fn interrupted(ticks: u64, out: &Path) -> PipelineError {
+    PipelineError::Interrupted {
+        by: crate::signals::termination().unwrap_or("a stopping signal").to_owned(),
+        ticks,
+        dir: out.to_path_buf(),
+    }
+}
+
+/// How the supervision of a running loop ended.
+enum Ended {
+    /// The plant finished or stopped (its `plant.json` says how).
+    Plant,
+    /// A stopping signal reached `auvctl`.
+    Interrupted,
+    /// A process the loop cannot do without died.
+    Died(PipelineError),
+}
+
+/// What the supervisor tracks while the loop runs.
+struct Supervision {
+    order: Supervisor,
+    plant_tick: u64,
+    plant_finished: bool,
+    stop_after_switch: Option<u32>,
+    /// The last answers, for clients that resend a request before its answer reached them.
+    answered: std::collections::VecDeque<(u64, ControlResponse)>,
+    events: EventLog,
+    /// The last death of an active controller that nobody took over from.
+    unreplaced: Option<String>,
+}
+
+impl Supervision {
+    /// Watches the loop until the plant is done, a signal arrives or a process it needs dies.
+    fn supervise(
+        &mut self,
+        ports: &Ports,
+        waitset: &WaitSet<ipc::Service>,
+        procs: &mut Processes,
+    ) -> Result<Ended, PipelineError> {
+        loop {
+            if wait(waitset, Duration::from_millis(50))? == Woke::Terminate {
+                return Ok(Ended::Interrupted);
+            }
+            self.read_samples(ports, &mut procs.fleet)?;
+            self.follow_switches(ports, &mut procs.fleet)?;
+            if let Some(ended) = self.notice_deaths(ports, procs)? {
+                return Ok(ended);
+            }
+            self.answer_requests(ports, &mut procs.fleet)?;
         }
-        status_in.drain(|_, s: NodeStatus| {
+    }
+
+    fn read_samples(&mut self, ports: &Ports, fleet: &mut Fleet) -> Result<(), PipelineError> {
+        let mut finished = false;
+        ports.status_in.drain(|_, s: NodeStatus| {
             if s.layout_version != LAYOUT_VERSION {
                 return;
             }
             fleet.note_status(&s);
-            plant_done |= s.role == NodeStatus::PLANT && matches!(s.phase, NodeStatus::FINISHED | NodeStatus::FAILED);
+            finished |= s.role == NodeStatus::PLANT && matches!(s.phase, NodeStatus::FINISHED | NodeStatus::FAILED);
         })?;
-        commands_in.drain(|h, c| {
+        ports.commands_in.drain(|h, c| {
             if c.validate(None).is_ok() {
                 fleet.note_command(h.controller_id, h.generation, c.tick);
             }
         })?;
-        states_in.drain(|_, s| plant_tick = plant_tick.max(s.tick))?;
+        let mut tick = self.plant_tick;
+        ports.states_in.drain(|_, s| {
+            tick = tick.max(s.tick);
+            finished |= s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0;
+        })?;
+        self.plant_tick = tick;
+        self.plant_finished |= finished;
+        Ok(())
+    }
+
+    /// Records the plant's switches; follows a failover the plant made by itself.
+    fn follow_switches(&mut self, ports: &Ports, fleet: &mut Fleet) -> Result<(), PipelineError> {
         let mut switched = Vec::new();
-        switches_in.drain(|_, e: SwitchEvent| {
+        ports.switches_in.drain(|_, e: SwitchEvent| {
             if e.layout_version == LAYOUT_VERSION {
                 switched.push(e);
             }
         })?;
         for e in switched {
-            events.write(
-                e.tick,
-                "switch",
-                e.to,
-                fleet.scheme_name(e.to),
-                &format!("from {} ({})", e.from, SwitchEvent::reason_name(e.reason)),
-            )?;
-            if order.active_id != e.to {
+            let detail = format!("from {} ({})", e.from, SwitchEvent::reason_name(e.reason));
+            self.events.write(e.tick, "switch", e.to, fleet.scheme_name(e.to), &detail)?;
+            if self.order.active_id != e.to {
                 // The plant failed over by itself: follow it, so that later orders agree.
-                order.active_id = e.to;
-                order.generation += 1;
-                order.effective_tick = 0;
-                order.reason = e.reason;
-                orders.send(order)?;
+                self.order.active_id = e.to;
+                self.order.generation += 1;
+                self.order.effective_tick = 0;
+                self.order.reason = e.reason;
+                ports.orders.send(self.order)?;
             }
-            if stop_after_switch.is_some_and(|old| old == e.from) {
+            if self.stop_after_switch.is_some_and(|old| old == e.from) {
                 fleet.terminate(e.from);
-                events.write(
+                self.events.write(
                     e.tick,
                     "stop_controller",
                     e.from,
                     fleet.scheme_name(e.from),
                     "after the forced switch",
                 )?;
-                stop_after_switch = None;
+                self.stop_after_switch = None;
             }
         }
-        for (gone, status) in fleet.reap() {
-            events.write(plant_tick, "controller_exited", gone, fleet.scheme_name(gone), &status.to_string())?;
-            if gone == order.active_id {
-                match fleet.healthy_standby(gone, plant_tick) {
-                    Some(to) => {
-                        order.active_id = to;
-                        order.generation += 1;
-                        order.effective_tick = 0;
-                        order.reason = SwitchEvent::FAILOVER;
-                        orders.send(order)?;
-                        events.write(
-                            plant_tick,
-                            "failover_ordered",
-                            to,
-                            fleet.scheme_name(to),
-                            &format!("controller {gone} died"),
-                        )?;
-                    }
-                    None => {
-                        tracing::warn!(
-                            controller = gone,
-                            "the active controller died and no standby is ready; the plant holds τ"
-                        );
-                        events.write(plant_tick, "no_standby", gone, fleet.scheme_name(gone), "τ is held")?;
-                    }
-                }
+        Ok(())
+    }
+
+    /// Reaps every process that exited (no zombie lingers) and decides what its exit means:
+    /// the plant's ends the supervision; the estimator's, before the plant finished, stops the
+    /// loop; an active controller's fails over to a standby if one is ready.
+    fn notice_deaths(&mut self, ports: &Ports, procs: &mut Processes) -> Result<Option<Ended>, PipelineError> {
+        if procs.plant.poll().is_some() {
+            return Ok(Some(Ended::Plant));
+        }
+        if let Some(status) = procs.estimator.poll() {
+            // Its normal end follows the plant's last state; anything else leaves the loop
+            // without estimates.
+            self.read_samples(ports, &mut procs.fleet)?;
+            let how = procs.estimator.describe_end(status);
+            let pid = procs.estimator.pid().as_raw() as u32;
+            self.events.write(self.plant_tick, "process_exited", 0, "auv-estimator", &format!("pid {pid} {how}"))?;
+            if !self.plant_finished {
+                return Ok(Some(Ended::Died(PipelineError::ProcessDied {
+                    process: "auv-estimator".into(),
+                    pid,
+                    how,
+                    tick: self.plant_tick,
+                    log: procs.estimator.log().to_path_buf(),
+                })));
             }
         }
+        for (gone, pid, status) in procs.fleet.reap() {
+            self.controller_exited(ports, &mut procs.fleet, gone, pid, status)?;
+        }
+        Ok(None)
+    }
+
+    fn controller_exited(
+        &mut self,
+        ports: &Ports,
+        fleet: &mut Fleet,
+        gone: u32,
+        pid: u32,
+        status: std::process::ExitStatus,
+    ) -> Result<(), PipelineError> {
+        let scheme = fleet.scheme_name(gone);
+        let how = format!("controller {gone} ({scheme}, pid {pid}) {}", describe_exit(status));
+        self.events.write(self.plant_tick, "controller_exited", gone, scheme, &describe_exit(status))?;
+        if gone != self.order.active_id {
+            if self.stop_after_switch != Some(gone) && !status.success() {
+                tracing::warn!(tick = self.plant_tick, "standby {how}");
+            } else {
+                tracing::info!(tick = self.plant_tick, "{how}");
+            }
+            return Ok(());
+        }
+        match fleet.healthy_standby(gone, self.plant_tick) {
+            Some(to) => {
+                tracing::warn!(tick = self.plant_tick, "the active {how}; failing over to controller {to}");
+                self.order.active_id = to;
+                self.order.generation += 1;
+                self.order.effective_tick = 0;
+                self.order.reason = SwitchEvent::FAILOVER;
+                ports.orders.send(self.order)?;
+                let detail = format!("controller {gone} died");
+                self.events.write(self.plant_tick, "failover_ordered", to, fleet.scheme_name(to), &detail)?;
+            }
+            None => {
+                tracing::warn!(tick = self.plant_tick, "the active {how} and no standby is ready; the plant holds τ");
+                self.events.write(self.plant_tick, "no_standby", gone, scheme, "τ is held")?;
+                self.unreplaced =
+                    Some(format!("the active {how} at tick {} and no standby was ready", self.plant_tick));
+            }
+        }
+        Ok(())
+    }
+
+    fn answer_requests(&mut self, ports: &Ports, fleet: &mut Fleet) -> Result<(), PipelineError> {
         let mut requests = Vec::new();
-        requests_in.drain(|_, r: ControlRequest| requests.push(r))?;
+        ports.requests_in.drain(|_, r: ControlRequest| requests.push(r))?;
         for request in requests {
-            if let Some((_, earlier)) = answered.iter().find(|(id, _)| *id == request.request_id) {
-                responses.send(*earlier)?;
+            if let Some((_, earlier)) = self.answered.iter().find(|(id, _)| *id == request.request_id) {
+                ports.responses.send(*earlier)?;
                 continue;
             }
             let mut answer = ControlResponse { request_id: request.request_id, ..ControlResponse::default() };
-            let outcome = handle_request(&request, &mut fleet, &mut order, plant_tick, &mut stop_after_switch);
+            let outcome =
+                handle_request(&request, fleet, &mut self.order, self.plant_tick, &mut self.stop_after_switch);
             match &outcome {
                 Ok(message) => answer.set_message(message),
                 Err(refusal) => {
@@ -496,64 +529,135 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
             if let Ok(message) = &outcome
                 && request.op != ControlRequest::LIST
             {
-                events.write(
-                    plant_tick,
-                    request_name(request.op),
-                    request.id,
-                    fleet.scheme_name(request.id),
-                    message,
-                )?;
+                let scheme = fleet.scheme_name(request.id);
+                self.events.write(self.plant_tick, request_name(request.op), request.id, scheme, message)?;
                 if matches!(request.op, ControlRequest::SWAP | ControlRequest::STOP) {
-                    orders.send(order)?;
+                    ports.orders.send(self.order)?;
                 }
             }
-            let entries = fleet.entries(order.active_id);
+            let entries = fleet.entries(self.order.active_id);
             answer.count = entries.len() as u32;
             answer.controllers[..entries.len()].copy_from_slice(&entries);
-            answer.active_id = order.active_id;
-            answer.tick = plant_tick;
-            responses.send(answer)?;
-            if answered.len() == 32 {
-                answered.pop_front();
+            answer.active_id = self.order.active_id;
+            answer.tick = self.plant_tick;
+            ports.responses.send(answer)?;
+            if self.answered.len() == 32 {
+                self.answered.pop_front();
             }
-            answered.push_back((request.request_id, answer));
+            self.answered.push_back((request.request_id, answer));
         }
+        Ok(())
     }
+}
+
+/// Runs one closed loop as three processes; returns its summary (also in `summary.json`).
+///
+/// The output directory is locked for the whole run ([`DirLock`]): a second run on it is
+/// refused before anything is touched. Every way the loop can end has its error (and so its
+/// exit code, [`crate::exit`]): a stopping signal, a process that died, no command for
+/// `max_misses` ticks, a diverged plant state.
+pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, PipelineError> {
+    check_controllers(options, config.scenario.ticks)?;
+    let out = &options.out;
+    let _lock = DirLock::acquire(out)?;
+    prepare_directory(out, options.force)?;
+    let config_path = out.join("config.toml");
+    fs::write(&config_path, toml::to_string(config).expect("the configuration serializes"))
+        .map_err(io_error(config_path))?;
+    clean_stale_domains();
+    let domain = Domain::unique();
+    let iox_path = out.join("config/iceoryx2.toml");
+    fs::write(&iox_path, domain.iceoryx_toml()).map_err(io_error(iox_path))?;
+
+    let ports = Ports::open(&domain)?;
+    let waitset = new_waitset()?;
+    let _status_guard = attach(&waitset, ports.status_in.listener())?;
+    let _switch_guard = attach(&waitset, ports.switches_in.listener())?;
+    let _request_guard = attach(&waitset, ports.requests_in.listener())?;
+    let mut order = Supervisor {
+        layout_version: LAYOUT_VERSION,
+        mode: Supervisor::WAIT,
+        active_id: options.controller_id,
+        generation: 1,
+        ticks: config.scenario.ticks,
+        effective_tick: 0,
+        reason: SwitchEvent::MANUAL,
+        padding: 0,
+    };
+    ports.orders.send(order)?;
+    let mut events = EventLog::create(&out.join("events.jsonl"))?;
+
+    let spawned = Instant::now();
+    let mut procs = Processes::start(config, options, &domain, &mut events)?;
+    procs.await_ready(&ports, &waitset, out)?;
+    wait_for_readers(&ports.services, options.wait_for_readers, procs.fleet.running().len(), &waitset, out)?;
+
+    let started = Instant::now();
+    let startup = started - spawned;
+    order.mode = Supervisor::RUN;
+    order.generation += 1;
+    ports.orders.send(order)?;
+    let mut supervision = Supervision {
+        order,
+        plant_tick: 0,
+        plant_finished: false,
+        stop_after_switch: None,
+        answered: std::collections::VecDeque::with_capacity(32),
+        events,
+        unreplaced: None,
+    };
+    let ended = supervision.supervise(&ports, &waitset, &mut procs)?;
+    let mut order = supervision.order;
     order.mode = Supervisor::STOP;
     order.generation += 1;
-    orders.send(order)?;
-    let plant_exit = plant.finish(Duration::from_secs(2));
-    estimator.finish(Duration::from_secs(2));
-    fleet.finish_all(Duration::from_secs(2));
+    ports.orders.send(order)?;
+    let plant_exit = procs.stop_all();
     let wall = started.elapsed();
     // The supervisor's own ports go before the domain's files.
     drop((_status_guard, _switch_guard, _request_guard));
     drop(waitset);
-    drop((status_in, commands_in, states_in, switches_in, requests_in, responses, orders));
-    drop(services);
+    drop(ports);
     remove_domain_files(&domain);
 
     let report = read_plant_report(out);
-    if interrupted {
-        return Err(PipelineError::Interrupted { ticks: report.map_or(0, |r| r.ticks), dir: out.clone() });
+    let ticks = report.as_ref().map_or(0, |r| r.ticks);
+    match ended {
+        Ended::Interrupted => return Err(interrupted(ticks, out)),
+        Ended::Died(error) => return Err(error),
+        Ended::Plant => {}
     }
-    match plant_exit.code() {
-        Some(0) => {}
-        Some(3) => {
-            return Err(PipelineError::Process(format!("auv-plant stopped: {}", plant.log_tail())));
+    let report = match report {
+        Some(report) => report,
+        None => {
+            return Err(PipelineError::ProcessDied {
+                process: "auv-plant".into(),
+                pid: procs.plant.pid().as_raw() as u32,
+                how: procs.plant.describe_end(plant_exit),
+                tick: supervision.plant_tick,
+                log: procs.plant.log().to_path_buf(),
+            });
         }
-        _ => return Err(PipelineError::Process(format!("auv-plant failed ({plant_exit}): {}", plant.log_tail()))),
+    };
+    match &report.outcome {
+        PlantOutcome::Finished => {}
+        PlantOutcome::Stopped { by } => {
+            return Err(PipelineError::Interrupted {
+                by: format!("{by} (to auv-plant)"),
+                ticks: report.ticks,
+                dir: out.clone(),
+            });
+        }
+        PlantOutcome::NoCommand { controller, ticks, tick } => {
+            return Err(PipelineError::NoCommand {
+                controller: *controller,
+                ticks: *ticks,
+                tick: *tick,
+                cause: supervision.unreplaced.clone(),
+            });
+        }
+        PlantOutcome::Diverged(d) => return Err(PipelineError::Diverged(*d)),
     }
-    let report = report.ok_or_else(|| PipelineError::Process("auv-plant wrote no plant.json".into()))?;
-    if report.interrupted {
-        return Err(PipelineError::Process(format!(
-            "auv-plant was stopped by a signal after {} of {} ticks; {} keeps every completed tick",
-            report.ticks,
-            config.scenario.ticks,
-            out.display()
-        )));
-    }
-    let summary = summarize_run(config, options, &clock, &report, startup, wall)?;
+    let summary = summarize_run(config, options, &report, startup, wall)?;
     let path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(io_error(path))?;
@@ -597,7 +701,7 @@ fn wait_for_readers(
         }
         // Subscribing raises no event, so this is a slow poll, before the first tick only.
         if wait(waitset, Duration::from_millis(20))? == Woke::Terminate {
-            return Err(PipelineError::Interrupted { ticks: 0, dir: out.to_path_buf() });
+            return Err(interrupted(0, out));
         }
     }
 }
@@ -734,12 +838,12 @@ fn hdr_summary(path: &Path) -> LatencySummary {
 fn summarize_run(
     config: &Config,
     options: &RunOptions,
-    clock: &super::Clock,
     report: &PlantReport,
     startup: Duration,
     wall: Duration,
 ) -> Result<RunSummary, PipelineError> {
     let out = &options.out;
+    let clock = &options.clock;
     let trajectory_path = out.join("trajectory.csv");
     let file = fs::File::open(&trajectory_path).map_err(io_error(trajectory_path.clone()))?;
     let rows = read_trajectory(BufReader::new(file))
@@ -809,6 +913,7 @@ fn summarize_run(
             rejected_commands: report.rejected,
             late_commands: report.late,
             covered_ticks: report.covered,
+            lost_ticks: report.lost,
             loop_latency_us: hdr_summary(&latency.join("plant.loop.hlog")),
             estimator_us: hdr_summary(&latency.join("estimator.hlog")),
             controllers,

@@ -3,7 +3,7 @@
 //! the wall-clock instants and the header.
 //!
 //! - CSV: `ticks.csv` (the `trajectory.csv` columns, byte for byte the same values, then
-//!   `missed,loop_latency_ns,published_ns,applied_ns`), `commands.csv` (one row per command
+//!   `missed,loop_latency_ns,published_ns,applied_ns,lost`), `commands.csv` (one row per command
 //!   received in time: `tick,controller,tau_x,tau_y,tau_n,compute_ns,solve_ns,iterations,status`)
 //!   and `header.json`.
 //! - JSON: `run.json`, one document `{"header": …, "ticks": [ … ], "truncated_bytes": n}` with
@@ -25,7 +25,7 @@ pub enum ExportFormat {
 }
 
 /// The columns `ticks.csv` adds to `trajectory.csv`'s.
-pub const TICK_EXTRA_HEADER: &str = "missed,loop_latency_ns,published_ns,applied_ns";
+pub const TICK_EXTRA_HEADER: &str = "missed,loop_latency_ns,published_ns,applied_ns,lost";
 /// The header of `commands.csv`.
 pub const COMMANDS_HEADER: &str = "tick,controller,tau_x,tau_y,tau_n,compute_ns,solve_ns,iterations,status";
 
@@ -95,11 +95,12 @@ pub fn export(log: &RunLog, format: ExportFormat, out: &Path) -> Result<Vec<Path
                 let latency = t.loop_latency_ns.map(|ns| ns.to_string()).unwrap_or_default();
                 let _ = writeln!(
                     ticks,
-                    "{},{},{latency},{},{}",
+                    "{},{},{latency},{},{},{}",
                     t.row()?.to_csv(),
                     u8::from(t.missed),
                     t.published_ns,
-                    t.applied_ns
+                    t.applied_ns,
+                    u8::from(t.lost)
                 );
                 for c in &t.commands {
                     let status = SolveStatus::from_code(c.status).map_or("unknown", SolveStatus::name);

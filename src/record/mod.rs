@@ -1,9 +1,10 @@
 //! Files a run writes: trajectory and timing CSVs, QP dumps, the binary run log, latency
-//! histograms and the supervisor's event log.
+//! histograms, the supervisor's event log, and the run directory's lock.
 
 pub mod events;
 pub mod export;
 pub mod latency;
+pub mod lock;
 pub mod qp_dump;
 pub mod run_log;
 pub mod timing;

@@ -13,7 +13,7 @@ use std::path::Path;
 /// First bytes of every run log.
 pub const MAGIC: [u8; 8] = *b"AUVMPCLG";
 /// Version of the record types below.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// One record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -83,6 +83,9 @@ pub struct TickLog {
     pub status: u32,
     /// True if no valid active command arrived in time and τ(k−1) was held.
     pub missed: bool,
+    /// True if the tick was lost: a realtime plant, itself paused or starved, reached the
+    /// tick after its deadline and held τ(k−1) without publishing x(k) (`missed` too).
+    pub lost: bool,
     /// State published → active command received (ns); `None` on a miss.
     pub loop_latency_ns: Option<u64>,
     /// Every command received for this tick.
@@ -99,6 +102,7 @@ impl TickLog {
     pub fn from_row(
         row: &TrajectoryRow,
         missed: bool,
+        lost: bool,
         loop_latency_ns: Option<u64>,
         commands: Vec<CommandLog>,
         (published_ns, applied_ns): (u64, u64),
@@ -117,6 +121,7 @@ impl TickLog {
             iterations: row.iterations,
             status: row.status.code(),
             missed,
+            lost,
             loop_latency_ns,
             commands,
             published_ns,

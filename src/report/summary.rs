@@ -76,6 +76,10 @@ pub struct PipelineSummary {
     /// Ticks a standby covered for the active controller.
     #[serde(default)]
     pub covered_ticks: u64,
+    /// Realtime: missed ticks the plant itself lost (it was paused or starved past their
+    /// deadline); counted in `missed_ticks` too.
+    #[serde(default)]
+    pub lost_ticks: u64,
     /// State published → active command received, from `latency/plant.loop.hlog`.
     pub loop_latency_us: LatencySummary,
     /// The estimator's step, from `latency/estimator.hlog`.
@@ -135,11 +139,16 @@ impl fmt::Display for RunSummary {
             let l = &p.loop_latency_us;
             write!(
                 f,
-                "\n  pipeline ({}{})         {:.2} s wall | missed ticks {} | covered {} | rejected {} | late {}\n  loop latency [µs]       p50 {:.1}  p99 {:.1}  max {:.1}  (state published → command received)",
+                "\n  pipeline ({}{})         {:.2} s wall | missed ticks {}{} | covered {} | rejected {} | late {}\n  loop latency [µs]       p50 {:.1}  p99 {:.1}  max {:.1}  (state published → command received)",
                 p.clock,
                 p.period_ms.map(|ms| format!(", {ms} ms")).unwrap_or_default(),
                 p.wall_time_s,
                 self.missed_ticks.unwrap_or(0),
+                if p.lost_ticks > 0 {
+                    format!(" ({} lost to a pause of the plant)", p.lost_ticks)
+                } else {
+                    String::new()
+                },
                 p.covered_ticks,
                 p.rejected_commands,
                 p.late_commands,

@@ -1,0 +1,135 @@
+//! A child process of `auvctl run`: spawned with its output appended to a log, reaped as soon
+//! as it exits (a zombie still looks alive to iceoryx2 and to `ps`), and killed and reaped if
+//! it is still running when dropped, so that no process outlives the supervisor's run.
+
+use super::{PipelineError, io_error};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use std::fs;
+use std::os::unix::process::ExitStatusExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// A child process.
+pub(crate) struct ChildProcess {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+    exit: Option<ExitStatus>,
+}
+
+impl ChildProcess {
+    /// Starts `bin_dir/name` with `args`, its output appended to `logs/<name>.log`.
+    pub(crate) fn spawn(
+        name: &'static str,
+        bin_dir: &Path,
+        args: &[String],
+        logs: &Path,
+    ) -> Result<Self, PipelineError> {
+        Self::spawn_logged(name, bin_dir, args, &logs.join(format!("{name}.log")))
+    }
+
+    /// Starts `name` with stdout and stderr appended to `log`.
+    pub(crate) fn spawn_logged(
+        name: &'static str,
+        bin_dir: &Path,
+        args: &[String],
+        log: &Path,
+    ) -> Result<Self, PipelineError> {
+        let program = bin_dir.join(name);
+        let log = log.to_path_buf();
+        let file = fs::OpenOptions::new().create(true).append(true).open(&log).map_err(io_error(log.clone()))?;
+        let err = file.try_clone().map_err(io_error(log.clone()))?;
+        let child = Command::new(&program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(file)
+            .stderr(err)
+            .spawn()
+            .map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))?;
+        Ok(Self { name, child, log, exit: None })
+    }
+
+    /// The program's name (`auv-plant`, …).
+    pub(crate) fn name(&self) -> &'static str {
+        self.name
+    }
+
+    /// Its log file.
+    pub(crate) fn log(&self) -> &Path {
+        &self.log
+    }
+
+    pub(crate) fn pid(&self) -> Pid {
+        Pid::from_raw(i32::try_from(self.child.id()).unwrap_or(i32::MAX))
+    }
+
+    /// The exit status if the process has exited (reaping it).
+    pub(crate) fn poll(&mut self) -> Option<ExitStatus> {
+        if self.exit.is_none() {
+            self.exit = self.child.try_wait().ok().flatten();
+        }
+        self.exit
+    }
+
+    /// Waits up to `grace` for the process to exit, then sends SIGTERM, then SIGKILL.
+    pub(crate) fn finish(&mut self, grace: Duration) -> ExitStatus {
+        for signal in [None, Some(Signal::SIGTERM), Some(Signal::SIGKILL)] {
+            if let Some(signal) = signal {
+                let _ = kill(self.pid(), signal);
+            }
+            let until = Instant::now() + grace;
+            while Instant::now() < until {
+                if let Some(status) = self.poll() {
+                    return status;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        let status = self.child.wait().unwrap_or_else(|_| ExitStatus::default());
+        self.exit = Some(status);
+        status
+    }
+
+    /// How it ended, for messages: [`describe_exit`], with the error line it printed (its
+    /// last `<name>: …` line) if it exited with an error.
+    pub(crate) fn describe_end(&self, status: ExitStatus) -> String {
+        let how = describe_exit(status);
+        if status.code().is_none_or(|c| c == 0) {
+            return how;
+        }
+        let text = fs::read_to_string(&self.log).unwrap_or_default();
+        let prefix = format!("{}: ", self.name);
+        match text.lines().rev().find_map(|l| l.strip_prefix(&prefix)) {
+            // The line ends in its own "(exit N)", which `how` already says.
+            Some(message) => format!("{how} ({})", message.rsplit_once(" (exit ").map_or(message, |(m, _)| m)),
+            None => how,
+        }
+    }
+
+    /// The last lines of its log (for messages about a process that failed to start).
+    pub(crate) fn log_tail(&self) -> String {
+        let text = fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(5)..].join(" | ")
+    }
+}
+
+impl Drop for ChildProcess {
+    fn drop(&mut self) {
+        if self.poll().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// How a process ended, for messages: `exited with code 1`, `was killed by SIGKILL`.
+pub fn describe_exit(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with code {code}"),
+        (None, Some(signal)) => format!("was killed by {}", crate::signals::name(signal)),
+        (None, None) => format!("ended ({status})"),
+    }
+}

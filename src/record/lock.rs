@@ -1,0 +1,156 @@
+//! The run-directory lock. `auvctl run`, `auvctl sim` and `auvctl exp` hold an exclusive
+//! `flock(2)` on [`LOCK_FILE`] in their output directory for as long as they run, so that a
+//! second run on the same directory — started at the same instant, or with `--force` into a
+//! live run — is refused at once and changes nothing. The kernel drops the lock when the
+//! holder exits, however it exits (a SIGKILL too), so a lock is never stale. The file stays
+//! (removing it would let two runs lock two different files of the same name) and holds the
+//! holder's pid and command line for the refusal message; it does not make a directory
+//! "non-empty".
+
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::{self, Read, Seek, Write};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// The lock file's name in a run or experiment directory.
+pub const LOCK_FILE: &str = ".auvmpc.lock";
+
+/// Why a directory could not be locked.
+#[derive(Debug, thiserror::Error)]
+pub enum LockError {
+    /// Another run holds it.
+    #[error(
+        "{}: in use by another run ({holder}); wait for it to finish, or choose another output directory",
+        dir.display()
+    )]
+    Busy {
+        /// The directory.
+        dir: PathBuf,
+        /// Who holds it: `pid N: command line`, as the holder wrote it.
+        holder: String,
+    },
+    /// A command that reads a finished run was pointed at a live one.
+    #[error("{}: a run is still going on in it ({holder}); wait until it has finished", dir.display())]
+    Live {
+        /// The directory.
+        dir: PathBuf,
+        /// Who holds it.
+        holder: String,
+    },
+    /// The directory or its lock file could not be created or locked.
+    #[error("{}: cannot lock it: {source}", path.display())]
+    Io {
+        /// The lock file (or the directory).
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: io::Error,
+    },
+}
+
+/// An exclusive lock on a directory, held until dropped.
+#[derive(Debug)]
+pub struct DirLock {
+    _file: File,
+}
+
+fn open_lock_file(dir: &Path) -> Result<(File, PathBuf), LockError> {
+    std::fs::create_dir_all(dir).map_err(|source| LockError::Io { path: dir.to_path_buf(), source })?;
+    let path = dir.join(LOCK_FILE);
+    let file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(|source| LockError::Io { path: path.clone(), source })?;
+    Ok((file, path))
+}
+
+/// What the holder wrote into the lock file. A holder that has just taken the lock may not
+/// have written yet: wait a little for it.
+fn read_holder(file: &mut File) -> String {
+    for _ in 0..20 {
+        let mut text = String::new();
+        if file.rewind().is_ok() && file.read_to_string(&mut text).is_ok() && !text.trim().is_empty() {
+            return text.trim().lines().collect::<Vec<_>>().join(": ");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    "pid unknown".to_owned()
+}
+
+impl DirLock {
+    /// Creates `dir` if needed and locks it; [`LockError::Busy`] at once if another run holds it.
+    pub fn acquire(dir: &Path) -> Result<Self, LockError> {
+        let (mut file, path) = open_lock_file(dir)?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(TryLockError::WouldBlock) => {
+                return Err(LockError::Busy { dir: dir.to_path_buf(), holder: read_holder(&mut file) });
+            }
+            Err(TryLockError::Error(source)) => return Err(LockError::Io { path, source }),
+        }
+        let command: Vec<String> = std::env::args().collect();
+        let stamp = format!("pid {}\n{}\n", std::process::id(), command.join(" "));
+        file.set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| file.write_all(stamp.as_bytes()))
+            .map_err(|source| LockError::Io { path, source })?;
+        Ok(Self { _file: file })
+    }
+}
+
+/// The holder of `dir`'s lock, if a run holds it now (for commands that read a run and must
+/// not read a live one). A directory without a lock file is not held.
+pub fn holder(dir: &Path) -> Option<String> {
+    let mut file = OpenOptions::new().read(true).open(dir.join(LOCK_FILE)).ok()?;
+    match file.try_lock_shared() {
+        Ok(()) => {
+            let _ = file.unlock();
+            None
+        }
+        Err(TryLockError::WouldBlock) => Some(read_holder(&mut file)),
+        Err(TryLockError::Error(_)) => None,
+    }
+}
+
+/// [`LockError::Live`] if a run holds `dir` now: for commands that read a finished run.
+pub fn ensure_finished(dir: &Path) -> Result<(), LockError> {
+    match holder(dir) {
+        Some(holder) => Err(LockError::Live { dir: dir.to_path_buf(), holder }),
+        None => Ok(()),
+    }
+}
+
+/// True if `dir` holds nothing but (possibly) its lock file.
+pub fn is_empty_but_lock(dir: &Path) -> io::Result<bool> {
+    for entry in std::fs::read_dir(dir)? {
+        if entry?.file_name() != LOCK_FILE {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_lock_is_refused_with_the_holder_and_the_lock_goes_with_its_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        let first = DirLock::acquire(&run).unwrap();
+        assert!(is_empty_but_lock(&run).unwrap());
+        let refused = DirLock::acquire(&run).unwrap_err();
+        let message = refused.to_string();
+        assert!(message.contains(&format!("pid {}", std::process::id())), "{message}");
+        assert!(holder(&run).is_some());
+        drop(first);
+        assert_eq!(holder(&run), None);
+        let _again = DirLock::acquire(&run).unwrap();
+        std::fs::write(run.join("x"), "").unwrap();
+        assert!(!is_empty_but_lock(&run).unwrap());
+    }
+}
