@@ -150,9 +150,10 @@ fn killing_the_only_controller_holds_tau_counts_misses_and_stops_clearly() {
     let controller = find_pid(&run, "auv-controller").expect("the controller runs");
     nix::sys::signal::kill(nix::unistd::Pid::from_raw(controller), nix::sys::signal::Signal::SIGKILL).unwrap();
     let status = auvctl.wait_timeout(Duration::from_secs(20));
-    assert_eq!(status.code(), Some(1), "auvctl reports the stopped loop");
+    assert_eq!(status.code(), Some(3), "auvctl reports the stopped loop: no command came");
     let stderr = auvctl.stderr();
     assert!(stderr.contains("no command from controller 1 for 3 consecutive ticks"), "{stderr}");
+    assert!(stderr.contains("was killed by SIGKILL") && stderr.contains("no standby was ready"), "{stderr}");
     let rows = read_rows(&run);
     let held: Vec<_> = rows.iter().filter(|r| r.status == auvmpc::control::SolveStatus::Held).collect();
     assert_eq!(held.len(), 3, "three held ticks, then the stop");

@@ -805,6 +805,7 @@ impl Decided {
 }
 
 fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
+    fs::create_dir_all(dir).map_err(io_error(dir))?;
     let path = dir.join("plant.json");
     let json = serde_json::to_string_pretty(report).map_err(|e| PipelineError::Process(format!("plant.json: {e}")))?;
     fs::write(&path, json + "\n").map_err(io_error(path))
