@@ -168,10 +168,12 @@ fn merged(results: &[&RunResult], name: &str) -> Result<Histogram<u64>, String> 
     Ok(total)
 }
 
-/// Writes `<dir>/latency/<tag>.hgrm` and `.hlog` for a merged histogram (one interval per run).
+/// Writes `<dir>/latency/<tag>.hgrm` and `.hlog` for a merged histogram. The `.hlog` holds one
+/// untagged interval per run (so HdrHistogram's `HistogramLogProcessor` reads it without `-tag`),
+/// each after a comment line `#run <run directory>` naming its run.
 fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Result<Histogram<u64>, String> {
     use hdrhistogram::serialization::V2DeflateSerializer;
-    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+    use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
     let latency = dir.join("latency");
     fs::create_dir_all(&latency).map_err(|e| e.to_string())?;
     let total = merged(results, name)?;
@@ -181,20 +183,18 @@ fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Re
     let mut hlog = Vec::new();
     let mut serializer = V2DeflateSerializer::new();
     let mut builder = IntervalLogWriterBuilder::new();
-    builder.add_comment(&format!("auvmpc: `{name}` of {} runs, one interval per run, values in ns", results.len()));
+    builder.add_comment(&format!(
+        "auvmpc: `{name}` of {} runs, one interval per run (after its `#run` line), values in ns",
+        results.len()
+    ));
     builder.with_max_value_divisor(1000.0);
     let mut writer = builder.begin_log_with(&mut hlog, &mut serializer).map_err(|e| e.to_string())?;
     for (i, r) in results.iter().enumerate() {
         let bytes = fs::read(r.dir.join("latency").join(format!("{name}.hlog"))).map_err(|e| e.to_string())?;
         let (h, _) = read_interval_log(&bytes)?;
-        let run_tag = r.spec.dir_name();
+        writer.write_comment(&format!("run {}", r.spec.dir_name())).map_err(|e| e.to_string())?;
         writer
-            .write_histogram(
-                &h,
-                std::time::Duration::from_secs(i as u64),
-                std::time::Duration::from_secs(1),
-                Tag::new(&run_tag),
-            )
+            .write_histogram(&h, std::time::Duration::from_secs(i as u64), std::time::Duration::from_secs(1), None)
             .map_err(|e| e.to_string())?;
     }
     drop(writer);
