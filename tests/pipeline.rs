@@ -646,3 +646,130 @@ fn experiment_input_errors_are_reported_clearly() {
     assert!(capped.status.success(), "{}", String::from_utf8_lossy(&capped.stderr));
     assert!(String::from_utf8_lossy(&capped.stderr).contains("capped at"), "a note on the capped --jobs");
 }
+
+/// HdrHistogram's Java jar: `HDRHISTOGRAM_JAR`, or where Debian's `libhdrhistogram-java` puts it.
+fn hdrhistogram_jar() -> String {
+    const INSTALL: &str = "install HdrHistogram's Java tools and a JRE: `sudo apt-get install -y libhdrhistogram-java \
+                           default-jre-headless` on Debian (.ci/run does), or point HDRHISTOGRAM_JAR at an \
+                           HdrHistogram 2.1 jar";
+    let jar = std::env::var("HDRHISTOGRAM_JAR").unwrap_or_else(|_| "/usr/share/java/hdrhistogram.jar".into());
+    assert!(Path::new(&jar).is_file(), "{jar} is missing: {INSTALL}");
+    match Process::new("java").arg("-version").output() {
+        Ok(out) if out.status.success() => jar,
+        Ok(out) => panic!("`java -version` failed ({}): {INSTALL}", String::from_utf8_lossy(&out.stderr)),
+        Err(e) => panic!("cannot run `java` ({e}): {INSTALL}"),
+    }
+}
+
+/// Runs Java's `HistogramLogProcessor` on `hlog` as users call it (no `-tag`, values in µs) and
+/// checks that it prints exactly the `.hgrm` beside it; returns the table's total count.
+fn java_reads_as_we_wrote(jar: &str, hlog: &Path) -> u64 {
+    let out = Process::new("java")
+        .args(["-cp", jar, "org.HdrHistogram.HistogramLogProcessor", "-i"])
+        .arg(hlog)
+        .args(["-outputValueUnitRatio", "1000"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && stderr.is_empty(), "{}: the Java processor failed: {stderr}", hlog.display());
+    let java = String::from_utf8(out.stdout).unwrap();
+    // The processor first prints the log's StartTime (with a local-time date); the `.hgrm` has
+    // the table alone (the StartTime is in the `.hlog`). Everything else must be identical:
+    // the value rows and the footer (mean, standard deviation, max, count, buckets).
+    let table = match java.strip_prefix("#[StartTime: ") {
+        Some(rest) => rest.split_once('\n').unwrap().1,
+        None => java.as_str(),
+    };
+    let hgrm = hlog.with_extension("hgrm");
+    let ours = fs::read_to_string(&hgrm).unwrap();
+    if let Some((n, (a, b))) = table.lines().zip(ours.lines()).enumerate().find(|(_, (a, b))| a != b) {
+        panic!("{} line {}: Java prints\n{a}\nwe wrote\n{b}\n(Java's whole output:\n{java})", hgrm.display(), n + 1);
+    }
+    assert_eq!(table, ours, "{}: Java's output has other lines than ours", hgrm.display());
+    let parsed = parse_percentile_distribution(&ours).unwrap();
+    assert!(parsed.rows.len() > 2, "{}: a table of {} rows", hgrm.display(), parsed.rows.len());
+    parsed.total_count
+}
+
+/// Every `.hlog` in `dir`, sorted.
+fn hlogs(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut files: Vec<_> = fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension() == Some("hlog".as_ref()))
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn hdr_files_are_what_the_java_histogram_log_processor_reads() {
+    let jar = hdrhistogram_jar();
+    let tmp = Leftovers::guard();
+    // A loop with a standby controller, in both clocks: every latency file kind of a run.
+    for (clock, ticks, extra) in [("lockstep", 60, &[][..]), ("realtime", 30, &["--period-ms", "20"][..])] {
+        let run = tmp.path().join(clock);
+        let mut args = vec!["run", "--scheme", "rnn", "--standby", "lmpc:2", "--clock", clock, "--out"];
+        args.push(run.to_str().unwrap());
+        let ticks_setting = format!("scenario.ticks={ticks}");
+        args.extend(["--set", &ticks_setting]);
+        args.extend(extra);
+        let out = run_auvctl(&args);
+        assert!(out.status.success(), "{clock}: {}", String::from_utf8_lossy(&out.stderr));
+        let log = read_run_log(&fs::read(run.join("run.log")).unwrap()).unwrap();
+        let ticks = ticks as u64;
+        assert_eq!(log.ticks.len() as u64, ticks);
+        let applied = log.ticks.iter().filter(|t| t.loop_latency_ns.is_some()).count() as u64;
+        let files = hlogs(&run.join("latency"));
+        let names: Vec<String> = files.iter().map(|f| f.file_stem().unwrap().to_string_lossy().into_owned()).collect();
+        assert_eq!(
+            names,
+            [
+                "controller-1.compute",
+                "controller-1.solve",
+                "controller-2.compute",
+                "controller-2.solve",
+                "estimator",
+                "plant.loop"
+            ],
+            "{clock}"
+        );
+        let timing = auvmpc::record::read_timing(fs::File::open(run.join("timing.csv")).unwrap()).unwrap();
+        for (file, name) in files.iter().zip(&names) {
+            let count = java_reads_as_we_wrote(&jar, file);
+            assert_eq!(count, read_interval_log(&fs::read(file).unwrap()).unwrap().0.len(), "{clock} {name}");
+            let expected = if name == "plant.loop" {
+                applied..=applied
+            } else if let Some(id) = name.strip_prefix("controller-").and_then(|n| n.split('.').next()) {
+                // Every command a controller sent reached timing.csv but perhaps its last (sent
+                // after the plant stopped); a controller computes on the newest estimate only,
+                // so a standby skips ticks the loop ran ahead of it.
+                let sent = timing.iter().filter(|r| r.controller.to_string() == id).count() as u64;
+                if clock == "lockstep" && id == "1" { ticks..=ticks } else { sent.max(1)..=sent + 1 }
+            } else if clock == "lockstep" {
+                ticks..=ticks
+            } else {
+                // Realtime: the estimator coasts through ticks a stall lost.
+                1..=ticks
+            };
+            assert!(expected.contains(&count), "{clock} {name}: {count} values, expected {expected:?}");
+        }
+    }
+    // An experiment's merged files: one untagged interval per run.
+    let out = tmp.path().join("exp");
+    let result = Process::new(bin("auvctl"))
+        .args(["exp", "--config", "config/exp1.toml", "--out", out.to_str().unwrap(), "--quiet"])
+        .args(["--set", "experiment.seeds=2", "--set", "experiment.schemes=[\"lmpc\"]", "--set", "scenario.ticks=30"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let latency = latest(&out, "exp1").join("latency");
+    let files = hlogs(&latency);
+    assert_eq!(files.len(), 2, "{files:?}");
+    for file in &files {
+        assert_eq!(java_reads_as_we_wrote(&jar, file), 60, "{}: 2 runs × 30 ticks", file.display());
+        let text = fs::read_to_string(file).unwrap();
+        assert_eq!(text.matches("\n#run lmpc-N9-Nu1-s00").count(), 2, "each run named:\n{text}");
+    }
+}
