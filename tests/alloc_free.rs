@@ -89,3 +89,22 @@ fn the_counter_sees_allocations() {
     assert_eq!(v.len(), 100);
     assert!(COUNT.with(Cell::get) >= 1, "the counting allocator must notice a Vec");
 }
+
+#[test]
+fn recording_a_latency_allocates_nothing() {
+    // Every process records one latency per tick; closing an interval (once a second, outside
+    // the timed part) may allocate, so the interval here never falls due.
+    let dir = tempfile::tempdir().unwrap();
+    let mut recorder =
+        auvmpc::record::latency::LatencyRecorder::create(dir.path(), "hot", std::time::Duration::from_secs(3600))
+            .unwrap();
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|c| c.set(true));
+    for i in 0..10_000u64 {
+        recorder.record(std::hint::black_box(i * 997 % 20_000_000_000));
+        recorder.roll_if_due().unwrap();
+    }
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(COUNT.with(Cell::get), 0);
+    assert_eq!(recorder.total().len(), 10_000);
+}
