@@ -670,8 +670,12 @@ fn java_reads_as_we_wrote(jar: &str, hlog: &Path) -> u64 {
         .args(["-outputValueUnitRatio", "1000"])
         .output()
         .unwrap();
+    // The processor runs in a thread of its own: an exception there (the NullPointerException
+    // of a log without untagged intervals) still exits 0, so its stderr must be empty too (but
+    // for the JVM's note on options taken from the environment).
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && stderr.is_empty(), "{}: the Java processor failed: {stderr}", hlog.display());
+    let complaints: Vec<&str> = stderr.lines().filter(|l| !l.starts_with("Picked up ")).collect();
+    assert!(out.status.success() && complaints.is_empty(), "{}: the Java processor failed: {stderr}", hlog.display());
     let java = String::from_utf8(out.stdout).unwrap();
     // The processor first prints the log's StartTime (with a local-time date); the `.hgrm` has
     // the table alone (the StartTime is in the `.hlog`). Everything else must be identical:
