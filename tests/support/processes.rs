@@ -45,6 +45,11 @@ impl Child {
         Self { child, stderr, status: None }
     }
 
+    /// Its process id.
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
     /// Sends `signal`.
     pub fn signal(&self, signal: nix::sys::signal::Signal) {
         let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
@@ -99,6 +104,32 @@ pub fn spawn_auvctl(args: &[&str]) -> Child {
     let mut command = Command::new(bin("auvctl"));
     command.args(args);
     Child::spawn(command)
+}
+
+/// Starts `auvctl` in a process group of its own (its children join it), so that a test can
+/// signal the whole job as a terminal's Ctrl-Z does, without signalling itself.
+pub fn spawn_auvctl_job(args: &[&str]) -> Child {
+    use std::os::unix::process::CommandExt;
+    let mut command = Command::new(bin("auvctl"));
+    command.args(args).process_group(0);
+    Child::spawn(command)
+}
+
+/// The children of `parent` that are zombies (exited, not yet reaped).
+pub fn zombie_children(parent: i32) -> Vec<i32> {
+    let mut zombies = Vec::new();
+    for entry in fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(stat) = fs::read_to_string(entry.path().join("stat")) else { continue };
+        // `pid (comm) state ppid …`; comm may hold spaces and parentheses.
+        let Some(rest) = stat.rsplit_once(") ").map(|(_, r)| r) else { continue };
+        let mut fields = rest.split_whitespace();
+        let (state, ppid) = (fields.next(), fields.next().and_then(|p| p.parse::<i32>().ok()));
+        if state == Some("Z") && ppid == Some(parent) {
+            zombies.push(pid);
+        }
+    }
+    zombies
 }
 
 /// The first process whose command line mentions `path` and contains `needle`.
