@@ -96,10 +96,15 @@ impl ChildProcess {
     /// last `<name>: …` line) if it exited with an error.
     pub(crate) fn describe_end(&self, status: ExitStatus) -> String {
         let how = describe_exit(status);
-        if status.code().is_none_or(|c| c == 0) {
-            return how;
-        }
+        let Some(code) = status.code() else { return how };
         let text = fs::read_to_string(&self.log).unwrap_or_default();
+        if code == 0 {
+            // It exited of its own accord: its log says why.
+            return match text.lines().rev().find_map(|l| l.split_once("exiting ").map(|(_, why)| why)) {
+                Some(why) => format!("{how} (exiting {why})"),
+                None => how,
+            };
+        }
         let prefix = format!("{}: ", self.name);
         match text.lines().rev().find_map(|l| l.strip_prefix(&prefix)) {
             // The line ends in its own "(exit N)", which `how` already says.
