@@ -482,7 +482,8 @@ struct RunArgs {
 struct ExpArgs {
     #[command(flatten)]
     config: ConfigArgs,
-    /// Root of the experiment directories.
+    /// Root of the experiment directories (a resumed experiment stays where it is, so the
+    /// interrupted command with `--resume DIR` added works as it is).
     #[arg(long, value_name = "DIR", default_value = "runs")]
     out: PathBuf,
     /// Closed loops run at once (each is three processes); capped at the number of cores.

@@ -2,14 +2,12 @@
 //! the active controller or a standby (the plant decides which command it applies). It
 //! records its compute and solver times in `latency/controller-<id>.{compute,solve}.*`.
 
-use super::{ParentWatch, PipelineError, StatusReporter, io_error};
+use super::{ParentWatch, PipelineError, StatusReporter, interruption, io_error};
 use crate::clock::Stopwatch;
 use crate::config::Config;
 use crate::control::{ControlInput, Controller, Scheme};
 use crate::ipc::waiting::{attach, new_waitset, wait};
-use crate::ipc::{
-    Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, Services, Supervisor, Waiting, Woke,
-};
+use crate::ipc::{Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, Services, Supervisor, Waiting};
 use crate::model::{InputVector, StateVector};
 use crate::record::latency::LatencyRecorder;
 use std::path::PathBuf;
@@ -81,11 +79,8 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
         if stop {
             break "the supervisor's STOP".to_owned();
         }
-        if parent.orphaned() {
-            break "its parent (auvctl) is gone".to_owned();
-        }
-        if wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate {
-            break crate::signals::termination().unwrap_or("a stopping signal").to_owned();
+        if let Some(why) = interruption(wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))?, &parent) {
+            break why;
         }
         status.heartbeat()?;
         supervisor

@@ -1,11 +1,11 @@
 //! The estimator process: the sensor model and the filter. It turns each `PlantState` into an
 //! `Estimate` and records its own step time in `latency/estimator.*`.
 
-use super::{ParentWatch, PipelineError, StatusReporter, io_error};
+use super::{ParentWatch, PipelineError, StatusReporter, interruption, io_error};
 use crate::clock::Stopwatch;
 use crate::config::{Config, FilterChoice};
 use crate::ipc::waiting::{attach, new_waitset, wait};
-use crate::ipc::{Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor, Waiting, Woke};
+use crate::ipc::{Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor, Waiting};
 use crate::record::latency::LatencyRecorder;
 use crate::sim::{EstimationStage, check_estimate};
 use std::path::PathBuf;
@@ -72,11 +72,8 @@ pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
         if stop {
             break "the supervisor's STOP".to_owned();
         }
-        if parent.orphaned() {
-            break "its parent (auvctl) is gone".to_owned();
-        }
-        if wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))? == Woke::Terminate {
-            break crate::signals::termination().unwrap_or("a stopping signal").to_owned();
+        if let Some(why) = interruption(wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))?, &parent) {
+            break why;
         }
         status.heartbeat()?;
         supervisor

@@ -228,6 +228,18 @@ impl Default for ParentWatch {
     }
 }
 
+/// Why a process of the loop should stop after a wait that ended with `woke`, if it should: its
+/// parent (auvctl) is gone, or a stopping signal came.
+pub(crate) fn interruption(woke: crate::ipc::Woke, parent: &ParentWatch) -> Option<String> {
+    if parent.orphaned() {
+        Some("its parent (auvctl) is gone".into())
+    } else if woke == crate::ipc::Woke::Terminate {
+        Some(crate::signals::termination().unwrap_or("a stopping signal").to_owned())
+    } else {
+        None
+    }
+}
+
 /// Publishes this process's [`NodeStatus`] on changes and at least once per second.
 pub struct StatusReporter {
     outbox: Outbox<NodeStatus>,

@@ -1,13 +1,13 @@
 //! The plant process: the truth simulation and the clock of the loop. It writes the run's
 //! `trajectory.csv`, `timing.csv`, `run.log` and `latency/plant.loop.*`.
 
-use super::{Clock, ParentWatch, PipelineError, StatusReporter, io_error};
+use super::{Clock, ParentWatch, PipelineError, StatusReporter, interruption, io_error};
 use crate::config::Config;
 use crate::control::SolveStatus;
 use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
     Command, CommandHeader, Domain, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState,
-    Rejection, RunningTimeout, Services, Supervisor, SwitchEvent, Waiting, Woke,
+    Rejection, RunningTimeout, Services, Supervisor, SwitchEvent, Waiting,
 };
 use crate::model::{InputVector, StateVector};
 use crate::record::latency::LatencyRecorder;
@@ -400,17 +400,6 @@ impl Ports {
             applied_by,
             padding: 0,
         })
-    }
-}
-
-/// What ended a wait, if anything: a stopping signal or the parent's exit.
-fn interruption(woke: Woke, parent: &ParentWatch) -> Option<String> {
-    if parent.orphaned() {
-        Some("its parent (auvctl) is gone".into())
-    } else if woke == Woke::Terminate {
-        Some(crate::signals::termination().unwrap_or("a stopping signal").to_owned())
-    } else {
-        None
     }
 }
 
