@@ -357,6 +357,8 @@ struct Supervision {
     events: EventLog,
     /// The last death of an active controller that nobody took over from.
     unreplaced: Option<String>,
+    /// The estimator's exit has been seen (it ends after the plant's last state).
+    estimator_exited: bool,
 }
 
 impl Supervision {
@@ -439,13 +441,17 @@ impl Supervision {
     }
 
     /// Reaps every process that exited (no zombie lingers) and decides what its exit means:
-    /// the plant's ends the supervision; the estimator's, before the plant finished, stops the
-    /// loop; an active controller's fails over to a standby if one is ready.
+    /// the plant's (or its last state) ends the supervision; the estimator's, before the plant
+    /// finished, stops the loop; an active controller's fails over to a standby if one is
+    /// ready.
     fn notice_deaths(&mut self, ports: &Ports, procs: &mut Processes) -> Result<Option<Ended>, PipelineError> {
-        if procs.plant.poll().is_some() {
+        if self.plant_finished || procs.plant.poll().is_some() {
             return Ok(Some(Ended::Plant));
         }
-        if let Some(status) = procs.estimator.poll() {
+        if !self.estimator_exited
+            && let Some(status) = procs.estimator.poll()
+        {
+            self.estimator_exited = true;
             // Its normal end follows the plant's last state; anything else leaves the loop
             // without estimates.
             self.read_samples(ports, &mut procs.fleet)?;
@@ -605,6 +611,7 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
         answered: std::collections::VecDeque::with_capacity(32),
         events,
         unreplaced: None,
+        estimator_exited: false,
     };
     let ended = supervision.supervise(&ports, &waitset, &mut procs)?;
     let mut order = supervision.order;
