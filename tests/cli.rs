@@ -128,3 +128,47 @@ fn dump_qp_writes_one_checkable_qp_per_tick() {
         assert!(relative_error(&solution, &reference) < 1e-6, "tick {k}");
     }
 }
+
+#[test]
+fn every_bound_is_refused_one_past_it_at_once_and_runs_at_it() {
+    // One past a bound: exit 2, one located line naming the bound, nothing written. The
+    // refusal happens while the configuration is validated, before anything is created;
+    // the wall-time limit is generous (5 s for what takes milliseconds) because the
+    // machine is shared, and "nothing written" is what shows nothing started.
+    let tmp = temp_dir();
+    for (i, bound) in crate::config::bounds().into_iter().enumerate() {
+        let scheme = if bound.key.starts_with("rnn.") { "rnn" } else { "nmpc" };
+        let out_dir = tmp.path().join(format!("past-{i}"));
+        let mut args = vec!["sim", "--scheme", scheme, "--out", out_dir.to_str().unwrap()];
+        for set in &bound.past {
+            args.extend(["--set", set]);
+        }
+        let started = std::time::Instant::now();
+        let refused = run_auvctl(&args);
+        let wall = started.elapsed();
+        let message = stderr(&refused);
+        assert_eq!(refused.status.code(), Some(2), "{:?}: {message}", bound.past);
+        assert_eq!(message.lines().count(), 1, "{:?}: {message:?}", bound.past);
+        assert!(message.contains(&format!(": {}: ", bound.key)) && message.contains(bound.words), "{message}");
+        assert!(!out_dir.exists(), "{:?} wrote output", bound.past);
+        assert!(wall < std::time::Duration::from_secs(5), "{:?} took {wall:?}", bound.past);
+
+        // At the bound: a short run works (or, where even that is long, e.g. 10⁷ ticks or
+        // an experiment, the configuration is accepted).
+        let out_dir = tmp.path().join(format!("at-{i}"));
+        let mut args = if bound.runnable {
+            vec!["sim", "--scheme", scheme, "--out", out_dir.to_str().unwrap(), "--set", "scenario.ticks=2"]
+        } else {
+            vec!["config", "show"]
+        };
+        for set in &bound.at {
+            args.extend(["--set", set]);
+        }
+        let accepted = run_auvctl(&args);
+        assert!(accepted.status.success(), "{:?}: {}", bound.at, stderr(&accepted));
+        if bound.runnable {
+            let rows = fs::read_to_string(out_dir.join("trajectory.csv")).unwrap().lines().count();
+            assert_eq!(rows, 3, "{:?}: a header and two ticks", bound.at);
+        }
+    }
+}

@@ -79,3 +79,183 @@ fn overrides_are_applied_in_order_and_checked_like_the_file() {
         }
     }
 }
+
+/// A resource or magnitude bound: `--set` overrides at the bound (accepted) and one past it
+/// (refused on `key` with a message naming the bound), plus words of that message.
+pub struct Bound {
+    /// The key refused one past the bound.
+    pub key: &'static str,
+    /// Overrides at the bound.
+    pub at: Vec<String>,
+    /// Overrides one past it.
+    pub past: Vec<String>,
+    /// Words the refusal contains (the bound).
+    pub words: &'static str,
+    /// Whether a run at the bound is cheap enough to run a few ticks in a test.
+    pub runnable: bool,
+}
+
+/// The next f64 above `x`, printed so that TOML reads back exactly that value.
+fn up(x: f64) -> String {
+    format!("{:?}", x.next_up())
+}
+
+/// Every bound of the configuration (src/config/validate.rs), at and one past it.
+pub fn bounds() -> Vec<Bound> {
+    use auvmpc::config::validate as v;
+    use std::f64::consts::PI;
+    let b = |key, at: &[String], past: &[String], words, runnable| Bound {
+        key,
+        at: at.to_vec(),
+        past: past.to_vec(),
+        words,
+        runnable,
+    };
+    let s = |text: &str| text.to_owned();
+    // A controllers' model slow enough for Ts = 60 s (its fastest m/d is 67.6 s).
+    let slow_model = s("model.damping=[0.2, 0.5, 0.04]");
+    let t_model = 33.8f64 / 7.0;
+    let mut all = vec![
+        b(
+            "scenario.ticks",
+            &[format!("scenario.ticks={}", v::MAX_TICKS)],
+            &[format!("scenario.ticks={}", v::MAX_TICKS + 1)],
+            "≤ 10000000",
+            false,
+        ),
+        b(
+            "scenario.ts",
+            &[s("scenario.ts=60"), s("plant.substeps=1200"), slow_model.clone()],
+            &[format!("scenario.ts={}", up(60.0)), s("plant.substeps=1200"), slow_model],
+            "[0.001, 60]",
+            true,
+        ),
+        b(
+            "scenario.ts",
+            &[s("scenario.ts=0.001")],
+            &[format!("scenario.ts={:?}", 0.001f64.next_down())],
+            "[0.001, 60]",
+            true,
+        ),
+        b(
+            "scenario.ts",
+            &[format!("scenario.ts={t_model:?}"), s("plant.substeps=97")],
+            &[format!("scenario.ts={}", up(t_model)), s("plant.substeps=97")],
+            "must be ≤ 4.829 s",
+            true,
+        ),
+        b(
+            "plant.substeps",
+            &[s("scenario.ts=0.5"), s("plant.substeps=10")],
+            &[format!("scenario.ts={}", up(0.5)), s("plant.substeps=10")],
+            "≤ 0.0500 s",
+            true,
+        ),
+        b("plant.substeps", &[s("plant.substeps=10000")], &[s("plant.substeps=10001")], "≤ 10000", true),
+        b("model.substeps", &[s("model.substeps=100")], &[s("model.substeps=101")], "≤ 100", true),
+        b("estimator.substeps", &[s("estimator.substeps=100")], &[s("estimator.substeps=101")], "≤ 100", true),
+        b("mpc.horizon", &[s("mpc.horizon=200")], &[s("mpc.horizon=201")], "≤ 200", true),
+        b(
+            "mpc.control_horizon",
+            &[s("mpc.horizon=200"), s("mpc.control_horizon=20")],
+            &[s("mpc.horizon=200"), s("mpc.control_horizon=21")],
+            "≤ 20",
+            true,
+        ),
+        b("nmpc.max_iterations", &[s("nmpc.max_iterations=10000")], &[s("nmpc.max_iterations=10001")], "≤ 10000", true),
+        b("rnn.max_iterations", &[s("rnn.max_iterations=100000")], &[s("rnn.max_iterations=100001")], "≤ 100000", true),
+        b(
+            "experiment.seeds",
+            &[s("experiment.seeds=10000"), s("experiment.schemes=[\"rnn\"]")],
+            &[s("experiment.seeds=10001"), s("experiment.schemes=[\"rnn\"]")],
+            "≤ 10000",
+            false,
+        ),
+        b("experiment.seeds", &[s("experiment.seeds=3333")], &[s("experiment.seeds=3334")], "at most 10000", false),
+        b(
+            "experiment.horizons",
+            &[s("experiment.horizons=[8, 200]")],
+            &[s("experiment.horizons=[8, 201]")],
+            "1..=200",
+            false,
+        ),
+        b(
+            "experiment.control_horizons",
+            &[s("experiment.horizons=[200]"), s("experiment.control_horizons=[1, 20]")],
+            &[s("experiment.horizons=[200]"), s("experiment.control_horizons=[1, 21]")],
+            "1..=20",
+            false,
+        ),
+        b(
+            "estimator.initial_covariance",
+            &[s("estimator.initial_covariance=1e6")],
+            &[format!("estimator.initial_covariance={}", up(1e6))],
+            "≤ 1000000",
+            true,
+        ),
+        b(
+            "mpc.yaw_rate_penalty",
+            &[s("mpc.yaw_rate_penalty=1e12")],
+            &[format!("mpc.yaw_rate_penalty={}", up(1e12))],
+            "≤ 1000000000000",
+            true,
+        ),
+    ];
+    // Per-component magnitudes: every component at its bound (signs mixed), then one past.
+    let vectors: [(&'static str, Vec<f64>, &'static str); 12] = [
+        ("scenario.initial_position", vec![10_000.0, -10_000.0, -2.0 * PI], "10000.0"),
+        ("scenario.setpoint_position", vec![-10_000.0, 10_000.0, 2.0 * PI], "10000.0"),
+        ("scenario.initial_velocity", vec![10.0, -10.0, PI], "10.0"),
+        ("scenario.setpoint_velocity", vec![-10.0, 10.0, -PI], "10.0"),
+        ("plant.tau_max", vec![1e6, 1e6, 1e6], "1000000"),
+        ("disturbance.drift_std", vec![4000.0, 4000.0], "4000"),
+        ("disturbance.drift_initial", vec![-4000.0, 4000.0], "4000"),
+        ("disturbance.random_force_scale", vec![4000.0, 4000.0, 1000.0], "1000.0"),
+        ("sensor.noise_std", vec![1000.0, 1000.0, PI], "1000.0"),
+        ("estimator.measurement_noise_std", vec![1000.0, 1000.0, PI], "1000.0"),
+        ("estimator.process_noise_std", vec![1000.0, 1000.0, PI, 10.0, 10.0, PI], "1000.0"),
+        ("mpc.state_weight", vec![1e12; 6], "1000000000000"),
+    ];
+    for (key, at, words) in vectors {
+        let list = |values: &[f64]| values.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ");
+        for i in 0..at.len() {
+            let mut past = at.clone();
+            past[i] = if past[i] < 0.0 { -(-past[i]).next_up() } else { past[i].next_up() };
+            all.push(b(key, &[format!("{key}=[{}]", list(&at))], &[format!("{key}=[{}]", list(&past))], words, true));
+        }
+    }
+    all.push(b(
+        "plant.tau_min",
+        &[s("plant.tau_min=[-1e6, -1e6, -1e6]")],
+        &[format!("plant.tau_min=[-{}, -1e6, -1e6]", up(1e6))],
+        "1000000",
+        true,
+    ));
+    all.push(b(
+        "mpc.input_rate_weight",
+        &[s("mpc.input_rate_weight=[1e12, 1e12, 1e12]")],
+        &[format!("mpc.input_rate_weight=[1e12, {}, 1e12]", up(1e12))],
+        "1000000000000",
+        true,
+    ));
+    all
+}
+
+#[test]
+fn every_bound_accepts_its_value_and_refuses_one_past_it_naming_the_bound() {
+    let set = |s: &[String]| load(None, s);
+    for bound in bounds() {
+        if let Err(e) = set(&bound.at) {
+            panic!("{:?} at the bound: {e}", bound.at);
+        }
+        match set(&bound.past) {
+            Err(ConfigError::Invalid { key, message, location }) => {
+                assert_eq!(key, bound.key, "{:?}: {message}", bound.past);
+                assert!(message.contains(bound.words), "{:?}: {message:?} lacks {:?}", bound.past, bound.words);
+                assert!(message.contains('(') || message.contains(':'), "{:?}: no reason in {message:?}", bound.past);
+                assert!(location.starts_with("--set "), "{location}");
+            }
+            other => panic!("{:?} one past the bound: expected a refusal, got {other:?}", bound.past),
+        }
+    }
+}

@@ -1,7 +1,80 @@
-//! Checks on values that the types alone cannot express.
+//! Checks on values that the types alone cannot express: signs, consistency, and upper
+//! bounds that keep a run within sane memory, time and disk and its numerics finite.
+//!
+//! Each bound is a constant here, documented with its key in [`super::schema`] and the
+//! README's Configuration table, and each refusal says the bound and why.
 
 use super::schema::Config;
 use nalgebra::Matrix3;
+use std::f64::consts::PI;
+
+/// `scenario.ticks` ≤ 10⁷: 23 days of simulated time at Ts = 0.2 s. A run directory grows by
+/// about 1 KB per tick (see [`crate::record::budget`]) and the summary reads every row back
+/// into memory (~200 B each), so 10⁷ ticks are ~11 GB on disk and ~2 GB of memory.
+pub const MAX_TICKS: u64 = 10_000_000;
+/// `scenario.ts` ≥ 1 ms: below it a realtime tick cannot be kept on a general-purpose OS
+/// (see the README's Performance section) and nothing in the vehicle is that fast.
+pub const MIN_TS: f64 = 1e-3;
+/// `scenario.ts` ≤ 60 s: the vehicle's time constants are seconds; a minute between
+/// commands is no longer closed-loop control of it.
+pub const MAX_TS: f64 = 60.0;
+/// The plant's RK4 step h = Ts / plant.substeps ≤ 0.05 s. The Coriolis coupling C(ν)ν makes
+/// the step's stability depend on the speed: RK4 keeps the unforced kinetic energy from
+/// growing (as the continuous model does, C being skew) up to a speed of about 0.9/h in the
+/// worst direction of (u, v, r) — 17.8 at h = 0.05 s, 47 at the default 0.02 s, for the
+/// default vehicle — above the ‖(10, 10, π)‖ = 14.5 the velocity bounds allow.
+pub const MAX_PLANT_STEP: f64 = 0.05;
+/// The plant's RK4 step is also at most this fraction of the plant's fastest linear time
+/// constant 1/ρ(M⁻¹D) (4.7 s for the default vehicle): RK4's error on that mode is then
+/// ~(hλ)⁵/120 ≈ 1e-7 per step. It only binds for a stiffer vehicle than the default.
+pub const PLANT_STEP_FRACTION: f64 = 0.1;
+/// `plant.substeps` ≤ 10⁴: ~1.3 ms of RK4 per tick (measured: 100 ticks of `auvctl sim` in
+/// 0.13 s), far below any tick.
+pub const MAX_PLANT_SUBSTEPS: usize = 10_000;
+/// `model.substeps` and `estimator.substeps` ≤ 100: a prediction step of Ts/100 is far
+/// below the model's time constants, and more only costs compute (NMPC integrates
+/// N·substeps RK4 steps with sensitivities per iteration).
+pub const MAX_MODEL_SUBSTEPS: usize = 100;
+/// `mpc.horizon` N ≤ 200: the condensed matrices are (6N)×(3Nu) and the MPC-RNN QP has up
+/// to 4N rows; at N = 200, Nu = 20 an NMPC tick takes ~70 ms and an MPC-RNN tick with all
+/// 800 rows ~0.5 s (measured), within memory by far (the N = 10⁹ asked for 144 GB).
+pub const MAX_HORIZON: usize = 200;
+/// `mpc.control_horizon` Nu ≤ 20: 60 decision variables; NMPC's Gauss–Newton system and
+/// MPC-RNN's W grow with (3Nu)².
+pub const MAX_CONTROL_HORIZON: usize = 20;
+/// |x|, |y| of `scenario.initial_position` and `setpoint_position` ≤ 10 km: far beyond a
+/// set-point step (the chapter's is 3 m), and the error terms Q·e² stay ≤ 1e12·4e8.
+pub const MAX_POSITION: f64 = 10_000.0;
+/// |ψ| ≤ 2π in positions: headings are wrapped to (−π, π], exactly only near that range.
+pub const MAX_HEADING: f64 = 2.0 * PI;
+/// |u|, |v| ≤ 10 m/s (19 kn; AUVs cruise at 1–3 m/s) and |r| ≤ π rad/s (half a turn per
+/// second) in velocities: speeds the plant's RK4 step integrates stably (see
+/// [`MAX_PLANT_STEP`]).
+pub const MAX_VELOCITY: [f64; 3] = [10.0, 10.0, PI];
+/// |τ| ≤ 10⁶ N (N·m) in `plant.tau_min` / `tau_max`: a ship's thrust; beyond it the model is
+/// not an underwater vehicle.
+pub const MAX_THRUST: f64 = 1e6;
+/// Disturbance forces (`disturbance.drift_std`, `drift_initial`, `random_force_scale`) ≤ 10×
+/// the actuator limit of their channel: beyond that the thrusters are irrelevant and the
+/// run says nothing about control.
+pub const DISTURBANCE_MULTIPLE: f64 = 10.0;
+/// Position noise σ (sensor, filter R_c and Q_c) ≤ 1 km, heading noise σ ≤ π rad (a
+/// wrapped heading carries no information beyond that), velocity σ ≤ [`MAX_VELOCITY`].
+pub const MAX_POSITION_NOISE: f64 = 1_000.0;
+/// `estimator.initial_covariance` ≤ 10⁶ (σ = 1 km).
+pub const MAX_INITIAL_COVARIANCE: f64 = 1e6;
+/// Weights (`mpc.state_weight`, `input_rate_weight`, `yaw_rate_penalty`) ≤ 10¹²: with the
+/// position bound the cost and its Hessian stay far from f64 overflow (only their ratios
+/// matter).
+pub const MAX_WEIGHT: f64 = 1e12;
+/// `nmpc.max_iterations` ≤ 10⁴ (~0.6 ms per iteration at N = 200, Nu = 20, measured).
+pub const MAX_NMPC_ITERATIONS: u32 = 10_000;
+/// `rnn.max_iterations` ≤ 10⁵ (~0.2 ms per step with 800 neurons, measured; ~0.1 µs at
+/// the default 12).
+pub const MAX_RNN_ITERATIONS: u32 = 100_000;
+/// `experiment.seeds` ≤ 10⁴, and scheme × N × Nu × seed ≤ 10⁴ runs (an experiment-1 loop
+/// takes ~0.1 s, so 10⁴ runs are ~20 min; the chapter's experiments have 60 and 180).
+pub const MAX_EXPERIMENT_RUNS: u64 = 10_000;
 
 /// The first problem found: the dotted key, what is wrong, and a related key to blame if
 /// the key itself is a default (e.g. `mpc.horizon` for `mpc.control_horizon > mpc.horizon`).
@@ -47,6 +120,21 @@ impl Checker {
     fn at_least_one(&mut self, key: &str, value: u64) {
         self.check(value >= 1, key, || format!("must be ≥ 1, got {value}"));
     }
+
+    /// A count in 1..=`bound`; `why` says what the bound protects.
+    fn count(&mut self, key: &str, value: u64, bound: u64, why: &str) {
+        self.at_least_one(key, value);
+        self.check(value <= bound, key, || format!("must be ≤ {bound} ({why}), got {value}"));
+    }
+
+    /// Finite values with |value[i]| ≤ bounds[i] (one bound repeats for every value).
+    fn magnitudes(&mut self, key: &str, values: &[f64], bounds: &[f64], why: &str) {
+        self.finite(key, values);
+        let bound = |i: usize| bounds[i.min(bounds.len() - 1)];
+        self.check(values.iter().enumerate().all(|(i, v)| v.abs() <= bound(i)), key, || {
+            format!("each |value| must be ≤ {} ({why}), got {}", shown(bounds), shown(values))
+        });
+    }
 }
 
 fn shown(values: &[f64]) -> String {
@@ -61,16 +149,59 @@ fn positive_definite(m: &Matrix3<f64>) -> bool {
     sym.cholesky().is_some()
 }
 
+/// The plant's fastest linear time constant 1/ρ(M⁻¹D) (s), if M is invertible.
+pub fn plant_time_constant(mass: &Matrix3<f64>, damping: &Matrix3<f64>) -> Option<f64> {
+    let rate = (mass.try_inverse()? * damping).complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max);
+    (rate > 0.0 && rate.is_finite()).then(|| 1.0 / rate)
+}
+
+/// The controllers' model's fastest time constant min m_i/d_i over damped channels (s).
+pub fn model_time_constant(mass: &[f64; 3], damping: &[f64; 3]) -> Option<f64> {
+    let t = mass.iter().zip(damping).filter(|(_, d)| **d > 0.0).map(|(m, d)| m / d).fold(f64::INFINITY, f64::min);
+    t.is_finite().then_some(t)
+}
+
+/// The actuator limit of each channel, max(|τ_min|, |τ_max|).
+fn thrust_limits(c: &Config) -> [f64; 3] {
+    std::array::from_fn(|i| c.plant.tau_min[i].abs().max(c.plant.tau_max[i].abs()))
+}
+
+/// The plant's RK4 step h = Ts / plant.substeps against [`MAX_PLANT_STEP`] and
+/// [`PLANT_STEP_FRACTION`] of the fastest time constant, blaming plant.substeps (and saying
+/// how many would do).
+fn check_plant_step(k: &mut Checker, c: &Config, mass: &Matrix3<f64>, damping: &Matrix3<f64>) {
+    let Some(time_constant) = plant_time_constant(mass, damping) else { return };
+    let limit = MAX_PLANT_STEP.min(PLANT_STEP_FRACTION * time_constant);
+    let (ts, substeps) = (c.scenario.ts, c.plant.substeps.max(1));
+    let step = ts / substeps as f64;
+    k.check_related(step <= limit, "plant.substeps", "scenario.ts", || {
+        format!(
+            "the RK4 step Ts/substeps = {ts}/{substeps} = {step:.4} s must be ≤ {limit:.4} s (0.05 s keeps the Coriolis coupling stable at the velocity bounds; a tenth of the fastest time constant {time_constant:.2} s keeps it accurate): set plant.substeps ≥ {}",
+            (ts / limit).ceil()
+        )
+    });
+}
+
 /// Returns the first problem of `c`, if any.
 pub fn validate(c: &Config) -> Result<(), Problem> {
     let mut k = Checker(None);
     let s = &c.scenario;
     k.positive("scenario.ts", &[s.ts]);
-    k.at_least_one("scenario.ticks", s.ticks);
-    k.finite("scenario.initial_position", &s.initial_position);
-    k.finite("scenario.initial_velocity", &s.initial_velocity);
-    k.finite("scenario.setpoint_position", &s.setpoint_position);
-    k.finite("scenario.setpoint_velocity", &s.setpoint_velocity);
+    k.check((MIN_TS..=MAX_TS).contains(&s.ts), "scenario.ts", || {
+        format!(
+            "must be in [{MIN_TS}, {MAX_TS}] s (below 1 ms no realtime tick is kept; the vehicle's time constants are seconds), got {}",
+            s.ts
+        )
+    });
+    k.count("scenario.ticks", s.ticks, MAX_TICKS, "23 days at Ts = 0.2 s; ~1 KB of run directory per tick");
+    let position = [MAX_POSITION, MAX_POSITION, MAX_HEADING];
+    let why_position = "10 km in x and y, 2π in ψ: far beyond a set-point step, where f64 keeps full precision";
+    let why_velocity =
+        "10 m/s in u and v, π rad/s in r: beyond any AUV, and what the plant's RK4 step integrates stably";
+    k.magnitudes("scenario.initial_position", &s.initial_position, &position, why_position);
+    k.magnitudes("scenario.initial_velocity", &s.initial_velocity, &MAX_VELOCITY, why_velocity);
+    k.magnitudes("scenario.setpoint_position", &s.setpoint_position, &position, why_position);
+    k.magnitudes("scenario.setpoint_velocity", &s.setpoint_velocity, &MAX_VELOCITY, why_velocity);
 
     let p = &c.plant;
     let mass = Matrix3::from_fn(|r, col| p.mass[r][col]);
@@ -82,8 +213,9 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.check(positive_definite(&damping), "plant.damping", || {
         "its symmetric part must be positive definite (a dissipative vehicle)".into()
     });
-    k.finite("plant.tau_min", &p.tau_min);
-    k.finite("plant.tau_max", &p.tau_max);
+    let why_thrust = "a ship's thrust; beyond it the model is no underwater vehicle";
+    k.magnitudes("plant.tau_min", &p.tau_min, &[MAX_THRUST], why_thrust);
+    k.magnitudes("plant.tau_max", &p.tau_max, &[MAX_THRUST], why_thrust);
     for i in 0..3 {
         k.check_related(p.tau_min[i] < p.tau_max[i], "plant.tau_max", "plant.tau_min", || {
             format!(
@@ -98,22 +230,40 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.check(p.tau_max.iter().all(|&v| v >= 0.0), "plant.tau_max", || {
         format!("must be ≥ 0 so that zero thrust is admissible, got {:?}", p.tau_max)
     });
-    k.at_least_one("plant.substeps", p.substeps as u64);
+    k.count("plant.substeps", p.substeps as u64, MAX_PLANT_SUBSTEPS as u64, "~1.3 ms of RK4 per tick");
+    check_plant_step(&mut k, c, &mass, &damping);
 
     let d = &c.disturbance;
+    let limits = thrust_limits(c);
+    let drift_limit = DISTURBANCE_MULTIPLE * limits[0].max(limits[1]);
+    let why_force = "10× the actuator limit of the channel: beyond it the thrusters are irrelevant";
     k.non_negative("disturbance.drift_std", &d.drift_std);
+    k.magnitudes("disturbance.drift_std", &d.drift_std, &[drift_limit], why_force);
     k.positive("disturbance.drift_time_constant", &[d.drift_time_constant]);
-    k.finite("disturbance.drift_initial", &d.drift_initial);
+    k.magnitudes("disturbance.drift_initial", &d.drift_initial, &[drift_limit], why_force);
     k.non_negative("disturbance.random_force_scale", &d.random_force_scale);
+    let force_limits = limits.map(|l| DISTURBANCE_MULTIPLE * l);
+    k.magnitudes("disturbance.random_force_scale", &d.random_force_scale, &force_limits, why_force);
 
+    let measurement = [MAX_POSITION_NOISE, MAX_POSITION_NOISE, PI];
+    let why_noise = "1 km in position, π rad in heading (a wrapped heading carries nothing beyond)";
     k.non_negative("sensor.noise_std", &c.sensor.noise_std);
+    k.magnitudes("sensor.noise_std", &c.sensor.noise_std, &measurement, why_noise);
 
     let e = &c.estimator;
     if let Some(q) = &e.process_noise_std {
         k.non_negative("estimator.process_noise_std", q);
+        let bounds = [MAX_POSITION_NOISE, MAX_POSITION_NOISE, PI, MAX_VELOCITY[0], MAX_VELOCITY[1], MAX_VELOCITY[2]];
+        k.magnitudes(
+            "estimator.process_noise_std",
+            q,
+            &bounds,
+            "1 km, π rad per interval in η; the velocity bounds in ν",
+        );
     }
     if let Some(r) = &e.measurement_noise_std {
         k.positive("estimator.measurement_noise_std", r);
+        k.magnitudes("estimator.measurement_noise_std", r, &measurement, why_noise);
     } else {
         k.check_related(
             c.sensor.noise_std.iter().all(|&v| v > 0.0) || e.filter == super::schema::FilterChoice::Truth,
@@ -123,26 +273,43 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
         );
     }
     k.positive("estimator.initial_covariance", &[e.initial_covariance]);
-    k.at_least_one("estimator.substeps", e.substeps as u64);
+    k.magnitudes("estimator.initial_covariance", &[e.initial_covariance], &[MAX_INITIAL_COVARIANCE], "σ = 1 km");
+    let why_substeps = "a step of Ts/100 is far below the model's time constants; more only costs compute";
+    k.count("estimator.substeps", e.substeps as u64, MAX_MODEL_SUBSTEPS as u64, why_substeps);
 
     let m = &c.model;
     k.positive("model.mass", &m.mass);
     k.non_negative("model.damping", &m.damping);
-    k.at_least_one("model.substeps", m.substeps as u64);
+    k.count("model.substeps", m.substeps as u64, MAX_MODEL_SUBSTEPS as u64, why_substeps);
+    if let Some(t) = model_time_constant(&m.mass, &m.damping) {
+        k.check_related(s.ts <= t, "scenario.ts", "model.damping", || {
+            format!(
+                "must be ≤ {t:.3} s, the controllers' model's fastest time constant min m/d: the KF's Euler prediction and A_d = I + Ts·A_c are stable only below 2× that, got {}",
+                s.ts
+            )
+        });
+    }
 
     let h = &c.mpc;
-    k.at_least_one("mpc.horizon", h.horizon as u64);
-    k.at_least_one("mpc.control_horizon", h.control_horizon as u64);
+    let why_horizon = "the condensed matrices grow as (6N)×(3Nu); N = 200 is ~70 ms per NMPC tick";
+    k.count("mpc.horizon", h.horizon as u64, MAX_HORIZON as u64, why_horizon);
+    let why_control = "60 decision variables; the solvers grow with (3Nu)²";
+    k.count("mpc.control_horizon", h.control_horizon as u64, MAX_CONTROL_HORIZON as u64, why_control);
     k.check_related(h.control_horizon <= h.horizon, "mpc.control_horizon", "mpc.horizon", || {
         format!("must be ≤ mpc.horizon = {}, got {}", h.horizon, h.control_horizon)
     });
+    let why_weight = "keeps the cost and its Hessian far from f64 overflow; only ratios matter";
     k.non_negative("mpc.state_weight", &h.state_weight);
+    k.magnitudes("mpc.state_weight", &h.state_weight, &[MAX_WEIGHT], why_weight);
     k.positive("mpc.input_rate_weight", &h.input_rate_weight);
+    k.magnitudes("mpc.input_rate_weight", &h.input_rate_weight, &[MAX_WEIGHT], why_weight);
     k.positive("mpc.yaw_rate_max", &[h.yaw_rate_max]);
     k.non_negative("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
+    k.magnitudes("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty], &[MAX_WEIGHT], why_weight);
 
     let n = &c.nmpc;
-    k.at_least_one("nmpc.max_iterations", n.max_iterations as u64);
+    let why_iterations = "the per-tick compute; ~0.6 ms per iteration at N = 200, Nu = 20";
+    k.count("nmpc.max_iterations", n.max_iterations as u64, MAX_NMPC_ITERATIONS as u64, why_iterations);
     k.positive("nmpc.gradient_tolerance", &[n.gradient_tolerance]);
     k.positive("nmpc.cost_tolerance", &[n.cost_tolerance]);
     k.positive("nmpc.step_tolerance", &[n.step_tolerance]);
@@ -152,7 +319,8 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.positive("rnn.step", &[r.step]);
     k.check(r.step < 2.0, "rnn.step", || format!("must be < 2 (the scaled network diverges beyond), got {}", r.step));
     k.positive("rnn.tolerance", &[r.tolerance]);
-    k.at_least_one("rnn.max_iterations", r.max_iterations as u64);
+    let why_steps = "the per-tick compute; ~0.2 ms per step with 800 neurons";
+    k.count("rnn.max_iterations", r.max_iterations as u64, MAX_RNN_ITERATIONS as u64, why_steps);
     if let Some(rows) = r.yaw_rate_rows {
         k.check_related(rows <= h.horizon, "rnn.yaw_rate_rows", "mpc.horizon", || {
             format!("must be ≤ mpc.horizon = {}, got {rows}", h.horizon)
@@ -175,15 +343,30 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
         && x.name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
     k.check(name_ok, "experiment.name", || format!("must be 1–32 of a-z, 0-9, - and _, got {:?}", x.name));
     k.check(!x.schemes.is_empty(), "experiment.schemes", || "must name at least one scheme".into());
-    k.at_least_one("experiment.seeds", x.seeds);
+    k.count("experiment.seeds", x.seeds, MAX_EXPERIMENT_RUNS, "~0.1 s per experiment-1 loop: 10⁴ runs are ~20 min");
     k.check(x.first_seed.checked_add(x.seeds).is_some(), "experiment.first_seed", || {
         "first_seed + seeds overflows".into()
     });
-    k.check(x.horizons.iter().all(|&n| n >= 1), "experiment.horizons", || {
-        format!("each N must be ≥ 1, got {:?}", x.horizons)
+    k.check(x.horizons.iter().all(|&n| (1..=MAX_HORIZON).contains(&n)), "experiment.horizons", || {
+        format!("each N must be in 1..={MAX_HORIZON} (as mpc.horizon: {why_horizon}), got {:?}", x.horizons)
     });
-    k.check(x.control_horizons.iter().all(|&nu| nu >= 1), "experiment.control_horizons", || {
-        format!("each Nu must be ≥ 1, got {:?}", x.control_horizons)
+    k.check(
+        x.control_horizons.iter().all(|&nu| (1..=MAX_CONTROL_HORIZON).contains(&nu)),
+        "experiment.control_horizons",
+        || {
+            format!(
+                "each Nu must be in 1..={MAX_CONTROL_HORIZON} (as mpc.control_horizon: {why_control}), got {:?}",
+                x.control_horizons
+            )
+        },
+    );
+    let runs = [x.schemes.len(), x.horizons.len().max(1), x.control_horizons.len().max(1)]
+        .iter()
+        .fold(x.seeds as u128, |product, &n| product * n as u128);
+    k.check(runs <= u128::from(MAX_EXPERIMENT_RUNS), "experiment.seeds", || {
+        format!(
+            "schemes × horizons × control_horizons × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each: ~20 min)"
+        )
     });
     let smallest_n = x.horizons.iter().copied().min().unwrap_or(h.horizon);
     let largest_nu = x.control_horizons.iter().copied().max().unwrap_or(h.control_horizon);
