@@ -40,17 +40,20 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScenarioConfig {
-    /// Sampling interval Ts (s), > 0.
+    /// Sampling interval Ts (s), in [0.001, 60] and ≤ the controllers' model's fastest m/d
+    /// (4.83 s by default; see [`crate::config::validate::MAX_TS`]).
     pub ts: f64,
-    /// Closed-loop ticks K (K·Ts is the simulated time), ≥ 1.
+    /// Closed-loop ticks K (K·Ts is the simulated time), 1 ≤ K ≤ 10⁷
+    /// ([`crate::config::validate::MAX_TICKS`]).
     pub ticks: u64,
-    /// η₀ = (x m, y m, ψ rad). The chapter prints "15π"; it means π/15.
+    /// η₀ = (x m, y m, ψ rad), |x|, |y| ≤ 10 km, |ψ| ≤ 2π. The chapter prints "15π"; it
+    /// means π/15.
     pub initial_position: [f64; 3],
-    /// ν₀ = (u m/s, v m/s, r rad/s).
+    /// ν₀ = (u m/s, v m/s, r rad/s), |u|, |v| ≤ 10 m/s, |r| ≤ π rad/s.
     pub initial_velocity: [f64; 3],
-    /// η_d = (x m, y m, ψ rad), the set-point.
+    /// η_d = (x m, y m, ψ rad), the set-point; bounded as η₀.
     pub setpoint_position: [f64; 3],
-    /// ν_d = (u m/s, v m/s, r rad/s) at the set-point.
+    /// ν_d = (u m/s, v m/s, r rad/s) at the set-point; bounded as ν₀.
     pub setpoint_velocity: [f64; 3],
 }
 
@@ -75,11 +78,12 @@ pub struct PlantConfig {
     pub mass: [[f64; 3]; 3],
     /// Linear damping D, rows; its symmetric part must be positive definite.
     pub damping: [[f64; 3]; 3],
-    /// Lower actuator limits (N, N, N·m), each < the upper limit and ≤ 0.
+    /// Lower actuator limits (N, N, N·m), each < the upper limit and in [−10⁶, 0].
     pub tau_min: [f64; 3],
-    /// Upper actuator limits (N, N, N·m), each ≥ 0.
+    /// Upper actuator limits (N, N, N·m), each in [0, 10⁶].
     pub tau_max: [f64; 3],
-    /// RK4 substeps per interval, ≥ 1.
+    /// RK4 substeps per interval, 1 ≤ n ≤ 10⁴, with the step Ts/n ≤ 0.05 s and ≤ a tenth of
+    /// the fastest time constant 1/ρ(M⁻¹D) ([`crate::config::validate::MAX_PLANT_STEP`]).
     pub substeps: usize,
 }
 
@@ -99,14 +103,15 @@ impl Default for PlantConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DisturbanceConfig {
-    /// Stationary standard deviation σ_b of the X/Y drift force (N), ≥ 0; 0 freezes b at b(0).
+    /// Stationary standard deviation σ_b of the X/Y drift force (N), ≥ 0 and ≤ 10× the larger
+    /// X/Y actuator limit; 0 freezes b at b(0).
     pub drift_std: [f64; 2],
     /// Correlation time T_b of the drift (s), > 0.
     pub drift_time_constant: f64,
-    /// b(0), the drift force at t = 0 (N, earth frame).
+    /// b(0), the drift force at t = 0 (N, earth frame), bounded as σ_b.
     pub drift_initial: [f64; 2],
-    /// σ_w of the random force w = σ_w ⊙ U(0,1)³ (N, N, N·m), ≥ 0 (the chapter's
-    /// diag(sqrt(Rc))·rand).
+    /// σ_w of the random force w = σ_w ⊙ U(0,1)³ (N, N, N·m), ≥ 0 and ≤ 10× the channel's
+    /// actuator limit (the chapter's diag(sqrt(Rc))·rand).
     pub random_force_scale: [f64; 3],
 }
 
@@ -125,7 +130,7 @@ impl Default for DisturbanceConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorConfig {
-    /// σ of the measurement noise (m, m, rad), ≥ 0.
+    /// σ of the measurement noise (m, m, rad), in [0, 1000] m and [0, π] rad.
     pub noise_std: [f64; 3],
 }
 
@@ -158,17 +163,18 @@ pub struct EstimatorConfig {
     pub filter: FilterChoice,
     /// Process noise Q_c: `tuned` (the chapter's × 1e6) or `seed` (the chapter's).
     pub profile: NoiseProfile,
-    /// If set, √diag(Q_c) per interval (m, m, rad, m/s, m/s, rad/s), replacing the profile.
+    /// If set, √diag(Q_c) per interval (m, m, rad, m/s, m/s, rad/s), replacing the profile;
+    /// each ≥ 0 and ≤ (1000, 1000, π, 10, 10, π).
     pub process_noise_std: Option<[f64; 6]>,
-    /// If set, √diag(R_c) (m, m, rad); by default the sensor's true σ.
+    /// If set, √diag(R_c) (m, m, rad), bounded as the sensor's σ; by default the sensor's σ.
     pub measurement_noise_std: Option<[f64; 3]>,
     /// Φ in the covariance prediction: `exact` (∂ of the filter's own transition; consistent in
     /// Monte Carlo NEES tests), `euler` (I + Ts·A_c, the chapter's; with the EKF's RK4 mean it
     /// makes P conservative) or `zoh`.
     pub jacobian: TransitionJacobian,
-    /// P(0|−1) = value·I (state units²), > 0.
+    /// P(0|−1) = value·I (state units²), in (0, 10⁶].
     pub initial_covariance: f64,
-    /// RK4 substeps per interval in the EKF prediction, ≥ 1.
+    /// RK4 substeps per interval in the EKF prediction, 1 ≤ n ≤ 100.
     pub substeps: usize,
 }
 
@@ -196,7 +202,7 @@ pub struct ModelConfig {
     pub damping: [f64; 3],
     /// Linearization: `euler` (A_d = I + Ts·A_c, the chapter's) or `zoh`.
     pub discretization: Discretization,
-    /// RK4 substeps per interval in the predictions, ≥ 1.
+    /// RK4 substeps per interval in the predictions, 1 ≤ n ≤ 100.
     pub substeps: usize,
 }
 
@@ -210,18 +216,18 @@ impl Default for ModelConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MpcConfig {
-    /// Prediction horizon N (intervals), ≥ 1.
+    /// Prediction horizon N (intervals), 1 ≤ N ≤ 200 ([`crate::config::validate::MAX_HORIZON`]).
     pub horizon: usize,
-    /// Control horizon Nu (free moves), 1 ≤ Nu ≤ N.
+    /// Control horizon Nu (free moves), 1 ≤ Nu ≤ min(N, 20).
     pub control_horizon: usize,
-    /// diag(Q) on (x, y, ψ, u, v, r) errors, each ≥ 0.
+    /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²].
     pub state_weight: [f64; 6],
-    /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each > 0.
+    /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each in (0, 10¹²].
     pub input_rate_weight: [f64; 3],
     /// Yaw-rate limit r_max (rad/s), > 0 (Table 3.1: π/6).
     pub yaw_rate_max: f64,
     /// ρ_r, weight of the squared yaw-rate excess max(0, |r| − r_max)² (per (rad/s)²), ≥ 0:
-    /// the NMPC penalty and the MPC-RNN slack cost.
+    /// the NMPC penalty and the MPC-RNN slack cost; ≤ 10¹².
     pub yaw_rate_penalty: f64,
 }
 
@@ -242,7 +248,7 @@ impl Default for MpcConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NmpcConfig {
-    /// Iteration cap, ≥ 1.
+    /// Iteration cap, 1 ≤ n ≤ 10⁴.
     pub max_iterations: u32,
     /// ε_g: stop when ‖x − P(x − ∇F)‖∞ ≤ ε_g·max(1, F), > 0.
     pub gradient_tolerance: f64,
@@ -281,7 +287,7 @@ pub struct RnnConfig {
     pub step: f64,
     /// Stop when ‖Δu‖∞ ≤ tolerance·max(1, ‖u‖∞) (u: the network state), > 0.
     pub tolerance: f64,
-    /// Iteration cap, ≥ 1.
+    /// Iteration cap, 1 ≤ n ≤ 10⁵.
     pub max_iterations: u32,
     /// `control_horizon` (3·Nu rows) or `prediction_horizon` (3·N rows, the chapter's "N·m neurons").
     pub amplitude_rows: AmplitudeRows,
@@ -336,13 +342,14 @@ pub struct ExperimentConfig {
     /// Schemes to run, each with its filter (`estimator.filter = "auto"`: KF for lmpc, EKF
     /// otherwise).
     pub schemes: Vec<crate::control::Scheme>,
-    /// Seeds per cell, ≥ 1.
+    /// Seeds per cell, 1 ≤ n ≤ 10⁴; schemes × N × Nu × seeds ≤ 10⁴ runs.
     pub seeds: u64,
     /// The first seed: seeds are first_seed … first_seed + seeds − 1.
     pub first_seed: u64,
-    /// Prediction horizons N to sweep; empty means `[mpc.horizon]`.
+    /// Prediction horizons N to sweep, each ≤ 200; empty means `[mpc.horizon]`.
     pub horizons: Vec<usize>,
-    /// Control horizons Nu to sweep; empty means `[mpc.control_horizon]`; each ≤ every N.
+    /// Control horizons Nu to sweep, each ≤ 20; empty means `[mpc.control_horizon]`; each ≤
+    /// every N.
     pub control_horizons: Vec<usize>,
 }
 

@@ -10,7 +10,7 @@ use std::f64::consts::PI;
 
 /// `scenario.ticks` ≤ 10⁷: 23 days of simulated time at Ts = 0.2 s. A run directory grows by
 /// about 1 KB per tick (see [`crate::record::budget`]) and the summary reads every row back
-/// into memory (~200 B each), so 10⁷ ticks are ~11 GB on disk and ~2 GB of memory.
+/// into memory (~230 B each), so 10⁷ ticks are ~11 GB on disk and ~2.3 GB of memory.
 pub const MAX_TICKS: u64 = 10_000_000;
 /// `scenario.ts` ≥ 1 ms: below it a realtime tick cannot be kept on a general-purpose OS
 /// (see the README's Performance section) and nothing in the vehicle is that fast.
