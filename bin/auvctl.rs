@@ -37,7 +37,8 @@ fn exit_code(error: &anyhow::Error) -> u8 {
         if cause.downcast_ref::<ConfigError>().is_some() {
             return 2;
         }
-        if let Some(SimError::NoQp(_) | SimError::NotEmpty(_)) = cause.downcast_ref::<SimError>() {
+        if let Some(SimError::NoQp(_) | SimError::NotEmpty(_) | SimError::Budget(_)) = cause.downcast_ref::<SimError>()
+        {
             return 2;
         }
         if let Some(e) = cause.downcast_ref::<PipelineError>() {
@@ -151,6 +152,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 controller_id: args.id,
                 busy_poll: args.busy_poll,
                 wait_for_readers: args.wait_for_readers,
+                announce: true,
                 standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
                 scheduled_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
@@ -511,6 +513,8 @@ struct RunArgs {
     swap_at: Vec<SwapAt>,
     /// Hold tick 0 until N outside readers (e.g. scripts/watch_state.py --run DIR) are
     /// subscribed to auv/plant/state and auv/estimate, so they see every tick (waits ≤ 60 s).
+    /// At most 3: the topics' QoS allows 16 subscribers, and the loop keeps room for its own
+    /// (the plant and up to 12 controllers on auv/estimate).
     #[arg(long, value_name = "N", default_value_t = 0)]
     wait_for_readers: usize,
 }

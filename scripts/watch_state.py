@@ -26,6 +26,7 @@ import ctypes
 import gc
 import math
 import os
+import stat
 import sys
 import time
 import tomllib
@@ -113,6 +114,28 @@ def log(msg: str) -> None:
 # ----------------------------------------------------------------------------------------
 # Where the run's domain is
 # ----------------------------------------------------------------------------------------
+# The longest runtime directory whose socket paths fit in sun_path (src/ipc/domain.rs).
+MAX_RUNTIME_DIR = 23
+
+
+def runtime_dir() -> str:
+    """This user's auvmpc runtime directory, chosen as src/ipc/domain.rs's runtime_dir() does:
+    $XDG_RUNTIME_DIR/auvmpc if that is a directory of this user with mode 0700 and short
+    enough, else /tmp/auvmpc-<uid>."""
+    uid = os.getuid()
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg and os.path.isabs(xdg):
+        candidate = os.path.join(xdg, "auvmpc")
+        try:
+            st = os.lstat(xdg)
+        except OSError:
+            st = None
+        if (st is not None and stat.S_ISDIR(st.st_mode) and st.st_uid == uid
+                and st.st_mode & 0o077 == 0 and len(os.fsencode(candidate)) <= MAX_RUNTIME_DIR):
+            return candidate
+    return f"/tmp/auvmpc-{uid}"
+
+
 def domain_of_name(name: str) -> tuple[str, str, str]:
     """(label, prefix, root) as auvmpc's src/ipc/domain.rs derives them from a domain name."""
     if not (1 <= len(name) <= 16 and all(c.islower() or c.isdigit() or c == "-" for c in name)
@@ -120,7 +143,7 @@ def domain_of_name(name: str) -> tuple[str, str, str]:
         raise UserError(f"--domain {name!r}: a domain name is 1-16 of a-z 0-9 '-' "
                         "(e.g. r23936a1f, see the prefix in DIR/config/iceoryx2.toml)", 2)
     # The prefix has '-' replaced by '_'; the root path keeps the name as given.
-    return name, f"auv_{name.replace('-', '_')}_", f"/tmp/auvmpc/{name}/"
+    return name, f"auv_{name.replace('-', '_')}_", f"{runtime_dir()}/{name}/"
 
 
 def domain_of_run(run: Path) -> tuple[str, str, str]:
@@ -455,7 +478,8 @@ def parse_args(argv):
     where.add_argument("--run", metavar="DIR", help="the run directory (auvctl run --out DIR); "
                        "its config/iceoryx2.toml names the domain")
     where.add_argument("--domain", metavar="NAME", help="the domain name, e.g. r23936a1f "
-                       "(prefix auv_NAME_, root /tmp/auvmpc/NAME/)")
+                       "(prefix auv_NAME_, root RUNTIME/NAME/ with RUNTIME $XDG_RUNTIME_DIR/auvmpc "
+                       "or /tmp/auvmpc-UID, as auvctl run prints it)")
     p.add_argument("--ticks", type=int, metavar="N", help="stop after N ticks")
     p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
                    help="give up when nothing has arrived for this long (default 10; also bounds "

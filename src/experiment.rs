@@ -11,6 +11,7 @@ use crate::config::Config;
 use crate::control::Scheme;
 use crate::pipeline::PipelineError;
 use crate::pipeline::supervisor::{RunOptions, run as run_loop};
+use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::report::RunSummary;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -140,13 +141,17 @@ pub enum ExperimentError {
     /// Writing the report failed.
     #[error("writing the report: {0}")]
     Report(String),
+    /// The experiment would write more than an experiment directory may hold, or than the
+    /// disk has free.
+    #[error(transparent)]
+    Budget(#[from] BudgetError),
 }
 
 impl ExperimentError {
-    /// 2 for a bad `--resume`, 130 for an interrupt, 1 otherwise.
+    /// 2 for a bad `--resume` or a refused size, 130 for an interrupt, 1 otherwise.
     pub fn exit_code(&self) -> u8 {
         match self {
-            ExperimentError::BadResume(_) => 2,
+            ExperimentError::BadResume(_) | ExperimentError::Budget(_) => 2,
             ExperimentError::Interrupted { .. } => 130,
             _ => 1,
         }
@@ -221,9 +226,31 @@ pub struct ExperimentRuns {
     pub jobs: usize,
 }
 
+/// The report's own files: the figures grow with the ticks (~0.9 KB per tick measured on
+/// experiment 1 at 100 and 1000 ticks), the rest is small.
+const REPORT_BYTES_PER_TICK: u64 = 1 << 10;
+const REPORT_BYTES: u64 = 1 << 20;
+/// The merged latency logs: one interval per run and file.
+const MERGED_BYTES_PER_RUN: u64 = 2 << 10;
+
+/// Refuses an experiment whose runs and report together would exceed the budget of a run
+/// directory or the free space of `out`, before anything is written.
+fn check_budget(config: &Config, out: &Path) -> Result<(), BudgetError> {
+    let planned = plan(config);
+    let mut total = REPORT_BYTES.saturating_add(config.scenario.ticks.saturating_mul(REPORT_BYTES_PER_TICK));
+    for spec in &planned {
+        let run =
+            RunFiles { ticks: spec.config(config).scenario.ticks, controllers: 1, pace: Pace::Lockstep, qp_numbers: 0 };
+        total = total.saturating_add(run.bytes()).saturating_add(MERGED_BYTES_PER_RUN);
+    }
+    let detail = || format!("{} runs of {} ticks", planned.len(), config.scenario.ticks);
+    budget::check("the experiment", total, detail, out)
+}
+
 /// Runs (or resumes) the experiment's loops. The report is written by
 /// [`crate::report::experiment::write_report`].
 pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRuns, ExperimentError> {
+    check_budget(config, &options.out)?;
     let root = options.out.join(&config.experiment.name);
     let dir = match &options.resume {
         Some(dir) => {
@@ -305,6 +332,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
                         controller_id: 1,
                         busy_poll: false,
                         wait_for_readers: 0,
+                        announce: false,
                         standbys: Vec::new(),
                         scheduled_swaps: Vec::new(),
                     };

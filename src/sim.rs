@@ -13,6 +13,7 @@ use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Sch
 use crate::estimate::{Estimator, Sensor};
 use crate::metrics::{LatencySummary, run_metrics};
 use crate::model::{Disturbance, DisturbanceSample, InputVector, Plant, PlantForces, StateVector};
+use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::record::{QpDumpWriter, TimingWriter, TrajectoryWriter, qp_record};
 use crate::record::{TimingRow, TrajectoryRow};
 use crate::report::RunSummary;
@@ -251,6 +252,9 @@ pub enum SimError {
     /// `--dump-qp` was given for a scheme without a QP.
     #[error("--dump-qp needs the rnn scheme (only MPC-RNN solves a QP), got {0}")]
     NoQp(Scheme),
+    /// The run would write more than a run directory may hold, or than the disk has free.
+    #[error(transparent)]
+    Budget(#[from] BudgetError),
     /// A file could not be written.
     #[error("{path}: {source}")]
     Io {
@@ -264,6 +268,22 @@ pub enum SimError {
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
     move |source| SimError::Io { path: path.to_path_buf(), source }
+}
+
+/// Refuses a run whose files (with its `--dump-qp` file) would exceed the run-directory
+/// budget or the free space, before anything is written.
+fn check_budget(config: &Config, options: &SimOptions, out: &Path) -> Result<(), BudgetError> {
+    let qp_numbers = match options.dump_qp {
+        Some(_) => {
+            let (variables, rows) =
+                config.rnn_settings().layout.dimensions(config.mpc.horizon, config.mpc.control_horizon);
+            budget::qp_numbers(variables, rows)
+        }
+        None => 0,
+    };
+    let files = RunFiles { ticks: config.scenario.ticks, controllers: 1, pace: Pace::InProcess, qp_numbers };
+    let detail = || format!("{} ticks × {} B", files.ticks, files.bytes_per_tick());
+    budget::check("the run", files.bytes(), detail, out)
 }
 
 /// Runs the closed loop of `scheme` for the configured K ticks and writes `config.toml`,
@@ -282,6 +302,7 @@ pub fn run_to_directory(
     if out.exists() && !options.force && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
         return Err(SimError::NotEmpty(out.to_path_buf()));
     }
+    check_budget(config, options, out)?;
     fs::create_dir_all(out).map_err(io_error(out))?;
     let config_path = out.join("config.toml");
     let resolved = toml::to_string(config).expect("the configuration serializes to TOML");

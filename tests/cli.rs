@@ -172,3 +172,39 @@ fn every_bound_is_refused_one_past_it_at_once_and_runs_at_it() {
         }
     }
 }
+
+#[test]
+fn sim_and_exp_beyond_the_directory_budget_are_refused_before_writing() {
+    let tmp = temp_dir();
+    let out = tmp.path().join("out");
+    let dump = tmp.path().join("dump/qps.jsonl");
+    // MPC-RNN's largest QP (260 variables, 800 rows) dumped every tick: ~6.9 MB per tick.
+    let result = run_auvctl(&[
+        "sim",
+        "--scheme",
+        "rnn",
+        "--out",
+        out.to_str().unwrap(),
+        "--dump-qp",
+        dump.to_str().unwrap(),
+        "--set",
+        "mpc.horizon=200",
+        "--set",
+        "mpc.control_horizon=20",
+        "--set",
+        "rnn.amplitude_rows=prediction_horizon",
+        "--set",
+        "scenario.ticks=3000",
+    ]);
+    let message = stderr(&result);
+    assert_eq!(result.status.code(), Some(2), "{message}");
+    assert_eq!(message.lines().count(), 1, "{message}");
+    assert!(message.contains("beyond the 16.0 GiB") && message.contains("3000 ticks"), "{message}");
+    assert!(!out.exists() && !dump.exists(), "nothing may be written");
+    // An experiment of 60 runs of 10⁷ ticks: hundreds of GiB.
+    let result = run_auvctl(&["exp", "--out", out.to_str().unwrap(), "--set", "scenario.ticks=10000000"]);
+    let message = stderr(&result);
+    assert_eq!(result.status.code(), Some(2), "{message}");
+    assert!(message.contains("the experiment would write") && message.contains("60 runs"), "{message}");
+    assert!(!out.exists(), "nothing may be written");
+}

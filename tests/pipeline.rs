@@ -227,9 +227,8 @@ fn a_run_after_a_killed_run_cleans_up_and_works() {
     let mut auvctl =
         spawn_auvctl(&["run", "--scheme", "rnn", "--out", first.to_str().unwrap(), "--set", "scenario.ticks=1000000"]);
     wait_for_lines(&first.join("trajectory.csv"), 50, Duration::from_secs(20));
-    let toml = fs::read_to_string(first.join("config/iceoryx2.toml")).unwrap();
-    let prefix = toml.lines().find_map(|l| l.strip_prefix("prefix = \"")).unwrap().trim_end_matches('"').to_owned();
-    let domain_name = prefix.trim_start_matches("auv_").trim_end_matches('_').to_owned();
+    let domain = auvmpc::pipeline::client::domain_of_run(&first).unwrap();
+    let (root, prefix) = (domain.root_path(), domain.prefix());
     auvctl.signal(nix::sys::signal::Signal::SIGKILL);
     auvctl.wait_timeout(Duration::from_secs(5));
     // Its children notice that their parent is gone and exit.
@@ -238,12 +237,12 @@ fn a_run_after_a_killed_run_cleans_up_and_works() {
         assert!(Instant::now() < deadline, "orphaned pipeline processes did not exit");
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(Path::new(&format!("/tmp/auvmpc/{domain_name}")).exists(), "the killed run left its domain behind");
+    assert!(root.exists(), "the killed run left its domain behind");
     std::thread::sleep(auvmpc::pipeline::supervisor::STALE_AFTER);
     let second = tmp.path().join("second");
     let out = run_auvctl(&["run", "--scheme", "rnn", "--out", second.to_str().unwrap(), "--set", "scenario.ticks=20"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(!Path::new(&format!("/tmp/auvmpc/{domain_name}")).exists(), "the dead run's domain was cleaned");
+    assert!(!root.exists(), "the dead run's domain was cleaned");
     let leftover_shm =
         fs::read_dir("/dev/shm").unwrap().flatten().any(|e| e.file_name().to_string_lossy().starts_with(&prefix));
     assert!(!leftover_shm, "no shared memory of the dead run remains");
@@ -645,4 +644,280 @@ fn experiment_input_errors_are_reported_clearly() {
     ]);
     assert!(capped.status.success(), "{}", String::from_utf8_lossy(&capped.stderr));
     assert!(String::from_utf8_lossy(&capped.stderr).contains("capped at"), "a note on the capped --jobs");
+}
+
+/// What a refusal may take: it happens before anything is spawned or written (milliseconds);
+/// the limit is generous because the machine is shared, and "nothing written" is what shows
+/// that nothing started.
+const REFUSAL_WALL: Duration = Duration::from_secs(5);
+
+/// `auvctl args` (with `env`) exits 2 at once with one line containing `words`, and `out`
+/// does not exist.
+fn refused_at_once(args: &[&str], env: &[(&str, &str)], out: &Path, words: &str) -> String {
+    let started = Instant::now();
+    let result = Process::new(bin("auvctl")).args(args).envs(env.iter().copied()).output().unwrap();
+    let wall = started.elapsed();
+    let message = String::from_utf8_lossy(&result.stderr).into_owned();
+    assert_eq!(result.status.code(), Some(2), "{args:?}: {message}");
+    assert_eq!(message.lines().count(), 1, "{args:?}: one line, got {message:?}");
+    assert!(message.contains(words), "{args:?}: {message:?} lacks {words:?}");
+    assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    assert!(wall < REFUSAL_WALL, "{args:?} took {wall:?}");
+    message
+}
+
+#[test]
+fn a_run_beyond_its_directory_budget_is_refused_and_the_budget_itself_runs() {
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("huge");
+    let dir = out.to_str().unwrap();
+    // 10⁷ realtime ticks with four controllers: ~17.4 GiB estimated, beyond 16 GiB.
+    let mut args = vec!["run", "--scheme", "lmpc", "--out", dir, "--clock", "realtime"];
+    args.extend(["--set", "scenario.ticks=10000000", "--standby", "rnn:2", "--standby", "nmpc:3"]);
+    args.extend(["--standby", "lmpc:4"]);
+    let message = refused_at_once(&args, &[], &out, "beyond the 16.0 GiB");
+    assert!(message.contains("10000000 ticks") && message.contains("4 controllers"), "{message}");
+    // At the bounds — 10⁷ ticks, one controller, within the budget — the run starts and
+    // ticks (interrupted here: it would take hours).
+    let mut running = spawn_auvctl(&["run", "--scheme", "lmpc", "--out", dir, "--set", "scenario.ticks=10000000"]);
+    wait_for_lines(&out.join("trajectory.csv"), 50, Duration::from_secs(30));
+    running.signal(nix::sys::signal::Signal::SIGINT);
+    running.wait_timeout(Duration::from_secs(20));
+    assert!(read_rows(&out).len() >= 50);
+}
+
+#[test]
+fn wait_for_readers_is_bounded_by_the_subscriber_qos_and_its_bound_works() {
+    use auvmpc::pipeline::supervisor::max_outside_readers;
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("readers");
+    let dir = out.to_str().unwrap();
+    let most = max_outside_readers();
+    assert_eq!(most, 3, "auv/estimate: 16 subscribers, the plant and 12 controllers are the loop's own");
+    let past = (most + 1).to_string();
+    let message = refused_at_once(
+        &["run", "--scheme", "lmpc", "--out", dir, "--wait-for-readers", &past],
+        &[],
+        &out,
+        "at most 3",
+    );
+    assert!(message.contains("auv/estimate allows 16 subscribers"), "{message}");
+
+    // At the bound: three readers subscribe, and the run goes ahead and finishes.
+    let at = most.to_string();
+    let mut auvctl = spawn_auvctl(&[
+        "run",
+        "--scheme",
+        "lmpc",
+        "--out",
+        dir,
+        "--set",
+        "scenario.ticks=20",
+        "--wait-for-readers",
+        &at,
+    ]);
+    let iox = out.join("config/iceoryx2.toml");
+    let limit = Instant::now() + Duration::from_secs(20);
+    while !iox.exists() {
+        assert!(Instant::now() < limit, "no {}: {}", iox.display(), auvctl.stderr());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let domain = auvmpc::pipeline::client::domain_of_run(&out).unwrap();
+    let readers: Vec<_> = (0..most)
+        .map(|i| {
+            let node = Services::open(&domain, &format!("test-reader-{i}")).unwrap();
+            let inboxes = (node.plant_state.inbox().unwrap(), node.estimate.inbox().unwrap());
+            (node, inboxes)
+        })
+        .collect();
+    assert_eq!(auvctl.wait_timeout(Duration::from_secs(60)).code(), Some(0), "{}", auvctl.stderr());
+    assert_eq!(read_rows(&out).len(), 20);
+    drop(readers);
+}
+
+/// A short run directory for XDG_RUNTIME_DIR (its `auvmpc` must fit the socket-path limit).
+fn short_private_dir(tag: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::path::PathBuf::from(format!("/tmp/{tag}{}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir(&dir).unwrap();
+    fs::set_permissions(&dir, fs::Permissions::from_mode(0o700)).unwrap();
+    dir
+}
+
+#[test]
+fn the_runtime_directory_is_per_user_private_and_printed() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let tmp = Leftovers::guard();
+    let xdg = short_private_dir("ax");
+    let xdg_str = xdg.to_str().unwrap();
+    let env = [("XDG_RUNTIME_DIR", xdg_str)];
+    let run = |name: &str, env: &[(&str, &str)]| {
+        let out = tmp.path().join(name);
+        let result = Process::new(bin("auvctl"))
+            .args(["run", "--scheme", "lmpc", "--set", "scenario.ticks=5", "--out", out.to_str().unwrap()])
+            .envs(env.iter().copied())
+            .output()
+            .unwrap();
+        (out, result)
+    };
+
+    // $XDG_RUNTIME_DIR of this user, mode 0700: the roots go under $XDG_RUNTIME_DIR/auvmpc.
+    let (out, result) = run("xdg", &env);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(result.status.success(), "{stderr}");
+    let runtime = xdg.join("auvmpc");
+    let meta = fs::metadata(&runtime).unwrap();
+    assert_eq!((meta.permissions().mode() & 0o777, meta.uid()), (0o700, nix::unistd::getuid().as_raw()));
+    let domain = auvmpc::pipeline::client::domain_of_run(&out).unwrap();
+    assert_eq!(domain.root_path().parent(), Some(runtime.as_path()));
+    // Its first line names the domain and the root; stdout is the summary alone.
+    let first = stderr.lines().next().unwrap_or_default();
+    assert!(first.contains(&format!("iceoryx2 domain {}", domain.name())), "{first}");
+    assert!(first.contains(&domain.root_path().display().to_string()), "{first}");
+    assert!(String::from_utf8_lossy(&result.stdout).starts_with("lmpc with kf | seed 1 | 5 ticks"));
+    assert!(!domain.root_path().exists(), "the run removed its domain");
+
+    // A runtime directory open to the group is refused, with what and how to fix it.
+    fs::set_permissions(&runtime, fs::Permissions::from_mode(0o750)).unwrap();
+    let refused = tmp.path().join("refused");
+    let args = ["run", "--scheme", "lmpc", "--out", refused.to_str().unwrap()];
+    let message = refused_at_once(&args, &env, &refused, "mode 750");
+    assert!(message.contains(&runtime.display().to_string()) && message.contains("chmod 700"), "{message}");
+
+    // An XDG_RUNTIME_DIR that is not private (or not the user's) is not used at all.
+    fs::set_permissions(&xdg, fs::Permissions::from_mode(0o755)).unwrap();
+    let (out, result) = run("fallback", &env);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let fallback = std::path::PathBuf::from(format!("/tmp/auvmpc-{}", nix::unistd::getuid().as_raw()));
+    assert_eq!(auvmpc::pipeline::client::domain_of_run(&out).unwrap().root_path().parent(), Some(fallback.as_path()));
+    fs::remove_dir_all(&xdg).unwrap();
+}
+
+#[test]
+fn a_run_removes_global_mgmt_segments_that_no_domain_claims() {
+    // What a node that could not be created leaves: only iceoryx2's 16-byte global_mgmt
+    // segment, with no root. An old one goes; a young one (a run starting now) stays.
+    let tmp = Leftovers::guard();
+    let hash = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+    let segment = |tag: &str| {
+        Path::new(auvmpc::ipc::domain::SHM_DIR)
+            .join(format!("auv_{tag}{:x}_{hash}_node.0_10_0.global_mgmt", std::process::id()))
+    };
+    let (old, young) = (segment("zo"), segment("zy"));
+    fs::write(&old, [0u8; 16]).unwrap();
+    fs::write(&young, [0u8; 16]).unwrap();
+    let long_ago = std::time::SystemTime::now() - Duration::from_secs(60);
+    fs::File::options().write(true).open(&old).unwrap().set_modified(long_ago).unwrap();
+    let out = tmp.path().join("run");
+    let result = run_auvctl(&["run", "--scheme", "lmpc", "--set", "scenario.ticks=3", "--out", out.to_str().unwrap()]);
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    assert!(!old.exists(), "the orphaned segment was removed");
+    assert!(young.exists(), "a young segment may belong to a domain being created");
+    fs::remove_file(&young).unwrap();
+}
+
+/// A system user for [`a_second_user_runs_a_loop_beside_the_first`], removed (with its
+/// runtime directory) when dropped.
+struct TestUser {
+    name: &'static str,
+    uid: u32,
+}
+
+impl TestUser {
+    /// Creates `name` (or reuses it, if an interrupted test left it).
+    fn create(name: &'static str) -> Self {
+        let exists = Process::new("id").args(["-u", name]).output().is_ok_and(|o| o.status.success());
+        if !exists {
+            let created = Process::new("useradd")
+                .args(["--system", "--no-create-home", "--shell", "/usr/sbin/nologin", name])
+                .output()
+                .expect("useradd runs");
+            assert!(created.status.success(), "useradd: {}", String::from_utf8_lossy(&created.stderr));
+        }
+        let id = Process::new("id").args(["-u", name]).output().unwrap();
+        let uid = String::from_utf8_lossy(&id.stdout).trim().parse().expect("a numeric uid");
+        Self { name, uid }
+    }
+}
+
+impl Drop for TestUser {
+    fn drop(&mut self) {
+        let _ = Process::new("userdel").arg(self.name).output();
+        let _ = fs::remove_dir_all(format!("/tmp/auvmpc-{}", self.uid));
+    }
+}
+
+#[test]
+fn a_second_user_runs_a_loop_beside_the_first() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    if !nix::unistd::getuid().is_root() {
+        eprintln!("skipped: creating a second user needs root (useradd, runuser); run the suite as root to check it");
+        return;
+    }
+    let user = TestUser::create("auvmpc-second");
+    // The second user reads a copy of the binaries and writes its own output directory;
+    // the test directory becomes traversable (0711) for it, nothing else of ours readable.
+    let tmp = Leftovers::guard();
+    fs::set_permissions(tmp.path(), fs::Permissions::from_mode(0o711)).unwrap();
+    let bin_dir = tmp.path().join("bin");
+    fs::create_dir(&bin_dir).unwrap();
+    for name in ["auvctl", "auv-plant", "auv-estimator", "auv-controller"] {
+        fs::copy(bin(name), bin_dir.join(name)).unwrap();
+        fs::set_permissions(bin_dir.join(name), fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    fs::set_permissions(&bin_dir, fs::Permissions::from_mode(0o755)).unwrap();
+    let theirs = tmp.path().join("second");
+    fs::create_dir(&theirs).unwrap();
+    std::os::unix::fs::chown(&theirs, Some(user.uid), None).unwrap();
+
+    // Our loop runs in real time; theirs starts while it runs.
+    let ours = tmp.path().join("first");
+    let realtime = ["--clock", "realtime", "--period-ms", "50"];
+    let mut first = spawn_auvctl(
+        &[&["run", "--scheme", "lmpc", "--out", ours.to_str().unwrap(), "--set", "scenario.ticks=60"][..], &realtime]
+            .concat(),
+    );
+    wait_for_lines(&ours.join("trajectory.csv"), 5, Duration::from_secs(30));
+    let their_run = theirs.join("run");
+    let mut command = Process::new("runuser");
+    command.args(["-u", user.name, "--"]).arg(bin_dir.join("auvctl"));
+    command.args(["run", "--scheme", "nmpc", "--set", "scenario.ticks=40", "--out", their_run.to_str().unwrap()]);
+    command.args(realtime);
+    let mut second = processes::Child::spawn(command);
+    wait_for_lines(&their_run.join("trajectory.csv"), 5, Duration::from_secs(30));
+
+    // Both loops live at once, each in its own runtime directory: 0700 and its user's.
+    let our_domain = auvmpc::pipeline::client::domain_of_run(&ours).unwrap();
+    let their_domain = auvmpc::pipeline::client::domain_of_run(&their_run).unwrap();
+    assert!(our_domain.root_path().exists() && their_domain.root_path().exists(), "both loops run");
+    let our_dir = our_domain.root_path().parent().unwrap().to_path_buf();
+    let their_dir = their_domain.root_path().parent().unwrap().to_path_buf();
+    assert_eq!(their_dir, Path::new(&format!("/tmp/auvmpc-{}", user.uid)));
+    assert_ne!(our_dir, their_dir);
+    for (dir, uid) in [(&our_dir, 0), (&their_dir, user.uid)] {
+        let meta = fs::symlink_metadata(dir).unwrap();
+        assert!(meta.is_dir());
+        assert_eq!(meta.permissions().mode() & 0o777, 0o700, "{}", dir.display());
+        assert_eq!(meta.uid(), uid, "{}", dir.display());
+    }
+
+    assert_eq!(first.wait_timeout(Duration::from_secs(60)).code(), Some(0), "ours: {}", first.stderr());
+    assert_eq!(second.wait_timeout(Duration::from_secs(60)).code(), Some(0), "theirs: {}", second.stderr());
+    assert_eq!(read_rows(&ours).len(), 60);
+    assert_eq!(read_rows(&their_run).len(), 40);
+    // Each run removed its own files, shared memory included.
+    for domain in [&our_domain, &their_domain] {
+        assert!(!domain.root_path().exists(), "{} left behind", domain.root_path().display());
+        let prefix = domain.prefix();
+        let left: Vec<_> = fs::read_dir(auvmpc::ipc::domain::SHM_DIR)
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .map(|e| e.file_name())
+            .collect();
+        assert!(left.is_empty(), "{prefix}: {left:?}");
+    }
+    drop(tmp);
+    drop(user);
 }

@@ -5,7 +5,7 @@ pub mod domain;
 pub mod samples;
 pub mod services;
 
-pub use domain::Domain;
+pub use domain::{Domain, runtime_dir};
 pub use samples::{
     Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, LAYOUT_VERSION,
     MAX_CONTROLLERS, NodeStatus, PlantState, Rejection, Supervisor, SwitchEvent,
@@ -36,6 +36,14 @@ pub enum IpcError {
     /// A domain name outside `[a-z0-9-]{1,16}`.
     #[error("domain name `{0}` must be 1–16 characters of a-z, 0-9 and -")]
     BadDomain(String),
+    /// The per-user runtime directory (or a run's root) cannot be used.
+    #[error("iceoryx2 runtime directory {}: {problem}", dir.display())]
+    RuntimeDir {
+        /// The directory.
+        dir: std::path::PathBuf,
+        /// What is wrong with it and how to fix it.
+        problem: String,
+    },
 }
 
 impl IpcError {

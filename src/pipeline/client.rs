@@ -7,15 +7,25 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// The domain of the loop whose run directory is `dir` (from its `config/iceoryx2.toml`).
+/// The domain of the loop whose run directory is `dir`, from its `config/iceoryx2.toml`: the
+/// root path written there (so a reader finds the run wherever its runtime directory was)
+/// and the name from it (older files without a root: from the prefix).
 pub fn domain_of_run(dir: &Path) -> Result<Domain, PipelineError> {
     let path = dir.join("config/iceoryx2.toml");
     let text = std::fs::read_to_string(&path).map_err(|source| PipelineError::Io { path: path.clone(), source })?;
-    let prefix = text
-        .lines()
-        .find_map(|l| l.trim().strip_prefix("prefix = \""))
-        .map(|p| p.trim_end_matches('"'))
-        .ok_or_else(|| PipelineError::Process(format!("{}: no prefix line", path.display())))?;
+    let value = |key: &str| {
+        text.lines()
+            .find_map(|l| l.trim().strip_prefix(key)?.trim_start().strip_prefix('='))
+            .map(|v| v.trim().trim_matches('"'))
+    };
+    let root = value("root-path").map(std::path::PathBuf::from);
+    if let Some(root) = root
+        && let Some(name) = root.file_name().map(|n| n.to_string_lossy().into_owned())
+    {
+        return Ok(Domain::with_root(&name, root)?);
+    }
+    let prefix =
+        value("prefix").ok_or_else(|| PipelineError::Process(format!("{}: no prefix line", path.display())))?;
     let name = prefix.strip_prefix("auv_").and_then(|p| p.strip_suffix('_')).unwrap_or(prefix).replace('_', "-");
     Ok(Domain::new(&name)?)
 }

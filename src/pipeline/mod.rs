@@ -73,6 +73,9 @@ pub enum PipelineError {
     /// Run options that contradict each other (what, and how to fix it).
     #[error("{0}")]
     Usage(String),
+    /// The run would write more than a run directory may hold, or than the disk has free.
+    #[error(transparent)]
+    Budget(#[from] crate::record::budget::BudgetError),
     /// SIGINT/SIGTERM stopped the run.
     #[error("interrupted at tick {ticks}: the run directory {} keeps every completed tick; rerun the same command with a new --out to start over", dir.display())]
     Interrupted {
@@ -91,8 +94,9 @@ impl PipelineError {
             PipelineError::Config(_)
             | PipelineError::NotEmpty(_)
             | PipelineError::Clock(_)
-            | PipelineError::Usage(_) => 2,
-            PipelineError::Ipc(IpcError::BadDomain(_)) => 2,
+            | PipelineError::Usage(_)
+            | PipelineError::Budget(_) => 2,
+            PipelineError::Ipc(IpcError::BadDomain(_) | IpcError::RuntimeDir { .. }) => 2,
             PipelineError::NoCommand { .. } => 3,
             PipelineError::Interrupted { .. } => 130,
             _ => 1,

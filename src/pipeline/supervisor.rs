@@ -5,7 +5,7 @@ use super::{PipelineError, Woke, attach, io_error, new_waitset, wait};
 use crate::cli::ClockArgs;
 use crate::config::Config;
 use crate::control::Scheme;
-use crate::ipc::services::{ESTIMATE, PLANT_STATE};
+use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::{
     ControlRequest, ControlResponse, Domain, LAYOUT_VERSION, MAX_CONTROLLERS, NodeStatus, Services, Supervisor,
     SwitchEvent,
@@ -13,6 +13,7 @@ use crate::ipc::{
 use crate::metrics::{LatencySummary, run_metrics};
 use crate::pipeline::fleet::{Fleet, start_error};
 use crate::pipeline::plant::PlantReport;
+use crate::record::budget::{self, Pace, RunFiles};
 use crate::record::events::{EventWriter, read_events};
 use crate::record::latency::{read_interval_log, summarize};
 use crate::record::{read_timing, read_trajectory};
@@ -52,8 +53,11 @@ pub struct RunOptions {
     /// Swaps planned ahead: (first tick, controller id), in tick order.
     pub scheduled_swaps: Vec<(u64, u32)>,
     /// Outside readers (e.g. `scripts/watch_state.py`) to wait for, subscribed to both
-    /// `auv/plant/state` and `auv/estimate`, before tick 0.
+    /// `auv/plant/state` and `auv/estimate`, before tick 0; at most [`max_outside_readers`].
     pub wait_for_readers: usize,
+    /// Print the run's iceoryx2 domain (name, root) on stderr once it exists, for outside
+    /// readers.
+    pub announce: bool,
 }
 
 /// A child process that is killed and reaped if it is still running when dropped, so that
@@ -182,11 +186,13 @@ fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineError> {
 pub const STALE_AFTER: Duration = Duration::from_secs(2);
 
 /// Removes the files of earlier runs' domains whose processes are all gone (a run killed
-/// before it could clean up). A domain with a live node, or younger than [`STALE_AFTER`], is
-/// left alone: deleting a live run's files would corrupt it.
+/// before it could clean up), in this user's runtime directory only, and the `global_mgmt`
+/// segments of this user that no domain root claims any more (see
+/// [`crate::ipc::domain::remove_orphaned_shared_memory`]). A domain with a live node, or
+/// younger than [`STALE_AFTER`], is left alone: deleting a live run's files would corrupt it.
 pub fn clean_stale_domains() {
-    let Ok(entries) = fs::read_dir("/tmp/auvmpc") else { return };
-    for entry in entries.flatten() {
+    let base = crate::ipc::runtime_dir();
+    for entry in fs::read_dir(&base).into_iter().flatten().flatten() {
         let young = entry
             .metadata()
             .and_then(|m| m.modified())
@@ -200,6 +206,23 @@ pub fn clean_stale_domains() {
             tracing::info!(domain = domain.name(), "removed the files of a dead run");
         }
     }
+    // Every place a root of this user can be claims its domains: with and without
+    // XDG_RUNTIME_DIR, and the shared /tmp/auvmpc of earlier versions.
+    let roots =
+        [base, PathBuf::from(format!("/tmp/auvmpc-{}", crate::ipc::domain::user_id())), PathBuf::from("/tmp/auvmpc")];
+    for prefix in crate::ipc::domain::remove_orphaned_shared_memory(&roots, STALE_AFTER) {
+        tracing::info!(prefix, "removed shared memory of a domain without a root");
+    }
+}
+
+/// Removes the run's domain files when the run ends, however it ends: declared before the
+/// run's processes, it is dropped after they are reaped.
+struct DomainFiles(Domain);
+
+impl Drop for DomainFiles {
+    fn drop(&mut self) {
+        remove_domain_files(&self.0);
+    }
 }
 
 /// How long a finished run waits for outside readers to detach before leaving its files.
@@ -210,6 +233,9 @@ const READERS_DETACH: Duration = Duration::from_secs(2);
 /// the files under a live node corrupts it; if one stays past [`READERS_DETACH`], the files
 /// are left to a later run's [`clean_stale_domains`].
 fn remove_domain_files(domain: &Domain) {
+    if domain.iceoryx_config().is_err() {
+        return; // not a directory of ours: nothing of this run can be in it
+    }
     let limit = Instant::now() + READERS_DETACH;
     while domain.live_nodes() > 0 {
         if Instant::now() > limit {
@@ -224,6 +250,41 @@ fn remove_domain_files(domain: &Domain) {
     if let Err(e) = domain.remove_files() {
         tracing::warn!("could not remove the files of domain {}: {e}", domain.name());
     }
+}
+
+/// The most `--wait-for-readers` may ask for: an outside reader takes one subscriber on both
+/// `auv/plant/state` and `auv/estimate`, whose QoS ([`crate::ipc::services::qos`]) caps
+/// them, and the loop's own must still fit — on the state the supervisor and the estimator,
+/// on the estimate the plant and up to [`MAX_CONTROLLERS`] controllers (standbys may join).
+pub fn max_outside_readers() -> usize {
+    let state = qos(PLANT_STATE).max_subscribers.saturating_sub(2);
+    let estimate = qos(ESTIMATE).max_subscribers.saturating_sub(1 + MAX_CONTROLLERS);
+    state.min(estimate)
+}
+
+fn check_readers(readers: usize) -> Result<(), PipelineError> {
+    let most = max_outside_readers();
+    if readers <= most {
+        return Ok(());
+    }
+    Err(PipelineError::Usage(format!(
+        "--wait-for-readers {readers}: at most {most} outside readers fit: {ESTIMATE} allows {} subscribers \
+         (its QoS), of which the plant and up to {MAX_CONTROLLERS} controllers are the loop's own",
+        qos(ESTIMATE).max_subscribers
+    )))
+}
+
+/// Refuses a run whose files would exceed the run-directory budget or the free space
+/// ([`crate::record::budget`]), before anything is written.
+fn check_budget(config: &Config, options: &RunOptions, clock: &super::Clock) -> Result<(), PipelineError> {
+    let pace = match clock {
+        super::Clock::Realtime { period, .. } => Pace::Realtime(period.as_secs_f64()),
+        super::Clock::Lockstep { .. } => Pace::Lockstep,
+    };
+    let files =
+        RunFiles { ticks: config.scenario.ticks, controllers: 1 + options.standbys.len() as u64, pace, qp_numbers: 0 };
+    let detail = || format!("{} ticks × {} B, {} controllers", files.ticks, files.bytes_per_tick(), files.controllers);
+    Ok(budget::check("the run", files.bytes(), detail, &options.out)?)
 }
 
 /// Distinct ids, at most [`MAX_CONTROLLERS`], and planned swaps to known controllers at
@@ -276,15 +337,29 @@ fn common_args(domain: &Domain, out: &Path) -> Vec<String> {
 pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, PipelineError> {
     let clock = options.clock.clock(config.scenario.ts)?;
     check_controllers(options, config.scenario.ticks)?;
+    check_readers(options.wait_for_readers)?;
+    check_budget(config, options, &clock)?;
+    let domain = Domain::unique();
+    // Refuses a runtime directory of another user before anything is written.
+    domain.iceoryx_config()?;
     let out = &options.out;
     prepare_directory(out, options.force)?;
     let config_path = out.join("config.toml");
     fs::write(&config_path, toml::to_string(config).expect("the configuration serializes"))
         .map_err(io_error(config_path))?;
     clean_stale_domains();
-    let domain = Domain::unique();
+    let domain_files = DomainFiles(domain.clone());
     let iox_path = out.join("config/iceoryx2.toml");
     fs::write(&iox_path, domain.iceoryx_toml()).map_err(io_error(iox_path))?;
+    if options.announce {
+        eprintln!(
+            "auvctl: iceoryx2 domain {} (prefix {}, root {}); outside readers: --run {} (config/iceoryx2.toml)",
+            domain.name(),
+            domain.prefix(),
+            domain.root_path().display(),
+            out.display()
+        );
+    }
 
     let services = Services::open(&domain, "auvctl")?;
     let status_in = services.status.inbox()?;
@@ -531,7 +606,7 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     drop(waitset);
     drop((status_in, commands_in, states_in, switches_in, requests_in, responses, orders));
     drop(services);
-    remove_domain_files(&domain);
+    drop(domain_files);
 
     let report = read_plant_report(out);
     if interrupted {

@@ -1,6 +1,7 @@
 //! Files a run writes: trajectory and timing CSVs, QP dumps, the binary run log, latency
 //! histograms and the supervisor's event log.
 
+pub mod budget;
 pub mod events;
 pub mod export;
 pub mod latency;
