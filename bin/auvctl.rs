@@ -6,7 +6,8 @@ use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, init_logging};
 use auvmpc::config::ConfigError;
 use auvmpc::control::Scheme;
 use auvmpc::experiment::{ExperimentError, ExperimentOptions};
-use auvmpc::ipc::{ControlRequest, ControlResponse};
+use auvmpc::ipc::{ControlRequest, ControlResponse, IpcError};
+use auvmpc::monitor::feed::MonitorError;
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers, wait_until_answering};
 use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
@@ -43,6 +44,12 @@ fn exit_code(error: &anyhow::Error) -> u8 {
         }
         if let Some(e) = cause.downcast_ref::<PipelineError>() {
             return e.exit_code();
+        }
+        // A domain named wrongly, or in a directory the user may not use (another user's).
+        if let Some(MonitorError::Ipc(IpcError::BadDomain(_) | IpcError::RuntimeDir { .. })) =
+            cause.downcast_ref::<MonitorError>()
+        {
+            return 2;
         }
         if let Some(e) = cause.downcast_ref::<ExperimentError>() {
             return e.exit_code();

@@ -59,18 +59,19 @@ pub fn ensure_private_dir(dir: &Path, create: bool) -> Result<(), IpcError> {
             Err(e) => return Err(refuse(format!("cannot create it ({e})"))),
         }
     }
-    let meta = std::fs::symlink_metadata(dir)
-        .map_err(|e| refuse(format!("cannot read it ({e}); is the run still going, and was it started by you?")))?;
+    let meta = std::fs::symlink_metadata(dir).map_err(|e| refuse(format!("cannot read it ({e})")))?;
     let uid = user_id();
     if !meta.is_dir() {
         return Err(refuse("is not a directory (or is a symbolic link); remove it".into()));
     }
     if meta.uid() != uid {
-        return Err(refuse(format!(
-            "belongs to uid {}, not to you (uid {uid}); auvmpc never uses another user's directory: \
-             remove it (as its owner or root), or set XDG_RUNTIME_DIR to a directory of yours with mode 0700",
-            meta.uid()
-        )));
+        let advice = if create {
+            "auvmpc never uses another user's directory: remove it (as its owner or root), \
+             or set XDG_RUNTIME_DIR to a directory of yours with mode 0700"
+        } else {
+            "the run is another user's, and only that user can attach to it"
+        };
+        return Err(refuse(format!("belongs to uid {}, not to you (uid {uid}); {advice}", meta.uid())));
     }
     let mode = meta.permissions().mode() & 0o777;
     if mode & 0o077 != 0 {

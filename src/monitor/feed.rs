@@ -61,6 +61,7 @@ pub fn watch(
     refresh: Duration,
     mut update: impl FnMut(&MonitorState) -> Flow,
 ) -> Result<Ended, MonitorError> {
+    domain.iceoryx_config()?; // a root in another user's directory says so, not "no loop"
     let root = domain.root_path();
     if !root.exists() || domain.live_nodes() == 0 {
         return Err(MonitorError::NoLoop(domain.name().to_owned(), root.display().to_string()));

@@ -166,7 +166,7 @@ fn free_space(dir: &Path) -> Option<u64> {
     let absolute = std::path::absolute(dir).ok()?;
     let existing = absolute.ancestors().find(|p| p.exists())?;
     let stats = nix::sys::statvfs::statvfs(existing).ok()?;
-    Some(u64::from(stats.blocks_available()).saturating_mul(u64::from(stats.fragment_size())))
+    Some(stats.blocks_available().saturating_mul(stats.fragment_size()))
 }
 
 #[cfg(test)]
