@@ -213,13 +213,8 @@ fn a_run_waits_for_its_readers_and_they_see_every_tick() {
         "--out",
         run.to_str().unwrap(),
     ]);
-    let iox = run.join("config/iceoryx2.toml");
+    let domain = processes::wait_for_domain(&run, &auvctl, Duration::from_secs(20));
     let limit = Instant::now() + Duration::from_secs(20);
-    while !iox.exists() {
-        assert!(Instant::now() < limit, "no {}: {}", iox.display(), auvctl.stderr());
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let domain = auvmpc::pipeline::client::domain_of_run(&run).unwrap();
     // Every process ready, and still no tick 300 ms later (a 40-tick lockstep run takes
     // ~20 ms here once it starts).
     use auvmpc::ipc::NodeStatus;

@@ -716,13 +716,7 @@ fn wait_for_readers_is_bounded_by_the_subscriber_qos_and_its_bound_works() {
         "--wait-for-readers",
         &at,
     ]);
-    let iox = out.join("config/iceoryx2.toml");
-    let limit = Instant::now() + Duration::from_secs(20);
-    while !iox.exists() {
-        assert!(Instant::now() < limit, "no {}: {}", iox.display(), auvctl.stderr());
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let domain = auvmpc::pipeline::client::domain_of_run(&out).unwrap();
+    let domain = processes::wait_for_domain(&out, &auvctl, Duration::from_secs(20));
     let readers: Vec<_> = (0..most)
         .map(|i| {
             let node = Services::open(&domain, &format!("test-reader-{i}")).unwrap();

@@ -173,6 +173,18 @@ pub fn wait_for_lines(file: &Path, rows: usize, limit: Duration) {
     }
 }
 
+/// Waits until the run `child` writes into `run` has named its iceoryx2 domain (in
+/// `config/iceoryx2.toml`), and returns it.
+pub fn wait_for_domain(run: &Path, child: &Child, limit: Duration) -> Domain {
+    let iox = run.join("config/iceoryx2.toml");
+    let deadline = Instant::now() + limit;
+    while !iox.exists() {
+        assert!(Instant::now() < deadline, "no {}: {}", iox.display(), child.stderr());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    auvmpc::pipeline::client::domain_of_run(run).unwrap()
+}
+
 /// Waits until a process of each of `roles` ([`NodeStatus::PLANT`], …) has reported ready
 /// in `domain`.
 pub fn wait_until_ready(domain: &Domain, roles: &[u32], limit: Duration) {
