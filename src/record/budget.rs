@@ -187,8 +187,15 @@ mod tests {
     #[test]
     fn the_limit_is_exact_and_absurd_runs_saturate() {
         let here = std::env::temp_dir();
-        assert!(check("x", MAX_RUN_BYTES.min(1 << 20), String::new, &here).is_ok());
+        assert!(check("x", 1 << 20, String::new, &here).is_ok());
+        // At the limit only the free space can refuse (this disk may have less than 16 GiB).
+        assert!(!matches!(check("x", MAX_RUN_BYTES, String::new, &here), Err(BudgetError::TooLarge { .. })));
         assert!(matches!(check("x", MAX_RUN_BYTES + 1, String::new, &here), Err(BudgetError::TooLarge { .. })));
+        let free = free_space(&here).expect("statvfs answers for the temp dir");
+        assert!(matches!(
+            check("x", free + 1, String::new, &here),
+            Err(BudgetError::NoSpace { .. }) | Err(BudgetError::TooLarge { .. })
+        ));
         let absurd = RunFiles { ticks: u64::MAX, controllers: 12, pace: Pace::Realtime(1e300), qp_numbers: 1 << 40 };
         assert_eq!(absurd.bytes(), u64::MAX);
         assert_eq!(human(16 << 30), "16.0 GiB");
