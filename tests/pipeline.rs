@@ -724,9 +724,12 @@ fn wait_for_readers_is_bounded_by_the_subscriber_qos_and_its_bound_works() {
             (node, inboxes)
         })
         .collect();
+    // Readers that leave once the last tick is written let the run remove its files itself.
+    wait_for_lines(&out.join("trajectory.csv"), 20, Duration::from_secs(60));
+    drop(readers);
     assert_eq!(auvctl.wait_timeout(Duration::from_secs(60)).code(), Some(0), "{}", auvctl.stderr());
     assert_eq!(read_rows(&out).len(), 20);
-    drop(readers);
+    assert!(!domain.root_path().exists(), "{} left behind", domain.root_path().display());
 }
 
 /// A short run directory for XDG_RUNTIME_DIR (its `auvmpc` must fit the socket-path limit).
