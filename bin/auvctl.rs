@@ -111,6 +111,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 controller_id: args.id,
                 busy_poll: args.busy_poll,
                 wait_for_readers: args.wait_for_readers,
+                announce: true,
                 standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
                 scheduled_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
             };
@@ -474,6 +475,8 @@ struct RunArgs {
     swap_at: Vec<SwapAt>,
     /// Hold tick 0 until N outside readers (e.g. scripts/watch_state.py --run DIR) are
     /// subscribed to auv/plant/state and auv/estimate, so they see every tick (waits ≤ 60 s).
+    /// At most 3: the topics' QoS allows 16 subscribers, and the loop keeps room for its own
+    /// (the plant and up to 12 controllers on auv/estimate).
     #[arg(long, value_name = "N", default_value_t = 0)]
     wait_for_readers: usize,
 }

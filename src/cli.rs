@@ -290,6 +290,16 @@ fn own_code(e: &(dyn std::error::Error + 'static)) -> Option<crate::exit::Exit> 
     if let Some(e) = e.downcast_ref::<ReplayError>() {
         return Some(e.exit());
     }
+    // A domain named wrongly, or in a directory the user may not use (another user's).
+    if let Some(crate::monitor::feed::MonitorError::Ipc(
+        crate::ipc::IpcError::BadDomain(_) | crate::ipc::IpcError::RuntimeDir { .. },
+    )) = e.downcast_ref::<crate::monitor::feed::MonitorError>()
+    {
+        return Some(Exit::Usage);
+    }
+    if e.is::<crate::record::budget::BudgetError>() {
+        return Some(Exit::Usage);
+    }
     if let Some(ExportError::RunLog(_)) = e.downcast_ref::<ExportError>() {
         return Some(Exit::Usage);
     }

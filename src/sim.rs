@@ -13,6 +13,7 @@ use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Sch
 use crate::estimate::{Estimator, Sensor};
 use crate::metrics::{LatencySummary, run_metrics};
 use crate::model::{Disturbance, DisturbanceSample, InputVector, Plant, PlantForces, StateVector};
+use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::record::{QpDumpWriter, TimingWriter, TrajectoryWriter, qp_record};
 use crate::record::{TimingRow, TrajectoryRow};
 use crate::report::RunSummary;
@@ -299,6 +300,9 @@ pub enum SimError {
     /// `--dump-qp` was given for a scheme without a QP.
     #[error("--dump-qp needs the rnn scheme (only MPC-RNN solves a QP), got {0}")]
     NoQp(Scheme),
+    /// The run would write more than a run directory may hold, or than the disk has free.
+    #[error(transparent)]
+    Budget(#[from] BudgetError),
     /// A file could not be written.
     #[error("{path}: {source}")]
     Io {
@@ -334,7 +338,7 @@ impl SimError {
     pub fn exit(&self) -> crate::exit::Exit {
         use crate::exit::Exit;
         match self {
-            SimError::NotEmpty(_) | SimError::NoQp(_) | SimError::Busy(_) => Exit::Usage,
+            SimError::NotEmpty(_) | SimError::NoQp(_) | SimError::Busy(_) | SimError::Budget(_) => Exit::Usage,
             SimError::Diverged(_) | SimError::EstimateDiverged(_) => Exit::Died,
             SimError::Interrupted { .. } => Exit::Interrupted,
             SimError::Io { .. } => Exit::Failed,
@@ -344,6 +348,22 @@ impl SimError {
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
     move |source| SimError::Io { path: path.to_path_buf(), source }
+}
+
+/// Refuses a run whose files (with its `--dump-qp` file) would exceed the run-directory
+/// budget or the free space, before anything is written.
+fn check_budget(config: &Config, options: &SimOptions, out: &Path) -> Result<(), BudgetError> {
+    let qp_numbers = match options.dump_qp {
+        Some(_) => {
+            let (variables, rows) =
+                config.rnn_settings().layout.dimensions(config.mpc.horizon, config.mpc.control_horizon);
+            budget::qp_numbers(variables, rows)
+        }
+        None => 0,
+    };
+    let files = RunFiles { ticks: config.scenario.ticks, controllers: 1, pace: Pace::InProcess, qp_numbers };
+    let detail = || format!("{} ticks × {} B", files.ticks, files.bytes_per_tick());
+    budget::check("the run", files.bytes(), detail, out)
 }
 
 /// Runs the closed loop of `scheme` for the configured K ticks and writes `config.toml`,
@@ -362,6 +382,8 @@ pub fn run_to_directory(
     if options.dump_qp.is_some() && scheme != Scheme::Rnn {
         return Err(SimError::NoQp(scheme));
     }
+    // The budget first: a refused run writes nothing, not even the directory and its lock.
+    check_budget(config, options, out)?;
     let _lock = crate::record::lock::DirLock::acquire(out)?;
     if !options.force && !crate::record::lock::is_empty_but_lock(out).map_err(io_error(out))? {
         return Err(SimError::NotEmpty(out.to_path_buf()));

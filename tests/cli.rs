@@ -128,3 +128,83 @@ fn dump_qp_writes_one_checkable_qp_per_tick() {
         assert!(relative_error(&solution, &reference) < 1e-6, "tick {k}");
     }
 }
+
+#[test]
+fn every_bound_is_refused_one_past_it_at_once_and_runs_at_it() {
+    // One past a bound: exit 2, one located line naming the bound, nothing written. The
+    // refusal happens while the configuration is validated, before anything is created;
+    // the wall-time limit is generous (5 s for what takes milliseconds) because the
+    // machine is shared, and "nothing written" is what shows nothing started.
+    let tmp = temp_dir();
+    for (i, bound) in crate::config::bounds().into_iter().enumerate() {
+        let scheme = if bound.key.starts_with("rnn.") { "rnn" } else { "nmpc" };
+        let out_dir = tmp.path().join(format!("past-{i}"));
+        let mut args = vec!["sim", "--scheme", scheme, "--out", out_dir.to_str().unwrap()];
+        for set in &bound.past {
+            args.extend(["--set", set]);
+        }
+        let started = std::time::Instant::now();
+        let refused = run_auvctl(&args);
+        let wall = started.elapsed();
+        let message = stderr(&refused);
+        assert_eq!(refused.status.code(), Some(2), "{:?}: {message}", bound.past);
+        assert_eq!(message.lines().count(), 1, "{:?}: {message:?}", bound.past);
+        assert!(message.contains(&format!(": {}: ", bound.key)) && message.contains(bound.words), "{message}");
+        assert!(!out_dir.exists(), "{:?} wrote output", bound.past);
+        assert!(wall < std::time::Duration::from_secs(5), "{:?} took {wall:?}", bound.past);
+
+        // At the bound: a short run works (or, where even that is long, e.g. 10⁷ ticks or
+        // an experiment, the configuration is accepted).
+        let out_dir = tmp.path().join(format!("at-{i}"));
+        let mut args = if bound.runnable {
+            vec!["sim", "--scheme", scheme, "--out", out_dir.to_str().unwrap(), "--set", "scenario.ticks=2"]
+        } else {
+            vec!["config", "show"]
+        };
+        for set in &bound.at {
+            args.extend(["--set", set]);
+        }
+        let accepted = run_auvctl(&args);
+        assert!(accepted.status.success(), "{:?}: {}", bound.at, stderr(&accepted));
+        if bound.runnable {
+            let rows = fs::read_to_string(out_dir.join("trajectory.csv")).unwrap().lines().count();
+            assert_eq!(rows, 3, "{:?}: a header and two ticks", bound.at);
+        }
+    }
+}
+
+#[test]
+fn sim_and_exp_beyond_the_directory_budget_are_refused_before_writing() {
+    let tmp = temp_dir();
+    let out = tmp.path().join("out");
+    let dump = tmp.path().join("dump/qps.jsonl");
+    // MPC-RNN's largest QP (260 variables, 800 rows) dumped every tick: ~6.9 MB per tick.
+    let result = run_auvctl(&[
+        "sim",
+        "--scheme",
+        "rnn",
+        "--out",
+        out.to_str().unwrap(),
+        "--dump-qp",
+        dump.to_str().unwrap(),
+        "--set",
+        "mpc.horizon=200",
+        "--set",
+        "mpc.control_horizon=20",
+        "--set",
+        "rnn.amplitude_rows=prediction_horizon",
+        "--set",
+        "scenario.ticks=3000",
+    ]);
+    let message = stderr(&result);
+    assert_eq!(result.status.code(), Some(2), "{message}");
+    assert_eq!(message.lines().count(), 1, "{message}");
+    assert!(message.contains("beyond the 16.0 GiB") && message.contains("3000 ticks"), "{message}");
+    assert!(!out.exists() && !dump.exists(), "nothing may be written");
+    // An experiment of 60 runs of 10⁷ ticks: hundreds of GiB.
+    let result = run_auvctl(&["exp", "--out", out.to_str().unwrap(), "--set", "scenario.ticks=10000000"]);
+    let message = stderr(&result);
+    assert_eq!(result.status.code(), Some(2), "{message}");
+    assert!(message.contains("the experiment would write") && message.contains("60 runs"), "{message}");
+    assert!(!out.exists(), "nothing may be written");
+}

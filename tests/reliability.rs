@@ -426,7 +426,7 @@ fn an_interrupted_sim_exits_130_and_keeps_its_ticks() {
     let tmp = Leftovers::guard();
     let dir = tmp.path().join("sim");
     let mut sim =
-        spawn_auvctl(&["sim", "--scheme", "nmpc", "--set", "scenario.ticks=5000000", "--out", dir.to_str().unwrap()]);
+        spawn_auvctl(&["sim", "--scheme", "nmpc", "--set", "scenario.ticks=1000000", "--out", dir.to_str().unwrap()]);
     wait_for_lines(&dir.join("trajectory.csv"), 100, Duration::from_secs(30));
     sim.signal(Signal::SIGINT);
     let status = sim.wait_timeout(Duration::from_secs(10));

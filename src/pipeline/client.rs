@@ -72,16 +72,25 @@ impl From<crate::ipc::IpcError> for ClientError {
     }
 }
 
-/// The domain of the loop whose run directory is `dir` (from its `config/iceoryx2.toml`).
+/// The domain of the loop whose run directory is `dir`, from its `config/iceoryx2.toml`: the
+/// root path written there (so a reader finds the run wherever its runtime directory was)
+/// and the name from it (older files without a root: from the prefix).
 pub fn domain_of_run(dir: &Path) -> Result<Domain, ClientError> {
     let not_a_run = |reason: String| ClientError::NotARun { dir: dir.to_path_buf(), reason };
     let path = dir.join("config/iceoryx2.toml");
     let text = std::fs::read_to_string(&path).map_err(|e| not_a_run(e.to_string()))?;
-    let prefix = text
-        .lines()
-        .find_map(|l| l.trim().strip_prefix("prefix = \""))
-        .map(|p| p.trim_end_matches('"'))
-        .ok_or_else(|| not_a_run("no prefix line".into()))?;
+    let value = |key: &str| {
+        text.lines()
+            .find_map(|l| l.trim().strip_prefix(key)?.trim_start().strip_prefix('='))
+            .map(|v| v.trim().trim_matches('"'))
+    };
+    let root = value("root-path").map(std::path::PathBuf::from);
+    if let Some(root) = root
+        && let Some(name) = root.file_name().map(|n| n.to_string_lossy().into_owned())
+    {
+        return Ok(Domain::with_root(&name, root)?);
+    }
+    let prefix = value("prefix").ok_or_else(|| not_a_run("no prefix line".into()))?;
     let name = prefix.strip_prefix("auv_").and_then(|p| p.strip_suffix('_')).unwrap_or(prefix).replace('_', "-");
     Domain::new(&name).map_err(|e| not_a_run(e.to_string()))
 }

@@ -100,6 +100,9 @@ pub enum PipelineError {
     /// Run options that contradict each other (what, and how to fix it).
     #[error("{0}")]
     Usage(String),
+    /// The run would write more than a run directory may hold, or than the disk has free.
+    #[error(transparent)]
+    Budget(#[from] crate::record::budget::BudgetError),
     /// A stopping signal (SIGINT, SIGTERM, SIGHUP) stopped the run.
     #[error("interrupted by {by} at tick {ticks}: the run directory {} keeps every completed tick; rerun the same command with a new --out to start over", dir.display())]
     Interrupted {
@@ -122,7 +125,8 @@ impl PipelineError {
             | PipelineError::Clock(_)
             | PipelineError::Usage(_)
             | PipelineError::Busy(_)
-            | PipelineError::Ipc(IpcError::BadDomain(_)) => Exit::Usage,
+            | PipelineError::Budget(_)
+            | PipelineError::Ipc(IpcError::BadDomain(_) | IpcError::RuntimeDir { .. }) => Exit::Usage,
             PipelineError::NoCommand { .. } => Exit::NoCommand,
             PipelineError::Diverged(_) | PipelineError::EstimateDiverged(_) | PipelineError::ProcessDied { .. } => {
                 Exit::Died

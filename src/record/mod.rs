@@ -1,6 +1,7 @@
 //! Files a run writes: trajectory and timing CSVs, QP dumps, the binary run log, latency
 //! histograms, the supervisor's event log, and the run directory's lock.
 
+pub mod budget;
 pub mod events;
 pub mod export;
 pub mod latency;
