@@ -101,9 +101,12 @@ impl VehicleSimulator {
 pub struct Diverged {
     /// The first tick whose state is not finite.
     pub tick: u64,
-    /// That state: (x m, y m, ψ rad, u m/s, v m/s, r rad/s).
+    /// That state: (x m, y m, ψ rad, u m/s, v m/s, r rad/s); non-finite values are `null`
+    /// in JSON.
+    #[serde(with = "crate::record::nullable_floats")]
     pub state: [f64; 6],
     /// The state one tick before (the last finite one).
+    #[serde(with = "crate::record::nullable_floats")]
     pub previous: [f64; 6],
 }
 
@@ -114,9 +117,11 @@ pub struct Diverged {
 pub struct EstimateDiverged {
     /// The tick.
     pub tick: u64,
-    /// x̂(tick).
+    /// x̂(tick) (non-finite values are `null` in JSON).
+    #[serde(with = "crate::record::nullable_floats")]
     pub estimate: [f64; 6],
     /// x(tick), the plant's true state then.
+    #[serde(with = "crate::record::nullable_floats")]
     pub truth: [f64; 6],
 }
 

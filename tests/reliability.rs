@@ -305,8 +305,9 @@ fn a_realtime_loop_without_a_controller_stops_with_exit_3() {
 #[test]
 fn a_diverging_plant_exits_4_and_keeps_every_finite_tick() {
     let tmp = Leftovers::guard();
-    // Thrusters 2.5 times the chapter's and a set-point 1.4 km away: the vehicle speeds up
-    // until the Coriolis terms make the plant's RK4 unstable (tick 17 with truth feedback).
+    // Thrusters 2.5 times the chapter's and a set-point 1.4 km away, both within the bounds:
+    // the vehicle speeds up until the Coriolis terms make the plant's RK4 unstable (tick 17
+    // with truth feedback).
     let far = ["--set", "plant.tau_max=[1000.0, 1000.0, 1000.0]", "--set", "plant.tau_min=[-1000.0, -1000.0, -1000.0]"];
     let far = [&far[..], &["--set", "scenario.setpoint_position=[1000.0, 1000.0, 0.0]"]].concat();
     let truth = ["--set", "estimator.filter=truth"];
@@ -327,15 +328,41 @@ fn a_diverging_plant_exits_4_and_keeps_every_finite_tick() {
     let plant: serde_json::Value = serde_json::from_str(&fs::read_to_string(run.join("plant.json")).unwrap()).unwrap();
     assert_eq!(plant["outcome"]["kind"], "diverged", "{plant}");
     assert_eq!(fs::read_to_string(run.join("trajectory.csv")).unwrap(), rows, "the pipeline diverges where sim does");
+}
 
-    // A yaw rate of 30 rad/s at the start: the filter's estimate goes first (tick 16); the
-    // estimator says so and stops rather than publish it.
-    let run = tmp.path().join("filtered");
-    let spin = "scenario.initial_velocity=[0.0, 0.0, 30.0]";
-    let out = run_auvctl(&["run", "--scheme", "lmpc", "--set", spin, "--out", run.to_str().unwrap()]);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(4), "{stderr}");
-    assert!(stderr.contains("auv-estimator") && stderr.contains("the estimate diverged at tick"), "{stderr}");
+#[test]
+fn an_estimator_whose_estimate_diverges_stops_with_exit_4_instead_of_publishing_it() {
+    use auvmpc::ipc::{Domain, LAYOUT_VERSION, NodeStatus, PlantState, Services};
+    // This test is the plant: a state within every validity check (finite numbers) but so
+    // large that the filter's arithmetic overflows.
+    let tmp = Leftovers::guard();
+    let domain = Domain::unique();
+    let dir = tmp.path().join("estimator");
+    let mut command = std::process::Command::new(processes::bin("auv-estimator"));
+    command.args(["--domain", domain.name(), "--run-dir", dir.to_str().unwrap(), "--filter", "ekf"]);
+    let mut estimator = Child::spawn(command);
+    let services = Services::open(&domain, "fake-plant").unwrap();
+    let states = services.plant_state.outbox().unwrap();
+    let estimates = services.estimate.inbox().unwrap();
+    processes::wait_until_ready(&domain, &[NodeStatus::ESTIMATOR], Duration::from_secs(10));
+    let huge = 1e300;
+    for tick in 0..3 {
+        let state = [huge * (tick as f64 + 1.0), -huge, 1.0, huge, huge, 1.0];
+        let sample = PlantState { layout_version: LAYOUT_VERSION, tick, state, ..PlantState::default() };
+        if states.send(sample).is_err() || estimator.try_status().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let status = estimator.wait_timeout(Duration::from_secs(10));
+    let stderr = estimator.stderr();
+    assert_eq!(status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("the estimate diverged at tick"), "{stderr}");
+    let mut published = Vec::new();
+    estimates.drain(|_, e| published.push(e)).unwrap();
+    assert!(published.iter().all(|e| e.estimate.iter().all(|v| v.is_finite())), "no non-finite estimate was published");
+    drop((states, estimates, services));
+    let _ = domain.remove_files();
 }
 
 #[test]

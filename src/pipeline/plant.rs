@@ -63,7 +63,9 @@ pub struct PlantReport {
     /// How the run ended.
     #[serde(default)]
     pub outcome: PlantOutcome,
-    /// x after the last recorded tick (at t = ticks·Ts).
+    /// x after the last recorded tick (at t = ticks·Ts); non-finite values (a diverged
+    /// plant) are `null`.
+    #[serde(with = "crate::record::nullable_floats")]
     pub final_state: [f64; 6],
     /// Every switch of the applied controller.
     pub swaps: Vec<SwapRecord>,
