@@ -96,7 +96,7 @@ pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(2);
 pub const DEFAULT_LOCKSTEP_MISSES: u64 = 3;
 
 fn positive_ms(flag: &'static str, ms: f64) -> Result<Duration, ClockError> {
-    if ms.is_finite() && ms >= 0.001 && ms <= 3.6e6 {
+    if (0.001..=3.6e6).contains(&ms) {
         // Whole nanoseconds, so that the clock a child parses is this one exactly.
         Ok(Duration::from_nanos((ms * 1e6).round() as u64))
     } else {
