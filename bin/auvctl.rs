@@ -5,10 +5,12 @@ use anyhow::Context;
 use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, exit_of, init_logging};
 use auvmpc::control::Scheme;
 use auvmpc::experiment::ExperimentOptions;
+use auvmpc::ipc::Waiting;
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers, wait_until_answering};
-use auvmpc::pipeline::supervisor::{RunOptions, run as run_pipeline};
+use auvmpc::pipeline::supervisor::{SupervisorOptions, run as run_pipeline};
+use auvmpc::plan::{RunPlan, RunRequest};
 use auvmpc::record::export::{ExportFormat, export_run};
 use auvmpc::replay::{ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
@@ -97,29 +99,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Run(args) => {
             let loaded = args.common.config.load()?;
-            let bin_dir = bin_dir()?;
             let scheme: Scheme = args.common.scheme.into();
-            let clock = args.clock.clock(loaded.config.scenario.ts).map_err(PipelineError::from)?;
-            let options = RunOptions {
+            let request = RunRequest {
                 scheme,
+                noop: args.noop_controller,
+                id: args.id,
                 seed: args.common.seed,
                 out: args.common.out.clone(),
-                force: args.common.force,
-                clock,
-                noop_controller: args.noop_controller,
-                bin_dir,
-                controller_id: args.id,
-                busy_poll: args.busy_poll,
-                wait_for_readers: args.wait_for_readers,
-                announce: true,
+                clock: args.clock.clock(loaded.config.scenario.ts)?,
+                waiting: if args.busy_poll { Waiting::Spin } else { Waiting::Block },
                 standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
-                scheduled_swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
+                swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
+                wait_for_readers: args.wait_for_readers,
             };
-            let summary = run_pipeline(&loaded.config, &options)
+            let plan = RunPlan::new(&loaded.config, &request)?;
+            let options = SupervisorOptions { bin_dir: bin_dir()?, force: args.common.force, announce: true };
+            let summary = run_pipeline(&plan, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.common.out.display()))?;
             println!("{summary}");
             println!(
-                "  wrote {}/ (trajectory.csv, timing.csv, run.log, latency/, summary.json, logs/)",
+                "  wrote {}/ (trajectory.csv, timing.csv, run.log, latency/, summary.json, logs/, plan.toml)",
                 args.common.out.display()
             );
             Ok(())
@@ -140,14 +139,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 config_path: args.config.config.clone(),
             };
             let runs = auvmpc::experiment::run(&loaded.config, &options)?;
+            let results = &runs.results;
             let summary =
-                write_report(&loaded.config, &runs).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
+                write_report(&loaded.config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
             print!("{}", main_table(&summary));
             println!(
                 "{} loops in {:.1} s; report: {}",
-                runs.results.len(),
-                runs.wall.as_secs_f64(),
-                runs.dir.join("report.md").display()
+                results.results.len(),
+                results.wall.as_secs_f64(),
+                results.dir.join("report.md").display()
             );
             Ok(())
         }

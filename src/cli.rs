@@ -3,8 +3,7 @@
 
 use crate::config::{ConfigError, LoadedConfig, load};
 use crate::control::Scheme;
-use crate::ipc::Domain;
-use crate::pipeline::Clock;
+use crate::plan::{Clock, DEFAULT_LOCKSTEP_MISSES, DEFAULT_TIMEOUT};
 use clap::{Args, ValueEnum};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -90,11 +89,6 @@ pub struct ClockError {
     message: String,
 }
 
-/// The lockstep timeout when `--timeout-ms` is not given.
-pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(2);
-/// The lockstep `--max-misses` when not given.
-pub const DEFAULT_LOCKSTEP_MISSES: u64 = 3;
-
 fn positive_ms(flag: &'static str, ms: f64) -> Result<Duration, ClockError> {
     if (0.001..=3.6e6).contains(&ms) {
         // Whole nanoseconds, so that the clock a child parses is this one exactly.
@@ -157,34 +151,31 @@ impl ClockArgs {
     }
 }
 
-/// Flags every pipeline process takes (set by `auvctl run`; given by hand to run a process
-/// alone).
+/// The flag every pipeline process takes: its run plan (written by `auvctl run` into the run
+/// directory; see [`crate::plan`]).
 #[derive(Debug, Clone, Args)]
-pub struct ProcessArgs {
-    /// The run's iceoryx2 domain (1–16 of a-z, 0-9, -): all processes of one loop use the same.
-    #[arg(long, value_name = "NAME")]
-    pub domain: String,
-    /// The run directory, where this process writes its files.
-    #[arg(long, value_name = "DIR")]
-    pub run_dir: PathBuf,
-    #[command(flatten)]
-    pub config: ConfigArgs,
-    /// Poll for samples instead of sleeping on the WaitSet (transport benchmarks only: the
-    /// process then burns a core).
-    #[arg(long)]
-    pub busy_poll: bool,
+pub struct PlanArgs {
+    /// The run plan: `plan.toml` in the run directory.
+    #[arg(long, value_name = "FILE")]
+    pub plan: PathBuf,
 }
 
-impl ProcessArgs {
-    /// The domain.
-    pub fn domain(&self) -> Result<Domain, crate::ipc::IpcError> {
-        Domain::new(&self.domain)
+impl PlanArgs {
+    /// Reads the plan.
+    pub fn read(&self) -> Result<crate::plan::RunPlan, crate::plan::PlanError> {
+        crate::plan::RunPlan::read(&self.plan)
     }
+}
 
-    /// How the process waits.
-    pub fn waiting(&self) -> crate::ipc::Waiting {
-        if self.busy_poll { crate::ipc::Waiting::Spin } else { crate::ipc::Waiting::Block }
-    }
+/// A process main: logging and signals ([`init_process`]), the plan, `body`, and the exit
+/// ([`exit_with`]).
+pub fn process_main(
+    program: &str,
+    plan: &PlanArgs,
+    body: impl FnOnce(&crate::plan::RunPlan) -> Result<(), crate::pipeline::PipelineError>,
+) -> std::process::ExitCode {
+    let result = init_process().and_then(|()| plan.read().map_err(Into::into)).and_then(|plan| body(&plan));
+    exit_with(program, result)
 }
 
 /// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default: `default_level`), with
@@ -258,21 +249,23 @@ pub fn exit_of(error: &(dyn std::error::Error + 'static)) -> crate::exit::Exit {
 
 fn own_code(e: &(dyn std::error::Error + 'static)) -> Option<crate::exit::Exit> {
     use crate::config::ConfigError;
+    use crate::estimate::EstimateDiverged;
     use crate::exit::Exit;
     use crate::experiment::ExperimentError;
+    use crate::model::Diverged;
     use crate::pipeline::PipelineError;
     use crate::pipeline::client::ClientError;
     use crate::record::export::ExportError;
     use crate::record::lock::LockError;
     use crate::replay::ReplayError;
-    use crate::sim::{Diverged, SimError};
+    use crate::sim::SimError;
     if e.is::<ConfigError>() || e.is::<LockError>() || e.is::<UsageError>() || e.is::<ClockError>() {
         return Some(Exit::Usage);
     }
     if e.is::<crate::replay::Differs>() {
         return Some(Exit::Differs);
     }
-    if e.is::<Diverged>() || e.is::<crate::sim::EstimateDiverged>() {
+    if e.is::<Diverged>() || e.is::<EstimateDiverged>() {
         return Some(Exit::Died);
     }
     if let Some(e) = e.downcast_ref::<PipelineError>() {
@@ -288,6 +281,9 @@ fn own_code(e: &(dyn std::error::Error + 'static)) -> Option<crate::exit::Exit> 
         return Some(e.exit());
     }
     if let Some(e) = e.downcast_ref::<ReplayError>() {
+        return Some(e.exit());
+    }
+    if let Some(e) = e.downcast_ref::<crate::plan::PlanError>() {
         return Some(e.exit());
     }
     // A domain named wrongly, or in a directory the user may not use (another user's).

@@ -7,63 +7,19 @@
 //! `--resume DIR`, which reruns only the runs without a `summary.json`.
 
 use crate::config::Config;
-use crate::control::Scheme;
 use crate::pipeline::PipelineError;
-use crate::pipeline::supervisor::{RunOptions, run as run_loop};
+use crate::pipeline::supervisor::{SupervisorOptions, run as run_loop};
+use crate::plan::{ExperimentResults, RunResult, RunSpec, experiment_runs};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
-use crate::report::RunSummary;
+use crate::record::lock::DirLock;
+use crate::record::summary::RunSummary;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-
-/// One closed loop of an experiment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct RunSpec {
-    /// The scheme.
-    pub scheme: Scheme,
-    /// N.
-    pub horizon: usize,
-    /// Nu.
-    pub control_horizon: usize,
-    /// The seed.
-    pub seed: u64,
-}
-
-impl RunSpec {
-    /// The run's directory name, e.g. `rnn-N9-Nu1-s007`.
-    pub fn dir_name(&self) -> String {
-        format!("{}-N{}-Nu{}-s{:03}", self.scheme, self.horizon, self.control_horizon, self.seed)
-    }
-
-    /// The experiment's configuration with this run's horizons.
-    pub fn config(&self, experiment: &Config) -> Config {
-        let mut c = experiment.clone();
-        c.mpc.horizon = self.horizon;
-        c.mpc.control_horizon = self.control_horizon;
-        c
-    }
-}
-
-/// Every run of the experiment, in the order they are run (cell by cell, seeds inside).
-pub fn plan(config: &Config) -> Vec<RunSpec> {
-    let x = &config.experiment;
-    let horizons = if x.horizons.is_empty() { vec![config.mpc.horizon] } else { x.horizons.clone() };
-    let controls =
-        if x.control_horizons.is_empty() { vec![config.mpc.control_horizon] } else { x.control_horizons.clone() };
-    let mut runs = Vec::new();
-    for &control_horizon in &controls {
-        for &horizon in &horizons {
-            for &scheme in &x.schemes {
-                for seed in x.first_seed..x.first_seed + x.seeds {
-                    runs.push(RunSpec { scheme, horizon, control_horizon, seed });
-                }
-            }
-        }
-    }
-    runs
-}
+#[cfg(test)]
+use std::time::Duration;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 /// What `auvctl exp` was asked for.
 #[derive(Debug, Clone)]
@@ -80,17 +36,6 @@ pub struct ExperimentOptions {
     pub progress: bool,
     /// The configuration file, for the resume hint.
     pub config_path: Option<PathBuf>,
-}
-
-/// A finished run.
-#[derive(Debug, Clone)]
-pub struct RunResult {
-    /// What it was.
-    pub spec: RunSpec,
-    /// Its run directory.
-    pub dir: PathBuf,
-    /// Its summary.
-    pub summary: RunSummary,
 }
 
 /// Why an experiment did not complete.
@@ -220,19 +165,14 @@ pub fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
 }
 
-/// Where the experiment's runs went and how long they took.
+/// The experiment's finished runs, and the lock of its directory: hold it until the report
+/// is written.
 #[derive(Debug)]
 pub struct ExperimentRuns {
-    /// The experiment directory.
-    pub dir: PathBuf,
-    /// Every finished run, in plan order.
-    pub results: Vec<RunResult>,
-    /// Wall time of this invocation's runs.
-    pub wall: Duration,
-    /// Loops run at once.
-    pub jobs: usize,
-    /// The experiment directory's lock, held until this value is dropped (after the report).
-    pub lock: crate::record::lock::DirLock,
+    /// What the report is made of.
+    pub results: ExperimentResults,
+    /// The experiment directory's lock, held until this value is dropped.
+    pub lock: DirLock,
 }
 
 /// The report's own files: the figures grow with the ticks (~0.9 KB per tick measured on
@@ -245,7 +185,7 @@ const MERGED_BYTES_PER_RUN: u64 = 2 << 10;
 /// Refuses an experiment whose runs and report together would exceed the budget of a run
 /// directory or the free space of `out`, before anything is written.
 fn check_budget(config: &Config, out: &Path) -> Result<(), BudgetError> {
-    let planned = plan(config);
+    let planned = experiment_runs(config);
     let mut total = REPORT_BYTES.saturating_add(config.scenario.ticks.saturating_mul(REPORT_BYTES_PER_TICK));
     for spec in &planned {
         let run =
@@ -260,91 +200,132 @@ fn check_budget(config: &Config, out: &Path) -> Result<(), BudgetError> {
 /// [`crate::report::experiment::write_report`].
 pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRuns, ExperimentError> {
     check_budget(config, &options.out)?;
-    let root = options.out.join(&config.experiment.name);
-    let dir = match &options.resume {
-        Some(dir) => {
-            let stored = fs::read_to_string(dir.join("config.toml")).map_err(|_| {
-                ExperimentError::BadResume(format!("{}: not an experiment directory (no config.toml)", dir.display()))
-            })?;
-            let stored: Config = toml::from_str(&stored)
-                .map_err(|e| ExperimentError::BadResume(format!("{}/config.toml: {}", dir.display(), e.message())))?;
-            if &stored != config {
-                return Err(ExperimentError::BadResume(format!(
-                    "{} was run with another configuration; resume it with its own {}/config.toml",
-                    dir.display(),
-                    dir.display()
-                )));
-            }
-            dir.clone()
-        }
-        None => {
-            let dir = new_directory(&root)?;
-            let path = dir.join("config.toml");
-            fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(io(path))?;
-            point_latest(&root, &dir)?;
-            dir
-        }
-    };
+    let dir = open_directory(config, options)?;
     // Held until the report is written: a second `--resume` of this directory is refused.
-    let lock = crate::record::lock::DirLock::acquire(&dir)?;
+    let lock = DirLock::acquire(&dir)?;
     let runs_dir = dir.join("runs");
     fs::create_dir_all(&runs_dir).map_err(io(runs_dir.clone()))?;
+    let planned = experiment_runs(config);
+    let todo = unfinished(&planned, &runs_dir)?;
+    let jobs = options.jobs.clamp(1, cores());
+    let bar = progress_bar(options.progress, &config.experiment.name, planned.len(), planned.len() - todo.len());
 
-    let planned = plan(config);
+    let started = Instant::now();
+    let (stopped, failures) = run_loops(config, options, &todo, &runs_dir, jobs, &bar);
+    bar.finish_and_clear();
+    let wall = started.elapsed();
+
+    let results: Vec<RunResult> = planned
+        .iter()
+        .filter_map(|spec| {
+            let run_dir = runs_dir.join(spec.dir_name());
+            read_summary(&run_dir).map(|summary| RunResult { spec: *spec, dir: run_dir, summary })
+        })
+        .collect();
+    if stopped {
+        return Err(ExperimentError::Interrupted {
+            done: results.len(),
+            total: planned.len(),
+            dir,
+            config: options.config_path.clone(),
+        });
+    }
+    if let Some((spec, message, exit)) = failures.first() {
+        return Err(ExperimentError::RunsFailed {
+            failed: failures.len(),
+            total: planned.len(),
+            first: format!("{}: {message}", spec.dir_name()),
+            exit: *exit,
+            dir,
+        });
+    }
+    Ok(ExperimentRuns { results: ExperimentResults { dir, results, wall, jobs }, lock })
+}
+
+/// The experiment directory: a new one (with the configuration and the `latest` link), or
+/// the one `--resume` names if it was run with this configuration.
+fn open_directory(config: &Config, options: &ExperimentOptions) -> Result<PathBuf, ExperimentError> {
+    let Some(dir) = &options.resume else {
+        let root = options.out.join(&config.experiment.name);
+        let dir = new_directory(&root)?;
+        let path = dir.join("config.toml");
+        fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(io(path))?;
+        point_latest(&root, &dir)?;
+        return Ok(dir);
+    };
+    let stored = fs::read_to_string(dir.join("config.toml")).map_err(|_| {
+        ExperimentError::BadResume(format!("{}: not an experiment directory (no config.toml)", dir.display()))
+    })?;
+    let stored: Config = toml::from_str(&stored)
+        .map_err(|e| ExperimentError::BadResume(format!("{}/config.toml: {}", dir.display(), e.message())))?;
+    if &stored != config {
+        return Err(ExperimentError::BadResume(format!(
+            "{} was run with another configuration; resume it with its own {}/config.toml",
+            dir.display(),
+            dir.display()
+        )));
+    }
+    Ok(dir.clone())
+}
+
+/// The planned runs without a summary; an unfinished run of an interrupted invocation is
+/// removed, to be redone.
+fn unfinished(planned: &[RunSpec], runs_dir: &Path) -> Result<Vec<RunSpec>, ExperimentError> {
     let mut todo = Vec::new();
-    for spec in &planned {
+    for spec in planned {
         let run_dir = runs_dir.join(spec.dir_name());
         if read_summary(&run_dir).is_none() {
             if run_dir.exists() {
-                // An unfinished run of an interrupted invocation: ours to redo.
                 fs::remove_dir_all(&run_dir).map_err(io(run_dir.clone()))?;
             }
             todo.push(*spec);
         }
     }
-    let jobs = options.jobs.clamp(1, cores());
-    let bar = if options.progress {
-        let bar = indicatif::ProgressBar::new(planned.len() as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} runs, ETA {eta}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        bar.set_message(config.experiment.name.clone());
-        bar.set_position((planned.len() - todo.len()) as u64);
-        bar
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    Ok(todo)
+}
 
-    let started = Instant::now();
+fn progress_bar(shown: bool, name: &str, total: usize, done: usize) -> indicatif::ProgressBar {
+    if !shown {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} runs, ETA {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(name.to_owned());
+    bar.set_position(done as u64);
+    bar
+}
+
+/// A loop that failed: what it was, why, and its exit code.
+type Failure = (RunSpec, String, crate::exit::Exit);
+
+/// Runs `todo` on `jobs` threads, each loop through the pipeline; stops taking new loops once
+/// one is interrupted. Returns whether it was, and the loops that failed.
+fn run_loops(
+    config: &Config,
+    options: &ExperimentOptions,
+    todo: &[RunSpec],
+    runs_dir: &Path,
+    jobs: usize,
+    bar: &indicatif::ProgressBar,
+) -> (bool, Vec<Failure>) {
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let failures: Mutex<Vec<(RunSpec, String, crate::exit::Exit)>> = Mutex::new(Vec::new());
+    let failures: Mutex<Vec<Failure>> = Mutex::new(Vec::new());
+    let supervisor = SupervisorOptions { bin_dir: options.bin_dir.clone(), force: false, announce: false };
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| {
                 while !stop.load(Ordering::Relaxed) {
                     let Some(spec) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else { break };
-                    let run_options = RunOptions {
-                        scheme: spec.scheme,
-                        seed: spec.seed,
-                        out: runs_dir.join(spec.dir_name()),
-                        force: false,
-                        clock: crate::pipeline::Clock::Lockstep {
-                            timeout: crate::cli::DEFAULT_TIMEOUT,
-                            max_misses: crate::cli::DEFAULT_LOCKSTEP_MISSES,
-                        },
-                        noop_controller: false,
-                        bin_dir: options.bin_dir.clone(),
-                        controller_id: 1,
-                        busy_poll: false,
-                        wait_for_readers: 0,
-                        announce: false,
-                        standbys: Vec::new(),
-                        scheduled_swaps: Vec::new(),
-                    };
-                    match run_loop(&spec.config(config), &run_options) {
+                    let result = spec
+                        .plan(config, &runs_dir.join(spec.dir_name()))
+                        .map_err(PipelineError::from)
+                        .and_then(|plan| run_loop(&plan, &supervisor));
+                    match result {
                         Ok(_) => bar.inc(1),
                         Err(PipelineError::Interrupted { .. }) => stop.store(true, Ordering::Relaxed),
                         Err(e) => {
@@ -357,35 +338,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
             });
         }
     });
-    bar.finish_and_clear();
-    let wall = started.elapsed();
-
-    let results: Vec<RunResult> = planned
-        .iter()
-        .filter_map(|spec| {
-            let run_dir = runs_dir.join(spec.dir_name());
-            read_summary(&run_dir).map(|summary| RunResult { spec: *spec, dir: run_dir, summary })
-        })
-        .collect();
-    if stop.load(Ordering::Relaxed) {
-        return Err(ExperimentError::Interrupted {
-            done: results.len(),
-            total: planned.len(),
-            dir,
-            config: options.config_path.clone(),
-        });
-    }
-    let failures = failures.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner);
-    if let Some((spec, message, exit)) = failures.first() {
-        return Err(ExperimentError::RunsFailed {
-            failed: failures.len(),
-            total: planned.len(),
-            first: format!("{}: {message}", spec.dir_name()),
-            exit: *exit,
-            dir,
-        });
-    }
-    Ok(ExperimentRuns { dir, results, wall, jobs, lock })
+    (stop.load(Ordering::Relaxed), failures.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner))
 }
 
 #[cfg(test)]
@@ -398,15 +351,5 @@ mod tests {
         assert_eq!(timestamp(UNIX_EPOCH + Duration::from_secs(1_797_151_735)), "20261213-084855");
         assert_eq!(timestamp(UNIX_EPOCH), "19700101-000000");
         assert_eq!(timestamp(UNIX_EPOCH + Duration::from_secs(951_782_400)), "20000229-000000");
-    }
-
-    #[test]
-    fn the_plans_have_the_chapters_sizes() {
-        assert_eq!(plan(&Config::default()).len(), 60);
-        let exp2 = crate::config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/exp2.toml"))), &[])
-            .unwrap();
-        let runs = plan(&exp2.config);
-        assert_eq!(runs.len(), 4 * 3 * 3 * 5);
-        assert!(runs.iter().all(|r| r.control_horizon <= r.horizon));
     }
 }

@@ -14,6 +14,7 @@ pub mod metrics;
 pub mod model;
 pub mod monitor;
 pub mod pipeline;
+pub mod plan;
 pub mod predict;
 pub mod record;
 pub mod replay;

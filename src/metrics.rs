@@ -8,42 +8,15 @@
 //! headings wrapped, and from them MSE = (1/K) Σ e², e_ss = |e(K−1)| (the last recorded tick,
 //! the chapter's "x_i(100)"), J_t = Σ e²·Ts. The control cost is J_c = (1/K) Σ Δu_i(k)² per
 //! input with Δu(k) = τ(k) − τ(k−1) of the applied (saturated) inputs, τ(−1) = 0, plus the
-//! total over the three inputs (Table 3.6).
+//! total over the three inputs (Table 3.6). The types are `summary.json`'s, in
+//! [`crate::record::summary`].
 
+use crate::config::Config;
+use crate::control::Scheme;
 use crate::model::state::{PSI, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
-use serde::{Deserialize, Serialize};
-
-/// MSE, steady-state error and error cost for x, y, ψ (m², m, m²·s for positions; rad², rad,
-/// rad²·s for the heading).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-pub struct ErrorMetrics {
-    /// (1/K) Σ e².
-    pub mse: [f64; 3],
-    /// |e(K−1)|.
-    pub steady_state: [f64; 3],
-    /// Σ e²·Ts.
-    pub error_cost: [f64; 3],
-}
-
-/// All metrics of one run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-pub struct RunMetrics {
-    /// Against the set-point.
-    pub tracking: ErrorMetrics,
-    /// Against the estimate.
-    pub estimation: ErrorMetrics,
-    /// J_c per input (N², N², (N·m)²).
-    pub control_cost: [f64; 3],
-    /// Σ of `control_cost`.
-    pub control_cost_total: f64,
-    /// Mean solver iterations per tick.
-    pub iterations_mean: f64,
-    /// Largest solver iterations of a tick.
-    pub iterations_max: u32,
-    /// Ticks whose status was not `solved`.
-    pub unsolved_ticks: u64,
-}
+use crate::record::latency::LatencySummary;
+use crate::record::summary::{ErrorMetrics, RunMetrics, RunSummary};
 
 fn errors(rows: &[TrajectoryRow], ts: f64, other: impl Fn(&TrajectoryRow) -> StateVector) -> ErrorMetrics {
     let mut m = ErrorMetrics::default();
@@ -83,57 +56,36 @@ pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> 
     }
 }
 
-/// Percentiles of a latency sample (µs).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-pub struct LatencySummary {
-    /// Number of samples.
-    pub count: u64,
-    /// Arithmetic mean.
-    pub mean: f64,
-    /// Median.
-    pub p50: f64,
-    /// 90th percentile.
-    pub p90: f64,
-    /// 99th percentile.
-    pub p99: f64,
-    /// 99.9th percentile.
-    pub p999: f64,
-    /// Largest sample.
-    pub max: f64,
-}
-
-impl LatencySummary {
-    /// Exact nearest-rank percentiles (the smallest sample with at least p·n samples at or
-    /// below it) of nanosecond samples, reported in µs.
-    pub fn from_nanoseconds(samples: &[u64]) -> Self {
-        if samples.is_empty() {
-            return Self::default();
-        }
-        let mut sorted = samples.to_vec();
-        sorted.sort_unstable();
-        let n = sorted.len();
-        let rank = |p: f64| sorted[((p * n as f64).ceil() as usize).clamp(1, n) - 1] as f64 / 1e3;
-        Self {
-            count: n as u64,
-            mean: sorted.iter().map(|&v| v as f64).sum::<f64>() / n as f64 / 1e3,
-            p50: rank(0.5),
-            p90: rank(0.9),
-            p99: rank(0.99),
-            p999: rank(0.999),
-            max: sorted[n - 1] as f64 / 1e3,
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn nearest_rank_percentiles() {
-        let samples: Vec<u64> = (1..=1000).map(|v| v * 1000).collect();
-        let s = LatencySummary::from_nanoseconds(&samples);
-        assert_eq!((s.p50, s.p90, s.p99, s.p999, s.max), (500.0, 900.0, 990.0, 999.0, 1000.0));
-        assert!((s.mean - 500.5).abs() < 1e-9);
+/// The summary of one closed loop of `scheme` (seed `seed`, configuration `config`) from its
+/// recorded `rows`, the state after the last of them, and the active controller's compute and
+/// solver times (ns): what `auvctl sim` and `auvctl run` both write, the pipeline's own numbers
+/// left to the caller.
+pub fn run_summary(
+    config: &Config,
+    scheme: Scheme,
+    seed: u64,
+    rows: &[TrajectoryRow],
+    final_state: &StateVector,
+    (compute_ns, solve_ns): (&[u64], &[u64]),
+) -> RunSummary {
+    let reference = config.reference();
+    let final_error = crate::model::state_difference(final_state, &reference);
+    let (horizon, control_horizon) = (config.mpc.horizon, config.mpc.control_horizon);
+    RunSummary {
+        scheme: scheme.name().to_owned(),
+        filter: config.filter_choice(scheme).name().to_owned(),
+        seed,
+        ticks: rows.len() as u64,
+        ts: config.scenario.ts,
+        horizon,
+        control_horizon,
+        neurons: (scheme == Scheme::Rnn).then(|| config.rnn_settings().layout.dimensions(horizon, control_horizon).1),
+        final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
+        metrics: run_metrics(rows, &reference, config.scenario.ts),
+        compute_us: LatencySummary::from_nanoseconds(compute_ns),
+        solve_us: LatencySummary::from_nanoseconds(solve_ns),
+        pipeline: None,
+        swaps: None,
+        missed_ticks: None,
     }
 }

@@ -8,15 +8,15 @@
 //! the plant applies sat(τ(k)), b(k) and w(k) over [kTs, (k+1)Ts).
 
 use crate::clock::Stopwatch;
-use crate::config::{Config, FilterChoice};
+use crate::config::{Config, Filter};
 use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Scheme};
-use crate::estimate::{Estimator, Sensor};
-use crate::metrics::{LatencySummary, run_metrics};
-use crate::model::{Disturbance, DisturbanceSample, InputVector, Plant, PlantForces, StateVector};
+use crate::estimate::{EstimateDiverged, Estimator, Sensor, check_estimate};
+use crate::metrics::run_summary;
+use crate::model::{Disturbance, DisturbanceSample, Diverged, InputVector, Plant, PlantForces, StateVector};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
+use crate::record::summary::RunSummary;
 use crate::record::{QpDumpWriter, TimingWriter, TrajectoryWriter, qp_record};
 use crate::record::{TimingRow, TrajectoryRow};
-use crate::report::RunSummary;
 use crate::rng::{Stream, stream};
 use std::fs::{self, File};
 use std::io::BufWriter;
@@ -95,36 +95,6 @@ impl VehicleSimulator {
     }
 }
 
-/// The plant's state became non-finite at `tick` (x(tick) holds a NaN or an infinity).
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
-#[error("plant state diverged at tick {tick}: x({tick}) = {state:?}, from x({}) = {previous:?}", tick.saturating_sub(1))]
-pub struct Diverged {
-    /// The first tick whose state is not finite.
-    pub tick: u64,
-    /// That state: (x m, y m, ψ rad, u m/s, v m/s, r rad/s); non-finite values are `null`
-    /// in JSON.
-    #[serde(with = "crate::record::nullable_floats")]
-    pub state: [f64; 6],
-    /// The state one tick before (the last finite one).
-    #[serde(with = "crate::record::nullable_floats")]
-    pub previous: [f64; 6],
-}
-
-/// The filter's estimate x̂(k) became non-finite at `tick` (the filter diverged, e.g. on a
-/// scenario far outside the model it was built on).
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
-#[error("the estimate diverged at tick {tick}: x̂({tick}) = {estimate:?} (the true state was {truth:?})")]
-pub struct EstimateDiverged {
-    /// The tick.
-    pub tick: u64,
-    /// x̂(tick) (non-finite values are `null` in JSON).
-    #[serde(with = "crate::record::nullable_floats")]
-    pub estimate: [f64; 6],
-    /// x(tick), the plant's true state then.
-    #[serde(with = "crate::record::nullable_floats")]
-    pub truth: [f64; 6],
-}
-
 /// The sensor and the filter.
 #[derive(Debug, Clone)]
 pub struct EstimationStage {
@@ -135,7 +105,7 @@ pub struct EstimationStage {
 
 impl EstimationStage {
     /// The stage for `filter` (already resolved from `auto`) with the run's sensor stream.
-    pub fn new(config: &Config, filter: FilterChoice, seed: u64) -> Self {
+    pub fn new(config: &Config, filter: Filter, seed: u64) -> Self {
         Self {
             sensor: Sensor::new(config.sensor.noise_std, stream(seed, Stream::SensorNoise)),
             estimator: config.estimator(filter),
@@ -157,15 +127,6 @@ impl EstimationStage {
         if self.started {
             self.estimator.coast(applied);
         }
-    }
-}
-
-/// [`EstimateDiverged`] if x̂(k) is not finite.
-pub fn check_estimate(tick: u64, estimate: &StateVector, truth: &StateVector) -> Result<(), EstimateDiverged> {
-    if estimate.iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(EstimateDiverged { tick, estimate: (*estimate).into(), truth: (*truth).into() })
     }
 }
 
@@ -443,41 +404,9 @@ pub fn run_to_directory(
         rows.push(record.row);
         closed_loop.vehicle().check_state()?;
     }
-    let reference = config.reference();
-    let final_state = closed_loop.vehicle().state();
-    let final_error = crate::model::state_difference(final_state, &reference);
-    let summary = RunSummary {
-        scheme: scheme.name().to_owned(),
-        filter: filter_name(config.filter_choice(scheme)).to_owned(),
-        seed,
-        ticks: config.scenario.ticks,
-        ts,
-        horizon: config.mpc.horizon,
-        control_horizon: config.mpc.control_horizon,
-        neurons: match closed_loop.controller() {
-            AnyController::Rnn(rnn) => Some(rnn.neurons()),
-            _ => None,
-        },
-        final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
-        metrics: run_metrics(&rows, &reference, ts),
-        compute_us: LatencySummary::from_nanoseconds(&compute),
-        solve_us: LatencySummary::from_nanoseconds(&solve),
-        pipeline: None,
-        swaps: None,
-        missed_ticks: None,
-    };
+    let summary = run_summary(config, scheme, seed, &rows, closed_loop.vehicle().state(), (&compute, &solve));
     let summary_path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes to JSON");
     fs::write(&summary_path, json + "\n").map_err(io_error(&summary_path))?;
     Ok(summary)
-}
-
-/// The short name of an estimator choice.
-pub fn filter_name(choice: FilterChoice) -> &'static str {
-    match choice {
-        FilterChoice::Auto => "auto",
-        FilterChoice::Kf => "kf",
-        FilterChoice::Ekf => "ekf",
-        FilterChoice::Truth => "truth",
-    }
 }

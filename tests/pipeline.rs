@@ -173,10 +173,10 @@ fn killing_the_only_controller_holds_tau_counts_misses_and_stops_clearly() {
     assert!(events.contains("\"no_standby\""), "{events}");
 }
 
-fn spawn_alone(program: &str, domain: &Domain, dir: &Path, extra: &[&str]) -> processes::Child {
-    let mut cmd = Process::new(bin(program));
-    cmd.args(["--domain", domain.name(), "--run-dir", dir.to_str().unwrap()]).args(extra);
-    processes::Child::spawn(cmd)
+/// Starts `program` alone on a plan (an NMPC loop with `seed`, in `domain`) written into `dir`.
+fn spawn_alone(program: &str, domain: &Domain, dir: &Path, seed: u64, extra: &[&str]) -> processes::Child {
+    processes::plan_in(dir, domain, Scheme::Nmpc, seed);
+    processes::spawn_on_plan(program, dir, extra)
 }
 
 #[test]
@@ -184,14 +184,12 @@ fn sigterm_and_sigint_make_every_process_flush_and_exit_0() {
     use nix::sys::signal::Signal;
     let tmp = Leftovers::guard();
     for signal in [Signal::SIGTERM, Signal::SIGINT] {
-        for (program, extra) in [
-            ("auv-plant", vec![]),
-            ("auv-estimator", vec!["--filter", "ekf"]),
-            ("auv-controller", vec!["--scheme", "rnn", "--id", "4"]),
-        ] {
+        for (program, extra) in
+            [("auv-plant", vec![]), ("auv-estimator", vec![]), ("auv-controller", vec!["--scheme", "rnn", "--id", "4"])]
+        {
             let domain = Domain::unique();
             let dir = tmp.path().join(format!("{program}-{signal:?}"));
-            let mut child = spawn_alone(program, &domain, &dir, &extra);
+            let mut child = spawn_alone(program, &domain, &dir, 1, &extra);
             let role = match program {
                 "auv-plant" => NodeStatus::PLANT,
                 "auv-estimator" => NodeStatus::ESTIMATOR,
@@ -258,13 +256,8 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
     let dir = tmp.path().join("run");
     fs::create_dir_all(&dir).unwrap();
     let config = auvmpc::config::Config::default();
-    fs::write(dir.join("config.toml"), toml::to_string(&config).unwrap()).unwrap();
-    let config_arg = dir.join("config.toml");
-    let config_arg = config_arg.to_str().unwrap();
-    let mut plant =
-        spawn_alone("auv-plant", &domain, &dir, &["--config", config_arg, "--seed", "3", "--timeout-ms", "2000"]);
-    let mut estimator =
-        spawn_alone("auv-estimator", &domain, &dir, &["--config", config_arg, "--seed", "3", "--filter", "ekf"]);
+    let mut plant = spawn_alone("auv-plant", &domain, &dir, 3, &[]);
+    let mut estimator = spawn_alone("auv-estimator", &domain, &dir, 3, &[]);
     let services = Services::open(&domain, "fake-controller").unwrap();
     let estimates = services.estimate.inbox().unwrap();
     let commands = services.command.outbox().unwrap();

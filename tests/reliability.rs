@@ -338,9 +338,8 @@ fn an_estimator_whose_estimate_diverges_stops_with_exit_4_instead_of_publishing_
     let tmp = Leftovers::guard();
     let domain = Domain::unique();
     let dir = tmp.path().join("estimator");
-    let mut command = std::process::Command::new(processes::bin("auv-estimator"));
-    command.args(["--domain", domain.name(), "--run-dir", dir.to_str().unwrap(), "--filter", "ekf"]);
-    let mut estimator = Child::spawn(command);
+    processes::plan_in(&dir, &domain, auvmpc::control::Scheme::Nmpc, 1);
+    let mut estimator = processes::spawn_on_plan("auv-estimator", &dir, &[]);
     let services = Services::open(&domain, "fake-plant").unwrap();
     let states = services.plant_state.outbox().unwrap();
     let estimates = services.estimate.inbox().unwrap();

@@ -146,13 +146,23 @@ impl Config {
         AnyController::new(scheme, self.mpc_settings(), self.nmpc_settings(), self.rnn_settings(), self.control_model())
     }
 
-    /// The estimator feeding `scheme`: the configured filter, or the chapter's pairing.
-    pub fn filter_choice(&self, scheme: Scheme) -> FilterChoice {
+    /// The estimator feeding `scheme`: the configured filter, or the chapter's pairing (`auto`:
+    /// the KF for linear MPC, the EKF otherwise).
+    pub fn filter_choice(&self, scheme: Scheme) -> Filter {
         match (self.estimator.filter, scheme) {
-            (FilterChoice::Auto, Scheme::Lmpc) => FilterChoice::Kf,
-            (FilterChoice::Auto, _) => FilterChoice::Ekf,
-            (choice, _) => choice,
+            (FilterChoice::Auto, Scheme::Lmpc) => Filter::Kf,
+            (FilterChoice::Auto, _) => Filter::Ekf,
+            (FilterChoice::Kf, _) => Filter::Kf,
+            (FilterChoice::Ekf, _) => Filter::Ekf,
+            (FilterChoice::Truth, _) => Filter::Truth,
         }
+    }
+
+    /// This configuration with `auto` resolved for `scheme` (what a run writes and runs).
+    pub fn resolved_for(&self, scheme: Scheme) -> Config {
+        let mut resolved = self.clone();
+        resolved.estimator.filter = self.filter_choice(scheme).into();
+        resolved
     }
 
     /// Filter settings for a KF or EKF.
@@ -171,12 +181,12 @@ impl Config {
         }
     }
 
-    /// The estimator for `choice` (`Auto` must have been resolved by [`Self::filter_choice`]).
-    pub fn estimator(&self, choice: FilterChoice) -> Estimator {
-        let kind = match choice {
-            FilterChoice::Truth => return Estimator::Truth,
-            FilterChoice::Kf => FilterKind::Kf,
-            FilterChoice::Ekf | FilterChoice::Auto => FilterKind::Ekf,
+    /// The estimator `filter`.
+    pub fn estimator(&self, filter: Filter) -> Estimator {
+        let kind = match filter {
+            Filter::Truth => return Estimator::Truth,
+            Filter::Kf => FilterKind::Kf,
+            Filter::Ekf => FilterKind::Ekf,
         };
         Estimator::Filter(KalmanFilter::new(self.control_model(), self.filter_settings(kind), self.initial_state()))
     }

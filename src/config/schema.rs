@@ -155,6 +155,48 @@ pub enum FilterChoice {
     Truth,
 }
 
+/// The estimator a loop runs: [`FilterChoice`] with `auto` resolved for its scheme.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Filter {
+    /// Linear KF.
+    Kf,
+    /// EKF.
+    Ekf,
+    /// Perfect state feedback x̂ = x.
+    Truth,
+}
+
+impl Filter {
+    /// The short name used in files (`kf`, `ekf`, `truth`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Filter::Kf => "kf",
+            Filter::Ekf => "ekf",
+            Filter::Truth => "truth",
+        }
+    }
+
+    /// The code of `auv/estimate`'s `filter` field: 0 truth, 1 KF, 2 EKF.
+    pub fn code(self) -> u32 {
+        match self {
+            Filter::Truth => 0,
+            Filter::Kf => 1,
+            Filter::Ekf => 2,
+        }
+    }
+}
+
+impl From<Filter> for FilterChoice {
+    fn from(filter: Filter) -> Self {
+        match filter {
+            Filter::Kf => FilterChoice::Kf,
+            Filter::Ekf => FilterChoice::Ekf,
+            Filter::Truth => FilterChoice::Truth,
+        }
+    }
+}
+
 /// `[estimator]`: the KF/EKF.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -50,3 +50,27 @@ impl Estimator {
         }
     }
 }
+
+/// The filter's estimate x̂(k) became non-finite at `tick` (the filter diverged, e.g. on a
+/// scenario far outside the model it was built on).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
+#[error("the estimate diverged at tick {tick}: x̂({tick}) = {estimate:?} (the true state was {truth:?})")]
+pub struct EstimateDiverged {
+    /// The tick.
+    pub tick: u64,
+    /// x̂(tick) (non-finite values are `null` in JSON).
+    #[serde(with = "crate::record::nullable_floats")]
+    pub estimate: [f64; 6],
+    /// x(tick), the plant's true state then.
+    #[serde(with = "crate::record::nullable_floats")]
+    pub truth: [f64; 6],
+}
+
+/// [`EstimateDiverged`] if x̂(k) is not finite.
+pub fn check_estimate(tick: u64, estimate: &StateVector, truth: &StateVector) -> Result<(), EstimateDiverged> {
+    if estimate.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(EstimateDiverged { tick, estimate: (*estimate).into(), truth: (*truth).into() })
+    }
+}

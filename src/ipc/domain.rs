@@ -12,8 +12,30 @@ use iceoryx2::prelude::{FileName, Path as IoxPath, SemanticString};
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
+/// A domain as a run plan writes it: its name and root.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DomainInFile {
+    name: String,
+    root: PathBuf,
+}
+
+impl TryFrom<DomainInFile> for Domain {
+    type Error = IpcError;
+    fn try_from(d: DomainInFile) -> Result<Self, IpcError> {
+        Domain::with_root(&d.name, d.root)
+    }
+}
+
+impl From<Domain> for DomainInFile {
+    fn from(d: Domain) -> Self {
+        DomainInFile { name: d.name, root: d.root }
+    }
+}
+
 /// The domain of one run.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "DomainInFile", into = "DomainInFile")]
 pub struct Domain {
     name: String,
     /// `<runtime dir>/<name>/`, or the root a run directory names.

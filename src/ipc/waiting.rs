@@ -17,7 +17,8 @@ use std::time::{Duration, Instant};
 pub const MAX_SLICE: Duration = Duration::from_millis(100);
 
 /// How a process waits for its next sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Waiting {
     /// Sleep on the WaitSet until a listener fires (the default; no CPU while idle).
     #[default]

@@ -14,4 +14,4 @@ pub use discretize::{DiscreteModel, Discretization, discretize};
 pub use disturbance::{Disturbance, DisturbanceParameters, DisturbanceSample};
 pub use plant::{InputLimits, Plant, PlantForces, PlantParameters};
 pub use process::ProcessModel;
-pub use state::{InputVector, StateMatrix, StateVector, state_difference, wrap_angle};
+pub use state::{Diverged, InputVector, StateMatrix, StateVector, state_difference, wrap_angle};

@@ -97,3 +97,18 @@ mod tests {
         assert!((r.transpose() * r - Matrix3::identity()).norm() < 1e-15);
     }
 }
+
+/// The plant's state became non-finite at `tick` (x(tick) holds a NaN or an infinity).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, serde::Serialize, serde::Deserialize)]
+#[error("plant state diverged at tick {tick}: x({tick}) = {state:?}, from x({}) = {previous:?}", tick.saturating_sub(1))]
+pub struct Diverged {
+    /// The first tick whose state is not finite.
+    pub tick: u64,
+    /// That state: (x m, y m, ψ rad, u m/s, v m/s, r rad/s); non-finite values are `null`
+    /// in JSON.
+    #[serde(with = "crate::record::nullable_floats")]
+    pub state: [f64; 6],
+    /// The state one tick before (the last finite one).
+    #[serde(with = "crate::record::nullable_floats")]
+    pub previous: [f64; 6],
+}

@@ -2,43 +2,30 @@
 //! the active controller or a standby (the plant decides which command it applies). It
 //! records its compute and solver times in `latency/controller-<id>.{compute,solve}.*`.
 
-use super::{ParentWatch, PipelineError, StatusReporter, interruption, io_error};
+use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
-use crate::config::Config;
-use crate::control::{ControlInput, Controller, Scheme};
+use crate::control::{AnyController, ControlInput, ControlOutput, Controller, SolveStatus};
 use crate::ipc::waiting::{attach, new_waitset, wait};
-use crate::ipc::{Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, Services, Supervisor, Waiting};
+use crate::ipc::{Command, CommandHeader, Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Supervisor};
 use crate::model::{InputVector, StateVector};
+use crate::plan::{ControllerKind, RunPlan};
 use crate::record::latency::LatencyRecorder;
-use std::path::PathBuf;
 use std::time::Duration;
 
-/// The scheme code of the no-op controller of transport benchmarks.
-pub const NOOP_SCHEME: u32 = 255;
-
-/// What a controller needs to run.
-#[derive(Debug, Clone)]
-pub struct ControllerOptions {
-    /// The resolved configuration.
-    pub config: Config,
-    /// The scheme, or `None` for the no-op controller (answers u(k−1) at once; for measuring
-    /// the transport alone).
-    pub scheme: Option<Scheme>,
-    /// This controller's id (≥ 1).
+/// Which controller process this is: what identifies it beside the plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ControllerStart {
+    /// Its id (≥ 1).
     pub id: u32,
+    /// What it runs.
+    pub kind: ControllerKind,
     /// Incremented by the supervisor each time a process with this id starts.
     pub generation: u32,
-    /// Where `latency/` goes.
-    pub run_dir: PathBuf,
-    /// The run's iceoryx2 domain.
-    pub domain: Domain,
-    /// Block (default) or spin while waiting.
-    pub waiting: Waiting,
 }
 
 /// How a controller run went.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct ControllerReport {
+pub struct ControllerRunReport {
     /// Commands published.
     pub answered: u64,
     /// Estimates rejected as invalid.
@@ -47,44 +34,107 @@ pub struct ControllerReport {
     pub skipped: u64,
 }
 
+/// The controller's side of one tick: the command for an estimate, published and timed.
+struct Answering<'a> {
+    controller: Option<AnyController>,
+    header: CommandHeader,
+    scheme_code: u32,
+    command_out: &'a Outbox<Command, CommandHeader>,
+    compute: LatencyRecorder,
+    solve: LatencyRecorder,
+    last_tick: Option<u64>,
+    report: ControllerRunReport,
+}
+
+impl Answering<'_> {
+    /// Computes τ(k) for `estimate` (received at `received`) and publishes it.
+    fn answer(&mut self, estimate: &Estimate, received: Stopwatch) -> Result<(), IpcError> {
+        let input = ControlInput {
+            tick: estimate.tick,
+            estimate: StateVector::from(estimate.estimate),
+            reference: StateVector::from(estimate.reference),
+            applied_previous: InputVector::from(estimate.applied_previous),
+        };
+        let out = match self.controller.as_mut() {
+            Some(c) => c.step(&input),
+            // The no-op controller: u(k−1) at once, to measure the transport alone.
+            None => ControlOutput {
+                command: input.applied_previous,
+                iterations: 0,
+                status: SolveStatus::Solved,
+                solve_ns: 0,
+            },
+        };
+        let compute_ns = received.elapsed_ns();
+        self.command_out.send_with_header(
+            self.header,
+            Command {
+                layout_version: LAYOUT_VERSION,
+                status: out.status.code(),
+                tick: estimate.tick,
+                tau: out.command.into(),
+                delta: (out.command - input.applied_previous).into(),
+                compute_ns,
+                solve_ns: out.solve_ns,
+                iterations: out.iterations,
+                scheme: self.scheme_code,
+            },
+        )?;
+        self.compute.record(compute_ns);
+        self.solve.record(out.solve_ns);
+        self.last_tick = Some(estimate.tick);
+        self.report.answered += 1;
+        Ok(())
+    }
+
+    /// Closes the latency intervals if due, or writes both files now (`dump`).
+    fn roll(&mut self, dump: bool) -> std::io::Result<()> {
+        if dump {
+            self.compute.flush().and_then(|()| self.solve.flush())
+        } else {
+            self.compute.roll_if_due().and_then(|()| self.solve.roll_if_due())
+        }
+    }
+}
+
 /// Runs until a STOP, a stopping signal or the parent's exit, and logs which.
-pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineError> {
-    let node_name = format!("controller-{}", options.id);
-    let services = Services::open(&options.domain, &node_name)?;
-    let estimates = services.estimate.inbox()?;
-    let command_out = services.command.outbox()?;
-    let supervisor = services.supervisor.inbox()?;
-    let scheme_code = options.scheme.map_or(NOOP_SCHEME, Scheme::code);
-    let mut status = StatusReporter::new(&services, NodeStatus::CONTROLLER, options.id, scheme_code)?;
+pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport, PipelineError> {
+    let role_id = RoleId::Controller { id: start.id, kind: start.kind };
+    let mut role = Role::open(plan, role_id)?;
+    let estimates = role.services.estimate.inbox()?;
+    let command_out = role.services.command.outbox()?;
+    let supervisor = role.services.supervisor.inbox()?;
     let waitset = new_waitset()?;
     let _estimate_guard = attach(&waitset, estimates.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
-    let parent = ParentWatch::new();
-    let mut controller = options.scheme.map(|s| options.config.controller(s));
-    let header = CommandHeader { controller_id: options.id, generation: options.generation };
-    let latency_dir = options.run_dir.join("latency");
-    std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-    let recorder = |what: &str| {
-        LatencyRecorder::create(&latency_dir, &format!("{node_name}.{what}"), Duration::from_secs(1))
-            .map_err(io_error(latency_dir.clone()))
+    let node = role_id.node_name();
+    let mut answering = Answering {
+        controller: start.kind.scheme().map(|s| plan.config.controller(s)),
+        header: CommandHeader { controller_id: start.id, generation: start.generation },
+        scheme_code: start.kind.code(),
+        command_out: &command_out,
+        compute: role.recorder(&format!("{node}.compute"))?,
+        solve: role.recorder(&format!("{node}.solve"))?,
+        last_tick: None,
+        report: ControllerRunReport::default(),
     };
-    let (mut compute, mut solve) = (recorder("compute")?, recorder("solve")?);
-    let mut report = ControllerReport::default();
-    let mut last_tick: Option<u64> = None;
     let mut pending: Option<(Estimate, Stopwatch)> = None;
     let mut stop = false;
-    status.phase(NodeStatus::READY)?;
+    role.status.phase(NodeStatus::READY)?;
 
     let reason = loop {
+        // Wait; follow the supervisor; keep the newest valid estimate; answer it.
+        let woke = wait(&waitset, plan.waiting.timeout(Duration::from_millis(500)))?;
+        if let Some(why) = interruption(woke, &role.parent) {
+            break why;
+        }
+        role.status.heartbeat()?;
+        supervisor
+            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         if stop {
             break "the supervisor's STOP".to_owned();
         }
-        if let Some(why) = interruption(wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))?, &parent) {
-            break why;
-        }
-        status.heartbeat()?;
-        supervisor
-            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        let (last_tick, report) = (answering.last_tick, &mut answering.report);
         estimates.drain(|_, e: Estimate| {
             let received = Stopwatch::start();
             let fresh = last_tick.is_none_or(|t| e.tick > t);
@@ -95,48 +145,18 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
             }
         })?;
         // SIGUSR1: the files now, whether or not an estimate is waiting.
-        if crate::signals::take_dump_request() {
-            compute.flush().and_then(|()| solve.flush()).map_err(|e| io_error(&latency_dir)(e))?;
+        let dump = crate::signals::take_dump_request();
+        if let Some((estimate, received)) = pending.take() {
+            answering.answer(&estimate, received)?;
         }
-        let Some((estimate, received)) = pending.take() else { continue };
-        let input = ControlInput {
-            tick: estimate.tick,
-            estimate: StateVector::from(estimate.estimate),
-            reference: StateVector::from(estimate.reference),
-            applied_previous: InputVector::from(estimate.applied_previous),
-        };
-        let (tau, iterations, solve_status, solve_ns) = match controller.as_mut() {
-            Some(c) => {
-                let out = c.step(&input);
-                (out.command, out.iterations, out.status, out.solve_ns)
-            }
-            None => (input.applied_previous, 0, crate::control::SolveStatus::Solved, 0),
-        };
-        let compute_ns = received.elapsed_ns();
-        command_out.send_with_header(
-            header,
-            Command {
-                layout_version: LAYOUT_VERSION,
-                status: solve_status.code(),
-                tick: estimate.tick,
-                tau: tau.into(),
-                delta: (tau - input.applied_previous).into(),
-                compute_ns,
-                solve_ns,
-                iterations,
-                scheme: scheme_code,
-            },
-        )?;
-        compute.record(compute_ns);
-        solve.record(solve_ns);
-        last_tick = Some(estimate.tick);
-        report.answered += 1;
-        // Lazily: the path is cloned only on an error, not every tick.
-        compute.roll_if_due().and_then(|()| solve.roll_if_due()).map_err(|e| io_error(&latency_dir)(e))?;
-        status.progress(estimate.tick, report.skipped, report.rejected, compute.total().value_at_quantile(0.99))?;
+        answering.roll(dump).map_err(role.latency_error())?;
+        let p99 = answering.compute.total().value_at_quantile(0.99);
+        let report = answering.report;
+        role.status.progress(answering.last_tick.unwrap_or(0), report.skipped, report.rejected, p99)?;
     };
-    tracing::info!("exiting after {} commands (last tick {:?}): {reason}", report.answered, last_tick);
-    compute.flush().and_then(|()| solve.flush()).map_err(io_error(latency_dir))?;
-    status.phase(NodeStatus::FINISHED)?;
+    let report = answering.report;
+    tracing::info!("exiting after {} commands (last tick {:?}): {reason}", report.answered, answering.last_tick);
+    answering.roll(true).map_err(role.latency_error())?;
+    role.status.phase(NodeStatus::FINISHED)?;
     Ok(report)
 }

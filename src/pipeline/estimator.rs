@@ -1,140 +1,144 @@
 //! The estimator process: the sensor model and the filter. It turns each `PlantState` into an
 //! `Estimate` and records its own step time in `latency/estimator.*`.
 
-use super::{ParentWatch, PipelineError, StatusReporter, interruption, io_error};
+use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
-use crate::config::{Config, FilterChoice};
+use crate::estimate::{EstimateDiverged, check_estimate};
 use crate::ipc::waiting::{attach, new_waitset, wait};
-use crate::ipc::{Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor, Waiting};
+use crate::ipc::{Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Supervisor};
+use crate::plan::RunPlan;
 use crate::record::latency::LatencyRecorder;
-use crate::sim::{EstimationStage, check_estimate};
-use std::path::PathBuf;
+use crate::sim::EstimationStage;
 use std::time::Duration;
 
-/// What the estimator needs to run.
-#[derive(Debug, Clone)]
-pub struct EstimatorOptions {
-    /// The resolved configuration.
-    pub config: Config,
-    /// The run seed (sensor-noise stream).
-    pub seed: u64,
-    /// KF, EKF or truth.
-    pub filter: FilterChoice,
-    /// Where `latency/` goes.
-    pub run_dir: PathBuf,
-    /// The run's iceoryx2 domain.
-    pub domain: Domain,
-    /// Block (default) or spin while waiting.
-    pub waiting: Waiting,
+/// How an estimator run went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct EstimatorReport {
+    /// States rejected (non-finite, wrong version, or an old tick).
+    pub rejected: u64,
+    /// Ticks coasted through because their state never arrived (realtime overload).
+    pub skipped: u64,
 }
 
-fn filter_code(filter: FilterChoice) -> u32 {
-    match filter {
-        FilterChoice::Truth => 0,
-        FilterChoice::Kf => 1,
-        FilterChoice::Ekf | FilterChoice::Auto => 2,
+/// The filter's side of one tick: estimate x̂(k) from x(k) and publish it.
+struct Filtering<'a> {
+    stage: EstimationStage,
+    filter_code: u32,
+    reference: [f64; 6],
+    estimate_out: &'a Outbox<Estimate>,
+    step_time: LatencyRecorder,
+    next_tick: u64,
+    report: EstimatorReport,
+}
+
+/// What a batch of states ended with.
+enum Outcome {
+    /// Go on.
+    Continue,
+    /// The plant's last state came.
+    Finished,
+    /// x̂ became non-finite (it was not published).
+    Diverged(EstimateDiverged),
+}
+
+impl Filtering<'_> {
+    /// Takes one state: rejects an invalid or old one, coasts through ticks that never came,
+    /// estimates and publishes x̂(k).
+    fn on_state(&mut self, s: &PlantState) -> Result<Outcome, IpcError> {
+        if s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0 {
+            return Ok(Outcome::Finished);
+        }
+        if s.validate(None).is_err() || s.tick < self.next_tick {
+            self.report.rejected += 1;
+            return Ok(Outcome::Continue);
+        }
+        // A realtime plant that catches up after a stall can outrun the subscriber's buffer;
+        // coast through the lost ticks rather than waiting for them forever.
+        for _ in self.next_tick..s.tick {
+            self.stage.skip_tick(&s.applied_vector());
+            self.report.skipped += 1;
+        }
+        let clock = Stopwatch::start();
+        let xhat = self.stage.estimate(&s.state_vector(), &s.applied_vector());
+        if let Err(e) = check_estimate(s.tick, &xhat, &s.state_vector()) {
+            // Never publish it: the controllers would reject it and the loop go open.
+            return Ok(Outcome::Diverged(e));
+        }
+        self.estimate_out.send(Estimate {
+            layout_version: LAYOUT_VERSION,
+            filter: self.filter_code,
+            tick: s.tick,
+            estimate: xhat.into(),
+            applied_previous: s.applied,
+            reference: self.reference,
+        })?;
+        self.step_time.record(clock.elapsed_ns());
+        self.next_tick = s.tick + 1;
+        Ok(Outcome::Continue)
     }
 }
 
 /// Runs until the plant's last state, a STOP, a stopping signal or the parent's exit, and
-/// logs which. Returns the number of states rejected (non-finite, wrong version, or an old
-/// tick). States that never arrived are coasted through and reported as `misses` in the
-/// status.
-pub fn run(options: &EstimatorOptions) -> Result<u64, PipelineError> {
-    let services = Services::open(&options.domain, "estimator")?;
-    let states = services.plant_state.inbox()?;
-    let estimate_out = services.estimate.outbox()?;
-    let supervisor = services.supervisor.inbox()?;
-    let mut status = StatusReporter::new(&services, NodeStatus::ESTIMATOR, 0, 0)?;
+/// logs which. States that never arrived are coasted through and reported as `misses` in the
+/// status; an estimate that is not finite stops the process (exit 4) without being published.
+pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
+    let mut role = Role::open(plan, RoleId::Estimator)?;
+    let states = role.services.plant_state.inbox()?;
+    let estimate_out = role.services.estimate.outbox()?;
+    let supervisor = role.services.supervisor.inbox()?;
     let waitset = new_waitset()?;
     let _state_guard = attach(&waitset, states.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
-    let parent = ParentWatch::new();
-    let mut stage = EstimationStage::new(&options.config, options.filter, options.seed);
-    let reference: [f64; 6] = options.config.reference().into();
-    let latency_dir = options.run_dir.join("latency");
-    std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
-    let mut step_time = LatencyRecorder::create(&latency_dir, "estimator", Duration::from_secs(1))
-        .map_err(io_error(latency_dir.clone()))?;
-    let mut next_tick = 0u64;
-    let mut rejected = 0u64;
-    let mut skipped = 0u64;
-    let mut finished = false;
-    let mut stop = false;
-    let mut failure = None;
-    let mut diverged = None;
-    status.phase(NodeStatus::READY)?;
+    let mut filtering = Filtering {
+        stage: EstimationStage::new(&plan.config, plan.filter, plan.seed),
+        filter_code: plan.filter.code(),
+        reference: plan.config.reference().into(),
+        estimate_out: &estimate_out,
+        step_time: role.recorder("estimator")?,
+        next_tick: 0,
+        report: EstimatorReport::default(),
+    };
+    role.status.phase(NodeStatus::READY)?;
 
+    let mut stop = false;
     let reason = loop {
-        if finished {
-            break "the plant's last state".to_owned();
+        // Wait; follow the supervisor; take the states that came; keep the files and the
+        // heartbeat up to date.
+        let woke = wait(&waitset, plan.waiting.timeout(Duration::from_millis(500)))?;
+        if let Some(why) = interruption(woke, &role.parent) {
+            break why;
+        }
+        role.status.heartbeat()?;
+        supervisor
+            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        let mut outcome = Ok(Outcome::Continue);
+        states.drain(|_, s: PlantState| {
+            if matches!(outcome, Ok(Outcome::Continue)) {
+                outcome = filtering.on_state(&s);
+            }
+        })?;
+        match outcome? {
+            Outcome::Continue => {}
+            Outcome::Finished => break "the plant's last state".to_owned(),
+            Outcome::Diverged(e) => {
+                tracing::error!("exiting: {e}");
+                filtering.step_time.flush().map_err(role.latency_error())?;
+                role.status.phase(NodeStatus::FAILED)?;
+                return Err(PipelineError::EstimateDiverged(e));
+            }
         }
         if stop {
             break "the supervisor's STOP".to_owned();
         }
-        if let Some(why) = interruption(wait(&waitset, options.waiting.timeout(Duration::from_millis(500)))?, &parent) {
-            break why;
-        }
-        status.heartbeat()?;
-        supervisor
-            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
-        states.drain(|_, s: PlantState| {
-            if failure.is_some() || diverged.is_some() || finished {
-                return;
-            }
-            if s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0 {
-                finished = true;
-                return;
-            }
-            if s.validate(None).is_err() || s.tick < next_tick {
-                rejected += 1;
-                return;
-            }
-            // A realtime plant that catches up after a stall can outrun the subscriber's
-            // buffer; coast through the lost ticks rather than waiting for them forever.
-            for _ in next_tick..s.tick {
-                stage.skip_tick(&s.applied_vector());
-                skipped += 1;
-            }
-            let clock = Stopwatch::start();
-            let xhat = stage.estimate(&s.state_vector(), &s.applied_vector());
-            if let Err(e) = check_estimate(s.tick, &xhat, &s.state_vector()) {
-                // Never publish it: the controllers would reject it and the loop go open.
-                diverged = Some(e);
-                return;
-            }
-            let sample = Estimate {
-                layout_version: LAYOUT_VERSION,
-                filter: filter_code(options.filter),
-                tick: s.tick,
-                estimate: xhat.into(),
-                applied_previous: s.applied,
-                reference,
-            };
-            if let Err(e) = estimate_out.send(sample) {
-                failure = Some(e);
-            }
-            step_time.record(clock.elapsed_ns());
-            next_tick = s.tick + 1;
-        })?;
-        if let Some(e) = failure.take() {
-            return Err(e.into());
-        }
-        if let Some(e) = diverged.take() {
-            tracing::error!("exiting: {e}");
-            step_time.flush().map_err(|e| io_error(&latency_dir)(e))?;
-            status.phase(NodeStatus::FAILED)?;
-            return Err(PipelineError::EstimateDiverged(e));
-        }
-        // Lazily: the path is cloned only on an error, not every tick.
-        step_time.roll_if_due().map_err(|e| io_error(&latency_dir)(e))?;
-        if crate::signals::take_dump_request() {
-            step_time.flush().map_err(|e| io_error(&latency_dir)(e))?;
-        }
-        status.progress(next_tick.saturating_sub(1), skipped, rejected, step_time.total().value_at_quantile(0.99))?;
+        let dump = crate::signals::take_dump_request();
+        let rolled = if dump { filtering.step_time.flush() } else { filtering.step_time.roll_if_due() };
+        rolled.map_err(role.latency_error())?;
+        let p99 = filtering.step_time.total().value_at_quantile(0.99);
+        let report = filtering.report;
+        role.status.progress(filtering.next_tick.saturating_sub(1), report.skipped, report.rejected, p99)?;
     };
-    tracing::info!("exiting after tick {}: {reason}", next_tick.saturating_sub(1));
-    step_time.flush().map_err(io_error(latency_dir))?;
-    status.phase(NodeStatus::FINISHED)?;
-    Ok(rejected)
+    tracing::info!("exiting after tick {}: {reason}", filtering.next_tick.saturating_sub(1));
+    filtering.step_time.flush().map_err(role.latency_error())?;
+    role.status.phase(NodeStatus::FINISHED)?;
+    Ok(filtering.report)
 }

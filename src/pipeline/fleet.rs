@@ -4,9 +4,9 @@
 
 use super::PipelineError;
 use super::child::ChildProcess;
-use crate::control::Scheme;
+use super::requests::FleetView;
 use crate::ipc::{ControllerEntry, MAX_CONTROLLERS, NodeStatus};
-use crate::pipeline::controller::NOOP_SCHEME;
+use crate::plan::ControllerKind;
 use nix::sys::signal::{Signal, kill};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -14,7 +14,7 @@ use std::process::ExitStatus;
 use std::time::Duration;
 
 struct Member {
-    scheme: Option<Scheme>,
+    kind: ControllerKind,
     child: ChildProcess,
     generation: u32,
     last_tick: Option<u64>,
@@ -25,21 +25,20 @@ struct Member {
 /// The controllers of one loop, by id.
 pub struct Fleet {
     bin_dir: PathBuf,
-    common: Vec<String>,
+    plan: PathBuf,
     logs: PathBuf,
     members: BTreeMap<u32, Member>,
     generations: BTreeMap<u32, u32>,
 }
 
 impl Fleet {
-    /// A fleet whose processes get `common` arguments (domain, run dir, config) and log into
-    /// `logs/`.
-    pub fn new(bin_dir: PathBuf, common: Vec<String>, logs: PathBuf) -> Self {
-        Self { bin_dir, common, logs, members: BTreeMap::new(), generations: BTreeMap::new() }
+    /// A fleet whose processes read the run plan `plan` and log into `logs/`.
+    pub fn new(bin_dir: PathBuf, plan: PathBuf, logs: PathBuf) -> Self {
+        Self { bin_dir, plan, logs, members: BTreeMap::new(), generations: BTreeMap::new() }
     }
 
-    /// Starts controller `id` (`None`: the no-op controller) and returns its pid.
-    pub fn start(&mut self, id: u32, scheme: Option<Scheme>) -> Result<u32, String> {
+    /// Starts controller `id` running `kind` and returns its pid.
+    pub fn start(&mut self, id: u32, kind: ControllerKind) -> Result<u32, String> {
         if id == 0 {
             return Err("controller ids start at 1".into());
         }
@@ -50,24 +49,24 @@ impl Fleet {
             return Err(format!("already {MAX_CONTROLLERS} controllers running, the most one loop takes"));
         }
         let generation = self.generations.get(&id).map_or(1, |g| g + 1);
-        let mut args = self.common.clone();
-        args.extend([
-            "--scheme".to_owned(),
-            scheme.map_or("lmpc", Scheme::name).to_owned(),
+        // The kind always explicitly: a controller started later, or an id of the plan started
+        // again with another scheme, is not what the plan says.
+        let args = [
+            "--plan".to_owned(),
+            self.plan.display().to_string(),
             "--id".to_owned(),
             id.to_string(),
             "--generation".to_owned(),
             generation.to_string(),
-        ]);
-        if scheme.is_none() {
-            args.push("--noop".into());
-        }
+            "--scheme".to_owned(),
+            kind.name().to_owned(),
+        ];
         let log = self.logs.join(format!("auv-controller-{id}.log"));
         let child =
             ChildProcess::spawn_logged("auv-controller", &self.bin_dir, &args, &log).map_err(|e| e.to_string())?;
         let pid = child.pid().as_raw() as u32;
         self.generations.insert(id, generation);
-        self.members.insert(id, Member { scheme, child, generation, last_tick: None, p99_ns: 0, exit: None });
+        self.members.insert(id, Member { kind, child, generation, last_tick: None, p99_ns: 0, exit: None });
         Ok(pid)
     }
 
@@ -118,9 +117,9 @@ impl Fleet {
         self.members.get(&id).and_then(|m| m.last_tick)
     }
 
-    /// The scheme name of `id` (`noop` for the no-op controller).
+    /// The scheme name of `id` (`noop` for the no-op controller, `?` for an unknown id).
     pub fn scheme_name(&self, id: u32) -> &'static str {
-        self.members.get(&id).map_or("?", |m| m.scheme.map_or("noop", Scheme::name))
+        self.members.get(&id).map_or("?", |m| m.kind.name())
     }
 
     /// The ids of the running controllers.
@@ -163,7 +162,7 @@ impl Fleet {
             .take(MAX_CONTROLLERS)
             .map(|(id, m)| ControllerEntry {
                 id: *id,
-                scheme: m.scheme.map_or(NOOP_SCHEME, Scheme::code),
+                scheme: m.kind.code(),
                 role: if m.exit.is_some() {
                     ControllerEntry::EXITED
                 } else if *id == active {
@@ -186,8 +185,23 @@ impl Fleet {
     }
 }
 
-/// Why a request was refused: the message goes back to `auvctl`.
-pub type Refusal = String;
+impl FleetView for Fleet {
+    fn running(&self) -> Vec<u32> {
+        Fleet::running(self)
+    }
+    fn known(&self, id: u32) -> bool {
+        Fleet::known(self, id)
+    }
+    fn alive(&self, id: u32) -> bool {
+        Fleet::alive(self, id)
+    }
+    fn answered(&self, id: u32) -> bool {
+        self.last_tick(id).is_some()
+    }
+    fn healthy_standby(&self, active: u32, tick: u64) -> Option<u32> {
+        Fleet::healthy_standby(self, active, tick)
+    }
+}
 
 /// Converts a spawn failure for the supervisor's own start-up.
 pub fn start_error(id: u32, message: String) -> PipelineError {

@@ -25,10 +25,14 @@ pub mod controller;
 pub mod estimator;
 pub mod fleet;
 pub mod plant;
+pub(crate) mod requests;
+pub(crate) mod run_dir;
 pub mod supervisor;
 
 use crate::config::ConfigError;
 use crate::ipc::{IpcError, NodeStatus, Outbox, Services};
+use crate::plan::{ControllerKind, RunPlan};
+use crate::record::latency::LatencyRecorder;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -67,10 +71,10 @@ pub enum PipelineError {
     },
     /// The vehicle's state became non-finite.
     #[error(transparent)]
-    Diverged(#[from] crate::sim::Diverged),
+    Diverged(#[from] crate::model::Diverged),
     /// The filter's estimate became non-finite.
     #[error(transparent)]
-    EstimateDiverged(#[from] crate::sim::EstimateDiverged),
+    EstimateDiverged(#[from] crate::estimate::EstimateDiverged),
     /// A process of the loop died (or exited) before the loop was done.
     #[error("{process} (pid {pid}) {how} at tick {tick}; the loop cannot go on without it (its log: {})", log.display())]
     ProcessDied {
@@ -94,9 +98,9 @@ pub enum PipelineError {
     /// The output directory holds files.
     #[error("{0}: the output directory is not empty; choose a new one or pass --force")]
     NotEmpty(PathBuf),
-    /// A command-line value that makes no sense.
+    /// The run plan could not be made, read or written.
     #[error(transparent)]
-    Clock(#[from] crate::cli::ClockError),
+    Plan(#[from] crate::plan::PlanError),
     /// Run options that contradict each other (what, and how to fix it).
     #[error("{0}")]
     Usage(String),
@@ -122,7 +126,6 @@ impl PipelineError {
         match self {
             PipelineError::Config(_)
             | PipelineError::NotEmpty(_)
-            | PipelineError::Clock(_)
             | PipelineError::Usage(_)
             | PipelineError::Busy(_)
             | PipelineError::Budget(_)
@@ -132,6 +135,7 @@ impl PipelineError {
                 Exit::Died
             }
             PipelineError::Interrupted { .. } => Exit::Interrupted,
+            PipelineError::Plan(e) => e.exit(),
             PipelineError::Ipc(_) | PipelineError::Io { .. } | PipelineError::Process(_) => Exit::Failed,
         }
     }
@@ -142,68 +146,72 @@ pub(crate) fn io_error(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) 
     move |source| PipelineError::Io { path, source }
 }
 
-/// How the plant keeps time.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Clock {
-    /// Wait for the active command of every tick (deterministic).
-    Lockstep {
-        /// Longest wait for one command.
-        timeout: Duration,
-        /// Consecutive misses after which the plant stops.
-        max_misses: u64,
-    },
-    /// Tick on the schedule t₀ + k·period; τ(k) must arrive `deadline` after tick k starts.
-    Realtime {
-        /// Wall time per tick (Ts, or shorter for load tests).
-        period: Duration,
-        /// Time from the tick's start (x(k) published) by which τ(k) must arrive.
-        deadline: Duration,
-        /// Consecutive ticks without a command after which the plant stops (ticks the plant
-        /// itself lost to a pause do not count).
-        max_misses: u64,
+/// Which process of a loop this is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RoleId {
+    /// `auv-plant`.
+    Plant,
+    /// `auv-estimator`.
+    Estimator,
+    /// `auv-controller --id N`.
+    Controller {
+        /// Its id.
+        id: u32,
+        /// What it runs.
+        kind: ControllerKind,
     },
 }
 
-impl Clock {
-    /// `lockstep` or `realtime`.
-    pub fn name(&self) -> &'static str {
+impl RoleId {
+    /// Its iceoryx2 node name (also its latency files' prefix).
+    pub fn node_name(self) -> String {
         match self {
-            Clock::Lockstep { .. } => "lockstep",
-            Clock::Realtime { .. } => "realtime",
+            RoleId::Plant => "plant".into(),
+            RoleId::Estimator => "estimator".into(),
+            RoleId::Controller { id, .. } => format!("controller-{id}"),
         }
     }
 
-    /// The process arguments that give a plant this clock (`auv-plant --clock …`); the
-    /// durations in whole nanoseconds, so the child's clock equals this one exactly.
-    pub fn to_args(&self) -> Vec<String> {
-        let ms = |d: Duration| format!("{}", d.as_nanos() as f64 / 1e6);
-        match *self {
-            Clock::Lockstep { timeout, max_misses } => vec![
-                "--clock".into(),
-                "lockstep".into(),
-                "--timeout-ms".into(),
-                ms(timeout),
-                "--max-misses".into(),
-                max_misses.to_string(),
-            ],
-            Clock::Realtime { period, deadline, max_misses } => vec![
-                "--clock".into(),
-                "realtime".into(),
-                "--period-ms".into(),
-                ms(period),
-                "--deadline-ms".into(),
-                ms(deadline),
-                "--max-misses".into(),
-                max_misses.to_string(),
-            ],
+    /// (role, id, scheme) of its [`NodeStatus`].
+    fn status_fields(self) -> (u32, u32, u32) {
+        match self {
+            RoleId::Plant => (NodeStatus::PLANT, 0, 0),
+            RoleId::Estimator => (NodeStatus::ESTIMATOR, 0, 0),
+            RoleId::Controller { id, kind } => (NodeStatus::CONTROLLER, id, kind.code()),
         }
     }
+}
 
-    /// Consecutive ticks without a command after which the plant stops the loop.
-    pub fn max_misses(&self) -> u64 {
-        match *self {
-            Clock::Lockstep { max_misses, .. } | Clock::Realtime { max_misses, .. } => max_misses,
-        }
+/// What every process of a loop starts with: its node with every topic opened in the run's
+/// domain, its heartbeat, and a watch on its parent. The role's loop then takes its ports
+/// from `services`, attaches them to its WaitSet, and reports `ready`.
+pub(crate) struct Role {
+    pub(crate) services: Services,
+    pub(crate) status: StatusReporter,
+    pub(crate) parent: ParentWatch,
+    latency_dir: PathBuf,
+}
+
+impl Role {
+    /// Opens `role`'s node in `plan`'s domain and creates the run's `latency/` directory.
+    pub(crate) fn open(plan: &RunPlan, role: RoleId) -> Result<Self, PipelineError> {
+        let services = Services::open(&plan.domain, &role.node_name())?;
+        let (code, id, scheme) = role.status_fields();
+        let status = StatusReporter::new(&services, code, id, scheme)?;
+        let latency_dir = plan.run_dir.join("latency");
+        std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+        Ok(Self { services, status, parent: ParentWatch::new(), latency_dir })
+    }
+
+    /// A latency recorder `latency/<tag>.{hlog,hgrm}` that closes an interval every second.
+    pub(crate) fn recorder(&self, tag: &str) -> Result<LatencyRecorder, PipelineError> {
+        LatencyRecorder::create(&self.latency_dir, tag, Duration::from_secs(1))
+            .map_err(io_error(self.latency_dir.clone()))
+    }
+
+    /// An error naming the latency directory (for a failed write of a recorder).
+    pub(crate) fn latency_error(&self) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
+        |e| io_error(self.latency_dir.clone())(e)
     }
 }
 

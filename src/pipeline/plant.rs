@@ -1,19 +1,21 @@
 //! The plant process: the truth simulation and the clock of the loop. It writes the run's
 //! `trajectory.csv`, `timing.csv`, `run.log` and `latency/plant.loop.*`.
 
-use super::{Clock, ParentWatch, PipelineError, StatusReporter, interruption, io_error};
-use crate::config::Config;
+use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption, io_error};
 use crate::control::SolveStatus;
 use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
-    Command, CommandHeader, Domain, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState,
-    Rejection, RunningTimeout, Services, Supervisor, SwitchEvent, Waiting,
+    Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Rejection,
+    RunningTimeout, Services, Supervisor, SwitchEvent,
 };
+use crate::model::Diverged;
 use crate::model::{InputVector, StateVector};
+use crate::plan::{Clock, RunPlan};
 use crate::record::latency::LatencyRecorder;
+use crate::record::plant_report::{PlantOutcome, PlantReport, SwapRecord};
 use crate::record::run_log::{CommandLog, FORMAT_VERSION, LogHeader, MAGIC, RunLogWriter, TickLog};
 use crate::record::{TimingRow, TimingWriter, TrajectoryRow, TrajectoryWriter};
-use crate::sim::{Diverged, VehicleSimulator};
+use crate::sim::VehicleSimulator;
 use iceoryx2::prelude::ipc;
 use iceoryx2::waitset::WaitSet;
 use std::fs::{self, File};
@@ -21,109 +23,6 @@ use std::io::BufWriter;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-/// What the plant needs to run.
-#[derive(Debug, Clone)]
-pub struct PlantOptions {
-    /// The resolved configuration.
-    pub config: Config,
-    /// The run seed (drift and random-force stream).
-    pub seed: u64,
-    /// Lockstep or realtime.
-    pub clock: Clock,
-    /// Where the files go.
-    pub run_dir: PathBuf,
-    /// The run's iceoryx2 domain.
-    pub domain: Domain,
-    /// Block (default) or spin while waiting.
-    pub waiting: Waiting,
-    /// Planned swaps: from tick `.0` apply controller `.1`.
-    pub planned_swaps: Vec<(u64, u32)>,
-}
-
-/// How a plant run went (also written to `plant.json` in the run directory).
-#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-pub struct PlantReport {
-    /// Ticks simulated and recorded.
-    pub ticks: u64,
-    /// Ticks without a valid active command in time (τ held), `lost` ones included.
-    pub misses: u64,
-    /// Realtime: ticks whose slot and deadline passed before the plant could publish the
-    /// state (the plant itself was paused or starved); τ was held over them.
-    #[serde(default)]
-    pub lost: u64,
-    /// Commands rejected (non-finite, wrong layout version, future tick).
-    pub rejected: u64,
-    /// Commands of the active controller that arrived after their tick's deadline.
-    pub late: u64,
-    /// Ticks whose active controller had no command in time and a standby's was applied.
-    pub covered: u64,
-    /// True if a stopping signal, a supervisor STOP or the parent's exit ended the run early.
-    pub interrupted: bool,
-    /// How the run ended.
-    #[serde(default)]
-    pub outcome: PlantOutcome,
-    /// x after the last recorded tick (at t = ticks·Ts); non-finite values (a diverged
-    /// plant) are `null`.
-    #[serde(with = "crate::record::nullable_floats")]
-    pub final_state: [f64; 6],
-    /// Every switch of the applied controller.
-    pub swaps: Vec<SwapRecord>,
-}
-
-/// How the plant's run ended (`plant.json`'s `outcome`, `{"kind": …}`).
-#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum PlantOutcome {
-    /// Every tick ran.
-    #[default]
-    Finished,
-    /// A stopping signal, the supervisor's STOP or the parent's exit ended it early.
-    Stopped {
-        /// What stopped it (`SIGTERM`, `the supervisor's STOP`, …).
-        by: String,
-    },
-    /// No valid command came for `max_misses` consecutive ticks.
-    NoCommand {
-        /// The active controller.
-        controller: u32,
-        /// Consecutive ticks without a command.
-        ticks: u64,
-        /// The last of them.
-        tick: u64,
-    },
-    /// The vehicle's state became non-finite.
-    Diverged(Diverged),
-}
-
-impl PlantOutcome {
-    /// One line for logs and messages.
-    pub fn describe(&self) -> String {
-        match self {
-            PlantOutcome::Finished => "finished".into(),
-            PlantOutcome::Stopped { by } => format!("stopped by {by}"),
-            PlantOutcome::NoCommand { controller, ticks, tick } => {
-                format!("no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick})")
-            }
-            PlantOutcome::Diverged(d) => d.to_string(),
-        }
-    }
-}
-
-/// One switch of the applied controller (also in `plant.json` under `swaps`).
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct SwapRecord {
-    /// The first tick whose command came from `to`.
-    pub tick: u64,
-    /// The controller applied before.
-    pub from: u32,
-    /// The controller applied from `tick` on.
-    pub to: u32,
-    /// `manual` (a supervisor order) or `failover` (the active one missed or died).
-    pub reason: String,
-    /// Wall clock when the plant applied it (ns since the Unix epoch).
-    pub time_ns: u64,
-}
 
 /// Which command the plant applies at a tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -312,7 +211,7 @@ struct Files {
 }
 
 impl Files {
-    fn create(options: &PlantOptions) -> Result<Self, PipelineError> {
+    fn create(options: &RunPlan) -> Result<Self, PipelineError> {
         let dir = &options.run_dir;
         fs::create_dir_all(dir.join("latency")).map_err(io_error(dir.join("latency")))?;
         let open = |name: &str| {
@@ -356,7 +255,6 @@ impl Files {
 
 /// The plant's ports.
 struct Ports {
-    services: Services,
     state_out: Outbox<PlantState>,
     switch_out: Outbox<SwitchEvent>,
     commands: Inbox<Command, CommandHeader>,
@@ -365,15 +263,13 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(domain: &Domain) -> Result<Self, PipelineError> {
-        let services = Services::open(domain, "plant")?;
+    fn open(services: &Services) -> Result<Self, PipelineError> {
         Ok(Self {
             state_out: services.plant_state.outbox()?,
             switch_out: services.switch.outbox()?,
             commands: services.command.inbox()?,
             estimates: services.estimate.inbox()?,
             supervisor: services.supervisor.inbox()?,
-            services,
         })
     }
 
@@ -466,11 +362,10 @@ struct Decided {
 /// The closed loop as the plant runs it, tick by tick: wait for the slot (realtime), publish
 /// x(k), collect the commands, choose one, apply it, record the tick.
 struct PlantLoop<'a> {
-    options: &'a PlantOptions,
+    options: &'a RunPlan,
     ports: &'a Ports,
     waitset: &'a WaitSet<ipc::Service>,
-    parent: ParentWatch,
-    status: StatusReporter,
+    role: Role,
     selection: Selection,
     vehicle: VehicleSimulator,
     files: Files,
@@ -510,9 +405,9 @@ impl PlantLoop<'_> {
 
     /// Realtime: sleeps until `slot`, following orders meanwhile.
     fn sleep_until(&mut self, slot: Instant) -> Step {
-        let (ports, selection, parent) = (self.ports, &mut self.selection, &self.parent);
+        let (ports, selection, parent) = (self.ports, &mut self.selection, &self.role.parent);
         let mut asked = None;
-        let woke = sleep_until(ports.services.node(), slot, Duration::from_millis(50), || {
+        let woke = sleep_until(self.role.services.node(), slot, Duration::from_millis(50), || {
             if parent.orphaned() {
                 asked = Some("its parent (auvctl) is gone".to_owned());
             } else if ports.follow_orders(selection)? {
@@ -615,7 +510,7 @@ impl PlantLoop<'_> {
                 return Ok((None, stop));
             }
             let woke = wait(self.waitset, self.options.waiting.timeout(left))?;
-            if let Some(why) = interruption(woke, &self.parent) {
+            if let Some(why) = interruption(woke, &self.role.parent) {
                 return Ok((None, Some(why)));
             }
         }
@@ -755,7 +650,7 @@ impl PlantLoop<'_> {
         self.report.ticks = k + 1;
         self.files.roll_latency(crate::signals::take_dump_request())?;
         let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
-        self.status.progress(k, self.report.misses, self.report.rejected, p99)?;
+        self.role.status.progress(k, self.report.misses, self.report.rejected, p99)?;
         Ok(match self.vehicle.check_state() {
             Ok(()) => ControlFlow::Continue(()),
             Err(diverged) => ControlFlow::Break(Stop::Diverged(diverged)),
@@ -772,7 +667,7 @@ impl PlantLoop<'_> {
         self.report.outcome = outcome;
         write_report(&self.options.run_dir, &self.report)?;
         let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
-        self.status.progress(self.report.ticks, self.report.misses, self.report.rejected, p99)?;
+        self.role.status.progress(self.report.ticks, self.report.misses, self.report.rejected, p99)?;
         Ok(())
     }
 }
@@ -795,6 +690,11 @@ impl Decided {
     }
 }
 
+/// The plan's swaps as (first tick, id) pairs.
+fn planned_swaps(plan: &RunPlan) -> Vec<(u64, u32)> {
+    plan.swaps.iter().map(|s| (s.tick, s.id)).collect()
+}
+
 fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
     fs::create_dir_all(dir).map_err(io_error(dir))?;
     let path = dir.join("plant.json");
@@ -804,41 +704,39 @@ fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
 
 /// Runs the plant until K ticks are done, a stop, or a failure of the loop (no command for
 /// `max_misses` ticks, a diverged state). Every tick it ran is on disk either way.
-pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
-    let ports = Ports::open(&options.domain)?;
-    let mut status = StatusReporter::new(&ports.services, NodeStatus::PLANT, 0, 0)?;
+pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
+    let mut role = Role::open(plan, RoleId::Plant)?;
+    let ports = Ports::open(&role.services)?;
     let waitset = new_waitset()?;
     let _command_guard = attach(&waitset, ports.commands.listener())?;
     let _supervisor_guard = attach(&waitset, ports.supervisor.listener())?;
-    let parent = ParentWatch::new();
-    status.phase(NodeStatus::READY)?;
-    let orders = match await_start(&ports, &waitset, &mut status, &parent)? {
+    role.status.phase(NodeStatus::READY)?;
+    let orders = match await_start(&ports, &waitset, &mut role.status, &role.parent)? {
         Ok(orders) => orders,
         Err(why) => {
             tracing::info!("exiting before the first tick: {why}");
-            status.phase(NodeStatus::FINISHED)?;
+            role.status.phase(NodeStatus::FINISHED)?;
             let report =
                 PlantReport { interrupted: true, outcome: PlantOutcome::Stopped { by: why }, ..PlantReport::default() };
-            write_report(&options.run_dir, &report)?;
+            write_report(&plan.run_dir, &report)?;
             return Ok(report);
         }
     };
-    let ticks = if orders.ticks > 0 { orders.ticks } else { options.config.scenario.ticks };
+    let ticks = if orders.ticks > 0 { orders.ticks } else { plan.config.scenario.ticks };
     let mut plant = PlantLoop {
-        options,
+        options: plan,
         ports: &ports,
         waitset: &waitset,
-        parent,
-        selection: Selection::new(&orders, &options.planned_swaps),
-        vehicle: VehicleSimulator::new(&options.config, options.seed),
-        files: Files::create(options)?,
+        role,
+        selection: Selection::new(&orders, &planned_swaps(plan)),
+        vehicle: VehicleSimulator::new(&plan.config, plan.seed),
+        files: Files::create(plan)?,
         report: PlantReport::default(),
-        status,
         applied_by: 0,
         consecutive_misses: 0,
         received: Vec::with_capacity(16),
     };
-    plant.status.phase(NodeStatus::RUNNING)?;
+    plant.role.status.phase(NodeStatus::RUNNING)?;
     let stopped = plant.run(ticks)?;
     let (outcome, result) = match stopped {
         ControlFlow::Continue(()) => (PlantOutcome::Finished, Ok(())),
@@ -851,7 +749,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
     };
     tracing::info!("exiting after {} ticks: {}", plant.report.ticks, outcome.describe());
     plant.finish(outcome)?;
-    plant.status.phase(if result.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
+    plant.role.status.phase(if result.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
     result.map(|()| plant.report.clone())
 }
 

@@ -2,25 +2,23 @@
 //! are ready, runs K ticks, stops and reaps them, and summarizes the run directory.
 
 use super::child::{ChildProcess, describe_exit};
-use super::{Clock, PipelineError, io_error};
-use crate::config::Config;
-use crate::control::Scheme;
+use super::fleet::{Fleet, start_error};
+use super::requests::{Action, Request, changed, decide};
+use super::run_dir::{DomainFiles, EventLog, hdr_summary, prepare_directory, read_plant_report, scheme_from_log};
+use super::{PipelineError, io_error};
 use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
     Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, MAX_CONTROLLERS,
     NodeStatus, Outbox, PlantState, RunningTimeout, Services, Supervisor, SwitchEvent, Woke,
 };
-use crate::metrics::{LatencySummary, run_metrics};
-use crate::pipeline::fleet::{Fleet, start_error};
-use crate::pipeline::plant::{PlantOutcome, PlantReport};
+use crate::metrics::run_summary;
+use crate::plan::{Clock, PLAN_FILE, RunPlan};
 use crate::record::budget::{self, Pace, RunFiles};
-use crate::record::events::{EventWriter, read_events};
-use crate::record::latency::{read_interval_log, summarize};
-use crate::record::lock::{DirLock, LOCK_FILE, is_empty_but_lock};
+use crate::record::lock::DirLock;
+use crate::record::plant_report::{PlantOutcome, PlantReport};
+use crate::record::summary::{ControllerLatency, PipelineSummary, RunSummary};
 use crate::record::{read_timing, read_trajectory};
-use crate::report::summary::{ControllerLatency, PipelineSummary, RunSummary};
-use crate::sim::filter_name;
 use iceoryx2::prelude::ipc;
 use iceoryx2::waitset::WaitSet;
 use std::fs;
@@ -28,147 +26,18 @@ use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// What `auvctl run` was asked for.
+pub use super::run_dir::{STALE_AFTER, clean_stale_domains};
+
+/// How `auvctl run` runs a plan, beside the plan itself.
 #[derive(Debug, Clone)]
-pub struct RunOptions {
-    /// The controller scheme.
-    pub scheme: Scheme,
-    /// The run seed.
-    pub seed: u64,
-    /// The run directory (created; must be empty unless `force`).
-    pub out: PathBuf,
-    /// Overwrite a non-empty run directory.
-    pub force: bool,
-    /// The plant's clock.
-    pub clock: Clock,
-    /// Run the no-op controller (answers u(k−1) at once) to measure the transport alone.
-    pub noop_controller: bool,
+pub struct SupervisorOptions {
     /// Where the `auv-*` binaries are.
     pub bin_dir: PathBuf,
-    /// The controller's id.
-    pub controller_id: u32,
-    /// Make every process poll instead of sleeping (transport benchmarks).
-    pub busy_poll: bool,
-    /// Extra controllers started with the loop as standbys: (scheme, id).
-    pub standbys: Vec<(Scheme, u32)>,
-    /// Swaps planned ahead: (first tick, controller id), in tick order.
-    pub scheduled_swaps: Vec<(u64, u32)>,
-    /// Outside readers (e.g. `scripts/watch_state.py`) to wait for, subscribed to both
-    /// `auv/plant/state` and `auv/estimate`, before tick 0; at most [`max_outside_readers`].
-    pub wait_for_readers: usize,
+    /// Overwrite the files of an earlier run in the run directory.
+    pub force: bool,
     /// Print the run's iceoryx2 domain (name, root) on stderr once it exists, for outside
     /// readers.
     pub announce: bool,
-}
-
-/// What a run writes into its directory: `--force` removes these first, so that nothing of
-/// an earlier run (a latency log, an injected event) is mistaken for this one's.
-const RUN_FILES: [&str; 12] = [
-    "trajectory.csv",
-    "timing.csv",
-    "run.log",
-    "plant.json",
-    "summary.json",
-    "events.jsonl",
-    "injected.jsonl",
-    "config.toml",
-    "latency",
-    "logs",
-    "config",
-    "report",
-];
-
-/// Makes `out` ready for a run: empty (but for its lock), or emptied of an earlier run's
-/// files with `force`. The caller holds the lock, so no live run's files are touched.
-fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineError> {
-    debug_assert!(!RUN_FILES.contains(&LOCK_FILE));
-    if !is_empty_but_lock(out).map_err(io_error(out))? {
-        if !force {
-            return Err(PipelineError::NotEmpty(out.to_path_buf()));
-        }
-        for name in RUN_FILES {
-            let path = out.join(name);
-            let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
-            match removed {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_error(path)(e)),
-                _ => {}
-            }
-        }
-    }
-    for dir in [out.to_path_buf(), out.join("latency"), out.join("logs"), out.join("config")] {
-        fs::create_dir_all(&dir).map_err(io_error(dir))?;
-    }
-    Ok(())
-}
-
-/// A domain directory younger than this is never cleaned: its first node may be starting.
-pub const STALE_AFTER: Duration = Duration::from_secs(2);
-
-/// Removes the files of earlier runs' domains whose processes are all gone (a run killed
-/// before it could clean up), in this user's runtime directory only, and the `global_mgmt`
-/// segments of this user that no domain root claims any more (see
-/// [`crate::ipc::domain::remove_orphaned_shared_memory`]). A domain with a live node, or
-/// younger than [`STALE_AFTER`], is left alone: deleting a live run's files would corrupt it.
-pub fn clean_stale_domains() {
-    let base = crate::ipc::runtime_dir();
-    for entry in fs::read_dir(&base).into_iter().flatten().flatten() {
-        let young = entry
-            .metadata()
-            .and_then(|m| m.modified())
-            .map(|t| t.elapsed().unwrap_or_default() < STALE_AFTER)
-            .unwrap_or(true);
-        let Ok(domain) = Domain::new(&entry.file_name().to_string_lossy()) else { continue };
-        if young || domain.live_nodes() > 0 {
-            continue;
-        }
-        if domain.remove_files().is_ok() {
-            tracing::info!(domain = domain.name(), "removed the files of a dead run");
-        }
-    }
-    // Every place a root of this user can be claims its domains: with and without
-    // XDG_RUNTIME_DIR, and the shared /tmp/auvmpc of earlier versions.
-    let roots =
-        [base, PathBuf::from(format!("/tmp/auvmpc-{}", crate::ipc::domain::user_id())), PathBuf::from("/tmp/auvmpc")];
-    for prefix in crate::ipc::domain::remove_orphaned_shared_memory(&roots, STALE_AFTER) {
-        tracing::info!(prefix, "removed shared memory of a domain without a root");
-    }
-}
-
-/// Removes the run's domain files when the run ends, however it ends: declared before the
-/// run's processes, it is dropped after they are reaped.
-struct DomainFiles(Domain);
-
-impl Drop for DomainFiles {
-    fn drop(&mut self) {
-        remove_domain_files(&self.0);
-    }
-}
-
-/// How long a finished run waits for outside readers to detach before leaving its files.
-const READERS_DETACH: Duration = Duration::from_secs(2);
-
-/// Removes the files of a finished run's domain, once no node is alive in it. An outside
-/// reader (a monitor, scripts/watch_state.py, `iox2`) may still be attached, and deleting
-/// the files under a live node corrupts it; if one stays past [`READERS_DETACH`], the files
-/// are left to a later run's [`clean_stale_domains`].
-fn remove_domain_files(domain: &Domain) {
-    if domain.iceoryx_config().is_err() {
-        return; // not a directory of ours: nothing of this run can be in it
-    }
-    let limit = Instant::now() + READERS_DETACH;
-    while domain.live_nodes() > 0 {
-        if Instant::now() > limit {
-            tracing::info!(
-                domain = domain.name(),
-                "a reader is still attached; leaving the domain's files to a later run"
-            );
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    if let Err(e) = domain.remove_files() {
-        tracing::warn!("could not remove the files of domain {}: {e}", domain.name());
-    }
 }
 
 /// The most `--wait-for-readers` may ask for: an outside reader takes one subscriber on both
@@ -195,61 +64,15 @@ fn check_readers(readers: usize) -> Result<(), PipelineError> {
 
 /// Refuses a run whose files would exceed the run-directory budget or the free space
 /// ([`crate::record::budget`]), before anything is written.
-fn check_budget(config: &Config, options: &RunOptions, clock: &super::Clock) -> Result<(), PipelineError> {
-    let pace = match clock {
-        super::Clock::Realtime { period, .. } => Pace::Realtime(period.as_secs_f64()),
-        super::Clock::Lockstep { .. } => Pace::Lockstep,
+fn check_budget(plan: &RunPlan) -> Result<(), PipelineError> {
+    let pace = match plan.clock {
+        Clock::Realtime { period, .. } => Pace::Realtime(period.as_secs_f64()),
+        Clock::Lockstep { .. } => Pace::Lockstep,
     };
-    let files =
-        RunFiles { ticks: config.scenario.ticks, controllers: 1 + options.standbys.len() as u64, pace, qp_numbers: 0 };
+    let ticks = plan.config.scenario.ticks;
+    let files = RunFiles { ticks, controllers: plan.controllers.len() as u64, pace, qp_numbers: 0 };
     let detail = || format!("{} ticks × {} B, {} controllers", files.ticks, files.bytes_per_tick(), files.controllers);
-    Ok(budget::check("the run", files.bytes(), detail, &options.out)?)
-}
-
-/// Distinct ids, at most [`MAX_CONTROLLERS`], and planned swaps to known controllers at
-/// ticks the run reaches, in order.
-fn check_controllers(options: &RunOptions, ticks: u64) -> Result<(), PipelineError> {
-    let usage = |m: String| Err(PipelineError::Usage(m));
-    let mut ids = vec![options.controller_id];
-    for &(scheme, id) in &options.standbys {
-        if ids.contains(&id) {
-            return usage(format!(
-                "--standby {}:{id}: id {id} is taken; give each controller its own id",
-                scheme.name()
-            ));
-        }
-        ids.push(id);
-    }
-    if ids.len() > MAX_CONTROLLERS {
-        return usage(format!("{} controllers; at most {MAX_CONTROLLERS} fit one loop", ids.len()));
-    }
-    let mut previous = 0;
-    for &(tick, id) in &options.scheduled_swaps {
-        if !ids.contains(&id) {
-            return usage(format!(
-                "--swap-at {tick}:{id}: no controller {id} (ids {ids:?}); start it with --standby SCHEME:{id}"
-            ));
-        }
-        if tick == 0 || tick >= ticks {
-            return usage(format!("--swap-at {tick}:{id}: the tick must be in 1..{ticks} (the run's ticks)"));
-        }
-        if tick <= previous {
-            return usage(format!("--swap-at {tick}:{id}: planned swaps must be in increasing tick order"));
-        }
-        previous = tick;
-    }
-    Ok(())
-}
-
-fn common_args(domain: &Domain, out: &Path) -> Vec<String> {
-    vec![
-        "--domain".into(),
-        domain.name().into(),
-        "--run-dir".into(),
-        out.display().to_string(),
-        "--config".into(),
-        out.join("config.toml").display().to_string(),
-    ]
+    Ok(budget::check("the run", files.bytes(), detail, &plan.run_dir)?)
 }
 
 /// The supervisor's ports on the run's domain.
@@ -288,49 +111,23 @@ struct Processes {
 }
 
 impl Processes {
-    /// Spawns the plant, the estimator, the active controller and the standbys.
-    fn start(
-        config: &Config,
-        options: &RunOptions,
-        domain: &Domain,
-        events: &mut EventLog,
-    ) -> Result<Self, PipelineError> {
-        let out = &options.out;
-        let mut common = common_args(domain, out);
-        if options.busy_poll {
-            common.push("--busy-poll".into());
+    /// Spawns the plant, the estimator, the active controller and the standbys; each is told
+    /// only the plan file (and a controller its id).
+    fn start(plan: &RunPlan, options: &SupervisorOptions, events: &mut EventLog) -> Result<Self, PipelineError> {
+        let logs = plan.run_dir.join("logs");
+        let plan_file = plan.run_dir.join(PLAN_FILE);
+        let args = ["--plan".to_owned(), plan_file.display().to_string()];
+        let plant = ChildProcess::spawn("auv-plant", &options.bin_dir, &args, &logs)?;
+        let estimator = ChildProcess::spawn("auv-estimator", &options.bin_dir, &args, &logs)?;
+        let mut fleet = Fleet::new(options.bin_dir.clone(), plan_file, logs);
+        for (n, c) in plan.controllers.iter().enumerate() {
+            fleet.start(c.id, c.kind).map_err(|e| start_error(c.id, e))?;
+            let role = if n == 0 { "at start, active" } else { "at start, standby" };
+            events.write(0, "start_controller", c.id, c.kind.name(), role)?;
         }
-        let logs = out.join("logs");
-        let seed = ["--seed".to_owned(), options.seed.to_string()];
-        let filter = filter_name(config.filter_choice(options.scheme));
-        let planned: Vec<String> = options
-            .scheduled_swaps
-            .iter()
-            .flat_map(|(tick, id)| ["--swap-at".to_owned(), format!("{tick}:{id}")])
-            .collect();
-        let plant = ChildProcess::spawn(
-            "auv-plant",
-            &options.bin_dir,
-            &[&common[..], &seed, &options.clock.to_args(), &planned].concat(),
-            &logs,
-        )?;
-        let estimator = ChildProcess::spawn(
-            "auv-estimator",
-            &options.bin_dir,
-            &[&common[..], &seed, &["--filter".to_owned(), filter.to_owned()]].concat(),
-            &logs,
-        )?;
-        let mut fleet = Fleet::new(options.bin_dir.clone(), common.clone(), logs.clone());
-        let id = options.controller_id;
-        let primary = (!options.noop_controller).then_some(options.scheme);
-        fleet.start(id, primary).map_err(|e| start_error(id, e))?;
-        events.write(0, "start_controller", id, fleet.scheme_name(id), "at start, active")?;
-        for &(scheme, standby) in &options.standbys {
-            fleet.start(standby, Some(scheme)).map_err(|e| start_error(standby, e))?;
-            events.write(0, "start_controller", standby, scheme.name(), "at start, standby")?;
-        }
-        for &(tick, to) in &options.scheduled_swaps {
-            events.write(0, "swap_planned", to, fleet.scheme_name(to), &format!("from tick {tick}"))?;
+        for swap in &plan.swaps {
+            let detail = format!("from tick {}", swap.tick);
+            events.write(0, "swap_planned", swap.id, fleet.scheme_name(swap.id), &detail)?;
         }
         Ok(Self { plant, estimator, fleet })
     }
@@ -423,6 +220,19 @@ struct Supervision {
 }
 
 impl Supervision {
+    fn new(order: Supervisor, events: EventLog) -> Self {
+        Self {
+            order,
+            plant_tick: 0,
+            plant_finished: false,
+            stop_after_switch: None,
+            answered: std::collections::VecDeque::with_capacity(32),
+            events,
+            unreplaced: None,
+            estimator_exited: false,
+        }
+    }
+
     /// Watches the loop until the plant is done, a signal arrives or a process it needs dies.
     fn supervise(
         &mut self,
@@ -480,10 +290,7 @@ impl Supervision {
             self.events.write(e.tick, "switch", e.to, fleet.scheme_name(e.to), &detail)?;
             if self.order.active_id != e.to {
                 // The plant failed over by itself: follow it, so that later orders agree.
-                self.order.active_id = e.to;
-                self.order.generation += 1;
-                self.order.effective_tick = 0;
-                self.order.reason = e.reason;
+                self.order = changed(&self.order, e.to, 0, e.reason);
                 ports.orders.send(self.order)?;
             }
             if self.stop_after_switch.is_some_and(|old| old == e.from) {
@@ -557,10 +364,7 @@ impl Supervision {
         match fleet.healthy_standby(gone, self.plant_tick) {
             Some(to) => {
                 tracing::warn!(tick = self.plant_tick, "the active {how}; failing over to controller {to}");
-                self.order.active_id = to;
-                self.order.generation += 1;
-                self.order.effective_tick = 0;
-                self.order.reason = SwitchEvent::FAILOVER;
+                self.order = changed(&self.order, to, 0, SwitchEvent::FAILOVER);
                 ports.orders.send(self.order)?;
                 let detail = format!("controller {gone} died");
                 self.events.write(self.plant_tick, "failover_ordered", to, fleet.scheme_name(to), &detail)?;
@@ -584,22 +388,18 @@ impl Supervision {
                 continue;
             }
             let mut answer = ControlResponse { request_id: request.request_id, ..ControlResponse::default() };
-            let outcome =
-                handle_request(&request, fleet, &mut self.order, self.plant_tick, &mut self.stop_after_switch);
-            match &outcome {
-                Ok(message) => answer.set_message(message),
+            let outcome = Request::decode(&request).and_then(|r| self.carry_out(&r, ports, fleet).map(|m| (r, m)));
+            match outcome {
+                Ok((decoded, message)) => {
+                    answer.set_message(&message);
+                    if decoded != Request::List {
+                        let scheme = fleet.scheme_name(decoded.id());
+                        self.events.write(self.plant_tick, decoded.event_name(), decoded.id(), scheme, &message)?;
+                    }
+                }
                 Err(refusal) => {
                     answer.status = 1;
-                    answer.set_message(refusal);
-                }
-            }
-            if let Ok(message) = &outcome
-                && request.op != ControlRequest::LIST
-            {
-                let scheme = fleet.scheme_name(request.id);
-                self.events.write(self.plant_tick, request_name(request.op), request.id, scheme, message)?;
-                if matches!(request.op, ControlRequest::SWAP | ControlRequest::STOP) {
-                    ports.orders.send(self.order)?;
+                    answer.set_message(&refusal);
                 }
             }
             let entries = fleet.entries(self.order.active_id);
@@ -615,43 +415,60 @@ impl Supervision {
         }
         Ok(())
     }
+
+    /// Decides `request` and does what it takes; `Ok` holds the reply, `Err` the reason for
+    /// refusing (nothing changed then).
+    fn carry_out(&mut self, request: &Request, ports: &Ports, fleet: &mut Fleet) -> Result<String, String> {
+        let send = |order: Supervisor| ports.orders.send(order).map_err(|e| format!("cannot publish the order: {e}"));
+        match decide(request, fleet, &self.order, self.plant_tick)? {
+            Action::List { reply } => Ok(reply),
+            Action::Start { id, kind } => {
+                let pid = fleet.start(id, kind)?;
+                Ok(format!(
+                    "started controller {id} ({}, pid {pid}) as a standby; it answers from the next estimate",
+                    kind.name()
+                ))
+            }
+            Action::Order { order, reply } => {
+                send(order)?;
+                self.order = order;
+                Ok(reply)
+            }
+            Action::StopStandby { id } => {
+                fleet.terminate(id);
+                Ok(format!("stopping standby controller {id}"))
+            }
+            Action::FailoverThenStop { order, stop, reply } => {
+                send(order)?;
+                self.order = order;
+                self.stop_after_switch = Some(stop);
+                Ok(reply)
+            }
+        }
+    }
 }
 
-/// Runs one closed loop as three processes; returns its summary (also in `summary.json`).
+/// Runs the closed loop of `plan` as separate processes; returns its summary (also in
+/// `summary.json`).
 ///
-/// The output directory is locked for the whole run ([`DirLock`]): a second run on it is
+/// The run directory is locked for the whole run ([`DirLock`]): a second run on it is
 /// refused before anything is touched. Every way the loop can end has its error (and so its
 /// exit code, [`crate::exit`]): a stopping signal, a process that died, no command for
 /// `max_misses` ticks, a diverged plant state.
-pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, PipelineError> {
-    check_controllers(options, config.scenario.ticks)?;
-    check_readers(options.wait_for_readers)?;
-    check_budget(config, options, &options.clock)?;
-    let domain = Domain::unique();
+pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, PipelineError> {
+    check_readers(plan.wait_for_readers)?;
+    check_budget(plan)?;
     // Refuses a runtime directory of another user before anything is written.
-    domain.iceoryx_config()?;
-    let out = &options.out;
+    plan.domain.iceoryx_config()?;
+    let out = &plan.run_dir;
     let _lock = DirLock::acquire(out)?;
     prepare_directory(out, options.force)?;
-    let config_path = out.join("config.toml");
-    fs::write(&config_path, toml::to_string(config).expect("the configuration serializes"))
-        .map_err(io_error(config_path))?;
-    clean_stale_domains();
+    write_run_files(plan, options)?;
+    super::run_dir::clean_stale_domains();
     // Removes the domain's files however the run ends (declared before the ports: dropped after).
-    let domain_files = DomainFiles(domain.clone());
-    let iox_path = out.join("config/iceoryx2.toml");
-    fs::write(&iox_path, domain.iceoryx_toml()).map_err(io_error(iox_path))?;
-    if options.announce {
-        eprintln!(
-            "auvctl: iceoryx2 domain {} (prefix {}, root {}); outside readers: --run {} (config/iceoryx2.toml)",
-            domain.name(),
-            domain.prefix(),
-            domain.root_path().display(),
-            out.display()
-        );
-    }
+    let domain_files = DomainFiles(plan.domain.clone());
 
-    let ports = Ports::open(&domain)?;
+    let ports = Ports::open(&plan.domain)?;
     let waitset = new_waitset()?;
     let _status_guard = attach(&waitset, ports.status_in.listener())?;
     let _switch_guard = attach(&waitset, ports.switches_in.listener())?;
@@ -659,9 +476,9 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     let mut order = Supervisor {
         layout_version: LAYOUT_VERSION,
         mode: Supervisor::WAIT,
-        active_id: options.controller_id,
+        active_id: plan.active().id,
         generation: 1,
-        ticks: config.scenario.ticks,
+        ticks: plan.config.scenario.ticks,
         effective_tick: 0,
         reason: SwitchEvent::MANUAL,
         padding: 0,
@@ -670,81 +487,94 @@ pub fn run(config: &Config, options: &RunOptions) -> Result<RunSummary, Pipeline
     let mut events = EventLog::create(&out.join("events.jsonl"))?;
 
     let spawned = Instant::now();
-    let mut procs = Processes::start(config, options, &domain, &mut events)?;
+    let mut procs = Processes::start(plan, options, &mut events)?;
     procs.await_ready(&ports, &waitset, out)?;
-    wait_for_readers(&ports.services, options.wait_for_readers, procs.fleet.running().len(), &waitset, out)?;
-
+    wait_for_readers(&ports.services, plan.wait_for_readers, procs.fleet.running().len(), &waitset, out)?;
     let started = Instant::now();
-    let startup = started - spawned;
-    order.mode = Supervisor::RUN;
-    order.generation += 1;
+    order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
     ports.orders.send(order)?;
-    let mut supervision = Supervision {
-        order,
-        plant_tick: 0,
-        plant_finished: false,
-        stop_after_switch: None,
-        answered: std::collections::VecDeque::with_capacity(32),
-        events,
-        unreplaced: None,
-        estimator_exited: false,
-    };
+    let mut supervision = Supervision::new(order, events);
     let ended = supervision.supervise(&ports, &waitset, &mut procs)?;
-    let mut order = supervision.order;
-    order.mode = Supervisor::STOP;
-    order.generation += 1;
-    ports.orders.send(order)?;
+    let order = supervision.order;
+    ports.orders.send(Supervisor { mode: Supervisor::STOP, generation: order.generation + 1, ..order })?;
     let plant_exit = procs.stop_all();
-    let wall = started.elapsed();
+    let timing = (started - spawned, started.elapsed());
     // The supervisor's own ports go before the domain's files.
     drop((_status_guard, _switch_guard, _request_guard));
     drop(waitset);
     drop(ports);
     drop(domain_files);
 
-    let report = read_plant_report(out);
-    let ticks = report.as_ref().map_or(0, |r| r.ticks);
-    match ended {
-        Ended::Interrupted => return Err(interrupted(ticks, out)),
-        Ended::Died(error) => return Err(error),
-        Ended::Plant => {}
-    }
-    let report = match report {
-        Some(report) => report,
-        None => {
-            return Err(PipelineError::ProcessDied {
-                process: "auv-plant".into(),
-                pid: procs.plant.pid().as_raw() as u32,
-                how: procs.plant.describe_end(plant_exit),
-                tick: supervision.plant_tick,
-                log: procs.plant.log().to_path_buf(),
-            });
-        }
-    };
-    match &report.outcome {
-        PlantOutcome::Finished => {}
-        PlantOutcome::Stopped { by } => {
-            return Err(PipelineError::Interrupted {
-                by: format!("{by} (to auv-plant)"),
-                ticks: report.ticks,
-                dir: out.clone(),
-            });
-        }
-        PlantOutcome::NoCommand { controller, ticks, tick } => {
-            return Err(PipelineError::NoCommand {
-                controller: *controller,
-                ticks: *ticks,
-                tick: *tick,
-                cause: supervision.unreplaced.clone(),
-            });
-        }
-        PlantOutcome::Diverged(d) => return Err(PipelineError::Diverged(*d)),
-    }
-    let summary = summarize_run(config, options, &report, startup, wall)?;
+    let report = conclude(plan, ended, &supervision, &procs, plant_exit)?;
+    let summary = summarize_run(plan, &report, timing)?;
     let path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(io_error(path))?;
     Ok(summary)
+}
+
+/// Writes what the processes read (the plan, the configuration, the domain's iceoryx2
+/// settings) and announces the domain.
+fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Result<(), PipelineError> {
+    let out = &plan.run_dir;
+    let config_path = out.join("config.toml");
+    fs::write(&config_path, toml::to_string(&plan.config).expect("the configuration serializes"))
+        .map_err(io_error(config_path))?;
+    plan.write(&out.join(PLAN_FILE))?;
+    let iox_path = out.join("config/iceoryx2.toml");
+    fs::write(&iox_path, plan.domain.iceoryx_toml()).map_err(io_error(iox_path))?;
+    if options.announce {
+        let domain = &plan.domain;
+        eprintln!(
+            "auvctl: iceoryx2 domain {} (prefix {}, root {}); outside readers: --run {} (config/iceoryx2.toml)",
+            domain.name(),
+            domain.prefix(),
+            domain.root_path().display(),
+            out.display()
+        );
+    }
+    Ok(())
+}
+
+/// How the run ended, as an error for every end but a finished one; the plant's report then.
+fn conclude(
+    plan: &RunPlan,
+    ended: Ended,
+    supervision: &Supervision,
+    procs: &Processes,
+    plant_exit: std::process::ExitStatus,
+) -> Result<PlantReport, PipelineError> {
+    let out = &plan.run_dir;
+    let report = read_plant_report(out);
+    match ended {
+        Ended::Interrupted => return Err(interrupted(report.as_ref().map_or(0, |r| r.ticks), out)),
+        Ended::Died(error) => return Err(error),
+        Ended::Plant => {}
+    }
+    let Some(report) = report else {
+        return Err(PipelineError::ProcessDied {
+            process: "auv-plant".into(),
+            pid: procs.plant.pid().as_raw() as u32,
+            how: procs.plant.describe_end(plant_exit),
+            tick: supervision.plant_tick,
+            log: procs.plant.log().to_path_buf(),
+        });
+    };
+    match &report.outcome {
+        PlantOutcome::Finished => Ok(report),
+        PlantOutcome::Stopped { by } => Err(PipelineError::Interrupted {
+            by: format!("{by} (to auv-plant)"),
+            ticks: report.ticks,
+            dir: out.clone(),
+        }),
+        PlantOutcome::NoCommand { controller, ticks, tick } => Err(PipelineError::NoCommand {
+            controller: *controller,
+            ticks: *ticks,
+            tick: *tick,
+            cause: supervision.unreplaced.clone(),
+        }),
+        PlantOutcome::Diverged(d) => Err(PipelineError::Diverged(*d)),
+    }
 }
 
 /// How long `--wait-for-readers` waits.
@@ -789,144 +619,14 @@ fn wait_for_readers(
     }
 }
 
-fn request_name(op: u32) -> &'static str {
-    match op {
-        ControlRequest::START => "start_request",
-        ControlRequest::SWAP => "swap_request",
-        ControlRequest::STOP => "stop_request",
-        _ => "list_request",
-    }
-}
-
-/// Carries out one `auvctl` request on the running loop; `Ok` holds the reply, `Err` the
-/// reason for refusing (nothing changed then). A swap or forced stop changes `order`, which
-/// the caller publishes.
-fn handle_request(
-    request: &ControlRequest,
-    fleet: &mut Fleet,
-    order: &mut Supervisor,
-    plant_tick: u64,
-    stop_after_switch: &mut Option<u32>,
-) -> Result<String, String> {
-    if request.layout_version != LAYOUT_VERSION {
-        return Err(format!(
-            "request layout {} does not match this supervisor's {LAYOUT_VERSION}",
-            request.layout_version
-        ));
-    }
-    let id = request.id;
-    let running = || {
-        let ids = fleet.running();
-        if ids.is_empty() { "none".to_owned() } else { ids.iter().map(u32::to_string).collect::<Vec<_>>().join(", ") }
-    };
-    match request.op {
-        ControlRequest::LIST => Ok(format!("{} controllers; active {}", fleet.running().len(), order.active_id)),
-        ControlRequest::START => {
-            let scheme = if request.scheme == crate::pipeline::controller::NOOP_SCHEME {
-                None
-            } else {
-                Some(
-                    Scheme::from_code(request.scheme)
-                        .ok_or_else(|| format!("unknown scheme code {}", request.scheme))?,
-                )
-            };
-            let pid = fleet.start(id, scheme)?;
-            Ok(format!(
-                "started controller {id} ({}, pid {pid}) as a standby; it answers from the next estimate",
-                fleet.scheme_name(id)
-            ))
-        }
-        ControlRequest::SWAP => {
-            if !fleet.known(id) {
-                return Err(format!("no controller {id}; running: {}", running()));
-            }
-            if !fleet.alive(id) {
-                return Err(format!("controller {id} has exited; running: {}", running()));
-            }
-            if fleet.last_tick(id).is_none() {
-                return Err(format!("controller {id} has not produced a valid command yet; try again in a tick"));
-            }
-            if order.active_id == id {
-                return Err(format!("controller {id} is already the active one"));
-            }
-            let tick = request.at_tick.max(plant_tick + 1);
-            order.active_id = id;
-            order.generation += 1;
-            order.effective_tick = tick;
-            order.reason = SwitchEvent::MANUAL;
-            Ok(format!("controller {id} becomes active from tick {tick}"))
-        }
-        ControlRequest::STOP => {
-            if !fleet.alive(id) {
-                return Err(format!("no running controller {id}; running: {}", running()));
-            }
-            if order.active_id != id {
-                fleet.terminate(id);
-                return Ok(format!("stopping standby controller {id}"));
-            }
-            if request.flags & ControlRequest::FORCE == 0 {
-                return Err(format!(
-                    "controller {id} is the active one; swap first, or pass --force to fail over and stop it"
-                ));
-            }
-            let to = fleet
-                .healthy_standby(id, plant_tick)
-                .ok_or_else(|| format!("controller {id} is active and no standby is ready to take over"))?;
-            order.active_id = to;
-            order.generation += 1;
-            order.effective_tick = plant_tick + 1;
-            order.reason = SwitchEvent::FAILOVER;
-            *stop_after_switch = Some(id);
-            Ok(format!("failing over from {id} to {to} at tick {}, then stopping {id}", plant_tick + 1))
-        }
-        other => Err(format!("unknown request {other}")),
-    }
-}
-
-/// `events.jsonl`, with errors that name it.
-struct EventLog {
-    writer: EventWriter,
-    path: PathBuf,
-}
-
-impl EventLog {
-    fn create(path: &Path) -> Result<Self, PipelineError> {
-        Ok(Self { writer: EventWriter::create(path).map_err(io_error(path))?, path: path.to_path_buf() })
-    }
-
-    fn write(&mut self, tick: u64, event: &str, id: u32, scheme: &str, detail: &str) -> Result<(), PipelineError> {
-        self.writer.write(tick, event, id, scheme, detail).map_err(io_error(self.path.clone()))
-    }
-}
-
-fn read_plant_report(out: &Path) -> Option<PlantReport> {
-    serde_json::from_str(&fs::read_to_string(out.join("plant.json")).ok()?).ok()
-}
-
-/// The scheme of a controller started during the run, from the supervisor's event log.
-fn scheme_from_log(out: &Path, id: u32) -> String {
-    read_events(&out.join("events.jsonl"))
-        .unwrap_or_default()
-        .into_iter()
-        .find(|e| e.event == "start_request" && e.id == id)
-        .map_or_else(|| "?".into(), |e| e.scheme)
-}
-
-fn hdr_summary(path: &Path) -> LatencySummary {
-    fs::read(path).ok().and_then(|bytes| read_interval_log(&bytes).ok()).map(|(h, _)| summarize(&h)).unwrap_or_default()
-}
-
 /// Builds the run's summary from its files: metrics from `trajectory.csv`, exact compute
 /// times from `timing.csv`, latency percentiles from the `.hlog` files.
 fn summarize_run(
-    config: &Config,
-    options: &RunOptions,
+    plan: &RunPlan,
     report: &PlantReport,
-    startup: Duration,
-    wall: Duration,
+    (startup, wall): (Duration, Duration),
 ) -> Result<RunSummary, PipelineError> {
-    let out = &options.out;
-    let clock = &options.clock;
+    let out = &plan.run_dir;
     let trajectory_path = out.join("trajectory.csv");
     let file = fs::File::open(&trajectory_path).map_err(io_error(trajectory_path.clone()))?;
     let rows = read_trajectory(BufReader::new(file))
@@ -934,72 +634,46 @@ fn summarize_run(
     let timing_path = out.join("timing.csv");
     let timing = fs::File::open(&timing_path).map_err(io_error(timing_path.clone()))?;
     let timing = read_timing(timing).map_err(|e| PipelineError::Process(format!("{}: {e}", timing_path.display())))?;
-    let own = timing.iter().filter(|r| r.controller == options.controller_id);
+    let active = plan.active().id;
+    let own = timing.iter().filter(|r| r.controller == active);
     let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
-    let reference = config.reference();
-    let final_error = crate::model::state_difference(&crate::model::StateVector::from(report.final_state), &reference);
     let latency = out.join("latency");
-    let id = options.controller_id;
     let mut controllers = Vec::new();
     for entry in fs::read_dir(&latency).map_err(io_error(latency.clone()))?.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
         let Some(number) = name.strip_prefix("controller-").and_then(|n| n.strip_suffix(".compute.hlog")) else {
             continue;
         };
-        let Ok(cid) = number.parse::<u32>() else { continue };
-        let scheme = if cid == id && options.noop_controller {
-            "noop".to_owned()
-        } else if cid == id {
-            options.scheme.name().to_owned()
-        } else {
-            options
-                .standbys
-                .iter()
-                .find(|(_, s)| *s == cid)
-                .map_or_else(|| scheme_from_log(out, cid), |(s, _)| s.name().to_owned())
-        };
+        let Ok(id) = number.parse::<u32>() else { continue };
+        let scheme = plan.controller(id).map_or_else(|| scheme_from_log(out, id), |c| c.kind.name().to_owned());
         controllers.push(ControllerLatency {
-            id: cid,
+            id,
             scheme,
-            compute_us: hdr_summary(&latency.join(format!("controller-{cid}.compute.hlog"))),
-            solve_us: hdr_summary(&latency.join(format!("controller-{cid}.solve.hlog"))),
+            compute_us: hdr_summary(&latency.join(format!("controller-{id}.compute.hlog"))),
+            solve_us: hdr_summary(&latency.join(format!("controller-{id}.solve.hlog"))),
         });
     }
     controllers.sort_by_key(|c| c.id);
-    let neurons = match config.controller(options.scheme) {
-        crate::control::AnyController::Rnn(rnn) => Some(rnn.neurons()),
-        _ => None,
-    };
-    Ok(RunSummary {
-        scheme: options.scheme.name().to_owned(),
-        filter: filter_name(config.filter_choice(options.scheme)).to_owned(),
-        seed: options.seed,
-        ticks: report.ticks,
-        ts: config.scenario.ts,
-        horizon: config.mpc.horizon,
-        control_horizon: config.mpc.control_horizon,
-        neurons,
-        final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
-        metrics: run_metrics(&rows, &reference, config.scenario.ts),
-        compute_us: LatencySummary::from_nanoseconds(&compute),
-        solve_us: LatencySummary::from_nanoseconds(&solve),
-        swaps: Some(report.swaps.clone()),
-        missed_ticks: Some(report.misses),
-        pipeline: Some(PipelineSummary {
-            clock: clock.name().to_owned(),
-            period_ms: match clock {
-                super::Clock::Realtime { period, .. } => Some(period.as_secs_f64() * 1e3),
-                super::Clock::Lockstep { .. } => None,
-            },
-            startup_s: startup.as_secs_f64(),
-            wall_time_s: wall.as_secs_f64(),
-            rejected_commands: report.rejected,
-            late_commands: report.late,
-            covered_ticks: report.covered,
-            lost_ticks: report.lost,
-            loop_latency_us: hdr_summary(&latency.join("plant.loop.hlog")),
-            estimator_us: hdr_summary(&latency.join("estimator.hlog")),
-            controllers,
-        }),
-    })
+    let mut summary =
+        run_summary(&plan.config, plan.scheme, plan.seed, &rows, &report.final_state.into(), (&compute, &solve));
+    summary.ticks = report.ticks;
+    summary.swaps = Some(report.swaps.clone());
+    summary.missed_ticks = Some(report.misses);
+    summary.pipeline = Some(PipelineSummary {
+        clock: plan.clock.name().to_owned(),
+        period_ms: match plan.clock {
+            Clock::Realtime { period, .. } => Some(period.as_secs_f64() * 1e3),
+            Clock::Lockstep { .. } => None,
+        },
+        startup_s: startup.as_secs_f64(),
+        wall_time_s: wall.as_secs_f64(),
+        rejected_commands: report.rejected,
+        late_commands: report.late,
+        covered_ticks: report.covered,
+        lost_ticks: report.lost,
+        loop_latency_us: hdr_summary(&latency.join("plant.loop.hlog")),
+        estimator_us: hdr_summary(&latency.join("estimator.hlog")),
+        controllers,
+    });
+    Ok(summary)
 }

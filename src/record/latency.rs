@@ -18,16 +18,58 @@
 //!   line. Written at exit and on SIGUSR1, to a temporary name and renamed, so a reader never
 //!   sees half a file.
 
-use crate::metrics::LatencySummary;
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::interval_log::{
     IntervalLogHistogram, IntervalLogIterator, IntervalLogWriterBuilder, LogEntry,
 };
 use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
+use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Percentiles of a latency sample (µs).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct LatencySummary {
+    /// Number of samples.
+    pub count: u64,
+    /// Arithmetic mean.
+    pub mean: f64,
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest sample.
+    pub max: f64,
+}
+
+impl LatencySummary {
+    /// Exact nearest-rank percentiles (the smallest sample with at least p·n samples at or
+    /// below it) of nanosecond samples, reported in µs.
+    pub fn from_nanoseconds(samples: &[u64]) -> Self {
+        if samples.is_empty() {
+            return Self::default();
+        }
+        let mut sorted = samples.to_vec();
+        sorted.sort_unstable();
+        let n = sorted.len();
+        let rank = |p: f64| sorted[((p * n as f64).ceil() as usize).clamp(1, n) - 1] as f64 / 1e3;
+        Self {
+            count: n as u64,
+            mean: sorted.iter().map(|&v| v as f64).sum::<f64>() / n as f64 / 1e3,
+            p50: rank(0.5),
+            p90: rank(0.9),
+            p99: rank(0.99),
+            p999: rank(0.999),
+            max: sorted[n - 1] as f64 / 1e3,
+        }
+    }
+}
 
 /// Significant digits of every latency histogram.
 pub const SIGNIFICANT_DIGITS: u8 = 3;
@@ -518,6 +560,14 @@ pub fn summarize(h: &Histogram<u64>) -> LatencySummary {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let samples: Vec<u64> = (1..=1000).map(|v| v * 1000).collect();
+        let s = LatencySummary::from_nanoseconds(&samples);
+        assert_eq!((s.p50, s.p90, s.p99, s.p999, s.max), (500.0, 900.0, 990.0, 999.0, 1000.0));
+        assert!((s.mean - 500.5).abs() < 1e-9);
+    }
 
     #[test]
     fn files_round_trip() {

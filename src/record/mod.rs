@@ -1,13 +1,16 @@
 //! Files a run writes: trajectory and timing CSVs, QP dumps, the binary run log, latency
-//! histograms, the supervisor's event log, and the run directory's lock.
+//! histograms, the supervisor's event log, the run directory's lock, and the JSON summaries
+//! (`summary.json`, `plant.json`): the file schemas every reader shares.
 
 pub mod budget;
 pub mod events;
 pub mod export;
 pub mod latency;
 pub mod lock;
+pub mod plant_report;
 pub mod qp_dump;
 pub mod run_log;
+pub mod summary;
 pub mod timing;
 pub mod trajectory;
 

@@ -5,8 +5,8 @@ use super::chapter;
 use super::figures;
 use crate::config::{Config, ReportKind};
 use crate::control::Scheme;
-use crate::experiment::{ExperimentRuns, RunResult};
-use crate::metrics::LatencySummary;
+use crate::plan::{ExperimentResults, RunResult};
+use crate::record::latency::LatencySummary;
 use crate::record::latency::{read_interval_log, summarize, write_percentile_distribution};
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -223,7 +223,7 @@ pub fn shown(mean: f64, std: f64) -> String {
 }
 
 /// Writes the report of `runs` into its experiment directory and returns the summary.
-pub fn write_report(config: &Config, runs: &ExperimentRuns) -> Result<ExperimentSummary, String> {
+pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<ExperimentSummary, String> {
     let dir = &runs.dir;
     let results: Vec<&RunResult> = runs.results.iter().collect();
     let timing = Timing {

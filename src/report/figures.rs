@@ -3,7 +3,7 @@
 
 use crate::config::Config;
 use crate::control::Scheme;
-use crate::experiment::RunResult;
+use crate::plan::RunResult;
 use crate::record::{TrajectoryRow, read_trajectory};
 use crate::report::experiment::GridCell;
 use hdrhistogram::Histogram;

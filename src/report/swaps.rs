@@ -4,10 +4,10 @@
 //! number is recomputed from the run's files.
 
 use crate::config::Config;
-use crate::metrics::LatencySummary;
-use crate::pipeline::plant::{PlantReport, SwapRecord};
 use crate::record::events::{Event, controller_schemes, read_events};
+use crate::record::latency::LatencySummary;
 use crate::record::latency::{read_interval_log, summarize};
+use crate::record::plant_report::{PlantReport, SwapRecord};
 use crate::record::run_log::{RunLog, TickLog, read_run_log_file};
 use crate::record::{TrajectoryRow, read_trajectory};
 use crate::report::figures::{CurveColour, latency_percentiles, switch_timeline};

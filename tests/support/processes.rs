@@ -132,6 +132,36 @@ pub fn zombie_children(parent: i32) -> Vec<i32> {
     zombies
 }
 
+/// Writes the plan of a lockstep loop of `scheme` with `seed`, in `domain`, into `dir`
+/// (created), for starting its processes alone, and returns it.
+pub fn plan_in(dir: &Path, domain: &Domain, scheme: auvmpc::control::Scheme, seed: u64) -> auvmpc::plan::RunPlan {
+    use auvmpc::plan::{Clock, PLAN_FILE, RunPlan, RunRequest};
+    fs::create_dir_all(dir).unwrap();
+    let request = RunRequest {
+        scheme,
+        noop: false,
+        id: 1,
+        seed,
+        out: dir.to_path_buf(),
+        clock: Clock::LOCKSTEP,
+        waiting: auvmpc::ipc::Waiting::Block,
+        standbys: Vec::new(),
+        swaps: Vec::new(),
+        wait_for_readers: 0,
+    };
+    let mut plan = RunPlan::new(&auvmpc::config::Config::default(), &request).unwrap();
+    plan.domain = domain.clone();
+    plan.write(&dir.join(PLAN_FILE)).unwrap();
+    plan
+}
+
+/// Starts `program` (`auv-plant`, …) alone on the plan in `dir`, with `extra` arguments.
+pub fn spawn_on_plan(program: &str, dir: &Path, extra: &[&str]) -> Child {
+    let mut command = Command::new(bin(program));
+    command.arg("--plan").arg(dir.join(auvmpc::plan::PLAN_FILE)).args(extra);
+    Child::spawn(command)
+}
+
 /// The first process whose command line mentions `path` and contains `needle`.
 pub fn find_pid(path: &Path, needle: &str) -> Option<i32> {
     pids_mentioning(path).into_iter().find(|(_, cmdline)| cmdline.contains(needle)).map(|(pid, _)| pid)

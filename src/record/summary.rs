@@ -1,9 +1,41 @@
-//! The per-run summary: what `auvctl sim` (and later `auvctl run`) prints and writes to
-//! `summary.json`.
+//! `summary.json` of one run: what `auvctl sim` and `auvctl run` print and write, and the
+//! metrics in it (computed by [`crate::metrics`]).
 
-use crate::metrics::{LatencySummary, RunMetrics};
+use crate::record::latency::LatencySummary;
+use crate::record::plant_report::SwapRecord;
 use serde::{Deserialize, Serialize};
 use std::fmt;
+
+/// MSE, steady-state error and error cost for x, y, ψ (m², m, m²·s for positions; rad², rad,
+/// rad²·s for the heading).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct ErrorMetrics {
+    /// (1/K) Σ e².
+    pub mse: [f64; 3],
+    /// |e(K−1)|.
+    pub steady_state: [f64; 3],
+    /// Σ e²·Ts.
+    pub error_cost: [f64; 3],
+}
+
+/// All metrics of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct RunMetrics {
+    /// Against the set-point.
+    pub tracking: ErrorMetrics,
+    /// Against the estimate.
+    pub estimation: ErrorMetrics,
+    /// J_c per input (N², N², (N·m)²).
+    pub control_cost: [f64; 3],
+    /// Σ of `control_cost`.
+    pub control_cost_total: f64,
+    /// Mean solver iterations per tick.
+    pub iterations_mean: f64,
+    /// Largest solver iterations of a tick.
+    pub iterations_max: u32,
+    /// Ticks whose status was not `solved`.
+    pub unsolved_ticks: u64,
+}
 
 /// Everything a run reports about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -38,7 +70,7 @@ pub struct RunSummary {
     /// Every switch of the applied controller (pipeline runs; `trajectory.csv`'s
     /// `controller` column shows the id applied each tick).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub swaps: Option<Vec<crate::pipeline::plant::SwapRecord>>,
+    pub swaps: Option<Vec<SwapRecord>>,
     /// Ticks without a valid command in time, τ held (pipeline runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub missed_ticks: Option<u64>,
