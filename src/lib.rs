@@ -8,6 +8,7 @@ pub mod control;
 pub mod estimate;
 pub mod exit;
 pub mod experiment;
+pub mod floats;
 pub mod ipc;
 pub mod linalg;
 pub mod metrics;

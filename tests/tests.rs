@@ -10,6 +10,7 @@ mod cli;
 mod closed_loop;
 mod config;
 mod filters;
+mod layers;
 mod layouts;
 mod nmpc;
 mod prediction;

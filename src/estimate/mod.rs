@@ -59,10 +59,10 @@ pub struct EstimateDiverged {
     /// The tick.
     pub tick: u64,
     /// x̂(tick) (non-finite values are `null` in JSON).
-    #[serde(with = "crate::record::nullable_floats")]
+    #[serde(with = "crate::floats")]
     pub estimate: [f64; 6],
     /// x(tick), the plant's true state then.
-    #[serde(with = "crate::record::nullable_floats")]
+    #[serde(with = "crate::floats")]
     pub truth: [f64; 6],
 }
 

@@ -106,9 +106,9 @@ pub struct Diverged {
     pub tick: u64,
     /// That state: (x m, y m, ψ rad, u m/s, v m/s, r rad/s); non-finite values are `null`
     /// in JSON.
-    #[serde(with = "crate::record::nullable_floats")]
+    #[serde(with = "crate::floats")]
     pub state: [f64; 6],
     /// The state one tick before (the last finite one).
-    #[serde(with = "crate::record::nullable_floats")]
+    #[serde(with = "crate::floats")]
     pub previous: [f64; 6],
 }

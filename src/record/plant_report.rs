@@ -25,7 +25,7 @@ pub struct PlantReport {
     pub outcome: PlantOutcome,
     /// x after the last recorded tick (at t = ticks·Ts); non-finite values (a diverged
     /// plant) are `null`.
-    #[serde(with = "crate::record::nullable_floats")]
+    #[serde(with = "crate::floats")]
     pub final_state: [f64; 6],
     /// Every switch of the applied controller.
     pub swaps: Vec<SwapRecord>,

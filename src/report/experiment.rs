@@ -575,12 +575,17 @@ fn horizons_report(
     }
     let _ = writeln!(report);
     growth_comment(summary, &horizons, &controls, report);
-    figures::runtime_vs_horizon(
-        &summary.grid,
-        &config.experiment.schemes,
-        &controls,
-        &dir.join("figures/runtime.svg"),
-    )?;
+    let points: Vec<figures::HorizonPoint> = summary
+        .grid
+        .iter()
+        .map(|g| figures::HorizonPoint {
+            scheme: g.scheme,
+            horizon: g.horizon,
+            control_horizon: g.control_horizon,
+            mean_us: g.runtime_us.mean,
+        })
+        .collect();
+    figures::runtime_vs_horizon(&points, &config.experiment.schemes, &controls, &dir.join("figures/runtime.svg"))?;
     let _ = writeln!(
         report,
         "![runtime](figures/runtime.svg)\n\n*Mean per-tick compute against N, one panel per Nu (log scale); \

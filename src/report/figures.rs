@@ -5,7 +5,6 @@ use crate::config::Config;
 use crate::control::Scheme;
 use crate::plan::RunResult;
 use crate::record::{TrajectoryRow, read_trajectory};
-use crate::report::experiment::GridCell;
 use hdrhistogram::Histogram;
 use plotters::prelude::*;
 use std::path::Path;
@@ -324,10 +323,23 @@ fn legend_strip<DB: DrawingBackend>(
     Ok(())
 }
 
+/// One cell of a horizon sweep as the runtime figure draws it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HorizonPoint {
+    /// The scheme.
+    pub scheme: Scheme,
+    /// N.
+    pub horizon: usize,
+    /// Nu.
+    pub control_horizon: usize,
+    /// Mean per-tick compute (µs).
+    pub mean_us: f64,
+}
+
 /// Experiment 2's figure: mean per-tick compute against N, one panel per Nu, ours solid and the
 /// chapter's dashed.
 pub fn runtime_vs_horizon(
-    grid: &[GridCell],
+    grid: &[HorizonPoint],
     schemes: &[Scheme],
     controls: &[usize],
     path: &Path,
@@ -346,7 +358,7 @@ pub fn runtime_vs_horizon(
     }
     legend_strip(&strip, &entries)?;
     let (n_lo, n_hi) = grid.iter().fold((usize::MAX, 0), |(a, b), c| (a.min(c.horizon), b.max(c.horizon)));
-    let ours = grid.iter().map(|c| c.runtime_us.mean);
+    let ours = grid.iter().map(|c| c.mean_us);
     let theirs = grid
         .iter()
         .filter_map(|c| super::chapter::horizon_runtime_s(c.scheme, c.horizon, c.control_horizon))
@@ -375,17 +387,14 @@ pub fn runtime_vs_horizon(
             .map_err(err)?;
         for &scheme in schemes {
             let c = colour(scheme);
-            let mut cells: Vec<&GridCell> =
+            let mut cells: Vec<&HorizonPoint> =
                 grid.iter().filter(|g| g.scheme == scheme && g.control_horizon == nu).collect();
             cells.sort_by_key(|g| g.horizon);
             chart
-                .draw_series(LineSeries::new(
-                    cells.iter().map(|g| (g.horizon as f64, g.runtime_us.mean)),
-                    c.stroke_width(2),
-                ))
+                .draw_series(LineSeries::new(cells.iter().map(|g| (g.horizon as f64, g.mean_us)), c.stroke_width(2)))
                 .map_err(err)?;
             chart
-                .draw_series(cells.iter().map(|g| Circle::new((g.horizon as f64, g.runtime_us.mean), 4, c.filled())))
+                .draw_series(cells.iter().map(|g| Circle::new((g.horizon as f64, g.mean_us), 4, c.filled())))
                 .map_err(err)?;
             let published: Vec<(f64, f64)> = cells
                 .iter()
