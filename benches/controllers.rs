@@ -43,7 +43,7 @@ fn recorded(config: &Config, scheme: Scheme) -> (Vec<TrajectoryRow>, Vec<Control
     let mut closed_loop = ClosedLoop::new(config, scheme, 1, 1);
     let mut rows = Vec::new();
     while !closed_loop.finished() {
-        rows.push(closed_loop.step(config.scenario.ts).row);
+        rows.push(closed_loop.step().row);
     }
     let inputs = auvmpc::record::controller_inputs(&rows, &config.reference());
     (rows, inputs)
@@ -125,7 +125,7 @@ mod solver {
         let mut closed_loop = ClosedLoop::new(config, Scheme::Rnn, 1, 1);
         let mut qps = Vec::new();
         while !closed_loop.finished() {
-            closed_loop.step(config.scenario.ts);
+            closed_loop.step();
             if let AnyController::Rnn(rnn) = closed_loop.controller() {
                 qps.push(rnn.qp().clone());
             }

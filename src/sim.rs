@@ -9,7 +9,7 @@
 
 use crate::clock::Stopwatch;
 use crate::config::{Config, Filter};
-use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Scheme};
+use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Scheme, SolveStatus};
 use crate::estimate::{EstimateDiverged, Estimator, Sensor, check_estimate};
 use crate::metrics::run_summary;
 use crate::model::{Disturbance, DisturbanceSample, Diverged, InputVector, Plant, PlantForces, StateVector};
@@ -80,18 +80,64 @@ impl VehicleSimulator {
         }
     }
 
-    /// Saturates τ(k), draws b(k), w(k), and integrates to x(k+1). Returns the saturated τ(k)
-    /// and the disturbance that acted.
-    pub fn advance(&mut self, command: &InputVector) -> (InputVector, DisturbanceSample) {
+    /// Saturates τ(k), draws b(k), w(k), and integrates to x(k+1). Returns the interval as it
+    /// happened, from which the tick's row is made ([`PlantStep::row`]).
+    pub fn advance(&mut self, command: &InputVector) -> PlantStep {
         let applied = self.plant.saturate(command);
         let disturbance = self.disturbance.next_interval();
         let forces =
             PlantForces { thrust: applied, drift_earth: disturbance.drift_earth, random_body: disturbance.random_body };
+        let step = PlantStep {
+            tick: self.tick,
+            t: self.tick as f64 * self.ts,
+            state: self.state,
+            previous: self.applied,
+            applied,
+            disturbance,
+        };
         self.previous = self.state;
         self.state = self.plant.step(&self.state, &forces, self.ts);
         self.applied = applied;
         self.tick += 1;
-        (applied, disturbance)
+        step
+    }
+}
+
+/// One interval [kTs, (k+1)Ts) of the plant, as [`VehicleSimulator::advance`] ran it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantStep {
+    /// k.
+    pub tick: u64,
+    /// t = k·Ts (s).
+    pub t: f64,
+    /// x(k), at the start of the interval.
+    pub state: StateVector,
+    /// τ(k−1), the input applied over the interval before.
+    pub previous: InputVector,
+    /// τ(k), saturated, applied over this one.
+    pub applied: InputVector,
+    /// b(k) and w(k), acting over it.
+    pub disturbance: DisturbanceSample,
+}
+
+impl PlantStep {
+    /// Row k of `trajectory.csv`: this interval with the estimate x̂(k) the controller used and
+    /// who computed τ(k). The one place a row is made, so `auvctl sim` and the pipeline write
+    /// the same bytes.
+    pub fn row(&self, estimate: StateVector, controller: u32, iterations: u32, status: SolveStatus) -> TrajectoryRow {
+        TrajectoryRow {
+            tick: self.tick,
+            t: self.t,
+            state: self.state,
+            estimate,
+            command: self.applied,
+            delta: self.applied - self.previous,
+            drift: self.disturbance.drift_earth,
+            random_force: self.disturbance.random_body,
+            controller,
+            iterations,
+            status,
+        }
     }
 }
 
@@ -210,7 +256,7 @@ impl ClosedLoop {
     /// Runs tick k: every controller computes from x̂(k) and the applied u(k−1); the
     /// scheduled one's command is applied. The record's timing and output are the applied
     /// controller's.
-    pub fn step(&mut self, ts: f64) -> TickRecord {
+    pub fn step(&mut self) -> TickRecord {
         let tick = self.vehicle.tick();
         let state = *self.vehicle.state();
         let previous = *self.vehicle.applied();
@@ -227,20 +273,7 @@ impl ClosedLoop {
             }
         }
         let (output, compute_ns) = chosen.expect("the active controller runs");
-        let (applied, disturbance) = self.vehicle.advance(&output.command);
-        let row = TrajectoryRow {
-            tick,
-            t: tick as f64 * ts,
-            state,
-            estimate,
-            command: applied,
-            delta: applied - previous,
-            drift: disturbance.drift_earth,
-            random_force: disturbance.random_body,
-            controller: active,
-            iterations: output.iterations,
-            status: output.status,
-        };
+        let row = self.vehicle.advance(&output.command).row(estimate, active, output.iterations, output.status);
         let timing = TimingRow { tick, controller: active, compute_ns, solve_ns: output.solve_ns };
         TickRecord { row, timing, output }
     }
@@ -377,7 +410,6 @@ pub fn run_to_directory(
     };
 
     let mut closed_loop = ClosedLoop::new(config, scheme, seed, options.controller_id);
-    let ts = config.scenario.ts;
     let mut rows = Vec::with_capacity(config.scenario.ticks as usize);
     let mut compute = Vec::with_capacity(rows.capacity());
     let mut solve = Vec::with_capacity(rows.capacity());
@@ -389,7 +421,7 @@ pub fn run_to_directory(
                 dir: out.to_path_buf(),
             });
         }
-        let record = closed_loop.step(ts);
+        let record = closed_loop.step();
         check_estimate(record.row.tick, &record.row.estimate, &record.row.state)?;
         trajectory.write(&record.row).map_err(io_error(&trajectory_path))?;
         timing.write(&record.timing).map_err(io_error(&timing_path))?;

@@ -40,13 +40,13 @@ static ALLOCATOR: Counting = Counting;
 fn allocations_per_tick(config: &Config, scheme: Scheme) -> u64 {
     let mut closed_loop = ClosedLoop::new(config, scheme, 9, 1);
     for _ in 0..10 {
-        closed_loop.step(config.scenario.ts);
+        closed_loop.step();
     }
     COUNT.with(|c| c.set(0));
     COUNTING.with(|c| c.set(true));
     let mut ticks = 0;
     while !closed_loop.finished() {
-        closed_loop.step(config.scenario.ts);
+        closed_loop.step();
         ticks += 1;
     }
     COUNTING.with(|c| c.set(false));

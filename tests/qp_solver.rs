@@ -87,7 +87,7 @@ fn closed_loop_qps() -> Vec<(DenseQp, DVector<f64>, SolveStatus)> {
     let mut closed_loop = ClosedLoop::new(&config, Scheme::Rnn, 3, 1);
     let mut captured = Vec::new();
     while !closed_loop.finished() {
-        let record = closed_loop.step(config.scenario.ts);
+        let record = closed_loop.step();
         if let AnyController::Rnn(rnn) = closed_loop.controller() {
             captured.push((rnn.qp().clone(), rnn.solution().clone(), record.output.status));
         }

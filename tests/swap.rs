@@ -73,7 +73,7 @@ fn a_lockstep_swap_equals_the_in_process_loop_and_is_bumpless() {
     let mut expected = String::from(auvmpc::record::TRAJECTORY_HEADER);
     expected.push('\n');
     while !closed_loop.finished() {
-        expected.push_str(&closed_loop.step(config.scenario.ts).row.to_csv());
+        expected.push_str(&closed_loop.step().row.to_csv());
         expected.push('\n');
     }
     assert_eq!(fs::read_to_string(run.join("trajectory.csv")).unwrap(), expected);

@@ -44,7 +44,7 @@ pub fn run_loop(config: &Config, scheme: Scheme, seed: u64) -> (Vec<TrajectoryRo
     let mut closed_loop = ClosedLoop::new(config, scheme, seed, 1);
     let mut rows = Vec::new();
     while !closed_loop.finished() {
-        rows.push(closed_loop.step(config.scenario.ts).row);
+        rows.push(closed_loop.step().row);
     }
     (rows, closed_loop)
 }

@@ -609,10 +609,7 @@ impl PlantLoop<'_> {
     /// stops if x(k+1) is not finite.
     fn apply_and_record(&mut self, d: Decided) -> Step {
         let k = self.vehicle.tick();
-        let ts = self.options.config.scenario.ts;
-        let state = *self.vehicle.state();
-        let previous = *self.vehicle.applied();
-        let (applied, disturbance) = self.vehicle.advance(&d.command);
+        let row = self.vehicle.advance(&d.command).row(d.estimate, d.controller, d.iterations, d.status);
         if d.controller != 0 {
             self.applied_by = d.controller;
         }
@@ -620,19 +617,6 @@ impl PlantLoop<'_> {
             self.report.misses += 1;
             self.report.lost += u64::from(d.lost);
         }
-        let row = TrajectoryRow {
-            tick: k,
-            t: k as f64 * ts,
-            state,
-            estimate: d.estimate,
-            command: applied,
-            delta: applied - previous,
-            drift: disturbance.drift_earth,
-            random_force: disturbance.random_body,
-            controller: d.controller,
-            iterations: d.iterations,
-            status: d.status,
-        };
         let commands = self
             .received
             .iter()
