@@ -1043,3 +1043,92 @@ fn a_second_user_runs_a_loop_beside_the_first() {
     drop(tmp);
     drop(user);
 }
+
+/// The three processes, each told only the plan file (and the controller its id), with this
+/// test as their supervisor, give the same trajectory as `auvctl sim`: the plan is all a
+/// process needs.
+#[test]
+fn processes_started_from_a_plan_file_alone_reproduce_the_lockstep_run() {
+    use auvmpc::plan::{Clock, PLAN_FILE, RunPlan, RunRequest};
+    let tmp = Leftovers::guard();
+    let reference = tmp.path().join("sim");
+    let sim = ["sim", "--scheme", "rnn", "--seed", "4", "--set", "scenario.ticks=40", "--out"];
+    let out = run_auvctl(&[&sim[..], &[reference.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let dir = tmp.path().join("by-hand");
+    fs::create_dir_all(&dir).unwrap();
+    let mut config = auvmpc::config::Config::default();
+    config.scenario.ticks = 40;
+    let request = RunRequest {
+        scheme: Scheme::Rnn,
+        noop: false,
+        id: 1,
+        seed: 4,
+        out: dir.clone(),
+        clock: Clock::LOCKSTEP,
+        waiting: auvmpc::ipc::Waiting::Block,
+        standbys: Vec::new(),
+        swaps: Vec::new(),
+        wait_for_readers: 0,
+    };
+    let plan = RunPlan::new(&config, &request).unwrap();
+    plan.write(&dir.join(PLAN_FILE)).unwrap();
+    let mut children = [
+        processes::spawn_on_plan("auv-plant", &dir, &[]),
+        processes::spawn_on_plan("auv-estimator", &dir, &[]),
+        processes::spawn_on_plan("auv-controller", &dir, &["--id", "1"]),
+    ];
+    let services = Services::open(&plan.domain, "test-supervisor").unwrap();
+    let orders = services.supervisor.outbox().unwrap();
+    let roles = [NodeStatus::PLANT, NodeStatus::ESTIMATOR, NodeStatus::CONTROLLER];
+    processes::wait_until_ready(&plan.domain, &roles, Duration::from_secs(10));
+    let order = auvmpc::ipc::Supervisor {
+        layout_version: LAYOUT_VERSION,
+        mode: auvmpc::ipc::Supervisor::RUN,
+        active_id: 1,
+        generation: 1,
+        ticks: 40,
+        ..auvmpc::ipc::Supervisor::default()
+    };
+    orders.send(order).unwrap();
+    let plant_exit = children[0].wait_timeout(Duration::from_secs(30));
+    assert_eq!(plant_exit.code(), Some(0), "{}", children[0].stderr());
+    orders.send(auvmpc::ipc::Supervisor { mode: auvmpc::ipc::Supervisor::STOP, generation: 2, ..order }).unwrap();
+    for child in &mut children[1..] {
+        assert_eq!(child.wait_timeout(Duration::from_secs(10)).code(), Some(0), "{}", child.stderr());
+    }
+    assert_eq!(
+        fs::read(dir.join("trajectory.csv")).unwrap(),
+        fs::read(reference.join("trajectory.csv")).unwrap(),
+        "byte-identical to auvctl sim"
+    );
+    drop((orders, services));
+    let _ = plan.domain.remove_files();
+}
+
+#[test]
+fn a_process_refuses_a_plan_it_cannot_use_with_exit_2() {
+    let tmp = Leftovers::guard();
+    let dir = tmp.path().join("plans");
+    let plan = processes::plan_in(&dir, &Domain::unique(), Scheme::Lmpc, 1);
+    let good = plan.to_toml();
+    let path = dir.join(auvmpc::plan::PLAN_FILE);
+    for (text, words) in [
+        (good.replacen("version = 1", "version = 99", 1), "its `version` is 99"),
+        (good.replacen("seed = 1", "seed = 1\ncolour = \"red\"", 1), "unknown field `colour`"),
+        (good.replacen("filter = \"kf\"", "filter = \"ukf\"", 1), "unknown variant `ukf`"),
+        (good.replacen("ts = 0.2", "ts = -0.2", 1), "config.scenario.ts"),
+        ("not toml at all [".to_owned(), "not a run plan"),
+    ] {
+        fs::write(&path, &text).unwrap();
+        for (program, extra) in [("auv-plant", &[][..]), ("auv-estimator", &[]), ("auv-controller", &["--id", "1"])] {
+            let out = Process::new(bin(program)).arg("--plan").arg(&path).args(extra).output().unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{program}: {stderr}");
+            assert!(stderr.contains(words), "{program}: {words:?} in {stderr}");
+        }
+    }
+    let missing = Process::new(bin("auv-plant")).arg("--plan").arg(dir.join("none.toml")).output().unwrap();
+    assert_eq!(missing.status.code(), Some(2), "{}", String::from_utf8_lossy(&missing.stderr));
+}
