@@ -6,6 +6,7 @@
 //! tick by tick, so warm starts evolve as in the loop. `controller::*` is one tick of
 //! linearize + predict + solve; `solver::*` is the QP solve alone (the network and Clarabel
 //! on the QPs those ticks produced) and OpEn's PANOC on the NMPC's problems.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 #[path = "../tests/support/reference.rs"]
 mod reference;

@@ -14,7 +14,7 @@ use auvmpc::plan::{RunPlan, RunRequest};
 use auvmpc::record::export::{ExportFormat, export_run};
 use auvmpc::replay::{ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
-use auvmpc::report::swaps::write_run_report;
+use auvmpc::report::run::write_run_report;
 use auvmpc::sim::{SimOptions, run_to_directory};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;

@@ -19,7 +19,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 #[cfg(test)]
 use std::time::Duration;
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::{SystemTime, UNIX_EPOCH};
 
 /// What `auvctl exp` was asked for.
 #[derive(Debug, Clone)]
@@ -134,7 +134,7 @@ fn timestamp(now: SystemTime) -> String {
 /// A new experiment directory that did not exist before (a suffix is added within a second).
 fn new_directory(root: &Path) -> Result<PathBuf, ExperimentError> {
     fs::create_dir_all(root).map_err(io(root))?;
-    let stamp = timestamp(SystemTime::now());
+    let stamp = timestamp(crate::clock::wall());
     for attempt in 0..100 {
         let name = if attempt == 0 { stamp.clone() } else { format!("{stamp}-{attempt}") };
         let dir = root.join(name);
@@ -210,7 +210,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
     let jobs = options.jobs.clamp(1, cores());
     let bar = progress_bar(options.progress, &config.experiment.name, planned.len(), planned.len() - todo.len());
 
-    let started = Instant::now();
+    let started = crate::clock::now();
     let (stopped, failures) = run_loops(config, options, &todo, &runs_dir, jobs, &bar);
     bar.finish_and_clear();
     let wall = started.elapsed();

@@ -2,6 +2,7 @@
 //!
 //! A counting global allocator (this test binary only) counts the allocations made on the
 //! test's own thread while ticks run; the harness's other threads are not counted.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 use auvmpc::config::Config;
 use auvmpc::control::Scheme;

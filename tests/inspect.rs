@@ -1,6 +1,7 @@
 //! Seeing inside a run with the real processes: `auvctl replay` against the recording, and
 //! `auvctl export` against the CSVs the plant wrote. The independent reference is always
 //! `trajectory.csv` (text), not the postcard `run.log` the commands read.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 #[path = "support/processes.rs"]
 mod processes;

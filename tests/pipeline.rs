@@ -1,6 +1,7 @@
 //! The process pipeline, with the real binaries: it must add transport, not behaviour, and
 //! fail safe. Each test uses its own temporary run directories and iceoryx2 domains, and
 //! checks that none of its processes outlives it.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 #[path = "support/processes.rs"]
 mod processes;

@@ -6,6 +6,7 @@
 //! missed tick lies inside a pause the test made, and this shared VM stalls a process for
 //! 10–40 ms several times a minute, which would make misses at a 20 ms period that no pause
 //! explains. The chaos test, which only counts ticks, runs at 20 ms.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 #[path = "support/processes.rs"]
 mod processes;

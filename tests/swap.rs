@@ -1,5 +1,6 @@
 //! Hot swaps and failover with the real processes: standbys in shadow, bumpless switches, no
 //! missed tick on a failover, refusals that change nothing, and controllers that come and go.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 #[path = "support/processes.rs"]
 mod processes;

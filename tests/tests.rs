@@ -1,6 +1,7 @@
 //! Integration tests of auvmpc: each module checks one piece against an independent
 //! reference (another solver, a plain implementation, a brute-force simulation, or a
 //! physical property). Tolerances are named where they are used, with the reason.
+#![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
 #[path = "support/reference.rs"]
 mod reference;

@@ -130,7 +130,7 @@ impl Domain {
     pub fn unique() -> Self {
         use std::sync::atomic::{AtomicU64, Ordering};
         static COUNTER: AtomicU64 = AtomicU64::new(0);
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+        let nanos = crate::clock::wall().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
         let mix = u64::from(std::process::id()).wrapping_mul(0x9e37_79b9_7f4a_7c15)
             ^ (nanos as u64).rotate_left(17)
             ^ COUNTER.fetch_add(1, Ordering::Relaxed).wrapping_mul(0xbf58_476d_1ce4_e5b9);

@@ -10,7 +10,7 @@ pub mod waiting;
 pub use domain::{Domain, runtime_dir};
 pub use samples::{
     Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, LAYOUT_VERSION,
-    MAX_CONTROLLERS, NodeStatus, PlantState, Rejection, Supervisor, SwitchEvent,
+    MAX_CONTROLLERS, NodeStatus, PlantState, Rejection, Sender, Supervisor, SwitchEvent,
 };
 pub use services::{Inbox, Outbox, Services, Topic};
 pub use waiting::{RunningTimeout, Waiting, Woke};

@@ -333,6 +333,40 @@ impl NodeStatus {
     pub const FINISHED: u32 = 3;
     /// Stopped on an error.
     pub const FAILED: u32 = 4;
+
+    /// Who sent it, decoded: `None` for a sample of another layout version or an unknown role.
+    pub fn sender(&self) -> Option<Sender> {
+        if self.layout_version != LAYOUT_VERSION {
+            return None;
+        }
+        match self.role {
+            Self::PLANT => Some(Sender::Plant),
+            Self::ESTIMATOR => Some(Sender::Estimator),
+            Self::CONTROLLER => Some(Sender::Controller(self.id)),
+            _ => None,
+        }
+    }
+
+    /// True if the sender has its ports open (ready, running or past it).
+    pub fn is_ready(&self) -> bool {
+        self.phase >= Self::READY
+    }
+
+    /// True if the sender is done, finished or failed.
+    pub fn is_done(&self) -> bool {
+        matches!(self.phase, Self::FINISHED | Self::FAILED)
+    }
+}
+
+/// The process a [`NodeStatus`] comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Sender {
+    /// The plant.
+    Plant,
+    /// The estimator.
+    Estimator,
+    /// The controller with this id.
+    Controller(u32),
 }
 
 /// Why a received sample was not used.

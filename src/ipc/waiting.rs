@@ -94,7 +94,7 @@ pub fn sleep_until(
         if stop_requested() == Woke::Terminate {
             return Ok(Woke::Terminate);
         }
-        let now = Instant::now();
+        let now = crate::clock::now();
         if now >= until {
             return Ok(Woke::Events);
         }
@@ -122,12 +122,12 @@ const PAUSE_GAP: Duration = Duration::from_millis(400);
 impl RunningTimeout {
     /// A timeout of `limit` from now.
     pub fn new(limit: Duration) -> Self {
-        Self { left: limit, last: Instant::now() }
+        Self { left: limit, last: crate::clock::now() }
     }
 
     /// The running time left (zero once expired).
     pub fn remaining(&mut self) -> Duration {
-        let now = Instant::now();
+        let now = crate::clock::now();
         let gap = now - self.last;
         self.last = now;
         let counted = if gap > PAUSE_GAP { MAX_SLICE } else { gap };

@@ -80,19 +80,19 @@ pub fn watch(
 
     let mut state = MonitorState::new(domain.name());
     let mut heard: BTreeMap<u32, Instant> = BTreeMap::new();
-    let mut last_update = Instant::now() - refresh;
-    let mut last_sample = Instant::now();
+    let mut last_update = crate::clock::now() - refresh;
+    let mut last_sample = crate::clock::now();
     loop {
         let woke = wait(&waitset, refresh)?;
         states.drain(|_, s: PlantState| {
-            last_sample = Instant::now();
+            last_sample = crate::clock::now();
             state.on_state(&s);
         })?;
         estimates.drain(|_, e: Estimate| state.on_estimate(&e))?;
         statuses.drain(|_, s: NodeStatus| {
-            last_sample = Instant::now();
+            last_sample = crate::clock::now();
             if s.role == NodeStatus::CONTROLLER {
-                heard.insert(s.id, Instant::now());
+                heard.insert(s.id, crate::clock::now());
             }
             state.on_status(&s);
         })?;
@@ -115,7 +115,7 @@ pub fn watch(
             None
         };
         if ended.is_some() || last_update.elapsed() >= refresh {
-            last_update = Instant::now();
+            last_update = crate::clock::now();
             if update(&state) == Flow::Stop {
                 return Ok(Ended::Detached);
             }

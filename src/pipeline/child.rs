@@ -9,7 +9,7 @@ use std::fs;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A child process.
 pub(crate) struct ChildProcess {
@@ -79,8 +79,8 @@ impl ChildProcess {
             if let Some(signal) = signal {
                 let _ = kill(self.pid(), signal);
             }
-            let until = Instant::now() + grace;
-            while Instant::now() < until {
+            let until = crate::clock::now() + grace;
+            while crate::clock::now() < until {
                 if let Some(status) = self.poll() {
                     return status;
                 }

@@ -109,9 +109,9 @@ pub fn request(
     let _guard = attach(&waitset, answers.listener())?;
     request.layout_version = LAYOUT_VERSION;
     // Unique among the clients of one loop: the process id and the clock's low bits.
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    let nanos = crate::clock::wall().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
     request.request_id = u64::from(std::process::id()) << 32 | u64::from(nanos);
-    let deadline = Instant::now() + timeout;
+    let deadline = crate::clock::now() + timeout;
     let mut sent_at: Option<Instant> = None;
     loop {
         // Resend every 200 ms until answered: the first sample can precede the connection
@@ -119,7 +119,7 @@ pub fn request(
         // repeated request id from its memory, so a resent request acts once.
         if sent_at.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
             requests.send(request)?;
-            sent_at = Some(Instant::now());
+            sent_at = Some(crate::clock::now());
         }
         let mut answer = None;
         answers.drain(|_, r: ControlResponse| {
@@ -133,7 +133,7 @@ pub fn request(
             }
             return Ok(answer);
         }
-        let now = Instant::now();
+        let now = crate::clock::now();
         if now >= deadline {
             return Err(ClientError::NoAnswer { domain: domain.name().to_owned(), timeout });
         }
@@ -147,18 +147,18 @@ pub fn request(
 /// active one), asking the supervisor every 50 ms for at most `timeout`. A controller that
 /// exits meanwhile, or does not answer in time, is an error.
 pub fn wait_until_answering(domain: &Domain, id: u32, timeout: Duration) -> Result<(), ClientError> {
-    let deadline = Instant::now() + timeout;
+    let deadline = crate::clock::now() + timeout;
     loop {
         let list = ControlRequest { op: ControlRequest::LIST, ..ControlRequest::default() };
         let answer =
-            request(domain, list, deadline.saturating_duration_since(Instant::now()).max(Duration::from_secs(1)))?;
+            request(domain, list, deadline.saturating_duration_since(crate::clock::now()).max(Duration::from_secs(1)))?;
         let entry = answer.controllers[..answer.count as usize].iter().find(|e| e.id == id);
         match entry.map(|e| e.role) {
             Some(ControllerEntry::STANDBY | ControllerEntry::ACTIVE) => return Ok(()),
             Some(ControllerEntry::EXITED) | None => return Err(ClientError::Exited(id)),
             _ => {}
         }
-        if Instant::now() >= deadline {
+        if crate::clock::now() >= deadline {
             return Err(ClientError::Silent { id, timeout });
         }
         if let Some(signal) = crate::signals::termination() {

@@ -77,12 +77,9 @@ impl Fleet {
         }
     }
 
-    /// Notes a controller's status.
-    pub fn note_status(&mut self, status: &NodeStatus) {
-        if status.role != NodeStatus::CONTROLLER {
-            return;
-        }
-        if let Some(m) = self.members.get_mut(&status.id).filter(|m| m.child.pid().as_raw() as u32 == status.pid) {
+    /// Notes the status of controller `id` (if it is this fleet's process with that id).
+    pub fn note_status(&mut self, id: u32, status: &NodeStatus) {
+        if let Some(m) = self.members.get_mut(&id).filter(|m| m.child.pid().as_raw() as u32 == status.pid) {
             m.p99_ns = status.p99_ns;
         }
     }

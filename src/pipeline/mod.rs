@@ -23,7 +23,7 @@ pub(crate) mod child;
 pub mod client;
 pub mod controller;
 pub mod estimator;
-pub mod fleet;
+pub(crate) mod fleet;
 pub mod plant;
 pub(crate) mod requests;
 pub(crate) mod run_dir;
@@ -271,7 +271,7 @@ impl StatusReporter {
             scheme,
             ..NodeStatus::default()
         };
-        Ok(Self { outbox: services.status.outbox()?, status, last: Instant::now() })
+        Ok(Self { outbox: services.status.outbox()?, status, last: crate::clock::now() })
     }
 
     /// Publishes `phase` now.
@@ -296,7 +296,7 @@ impl StatusReporter {
     }
 
     fn send(&mut self) -> Result<(), IpcError> {
-        self.last = Instant::now();
+        self.last = crate::clock::now();
         self.outbox.send(self.status)
     }
 }

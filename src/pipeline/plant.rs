@@ -164,7 +164,7 @@ fn timing_row(tick: u64, controller: u32, c: &Command) -> TimingRow {
 }
 
 fn now_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+    crate::clock::wall_ns()
 }
 
 fn elapsed_ns(since: Instant) -> u64 {
@@ -340,7 +340,7 @@ impl TickDeadline {
     fn remaining(&mut self) -> Duration {
         match self {
             TickDeadline::Running(t) => t.remaining(),
-            TickDeadline::At(at) => at.saturating_duration_since(Instant::now()),
+            TickDeadline::At(at) => at.saturating_duration_since(crate::clock::now()),
         }
     }
 }
@@ -381,14 +381,14 @@ struct PlantLoop<'a> {
 impl PlantLoop<'_> {
     /// Runs ticks 0 … `ticks` − 1.
     fn run(&mut self, ticks: u64) -> Step {
-        let schedule_start = Instant::now();
+        let schedule_start = crate::clock::now();
         for k in 0..ticks {
             let deadline = match self.options.clock {
                 Clock::Lockstep { timeout, .. } => TickDeadline::Running(RunningTimeout::new(timeout)),
                 Clock::Realtime { period, deadline, .. } => {
                     let slot = schedule_start + period.mul_f64(k as f64);
                     proceed!(self.sleep_until(slot));
-                    if Instant::now() >= slot + deadline {
+                    if crate::clock::now() >= slot + deadline {
                         // The plant itself was paused (SIGSTOP, Ctrl-Z) or starved past this
                         // tick's deadline: the tick is lost and τ is held over it; nobody is
                         // asked for a command that could no longer be applied in time.
@@ -424,7 +424,7 @@ impl PlantLoop<'_> {
     /// Publishes x(k), collects the commands, applies one and records the tick.
     fn tick(&mut self, k: u64, deadline: TickDeadline) -> Step {
         self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, 0)?;
-        let published = Instant::now();
+        let published = crate::clock::now();
         let published_ns = now_ns();
         let (latency, stop) = self.collect(k, deadline, published)?;
         let active_in_hand = latency.is_some();

@@ -10,7 +10,7 @@ use crate::record::lock::{LOCK_FILE, is_empty_but_lock};
 use crate::record::plant_report::PlantReport;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// What a run writes into its directory: `--force` removes these first, so that nothing of
 /// an earlier run (a latency log, an injected event) is mistaken for this one's.
@@ -106,9 +106,9 @@ fn remove_domain_files(domain: &Domain) {
     if domain.iceoryx_config().is_err() {
         return; // not a directory of ours: nothing of this run can be in it
     }
-    let limit = Instant::now() + READERS_DETACH;
+    let limit = crate::clock::now() + READERS_DETACH;
     while domain.live_nodes() > 0 {
-        if Instant::now() > limit {
+        if crate::clock::now() > limit {
             tracing::info!(
                 domain = domain.name(),
                 "a reader is still attached; leaving the domain's files to a later run"

@@ -10,7 +10,7 @@ use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
     Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, MAX_CONTROLLERS,
-    NodeStatus, Outbox, PlantState, RunningTimeout, Services, Supervisor, SwitchEvent, Woke,
+    NodeStatus, Outbox, PlantState, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
 };
 use crate::metrics::run_summary;
 use crate::plan::{Clock, PLAN_FILE, RunPlan};
@@ -24,7 +24,7 @@ use iceoryx2::waitset::WaitSet;
 use std::fs;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 pub use super::run_dir::{STALE_AFTER, clean_stale_domains};
 
@@ -134,8 +134,8 @@ impl Processes {
 
     /// Waits until every process has its ports open (reported `ready`), at most 30 s.
     fn await_ready(&mut self, ports: &Ports, waitset: &WaitSet<ipc::Service>, out: &Path) -> Result<(), PipelineError> {
-        let mut expected: Vec<(u32, u32)> = vec![(NodeStatus::PLANT, 0), (NodeStatus::ESTIMATOR, 0)];
-        expected.extend(self.fleet.running().into_iter().map(|c| (NodeStatus::CONTROLLER, c)));
+        let mut expected: Vec<Sender> = vec![Sender::Plant, Sender::Estimator];
+        expected.extend(self.fleet.running().into_iter().map(Sender::Controller));
         let mut limit = RunningTimeout::new(Duration::from_secs(30));
         while !expected.is_empty() {
             for child in [&mut self.plant, &mut self.estimator] {
@@ -149,7 +149,7 @@ impl Processes {
             }
             if limit.expired() {
                 return Err(PipelineError::Process(format!(
-                    "not ready within 30 s: {expected:?} (role, id); see {}/logs/",
+                    "not ready within 30 s: {expected:?}; see {}/logs/",
                     out.display()
                 )));
             }
@@ -157,9 +157,8 @@ impl Processes {
                 return Err(interrupted(0, out));
             }
             ports.status_in.drain(|_, s: NodeStatus| {
-                if s.layout_version == LAYOUT_VERSION && s.phase >= NodeStatus::READY {
-                    let key = (s.role, if s.role == NodeStatus::CONTROLLER { s.id } else { 0 });
-                    expected.retain(|e| *e != key);
+                if let Some(sender) = s.sender().filter(|_| s.is_ready()) {
+                    expected.retain(|e| *e != sender);
                 }
             })?;
         }
@@ -255,12 +254,10 @@ impl Supervision {
 
     fn read_samples(&mut self, ports: &Ports, fleet: &mut Fleet) -> Result<(), PipelineError> {
         let mut finished = false;
-        ports.status_in.drain(|_, s: NodeStatus| {
-            if s.layout_version != LAYOUT_VERSION {
-                return;
-            }
-            fleet.note_status(&s);
-            finished |= s.role == NodeStatus::PLANT && matches!(s.phase, NodeStatus::FINISHED | NodeStatus::FAILED);
+        ports.status_in.drain(|_, s: NodeStatus| match s.sender() {
+            Some(Sender::Plant) => finished |= s.is_done(),
+            Some(Sender::Controller(id)) => fleet.note_status(id, &s),
+            _ => {}
         })?;
         ports.commands_in.drain(|h, c| {
             if c.validate(None).is_ok() {
@@ -486,11 +483,11 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
     ports.orders.send(order)?;
     let mut events = EventLog::create(&out.join("events.jsonl"))?;
 
-    let spawned = Instant::now();
+    let spawned = crate::clock::now();
     let mut procs = Processes::start(plan, options, &mut events)?;
     procs.await_ready(&ports, &waitset, out)?;
     wait_for_readers(&ports.services, plan.wait_for_readers, procs.fleet.running().len(), &waitset, out)?;
-    let started = Instant::now();
+    let started = crate::clock::now();
     order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
     ports.orders.send(order)?;
     let mut supervision = Supervision::new(order, events);
@@ -596,13 +593,13 @@ fn wait_for_readers(
     }
     let (state_needed, estimate_needed) = (2 + readers, 1 + controllers + readers);
     tracing::info!(readers, "waiting for outside readers on {PLANT_STATE} and {ESTIMATE}");
-    let limit = Instant::now() + READERS_TIMEOUT;
+    let limit = crate::clock::now() + READERS_TIMEOUT;
     loop {
         let (states, estimates) = (services.plant_state.subscribers(), services.estimate.subscribers());
         if states >= state_needed && estimates >= estimate_needed {
             return Ok(());
         }
-        if Instant::now() > limit {
+        if crate::clock::now() > limit {
             return Err(PipelineError::Process(format!(
                 "--wait-for-readers {readers}: after {} s, {} on {PLANT_STATE} and {} on {ESTIMATE}; \
                  start the readers with --run {} (they find the domain in config/iceoryx2.toml)",

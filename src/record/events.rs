@@ -42,8 +42,7 @@ impl EventWriter {
 
     /// Appends one event stamped now.
     pub fn write(&mut self, tick: u64, event: &str, id: u32, scheme: &str, detail: &str) -> io::Result<()> {
-        let time_ns =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let time_ns = crate::clock::wall_ns();
         let record =
             Event { time_ns, tick, event: event.to_owned(), id, scheme: scheme.to_owned(), detail: detail.to_owned() };
         let line = serde_json::to_string(&record).map_err(io::Error::other)?;

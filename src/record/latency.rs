@@ -114,7 +114,7 @@ impl LatencyRecorder {
             log_start = start_time(&bytes).map(|since_epoch| UNIX_EPOCH + since_epoch);
         }
         let mut log = OpenOptions::new().create(true).append(true).open(&hlog_path)?;
-        let now = (Instant::now(), SystemTime::now());
+        let now = (crate::clock::now(), crate::clock::wall());
         let log_start = match log_start {
             Some(start) => start,
             None => {
@@ -165,7 +165,7 @@ impl LatencyRecorder {
 
     /// Appends the current interval (if it has values) to the log and flushes it.
     fn close_interval(&mut self) -> io::Result<()> {
-        let now = (Instant::now(), SystemTime::now());
+        let now = (crate::clock::now(), crate::clock::wall());
         let started = std::mem::replace(&mut self.interval_start, now);
         if self.interval.is_empty() {
             return Ok(());

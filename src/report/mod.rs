@@ -3,4 +3,4 @@
 pub mod chapter;
 pub mod experiment;
 pub mod figures;
-pub mod swaps;
+pub mod run;
