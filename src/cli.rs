@@ -194,7 +194,7 @@ pub fn init_logging(default_level: &str) {
 pub fn init_process() -> Result<(), crate::pipeline::PipelineError> {
     init_logging("info");
     crate::signals::install()
-        .map_err(|source| crate::pipeline::PipelineError::Io { path: "signal handlers".into(), source })
+        .map_err(|e| crate::pipeline::PipelineError::File(crate::record::file_error("the signal handlers")(e)))
 }
 
 /// Ends a process main: logs and prints the error chain as one line prefixed by `program`

@@ -11,6 +11,7 @@ use crate::pipeline::PipelineError;
 use crate::pipeline::supervisor::{SupervisorOptions, run as run_loop};
 use crate::plan::{ExperimentResults, RunResult, RunSpec, experiment_runs};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
+use crate::record::file_error;
 use crate::record::lock::DirLock;
 use crate::record::summary::RunSummary;
 use std::fs;
@@ -42,14 +43,8 @@ pub struct ExperimentOptions {
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentError {
     /// A file could not be written or read.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] crate::record::FileError),
     /// `--resume` named something that is not an experiment directory of this experiment.
     #[error("{0}")]
     BadResume(String),
@@ -105,14 +100,9 @@ impl ExperimentError {
             ExperimentError::BadResume(_) | ExperimentError::Busy(_) | ExperimentError::Budget(_) => Exit::Usage,
             ExperimentError::Interrupted { .. } => Exit::Interrupted,
             ExperimentError::RunsFailed { exit, .. } => *exit,
-            ExperimentError::Io { .. } | ExperimentError::Report(_) => Exit::Failed,
+            ExperimentError::File(_) | ExperimentError::Report(_) => Exit::Failed,
         }
     }
-}
-
-fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> ExperimentError {
-    let path = path.into();
-    move |source| ExperimentError::Io { path, source }
 }
 
 /// `YYYYmmdd-HHMMSS` in UTC (civil-from-days, Hinnant 2013).
@@ -133,7 +123,7 @@ fn timestamp(now: SystemTime) -> String {
 
 /// A new experiment directory that did not exist before (a suffix is added within a second).
 fn new_directory(root: &Path) -> Result<PathBuf, ExperimentError> {
-    fs::create_dir_all(root).map_err(io(root))?;
+    fs::create_dir_all(root).map_err(file_error(root))?;
     let stamp = timestamp(crate::clock::wall());
     for attempt in 0..100 {
         let name = if attempt == 0 { stamp.clone() } else { format!("{stamp}-{attempt}") };
@@ -141,7 +131,7 @@ fn new_directory(root: &Path) -> Result<PathBuf, ExperimentError> {
         match fs::create_dir(&dir) {
             Ok(()) => return Ok(dir),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => return Err(io(dir)(e)),
+            Err(e) => return Err(file_error(dir)(e).into()),
         }
     }
     Err(ExperimentError::Report(format!("{}: no free directory name", root.display())))
@@ -152,8 +142,8 @@ fn point_latest(root: &Path, dir: &Path) -> Result<(), ExperimentError> {
     let target = dir.file_name().map(PathBuf::from).unwrap_or_else(|| dir.to_path_buf());
     let tmp = root.join(".latest.tmp");
     let _ = fs::remove_file(&tmp);
-    std::os::unix::fs::symlink(&target, &tmp).map_err(io(tmp.clone()))?;
-    fs::rename(&tmp, root.join("latest")).map_err(io(root.join("latest")))
+    std::os::unix::fs::symlink(&target, &tmp).map_err(file_error(tmp.clone()))?;
+    Ok(fs::rename(&tmp, root.join("latest")).map_err(file_error(root.join("latest")))?)
 }
 
 fn read_summary(dir: &Path) -> Option<RunSummary> {
@@ -204,7 +194,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
     // Held until the report is written: a second `--resume` of this directory is refused.
     let lock = DirLock::acquire(&dir)?;
     let runs_dir = dir.join("runs");
-    fs::create_dir_all(&runs_dir).map_err(io(runs_dir.clone()))?;
+    fs::create_dir_all(&runs_dir).map_err(file_error(runs_dir.clone()))?;
     let planned = experiment_runs(config);
     let todo = unfinished(&planned, &runs_dir)?;
     let jobs = options.jobs.clamp(1, cores());
@@ -249,7 +239,7 @@ fn open_directory(config: &Config, options: &ExperimentOptions) -> Result<PathBu
         let root = options.out.join(&config.experiment.name);
         let dir = new_directory(&root)?;
         let path = dir.join("config.toml");
-        fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(io(path))?;
+        fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(file_error(path))?;
         point_latest(&root, &dir)?;
         return Ok(dir);
     };
@@ -276,7 +266,7 @@ fn unfinished(planned: &[RunSpec], runs_dir: &Path) -> Result<Vec<RunSpec>, Expe
         let run_dir = runs_dir.join(spec.dir_name());
         if read_summary(&run_dir).is_none() {
             if run_dir.exists() {
-                fs::remove_dir_all(&run_dir).map_err(io(run_dir.clone()))?;
+                fs::remove_dir_all(&run_dir).map_err(file_error(run_dir.clone()))?;
             }
             todo.push(*spec);
         }

@@ -14,6 +14,7 @@ use crate::estimate::{EstimateDiverged, Estimator, Sensor, check_estimate};
 use crate::metrics::run_summary;
 use crate::model::{Disturbance, DisturbanceSample, Diverged, InputVector, Plant, PlantForces, StateVector};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
+use crate::record::file_error;
 use crate::record::summary::RunSummary;
 use crate::record::{QpDumpWriter, TimingWriter, TrajectoryWriter, qp_record};
 use crate::record::{TimingRow, TrajectoryRow};
@@ -303,14 +304,8 @@ pub enum SimError {
     #[error(transparent)]
     Budget(#[from] BudgetError),
     /// A file could not be written.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] crate::record::FileError),
     /// Another run holds the output directory.
     #[error(transparent)]
     Busy(#[from] crate::record::lock::LockError),
@@ -340,13 +335,9 @@ impl SimError {
             SimError::NotEmpty(_) | SimError::NoQp(_) | SimError::Busy(_) | SimError::Budget(_) => Exit::Usage,
             SimError::Diverged(_) | SimError::EstimateDiverged(_) => Exit::Died,
             SimError::Interrupted { .. } => Exit::Interrupted,
-            SimError::Io { .. } => Exit::Failed,
+            SimError::File(_) => Exit::Failed,
         }
     }
-}
-
-fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
-    move |source| SimError::Io { path: path.to_path_buf(), source }
 }
 
 /// Refuses a run whose files (with its `--dump-qp` file) would exceed the run-directory
@@ -384,27 +375,27 @@ pub fn run_to_directory(
     // The budget first: a refused run writes nothing, not even the directory and its lock.
     check_budget(config, options, out)?;
     let _lock = crate::record::lock::DirLock::acquire(out)?;
-    if !options.force && !crate::record::lock::is_empty_but_lock(out).map_err(io_error(out))? {
+    if !options.force && !crate::record::lock::is_empty_but_lock(out).map_err(file_error(out))? {
         return Err(SimError::NotEmpty(out.to_path_buf()));
     }
     let config_path = out.join("config.toml");
     let resolved = toml::to_string(config).expect("the configuration serializes to TOML");
-    fs::write(&config_path, resolved).map_err(io_error(&config_path))?;
+    fs::write(&config_path, resolved).map_err(file_error(&config_path))?;
 
     let create = |name: &str| {
         let path = out.join(name);
-        File::create(&path).map(BufWriter::new).map_err(|source| SimError::Io { path, source })
+        File::create(&path).map(BufWriter::new).map_err(|e| SimError::from(file_error(&path)(e)))
     };
     let trajectory_path = out.join("trajectory.csv");
     let timing_path = out.join("timing.csv");
-    let mut trajectory = TrajectoryWriter::new(create("trajectory.csv")?).map_err(io_error(&trajectory_path))?;
-    let mut timing = TimingWriter::new(create("timing.csv")?).map_err(io_error(&timing_path))?;
+    let mut trajectory = TrajectoryWriter::new(create("trajectory.csv")?).map_err(file_error(&trajectory_path))?;
+    let mut timing = TimingWriter::new(create("timing.csv")?).map_err(file_error(&timing_path))?;
     let mut dump = match &options.dump_qp {
         Some(path) => {
             if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-                fs::create_dir_all(parent).map_err(io_error(parent))?;
+                fs::create_dir_all(parent).map_err(file_error(parent))?;
             }
-            Some(QpDumpWriter::new(BufWriter::new(File::create(path).map_err(io_error(path))?)))
+            Some(QpDumpWriter::new(BufWriter::new(File::create(path).map_err(file_error(path))?)))
         }
         None => None,
     };
@@ -423,13 +414,13 @@ pub fn run_to_directory(
         }
         let record = closed_loop.step();
         check_estimate(record.row.tick, &record.row.estimate, &record.row.state)?;
-        trajectory.write(&record.row).map_err(io_error(&trajectory_path))?;
-        timing.write(&record.timing).map_err(io_error(&timing_path))?;
+        trajectory.write(&record.row).map_err(file_error(&trajectory_path))?;
+        timing.write(&record.timing).map_err(file_error(&timing_path))?;
         if let (Some(writer), AnyController::Rnn(rnn)) = (dump.as_mut(), closed_loop.controller()) {
             let value =
                 qp_record(record.row.tick, rnn.qp(), rnn.solution(), record.output.iterations, record.output.status);
             let path = options.dump_qp.as_deref().unwrap_or(out);
-            writer.write(&value).map_err(io_error(path))?;
+            writer.write(&value).map_err(file_error(path))?;
         }
         compute.push(record.timing.compute_ns);
         solve.push(record.timing.solve_ns);
@@ -439,6 +430,6 @@ pub fn run_to_directory(
     let summary = run_summary(config, scheme, seed, &rows, closed_loop.vehicle().state(), (&compute, &solve));
     let summary_path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes to JSON");
-    fs::write(&summary_path, json + "\n").map_err(io_error(&summary_path))?;
+    fs::write(&summary_path, json + "\n").map_err(file_error(&summary_path))?;
     Ok(summary)
 }

@@ -2,7 +2,8 @@
 //! as it exits (a zombie still looks alive to iceoryx2 and to `ps`), and killed and reaped if
 //! it is still running when dropped, so that no process outlives the supervisor's run.
 
-use super::{PipelineError, io_error};
+use super::PipelineError;
+use crate::record::file_error;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::fs;
@@ -39,8 +40,8 @@ impl ChildProcess {
     ) -> Result<Self, PipelineError> {
         let program = bin_dir.join(name);
         let log = log.to_path_buf();
-        let file = fs::OpenOptions::new().create(true).append(true).open(&log).map_err(io_error(log.clone()))?;
-        let err = file.try_clone().map_err(io_error(log.clone()))?;
+        let file = fs::OpenOptions::new().create(true).append(true).open(&log).map_err(file_error(log.clone()))?;
+        let err = file.try_clone().map_err(file_error(log.clone()))?;
         let child = Command::new(&program)
             .args(args)
             .stdin(Stdio::null())

@@ -32,6 +32,7 @@ pub mod supervisor;
 use crate::config::ConfigError;
 use crate::ipc::{IpcError, NodeStatus, Outbox, Services};
 use crate::plan::{ControllerKind, RunPlan};
+use crate::record::file_error;
 use crate::record::latency::LatencyRecorder;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -46,14 +47,8 @@ pub enum PipelineError {
     #[error(transparent)]
     Config(#[from] ConfigError),
     /// A file could not be written or read.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] crate::record::FileError),
     /// The plant got no valid command for `--max-misses` consecutive ticks.
     #[error(
         "the loop stopped: no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick}){}",
@@ -136,14 +131,9 @@ impl PipelineError {
             }
             PipelineError::Interrupted { .. } => Exit::Interrupted,
             PipelineError::Plan(e) => e.exit(),
-            PipelineError::Ipc(_) | PipelineError::Io { .. } | PipelineError::Process(_) => Exit::Failed,
+            PipelineError::Ipc(_) | PipelineError::File(_) | PipelineError::Process(_) => Exit::Failed,
         }
     }
-}
-
-pub(crate) fn io_error(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> PipelineError {
-    let path = path.into();
-    move |source| PipelineError::Io { path, source }
 }
 
 /// Which process of a loop this is.
@@ -199,19 +189,19 @@ impl Role {
         let (code, id, scheme) = role.status_fields();
         let status = StatusReporter::new(&services, code, id, scheme)?;
         let latency_dir = plan.run_dir.join("latency");
-        std::fs::create_dir_all(&latency_dir).map_err(io_error(latency_dir.clone()))?;
+        std::fs::create_dir_all(&latency_dir).map_err(file_error(latency_dir.clone()))?;
         Ok(Self { services, status, parent: ParentWatch::new(), latency_dir })
     }
 
     /// A latency recorder `latency/<tag>.{hlog,hgrm}` that closes an interval every second.
     pub(crate) fn recorder(&self, tag: &str) -> Result<LatencyRecorder, PipelineError> {
-        LatencyRecorder::create(&self.latency_dir, tag, Duration::from_secs(1))
-            .map_err(io_error(self.latency_dir.clone()))
+        Ok(LatencyRecorder::create(&self.latency_dir, tag, Duration::from_secs(1))
+            .map_err(file_error(self.latency_dir.clone()))?)
     }
 
     /// An error naming the latency directory (for a failed write of a recorder).
     pub(crate) fn latency_error(&self) -> impl FnOnce(std::io::Error) -> PipelineError + '_ {
-        |e| io_error(self.latency_dir.clone())(e)
+        |e| file_error(self.latency_dir.clone())(e).into()
     }
 }
 

@@ -1,7 +1,7 @@
 //! The plant process: the truth simulation and the clock of the loop. It writes the run's
 //! `trajectory.csv`, `timing.csv`, `run.log` and `latency/plant.loop.*`.
 
-use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption, io_error};
+use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption};
 use crate::control::SolveStatus;
 use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
@@ -11,6 +11,7 @@ use crate::ipc::{
 use crate::model::Diverged;
 use crate::model::{InputVector, StateVector};
 use crate::plan::{Clock, RunPlan};
+use crate::record::file_error;
 use crate::record::latency::LatencyRecorder;
 use crate::record::plant_report::{PlantOutcome, PlantReport, SwapRecord};
 use crate::record::run_log::{CommandLog, FORMAT_VERSION, LogHeader, MAGIC, RunLogWriter, TickLog};
@@ -213,10 +214,10 @@ struct Files {
 impl Files {
     fn create(options: &RunPlan) -> Result<Self, PipelineError> {
         let dir = &options.run_dir;
-        fs::create_dir_all(dir.join("latency")).map_err(io_error(dir.join("latency")))?;
+        fs::create_dir_all(dir.join("latency")).map_err(file_error(dir.join("latency")))?;
         let open = |name: &str| {
             let path = dir.join(name);
-            File::create(&path).map(BufWriter::new).map_err(io_error(path))
+            File::create(&path).map(BufWriter::new).map_err(file_error(path))
         };
         let header = LogHeader {
             magic: MAGIC,
@@ -227,18 +228,19 @@ impl Files {
         };
         Ok(Self {
             dir: dir.clone(),
-            trajectory: TrajectoryWriter::new(open("trajectory.csv")?).map_err(io_error(dir.join("trajectory.csv")))?,
-            timing: TimingWriter::new(open("timing.csv")?).map_err(io_error(dir.join("timing.csv")))?,
-            log: RunLogWriter::new(open("run.log")?, &header).map_err(io_error(dir.join("run.log")))?,
+            trajectory: TrajectoryWriter::new(open("trajectory.csv")?)
+                .map_err(file_error(dir.join("trajectory.csv")))?,
+            timing: TimingWriter::new(open("timing.csv")?).map_err(file_error(dir.join("timing.csv")))?,
+            log: RunLogWriter::new(open("run.log")?, &header).map_err(file_error(dir.join("run.log")))?,
             loop_latency: LatencyRecorder::create(&dir.join("latency"), "plant.loop", Duration::from_secs(1))
-                .map_err(io_error(dir.join("latency")))?,
+                .map_err(file_error(dir.join("latency")))?,
         })
     }
 
     /// An error naming `name` in the run directory (the path is built only on a failure).
     fn error(dir: &Path, name: &str) -> impl FnOnce(std::io::Error) -> PipelineError {
         let path = dir.join(name);
-        move |e| io_error(path)(e)
+        move |e| file_error(path)(e).into()
     }
 
     fn write_tick(&mut self, row: &TrajectoryRow, log: &TickLog) -> Result<(), PipelineError> {
@@ -680,10 +682,10 @@ fn planned_swaps(plan: &RunPlan) -> Vec<(u64, u32)> {
 }
 
 fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
-    fs::create_dir_all(dir).map_err(io_error(dir))?;
+    fs::create_dir_all(dir).map_err(file_error(dir))?;
     let path = dir.join("plant.json");
     let json = serde_json::to_string_pretty(report).map_err(|e| PipelineError::Process(format!("plant.json: {e}")))?;
-    fs::write(&path, json + "\n").map_err(io_error(path))
+    Ok(fs::write(&path, json + "\n").map_err(file_error(path))?)
 }
 
 /// Runs the plant until K ticks are done, a stop, or a failure of the loop (no command for

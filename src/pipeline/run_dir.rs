@@ -2,9 +2,10 @@
 //! made ready for a run, the stale domains of dead runs removed, this run's domain files
 //! removed at its end, and the files it reads back (`events.jsonl`, `plant.json`, `.hlog`).
 
-use super::{PipelineError, io_error};
+use super::PipelineError;
 use crate::ipc::Domain;
 use crate::record::events::{EventWriter, read_events};
+use crate::record::file_error;
 use crate::record::latency::{LatencySummary, read_interval_log, summarize};
 use crate::record::lock::{LOCK_FILE, is_empty_but_lock};
 use crate::record::plant_report::PlantReport;
@@ -33,7 +34,7 @@ const RUN_FILES: [&str; 12] = [
 /// files with `force`. The caller holds the lock, so no live run's files are touched.
 pub(crate) fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineError> {
     debug_assert!(!RUN_FILES.contains(&LOCK_FILE));
-    if !is_empty_but_lock(out).map_err(io_error(out))? {
+    if !is_empty_but_lock(out).map_err(file_error(out))? {
         if !force {
             return Err(PipelineError::NotEmpty(out.to_path_buf()));
         }
@@ -41,13 +42,13 @@ pub(crate) fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineE
             let path = out.join(name);
             let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
             match removed {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io_error(path)(e)),
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(file_error(path)(e).into()),
                 _ => {}
             }
         }
     }
     for dir in [out.to_path_buf(), out.join("latency"), out.join("logs"), out.join("config")] {
-        fs::create_dir_all(&dir).map_err(io_error(dir))?;
+        fs::create_dir_all(&dir).map_err(file_error(dir))?;
     }
     Ok(())
 }
@@ -130,7 +131,7 @@ pub(crate) struct EventLog {
 
 impl EventLog {
     pub(crate) fn create(path: &Path) -> Result<Self, PipelineError> {
-        Ok(Self { writer: EventWriter::create(path).map_err(io_error(path))?, path: path.to_path_buf() })
+        Ok(Self { writer: EventWriter::create(path).map_err(file_error(path))?, path: path.to_path_buf() })
     }
 
     pub(crate) fn write(
@@ -141,7 +142,7 @@ impl EventLog {
         scheme: &str,
         detail: &str,
     ) -> Result<(), PipelineError> {
-        self.writer.write(tick, event, id, scheme, detail).map_err(io_error(self.path.clone()))
+        Ok(self.writer.write(tick, event, id, scheme, detail).map_err(file_error(self.path.clone()))?)
     }
 }
 

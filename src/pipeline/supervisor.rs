@@ -1,11 +1,11 @@
 //! `auvctl run`: starts the three processes of one loop in a fresh domain, waits until they
 //! are ready, runs K ticks, stops and reaps them, and summarizes the run directory.
 
+use super::PipelineError;
 use super::child::{ChildProcess, describe_exit};
 use super::fleet::{Fleet, start_error};
 use super::requests::{Action, Request, changed, decide};
 use super::run_dir::{DomainFiles, EventLog, hdr_summary, prepare_directory, read_plant_report, scheme_from_log};
-use super::{PipelineError, io_error};
 use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
@@ -15,6 +15,7 @@ use crate::ipc::{
 use crate::metrics::run_summary;
 use crate::plan::{Clock, PLAN_FILE, RunPlan};
 use crate::record::budget::{self, Pace, RunFiles};
+use crate::record::file_error;
 use crate::record::lock::DirLock;
 use crate::record::plant_report::{PlantOutcome, PlantReport};
 use crate::record::summary::{ControllerLatency, PipelineSummary, RunSummary};
@@ -506,7 +507,7 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
     let summary = summarize_run(plan, &report, timing)?;
     let path = out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
-    fs::write(&path, json + "\n").map_err(io_error(path))?;
+    fs::write(&path, json + "\n").map_err(file_error(path))?;
     Ok(summary)
 }
 
@@ -516,10 +517,10 @@ fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Result<(), Pi
     let out = &plan.run_dir;
     let config_path = out.join("config.toml");
     fs::write(&config_path, toml::to_string(&plan.config).expect("the configuration serializes"))
-        .map_err(io_error(config_path))?;
+        .map_err(file_error(config_path))?;
     plan.write(&out.join(PLAN_FILE))?;
     let iox_path = out.join("config/iceoryx2.toml");
-    fs::write(&iox_path, plan.domain.iceoryx_toml()).map_err(io_error(iox_path))?;
+    fs::write(&iox_path, plan.domain.iceoryx_toml()).map_err(file_error(iox_path))?;
     if options.announce {
         let domain = &plan.domain;
         eprintln!(
@@ -625,18 +626,18 @@ fn summarize_run(
 ) -> Result<RunSummary, PipelineError> {
     let out = &plan.run_dir;
     let trajectory_path = out.join("trajectory.csv");
-    let file = fs::File::open(&trajectory_path).map_err(io_error(trajectory_path.clone()))?;
+    let file = fs::File::open(&trajectory_path).map_err(file_error(trajectory_path.clone()))?;
     let rows = read_trajectory(BufReader::new(file))
         .map_err(|e| PipelineError::Process(format!("{}: {e}", trajectory_path.display())))?;
     let timing_path = out.join("timing.csv");
-    let timing = fs::File::open(&timing_path).map_err(io_error(timing_path.clone()))?;
+    let timing = fs::File::open(&timing_path).map_err(file_error(timing_path.clone()))?;
     let timing = read_timing(timing).map_err(|e| PipelineError::Process(format!("{}: {e}", timing_path.display())))?;
     let active = plan.active().id;
     let own = timing.iter().filter(|r| r.controller == active);
     let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
     let latency = out.join("latency");
     let mut controllers = Vec::new();
-    for entry in fs::read_dir(&latency).map_err(io_error(latency.clone()))?.flatten() {
+    for entry in fs::read_dir(&latency).map_err(file_error(latency.clone()))?.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
         let Some(number) = name.strip_prefix("controller-").and_then(|n| n.strip_suffix(".compute.hlog")) else {
             continue;

@@ -17,3 +17,20 @@ pub mod trajectory;
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
 pub use trajectory::{TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, read_trajectory};
+
+/// A file that could not be read, written or created, and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {source}", path.display())]
+pub struct FileError {
+    /// The file (or directory).
+    pub path: std::path::PathBuf,
+    /// Why.
+    #[source]
+    pub source: std::io::Error,
+}
+
+/// Wraps an I/O error with the file it happened to, for `map_err`: `.map_err(file_error(&path))?`.
+pub fn file_error(path: impl Into<std::path::PathBuf>) -> impl FnOnce(std::io::Error) -> FileError {
+    let path = path.into();
+    move |source| FileError { path, source }
+}
