@@ -182,9 +182,35 @@ fn check_plant_step(k: &mut Checker, c: &Config, mass: &Matrix3<f64>, damping: &
     });
 }
 
-/// Returns the first problem of `c`, if any.
+/// The largest sensor and measurement noise (m, m, rad).
+const MEASUREMENT_NOISE: [f64; 3] = [MAX_POSITION_NOISE, MAX_POSITION_NOISE, PI];
+/// Why the noise is bounded.
+const WHY_NOISE: &str = "1 km in position, π rad in heading (a wrapped heading carries nothing beyond)";
+/// Why the model's and the filter's substeps are bounded.
+const WHY_SUBSTEPS: &str = "a step of Ts/100 is far below the model's time constants; more only costs compute";
+/// Why N is bounded (for `mpc.horizon` and `experiment.horizons`).
+const WHY_HORIZON: &str = "the condensed matrices grow as (6N)×(3Nu); N = 200 is ~70 ms per NMPC tick";
+/// Why Nu is bounded.
+const WHY_CONTROL: &str = "60 decision variables; the solvers grow with (3Nu)²";
+
+/// Returns the first problem of `c`, if any: the tables in order, each key against its type's
+/// range and its bound (see the constants above for each bound and why).
 pub fn validate(c: &Config) -> Result<(), Problem> {
     let mut k = Checker(None);
+    check_scenario(&mut k, c);
+    check_plant(&mut k, c);
+    check_disturbance(&mut k, c);
+    check_estimator(&mut k, c);
+    check_model(&mut k, c);
+    check_mpc(&mut k, c);
+    check_nmpc(&mut k, c);
+    check_rnn(&mut k, c);
+    check_experiment(&mut k, c);
+    k.0.map_or(Ok(()), Err)
+}
+
+/// `[scenario]`: timing, start and set-point.
+fn check_scenario(k: &mut Checker, c: &Config) {
     let s = &c.scenario;
     k.positive("scenario.ts", &[s.ts]);
     k.check((MIN_TS..=MAX_TS).contains(&s.ts), "scenario.ts", || {
@@ -202,7 +228,10 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.magnitudes("scenario.initial_velocity", &s.initial_velocity, &MAX_VELOCITY, why_velocity);
     k.magnitudes("scenario.setpoint_position", &s.setpoint_position, &position, why_position);
     k.magnitudes("scenario.setpoint_velocity", &s.setpoint_velocity, &MAX_VELOCITY, why_velocity);
+}
 
+/// `[plant]`: the vehicle's matrices, limits and integration step.
+fn check_plant(k: &mut Checker, c: &Config) {
     let p = &c.plant;
     let mass = Matrix3::from_fn(|r, col| p.mass[r][col]);
     let damping = Matrix3::from_fn(|r, col| p.damping[r][col]);
@@ -231,8 +260,11 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
         format!("must be ≥ 0 so that zero thrust is admissible, got {:?}", p.tau_max)
     });
     k.count("plant.substeps", p.substeps as u64, MAX_PLANT_SUBSTEPS as u64, "~1.3 ms of RK4 per tick");
-    check_plant_step(&mut k, c, &mass, &damping);
+    check_plant_step(k, c, &mass, &damping);
+}
 
+/// `[disturbance]` and `[sensor]`: forces and noise.
+fn check_disturbance(k: &mut Checker, c: &Config) {
     let d = &c.disturbance;
     let limits = thrust_limits(c);
     let drift_limit = DISTURBANCE_MULTIPLE * limits[0].max(limits[1]);
@@ -245,11 +277,12 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     let force_limits = limits.map(|l| DISTURBANCE_MULTIPLE * l);
     k.magnitudes("disturbance.random_force_scale", &d.random_force_scale, &force_limits, why_force);
 
-    let measurement = [MAX_POSITION_NOISE, MAX_POSITION_NOISE, PI];
-    let why_noise = "1 km in position, π rad in heading (a wrapped heading carries nothing beyond)";
     k.non_negative("sensor.noise_std", &c.sensor.noise_std);
-    k.magnitudes("sensor.noise_std", &c.sensor.noise_std, &measurement, why_noise);
+    k.magnitudes("sensor.noise_std", &c.sensor.noise_std, &MEASUREMENT_NOISE, WHY_NOISE);
+}
 
+/// `[estimator]`.
+fn check_estimator(k: &mut Checker, c: &Config) {
     let e = &c.estimator;
     if let Some(q) = &e.process_noise_std {
         k.non_negative("estimator.process_noise_std", q);
@@ -263,7 +296,7 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     }
     if let Some(r) = &e.measurement_noise_std {
         k.positive("estimator.measurement_noise_std", r);
-        k.magnitudes("estimator.measurement_noise_std", r, &measurement, why_noise);
+        k.magnitudes("estimator.measurement_noise_std", r, &MEASUREMENT_NOISE, WHY_NOISE);
     } else {
         k.check_related(
             c.sensor.noise_std.iter().all(|&v| v > 0.0) || e.filter == super::schema::FilterChoice::Truth,
@@ -274,13 +307,16 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     }
     k.positive("estimator.initial_covariance", &[e.initial_covariance]);
     k.magnitudes("estimator.initial_covariance", &[e.initial_covariance], &[MAX_INITIAL_COVARIANCE], "σ = 1 km");
-    let why_substeps = "a step of Ts/100 is far below the model's time constants; more only costs compute";
-    k.count("estimator.substeps", e.substeps as u64, MAX_MODEL_SUBSTEPS as u64, why_substeps);
+    k.count("estimator.substeps", e.substeps as u64, MAX_MODEL_SUBSTEPS as u64, WHY_SUBSTEPS);
+}
 
+/// `[model]`: the controllers' model.
+fn check_model(k: &mut Checker, c: &Config) {
+    let s = &c.scenario;
     let m = &c.model;
     k.positive("model.mass", &m.mass);
     k.non_negative("model.damping", &m.damping);
-    k.count("model.substeps", m.substeps as u64, MAX_MODEL_SUBSTEPS as u64, why_substeps);
+    k.count("model.substeps", m.substeps as u64, MAX_MODEL_SUBSTEPS as u64, WHY_SUBSTEPS);
     if let Some(t) = model_time_constant(&m.mass, &m.damping) {
         k.check_related(s.ts <= t, "scenario.ts", "model.damping", || {
             format!(
@@ -289,12 +325,13 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
             )
         });
     }
+}
 
+/// `[mpc]`: horizons and weights.
+fn check_mpc(k: &mut Checker, c: &Config) {
     let h = &c.mpc;
-    let why_horizon = "the condensed matrices grow as (6N)×(3Nu); N = 200 is ~70 ms per NMPC tick";
-    k.count("mpc.horizon", h.horizon as u64, MAX_HORIZON as u64, why_horizon);
-    let why_control = "60 decision variables; the solvers grow with (3Nu)²";
-    k.count("mpc.control_horizon", h.control_horizon as u64, MAX_CONTROL_HORIZON as u64, why_control);
+    k.count("mpc.horizon", h.horizon as u64, MAX_HORIZON as u64, WHY_HORIZON);
+    k.count("mpc.control_horizon", h.control_horizon as u64, MAX_CONTROL_HORIZON as u64, WHY_CONTROL);
     k.check_related(h.control_horizon <= h.horizon, "mpc.control_horizon", "mpc.horizon", || {
         format!("must be ≤ mpc.horizon = {}, got {}", h.horizon, h.control_horizon)
     });
@@ -306,7 +343,10 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.positive("mpc.yaw_rate_max", &[h.yaw_rate_max]);
     k.non_negative("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
     k.magnitudes("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty], &[MAX_WEIGHT], why_weight);
+}
 
+/// `[nmpc]`.
+fn check_nmpc(k: &mut Checker, c: &Config) {
     let n = &c.nmpc;
     let why_iterations = "the per-tick compute; ~0.6 ms per iteration at N = 200, Nu = 20";
     k.count("nmpc.max_iterations", n.max_iterations as u64, MAX_NMPC_ITERATIONS as u64, why_iterations);
@@ -314,7 +354,11 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.positive("nmpc.cost_tolerance", &[n.cost_tolerance]);
     k.positive("nmpc.step_tolerance", &[n.step_tolerance]);
     k.positive("nmpc.initial_damping", &[n.initial_damping]);
+}
 
+/// `[rnn]`.
+fn check_rnn(k: &mut Checker, c: &Config) {
+    let h = &c.mpc;
     let r = &c.rnn;
     k.positive("rnn.step", &[r.step]);
     k.check(r.step < 2.0, "rnn.step", || format!("must be < 2 (the scaled network diverges beyond), got {}", r.step));
@@ -337,6 +381,11 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     if let Some(limit) = &r.rate_limit {
         k.positive("rnn.rate_limit", limit);
     }
+}
+
+/// `[experiment]`: the sweep, against the horizons it sweeps.
+fn check_experiment(k: &mut Checker, c: &Config) {
+    let (h, r) = (&c.mpc, &c.rnn);
     let x = &c.experiment;
     let name_ok = !x.name.is_empty()
         && x.name.len() <= 32
@@ -348,14 +397,14 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
         "first_seed + seeds overflows".into()
     });
     k.check(x.horizons.iter().all(|&n| (1..=MAX_HORIZON).contains(&n)), "experiment.horizons", || {
-        format!("each N must be in 1..={MAX_HORIZON} (as mpc.horizon: {why_horizon}), got {:?}", x.horizons)
+        format!("each N must be in 1..={MAX_HORIZON} (as mpc.horizon: {WHY_HORIZON}), got {:?}", x.horizons)
     });
     k.check(
         x.control_horizons.iter().all(|&nu| (1..=MAX_CONTROL_HORIZON).contains(&nu)),
         "experiment.control_horizons",
         || {
             format!(
-                "each Nu must be in 1..={MAX_CONTROL_HORIZON} (as mpc.control_horizon: {why_control}), got {:?}",
+                "each Nu must be in 1..={MAX_CONTROL_HORIZON} (as mpc.control_horizon: {WHY_CONTROL}), got {:?}",
                 x.control_horizons
             )
         },
@@ -378,5 +427,4 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
             format!("must be ≤ the smallest swept N = {smallest_n}, got {rows}")
         });
     }
-    k.0.map_or(Ok(()), Err)
 }
