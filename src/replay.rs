@@ -15,7 +15,7 @@ use crate::config::{Config, ConfigError};
 use crate::control::{ControlInput, Controller, Scheme};
 use crate::record::events::{controller_schemes, read_events};
 use crate::record::run_log::{RunLog, read_run_log_file};
-use crate::record::{controller_inputs, read_timing};
+use crate::record::{FormatError, RecordError, controller_inputs, file_error, read_timing};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -23,9 +23,12 @@ use std::path::{Path, PathBuf};
 /// Why a replay could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    /// A file of the run is missing, unreadable or malformed (the message names it).
+    /// A file of the run is missing (the message says which, and what to check).
     #[error("{0}")]
-    File(String),
+    Missing(String),
+    /// A file of the run is unreadable or malformed (the message names it).
+    #[error(transparent)]
+    Record(#[from] RecordError),
     /// The run's configuration, or a `--set` override, is bad.
     #[error(transparent)]
     Config(#[from] ConfigError),
@@ -110,27 +113,31 @@ pub enum ReplayOutcome {
     },
 }
 
-fn file_error(path: &Path) -> impl FnOnce(String) -> ReplayError + '_ {
-    move |message| ReplayError::File(format!("{}: {message}", path.display()))
-}
-
 /// Replays controller `options.id` of the run in `dir`.
 pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, ReplayError> {
     let config_path = dir.join("config.toml");
     if !config_path.exists() {
-        return Err(file_error(&config_path)("missing: is this the run directory of an `auvctl run`?".into()));
+        return Err(ReplayError::Missing(format!(
+            "{}: missing: is this the run directory of an `auvctl run`?",
+            config_path.display()
+        )));
     }
     let config = crate::config::load(Some(&config_path), &options.overrides)?.config;
     let log_path = dir.join("run.log");
-    let log = read_run_log_file(&log_path).map_err(ReplayError::File)?;
-    let rows = log.ticks.iter().map(|t| t.row()).collect::<Result<Vec<_>, _>>().map_err(file_error(&log_path))?;
+    let log = read_run_log_file(&log_path)?;
+    let rows = log
+        .ticks
+        .iter()
+        .map(|t| t.row())
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| RecordError::Format(FormatError { file: Some(log_path.clone()), ..e }))?;
     let inputs = controller_inputs(&rows, &config.reference());
 
     if let Some(scheme) = options.scheme {
         return counterfactual(dir, &config, &log, &inputs, scheme, options);
     }
     let events_path = dir.join("events.jsonl");
-    let events = read_events(&events_path).map_err(ReplayError::File)?;
+    let events = read_events(&events_path)?;
     let known: BTreeMap<u32, Scheme> = controller_schemes(&events)
         .into_iter()
         .filter_map(|(id, name)| Some((id, Scheme::from_name(&name)?)))
@@ -145,9 +152,8 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
     };
     let timing_path = dir.join("timing.csv");
     let timing = std::fs::File::open(&timing_path)
-        .map_err(|e| e.to_string())
-        .and_then(read_timing)
-        .map_err(file_error(&timing_path))?;
+        .map_err(|e| RecordError::from(file_error(&timing_path)(e)))
+        .and_then(|f| read_timing(f).map_err(|e| e.in_file(&timing_path)))?;
     let answered: BTreeSet<u64> = timing.iter().filter(|r| r.controller == options.id).map(|r| r.tick).collect();
 
     let mut controller = config.controller(scheme);
@@ -215,7 +221,7 @@ fn counterfactual(
             tick.tick, tick.t, c[0], c[1], c[2], a[0], a[1], a[2], tick.controller, out.iterations, out.status
         );
     }
-    std::fs::write(&path, csv).map_err(|e| file_error(&path)(e.to_string()))?;
+    std::fs::write(&path, csv).map_err(|e| RecordError::from(file_error(&path)(e)))?;
     Ok(ReplayOutcome::Counterfactual { scheme, path, ticks: inputs.len(), max_abs_difference })
 }
 

@@ -49,6 +49,9 @@ pub enum PipelineError {
     /// A file could not be written or read.
     #[error(transparent)]
     File(#[from] crate::record::FileError),
+    /// A file the run wrote is not in its format.
+    #[error(transparent)]
+    Record(#[from] crate::record::RecordError),
     /// The plant got no valid command for `--max-misses` consecutive ticks.
     #[error(
         "the loop stopped: no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick}){}",
@@ -131,7 +134,9 @@ impl PipelineError {
             }
             PipelineError::Interrupted { .. } => Exit::Interrupted,
             PipelineError::Plan(e) => e.exit(),
-            PipelineError::Ipc(_) | PipelineError::File(_) | PipelineError::Process(_) => Exit::Failed,
+            PipelineError::Ipc(_) | PipelineError::File(_) | PipelineError::Record(_) | PipelineError::Process(_) => {
+                Exit::Failed
+            }
         }
     }
 }

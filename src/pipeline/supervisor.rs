@@ -19,11 +19,10 @@ use crate::record::file_error;
 use crate::record::lock::DirLock;
 use crate::record::plant_report::{PlantOutcome, PlantReport};
 use crate::record::summary::{ControllerLatency, PipelineSummary, RunSummary};
-use crate::record::{read_timing, read_trajectory};
+use crate::record::{read_timing, read_trajectory_file};
 use iceoryx2::prelude::ipc;
 use iceoryx2::waitset::WaitSet;
 use std::fs;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -625,13 +624,10 @@ fn summarize_run(
     (startup, wall): (Duration, Duration),
 ) -> Result<RunSummary, PipelineError> {
     let out = &plan.run_dir;
-    let trajectory_path = out.join("trajectory.csv");
-    let file = fs::File::open(&trajectory_path).map_err(file_error(trajectory_path.clone()))?;
-    let rows = read_trajectory(BufReader::new(file))
-        .map_err(|e| PipelineError::Process(format!("{}: {e}", trajectory_path.display())))?;
+    let rows = read_trajectory_file(&out.join("trajectory.csv"))?;
     let timing_path = out.join("timing.csv");
     let timing = fs::File::open(&timing_path).map_err(file_error(timing_path.clone()))?;
-    let timing = read_timing(timing).map_err(|e| PipelineError::Process(format!("{}: {e}", timing_path.display())))?;
+    let timing = read_timing(timing).map_err(|e| e.in_file(&timing_path))?;
     let active = plan.active().id;
     let own = timing.iter().filter(|r| r.controller == active);
     let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();

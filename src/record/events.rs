@@ -3,6 +3,7 @@
 //! as it happens. Scenario scripts add what they injected (a SIGKILL) to `injected.jsonl`
 //! in the same format.
 
+use super::{FormatError, RecordError};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -53,16 +54,24 @@ impl EventWriter {
 
 /// Reads an events file; a missing file is no events. A line that does not parse (a crash
 /// mid-write leaves at most the last one cut short) is an error naming its line.
-pub fn read_events(path: &Path) -> Result<Vec<Event>, String> {
+pub fn read_events(path: &Path) -> Result<Vec<Event>, RecordError> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(format!("{}: {e}", path.display())),
+        Err(e) => return Err(super::file_error(path)(e).into()),
     };
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(n, l)| serde_json::from_str(l).map_err(|e| format!("{}:{}: {e}", path.display(), n + 1)))
+        .map(|(n, l)| {
+            serde_json::from_str(l).map_err(|e| {
+                RecordError::Format(FormatError {
+                    file: Some(path.to_path_buf()),
+                    line: Some(n + 1),
+                    message: e.to_string(),
+                })
+            })
+        })
         .collect()
 }
 
@@ -92,7 +101,7 @@ mod tests {
         assert_eq!((events[0].tick, events[0].event.as_str(), events[0].id), (3, "switch", 2));
         assert!(events[0].time_ns <= events[1].time_ns);
         std::fs::write(&path, "{\"time_ns\": 1}\n").unwrap();
-        assert!(read_events(&path).unwrap_err().contains("events.jsonl:1:"));
+        assert!(read_events(&path).unwrap_err().to_string().contains("events.jsonl:1:"));
         assert_eq!(read_events(&dir.path().join("none.jsonl")).unwrap(), Vec::new());
     }
 }

@@ -10,6 +10,7 @@
 //!   the records' own field names (non-finite numbers, such as a missing estimate, are `null`).
 
 use crate::control::SolveStatus;
+use crate::record::RecordError;
 use crate::record::TRAJECTORY_HEADER;
 use crate::record::run_log::{LogHeader, RunLog, read_run_log_file};
 use std::fmt::Write as _;
@@ -48,8 +49,8 @@ fn write(path: &Path, text: &str) -> Result<(), String> {
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
     /// The run log is missing or is not one (the message names the file).
-    #[error("{0}")]
-    RunLog(String),
+    #[error(transparent)]
+    RunLog(RecordError),
     /// An output could not be written.
     #[error("{0}")]
     Write(String),
@@ -96,7 +97,7 @@ pub fn export(log: &RunLog, format: ExportFormat, out: &Path) -> Result<Vec<Path
                 let _ = writeln!(
                     ticks,
                     "{},{},{latency},{},{},{}",
-                    t.row()?.to_csv(),
+                    t.row().map_err(|e| e.to_string())?.to_csv(),
                     u8::from(t.missed),
                     t.published_ns,
                     t.applied_ns,

@@ -16,7 +16,9 @@ pub mod trajectory;
 
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
-pub use trajectory::{TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, read_trajectory};
+pub use trajectory::{
+    TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, read_trajectory, read_trajectory_file,
+};
 
 /// A file that could not be read, written or created, and why.
 #[derive(Debug, thiserror::Error)]
@@ -33,4 +35,66 @@ pub struct FileError {
 pub fn file_error(path: impl Into<std::path::PathBuf>) -> impl FnOnce(std::io::Error) -> FileError {
     let path = path.into();
     move |source| FileError { path, source }
+}
+
+/// Text or bytes that are not in the format of the file they should be, and where: the file
+/// and line when known (`trajectory.csv:12: expected 28 fields, found 3`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{}{message}", place(file.as_deref(), *line))]
+pub struct FormatError {
+    /// The file, once known.
+    pub file: Option<std::path::PathBuf>,
+    /// The line (1-based), if it is a text file.
+    pub line: Option<usize>,
+    /// What is wrong.
+    pub message: String,
+}
+
+fn place(file: Option<&std::path::Path>, line: Option<usize>) -> String {
+    match (file, line) {
+        (Some(f), Some(l)) => format!("{}:{l}: ", f.display()),
+        (Some(f), None) => format!("{}: ", f.display()),
+        (None, Some(l)) => format!("line {l}: "),
+        (None, None) => String::new(),
+    }
+}
+
+impl FormatError {
+    /// What is wrong, not yet placed.
+    pub fn new(message: impl Into<String>) -> Self {
+        Self { file: None, line: None, message: message.into() }
+    }
+
+    /// What is wrong at `line` (1-based).
+    pub fn at_line(line: usize, message: impl Into<String>) -> Self {
+        Self { file: None, line: Some(line), message: message.into() }
+    }
+}
+
+/// Why a run's file could not be read: it could not be opened or read, or it is not in its
+/// format.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The file could not be opened or read.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// A reader failed before the file was known.
+    #[error("{0}")]
+    Read(#[source] std::io::Error),
+    /// It is not in its format.
+    #[error(transparent)]
+    Format(#[from] FormatError),
+}
+
+impl RecordError {
+    /// The same error, placed in `path` (for readers that were given a reader, not a file).
+    pub fn in_file(self, path: &std::path::Path) -> Self {
+        match self {
+            RecordError::Read(source) => RecordError::File(FileError { path: path.to_path_buf(), source }),
+            RecordError::Format(e) if e.file.is_none() => {
+                RecordError::Format(FormatError { file: Some(path.to_path_buf()), ..e })
+            }
+            other => other,
+        }
+    }
 }

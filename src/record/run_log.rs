@@ -5,7 +5,7 @@
 //! kill fails to decode and is reported as a truncated tail. postcard is not self-describing,
 //! so the record types use no `flatten`, untagged enums or skipped fields.
 
-use crate::record::TrajectoryRow;
+use crate::record::{FormatError, RecordError, TrajectoryRow};
 use serde::{Deserialize, Serialize};
 use std::io::{self, Write};
 use std::path::Path;
@@ -132,7 +132,7 @@ impl TickLog {
 
 impl TickLog {
     /// The `trajectory.csv` row this record holds (the inverse of [`TickLog::from_row`]).
-    pub fn row(&self) -> Result<TrajectoryRow, String> {
+    pub fn row(&self) -> Result<TrajectoryRow, FormatError> {
         use crate::model::{InputVector, StateVector};
         Ok(TrajectoryRow {
             tick: self.tick,
@@ -146,7 +146,7 @@ impl TickLog {
             controller: self.controller,
             iterations: self.iterations,
             status: crate::control::SolveStatus::from_code(self.status)
-                .ok_or_else(|| format!("tick {}: unknown status code {}", self.tick, self.status))?,
+                .ok_or_else(|| FormatError::new(format!("tick {}: unknown status code {}", self.tick, self.status)))?,
         })
     }
 }
@@ -187,21 +187,24 @@ pub struct RunLog {
 }
 
 /// Reads and decodes the run log at `path`; errors name the file.
-pub fn read_run_log_file(path: &Path) -> Result<RunLog, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    read_run_log(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+pub fn read_run_log_file(path: &Path) -> Result<RunLog, RecordError> {
+    let bytes = std::fs::read(path).map_err(super::file_error(path))?;
+    read_run_log(&bytes).map_err(|e| RecordError::Format(FormatError { file: Some(path.to_path_buf()), ..e }))
 }
 
 /// Decodes a run log.
-pub fn read_run_log(bytes: &[u8]) -> Result<RunLog, String> {
-    let (first, mut rest) =
-        postcard::take_from_bytes::<LogRecord>(bytes).map_err(|e| format!("not a run log (header: {e})"))?;
-    let LogRecord::Header(header) = first else { return Err("not a run log: no header record".into()) };
+pub fn read_run_log(bytes: &[u8]) -> Result<RunLog, FormatError> {
+    let (first, mut rest) = postcard::take_from_bytes::<LogRecord>(bytes)
+        .map_err(|e| FormatError::new(format!("not a run log (header: {e})")))?;
+    let LogRecord::Header(header) = first else { return Err(FormatError::new("not a run log: no header record")) };
     if header.magic != MAGIC {
-        return Err("not a run log: bad magic".into());
+        return Err(FormatError::new("not a run log: bad magic"));
     }
     if header.format_version != FORMAT_VERSION {
-        return Err(format!("run log format {}, this build reads {FORMAT_VERSION}", header.format_version));
+        return Err(FormatError::new(format!(
+            "run log format {}, this build reads {FORMAT_VERSION}",
+            header.format_version
+        )));
     }
     let mut ticks = Vec::new();
     while !rest.is_empty() {
@@ -210,7 +213,7 @@ pub fn read_run_log(bytes: &[u8]) -> Result<RunLog, String> {
                 ticks.push(t);
                 rest = tail;
             }
-            Ok((LogRecord::Header(_), _)) => return Err("a second header inside the log".into()),
+            Ok((LogRecord::Header(_), _)) => return Err(FormatError::new("a second header inside the log")),
             Err(_) => break,
         }
     }

@@ -1,6 +1,7 @@
 //! `timing.csv`: per tick and controller, the measured compute and solver times (ns). Kept
 //! apart from `trajectory.csv` because clock readings differ between runs.
 
+use super::{FormatError, RecordError};
 use std::io::{self, Write};
 
 /// The CSV header.
@@ -41,16 +42,16 @@ impl<W: Write> TimingWriter<W> {
 
 /// Reads a `timing.csv`. A last line without its newline is a row a kill cut short: it is
 /// skipped if it does not parse; any other bad line is an error naming it.
-pub fn read_timing(mut input: impl io::Read) -> Result<Vec<TimingRow>, String> {
+pub fn read_timing(mut input: impl io::Read) -> Result<Vec<TimingRow>, RecordError> {
     let mut text = String::new();
-    input.read_to_string(&mut text).map_err(|e| e.to_string())?;
+    input.read_to_string(&mut text).map_err(RecordError::Read)?;
     let mut rows = Vec::new();
     for (n, line) in text.split_inclusive('\n').enumerate() {
         let complete = line.ends_with('\n');
         let line = line.trim_end();
         if n == 0 {
             if line != TIMING_HEADER {
-                return Err(format!("line 1: expected the header `{TIMING_HEADER}`"));
+                return Err(FormatError::at_line(1, format!("expected the header `{TIMING_HEADER}`")).into());
             }
             continue;
         }
@@ -59,9 +60,10 @@ pub fn read_timing(mut input: impl io::Read) -> Result<Vec<TimingRow>, String> {
             if !complete {
                 break;
             }
-            return Err(format!("line {}: expected 4 integers, got `{line}`", n + 1));
+            return Err(FormatError::at_line(n + 1, format!("expected 4 integers, got `{line}`")).into());
         };
-        let controller = u32::try_from(controller).map_err(|_| format!("line {}: controller id too large", n + 1))?;
+        let controller =
+            u32::try_from(controller).map_err(|_| FormatError::at_line(n + 1, "controller id too large"))?;
         rows.push(TimingRow { tick, controller, compute_ns, solve_ns });
     }
     Ok(rows)
@@ -78,7 +80,7 @@ mod tests {
         out.write(&row).unwrap();
         assert_eq!(read_timing(out.out.as_slice()).unwrap(), vec![row]);
         let bad = format!("{TIMING_HEADER}\n1,2,3\n");
-        assert!(read_timing(bad.as_bytes()).unwrap_err().starts_with("line 2:"));
+        assert!(read_timing(bad.as_bytes()).unwrap_err().to_string().starts_with("line 2:"));
         let cut = format!("{TIMING_HEADER}\n1,2,3,4\n2,2,3");
         assert_eq!(read_timing(cut.as_bytes()).unwrap().len(), 1);
     }

@@ -2,6 +2,7 @@
 //! round-trip form — so the same seed gives the same bytes, and integrating row k's state
 //! with row k's inputs reproduces row k+1's state exactly.
 
+use super::{FormatError, RecordError};
 use crate::control::{ControlInput, SolveStatus};
 use crate::model::{InputVector, StateVector};
 use nalgebra::{Vector2, Vector3};
@@ -63,13 +64,14 @@ impl TrajectoryRow {
     }
 
     /// Parses a line written by [`Self::to_csv`].
-    pub fn from_csv(line: &str) -> Result<Self, String> {
+    pub fn from_csv(line: &str) -> Result<Self, FormatError> {
         let fields: Vec<&str> = line.trim_end().split(',').collect();
         if fields.len() != 28 {
-            return Err(format!("expected 28 fields, found {}", fields.len()));
+            return Err(FormatError::new(format!("expected 28 fields, found {}", fields.len())));
         }
-        let num = |i: usize| fields[i].parse::<f64>().map_err(|e| format!("field {i} `{}`: {e}", fields[i]));
-        let int = |i: usize| fields[i].parse::<u64>().map_err(|e| format!("field {i} `{}`: {e}", fields[i]));
+        let bad = |i: usize, e: &dyn std::fmt::Display| FormatError::new(format!("field {i} `{}`: {e}", fields[i]));
+        let num = |i: usize| fields[i].parse::<f64>().map_err(|e| bad(i, &e));
+        let int = |i: usize| fields[i].parse::<u64>().map_err(|e| bad(i, &e));
         let mut values = [0.0; 23];
         for (j, slot) in values.iter_mut().enumerate() {
             *slot = num(j + 2)?;
@@ -83,9 +85,10 @@ impl TrajectoryRow {
             delta: InputVector::from_column_slice(&values[15..18]),
             drift: Vector2::from_column_slice(&values[18..20]),
             random_force: Vector3::from_column_slice(&values[20..23]),
-            controller: u32::try_from(int(25)?).map_err(|e| e.to_string())?,
-            iterations: u32::try_from(int(26)?).map_err(|e| e.to_string())?,
-            status: SolveStatus::from_name(fields[27]).ok_or_else(|| format!("unknown status `{}`", fields[27]))?,
+            controller: u32::try_from(int(25)?).map_err(|e| bad(25, &e))?,
+            iterations: u32::try_from(int(26)?).map_err(|e| bad(26, &e))?,
+            status: SolveStatus::from_name(fields[27])
+                .ok_or_else(|| FormatError::new(format!("unknown status `{}`", fields[27])))?,
         })
     }
 }
@@ -112,19 +115,26 @@ impl<W: Write> TrajectoryWriter<W> {
 }
 
 /// Reads a trajectory CSV.
-pub fn read_trajectory(input: impl BufRead) -> Result<Vec<TrajectoryRow>, String> {
+pub fn read_trajectory(input: impl BufRead) -> Result<Vec<TrajectoryRow>, RecordError> {
     let mut rows = Vec::new();
     for (i, line) in input.lines().enumerate() {
-        let line = line.map_err(|e| e.to_string())?;
+        let line = line.map_err(RecordError::Read)?;
         if i == 0 {
             if line.trim_end() != TRAJECTORY_HEADER {
-                return Err("not a trajectory.csv: unexpected header".into());
+                return Err(FormatError::at_line(1, "not a trajectory.csv: unexpected header").into());
             }
             continue;
         }
-        rows.push(TrajectoryRow::from_csv(&line).map_err(|e| format!("line {}: {e}", i + 1))?);
+        let row = TrajectoryRow::from_csv(&line).map_err(|e| FormatError { line: Some(i + 1), ..e })?;
+        rows.push(row);
     }
     Ok(rows)
+}
+
+/// Reads the trajectory CSV at `path`; errors name it.
+pub fn read_trajectory_file(path: &std::path::Path) -> Result<Vec<TrajectoryRow>, RecordError> {
+    let file = std::fs::File::open(path).map_err(super::file_error(path))?;
+    read_trajectory(std::io::BufReader::new(file)).map_err(|e| e.in_file(path))
 }
 
 /// What the controller saw at each recorded tick: x̂(k), the set-point and the applied

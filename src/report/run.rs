@@ -176,10 +176,10 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, String> {
     let plant: PlantReport = serde_json::from_slice(&read(dir, "plant.json")?)
         .map_err(|e| format!("{}: {e}", dir.join("plant.json").display()))?;
     let rows: Vec<TrajectoryRow> = read_trajectory(std::io::Cursor::new(read(dir, "trajectory.csv")?))
-        .map_err(|e| format!("{}: {e}", dir.join("trajectory.csv").display()))?;
-    let log = read_run_log_file(&dir.join("run.log"))?;
-    let mut events = read_events(&dir.join("events.jsonl"))?;
-    events.extend(read_events(&dir.join("injected.jsonl"))?);
+        .map_err(|e| e.in_file(&dir.join("trajectory.csv")).to_string())?;
+    let log = read_run_log_file(&dir.join("run.log")).map_err(|e| e.to_string())?;
+    let mut events = read_events(&dir.join("events.jsonl")).map_err(|e| e.to_string())?;
+    events.extend(read_events(&dir.join("injected.jsonl")).map_err(|e| e.to_string())?);
     events.sort_by_key(|e| e.time_ns);
 
     let mut schemes = controller_schemes(&events);
