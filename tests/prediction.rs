@@ -155,13 +155,13 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
             let error = DVector::from_fn(6 * n, |row, _| target[row % 6] - free[row]);
             let q_bar = DMatrix::from_fn(6 * n, 6 * n, |a, b| if a == b { q[a % 6] } else { 0.0 });
             let r_bar = DMatrix::from_fn(3 * nu, 3 * nu, |a, b| if a == b { r[a % 3] } else { 0.0 });
-            let qp = DenseQp {
-                w: (g.transpose() * &q_bar * &g + r_bar) * 2.0,
-                c: -(g.transpose() * &q_bar * error) * 2.0,
-                e: DMatrix::zeros(0, 3 * nu),
-                lower: DVector::zeros(0),
-                upper: DVector::zeros(0),
-            };
+            let qp = DenseQp::hard(
+                (g.transpose() * &q_bar * &g + r_bar) * 2.0,
+                -(g.transpose() * &q_bar * error) * 2.0,
+                DMatrix::zeros(0, 3 * nu),
+                DVector::zeros(0),
+                DVector::zeros(0),
+            );
             let (reference, status) = clarabel_solve(&qp);
             assert_eq!(status, SolverStatus::Solved);
             let gap = relative_error(lmpc.moves(), &reference);

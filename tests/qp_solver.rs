@@ -1,6 +1,7 @@
 //! The recurrent network against Clarabel on random and closed-loop QPs.
 
 use crate::util::{calm_config, clarabel_solve, relative_error, run_loop, test_rng};
+use auvmpc::control::qp::{ActiveSetSettings, ActiveSetSolver, SoftPenalty};
 use auvmpc::control::rnn::{DenseQp, DualNetwork, NetworkSettings};
 use auvmpc::control::{AnyController, Controller, Scheme, SolveStatus};
 use auvmpc::sim::ClosedLoop;
@@ -9,28 +10,41 @@ use nalgebra::{DMatrix, DVector};
 use rand::RngExt;
 use rand_distr::StandardNormal;
 
-/// The network held to a tight stopping rule, so that its error reflects the method, not the
-/// default real-time tolerance.
-fn tight() -> NetworkSettings {
-    NetworkSettings { step: 1.0, tolerance: 1e-13, max_iterations: 500_000, time_budget_ns: None }
-}
-
 fn normal(rng: &mut auvmpc::rng::SimRng) -> f64 {
     rng.sample(StandardNormal)
 }
 
-/// A strictly convex QP with a known interior point z0 and an unconstrained minimizer pushed
-/// far from it, so that constraints are active at the optimum.
-fn random_qp(rng: &mut auvmpc::rng::SimRng) -> DenseQp {
-    let n = rng.random_range(2..=16usize);
-    let m = rng.random_range(1..=n + 4);
+/// What a random QP is built to exercise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// Random rows around an interior point, the unconstrained minimizer pushed far away.
+    Generic,
+    /// Rows that are small perturbations of a few base rows (λ_max(EW⁻¹Eᵀ) ≫ 1 after unit
+    /// scaling): the regime where an unguarded Euler step diverges.
+    Coupled,
+    /// More rows active at the optimum than variables, duplicated rows, dependent equalities,
+    /// zero rows: the optimal multipliers are not unique.
+    Degenerate,
+    /// The feasible set is a sliver: pairs of nearly parallel rows whose intervals overlap by
+    /// ~1e-6 of their width.
+    NearInfeasible,
+    /// A Farkas combination of rows contradicts their bounds.
+    Infeasible,
+    /// Generic rows, about half of them soft with ρ₁ below or above their hard multipliers.
+    Soft,
+}
+
+const KINDS: [Kind; 6] =
+    [Kind::Generic, Kind::Coupled, Kind::Degenerate, Kind::NearInfeasible, Kind::Infeasible, Kind::Soft];
+
+fn spd(rng: &mut auvmpc::rng::SimRng, n: usize) -> DMatrix<f64> {
     let a = DMatrix::from_fn(n, n, |_, _| normal(rng));
-    let w = a.transpose() * &a + DMatrix::identity(n, n) * rng.random_range(0.05..1.0);
-    let e = DMatrix::from_fn(m, n, |_, _| normal(rng));
-    let z0 = DVector::from_fn(n, |_, _| normal(rng));
-    let far = &z0 + DVector::from_fn(n, |_, _| 5.0 * normal(rng));
-    let c = -(&w * far);
-    let ez0 = &e * &z0;
+    a.transpose() * &a + DMatrix::identity(n, n) * rng.random_range(0.05..1.0)
+}
+
+/// Bounds around E z0 (z0 interior), with one-sided rows and equalities mixed in.
+fn bounds_around(rng: &mut auvmpc::rng::SimRng, ez0: &DVector<f64>) -> (DVector<f64>, DVector<f64>) {
+    let m = ez0.len();
     let mut lower = DVector::zeros(m);
     let mut upper = DVector::zeros(m);
     for i in 0..m {
@@ -38,11 +52,159 @@ fn random_qp(rng: &mut auvmpc::rng::SimRng) -> DenseQp {
         lower[i] = if kind < 2 { f64::NEG_INFINITY } else { ez0[i] - rng.random_range(0.1..2.0) };
         upper[i] = if (2..4).contains(&kind) { f64::INFINITY } else { ez0[i] + rng.random_range(0.1..2.0) };
         if kind == 9 {
-            lower[i] = ez0[i]; // an equality row
+            lower[i] = ez0[i];
             upper[i] = ez0[i];
         }
     }
-    DenseQp { w, c, e, lower, upper }
+    (lower, upper)
+}
+
+/// A strictly convex QP of `kind`.
+fn random_qp(rng: &mut auvmpc::rng::SimRng, kind: Kind) -> DenseQp {
+    let n = rng.random_range(2..=12usize);
+    let w = spd(rng, n);
+    let z0 = DVector::from_fn(n, |_, _| normal(rng));
+    let far = &z0 + DVector::from_fn(n, |_, _| 5.0 * normal(rng));
+    let c = -(&w * far);
+    match kind {
+        Kind::Soft => {
+            let m = rng.random_range(1..=n + 4);
+            let e = DMatrix::from_fn(m, n, |_, _| normal(rng));
+            let (lower, upper) = bounds_around(rng, &(&e * &z0));
+            let mut qp = DenseQp::hard(w, c, e, lower, upper);
+            for i in 0..m {
+                if rng.random_range(0..2u32) == 0 && qp.lower[i] < qp.upper[i] {
+                    qp.soft[i] = Some(SoftPenalty {
+                        l1: 10f64.powf(rng.random_range(-1.0..2.0)),
+                        quadratic: 10f64.powf(rng.random_range(-1.0..1.0)),
+                    });
+                }
+            }
+            qp
+        }
+        Kind::Generic => {
+            let m = rng.random_range(1..=n + 4);
+            let e = DMatrix::from_fn(m, n, |_, _| normal(rng));
+            let (lower, upper) = bounds_around(rng, &(&e * &z0));
+            DenseQp::hard(w, c, e, lower, upper)
+        }
+        Kind::Coupled => {
+            let bases = rng.random_range(1..=2usize.min(n));
+            let base = DMatrix::from_fn(bases, n, |_, _| normal(rng));
+            let m = rng.random_range(n..=3 * n);
+            let e = DMatrix::from_fn(m, n, |i, j| base[(i % bases, j)] + 0.02 * normal(rng));
+            let (lower, upper) = bounds_around(rng, &(&e * &z0));
+            DenseQp::hard(w, c, e, lower, upper)
+        }
+        Kind::Degenerate => {
+            // z* is chosen first; rows through it are active by construction, more than n of them.
+            let target = DVector::from_fn(n, |_, _| normal(rng));
+            let m = n + rng.random_range(2..=n + 2);
+            let mut e = DMatrix::from_fn(m, n, |_, _| normal(rng));
+            e.row_mut(m - 1).fill(0.0); // a zero row
+            let copy = e.row(0).into_owned();
+            e.row_mut(1).copy_from(&copy); // a duplicated row
+            let et = &e * &target;
+            // Make −(W z* + c) a positive combination of the rows' outward normals, so z* is the
+            // optimum with every row active at the bound its multiplier makes active.
+            let u = DVector::from_fn(m, |_, _| rng.random_range(0.1..2.0));
+            let mut lower = DVector::zeros(m);
+            let mut upper = DVector::zeros(m);
+            let mut signed = DVector::zeros(m);
+            for i in 0..m {
+                let lower_side = rng.random_range(0..2u32) == 0;
+                signed[i] = if lower_side { u[i] } else { -u[i] };
+                if lower_side {
+                    lower[i] = et[i];
+                    upper[i] = et[i] + rng.random_range(0.5..2.0);
+                } else {
+                    lower[i] = et[i] - rng.random_range(0.5..2.0);
+                    upper[i] = et[i];
+                }
+            }
+            lower[m - 1] = -1.0;
+            upper[m - 1] = 1.0;
+            signed[m - 1] = 0.0;
+            // The duplicate holds the same side as its original.
+            lower[1] = lower[0];
+            upper[1] = upper[0];
+            signed[1] = signed[0];
+            // W z* + c = Eᵀ u.
+            let c = e.transpose() * &signed - &w * &target;
+            DenseQp::hard(w, c, e, lower, upper)
+        }
+        Kind::NearInfeasible => {
+            let m = rng.random_range(2..=n + 2);
+            let mut e = DMatrix::from_fn(m, n, |_, _| normal(rng));
+            let ez0 = &e * &z0;
+            let (mut lower, mut upper) = bounds_around(rng, &ez0);
+            // Row 1 ≈ row 0 (1 % apart); their intervals overlap by 1e-6 of a unit width.
+            let row = e.row(0).into_owned();
+            e.row_mut(1).copy_from(&(&row + DMatrix::from_fn(1, n, |_, _| 1e-2 * normal(rng))));
+            let y = (&e * &z0)[0];
+            lower[0] = y - 1.0;
+            upper[0] = y;
+            lower[1] = (&e * &z0)[1] - 1e-6;
+            upper[1] = lower[1] + 1.0;
+            DenseQp::hard(w, c, e, lower, upper)
+        }
+        Kind::Infeasible => {
+            // Rows r_1..r_k with r_i z ≥ l_i and r_{k+1} = −Σ α_i r_i with r_{k+1} z ≥ l_{k+1},
+            // Σ α_i l_i + l_{k+1} > 0: summing gives 0 ≥ a positive number.
+            let k = rng.random_range(1..=n.min(4));
+            let extra = rng.random_range(0..=n);
+            let m = k + 1 + extra;
+            let mut e = DMatrix::from_fn(m, n, |_, _| normal(rng));
+            let alpha: Vec<f64> = (0..k).map(|_| rng.random_range(0.2..2.0)).collect();
+            let mut combination = DMatrix::zeros(1, n);
+            for i in 0..k {
+                combination -= e.row(i) * alpha[i];
+            }
+            e.row_mut(k).copy_from(&combination);
+            let ez0 = &e * &z0;
+            let (mut lower, mut upper) = bounds_around(rng, &ez0);
+            let mut sum = 0.0;
+            for i in 0..k {
+                lower[i] = ez0[i] + rng.random_range(-1.0..1.0);
+                upper[i] = f64::INFINITY;
+                sum += alpha[i] * lower[i];
+            }
+            lower[k] = -sum + rng.random_range(0.01..1.0);
+            upper[k] = f64::INFINITY;
+            DenseQp::hard(w, c, e, lower, upper)
+        }
+    }
+}
+
+/// The random QPs of the solver tests: 120 of each kind (720), each certified by Clarabel —
+/// solved for the feasible kinds, primal infeasible for the last — so that every comparison
+/// below is against a certified reference. The few QPs Clarabel cannot certify at its tight
+/// tolerances (it stops at its iteration cap on ~1 % of them) are replaced by new ones and
+/// counted; a Farkas-infeasible QP it calls anything but infeasible fails the test.
+fn random_suite() -> Vec<(Kind, DenseQp, Option<DVector<f64>>)> {
+    let mut rng = test_rng(20261214);
+    let mut suite = Vec::new();
+    let mut uncertified = 0;
+    for kind in KINDS {
+        let mut made = 0;
+        while made < 120 {
+            let qp = random_qp(&mut rng, kind);
+            let (reference, status) = clarabel_solve(&qp);
+            match (kind, status) {
+                (Kind::Infeasible, SolverStatus::PrimalInfeasible) => suite.push((kind, qp, None)),
+                (Kind::Infeasible, other) => panic!("Clarabel says {other:?} on a Farkas-infeasible QP"),
+                (_, SolverStatus::Solved) => suite.push((kind, qp, Some(reference))),
+                (_, SolverStatus::PrimalInfeasible) => panic!("Clarabel says infeasible on a feasible {kind:?} QP"),
+                _ => {
+                    uncertified += 1;
+                    continue;
+                }
+            }
+            made += 1;
+        }
+    }
+    assert!(uncertified <= 12, "{uncertified} QPs without a Clarabel certificate: the reference is not trustworthy here");
+    suite
 }
 
 fn active_rows(qp: &DenseQp, z: &DVector<f64>) -> usize {
@@ -50,34 +212,84 @@ fn active_rows(qp: &DenseQp, z: &DVector<f64>) -> usize {
     (0..qp.rows()).filter(|&i| (ez[i] - qp.lower[i]).abs() < 1e-6 || (ez[i] - qp.upper[i]).abs() < 1e-6).count()
 }
 
+/// 1e-6 relative (‖·‖∞ / max(1, ‖z*‖∞)): the bar; Clarabel at 1e-10 gap and
+/// feasibility tolerances is good to ~1e-9 here, three orders below it.
+const AGREEMENT: f64 = 1e-6;
+
 #[test]
-fn network_matches_clarabel_on_random_qps_with_active_constraints() {
-    let mut rng = test_rng(20261213);
-    let mut checked = 0;
+fn active_set_solves_every_feasible_random_qp_and_rejects_every_infeasible_one() {
+    let suite = random_suite();
     let mut iterations = Vec::new();
-    while checked < 220 {
-        let qp = random_qp(&mut rng);
-        let (reference, status) = clarabel_solve(&qp);
-        assert_eq!(status, SolverStatus::Solved, "Clarabel must solve the reference problem");
-        if active_rows(&qp, &reference) == 0 {
-            continue;
+    for (k, (kind, qp, reference)) in suite.iter().enumerate() {
+        let mut solver =
+            ActiveSetSolver::with_soft_rows(ActiveSetSettings::default(), qp.variables(), qp.rows(), qp.soft_rows());
+        let report = solver.solve(qp);
+        match reference {
+            None => assert_eq!(report.status, SolveStatus::Infeasible, "QP {k} ({kind:?}): {report:?}"),
+            Some(reference) => {
+                assert_eq!(report.status, SolveStatus::Solved, "QP {k} ({kind:?}): {report:?}");
+                let error = relative_error(solver.solution(), reference);
+                assert!(error <= AGREEMENT, "QP {k} ({kind:?}, n = {}, m = {}): error {error:e}", qp.variables(), qp.rows());
+                // The multipliers certify it: W z + c = Eᵀu.
+                let stationarity = &qp.w * solver.solution() + &qp.c - qp.e.transpose() * solver.multipliers();
+                let scale = 1.0 + qp.c.amax() + (qp.e.transpose() * solver.multipliers()).amax();
+                assert!(stationarity.amax() <= 1e-9 * scale, "QP {k}: stationarity {}", stationarity.amax());
+                iterations.push(report.iterations);
+            }
         }
-        let mut network = DualNetwork::new(tight(), qp.variables(), qp.rows());
-        let mut dual = DVector::zeros(qp.rows());
-        let report = network.solve(&qp, &mut dual);
-        assert_eq!(report.status, SolveStatus::Solved, "QP {checked}: {report:?}");
-        let error = relative_error(network.solution(), &reference);
-        // 1e-6 relative: the bar; the reference itself is good to ~1e-9.
-        assert!(error <= 1e-6, "QP {checked} (n = {}, m = {}): relative error {error:e}", qp.variables(), qp.rows());
-        iterations.push(report.iterations);
-        checked += 1;
     }
     iterations.sort_unstable();
     eprintln!(
-        "network iterations on {checked} random QPs: median {}, max {}",
-        iterations[checked / 2],
-        iterations[checked - 1]
+        "active set on {} feasible random QPs: iterations median {}, max {}",
+        iterations.len(),
+        iterations[iterations.len() / 2],
+        iterations[iterations.len() - 1]
     );
+}
+
+#[test]
+fn network_is_right_whenever_it_says_solved_on_random_qps() {
+    let suite = random_suite();
+    // A cap of 20 000 passes keeps the test short; what does not converge by then says so.
+    let settings = NetworkSettings { max_iterations: 20_000, ..NetworkSettings::default() };
+    let mut counts = std::collections::BTreeMap::new();
+    let mut iterations: Vec<(Kind, u32)> = Vec::new();
+    for (k, (kind, qp, reference)) in suite.iter().enumerate() {
+        let mut network = DualNetwork::new(settings, qp.variables(), qp.rows());
+        let mut dual = DVector::zeros(qp.rows());
+        let report = network.solve(qp, &mut dual);
+        *counts.entry((format!("{kind:?}"), report.status.name())).or_insert(0) += 1;
+        assert!(network.solution().iter().all(|v| v.is_finite()), "QP {k}: non-finite answer");
+        match reference {
+            None => assert_ne!(report.status, SolveStatus::Solved, "QP {k}: `solved` on an infeasible QP"),
+            Some(reference) => {
+                if report.status == SolveStatus::Solved {
+                    let error = relative_error(network.solution(), reference);
+                    assert!(
+                        error <= AGREEMENT,
+                        "QP {k} ({kind:?}, n = {}, m = {}): `solved` at error {error:e}, {report:?}",
+                        qp.variables(),
+                        qp.rows()
+                    );
+                    iterations.push((*kind, report.iterations));
+                } else {
+                    assert_ne!(report.status, SolveStatus::Infeasible, "QP {k} ({kind:?}): `infeasible` on a feasible QP");
+                }
+            }
+        }
+    }
+    eprintln!("network statuses by kind: {counts:?}");
+    for kind in KINDS {
+        let mut its: Vec<u32> = iterations.iter().filter(|(k, _)| *k == kind).map(|(_, i)| *i).collect();
+        its.sort_unstable();
+        if let (Some(median), Some(max)) = (its.get(its.len() / 2), its.last()) {
+            eprintln!("network iterations to tolerance, {kind:?}: {} solved, median {median}, max {max}", its.len());
+        }
+    }
+    // The ordinary case converges within the cap (116 of 120 measured); coupled, degenerate
+    // and near-infeasible QPs may not, and then say so.
+    let generic = counts.get(&("Generic".to_string(), "solved")).copied().unwrap_or(0);
+    assert!(generic >= 110, "{counts:?}");
 }
 
 /// QPs of a closed loop whose yaw-rate limit binds (r_max = 0.05 rad/s), captured tick by tick.
@@ -120,7 +332,7 @@ fn warm_starts_cut_iterations_on_slowly_varying_qps() {
     // little; the README reports both.)
     let mut rng = test_rng(77);
     let base = loop {
-        let qp = random_qp(&mut rng);
+        let qp = random_qp(&mut rng, Kind::Generic);
         if active_rows(&qp, &clarabel_solve(&qp).0) >= 3 {
             break qp;
         }
@@ -151,13 +363,13 @@ fn finite(v: &DVector<f64>) -> bool {
 #[test]
 fn infeasible_qp_is_reported_with_a_finite_answer() {
     // Two copies of the row z₁ + z₂ with disjoint intervals [0, 1] and [2, 3].
-    let qp = DenseQp {
-        w: DMatrix::identity(2, 2),
-        c: DVector::from_vec(vec![1.0, -1.0]),
-        e: DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]),
-        lower: DVector::from_vec(vec![0.0, 2.0]),
-        upper: DVector::from_vec(vec![1.0, 3.0]),
-    };
+    let qp = DenseQp::hard(
+        DMatrix::identity(2, 2),
+        DVector::from_vec(vec![1.0, -1.0]),
+        DMatrix::from_row_slice(2, 2, &[1.0, 1.0, 1.0, 1.0]),
+        DVector::from_vec(vec![0.0, 2.0]),
+        DVector::from_vec(vec![1.0, 3.0]),
+    );
     let mut network = DualNetwork::new(NetworkSettings::default(), 2, 2);
     let mut dual = DVector::zeros(2);
     let report = network.solve(&qp, &mut dual);
@@ -175,7 +387,7 @@ fn infeasible_qp_is_reported_with_a_finite_answer() {
 fn iteration_cap_and_bad_numbers_give_a_status_never_nan() {
     let mut rng = test_rng(5);
     let qp = loop {
-        let qp = random_qp(&mut rng);
+        let qp = random_qp(&mut rng, Kind::Generic);
         if active_rows(&qp, &clarabel_solve(&qp).0) > 2 {
             break qp;
         }

@@ -11,7 +11,7 @@ pub use schema::*;
 
 use crate::control::nmpc::{LmSettings, NmpcSettings};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
-use crate::control::{AnyController, MpcSettings, Scheme};
+use crate::control::{AnyController, MpcSettings, Scheme, YawRateConstraint};
 use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
@@ -98,8 +98,20 @@ impl Config {
             input_rate_weight: self.mpc.input_rate_weight,
             limits: self.input_limits(),
             yaw_rate_max: self.mpc.yaw_rate_max,
+            yaw_rate: self.yaw_rate_constraint(),
             discretization: self.model.discretization,
             substeps: self.model.substeps,
+        }
+    }
+
+    /// The yaw-rate limit's formulation.
+    pub fn yaw_rate_constraint(&self) -> YawRateConstraint {
+        match self.mpc.yaw_rate_constraint {
+            YawRateKind::Soft => YawRateConstraint::Soft {
+                l1: self.mpc.yaw_rate_l1_penalty,
+                quadratic: self.mpc.yaw_rate_penalty,
+            },
+            YawRateKind::Hard => YawRateConstraint::Hard,
         }
     }
 
@@ -134,7 +146,7 @@ impl Config {
                 amplitude_rows: r.amplitude_rows,
                 rate_limit: r.rate_limit,
                 yaw_rate_rows: r.yaw_rate_rows.unwrap_or(self.mpc.horizon),
-                yaw_rate_penalty: self.mpc.yaw_rate_penalty,
+                yaw_rate: self.yaw_rate_constraint(),
             },
             warm_start: r.warm_start,
             prediction: r.linearization,

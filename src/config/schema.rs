@@ -220,9 +220,27 @@ pub struct MpcConfig {
     pub input_rate_weight: [f64; 3],
     /// Yaw-rate limit r_max (rad/s), > 0 (Table 3.1: π/6).
     pub yaw_rate_max: f64,
-    /// ρ_r, weight of the squared yaw-rate excess max(0, |r| − r_max)² (per (rad/s)²), ≥ 0:
-    /// the NMPC penalty and the MPC-RNN slack cost.
+    /// `soft` (exact penalty: slacks costing ρ₁·excess + ρ₂·excess²) or `hard` (rows that
+    /// make the problem infeasible when the model cannot hold the limit; the fallback chain
+    /// then acts).
+    pub yaw_rate_constraint: YawRateKind,
+    /// ρ₁, the linear (ℓ1) weight of the yaw-rate excess (per rad/s), > 0: above the largest
+    /// multiplier of the hard-constrained problem, so the limit holds exactly whenever the
+    /// prediction model can hold it.
+    pub yaw_rate_l1_penalty: f64,
+    /// ρ₂, the quadratic weight of the yaw-rate excess (per (rad/s)²), > 0.
     pub yaw_rate_penalty: f64,
+}
+
+/// How the yaw-rate limit enters the optimizers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum YawRateKind {
+    /// Exact penalty with slacks.
+    #[default]
+    Soft,
+    /// Hard rows.
+    Hard,
 }
 
 impl Default for MpcConfig {
@@ -233,6 +251,8 @@ impl Default for MpcConfig {
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,
+            yaw_rate_constraint: YawRateKind::Soft,
+            yaw_rate_l1_penalty: 1e6,
             yaw_rate_penalty: 1e4,
         }
     }

@@ -139,7 +139,10 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     k.non_negative("mpc.state_weight", &h.state_weight);
     k.positive("mpc.input_rate_weight", &h.input_rate_weight);
     k.positive("mpc.yaw_rate_max", &[h.yaw_rate_max]);
-    k.non_negative("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
+    // Both weights are used only by soft rows, but are checked always so that switching
+    // `mpc.yaw_rate_constraint` never uncovers a bad value.
+    k.positive("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
+    k.positive("mpc.yaw_rate_l1_penalty", &[h.yaw_rate_l1_penalty]);
 
     let n = &c.nmpc;
     k.at_least_one("nmpc.max_iterations", n.max_iterations as u64);
@@ -150,17 +153,14 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
 
     let r = &c.rnn;
     k.positive("rnn.step", &[r.step]);
-    k.check(r.step < 2.0, "rnn.step", || format!("must be < 2 (the scaled network diverges beyond), got {}", r.step));
+    k.check(r.step < 1.5, "rnn.step", || {
+        format!("must be < 1.5 (beyond, the relaxed network step is no longer guaranteed to converge), got {}", r.step)
+    });
     k.positive("rnn.tolerance", &[r.tolerance]);
     k.at_least_one("rnn.max_iterations", r.max_iterations as u64);
     if let Some(rows) = r.yaw_rate_rows {
         k.check_related(rows <= h.horizon, "rnn.yaw_rate_rows", "mpc.horizon", || {
             format!("must be ≤ mpc.horizon = {}, got {rows}", h.horizon)
-        });
-    }
-    if r.yaw_rate_rows.unwrap_or(h.horizon) > 0 {
-        k.check_related(h.yaw_rate_penalty > 0.0, "mpc.yaw_rate_penalty", "rnn.yaw_rate_rows", || {
-            "must be > 0 when MPC-RNN has soft yaw-rate rows (the slack's weight); set rnn.yaw_rate_rows = 0 to drop them".into()
         });
     }
     k.check(r.linearization != crate::control::condensed::PredictionModel::Affine, "rnn.linearization", || {

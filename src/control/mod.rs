@@ -14,6 +14,7 @@
 pub mod condensed;
 pub mod linear_mpc;
 pub mod nmpc;
+pub mod qp;
 pub mod rnn;
 
 pub use linear_mpc::LinearMpc;
@@ -198,12 +199,43 @@ pub struct MpcSettings {
     pub input_rate_weight: [f64; 3],
     /// Actuator limits (N, N, N·m).
     pub limits: InputLimits,
-    /// Yaw-rate limit |r| ≤ r_max (rad/s), Table 3.1; soft in MPC-RNN, a penalty in NMPC.
+    /// Yaw-rate limit |r| ≤ r_max (rad/s), Table 3.1.
     pub yaw_rate_max: f64,
+    /// How the limit enters MPC-RNN's and MPC-QP's QP and NMPC's subproblems.
+    pub yaw_rate: YawRateConstraint,
     /// How the linearization is discretized.
     pub discretization: Discretization,
     /// RK4 substeps per interval of the controller model.
     pub substeps: usize,
+}
+
+/// How the yaw-rate limit |r_i| ≤ r_max over the prediction enters the optimizers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum YawRateConstraint {
+    /// An exact penalty: one slack s_i ≥ 0 per predicted step, |r_i| ≤ r_max + s_i, cost
+    /// ρ₁ s_i + ρ₂ s_i². With ρ₁ above the largest multiplier of the hard-constrained problem,
+    /// s = 0 whenever the prediction model can hold the limit (the exact-penalty theorem,
+    /// Fletcher 1987 §14.3; for MPC Kerrigan & Maciejowski 2000); ρ₂ > 0 keeps the QP
+    /// strictly convex and spreads an unavoidable excess over the steps.
+    Soft {
+        /// ρ₁, per (rad/s).
+        l1: f64,
+        /// ρ₂, per (rad/s)².
+        quadratic: f64,
+    },
+    /// Hard rows: the problem is infeasible when the model cannot hold the limit, and the
+    /// fallback chain takes over.
+    Hard,
+}
+
+impl YawRateConstraint {
+    /// The penalty of a soft row, `None` for hard rows.
+    pub fn penalty(self) -> Option<qp::SoftPenalty> {
+        match self {
+            YawRateConstraint::Soft { l1, quadratic } => Some(qp::SoftPenalty { l1, quadratic }),
+            YawRateConstraint::Hard => None,
+        }
+    }
 }
 
 /// One of the three controllers, chosen at run time without a trait object.

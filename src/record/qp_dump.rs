@@ -1,7 +1,9 @@
-//! `--dump-qp`: one JSON object per tick with MPC-RNN's QP as solved, so that anyone can
-//! check the network against another solver. Keys: `tick`, `W`, `c`, `E`, `l`, `h` (matrices
-//! as lists of rows; ±∞ bounds as `null`), `solution` (z = (ΔU, s)), `iterations`, `status`,
-//! `neurons`.
+//! `--dump-qp`: one JSON object per tick with the QP MPC-RNN or MPC-QP solved, so that anyone
+//! can check the solver against another one. The QP is written in standard form — soft rows as
+//! their slack form ([`DenseQp::with_slacks`]), so any QP solver reads it as it is. Keys: `tick`,
+//! `W`, `c`, `E`, `l`, `h` (matrices as lists of rows; ±∞ bounds as `null`), `solution`
+//! (z = (ΔU, s), s the slacks), `iterations`, `status` (the primary solver's), `neurons` (rows of
+//! the network's QP, one per constraint, soft rows without slacks).
 
 use crate::control::SolveStatus;
 use crate::control::rnn::DenseQp;
@@ -17,16 +19,19 @@ fn vector(v: &DVector<f64>) -> Value {
     json!(v.iter().map(|x| if x.is_finite() { json!(x) } else { Value::Null }).collect::<Vec<_>>())
 }
 
-/// The JSON object of one tick.
-pub fn qp_record(tick: u64, qp: &DenseQp, solution: &DVector<f64>, iterations: u32, status: SolveStatus) -> Value {
+/// The JSON object of one tick: `qp` and its solution `z`, written in slack form.
+pub fn qp_record(tick: u64, qp: &DenseQp, z: &DVector<f64>, iterations: u32, status: SolveStatus) -> Value {
+    let slacks = qp.soft_rows();
+    let mut standard = DenseQp::zeros(qp.variables() + slacks, qp.rows() + 2 * slacks);
+    qp.with_slacks(&mut standard);
     json!({
         "tick": tick,
-        "W": rows(&qp.w),
-        "c": vector(&qp.c),
-        "E": rows(&qp.e),
-        "l": vector(&qp.lower),
-        "h": vector(&qp.upper),
-        "solution": vector(solution),
+        "W": rows(&standard.w),
+        "c": vector(&standard.c),
+        "E": rows(&standard.e),
+        "l": vector(&standard.lower),
+        "h": vector(&standard.upper),
+        "solution": vector(&qp.slack_solution(z)),
         "iterations": iterations,
         "status": status.name(),
         "neurons": qp.rows(),
@@ -50,13 +55,13 @@ pub fn parse_qp_record(value: &Value) -> Option<(DenseQp, DVector<f64>)> {
         let items = v.as_array()?;
         Some(DVector::from_iterator(items.len(), items.iter().map(|x| x.as_f64().unwrap_or(missing))))
     };
-    let qp = DenseQp {
-        w: matrix(&value["W"])?,
-        c: vector(&value["c"], f64::NAN)?,
-        e: matrix(&value["E"])?,
-        lower: vector(&value["l"], f64::NEG_INFINITY)?,
-        upper: vector(&value["h"], f64::INFINITY)?,
-    };
+    let qp = DenseQp::hard(
+        matrix(&value["W"])?,
+        vector(&value["c"], f64::NAN)?,
+        matrix(&value["E"])?,
+        vector(&value["l"], f64::NEG_INFINITY)?,
+        vector(&value["h"], f64::INFINITY)?,
+    );
     Some((qp, vector(&value["solution"], f64::NAN)?))
 }
 

@@ -18,9 +18,17 @@ use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
 use std::cell::RefCell;
 
 /// Solution of a dense QP by Clarabel (interior point), the independent reference for the
-/// network. Tolerances 1e-10 (gap and feasibility) leave the reference ~1e-9 accurate, three
-/// orders below the 1e-6 the network is held to.
+/// network and the active-set solver. Tolerances 1e-10 (gap and feasibility) leave the
+/// reference ~1e-9 accurate, three orders below the 1e-6 the solvers are held to. Soft rows are
+/// given to Clarabel in their slack form; the z part of its solution is returned.
 pub fn clarabel_solve(qp: &DenseQp) -> (DVector<f64>, SolverStatus) {
+    if qp.soft_rows() > 0 {
+        let slacks = qp.soft_rows();
+        let mut standard = DenseQp::zeros(qp.variables() + slacks, qp.rows() + 2 * slacks);
+        qp.with_slacks(&mut standard);
+        let (z, status) = clarabel_solve(&standard);
+        return (z.rows(0, qp.variables()).into_owned(), status);
+    }
     let n = qp.variables();
     let mut rows: Vec<Vec<f64>> = Vec::new();
     let mut b = Vec::new();

@@ -1,72 +1,27 @@
-//! The quadratic program of MPC-RNN and its dense container.
+//! The quadratic program of MPC-RNN (and MPC-QP, which solves the same one exactly).
 //!
 //! min ½ zᵀ W z + cᵀ z  subject to  l ≤ E z ≤ h,  W ≻ 0.
 //!
-//! For the MPC the decision is z = (ΔU, s): the Nu moves and one slack per softened yaw-rate
-//! row. With H, g of [`crate::control::condensed`], W = blockdiag(2H, 2ρ_r I) and
-//! c = (−2g, 0), so the objective equals J(ΔU) up to a constant plus ρ_r‖s‖² — the same
-//! penalty ρ_r·max(0, |r| − r_max)² that the NMPC uses. The rows of E are
+//! The decision is z = ΔU, the Nu moves. With H, g of [`crate::control::condensed`], W = 2H
+//! and c = −2g, so the objective equals J(ΔU) up to a constant, plus Σ ρ₁ v_i + ρ₂ v_i² over
+//! the yaw-rate excesses v_i when those rows are soft — the exact penalty of
+//! [`YawRateConstraint::Soft`], the same the NMPC uses (see [`crate::control::qp`] for how a
+//! soft row is solved). The rows of E are
 //! - amplitude (hard): u_min − u(k−1) ≤ Σ_{l ≤ min(j, Nu−1)} Δu_l ≤ u_max − u(k−1), for
 //!   j < Nu (default) or j < N (the chapter's "N·m neurons" layout, which repeats rows);
 //! - rate (hard, optional): −Δ_max ≤ Δu_l ≤ Δ_max, l < Nu;
-//! - yaw rate (soft): −r_max − r_free,i ≤ G_r,i ΔU − s_i ≤ r_max − r_free,i for the first
-//!   n_y predicted steps, where r_free,i is the free-response yaw rate and G_r,i the yaw-rate
-//!   row of G. Hard yaw-rate rows make the QP infeasible at some ticks (the held surge/sway
-//!   thrust drives r through the Munk term), and a dual network then diverges.
+//! - yaw rate over the first n_y predicted steps, r_i = r_free,i + G_r,i ΔU (G_r,i the yaw-rate
+//!   row of G): −r_max − r_free,i ≤ G_r,i ΔU ≤ r_max − r_free,i, soft by default; hard rows
+//!   make the QP infeasible when the held surge/sway thrust drives r through the Munk term
+//!   faster than the yaw moment can hold it, and the fallback chain then takes over.
+//!
+//! One neuron per row: 3·Nu (or 3·N) + rate rows + n_y, as in the chapter's network.
 
 use crate::control::condensed::CondensedProblem;
+pub use crate::control::qp::DenseQp;
+use crate::control::YawRateConstraint;
 use crate::model::state::{InputVector, R};
-use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-
-/// A dense QP min ½zᵀWz + cᵀz s.t. l ≤ Ez ≤ h (bounds may be ±∞).
-#[derive(Debug, Clone, PartialEq)]
-pub struct DenseQp {
-    /// W, n×n, symmetric positive definite.
-    pub w: DMatrix<f64>,
-    /// c, n.
-    pub c: DVector<f64>,
-    /// E, m×n.
-    pub e: DMatrix<f64>,
-    /// l, m (may hold −∞).
-    pub lower: DVector<f64>,
-    /// h, m (may hold +∞).
-    pub upper: DVector<f64>,
-}
-
-impl DenseQp {
-    /// An all-zero QP with n variables and m rows.
-    pub fn zeros(n: usize, m: usize) -> Self {
-        Self {
-            w: DMatrix::zeros(n, n),
-            c: DVector::zeros(n),
-            e: DMatrix::zeros(m, n),
-            lower: DVector::zeros(m),
-            upper: DVector::zeros(m),
-        }
-    }
-
-    /// n, the number of variables.
-    pub fn variables(&self) -> usize {
-        self.c.len()
-    }
-
-    /// m, the number of constraint rows (= neurons of the dual network).
-    pub fn rows(&self) -> usize {
-        self.lower.len()
-    }
-
-    /// ½zᵀWz + cᵀz.
-    pub fn objective(&self, z: &DVector<f64>) -> f64 {
-        0.5 * z.dot(&(&self.w * z)) + self.c.dot(z)
-    }
-
-    /// The largest violation max(l − Ez, Ez − h, 0) over the rows.
-    pub fn max_violation(&self, z: &DVector<f64>) -> f64 {
-        let ez = &self.e * z;
-        (0..self.rows()).map(|i| (self.lower[i] - ez[i]).max(ez[i] - self.upper[i]).max(0.0)).fold(0.0, f64::max)
-    }
-}
 
 /// Which amplitude rows the QP carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -86,10 +41,10 @@ pub struct QpLayout {
     pub amplitude_rows: AmplitudeRows,
     /// |Δu| limits per move (N, N, N·m); `None` for no rate rows.
     pub rate_limit: Option<[f64; 3]>,
-    /// n_y, how many predicted steps carry a soft yaw-rate row (0 ≤ n_y ≤ N).
+    /// n_y, how many predicted steps carry yaw-rate rows (0 ≤ n_y ≤ N).
     pub yaw_rate_rows: usize,
-    /// ρ_r, the slack penalty (per (rad/s)²).
-    pub yaw_rate_penalty: f64,
+    /// Soft (exact penalty) or hard yaw-rate rows.
+    pub yaw_rate: YawRateConstraint,
 }
 
 impl QpLayout {
@@ -100,7 +55,7 @@ impl QpLayout {
             AmplitudeRows::PredictionHorizon => prediction,
         };
         let rate = if self.rate_limit.is_some() { 3 * control } else { 0 };
-        (3 * control + self.yaw_rate_rows, 3 * amplitude_blocks + rate + self.yaw_rate_rows)
+        (3 * control, 3 * amplitude_blocks + rate + self.yaw_rate_rows)
     }
 
     /// Fills `qp` (sized by [`Self::dimensions`]) from the condensed problem of this tick.
@@ -112,15 +67,12 @@ impl QpLayout {
         let g = problem.gradient();
         qp.w.fill(0.0);
         qp.e.fill(0.0);
+        qp.soft.fill(None);
         for r in 0..moves {
             for c in 0..moves {
                 qp.w[(r, c)] = 2.0 * h[(r, c)];
             }
             qp.c[r] = -2.0 * g[r];
-        }
-        for i in 0..self.yaw_rate_rows {
-            qp.w[(moves + i, moves + i)] = 2.0 * self.yaw_rate_penalty;
-            qp.c[moves + i] = 0.0;
         }
         let mut row = 0;
         let amplitude_blocks = match self.amplitude_rows {
@@ -149,13 +101,14 @@ impl QpLayout {
         }
         let step_response = problem.step_response();
         let free = problem.free_response();
-        for i in 0..self.yaw_rate_rows {
+        let soft = self.yaw_rate.penalty();
+        for (i, free) in free.iter().enumerate().take(self.yaw_rate_rows) {
             for c in 0..moves {
                 qp.e[(row, c)] = step_response[(6 * i + R, c)];
             }
-            qp.e[(row, moves + i)] = -1.0;
-            qp.lower[row] = -settings.yaw_rate_max - free[i][R];
-            qp.upper[row] = settings.yaw_rate_max - free[i][R];
+            qp.lower[row] = -settings.yaw_rate_max - free[R];
+            qp.upper[row] = settings.yaw_rate_max - free[R];
+            qp.soft[row] = soft;
             row += 1;
         }
         debug_assert_eq!(row, qp.rows());
