@@ -18,6 +18,8 @@ pub enum SchemeArg {
     Nmpc,
     /// MPC-RNN: QP solved by a recurrent (simplified dual) network, with an EKF.
     Rnn,
+    /// MPC-QP: MPC-RNN's QP solved exactly by a dual active-set method, with an EKF.
+    Qp,
 }
 
 impl From<SchemeArg> for Scheme {
@@ -26,6 +28,7 @@ impl From<SchemeArg> for Scheme {
             SchemeArg::Lmpc => Scheme::Lmpc,
             SchemeArg::Nmpc => Scheme::Nmpc,
             SchemeArg::Rnn => Scheme::Rnn,
+            SchemeArg::Qp => Scheme::Qp,
         }
     }
 }

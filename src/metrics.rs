@@ -10,6 +10,7 @@
 //! input with Δu(k) = τ(k) − τ(k−1) of the applied (saturated) inputs, τ(−1) = 0, plus the
 //! total over the three inputs (Table 3.6).
 
+use crate::control::{Fallback, SolveStatus};
 use crate::model::state::{PSI, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
 use serde::{Deserialize, Serialize};
@@ -43,6 +44,75 @@ pub struct RunMetrics {
     pub iterations_max: u32,
     /// Ticks whose status was not `solved`.
     pub unsolved_ticks: u64,
+    /// Those ticks by status.
+    #[serde(default)]
+    pub failed: FailureCounts,
+    /// Ticks by the fallback that produced the applied command.
+    #[serde(default)]
+    pub fallbacks: FallbackCounts,
+}
+
+/// Ticks per status other than `solved`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct FailureCounts {
+    /// Stopped at the iteration cap.
+    pub max_iterations: u64,
+    /// Stopped at the realtime budget.
+    pub max_time: u64,
+    /// Infeasible problem.
+    pub infeasible: u64,
+    /// Non-finite numbers or a failed factorization.
+    pub numerical_error: u64,
+    /// No command in time: τ(k−1) held by the plant (pipeline runs).
+    pub held: u64,
+}
+
+/// Ticks per fallback level (see [`crate::control::fallback`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct FallbackCounts {
+    /// (1) The exact active-set solution of the same QP.
+    pub qp: u64,
+    /// (2) The last plan, shifted.
+    pub shifted_plan: u64,
+    /// (3) The braking command.
+    pub brake: u64,
+}
+
+impl FailureCounts {
+    fn count(rows: &[TrajectoryRow]) -> Self {
+        let mut c = Self::default();
+        for row in rows {
+            match row.status {
+                SolveStatus::Solved => {}
+                SolveStatus::MaxIterations => c.max_iterations += 1,
+                SolveStatus::MaxTime => c.max_time += 1,
+                SolveStatus::Infeasible => c.infeasible += 1,
+                SolveStatus::NumericalError => c.numerical_error += 1,
+                SolveStatus::Held => c.held += 1,
+            }
+        }
+        c
+    }
+}
+
+impl FallbackCounts {
+    fn count(rows: &[TrajectoryRow]) -> Self {
+        let mut c = Self::default();
+        for row in rows {
+            match row.fallback {
+                Fallback::None => {}
+                Fallback::Qp => c.qp += 1,
+                Fallback::ShiftedPlan => c.shifted_plan += 1,
+                Fallback::Brake => c.brake += 1,
+            }
+        }
+        c
+    }
+
+    /// All ticks that fell back.
+    pub fn total(&self) -> u64 {
+        self.qp + self.shifted_plan + self.brake
+    }
 }
 
 fn errors(rows: &[TrajectoryRow], ts: f64, other: impl Fn(&TrajectoryRow) -> StateVector) -> ErrorMetrics {
@@ -79,7 +149,9 @@ pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> 
         control_cost_total: control_cost.iter().sum(),
         iterations_mean: rows.iter().map(|r| f64::from(r.iterations)).sum::<f64>() / k,
         iterations_max: rows.iter().map(|r| r.iterations).max().unwrap_or(0),
-        unsolved_ticks: rows.iter().filter(|r| r.status != crate::control::SolveStatus::Solved).count() as u64,
+        unsolved_ticks: rows.iter().filter(|r| r.status != SolveStatus::Solved).count() as u64,
+        failed: FailureCounts::count(rows),
+        fallbacks: FallbackCounts::count(rows),
     }
 }
 

@@ -11,6 +11,7 @@
 //! With another scheme, the replay is a counterfactual: that controller on the same estimates
 //! and the same applied inputs at every tick, written as CSV beside what was applied.
 
+use crate::control::fallback::{decode_status, status_code, status_name};
 use crate::config::{Config, ConfigError};
 use crate::control::{ControlInput, Controller, Scheme};
 use crate::record::events::{controller_schemes, read_events};
@@ -165,9 +166,9 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
         if recorded.iterations != out.iterations {
             return Ok(differs("iterations", recorded.iterations.to_string(), out.iterations.to_string()));
         }
-        if recorded.status != out.status.code() {
-            let name = |code| crate::control::SolveStatus::from_code(code).map_or("unknown", |s| s.name());
-            return Ok(differs("status", name(recorded.status).into(), out.status.name().into()));
+        if recorded.status != status_code(out.status, out.fallback) {
+            let name = |code| decode_status(code).map_or("unknown".into(), |(s, f)| status_name(s, f));
+            return Ok(differs("status", name(recorded.status), status_name(out.status, out.fallback)));
         }
         compared += 1;
     }
@@ -200,7 +201,17 @@ fn counterfactual(
         let _ = writeln!(
             csv,
             "{},{:?},{:?},{:?},{:?},{:?},{:?},{:?},{},{},{}",
-            tick.tick, tick.t, c[0], c[1], c[2], a[0], a[1], a[2], tick.controller, out.iterations, out.status
+            tick.tick,
+            tick.t,
+            c[0],
+            c[1],
+            c[2],
+            a[0],
+            a[1],
+            a[2],
+            tick.controller,
+            out.iterations,
+            status_name(out.status, out.fallback)
         );
     }
     std::fs::write(&path, csv).map_err(|e| file_error(&path)(e.to_string()))?;

@@ -225,6 +225,7 @@ impl ClosedLoop {
             controller: active,
             iterations: output.iterations,
             status: output.status,
+            fallback: output.fallback,
         };
         let timing = TimingRow { tick, controller: active, compute_ns, solve_ns: output.solve_ns };
         TickRecord { row, timing, output }
@@ -249,7 +250,7 @@ pub enum SimError {
     #[error("{0}: the output directory is not empty; choose a new one or pass --force")]
     NotEmpty(PathBuf),
     /// `--dump-qp` was given for a scheme without a QP.
-    #[error("--dump-qp needs the rnn scheme (only MPC-RNN solves a QP), got {0}")]
+    #[error("--dump-qp needs the rnn or qp scheme (only MPC-RNN and MPC-QP solve a QP), got {0}")]
     NoQp(Scheme),
     /// A file could not be written.
     #[error("{path}: {source}")]
@@ -276,7 +277,7 @@ pub fn run_to_directory(
     out: &Path,
     options: &SimOptions,
 ) -> Result<RunSummary, SimError> {
-    if options.dump_qp.is_some() && scheme != Scheme::Rnn {
+    if options.dump_qp.is_some() && !matches!(scheme, Scheme::Rnn | Scheme::Qp) {
         return Err(SimError::NoQp(scheme));
     }
     if out.exists() && !options.force && fs::read_dir(out).map_err(io_error(out))?.next().is_some() {
@@ -314,7 +315,7 @@ pub fn run_to_directory(
         let record = closed_loop.step(ts);
         trajectory.write(&record.row).map_err(io_error(&trajectory_path))?;
         timing.write(&record.timing).map_err(io_error(&timing_path))?;
-        if let (Some(writer), AnyController::Rnn(rnn)) = (dump.as_mut(), closed_loop.controller()) {
+        if let (Some(writer), Some(rnn)) = (dump.as_mut(), closed_loop.controller().qp_controller()) {
             let value =
                 qp_record(record.row.tick, rnn.qp(), rnn.solution(), record.output.iterations, record.output.status);
             let path = options.dump_qp.as_deref().unwrap_or(out);

@@ -58,19 +58,22 @@ fn analytic_jacobian_matches_forward_differences() {
     let (rows, _) = run_loop(&config, Scheme::Nmpc, 2);
     let settings = config.mpc_settings();
     for input in recorded_inputs(&config, &rows).iter().step_by(9) {
-        let mut analytic = TrackingResiduals::new(settings, config.control_model(), 1e4, JacobianMethod::Analytic);
-        let mut numeric =
-            TrackingResiduals::new(settings, config.control_model(), 1e4, JacobianMethod::ForwardDifference);
+        let mut analytic = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::Analytic);
+        let mut numeric = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::ForwardDifference);
         for p in [&mut analytic, &mut numeric] {
             p.set_tick(input.estimate, input.reference, input.applied_previous);
         }
         let u = DVector::from_fn(3, |i, _| input.applied_previous[i] + 5.0);
-        let m = analytic.residual_count();
+        let (m, k) = (analytic.residual_count(), analytic.limit_count());
         let (mut ra, mut rn) = (DVector::zeros(m), DVector::zeros(m));
         let (mut ja, mut jn) = (DMatrix::zeros(m, 3), DMatrix::zeros(m, 3));
-        analytic.residual_and_jacobian(&u, &mut ra, &mut ja);
-        numeric.residual_and_jacobian(&u, &mut rn, &mut jn);
-        assert_eq!(ra, rn, "both evaluate the same residual");
+        let (mut ga, mut gn) = (DVector::zeros(k), DVector::zeros(k));
+        let (mut gja, mut gjn) = (DMatrix::zeros(k, 3), DMatrix::zeros(k, 3));
+        analytic.residual_and_jacobian(&u, &mut ra, &mut ja, &mut ga, &mut gja);
+        numeric.residual_and_jacobian(&u, &mut rn, &mut jn, &mut gn, &mut gjn);
+        assert_eq!((&ra, &ga), (&rn, &gn), "both evaluate the same residual and yaw rates");
         assert!((&ja - &jn).amax() <= 1e-3 * ja.amax().max(1.0), "{}", (&ja - &jn).amax());
+        // The yaw rates are O(0.1–1) with sensitivities O(1e-2) per N: h·|r''| + ε|r|/h ≈ 1e-9.
+        assert!((&gja - &gjn).amax() <= 1e-6 * gja.amax().max(1e-3), "{}", (&gja - &gjn).amax());
     }
 }

@@ -10,6 +10,7 @@ pub use load::{LoadedConfig, load};
 pub use schema::*;
 
 use crate::control::nmpc::{LmSettings, NmpcSettings};
+use crate::control::qp::{ActiveSetSettings, SoftPenalty};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
 use crate::control::{AnyController, MpcSettings, Scheme, YawRateConstraint};
 use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
@@ -106,12 +107,9 @@ impl Config {
 
     /// The yaw-rate limit's formulation.
     pub fn yaw_rate_constraint(&self) -> YawRateConstraint {
-        match self.mpc.yaw_rate_constraint {
-            YawRateKind::Soft => YawRateConstraint::Soft {
-                l1: self.mpc.yaw_rate_l1_penalty,
-                quadratic: self.mpc.yaw_rate_penalty,
-            },
-            YawRateKind::Hard => YawRateConstraint::Hard,
+        YawRateConstraint {
+            weights: SoftPenalty { l1: self.mpc.yaw_rate_l1_penalty, quadratic: self.mpc.yaw_rate_penalty },
+            hard: self.mpc.yaw_rate_constraint == YawRateKind::Hard,
         }
     }
 
@@ -126,13 +124,12 @@ impl Config {
                 step_tolerance: n.step_tolerance,
                 initial_damping: n.initial_damping,
             },
-            yaw_rate_penalty: self.mpc.yaw_rate_penalty,
             jacobian: n.jacobian,
             warm_start: n.warm_start,
         }
     }
 
-    /// MPC-RNN settings.
+    /// MPC-RNN and MPC-QP settings.
     pub fn rnn_settings(&self) -> RnnSettings {
         let r = &self.rnn;
         RnnSettings {
@@ -147,6 +144,11 @@ impl Config {
                 rate_limit: r.rate_limit,
                 yaw_rate_rows: r.yaw_rate_rows.unwrap_or(self.mpc.horizon),
                 yaw_rate: self.yaw_rate_constraint(),
+            },
+            active_set: ActiveSetSettings {
+                tolerance: self.qp.tolerance,
+                max_iterations: self.qp.max_iterations,
+                warm_start: self.qp.warm_start,
             },
             warm_start: r.warm_start,
             prediction: r.linearization,

@@ -32,6 +32,8 @@ pub struct Config {
     pub nmpc: NmpcConfig,
     /// MPC-RNN.
     pub rnn: RnnConfig,
+    /// The dual active-set QP solver (MPC-QP, and MPC-RNN's first fallback).
+    pub qp: QpConfig,
     /// What `auvctl exp` runs (ignored by `auvctl sim` and `auvctl run`).
     pub experiment: ExperimentConfig,
 }
@@ -330,6 +332,25 @@ impl Default for RnnConfig {
             warm_start: true,
             linearization: crate::control::condensed::PredictionModel::PlannedTrajectory,
         }
+    }
+}
+
+/// `[qp]`: the dual active-set solver of MPC-RNN's QP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QpConfig {
+    /// ε: a row counts as satisfied within ε·‖z‖_W (W-norm distance), > 0.
+    pub tolerance: f64,
+    /// Iteration cap (rows added or removed), ≥ 1.
+    pub max_iterations: u32,
+    /// Start from the previous tick's working set.
+    pub warm_start: bool,
+}
+
+impl Default for QpConfig {
+    fn default() -> Self {
+        let s = crate::control::qp::ActiveSetSettings::default();
+        Self { tolerance: s.tolerance, max_iterations: s.max_iterations, warm_start: s.warm_start }
     }
 }
 

@@ -169,6 +169,8 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     if let Some(limit) = &r.rate_limit {
         k.positive("rnn.rate_limit", limit);
     }
+    k.positive("qp.tolerance", &[c.qp.tolerance]);
+    k.at_least_one("qp.max_iterations", u64::from(c.qp.max_iterations));
     let x = &c.experiment;
     let name_ok = !x.name.is_empty()
         && x.name.len() <= 32

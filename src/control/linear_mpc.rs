@@ -6,6 +6,7 @@
 //! constraints are only considered in MPC-RNN and NMPC").
 
 use super::condensed::{CondensedProblem, PredictionModel};
+use super::fallback::{Fallback, SafetyNet};
 use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, saturated_command};
 use crate::clock::Stopwatch;
 use crate::linalg::{cholesky_in_place, cholesky_solve};
@@ -18,13 +19,19 @@ pub struct LinearMpc {
     problem: CondensedProblem,
     factor: DMatrix<f64>,
     moves: DVector<f64>,
+    net: SafetyNet,
 }
 
 impl LinearMpc {
     /// Allocates the workspace for the settings' horizon.
     pub fn new(settings: MpcSettings, model: ControlModel) -> Self {
         let n = 3 * settings.horizon.control;
-        Self { problem: CondensedProblem::new(settings, model), factor: DMatrix::zeros(n, n), moves: DVector::zeros(n) }
+        Self {
+            problem: CondensedProblem::new(settings, model),
+            factor: DMatrix::zeros(n, n),
+            moves: DVector::zeros(n),
+            net: SafetyNet::new(settings, model, None),
+        }
     }
 
     /// ΔU* of the last step (all Nu moves).
@@ -45,7 +52,7 @@ impl Controller for LinearMpc {
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         if !input.is_finite() {
-            return ControlOutput::hold(input);
+            return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         self.problem.build(input, PredictionModel::Affine, &[]);
         let clock = Stopwatch::start();
@@ -57,18 +64,22 @@ impl Controller for LinearMpc {
         } else {
             SolveStatus::NumericalError
         };
-        if status != SolveStatus::Solved {
-            self.moves.fill(0.0); // hold u(k−1)
-        }
         let solve_ns = clock.elapsed_ns();
+        if status != SolveStatus::Solved {
+            return self.net.fallback(input, status, 0, solve_ns);
+        }
+        self.net.record_moves(&input.applied_previous, self.moves.as_slice());
         let settings = *self.problem.settings();
         ControlOutput {
             command: saturated_command(&settings, &input.applied_previous, self.moves.as_slice()),
             iterations: 0,
             status,
+            fallback: Fallback::None,
             solve_ns,
         }
     }
 
-    fn reset(&mut self) {}
+    fn reset(&mut self) {
+        self.net.forget();
+    }
 }

@@ -9,9 +9,14 @@
 //!   saturated at application (paired with the KF);
 //! - [`nmpc`]: nonlinear MPC by projected Levenberg–Marquardt (paired with the EKF);
 //! - [`rnn`]: MPC-RNN, the linearized QP solved by a one-layer recurrent (simplified dual)
-//!   network (paired with the EKF).
+//!   network (paired with the EKF), and MPC-QP, the same QP solved exactly by a dual
+//!   active-set method ([`qp`]).
+//!
+//! A failed solve never leaves the vehicle with a stale command: [`fallback`] is the chain
+//! every scheme shares.
 
 pub mod condensed;
+pub mod fallback;
 pub mod linear_mpc;
 pub mod nmpc;
 pub mod qp;
@@ -19,7 +24,8 @@ pub mod rnn;
 
 pub use linear_mpc::LinearMpc;
 pub use nmpc::{Nmpc, NmpcSettings};
-pub use rnn::{MpcRnn, RnnSettings};
+pub use fallback::Fallback;
+pub use rnn::{MpcRnn, QpSolver, RnnSettings};
 
 use crate::model::discretize::Discretization;
 use crate::model::plant::InputLimits;
@@ -38,13 +44,15 @@ pub enum Scheme {
     Nmpc,
     /// MPC-RNN (QP by a recurrent network) with an EKF.
     Rnn,
+    /// MPC-QP: MPC-RNN's QP solved exactly by a dual active-set method, with an EKF.
+    Qp,
 }
 
 impl Scheme {
-    /// All schemes, in the chapter's order.
-    pub const ALL: [Scheme; 3] = [Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn];
+    /// All schemes: the chapter's three in its order, then MPC-QP.
+    pub const ALL: [Scheme; 4] = [Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn, Scheme::Qp];
 
-    /// A small integer code for fixed-layout samples (0, 1, 2).
+    /// A small integer code for fixed-layout samples (0, 1, 2, 3).
     pub fn code(self) -> u32 {
         self as u32
     }
@@ -65,6 +73,7 @@ impl Scheme {
             Scheme::Lmpc => "lmpc",
             Scheme::Nmpc => "nmpc",
             Scheme::Rnn => "rnn",
+            Scheme::Qp => "qp",
         }
     }
 
@@ -74,6 +83,7 @@ impl Scheme {
             Scheme::Lmpc => "Linear MPC with KF",
             Scheme::Nmpc => "NMPC with EKF",
             Scheme::Rnn => "MPC-RNN with EKF",
+            Scheme::Qp => "MPC-QP, active set, with EKF",
         }
     }
 }
@@ -85,19 +95,20 @@ impl fmt::Display for Scheme {
 }
 
 /// How a solve ended. Non-convergence is a status, not an error: the controller always
-/// returns a finite, saturated command.
+/// returns a finite, saturated command — from the fallback chain when the solve failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SolveStatus {
     /// Converged to the solver's tolerance (or solved in closed form).
     Solved,
-    /// Stopped at the iteration cap; the last iterate was used.
+    /// Stopped at the iteration cap, not within tolerance of the optimum (a fallback acted).
     MaxIterations,
-    /// Stopped at the wall-time budget (realtime mode only); the last iterate was used.
+    /// Stopped at the wall-time budget (realtime mode only; a fallback acted).
     MaxTime,
-    /// The problem has no feasible point (the dual network diverged); a fallback was used.
+    /// The problem has no feasible point (a fallback acted).
     Infeasible,
-    /// A factorization failed or a non-finite number appeared; a fallback was used.
+    /// A factorization failed or a non-finite number appeared, in the problem or the input
+    /// (a fallback acted).
     NumericalError,
     /// No valid command arrived in time; the plant held τ(k−1) (pipeline only).
     Held,
@@ -168,9 +179,12 @@ pub struct ControlOutput {
     pub command: InputVector,
     /// Solver iterations (LM iterations, network steps; 0 for the closed form).
     pub iterations: u32,
-    /// How the solve ended.
+    /// How the scheme's own solve ended.
     pub status: SolveStatus,
-    /// Wall time of the solver proper (ns); measured, so never part of the trajectory.
+    /// Which fallback produced `command` ([`Fallback::None`] exactly when `status` is solved).
+    pub fallback: Fallback,
+    /// Wall time of the solver proper, fallback solves included (ns); measured, so never
+    /// part of the trajectory.
     pub solve_ns: u64,
 }
 
@@ -210,35 +224,30 @@ pub struct MpcSettings {
 }
 
 /// How the yaw-rate limit |r_i| ≤ r_max over the prediction enters the optimizers.
+///
+/// Soft (the default): an exact penalty on each step's excess v_i = max(0, |r_i| − r_max),
+/// ρ₁v_i + ρ₂v_i² — equivalently a slack s_i ≥ 0, |r_i| ≤ r_max + s_i, with that cost. With ρ₁
+/// above the largest multiplier of the hard-constrained problem, v = 0 whenever the prediction
+/// model can hold the limit (the exact-penalty theorem, Fletcher 1987 §14.3; for MPC Kerrigan
+/// & Maciejowski 2000), and when it cannot the excess is spread at the least ℓ1 + ℓ2 cost; ρ₂
+/// keeps the problem strictly convex. Hard: rows the problem may be infeasible with, and the
+/// fallback chain takes over; NMPC still judges its steps by the penalty.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum YawRateConstraint {
-    /// An exact penalty: one slack s_i ≥ 0 per predicted step, |r_i| ≤ r_max + s_i, cost
-    /// ρ₁ s_i + ρ₂ s_i². With ρ₁ above the largest multiplier of the hard-constrained problem,
-    /// s = 0 whenever the prediction model can hold the limit (the exact-penalty theorem,
-    /// Fletcher 1987 §14.3; for MPC Kerrigan & Maciejowski 2000); ρ₂ > 0 keeps the QP
-    /// strictly convex and spreads an unavoidable excess over the steps.
-    Soft {
-        /// ρ₁, per (rad/s).
-        l1: f64,
-        /// ρ₂, per (rad/s)².
-        quadratic: f64,
-    },
-    /// Hard rows: the problem is infeasible when the model cannot hold the limit, and the
-    /// fallback chain takes over.
-    Hard,
+pub struct YawRateConstraint {
+    /// ρ₁ (per rad/s) and ρ₂ (per (rad/s)²).
+    pub weights: qp::SoftPenalty,
+    /// Hard rows instead of the penalty.
+    pub hard: bool,
 }
 
 impl YawRateConstraint {
     /// The penalty of a soft row, `None` for hard rows.
     pub fn penalty(self) -> Option<qp::SoftPenalty> {
-        match self {
-            YawRateConstraint::Soft { l1, quadratic } => Some(qp::SoftPenalty { l1, quadratic }),
-            YawRateConstraint::Hard => None,
-        }
+        (!self.hard).then_some(self.weights)
     }
 }
 
-/// One of the three controllers, chosen at run time without a trait object.
+/// One of the four controllers, chosen at run time without a trait object.
 #[derive(Debug, Clone)]
 #[allow(clippy::large_enum_variant)]
 pub enum AnyController {
@@ -248,6 +257,8 @@ pub enum AnyController {
     Nmpc(Nmpc),
     /// MPC-RNN.
     Rnn(MpcRnn),
+    /// MPC-QP.
+    Qp(MpcRnn),
 }
 
 impl AnyController {
@@ -262,7 +273,8 @@ impl AnyController {
         match scheme {
             Scheme::Lmpc => AnyController::Lmpc(LinearMpc::new(mpc, model)),
             Scheme::Nmpc => AnyController::Nmpc(Nmpc::new(mpc, nmpc, model)),
-            Scheme::Rnn => AnyController::Rnn(MpcRnn::new(mpc, rnn, model)),
+            Scheme::Rnn => AnyController::Rnn(MpcRnn::new(mpc, rnn, model, QpSolver::Network)),
+            Scheme::Qp => AnyController::Qp(MpcRnn::new(mpc, rnn, model, QpSolver::ActiveSet)),
         }
     }
 
@@ -270,7 +282,15 @@ impl AnyController {
         match self {
             AnyController::Lmpc(c) => c,
             AnyController::Nmpc(c) => c,
-            AnyController::Rnn(c) => c,
+            AnyController::Rnn(c) | AnyController::Qp(c) => c,
+        }
+    }
+
+    /// The QP controller (MPC-RNN or MPC-QP), if this is one.
+    pub fn qp_controller(&self) -> Option<&MpcRnn> {
+        match self {
+            AnyController::Rnn(c) | AnyController::Qp(c) => Some(c),
+            _ => None,
         }
     }
 }
@@ -281,6 +301,7 @@ impl Controller for AnyController {
             AnyController::Lmpc(_) => Scheme::Lmpc,
             AnyController::Nmpc(_) => Scheme::Nmpc,
             AnyController::Rnn(_) => Scheme::Rnn,
+            AnyController::Qp(_) => Scheme::Qp,
         }
     }
 
@@ -295,18 +316,9 @@ impl Controller for AnyController {
 
 impl ControlInput {
     /// True if every number is finite. Controllers answer a non-finite input with
-    /// [`ControlOutput::hold`] instead of propagating NaN into their warm starts.
+    /// `numerical_error` and the fallback chain, without touching their warm starts.
     pub fn is_finite(&self) -> bool {
         self.estimate.iter().chain(self.reference.iter()).chain(self.applied_previous.iter()).all(|v| v.is_finite())
-    }
-}
-
-impl ControlOutput {
-    /// Keep applying u(k−1) (zero if it is not finite either), with status `numerical_error`.
-    pub fn hold(input: &ControlInput) -> Self {
-        let previous = input.applied_previous;
-        let command = if previous.iter().all(|v| v.is_finite()) { previous } else { InputVector::zeros() };
-        Self { command, iterations: 0, status: SolveStatus::NumericalError, solve_ns: 0 }
     }
 }
 

@@ -81,7 +81,9 @@ pub struct CommandHeader {
 pub struct Command {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
-    /// [`crate::control::SolveStatus::code`].
+    /// status + 10·fallback ([`crate::control::fallback::status_code`]): 0 solved,
+    /// 1 max_iterations, 2 max_time, 3 infeasible, 4 numerical_error, 5 held, plus 10 when the
+    /// exact QP, 20 when the shifted plan, 30 when the brake produced τ.
     pub status: u32,
     /// k, the tick of the estimate this answers.
     pub tick: u64,
@@ -95,7 +97,7 @@ pub struct Command {
     pub solve_ns: u64,
     /// Solver iterations.
     pub iterations: u32,
-    /// 0 lmpc, 1 nmpc, 2 rnn, 255 no-op (transport benchmarks).
+    /// 0 lmpc, 1 nmpc, 2 rnn, 3 qp, 255 no-op (transport benchmarks).
     pub scheme: u32,
 }
 

@@ -181,6 +181,23 @@ mod tests {
     }
 
     #[test]
+    fn forward_mode_tangents_equal_the_sensitivities() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(300.0, -150.0, 40.0);
+        for x in sample_states() {
+            let (next, phi_x, phi_u) = m.step_with_sensitivities(&x, &tau, 0.2, 2);
+            // Block 0: driven, starting at zero → Φ_u. Block 1: not driven, starting at a
+            // tangent T → Φ_x T.
+            let t = InputMatrix::from_fn(|i, j| (i as f64 - 2.0) * 0.1 + j as f64 * 0.3);
+            let mut tangents = [InputMatrix::zeros(), t];
+            let after = m.step_with_tangents(&x, &tau, 0.2, 2, &mut tangents, &[true, false]);
+            assert_eq!(after, next);
+            assert!((tangents[0] - phi_u).amax() < 1e-12 * phi_u.amax().max(1.0));
+            assert!((tangents[1] - phi_x * t).amax() < 1e-12 * (phi_x * t).amax().max(1.0));
+        }
+    }
+
+    #[test]
     fn sway_equation_has_the_corrected_sign() {
         // With u, r > 0 and no thrust, the Munk/Coriolis term −m_u u r must push v negative.
         let m = ControlModel::new(ControlModelParameters::default());

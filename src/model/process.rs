@@ -67,4 +67,48 @@ pub trait ProcessModel {
         }
         (state, phi_x, phi_u)
     }
+
+    /// The RK4 map of [`Self::step`] in forward mode: on entry `tangents[l]` holds ∂x/∂p_l for
+    /// parameter blocks p_l of three values each; τ depends on p_l with ∂τ/∂p_l = I where
+    /// `driven[l]` and not at all elsewhere. On return `tangents[l]` holds ∂x⁺/∂p_l, the exact
+    /// derivative of the RK4 map (the chain rule through k₁…k₄, as in
+    /// [`Self::step_with_sensitivities`]), at the cost of one 6×6·6×3 product per stage and
+    /// block — instead of forming Φ_x with 6×6·6×6 products. Blocks that are zero and not
+    /// driven are skipped.
+    fn step_with_tangents(
+        &self,
+        x: &StateVector,
+        tau: &InputVector,
+        ts: f64,
+        substeps: usize,
+        tangents: &mut [InputMatrix],
+        driven: &[bool],
+    ) -> StateVector {
+        let h = ts / substeps as f64;
+        let b = self.input_jacobian();
+        let mut state = *x;
+        for _ in 0..substeps {
+            let k1 = self.derivative(&state, tau);
+            let s2 = state + k1 * (0.5 * h);
+            let k2 = self.derivative(&s2, tau);
+            let s3 = state + k2 * (0.5 * h);
+            let k3 = self.derivative(&s3, tau);
+            let s4 = state + k3 * h;
+            let k4 = self.derivative(&s4, tau);
+            let stages = [self.state_jacobian(&state), self.state_jacobian(&s2), self.state_jacobian(&s3), self.state_jacobian(&s4)];
+            for (t, &drive) in tangents.iter_mut().zip(driven) {
+                if !drive && t.iter().all(|v| *v == 0.0) {
+                    continue;
+                }
+                let input = if drive { b } else { InputMatrix::zeros() };
+                let d1 = stages[0] * *t + input;
+                let d2 = stages[1] * (*t + d1 * (0.5 * h)) + input;
+                let d3 = stages[2] * (*t + d2 * (0.5 * h)) + input;
+                let d4 = stages[3] * (*t + d3 * h) + input;
+                *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
+            }
+            state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+        }
+        state
+    }
 }

@@ -99,19 +99,19 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
             reference: StateVector::from(estimate.reference),
             applied_previous: InputVector::from(estimate.applied_previous),
         };
-        let (tau, iterations, solve_status, solve_ns) = match controller.as_mut() {
+        let (tau, iterations, status_code, solve_ns) = match controller.as_mut() {
             Some(c) => {
                 let out = c.step(&input);
-                (out.command, out.iterations, out.status, out.solve_ns)
+                (out.command, out.iterations, crate::control::fallback::status_code(out.status, out.fallback), out.solve_ns)
             }
-            None => (input.applied_previous, 0, crate::control::SolveStatus::Solved, 0),
+            None => (input.applied_previous, 0, crate::control::SolveStatus::Solved.code(), 0),
         };
         let compute_ns = received.elapsed_ns();
         command_out.send_with_header(
             header,
             Command {
                 layout_version: LAYOUT_VERSION,
-                status: solve_status.code(),
+                status: status_code,
                 tick: estimate.tick,
                 tau: tau.into(),
                 delta: (tau - input.applied_previous).into(),

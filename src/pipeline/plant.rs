@@ -5,7 +5,8 @@ use super::{
     Clock, ParentWatch, PipelineError, Signals, StatusReporter, Woke, attach, io_error, new_waitset, sleep_until, wait,
 };
 use crate::config::Config;
-use crate::control::SolveStatus;
+use crate::control::fallback::decode_status;
+use crate::control::{Fallback, SolveStatus};
 use crate::ipc::{
     Command, CommandHeader, Domain, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Rejection, Services, Supervisor,
     SwitchEvent,
@@ -457,13 +458,14 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             }
             Choice::Hold => None,
         };
-        let (command, controller, iterations, solve_status) = match chosen {
+        let (command, controller, iterations, (solve_status, fallback)) = match chosen {
             Some((c, id)) => {
                 if let Some(latency) = in_time_latency.filter(|_| id == selection.active()) {
                     files.loop_latency.record(latency);
                 }
                 consecutive_misses = 0;
-                let status = SolveStatus::from_code(c.status).unwrap_or(SolveStatus::NumericalError);
+                // Validated on receipt: the code decodes.
+                let status = decode_status(c.status).unwrap_or((SolveStatus::NumericalError, Fallback::None));
                 (InputVector::from(c.tau), id, c.iterations, status)
             }
             None => {
@@ -474,7 +476,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
                     controller = selection.active(),
                     "no valid command in time and no standby; holding τ"
                 );
-                (previous, 0, 0, SolveStatus::Held)
+                (previous, 0, 0, (SolveStatus::Held, Fallback::None))
             }
         };
         let (applied, disturbance) = vehicle.advance(&command);
@@ -493,6 +495,7 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
             controller,
             iterations,
             status: solve_status,
+            fallback,
         };
         // Lazily: the path is built only on an error, not every tick.
         files.trajectory.write(&row).map_err(|e| io_error(dir.join("trajectory.csv"))(e))?;

@@ -9,7 +9,7 @@
 //! - JSON: `run.json`, one document `{"header": …, "ticks": [ … ], "truncated_bytes": n}` with
 //!   the records' own field names (non-finite numbers, such as a missing estimate, are `null`).
 
-use crate::control::SolveStatus;
+use crate::control::fallback::{decode_status, status_name};
 use crate::record::TRAJECTORY_HEADER;
 use crate::record::run_log::{LogHeader, RunLog, read_run_log_file};
 use std::fmt::Write as _;
@@ -102,7 +102,7 @@ pub fn export(log: &RunLog, format: ExportFormat, out: &Path) -> Result<Vec<Path
                     t.applied_ns
                 );
                 for c in &t.commands {
-                    let status = SolveStatus::from_code(c.status).map_or("unknown", SolveStatus::name);
+                    let status = decode_status(c.status).map_or("unknown".into(), |(s, f)| status_name(s, f));
                     let _ = writeln!(
                         commands,
                         "{},{},{:?},{:?},{:?},{},{},{},{status}",

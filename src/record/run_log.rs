@@ -52,7 +52,7 @@ pub struct CommandLog {
     pub solve_ns: u64,
     /// Its solver iterations.
     pub iterations: u32,
-    /// Its status code.
+    /// Its status code ([`crate::control::fallback::status_code`]: status + 10·fallback).
     pub status: u32,
 }
 
@@ -79,7 +79,7 @@ pub struct TickLog {
     pub controller: u32,
     /// Its iterations.
     pub iterations: u32,
-    /// Its status code.
+    /// Its status code ([`crate::control::fallback::status_code`]: status + 10·fallback).
     pub status: u32,
     /// True if no valid active command arrived in time and τ(k−1) was held.
     pub missed: bool,
@@ -115,7 +115,7 @@ impl TickLog {
             random_force: arr3(&row.random_force),
             controller: row.controller,
             iterations: row.iterations,
-            status: row.status.code(),
+            status: crate::control::fallback::status_code(row.status, row.fallback),
             missed,
             loop_latency_ns,
             commands,
@@ -129,6 +129,8 @@ impl TickLog {
     /// The `trajectory.csv` row this record holds (the inverse of [`TickLog::from_row`]).
     pub fn row(&self) -> Result<TrajectoryRow, String> {
         use crate::model::{InputVector, StateVector};
+        let (status, fallback) = crate::control::fallback::decode_status(self.status)
+            .ok_or_else(|| format!("tick {}: unknown status code {}", self.tick, self.status))?;
         Ok(TrajectoryRow {
             tick: self.tick,
             t: self.t,
@@ -140,8 +142,8 @@ impl TickLog {
             random_force: nalgebra::Vector3::from(self.random_force),
             controller: self.controller,
             iterations: self.iterations,
-            status: crate::control::SolveStatus::from_code(self.status)
-                .ok_or_else(|| format!("tick {}: unknown status code {}", self.tick, self.status))?,
+            status,
+            fallback,
         })
     }
 }

@@ -2,7 +2,8 @@
 //! round-trip form — so the same seed gives the same bytes, and integrating row k's state
 //! with row k's inputs reproduces row k+1's state exactly.
 
-use crate::control::{ControlInput, SolveStatus};
+use crate::control::fallback::{parse_status, status_name};
+use crate::control::{ControlInput, Fallback, SolveStatus};
 use crate::model::{InputVector, StateVector};
 use nalgebra::{Vector2, Vector3};
 use std::io::{self, BufRead, Write};
@@ -36,6 +37,9 @@ pub struct TrajectoryRow {
     pub iterations: u32,
     /// Its solve status.
     pub status: SolveStatus,
+    /// The fallback that produced the command ([`Fallback::None`] when `status` is solved or
+    /// τ was held).
+    pub fallback: Fallback,
 }
 
 /// Writes f64 so that parsing gives back the same bits (Rust's `{:?}` is the shortest
@@ -58,7 +62,7 @@ impl TrajectoryRow {
         for v in self.command.iter().chain(self.delta.iter()).chain(self.drift.iter()).chain(self.random_force.iter()) {
             push_number(&mut line, *v);
         }
-        let _ = write!(line, "{},{},{}", self.controller, self.iterations, self.status.name());
+        let _ = write!(line, "{},{},{}", self.controller, self.iterations, status_name(self.status, self.fallback));
         line
     }
 
@@ -70,6 +74,7 @@ impl TrajectoryRow {
         }
         let num = |i: usize| fields[i].parse::<f64>().map_err(|e| format!("field {i} `{}`: {e}", fields[i]));
         let int = |i: usize| fields[i].parse::<u64>().map_err(|e| format!("field {i} `{}`: {e}", fields[i]));
+        let status = parse_status(fields[27]).ok_or_else(|| format!("unknown status `{}`", fields[27]))?;
         let mut values = [0.0; 23];
         for (j, slot) in values.iter_mut().enumerate() {
             *slot = num(j + 2)?;
@@ -85,7 +90,8 @@ impl TrajectoryRow {
             random_force: Vector3::from_column_slice(&values[20..23]),
             controller: u32::try_from(int(25)?).map_err(|e| e.to_string())?,
             iterations: u32::try_from(int(26)?).map_err(|e| e.to_string())?,
-            status: SolveStatus::from_name(fields[27]).ok_or_else(|| format!("unknown status `{}`", fields[27]))?,
+            status: status.0,
+            fallback: status.1,
         })
     }
 }

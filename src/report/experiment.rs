@@ -296,7 +296,7 @@ type Pick = fn(&SchemeSummary) -> ([f64; 3], [f64; 3]);
 /// One of Tables 3.2–3.4: the chapter's values and our two readings.
 struct MetricTable<'a> {
     title: &'a str,
-    published: fn(Scheme) -> [f64; 3],
+    published: fn(Scheme) -> Option<[f64; 3]>,
     estimation: Pick,
     tracking: Pick,
 }
@@ -402,7 +402,8 @@ fn tracking_report(
                 let ss = &summary.schemes[s.name()];
                 let (e, es) = est(ss);
                 let (t, ts) = track(ss);
-                let _ = write!(line, " {} | {} | {} |", sci(published(*s)[i]), pm(e[i], es[i]), pm(t[i], ts[i]));
+                let chapter = published(*s).map_or(f64::NAN, |p| p[i]);
+                let _ = write!(line, " {} | {} | {} |", sci(chapter), pm(e[i], es[i]), pm(t[i], ts[i]));
             }
             let _ = writeln!(report, "{line}");
         }
@@ -422,17 +423,17 @@ fn tracking_report(
     for s in &present {
         let ss = &summary.schemes[s.name()];
         let r = ss.runtime_us;
-        let chapter_us = chapter::runtime_s(*s) * 1e6;
+        let chapter_us = chapter::runtime_s(*s).map(|t| t * 1e6);
         let _ = writeln!(
             report,
-            "| {} | {:.1} ms | {:.2} µs | {:.2} µs | {:.2} µs | {:.2} µs | {:.0}× | {:.2} | {} |",
+            "| {} | {} | {:.2} µs | {:.2} µs | {:.2} µs | {:.2} µs | {} | {:.2} | {} |",
             s.title(),
-            chapter_us / 1e3,
+            chapter_us.map_or("–".into(), |c| format!("{:.1} ms", c / 1e3)),
             r.mean,
             r.p50,
             r.p99,
             r.max,
-            chapter_us / r.mean,
+            chapter_us.map_or("–".into(), |c| format!("{:.0}×", c / r.mean)),
             ss.iterations_mean,
             ss.missed_ticks
         );
@@ -450,7 +451,7 @@ fn tracking_report(
         let mut line = format!("| {input} |");
         for s in &present {
             let ss = &summary.schemes[s.name()];
-            let (parts, total) = chapter::control_cost(*s);
+            let (parts, total) = chapter::control_cost(*s).unwrap_or(([f64::NAN; 3], f64::NAN));
             let (published, ours) =
                 if i < 3 { (parts[i], pm(ss.jc[i], ss.jc_std[i])) } else { (total, pm(ss.jc_total, ss.jc_total_std)) };
             let _ = write!(line, " {} | {} |", sci(published), ours);
@@ -691,18 +692,18 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
         let _ = writeln!(out, "{:<20} {:>35} {:>12} {:>12}", "", "(tracking, m² m² rad²)", "(µs)", "(µs)");
         for scheme in Scheme::ALL {
             if let Some(s) = summary.schemes.get(scheme.name()) {
-                let chapter_us = chapter::runtime_s(scheme) * 1e6;
+                let chapter_us = chapter::runtime_s(scheme).map(|t| t * 1e6);
                 let _ = writeln!(
                     out,
-                    "{:<20} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>8.1}ms {:>9.0}×",
+                    "{:<20} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>10} {:>10}",
                     scheme.title(),
                     sci(s.mse_track[0]),
                     sci(s.mse_track[1]),
                     sci(s.mse_track[2]),
                     s.runtime_us.mean,
                     s.runtime_us.p99,
-                    chapter_us / 1e3,
-                    chapter_us / s.runtime_us.mean
+                    chapter_us.map_or("–".into(), |c| format!("{:.1}ms", c / 1e3)),
+                    chapter_us.map_or("–".into(), |c| format!("{:.0}×", c / s.runtime_us.mean))
                 );
             }
         }

@@ -15,6 +15,7 @@ fn colour(scheme: Scheme) -> RGBColor {
         Scheme::Lmpc => RGBColor(31, 119, 180),
         Scheme::Nmpc => RGBColor(214, 39, 40),
         Scheme::Rnn => RGBColor(44, 160, 44),
+        Scheme::Qp => RGBColor(148, 103, 189),
     }
 }
 

@@ -8,7 +8,7 @@ use std::fmt;
 /// Everything a run reports about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
-    /// `lmpc`, `nmpc` or `rnn`.
+    /// `lmpc`, `nmpc`, `rnn` or `qp`.
     pub scheme: String,
     /// The estimator that fed it (`kf`, `ekf`, `truth`).
     pub filter: String,
@@ -130,6 +130,13 @@ impl fmt::Display for RunSummary {
             f,
             "  iterations              mean {:.1}  max {}  | ticks not solved: {}",
             m.iterations_mean, m.iterations_max, m.unsolved_ticks
+        )?;
+        let (x, b) = (&m.failed, &m.fallbacks);
+        write!(
+            f,
+            "\n  failed solves           max_iterations {}  max_time {}  infeasible {}  numerical_error {}  held {}\n  \
+             fallbacks               qp {}  shifted_plan {}  brake {}",
+            x.max_iterations, x.max_time, x.infeasible, x.numerical_error, x.held, b.qp, b.shifted_plan, b.brake
         )?;
         if let Some(p) = &self.pipeline {
             let l = &p.loop_latency_us;

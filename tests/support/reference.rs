@@ -6,6 +6,7 @@
 use auvmpc::config::Config;
 use auvmpc::control::ControlInput;
 use auvmpc::control::nmpc::{JacobianMethod, LeastSquares, TrackingResiduals};
+use auvmpc::control::qp::SoftPenalty;
 use auvmpc::control::rnn::DenseQp;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -76,7 +77,8 @@ pub fn clarabel_solve(qp: &DenseQp) -> (DVector<f64>, SolverStatus) {
     (DVector::from_vec(solver.solution.x.clone()), solver.solution.status)
 }
 
-/// F(U) = ‖ρ(U)‖² of the NMPC problem at one tick and its gradient 2Jᵀρ, for OpEn.
+/// Φ(U) = ‖ρ(U)‖² + Σ φ(v_i) of the NMPC problem at one tick (φ the exact penalty of the
+/// yaw-rate excesses v_i) and its gradient 2Jᵀρ + Σ φ'(v_i) sign(r_i) ∇r_i, for OpEn.
 ///
 /// PANOC's line search may try points far outside the box, where the RK4 rollout of a
 /// thrust of 1e4 N overflows; outside the box the function is therefore extended as
@@ -84,41 +86,50 @@ pub fn clarabel_solve(qp: &DenseQp) -> (DVector<f64>, SolverStatus) {
 /// minimizer — the thing compared — is unchanged.
 fn cost_and_gradient(
     problem: &RefCell<TrackingResiduals>,
-    bounds: (&[f64], &[f64]),
+    (bounds, limit): ((&[f64], &[f64]), (f64, SoftPenalty)),
     u: &[f64],
     gradient: Option<&mut [f64]>,
 ) -> f64 {
     const KAPPA: f64 = 1e4;
     let mut p = problem.borrow_mut();
-    let m = p.residual_count();
-    let n = p.dimension();
+    let (m, n, k) = (p.residual_count(), p.dimension(), p.limit_count());
     let clamped = DVector::from_fn(n, |i, _| u[i].clamp(bounds.0[i], bounds.1[i]));
-    let mut r = DVector::zeros(m);
-    let mut j = DMatrix::zeros(m, n);
-    p.residual_and_jacobian(&clamped, &mut r, &mut j);
+    let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, n));
+    let (mut g, mut gj) = (DVector::zeros(k), DMatrix::zeros(k, n));
+    p.residual_and_jacobian(&clamped, &mut r, &mut j, &mut g, &mut gj);
     let outside = DVector::from_fn(n, |i, _| u[i] - clamped[i]);
-    if let Some(g) = gradient {
-        let grad = j.transpose() * &r * 2.0;
+    let (max, weights) = limit;
+    let excess = |v: f64| (v.abs() - max).max(0.0);
+    if let Some(out) = gradient {
+        let mut grad = j.transpose() * &r * 2.0;
+        for i in 0..k {
+            if excess(g[i]) > 0.0 {
+                let slope = weights.l1 + 2.0 * weights.quadratic * excess(g[i]);
+                grad += gj.row(i).transpose() * (slope * g[i].signum());
+            }
+        }
         for i in 0..n {
-            g[i] = if outside[i] == 0.0 { grad[i] } else { 2.0 * KAPPA * outside[i] };
+            out[i] = if outside[i] == 0.0 { grad[i] } else { 2.0 * KAPPA * outside[i] };
         }
     }
-    r.norm_squared() + KAPPA * outside.norm_squared()
+    let penalty: f64 = g.iter().map(|&v| weights.cost(excess(v))).sum();
+    r.norm_squared() + penalty + KAPPA * outside.norm_squared()
 }
 
 /// Runs PANOC (L-BFGS memory 10) from u(k−1) to a fixed-point residual of 1e-6, tight
-/// enough that its cost is ~1e-12 relative from the optimum at these scales (F ~ 1e2–1e6).
+/// enough that its cost is ~1e-12 relative from the optimum at these scales (F ~ 1e2–1e6)
+/// where the yaw-rate limit does not bind (there Φ is smooth; where it binds the exact
+/// penalty has a kink PANOC is not built for).
 pub fn panoc_solve(config: &Config, input: &ControlInput) -> Result<(f64, Vec<f64>), String> {
     let settings = config.mpc_settings();
-    let mut residuals =
-        TrackingResiduals::new(settings, config.control_model(), config.mpc.yaw_rate_penalty, JacobianMethod::Analytic);
+    let mut residuals = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::Analytic);
     residuals.set_tick(input.estimate, input.reference, input.applied_previous);
     let problem_cell = RefCell::new(residuals);
     let n = 3 * settings.horizon.control;
     let lower: Vec<f64> = (0..n).map(|i| settings.limits.lower[i % 3]).collect();
     let upper: Vec<f64> = (0..n).map(|i| settings.limits.upper[i % 3]).collect();
     let bounds = Rectangle::new(Some(&lower), Some(&upper));
-    let box_bounds = (lower.as_slice(), upper.as_slice());
+    let box_bounds = ((lower.as_slice(), upper.as_slice()), (settings.yaw_rate_max, settings.yaw_rate.weights));
     let problem = Problem::new(
         &bounds,
         |u: &[f64], grad: &mut [f64]| {

@@ -1,43 +1,82 @@
-//! Projected Levenberg–Marquardt for box-constrained nonlinear least squares,
-//!   min F(x) = ‖ρ(x)‖²  subject to  lower ≤ x ≤ upper.
+//! Levenberg–Marquardt for box-constrained nonlinear least squares with limited outputs,
+//!   min Φ(x) = ‖ρ(x)‖² + Σ_i φ(v_i(x))  subject to  lower ≤ x ≤ upper,
+//! v_i = max(0, |g_i(x)| − g_max) the excess of a limited output g_i and φ(v) = ρ₁v + ρ₂v² its
+//! exact penalty (or, with hard limits, |g_i| ≤ g_max as a constraint).
 //!
-//! Each iteration solves (J_ffᵀ J_ff + μ I) δ_f = −(Jᵀρ)_f on the free variables — those
-//! not held at a bound by a gradient pointing out of the box (the active-set safeguard of
-//! projected Newton methods, Bertsekas 1982) — projects x + δ onto the box, and judges the
-//! projected step δ_p by the gain ratio
-//!   ϱ = (F(x) − F(x + δ_p)) / (L(0) − L(δ_p)),  L(δ) = ‖ρ + Jδ‖²
-//! (Kanzow, Yamashita & Fukushima 2004). Damping follows Nielsen (Madsen, Nielsen & Tingleff
-//! 2004, eq. 3.16): on acceptance μ ← μ·max(1/3, 1 − (2ϱ − 1)³), ν ← 2; on rejection
-//! μ ← μν, ν ← 2ν; μ₀ = τ·max diag(JᵀJ).
+//! **Why not a penalty residual.** ρ₁v is not a square, and no least-squares residual gives an
+//! exact penalty: √ρ·v is only quadratic (too weak near the limit: the limit is exceeded in
+//! proportion to 1/ρ), and √(ρ₁v) has an infinite slope at v = 0. So the Gauss–Newton model
+//! keeps the least-squares part quadratic and linearizes g exactly inside the step, as in
+//! composite Gauss–Newton (Burke & Ferris 1995) and Fletcher's Sℓ1QP (Fletcher 1987, §14.5):
+//! each iteration solves the QP
+//!   min_δ ‖ρ + Jδ‖² + μ‖δ‖² + Σ_i φ(dist(g_i + ∇g_iᵀδ, [−g_max, g_max]))
+//!   s.t. lower − x ≤ δ ≤ upper − x
+//! with the dual active-set solver ([`crate::control::qp::ActiveSetSolver`], soft rows in slack
+//! form, warm-started from the previous iteration's working set). The box is part of the QP,
+//! so every step is feasible exactly. The step is judged by the gain ratio of the merit Φ,
+//!   ϱ = (Φ(x) − Φ(x + δ)) / (Φ(x) − L(δ)),  L(δ) = ‖ρ + Jδ‖² + Σ_i φ(linearized excess)
+//! with Nielsen's damping (Madsen, Nielsen & Tingleff 2004, eq. 3.16): on acceptance
+//! μ ← μ·max(1/3, 1 − (2ϱ − 1)³), ν ← 2; on rejection μ ← μν, ν ← 2ν; μ₀ = τ·max diag(JᵀJ).
+//! Without limited outputs the QP is the projected LM step of the box alone.
 //!
-//! Stops when the projected gradient ‖x − P(x − ∇F)‖∞ ≤ ε_g·max(1, F); when an accepted step
-//! reduced F, and the model predicted it would, by at most ε_F·F (MINPACK's `ftol` test,
-//! Moré, Garbow & Hillstrom 1980); when an accepted step is below ε_x(‖x‖ + ε_x); or at the
-//! iteration cap. The ε_F test matters here: the tracking problem has large residuals at the
-//! optimum (the set-point is metres away), so Gauss–Newton converges only linearly, and the
-//! gradient test alone would spend tens of iterations on digits of U that change F by less
-//! than 1e-10 relative.
+//! Stops when the projected gradient of Φ (where Φ is differentiable: no limited output at
+//! its limit) is ≤ ε_g·max(1, Φ); when an accepted step reduced Φ, and the model predicted it
+//! would, by at most ε_F·Φ (MINPACK's `ftol` test, Moré, Garbow & Hillstrom 1980); when an
+//! accepted step is below ε_x(‖x‖ + ε_x); or at the iteration cap. The ε_F test matters here:
+//! the tracking problem has large residuals at the optimum (the set-point is metres away), so
+//! Gauss–Newton converges only linearly, and the gradient test alone would spend tens of
+//! iterations on digits of U that change Φ by less than 1e-10 relative. A hard-limited
+//! subproblem without a feasible step ends `infeasible`.
 
 use crate::control::SolveStatus;
-use crate::linalg::{cholesky_in_place, cholesky_solve};
+use crate::control::qp::{ActiveSetSettings, ActiveSetSolver, DenseQp, SoftPenalty};
 use nalgebra::{DMatrix, DVector};
 
-/// A residual function ρ: ℝⁿ → ℝᵐ with its Jacobian.
+/// A residual function ρ: ℝⁿ → ℝᵐ with its Jacobian, and limited outputs g: ℝⁿ → ℝᵖ.
 pub trait LeastSquares {
     /// n, the number of decision variables.
     fn dimension(&self) -> usize;
     /// m, the number of residuals.
     fn residual_count(&self) -> usize;
-    /// ρ(x) into `residual`.
-    fn residual(&mut self, x: &DVector<f64>, residual: &mut DVector<f64>);
-    /// ρ(x) into `residual` and J = ∂ρ/∂x into `jacobian`.
-    fn residual_and_jacobian(&mut self, x: &DVector<f64>, residual: &mut DVector<f64>, jacobian: &mut DMatrix<f64>);
+    /// p, the number of limited outputs (0 by default).
+    fn limit_count(&self) -> usize {
+        0
+    }
+    /// ρ(x) into `residual` and g(x) into `limited`.
+    fn residual(&mut self, x: &DVector<f64>, residual: &mut DVector<f64>, limited: &mut DVector<f64>);
+    /// ρ(x), J = ∂ρ/∂x, g(x) and G = ∂g/∂x (p×n).
+    fn residual_and_jacobian(
+        &mut self,
+        x: &DVector<f64>,
+        residual: &mut DVector<f64>,
+        jacobian: &mut DMatrix<f64>,
+        limited: &mut DVector<f64>,
+        limited_jacobian: &mut DMatrix<f64>,
+    );
+}
+
+/// How the limited outputs enter: |g_i| ≤ `max`, softly (exact penalty) or hard.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputLimit {
+    /// g_max.
+    pub max: f64,
+    /// The exact penalty of the excess; `None` for hard limits.
+    pub penalty: Option<SoftPenalty>,
+    /// The merit's penalty for hard limits (their steps are judged by Φ with this penalty).
+    pub merit: SoftPenalty,
+}
+
+impl OutputLimit {
+    /// φ of the excess of |g| over the limit, in the merit function.
+    pub fn cost(&self, g: f64) -> f64 {
+        self.penalty.unwrap_or(self.merit).cost((g.abs() - self.max).max(0.0))
+    }
 }
 
 /// Stopping rules and damping of [`LevenbergMarquardt`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LmSettings {
-    /// Iteration cap (each iteration is one linear solve and one residual evaluation).
+    /// Iteration cap (each iteration is one QP step and one residual evaluation).
     pub max_iterations: u32,
     /// ε_g of the projected-gradient test.
     pub gradient_tolerance: f64,
@@ -68,45 +107,67 @@ pub struct LmReport {
     pub status: SolveStatus,
     /// Iterations used.
     pub iterations: u32,
-    /// F at the returned point.
+    /// Φ at the returned point.
     pub cost: f64,
 }
 
-/// Workspace of the solver, allocated once for (n, m).
+/// Workspace of the solver, allocated once for (n, m, p).
 #[derive(Debug, Clone)]
 pub struct LevenbergMarquardt {
     settings: LmSettings,
+    limit: OutputLimit,
     residual: DVector<f64>,
     trial_residual: DVector<f64>,
     jacobian: DMatrix<f64>,
+    limited: DVector<f64>,
+    trial_limited: DVector<f64>,
+    limited_jacobian: DMatrix<f64>,
     normal: DMatrix<f64>,
     gradient: DVector<f64>,
-    factor: DMatrix<f64>,
     step: DVector<f64>,
     trial: DVector<f64>,
-    free: Vec<bool>,
+    subproblem: DenseQp,
+    qp: ActiveSetSolver,
 }
 
 impl LevenbergMarquardt {
-    /// A solver for problems with `n` variables and `m` residuals.
-    pub fn new(settings: LmSettings, n: usize, m: usize) -> Self {
+    /// A solver for problems with `n` variables, `m` residuals and `p` limited outputs.
+    pub fn new(settings: LmSettings, limit: OutputLimit, n: usize, m: usize, p: usize) -> Self {
+        let soft = if limit.penalty.is_some() { p } else { 0 };
+        let qp_settings = ActiveSetSettings { tolerance: 1e-12, max_iterations: 200, warm_start: true };
+        let mut subproblem = DenseQp::zeros(n, n + p);
+        for i in 0..n {
+            subproblem.e[(i, i)] = 1.0;
+        }
+        for i in 0..p {
+            subproblem.soft[n + i] = limit.penalty;
+        }
         Self {
             settings,
+            limit,
             residual: DVector::zeros(m),
             trial_residual: DVector::zeros(m),
             jacobian: DMatrix::zeros(m, n),
+            limited: DVector::zeros(p),
+            trial_limited: DVector::zeros(p),
+            limited_jacobian: DMatrix::zeros(p, n),
             normal: DMatrix::zeros(n, n),
             gradient: DVector::zeros(n),
-            factor: DMatrix::zeros(n, n),
             step: DVector::zeros(n),
             trial: DVector::zeros(n),
-            free: vec![true; n],
+            subproblem,
+            qp: ActiveSetSolver::with_soft_rows(qp_settings, n, n + p, soft),
         }
     }
 
     /// The settings.
     pub fn settings(&self) -> &LmSettings {
         &self.settings
+    }
+
+    /// Φ = ‖ρ‖² + Σ φ(v_i).
+    fn merit(&self, residual: &DVector<f64>, limited: &DVector<f64>) -> f64 {
+        residual.norm_squared() + limited.iter().map(|&g| self.limit.cost(g)).sum::<f64>()
     }
 
     /// Minimizes from `x` (clamped into the box first); the result is left in `x` and lies
@@ -122,8 +183,15 @@ impl LevenbergMarquardt {
         for i in 0..n {
             x[i] = x[i].clamp(lower[i], upper[i]);
         }
-        problem.residual_and_jacobian(x, &mut self.residual, &mut self.jacobian);
-        let mut cost = self.residual.norm_squared();
+        self.qp.reset();
+        problem.residual_and_jacobian(
+            x,
+            &mut self.residual,
+            &mut self.jacobian,
+            &mut self.limited,
+            &mut self.limited_jacobian,
+        );
+        let mut cost = self.merit(&self.residual, &self.limited);
         if !cost.is_finite() {
             return LmReport { status: SolveStatus::NumericalError, iterations: 0, cost };
         }
@@ -133,30 +201,34 @@ impl LevenbergMarquardt {
         let mut nu = 2.0;
 
         for iteration in 0..self.settings.max_iterations {
-            if self.projected_gradient_norm(x, lower, upper) <= self.settings.gradient_tolerance * cost.max(1.0) {
+            if self.is_stationary(x, lower, upper, cost) {
                 return LmReport { status: SolveStatus::Solved, iterations: iteration, cost };
             }
-            self.mark_free_variables(x, lower, upper);
-            if !self.damped_step(mu) {
-                return LmReport { status: SolveStatus::NumericalError, iterations: iteration, cost };
-            }
+            let model = match self.damped_step(x, lower, upper, mu) {
+                Ok(model) => model,
+                Err(status) => return LmReport { status, iterations: iteration, cost },
+            };
             for i in 0..n {
                 self.trial[i] = (x[i] + self.step[i]).clamp(lower[i], upper[i]);
                 self.step[i] = self.trial[i] - x[i];
             }
             let step_norm = self.step.norm();
-            problem.residual(&self.trial, &mut self.trial_residual);
-            let trial_cost = self.trial_residual.norm_squared();
-            // L(0) − L(δ) = −2 gᵀδ − δᵀ JᵀJ δ with g = Jᵀρ.
-            let quad = quadratic_form(&self.normal, &self.step);
-            let predicted = -2.0 * self.gradient.dot(&self.step) - quad;
+            problem.residual(&self.trial, &mut self.trial_residual, &mut self.trial_limited);
+            let trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
+            let predicted = cost - model;
             let gain = (cost - trial_cost) / predicted;
             if predicted > 0.0 && gain > 0.0 && trial_cost.is_finite() {
                 let small_reduction = predicted <= self.settings.cost_tolerance * cost
                     && cost - trial_cost <= self.settings.cost_tolerance * cost;
                 x.copy_from(&self.trial);
-                problem.residual_and_jacobian(x, &mut self.residual, &mut self.jacobian);
-                cost = self.residual.norm_squared();
+                problem.residual_and_jacobian(
+                    x,
+                    &mut self.residual,
+                    &mut self.jacobian,
+                    &mut self.limited,
+                    &mut self.limited_jacobian,
+                );
+                cost = self.merit(&self.residual, &self.limited);
                 self.refresh_normal_equations();
                 mu *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
@@ -169,18 +241,17 @@ impl LevenbergMarquardt {
                 mu *= nu;
                 nu *= 2.0;
                 if !mu.is_finite() {
-                    // No step of any length decreases F at working precision: a stationary point.
+                    // No step of any length decreases Φ at working precision: a stationary point.
                     return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost };
                 }
             }
         }
-        let converged =
-            self.projected_gradient_norm(x, lower, upper) <= self.settings.gradient_tolerance * cost.max(1.0);
-        LmReport {
-            status: if converged { SolveStatus::Solved } else { SolveStatus::MaxIterations },
-            iterations: self.settings.max_iterations,
-            cost,
-        }
+        let status = if self.is_stationary(x, lower, upper, cost) {
+            SolveStatus::Solved
+        } else {
+            SolveStatus::MaxIterations
+        };
+        LmReport { status, iterations: self.settings.max_iterations, cost }
     }
 
     fn refresh_normal_equations(&mut self) {
@@ -188,41 +259,73 @@ impl LevenbergMarquardt {
         self.gradient.gemv_tr(1.0, &self.jacobian, &self.residual, 0.0);
     }
 
-    /// ‖x − P(x − ∇F)‖∞ with ∇F = 2Jᵀρ.
-    fn projected_gradient_norm(&self, x: &DVector<f64>, lower: &DVector<f64>, upper: &DVector<f64>) -> f64 {
-        (0..x.len())
-            .map(|i| (x[i] - (x[i] - 2.0 * self.gradient[i]).clamp(lower[i], upper[i])).abs())
-            .fold(0.0, f64::max)
-    }
-
-    fn mark_free_variables(&mut self, x: &DVector<f64>, lower: &DVector<f64>, upper: &DVector<f64>) {
-        for i in 0..x.len() {
-            let held_low = x[i] <= lower[i] && self.gradient[i] > 0.0;
-            let held_high = x[i] >= upper[i] && self.gradient[i] < 0.0;
-            self.free[i] = !(held_low || held_high);
-        }
-    }
-
-    /// Solves (JᵀJ + μI) δ = −Jᵀρ on the free variables, δ = 0 on the held ones.
-    fn damped_step(&mut self, mu: f64) -> bool {
-        let n = self.step.len();
-        for r in 0..n {
-            for c in 0..n {
-                self.factor[(r, c)] = if self.free[r] && self.free[c] {
-                    self.normal[(r, c)] + if r == c { mu } else { 0.0 }
-                } else if r == c {
-                    1.0
-                } else {
-                    0.0
-                };
-            }
-            self.step[r] = if self.free[r] { -self.gradient[r] } else { 0.0 };
-        }
-        if !cholesky_in_place(&mut self.factor) {
+    /// The projected-gradient test, where Φ is differentiable (no output at its limit).
+    fn is_stationary(&self, x: &DVector<f64>, lower: &DVector<f64>, upper: &DVector<f64>, cost: f64) -> bool {
+        let max = self.limit.max;
+        let kink = self.limited.iter().any(|g| (g.abs() - max).abs() <= 1e-12 * max.max(1.0));
+        if kink {
             return false;
         }
-        cholesky_solve(&self.factor, &mut self.step);
-        self.step.iter().all(|s| s.is_finite())
+        let penalty = self.limit.penalty.unwrap_or(self.limit.merit);
+        (0..x.len()).all(|i| {
+            // ∇Φ = 2Jᵀρ + Σ_{v_k > 0} φ'(v_k) sign(g_k) ∇g_k.
+            let mut d = 2.0 * self.gradient[i];
+            for (k, &g) in self.limited.iter().enumerate() {
+                let excess = g.abs() - max;
+                if excess > 0.0 {
+                    d += (penalty.l1 + 2.0 * penalty.quadratic * excess) * g.signum() * self.limited_jacobian[(k, i)];
+                }
+            }
+            (x[i] - (x[i] - d).clamp(lower[i], upper[i])).abs() <= self.settings.gradient_tolerance * cost.max(1.0)
+        })
+    }
+
+    /// Solves the damped subproblem into `step`; returns the model value L(δ).
+    fn damped_step(
+        &mut self,
+        x: &DVector<f64>,
+        lower: &DVector<f64>,
+        upper: &DVector<f64>,
+        mu: f64,
+    ) -> Result<f64, SolveStatus> {
+        let n = x.len();
+        let p = self.limited.len();
+        let qp = &mut self.subproblem;
+        // ‖ρ + Jδ‖² + μ‖δ‖² = ½δᵀ[2(JᵀJ + μI)]δ + (2Jᵀρ)ᵀδ + ‖ρ‖².
+        for r in 0..n {
+            for c in 0..n {
+                qp.w[(r, c)] = 2.0 * self.normal[(r, c)] + if r == c { 2.0 * mu } else { 0.0 };
+            }
+            qp.c[r] = 2.0 * self.gradient[r];
+            qp.lower[r] = lower[r] - x[r];
+            qp.upper[r] = upper[r] - x[r];
+        }
+        for k in 0..p {
+            for c in 0..n {
+                qp.e[(n + k, c)] = self.limited_jacobian[(k, c)];
+            }
+            qp.lower[n + k] = -self.limit.max - self.limited[k];
+            qp.upper[n + k] = self.limit.max - self.limited[k];
+        }
+        let report = self.qp.solve(qp);
+        match report.status {
+            SolveStatus::Solved => {}
+            SolveStatus::Infeasible => return Err(SolveStatus::Infeasible),
+            SolveStatus::MaxIterations => return Err(SolveStatus::MaxIterations),
+            _ => return Err(SolveStatus::NumericalError),
+        }
+        self.step.copy_from(self.qp.solution());
+        if !self.step.iter().all(|s| s.is_finite()) {
+            return Err(SolveStatus::NumericalError);
+        }
+        // L(δ) = ‖ρ‖² + 2gᵀδ + δᵀJᵀJδ + Σ φ(linearized excess).
+        let mut model = self.residual.norm_squared() + 2.0 * self.gradient.dot(&self.step)
+            + quadratic_form(&self.normal, &self.step);
+        for k in 0..p {
+            let g = self.limited[k] + (0..n).map(|c| self.limited_jacobian[(k, c)] * self.step[c]).sum::<f64>();
+            model += self.limit.cost(g);
+        }
+        Ok(model)
     }
 }
 
@@ -243,7 +346,8 @@ fn quadratic_form(a: &DMatrix<f64>, d: &DVector<f64>) -> f64 {
 mod tests {
     use super::*;
 
-    /// Rosenbrock as least squares: ρ = (10(x₂ − x₁²), 1 − x₁).
+    /// Rosenbrock as least squares, ρ = (10(x₂ − x₁²), 1 − x₁), with the limited output
+    /// g = x₂.
     struct Rosenbrock;
     impl LeastSquares for Rosenbrock {
         fn dimension(&self) -> usize {
@@ -252,22 +356,41 @@ mod tests {
         fn residual_count(&self) -> usize {
             2
         }
-        fn residual(&mut self, x: &DVector<f64>, r: &mut DVector<f64>) {
+        fn limit_count(&self) -> usize {
+            1
+        }
+        fn residual(&mut self, x: &DVector<f64>, r: &mut DVector<f64>, g: &mut DVector<f64>) {
             r[0] = 10.0 * (x[1] - x[0] * x[0]);
             r[1] = 1.0 - x[0];
+            g[0] = x[1];
         }
-        fn residual_and_jacobian(&mut self, x: &DVector<f64>, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
-            self.residual(x, r);
+        fn residual_and_jacobian(
+            &mut self,
+            x: &DVector<f64>,
+            r: &mut DVector<f64>,
+            j: &mut DMatrix<f64>,
+            g: &mut DVector<f64>,
+            gj: &mut DMatrix<f64>,
+        ) {
+            self.residual(x, r, g);
             j[(0, 0)] = -20.0 * x[0];
             j[(0, 1)] = 10.0;
             j[(1, 0)] = -1.0;
             j[(1, 1)] = 0.0;
+            gj[(0, 0)] = 0.0;
+            gj[(0, 1)] = 1.0;
         }
+    }
+
+    fn limit(max: f64, l1: f64) -> OutputLimit {
+        let penalty = SoftPenalty { l1, quadratic: 1.0 };
+        OutputLimit { max, penalty: Some(penalty), merit: penalty }
     }
 
     #[test]
     fn finds_the_unconstrained_rosenbrock_minimum() {
-        let mut lm = LevenbergMarquardt::new(LmSettings { max_iterations: 200, ..LmSettings::default() }, 2, 2);
+        let mut lm =
+            LevenbergMarquardt::new(LmSettings { max_iterations: 200, ..LmSettings::default() }, limit(10.0, 1.0), 2, 2, 1);
         let mut x = DVector::from_vec(vec![-1.2, 1.0]);
         let inf = DVector::from_element(2, f64::INFINITY);
         let report = lm.solve(&mut Rosenbrock, &mut x, &(-&inf), &inf);
@@ -278,7 +401,8 @@ mod tests {
     #[test]
     fn bounded_rosenbrock_stops_on_the_bound() {
         // With x₁ ≤ 0.5 the minimum is on the bound, x = (0.5, 0.25): F = 0.25.
-        let mut lm = LevenbergMarquardt::new(LmSettings { max_iterations: 200, ..LmSettings::default() }, 2, 2);
+        let mut lm =
+            LevenbergMarquardt::new(LmSettings { max_iterations: 200, ..LmSettings::default() }, limit(10.0, 1.0), 2, 2, 1);
         let mut x = DVector::from_vec(vec![-1.2, 1.0]);
         let lower = DVector::from_vec(vec![-2.0, -2.0]);
         let upper = DVector::from_vec(vec![0.5, 2.0]);
@@ -289,5 +413,23 @@ mod tests {
         // allows |x₂ − ¼| ≤ 5e-7.
         assert!((report.cost - 0.25).abs() < 1e-10, "{}", report.cost);
         assert!((x[1] - 0.25).abs() < 1e-6, "{x}");
+    }
+
+    #[test]
+    fn an_exact_penalty_holds_the_output_limit_and_a_weak_one_does_not() {
+        // |x₂| ≤ 0.5 on Rosenbrock: the constrained minimum lies on x₂ = 0.5 with
+        // x₁ = argmin 100(0.5 − x₁²)² + (1 − x₁)² ≈ 0.7057 (x₁ > 0), where the multiplier of the
+        // limit is 200(0.5 − x₁²) ≈ 0.40. ρ₁ = 10 holds it exactly; ρ₁ = 0.01 does not.
+        let inf = DVector::from_element(2, f64::INFINITY);
+        let settings = LmSettings { max_iterations: 500, ..LmSettings::default() };
+        let mut exact = LevenbergMarquardt::new(settings, limit(0.5, 10.0), 2, 2, 1);
+        let mut x = DVector::from_vec(vec![-1.2, 1.0]);
+        let report = exact.solve(&mut Rosenbrock, &mut x, &(-&inf), &inf);
+        assert_eq!(report.status, SolveStatus::Solved, "{report:?}");
+        assert!(x[1] <= 0.5 + 1e-9 && (x[1] - 0.5).abs() < 1e-7, "{x}");
+        let mut weak = LevenbergMarquardt::new(settings, limit(0.5, 0.01), 2, 2, 1);
+        let mut y = DVector::from_vec(vec![-1.2, 1.0]);
+        weak.solve(&mut Rosenbrock, &mut y, &(-&inf), &inf);
+        assert!(y[1] > 0.5 + 1e-3, "a weight below the multiplier lets the limit go: {y}");
     }
 }

@@ -5,9 +5,10 @@
 pub mod lm;
 pub mod problem;
 
-pub use lm::{LeastSquares, LevenbergMarquardt, LmReport, LmSettings};
+pub use lm::{LeastSquares, LevenbergMarquardt, LmReport, LmSettings, OutputLimit};
 pub use problem::{JacobianMethod, TrackingResiduals};
 
+use super::fallback::{Fallback, SafetyNet};
 use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus};
 use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
@@ -18,8 +19,6 @@ use nalgebra::DVector;
 pub struct NmpcSettings {
     /// Stopping rules and damping of LM.
     pub lm: LmSettings,
-    /// ρ_r, the weight of the yaw-rate penalty residual (per (rad/s)²).
-    pub yaw_rate_penalty: f64,
     /// Analytic or forward-difference Jacobian.
     pub jacobian: JacobianMethod,
     /// Start from the previous solution shifted by one move (else from u(k−1)).
@@ -28,7 +27,7 @@ pub struct NmpcSettings {
 
 impl Default for NmpcSettings {
     fn default() -> Self {
-        Self { lm: LmSettings::default(), yaw_rate_penalty: 1e4, jacobian: JacobianMethod::Analytic, warm_start: true }
+        Self { lm: LmSettings::default(), jacobian: JacobianMethod::Analytic, warm_start: true }
     }
 }
 
@@ -44,15 +43,21 @@ pub struct Nmpc {
     has_previous: bool,
     lower: DVector<f64>,
     upper: DVector<f64>,
+    net: SafetyNet,
     last_report: Option<LmReport>,
 }
 
 impl Nmpc {
     /// Allocates the workspace for the settings' horizon.
     pub fn new(settings: MpcSettings, nmpc: NmpcSettings, model: ControlModel) -> Self {
-        let problem = TrackingResiduals::new(settings, model, nmpc.yaw_rate_penalty, nmpc.jacobian);
+        let problem = TrackingResiduals::new(settings, model, nmpc.jacobian);
         let n = problem.dimension();
-        let solver = LevenbergMarquardt::new(nmpc.lm, n, problem.residual_count());
+        let limit = OutputLimit {
+            max: settings.yaw_rate_max,
+            penalty: settings.yaw_rate.penalty(),
+            merit: settings.yaw_rate.weights,
+        };
+        let solver = LevenbergMarquardt::new(nmpc.lm, limit, n, problem.residual_count(), problem.limit_count());
         let lower = DVector::from_fn(n, |i, _| settings.limits.lower[i % 3]);
         let upper = DVector::from_fn(n, |i, _| settings.limits.upper[i % 3]);
         Self {
@@ -65,6 +70,7 @@ impl Nmpc {
             has_previous: false,
             lower,
             upper,
+            net: SafetyNet::new(settings, model, None),
             last_report: None,
         }
     }
@@ -111,7 +117,7 @@ impl Controller for Nmpc {
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         if !input.is_finite() {
-            return ControlOutput::hold(input);
+            return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous);
         self.initial_guess(input);
@@ -119,18 +125,20 @@ impl Controller for Nmpc {
         let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
         let solve_ns = clock.elapsed_ns();
         self.last_report = Some(report);
-        let usable = report.status != SolveStatus::NumericalError && self.decision.iter().all(|u| u.is_finite());
-        let command = if usable {
-            self.previous.copy_from(&self.decision);
-            self.has_previous = true;
-            self.settings.limits.saturate(&nalgebra::Vector3::new(self.decision[0], self.decision[1], self.decision[2]))
-        } else {
-            input.applied_previous
-        };
-        ControlOutput { command, iterations: report.iterations, status: report.status, solve_ns }
+        let solved = report.status == SolveStatus::Solved && self.decision.iter().all(|u| u.is_finite());
+        if !solved {
+            return self.net.fallback(input, report.status, report.iterations, solve_ns);
+        }
+        self.previous.copy_from(&self.decision);
+        self.has_previous = true;
+        self.net.record_inputs(self.decision.as_slice());
+        let command =
+            self.settings.limits.saturate(&nalgebra::Vector3::new(self.decision[0], self.decision[1], self.decision[2]));
+        ControlOutput { command, iterations: report.iterations, status: report.status, fallback: Fallback::None, solve_ns }
     }
 
     fn reset(&mut self) {
         self.has_previous = false;
+        self.net.forget();
     }
 }

@@ -1,64 +1,93 @@
-//! MPC-RNN (paired with the EKF): the free response from the nonlinear model and G from its
-//! linearization (by default along the previous plan, see
-//! [`PredictionModel::PlannedTrajectory`]), the QP of [`qp`] solved every tick by the
-//! recurrent network of [`dual_network`], warm-started from the previous multipliers.
+//! MPC-RNN and MPC-QP (both paired with the EKF): the free response from the nonlinear model
+//! and G from its linearization (by default along the previous plan, see
+//! [`PredictionModel::PlannedTrajectory`]), the QP of [`qp`] solved every tick
+//! - by the recurrent network of [`dual_network`], warm-started from the previous multipliers
+//!   (`rnn`), with the exact active-set solution of the same QP as its first fallback;
+//! - or exactly, by the dual active-set solver of [`crate::control::qp::active_set`],
+//!   warm-started from the previous working set (`qp`).
+//!
+//! When both fail, the shared chain of [`crate::control::fallback`] takes over.
 
 pub mod dual_network;
 pub mod qp;
 
-pub use dual_network::{DualNetwork, NetworkReport, NetworkSettings};
+pub use dual_network::{DualNetwork, KktResiduals, NetworkReport, NetworkSettings};
 pub use qp::{AmplitudeRows, DenseQp, QpLayout};
 
 use super::condensed::{CondensedProblem, PredictionModel};
-use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, saturated_command};
+use super::fallback::{Fallback, SafetyNet};
+use super::qp::{ActiveSetReport, ActiveSetSettings, ActiveSetSolver};
+use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, saturated_command};
 use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
 use nalgebra::DVector;
 
-/// Settings of MPC-RNN beyond the shared MPC ones.
+/// Settings of MPC-RNN and MPC-QP beyond the shared MPC ones.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RnnSettings {
     /// The network's stopping rules.
     pub network: NetworkSettings,
+    /// The active-set solver's (MPC-QP's solver, MPC-RNN's first fallback).
+    pub active_set: ActiveSetSettings,
     /// Which rows the QP carries.
     pub layout: QpLayout,
-    /// Start from the previous tick's multipliers (else from zero).
+    /// Start the network from the previous tick's multipliers (else from zero).
     pub warm_start: bool,
     /// How X_free and G are formed (along the planned or the free trajectory, or MPC-NPL at
     /// the current point).
     pub prediction: PredictionModel,
 }
 
-/// The MPC-RNN controller.
+/// Which solver a QP scheme runs first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpSolver {
+    /// The recurrent network (`rnn`).
+    Network,
+    /// The dual active-set solver (`qp`).
+    ActiveSet,
+}
+
+/// The MPC-RNN controller (and, with [`QpSolver::ActiveSet`], MPC-QP).
 #[derive(Debug, Clone)]
 pub struct MpcRnn {
     settings: MpcSettings,
     rnn: RnnSettings,
+    solver: QpSolver,
     problem: CondensedProblem,
     qp: DenseQp,
     network: DualNetwork,
+    exact: ActiveSetSolver,
     multipliers: DVector<f64>,
+    solution: DVector<f64>,
     plan: DVector<f64>,
     has_plan: bool,
     nominal: DVector<f64>,
+    net: SafetyNet,
     last_report: Option<NetworkReport>,
+    last_exact: Option<ActiveSetReport>,
 }
 
 impl MpcRnn {
     /// Allocates the workspace for the settings' horizon and layout.
-    pub fn new(settings: MpcSettings, rnn: RnnSettings, model: ControlModel) -> Self {
+    pub fn new(settings: MpcSettings, rnn: RnnSettings, model: ControlModel, solver: QpSolver) -> Self {
         let (n, m) = rnn.layout.dimensions(settings.horizon.prediction, settings.horizon.control);
+        let soft = if rnn.layout.yaw_rate.penalty().is_some() { rnn.layout.yaw_rate_rows } else { 0 };
         Self {
             settings,
             rnn,
+            solver,
             problem: CondensedProblem::new(settings, model),
             qp: DenseQp::zeros(n, m),
             network: DualNetwork::new(rnn.network, n, m),
+            exact: ActiveSetSolver::with_soft_rows(rnn.active_set, n, m, soft),
             multipliers: DVector::zeros(m),
+            solution: DVector::zeros(n),
             plan: DVector::zeros(3 * settings.horizon.control),
             has_plan: false,
             nominal: DVector::zeros(3 * settings.horizon.control),
+            net: SafetyNet::new(settings, model, rnn.layout.rate_limit),
             last_report: None,
+            last_exact: None,
         }
     }
 
@@ -67,19 +96,30 @@ impl MpcRnn {
         self.qp.rows()
     }
 
+    /// Which solver runs first.
+    pub fn solver(&self) -> QpSolver {
+        self.solver
+    }
+
     /// The QP of the last step, as solved.
     pub fn qp(&self) -> &DenseQp {
         &self.qp
     }
 
-    /// The network's solution z = (ΔU, s) of the last step.
+    /// The solution z = ΔU of the last step that was used (the network's, or the exact one
+    /// after the network failed); after a level-2/3 fallback, the failed solver's last answer.
     pub fn solution(&self) -> &DVector<f64> {
-        self.network.solution()
+        &self.solution
     }
 
-    /// The network's report of the last step.
+    /// The network's report of the last step (`None` for MPC-QP).
     pub fn last_report(&self) -> Option<NetworkReport> {
         self.last_report
+    }
+
+    /// The active-set solver's report of the last step in which it ran.
+    pub fn last_exact_report(&self) -> Option<ActiveSetReport> {
+        self.last_exact
     }
 
     /// Sets or clears the wall-time budget of the network (realtime use only).
@@ -110,49 +150,91 @@ impl MpcRnn {
     }
 
     fn store_plan(&mut self, input: &ControlInput) {
-        let z = self.network.solution();
         let mut u = input.applied_previous;
         for j in 0..self.settings.horizon.control {
             for c in 0..3 {
-                u[c] += z[3 * j + c];
+                u[c] += self.solution[3 * j + c];
                 self.plan[3 * j + c] = u[c];
             }
         }
         self.has_plan = self.plan.iter().all(|v| v.is_finite());
+        self.net.record_moves(&input.applied_previous, self.solution.as_slice());
+    }
+
+    /// The exact solve; true if it succeeded (the solution then in `solution`).
+    fn solve_exactly(&mut self) -> bool {
+        let report = self.exact.solve(&self.qp);
+        self.last_exact = Some(report);
+        let ok = report.status == SolveStatus::Solved && self.exact.solution().iter().all(|v| v.is_finite());
+        if ok {
+            self.solution.copy_from(self.exact.solution());
+        }
+        ok
     }
 }
 
 impl Controller for MpcRnn {
     fn scheme(&self) -> Scheme {
-        Scheme::Rnn
+        match self.solver {
+            QpSolver::Network => Scheme::Rnn,
+            QpSolver::ActiveSet => Scheme::Qp,
+        }
     }
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         if !input.is_finite() {
-            return ControlOutput::hold(input);
+            return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         self.shift_plan(input);
         self.problem.build(input, self.rnn.prediction, self.nominal.as_slice());
         self.rnn.layout.fill(&mut self.qp, &self.problem, &input.applied_previous);
-        if !self.rnn.warm_start {
-            self.multipliers.fill(0.0);
-        }
         let clock = Stopwatch::start();
-        let report = self.network.solve(&self.qp, &mut self.multipliers);
-        let solve_ns = clock.elapsed_ns();
-        self.last_report = Some(report);
-        self.store_plan(input);
-        let z = self.network.solution();
-        let command = if z.iter().take(3).all(|v| v.is_finite()) {
-            saturated_command(&self.settings, &input.applied_previous, z.as_slice())
-        } else {
-            input.applied_previous
+        let (status, iterations, fallback) = match self.solver {
+            QpSolver::Network => {
+                if !self.rnn.warm_start {
+                    self.multipliers.fill(0.0);
+                }
+                let report = self.network.solve(&self.qp, &mut self.multipliers);
+                self.last_report = Some(report);
+                self.solution.copy_from(self.network.solution());
+                let solved = report.status == SolveStatus::Solved && self.solution.iter().all(|v| v.is_finite());
+                let fallback = if solved {
+                    Some(Fallback::None)
+                } else if self.solve_exactly() {
+                    // The exact multipliers are the network's best next start.
+                    self.multipliers.copy_from(self.exact.multipliers());
+                    Some(Fallback::Qp)
+                } else {
+                    None
+                };
+                (report.status, report.iterations, fallback)
+            }
+            QpSolver::ActiveSet => {
+                let solved = self.solve_exactly();
+                let report = self.last_exact.expect("just solved");
+                (report.status, report.iterations, solved.then_some(Fallback::None))
+            }
         };
-        ControlOutput { command, iterations: report.iterations, status: report.status, solve_ns }
+        let solve_ns = clock.elapsed_ns();
+        match fallback {
+            Some(fallback) => {
+                self.store_plan(input);
+                ControlOutput {
+                    command: saturated_command(&self.settings, &input.applied_previous, self.solution.as_slice()),
+                    iterations,
+                    status,
+                    fallback,
+                    solve_ns,
+                }
+            }
+            None => self.net.fallback(input, status, iterations, solve_ns),
+        }
     }
 
     fn reset(&mut self) {
         self.multipliers.fill(0.0);
         self.has_plan = false;
+        self.exact.reset();
+        self.net.forget();
     }
 }
