@@ -61,7 +61,7 @@ fn analytic_jacobian_matches_forward_differences() {
         let mut analytic = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::Analytic);
         let mut numeric = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::ForwardDifference);
         for p in [&mut analytic, &mut numeric] {
-            p.set_tick(input.estimate, input.reference, input.applied_previous);
+            p.set_tick(input.estimate, input.reference, input.applied_previous, 0.0);
         }
         let u = DVector::from_fn(3, |i, _| input.applied_previous[i] + 5.0);
         let (m, k) = (analytic.residual_count(), analytic.limit_count());

@@ -100,6 +100,8 @@ impl Config {
             limits: self.input_limits(),
             yaw_rate_max: self.mpc.yaw_rate_max,
             yaw_rate: self.yaw_rate_constraint(),
+            yaw_rate_bias: self.mpc.yaw_rate_bias_correction,
+            brake_time_constant: self.mpc.brake_time_constant,
             discretization: self.model.discretization,
             substeps: self.model.substeps,
         }

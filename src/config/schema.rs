@@ -232,6 +232,16 @@ pub struct MpcConfig {
     pub yaw_rate_l1_penalty: f64,
     /// ρ₂, the quadratic weight of the yaw-rate excess (per (rad/s)²), > 0.
     pub yaw_rate_penalty: f64,
+    /// Correct the limit's predicted yaw rates by the model's last one-step yaw-rate error
+    /// (DMC's output-disturbance estimate): the diagonal model misses the plant's sway–yaw
+    /// coupling, and without it the plant exceeds a limit the model holds by that error.
+    pub yaw_rate_bias_correction: bool,
+    /// T_b (s), > 0: the braking fallback τ = −(D + M/T_b)ν̂ (the controller model's D and M)
+    /// decays every velocity at least with this time constant.
+    pub brake_time_constant: f64,
+    /// M, ≥ 1: a controller whose commands the plant has applied from a fallback for this many
+    /// consecutive ticks is failed over to the first standby (pipeline runs).
+    pub failover_after_fallbacks: u64,
 }
 
 /// How the yaw-rate limit enters the optimizers.
@@ -256,6 +266,9 @@ impl Default for MpcConfig {
             yaw_rate_constraint: YawRateKind::Soft,
             yaw_rate_l1_penalty: 1e6,
             yaw_rate_penalty: 1e4,
+            yaw_rate_bias_correction: false,
+            brake_time_constant: 1.0,
+            failover_after_fallbacks: 5,
         }
     }
 }

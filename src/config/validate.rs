@@ -143,6 +143,8 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     // `mpc.yaw_rate_constraint` never uncovers a bad value.
     k.positive("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
     k.positive("mpc.yaw_rate_l1_penalty", &[h.yaw_rate_l1_penalty]);
+    k.positive("mpc.brake_time_constant", &[h.brake_time_constant]);
+    k.at_least_one("mpc.failover_after_fallbacks", h.failover_after_fallbacks);
 
     let n = &c.nmpc;
     k.at_least_one("nmpc.max_iterations", n.max_iterations as u64);

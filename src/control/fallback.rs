@@ -8,8 +8,14 @@
 //!    ago, every remaining input within the rate limits (if any) of the one before, and the
 //!    controller model, rolled out from x̂(k) under it, keeps |r| ≤ r_max over what is left of
 //!    its horizon;
-//! 3. **`brake`** — τ = −D ν̂ clipped to the actuator limits, with the controller model's
-//!    damping D = diag(d_u, d_v, d_r) (τ = 0 if ν̂ is not finite).
+//! 3. **`brake`** — τ = −(D + M/T_b) ν̂ clipped to the actuator limits, with the controller
+//!    model's damping D = diag(d_u, d_v, d_r) and mass M = diag(m_u, m_v, m_r), and
+//!    T_b = [`MpcSettings::brake_time_constant`] (τ = 0 where ν̂ is not finite). In the model
+//!    each velocity then decays at least as fast as e^{−t/T_b} (m ν̇ = −(2d + m/T_b)ν apart
+//!    from the Coriolis terms, which do no work). τ = −Dν̂ alone only doubles the vehicle's own
+//!    damping (time constants 6.5 s in surge, 2.8 s in yaw): too weak to stop a vehicle that a
+//!    failed solve left spinning, which the Munk moment (m_v − m_u)uv keeps feeding from surge
+//!    and sway.
 //!
 //! u(k−1) is never held on: a plan expires after N − 1 ticks, and the brake does not depend
 //! on the last command. The brake is dissipative for the true vehicle too: its kinetic energy
@@ -194,12 +200,13 @@ impl SafetyNet {
         Some(current)
     }
 
-    /// Level 3: τ = −D ν̂ clipped to the limits (0 where ν̂ is not finite).
+    /// Level 3: τ = −(D + M/T_b) ν̂ clipped to the limits (0 where ν̂ is not finite).
     pub fn brake(&self, input: &ControlInput) -> InputVector {
-        let d = self.model.parameters().damping;
+        let p = self.model.parameters();
+        let t = self.settings.brake_time_constant;
         let tau = InputVector::from_fn(|c, _| {
             let v = input.estimate[U + c];
-            if v.is_finite() { -d[c] * v } else { 0.0 }
+            if v.is_finite() { -(p.damping[c] + p.mass[c] / t) * v } else { 0.0 }
         });
         self.settings.limits.saturate(&tau)
     }

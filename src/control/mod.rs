@@ -217,6 +217,11 @@ pub struct MpcSettings {
     pub yaw_rate_max: f64,
     /// How the limit enters MPC-RNN's and MPC-QP's QP and NMPC's subproblems.
     pub yaw_rate: YawRateConstraint,
+    /// Correct the predicted yaw rates of the limit by the model's last one-step error
+    /// ([`YawRateBias`]).
+    pub yaw_rate_bias: bool,
+    /// T_b (s): the braking fallback decays the velocities with this time constant.
+    pub brake_time_constant: f64,
     /// How the linearization is discretized.
     pub discretization: Discretization,
     /// RK4 substeps per interval of the controller model.
@@ -244,6 +249,50 @@ impl YawRateConstraint {
     /// The penalty of a soft row, `None` for hard rows.
     pub fn penalty(self) -> Option<qp::SoftPenalty> {
         (!self.hard).then_some(self.weights)
+    }
+}
+
+/// The controller model's last one-step error in the yaw rate, d(k) = r̂(k) − r(k | k−1)
+/// with r(k | k−1) the model's prediction from x̂(k−1) under the applied u(k−1): added to every
+/// predicted yaw rate of the limit (not of the cost), as DMC's output-disturbance estimate
+/// (Cutler & Ramaker 1980; Maciejowski 2002, §2.3) is, assumed constant over the horizon. The
+/// diagonal model misses the plant's sway–yaw coupling (M₂₃, D₂₃, the m₂₃ r u Coriolis term),
+/// so a limit held exactly by the model is exceeded by the plant by that error; with the
+/// correction the plant's yaw rate stays near the limit itself. Zero after a reset, a skipped
+/// tick, or a non-finite number.
+#[derive(Debug, Clone)]
+pub struct YawRateBias {
+    model: crate::model::ControlModel,
+    ts: f64,
+    substeps: usize,
+    enabled: bool,
+    previous: Option<(u64, StateVector)>,
+}
+
+impl YawRateBias {
+    /// The correction for `settings` (zero throughout unless `settings.yaw_rate_bias`).
+    pub fn new(settings: &MpcSettings, model: crate::model::ControlModel) -> Self {
+        Self { model, ts: settings.ts, substeps: settings.substeps, enabled: settings.yaw_rate_bias, previous: None }
+    }
+
+    /// d(k) for this tick's input (which must be finite), remembering x̂(k) for the next.
+    pub fn update(&mut self, input: &ControlInput) -> f64 {
+        use crate::model::process::ProcessModel;
+        let bias = match self.previous {
+            Some((tick, x)) if self.enabled && tick + 1 == input.tick => {
+                let predicted = self.model.step(&x, &input.applied_previous, self.ts, self.substeps);
+                let d = input.estimate[crate::model::state::R] - predicted[crate::model::state::R];
+                if d.is_finite() { d } else { 0.0 }
+            }
+            _ => 0.0,
+        };
+        self.previous = Some((input.tick, input.estimate));
+        bias
+    }
+
+    /// Forgets x̂(k−1).
+    pub fn reset(&mut self) {
+        self.previous = None;
     }
 }
 

@@ -140,7 +140,7 @@ impl Supervisor {
 pub struct SwitchEvent {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
-    /// [`SwitchEvent::MANUAL`] or [`SwitchEvent::FAILOVER`].
+    /// [`SwitchEvent::MANUAL`], [`SwitchEvent::FAILOVER`] or [`SwitchEvent::FALLBACK`].
     pub reason: u32,
     /// The first tick whose command came from `to`.
     pub tick: u64,
@@ -157,10 +157,17 @@ impl SwitchEvent {
     pub const MANUAL: u32 = 0;
     /// The active controller missed a command or died; a standby's command was applied.
     pub const FAILOVER: u32 = 1;
+    /// The active controller's commands came from its fallback chain for
+    /// `mpc.failover_after_fallbacks` ticks running; a standby that solved took over.
+    pub const FALLBACK: u32 = 2;
 
-    /// `manual` or `failover`.
+    /// `manual`, `failover` or `fallback`.
     pub fn reason_name(reason: u32) -> &'static str {
-        if reason == Self::FAILOVER { "failover" } else { "manual" }
+        match reason {
+            Self::FAILOVER => "failover",
+            Self::FALLBACK => "fallback",
+            _ => "manual",
+        }
     }
 }
 

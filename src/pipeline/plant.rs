@@ -70,7 +70,8 @@ pub struct SwapRecord {
     pub from: u32,
     /// The controller applied from `tick` on.
     pub to: u32,
-    /// `manual` (a supervisor order) or `failover` (the active one missed or died).
+    /// `manual` (a supervisor order), `failover` (the active one missed or died) or
+    /// `fallback` (the active one kept falling back; see [`Selection::with_fallback_failover`]).
     pub reason: String,
     /// Wall clock when the plant applied it (ns since the Unix epoch).
     pub time_ns: u64,
@@ -88,10 +89,11 @@ pub enum Choice {
         /// Its command.
         command: Command,
     },
-    /// The active one has had none for [`FAILOVER_AFTER`] ticks running: the standby that
-    /// covered them becomes active.
+    /// The active one has had none for [`FAILOVER_AFTER`] ticks running (the standby that
+    /// covered them becomes active), or its commands came from its fallback chain for the
+    /// configured number of ticks running (the first standby that solved takes over).
     Failover {
-        /// The controller that stopped answering.
+        /// The controller that stopped answering or kept falling back.
         from: u32,
         /// The standby taking over.
         to: u32,
@@ -99,6 +101,8 @@ pub enum Choice {
         command: Command,
         /// The first tick it covered (the failover's tick).
         since: u64,
+        /// [`SwitchEvent::FAILOVER`] or [`SwitchEvent::FALLBACK`].
+        reason: u32,
     },
     /// Nobody answered: hold τ(k−1).
     Hold,
@@ -123,6 +127,10 @@ pub struct Selection {
     covering: Option<(u32, u64, u64)>,
     /// The first tick the active controller's commands applied to.
     since: u64,
+    /// M: consecutive fallback commands of the active controller that make a standby take over.
+    fallback_limit: u64,
+    /// Consecutive ticks the active controller's command came from a fallback.
+    falling_back: u64,
 }
 
 impl Selection {
@@ -137,7 +145,16 @@ impl Selection {
             planned: planned.into(),
             covering: None,
             since: 0,
+            fallback_limit: u64::MAX,
+            falling_back: 0,
         }
+    }
+
+    /// Fails over to a standby once the active controller's commands have come from its
+    /// fallback chain for `ticks` ticks running (`mpc.failover_after_fallbacks`).
+    pub fn with_fallback_failover(mut self, ticks: u64) -> Self {
+        self.fallback_limit = ticks.max(1);
+        self
     }
 
     /// The active id.
@@ -176,6 +193,7 @@ impl Selection {
             (to.filter(|&id| id != self.active)?, SwitchEvent::MANUAL)
         };
         let from = std::mem::replace(&mut self.active, to);
+        self.falling_back = 0;
         let since = match self.covering.take() {
             Some((by, first, _)) if by == to => first,
             _ => tick,
@@ -186,8 +204,19 @@ impl Selection {
 
     /// The command for tick `tick` among the valid `received` (controller id, command) pairs.
     pub fn choose(&mut self, tick: u64, received: &[(u32, Command)]) -> Choice {
+        let fell_back = |c: &Command| decode_status(c.status).is_none_or(|(_, f)| f != Fallback::None);
         if let Some((_, c)) = received.iter().find(|(id, _)| *id == self.active) {
             self.covering = None;
+            self.falling_back = if fell_back(c) { self.falling_back + 1 } else { 0 };
+            if self.falling_back >= self.fallback_limit
+                && let Some(&(to, command)) =
+                    received.iter().filter(|(id, c)| *id != self.active && !fell_back(c)).min_by_key(|(id, _)| *id)
+            {
+                let from = std::mem::replace(&mut self.active, to);
+                self.falling_back = 0;
+                self.since = tick;
+                return Choice::Failover { from, to, command, since: tick, reason: SwitchEvent::FALLBACK };
+            }
             return Choice::Active(*c);
         }
         let Some(&(by, command)) = received.iter().filter(|(id, _)| *id != self.active).min_by_key(|(id, _)| *id)
@@ -201,9 +230,10 @@ impl Selection {
         };
         if count >= FAILOVER_AFTER {
             self.covering = None;
+            self.falling_back = 0;
             let from = std::mem::replace(&mut self.active, by);
             self.since = first;
-            return Choice::Failover { from, to: by, command, since: first };
+            return Choice::Failover { from, to: by, command, since: first, reason: SwitchEvent::FAILOVER };
         }
         self.covering = Some((by, first, count));
         Choice::Covered { by, command }
@@ -299,7 +329,8 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
     let config = &options.config;
     let ts = config.scenario.ts;
     let ticks = if orders.ticks > 0 { orders.ticks } else { config.scenario.ticks };
-    let mut selection = Selection::new(&orders, &options.planned_swaps);
+    let mut selection =
+        Selection::new(&orders, &options.planned_swaps).with_fallback_failover(config.mpc.failover_after_fallbacks);
     let switch_out = services.switch.outbox()?;
     let mut files = Files::create(options)?;
     let mut vehicle = VehicleSimulator::new(config, options.seed);
@@ -452,8 +483,8 @@ pub fn run(options: &PlantOptions) -> Result<PlantReport, PipelineError> {
                 );
                 Some((command, by))
             }
-            Choice::Failover { from, to, command, since } => {
-                record_switch(&mut report, since, from, to, SwitchEvent::FAILOVER)?;
+            Choice::Failover { from, to, command, since, reason } => {
+                record_switch(&mut report, since, from, to, reason)?;
                 Some((command, to))
             }
             Choice::Hold => None,
@@ -588,7 +619,10 @@ mod tests {
         assert!(matches!(s.choose(2, &[(1, command(2))]), Choice::Active(_)), "the active is back: no switch");
         assert!(matches!(s.choose(3, &[(2, command(3))]), Choice::Covered { by: 2, .. }));
         assert!(matches!(s.choose(4, &[(2, command(4))]), Choice::Covered { by: 2, .. }));
-        assert!(matches!(s.choose(5, &[(2, command(5))]), Choice::Failover { from: 1, to: 2, since: 3, .. }));
+        assert!(matches!(
+            s.choose(5, &[(2, command(5))]),
+            Choice::Failover { from: 1, to: 2, since: 3, reason: SwitchEvent::FAILOVER, .. }
+        ));
         assert_eq!((s.active(), s.active_since()), (2, 3));
         assert!(matches!(s.choose(6, &[]), Choice::Hold));
     }
@@ -603,6 +637,46 @@ mod tests {
         assert_eq!(s.advance_to(100), None, "each applies once");
         let mut s = Selection::new(&order(1, 1, 0), &[(5, 1)]);
         assert_eq!(s.advance_to(5), None, "a swap to the active controller changes nothing");
+    }
+
+    fn fallback_command(tick: u64, fallback: Fallback) -> Command {
+        let status = crate::control::fallback::status_code(SolveStatus::MaxIterations, fallback);
+        Command { status, ..command(tick) }
+    }
+
+    #[test]
+    fn a_controller_that_keeps_falling_back_is_replaced_by_a_standby_that_solves() {
+        let mut s = Selection::new(&order(1, 1, 0), &[]).with_fallback_failover(3);
+        let both = |k, f1, f2| [(1, fallback_command(k, f1)), (2, fallback_command(k, f2))];
+        // Two fallbacks, a solved tick: the count restarts.
+        for k in 0..2 {
+            assert!(matches!(s.choose(k, &both(k, Fallback::Brake, Fallback::None)), Choice::Active(_)));
+        }
+        assert!(matches!(s.choose(2, &[(1, command(2)), (2, command(2))]), Choice::Active(_)));
+        for k in 3..5 {
+            assert!(matches!(s.choose(k, &both(k, Fallback::Qp, Fallback::None)), Choice::Active(_)));
+        }
+        // The third in a row, but the standby fell back too: nobody better to switch to.
+        assert!(matches!(s.choose(5, &both(5, Fallback::ShiftedPlan, Fallback::Brake)), Choice::Active(_)));
+        // Still falling back, and now the standby solved: it takes over from this tick.
+        match s.choose(6, &both(6, Fallback::Brake, Fallback::None)) {
+            Choice::Failover { from: 1, to: 2, since: 6, reason, .. } => assert_eq!(reason, SwitchEvent::FALLBACK),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!((s.active(), s.active_since()), (2, 6));
+        // The new active starts with a clean count.
+        assert!(matches!(s.choose(7, &both(7, Fallback::None, Fallback::Brake)), Choice::Active(_)));
+    }
+
+    #[test]
+    fn without_the_option_or_a_standby_fallbacks_never_switch() {
+        let mut plain = Selection::new(&order(1, 1, 0), &[]);
+        let mut alone = Selection::new(&order(1, 1, 0), &[]).with_fallback_failover(1);
+        for k in 0..20 {
+            let falling = fallback_command(k, Fallback::Brake);
+            assert!(matches!(plain.choose(k, &[(1, falling), (2, command(k))]), Choice::Active(_)));
+            assert!(matches!(alone.choose(k, &[(1, falling)]), Choice::Active(_)));
+        }
     }
 
     #[test]

@@ -123,7 +123,7 @@ fn cost_and_gradient(
 pub fn panoc_solve(config: &Config, input: &ControlInput) -> Result<(f64, Vec<f64>), String> {
     let settings = config.mpc_settings();
     let mut residuals = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::Analytic);
-    residuals.set_tick(input.estimate, input.reference, input.applied_previous);
+    residuals.set_tick(input.estimate, input.reference, input.applied_previous, 0.0);
     let problem_cell = RefCell::new(residuals);
     let n = 3 * settings.horizon.control;
     let lower: Vec<f64> = (0..n).map(|i| settings.limits.lower[i % 3]).collect();

@@ -9,7 +9,7 @@ pub use lm::{LeastSquares, LevenbergMarquardt, LmReport, LmSettings, OutputLimit
 pub use problem::{JacobianMethod, TrackingResiduals};
 
 use super::fallback::{Fallback, SafetyNet};
-use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus};
+use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, YawRateBias};
 use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
 use nalgebra::DVector;
@@ -44,6 +44,7 @@ pub struct Nmpc {
     lower: DVector<f64>,
     upper: DVector<f64>,
     net: SafetyNet,
+    bias: YawRateBias,
     last_report: Option<LmReport>,
 }
 
@@ -71,6 +72,7 @@ impl Nmpc {
             lower,
             upper,
             net: SafetyNet::new(settings, model, None),
+            bias: YawRateBias::new(&settings, model),
             last_report: None,
         }
     }
@@ -119,7 +121,8 @@ impl Controller for Nmpc {
         if !input.is_finite() {
             return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
-        self.problem.set_tick(input.estimate, input.reference, input.applied_previous);
+        let yaw_bias = self.bias.update(input);
+        self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
         self.initial_guess(input);
         let clock = Stopwatch::start();
         let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
@@ -140,5 +143,6 @@ impl Controller for Nmpc {
     fn reset(&mut self) {
         self.has_previous = false;
         self.net.forget();
+        self.bias.reset();
     }
 }

@@ -5,7 +5,9 @@
 //! for i ≥ Nu (move blocking). With x₀ = x̂ and x_{i+1} = RK4(x_i, u_i) over Ts,
 //!   ρ(U) = [√Q (x_i − x_ref)]_{i=1..N}            (ψ_ref on the branch nearest ψ̂)
 //!        ⊕ [√R (u_j − u_{j−1})]_{j=0..Nu−1}       (u_{−1} = u(k−1), applied)
-//!   g(U) = (r_1, …, r_N)                          (limited: |r_i| ≤ r_max)
+//!   g(U) = (r_1, …, r_N) + d                      (limited: |g_i| ≤ r_max; d the model's last
+//!                                                  one-step yaw-rate error, see
+//!                                                  [`crate::control::YawRateBias`])
 //! so ‖ρ‖² is the chapter's cost (eq. 2.34), and the solver ([`super::lm`]) adds the exact
 //! penalty ρ₁v + ρ₂v² of each excess v_i = max(0, |r_i| − r_max) — the same the QP schemes
 //! carry. The Jacobians are analytic: the state sensitivities S_i = ∂x_i/∂U propagate through
@@ -42,6 +44,7 @@ pub struct TrackingResiduals {
     estimate: StateVector,
     reference: StateVector,
     applied_previous: InputVector,
+    yaw_bias: f64,
     tangents: Vec<InputMatrix>,
     driven: Vec<bool>,
     perturbed: DVector<f64>,
@@ -64,6 +67,7 @@ impl TrackingResiduals {
             estimate: StateVector::zeros(),
             reference: StateVector::zeros(),
             applied_previous: InputVector::zeros(),
+            yaw_bias: 0.0,
             tangents: vec![InputMatrix::zeros(); nu],
             driven: vec![false; nu],
             perturbed: DVector::zeros(n),
@@ -76,11 +80,13 @@ impl TrackingResiduals {
         6 * settings.horizon.prediction + 3 * settings.horizon.control
     }
 
-    /// Sets x̂(k), x_ref and u(k−1) for the next solve.
-    pub fn set_tick(&mut self, estimate: StateVector, reference: StateVector, applied_previous: InputVector) {
+    /// Sets x̂(k), x_ref, u(k−1) and the yaw-rate correction of the limited outputs
+    /// ([`crate::control::YawRateBias`]) for the next solve.
+    pub fn set_tick(&mut self, estimate: StateVector, reference: StateVector, applied_previous: InputVector, yaw_bias: f64) {
         self.estimate = estimate;
         self.reference = reference_near(&reference, &estimate);
         self.applied_previous = applied_previous;
+        self.yaw_bias = yaw_bias;
     }
 
     /// ‖ρ(U)‖² plus the exact penalty of the yaw-rate excesses with `weights` — the NMPC's
@@ -142,7 +148,7 @@ impl TrackingResiduals {
             }
             x = self.model.step_with_tangents(&x, &ui, s.ts, s.substeps, &mut self.tangents, &self.driven);
             self.write_state_rows(i + 1, &x, r);
-            g[i] = x[R];
+            g[i] = x[R] + self.yaw_bias;
             for (l, t) in self.tangents.iter().enumerate().take(block + 1) {
                 for c in 0..3 {
                     for j in 0..6 {
@@ -213,7 +219,7 @@ impl LeastSquares for TrackingResiduals {
         for i in 0..s.horizon.prediction {
             x = self.model.step(&x, &self.input(u, i), s.ts, s.substeps);
             self.write_state_rows(i + 1, &x, r);
-            g[i] = x[R];
+            g[i] = x[R] + self.yaw_bias;
         }
         self.write_rate_rows(u, r);
     }

@@ -17,7 +17,7 @@ pub use qp::{AmplitudeRows, DenseQp, QpLayout};
 use super::condensed::{CondensedProblem, PredictionModel};
 use super::fallback::{Fallback, SafetyNet};
 use super::qp::{ActiveSetReport, ActiveSetSettings, ActiveSetSolver};
-use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, saturated_command};
+use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, YawRateBias, saturated_command};
 use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
 use nalgebra::DVector;
@@ -63,6 +63,7 @@ pub struct MpcRnn {
     has_plan: bool,
     nominal: DVector<f64>,
     net: SafetyNet,
+    bias: YawRateBias,
     last_report: Option<NetworkReport>,
     last_exact: Option<ActiveSetReport>,
 }
@@ -86,6 +87,7 @@ impl MpcRnn {
             has_plan: false,
             nominal: DVector::zeros(3 * settings.horizon.control),
             net: SafetyNet::new(settings, model, rnn.layout.rate_limit),
+            bias: YawRateBias::new(&settings, model),
             last_report: None,
             last_exact: None,
         }
@@ -185,9 +187,10 @@ impl Controller for MpcRnn {
         if !input.is_finite() {
             return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
+        let yaw_bias = self.bias.update(input);
         self.shift_plan(input);
         self.problem.build(input, self.rnn.prediction, self.nominal.as_slice());
-        self.rnn.layout.fill(&mut self.qp, &self.problem, &input.applied_previous);
+        self.rnn.layout.fill(&mut self.qp, &self.problem, &input.applied_previous, yaw_bias);
         let clock = Stopwatch::start();
         let (status, iterations, fallback) = match self.solver {
             QpSolver::Network => {
@@ -236,5 +239,6 @@ impl Controller for MpcRnn {
         self.has_plan = false;
         self.exact.reset();
         self.net.forget();
+        self.bias.reset();
     }
 }

@@ -58,8 +58,10 @@ impl QpLayout {
         (3 * control, 3 * amplitude_blocks + rate + self.yaw_rate_rows)
     }
 
-    /// Fills `qp` (sized by [`Self::dimensions`]) from the condensed problem of this tick.
-    pub fn fill(&self, qp: &mut DenseQp, problem: &CondensedProblem, applied_previous: &InputVector) {
+    /// Fills `qp` (sized by [`Self::dimensions`]) from the condensed problem of this tick;
+    /// `yaw_bias` is added to every predicted yaw rate of the limit rows
+    /// ([`crate::control::YawRateBias`]).
+    pub fn fill(&self, qp: &mut DenseQp, problem: &CondensedProblem, applied_previous: &InputVector, yaw_bias: f64) {
         let settings = problem.settings();
         let nu = settings.horizon.control;
         let moves = 3 * nu;
@@ -106,8 +108,8 @@ impl QpLayout {
             for c in 0..moves {
                 qp.e[(row, c)] = step_response[(6 * i + R, c)];
             }
-            qp.lower[row] = -settings.yaw_rate_max - free[R];
-            qp.upper[row] = settings.yaw_rate_max - free[R];
+            qp.lower[row] = -settings.yaw_rate_max - free[R] - yaw_bias;
+            qp.upper[row] = settings.yaw_rate_max - free[R] - yaw_bias;
             qp.soft[row] = soft;
             row += 1;
         }
