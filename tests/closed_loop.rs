@@ -49,7 +49,7 @@ fn sim(dir: &std::path::Path, scheme: &str, seed: u64) -> Vec<u8> {
 #[test]
 fn same_seed_gives_identical_bytes_and_other_seeds_differ() {
     let tmp = temp_dir();
-    for scheme in ["lmpc", "nmpc", "rnn"] {
+    for scheme in ["lmpc", "nmpc", "rnn", "qp"] {
         let a = sim(&tmp.path().join(format!("{scheme}-a")), scheme, 42);
         let b = sim(&tmp.path().join(format!("{scheme}-b")), scheme, 42);
         let c = sim(&tmp.path().join(format!("{scheme}-c")), scheme, 43);

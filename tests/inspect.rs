@@ -41,7 +41,7 @@ fn lockstep_run(dir: &Path, scheme: &str, ticks: u32, extra: &[&str]) {
 #[test]
 fn replay_of_every_schemes_run_is_bit_identical() {
     let tmp = Leftovers::guard();
-    for scheme in ["lmpc", "nmpc", "rnn"] {
+    for scheme in ["lmpc", "nmpc", "rnn", "qp"] {
         let run = tmp.path().join(scheme);
         lockstep_run(&run, scheme, 40, &[]);
         let (code, out, err) = auvctl(&["replay", run.to_str().unwrap()]);

@@ -27,19 +27,36 @@ fn summary(dir: &Path) -> serde_json::Value {
 #[test]
 fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
     let tmp = Leftovers::guard();
-    for scheme in ["lmpc", "nmpc", "rnn"] {
-        let sim = tmp.path().join(format!("sim-{scheme}"));
-        let run = tmp.path().join(format!("run-{scheme}"));
-        let out = run_auvctl(&["sim", "--scheme", scheme, "--seed", "11", "--out", sim.to_str().unwrap()]);
+    // The last case forces a fallback every tick (a one-step network, then the exact QP,
+    // whose cap of 2 fails whenever more rows are active: the shifted plan or the brake), so
+    // that the fallback levels travel through the wire code and the plant's record too.
+    let forced = ["--set", "rnn.max_iterations=1", "--set", "qp.max_iterations=2", "--set", "mpc.yaw_rate_max=0.05"];
+    let cases: [(&str, &[&str]); 5] =
+        [("lmpc", &[]), ("nmpc", &[]), ("rnn", &[]), ("qp", &[]), ("rnn", &forced)];
+    for (i, (scheme, extra)) in cases.into_iter().enumerate() {
+        let sim = tmp.path().join(format!("sim-{i}-{scheme}"));
+        let run = tmp.path().join(format!("run-{i}-{scheme}"));
+        let mut args = vec!["sim", "--scheme", scheme, "--seed", "11", "--out", sim.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = run_auvctl(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let out = run_auvctl(&["run", "--scheme", scheme, "--seed", "11", "--out", run.to_str().unwrap()]);
+        args[0] = "run";
+        args[6] = run.to_str().unwrap();
+        let out = run_auvctl(&args);
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let trajectory = fs::read(sim.join("trajectory.csv")).unwrap();
         assert_eq!(
-            fs::read(sim.join("trajectory.csv")).unwrap(),
+            trajectory,
             fs::read(run.join("trajectory.csv")).unwrap(),
-            "{scheme}: the pipeline must reproduce auvctl sim byte for byte"
+            "{scheme} {extra:?}: the pipeline must reproduce auvctl sim byte for byte"
         );
         assert_eq!(summary(&run)["missed_ticks"], 0);
+        if !extra.is_empty() {
+            let text = String::from_utf8(trajectory).unwrap();
+            assert!(text.contains(",max_iterations+qp\n"), "the forced run exercises fallback 1");
+            let later = text.contains("+shifted_plan\n") || text.contains("+brake\n");
+            assert!(later, "the forced run exercises fallback 2 or 3");
+        }
     }
 }
 
@@ -480,7 +497,7 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
     let report = fs::read_to_string(dir.join("report.md")).unwrap();
     let config = auvmpc::config::Config::default();
     let reference = config.scenario.setpoint_position;
-    for scheme in ["lmpc", "nmpc", "rnn"] {
+    for scheme in ["lmpc", "nmpc", "rnn", "qp"] {
         let s = &summary["schemes"][scheme];
         assert_eq!(s["seeds"], 2);
         let per_run: Vec<serde_json::Value> = (1..=2)
@@ -573,7 +590,7 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
     let dir = latest(&out, "exp1");
     let finished: Vec<_> =
         fs::read_dir(dir.join("runs")).unwrap().flatten().filter(|e| e.path().join("summary.json").exists()).collect();
-    assert!(finished.len() >= 3 && finished.len() < 24, "{} finished", finished.len());
+    assert!(finished.len() >= 3 && finished.len() < 32, "{} finished", finished.len());
     assert!(!dir.join("report.md").exists(), "no report for an unfinished experiment");
     let kept: Vec<_> = finished.iter().map(|e| fs::read(e.path().join("trajectory.csv")).unwrap()).collect();
 
@@ -597,7 +614,7 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
     assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
     let summary: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    for scheme in ["lmpc", "nmpc", "rnn"] {
+    for scheme in ["lmpc", "nmpc", "rnn", "qp"] {
         assert_eq!(summary["schemes"][scheme]["seeds"], 8);
     }
     for (entry, bytes) in finished.iter().zip(kept) {

@@ -401,13 +401,14 @@ pub struct ExperimentConfig {
 }
 
 impl Default for ExperimentConfig {
-    /// The chapter's experiment 1: the three schemes, 20 seeds, N = 9, Nu = 1 (from `[mpc]`).
+    /// The chapter's experiment 1: its three schemes and MPC-QP (the exact baseline of
+    /// MPC-RNN's QP), 20 seeds, N = 9, Nu = 1 (from `[mpc]`).
     fn default() -> Self {
         use crate::control::Scheme;
         Self {
             name: "exp1".into(),
             report: ReportKind::Tracking,
-            schemes: vec![Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn],
+            schemes: vec![Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn, Scheme::Qp],
             seeds: 20,
             first_seed: 1,
             horizons: Vec::new(),

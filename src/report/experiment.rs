@@ -573,6 +573,17 @@ fn horizons_report(
             let _ = write!(ratio, " {ours} | {published} |");
         }
         let _ = writeln!(report, "{ratio}");
+        if config.experiment.schemes.contains(&Scheme::Qp) {
+            let mut ratio = format!("| {nu} | MPC-RNN / MPC-QP (mean) |");
+            for &n in &horizons {
+                let ours = match (cell(Scheme::Rnn, n, nu), cell(Scheme::Qp, n, nu)) {
+                    (Some(a), Some(b)) => format!("{:.1}×", a.runtime_us.mean / b.runtime_us.mean),
+                    _ => "–".into(),
+                };
+                let _ = write!(ratio, " {ours} | – |");
+            }
+            let _ = writeln!(report, "{ratio}");
+        }
     }
     let _ = writeln!(report);
     growth_comment(summary, &horizons, &controls, report);
@@ -622,7 +633,7 @@ fn growth_comment(summary: &ExperimentSummary, horizons: &[usize], controls: &[u
         return;
     };
     let _ = writeln!(report, "How cost grows with N·Nu (ours, mean compute, from the smallest to the largest cell):\n");
-    for scheme in [Scheme::Nmpc, Scheme::Rnn, Scheme::Lmpc] {
+    for scheme in [Scheme::Nmpc, Scheme::Rnn, Scheme::Qp, Scheme::Lmpc] {
         if let (Some(a), Some(b)) = (mean(scheme, n0, u0), mean(scheme, n1, u1)) {
             let _ = writeln!(
                 report,
@@ -686,16 +697,16 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
     if !summary.schemes.is_empty() {
         let _ = writeln!(
             out,
-            "{:<20} {:>11} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10}",
+            "{:<28} {:>11} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10}",
             "scheme", "MSE x", "MSE y", "MSE ψ", "runtime mean", "runtime p99", "chapter", "speed-up"
         );
-        let _ = writeln!(out, "{:<20} {:>35} {:>12} {:>12}", "", "(tracking, m² m² rad²)", "(µs)", "(µs)");
+        let _ = writeln!(out, "{:<28} {:>35} {:>12} {:>12}", "", "(tracking, m² m² rad²)", "(µs)", "(µs)");
         for scheme in Scheme::ALL {
             if let Some(s) = summary.schemes.get(scheme.name()) {
                 let chapter_us = chapter::runtime_s(scheme).map(|t| t * 1e6);
                 let _ = writeln!(
                     out,
-                    "{:<20} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>10} {:>10}",
+                    "{:<28} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>10} {:>10}",
                     scheme.title(),
                     sci(s.mse_track[0]),
                     sci(s.mse_track[1]),
