@@ -370,11 +370,12 @@ mod tests {
 
     #[test]
     fn the_plans_have_the_chapters_sizes() {
-        assert_eq!(plan(&Config::default()).len(), 60);
+        // The chapter's three schemes and MPC-QP, 20 seeds each.
+        assert_eq!(plan(&Config::default()).len(), 80);
         let exp2 = crate::config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/exp2.toml"))), &[])
             .unwrap();
         let runs = plan(&exp2.config);
-        assert_eq!(runs.len(), 4 * 3 * 3 * 5);
+        assert_eq!(runs.len(), 4 * 3 * 4 * 5);
         assert!(runs.iter().all(|r| r.control_horizon <= r.horizon));
     }
 }

@@ -222,8 +222,7 @@ fn active_set_solves_every_feasible_random_qp_and_rejects_every_infeasible_one()
     let suite = random_suite();
     let mut iterations = Vec::new();
     for (k, (kind, qp, reference)) in suite.iter().enumerate() {
-        let mut solver =
-            ActiveSetSolver::with_soft_rows(ActiveSetSettings::default(), qp.variables(), qp.rows(), qp.soft_rows());
+        let mut solver = ActiveSetSolver::new(ActiveSetSettings::default(), qp.variables(), qp.rows());
         let report = solver.solve(qp);
         match reference {
             None => assert_eq!(report.status, SolveStatus::Infeasible, "QP {k} ({kind:?}): {report:?}"),
@@ -474,7 +473,7 @@ fn controllers_answer_non_finite_input_from_the_fallback_chain_never_holding_u()
     let config = calm_config();
     let (rows, _) = run_loop(&config, Scheme::Rnn, 1);
     let inputs = crate::util::recorded_inputs(&config, &rows);
-    let damping = config.model.damping;
+    let (damping, mass, brake) = (config.model.damping, config.model.mass, config.mpc.brake_time_constant);
     for scheme in Scheme::ALL {
         let mut controller = config.controller(scheme);
         for input in &inputs[..10] {
@@ -486,12 +485,14 @@ fn controllers_answer_non_finite_input_from_the_fallback_chain_never_holding_u()
         let out = controller.step(&input);
         assert_eq!((out.status, out.fallback), (SolveStatus::NumericalError, Fallback::ShiftedPlan), "{scheme}");
         assert!(out.command.iter().all(|v| v.is_finite()), "{scheme}");
-        // A NaN velocity estimate: no rollout can check a plan → brake, τ = −Dν̂ (0 where NaN).
+        // A NaN velocity estimate: no rollout can check a plan → brake, τ = −(D + M/T_b)ν̂ (0
+        // where NaN).
         let mut input = inputs[11];
         input.estimate[3] = f64::NAN;
         let out = controller.step(&input);
         assert_eq!((out.status, out.fallback), (SolveStatus::NumericalError, Fallback::Brake), "{scheme}");
-        let expected = [0.0, -damping[1] * input.estimate[4], -damping[2] * input.estimate[5]];
+        let gain = |c: usize| damping[c] + mass[c] / brake;
+        let expected = [0.0, -gain(1) * input.estimate[4], -gain(2) * input.estimate[5]];
         assert_eq!(out.command.as_slice(), &expected, "{scheme}");
         assert_ne!(out.command, input.applied_previous, "{scheme} must not hold u(k−1)");
     }

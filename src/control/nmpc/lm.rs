@@ -133,7 +133,6 @@ pub struct LevenbergMarquardt {
 impl LevenbergMarquardt {
     /// A solver for problems with `n` variables, `m` residuals and `p` limited outputs.
     pub fn new(settings: LmSettings, limit: OutputLimit, n: usize, m: usize, p: usize) -> Self {
-        let soft = if limit.penalty.is_some() { p } else { 0 };
         let qp_settings = ActiveSetSettings { tolerance: 1e-12, max_iterations: 200, warm_start: true };
         let mut subproblem = DenseQp::zeros(n, n + p);
         for i in 0..n {
@@ -156,7 +155,7 @@ impl LevenbergMarquardt {
             step: DVector::zeros(n),
             trial: DVector::zeros(n),
             subproblem,
-            qp: ActiveSetSolver::with_soft_rows(qp_settings, n, n + p, soft),
+            qp: ActiveSetSolver::new(qp_settings, n, n + p),
         }
     }
 

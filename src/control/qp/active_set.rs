@@ -1,5 +1,5 @@
-//! A dense dual active-set solver for strictly convex QPs with two-sided rows,
-//!   min ½ zᵀ W z + cᵀ z  subject to  l ≤ E z ≤ h,
+//! A dense dual active-set solver for strictly convex QPs with two-sided hard and soft rows,
+//!   min ½ zᵀ W z + cᵀ z + Σ_soft φ_i(dist(E_i z, [l_i, h_i]))  s.t.  l_i ≤ E_i z ≤ h_i (hard),
 //! after Goldfarb & Idnani, "A numerically stable dual method for solving strictly convex
 //! quadratic programs" (Math. Prog. 27, 1983), in the form of DAQP (Arnström, Bemporad &
 //! Axehill, "A dual active-set solver for embedded quadratic programming using recursive
@@ -8,30 +8,39 @@
 //! **Least-distance form.** With W = L Lᵀ, v = L⁻¹c and w = Lᵀz + v the objective is
 //! ½‖w‖² − ½‖v‖², and row i reads l_i − E_i z₀ ≤ m_iᵀ w ≤ h_i − E_i z₀ with m_i = L⁻¹E_iᵀ and
 //! z₀ = −W⁻¹c, the unconstrained minimizer. Rows are normalized, m̂_i = m_i/‖m_i‖, so that a
-//! violation of the normalized row is the W-norm distance z must move to satisfy it.
+//! violation of the normalized row is the W-norm distance z must move to satisfy it; a soft
+//! row's penalty ρ₁v + ρ₂v² becomes â v̂ + ĉ v̂² with â = ρ₁‖m_i‖, ĉ = ρ₂‖m_i‖².
 //!
-//! **Iteration** (DAQP, Algorithm 1). The iterate is a working set A (each row with the side
-//! it holds: lower, upper, or both for an equality) and dual-feasible multipliers λ_A
-//! (λ ≥ 0 on a lower side, ≤ 0 on an upper side, free on an equality). Each step solves the
-//! equality-constrained problem of A, K λ* = b̂_A with K = M̂_A M̂_Aᵀ kept as an LDLᵀ factor
-//! updated when a row enters (one forward solve) or leaves (a rank-one update of the trailing
-//! block, Gill, Golub, Murray & Saunders 1974, method C1):
+//! **Iteration** (DAQP, Algorithm 1). The iterate is a working set A — each row with its
+//! mode — and dual-feasible multipliers λ_A in the network's convention (w = M̂_Aᵀλ; λ ≥ 0 on
+//! a lower side, ≤ 0 on an upper side, free on an equality). Each step solves the
+//! equality-constrained problem of A, (K + Δ) λ* = t_A with K = M̂_A M̂_Aᵀ, kept as an LDLᵀ
+//! factor updated when a row enters (one forward solve) or leaves (a rank-one update of the
+//! trailing block, Gill, Golub, Murray & Saunders 1974, method C1):
 //! - λ* dual feasible: λ = λ*, w = M̂_Aᵀλ. If no row is violated by more than the tolerance,
 //!   z = z₀ + L⁻ᵀw is optimal; else the most violated row joins A with λ = 0.
-//! - λ* not dual feasible: λ moves toward λ* until the first multiplier reaches 0, and that
-//!   row leaves A (the dual objective does not decrease).
+//! - λ* not dual feasible: λ moves toward λ* until the first multiplier reaches the end of its
+//!   interval; that row leaves A (at 0) or changes mode (a soft row at ±â); the dual objective
+//!   does not decrease.
 //! - The joining row is linearly dependent on A (K singular, m̂_j = M̂_Aᵀp): λ moves along
 //!   (−s p, s), which leaves w unchanged and increases the dual objective, until a multiplier
-//!   of A reaches 0 and leaves. If none ever does, the dual is unbounded: the QP is
+//!   of A reaches the end of its interval. If none ever does, the dual is unbounded: the QP is
 //!   **infeasible** (the Goldfarb–Idnani test).
 //!
-//! **Warm start**: the working set of the previous solve (rows that are no longer valid or
-//! independent are skipped), with λ = 0, which is always dual feasible.
+//! **Soft rows natively.** A soft row at its bound ("kink" mode) holds exactly with
+//! λ ∈ [0, â] (lower side); its penalty is then exact. When λ would pass â the row turns
+//! *elastic*: it may be exceeded, y = b̂ − (λ − â)/(2ĉ), which adds 1/(2ĉ) to its pivot
+//! (Δ) and shifts its target by â/(2ĉ) — the slack eliminated, so a soft row costs what a hard
+//! one does, and the working set holds only the rows that bind (no s ≥ 0 rows, no slack
+//! variables). An elastic row whose λ falls back to â returns to the kink.
 //!
-//! **Solved** means: every row within ε·‖z‖_W + 1e-14·(1 + ‖z₀‖_W) of its bounds in W-norm
-//! distance (ε = `tolerance`), λ dual feasible (wrong-signed by at most ε relative), and the rows
-//! of A hold with equality (by construction): z is then the exact optimum of the QP up to
-//! rounding and that tolerance.
+//! **Warm start**: the working set of the previous solve (rows that are no longer valid or
+//! independent are skipped), with λ = 0 (or ±â for an elastic row), which is dual feasible.
+//!
+//! **Solved** means: every inactive row within ε·‖z‖_W + 1e-14·(1 + ‖z₀‖_W) of its bounds in
+//! W-norm distance (ε = `tolerance`), λ dual feasible (out of its interval by at most ε
+//! relative), and the rows of A hold their equations (by construction): z is then the exact
+//! optimum up to rounding and that tolerance.
 //!
 //! Everything runs in buffers allocated by [`ActiveSetSolver::new`]; a solve allocates nothing.
 
@@ -43,10 +52,10 @@ use nalgebra::{DMatrix, DVector};
 /// Stopping rules of [`ActiveSetSolver`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ActiveSetSettings {
-    /// ε: relative primal tolerance (W-norm distance of a violated row, relative to
-    /// max(‖z‖_W, ‖z₀‖_W)) and relative dual-sign tolerance.
+    /// ε: relative primal tolerance (W-norm distance of a violated row, relative to ‖z‖_W)
+    /// and relative dual tolerance.
     pub tolerance: f64,
-    /// Iteration cap (one iteration adds or removes one row).
+    /// Iteration cap (one iteration adds, removes or switches one row).
     pub max_iterations: u32,
     /// Start from the previous solve's working set.
     pub warm_start: bool,
@@ -63,132 +72,49 @@ impl Default for ActiveSetSettings {
 pub struct ActiveSetReport {
     /// How it ended.
     pub status: SolveStatus,
-    /// Rows added or removed.
+    /// Rows added, removed or switched.
     pub iterations: u32,
     /// Rows in the final working set.
     pub active: usize,
 }
 
+/// What a row of the working set holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Side {
+enum Mode {
     Inactive,
+    /// At its lower bound (a soft row: at the kink, λ ≤ â).
     Lower,
+    /// At its upper bound.
     Upper,
+    /// A hard equality (or a soft one at its value).
     Equality,
+    /// A soft row beyond its lower bound, λ ≥ â.
+    ElasticLower,
+    /// A soft row beyond its upper bound, λ ≤ −â.
+    ElasticUpper,
 }
 
-impl Side {
-    /// +1 where λ ≥ 0 is dual feasible, −1 where λ ≤ 0 is, 0 for a free multiplier.
-    fn sign(self) -> f64 {
-        match self {
-            Side::Lower => 1.0,
-            Side::Upper => -1.0,
-            _ => 0.0,
-        }
-    }
-}
-
-/// The solver's workspace for QPs of n variables and m rows, s of them soft.
-///
-/// A QP with soft rows is solved in its slack form ([`DenseQp::with_slacks`]: n + s variables,
-/// m + 2s rows); solution and multipliers are reported for the QP as given (a soft row's
-/// multiplier is the sum of its two slack-form rows').
+/// The solver's workspace for QPs of n variables and m rows.
 #[derive(Debug, Clone)]
 pub struct ActiveSetSolver {
-    core: Core,
-    expanded: DenseQp,
-    soft: usize,
-    solution: DVector<f64>,
-    multipliers: DVector<f64>,
-}
-
-impl ActiveSetSolver {
-    /// A workspace for n variables and m hard rows.
-    pub fn new(settings: ActiveSetSettings, n: usize, m: usize) -> Self {
-        Self::with_soft_rows(settings, n, m, 0)
-    }
-
-    /// A workspace for n variables and m rows of which `soft` are soft.
-    pub fn with_soft_rows(settings: ActiveSetSettings, n: usize, m: usize, soft: usize) -> Self {
-        let (n2, m2) = (n + soft, m + 2 * soft);
-        Self {
-            core: Core::new(settings, n2, m2),
-            expanded: DenseQp::zeros(if soft > 0 { n2 } else { 0 }, if soft > 0 { m2 } else { 0 }),
-            soft,
-            solution: DVector::zeros(n),
-            multipliers: DVector::zeros(m),
-        }
-    }
-
-    /// The settings.
-    pub fn settings(&self) -> &ActiveSetSettings {
-        &self.core.settings
-    }
-
-    /// The solution z of the last solve (the unconstrained minimizer, or zero, when it failed).
-    pub fn solution(&self) -> &DVector<f64> {
-        &self.solution
-    }
-
-    /// The multipliers u of the last solve (W z + c = Eᵀ u at a hard optimum; u_i > 0 on an
-    /// active lower bound, < 0 on an active upper one, 0 on inactive rows; for a soft row, its
-    /// penalty's subgradient, ρ₁ + 2ρ₂·excess when it is exceeded).
-    pub fn multipliers(&self) -> &DVector<f64> {
-        &self.multipliers
-    }
-
-    /// Forgets the working set: the next solve starts cold.
-    pub fn reset(&mut self) {
-        self.core.reset();
-    }
-
-    /// Solves `qp` (sized as at construction, with as many soft rows; otherwise
-    /// `numerical_error`).
-    pub fn solve(&mut self, qp: &DenseQp) -> ActiveSetReport {
-        let (n, m) = (self.solution.len(), self.multipliers.len());
-        if qp.variables() != n || qp.rows() != m || qp.soft.len() != m || qp.soft_rows() != self.soft {
-            self.solution.fill(0.0);
-            self.multipliers.fill(0.0);
-            return ActiveSetReport { status: SolveStatus::NumericalError, iterations: 0, active: 0 };
-        }
-        let report = if self.soft == 0 {
-            self.core.solve(qp)
-        } else {
-            qp.with_slacks(&mut self.expanded);
-            self.core.solve(&self.expanded)
-        };
-        self.solution.copy_from(&self.core.primal.rows(0, n));
-        // Soft row i became rows `row` (upper side) and `row + 1` (lower side).
-        let mut row = 0;
-        for i in 0..m {
-            if qp.soft[i].is_some() {
-                self.multipliers[i] = self.core.multipliers[row] + self.core.multipliers[row + 1];
-                row += 2;
-            } else {
-                self.multipliers[i] = self.core.multipliers[row];
-                row += 1;
-            }
-        }
-        report
-    }
-}
-
-/// The dual active-set iteration on a QP with hard rows.
-#[derive(Debug, Clone)]
-struct Core {
     settings: ActiveSetSettings,
     factor: QpFactor,
     rows: SparseRows,
     /// Column i: m̂_i = L⁻¹E_iᵀ / ‖L⁻¹E_iᵀ‖.
     normalized: DMatrix<f64>,
     norms: Vec<f64>,
-    side: Vec<Side>,
+    /// â and ĉ of a soft row (â = +∞ for a hard row).
+    band: Vec<f64>,
+    curvature: Vec<f64>,
+    /// b̂ of each row: (lower, upper) in the normalized least-distance form.
+    shifted: Vec<(f64, f64)>,
+    mode: Vec<Mode>,
     /// Rows of the working set in factor order.
     active: Vec<usize>,
     /// λ̂ of the working set (normalized rows), by position.
     lambda: Vec<f64>,
     target: Vec<f64>,
-    /// LDLᵀ of K: unit lower factor below the diagonal, D on it.
+    /// LDLᵀ of K + Δ: unit lower factor below the diagonal, D on it.
     ldl: DMatrix<f64>,
     column: Vec<f64>,
     direction: Vec<f64>,
@@ -198,23 +124,41 @@ struct Core {
     primal: DVector<f64>,
     values: Vec<f64>,
     multipliers: DVector<f64>,
-    warm_rows: Vec<(usize, Side)>,
+    warm_rows: Vec<(usize, Mode)>,
 }
 
 /// A pivot below this (relative to the unit diagonal of K) means the joining row is linearly
 /// dependent on the working set.
 const SINGULAR: f64 = 1e-11;
 
-impl Core {
-    fn new(settings: ActiveSetSettings, n: usize, m: usize) -> Self {
-        let cap = n + 1;
+/// A row joining (or returning to its kink) while linearly dependent on the working set.
+#[derive(Debug, Clone, Copy)]
+struct Dependent {
+    row: usize,
+    /// The mode it joins in.
+    mode: Mode,
+    /// The direction its multiplier moves: ±1.
+    sign: f64,
+    /// Its λ̂ so far.
+    multiplier: f64,
+    /// True when it joins (|λ̂| grows from 0), false when it returns to the kink (|λ̂| → 0).
+    growing: bool,
+}
+
+impl ActiveSetSolver {
+    /// A workspace for n variables and m rows (hard or soft).
+    pub fn new(settings: ActiveSetSettings, n: usize, m: usize) -> Self {
+        let cap = n + m + 1;
         Self {
             settings,
             factor: QpFactor::new(n),
             rows: SparseRows::new(m, n),
             normalized: DMatrix::zeros(n, m),
             norms: vec![0.0; m],
-            side: vec![Side::Inactive; m],
+            band: vec![f64::INFINITY; m],
+            curvature: vec![0.0; m],
+            shifted: vec![(0.0, 0.0); m],
+            mode: vec![Mode::Inactive; m],
             active: Vec::with_capacity(cap),
             lambda: Vec::with_capacity(cap),
             target: vec![0.0; cap],
@@ -231,37 +175,54 @@ impl Core {
         }
     }
 
-    fn reset(&mut self) {
-        self.active.clear();
-        self.lambda.clear();
-        self.side.fill(Side::Inactive);
+    /// The settings.
+    pub fn settings(&self) -> &ActiveSetSettings {
+        &self.settings
     }
 
-    fn solve(&mut self, qp: &DenseQp) -> ActiveSetReport {
+    /// The solution z of the last solve (the unconstrained minimizer, or zero, when it failed).
+    pub fn solution(&self) -> &DVector<f64> {
+        &self.primal
+    }
+
+    /// The multipliers u of the last solve (W z + c = Eᵀ u; u_i > 0 on an active lower bound,
+    /// < 0 on an active upper one, 0 on inactive rows; for an exceeded soft row ±(ρ₁ + 2ρ₂·excess)).
+    pub fn multipliers(&self) -> &DVector<f64> {
+        &self.multipliers
+    }
+
+    /// Forgets the working set: the next solve starts cold.
+    pub fn reset(&mut self) {
+        self.active.clear();
+        self.lambda.clear();
+        self.mode.fill(Mode::Inactive);
+    }
+
+    /// Solves `qp` (sized as at construction; otherwise `numerical_error`).
+    pub fn solve(&mut self, qp: &DenseQp) -> ActiveSetReport {
         // Remember the working set before the buffers are reused.
         self.warm_rows.clear();
         if self.settings.warm_start {
             for &i in &self.active {
-                self.warm_rows.push((i, self.side[i]));
+                self.warm_rows.push((i, self.mode[i]));
             }
         }
         self.active.clear();
         self.lambda.clear();
-        self.side.fill(Side::Inactive);
+        self.mode.fill(Mode::Inactive);
         self.multipliers.fill(0.0);
         let failed = |s: &mut Self, status| {
             s.primal.fill(0.0);
             ActiveSetReport { status, iterations: 0, active: 0 }
         };
-        if !qp.is_well_formed() {
-            return failed(self, SolveStatus::NumericalError);
-        }
-        if !self.factor.factor(&qp.w) {
+        let sized = qp.variables() == self.factor.size() && qp.rows() == self.norms.len();
+        if !sized || !qp.is_well_formed() || !self.factor.factor(&qp.w) {
             return failed(self, SolveStatus::NumericalError);
         }
         self.set_up(qp);
         self.primal.copy_from_slice(&self.unconstrained);
-        if (0..qp.rows()).any(|i| qp.lower[i] > qp.upper[i]) || self.has_infeasible_zero_row(qp) {
+        let hard = |i: usize| qp.soft[i].is_none();
+        if (0..qp.rows()).any(|i| hard(i) && (qp.lower[i] > qp.upper[i] || (self.norms[i] == 0.0 && (qp.lower[i] > 0.0 || qp.upper[i] < 0.0)))) {
             return ActiveSetReport { status: SolveStatus::Infeasible, iterations: 0, active: 0 };
         }
         self.warm_start(qp);
@@ -272,7 +233,8 @@ impl Core {
         report
     }
 
-    /// z₀ = −W⁻¹c, v = L⁻¹c, the normalized rows m̂_i and their norms.
+    /// z₀ = −W⁻¹c, v = L⁻¹c, the normalized rows m̂_i, their norms, shifted bounds and soft
+    /// weights.
     fn set_up(&mut self, qp: &DenseQp) {
         let n = qp.variables();
         self.rows.fill(&qp.e);
@@ -295,33 +257,68 @@ impl Core {
             if norm > 0.0 {
                 col /= norm;
             }
+            let offset = self.rows.dot(i, &self.unconstrained);
+            let scale = if norm > 0.0 { norm } else { 1.0 };
+            self.shifted[i] = ((qp.lower[i] - offset) / scale, (qp.upper[i] - offset) / scale);
+            (self.band[i], self.curvature[i]) = match qp.soft[i] {
+                Some(p) if norm > 0.0 => (p.l1 * norm, p.quadratic * norm * norm),
+                // A soft zero row is a constant: never violated in a way z could change.
+                Some(_) => (0.0, f64::INFINITY),
+                None => (f64::INFINITY, 0.0),
+            };
         }
     }
 
-    /// A zero row is feasible only if 0 lies within its bounds.
-    fn has_infeasible_zero_row(&self, qp: &DenseQp) -> bool {
-        (0..qp.rows()).any(|i| self.norms[i] == 0.0 && (qp.lower[i] > 0.0 || qp.upper[i] < 0.0))
+    /// The interval λ̂ of a row in `mode` must lie in.
+    fn interval(&self, i: usize, mode: Mode) -> (f64, f64) {
+        let a = self.band[i];
+        match mode {
+            Mode::Lower => (0.0, a),
+            Mode::Upper => (-a, 0.0),
+            Mode::Equality => (-a, a),
+            Mode::ElasticLower => (a, f64::INFINITY),
+            Mode::ElasticUpper => (f64::NEG_INFINITY, -a),
+            Mode::Inactive => (0.0, 0.0),
+        }
     }
 
-    /// b̂_i: the bound of `side` in the normalized least-distance form.
-    fn shifted_bound(&self, qp: &DenseQp, i: usize, side: Side) -> f64 {
-        let bound = if side == Side::Upper { qp.upper[i] } else { qp.lower[i] };
-        (bound - self.rows.dot(i, &self.unconstrained)) / self.norms[i]
+    /// The right-hand side t_i of a row of the working set.
+    fn row_target(&self, i: usize) -> f64 {
+        let (lower, upper) = self.shifted[i];
+        match self.mode[i] {
+            Mode::Upper => upper,
+            Mode::ElasticLower => lower + self.band[i] / (2.0 * self.curvature[i]),
+            Mode::ElasticUpper => upper - self.band[i] / (2.0 * self.curvature[i]),
+            _ => lower,
+        }
+    }
+
+    /// Δ_ii of a row in `mode`: 1/(2ĉ) when elastic.
+    fn elasticity(&self, i: usize, mode: Mode) -> f64 {
+        match mode {
+            Mode::ElasticLower | Mode::ElasticUpper => 1.0 / (2.0 * self.curvature[i]),
+            _ => 0.0,
+        }
     }
 
     fn warm_start(&mut self, qp: &DenseQp) {
         for k in 0..self.warm_rows.len() {
-            let (i, side) = self.warm_rows[k];
+            let (i, mode) = self.warm_rows[k];
+            let soft = qp.soft[i].is_some();
+            let two_sided = qp.lower[i] < qp.upper[i];
             let valid = self.norms[i] > 0.0
-                && match side {
-                    Side::Lower => qp.lower[i].is_finite() && qp.lower[i] < qp.upper[i],
-                    Side::Upper => qp.upper[i].is_finite() && qp.lower[i] < qp.upper[i],
-                    Side::Equality => qp.lower[i] == qp.upper[i],
-                    Side::Inactive => false,
+                && match mode {
+                    Mode::Lower => qp.lower[i].is_finite() && two_sided,
+                    Mode::Upper => qp.upper[i].is_finite() && two_sided,
+                    Mode::Equality => qp.lower[i] == qp.upper[i],
+                    Mode::ElasticLower => soft && qp.lower[i].is_finite() && self.curvature[i].is_finite(),
+                    Mode::ElasticUpper => soft && qp.upper[i].is_finite() && self.curvature[i].is_finite(),
+                    Mode::Inactive => false,
                 };
-            if valid && self.active.len() < self.factor.size() && self.append_row(i) {
-                self.side[i] = side;
-                self.lambda.push(0.0);
+            if valid && self.active.len() < self.factor.size() && self.append_row(i, mode) {
+                // The interval's end nearest 0 is dual feasible.
+                let (lo, hi) = self.interval(i, mode);
+                self.lambda.push(if lo > 0.0 { lo } else if hi < 0.0 { hi } else { 0.0 });
             }
         }
     }
@@ -329,50 +326,88 @@ impl Core {
     fn iterate(&mut self, qp: &DenseQp) -> ActiveSetReport {
         let tol = self.settings.tolerance;
         let mut iterations = 0;
-        // A row that is joining while linearly dependent on the working set: (row, side, λ̂).
-        let mut dependent: Option<(usize, Side, f64, f64)> = None;
+        // A row that is joining while linearly dependent on the working set.
+        let mut dependent: Option<Dependent> = None;
         while iterations < self.settings.max_iterations {
             iterations += 1;
-            if let Some((j, side, s, multiplier)) = dependent {
-                let Some(multiplier) = self.dependent_step(s, multiplier) else {
+            if let Some(d) = dependent {
+                let Some((multiplier, reached_end)) = self.dependent_step(d) else {
                     return ActiveSetReport { status: SolveStatus::Infeasible, iterations, active: self.active.len() };
                 };
-                dependent = Some((j, side, s, multiplier));
-                if self.append_row(j) {
-                    self.side[j] = side;
-                    self.lambda.push(multiplier);
-                    dependent = None;
-                }
+                dependent = match (reached_end, d.growing) {
+                    // Its multiplier went back to 0: the row leaves.
+                    (true, false) => None,
+                    // A soft row's multiplier reached ±â: it joins elastic (never singular).
+                    (true, true) => {
+                        let mode = if multiplier > 0.0 { Mode::ElasticLower } else { Mode::ElasticUpper };
+                        self.append_row(d.row, mode);
+                        self.lambda.push(multiplier);
+                        None
+                    }
+                    (false, _) if self.append_row(d.row, d.mode) => {
+                        self.lambda.push(multiplier);
+                        None
+                    }
+                    (false, _) => Some(Dependent { multiplier, ..d }),
+                };
                 continue;
             }
-            self.equality_multipliers(qp);
-            let blocking = self.blocking_step();
-            if let Some(position) = blocking {
-                self.remove_position(position);
+            self.equality_multipliers();
+            if let Some(position) = self.blocking_step() {
+                dependent = self.leave_or_switch(position);
                 continue;
             }
             let (norm, unconstrained_norm) = self.primal_point();
-            let Some((j, side, s)) = self.most_violated(qp, tol * norm + 1e-14 * (1.0 + unconstrained_norm)) else {
+            let Some((j, mode, s)) = self.most_violated(qp, tol * norm + 1e-14 * (1.0 + unconstrained_norm)) else {
                 return ActiveSetReport { status: SolveStatus::Solved, iterations, active: self.active.len() };
             };
-            if self.append_row(j) {
-                self.side[j] = side;
+            if self.append_row(j, mode) {
                 self.lambda.push(0.0);
             } else {
-                dependent = Some((j, side, s, 0.0));
+                dependent = Some(Dependent { row: j, mode, sign: s, multiplier: 0.0, growing: true });
             }
         }
         ActiveSetReport { status: SolveStatus::MaxIterations, iterations, active: self.active.len() }
     }
 
-    /// λ* of the working set: K λ* = b̂_A.
-    fn equality_multipliers(&mut self, qp: &DenseQp) {
+    /// The blocking row at `position` reached the end of its interval: it leaves A (at 0) or,
+    /// a soft row at ±â, changes between kink and elastic. A row back at the kink that is
+    /// linearly dependent on the others is returned, to hand its multiplier over to them.
+    fn leave_or_switch(&mut self, position: usize) -> Option<Dependent> {
+        let i = self.active[position];
+        let value = self.lambda[position];
+        let next = match self.mode[i] {
+            Mode::Lower | Mode::Upper | Mode::Equality if value != 0.0 => {
+                if value > 0.0 {
+                    Mode::ElasticLower
+                } else {
+                    Mode::ElasticUpper
+                }
+            }
+            Mode::ElasticLower => Mode::Lower,
+            Mode::ElasticUpper => Mode::Upper,
+            _ => Mode::Inactive,
+        };
+        self.remove_position(position);
+        if next == Mode::Inactive {
+            return None;
+        }
+        if self.append_row(i, next) {
+            self.lambda.push(value);
+            return None;
+        }
+        // At the kink and implied by the others: its multiplier shrinks to 0 along a direction
+        // that keeps w (and the dual objective) unchanged, or until another row blocks.
+        Some(Dependent { row: i, mode: next, sign: -value.signum(), multiplier: value, growing: false })
+    }
+
+    /// λ* of the working set: (K + Δ) λ* = t_A.
+    fn equality_multipliers(&mut self) {
         let k = self.active.len();
         for p in 0..k {
-            let i = self.active[p];
-            self.target[p] = self.shifted_bound(qp, i, self.side[i]);
+            self.target[p] = self.row_target(self.active[p]);
         }
-        // L y = b, y ← D⁻¹ y, Lᵀ x = y.
+        // L y = t, y ← D⁻¹ y, Lᵀ x = y.
         for p in 0..k {
             let mut s = self.target[p];
             for q in 0..p {
@@ -393,7 +428,8 @@ impl Core {
     }
 
     /// If λ* is dual feasible, λ ← λ* and `None`; else λ moves toward λ* until the first
-    /// multiplier reaches 0 and its position is returned.
+    /// multiplier reaches the end of its interval, and its position is returned (λ there set
+    /// exactly to that end).
     fn blocking_step(&mut self) -> Option<usize> {
         let k = self.active.len();
         let scale = self.target[..k].iter().fold(1.0f64, |a, v| a.max(v.abs()));
@@ -401,24 +437,27 @@ impl Core {
         let mut step = 1.0;
         let mut blocking = None;
         for p in 0..k {
-            let sign = self.side[self.active[p]].sign();
-            if sign != 0.0 && sign * self.target[p] < -slack {
-                // λ_p ≥ 0 in the signed sense; the segment λ + t(λ* − λ) leaves at t_p.
-                let current = sign * self.lambda[p];
-                let t = current / (current - sign * self.target[p]);
-                if t < step {
-                    step = t;
-                    blocking = Some(p);
-                }
+            let i = self.active[p];
+            let (lo, hi) = self.interval(i, self.mode[i]);
+            let (now, goal) = (self.lambda[p], self.target[p]);
+            let (t, end) = if goal < lo - slack {
+                ((now - lo).max(0.0) / (now - goal), lo)
+            } else if goal > hi + slack {
+                ((hi - now).max(0.0) / (goal - now), hi)
+            } else {
+                continue;
+            };
+            if t < step {
+                step = t;
+                blocking = Some((p, end));
             }
         }
         for p in 0..k {
             self.lambda[p] += step * (self.target[p] - self.lambda[p]);
         }
-        if let Some(p) = blocking {
-            self.lambda[p] = 0.0;
-        }
-        blocking
+        let (p, end) = blocking?;
+        self.lambda[p] = end;
+        Some(p)
     }
 
     /// w = M̂_Aᵀλ, z = z₀ + L⁻ᵀw and E z; returns (‖z‖_W, ‖z₀‖_W).
@@ -447,13 +486,13 @@ impl Core {
         (zw.sqrt(), z0w.sqrt())
     }
 
-    /// The inactive row violated most (in W-norm distance) beyond `tolerance`, with the side to
-    /// hold and the sign its multiplier takes (+1 below the lower bound, −1 above the upper).
-    fn most_violated(&self, qp: &DenseQp, tolerance: f64) -> Option<(usize, Side, f64)> {
+    /// The inactive row violated most (in W-norm distance) beyond `tolerance`, with the mode it
+    /// joins in and the sign its multiplier takes (+1 below the lower bound, −1 above the upper).
+    fn most_violated(&self, qp: &DenseQp, tolerance: f64) -> Option<(usize, Mode, f64)> {
         let mut worst = tolerance;
         let mut found = None;
         for i in 0..qp.rows() {
-            if self.side[i] != Side::Inactive || self.norms[i] == 0.0 {
+            if self.mode[i] != Mode::Inactive || self.norms[i] == 0.0 {
                 continue;
             }
             let y = self.values[i];
@@ -461,19 +500,20 @@ impl Core {
             let equality = qp.lower[i] == qp.upper[i];
             if below > worst {
                 worst = below;
-                found = Some((i, if equality { Side::Equality } else { Side::Lower }, 1.0));
+                found = Some((i, if equality { Mode::Equality } else { Mode::Lower }, 1.0));
             }
             if above > worst {
                 worst = above;
-                found = Some((i, if equality { Side::Equality } else { Side::Upper }, -1.0));
+                found = Some((i, if equality { Mode::Equality } else { Mode::Upper }, -1.0));
             }
         }
         found
     }
 
-    /// Appends row `j` to the LDLᵀ factor of K. Returns false (factor unchanged, `direction`
-    /// holding p with K p = M̂_A m̂_j) if m̂_j is linearly dependent on the working set.
-    fn append_row(&mut self, j: usize) -> bool {
+    /// Appends row `j` in `mode` to the LDLᵀ factor of K + Δ. Returns false (factor unchanged,
+    /// `direction` holding p with K p = M̂_A m̂_j) if m̂_j is linearly dependent on the working
+    /// set (only possible when not elastic). The caller pushes its λ̂.
+    fn append_row(&mut self, j: usize, mode: Mode) -> bool {
         let k = self.active.len();
         for p in 0..k {
             let i = self.active[p];
@@ -487,11 +527,12 @@ impl Core {
             }
             self.column[p] = s;
         }
-        let mut pivot = 1.0;
+        let elasticity = self.elasticity(j, mode);
+        let mut pivot = 1.0 + elasticity;
         for p in 0..k {
             pivot -= self.column[p] * self.column[p] / self.ldl[(p, p)];
         }
-        if pivot <= SINGULAR {
+        if elasticity == 0.0 && pivot <= SINGULAR {
             // p = L⁻ᵀ D⁻¹ l'.
             for p in 0..k {
                 self.direction[p] = self.column[p] / self.ldl[(p, p)];
@@ -508,44 +549,61 @@ impl Core {
         for p in 0..k {
             self.ldl[(k, p)] = self.column[p] / self.ldl[(p, p)];
         }
-        self.ldl[(k, k)] = pivot;
+        self.ldl[(k, k)] = pivot.max(f64::MIN_POSITIVE);
         self.active.push(j);
+        self.mode[j] = mode;
         true
     }
 
-    /// The step for a dependent joining row (its multiplier λ̂_j so far, growing with sign s):
-    /// λ_A ← λ_A − t s p, λ̂_j ← λ̂_j + t s, up to the first multiplier of A that reaches 0,
-    /// which leaves. Returns the new λ̂_j, or `None` if no multiplier blocks (the QP is
-    /// infeasible).
-    fn dependent_step(&mut self, s: f64, multiplier: f64) -> Option<f64> {
+    /// The step for a dependent row j (`direction` holding p with m̂_j = M̂_Aᵀp): λ_A ← λ_A − t s p,
+    /// λ̂_j ← λ̂_j + t s, which leaves w unchanged, up to the first multiplier of A that reaches
+    /// the end of its interval (it leaves or switches) or λ̂_j reaching its own end: ±â for a
+    /// growing soft row, 0 for a shrinking one. Returns (λ̂_j, whether it reached its end), or
+    /// `None` if nothing ever blocks a growing hard row: the dual is unbounded, the QP infeasible.
+    fn dependent_step(&mut self, d: Dependent) -> Option<(f64, bool)> {
         let k = self.active.len();
-        let mut step = f64::INFINITY;
+        let s = d.sign;
+        let own = if d.growing { (self.band[d.row] - d.multiplier.abs()).max(0.0) } else { d.multiplier.abs() };
+        let mut step = own;
         let mut blocking = None;
         for p in 0..k {
-            let sign = self.side[self.active[p]].sign();
+            let i = self.active[p];
+            let (lo, hi) = self.interval(i, self.mode[i]);
             let change = -s * self.direction[p];
-            if sign != 0.0 && sign * change < 0.0 {
-                let t = (sign * self.lambda[p]).max(0.0) / (-sign * change);
-                if t < step {
-                    step = t;
-                    blocking = Some(p);
-                }
+            let t = if change < 0.0 && lo.is_finite() {
+                (self.lambda[p] - lo).max(0.0) / -change
+            } else if change > 0.0 && hi.is_finite() {
+                (hi - self.lambda[p]).max(0.0) / change
+            } else {
+                continue;
+            };
+            if t < step {
+                step = t;
+                blocking = Some((p, if change < 0.0 { lo } else { hi }));
             }
         }
-        let p = blocking?;
+        if !step.is_finite() {
+            return None;
+        }
         for q in 0..k {
             self.lambda[q] -= step * s * self.direction[q];
         }
-        self.lambda[p] = 0.0;
-        self.remove_position(p);
-        Some(multiplier + step * s)
+        let Some((p, end)) = blocking else {
+            let end = if d.growing { d.multiplier + s * own } else { 0.0 };
+            return Some((end, true));
+        };
+        self.lambda[p] = end;
+        // The blocking row changes mode or leaves; one that cannot rejoin at its kink (dependent
+        // itself) stays out, and a later iteration re-adds it if it is violated.
+        let _ = self.leave_or_switch(p);
+        Some((d.multiplier + step * s, false))
     }
 
     /// Removes the row at `position` from the working set and the factor.
     fn remove_position(&mut self, position: usize) {
         let k = self.active.len();
         let row = self.active[position];
-        self.side[row] = Side::Inactive;
+        self.mode[row] = Mode::Inactive;
         // Rank-one update of the trailing block: L₂₂D₂L₂₂ᵀ + d_q l lᵀ (method C1).
         let mut alpha = self.ldl[(position, position)];
         for r in position + 1..k {
@@ -578,6 +636,7 @@ impl Core {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::qp::SoftPenalty;
 
     fn qp(w: &[f64], c: &[f64], e: &[f64], lower: &[f64], upper: &[f64]) -> DenseQp {
         let n = c.len();
@@ -625,16 +684,23 @@ mod tests {
     fn a_soft_row_holds_exactly_above_its_multiplier_and_yields_below() {
         // min ½(z − 3)² with z ≤ 1: the hard multiplier is −2.
         let mut problem = qp(&[1.0], &[-3.0], &[1.0], &[f64::NEG_INFINITY], &[1.0]);
-        problem.soft[0] = Some(crate::control::qp::SoftPenalty { l1: 5.0, quadratic: 0.5 });
-        let mut solver = ActiveSetSolver::with_soft_rows(ActiveSetSettings::default(), 1, 1, 1);
+        problem.soft[0] = Some(SoftPenalty { l1: 5.0, quadratic: 0.5 });
+        let mut solver = ActiveSetSolver::new(ActiveSetSettings::default(), 1, 1);
         assert_eq!(solver.solve(&problem).status, SolveStatus::Solved);
         assert!((solver.solution()[0] - 1.0).abs() < 1e-14, "ρ₁ = 5 > 2: exact");
         assert!((solver.multipliers()[0] + 2.0).abs() < 1e-12);
         // ρ₁ = 1 < 2: ½(z − 3)² + (z − 1) + ½(z − 1)² is least at z = 1.5.
-        problem.soft[0] = Some(crate::control::qp::SoftPenalty { l1: 1.0, quadratic: 0.5 });
+        problem.soft[0] = Some(SoftPenalty { l1: 1.0, quadratic: 0.5 });
+        for _ in 0..2 {
+            // cold (the working set changes mode) and warm
+            assert_eq!(solver.solve(&problem).status, SolveStatus::Solved);
+            assert!((solver.solution()[0] - 1.5).abs() < 1e-14, "{}", solver.solution()[0]);
+            assert!((solver.multipliers()[0] + 1.5).abs() < 1e-12, "ρ₁ + 2ρ₂·0.5");
+        }
+        // Back to a weight above the multiplier: the elastic row returns to the kink.
+        problem.soft[0] = Some(SoftPenalty { l1: 5.0, quadratic: 0.5 });
         assert_eq!(solver.solve(&problem).status, SolveStatus::Solved);
-        assert!((solver.solution()[0] - 1.5).abs() < 1e-14, "{}", solver.solution()[0]);
-        assert!((solver.multipliers()[0] + 1.5).abs() < 1e-12, "ρ₁ + 2ρ₂·0.5");
+        assert!((solver.solution()[0] - 1.0).abs() < 1e-14);
     }
 
     #[test]
@@ -642,5 +708,9 @@ mod tests {
         let problem = qp(&[1.0, 0.0, 0.0, 1.0], &[1.0, -1.0], &[1.0, 1.0, 1.0, 1.0], &[0.0, 2.0], &[1.0, 3.0]);
         let mut solver = ActiveSetSolver::new(ActiveSetSettings::default(), 2, 2);
         assert_eq!(solver.solve(&problem).status, SolveStatus::Infeasible);
+        // Soft, they are feasible: the excess is split at the least penalty.
+        let mut soft = problem.clone();
+        soft.soft[1] = Some(SoftPenalty { l1: 1.0, quadratic: 1.0 });
+        assert_eq!(solver.solve(&soft).status, SolveStatus::Solved);
     }
 }

@@ -72,7 +72,6 @@ impl MpcRnn {
     /// Allocates the workspace for the settings' horizon and layout.
     pub fn new(settings: MpcSettings, rnn: RnnSettings, model: ControlModel, solver: QpSolver) -> Self {
         let (n, m) = rnn.layout.dimensions(settings.horizon.prediction, settings.horizon.control);
-        let soft = if rnn.layout.yaw_rate.penalty().is_some() { rnn.layout.yaw_rate_rows } else { 0 };
         Self {
             settings,
             rnn,
@@ -80,7 +79,7 @@ impl MpcRnn {
             problem: CondensedProblem::new(settings, model),
             qp: DenseQp::zeros(n, m),
             network: DualNetwork::new(rnn.network, n, m),
-            exact: ActiveSetSolver::with_soft_rows(rnn.active_set, n, m, soft),
+            exact: ActiveSetSolver::new(rnn.active_set, n, m),
             multipliers: DVector::zeros(m),
             solution: DVector::zeros(n),
             plan: DVector::zeros(3 * settings.horizon.control),
