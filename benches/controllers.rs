@@ -4,15 +4,19 @@
 //! Run: `cargo bench --bench controllers` (release; run alone, the machine is shared).
 //! Every controller bench replays the estimates of a recorded closed loop of its own scheme
 //! tick by tick, so warm starts evolve as in the loop. `controller::*` is one tick of
-//! linearize + predict + solve; `solver::*` is the QP solve alone (the network and Clarabel
-//! on the QPs those ticks produced) and OpEn's PANOC on the NMPC's problems.
+//! linearize + predict + solve; `solver::*` is the QP solve alone — the network, the
+//! active-set solver and Clarabel on the same QPs, those MPC-QP's loop produced, each
+//! warm-started tick to tick where it can be — and OpEn's PANOC on the NMPC's problems.
+//! `constrained` is the constrained loop: τ limits ±5 N / ±0.5 N·m,
+//! `mpc.yaw_rate_max = 0.05`, `mpc.control_horizon = 3` (N = 9).
 
 #[path = "../tests/support/reference.rs"]
 mod reference;
 
 use auvmpc::config::Config;
+use auvmpc::control::qp::ActiveSetSolver;
 use auvmpc::control::rnn::{DenseQp, DualNetwork};
-use auvmpc::control::{AnyController, ControlInput, Controller, Scheme};
+use auvmpc::control::{ControlInput, Controller, Scheme};
 use auvmpc::estimate::{Estimator, Sensor};
 use auvmpc::record::TrajectoryRow;
 use auvmpc::rng::{Stream, stream};
@@ -28,12 +32,19 @@ fn main() {
 }
 
 const CASES: [&str; 2] = ["N9_Nu1", "N11_Nu5"];
+const QP_CASES: [&str; 3] = ["N9_Nu1", "N11_Nu5", "constrained"];
 
 fn config(case: &str) -> Config {
     let mut c = Config::default();
     (c.mpc.horizon, c.mpc.control_horizon) = match case {
         "N9_Nu1" => (9, 1),
         "N11_Nu5" => (11, 5),
+        "constrained" => {
+            c.plant.tau_min = [-5.0, -5.0, -0.5];
+            c.plant.tau_max = [5.0, 5.0, 0.5];
+            c.mpc.yaw_rate_max = 0.05;
+            (9, 3)
+        }
         other => panic!("unknown case {other}"),
     };
     c
@@ -79,10 +90,17 @@ mod controller {
         replay(bencher, case, Scheme::Nmpc);
     }
 
-    /// MPC-RNN: rollout with sensitivities, QP build, dual network.
+    /// MPC-RNN: rollout with sensitivities, QP build, dual network (and the exact QP when
+    /// the network fails).
     #[divan::bench(args = CASES)]
     fn rnn(bencher: Bencher, case: &str) {
         replay(bencher, case, Scheme::Rnn);
+    }
+
+    /// MPC-QP: the same, with the dual active-set solver.
+    #[divan::bench(args = CASES)]
+    fn qp(bencher: Bencher, case: &str) {
+        replay(bencher, case, Scheme::Qp);
     }
 }
 
@@ -120,21 +138,21 @@ mod estimator {
 mod solver {
     use super::*;
 
-    /// The QPs MPC-RNN solved in its recorded loop, with the multipliers it started from.
+    /// The QPs of MPC-QP's recorded loop (the exact solutions, so the sequence is the same for
+    /// every solver).
     fn captured_qps(config: &Config) -> Vec<DenseQp> {
-        let mut closed_loop = ClosedLoop::new(config, Scheme::Rnn, 1, 1);
+        let mut closed_loop = ClosedLoop::new(config, Scheme::Qp, 1, 1);
         let mut qps = Vec::new();
         while !closed_loop.finished() {
             closed_loop.step(config.scenario.ts);
-            if let AnyController::Rnn(rnn) = closed_loop.controller() {
-                qps.push(rnn.qp().clone());
-            }
+            qps.push(closed_loop.controller().qp_controller().expect("a QP scheme").qp().clone());
         }
         qps
     }
 
-    /// The recurrent network alone, warm-started tick to tick as in the loop.
-    #[divan::bench(args = CASES)]
+    /// The recurrent network alone, warm-started tick to tick as in the loop (its default
+    /// stopping rule and cap: a tick it does not solve costs the cap).
+    #[divan::bench(args = QP_CASES)]
     fn network(bencher: Bencher, case: &str) {
         let config = config(case);
         let qps = captured_qps(&config);
@@ -148,8 +166,22 @@ mod solver {
         });
     }
 
+    /// The dual active-set solver, warm-started from the previous working set.
+    #[divan::bench(args = QP_CASES)]
+    fn active_set(bencher: Bencher, case: &str) {
+        let config = config(case);
+        let qps = captured_qps(&config);
+        let mut solver = ActiveSetSolver::new(config.rnn_settings().active_set, qps[0].variables(), qps[0].rows());
+        let mut k = 0;
+        bencher.bench_local(|| {
+            let qp = &qps[k % qps.len()];
+            k += 1;
+            solver.solve(divan::black_box(qp))
+        });
+    }
+
     /// Clarabel (interior point, tolerances 1e-10) on the same QPs.
-    #[divan::bench(args = CASES)]
+    #[divan::bench(args = QP_CASES)]
     fn clarabel(bencher: Bencher, case: &str) {
         let qps = captured_qps(&config(case));
         let mut k = 0;

@@ -1,42 +1,70 @@
 //! Levenberg–Marquardt NMPC against OpEn's PANOC on closed-loop problems.
 
+use crate::reference::compass_search;
 use crate::util::{calm_config, panoc_solve, recorded_inputs, run_loop};
 use auvmpc::config::Config;
 use auvmpc::control::nmpc::{JacobianMethod, LeastSquares, TrackingResiduals};
 use auvmpc::control::{AnyController, Controller, Scheme, SolveStatus};
 use nalgebra::{DMatrix, DVector};
 
-fn check_against_panoc(config: &Config, seed: u64) -> usize {
+/// LM's solution of every tick of a closed loop against two independent optimizers of the
+/// same merit Φ (tracking cost plus the yaw-rate limit's exact penalty): OpEn's PANOC from
+/// u(k−1), where it converges (it is built for smooth costs; where the limit binds Φ has a kink
+/// and its line search can fail), and a compass search from LM's own point on every tick,
+/// which needs no smoothness and must find nothing better. Returns the inputs on a bound and
+/// the ticks PANOC solved.
+fn check_against_references(config: &Config, seed: u64, panoc: bool) -> (usize, usize) {
     let (rows, _) = run_loop(config, Scheme::Nmpc, seed);
     let mut controller = config.controller(Scheme::Nmpc);
     let limits = config.input_limits();
-    let mut at_bound = 0;
-    let mut worst = f64::NEG_INFINITY;
+    let (mut at_bound, mut compared) = (0, 0);
+    let (mut worst_panoc, mut worst_compass) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     for (k, input) in recorded_inputs(config, &rows).iter().enumerate() {
         let out = controller.step(input);
         assert_eq!(out.status, SolveStatus::Solved, "tick {k}");
         let AnyController::Nmpc(nmpc) = &controller else { unreachable!() };
         let lm_cost = nmpc.last_report().expect("solved").cost;
-        let decision = nmpc.decision();
+        let decision = nmpc.decision().clone();
         for (i, &u) in decision.iter().enumerate() {
-            // Bounds hold exactly: the projection clamps, so no tolerance.
+            // Bounds hold exactly: the box is part of every step's subproblem, no tolerance.
             assert!(u >= limits.lower[i % 3] && u <= limits.upper[i % 3], "tick {k}: U[{i}] = {u} outside the box");
             at_bound += usize::from(u == limits.lower[i % 3] || u == limits.upper[i % 3]);
         }
-        let (open_cost, _) = panoc_solve(config, input).unwrap_or_else(|e| panic!("tick {k}: {e}"));
-        worst = worst.max((lm_cost - open_cost) / open_cost.max(1e-12));
-        // 1e-6 relative: the issue's bar. LM may end marginally below PANOC; only LM being
+        // 1e-6 relative: the issue's bar. LM may end marginally below a reference; only LM being
         // worse counts.
-        let gap = (lm_cost - open_cost) / open_cost.max(1e-12);
-        assert!(gap <= 1e-6, "tick {k}: LM cost {lm_cost} vs PANOC {open_cost} (relative {gap:e})");
+        if let Some(Ok((open_cost, _))) = panoc.then(|| panoc_solve(config, input)) {
+            let gap = (lm_cost - open_cost) / open_cost.max(1e-12);
+            worst_panoc = worst_panoc.max(gap);
+            assert!(gap <= 1e-6, "tick {k}: LM cost {lm_cost} vs PANOC {open_cost} (relative {gap:e})");
+            compared += 1;
+        }
+        let (compass_cost, _) = compass_search(config, input, decision.as_slice());
+        let gap = (lm_cost - compass_cost) / compass_cost.max(1e-12);
+        worst_compass = worst_compass.max(gap);
+        assert!(gap <= 1e-6, "tick {k}: LM cost {lm_cost} vs compass search {compass_cost} (relative {gap:e})");
     }
-    eprintln!("largest (LM − PANOC)/PANOC cost over {} ticks: {worst:e}; {at_bound} inputs on a bound", rows.len());
-    at_bound
+    eprintln!(
+        "largest relative cost excess of LM over {} ticks: PANOC {worst_panoc:e} (on {compared} ticks), compass \
+         search {worst_compass:e}; {at_bound} inputs on a bound",
+        rows.len()
+    );
+    (at_bound, compared)
 }
 
 #[test]
 fn lm_cost_matches_panoc_on_closed_loop_problems() {
-    check_against_panoc(&calm_config(), 6);
+    let (_, compared) = check_against_references(&calm_config(), 6, true);
+    assert!(compared >= 90, "PANOC converged on only {compared} of 100 ticks");
+}
+
+#[test]
+fn lm_holds_the_yaw_rate_limit_where_it_binds_and_matches_the_compass_search() {
+    // r_max = 0.05 binds on most ticks: Φ has its exact-penalty kink at the solution, where
+    // PANOC's line search fails or stalls (it converged on 32 of 100 ticks, slowly), so only the
+    // compass search checks it.
+    let mut config = calm_config();
+    config.mpc.yaw_rate_max = 0.05;
+    check_against_references(&config, 6, false);
 }
 
 #[test]
@@ -46,7 +74,7 @@ fn lm_cost_matches_panoc_with_active_bounds_and_longer_horizons() {
     config.mpc.control_horizon = 3;
     config.plant.tau_min = [-30.0, -30.0, -3.0];
     config.plant.tau_max = [30.0, 30.0, 3.0];
-    let at_bound = check_against_panoc(&config, 7);
+    let (at_bound, _) = check_against_references(&config, 7, true);
     assert!(at_bound >= 10, "only {at_bound} decision entries on a bound: the test would not exercise the box");
 }
 

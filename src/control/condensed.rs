@@ -11,7 +11,7 @@ use super::{ControlInput, MpcSettings};
 use crate::model::control_model::ControlModel;
 use crate::model::discretize::{DiscreteModel, discretize};
 use crate::model::process::ProcessModel;
-use crate::model::state::{InputMatrix, InputVector, StateMatrix};
+use crate::model::state::{InputMatrix, InputVector};
 use crate::model::state::{StateVector, reference_near};
 use crate::predict::{StepResponse, affine_free_response, nonlinear_free_response};
 use nalgebra::{DMatrix, DVector};
@@ -46,12 +46,9 @@ pub struct CondensedProblem {
     linearization: DiscreteModel,
     step_response: StepResponse,
     free_response: Vec<StateVector>,
-    transitions: Vec<StateMatrix>,
-    input_sensitivities: Vec<InputMatrix>,
+    tangents: Vec<InputMatrix>,
+    driven: Vec<bool>,
     tracking_error: DVector<f64>,
-    sqrt_state_weight: [f64; 6],
-    weighted_step_response: DMatrix<f64>,
-    weighted_error: DVector<f64>,
     hessian: DMatrix<f64>,
     gradient: DVector<f64>,
 }
@@ -67,12 +64,9 @@ impl CondensedProblem {
             linearization: DiscreteModel { a: Default::default(), b: Default::default(), offset: Default::default() },
             step_response: StepResponse::new(settings.horizon),
             free_response: vec![StateVector::zeros(); n],
-            transitions: vec![StateMatrix::zeros(); n],
-            input_sensitivities: vec![InputMatrix::zeros(); n],
+            tangents: vec![InputMatrix::zeros(); nu],
+            driven: vec![false; nu],
             tracking_error: DVector::zeros(6 * n),
-            sqrt_state_weight: settings.state_weight.map(f64::sqrt),
-            weighted_step_response: DMatrix::zeros(6 * n, 3 * nu),
-            weighted_error: DVector::zeros(6 * n),
             hessian: DMatrix::zeros(3 * nu, 3 * nu),
             gradient: DVector::zeros(3 * nu),
         }
@@ -88,10 +82,11 @@ impl CondensedProblem {
     pub fn build(&mut self, input: &ControlInput, prediction: PredictionModel, nominal: &[f64]) {
         let s = &self.settings;
         let ubar = input.applied_previous;
-        let a_c = self.model.state_jacobian(&input.estimate);
-        let b_c = self.model.input_jacobian();
-        let f0 = self.model.derivative(&input.estimate, &ubar);
-        self.linearization = discretize(&a_c, &b_c, &f0, s.ts, s.discretization);
+        if matches!(prediction, PredictionModel::Affine | PredictionModel::CurrentPoint) {
+            let (f0, a_c) = self.model.derivative_and_jacobian(&input.estimate, &ubar);
+            let b_c = self.model.input_jacobian();
+            self.linearization = discretize(&a_c, &b_c, &f0, s.ts, s.discretization);
+        }
         match prediction {
             PredictionModel::Affine => {
                 self.step_response.fill(&self.linearization.a, &self.linearization.b);
@@ -102,20 +97,27 @@ impl CondensedProblem {
                 nonlinear_free_response(&self.model, &input.estimate, &ubar, s.ts, s.substeps, &mut self.free_response)
             }
             PredictionModel::FreeTrajectory | PredictionModel::PlannedTrajectory => {
+                // G block (i, l) = ∂x_{i+1}/∂ΔU_l by forward-mode RK4 tangents: move l drives the
+                // input of every step i ≥ l.
                 let planned = prediction == PredictionModel::PlannedTrajectory;
                 let mut x = input.estimate;
                 let mut u = ubar;
+                for t in self.tangents.iter_mut() {
+                    t.fill(0.0);
+                }
                 for i in 0..s.horizon.prediction {
                     if planned && i < s.horizon.control {
                         u += InputVector::new(nominal[3 * i], nominal[3 * i + 1], nominal[3 * i + 2]);
                     }
-                    let (next, phi_x, phi_u) = self.model.step_with_sensitivities(&x, &u, s.ts, s.substeps);
-                    self.transitions[i] = phi_x;
-                    self.input_sensitivities[i] = phi_u;
-                    self.free_response[i] = next;
-                    x = next;
+                    for (l, d) in self.driven.iter_mut().enumerate() {
+                        *d = l <= i;
+                    }
+                    x = self.model.step_with_tangents(&x, &u, s.ts, s.substeps, &mut self.tangents, &self.driven);
+                    self.free_response[i] = x;
+                    for (l, t) in self.tangents.iter().enumerate() {
+                        self.step_response.set_block(i, l, t);
+                    }
                 }
-                self.step_response.fill_time_varying(&self.transitions, &self.input_sensitivities);
                 if planned {
                     // X_free = X(ΔU⁰) − G ΔU⁰
                     let g = self.step_response.matrix();
@@ -134,25 +136,48 @@ impl CondensedProblem {
         let reference = reference_near(&input.reference, &input.estimate);
         for (i, x) in self.free_response.iter().enumerate() {
             for j in 0..6 {
-                let e = reference[j] - x[j];
-                self.tracking_error[6 * i + j] = e;
-                self.weighted_error[6 * i + j] = self.sqrt_state_weight[j] * e;
+                self.tracking_error[6 * i + j] = reference[j] - x[j];
             }
         }
+        self.weigh();
+    }
+
+    /// H = GᵀQ̄G + R̄ and g = GᵀQ̄e, summed over the rows of G that can be nonzero: block (i, l)
+    /// of G is zero for l > i (move l acts from step l on), so the blocks of moves a ≤ b meet
+    /// only on steps i ≥ b.
+    fn weigh(&mut self) {
+        let s = &self.settings;
+        let (n, nu) = (s.horizon.prediction, s.horizon.control);
         let g = self.step_response.matrix();
-        for r in 0..g.nrows() {
-            let w = self.sqrt_state_weight[r % 6];
-            for c in 0..g.ncols() {
-                self.weighted_step_response[(r, c)] = w * g[(r, c)];
+        let q = s.state_weight;
+        self.hessian.fill(0.0);
+        for a in 0..3 * nu {
+            for b in a..3 * nu {
+                let first = b / 3;
+                let mut sum = 0.0;
+                for i in first..n {
+                    for j in 0..6 {
+                        let r = 6 * i + j;
+                        sum += q[j] * g[(r, a)] * g[(r, b)];
+                    }
+                }
+                self.hessian[(a, b)] = sum;
+                self.hessian[(b, a)] = sum;
             }
+            let mut sum = 0.0;
+            for i in a / 3..n {
+                for j in 0..6 {
+                    let r = 6 * i + j;
+                    sum += q[j] * g[(r, a)] * self.tracking_error[r];
+                }
+            }
+            self.gradient[a] = sum;
         }
-        self.weighted_step_response.tr_mul_to(&self.weighted_step_response, &mut self.hessian);
-        for l in 0..s.horizon.control {
+        for l in 0..nu {
             for j in 0..3 {
                 self.hessian[(3 * l + j, 3 * l + j)] += s.input_rate_weight[j];
             }
         }
-        self.gradient.gemv_tr(1.0, &self.weighted_step_response, &self.weighted_error, 0.0);
     }
 
     /// H = GᵀQ̄G + R̄.

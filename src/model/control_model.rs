@@ -93,6 +93,58 @@ impl ProcessModel for ControlModel {
         a
     }
 
+    /// A T over the 16 entries A_c can have (rows x, y: ψ, u, v; ψ: r; u, v, r: u, v, r),
+    /// summed in the dense product's order, so the result equals `a * t`.
+    #[inline]
+    fn jacobian_product(&self, a: &StateMatrix, t: &InputMatrix) -> InputMatrix {
+        let mut out = InputMatrix::zeros();
+        for c in 0..3 {
+            let (tp, tu, tv, tr) = (t[(PSI, c)], t[(U, c)], t[(V, c)], t[(R, c)]);
+            out[(X, c)] = a[(X, PSI)] * tp + a[(X, U)] * tu + a[(X, V)] * tv;
+            out[(Y, c)] = a[(Y, PSI)] * tp + a[(Y, U)] * tu + a[(Y, V)] * tv;
+            out[(PSI, c)] = a[(PSI, R)] * tr;
+            for row in [U, V, R] {
+                out[(row, c)] = a[(row, U)] * tu + a[(row, V)] * tv + a[(row, R)] * tr;
+            }
+        }
+        out
+    }
+
+    /// Both, with one sin/cos.
+    #[inline]
+    fn derivative_and_jacobian(&self, x: &StateVector, tau: &InputVector) -> (StateVector, StateMatrix) {
+        let [mu, mv, mr] = self.p.mass;
+        let [du, dv, dr] = self.p.damping;
+        let (s, c) = x[PSI].sin_cos();
+        let (u, v, r) = (x[U], x[V], x[R]);
+        let f = StateVector::from_column_slice(&[
+            u * c - v * s,
+            u * s + v * c,
+            r,
+            (tau[0] + mv * v * r - du * u) / mu,
+            (tau[1] - mu * u * r - dv * v) / mv,
+            (tau[2] - (mv - mu) * u * v - dr * r) / mr,
+        ]);
+        let mut a = StateMatrix::zeros();
+        a[(X, PSI)] = -u * s - v * c;
+        a[(X, U)] = c;
+        a[(X, V)] = -s;
+        a[(Y, PSI)] = u * c - v * s;
+        a[(Y, U)] = s;
+        a[(Y, V)] = c;
+        a[(PSI, R)] = 1.0;
+        a[(U, U)] = -du / mu;
+        a[(U, V)] = mv * r / mu;
+        a[(U, R)] = mv * v / mu;
+        a[(V, U)] = -mu * r / mv;
+        a[(V, V)] = -dv / mv;
+        a[(V, R)] = -mu * u / mv;
+        a[(R, U)] = -(mv - mu) * v / mr;
+        a[(R, V)] = -(mv - mu) * u / mr;
+        a[(R, R)] = -dr / mr;
+        (f, a)
+    }
+
     /// B_c = ∂f/∂τ = [0; diag(1/m_u, 1/m_v, 1/m_r)] (the seed's B_k).
     #[inline]
     fn input_jacobian(&self) -> InputMatrix {
@@ -177,6 +229,25 @@ mod tests {
                 // τ is O(100): step 1e-4 is relative 1e-6.
                 assert_close(&phi_u, j, &central(|t| m.step(&x, t, 0.2, 2), &tau, j, 1e-4), 1e-9);
             }
+        }
+    }
+
+    #[test]
+    fn the_sparse_product_equals_the_dense_one() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let t = InputMatrix::from_fn(|i, j| (i as f64 - 2.5) * 0.7 + j as f64 * 0.3);
+        for x in sample_states() {
+            let a = m.state_jacobian(&x);
+            assert!((m.jacobian_product(&a, &t) - a * t).amax() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn the_joint_evaluation_equals_the_separate_ones() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(120.0, -40.0, 7.0);
+        for x in sample_states() {
+            assert_eq!(m.derivative_and_jacobian(&x, &tau), (m.derivative(&x, &tau), m.state_jacobian(&x)));
         }
     }
 

@@ -15,6 +15,18 @@ pub trait ProcessModel {
     /// B_c = ∂f/∂τ (constant because f is affine in τ).
     fn input_jacobian(&self) -> InputMatrix;
 
+    /// A T for A = [`Self::state_jacobian`] at some state (a model may exploit A's zeros).
+    #[inline]
+    fn jacobian_product(&self, a: &StateMatrix, t: &InputMatrix) -> InputMatrix {
+        a * t
+    }
+
+    /// f(x, τ) and A_c(x) together (a model may share work between them, e.g. sin ψ, cos ψ).
+    #[inline]
+    fn derivative_and_jacobian(&self, x: &StateVector, tau: &InputVector) -> (StateVector, StateMatrix) {
+        (self.derivative(x, tau), self.state_jacobian(x))
+    }
+
     /// x after `ts` seconds with τ held, by `substeps` RK4 steps.
     #[inline]
     fn step(&self, x: &StateVector, tau: &InputVector, ts: f64, substeps: usize) -> StateVector {
@@ -88,23 +100,20 @@ pub trait ProcessModel {
         let b = self.input_jacobian();
         let mut state = *x;
         for _ in 0..substeps {
-            let k1 = self.derivative(&state, tau);
-            let s2 = state + k1 * (0.5 * h);
-            let k2 = self.derivative(&s2, tau);
-            let s3 = state + k2 * (0.5 * h);
-            let k3 = self.derivative(&s3, tau);
-            let s4 = state + k3 * h;
-            let k4 = self.derivative(&s4, tau);
-            let stages = [self.state_jacobian(&state), self.state_jacobian(&s2), self.state_jacobian(&s3), self.state_jacobian(&s4)];
+            let (k1, a1) = self.derivative_and_jacobian(&state, tau);
+            let (k2, a2) = self.derivative_and_jacobian(&(state + k1 * (0.5 * h)), tau);
+            let (k3, a3) = self.derivative_and_jacobian(&(state + k2 * (0.5 * h)), tau);
+            let (k4, a4) = self.derivative_and_jacobian(&(state + k3 * h), tau);
+            let stages = [a1, a2, a3, a4];
             for (t, &drive) in tangents.iter_mut().zip(driven) {
                 if !drive && t.iter().all(|v| *v == 0.0) {
                     continue;
                 }
                 let input = if drive { b } else { InputMatrix::zeros() };
-                let d1 = stages[0] * *t + input;
-                let d2 = stages[1] * (*t + d1 * (0.5 * h)) + input;
-                let d3 = stages[2] * (*t + d2 * (0.5 * h)) + input;
-                let d4 = stages[3] * (*t + d3 * h) + input;
+                let d1 = self.jacobian_product(&stages[0], t) + input;
+                let d2 = self.jacobian_product(&stages[1], &(*t + d1 * (0.5 * h))) + input;
+                let d3 = self.jacobian_product(&stages[2], &(*t + d2 * (0.5 * h))) + input;
+                let d4 = self.jacobian_product(&stages[3], &(*t + d3 * h)) + input;
                 *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
             }
             state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);

@@ -32,28 +32,15 @@ impl StepResponse {
         &self.matrix
     }
 
-    /// The step-response coefficients S_0 … S_{N−1} ([`Self::fill`]), or the per-step input
-    /// sensitivities ([`Self::fill_time_varying`]).
+    /// The step-response coefficients S_0 … S_{N−1} of the last [`Self::fill`].
     pub fn coefficients(&self) -> &[InputMatrix] {
         &self.coefficients
     }
 
-    /// Rebuilds G for a time-varying linearization along a trajectory, with
-    /// `transitions[i]` = ∂x_{i+1}/∂x_i and `inputs[i]` = ∂x_{i+1}/∂u_i:
-    /// block (i, l) = Σ_{q=l..i} (Π_{p=q+1..i} ∂x_{p+1}/∂x_p) ∂x_{q+1}/∂u_q, built by the
-    /// recursion block(l, l) = inputs[l], block(i, l) = transitions[i]·block(i−1, l) + inputs[i].
-    /// For constant (A_d, B_d) it equals [`Self::fill`].
-    pub fn fill_time_varying(&mut self, transitions: &[StateMatrix], inputs: &[InputMatrix]) {
-        for l in 0..self.horizon.control {
-            let mut block = InputMatrix::zeros();
-            for i in 0..self.horizon.prediction {
-                if i >= l {
-                    block = transitions[i] * block + inputs[i];
-                }
-                self.matrix.fixed_view_mut::<6, 3>(6 * i, 3 * l).copy_from(&block);
-            }
-        }
-        self.coefficients.copy_from_slice(&inputs[..self.horizon.prediction]);
+    /// Sets block (i, l) of G (∂x_{i+1}/∂ΔU_l), for G built from a rollout's tangents.
+    #[inline]
+    pub fn set_block(&mut self, i: usize, l: usize, block: &InputMatrix) {
+        self.matrix.fixed_view_mut::<6, 3>(6 * i, 3 * l).copy_from(block);
     }
 
     /// Rebuilds G from A_d and B_d: S_0 = B_d, S_j = S_{j−1} + A_dʲ B_d.

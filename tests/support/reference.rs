@@ -97,7 +97,10 @@ fn cost_and_gradient(
     let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, n));
     let (mut g, mut gj) = (DVector::zeros(k), DMatrix::zeros(k, n));
     p.residual_and_jacobian(&clamped, &mut r, &mut j, &mut g, &mut gj);
-    let outside = DVector::from_fn(n, |i, _| u[i] - clamped[i]);
+    // Clipped so that the extension stays finite for the line search's wildest candidates
+    // (a piecewise-linear penalty makes PANOC's Lipschitz estimate small and its trial steps
+    // long); it is zero on the box either way.
+    let outside = DVector::from_fn(n, |i, _| (u[i] - clamped[i]).clamp(-1e6, 1e6));
     let (max, weights) = limit;
     let excess = |v: f64| (v.abs() - max).max(0.0);
     if let Some(out) = gradient {
@@ -151,4 +154,41 @@ pub fn panoc_solve(config: &Config, input: &ControlInput) -> Result<(f64, Vec<f6
         return Err(format!("PANOC did not converge: {status:?}"));
     }
     Ok((cost_and_gradient(&problem_cell, box_bounds, &u, None), u))
+}
+
+/// A derivative-free check of the NMPC solution that needs no smoothness: compass search
+/// (Kolda, Lewis & Torczon, SIAM Review 45(3), 2003, §3) on the merit Φ of the tick, from
+/// `start`, polling ±step along each coordinate (clamped to the box), halving the step when
+/// no poll improves, down to 1e-7·max(1, |U|). It finds the exact penalty's kinks as well as
+/// smooth minima; started at a local minimizer it moves by less than its final step. Returns
+/// the best cost and point.
+pub fn compass_search(config: &Config, input: &ControlInput, start: &[f64]) -> (f64, Vec<f64>) {
+    let settings = config.mpc_settings();
+    let mut residuals = TrackingResiduals::new(settings, config.control_model(), JacobianMethod::Analytic);
+    residuals.set_tick(input.estimate, input.reference, input.applied_previous, 0.0);
+    let n = start.len();
+    let lower: Vec<f64> = (0..n).map(|i| settings.limits.lower[i % 3]).collect();
+    let upper: Vec<f64> = (0..n).map(|i| settings.limits.upper[i % 3]).collect();
+    let mut cost_of = |u: &[f64]| residuals.merit(&DVector::from_column_slice(u), settings.yaw_rate.weights);
+    let mut u = start.to_vec();
+    let mut best = cost_of(&u);
+    let scale = u.iter().fold(1.0f64, |a, v| a.max(v.abs()));
+    let mut step = 1e-2 * scale;
+    while step > 1e-7 * scale {
+        let mut improved = false;
+        for i in 0..n {
+            for sign in [1.0, -1.0] {
+                let mut trial = u.clone();
+                trial[i] = (trial[i] + sign * step).clamp(lower[i], upper[i]);
+                let cost = cost_of(&trial);
+                if cost < best {
+                    (best, u, improved) = (cost, trial, true);
+                }
+            }
+        }
+        if !improved {
+            step *= 0.5;
+        }
+    }
+    (best, u)
 }

@@ -30,6 +30,7 @@
 
 use crate::control::SolveStatus;
 use crate::control::qp::{ActiveSetSettings, ActiveSetSolver, DenseQp, SoftPenalty};
+use crate::linalg::{cholesky_in_place, cholesky_solve};
 use nalgebra::{DMatrix, DVector};
 
 /// A residual function ρ: ℝⁿ → ℝᵐ with its Jacobian, and limited outputs g: ℝⁿ → ℝᵖ.
@@ -95,7 +96,7 @@ impl Default for LmSettings {
             gradient_tolerance: 1e-10,
             cost_tolerance: 1e-10,
             step_tolerance: 1e-12,
-            initial_damping: 1e-3,
+            initial_damping: 1e-5,
         }
     }
 }
@@ -119,15 +120,20 @@ pub struct LevenbergMarquardt {
     residual: DVector<f64>,
     trial_residual: DVector<f64>,
     jacobian: DMatrix<f64>,
+    trial_jacobian: DMatrix<f64>,
     limited: DVector<f64>,
     trial_limited: DVector<f64>,
     limited_jacobian: DMatrix<f64>,
+    trial_limited_jacobian: DMatrix<f64>,
     normal: DMatrix<f64>,
     gradient: DVector<f64>,
     step: DVector<f64>,
     trial: DVector<f64>,
     subproblem: DenseQp,
     qp: ActiveSetSolver,
+    factor: DMatrix<f64>,
+    /// Per variable: held at its upper (`Some(true)`) or lower bound by the last subproblem.
+    at_bound: Vec<Option<bool>>,
 }
 
 impl LevenbergMarquardt {
@@ -147,15 +153,19 @@ impl LevenbergMarquardt {
             residual: DVector::zeros(m),
             trial_residual: DVector::zeros(m),
             jacobian: DMatrix::zeros(m, n),
+            trial_jacobian: DMatrix::zeros(m, n),
             limited: DVector::zeros(p),
             trial_limited: DVector::zeros(p),
             limited_jacobian: DMatrix::zeros(p, n),
+            trial_limited_jacobian: DMatrix::zeros(p, n),
             normal: DMatrix::zeros(n, n),
             gradient: DVector::zeros(n),
             step: DVector::zeros(n),
             trial: DVector::zeros(n),
             subproblem,
             qp: ActiveSetSolver::new(qp_settings, n, n + p),
+            factor: DMatrix::zeros(n, n),
+            at_bound: vec![None; n],
         }
     }
 
@@ -207,27 +217,28 @@ impl LevenbergMarquardt {
                 Ok(model) => model,
                 Err(status) => return LmReport { status, iterations: iteration, cost },
             };
-            for i in 0..n {
-                self.trial[i] = (x[i] + self.step[i]).clamp(lower[i], upper[i]);
-                self.step[i] = self.trial[i] - x[i];
-            }
-            let step_norm = self.step.norm();
-            problem.residual(&self.trial, &mut self.trial_residual, &mut self.trial_limited);
-            let trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
+            let mut step_norm = self.take_step(problem, x, lower, upper);
+            let mut trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
             let predicted = cost - model;
-            let gain = (cost - trial_cost) / predicted;
+            let mut gain = (cost - trial_cost) / predicted;
+            if !(gain > 0.0) && predicted > 0.0 && !self.limited.is_empty() && self.correct_step(x, lower, upper) {
+                // A second-order correction (Nocedal & Wright 2006, §18.5 / Fletcher 1987,
+                // §14.4): the exact penalty can reject a good step because of the limited
+                // outputs' curvature (the Maratos effect); the same subproblem with their
+                // linearization re-anchored at the trial point restores them to second order.
+                step_norm = self.take_step(problem, x, lower, upper);
+                trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
+                gain = (cost - trial_cost) / predicted;
+            }
             if predicted > 0.0 && gain > 0.0 && trial_cost.is_finite() {
                 let small_reduction = predicted <= self.settings.cost_tolerance * cost
                     && cost - trial_cost <= self.settings.cost_tolerance * cost;
                 x.copy_from(&self.trial);
-                problem.residual_and_jacobian(
-                    x,
-                    &mut self.residual,
-                    &mut self.jacobian,
-                    &mut self.limited,
-                    &mut self.limited_jacobian,
-                );
-                cost = self.merit(&self.residual, &self.limited);
+                std::mem::swap(&mut self.residual, &mut self.trial_residual);
+                std::mem::swap(&mut self.jacobian, &mut self.trial_jacobian);
+                std::mem::swap(&mut self.limited, &mut self.trial_limited);
+                std::mem::swap(&mut self.limited_jacobian, &mut self.trial_limited_jacobian);
+                cost = trial_cost;
                 self.refresh_normal_equations();
                 mu *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
@@ -256,6 +267,63 @@ impl LevenbergMarquardt {
     fn refresh_normal_equations(&mut self) {
         self.jacobian.tr_mul_to(&self.jacobian, &mut self.normal);
         self.gradient.gemv_tr(1.0, &self.jacobian, &self.residual, 0.0);
+    }
+
+    /// Moves to the trial point x + δ (δ in `step`; an active box row exactly on its bound) and
+    /// evaluates it with its Jacobian (most trials are accepted, and then it is the next one).
+    /// Returns ‖δ‖ as taken.
+    fn take_step(
+        &mut self,
+        problem: &mut impl LeastSquares,
+        x: &DVector<f64>,
+        lower: &DVector<f64>,
+        upper: &DVector<f64>,
+    ) -> f64 {
+        for i in 0..x.len() {
+            self.trial[i] = match self.at_bound[i] {
+                // An active box row of the subproblem: exactly on the bound, not one rounding off.
+                Some(true) => upper[i],
+                Some(false) => lower[i],
+                None => (x[i] + self.step[i]).clamp(lower[i], upper[i]),
+            };
+            self.step[i] = self.trial[i] - x[i];
+        }
+        problem.residual_and_jacobian(
+            &self.trial,
+            &mut self.trial_residual,
+            &mut self.trial_jacobian,
+            &mut self.trial_limited,
+            &mut self.trial_limited_jacobian,
+        );
+        self.step.norm()
+    }
+
+    /// The second-order correction of the last step δ: the subproblem again, with each limited
+    /// output's linearization g(x) + ∇g(x)d replaced by g(x + δ) + ∇g(x)(d − δ). True if it
+    /// solved (the new step in `step`).
+    fn correct_step(&mut self, x: &DVector<f64>, lower: &DVector<f64>, upper: &DVector<f64>) -> bool {
+        let n = x.len();
+        let qp = &mut self.subproblem;
+        for k in 0..self.limited.len() {
+            let along = (0..n).map(|c| self.limited_jacobian[(k, c)] * self.step[c]).sum::<f64>();
+            let anchored = self.trial_limited[k] - along;
+            qp.lower[n + k] = -self.limit.max - anchored;
+            qp.upper[n + k] = self.limit.max - anchored;
+        }
+        for i in 0..n {
+            qp.lower[i] = lower[i] - x[i];
+            qp.upper[i] = upper[i] - x[i];
+        }
+        let report = self.qp.solve(&self.subproblem);
+        if report.status != SolveStatus::Solved || !self.qp.solution().iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.step.copy_from(self.qp.solution());
+        for (i, bound) in self.at_bound.iter_mut().enumerate() {
+            let u = self.qp.multipliers()[i];
+            *bound = (u != 0.0).then_some(u < 0.0);
+        }
+        true
     }
 
     /// The projected-gradient test, where Φ is differentiable (no output at its limit).
@@ -306,14 +374,21 @@ impl LevenbergMarquardt {
             qp.lower[n + k] = -self.limit.max - self.limited[k];
             qp.upper[n + k] = self.limit.max - self.limited[k];
         }
-        let report = self.qp.solve(qp);
-        match report.status {
-            SolveStatus::Solved => {}
-            SolveStatus::Infeasible => return Err(SolveStatus::Infeasible),
-            SolveStatus::MaxIterations => return Err(SolveStatus::MaxIterations),
-            _ => return Err(SolveStatus::NumericalError),
+        self.at_bound.fill(None);
+        if !self.unconstrained_step(x, lower, upper) {
+            let report = self.qp.solve(&self.subproblem);
+            match report.status {
+                SolveStatus::Solved => {}
+                SolveStatus::Infeasible => return Err(SolveStatus::Infeasible),
+                SolveStatus::MaxIterations => return Err(SolveStatus::MaxIterations),
+                _ => return Err(SolveStatus::NumericalError),
+            }
+            self.step.copy_from(self.qp.solution());
+            for (i, bound) in self.at_bound.iter_mut().enumerate() {
+                let u = self.qp.multipliers()[i];
+                *bound = (u != 0.0).then_some(u < 0.0);
+            }
         }
-        self.step.copy_from(self.qp.solution());
         if !self.step.iter().all(|s| s.is_finite()) {
             return Err(SolveStatus::NumericalError);
         }
@@ -325,6 +400,38 @@ impl LevenbergMarquardt {
             model += self.limit.cost(g);
         }
         Ok(model)
+    }
+}
+
+impl LevenbergMarquardt {
+    /// The subproblem's solution when no row of it is active: the damped Gauss–Newton step
+    /// (JᵀJ + μI)δ = −Jᵀρ (in `step`, from the subproblem's W and c), if it stays strictly
+    /// inside the box and keeps every linearized limited output strictly inside its limit
+    /// while none is exceeded now. Then it is the QP's unique solution, and the QP need not run.
+    fn unconstrained_step(&mut self, x: &DVector<f64>, lower: &DVector<f64>, upper: &DVector<f64>) -> bool {
+        let max = self.limit.max;
+        if self.limited.iter().any(|g| g.abs() >= max) {
+            return false;
+        }
+        let qp = &self.subproblem;
+        let n = x.len();
+        self.factor.copy_from(&qp.w);
+        if !cholesky_in_place(&mut self.factor) {
+            return false;
+        }
+        for i in 0..n {
+            self.step[i] = -qp.c[i];
+        }
+        cholesky_solve(&self.factor, &mut self.step);
+        let inside = (0..n).all(|i| {
+            let y = x[i] + self.step[i];
+            y > lower[i] && y < upper[i]
+        });
+        inside
+            && (0..self.limited.len()).all(|k| {
+                let g = self.limited[k] + (0..n).map(|c| self.limited_jacobian[(k, c)] * self.step[c]).sum::<f64>();
+                g.abs() < max
+            })
     }
 }
 
