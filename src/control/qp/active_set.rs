@@ -100,8 +100,10 @@ pub struct ActiveSetSolver {
     settings: ActiveSetSettings,
     factor: QpFactor,
     rows: SparseRows,
-    /// Column i: m̂_i = L⁻¹E_iᵀ / ‖L⁻¹E_iᵀ‖.
+    /// Column i: m̂_i = L⁻¹E_iᵀ / ‖L⁻¹E_iᵀ‖ (with the other per-row data below, valid where
+    /// `prepared`).
     normalized: DMatrix<f64>,
+    prepared: Vec<bool>,
     norms: Vec<f64>,
     /// â and ĉ of a soft row (â = +∞ for a hard row).
     band: Vec<f64>,
@@ -131,6 +133,13 @@ pub struct ActiveSetSolver {
 /// dependent on the working set.
 const SINGULAR: f64 = 1e-11;
 
+/// What [`ActiveSetSolver::most_violated`] found.
+enum Violation {
+    None,
+    Row(usize, Mode, f64),
+    ZeroRow,
+}
+
 /// A row joining (or returning to its kink) while linearly dependent on the working set.
 #[derive(Debug, Clone, Copy)]
 struct Dependent {
@@ -154,6 +163,7 @@ impl ActiveSetSolver {
             factor: QpFactor::new(n),
             rows: SparseRows::new(m, n),
             normalized: DMatrix::zeros(n, m),
+            prepared: vec![false; m],
             norms: vec![0.0; m],
             band: vec![f64::INFINITY; m],
             curvature: vec![0.0; m],
@@ -221,8 +231,7 @@ impl ActiveSetSolver {
         }
         self.set_up(qp);
         self.primal.copy_from_slice(&self.unconstrained);
-        let hard = |i: usize| qp.soft[i].is_none();
-        if (0..qp.rows()).any(|i| hard(i) && (qp.lower[i] > qp.upper[i] || (self.norms[i] == 0.0 && (qp.lower[i] > 0.0 || qp.upper[i] < 0.0)))) {
+        if (0..qp.rows()).any(|i| qp.soft[i].is_none() && qp.lower[i] > qp.upper[i]) {
             return ActiveSetReport { status: SolveStatus::Infeasible, iterations: 0, active: 0 };
         }
         self.warm_start(qp);
@@ -233,8 +242,8 @@ impl ActiveSetSolver {
         report
     }
 
-    /// z₀ = −W⁻¹c, v = L⁻¹c, the normalized rows m̂_i, their norms, shifted bounds and soft
-    /// weights.
+    /// z₀ = −W⁻¹c, v = L⁻¹c and E by rows; each row's normalized form is made when it is first
+    /// needed ([`Self::prepare_row`]): most rows of an MPC QP are never violated.
     fn set_up(&mut self, qp: &DenseQp) {
         let n = qp.variables();
         self.rows.fill(&qp.e);
@@ -244,29 +253,36 @@ impl ActiveSetSolver {
             self.unconstrained[j] = -self.scaled_linear[j];
         }
         self.factor.backward(&mut self.unconstrained);
-        for i in 0..qp.rows() {
-            let mut col = self.normalized.column_mut(i);
-            col.fill(0.0);
-            let (cols, vals) = self.rows.row(i);
-            for (&j, &v) in cols.iter().zip(vals) {
-                col[j] = v;
-            }
-            self.factor.forward(col.as_mut_slice());
-            let norm = col.norm();
-            self.norms[i] = norm;
-            if norm > 0.0 {
-                col /= norm;
-            }
-            let offset = self.rows.dot(i, &self.unconstrained);
-            let scale = if norm > 0.0 { norm } else { 1.0 };
-            self.shifted[i] = ((qp.lower[i] - offset) / scale, (qp.upper[i] - offset) / scale);
-            (self.band[i], self.curvature[i]) = match qp.soft[i] {
-                Some(p) if norm > 0.0 => (p.l1 * norm, p.quadratic * norm * norm),
-                // A soft zero row is a constant: never violated in a way z could change.
-                Some(_) => (0.0, f64::INFINITY),
-                None => (f64::INFINITY, 0.0),
-            };
+        self.prepared.fill(false);
+    }
+
+    /// m̂_i, ‖m_i‖, the shifted bounds and soft weights of row i (once per solve).
+    fn prepare_row(&mut self, qp: &DenseQp, i: usize) {
+        if self.prepared[i] {
+            return;
         }
+        self.prepared[i] = true;
+        let mut col = self.normalized.column_mut(i);
+        col.fill(0.0);
+        let (cols, vals) = self.rows.row(i);
+        for (&j, &v) in cols.iter().zip(vals) {
+            col[j] = v;
+        }
+        self.factor.forward(col.as_mut_slice());
+        let norm = col.norm();
+        self.norms[i] = norm;
+        if norm > 0.0 {
+            col /= norm;
+        }
+        let offset = self.rows.dot(i, &self.unconstrained);
+        let scale = if norm > 0.0 { norm } else { 1.0 };
+        self.shifted[i] = ((qp.lower[i] - offset) / scale, (qp.upper[i] - offset) / scale);
+        (self.band[i], self.curvature[i]) = match qp.soft[i] {
+            Some(p) if norm > 0.0 => (p.l1 * norm, p.quadratic * norm * norm),
+            // A soft zero row is a constant: never violated in a way z could change.
+            Some(_) => (0.0, f64::INFINITY),
+            None => (f64::INFINITY, 0.0),
+        };
     }
 
     /// The interval λ̂ of a row in `mode` must lie in.
@@ -304,6 +320,7 @@ impl ActiveSetSolver {
     fn warm_start(&mut self, qp: &DenseQp) {
         for k in 0..self.warm_rows.len() {
             let (i, mode) = self.warm_rows[k];
+            self.prepare_row(qp, i);
             let soft = qp.soft[i].is_some();
             let two_sided = qp.lower[i] < qp.upper[i];
             let valid = self.norms[i] > 0.0
@@ -358,8 +375,14 @@ impl ActiveSetSolver {
                 continue;
             }
             let (norm, unconstrained_norm) = self.primal_point();
-            let Some((j, mode, s)) = self.most_violated(qp, tol * norm + 1e-14 * (1.0 + unconstrained_norm)) else {
-                return ActiveSetReport { status: SolveStatus::Solved, iterations, active: self.active.len() };
+            let (j, mode, s) = match self.most_violated(qp, tol * norm + 1e-14 * (1.0 + unconstrained_norm)) {
+                Violation::None => {
+                    return ActiveSetReport { status: SolveStatus::Solved, iterations, active: self.active.len() };
+                }
+                Violation::ZeroRow => {
+                    return ActiveSetReport { status: SolveStatus::Infeasible, iterations, active: self.active.len() };
+                }
+                Violation::Row(j, mode, s) => (j, mode, s),
             };
             if self.append_row(j, mode) {
                 self.lambda.push(0.0);
@@ -487,24 +510,32 @@ impl ActiveSetSolver {
     }
 
     /// The inactive row violated most (in W-norm distance) beyond `tolerance`, with the mode it
-    /// joins in and the sign its multiplier takes (+1 below the lower bound, −1 above the upper).
-    fn most_violated(&self, qp: &DenseQp, tolerance: f64) -> Option<(usize, Mode, f64)> {
+    /// joins in and the sign its multiplier takes (+1 below the lower bound, −1 above the upper);
+    /// or a violated hard zero row, which nothing can satisfy.
+    fn most_violated(&mut self, qp: &DenseQp, tolerance: f64) -> Violation {
         let mut worst = tolerance;
-        let mut found = None;
+        let mut found = Violation::None;
         for i in 0..qp.rows() {
-            if self.mode[i] != Mode::Inactive || self.norms[i] == 0.0 {
+            let y = self.values[i];
+            if self.mode[i] != Mode::Inactive || (y >= qp.lower[i] && y <= qp.upper[i]) {
                 continue;
             }
-            let y = self.values[i];
+            self.prepare_row(qp, i);
+            if self.norms[i] == 0.0 {
+                if qp.soft[i].is_none() {
+                    return Violation::ZeroRow;
+                }
+                continue;
+            }
             let (below, above) = ((qp.lower[i] - y) / self.norms[i], (y - qp.upper[i]) / self.norms[i]);
             let equality = qp.lower[i] == qp.upper[i];
             if below > worst {
                 worst = below;
-                found = Some((i, if equality { Mode::Equality } else { Mode::Lower }, 1.0));
+                found = Violation::Row(i, if equality { Mode::Equality } else { Mode::Lower }, 1.0);
             }
             if above > worst {
                 worst = above;
-                found = Some((i, if equality { Mode::Equality } else { Mode::Upper }, -1.0));
+                found = Violation::Row(i, if equality { Mode::Equality } else { Mode::Upper }, -1.0);
             }
         }
         found
