@@ -51,6 +51,9 @@ pub struct CondensedProblem {
     tracking_error: DVector<f64>,
     hessian: DMatrix<f64>,
     gradient: DVector<f64>,
+    /// False if the rollout of the last build left the model's kinetic bound (see
+    /// [`Self::is_valid`]).
+    valid: bool,
 }
 
 impl CondensedProblem {
@@ -69,6 +72,7 @@ impl CondensedProblem {
             tracking_error: DVector::zeros(6 * n),
             hessian: DMatrix::zeros(3 * nu, 3 * nu),
             gradient: DVector::zeros(3 * nu),
+            valid: true,
         }
     }
 
@@ -133,6 +137,10 @@ impl CondensedProblem {
                 }
             }
         }
+        let l = &self.settings.limits;
+        let tau_max = InputVector::from_fn(|i, _| l.lower[i].abs().max(l.upper[i].abs()));
+        let bound = 1.5 * self.model.kinetic_bound(self.model.kinetic_norm(&input.estimate), &tau_max);
+        self.valid = self.free_response.iter().all(|x| self.model.kinetic_norm(x) <= bound);
         let reference = reference_near(&input.reference, &input.estimate);
         for (i, x) in self.free_response.iter().enumerate() {
             for j in 0..6 {
@@ -178,6 +186,13 @@ impl CondensedProblem {
                 self.hessian[(3 * l + j, 3 * l + j)] += s.input_rate_weight[j];
             }
         }
+    }
+
+    /// False if the last build's free response left 1.5× the model's kinetic bound from x̂
+    /// ([`ControlModel::kinetic_bound`]): the explicit RK4 rollout diverged numerically (a fast,
+    /// spinning vehicle at Ts = 0.2 s), and H, g would be garbage of finite size.
+    pub fn is_valid(&self) -> bool {
+        self.valid
     }
 
     /// H = GᵀQ̄G + R̄.

@@ -55,6 +55,9 @@ impl Controller for LinearMpc {
             return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         self.problem.build(input, PredictionModel::Affine, &[]);
+        if !self.problem.is_valid() {
+            return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
+        }
         let clock = Stopwatch::start();
         self.factor.copy_from(self.problem.hessian());
         let status = if cholesky_in_place(&mut self.factor) {

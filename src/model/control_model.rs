@@ -45,6 +45,21 @@ impl ControlModel {
     pub fn parameters(&self) -> &ControlModelParameters {
         &self.p
     }
+
+    /// ‖ν‖_M = √(νᵀMν) of the velocity part of x (√(2·kinetic energy)).
+    pub fn kinetic_norm(&self, x: &StateVector) -> f64 {
+        (0..3).map(|i| self.p.mass[i] * x[U + i] * x[U + i]).sum::<f64>().sqrt()
+    }
+
+    /// The largest ‖ν‖_M the model can reach from ‖ν₀‖_M = `from` with |τ_i| ≤ `tau_max_i`:
+    /// max(from, ‖τ̄‖_{M⁻¹}/γ), γ = min_i d_i/m_i. Along the model, d/dt ½‖ν‖²_M = νᵀτ − Σ d_i ν_i²
+    /// (the Coriolis and Munk terms do no work), so d‖ν‖_M/dt ≤ ‖τ‖_{M⁻¹} − γ‖ν‖_M. Infinite if
+    /// some d_i = 0. A rollout beyond it has diverged numerically, not physically.
+    pub fn kinetic_bound(&self, from: f64, tau_max: &InputVector) -> f64 {
+        let gamma = (0..3).map(|i| self.p.damping[i] / self.p.mass[i]).fold(f64::INFINITY, f64::min);
+        let force = (0..3).map(|i| tau_max[i] * tau_max[i] / self.p.mass[i]).sum::<f64>().sqrt();
+        if gamma > 0.0 { from.max(force / gamma) } else { f64::INFINITY }
+    }
 }
 
 impl ProcessModel for ControlModel {
@@ -265,6 +280,22 @@ mod tests {
             assert_eq!(after, next);
             assert!((tangents[0] - phi_u).amax() < 1e-12 * phi_u.amax().max(1.0));
             assert!((tangents[1] - phi_x * t).amax() < 1e-12 * (phi_x * t).amax().max(1.0));
+        }
+    }
+
+    #[test]
+    fn no_rollout_under_bounded_thrust_leaves_the_kinetic_bound() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau_max = InputVector::new(400.0, 400.0, 100.0);
+        let x0 = state_from_parts([0.0; 3], [1.0, -0.5, 0.3]);
+        let bound = m.kinetic_bound(m.kinetic_norm(&x0), &tau_max);
+        for tau in [tau_max, -tau_max, InputVector::new(400.0, -400.0, 100.0)] {
+            let mut x = x0;
+            for _ in 0..2000 {
+                // Fine steps: the continuous model's bound, up to RK4's error.
+                x = m.step(&x, &tau, 0.2, 20);
+                assert!(m.kinetic_norm(&x) <= bound * (1.0 + 1e-6), "{} > {bound}", m.kinetic_norm(&x));
+            }
         }
     }
 

@@ -130,6 +130,9 @@ impl Controller for Nmpc {
         self.last_report = Some(report);
         let solved = report.status == SolveStatus::Solved && self.decision.iter().all(|u| u.is_finite());
         if !solved {
+            // The last solution no longer fits the vehicle the fallback leaves: start the next
+            // solve from what was applied.
+            self.has_previous = false;
             return self.net.fallback(input, report.status, report.iterations, solve_ns);
         }
         self.previous.copy_from(&self.decision);

@@ -45,6 +45,10 @@ pub struct TrackingResiduals {
     reference: StateVector,
     applied_previous: InputVector,
     yaw_bias: f64,
+    /// 1.5× the model's kinetic bound from x̂ ([`ControlModel::kinetic_bound`]): a rollout past
+    /// it has diverged numerically (explicit RK4 at Ts on a fast, spinning vehicle), and its
+    /// residuals are NaN, so that LM reports `numerical_error` rather than minimizing garbage.
+    divergence: f64,
     tangents: Vec<InputMatrix>,
     driven: Vec<bool>,
     perturbed: DVector<f64>,
@@ -68,6 +72,7 @@ impl TrackingResiduals {
             reference: StateVector::zeros(),
             applied_previous: InputVector::zeros(),
             yaw_bias: 0.0,
+            divergence: f64::INFINITY,
             tangents: vec![InputMatrix::zeros(); nu],
             driven: vec![false; nu],
             perturbed: DVector::zeros(n),
@@ -87,6 +92,14 @@ impl TrackingResiduals {
         self.reference = reference_near(&reference, &estimate);
         self.applied_previous = applied_previous;
         self.yaw_bias = yaw_bias;
+        let l = &self.settings.limits;
+        let tau_max = InputVector::from_fn(|i, _| l.lower[i].abs().max(l.upper[i].abs()));
+        self.divergence = 1.5 * self.model.kinetic_bound(self.model.kinetic_norm(&estimate), &tau_max);
+    }
+
+    /// True if x is beyond what the model can reach (see `divergence`).
+    fn diverged(&self, x: &StateVector) -> bool {
+        !(self.model.kinetic_norm(x) <= self.divergence)
     }
 
     /// ‖ρ(U)‖² plus the exact penalty of the yaw-rate excesses with `weights` — the NMPC's
@@ -147,6 +160,10 @@ impl TrackingResiduals {
                 *d = l == block;
             }
             x = self.model.step_with_tangents(&x, &ui, s.ts, s.substeps, &mut self.tangents, &self.driven);
+            if self.diverged(&x) {
+                r.fill(f64::NAN);
+                return;
+            }
             self.write_state_rows(i + 1, &x, r);
             g[i] = x[R] + self.yaw_bias;
             for (l, t) in self.tangents.iter().enumerate().take(block + 1) {
@@ -218,6 +235,10 @@ impl LeastSquares for TrackingResiduals {
         let mut x = self.estimate;
         for i in 0..s.horizon.prediction {
             x = self.model.step(&x, &self.input(u, i), s.ts, s.substeps);
+            if self.diverged(&x) {
+                r.fill(f64::NAN);
+                return;
+            }
             self.write_state_rows(i + 1, &x, r);
             g[i] = x[R] + self.yaw_bias;
         }

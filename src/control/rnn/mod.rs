@@ -190,6 +190,10 @@ impl Controller for MpcRnn {
         self.shift_plan(input);
         self.problem.build(input, self.rnn.prediction, self.nominal.as_slice());
         self.rnn.layout.fill(&mut self.qp, &self.problem, &input.applied_previous, yaw_bias);
+        if !self.problem.is_valid() {
+            self.multipliers.fill(0.0);
+            return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
+        }
         let clock = Stopwatch::start();
         let (status, iterations, fallback) = match self.solver {
             QpSolver::Network => {
