@@ -81,6 +81,49 @@ fn the_other_jacobians_and_discretizations_allocate_nothing_either() {
 }
 
 #[test]
+fn fallbacks_exact_penalties_and_hard_limits_allocate_nothing_either() {
+    // Every fallback level (a one-step network, then an exact QP capped at two iterations),
+    // the binding yaw-rate limit (NMPC's subproblems and second-order corrections, elastic
+    // soft rows), and hard yaw-rate rows (infeasible QPs).
+    let mut forced = Config::default();
+    forced.rnn.max_iterations = 1;
+    forced.qp.max_iterations = 2;
+    forced.mpc.yaw_rate_max = 0.05;
+    let mut hard = Config::default();
+    hard.mpc.yaw_rate_max = 0.05;
+    hard.mpc.yaw_rate_constraint = auvmpc::config::YawRateKind::Hard;
+    hard.mpc.yaw_rate_bias_correction = true;
+    for config in [forced, hard] {
+        for scheme in Scheme::ALL {
+            assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme}");
+        }
+    }
+}
+
+#[test]
+fn a_non_finite_input_allocates_nothing() {
+    let config = Config::default();
+    for scheme in Scheme::ALL {
+        let mut controller = config.controller(scheme);
+        let mut input = auvmpc::control::ControlInput {
+            tick: 0,
+            estimate: config.initial_state(),
+            reference: config.reference(),
+            applied_previous: auvmpc::model::InputVector::zeros(),
+        };
+        auvmpc::control::Controller::step(&mut controller, &input);
+        input.tick = 1;
+        input.estimate[5] = f64::NAN;
+        COUNT.with(|c| c.set(0));
+        COUNTING.with(|c| c.set(true));
+        let out = auvmpc::control::Controller::step(&mut controller, &input);
+        COUNTING.with(|c| c.set(false));
+        assert_ne!(out.fallback, auvmpc::control::Fallback::None, "{scheme}");
+        assert_eq!(COUNT.with(Cell::get), 0, "{scheme}");
+    }
+}
+
+#[test]
 fn the_counter_sees_allocations() {
     COUNT.with(|c| c.set(0));
     COUNTING.with(|c| c.set(true));
