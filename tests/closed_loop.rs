@@ -159,14 +159,14 @@ fn every_scheme_reaches_set_points_one_to_five_times_as_far_with_perfect_feedbac
 fn far_set_points_with_the_filters_in_the_loop() {
     // Where each scheme's filter keeps up. Beyond: linear MPC's KF (its Euler prediction on the
     // linear model) loses the yaw rate from 3× on (estimation error > 1 rad/s by tick 14) and
-    // the loop diverges; NMPC's aggressive moves at 5× spin the vehicle faster (> 2 rad/s)
-    // than the EKF's position-only measurements can follow in 1 seed of 10, and the EKF
-    // diverges. With perfect feedback every scheme reaches every set-point (the test above):
-    // the limits are the estimators', not the solvers'.
+    // the loop diverges; NMPC's converged, bang-bang-like moves from 4× on spin the vehicle
+    // faster (> 2 rad/s) than the EKF's position-only measurements can follow in 1 seed of
+    // 10, and the EKF diverges. With perfect feedback every scheme reaches every set-point (the
+    // test above): the limits are the estimators', not the solvers'.
     let mut cases: Vec<(Scheme, f64)> = Vec::new();
     for k in [1.0, 2.0, 3.0, 4.0, 5.0] {
         cases.extend([(Scheme::Rnn, k), (Scheme::Qp, k)]);
-        if k <= 4.0 {
+        if k <= 3.0 {
             cases.push((Scheme::Nmpc, k));
         }
         if k <= 2.0 {

@@ -497,3 +497,47 @@ fn controllers_answer_non_finite_input_from_the_fallback_chain_never_holding_u()
         assert_ne!(out.command, input.applied_previous, "{scheme} must not hold u(k−1)");
     }
 }
+
+#[test]
+fn the_soft_yaw_rate_rows_are_exact_whenever_the_hard_ones_are_feasible() {
+    // The exact-penalty theorem: with ρ₁ above (some) multiplier of the hard problem, the soft
+    // QP's solution is the hard QP's whenever that one is feasible. Checked on every tick of
+    // MPC-QP loops where the limit binds — experiment 1's set-point with r_max = 0.05, the
+    // tight-limit loop, and 3× and 5× the set-point with the default r_max = π/6 — against the
+    // same QPs with hard rows. The largest hard multiplier seen is ρ₁'s margin. (Multipliers grow
+    // with the tracking error and without bound near infeasibility: 5e7 at 5× with
+    // r_max = 0.05, beyond the default ρ₁ = 1e7, where the soft rows then yield a little.)
+    let mut cases = constrained_configs();
+    for k in [3.0, 5.0] {
+        let mut config = calm_config();
+        config.scenario.setpoint_position = [2.4 * k, 2.0 * k, std::f64::consts::FRAC_PI_4];
+        cases.push((if k == 3.0 { "3× set-point" } else { "5× set-point" }, config));
+    }
+    for (name, config) in cases {
+        let l1 = config.mpc.yaw_rate_l1_penalty;
+        let captured = closed_loop_qps(&config, Scheme::Qp);
+        let (n, m) = (captured[0].0.variables(), captured[0].0.rows());
+        let mut solver = ActiveSetSolver::new(ActiveSetSettings::default(), n, m);
+        let (mut feasible, mut largest) = (0, 0.0f64);
+        for (k, (qp, solution, _, _)) in captured.iter().enumerate() {
+            let mut hard = qp.clone();
+            hard.soft.fill(None);
+            let report = solver.solve(&hard);
+            if report.status != SolveStatus::Solved {
+                assert_eq!(report.status, SolveStatus::Infeasible, "{name}, tick {k}");
+                continue;
+            }
+            feasible += 1;
+            let error = relative_error(solution, solver.solution());
+            assert!(error <= AGREEMENT, "{name}, tick {k}: soft and hard solutions differ by {error:e}");
+            let yaw = (0..m).filter(|&i| qp.soft[i].is_some()).map(|i| solver.multipliers()[i].abs());
+            largest = yaw.fold(largest, f64::max);
+        }
+        eprintln!(
+            "{name}: hard QP feasible on {feasible} of {} ticks; largest hard yaw-rate multiplier {largest:.3e} \
+             (ρ₁ = {l1:e})",
+            captured.len()
+        );
+        assert!(feasible >= 50, "{name}: too few feasible ticks to check");
+    }
+}

@@ -264,7 +264,7 @@ impl Default for MpcConfig {
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,
             yaw_rate_constraint: YawRateKind::Soft,
-            yaw_rate_l1_penalty: 1e6,
+            yaw_rate_l1_penalty: 1e7,
             yaw_rate_penalty: 1e4,
             yaw_rate_bias_correction: false,
             brake_time_constant: 1.0,
