@@ -597,8 +597,8 @@ impl std::str::FromStr for StandbySpec {
     fn from_str(s: &str) -> Result<Self, String> {
         use clap::ValueEnum;
         let (scheme, id) = s.split_once(':').ok_or("expected SCHEME:ID, e.g. rnn:2")?;
-        let scheme =
-            SchemeArg::from_str(scheme, true).map_err(|_| format!("unknown scheme `{scheme}` (lmpc, nmpc, rnn, qp)"))?;
+        let scheme = SchemeArg::from_str(scheme, true)
+            .map_err(|_| format!("unknown scheme `{scheme}` (lmpc, nmpc, rnn, qp)"))?;
         let id = id.parse::<u32>().ok().filter(|&i| i >= 1).ok_or("the id must be an integer ≥ 1")?;
         Ok(Self { scheme, id })
     }

@@ -11,8 +11,8 @@
 //! With another scheme, the replay is a counterfactual: that controller on the same estimates
 //! and the same applied inputs at every tick, written as CSV beside what was applied.
 
-use crate::control::fallback::{decode_status, status_code, status_name};
 use crate::config::{Config, ConfigError};
+use crate::control::fallback::{decode_status, status_code, status_name};
 use crate::control::{ControlInput, Controller, Scheme};
 use crate::record::events::{controller_schemes, read_events};
 use crate::record::run_log::{RunLog, read_run_log_file};

@@ -120,11 +120,22 @@ fn far_setpoint_loops(cases: &[(Scheme, f64)], seeds: std::ops::RangeInclusive<u
         for seed in seeds.clone() {
             let (rows, closed_loop) = run_loop(&config, scheme, seed);
             for row in &rows {
-                let finite = row.state.iter().chain(row.estimate.iter()).chain(row.command.iter()).all(|v| v.is_finite());
+                let finite =
+                    row.state.iter().chain(row.estimate.iter()).chain(row.command.iter()).all(|v| v.is_finite());
                 assert!(finite, "{scheme} {scale}× seed {seed} tick {}: a non-finite number", row.tick);
-                assert!(row.state[5].abs() <= bound, "{scheme} {scale}× seed {seed} tick {}: |r| = {}", row.tick, row.state[5]);
+                assert!(
+                    row.state[5].abs() <= bound,
+                    "{scheme} {scale}× seed {seed} tick {}: |r| = {}",
+                    row.tick,
+                    row.state[5]
+                );
                 let solved = row.status == auvmpc::control::SolveStatus::Solved;
-                assert_eq!(solved, row.fallback == auvmpc::control::Fallback::None, "{scheme} seed {seed} tick {}", row.tick);
+                assert_eq!(
+                    solved,
+                    row.fallback == auvmpc::control::Fallback::None,
+                    "{scheme} seed {seed} tick {}",
+                    row.tick
+                );
                 fallbacks[row.fallback.code() as usize] += 1;
                 worst_r = worst_r.max(row.state[5].abs());
             }
@@ -144,7 +155,10 @@ fn far_setpoint_loops(cases: &[(Scheme, f64)], seeds: std::ops::RangeInclusive<u
         // seeds at every scale); with a filter, the filter test's bar, justified there (measured
         // ≤ 0.083 m, 0.096 rad).
         let (position, heading) = if truth { (0.05, 0.06) } else { (0.10, 0.14) };
-        assert!(worst_position <= position && worst_heading <= heading, "{scheme} at {scale}×: did not reach the set-point");
+        assert!(
+            worst_position <= position && worst_heading <= heading,
+            "{scheme} at {scale}×: did not reach the set-point"
+        );
     }
 }
 

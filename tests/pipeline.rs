@@ -31,8 +31,7 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
     // whose cap of 2 fails whenever more rows are active: the shifted plan or the brake), so
     // that the fallback levels travel through the wire code and the plant's record too.
     let forced = ["--set", "rnn.max_iterations=1", "--set", "qp.max_iterations=2", "--set", "mpc.yaw_rate_max=0.05"];
-    let cases: [(&str, &[&str]); 5] =
-        [("lmpc", &[]), ("nmpc", &[]), ("rnn", &[]), ("qp", &[]), ("rnn", &forced)];
+    let cases: [(&str, &[&str]); 5] = [("lmpc", &[]), ("nmpc", &[]), ("rnn", &[]), ("qp", &[]), ("rnn", &forced)];
     for (i, (scheme, extra)) in cases.into_iter().enumerate() {
         let sim = tmp.path().join(format!("sim-{i}-{scheme}"));
         let run = tmp.path().join(format!("run-{i}-{scheme}"));

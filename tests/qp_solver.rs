@@ -1,9 +1,9 @@
 //! The recurrent network against Clarabel on random and closed-loop QPs.
 
 use crate::util::{calm_config, clarabel_solve, relative_error, run_loop, test_rng};
+use auvmpc::config::Config;
 use auvmpc::control::qp::{ActiveSetSettings, ActiveSetSolver, SoftPenalty};
 use auvmpc::control::rnn::{DenseQp, DualNetwork, NetworkSettings};
-use auvmpc::config::Config;
 use auvmpc::control::{Controller, Fallback, Scheme, SolveStatus};
 use auvmpc::sim::ClosedLoop;
 use clarabel::solver::SolverStatus;
@@ -158,8 +158,8 @@ fn random_qp(rng: &mut auvmpc::rng::SimRng, kind: Kind) -> DenseQp {
             let mut e = DMatrix::from_fn(m, n, |_, _| normal(rng));
             let alpha: Vec<f64> = (0..k).map(|_| rng.random_range(0.2..2.0)).collect();
             let mut combination = DMatrix::zeros(1, n);
-            for i in 0..k {
-                combination -= e.row(i) * alpha[i];
+            for (i, a) in alpha.iter().enumerate() {
+                combination -= e.row(i) * *a;
             }
             e.row_mut(k).copy_from(&combination);
             let ez0 = &e * &z0;
@@ -204,7 +204,10 @@ fn random_suite() -> Vec<(Kind, DenseQp, Option<DVector<f64>>)> {
             made += 1;
         }
     }
-    assert!(uncertified <= 12, "{uncertified} QPs without a Clarabel certificate: the reference is not trustworthy here");
+    assert!(
+        uncertified <= 12,
+        "{uncertified} QPs without a Clarabel certificate: the reference is not trustworthy here"
+    );
     suite
 }
 
@@ -229,7 +232,12 @@ fn active_set_solves_every_feasible_random_qp_and_rejects_every_infeasible_one()
             Some(reference) => {
                 assert_eq!(report.status, SolveStatus::Solved, "QP {k} ({kind:?}): {report:?}");
                 let error = relative_error(solver.solution(), reference);
-                assert!(error <= AGREEMENT, "QP {k} ({kind:?}, n = {}, m = {}): error {error:e}", qp.variables(), qp.rows());
+                assert!(
+                    error <= AGREEMENT,
+                    "QP {k} ({kind:?}, n = {}, m = {}): error {error:e}",
+                    qp.variables(),
+                    qp.rows()
+                );
                 // The multipliers certify it: W z + c = Eᵀu.
                 let stationarity = &qp.w * solver.solution() + &qp.c - qp.e.transpose() * solver.multipliers();
                 let scale = 1.0 + qp.c.amax() + (qp.e.transpose() * solver.multipliers()).amax();
@@ -273,7 +281,11 @@ fn network_is_right_whenever_it_says_solved_on_random_qps() {
                     );
                     iterations.push((*kind, report.iterations));
                 } else {
-                    assert_ne!(report.status, SolveStatus::Infeasible, "QP {k} ({kind:?}): `infeasible` on a feasible QP");
+                    assert_ne!(
+                        report.status,
+                        SolveStatus::Infeasible,
+                        "QP {k} ({kind:?}): `infeasible` on a feasible QP"
+                    );
                 }
             }
         }
@@ -350,7 +362,10 @@ fn both_solvers_match_clarabel_on_qps_of_constrained_closed_loops() {
             iterations.get(iterations.len() / 2).copied().unwrap_or(0),
             iterations.last().copied().unwrap_or(0)
         );
-        assert!(with_active >= 20, "{name}: only {with_active} ticks had active rows: the test would not exercise them");
+        assert!(
+            with_active >= 20,
+            "{name}: only {with_active} ticks had active rows: the test would not exercise them"
+        );
     }
 }
 

@@ -164,9 +164,9 @@ impl CondensedProblem {
                 let first = b / 3;
                 let mut sum = 0.0;
                 for i in first..n {
-                    for j in 0..6 {
+                    for (j, &qj) in q.iter().enumerate() {
                         let r = 6 * i + j;
-                        sum += q[j] * g[(r, a)] * g[(r, b)];
+                        sum += qj * g[(r, a)] * g[(r, b)];
                     }
                 }
                 self.hessian[(a, b)] = sum;
@@ -174,9 +174,9 @@ impl CondensedProblem {
             }
             let mut sum = 0.0;
             for i in a / 3..n {
-                for j in 0..6 {
+                for (j, &qj) in q.iter().enumerate() {
                     let r = 6 * i + j;
-                    sum += q[j] * g[(r, a)] * self.tracking_error[r];
+                    sum += qj * g[(r, a)] * self.tracking_error[r];
                 }
             }
             self.gradient[a] = sum;

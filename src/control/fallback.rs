@@ -148,7 +148,8 @@ impl SafetyNet {
     /// Records the plan solved this tick as absolute inputs U (3·Nu values).
     pub fn record_inputs(&mut self, inputs: &[f64]) {
         for (j, slot) in self.plan.iter_mut().enumerate() {
-            *slot = self.settings.limits.saturate(&InputVector::new(inputs[3 * j], inputs[3 * j + 1], inputs[3 * j + 2]));
+            *slot =
+                self.settings.limits.saturate(&InputVector::new(inputs[3 * j], inputs[3 * j + 1], inputs[3 * j + 2]));
         }
         self.age = self.plan.iter().all(|u| u.iter().all(|v| v.is_finite())).then_some(0);
     }
@@ -160,7 +161,13 @@ impl SafetyNet {
 
     /// The output after a failed solve with `status`: the shifted plan if valid, else the
     /// brake. `iterations` and `solve_ns` are the failed solver's.
-    pub fn fallback(&mut self, input: &ControlInput, status: SolveStatus, iterations: u32, solve_ns: u64) -> ControlOutput {
+    pub fn fallback(
+        &mut self,
+        input: &ControlInput,
+        status: SolveStatus,
+        iterations: u32,
+        solve_ns: u64,
+    ) -> ControlOutput {
         let (command, fallback) = match self.shifted_plan(input) {
             Some(u) => (u, Fallback::ShiftedPlan),
             None => (self.brake(input), Fallback::Brake),
@@ -193,7 +200,7 @@ impl SafetyNet {
         for i in age..n {
             let u = self.plan[i.min(nu - 1)];
             x = self.model.step(&x, &u, self.settings.ts, self.settings.substeps);
-            if !(x[R].abs() <= self.settings.yaw_rate_max) {
+            if x[R].is_nan() || x[R].abs() > self.settings.yaw_rate_max {
                 return None;
             }
         }

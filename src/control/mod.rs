@@ -22,9 +22,9 @@ pub mod nmpc;
 pub mod qp;
 pub mod rnn;
 
+pub use fallback::Fallback;
 pub use linear_mpc::LinearMpc;
 pub use nmpc::{Nmpc, NmpcSettings};
-pub use fallback::Fallback;
 pub use rnn::{MpcRnn, QpSolver, RnnSettings};
 
 use crate::model::discretize::Discretization;

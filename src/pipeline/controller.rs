@@ -102,7 +102,12 @@ pub fn run(options: &ControllerOptions) -> Result<ControllerReport, PipelineErro
         let (tau, iterations, status_code, solve_ns) = match controller.as_mut() {
             Some(c) => {
                 let out = c.step(&input);
-                (out.command, out.iterations, crate::control::fallback::status_code(out.status, out.fallback), out.solve_ns)
+                (
+                    out.command,
+                    out.iterations,
+                    crate::control::fallback::status_code(out.status, out.fallback),
+                    out.solve_ns,
+                )
             }
             None => (input.applied_previous, 0, crate::control::SolveStatus::Solved.code(), 0),
         };

@@ -85,6 +85,9 @@ pub struct SchemeSummary {
     pub iterations_mean: f64,
     /// Deadline misses over all seeds.
     pub missed_ticks: u64,
+    /// Ticks whose command came from each fallback level, over all seeds.
+    #[serde(default)]
+    pub fallbacks: crate::metrics::FallbackCounts,
     /// Standard deviations over seeds of the arrays above.
     pub mse_est_std: [f64; 3],
     /// …
@@ -354,6 +357,13 @@ fn tracking_report(
                 runtime_us: summarize(&compute).into(),
                 iterations_mean: mean_std(&rs.iter().map(|r| r.summary.metrics.iterations_mean).collect::<Vec<_>>()).0,
                 missed_ticks: rs.iter().filter_map(|r| r.summary.missed_ticks).sum(),
+                fallbacks: rs.iter().fold(Default::default(), |mut a, r| {
+                    let f = r.summary.metrics.fallbacks;
+                    a.qp += f.qp;
+                    a.shifted_plan += f.shifted_plan;
+                    a.brake += f.brake;
+                    a
+                }),
                 mse_est_std,
                 mse_track_std,
                 ess_est_std,
@@ -417,16 +427,16 @@ fn tracking_report(
     );
     let _ = writeln!(
         report,
-        "| scheme | chapter | ours: mean | p50 | p99 | max | speed-up (chapter / our mean) | iterations/tick | missed ticks |"
+        "| scheme | chapter | ours: mean | p50 | p99 | max | speed-up (chapter / our mean) | iterations/tick | missed ticks | fallbacks (qp / shifted plan / brake) |"
     );
-    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|---|");
     for s in &present {
         let ss = &summary.schemes[s.name()];
         let r = ss.runtime_us;
         let chapter_us = chapter::runtime_s(*s).map(|t| t * 1e6);
         let _ = writeln!(
             report,
-            "| {} | {} | {:.2} µs | {:.2} µs | {:.2} µs | {:.2} µs | {} | {:.2} | {} |",
+            "| {} | {} | {:.2} µs | {:.2} µs | {:.2} µs | {:.2} µs | {} | {:.2} | {} | {} / {} / {} |",
             s.title(),
             chapter_us.map_or("–".into(), |c| format!("{:.1} ms", c / 1e3)),
             r.mean,
@@ -435,7 +445,10 @@ fn tracking_report(
             r.max,
             chapter_us.map_or("–".into(), |c| format!("{:.0}×", c / r.mean)),
             ss.iterations_mean,
-            ss.missed_ticks
+            ss.missed_ticks,
+            ss.fallbacks.qp,
+            ss.fallbacks.shifted_plan,
+            ss.fallbacks.brake
         );
     }
     let _ = writeln!(report, "\n## Table 3.6 — average control cost J_c = (1/K) Σ Δu²\n");

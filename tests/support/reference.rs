@@ -84,9 +84,12 @@ pub fn clarabel_solve(qp: &DenseQp) -> (DVector<f64>, SolverStatus) {
 /// thrust of 1e4 N overflows; outside the box the function is therefore extended as
 /// F(P(U)) + κ‖U − P(U)‖² (κ = 1e4). It equals F on the box, so the box-constrained
 /// minimizer — the thing compared — is unchanged.
+/// The box (lower, upper) and the yaw-rate limit (r_max, its penalty) of a tick.
+type TickBounds<'a> = ((&'a [f64], &'a [f64]), (f64, SoftPenalty));
+
 fn cost_and_gradient(
     problem: &RefCell<TrackingResiduals>,
-    (bounds, limit): ((&[f64], &[f64]), (f64, SoftPenalty)),
+    (bounds, limit): TickBounds<'_>,
     u: &[f64],
     gradient: Option<&mut [f64]>,
 ) -> f64 {

@@ -221,7 +221,11 @@ impl LevenbergMarquardt {
             let mut trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
             let predicted = cost - model;
             let mut gain = (cost - trial_cost) / predicted;
-            if !(gain > 0.0) && predicted > 0.0 && !self.limited.is_empty() && self.correct_step(x, lower, upper) {
+            if (gain.is_nan() || gain <= 0.0)
+                && predicted > 0.0
+                && !self.limited.is_empty()
+                && self.correct_step(x, lower, upper)
+            {
                 // A second-order correction (Nocedal & Wright 2006, §18.5 / Fletcher 1987,
                 // §14.4): the exact penalty can reject a good step because of the limited
                 // outputs' curvature (the Maratos effect); the same subproblem with their
@@ -256,11 +260,8 @@ impl LevenbergMarquardt {
                 }
             }
         }
-        let status = if self.is_stationary(x, lower, upper, cost) {
-            SolveStatus::Solved
-        } else {
-            SolveStatus::MaxIterations
-        };
+        let status =
+            if self.is_stationary(x, lower, upper, cost) { SolveStatus::Solved } else { SolveStatus::MaxIterations };
         LmReport { status, iterations: self.settings.max_iterations, cost }
     }
 
@@ -393,7 +394,8 @@ impl LevenbergMarquardt {
             return Err(SolveStatus::NumericalError);
         }
         // L(δ) = ‖ρ‖² + 2gᵀδ + δᵀJᵀJδ + Σ φ(linearized excess).
-        let mut model = self.residual.norm_squared() + 2.0 * self.gradient.dot(&self.step)
+        let mut model = self.residual.norm_squared()
+            + 2.0 * self.gradient.dot(&self.step)
             + quadratic_form(&self.normal, &self.step);
         for k in 0..p {
             let g = self.limited[k] + (0..n).map(|c| self.limited_jacobian[(k, c)] * self.step[c]).sum::<f64>();
@@ -495,8 +497,13 @@ mod tests {
 
     #[test]
     fn finds_the_unconstrained_rosenbrock_minimum() {
-        let mut lm =
-            LevenbergMarquardt::new(LmSettings { max_iterations: 200, ..LmSettings::default() }, limit(10.0, 1.0), 2, 2, 1);
+        let mut lm = LevenbergMarquardt::new(
+            LmSettings { max_iterations: 200, ..LmSettings::default() },
+            limit(10.0, 1.0),
+            2,
+            2,
+            1,
+        );
         let mut x = DVector::from_vec(vec![-1.2, 1.0]);
         let inf = DVector::from_element(2, f64::INFINITY);
         let report = lm.solve(&mut Rosenbrock, &mut x, &(-&inf), &inf);
@@ -507,8 +514,13 @@ mod tests {
     #[test]
     fn bounded_rosenbrock_stops_on_the_bound() {
         // With x₁ ≤ 0.5 the minimum is on the bound, x = (0.5, 0.25): F = 0.25.
-        let mut lm =
-            LevenbergMarquardt::new(LmSettings { max_iterations: 200, ..LmSettings::default() }, limit(10.0, 1.0), 2, 2, 1);
+        let mut lm = LevenbergMarquardt::new(
+            LmSettings { max_iterations: 200, ..LmSettings::default() },
+            limit(10.0, 1.0),
+            2,
+            2,
+            1,
+        );
         let mut x = DVector::from_vec(vec![-1.2, 1.0]);
         let lower = DVector::from_vec(vec![-2.0, -2.0]);
         let upper = DVector::from_vec(vec![0.5, 2.0]);

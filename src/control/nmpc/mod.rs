@@ -138,9 +138,18 @@ impl Controller for Nmpc {
         self.previous.copy_from(&self.decision);
         self.has_previous = true;
         self.net.record_inputs(self.decision.as_slice());
-        let command =
-            self.settings.limits.saturate(&nalgebra::Vector3::new(self.decision[0], self.decision[1], self.decision[2]));
-        ControlOutput { command, iterations: report.iterations, status: report.status, fallback: Fallback::None, solve_ns }
+        let command = self.settings.limits.saturate(&nalgebra::Vector3::new(
+            self.decision[0],
+            self.decision[1],
+            self.decision[2],
+        ));
+        ControlOutput {
+            command,
+            iterations: report.iterations,
+            status: report.status,
+            fallback: Fallback::None,
+            solve_ns,
+        }
     }
 
     fn reset(&mut self) {

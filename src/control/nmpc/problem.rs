@@ -87,7 +87,13 @@ impl TrackingResiduals {
 
     /// Sets x̂(k), x_ref, u(k−1) and the yaw-rate correction of the limited outputs
     /// ([`crate::control::YawRateBias`]) for the next solve.
-    pub fn set_tick(&mut self, estimate: StateVector, reference: StateVector, applied_previous: InputVector, yaw_bias: f64) {
+    pub fn set_tick(
+        &mut self,
+        estimate: StateVector,
+        reference: StateVector,
+        applied_previous: InputVector,
+        yaw_bias: f64,
+    ) {
         self.estimate = estimate;
         self.reference = reference_near(&reference, &estimate);
         self.applied_previous = applied_previous;
@@ -99,7 +105,8 @@ impl TrackingResiduals {
 
     /// True if x is beyond what the model can reach (see `divergence`).
     fn diverged(&self, x: &StateVector) -> bool {
-        !(self.model.kinetic_norm(x) <= self.divergence)
+        let norm = self.model.kinetic_norm(x);
+        norm.is_nan() || norm > self.divergence
     }
 
     /// ‖ρ(U)‖² plus the exact penalty of the yaw-rate excesses with `weights` — the NMPC's

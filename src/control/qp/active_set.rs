@@ -335,7 +335,13 @@ impl ActiveSetSolver {
             if valid && self.active.len() < self.factor.size() && self.append_row(i, mode) {
                 // The interval's end nearest 0 is dual feasible.
                 let (lo, hi) = self.interval(i, mode);
-                self.lambda.push(if lo > 0.0 { lo } else if hi < 0.0 { hi } else { 0.0 });
+                self.lambda.push(if lo > 0.0 {
+                    lo
+                } else if hi < 0.0 {
+                    hi
+                } else {
+                    0.0
+                });
             }
         }
     }

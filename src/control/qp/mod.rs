@@ -171,7 +171,8 @@ impl DenseQp {
     /// row has positive finite weights.
     pub fn is_well_formed(&self) -> bool {
         let finite = |v: &f64| v.is_finite();
-        let good_penalty = |p: &SoftPenalty| p.l1 > 0.0 && p.quadratic > 0.0 && p.l1.is_finite() && p.quadratic.is_finite();
+        let good_penalty =
+            |p: &SoftPenalty| p.l1 > 0.0 && p.quadratic > 0.0 && p.l1.is_finite() && p.quadratic.is_finite();
         self.soft.len() == self.rows()
             && self.w.iter().all(finite)
             && self.c.iter().all(finite)
@@ -180,4 +181,3 @@ impl DenseQp {
             && self.soft.iter().flatten().all(good_penalty)
     }
 }
-

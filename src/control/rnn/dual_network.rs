@@ -253,7 +253,7 @@ impl DualNetwork {
             }
             self.update(qp);
             if let (Some(budget), Some(clock)) = (self.settings.time_budget_ns, clock)
-                && report.iterations % 16 == 0
+                && report.iterations.is_multiple_of(16)
                 && clock.elapsed_ns() >= budget
             {
                 report.status = SolveStatus::MaxTime;
@@ -448,7 +448,7 @@ impl DualNetwork {
                 0.0
             };
         }
-        if !(support > 0.0) || !support.is_finite() {
+        if !support.is_finite() || support <= 0.0 {
             return false;
         }
         // ‖Ẽᵀd‖²_{W⁻¹} = (Ẽᵀd)ᵀ W⁻¹ (Ẽᵀd) = (rhs_k − rhs_{k−1})ᵀ (z_k − z_{k−1}).
@@ -498,7 +498,7 @@ pub fn certified_bound(a: &DMatrix<f64>, x: &mut [f64], next: &mut [f64]) -> f64
             largest = largest.max(s);
         }
         best = best.min(ratio);
-        if round == 3 || !(largest > 0.0) {
+        if round == 3 || largest.is_nan() || largest <= 0.0 {
             break;
         }
         // Next x: |a|x normalized, kept strictly positive.
@@ -538,7 +538,8 @@ mod tests {
         let mut x = vec![0.0; 4];
         let mut y = vec![0.0; 4];
         for seed in 0..50u64 {
-            let b = DMatrix::from_fn(4, 6, |i, j| (((seed * 31 + i as u64 * 7 + j as u64 * 13) % 17) as f64 - 8.0) / 3.0);
+            let b =
+                DMatrix::from_fn(4, 6, |i, j| (((seed * 31 + i as u64 * 7 + j as u64 * 13) % 17) as f64 - 8.0) / 3.0);
             let a = &b * b.transpose();
             let exact = a.clone().symmetric_eigen().eigenvalues.max();
             let bound = certified_bound(&a, &mut x, &mut y);

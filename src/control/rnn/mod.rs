@@ -17,7 +17,9 @@ pub use qp::{AmplitudeRows, DenseQp, QpLayout};
 use super::condensed::{CondensedProblem, PredictionModel};
 use super::fallback::{Fallback, SafetyNet};
 use super::qp::{ActiveSetReport, ActiveSetSettings, ActiveSetSolver};
-use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, YawRateBias, saturated_command};
+use super::{
+    ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, YawRateBias, saturated_command,
+};
 use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
 use nalgebra::DVector;

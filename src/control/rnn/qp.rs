@@ -17,9 +17,9 @@
 //!
 //! One neuron per row: 3·Nu (or 3·N) + rate rows + n_y, as in the chapter's network.
 
+use crate::control::YawRateConstraint;
 use crate::control::condensed::CondensedProblem;
 pub use crate::control::qp::DenseQp;
-use crate::control::YawRateConstraint;
 use crate::model::state::{InputVector, R};
 use serde::{Deserialize, Serialize};
 
