@@ -503,7 +503,7 @@ fn latency_figure(
     let _ = writeln!(
         report,
         "![latency](figures/latency.svg)\n\n*Per-tick compute, percentile distribution (log scales), \
-         all seeds merged: linear MPC vs MPC-RNN vs NMPC.*\n"
+         all seeds merged, one curve per scheme.*\n"
     );
     Ok(())
 }
@@ -666,9 +666,11 @@ fn growth_comment(summary: &ExperimentSummary, horizons: &[usize], controls: &[u
         "\nNMPC evaluates the RK4 rollout and its 6×3Nu sensitivities N times per Levenberg–Marquardt \
          iteration and solves a 3Nu-square system, so its cost grows with N·Nu and with its iteration \
          count; MPC-RNN forms G once per tick (one rollout with sensitivities) and its network works \
-         on 3Nu + N variables and rows, so it grows more slowly. The chapter's MPC-RNN is nearly \
-         flat in Nu, presumably because its network's size depended on N only (its \"27 neurons\" \
-         at N = 9 are N·m).\n"
+         on 3Nu variables with one neuron per row (3Nu amplitude rows and, by default, N yaw-rate rows), so it \
+         grows more slowly; MPC-QP solves the same QP exactly with the active-set solver, whose \
+         cost follows the few rows that bind. The chapter's MPC-RNN is nearly flat in Nu, \
+         presumably because its network's size depended on N only (its \"27 neurons\" at N = 9 \
+         are N·m).\n"
     );
 }
 
