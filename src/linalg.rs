@@ -9,6 +9,11 @@ use nalgebra::{DMatrix, DVector};
 /// definite to working precision.
 pub fn cholesky_in_place(a: &mut DMatrix<f64>) -> bool {
     let n = a.nrows();
+    cholesky_leading_in_place(a, n)
+}
+
+/// [`cholesky_in_place`] of the leading n×n block of `a` only.
+pub fn cholesky_leading_in_place(a: &mut DMatrix<f64>, n: usize) -> bool {
     for j in 0..n {
         let mut d = a[(j, j)];
         for k in 0..j {

@@ -60,15 +60,12 @@ impl ControlModel {
         let force = (0..3).map(|i| tau_max[i] * tau_max[i] / self.p.mass[i]).sum::<f64>().sqrt();
         if gamma > 0.0 { from.max(force / gamma) } else { f64::INFINITY }
     }
-}
 
-impl ProcessModel for ControlModel {
-    /// f(x, τ) of eq. 3.19.
+    /// f(x, τ) given sin ψ and cos ψ.
     #[inline]
-    fn derivative(&self, x: &StateVector, tau: &InputVector) -> StateVector {
+    fn derivative_at(&self, x: &StateVector, tau: &InputVector, s: f64, c: f64) -> StateVector {
         let [mu, mv, mr] = self.p.mass;
         let [du, dv, dr] = self.p.damping;
-        let (s, c) = x[PSI].sin_cos();
         let (u, v, r) = (x[U], x[V], x[R]);
         StateVector::from_column_slice(&[
             u * c - v * s,
@@ -80,13 +77,11 @@ impl ProcessModel for ControlModel {
         ])
     }
 
-    /// A_c = ∂f/∂x (the seed's A_k, continuous time). It does not depend on τ, which
-    /// enters f linearly.
+    /// A_c(x) given sin ψ and cos ψ.
     #[inline]
-    fn state_jacobian(&self, x: &StateVector) -> StateMatrix {
+    fn jacobian_at(&self, x: &StateVector, s: f64, c: f64) -> StateMatrix {
         let [mu, mv, mr] = self.p.mass;
         let [du, dv, dr] = self.p.damping;
-        let (s, c) = x[PSI].sin_cos();
         let (u, v, r) = (x[U], x[V], x[R]);
         let mut a = StateMatrix::zeros();
         a[(X, PSI)] = -u * s - v * c;
@@ -106,6 +101,23 @@ impl ProcessModel for ControlModel {
         a[(R, V)] = -(mv - mu) * u / mr;
         a[(R, R)] = -dr / mr;
         a
+    }
+}
+
+impl ProcessModel for ControlModel {
+    /// f(x, τ) of eq. 3.19.
+    #[inline]
+    fn derivative(&self, x: &StateVector, tau: &InputVector) -> StateVector {
+        let (sn, cs) = x[PSI].sin_cos();
+        self.derivative_at(x, tau, sn, cs)
+    }
+
+    /// A_c = ∂f/∂x (the seed's A_k, continuous time). It does not depend on τ, which
+    /// enters f linearly.
+    #[inline]
+    fn state_jacobian(&self, x: &StateVector) -> StateMatrix {
+        let (sn, cs) = x[PSI].sin_cos();
+        self.jacobian_at(x, sn, cs)
     }
 
     /// A T over the 16 entries A_c can have (rows x, y: ψ, u, v; ψ: r; u, v, r: u, v, r),
@@ -128,36 +140,8 @@ impl ProcessModel for ControlModel {
     /// Both, with one sin/cos.
     #[inline]
     fn derivative_and_jacobian(&self, x: &StateVector, tau: &InputVector) -> (StateVector, StateMatrix) {
-        let [mu, mv, mr] = self.p.mass;
-        let [du, dv, dr] = self.p.damping;
-        let (s, c) = x[PSI].sin_cos();
-        let (u, v, r) = (x[U], x[V], x[R]);
-        let f = StateVector::from_column_slice(&[
-            u * c - v * s,
-            u * s + v * c,
-            r,
-            (tau[0] + mv * v * r - du * u) / mu,
-            (tau[1] - mu * u * r - dv * v) / mv,
-            (tau[2] - (mv - mu) * u * v - dr * r) / mr,
-        ]);
-        let mut a = StateMatrix::zeros();
-        a[(X, PSI)] = -u * s - v * c;
-        a[(X, U)] = c;
-        a[(X, V)] = -s;
-        a[(Y, PSI)] = u * c - v * s;
-        a[(Y, U)] = s;
-        a[(Y, V)] = c;
-        a[(PSI, R)] = 1.0;
-        a[(U, U)] = -du / mu;
-        a[(U, V)] = mv * r / mu;
-        a[(U, R)] = mv * v / mu;
-        a[(V, U)] = -mu * r / mv;
-        a[(V, V)] = -dv / mv;
-        a[(V, R)] = -mu * u / mv;
-        a[(R, U)] = -(mv - mu) * v / mr;
-        a[(R, V)] = -(mv - mu) * u / mr;
-        a[(R, R)] = -dr / mr;
-        (f, a)
+        let (sn, cs) = x[PSI].sin_cos();
+        (self.derivative_at(x, tau, sn, cs), self.jacobian_at(x, sn, cs))
     }
 
     /// B_c = ∂f/∂τ = [0; diag(1/m_u, 1/m_v, 1/m_r)] (the seed's B_k).

@@ -10,6 +10,8 @@
 
 use nalgebra::DMatrix;
 
+use crate::linalg;
+
 /// Cholesky factor of W, block-aware.
 #[derive(Debug, Clone)]
 pub struct QpFactor {
@@ -53,22 +55,12 @@ impl QpFactor {
         self.dense = k;
         let l = &mut self.l;
         for j in 0..k {
-            let mut d = w[(j, j)];
-            for p in 0..j {
-                d -= l[(j, p)] * l[(j, p)];
+            for i in j..k {
+                l[(i, j)] = w[(i, j)];
             }
-            if !(d > 0.0 && d.is_finite()) {
-                return false;
-            }
-            let d = d.sqrt();
-            l[(j, j)] = d;
-            for i in j + 1..k {
-                let mut s = w[(i, j)];
-                for p in 0..j {
-                    s -= l[(i, p)] * l[(j, p)];
-                }
-                l[(i, j)] = s / d;
-            }
+        }
+        if !linalg::cholesky_leading_in_place(l, k) {
+            return false;
         }
         for i in k..n {
             let d = w[(i, i)];
@@ -82,32 +74,20 @@ impl QpFactor {
 
     /// x ← L⁻¹ x.
     pub fn forward(&self, x: &mut [f64]) {
-        let l = &self.l;
-        for i in 0..self.dense {
-            let mut s = x[i];
-            for p in 0..i {
-                s -= l[(i, p)] * x[p];
-            }
-            x[i] = s / l[(i, i)];
-        }
-        for (i, v) in x.iter_mut().enumerate().skip(self.dense) {
-            *v /= l[(i, i)];
+        let (dense, diagonal) = x.split_at_mut(self.dense);
+        linalg::forward_substitute(&self.l, dense);
+        for (i, v) in diagonal.iter_mut().enumerate() {
+            *v /= self.l[(self.dense + i, self.dense + i)];
         }
     }
 
     /// x ← L⁻ᵀ x.
     pub fn backward(&self, x: &mut [f64]) {
-        let l = &self.l;
-        for (i, v) in x.iter_mut().enumerate().skip(self.dense) {
-            *v /= l[(i, i)];
+        let (dense, diagonal) = x.split_at_mut(self.dense);
+        for (i, v) in diagonal.iter_mut().enumerate() {
+            *v /= self.l[(self.dense + i, self.dense + i)];
         }
-        for i in (0..self.dense).rev() {
-            let mut s = x[i];
-            for p in i + 1..self.dense {
-                s -= l[(p, i)] * x[p];
-            }
-            x[i] = s / l[(i, i)];
-        }
+        linalg::backward_substitute(&self.l, dense);
     }
 
     /// x ← W⁻¹ x.

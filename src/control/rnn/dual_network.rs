@@ -64,6 +64,7 @@ use crate::clock::Stopwatch;
 use crate::control::SolveStatus;
 use crate::control::qp::DenseQp;
 use crate::control::qp::factor::{QpFactor, SparseRows};
+use crate::linalg;
 use nalgebra::{DMatrix, DVector};
 
 /// Stopping rules of the network.
@@ -290,13 +291,7 @@ impl DualNetwork {
                 }
             }
             if has_lead {
-                for a in 0..k {
-                    let mut s = col[a];
-                    for b in 0..a {
-                        s -= l[(a, b)] * col[b];
-                    }
-                    col[a] = s / l[(a, a)];
-                }
+                linalg::forward_substitute(l, &mut col.as_mut_slice()[..k]);
             }
             let mut norm2 = if has_lead { col.rows(0, k).norm_squared() } else { 0.0 };
             for (&j, &v) in cols.iter().zip(vals) {
