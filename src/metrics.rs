@@ -12,11 +12,41 @@
 //! [`crate::record::summary`].
 
 use crate::config::Config;
-use crate::control::Scheme;
+use crate::control::{Fallback, Scheme, SolveStatus};
 use crate::model::state::{PSI, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
 use crate::record::latency::LatencySummary;
-use crate::record::summary::{ErrorMetrics, RunMetrics, RunSummary};
+use crate::record::summary::{ErrorMetrics, FailureCounts, FallbackCounts, RunMetrics, RunSummary};
+
+/// Ticks per status other than `solved`.
+fn failure_counts(rows: &[TrajectoryRow]) -> FailureCounts {
+    let mut c = FailureCounts::default();
+    for row in rows {
+        match row.status {
+            SolveStatus::Solved => {}
+            SolveStatus::MaxIterations => c.max_iterations += 1,
+            SolveStatus::MaxTime => c.max_time += 1,
+            SolveStatus::Infeasible => c.infeasible += 1,
+            SolveStatus::NumericalError => c.numerical_error += 1,
+            SolveStatus::Held => c.held += 1,
+        }
+    }
+    c
+}
+
+/// Ticks per fallback level.
+fn fallback_counts(rows: &[TrajectoryRow]) -> FallbackCounts {
+    let mut c = FallbackCounts::default();
+    for row in rows {
+        match row.fallback {
+            Fallback::None => {}
+            Fallback::Qp => c.qp += 1,
+            Fallback::ShiftedPlan => c.shifted_plan += 1,
+            Fallback::Brake => c.brake += 1,
+        }
+    }
+    c
+}
 
 fn errors(rows: &[TrajectoryRow], ts: f64, other: impl Fn(&TrajectoryRow) -> StateVector) -> ErrorMetrics {
     let mut m = ErrorMetrics::default();
@@ -52,7 +82,9 @@ pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> 
         control_cost_total: control_cost.iter().sum(),
         iterations_mean: rows.iter().map(|r| f64::from(r.iterations)).sum::<f64>() / k,
         iterations_max: rows.iter().map(|r| r.iterations).max().unwrap_or(0),
-        unsolved_ticks: rows.iter().filter(|r| r.status != crate::control::SolveStatus::Solved).count() as u64,
+        unsolved_ticks: rows.iter().filter(|r| r.status != SolveStatus::Solved).count() as u64,
+        failed: failure_counts(rows),
+        fallbacks: fallback_counts(rows),
     }
 }
 

@@ -9,7 +9,7 @@
 
 use crate::clock::Stopwatch;
 use crate::config::{Config, Filter};
-use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Scheme, SolveStatus};
+use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, Scheme, SolveStatus};
 use crate::estimate::{EstimateDiverged, Estimator, Sensor, check_estimate};
 use crate::metrics::run_summary;
 use crate::model::{Disturbance, DisturbanceSample, Diverged, InputVector, Plant, PlantForces, StateVector};
@@ -125,7 +125,14 @@ impl PlantStep {
     /// Row k of `trajectory.csv`: this interval with the estimate x̂(k) the controller used and
     /// who computed τ(k). The one place a row is made, so `auvctl sim` and the pipeline write
     /// the same bytes.
-    pub fn row(&self, estimate: StateVector, controller: u32, iterations: u32, status: SolveStatus) -> TrajectoryRow {
+    pub fn row(
+        &self,
+        estimate: StateVector,
+        controller: u32,
+        iterations: u32,
+        status: SolveStatus,
+        fallback: Fallback,
+    ) -> TrajectoryRow {
         TrajectoryRow {
             tick: self.tick,
             t: self.t,
@@ -138,6 +145,7 @@ impl PlantStep {
             controller,
             iterations,
             status,
+            fallback,
         }
     }
 }
@@ -274,7 +282,13 @@ impl ClosedLoop {
             }
         }
         let (output, compute_ns) = chosen.expect("the active controller runs");
-        let row = self.vehicle.advance(&output.command).row(estimate, active, output.iterations, output.status);
+        let row = self.vehicle.advance(&output.command).row(
+            estimate,
+            active,
+            output.iterations,
+            output.status,
+            output.fallback,
+        );
         let timing = TimingRow { tick, controller: active, compute_ns, solve_ns: output.solve_ns };
         TickRecord { row, timing, output }
     }
@@ -298,7 +312,7 @@ pub enum SimError {
     #[error("{0}: the output directory is not empty; choose a new one or pass --force")]
     NotEmpty(PathBuf),
     /// `--dump-qp` was given for a scheme without a QP.
-    #[error("--dump-qp needs the rnn scheme (only MPC-RNN solves a QP), got {0}")]
+    #[error("--dump-qp needs the rnn or qp scheme (only MPC-RNN and MPC-QP solve a QP), got {0}")]
     NoQp(Scheme),
     /// The run would write more than a run directory may hold, or than the disk has free.
     #[error(transparent)]
@@ -346,7 +360,7 @@ fn check_budget(config: &Config, options: &SimOptions, out: &Path) -> Result<(),
     let qp_numbers = match options.dump_qp {
         Some(_) => {
             let (variables, rows) =
-                config.rnn_settings().layout.dimensions(config.mpc.horizon, config.mpc.control_horizon);
+                config.rnn_settings().layout.slack_dimensions(config.mpc.horizon, config.mpc.control_horizon);
             budget::qp_numbers(variables, rows)
         }
         None => 0,
@@ -369,7 +383,7 @@ pub fn run_to_directory(
     out: &Path,
     options: &SimOptions,
 ) -> Result<RunSummary, SimError> {
-    if options.dump_qp.is_some() && scheme != Scheme::Rnn {
+    if options.dump_qp.is_some() && !matches!(scheme, Scheme::Rnn | Scheme::Qp) {
         return Err(SimError::NoQp(scheme));
     }
     // The budget first: a refused run writes nothing, not even the directory and its lock.
@@ -416,7 +430,7 @@ pub fn run_to_directory(
         check_estimate(record.row.tick, &record.row.estimate, &record.row.state)?;
         trajectory.write(&record.row).map_err(file_error(&trajectory_path))?;
         timing.write(&record.timing).map_err(file_error(&timing_path))?;
-        if let (Some(writer), AnyController::Rnn(rnn)) = (dump.as_mut(), closed_loop.controller()) {
+        if let (Some(writer), Some(rnn)) = (dump.as_mut(), closed_loop.controller().qp_controller()) {
             let value =
                 qp_record(record.row.tick, rnn.qp(), rnn.solution(), record.output.iterations, record.output.status);
             let path = options.dump_qp.as_deref().unwrap_or(out);

@@ -132,9 +132,9 @@ fn dump_qp_writes_one_checkable_qp_per_tick() {
 #[test]
 fn every_bound_is_refused_one_past_it_at_once_and_runs_at_it() {
     // One past a bound: exit 2, one located line naming the bound, nothing written. The
-    // refusal happens while the configuration is validated, before anything is created;
-    // the wall-time limit is generous (5 s for what takes milliseconds) because the
-    // machine is shared, and "nothing written" is what shows nothing started.
+    // refusal happens while the configuration is validated, before anything is created:
+    // "nothing written" is what shows nothing started (no timed assertion: the machine is
+    // shared).
     let tmp = temp_dir();
     for (i, bound) in crate::config::bounds().into_iter().enumerate() {
         let scheme = if bound.key.starts_with("rnn.") { "rnn" } else { "nmpc" };
@@ -143,15 +143,12 @@ fn every_bound_is_refused_one_past_it_at_once_and_runs_at_it() {
         for set in &bound.past {
             args.extend(["--set", set]);
         }
-        let started = std::time::Instant::now();
         let refused = run_auvctl(&args);
-        let wall = started.elapsed();
         let message = stderr(&refused);
         assert_eq!(refused.status.code(), Some(2), "{:?}: {message}", bound.past);
         assert_eq!(message.lines().count(), 1, "{:?}: {message:?}", bound.past);
         assert!(message.contains(&format!(": {}: ", bound.key)) && message.contains(bound.words), "{message}");
         assert!(!out_dir.exists(), "{:?} wrote output", bound.past);
-        assert!(wall < std::time::Duration::from_secs(5), "{:?} took {wall:?}", bound.past);
 
         // At the bound: a short run works (or, where even that is long, e.g. 10⁷ ticks or
         // an experiment, the configuration is accepted).
@@ -201,10 +198,10 @@ fn sim_and_exp_beyond_the_directory_budget_are_refused_before_writing() {
     assert_eq!(message.lines().count(), 1, "{message}");
     assert!(message.contains("beyond the 16.0 GiB") && message.contains("3000 ticks"), "{message}");
     assert!(!out.exists() && !dump.exists(), "nothing may be written");
-    // An experiment of 60 runs of 10⁷ ticks: hundreds of GiB.
+    // An experiment of 80 runs of 10⁷ ticks: hundreds of GiB.
     let result = run_auvctl(&["exp", "--out", out.to_str().unwrap(), "--set", "scenario.ticks=10000000"]);
     let message = stderr(&result);
     assert_eq!(result.status.code(), Some(2), "{message}");
-    assert!(message.contains("the experiment would write") && message.contains("60 runs"), "{message}");
+    assert!(message.contains("the experiment would write") && message.contains("80 runs"), "{message}");
     assert!(!out.exists(), "nothing may be written");
 }

@@ -171,7 +171,13 @@ pub fn bounds() -> Vec<Bound> {
             "≤ 10000",
             false,
         ),
-        b("experiment.seeds", &[s("experiment.seeds=3333")], &[s("experiment.seeds=3334")], "at most 10000", false),
+        b(
+            "experiment.seeds",
+            &[s("experiment.seeds=3333"), s("experiment.schemes=[\"lmpc\", \"nmpc\", \"rnn\"]")],
+            &[s("experiment.seeds=3334"), s("experiment.schemes=[\"lmpc\", \"nmpc\", \"rnn\"]")],
+            "at most 10000",
+            false,
+        ),
         b(
             "experiment.horizons",
             &[s("experiment.horizons=[8, 200]")],

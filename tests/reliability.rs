@@ -306,11 +306,12 @@ fn a_realtime_loop_without_a_controller_stops_with_exit_3() {
 #[test]
 fn a_diverging_plant_exits_4_and_keeps_every_finite_tick() {
     let tmp = Leftovers::guard();
-    // Thrusters 2.5 times the chapter's and a set-point 1.4 km away, both within the bounds:
-    // the vehicle speeds up until the Coriolis terms make the plant's RK4 unstable (tick 17
-    // with truth feedback).
-    let far = ["--set", "plant.tau_max=[1000.0, 1000.0, 1000.0]", "--set", "plant.tau_min=[-1000.0, -1000.0, -1000.0]"];
-    let far = [&far[..], &["--set", "scenario.setpoint_position=[1000.0, 1000.0, 0.0]"]].concat();
+    // The controllers' model a thousand times heavier than the vehicle and thrusters at the
+    // 10⁶ bound, all within the bounds: every command is a thousand times too strong, the yaw
+    // rate grows until the plant's RK4 is unstable (tick 8 with truth feedback). (A far
+    // set-point no longer does it: the fallback chain brakes the vehicle.)
+    let far = ["--set", "plant.tau_max=[1e6, 1e6, 1e6]", "--set", "plant.tau_min=[-1e6, -1e6, -1e6]"];
+    let far = [&far[..], &["--set", "model.mass=[25800.0, 33800.0, 2760.0]"]].concat();
     let truth = ["--set", "estimator.filter=truth"];
     let sim = tmp.path().join("sim");
     let out = run_auvctl(&[&["sim", "--scheme", "lmpc", "--out", sim.to_str().unwrap()], &far[..], &truth].concat());

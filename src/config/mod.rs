@@ -10,8 +10,9 @@ pub use load::{LoadedConfig, load};
 pub use schema::*;
 
 use crate::control::nmpc::{LmSettings, NmpcSettings};
+use crate::control::qp::{ActiveSetSettings, SoftPenalty};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
-use crate::control::{AnyController, MpcSettings, Scheme};
+use crate::control::{AnyController, MpcSettings, Scheme, YawRateConstraint};
 use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
@@ -98,8 +99,19 @@ impl Config {
             input_rate_weight: self.mpc.input_rate_weight,
             limits: self.input_limits(),
             yaw_rate_max: self.mpc.yaw_rate_max,
+            yaw_rate: self.yaw_rate_constraint(),
+            yaw_rate_bias: self.mpc.yaw_rate_bias_correction,
+            brake_time_constant: self.mpc.brake_time_constant,
             discretization: self.model.discretization,
             substeps: self.model.substeps,
+        }
+    }
+
+    /// The yaw-rate limit's formulation.
+    pub fn yaw_rate_constraint(&self) -> YawRateConstraint {
+        YawRateConstraint {
+            weights: SoftPenalty { l1: self.mpc.yaw_rate_l1_penalty, quadratic: self.mpc.yaw_rate_penalty },
+            hard: self.mpc.yaw_rate_constraint == YawRateKind::Hard,
         }
     }
 
@@ -114,13 +126,12 @@ impl Config {
                 step_tolerance: n.step_tolerance,
                 initial_damping: n.initial_damping,
             },
-            yaw_rate_penalty: self.mpc.yaw_rate_penalty,
             jacobian: n.jacobian,
             warm_start: n.warm_start,
         }
     }
 
-    /// MPC-RNN settings.
+    /// MPC-RNN and MPC-QP settings.
     pub fn rnn_settings(&self) -> RnnSettings {
         let r = &self.rnn;
         RnnSettings {
@@ -134,7 +145,12 @@ impl Config {
                 amplitude_rows: r.amplitude_rows,
                 rate_limit: r.rate_limit,
                 yaw_rate_rows: r.yaw_rate_rows.unwrap_or(self.mpc.horizon),
-                yaw_rate_penalty: self.mpc.yaw_rate_penalty,
+                yaw_rate: self.yaw_rate_constraint(),
+            },
+            active_set: ActiveSetSettings {
+                tolerance: self.qp.tolerance,
+                max_iterations: self.qp.max_iterations,
+                warm_start: self.qp.warm_start,
             },
             warm_start: r.warm_start,
             prediction: r.linearization,

@@ -32,6 +32,8 @@ pub struct Config {
     pub nmpc: NmpcConfig,
     /// MPC-RNN.
     pub rnn: RnnConfig,
+    /// The dual active-set QP solver (MPC-QP, and MPC-RNN's first fallback).
+    pub qp: QpConfig,
     /// What `auvctl exp` runs (ignored by `auvctl sim` and `auvctl run`).
     pub experiment: ExperimentConfig,
 }
@@ -268,9 +270,37 @@ pub struct MpcConfig {
     pub input_rate_weight: [f64; 3],
     /// Yaw-rate limit r_max (rad/s), > 0 (Table 3.1: π/6).
     pub yaw_rate_max: f64,
-    /// ρ_r, weight of the squared yaw-rate excess max(0, |r| − r_max)² (per (rad/s)²), ≥ 0:
-    /// the NMPC penalty and the MPC-RNN slack cost; ≤ 10¹².
+    /// `soft` (exact penalty: slacks costing ρ₁·excess + ρ₂·excess²) or `hard` (rows that
+    /// make the problem infeasible when the model cannot hold the limit; the fallback chain
+    /// then acts).
+    pub yaw_rate_constraint: YawRateKind,
+    /// ρ₁, the linear (ℓ1) weight of the yaw-rate excess (per rad/s), in (0, 10¹²]: above the largest
+    /// multiplier of the hard-constrained problem, so the limit holds exactly whenever the
+    /// prediction model can hold it.
+    pub yaw_rate_l1_penalty: f64,
+    /// ρ₂, the quadratic weight of the yaw-rate excess (per (rad/s)²), in (0, 10¹²].
     pub yaw_rate_penalty: f64,
+    /// Correct the limit's predicted yaw rates by the model's last one-step yaw-rate error
+    /// (DMC's output-disturbance estimate): the diagonal model misses the plant's sway–yaw
+    /// coupling, and without it the plant exceeds a limit the model holds by that error.
+    pub yaw_rate_bias_correction: bool,
+    /// T_b (s), > 0: the braking fallback τ = −(D + M/T_b)ν̂ (the controller model's D and M)
+    /// decays every velocity at least with this time constant.
+    pub brake_time_constant: f64,
+    /// M, ≥ 1: a controller whose commands the plant has applied from a fallback for this many
+    /// consecutive ticks is failed over to the first standby (pipeline runs).
+    pub failover_after_fallbacks: u64,
+}
+
+/// How the yaw-rate limit enters the optimizers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum YawRateKind {
+    /// Exact penalty with slacks.
+    #[default]
+    Soft,
+    /// Hard rows.
+    Hard,
 }
 
 impl Default for MpcConfig {
@@ -281,7 +311,12 @@ impl Default for MpcConfig {
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,
+            yaw_rate_constraint: YawRateKind::Soft,
+            yaw_rate_l1_penalty: 1e7,
             yaw_rate_penalty: 1e4,
+            yaw_rate_bias_correction: false,
+            brake_time_constant: 1.0,
+            failover_after_fallbacks: 5,
         }
     }
 }
@@ -361,6 +396,25 @@ impl Default for RnnConfig {
     }
 }
 
+/// `[qp]`: the dual active-set solver of MPC-RNN's QP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QpConfig {
+    /// ε: a row counts as satisfied within ε·‖z‖_W (W-norm distance), > 0.
+    pub tolerance: f64,
+    /// Iteration cap (rows added or removed), ≥ 1.
+    pub max_iterations: u32,
+    /// Start from the previous tick's working set.
+    pub warm_start: bool,
+}
+
+impl Default for QpConfig {
+    fn default() -> Self {
+        let s = crate::control::qp::ActiveSetSettings::default();
+        Self { tolerance: s.tolerance, max_iterations: s.max_iterations, warm_start: s.warm_start }
+    }
+}
+
 /// Which report an experiment writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -396,13 +450,14 @@ pub struct ExperimentConfig {
 }
 
 impl Default for ExperimentConfig {
-    /// The chapter's experiment 1: the three schemes, 20 seeds, N = 9, Nu = 1 (from `[mpc]`).
+    /// The chapter's experiment 1: its three schemes and MPC-QP (the exact baseline of
+    /// MPC-RNN's QP), 20 seeds, N = 9, Nu = 1 (from `[mpc]`).
     fn default() -> Self {
         use crate::control::Scheme;
         Self {
             name: "exp1".into(),
             report: ReportKind::Tracking,
-            schemes: vec![Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn],
+            schemes: vec![Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn, Scheme::Qp],
             seeds: 20,
             first_seed: 1,
             horizons: Vec::new(),

@@ -205,6 +205,7 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
     check_mpc(&mut k, c);
     check_nmpc(&mut k, c);
     check_rnn(&mut k, c);
+    check_qp(&mut k, c);
     check_experiment(&mut k, c);
     k.0.map_or(Ok(()), Err)
 }
@@ -341,8 +342,14 @@ fn check_mpc(k: &mut Checker, c: &Config) {
     k.positive("mpc.input_rate_weight", &h.input_rate_weight);
     k.magnitudes("mpc.input_rate_weight", &h.input_rate_weight, &[MAX_WEIGHT], why_weight);
     k.positive("mpc.yaw_rate_max", &[h.yaw_rate_max]);
-    k.non_negative("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
+    // Both weights are used only by soft rows, but are checked always so that switching
+    // `mpc.yaw_rate_constraint` never uncovers a bad value.
+    k.positive("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty]);
     k.magnitudes("mpc.yaw_rate_penalty", &[h.yaw_rate_penalty], &[MAX_WEIGHT], why_weight);
+    k.positive("mpc.yaw_rate_l1_penalty", &[h.yaw_rate_l1_penalty]);
+    k.magnitudes("mpc.yaw_rate_l1_penalty", &[h.yaw_rate_l1_penalty], &[MAX_WEIGHT], why_weight);
+    k.positive("mpc.brake_time_constant", &[h.brake_time_constant]);
+    k.at_least_one("mpc.failover_after_fallbacks", h.failover_after_fallbacks);
 }
 
 /// `[nmpc]`.
@@ -361,7 +368,9 @@ fn check_rnn(k: &mut Checker, c: &Config) {
     let h = &c.mpc;
     let r = &c.rnn;
     k.positive("rnn.step", &[r.step]);
-    k.check(r.step < 2.0, "rnn.step", || format!("must be < 2 (the scaled network diverges beyond), got {}", r.step));
+    k.check(r.step < 1.5, "rnn.step", || {
+        format!("must be < 1.5 (beyond, the relaxed network step is no longer guaranteed to converge), got {}", r.step)
+    });
     k.positive("rnn.tolerance", &[r.tolerance]);
     let why_steps = "the per-tick compute; ~0.2 ms per step with 800 neurons";
     k.count("rnn.max_iterations", r.max_iterations as u64, MAX_RNN_ITERATIONS as u64, why_steps);
@@ -370,17 +379,18 @@ fn check_rnn(k: &mut Checker, c: &Config) {
             format!("must be ≤ mpc.horizon = {}, got {rows}", h.horizon)
         });
     }
-    if r.yaw_rate_rows.unwrap_or(h.horizon) > 0 {
-        k.check_related(h.yaw_rate_penalty > 0.0, "mpc.yaw_rate_penalty", "rnn.yaw_rate_rows", || {
-            "must be > 0 when MPC-RNN has soft yaw-rate rows (the slack's weight); set rnn.yaw_rate_rows = 0 to drop them".into()
-        });
-    }
     k.check(r.linearization != crate::control::condensed::PredictionModel::Affine, "rnn.linearization", || {
         "must be `free_trajectory` or `current_point` (the affine model is linear MPC's)".into()
     });
     if let Some(limit) = &r.rate_limit {
         k.positive("rnn.rate_limit", limit);
     }
+}
+
+/// `[qp]`: the active-set solver.
+fn check_qp(k: &mut Checker, c: &Config) {
+    k.positive("qp.tolerance", &[c.qp.tolerance]);
+    k.at_least_one("qp.max_iterations", u64::from(c.qp.max_iterations));
 }
 
 /// `[experiment]`: the sweep, against the horizons it sweeps.

@@ -9,16 +9,23 @@
 //!   saturated at application (paired with the KF);
 //! - [`nmpc`]: nonlinear MPC by projected Levenberg–Marquardt (paired with the EKF);
 //! - [`rnn`]: MPC-RNN, the linearized QP solved by a one-layer recurrent (simplified dual)
-//!   network (paired with the EKF).
+//!   network (paired with the EKF), and MPC-QP, the same QP solved exactly by a dual
+//!   active-set method ([`qp`]).
+//!
+//! A failed solve never leaves the vehicle with a stale command: [`fallback`] is the chain
+//! every scheme shares.
 
 pub mod condensed;
+pub mod fallback;
 pub mod linear_mpc;
 pub mod nmpc;
+pub mod qp;
 pub mod rnn;
 
+pub use fallback::Fallback;
 pub use linear_mpc::LinearMpc;
 pub use nmpc::{Nmpc, NmpcSettings};
-pub use rnn::{MpcRnn, RnnSettings};
+pub use rnn::{MpcRnn, QpSolver, RnnSettings};
 
 use crate::model::discretize::Discretization;
 use crate::model::plant::InputLimits;
@@ -37,13 +44,15 @@ pub enum Scheme {
     Nmpc,
     /// MPC-RNN (QP by a recurrent network) with an EKF.
     Rnn,
+    /// MPC-QP: MPC-RNN's QP solved exactly by a dual active-set method, with an EKF.
+    Qp,
 }
 
 impl Scheme {
-    /// All schemes, in the chapter's order.
-    pub const ALL: [Scheme; 3] = [Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn];
+    /// All schemes: the chapter's three in its order, then MPC-QP.
+    pub const ALL: [Scheme; 4] = [Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn, Scheme::Qp];
 
-    /// A small integer code for fixed-layout samples (0, 1, 2).
+    /// A small integer code for fixed-layout samples (0, 1, 2, 3).
     pub fn code(self) -> u32 {
         self as u32
     }
@@ -64,6 +73,7 @@ impl Scheme {
             Scheme::Lmpc => "lmpc",
             Scheme::Nmpc => "nmpc",
             Scheme::Rnn => "rnn",
+            Scheme::Qp => "qp",
         }
     }
 
@@ -73,6 +83,7 @@ impl Scheme {
             Scheme::Lmpc => "Linear MPC with KF",
             Scheme::Nmpc => "NMPC with EKF",
             Scheme::Rnn => "MPC-RNN with EKF",
+            Scheme::Qp => "MPC-QP, active set, with EKF",
         }
     }
 }
@@ -84,19 +95,20 @@ impl fmt::Display for Scheme {
 }
 
 /// How a solve ended. Non-convergence is a status, not an error: the controller always
-/// returns a finite, saturated command.
+/// returns a finite, saturated command — from the fallback chain when the solve failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SolveStatus {
     /// Converged to the solver's tolerance (or solved in closed form).
     Solved,
-    /// Stopped at the iteration cap; the last iterate was used.
+    /// Stopped at the iteration cap, not within tolerance of the optimum (a fallback acted).
     MaxIterations,
-    /// Stopped at the wall-time budget (realtime mode only); the last iterate was used.
+    /// Stopped at the wall-time budget (realtime mode only; a fallback acted).
     MaxTime,
-    /// The problem has no feasible point (the dual network diverged); a fallback was used.
+    /// The problem has no feasible point (a fallback acted).
     Infeasible,
-    /// A factorization failed or a non-finite number appeared; a fallback was used.
+    /// A factorization failed or a non-finite number appeared, in the problem or the input
+    /// (a fallback acted).
     NumericalError,
     /// No valid command arrived in time; the plant held τ(k−1) (pipeline only).
     Held,
@@ -167,9 +179,12 @@ pub struct ControlOutput {
     pub command: InputVector,
     /// Solver iterations (LM iterations, network steps; 0 for the closed form).
     pub iterations: u32,
-    /// How the solve ended.
+    /// How the scheme's own solve ended.
     pub status: SolveStatus,
-    /// Wall time of the solver proper (ns); measured, so never part of the trajectory.
+    /// Which fallback produced `command` ([`Fallback::None`] exactly when `status` is solved).
+    pub fallback: Fallback,
+    /// Wall time of the solver proper, fallback solves included (ns); measured, so never
+    /// part of the trajectory.
     pub solve_ns: u64,
 }
 
@@ -198,15 +213,90 @@ pub struct MpcSettings {
     pub input_rate_weight: [f64; 3],
     /// Actuator limits (N, N, N·m).
     pub limits: InputLimits,
-    /// Yaw-rate limit |r| ≤ r_max (rad/s), Table 3.1; soft in MPC-RNN, a penalty in NMPC.
+    /// Yaw-rate limit |r| ≤ r_max (rad/s), Table 3.1.
     pub yaw_rate_max: f64,
+    /// How the limit enters MPC-RNN's and MPC-QP's QP and NMPC's subproblems.
+    pub yaw_rate: YawRateConstraint,
+    /// Correct the predicted yaw rates of the limit by the model's last one-step error
+    /// ([`YawRateBias`]).
+    pub yaw_rate_bias: bool,
+    /// T_b (s): the braking fallback decays the velocities with this time constant.
+    pub brake_time_constant: f64,
     /// How the linearization is discretized.
     pub discretization: Discretization,
     /// RK4 substeps per interval of the controller model.
     pub substeps: usize,
 }
 
-/// One of the three controllers, chosen at run time without a trait object.
+/// How the yaw-rate limit |r_i| ≤ r_max over the prediction enters the optimizers.
+///
+/// Soft (the default): an exact penalty on each step's excess v_i = max(0, |r_i| − r_max),
+/// ρ₁v_i + ρ₂v_i² — equivalently a slack s_i ≥ 0, |r_i| ≤ r_max + s_i, with that cost. With ρ₁
+/// above the largest multiplier of the hard-constrained problem, v = 0 whenever the prediction
+/// model can hold the limit (the exact-penalty theorem, Fletcher 1987 §14.3; for MPC Kerrigan
+/// & Maciejowski 2000), and when it cannot the excess is spread at the least ℓ1 + ℓ2 cost; ρ₂
+/// keeps the problem strictly convex. Hard: rows the problem may be infeasible with, and the
+/// fallback chain takes over; NMPC still judges its steps by the penalty.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct YawRateConstraint {
+    /// ρ₁ (per rad/s) and ρ₂ (per (rad/s)²).
+    pub weights: qp::SoftPenalty,
+    /// Hard rows instead of the penalty.
+    pub hard: bool,
+}
+
+impl YawRateConstraint {
+    /// The penalty of a soft row, `None` for hard rows.
+    pub fn penalty(self) -> Option<qp::SoftPenalty> {
+        (!self.hard).then_some(self.weights)
+    }
+}
+
+/// The controller model's last one-step error in the yaw rate, d(k) = r̂(k) − r(k | k−1)
+/// with r(k | k−1) the model's prediction from x̂(k−1) under the applied u(k−1): added to every
+/// predicted yaw rate of the limit (not of the cost), as DMC's output-disturbance estimate
+/// (Cutler & Ramaker 1980; Maciejowski 2002, §2.3) is, assumed constant over the horizon. The
+/// diagonal model misses the plant's sway–yaw coupling (M₂₃, D₂₃, the m₂₃ r u Coriolis term),
+/// so a limit held exactly by the model is exceeded by the plant by that error; with the
+/// correction the plant's yaw rate stays near the limit itself. Zero after a reset, a skipped
+/// tick, or a non-finite number.
+#[derive(Debug, Clone)]
+pub struct YawRateBias {
+    model: crate::model::ControlModel,
+    ts: f64,
+    substeps: usize,
+    enabled: bool,
+    previous: Option<(u64, StateVector)>,
+}
+
+impl YawRateBias {
+    /// The correction for `settings` (zero throughout unless `settings.yaw_rate_bias`).
+    pub fn new(settings: &MpcSettings, model: crate::model::ControlModel) -> Self {
+        Self { model, ts: settings.ts, substeps: settings.substeps, enabled: settings.yaw_rate_bias, previous: None }
+    }
+
+    /// d(k) for this tick's input (which must be finite), remembering x̂(k) for the next.
+    pub fn update(&mut self, input: &ControlInput) -> f64 {
+        use crate::model::process::ProcessModel;
+        let bias = match self.previous {
+            Some((tick, x)) if self.enabled && tick + 1 == input.tick => {
+                let predicted = self.model.step(&x, &input.applied_previous, self.ts, self.substeps);
+                let d = input.estimate[crate::model::state::R] - predicted[crate::model::state::R];
+                if d.is_finite() { d } else { 0.0 }
+            }
+            _ => 0.0,
+        };
+        self.previous = Some((input.tick, input.estimate));
+        bias
+    }
+
+    /// Forgets x̂(k−1).
+    pub fn reset(&mut self) {
+        self.previous = None;
+    }
+}
+
+/// One of the four controllers, chosen at run time without a trait object.
 #[derive(Debug, Clone)]
 #[allow(clippy::large_enum_variant)]
 pub enum AnyController {
@@ -216,6 +306,8 @@ pub enum AnyController {
     Nmpc(Nmpc),
     /// MPC-RNN.
     Rnn(MpcRnn),
+    /// MPC-QP.
+    Qp(MpcRnn),
 }
 
 impl AnyController {
@@ -230,7 +322,8 @@ impl AnyController {
         match scheme {
             Scheme::Lmpc => AnyController::Lmpc(LinearMpc::new(mpc, model)),
             Scheme::Nmpc => AnyController::Nmpc(Nmpc::new(mpc, nmpc, model)),
-            Scheme::Rnn => AnyController::Rnn(MpcRnn::new(mpc, rnn, model)),
+            Scheme::Rnn => AnyController::Rnn(MpcRnn::new(mpc, rnn, model, QpSolver::Network)),
+            Scheme::Qp => AnyController::Qp(MpcRnn::new(mpc, rnn, model, QpSolver::ActiveSet)),
         }
     }
 
@@ -238,7 +331,15 @@ impl AnyController {
         match self {
             AnyController::Lmpc(c) => c,
             AnyController::Nmpc(c) => c,
-            AnyController::Rnn(c) => c,
+            AnyController::Rnn(c) | AnyController::Qp(c) => c,
+        }
+    }
+
+    /// The QP controller (MPC-RNN or MPC-QP), if this is one.
+    pub fn qp_controller(&self) -> Option<&MpcRnn> {
+        match self {
+            AnyController::Rnn(c) | AnyController::Qp(c) => Some(c),
+            _ => None,
         }
     }
 }
@@ -249,6 +350,7 @@ impl Controller for AnyController {
             AnyController::Lmpc(_) => Scheme::Lmpc,
             AnyController::Nmpc(_) => Scheme::Nmpc,
             AnyController::Rnn(_) => Scheme::Rnn,
+            AnyController::Qp(_) => Scheme::Qp,
         }
     }
 
@@ -263,18 +365,9 @@ impl Controller for AnyController {
 
 impl ControlInput {
     /// True if every number is finite. Controllers answer a non-finite input with
-    /// [`ControlOutput::hold`] instead of propagating NaN into their warm starts.
+    /// `numerical_error` and the fallback chain, without touching their warm starts.
     pub fn is_finite(&self) -> bool {
         self.estimate.iter().chain(self.reference.iter()).chain(self.applied_previous.iter()).all(|v| v.is_finite())
-    }
-}
-
-impl ControlOutput {
-    /// Keep applying u(k−1) (zero if it is not finite either), with status `numerical_error`.
-    pub fn hold(input: &ControlInput) -> Self {
-        let previous = input.applied_previous;
-        let command = if previous.iter().all(|v| v.is_finite()) { previous } else { InputVector::zeros() };
-        Self { command, iterations: 0, status: SolveStatus::NumericalError, solve_ns: 0 }
     }
 }
 

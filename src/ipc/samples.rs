@@ -81,7 +81,9 @@ pub struct CommandHeader {
 pub struct Command {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
-    /// [`crate::control::SolveStatus::code`].
+    /// status + 10·fallback ([`crate::control::fallback::status_code`]): 0 solved,
+    /// 1 max_iterations, 2 max_time, 3 infeasible, 4 numerical_error, 5 held, plus 10 when the
+    /// exact QP, 20 when the shifted plan, 30 when the brake produced τ.
     pub status: u32,
     /// k, the tick of the estimate this answers.
     pub tick: u64,
@@ -95,7 +97,7 @@ pub struct Command {
     pub solve_ns: u64,
     /// Solver iterations.
     pub iterations: u32,
-    /// 0 lmpc, 1 nmpc, 2 rnn, 255 no-op (transport benchmarks).
+    /// 0 lmpc, 1 nmpc, 2 rnn, 3 qp, 255 no-op (transport benchmarks).
     pub scheme: u32,
 }
 
@@ -138,7 +140,7 @@ impl Supervisor {
 pub struct SwitchEvent {
     /// [`LAYOUT_VERSION`].
     pub layout_version: u32,
-    /// [`SwitchEvent::MANUAL`] or [`SwitchEvent::FAILOVER`].
+    /// [`SwitchEvent::MANUAL`], [`SwitchEvent::FAILOVER`] or [`SwitchEvent::FALLBACK`].
     pub reason: u32,
     /// The first tick whose command came from `to`.
     pub tick: u64,
@@ -155,10 +157,17 @@ impl SwitchEvent {
     pub const MANUAL: u32 = 0;
     /// The active controller missed a command or died; a standby's command was applied.
     pub const FAILOVER: u32 = 1;
+    /// The active controller's commands came from its fallback chain for
+    /// `mpc.failover_after_fallbacks` ticks running; a standby that solved took over.
+    pub const FALLBACK: u32 = 2;
 
-    /// `manual` or `failover`.
+    /// `manual`, `failover` or `fallback`.
     pub fn reason_name(reason: u32) -> &'static str {
-        if reason == Self::FAILOVER { "failover" } else { "manual" }
+        match reason {
+            Self::FAILOVER => "failover",
+            Self::FALLBACK => "fallback",
+            _ => "manual",
+        }
     }
 }
 

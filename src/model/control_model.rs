@@ -45,15 +45,27 @@ impl ControlModel {
     pub fn parameters(&self) -> &ControlModelParameters {
         &self.p
     }
-}
 
-impl ProcessModel for ControlModel {
-    /// f(x, τ) of eq. 3.19.
+    /// ‖ν‖_M = √(νᵀMν) of the velocity part of x (√(2·kinetic energy)).
+    pub fn kinetic_norm(&self, x: &StateVector) -> f64 {
+        (0..3).map(|i| self.p.mass[i] * x[U + i] * x[U + i]).sum::<f64>().sqrt()
+    }
+
+    /// The largest ‖ν‖_M the model can reach from ‖ν₀‖_M = `from` with |τ_i| ≤ `tau_max_i`:
+    /// max(from, ‖τ̄‖_{M⁻¹}/γ), γ = min_i d_i/m_i. Along the model, d/dt ½‖ν‖²_M = νᵀτ − Σ d_i ν_i²
+    /// (the Coriolis and Munk terms do no work), so d‖ν‖_M/dt ≤ ‖τ‖_{M⁻¹} − γ‖ν‖_M. Infinite if
+    /// some d_i = 0. A rollout beyond it has diverged numerically, not physically.
+    pub fn kinetic_bound(&self, from: f64, tau_max: &InputVector) -> f64 {
+        let gamma = (0..3).map(|i| self.p.damping[i] / self.p.mass[i]).fold(f64::INFINITY, f64::min);
+        let force = (0..3).map(|i| tau_max[i] * tau_max[i] / self.p.mass[i]).sum::<f64>().sqrt();
+        if gamma > 0.0 { from.max(force / gamma) } else { f64::INFINITY }
+    }
+
+    /// f(x, τ) given sin ψ and cos ψ.
     #[inline]
-    fn derivative(&self, x: &StateVector, tau: &InputVector) -> StateVector {
+    fn derivative_at(&self, x: &StateVector, tau: &InputVector, s: f64, c: f64) -> StateVector {
         let [mu, mv, mr] = self.p.mass;
         let [du, dv, dr] = self.p.damping;
-        let (s, c) = x[PSI].sin_cos();
         let (u, v, r) = (x[U], x[V], x[R]);
         StateVector::from_column_slice(&[
             u * c - v * s,
@@ -65,13 +77,11 @@ impl ProcessModel for ControlModel {
         ])
     }
 
-    /// A_c = ∂f/∂x (the seed's A_k, continuous time). It does not depend on τ, which
-    /// enters f linearly.
+    /// A_c(x) given sin ψ and cos ψ.
     #[inline]
-    fn state_jacobian(&self, x: &StateVector) -> StateMatrix {
+    fn jacobian_at(&self, x: &StateVector, s: f64, c: f64) -> StateMatrix {
         let [mu, mv, mr] = self.p.mass;
         let [du, dv, dr] = self.p.damping;
-        let (s, c) = x[PSI].sin_cos();
         let (u, v, r) = (x[U], x[V], x[R]);
         let mut a = StateMatrix::zeros();
         a[(X, PSI)] = -u * s - v * c;
@@ -91,6 +101,47 @@ impl ProcessModel for ControlModel {
         a[(R, V)] = -(mv - mu) * u / mr;
         a[(R, R)] = -dr / mr;
         a
+    }
+}
+
+impl ProcessModel for ControlModel {
+    /// f(x, τ) of eq. 3.19.
+    #[inline]
+    fn derivative(&self, x: &StateVector, tau: &InputVector) -> StateVector {
+        let (sn, cs) = x[PSI].sin_cos();
+        self.derivative_at(x, tau, sn, cs)
+    }
+
+    /// A_c = ∂f/∂x (the seed's A_k, continuous time). It does not depend on τ, which
+    /// enters f linearly.
+    #[inline]
+    fn state_jacobian(&self, x: &StateVector) -> StateMatrix {
+        let (sn, cs) = x[PSI].sin_cos();
+        self.jacobian_at(x, sn, cs)
+    }
+
+    /// A T over the 16 entries A_c can have (rows x, y: ψ, u, v; ψ: r; u, v, r: u, v, r),
+    /// summed in the dense product's order, so the result equals `a * t`.
+    #[inline]
+    fn jacobian_product(&self, a: &StateMatrix, t: &InputMatrix) -> InputMatrix {
+        let mut out = InputMatrix::zeros();
+        for c in 0..3 {
+            let (tp, tu, tv, tr) = (t[(PSI, c)], t[(U, c)], t[(V, c)], t[(R, c)]);
+            out[(X, c)] = a[(X, PSI)] * tp + a[(X, U)] * tu + a[(X, V)] * tv;
+            out[(Y, c)] = a[(Y, PSI)] * tp + a[(Y, U)] * tu + a[(Y, V)] * tv;
+            out[(PSI, c)] = a[(PSI, R)] * tr;
+            for row in [U, V, R] {
+                out[(row, c)] = a[(row, U)] * tu + a[(row, V)] * tv + a[(row, R)] * tr;
+            }
+        }
+        out
+    }
+
+    /// Both, with one sin/cos.
+    #[inline]
+    fn derivative_and_jacobian(&self, x: &StateVector, tau: &InputVector) -> (StateVector, StateMatrix) {
+        let (sn, cs) = x[PSI].sin_cos();
+        (self.derivative_at(x, tau, sn, cs), self.jacobian_at(x, sn, cs))
     }
 
     /// B_c = ∂f/∂τ = [0; diag(1/m_u, 1/m_v, 1/m_r)] (the seed's B_k).
@@ -176,6 +227,58 @@ mod tests {
             for j in 0..3 {
                 // τ is O(100): step 1e-4 is relative 1e-6.
                 assert_close(&phi_u, j, &central(|t| m.step(&x, t, 0.2, 2), &tau, j, 1e-4), 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn the_sparse_product_equals_the_dense_one() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let t = InputMatrix::from_fn(|i, j| (i as f64 - 2.5) * 0.7 + j as f64 * 0.3);
+        for x in sample_states() {
+            let a = m.state_jacobian(&x);
+            assert!((m.jacobian_product(&a, &t) - a * t).amax() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn the_joint_evaluation_equals_the_separate_ones() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(120.0, -40.0, 7.0);
+        for x in sample_states() {
+            assert_eq!(m.derivative_and_jacobian(&x, &tau), (m.derivative(&x, &tau), m.state_jacobian(&x)));
+        }
+    }
+
+    #[test]
+    fn forward_mode_tangents_equal_the_sensitivities() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(300.0, -150.0, 40.0);
+        for x in sample_states() {
+            let (next, phi_x, phi_u) = m.step_with_sensitivities(&x, &tau, 0.2, 2);
+            // Block 0: driven, starting at zero → Φ_u. Block 1: not driven, starting at a
+            // tangent T → Φ_x T.
+            let t = InputMatrix::from_fn(|i, j| (i as f64 - 2.0) * 0.1 + j as f64 * 0.3);
+            let mut tangents = [InputMatrix::zeros(), t];
+            let after = m.step_with_tangents(&x, &tau, 0.2, 2, &mut tangents, &[true, false]);
+            assert_eq!(after, next);
+            assert!((tangents[0] - phi_u).amax() < 1e-12 * phi_u.amax().max(1.0));
+            assert!((tangents[1] - phi_x * t).amax() < 1e-12 * (phi_x * t).amax().max(1.0));
+        }
+    }
+
+    #[test]
+    fn no_rollout_under_bounded_thrust_leaves_the_kinetic_bound() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let tau_max = InputVector::new(400.0, 400.0, 100.0);
+        let x0 = state_from_parts([0.0; 3], [1.0, -0.5, 0.3]);
+        let bound = m.kinetic_bound(m.kinetic_norm(&x0), &tau_max);
+        for tau in [tau_max, -tau_max, InputVector::new(400.0, -400.0, 100.0)] {
+            let mut x = x0;
+            for _ in 0..2000 {
+                // Fine steps: the continuous model's bound, up to RK4's error.
+                x = m.step(&x, &tau, 0.2, 20);
+                assert!(m.kinetic_norm(&x) <= bound * (1.0 + 1e-6), "{} > {bound}", m.kinetic_norm(&x));
             }
         }
     }

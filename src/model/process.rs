@@ -15,6 +15,18 @@ pub trait ProcessModel {
     /// B_c = ∂f/∂τ (constant because f is affine in τ).
     fn input_jacobian(&self) -> InputMatrix;
 
+    /// A T for A = [`Self::state_jacobian`] at some state (a model may exploit A's zeros).
+    #[inline]
+    fn jacobian_product(&self, a: &StateMatrix, t: &InputMatrix) -> InputMatrix {
+        a * t
+    }
+
+    /// f(x, τ) and A_c(x) together (a model may share work between them, e.g. sin ψ, cos ψ).
+    #[inline]
+    fn derivative_and_jacobian(&self, x: &StateVector, tau: &InputVector) -> (StateVector, StateMatrix) {
+        (self.derivative(x, tau), self.state_jacobian(x))
+    }
+
     /// x after `ts` seconds with τ held, by `substeps` RK4 steps.
     #[inline]
     fn step(&self, x: &StateVector, tau: &InputVector, ts: f64, substeps: usize) -> StateVector {
@@ -66,5 +78,46 @@ pub trait ProcessModel {
             phi_u += (k1u + (k2u + k3u) * 2.0 + k4u) * (h / 6.0);
         }
         (state, phi_x, phi_u)
+    }
+
+    /// The RK4 map of [`Self::step`] in forward mode: on entry `tangents[l]` holds ∂x/∂p_l for
+    /// parameter blocks p_l of three values each; τ depends on p_l with ∂τ/∂p_l = I where
+    /// `driven[l]` and not at all elsewhere. On return `tangents[l]` holds ∂x⁺/∂p_l, the exact
+    /// derivative of the RK4 map (the chain rule through k₁…k₄, as in
+    /// [`Self::step_with_sensitivities`]), at the cost of one 6×6·6×3 product per stage and
+    /// block — instead of forming Φ_x with 6×6·6×6 products. Blocks that are zero and not
+    /// driven are skipped.
+    fn step_with_tangents(
+        &self,
+        x: &StateVector,
+        tau: &InputVector,
+        ts: f64,
+        substeps: usize,
+        tangents: &mut [InputMatrix],
+        driven: &[bool],
+    ) -> StateVector {
+        let h = ts / substeps as f64;
+        let b = self.input_jacobian();
+        let mut state = *x;
+        for _ in 0..substeps {
+            let (k1, a1) = self.derivative_and_jacobian(&state, tau);
+            let (k2, a2) = self.derivative_and_jacobian(&(state + k1 * (0.5 * h)), tau);
+            let (k3, a3) = self.derivative_and_jacobian(&(state + k2 * (0.5 * h)), tau);
+            let (k4, a4) = self.derivative_and_jacobian(&(state + k3 * h), tau);
+            let stages = [a1, a2, a3, a4];
+            for (t, &drive) in tangents.iter_mut().zip(driven) {
+                if !drive && t.iter().all(|v| *v == 0.0) {
+                    continue;
+                }
+                let input = if drive { b } else { InputMatrix::zeros() };
+                let d1 = self.jacobian_product(&stages[0], t) + input;
+                let d2 = self.jacobian_product(&stages[1], &(*t + d1 * (0.5 * h))) + input;
+                let d3 = self.jacobian_product(&stages[2], &(*t + d2 * (0.5 * h))) + input;
+                let d4 = self.jacobian_product(&stages[3], &(*t + d3 * h)) + input;
+                *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
+            }
+            state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+        }
+        state
     }
 }

@@ -4,7 +4,8 @@
 
 use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
-use crate::control::{AnyController, ControlInput, ControlOutput, Controller, SolveStatus};
+use crate::control::fallback::status_code;
+use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, SolveStatus};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{Command, CommandHeader, Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Supervisor};
 use crate::model::{InputVector, StateVector};
@@ -62,6 +63,7 @@ impl Answering<'_> {
                 command: input.applied_previous,
                 iterations: 0,
                 status: SolveStatus::Solved,
+                fallback: Fallback::None,
                 solve_ns: 0,
             },
         };
@@ -70,7 +72,7 @@ impl Answering<'_> {
             self.header,
             Command {
                 layout_version: LAYOUT_VERSION,
-                status: out.status.code(),
+                status: status_code(out.status, out.fallback),
                 tick: estimate.tick,
                 tau: out.command.into(),
                 delta: (out.command - input.applied_previous).into(),

@@ -2,7 +2,8 @@
 //! `trajectory.csv`, `timing.csv`, `run.log` and `latency/plant.loop.*`.
 
 use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption};
-use crate::control::SolveStatus;
+use crate::control::fallback::decode_status;
+use crate::control::{Fallback, SolveStatus};
 use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
     Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Rejection,
@@ -37,10 +38,11 @@ pub enum Choice {
         /// Its command.
         command: Command,
     },
-    /// The active one has had none for [`FAILOVER_AFTER`] ticks running: the standby that
-    /// covered them becomes active.
+    /// The active one has had none for [`FAILOVER_AFTER`] ticks running (the standby that
+    /// covered them becomes active), or its commands came from its fallback chain for the
+    /// configured number of ticks running (the first standby that solved takes over).
     Failover {
-        /// The controller that stopped answering.
+        /// The controller that stopped answering or kept falling back.
         from: u32,
         /// The standby taking over.
         to: u32,
@@ -48,6 +50,8 @@ pub enum Choice {
         command: Command,
         /// The first tick it covered (the failover's tick).
         since: u64,
+        /// [`SwitchEvent::FAILOVER`] or [`SwitchEvent::FALLBACK`].
+        reason: u32,
     },
     /// Nobody answered: hold τ(k−1).
     Hold,
@@ -72,6 +76,10 @@ pub struct Selection {
     covering: Option<(u32, u64, u64)>,
     /// The first tick the active controller's commands applied to.
     since: u64,
+    /// M: consecutive fallback commands of the active controller that make a standby take over.
+    fallback_limit: u64,
+    /// Consecutive ticks the active controller's command came from a fallback.
+    falling_back: u64,
 }
 
 impl Selection {
@@ -86,7 +94,16 @@ impl Selection {
             planned: planned.into(),
             covering: None,
             since: 0,
+            fallback_limit: u64::MAX,
+            falling_back: 0,
         }
+    }
+
+    /// Fails over to a standby once the active controller's commands have come from its
+    /// fallback chain for `ticks` ticks running (`mpc.failover_after_fallbacks`).
+    pub fn with_fallback_failover(mut self, ticks: u64) -> Self {
+        self.fallback_limit = ticks.max(1);
+        self
     }
 
     /// The active id.
@@ -125,6 +142,7 @@ impl Selection {
             (to.filter(|&id| id != self.active)?, SwitchEvent::MANUAL)
         };
         let from = std::mem::replace(&mut self.active, to);
+        self.falling_back = 0;
         let since = match self.covering.take() {
             Some((by, first, _)) if by == to => first,
             _ => tick,
@@ -135,8 +153,19 @@ impl Selection {
 
     /// The command for tick `tick` among the valid `received` (controller id, command) pairs.
     pub fn choose(&mut self, tick: u64, received: &[(u32, Command)]) -> Choice {
+        let fell_back = |c: &Command| decode_status(c.status).is_none_or(|(_, f)| f != Fallback::None);
         if let Some((_, c)) = received.iter().find(|(id, _)| *id == self.active) {
             self.covering = None;
+            self.falling_back = if fell_back(c) { self.falling_back + 1 } else { 0 };
+            if self.falling_back >= self.fallback_limit
+                && let Some(&(to, command)) =
+                    received.iter().filter(|(id, c)| *id != self.active && !fell_back(c)).min_by_key(|(id, _)| *id)
+            {
+                let from = std::mem::replace(&mut self.active, to);
+                self.falling_back = 0;
+                self.since = tick;
+                return Choice::Failover { from, to, command, since: tick, reason: SwitchEvent::FALLBACK };
+            }
             return Choice::Active(*c);
         }
         let Some(&(by, command)) = received.iter().filter(|(id, _)| *id != self.active).min_by_key(|(id, _)| *id)
@@ -150,9 +179,10 @@ impl Selection {
         };
         if count >= FAILOVER_AFTER {
             self.covering = None;
+            self.falling_back = 0;
             let from = std::mem::replace(&mut self.active, by);
             self.since = first;
-            return Choice::Failover { from, to: by, command, since: first };
+            return Choice::Failover { from, to: by, command, since: first, reason: SwitchEvent::FAILOVER };
         }
         self.covering = Some((by, first, count));
         Choice::Covered { by, command }
@@ -354,6 +384,7 @@ struct Decided {
     controller: u32,
     iterations: u32,
     status: SolveStatus,
+    fallback: Fallback,
     missed: bool,
     lost: bool,
     latency: Option<u64>,
@@ -446,12 +477,16 @@ impl PlantLoop<'_> {
                     self.files.loop_latency.record(latency);
                 }
                 self.consecutive_misses = 0;
+                // Validated on receipt: the code decodes.
+                let (status, fallback) =
+                    decode_status(c.status).unwrap_or((SolveStatus::NumericalError, Fallback::None));
                 Decided {
                     estimate,
                     command: InputVector::from(c.tau),
                     controller: id,
                     iterations: c.iterations,
-                    status: SolveStatus::from_code(c.status).unwrap_or(SolveStatus::NumericalError),
+                    status,
+                    fallback,
                     missed: false,
                     lost: false,
                     latency,
@@ -579,8 +614,8 @@ impl PlantLoop<'_> {
                 );
                 Some((command, by))
             }
-            Choice::Failover { from, to, command, since } => {
-                self.record_switch(since, from, to, SwitchEvent::FAILOVER)?;
+            Choice::Failover { from, to, command, since, reason } => {
+                self.record_switch(since, from, to, reason)?;
                 Some((command, to))
             }
             Choice::Hold => None,
@@ -611,7 +646,7 @@ impl PlantLoop<'_> {
     /// stops if x(k+1) is not finite.
     fn apply_and_record(&mut self, d: Decided) -> Step {
         let k = self.vehicle.tick();
-        let row = self.vehicle.advance(&d.command).row(d.estimate, d.controller, d.iterations, d.status);
+        let row = self.vehicle.advance(&d.command).row(d.estimate, d.controller, d.iterations, d.status, d.fallback);
         if d.controller != 0 {
             self.applied_by = d.controller;
         }
@@ -667,6 +702,7 @@ impl Decided {
             controller: 0,
             iterations: 0,
             status: SolveStatus::Held,
+            fallback: Fallback::None,
             missed: true,
             lost,
             latency: None,
@@ -714,7 +750,8 @@ pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
         ports: &ports,
         waitset: &waitset,
         role,
-        selection: Selection::new(&orders, &planned_swaps(plan)),
+        selection: Selection::new(&orders, &planned_swaps(plan))
+            .with_fallback_failover(plan.config.mpc.failover_after_fallbacks),
         vehicle: VehicleSimulator::new(&plan.config, plan.seed),
         files: Files::create(plan)?,
         report: PlantReport::default(),
@@ -772,7 +809,10 @@ mod tests {
         assert!(matches!(s.choose(2, &[(1, command(2))]), Choice::Active(_)), "the active is back: no switch");
         assert!(matches!(s.choose(3, &[(2, command(3))]), Choice::Covered { by: 2, .. }));
         assert!(matches!(s.choose(4, &[(2, command(4))]), Choice::Covered { by: 2, .. }));
-        assert!(matches!(s.choose(5, &[(2, command(5))]), Choice::Failover { from: 1, to: 2, since: 3, .. }));
+        assert!(matches!(
+            s.choose(5, &[(2, command(5))]),
+            Choice::Failover { from: 1, to: 2, since: 3, reason: SwitchEvent::FAILOVER, .. }
+        ));
         assert_eq!((s.active(), s.active_since()), (2, 3));
         assert!(matches!(s.choose(6, &[]), Choice::Hold));
     }
@@ -787,6 +827,46 @@ mod tests {
         assert_eq!(s.advance_to(100), None, "each applies once");
         let mut s = Selection::new(&order(1, 1, 0), &[(5, 1)]);
         assert_eq!(s.advance_to(5), None, "a swap to the active controller changes nothing");
+    }
+
+    fn fallback_command(tick: u64, fallback: Fallback) -> Command {
+        let status = crate::control::fallback::status_code(SolveStatus::MaxIterations, fallback);
+        Command { status, ..command(tick) }
+    }
+
+    #[test]
+    fn a_controller_that_keeps_falling_back_is_replaced_by_a_standby_that_solves() {
+        let mut s = Selection::new(&order(1, 1, 0), &[]).with_fallback_failover(3);
+        let both = |k, f1, f2| [(1, fallback_command(k, f1)), (2, fallback_command(k, f2))];
+        // Two fallbacks, a solved tick: the count restarts.
+        for k in 0..2 {
+            assert!(matches!(s.choose(k, &both(k, Fallback::Brake, Fallback::None)), Choice::Active(_)));
+        }
+        assert!(matches!(s.choose(2, &[(1, command(2)), (2, command(2))]), Choice::Active(_)));
+        for k in 3..5 {
+            assert!(matches!(s.choose(k, &both(k, Fallback::Qp, Fallback::None)), Choice::Active(_)));
+        }
+        // The third in a row, but the standby fell back too: nobody better to switch to.
+        assert!(matches!(s.choose(5, &both(5, Fallback::ShiftedPlan, Fallback::Brake)), Choice::Active(_)));
+        // Still falling back, and now the standby solved: it takes over from this tick.
+        match s.choose(6, &both(6, Fallback::Brake, Fallback::None)) {
+            Choice::Failover { from: 1, to: 2, since: 6, reason, .. } => assert_eq!(reason, SwitchEvent::FALLBACK),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!((s.active(), s.active_since()), (2, 6));
+        // The new active starts with a clean count.
+        assert!(matches!(s.choose(7, &both(7, Fallback::None, Fallback::Brake)), Choice::Active(_)));
+    }
+
+    #[test]
+    fn without_the_option_or_a_standby_fallbacks_never_switch() {
+        let mut plain = Selection::new(&order(1, 1, 0), &[]);
+        let mut alone = Selection::new(&order(1, 1, 0), &[]).with_fallback_failover(1);
+        for k in 0..20 {
+            let falling = fallback_command(k, Fallback::Brake);
+            assert!(matches!(plain.choose(k, &[(1, falling), (2, command(k))]), Choice::Active(_)));
+            assert!(matches!(alone.choose(k, &[(1, falling)]), Choice::Active(_)));
+        }
     }
 
     #[test]

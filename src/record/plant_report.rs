@@ -79,7 +79,8 @@ pub struct SwapRecord {
     pub from: u32,
     /// The controller applied from `tick` on.
     pub to: u32,
-    /// `manual` (a supervisor order) or `failover` (the active one missed or died).
+    /// `manual` (a supervisor order), `failover` (the active one missed or died) or
+    /// `fallback` (the active one kept falling back; see `mpc.failover_after_fallbacks`).
     pub reason: String,
     /// Wall clock when the plant applied it (ns since the Unix epoch).
     pub time_ns: u64,

@@ -35,12 +35,51 @@ pub struct RunMetrics {
     pub iterations_max: u32,
     /// Ticks whose status was not `solved`.
     pub unsolved_ticks: u64,
+    /// Those ticks by status.
+    #[serde(default)]
+    pub failed: FailureCounts,
+    /// Ticks by the fallback that produced the applied command.
+    #[serde(default)]
+    pub fallbacks: FallbackCounts,
+}
+
+/// Ticks per status other than `solved`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct FailureCounts {
+    /// Stopped at the iteration cap.
+    pub max_iterations: u64,
+    /// Stopped at the realtime budget.
+    pub max_time: u64,
+    /// Infeasible problem.
+    pub infeasible: u64,
+    /// Non-finite numbers or a failed factorization.
+    pub numerical_error: u64,
+    /// No command in time: τ(k−1) held by the plant (pipeline runs).
+    pub held: u64,
+}
+
+/// Ticks per fallback level (see [`crate::control::fallback`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct FallbackCounts {
+    /// (1) The exact active-set solution of the same QP.
+    pub qp: u64,
+    /// (2) The last plan, shifted.
+    pub shifted_plan: u64,
+    /// (3) The braking command.
+    pub brake: u64,
+}
+
+impl FallbackCounts {
+    /// All ticks that fell back.
+    pub fn total(&self) -> u64 {
+        self.qp + self.shifted_plan + self.brake
+    }
 }
 
 /// Everything a run reports about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
-    /// `lmpc`, `nmpc` or `rnn`.
+    /// `lmpc`, `nmpc`, `rnn` or `qp`.
     pub scheme: String,
     /// The estimator that fed it (`kf`, `ekf`, `truth`).
     pub filter: String,
@@ -166,6 +205,13 @@ impl fmt::Display for RunSummary {
             f,
             "  iterations              mean {:.1}  max {}  | ticks not solved: {}",
             m.iterations_mean, m.iterations_max, m.unsolved_ticks
+        )?;
+        let (x, b) = (&m.failed, &m.fallbacks);
+        write!(
+            f,
+            "\n  failed solves           max_iterations {}  max_time {}  infeasible {}  numerical_error {}  held {}\n  \
+             fallbacks               qp {}  shifted_plan {}  brake {}",
+            x.max_iterations, x.max_time, x.infeasible, x.numerical_error, x.held, b.qp, b.shifted_plan, b.brake
         )?;
         if let Some(p) = &self.pipeline {
             let l = &p.loop_latency_us;

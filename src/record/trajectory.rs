@@ -3,7 +3,8 @@
 //! with row k's inputs reproduces row k+1's state exactly.
 
 use super::{FormatError, RecordError};
-use crate::control::{ControlInput, SolveStatus};
+use crate::control::fallback::{parse_status, status_name};
+use crate::control::{ControlInput, Fallback, SolveStatus};
 use crate::model::{InputVector, StateVector};
 use nalgebra::{Vector2, Vector3};
 use std::io::{self, BufRead, Write};
@@ -37,6 +38,9 @@ pub struct TrajectoryRow {
     pub iterations: u32,
     /// Its solve status.
     pub status: SolveStatus,
+    /// The fallback that produced the command ([`Fallback::None`] when `status` is solved or
+    /// τ was held).
+    pub fallback: Fallback,
 }
 
 /// Writes f64 so that parsing gives back the same bits (Rust's `{:?}` is the shortest
@@ -59,7 +63,7 @@ impl TrajectoryRow {
         for v in self.command.iter().chain(self.delta.iter()).chain(self.drift.iter()).chain(self.random_force.iter()) {
             push_number(&mut line, *v);
         }
-        let _ = write!(line, "{},{},{}", self.controller, self.iterations, self.status.name());
+        let _ = write!(line, "{},{},{}", self.controller, self.iterations, status_name(self.status, self.fallback));
         line
     }
 
@@ -72,6 +76,8 @@ impl TrajectoryRow {
         let bad = |i: usize, e: &dyn std::fmt::Display| FormatError::new(format!("field {i} `{}`: {e}", fields[i]));
         let num = |i: usize| fields[i].parse::<f64>().map_err(|e| bad(i, &e));
         let int = |i: usize| fields[i].parse::<u64>().map_err(|e| bad(i, &e));
+        let status =
+            parse_status(fields[27]).ok_or_else(|| FormatError::new(format!("unknown status `{}`", fields[27])))?;
         let mut values = [0.0; 23];
         for (j, slot) in values.iter_mut().enumerate() {
             *slot = num(j + 2)?;
@@ -87,8 +93,8 @@ impl TrajectoryRow {
             random_force: Vector3::from_column_slice(&values[20..23]),
             controller: u32::try_from(int(25)?).map_err(|e| bad(25, &e))?,
             iterations: u32::try_from(int(26)?).map_err(|e| bad(26, &e))?,
-            status: SolveStatus::from_name(fields[27])
-                .ok_or_else(|| FormatError::new(format!("unknown status `{}`", fields[27])))?,
+            status: status.0,
+            fallback: status.1,
         })
     }
 }

@@ -85,6 +85,9 @@ pub struct SchemeSummary {
     pub iterations_mean: f64,
     /// Deadline misses over all seeds.
     pub missed_ticks: u64,
+    /// Ticks whose command came from each fallback level, over all seeds.
+    #[serde(default)]
+    pub fallbacks: crate::record::summary::FallbackCounts,
     /// Standard deviations over seeds of the arrays above.
     pub mse_est_std: [f64; 3],
     /// …
@@ -296,7 +299,7 @@ type Pick = fn(&SchemeSummary) -> ([f64; 3], [f64; 3]);
 /// One of Tables 3.2–3.4: the chapter's values and our two readings.
 struct MetricTable<'a> {
     title: &'a str,
-    published: fn(Scheme) -> [f64; 3],
+    published: fn(Scheme) -> Option<[f64; 3]>,
     estimation: Pick,
     tracking: Pick,
 }
@@ -354,6 +357,13 @@ fn tracking_report(
                 runtime_us: summarize(&compute).into(),
                 iterations_mean: mean_std(&rs.iter().map(|r| r.summary.metrics.iterations_mean).collect::<Vec<_>>()).0,
                 missed_ticks: rs.iter().filter_map(|r| r.summary.missed_ticks).sum(),
+                fallbacks: rs.iter().fold(Default::default(), |mut a, r| {
+                    let f = r.summary.metrics.fallbacks;
+                    a.qp += f.qp;
+                    a.shifted_plan += f.shifted_plan;
+                    a.brake += f.brake;
+                    a
+                }),
                 mse_est_std,
                 mse_track_std,
                 ess_est_std,
@@ -402,7 +412,8 @@ fn tracking_report(
                 let ss = &summary.schemes[s.name()];
                 let (e, es) = est(ss);
                 let (t, ts) = track(ss);
-                let _ = write!(line, " {} | {} | {} |", sci(published(*s)[i]), pm(e[i], es[i]), pm(t[i], ts[i]));
+                let chapter = published(*s).map_or(f64::NAN, |p| p[i]);
+                let _ = write!(line, " {} | {} | {} |", sci(chapter), pm(e[i], es[i]), pm(t[i], ts[i]));
             }
             let _ = writeln!(report, "{line}");
         }
@@ -416,25 +427,28 @@ fn tracking_report(
     );
     let _ = writeln!(
         report,
-        "| scheme | chapter | ours: mean | p50 | p99 | max | speed-up (chapter / our mean) | iterations/tick | missed ticks |"
+        "| scheme | chapter | ours: mean | p50 | p99 | max | speed-up (chapter / our mean) | iterations/tick | missed ticks | fallbacks (qp / shifted plan / brake) |"
     );
-    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|---|");
     for s in &present {
         let ss = &summary.schemes[s.name()];
         let r = ss.runtime_us;
-        let chapter_us = chapter::runtime_s(*s) * 1e6;
+        let chapter_us = chapter::runtime_s(*s).map(|t| t * 1e6);
         let _ = writeln!(
             report,
-            "| {} | {:.1} ms | {:.2} µs | {:.2} µs | {:.2} µs | {:.2} µs | {:.0}× | {:.2} | {} |",
+            "| {} | {} | {:.2} µs | {:.2} µs | {:.2} µs | {:.2} µs | {} | {:.2} | {} | {} / {} / {} |",
             s.title(),
-            chapter_us / 1e3,
+            chapter_us.map_or("–".into(), |c| format!("{:.1} ms", c / 1e3)),
             r.mean,
             r.p50,
             r.p99,
             r.max,
-            chapter_us / r.mean,
+            chapter_us.map_or("–".into(), |c| format!("{:.0}×", c / r.mean)),
             ss.iterations_mean,
-            ss.missed_ticks
+            ss.missed_ticks,
+            ss.fallbacks.qp,
+            ss.fallbacks.shifted_plan,
+            ss.fallbacks.brake
         );
     }
     let _ = writeln!(report, "\n## Table 3.6 — average control cost J_c = (1/K) Σ Δu²\n");
@@ -450,7 +464,7 @@ fn tracking_report(
         let mut line = format!("| {input} |");
         for s in &present {
             let ss = &summary.schemes[s.name()];
-            let (parts, total) = chapter::control_cost(*s);
+            let (parts, total) = chapter::control_cost(*s).unwrap_or(([f64::NAN; 3], f64::NAN));
             let (published, ours) =
                 if i < 3 { (parts[i], pm(ss.jc[i], ss.jc_std[i])) } else { (total, pm(ss.jc_total, ss.jc_total_std)) };
             let _ = write!(line, " {} | {} |", sci(published), ours);
@@ -489,7 +503,7 @@ fn latency_figure(
     let _ = writeln!(
         report,
         "![latency](figures/latency.svg)\n\n*Per-tick compute, percentile distribution (log scales), \
-         all seeds merged: linear MPC vs MPC-RNN vs NMPC.*\n"
+         all seeds merged, one curve per scheme.*\n"
     );
     Ok(())
 }
@@ -572,6 +586,17 @@ fn horizons_report(
             let _ = write!(ratio, " {ours} | {published} |");
         }
         let _ = writeln!(report, "{ratio}");
+        if config.experiment.schemes.contains(&Scheme::Qp) {
+            let mut ratio = format!("| {nu} | MPC-RNN / MPC-QP (mean) |");
+            for &n in &horizons {
+                let ours = match (cell(Scheme::Rnn, n, nu), cell(Scheme::Qp, n, nu)) {
+                    (Some(a), Some(b)) => format!("{:.1}×", a.runtime_us.mean / b.runtime_us.mean),
+                    _ => "–".into(),
+                };
+                let _ = write!(ratio, " {ours} | – |");
+            }
+            let _ = writeln!(report, "{ratio}");
+        }
     }
     let _ = writeln!(report);
     growth_comment(summary, &horizons, &controls, report);
@@ -626,7 +651,7 @@ fn growth_comment(summary: &ExperimentSummary, horizons: &[usize], controls: &[u
         return;
     };
     let _ = writeln!(report, "How cost grows with N·Nu (ours, mean compute, from the smallest to the largest cell):\n");
-    for scheme in [Scheme::Nmpc, Scheme::Rnn, Scheme::Lmpc] {
+    for scheme in [Scheme::Nmpc, Scheme::Rnn, Scheme::Qp, Scheme::Lmpc] {
         if let (Some(a), Some(b)) = (mean(scheme, n0, u0), mean(scheme, n1, u1)) {
             let _ = writeln!(
                 report,
@@ -646,9 +671,11 @@ fn growth_comment(summary: &ExperimentSummary, horizons: &[usize], controls: &[u
         "\nNMPC evaluates the RK4 rollout and its 6×3Nu sensitivities N times per Levenberg–Marquardt \
          iteration and solves a 3Nu-square system, so its cost grows with N·Nu and with its iteration \
          count; MPC-RNN forms G once per tick (one rollout with sensitivities) and its network works \
-         on 3Nu + N variables and rows, so it grows more slowly. The chapter's MPC-RNN is nearly \
-         flat in Nu, presumably because its network's size depended on N only (its \"27 neurons\" \
-         at N = 9 are N·m).\n"
+         on 3Nu variables with one neuron per row (3Nu amplitude rows and, by default, N yaw-rate rows), so it \
+         grows more slowly; MPC-QP solves the same QP exactly with the active-set solver, whose \
+         cost follows the few rows that bind. The chapter's MPC-RNN is nearly flat in Nu, \
+         presumably because its network's size depended on N only (its \"27 neurons\" at N = 9 \
+         are N·m).\n"
     );
 }
 
@@ -690,24 +717,24 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
     if !summary.schemes.is_empty() {
         let _ = writeln!(
             out,
-            "{:<20} {:>11} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10}",
+            "{:<28} {:>11} {:>11} {:>11} {:>12} {:>12} {:>10} {:>10}",
             "scheme", "MSE x", "MSE y", "MSE ψ", "runtime mean", "runtime p99", "chapter", "speed-up"
         );
-        let _ = writeln!(out, "{:<20} {:>35} {:>12} {:>12}", "", "(tracking, m² m² rad²)", "(µs)", "(µs)");
+        let _ = writeln!(out, "{:<28} {:>35} {:>12} {:>12}", "", "(tracking, m² m² rad²)", "(µs)", "(µs)");
         for scheme in Scheme::ALL {
             if let Some(s) = summary.schemes.get(scheme.name()) {
-                let chapter_us = chapter::runtime_s(scheme) * 1e6;
+                let chapter_us = chapter::runtime_s(scheme).map(|t| t * 1e6);
                 let _ = writeln!(
                     out,
-                    "{:<20} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>8.1}ms {:>9.0}×",
+                    "{:<28} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>10} {:>10}",
                     scheme.title(),
                     sci(s.mse_track[0]),
                     sci(s.mse_track[1]),
                     sci(s.mse_track[2]),
                     s.runtime_us.mean,
                     s.runtime_us.p99,
-                    chapter_us / 1e3,
-                    chapter_us / s.runtime_us.mean
+                    chapter_us.map_or("–".into(), |c| format!("{:.1}ms", c / 1e3)),
+                    chapter_us.map_or("–".into(), |c| format!("{:.0}×", c / s.runtime_us.mean))
                 );
             }
         }
