@@ -1,12 +1,12 @@
-//! `auvctl exp`: every closed loop of an experiment — scheme × N × Nu × seed — through the
-//! process pipeline (lockstep), then its report.
+//! `auvctl exp`: every closed loop of an experiment — reading × scheme × N × Nu × seed —
+//! through the process pipeline (lockstep), then its report.
 //!
 //! An experiment directory `<out>/<name>/<UTC timestamp>/` is never overwritten;
 //! `<out>/<name>/latest` points at the newest. Each loop is an ordinary run directory under
 //! `runs/`. An interrupted experiment keeps its finished runs and can be resumed with
 //! `--resume DIR`, which reruns only the runs without a `summary.json`.
 
-use crate::config::Config;
+use crate::config::{Config, Reading};
 use crate::control::Scheme;
 use crate::pipeline::PipelineError;
 use crate::pipeline::supervisor::{RunOptions, run as run_loop};
@@ -21,6 +21,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 /// One closed loop of an experiment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct RunSpec {
+    /// The reading: which settings of the configuration the loop runs with.
+    pub reading: Reading,
     /// The scheme.
     pub scheme: Scheme,
     /// N.
@@ -32,14 +34,14 @@ pub struct RunSpec {
 }
 
 impl RunSpec {
-    /// The run's directory name, e.g. `rnn-N9-Nu1-s007`.
+    /// The run's directory name, e.g. `chapter-rnn-N9-Nu1-s007`.
     pub fn dir_name(&self) -> String {
-        format!("{}-N{}-Nu{}-s{:03}", self.scheme, self.horizon, self.control_horizon, self.seed)
+        format!("{}-{}-N{}-Nu{}-s{:03}", self.reading, self.scheme, self.horizon, self.control_horizon, self.seed)
     }
 
-    /// The experiment's configuration with this run's horizons.
+    /// The experiment's configuration under this run's reading, with its horizons.
     pub fn config(&self, experiment: &Config) -> Config {
-        let mut c = experiment.clone();
+        let mut c = experiment.for_reading(self.reading);
         c.mpc.horizon = self.horizon;
         c.mpc.control_horizon = self.control_horizon;
         c
@@ -53,11 +55,13 @@ pub fn plan(config: &Config) -> Vec<RunSpec> {
     let controls =
         if x.control_horizons.is_empty() { vec![config.mpc.control_horizon] } else { x.control_horizons.clone() };
     let mut runs = Vec::new();
-    for &control_horizon in &controls {
-        for &horizon in &horizons {
-            for &scheme in &x.schemes {
-                for seed in x.first_seed..x.first_seed + x.seeds {
-                    runs.push(RunSpec { scheme, horizon, control_horizon, seed });
+    for &reading in &x.readings {
+        for &control_horizon in &controls {
+            for &horizon in &horizons {
+                for &scheme in &x.schemes {
+                    for seed in x.first_seed..x.first_seed + x.seeds {
+                        runs.push(RunSpec { reading, scheme, horizon, control_horizon, seed });
+                    }
                 }
             }
         }
@@ -402,11 +406,11 @@ mod tests {
 
     #[test]
     fn the_plans_have_the_chapters_sizes() {
-        assert_eq!(plan(&Config::default()).len(), 60);
+        assert_eq!(plan(&Config::default()).len(), 3 * 60);
         let exp2 = crate::config::load(Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/exp2.toml"))), &[])
             .unwrap();
         let runs = plan(&exp2.config);
-        assert_eq!(runs.len(), 4 * 3 * 3 * 5);
+        assert_eq!(runs.len(), 4 * 3 * 3 * 20);
         assert!(runs.iter().all(|r| r.control_horizon <= r.horizon));
     }
 }

@@ -81,6 +81,17 @@ fn the_other_jacobians_and_discretizations_allocate_nothing_either() {
 }
 
 #[test]
+fn the_chapters_reading_allocates_nothing_either() {
+    // Linear MPC and the linear KF on the fixed model, MPC-RNN at the current point.
+    for reading in [auvmpc::config::Reading::Chapter, auvmpc::config::Reading::ChapterTuned] {
+        let config = Config::default().for_reading(reading);
+        for scheme in Scheme::ALL {
+            assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme} under {reading}");
+        }
+    }
+}
+
+#[test]
 fn the_counter_sees_allocations() {
     COUNT.with(|c| c.set(0));
     COUNTING.with(|c| c.set(true));

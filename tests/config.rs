@@ -166,12 +166,13 @@ pub fn bounds() -> Vec<Bound> {
         b("rnn.max_iterations", &[s("rnn.max_iterations=100000")], &[s("rnn.max_iterations=100001")], "≤ 100000", true),
         b(
             "experiment.seeds",
-            &[s("experiment.seeds=10000"), s("experiment.schemes=[\"rnn\"]")],
-            &[s("experiment.seeds=10001"), s("experiment.schemes=[\"rnn\"]")],
+            &[s("experiment.seeds=10000"), s("experiment.schemes=[\"rnn\"]"), s("experiment.readings=[\"ours\"]")],
+            &[s("experiment.seeds=10001"), s("experiment.schemes=[\"rnn\"]"), s("experiment.readings=[\"ours\"]")],
             "≤ 10000",
             false,
         ),
-        b("experiment.seeds", &[s("experiment.seeds=3333")], &[s("experiment.seeds=3334")], "at most 10000", false),
+        // 3 readings × 3 schemes × 1111 seeds = 9999 runs; 1112 seeds are 10008.
+        b("experiment.seeds", &[s("experiment.seeds=1111")], &[s("experiment.seeds=1112")], "at most 10000", false),
         b(
             "experiment.horizons",
             &[s("experiment.horizons=[8, 200]")],

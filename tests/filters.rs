@@ -213,3 +213,96 @@ fn the_chapters_euler_jacobian_makes_the_ekf_conservative_not_overconfident() {
     eprintln!("Ekf/Euler: {:.0} % of ticks inside the 95 % band, mean NEES {mean:.3}", 100.0 * inside);
     assert!(mean < 6.0, "mean NEES {mean}");
 }
+
+/// Experiment 1's scenario under the chapter's reading: linear MPC and its KF on one linear
+/// model, linearized at the initial estimate with zero input.
+fn fixed_model_config() -> Config {
+    Config::default().for_reading(auvmpc::config::Reading::Chapter)
+}
+
+/// (F, G) of the fixed model written out by hand, not by the library: at x̄ = (η₀, 0), ū = 0
+/// the Jacobians of eq. 3.19 are A_c = [[0, R(ψ₀)-block, 0]; [0, 0, 0, 0, 0, 1]; [0, −diag(d/m)]]
+/// (every Coriolis and ψ term carries a velocity, which is 0) and B_c = [0; diag(1/m)];
+/// Euler gives F = I + Ts·A_c, G = Ts·B_c.
+fn fixed_model_by_hand(config: &Config) -> (StateMatrix, InputMatrix) {
+    let psi0 = config.scenario.initial_position[2];
+    let (m, d, ts) = (config.model.mass, config.model.damping, config.scenario.ts);
+    let mut a = StateMatrix::zeros();
+    a[(0, 3)] = psi0.cos();
+    a[(0, 4)] = -psi0.sin();
+    a[(1, 3)] = psi0.sin();
+    a[(1, 4)] = psi0.cos();
+    a[(2, 5)] = 1.0;
+    let mut b = InputMatrix::zeros();
+    for i in 0..3 {
+        a[(3 + i, 3 + i)] = -d[i] / m[i];
+        b[(3 + i, i)] = 1.0 / m[i];
+    }
+    (StateMatrix::identity() + a * ts, b * ts)
+}
+
+#[test]
+fn the_linear_kf_on_the_fixed_model_is_the_textbook_kf_along_a_closed_loop() {
+    // The filter the configuration builds for the chapter's linear MPC, driven along a real
+    // closed loop of it (ψ turns from 0.21 to 0.79 rad, |u|, |v| up to ~1 m/s), against the
+    // plain KF with the hand-written (F, G). A filter that relinearized anywhere — Φ or the
+    // mean at x̂ — would differ by O(Ts·|ν|) ≈ 0.1 at once, so 1e-10 relative (the rounding
+    // of Joseph vs standard form over 100 ticks, as above) pins it to the textbook.
+    let config = fixed_model_config();
+    let (f, g) = fixed_model_by_hand(&config);
+    let auvmpc::estimate::Estimator::Filter(mut filter) = config.estimator(auvmpc::config::FilterChoice::Kf) else {
+        panic!("the KF is a filter")
+    };
+    let linear = filter.linear_model().expect("lmpc.model = fixed gives the KF the fixed model");
+    assert!((linear.discrete.a - f).amax() < 1e-15 && (linear.discrete.b - g).amax() < 1e-15);
+    assert_eq!(linear.discrete.offset, StateVector::zeros(), "an equilibrium: no affine term");
+    let s = *filter.settings();
+    let x0 = config.initial_state();
+    let mut plain = PlainKf { f, g, q: s.process_noise, r: s.measurement_noise, x: x0, p: s.initial_covariance };
+    let (rows, _) = crate::util::run_loop(&config, auvmpc::control::Scheme::Lmpc, 3);
+    let mut rng = test_rng(5);
+    let mut worst = 0.0f64;
+    for (k, row) in rows.iter().enumerate() {
+        let y = Vector3::from_fn(|i, _| row.state[i] + 0.05 * rng.sample::<f64, _>(StandardNormal));
+        if k > 0 {
+            let u = rows[k - 1].command;
+            filter.predict(&u);
+            plain.predict(&u);
+        }
+        filter.update(&y);
+        plain.update(&y);
+        worst = worst.max((filter.mean() - plain.x).amax() / plain.x.amax().max(1e-3));
+        worst = worst.max((filter.covariance() - plain.p).amax() / plain.p.amax());
+    }
+    assert!(worst < 1e-10, "relative difference {worst:e}");
+}
+
+#[test]
+fn the_linear_kfs_transition_does_not_depend_on_the_estimate() {
+    // Two filters on the fixed model from far-apart estimates (at rest, and turning fast at
+    // speed with another heading), the same covariance and input: a linear KF predicts the
+    // same covariance bit for bit, and means whose difference is F times the old difference.
+    let config = fixed_model_config();
+    let (f, _) = fixed_model_by_hand(&config);
+    let settings = config.filter_settings(FilterKind::Kf);
+    let a = state_from_parts([0.0, 0.0, 0.2], [0.0; 3]);
+    let b = state_from_parts([3.0, -2.0, 2.5], [1.5, -0.8, 0.9]);
+    let mut at_rest = KalmanFilter::on_linear_model(config.control_model(), settings, config.linear_model(), a);
+    let mut moving = KalmanFilter::on_linear_model(config.control_model(), settings, config.linear_model(), b);
+    let u = InputVector::new(120.0, -40.0, 6.0);
+    for _ in 0..5 {
+        // (Headings are wrapped to (−π, π]; compare them modulo 2π.)
+        let before = state_difference(moving.mean(), at_rest.mean());
+        at_rest.predict(&u);
+        moving.predict(&u);
+        assert_eq!(at_rest.covariance(), moving.covariance(), "Φ depends on x̂");
+        let gap = state_difference(&state_difference(moving.mean(), at_rest.mean()), &(f * before)).amax();
+        assert!(gap < 1e-12, "the mean is not linear: {gap:e}");
+    }
+    // The relinearized KF (lmpc.model = successive) does depend on x̂: the check above can fail.
+    let mut rest = KalmanFilter::new(config.control_model(), settings, a);
+    let mut turning = KalmanFilter::new(config.control_model(), settings, b);
+    rest.predict(&u);
+    turning.predict(&u);
+    assert_ne!(rest.covariance(), turning.covariance());
+}

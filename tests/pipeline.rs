@@ -446,13 +446,35 @@ fn csv_metrics(dir: &Path, reference: [f64; 3], ts: f64) -> serde_json::Value {
         out.insert(format!("jt_{name}"), serde_json::json!(jt));
     }
     let jc: Vec<f64> = (0..3).map(|i| rows.iter().map(|r| r[17 + i] * r[17 + i]).sum::<f64>() / k).collect();
+    let du2: Vec<f64> = (0..3).map(|i| rows.iter().map(|r| r[17 + i] * r[17 + i]).sum::<f64>()).collect();
     out.insert("jc".into(), serde_json::json!(jc));
+    out.insert("du2_sum".into(), serde_json::json!(du2));
     serde_json::Value::Object(out)
 }
 
 fn latest(root: &Path, name: &str) -> std::path::PathBuf {
     fs::canonicalize(root.join(name).join("latest")).unwrap()
 }
+
+/// The exact mean of a run's `compute_ns` in µs, from its timing.csv.
+fn exact_compute(dirs: &[std::path::PathBuf]) -> Vec<u64> {
+    let mut exact = Vec::new();
+    for dir in dirs {
+        let timing = fs::read_to_string(dir.join("timing.csv")).unwrap();
+        exact.extend(timing.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse::<u64>().unwrap()));
+    }
+    exact
+}
+
+/// The mean and sample standard deviation (n − 1), computed here.
+fn mean_and_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+}
+
+const READINGS: [&str; 3] = ["chapter", "chapter_tuned", "ours"];
+const SCHEMES: [&str; 3] = ["lmpc", "nmpc", "rnn"];
 
 #[test]
 fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
@@ -480,54 +502,137 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
     let report = fs::read_to_string(dir.join("report.md")).unwrap();
     let config = auvmpc::config::Config::default();
     let reference = config.scenario.setpoint_position;
-    for scheme in ["lmpc", "nmpc", "rnn"] {
-        let s = &summary["schemes"][scheme];
-        assert_eq!(s["seeds"], 2);
-        let per_run: Vec<serde_json::Value> = (1..=2)
-            .map(|seed| {
-                csv_metrics(&dir.join(format!("runs/{scheme}-N9-Nu1-s{seed:03}")), reference, config.scenario.ts)
-            })
-            .collect();
-        for key in ["mse_est", "mse_track", "ess_est", "ess_track", "jt_est", "jt_track", "jc"] {
-            for i in 0..3 {
-                let values: Vec<f64> = per_run.iter().map(|m| m[key][i].as_f64().unwrap()).collect();
-                let (mean, std) = auvmpc::report::experiment::mean_std(&values);
-                let reported = s[key][i].as_f64().unwrap();
-                // Same arithmetic in another order: agreement to 1e-12 relative.
-                assert!(
-                    (reported - mean).abs() <= 1e-12 * mean.abs().max(1e-300),
-                    "{scheme} {key}[{i}]: {reported} vs {mean}"
-                );
-                let std_reported = s[format!("{key}_std")][i].as_f64().unwrap();
-                assert!((std_reported - std).abs() <= 1e-9 * std.abs().max(1e-300), "{scheme} {key}_std[{i}]");
-                if key != "jc" {
+    // Every reading ran with its own settings, written into each run's config.toml.
+    for (reading, model, linearization, profile) in [
+        ("chapter", "fixed", "current_point", "seed"),
+        ("chapter_tuned", "fixed", "current_point", "tuned"),
+        ("ours", "successive", "planned_trajectory", "tuned"),
+    ] {
+        let r = &summary["readings"][reading];
+        assert_eq!((r["lmpc_model"].as_str(), r["rnn_linearization"].as_str()), (Some(model), Some(linearization)));
+        assert_eq!(r["profile"], profile, "{reading}");
+        let run: toml::Value = toml::from_str(
+            &fs::read_to_string(dir.join(format!("runs/{reading}-lmpc-N9-Nu1-s001/config.toml"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(run["lmpc"]["model"].as_str(), Some(model), "{reading}");
+        assert_eq!(run["rnn"]["linearization"].as_str(), Some(linearization), "{reading}");
+        assert_eq!(run["estimator"]["profile"].as_str(), Some(profile), "{reading}");
+    }
+    // Every number of every reading against the recomputation from the run directories.
+    let mut recomputed = std::collections::BTreeMap::new();
+    for reading in READINGS {
+        for scheme in SCHEMES {
+            let s = &summary["readings"][reading]["schemes"][scheme];
+            assert_eq!(s["seeds"], 2);
+            let dirs: Vec<_> =
+                (1..=2).map(|seed| dir.join(format!("runs/{reading}-{scheme}-N9-Nu1-s{seed:03}"))).collect();
+            let per_run: Vec<serde_json::Value> =
+                dirs.iter().map(|d| csv_metrics(d, reference, config.scenario.ts)).collect();
+            for key in ["mse_est", "mse_track", "ess_est", "ess_track", "jt_est", "jt_track", "jc", "du2_sum"] {
+                for i in 0..3 {
+                    let values: Vec<f64> = per_run.iter().map(|m| m[key][i].as_f64().unwrap()).collect();
+                    let (mean, std) = mean_and_std(&values);
+                    let reported = s[key][i].as_f64().unwrap();
+                    // Same arithmetic in another order: agreement to 1e-12 relative.
+                    assert!(
+                        (reported - mean).abs() <= 1e-12 * mean.abs().max(1e-300),
+                        "{reading} {scheme} {key}[{i}]: {reported} vs {mean}"
+                    );
+                    let std_reported = s[format!("{key}_std")][i].as_f64().unwrap();
+                    assert!(
+                        (std_reported - std).abs() <= 1e-9 * std.abs().max(1e-300),
+                        "{reading} {scheme} {key}_std[{i}]"
+                    );
+                    // (ΣΔu² is printed for Table 3.6's like-for-like reading only; checked below.)
                     let cell = auvmpc::report::experiment::shown(reported, std_reported);
-                    assert!(report.contains(&cell), "{scheme} {key}[{i}]: report.md lacks {cell}");
+                    assert!(
+                        key == "du2_sum" || report.contains(&cell),
+                        "{reading} {scheme} {key}[{i}]: report.md lacks {cell}"
+                    );
+                    recomputed.insert((reading, scheme, key, i), (mean, std));
                 }
             }
+            // Runtime: merged HDR histogram over both seeds' ticks; its median and mean agree
+            // with the exact timing.csv values to the histogram's 3 significant digits.
+            let runtime = &s["runtime_us"];
+            let mut exact = exact_compute(&dirs);
+            exact.sort_unstable();
+            let exact_p50 = exact[(exact.len() as f64 * 0.5).ceil() as usize - 1] as f64 / 1e3;
+            let exact_mean = exact.iter().sum::<u64>() as f64 / exact.len() as f64 / 1e3;
+            let (p50, mean) = (runtime["p50"].as_f64().unwrap(), runtime["mean"].as_f64().unwrap());
+            assert!((p50 - exact_p50).abs() <= 2e-3 * exact_p50 + 1e-3, "{scheme}: HDR p50 {p50} vs exact {exact_p50}");
+            assert!((mean - exact_mean).abs() <= 2e-3 * exact_mean + 1e-3, "{scheme}: HDR mean {mean} vs {exact_mean}");
+            recomputed.insert((reading, scheme, "runtime", 0), (exact_mean, 0.0));
+            let (merged, runs) =
+                read_interval_log(&fs::read(dir.join(format!("latency/{reading}-{scheme}.compute.hlog"))).unwrap())
+                    .unwrap();
+            assert_eq!((merged.len(), runs), (60, 2), "{reading} {scheme}: merged histogram of 2 × 30 ticks");
         }
-        // Runtime: merged HDR histogram over both seeds' ticks; its median agrees with the
-        // exact timing.csv median to the histogram's 3 significant digits.
-        let runtime = &s["runtime_us"];
-        let mut exact: Vec<u64> = Vec::new();
-        for seed in 1..=2 {
-            let timing = fs::read_to_string(dir.join(format!("runs/{scheme}-N9-Nu1-s{seed:03}/timing.csv"))).unwrap();
-            exact.extend(timing.lines().skip(1).map(|l| l.split(',').nth(2).unwrap().parse::<u64>().unwrap()));
+        for figure in ["positions", "inputs", "velocities", "estimation_errors", "latency"] {
+            let svg = fs::read_to_string(dir.join(format!("figures/{reading}/{figure}.svg"))).unwrap();
+            assert!(svg.starts_with("<svg") && svg.contains("</svg>"), "{reading}/{figure}.svg");
+            assert!(report.contains(&format!("figures/{reading}/{figure}.svg")), "report links {reading}/{figure}");
         }
-        exact.sort_unstable();
-        let exact_p50 = exact[(exact.len() as f64 * 0.5).ceil() as usize - 1] as f64 / 1e3;
-        let p50 = runtime["p50"].as_f64().unwrap();
-        assert!((p50 - exact_p50).abs() <= 2e-3 * exact_p50 + 1e-3, "{scheme}: HDR p50 {p50} vs exact {exact_p50}");
-        let (merged, runs) =
-            read_interval_log(&fs::read(dir.join(format!("latency/{scheme}.compute.hlog"))).unwrap()).unwrap();
-        assert_eq!((merged.len(), runs), (60, 2), "{scheme}: merged histogram of 2 × 30 ticks");
     }
-    for figure in ["positions", "inputs", "velocities", "estimation_errors", "latency"] {
-        let svg = fs::read_to_string(dir.join(format!("figures/{figure}.svg"))).unwrap();
-        assert!(svg.starts_with("<svg") && svg.contains("</svg>"), "{figure}.svg");
-        assert!(report.contains(&format!("figures/{figure}.svg")), "report links {figure}");
+    // The table mapping: each chapter number is printed beside the metric and reading the
+    // README documents for it (Metrics), the like-for-like comparison, as recomputed above.
+    let shown = |(mean, std): (f64, f64)| auvmpc::report::experiment::shown(mean, std);
+    let chapter_states: [(&str, &str, &str, [[f64; 3]; 3]); 3] = [
+        (
+            "3.2",
+            "mse_est",
+            "chapter",
+            [[0.0074, 0.0987, 0.1049], [4.9461e-4, 3.0781e-4, 0.0011], [3.5321e-4, 2.2462e-4, 9.2110e-4]],
+        ),
+        (
+            "3.3",
+            "ess_est",
+            "chapter_tuned",
+            [[0.0015, 0.0580, 0.0253], [0.0005, 0.0035, 0.0008], [0.0007, 0.0003, 0.0013]],
+        ),
+        (
+            "3.4",
+            "mse_track",
+            "chapter_tuned",
+            [[0.5081, 0.3666, 0.0536], [0.8395, 0.4269, 0.0406], [0.5602, 0.3524, 0.0293]],
+        ),
+    ];
+    let sci = |v: f64| format!("{v:.3e}");
+    for (table, key, reading, published) in chapter_states {
+        let section = report.split(&format!("## Table {table} ")).nth(1).unwrap().split("\n## ").next().unwrap();
+        assert!(section.contains(&format!("**like-for-like: `{key}`, `{reading}`**")), "Table {table}'s heading");
+        for (s, scheme) in SCHEMES.iter().enumerate() {
+            for (i, state) in ["x", "y", "ψ"].iter().enumerate() {
+                let row = format!(
+                    "| {scheme} | {state} | {} | **{}** |",
+                    sci(published[s][i]),
+                    shown(recomputed[&(reading, *scheme, key, i)])
+                );
+                assert!(section.contains(&row), "Table {table} lacks the row {row}");
+            }
+        }
     }
-    for table in ["Table 3.2", "Table 3.3", "Table 3.4", "Table 3.5", "Table 3.6", "How to recompute"] {
+    let section = report.split("## Table 3.6 ").nth(1).unwrap().split("\n## ").next().unwrap();
+    let chapter_jc = [[400.88, 120.03, 121.76], [340.96, 156.69, 15.291], [370.56, 242.82, 109.10]];
+    for (s, scheme) in SCHEMES.iter().enumerate() {
+        for (i, input) in ["X (N²)", "Y (N²)", "N ((N·m)²)"].iter().enumerate() {
+            let jc = recomputed[&("chapter_tuned", *scheme, "jc", i)];
+            let sum = recomputed[&("chapter_tuned", *scheme, "du2_sum", i)];
+            let row = format!("| {input} | {scheme} | {} | **{}** |", sci(chapter_jc[s][i]), shown(jc));
+            assert!(section.contains(&row), "Table 3.6 lacks the row {row}");
+            assert!(section.contains(&format!(" | {} | ", shown(sum))), "Table 3.6 lacks K·J_c {}", shown(sum));
+        }
+    }
+    let section = report.split("## Table 3.5 ").nth(1).unwrap().split("\n## ").next().unwrap();
+    for (scheme, chapter_ms) in [("lmpc", "0.2 ms"), ("nmpc", "91.2 ms"), ("rnn", "7.9 ms")] {
+        let prefix = format!("| {scheme} | `chapter` | {chapter_ms} | **");
+        let line = section.lines().find(|l| l.starts_with(&prefix)).unwrap_or_else(|| panic!("Table 3.5: {prefix}"));
+        let shown_us: f64 = line[prefix.len()..].split(' ').next().unwrap().parse().unwrap();
+        let (exact, _) = recomputed[&("chapter", scheme, "runtime", 0)];
+        assert!((shown_us - exact).abs() <= 2e-3 * exact + 0.01, "Table 3.5 {scheme}: {shown_us} vs exact {exact}");
+    }
+    for table in ["Table 3.2", "Table 3.3", "Table 3.4", "Table 3.5", "Table 3.6", "At a glance", "How to recompute"] {
         assert!(report.contains(table), "report lacks {table}");
     }
     // A second invocation never overwrites: a new directory, and `latest` moves to it.
@@ -554,6 +659,8 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
         "experiment.seeds=8",
         "--set",
         "scenario.ticks=200",
+        "--set",
+        "experiment.readings=[\"ours\"]",
     ]);
     let runs = out.join("exp1/latest/runs");
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -589,6 +696,8 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
             "experiment.seeds=8",
             "--set",
             "scenario.ticks=200",
+            "--set",
+            "experiment.readings=[\"ours\"]",
             "--resume",
             dir.to_str().unwrap(),
         ])
@@ -598,7 +707,7 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
     let summary: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     for scheme in ["lmpc", "nmpc", "rnn"] {
-        assert_eq!(summary["schemes"][scheme]["seeds"], 8);
+        assert_eq!(summary["readings"]["ours"]["schemes"][scheme]["seeds"], 8);
     }
     for (entry, bytes) in finished.iter().zip(kept) {
         assert_eq!(fs::read(entry.path().join("trajectory.csv")).unwrap(), bytes, "finished runs are kept, not rerun");
@@ -764,6 +873,7 @@ fn hdr_files_are_what_the_java_histogram_log_processor_reads() {
     let result = Process::new(bin("auvctl"))
         .args(["exp", "--config", "config/exp1.toml", "--out", out.to_str().unwrap(), "--quiet"])
         .args(["--set", "experiment.seeds=2", "--set", "experiment.schemes=[\"lmpc\"]", "--set", "scenario.ticks=30"])
+        .args(["--set", "experiment.readings=[\"ours\"]"])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap();
@@ -774,7 +884,7 @@ fn hdr_files_are_what_the_java_histogram_log_processor_reads() {
     for file in &files {
         assert_eq!(java_reads_as_we_wrote(&jar, file), 60, "{}: 2 runs × 30 ticks", file.display());
         let text = fs::read_to_string(file).unwrap();
-        assert_eq!(text.matches("\n#run lmpc-N9-Nu1-s00").count(), 2, "each run named:\n{text}");
+        assert_eq!(text.matches("\n#run ours-lmpc-N9-Nu1-s00").count(), 2, "each run named:\n{text}");
     }
 }
 

@@ -169,3 +169,89 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
         }
     }
 }
+
+#[test]
+fn fixed_linear_mpc_moves_equal_clarabels_on_the_qp_of_its_one_model() {
+    // The chapter's linear MPC (lmpc.model = fixed): the reference QP is built without the
+    // controller's code from the hand-written model at the operating point x̄ = (η₀, 0),
+    // ū = 0 (Euler: F = I + Ts·A_c with A_c's rotation block at ψ₀ and −d/m on the velocity
+    // diagonal, G = Ts·B_c; an equilibrium, so no affine term): X_free and the dynamic matrix
+    // by brute-force simulation of x⁺ = F x + G u, then Clarabel. Moves agree to 1e-6
+    // relative, at every tick of a closed loop whose estimate turns and moves — so the
+    // controller never relinearizes: its G is moreover the same bit for bit at every tick.
+    for (n, nu) in [(9, 1), (11, 5)] {
+        let mut config = calm_config().for_reading(auvmpc::config::Reading::Chapter);
+        config.mpc.horizon = n;
+        config.mpc.control_horizon = nu;
+        let (m, d, ts) = (config.model.mass, config.model.damping, config.scenario.ts);
+        let psi0 = config.scenario.initial_position[2];
+        let mut a = nalgebra::SMatrix::<f64, 6, 6>::identity();
+        let mut b = nalgebra::SMatrix::<f64, 6, 3>::zeros();
+        a[(0, 3)] = ts * psi0.cos();
+        a[(0, 4)] = -ts * psi0.sin();
+        a[(1, 3)] = ts * psi0.sin();
+        a[(1, 4)] = ts * psi0.cos();
+        a[(2, 5)] = ts;
+        for i in 0..3 {
+            a[(3 + i, 3 + i)] -= ts * d[i] / m[i];
+            b[(3 + i, i)] = ts / m[i];
+        }
+        let q = config.mpc.state_weight;
+        let r = config.mpc.input_rate_weight;
+        let (rows, _) = run_loop(&config, Scheme::Lmpc, 4);
+        let mut controller = config.controller(Scheme::Lmpc);
+        let mut first_g: Option<DMatrix<f64>> = None;
+        let inputs = recorded_inputs(&config, &rows);
+        for (k, input) in inputs.iter().enumerate().step_by(7) {
+            controller.step(input);
+            let AnyController::Lmpc(lmpc) = &controller else { unreachable!() };
+            // x⁺ = F x + G (u(k−1) + Σ moves): simulate_affine with x̂ = 0 is exactly that,
+            // with the held input's contribution as the constant term.
+            let held = b * input.applied_previous;
+            let simulate = |moves: &DVector<f64>| {
+                let mut x = input.estimate;
+                let mut u = InputVector::zeros();
+                let mut out = DVector::zeros(6 * n);
+                for i in 0..n {
+                    if i < nu {
+                        u += InputVector::new(moves[3 * i], moves[3 * i + 1], moves[3 * i + 2]);
+                    }
+                    x = a * x + held + b * u;
+                    out.rows_mut(6 * i, 6).copy_from(&x);
+                }
+                out
+            };
+            let free = simulate(&DVector::zeros(3 * nu));
+            let g = DMatrix::from_fn(6 * n, 3 * nu, |row, j| {
+                let mut unit = DVector::zeros(3 * nu);
+                unit[j] = 1.0;
+                simulate(&unit)[row] - free[row]
+            });
+            let target = auvmpc::model::state::reference_near(&input.reference, &input.estimate);
+            let error = DVector::from_fn(6 * n, |row, _| target[row % 6] - free[row]);
+            let q_bar = DMatrix::from_fn(6 * n, 6 * n, |i, j| if i == j { q[i % 6] } else { 0.0 });
+            let r_bar = DMatrix::from_fn(3 * nu, 3 * nu, |i, j| if i == j { r[i % 3] } else { 0.0 });
+            let qp = DenseQp {
+                w: (g.transpose() * &q_bar * &g + r_bar) * 2.0,
+                c: -(g.transpose() * &q_bar * error) * 2.0,
+                e: DMatrix::zeros(0, 3 * nu),
+                lower: DVector::zeros(0),
+                upper: DVector::zeros(0),
+            };
+            let (reference, status) = clarabel_solve(&qp);
+            assert_eq!(status, SolverStatus::Solved);
+            let gap = relative_error(lmpc.moves(), &reference);
+            assert!(gap < 1e-6, "N {n} Nu {nu} tick {k}: {gap:e}");
+            let ours = lmpc.problem().step_response().clone();
+            assert!(
+                relative_error(&DVector::from_column_slice(ours.as_slice()), &DVector::from_column_slice(g.as_slice()))
+                    < 1e-12
+            );
+            match &first_g {
+                None => first_g = Some(ours),
+                Some(first) => assert_eq!(first, &ours, "G changed at tick {k}: something relinearized"),
+            }
+        }
+        assert!(inputs.iter().any(|i| i.estimate[3].abs() > 0.3), "the loop moved");
+    }
+}

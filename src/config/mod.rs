@@ -11,12 +11,12 @@ pub use schema::*;
 
 use crate::control::nmpc::{LmSettings, NmpcSettings};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
-use crate::control::{AnyController, MpcSettings, Scheme};
+use crate::control::{AnyController, LinearPrediction, MpcSettings, Scheme};
 use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
-    ControlModel, ControlModelParameters, DisturbanceParameters, InputLimits, InputVector, PlantParameters,
-    StateMatrix, StateVector,
+    ControlModel, ControlModelParameters, DisturbanceParameters, InputLimits, InputVector, LinearModel,
+    PlantParameters, StateMatrix, StateVector,
 };
 use crate::predict::Horizon;
 use nalgebra::{Matrix3, Vector3};
@@ -103,6 +103,24 @@ impl Config {
         }
     }
 
+    /// The `fixed` linear model: the controller model at `lmpc.operating_point` with zero
+    /// input, discretized as `model.discretization`.
+    pub fn linear_model(&self) -> LinearModel {
+        let state = match self.lmpc.operating_point {
+            OperatingPoint::Initial => self.initial_state(),
+            OperatingPoint::Setpoint => self.reference(),
+        };
+        LinearModel::at(&self.control_model(), state, InputVector::zeros(), self.scenario.ts, self.model.discretization)
+    }
+
+    /// What linear MPC predicts with (`lmpc.model`).
+    pub fn linear_prediction(&self) -> LinearPrediction {
+        match self.lmpc.model {
+            LinearModelChoice::Successive => LinearPrediction::Successive,
+            LinearModelChoice::Fixed => LinearPrediction::Fixed(self.linear_model()),
+        }
+    }
+
     /// NMPC settings.
     pub fn nmpc_settings(&self) -> NmpcSettings {
         let n = &self.nmpc;
@@ -141,9 +159,31 @@ impl Config {
         }
     }
 
+    /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
+    /// `rnn.linearization` and `estimator.profile`; `ours` changes nothing.
+    pub fn for_reading(&self, reading: Reading) -> Config {
+        let mut c = self.clone();
+        let profile = match reading {
+            Reading::Ours => return c,
+            Reading::Chapter => crate::estimate::NoiseProfile::Seed,
+            Reading::ChapterTuned => crate::estimate::NoiseProfile::Tuned,
+        };
+        c.lmpc.model = LinearModelChoice::Fixed;
+        c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
+        c.estimator.profile = profile;
+        c
+    }
+
     /// The controller of `scheme`.
     pub fn controller(&self, scheme: Scheme) -> AnyController {
-        AnyController::new(scheme, self.mpc_settings(), self.nmpc_settings(), self.rnn_settings(), self.control_model())
+        AnyController::new(
+            scheme,
+            self.mpc_settings(),
+            self.linear_prediction(),
+            self.nmpc_settings(),
+            self.rnn_settings(),
+            self.control_model(),
+        )
     }
 
     /// The estimator feeding `scheme`: the configured filter, or the chapter's pairing.
@@ -172,12 +212,20 @@ impl Config {
     }
 
     /// The estimator for `choice` (`Auto` must have been resolved by [`Self::filter_choice`]).
+    /// The KF filters with linear MPC's model: the linear model of [`Self::linear_model`] if
+    /// `lmpc.model = "fixed"`, else the relinearized one.
     pub fn estimator(&self, choice: FilterChoice) -> Estimator {
         let kind = match choice {
             FilterChoice::Truth => return Estimator::Truth,
             FilterChoice::Kf => FilterKind::Kf,
             FilterChoice::Ekf | FilterChoice::Auto => FilterKind::Ekf,
         };
-        Estimator::Filter(KalmanFilter::new(self.control_model(), self.filter_settings(kind), self.initial_state()))
+        let (model, settings, initial) = (self.control_model(), self.filter_settings(kind), self.initial_state());
+        Estimator::Filter(match (kind, self.linear_prediction()) {
+            (FilterKind::Kf, LinearPrediction::Fixed(linear)) => {
+                KalmanFilter::on_linear_model(model, settings, linear, initial)
+            }
+            _ => KalmanFilter::new(model, settings, initial),
+        })
     }
 }

@@ -28,6 +28,8 @@ pub struct Config {
     pub model: ModelConfig,
     /// Horizons and weights shared by the three controllers.
     pub mpc: MpcConfig,
+    /// Linear MPC's model (and its KF's).
+    pub lmpc: LmpcConfig,
     /// Levenberg–Marquardt NMPC.
     pub nmpc: NmpcConfig,
     /// MPC-RNN.
@@ -244,6 +246,42 @@ impl Default for MpcConfig {
     }
 }
 
+/// `lmpc.model`: which linear model linear MPC predicts with and its KF filters with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LinearModelChoice {
+    /// Relinearized at (x̂(k), u(k−1)) every tick, the affine Taylor model (ours); the KF
+    /// relinearizes at (x̂, τ) too, which makes it an Euler EKF in all but name.
+    #[default]
+    Successive,
+    /// Linearized once at `lmpc.operating_point` for the whole run: X_free and G from that
+    /// one linear model, and a linear KF (constant Φ, Γ) on the same model — the chapter's
+    /// "linear MPC using KF".
+    Fixed,
+}
+
+/// `lmpc.operating_point`: where the `fixed` model is linearized (with zero input).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum OperatingPoint {
+    /// The initial estimate x̂(0|−1) = (η₀, ν₀): the only state known before the run starts
+    /// (the chapter's "valid operating point (x̂(k), û(k))" at k = 0; an equilibrium when ν₀ = 0).
+    #[default]
+    Initial,
+    /// The set-point (η_d, ν_d): right at the end of the manoeuvre, wrong at its start.
+    Setpoint,
+}
+
+/// `[lmpc]`: linear MPC's prediction model, shared with its KF (`estimator.filter = "kf"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct LmpcConfig {
+    /// `successive` (relinearized every tick) or `fixed` (one linear model).
+    pub model: LinearModelChoice,
+    /// `initial` or `setpoint`: the operating point of the `fixed` model (input zero).
+    pub operating_point: OperatingPoint,
+}
+
 /// `[nmpc]`: the Levenberg–Marquardt solver.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -330,8 +368,47 @@ pub enum ReportKind {
     Horizons,
 }
 
-/// `[experiment]`: the closed loops `auvctl exp` runs — every scheme × N × Nu × seed — and
-/// the report it writes.
+/// A reading of the chapter: the settings an experiment's loops run with. A chapter reading
+/// overrides three keys of the configuration (`lmpc.model`, `rnn.linearization`,
+/// `estimator.profile`); `ours` leaves the configuration as it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reading {
+    /// The chapter's own: linear MPC on one fixed linear model with a linear KF on it
+    /// (`lmpc.model = "fixed"`), MPC-RNN as MPC-NPL at the current point
+    /// (`rnn.linearization = "current_point"`), and the chapter's Q_c (`estimator.profile =
+    /// "seed"`).
+    Chapter,
+    /// The chapter's controllers and filters as in `chapter`, with the tuned Q_c
+    /// (`estimator.profile = "tuned"`).
+    ChapterTuned,
+    /// The configuration as given (by default: successive linearization, the tuned Q_c,
+    /// MPC-RNN on the planned trajectory).
+    Ours,
+}
+
+impl Reading {
+    /// Every reading, in report order.
+    pub const ALL: [Reading; 3] = [Reading::Chapter, Reading::ChapterTuned, Reading::Ours];
+
+    /// The name used in files (`chapter`, `chapter_tuned`, `ours`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Reading::Chapter => "chapter",
+            Reading::ChapterTuned => "chapter_tuned",
+            Reading::Ours => "ours",
+        }
+    }
+}
+
+impl std::fmt::Display for Reading {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `[experiment]`: the closed loops `auvctl exp` runs — every reading × scheme × N × Nu × seed
+/// — and the report it writes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExperimentConfig {
@@ -342,7 +419,10 @@ pub struct ExperimentConfig {
     /// Schemes to run, each with its filter (`estimator.filter = "auto"`: KF for lmpc, EKF
     /// otherwise).
     pub schemes: Vec<crate::control::Scheme>,
-    /// Seeds per cell, 1 ≤ n ≤ 10⁴; schemes × N × Nu × seeds ≤ 10⁴ runs.
+    /// Readings to run every scheme under (each at most once): `chapter`, `chapter_tuned`,
+    /// `ours` ([`Reading`]).
+    pub readings: Vec<Reading>,
+    /// Seeds per cell, 1 ≤ n ≤ 10⁴; readings × schemes × N × Nu × seeds ≤ 10⁴ runs.
     pub seeds: u64,
     /// The first seed: seeds are first_seed … first_seed + seeds − 1.
     pub first_seed: u64,
@@ -354,13 +434,15 @@ pub struct ExperimentConfig {
 }
 
 impl Default for ExperimentConfig {
-    /// The chapter's experiment 1: the three schemes, 20 seeds, N = 9, Nu = 1 (from `[mpc]`).
+    /// The chapter's experiment 1: the three schemes under the three readings, 20 seeds,
+    /// N = 9, Nu = 1 (from `[mpc]`).
     fn default() -> Self {
         use crate::control::Scheme;
         Self {
             name: "exp1".into(),
             report: ReportKind::Tracking,
             schemes: vec![Scheme::Lmpc, Scheme::Nmpc, Scheme::Rnn],
+            readings: Reading::ALL.to_vec(),
             seeds: 20,
             first_seed: 1,
             horizons: Vec::new(),

@@ -332,7 +332,7 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
         });
     }
     k.check(r.linearization != crate::control::condensed::PredictionModel::Affine, "rnn.linearization", || {
-        "must be `free_trajectory` or `current_point` (the affine model is linear MPC's)".into()
+        "must be `planned_trajectory`, `free_trajectory` or `current_point` (the affine model is linear MPC's)".into()
     });
     if let Some(limit) = &r.rate_limit {
         k.positive("rnn.rate_limit", limit);
@@ -343,6 +343,13 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
         && x.name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
     k.check(name_ok, "experiment.name", || format!("must be 1–32 of a-z, 0-9, - and _, got {:?}", x.name));
     k.check(!x.schemes.is_empty(), "experiment.schemes", || "must name at least one scheme".into());
+    k.check(!x.readings.is_empty(), "experiment.readings", || "must name at least one reading".into());
+    k.check(x.readings.iter().enumerate().all(|(i, r)| !x.readings[..i].contains(r)), "experiment.readings", || {
+        format!("must name each reading once, got {:?}", x.readings.iter().map(|r| r.name()).collect::<Vec<_>>())
+    });
+    k.check(x.schemes.iter().enumerate().all(|(i, s)| !x.schemes[..i].contains(s)), "experiment.schemes", || {
+        format!("must name each scheme once, got {:?}", x.schemes.iter().map(|s| s.name()).collect::<Vec<_>>())
+    });
     k.count("experiment.seeds", x.seeds, MAX_EXPERIMENT_RUNS, "~0.1 s per experiment-1 loop: 10⁴ runs are ~20 min");
     k.check(x.first_seed.checked_add(x.seeds).is_some(), "experiment.first_seed", || {
         "first_seed + seeds overflows".into()
@@ -360,12 +367,12 @@ pub fn validate(c: &Config) -> Result<(), Problem> {
             )
         },
     );
-    let runs = [x.schemes.len(), x.horizons.len().max(1), x.control_horizons.len().max(1)]
+    let runs = [x.readings.len(), x.schemes.len(), x.horizons.len().max(1), x.control_horizons.len().max(1)]
         .iter()
         .fold(x.seeds as u128, |product, &n| product * n as u128);
     k.check(runs <= u128::from(MAX_EXPERIMENT_RUNS), "experiment.seeds", || {
         format!(
-            "schemes × horizons × control_horizons × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each: ~20 min)"
+            "readings × schemes × horizons × control_horizons × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each: ~20 min)"
         )
     });
     let smallest_n = x.horizons.iter().copied().min().unwrap_or(h.horizon);

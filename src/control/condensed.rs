@@ -9,7 +9,7 @@
 
 use super::{ControlInput, MpcSettings};
 use crate::model::control_model::ControlModel;
-use crate::model::discretize::{DiscreteModel, discretize};
+use crate::model::discretize::{DiscreteModel, LinearModel, discretize};
 use crate::model::process::ProcessModel;
 use crate::model::state::{InputMatrix, InputVector, StateMatrix};
 use crate::model::state::{StateVector, reference_near};
@@ -131,6 +131,30 @@ impl CondensedProblem {
                 }
             }
         }
+        self.assemble(input);
+    }
+
+    /// Like [`Self::build`] for the `fixed` linear MPC: X_free and G from the one linear
+    /// model `linear` (x_{i+1} = `linear.step`(x_i, u(k−1)) from x₀ = x̂, and the step
+    /// response of its constant (A_d, B_d)), nothing linearized at x̂. The rollout runs on
+    /// the heading branch of the operating point and is shifted back to x̂'s by the same
+    /// multiple of 2π, so that X_free stays continuous and comparable with the reference near
+    /// ψ̂.
+    pub fn build_fixed(&mut self, input: &ControlInput, linear: &LinearModel) {
+        self.linearization = linear.discrete;
+        self.step_response.fill(&linear.discrete.a, &linear.discrete.b);
+        let mut x = linear.near(&input.estimate);
+        let branch = input.estimate - x;
+        for slot in self.free_response.iter_mut() {
+            x = linear.step(&x, &input.applied_previous);
+            *slot = x + branch;
+        }
+        self.assemble(input);
+    }
+
+    /// The tracking error e = X_ref − X_free, H and g from X_free and G.
+    fn assemble(&mut self, input: &ControlInput) {
+        let s = &self.settings;
         let reference = reference_near(&input.reference, &input.estimate);
         for (i, x) in self.free_response.iter().enumerate() {
             for j in 0..6 {

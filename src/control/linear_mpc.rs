@@ -1,30 +1,58 @@
-//! Linear MPC (paired with the KF): relinearize at (x̂, u(k−1)), predict the free response
-//! with the affine Taylor model, and apply the unconstrained optimum
+//! Linear MPC (paired with the KF): predict the free response with a linear model and apply
+//! the unconstrained optimum
 //!   ΔU* = (Gᵀ Q̄ G + R̄)⁻¹ Gᵀ Q̄ (X_ref − X_free)                       (chapter eq. 3.20)
 //! by Cholesky — a linear solve, not the Riccati equation the chapter names. The first move
 //! is saturated at application; no constraint enters the optimizer (chapter §3.4: "these
 //! constraints are only considered in MPC-RNN and NMPC").
+//!
+//! Two readings of "linear MPC" ([`LinearPrediction`]): `Successive` relinearizes at
+//! (x̂(k), u(k−1)) every tick and predicts with that affine Taylor model (so it is a
+//! Gauss–Newton relative of MPC-RNN); `Fixed` predicts with one linear model, linearized once
+//! at an operating point, for the whole run — the chapter's "linear MPC using KF", whose KF
+//! filters with the same model.
 
 use super::condensed::{CondensedProblem, PredictionModel};
 use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, saturated_command};
 use crate::clock::Stopwatch;
 use crate::linalg::{cholesky_in_place, cholesky_solve};
 use crate::model::control_model::ControlModel;
+use crate::model::discretize::LinearModel;
 use nalgebra::{DMatrix, DVector};
+
+/// The model linear MPC predicts with (`lmpc.model`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)] // one per controller, built once; never moved in a hot path
+pub enum LinearPrediction {
+    /// The affine Taylor model at (x̂(k), u(k−1)), relinearized every tick.
+    Successive,
+    /// One linear model for the whole run (the KF's too).
+    Fixed(LinearModel),
+}
 
 /// The linear MPC controller.
 #[derive(Debug, Clone)]
 pub struct LinearMpc {
     problem: CondensedProblem,
+    prediction: LinearPrediction,
     factor: DMatrix<f64>,
     moves: DVector<f64>,
 }
 
 impl LinearMpc {
     /// Allocates the workspace for the settings' horizon.
-    pub fn new(settings: MpcSettings, model: ControlModel) -> Self {
+    pub fn new(settings: MpcSettings, model: ControlModel, prediction: LinearPrediction) -> Self {
         let n = 3 * settings.horizon.control;
-        Self { problem: CondensedProblem::new(settings, model), factor: DMatrix::zeros(n, n), moves: DVector::zeros(n) }
+        Self {
+            problem: CondensedProblem::new(settings, model),
+            prediction,
+            factor: DMatrix::zeros(n, n),
+            moves: DVector::zeros(n),
+        }
+    }
+
+    /// The model it predicts with.
+    pub fn prediction(&self) -> &LinearPrediction {
+        &self.prediction
     }
 
     /// ΔU* of the last step (all Nu moves).
@@ -47,7 +75,10 @@ impl Controller for LinearMpc {
         if !input.is_finite() {
             return ControlOutput::hold(input);
         }
-        self.problem.build(input, PredictionModel::Affine, &[]);
+        match &self.prediction {
+            LinearPrediction::Successive => self.problem.build(input, PredictionModel::Affine, &[]),
+            LinearPrediction::Fixed(linear) => self.problem.build_fixed(input, linear),
+        }
         let clock = Stopwatch::start();
         self.factor.copy_from(self.problem.hessian());
         let status = if cholesky_in_place(&mut self.factor) {

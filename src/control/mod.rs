@@ -16,7 +16,7 @@ pub mod linear_mpc;
 pub mod nmpc;
 pub mod rnn;
 
-pub use linear_mpc::LinearMpc;
+pub use linear_mpc::{LinearMpc, LinearPrediction};
 pub use nmpc::{Nmpc, NmpcSettings};
 pub use rnn::{MpcRnn, RnnSettings};
 
@@ -223,12 +223,13 @@ impl AnyController {
     pub fn new(
         scheme: Scheme,
         mpc: MpcSettings,
+        lmpc: LinearPrediction,
         nmpc: NmpcSettings,
         rnn: RnnSettings,
         model: crate::model::ControlModel,
     ) -> Self {
         match scheme {
-            Scheme::Lmpc => AnyController::Lmpc(LinearMpc::new(mpc, model)),
+            Scheme::Lmpc => AnyController::Lmpc(LinearMpc::new(mpc, model, lmpc)),
             Scheme::Nmpc => AnyController::Nmpc(Nmpc::new(mpc, nmpc, model)),
             Scheme::Rnn => AnyController::Rnn(MpcRnn::new(mpc, rnn, model)),
         }

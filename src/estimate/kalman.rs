@@ -3,12 +3,17 @@
 //! Prediction (time update) over one interval with τ(k) held:
 //!   x̂⁻(k+1) = F(x̂(k), τ(k)),   P⁻(k+1) = Φ P(k) Φᵀ + Q_c
 //! where F is the filter's transition:
-//! - **KF** (paired with linear MPC): the affine Taylor model at the operating point
-//!   (x̂(k), τ(k)) with Euler discretization, which evaluated at x̂ is x̂ + Ts·f(x̂, τ);
+//! - **linear KF** (paired with the `fixed` linear MPC, [`KalmanFilter::on_linear_model`]):
+//!   one [`LinearModel`] for the whole run, F(x, τ) = x̄ + A_d (x − x̄) + B_d (τ − ū) + d and
+//!   Φ = A_d, constant: no f(x̂) and no Jacobian at x̂ anywhere — a Kalman filter proper;
+//! - **KF** on the relinearized model (paired with the `successive` linear MPC): the affine
+//!   Taylor model at the operating point (x̂(k), τ(k)) with Euler discretization, which
+//!   evaluated at x̂ is x̂ + Ts·f(x̂, τ) — an Euler EKF in all but name;
 //! - **EKF** (paired with NMPC and MPC-RNN): RK4 on the controller model (seed Algorithm 1).
 //!
-//! and Φ the transition Jacobian: Euler I + Ts·A_c (the chapter's), ZOH e^{A_c Ts}, or the
-//! exact derivative of the transition (for the KF that is the Euler one).
+//! and, but for the linear KF, Φ the transition Jacobian: Euler I + Ts·A_c(x̂) (the
+//! chapter's), ZOH e^{A_c(x̂) Ts}, or the exact derivative of the transition (for the
+//! relinearized KF that is the Euler one).
 //!
 //! Update with y = Hx + v, H = [I₃ 0], v ~ N(0, R_c):
 //!   S = H P⁻ Hᵀ + R_c,  K = P⁻ Hᵀ S⁻¹,  x̂ = x̂⁻ + K·wrap(y − H x̂⁻)   (heading wrapped)
@@ -16,7 +21,7 @@
 //!
 //! The Joseph form keeps P symmetric positive semi-definite in floating point for any gain.
 
-use crate::model::discretize::{Discretization, discretize};
+use crate::model::discretize::{Discretization, LinearModel, discretize};
 use crate::model::process::ProcessModel;
 use crate::model::state::{InputVector, PSI, StateMatrix, StateVector, wrap_angle};
 use nalgebra::{Matrix3, SMatrix, Vector3};
@@ -26,7 +31,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FilterKind {
-    /// Linear Kalman filter on the affine Euler model at the current operating point.
+    /// Kalman filter on a linear model: the run's fixed [`LinearModel`] if it has one
+    /// ([`KalmanFilter::on_linear_model`]), else the affine Euler model at the current
+    /// operating point.
     Kf,
     /// Extended Kalman filter with RK4 prediction.
     Ekf,
@@ -69,6 +76,7 @@ pub struct FilterSettings {
 pub struct KalmanFilter<M> {
     model: M,
     settings: FilterSettings,
+    linear: Option<LinearModel>,
     mean: StateVector,
     covariance: StateMatrix,
 }
@@ -76,7 +84,20 @@ pub struct KalmanFilter<M> {
 impl<M: ProcessModel> KalmanFilter<M> {
     /// A filter whose prior for tick 0 is `initial` with the settings' initial covariance.
     pub fn new(model: M, settings: FilterSettings, initial: StateVector) -> Self {
-        Self { model, settings, mean: initial, covariance: settings.initial_covariance }
+        Self { model, settings, linear: None, mean: initial, covariance: settings.initial_covariance }
+    }
+
+    /// The linear KF on `linear` (Φ = A_d, Γ = B_d for every tick; `settings.kind` is taken
+    /// as `Kf` and `settings.jacobian` does not apply: the exact Jacobian of a linear
+    /// transition is its matrix). `model` is not used.
+    pub fn on_linear_model(model: M, settings: FilterSettings, linear: LinearModel, initial: StateVector) -> Self {
+        let settings = FilterSettings { kind: FilterKind::Kf, ..settings };
+        Self { model, settings, linear: Some(linear), mean: initial, covariance: settings.initial_covariance }
+    }
+
+    /// The fixed linear model of a linear KF, `None` for the others.
+    pub fn linear_model(&self) -> Option<&LinearModel> {
+        self.linear.as_ref()
     }
 
     /// The current mean x̂.
@@ -99,12 +120,13 @@ impl<M: ProcessModel> KalmanFilter<M> {
     pub fn predict(&mut self, applied: &InputVector) {
         let s = &self.settings;
         let x = self.mean;
-        let (next, phi) = match (s.kind, s.jacobian) {
-            (FilterKind::Ekf, TransitionJacobian::Exact) => {
+        let (next, phi) = match (&self.linear, s.kind, s.jacobian) {
+            (Some(linear), _, _) => (linear.step(&linear.near(&x), applied), linear.discrete.a),
+            (None, FilterKind::Ekf, TransitionJacobian::Exact) => {
                 let (next, phi_x, _) = self.model.step_with_sensitivities(&x, applied, s.ts, s.substeps);
                 (next, phi_x)
             }
-            (kind, jacobian) => {
+            (None, kind, jacobian) => {
                 let next = match kind {
                     FilterKind::Kf => x + self.model.derivative(&x, applied) * s.ts,
                     FilterKind::Ekf => self.model.step(&x, applied, s.ts, s.substeps),

@@ -6,8 +6,12 @@
 //! - Euler (what the chapter implies): A_d = I + Ts·A_c, B_d = Ts·B_c, d = Ts·f(x̂, ū);
 //! - zero-order hold (exact for the affine model): A_d = e^{A_c Ts}, Γ = ∫₀^Ts e^{A_c s} ds,
 //!   B_d = Γ B_c, d = Γ f(x̂, ū).
+//!
+//! [`LinearModel`] is such a model fixed once, at one operating point, for a whole run: the
+//! linear model of linear MPC's `fixed` reading and of its linear KF.
 
-use super::state::{InputMatrix, StateMatrix, StateVector};
+use super::process::ProcessModel;
+use super::state::{InputMatrix, InputVector, StateMatrix, StateVector, state_difference};
 use nalgebra::SMatrix;
 use serde::{Deserialize, Serialize};
 
@@ -53,6 +57,62 @@ pub fn discretize(
             let gamma = e.fixed_view::<6, 6>(0, 6).into_owned();
             DiscreteModel { a, b: gamma * b_c, offset: gamma * f0 }
         }
+    }
+}
+
+/// The controller model linearized once, at the operating point (x̄, ū), and discretized:
+///   x⁺ = x̄ + A_d (x − x̄) + B_d (τ − ū) + d,
+/// with (A_d, B_d, d) from [`discretize`] at (x̄, ū). Nothing in it depends on the state it is
+/// applied to: it is the one linear model that the `fixed` linear MPC predicts with and its
+/// linear KF filters with (Φ = A_d, Γ = B_d).
+///
+/// At an equilibrium of the vehicle (ν̄ = 0, ū = 0) f(x̄, ū) = 0, so d = 0; and since f does not
+/// depend on (x, y), nor on ψ when ν = 0, the first three columns of A_d are unit columns,
+/// A_d x̄ = x̄, and the model is the chapter's eq. 3.18 with constant matrices, x⁺ = A_d x + B_d τ.
+///
+/// The nonlinear model is 2π-periodic in ψ, its linearization is not where ψ enters other
+/// rows (ν̄ ≠ 0): a state should be brought to the heading branch of ψ̄ first ([`Self::near`]).
+/// At ν̄ = 0 a 2π shift of ψ passes through unchanged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearModel {
+    /// x̄, the state linearized at.
+    pub state: StateVector,
+    /// ū, the input linearized at (N, N, N·m).
+    pub input: InputVector,
+    /// (A_d, B_d, d) at (x̄, ū).
+    pub discrete: DiscreteModel,
+}
+
+impl LinearModel {
+    /// Linearizes `model` at (x̄, ū) and discretizes over `ts` with `method`.
+    pub fn at(
+        model: &impl ProcessModel,
+        state: StateVector,
+        input: InputVector,
+        ts: f64,
+        method: Discretization,
+    ) -> Self {
+        let discrete = discretize(
+            &model.state_jacobian(&state),
+            &model.input_jacobian(),
+            &model.derivative(&state, &input),
+            ts,
+            method,
+        );
+        Self { state, input, discrete }
+    }
+
+    /// x⁺ from x with τ held over one interval (linear in x, no heading wrapped).
+    #[inline]
+    pub fn step(&self, x: &StateVector, tau: &InputVector) -> StateVector {
+        let d = &self.discrete;
+        self.state + d.a * (x - self.state) + d.b * (tau - self.input) + d.offset
+    }
+
+    /// x with its heading moved by a multiple of 2π to within π of ψ̄.
+    #[inline]
+    pub fn near(&self, x: &StateVector) -> StateVector {
+        self.state + state_difference(x, &self.state)
     }
 }
 
@@ -133,6 +193,38 @@ mod tests {
         let reference = rk4_integrate(affine, &x0, ts, 2000);
         let predicted = xhat + d.a * (x0 - xhat) + d.b * (tau - ubar) + d.offset;
         assert!((predicted - reference).amax() < 1e-11, "{}", (predicted - reference).amax());
+    }
+
+    #[test]
+    fn a_linear_model_at_an_equilibrium_is_x_plus_equals_a_x_plus_b_u() {
+        // At (η̄, ν̄ = 0), ū = 0: f = 0, and the first three columns of A_d are unit columns, so
+        // the affine model collapses to the chapter's x⁺ = A x + B u for any state.
+        let model = ControlModel::new(ControlModelParameters::default());
+        let point = state_from_parts([1.0, -2.0, 0.3], [0.0; 3]);
+        for method in [Discretization::Euler, Discretization::Zoh] {
+            let lin = LinearModel::at(&model, point, InputVector::zeros(), 0.2, method);
+            assert_eq!(lin.discrete.offset, StateVector::zeros());
+            let x = state_from_parts([4.0, 3.0, -2.5], [1.2, -0.4, 0.9]);
+            let u = InputVector::new(50.0, -20.0, 3.0);
+            let plain = lin.discrete.a * x + lin.discrete.b * u;
+            assert!((lin.step(&x, &u) - plain).amax() < 1e-14, "{method:?}");
+        }
+    }
+
+    #[test]
+    fn near_moves_the_heading_to_the_operating_points_branch() {
+        // Away from an equilibrium ψ enters the position rows, so a state 2π away must be
+        // brought back before stepping: the step of the moved state equals the step of the
+        // state on ψ̄'s branch.
+        let model = ControlModel::new(ControlModelParameters::default());
+        let point = state_from_parts([0.0, 0.0, 3.0], [1.0, 0.5, 0.2]);
+        let lin = LinearModel::at(&model, point, InputVector::zeros(), 0.2, Discretization::Euler);
+        let x = state_from_parts([0.5, 0.2, -3.0], [0.8, 0.1, 0.1]);
+        let same = state_from_parts([0.5, 0.2, -3.0 + std::f64::consts::TAU], [0.8, 0.1, 0.1]);
+        assert!((lin.near(&x) - same).amax() < 1e-15);
+        let u = InputVector::zeros();
+        assert!((lin.step(&lin.near(&x), &u) - lin.step(&same, &u)).amax() < 1e-15);
+        assert!((lin.step(&x, &u) - lin.step(&same, &u)).amax() > 1.0, "ψ matters here");
     }
 
     #[test]

@@ -10,7 +10,7 @@ pub mod rk4;
 pub mod state;
 
 pub use control_model::{ControlModel, ControlModelParameters};
-pub use discretize::{DiscreteModel, Discretization, discretize};
+pub use discretize::{DiscreteModel, Discretization, LinearModel, discretize};
 pub use disturbance::{Disturbance, DisturbanceParameters, DisturbanceSample};
 pub use plant::{InputLimits, Plant, PlantForces, PlantParameters};
 pub use process::ProcessModel;

@@ -133,12 +133,14 @@ fn time_panels(
 }
 
 /// Figures 3.3–3.11 of the chapter: positions and heading against the reference, inputs,
-/// velocities and estimation errors. Returns (file name, caption) pairs.
+/// velocities and estimation errors, each caption ending in `label`. Returns (file name,
+/// caption) pairs.
 pub fn tracking_figures(
     config: &Config,
     results: &[&RunResult],
     schemes: &[Scheme],
     dir: &Path,
+    label: &str,
 ) -> Result<Vec<(String, String)>, String> {
     let mut data = Vec::new();
     for &scheme in schemes {
@@ -153,7 +155,9 @@ pub fn tracking_figures(
     let figures: Vec<(&str, String, Vec<Panel>)> = vec![
         (
             "positions.svg",
-            format!("Figures 3.3–3.6: position and heading against the set-point (seed {seed}; bands: all seeds)"),
+            format!(
+                "Figures 3.3–3.6: position and heading against the set-point, {label} (seed {seed}; bands: all seeds)"
+            ),
             vec![
                 Panel { label: "x [m]", pick: |r| r.state[0], reference: Some(reference[0]) },
                 Panel { label: "y [m]", pick: |r| r.state[1], reference: Some(reference[1]) },
@@ -162,7 +166,7 @@ pub fn tracking_figures(
         ),
         (
             "inputs.svg",
-            format!("Figure 3.7: applied inputs (seed {seed}; bands: all seeds)"),
+            format!("Figure 3.7: applied inputs, {label} (seed {seed}; bands: all seeds)"),
             vec![
                 Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: None },
                 Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: None },
@@ -171,7 +175,7 @@ pub fn tracking_figures(
         ),
         (
             "velocities.svg",
-            format!("Figure 3.8: velocities (seed {seed}; bands: all seeds)"),
+            format!("Figure 3.8: velocities, {label} (seed {seed}; bands: all seeds)"),
             vec![
                 Panel { label: "u [m/s]", pick: |r| r.state[3], reference: Some(0.0) },
                 Panel { label: "v [m/s]", pick: |r| r.state[4], reference: Some(0.0) },
@@ -180,7 +184,7 @@ pub fn tracking_figures(
         ),
         (
             "estimation_errors.svg",
-            format!("Figures 3.9–3.11: estimation errors x − x̂ (seed {seed}; bands: all seeds)"),
+            format!("Figures 3.9–3.11: estimation errors x − x̂, {label} (seed {seed}; bands: all seeds)"),
             vec![
                 Panel { label: "x − x̂ [m]", pick: |r| r.state[0] - r.estimate[0], reference: Some(0.0) },
                 Panel { label: "y − ŷ [m]", pick: |r| r.state[1] - r.estimate[1], reference: Some(0.0) },
@@ -346,7 +350,7 @@ pub fn runtime_vs_horizon(
     }
     legend_strip(&strip, &entries)?;
     let (n_lo, n_hi) = grid.iter().fold((usize::MAX, 0), |(a, b), c| (a.min(c.horizon), b.max(c.horizon)));
-    let ours = grid.iter().map(|c| c.runtime_us.mean);
+    let ours = grid.iter().flat_map(|c| [c.mean_us - c.mean_ci95_us, c.mean_us + c.mean_ci95_us]).filter(|v| *v > 0.0);
     let theirs = grid
         .iter()
         .filter_map(|c| super::chapter::horizon_runtime_s(c.scheme, c.horizon, c.control_horizon))
@@ -379,13 +383,18 @@ pub fn runtime_vs_horizon(
                 grid.iter().filter(|g| g.scheme == scheme && g.control_horizon == nu).collect();
             cells.sort_by_key(|g| g.horizon);
             chart
-                .draw_series(LineSeries::new(
-                    cells.iter().map(|g| (g.horizon as f64, g.runtime_us.mean)),
-                    c.stroke_width(2),
-                ))
+                .draw_series(LineSeries::new(cells.iter().map(|g| (g.horizon as f64, g.mean_us)), c.stroke_width(2)))
                 .map_err(err)?;
             chart
-                .draw_series(cells.iter().map(|g| Circle::new((g.horizon as f64, g.runtime_us.mean), 4, c.filled())))
+                .draw_series(cells.iter().map(|g| Circle::new((g.horizon as f64, g.mean_us), 4, c.filled())))
+                .map_err(err)?;
+            // The 95 % confidence interval of the mean over the seeds.
+            chart
+                .draw_series(cells.iter().filter(|g| g.mean_ci95_us.is_finite()).map(|g| {
+                    let n = g.horizon as f64;
+                    let bottom = (g.mean_us - g.mean_ci95_us).max(lo);
+                    PathElement::new(vec![(n, bottom), (n, g.mean_us + g.mean_ci95_us)], c.stroke_width(2))
+                }))
                 .map_err(err)?;
             let published: Vec<(f64, f64)> = cells
                 .iter()
