@@ -50,7 +50,10 @@ fn recorded(config: &Config, scheme: Scheme) -> (Vec<TrajectoryRow>, Vec<Control
 }
 
 fn replay(bencher: Bencher, case: &str, scheme: Scheme) {
-    let config = config(case);
+    replay_config(bencher, config(case), scheme);
+}
+
+fn replay_config(bencher: Bencher, config: Config, scheme: Scheme) {
     let (_, inputs) = recorded(&config, scheme);
     let mut controller = config.controller(scheme);
     let mut k = 0;
@@ -73,6 +76,13 @@ mod controller {
         replay(bencher, case, Scheme::Lmpc);
     }
 
+    /// Linear MPC on the chapter's one fixed model (`lmpc.model = "fixed"`): free response and
+    /// G from constant (A_d, B_d), H = GᵀQ̄G + R̄, Cholesky solve.
+    #[divan::bench(args = CASES)]
+    fn lmpc_fixed(bencher: Bencher, case: &str) {
+        replay_config(bencher, config(case).for_reading(auvmpc::config::Reading::ChapterTuned), Scheme::Lmpc);
+    }
+
     /// NMPC: projected Levenberg–Marquardt with analytic RK4 sensitivities.
     #[divan::bench(args = CASES)]
     fn nmpc(bencher: Bencher, case: &str) {
@@ -90,7 +100,10 @@ mod estimator {
     use super::*;
 
     fn filter_step(bencher: Bencher, scheme: Scheme) {
-        let config = Config::default();
+        filter_step_config(bencher, Config::default(), scheme);
+    }
+
+    fn filter_step_config(bencher: Bencher, config: Config, scheme: Scheme) {
         let (rows, _) = recorded(&config, scheme);
         let mut sensor = Sensor::new(config.sensor.noise_std, stream(1, Stream::SensorNoise));
         let measurements: Vec<_> = rows.iter().map(|r| sensor.measure(&r.state)).collect();
@@ -110,10 +123,17 @@ mod estimator {
         filter_step(bencher, Scheme::Rnn);
     }
 
-    /// KF: affine Euler prediction, Joseph update.
+    /// KF on the relinearized model (`lmpc.model = "successive"`): affine Euler prediction,
+    /// Joseph update.
     #[divan::bench]
     fn kf(bencher: Bencher) {
         filter_step(bencher, Scheme::Lmpc);
+    }
+
+    /// The linear KF on the fixed model (`lmpc.model = "fixed"`): constant Φ, Γ, Joseph update.
+    #[divan::bench]
+    fn kf_fixed(bencher: Bencher) {
+        filter_step_config(bencher, Config::default().for_reading(auvmpc::config::Reading::ChapterTuned), Scheme::Lmpc);
     }
 }
 

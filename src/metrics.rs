@@ -126,15 +126,17 @@ impl LatencySummary {
 }
 
 /// The two-sided 95 % quantile t_{0.975, ν} of Student's t distribution with ν ≥ 1 degrees
-/// of freedom: exact for ν = 1, 2 (t = tan(0.475π), t = 0.95/√(2·0.975·0.025)), else the
-/// Cornish–Fisher expansion in 1/ν of Abramowitz & Stegun 26.7.5 to the 1/ν⁴ term, which is
-/// within 3·10⁻⁴ of the tables from ν = 3 on (a test checks ν = 3, 4, 9, 19, 30, 120).
+/// of freedom: tabulated (7 digits) for ν ≤ 9, else the Cornish–Fisher expansion in 1/ν of
+/// Abramowitz & Stegun 26.7.5 to the 1/ν⁴ term, within 5·10⁻⁶ relative of the exact value
+/// from ν = 10 on (a test checks tabulated values at ν = 10, 19, 30, 120).
 pub fn student_t_975(degrees_of_freedom: u64) -> f64 {
-    let nu = degrees_of_freedom.max(1) as f64;
+    const SMALL: [f64; 9] =
+        [12.706_205, 4.302_653, 3.182_446, 2.776_445, 2.570_582, 2.446_912, 2.364_624, 2.306_004, 2.262_157];
     match degrees_of_freedom {
-        0 | 1 => (0.475 * std::f64::consts::PI).tan(),
-        2 => 0.95 / (2.0 * 0.975 * 0.025f64).sqrt(),
-        _ => {
+        0 | 1 => SMALL[0],
+        nu @ 2..=9 => SMALL[nu as usize - 1],
+        nu => {
+            let nu = nu as f64;
             let z: f64 = 1.959_963_984_540_054; // Φ⁻¹(0.975)
             let g1 = (z.powi(3) + z) / 4.0;
             let g2 = (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / 96.0;
@@ -168,12 +170,12 @@ mod tests {
 
     #[test]
     fn student_t_quantiles_match_the_tables() {
-        // t_{0.975, ν} from the standard tables (e.g. NIST/SEMATECH e-Handbook, Table 1.3.6.7.2).
-        for (nu, table) in
-            [(1, 12.706), (2, 4.303), (3, 3.182), (4, 2.776), (9, 2.262), (19, 2.093), (30, 2.042), (120, 1.980)]
+        // t_{0.975, ν} to 7 digits (R's qt(0.975, ν)); the expansion takes over at ν = 10.
+        for (nu, exact) in
+            [(3, 3.182_446), (9, 2.262_157), (10, 2.228_139), (19, 2.093_024), (30, 2.042_272), (120, 1.979_930)]
         {
             let t = student_t_975(nu);
-            assert!((t - table).abs() < 1e-3 * table.max(1.0) + 5e-4, "ν = {nu}: {t} vs {table}");
+            assert!((t - exact).abs() < 5e-6 * exact + 1e-6, "ν = {nu}: {t} vs {exact}");
         }
     }
 
