@@ -188,7 +188,7 @@ pub const STATE_TABLES: [StateTable; 3] = [
         why: "Metric: its formula ∫‖x − x_est‖²dt is written like Table 3.3's, but its numbers \
               (0.03–0.84) are those of the true tracking MSE (1/K)Σ(x − x_ref)²: the integral of the \
               tracking error, Σe²·Ts, is K·Ts = 20 s times larger, and that of the estimation error \
-              10–100× smaller (both below). Reading: the tuned Q_c — every scheme's numbers lie \
+              mostly 2–40× smaller (both below). Reading: the tuned Q_c — every scheme's numbers lie \
               nearer the tuned-Q_c run (the distances below); with the chapter's own Q_c the \
               filters' heading bias enters the tracking error.",
     },
