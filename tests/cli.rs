@@ -201,10 +201,10 @@ fn sim_and_exp_beyond_the_directory_budget_are_refused_before_writing() {
     assert_eq!(message.lines().count(), 1, "{message}");
     assert!(message.contains("beyond the 16.0 GiB") && message.contains("3000 ticks"), "{message}");
     assert!(!out.exists() && !dump.exists(), "nothing may be written");
-    // An experiment of 60 runs of 10⁷ ticks: hundreds of GiB.
+    // An experiment of 180 runs (3 readings × 3 schemes × 20 seeds) of 10⁷ ticks: hundreds of GiB.
     let result = run_auvctl(&["exp", "--out", out.to_str().unwrap(), "--set", "scenario.ticks=10000000"]);
     let message = stderr(&result);
     assert_eq!(result.status.code(), Some(2), "{message}");
-    assert!(message.contains("the experiment would write") && message.contains("60 runs"), "{message}");
+    assert!(message.contains("the experiment would write") && message.contains("180 runs"), "{message}");
     assert!(!out.exists(), "nothing may be written");
 }

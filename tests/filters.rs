@@ -75,23 +75,17 @@ fn settings(kind: FilterKind, jacobian: TransitionJacobian) -> FilterSettings {
     FilterSettings { kind, jacobian, substeps: 1, ..config.filter_settings(kind) }
 }
 
-/// Drives our filter and the plain one with the same inputs and measurements and returns the
-/// largest relative difference of means and covariances over 200 ticks.
-fn compare(model: Linear, ours: FilterSettings, f: StateMatrix, g: InputMatrix) -> f64 {
-    let x0 = state_from_parts([0.1, -0.2, 0.05], [0.0; 3]);
-    let mut filter = KalmanFilter::new(model, ours, x0);
-    let mut plain =
-        PlainKf { f, g, q: ours.process_noise, r: ours.measurement_noise, x: x0, p: ours.initial_covariance };
-    let mut rng = test_rng(11);
+/// Drives our filter and the plain one through `steps` — the input over the last interval
+/// (none at tick 0) and the measurement — and returns the largest relative difference of
+/// means and covariances.
+fn worst_difference<M: ProcessModel>(
+    filter: &mut KalmanFilter<M>,
+    plain: &mut PlainKf,
+    steps: impl Iterator<Item = (Option<InputVector>, Vector3<f64>)>,
+) -> f64 {
     let mut worst = 0.0f64;
-    for k in 0..200 {
-        let u = InputVector::new(5.0 * (0.05 * k as f64).sin(), 3.0, -2.0 * (0.03 * k as f64).cos());
-        let y = Vector3::new(
-            0.2 * (0.1 * k as f64).sin() + 0.05 * rng.sample::<f64, _>(StandardNormal),
-            0.1 + 0.05 * rng.sample::<f64, _>(StandardNormal),
-            0.05 * rng.sample::<f64, _>(StandardNormal),
-        );
-        if k > 0 {
+    for (u, y) in steps {
+        if let Some(u) = u {
             filter.predict(&u);
             plain.predict(&u);
         }
@@ -101,6 +95,25 @@ fn compare(model: Linear, ours: FilterSettings, f: StateMatrix, g: InputMatrix) 
         worst = worst.max((filter.covariance() - plain.p).amax() / plain.p.amax());
     }
     worst
+}
+
+/// Our filter and the plain one with the same inputs and measurements over 200 ticks.
+fn compare(model: Linear, ours: FilterSettings, f: StateMatrix, g: InputMatrix) -> f64 {
+    let x0 = state_from_parts([0.1, -0.2, 0.05], [0.0; 3]);
+    let mut filter = KalmanFilter::new(model, ours, x0);
+    let mut plain =
+        PlainKf { f, g, q: ours.process_noise, r: ours.measurement_noise, x: x0, p: ours.initial_covariance };
+    let mut rng = test_rng(11);
+    let steps = (0..200).map(|k| {
+        let u = InputVector::new(5.0 * (0.05 * k as f64).sin(), 3.0, -2.0 * (0.03 * k as f64).cos());
+        let y = Vector3::new(
+            0.2 * (0.1 * k as f64).sin() + 0.05 * rng.sample::<f64, _>(StandardNormal),
+            0.1 + 0.05 * rng.sample::<f64, _>(StandardNormal),
+            0.05 * rng.sample::<f64, _>(StandardNormal),
+        );
+        ((k > 0).then_some(u), y)
+    });
+    worst_difference(&mut filter, &mut plain, steps)
 }
 
 #[test]
@@ -261,19 +274,11 @@ fn the_linear_kf_on_the_fixed_model_is_the_textbook_kf_along_a_closed_loop() {
     let mut plain = PlainKf { f, g, q: s.process_noise, r: s.measurement_noise, x: x0, p: s.initial_covariance };
     let (rows, _) = crate::util::run_loop(&config, auvmpc::control::Scheme::Lmpc, 3);
     let mut rng = test_rng(5);
-    let mut worst = 0.0f64;
-    for (k, row) in rows.iter().enumerate() {
+    let steps = rows.iter().enumerate().map(|(k, row)| {
         let y = Vector3::from_fn(|i, _| row.state[i] + 0.05 * rng.sample::<f64, _>(StandardNormal));
-        if k > 0 {
-            let u = rows[k - 1].command;
-            filter.predict(&u);
-            plain.predict(&u);
-        }
-        filter.update(&y);
-        plain.update(&y);
-        worst = worst.max((filter.mean() - plain.x).amax() / plain.x.amax().max(1e-3));
-        worst = worst.max((filter.covariance() - plain.p).amax() / plain.p.amax());
-    }
+        ((k > 0).then(|| rows[k - 1].command), y)
+    });
+    let worst = worst_difference(&mut filter, &mut plain, steps);
     assert!(worst < 1e-10, "relative difference {worst:e}");
 }
 

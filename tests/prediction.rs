@@ -34,6 +34,31 @@ fn simulate_affine(
     out
 }
 
+/// The unconstrained optimum min ‖√Q̄(X_free + GΔU − X_ref)‖² + ‖√R̄ΔU‖² of a QP built outside
+/// the controller's code, by Clarabel (`target`: the reference, its heading near ψ̂).
+fn clarabel_moves(
+    config: &auvmpc::config::Config,
+    free: &DVector<f64>,
+    g: &DMatrix<f64>,
+    target: &StateVector,
+) -> DVector<f64> {
+    let (rows, cols) = g.shape();
+    let (q, r) = (config.mpc.state_weight, config.mpc.input_rate_weight);
+    let error = DVector::from_fn(rows, |row, _| target[row % 6] - free[row]);
+    let q_bar = DMatrix::from_fn(rows, rows, |a, b| if a == b { q[a % 6] } else { 0.0 });
+    let r_bar = DMatrix::from_fn(cols, cols, |a, b| if a == b { r[a % 3] } else { 0.0 });
+    let qp = DenseQp {
+        w: (g.transpose() * &q_bar * g + r_bar) * 2.0,
+        c: -(g.transpose() * &q_bar * error) * 2.0,
+        e: DMatrix::zeros(0, cols),
+        lower: DVector::zeros(0),
+        upper: DVector::zeros(0),
+    };
+    let (moves, status) = clarabel_solve(&qp);
+    assert_eq!(status, SolverStatus::Solved);
+    moves
+}
+
 #[test]
 fn step_response_matrix_equals_brute_force_simulation() {
     let config = calm_config();
@@ -130,8 +155,6 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
         config.mpc.control_horizon = nu;
         let horizon = Horizon { prediction: n, control: nu };
         let model = config.control_model();
-        let q = config.mpc.state_weight;
-        let r = config.mpc.input_rate_weight;
         let (rows, _) = run_loop(&config, Scheme::Lmpc, 4);
         let mut controller = config.controller(Scheme::Lmpc);
         for (k, input) in recorded_inputs(&config, &rows).iter().enumerate() {
@@ -152,18 +175,7 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
                 simulate_affine(&lin.a, &lin.b, &lin.offset, &xhat, horizon, &unit)[row] - free[row]
             });
             let target = auvmpc::model::state::reference_near(&input.reference, &xhat);
-            let error = DVector::from_fn(6 * n, |row, _| target[row % 6] - free[row]);
-            let q_bar = DMatrix::from_fn(6 * n, 6 * n, |a, b| if a == b { q[a % 6] } else { 0.0 });
-            let r_bar = DMatrix::from_fn(3 * nu, 3 * nu, |a, b| if a == b { r[a % 3] } else { 0.0 });
-            let qp = DenseQp {
-                w: (g.transpose() * &q_bar * &g + r_bar) * 2.0,
-                c: -(g.transpose() * &q_bar * error) * 2.0,
-                e: DMatrix::zeros(0, 3 * nu),
-                lower: DVector::zeros(0),
-                upper: DVector::zeros(0),
-            };
-            let (reference, status) = clarabel_solve(&qp);
-            assert_eq!(status, SolverStatus::Solved);
+            let reference = clarabel_moves(&config, &free, &g, &target);
             let gap = relative_error(lmpc.moves(), &reference);
             assert!(gap < 1e-6, "N {n} Nu {nu} tick {k}: {gap:e}");
         }
@@ -196,8 +208,6 @@ fn fixed_linear_mpc_moves_equal_clarabels_on_the_qp_of_its_one_model() {
             a[(3 + i, 3 + i)] -= ts * d[i] / m[i];
             b[(3 + i, i)] = ts / m[i];
         }
-        let q = config.mpc.state_weight;
-        let r = config.mpc.input_rate_weight;
         let (rows, _) = run_loop(&config, Scheme::Lmpc, 4);
         let mut controller = config.controller(Scheme::Lmpc);
         let mut first_g: Option<DMatrix<f64>> = None;
@@ -228,18 +238,7 @@ fn fixed_linear_mpc_moves_equal_clarabels_on_the_qp_of_its_one_model() {
                 simulate(&unit)[row] - free[row]
             });
             let target = auvmpc::model::state::reference_near(&input.reference, &input.estimate);
-            let error = DVector::from_fn(6 * n, |row, _| target[row % 6] - free[row]);
-            let q_bar = DMatrix::from_fn(6 * n, 6 * n, |i, j| if i == j { q[i % 6] } else { 0.0 });
-            let r_bar = DMatrix::from_fn(3 * nu, 3 * nu, |i, j| if i == j { r[i % 3] } else { 0.0 });
-            let qp = DenseQp {
-                w: (g.transpose() * &q_bar * &g + r_bar) * 2.0,
-                c: -(g.transpose() * &q_bar * error) * 2.0,
-                e: DMatrix::zeros(0, 3 * nu),
-                lower: DVector::zeros(0),
-                upper: DVector::zeros(0),
-            };
-            let (reference, status) = clarabel_solve(&qp);
-            assert_eq!(status, SolverStatus::Solved);
+            let reference = clarabel_moves(&config, &free, &g, &target);
             let gap = relative_error(lmpc.moves(), &reference);
             assert!(gap < 1e-6, "N {n} Nu {nu} tick {k}: {gap:e}");
             let ours = lmpc.problem().step_response().clone();

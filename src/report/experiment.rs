@@ -606,6 +606,19 @@ fn distances_text(view: &View, per_scheme: bool, pairs: impl Fn(Reading, Scheme)
 
 const STATES: [&str; 3] = ["x", "y", "ψ"];
 
+/// " a ± s | b ± s |": `metric` of state `i` of `scheme` under each of `readings`.
+fn state_cells(view: &View, readings: &[Reading], scheme: Scheme, metric: StateMetric, i: usize) -> String {
+    let mut cells = String::new();
+    for &r in readings {
+        let cell = view.get(r, scheme).map_or("–".into(), |s| {
+            let (m, sd) = s.state(metric);
+            pm(m[i], sd[i])
+        });
+        let _ = write!(cells, " {cell} |");
+    }
+    cells
+}
+
 /// One of Tables 3.2–3.4: the chapter's numbers beside our like-for-like metric and reading,
 /// the other readings of that metric beside, the rankings, and the table's other metrics.
 fn state_table(view: &View, table: &StateTable, glance: &mut Vec<Glance>, out: &mut String) {
@@ -642,15 +655,8 @@ fn state_table(view: &View, table: &StateTable, glance: &mut Vec<Glance>, out: &
                 }
                 None => ("–".into(), "–".into()),
             };
-            let mut line = format!("| {} | {state} | {chapter} | {ours} | {quotient} |", scheme.name());
-            for &r in &others {
-                let cell = view.get(r, scheme).map_or("–".into(), |s| {
-                    let (m, sd) = s.state(metric);
-                    pm(m[i], sd[i])
-                });
-                let _ = write!(line, " {cell} |");
-            }
-            let _ = writeln!(out, "{line}");
+            let cells = state_cells(view, &others, scheme, metric, i);
+            let _ = writeln!(out, "| {} | {state} | {chapter} | {ours} | {quotient} |{cells}", scheme.name());
         }
     }
     let _ = writeln!(out);
@@ -700,15 +706,8 @@ fn state_table(view: &View, table: &StateTable, glance: &mut Vec<Glance>, out: &
         for &also in table.also {
             for &scheme in view.schemes {
                 for (i, state) in STATES.iter().enumerate() {
-                    let mut line = format!("| {} | {state} | {} |", scheme.name(), also.formula());
-                    for &r in view.order {
-                        let cell = view.get(r, scheme).map_or("–".into(), |s| {
-                            let (m, sd) = s.state(also);
-                            pm(m[i], sd[i])
-                        });
-                        let _ = write!(line, " {cell} |");
-                    }
-                    let _ = writeln!(out, "{line}");
+                    let cells = state_cells(view, view.order, scheme, also, i);
+                    let _ = writeln!(out, "| {} | {state} | {} |{cells}", scheme.name(), also.formula());
                 }
             }
         }
