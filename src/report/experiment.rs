@@ -404,6 +404,32 @@ struct Glance {
     distances: String,
 }
 
+impl Glance {
+    /// The row of a table ranked as a whole (one verdict per reading); `names` are the table's
+    /// number, the chapter's name and our metric.
+    fn of_table(
+        view: &View,
+        names: [&str; 3],
+        like: Reading,
+        verdicts: &BTreeMap<Reading, &str>,
+        ratios: String,
+        distances: String,
+    ) -> Self {
+        let [table, printed, ours] = names.map(str::to_owned);
+        let each: BTreeMap<Reading, Vec<&str>> = verdicts.iter().map(|(r, v)| (*r, vec![*v])).collect();
+        Self {
+            table,
+            printed,
+            ours,
+            reading: like,
+            reproduces: verdicts.get(&like).map_or("–", |v| v).into(),
+            elsewhere: others_verdicts(&view.others(like), &each),
+            ratios,
+            distances,
+        }
+    }
+}
+
 /// "`chapter_tuned` no / yes · `ours` …" for the readings other than the like-for-like one.
 fn others_verdicts(others: &[Reading], verdicts: &BTreeMap<Reading, Vec<&str>>) -> String {
     let parts: Vec<String> =
@@ -772,16 +798,8 @@ fn runtime_table(view: &View, glance: &mut Vec<Glance>, out: &mut String) {
     let value = |r: Reading, s: Scheme| view.get(r, s).map(|x| (x.runtime_us.mean, 0.0, 1));
     let verdicts = ranking_line("mean compute", &published, like, &view.others(like), value, out);
     let _ = writeln!(out);
-    glance.push(Glance {
-        table: "3.5".into(),
-        printed: "performance runtime".into(),
-        ours: "mean controller compute per tick".into(),
-        reading: like,
-        reproduces: verdicts.get(&like).map_or("–", |v| v).into(),
-        elsewhere: others_verdicts(&view.others(like), &verdicts.iter().map(|(r, v)| (*r, vec![*v])).collect()),
-        ratios: ratio_range(&ratios),
-        distances: "–".into(),
-    });
+    let names = ["3.5", "performance runtime", "mean controller compute per tick"];
+    glance.push(Glance::of_table(view, names, like, &verdicts, ratio_range(&ratios), "–".into()));
 }
 
 fn control_cost_table(view: &View, glance: &mut Vec<Glance>, out: &mut String) {
@@ -844,16 +862,9 @@ fn control_cost_table(view: &View, glance: &mut Vec<Glance>, out: &mut String) {
         distances_text(view, true, pairs)
     );
     let _ = writeln!(out, "{}", rule_check(view, like, pairs));
-    glance.push(Glance {
-        table: "3.6".into(),
-        printed: "average control cost".into(),
-        ours: "J_c = (1/K)ΣΔu² (and K·J_c)".into(),
-        reading: like,
-        reproduces: verdicts.get(&like).map_or("–", |v| v).into(),
-        elsewhere: others_verdicts(&view.others(like), &verdicts.iter().map(|(r, v)| (*r, vec![*v])).collect()),
-        ratios: ratio_range(&ratios),
-        distances: distances_text(view, false, pairs),
-    });
+    let names = ["3.6", "average control cost", "J_c = (1/K)ΣΔu² (and K·J_c)"];
+    let distances = distances_text(view, false, pairs);
+    glance.push(Glance::of_table(view, names, like, &verdicts, ratio_range(&ratios), distances));
 }
 
 fn glance_table(glance: &[Glance], out: &mut String) {
