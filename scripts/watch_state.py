@@ -121,7 +121,7 @@ MAX_RUNTIME_DIR = 23
 def runtime_dir() -> str:
     """This user's auvmpc runtime directory, chosen as src/ipc/domain.rs's runtime_dir() does:
     $XDG_RUNTIME_DIR/auvmpc if that is a directory of this user with mode 0700 and short
-    enough, else /tmp/auvmpc-<uid>."""
+    enough, else /dev/shm/auv-<uid> (tmpfs) or, without /dev/shm, /tmp/auvmpc-<uid>."""
     uid = os.getuid()
     xdg = os.environ.get("XDG_RUNTIME_DIR")
     if xdg and os.path.isabs(xdg):
@@ -133,6 +133,8 @@ def runtime_dir() -> str:
         if (st is not None and stat.S_ISDIR(st.st_mode) and st.st_uid == uid
                 and st.st_mode & 0o077 == 0 and len(os.fsencode(candidate)) <= MAX_RUNTIME_DIR):
             return candidate
+    if os.path.isdir("/dev/shm"):
+        return f"/dev/shm/auv-{uid}"
     return f"/tmp/auvmpc-{uid}"
 
 
@@ -479,7 +481,7 @@ def parse_args(argv):
                        "its config/iceoryx2.toml names the domain")
     where.add_argument("--domain", metavar="NAME", help="the domain name, e.g. r23936a1f "
                        "(prefix auv_NAME_, root RUNTIME/NAME/ with RUNTIME $XDG_RUNTIME_DIR/auvmpc "
-                       "or /tmp/auvmpc-UID, as auvctl run prints it)")
+                       "or /dev/shm/auv-UID, as auvctl run prints it)")
     p.add_argument("--ticks", type=int, metavar="N", help="stop after N ticks")
     p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
                    help="give up when nothing has arrived for this long (default 10; also bounds "

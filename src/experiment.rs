@@ -1,5 +1,5 @@
-//! `auvctl exp`: every closed loop of an experiment — scheme × N × Nu × seed — through the
-//! process pipeline (lockstep), then its report.
+//! `auvctl exp`: every closed loop of an experiment — reading × scheme × N × Nu × seed —
+//! through the process pipeline (lockstep), then its report.
 //!
 //! An experiment directory `<out>/<name>/<UTC timestamp>/` is never overwritten;
 //! `<out>/<name>/latest` points at the newest. Each loop is an ordinary run directory under

@@ -10,7 +10,7 @@
 //! [`Domain`]. A plan file is human-readable TOML; a key it does not know or another version
 //! is refused ([`PlanError`], exit 2).
 
-use crate::config::{Config, Filter};
+use crate::config::{Config, Filter, Reading};
 use crate::control::Scheme;
 use crate::ipc::{Domain, MAX_CONTROLLERS, Waiting};
 use crate::record::summary::RunSummary;
@@ -398,6 +398,8 @@ impl RunPlan {
 /// One closed loop of an experiment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct RunSpec {
+    /// The reading: which settings of the configuration the loop runs with.
+    pub reading: Reading,
     /// The scheme.
     pub scheme: Scheme,
     /// N.
@@ -409,14 +411,14 @@ pub struct RunSpec {
 }
 
 impl RunSpec {
-    /// The run's directory name, e.g. `rnn-N9-Nu1-s007`.
+    /// The run's directory name, e.g. `chapter-rnn-N9-Nu1-s007`.
     pub fn dir_name(&self) -> String {
-        format!("{}-N{}-Nu{}-s{:03}", self.scheme, self.horizon, self.control_horizon, self.seed)
+        format!("{}-{}-N{}-Nu{}-s{:03}", self.reading, self.scheme, self.horizon, self.control_horizon, self.seed)
     }
 
-    /// The experiment's configuration with this run's horizons.
+    /// The experiment's configuration under this run's reading, with its horizons.
     pub fn config(&self, experiment: &Config) -> Config {
-        let mut c = experiment.clone();
+        let mut c = experiment.for_reading(self.reading);
         c.mpc.horizon = self.horizon;
         c.mpc.control_horizon = self.control_horizon;
         c
@@ -440,19 +442,21 @@ impl RunSpec {
     }
 }
 
-/// Every loop of the experiment in `config`, in the order they are run (cell by cell, seeds
-/// inside).
+/// Every loop of the experiment in `config` — reading × Nu × N × scheme × seed — in the order
+/// they are run (reading by reading, cell by cell, seeds inside).
 pub fn experiment_runs(config: &Config) -> Vec<RunSpec> {
     let x = &config.experiment;
     let horizons = if x.horizons.is_empty() { vec![config.mpc.horizon] } else { x.horizons.clone() };
     let controls =
         if x.control_horizons.is_empty() { vec![config.mpc.control_horizon] } else { x.control_horizons.clone() };
     let mut runs = Vec::new();
-    for &control_horizon in &controls {
-        for &horizon in &horizons {
-            for &scheme in &x.schemes {
-                for seed in x.first_seed..x.first_seed + x.seeds {
-                    runs.push(RunSpec { scheme, horizon, control_horizon, seed });
+    for &reading in &x.readings {
+        for &control_horizon in &controls {
+            for &horizon in &horizons {
+                for &scheme in &x.schemes {
+                    for seed in x.first_seed..x.first_seed + x.seeds {
+                        runs.push(RunSpec { reading, scheme, horizon, control_horizon, seed });
+                    }
                 }
             }
         }
@@ -551,12 +555,12 @@ mod tests {
 
     #[test]
     fn the_experiment_plans_have_the_chapters_sizes() {
-        // The chapter's three schemes and MPC-QP, 20 seeds each.
-        assert_eq!(experiment_runs(&Config::default()).len(), 80);
+        // The chapter's three schemes and MPC-QP under three readings, 20 seeds each.
+        assert_eq!(experiment_runs(&Config::default()).len(), 3 * 80);
         let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/config/exp2.toml"));
         let exp2 = crate::config::load(Some(path), &[]).unwrap();
         let runs = experiment_runs(&exp2.config);
-        assert_eq!(runs.len(), 4 * 3 * 4 * 5);
+        assert_eq!(runs.len(), 4 * 3 * 4 * 20);
         assert!(runs.iter().all(|r| r.control_horizon <= r.horizon));
     }
 }

@@ -102,6 +102,17 @@ fn fallbacks_exact_penalties_and_hard_limits_allocate_nothing_either() {
 }
 
 #[test]
+fn the_chapters_reading_allocates_nothing_either() {
+    // Linear MPC and the linear KF on the fixed model, MPC-RNN at the current point.
+    for reading in [auvmpc::config::Reading::Chapter, auvmpc::config::Reading::ChapterTuned] {
+        let config = Config::default().for_reading(reading);
+        for scheme in Scheme::ALL {
+            assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme} under {reading}");
+        }
+    }
+}
+
+#[test]
 fn a_non_finite_input_allocates_nothing() {
     let config = Config::default();
     for scheme in Scheme::ALL {

@@ -34,6 +34,31 @@ fn simulate_affine(
     out
 }
 
+/// The unconstrained optimum min ‖√Q̄(X_free + GΔU − X_ref)‖² + ‖√R̄ΔU‖² of a QP built outside
+/// the controller's code, by Clarabel (`target`: the reference, its heading near ψ̂).
+fn clarabel_moves(
+    config: &auvmpc::config::Config,
+    free: &DVector<f64>,
+    g: &DMatrix<f64>,
+    target: &StateVector,
+) -> DVector<f64> {
+    let (rows, cols) = g.shape();
+    let (q, r) = (config.mpc.state_weight, config.mpc.input_rate_weight);
+    let error = DVector::from_fn(rows, |row, _| target[row % 6] - free[row]);
+    let q_bar = DMatrix::from_fn(rows, rows, |a, b| if a == b { q[a % 6] } else { 0.0 });
+    let r_bar = DMatrix::from_fn(cols, cols, |a, b| if a == b { r[a % 3] } else { 0.0 });
+    let qp = DenseQp::hard(
+        (g.transpose() * &q_bar * g + r_bar) * 2.0,
+        -(g.transpose() * &q_bar * error) * 2.0,
+        DMatrix::zeros(0, cols),
+        DVector::zeros(0),
+        DVector::zeros(0),
+    );
+    let (moves, status) = clarabel_solve(&qp);
+    assert_eq!(status, SolverStatus::Solved);
+    moves
+}
+
 #[test]
 fn step_response_matrix_equals_brute_force_simulation() {
     let config = calm_config();
@@ -130,8 +155,6 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
         config.mpc.control_horizon = nu;
         let horizon = Horizon { prediction: n, control: nu };
         let model = config.control_model();
-        let q = config.mpc.state_weight;
-        let r = config.mpc.input_rate_weight;
         let (rows, _) = run_loop(&config, Scheme::Lmpc, 4);
         let mut controller = config.controller(Scheme::Lmpc);
         for (k, input) in recorded_inputs(&config, &rows).iter().enumerate() {
@@ -152,20 +175,82 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
                 simulate_affine(&lin.a, &lin.b, &lin.offset, &xhat, horizon, &unit)[row] - free[row]
             });
             let target = auvmpc::model::state::reference_near(&input.reference, &xhat);
-            let error = DVector::from_fn(6 * n, |row, _| target[row % 6] - free[row]);
-            let q_bar = DMatrix::from_fn(6 * n, 6 * n, |a, b| if a == b { q[a % 6] } else { 0.0 });
-            let r_bar = DMatrix::from_fn(3 * nu, 3 * nu, |a, b| if a == b { r[a % 3] } else { 0.0 });
-            let qp = DenseQp::hard(
-                (g.transpose() * &q_bar * &g + r_bar) * 2.0,
-                -(g.transpose() * &q_bar * error) * 2.0,
-                DMatrix::zeros(0, 3 * nu),
-                DVector::zeros(0),
-                DVector::zeros(0),
-            );
-            let (reference, status) = clarabel_solve(&qp);
-            assert_eq!(status, SolverStatus::Solved);
+            let reference = clarabel_moves(&config, &free, &g, &target);
             let gap = relative_error(lmpc.moves(), &reference);
             assert!(gap < 1e-6, "N {n} Nu {nu} tick {k}: {gap:e}");
         }
+    }
+}
+
+#[test]
+fn fixed_linear_mpc_moves_equal_clarabels_on_the_qp_of_its_one_model() {
+    // The chapter's linear MPC (lmpc.model = fixed): the reference QP is built without the
+    // controller's code from the hand-written model at the operating point x̄ = (η₀, 0),
+    // ū = 0 (Euler: F = I + Ts·A_c with A_c's rotation block at ψ₀ and −d/m on the velocity
+    // diagonal, G = Ts·B_c; an equilibrium, so no affine term): X_free and the dynamic matrix
+    // by brute-force simulation of x⁺ = F x + G u, then Clarabel. Moves agree to 1e-6
+    // relative, at every tick of a closed loop whose estimate turns and moves — so the
+    // controller never relinearizes: its G is moreover the same bit for bit at every tick.
+    for (n, nu) in [(9, 1), (11, 5)] {
+        let mut config = calm_config().for_reading(auvmpc::config::Reading::Chapter);
+        config.mpc.horizon = n;
+        config.mpc.control_horizon = nu;
+        let (m, d, ts) = (config.model.mass, config.model.damping, config.scenario.ts);
+        let psi0 = config.scenario.initial_position[2];
+        let mut a = nalgebra::SMatrix::<f64, 6, 6>::identity();
+        let mut b = nalgebra::SMatrix::<f64, 6, 3>::zeros();
+        a[(0, 3)] = ts * psi0.cos();
+        a[(0, 4)] = -ts * psi0.sin();
+        a[(1, 3)] = ts * psi0.sin();
+        a[(1, 4)] = ts * psi0.cos();
+        a[(2, 5)] = ts;
+        for i in 0..3 {
+            a[(3 + i, 3 + i)] -= ts * d[i] / m[i];
+            b[(3 + i, i)] = ts / m[i];
+        }
+        let (rows, _) = run_loop(&config, Scheme::Lmpc, 4);
+        let mut controller = config.controller(Scheme::Lmpc);
+        let mut first_g: Option<DMatrix<f64>> = None;
+        let inputs = recorded_inputs(&config, &rows);
+        for (k, input) in inputs.iter().enumerate().step_by(7) {
+            controller.step(input);
+            let AnyController::Lmpc(lmpc) = &controller else { unreachable!() };
+            // x⁺ = F x + G (u(k−1) + Σ moves): simulate_affine with x̂ = 0 is exactly that,
+            // with the held input's contribution as the constant term.
+            let held = b * input.applied_previous;
+            let simulate = |moves: &DVector<f64>| {
+                let mut x = input.estimate;
+                let mut u = InputVector::zeros();
+                let mut out = DVector::zeros(6 * n);
+                for i in 0..n {
+                    if i < nu {
+                        u += InputVector::new(moves[3 * i], moves[3 * i + 1], moves[3 * i + 2]);
+                    }
+                    x = a * x + held + b * u;
+                    out.rows_mut(6 * i, 6).copy_from(&x);
+                }
+                out
+            };
+            let free = simulate(&DVector::zeros(3 * nu));
+            let g = DMatrix::from_fn(6 * n, 3 * nu, |row, j| {
+                let mut unit = DVector::zeros(3 * nu);
+                unit[j] = 1.0;
+                simulate(&unit)[row] - free[row]
+            });
+            let target = auvmpc::model::state::reference_near(&input.reference, &input.estimate);
+            let reference = clarabel_moves(&config, &free, &g, &target);
+            let gap = relative_error(lmpc.moves(), &reference);
+            assert!(gap < 1e-6, "N {n} Nu {nu} tick {k}: {gap:e}");
+            let ours = lmpc.problem().step_response().clone();
+            assert!(
+                relative_error(&DVector::from_column_slice(ours.as_slice()), &DVector::from_column_slice(g.as_slice()))
+                    < 1e-12
+            );
+            match &first_g {
+                None => first_g = Some(ours),
+                Some(first) => assert_eq!(first, &ours, "G changed at tick {k}: something relinearized"),
+            }
+        }
+        assert!(inputs.iter().any(|i| i.estimate[3].abs() > 0.3), "the loop moved");
     }
 }

@@ -9,7 +9,7 @@
 
 use super::{ControlInput, MpcSettings};
 use crate::model::control_model::ControlModel;
-use crate::model::discretize::{DiscreteModel, discretize};
+use crate::model::discretize::{DiscreteModel, LinearModel, discretize};
 use crate::model::process::ProcessModel;
 use crate::model::state::{InputMatrix, InputVector};
 use crate::model::state::{StateVector, reference_near};
@@ -137,6 +137,31 @@ impl CondensedProblem {
                 }
             }
         }
+        self.assemble(input);
+    }
+
+    /// Like [`Self::build`] for the `fixed` linear MPC: X_free and G from the one linear
+    /// model `linear` (x_{i+1} = `linear.step`(x_i, u(k−1)) from x₀ = x̂, and the step
+    /// response of its constant (A_d, B_d)), nothing linearized at x̂. The rollout runs on
+    /// the heading branch of the operating point and is shifted back to x̂'s by the same
+    /// multiple of 2π, so that X_free stays continuous and comparable with the reference near
+    /// ψ̂.
+    pub fn build_fixed(&mut self, input: &ControlInput, linear: &LinearModel) {
+        self.linearization = linear.discrete;
+        self.step_response.fill(&linear.discrete.a, &linear.discrete.b);
+        let mut x = linear.near(&input.estimate);
+        let branch = input.estimate - x;
+        for slot in self.free_response.iter_mut() {
+            x = linear.step(&x, &input.applied_previous);
+            *slot = x + branch;
+        }
+        self.assemble(input);
+    }
+
+    /// Whether X_free stays within 1.5× the model's kinetic bound (a rollout past it is a
+    /// diverging integration, never a problem to solve), the tracking error e = X_ref − X_free,
+    /// H and g from X_free and G.
+    fn assemble(&mut self, input: &ControlInput) {
         let l = &self.settings.limits;
         let tau_max = InputVector::from_fn(|i, _| l.lower[i].abs().max(l.upper[i].abs()));
         let bound = 1.5 * self.model.kinetic_bound(self.model.kinetic_norm(&input.estimate), &tau_max);

@@ -3,7 +3,8 @@
 //!
 //! The roots live in a per-user runtime directory ([`runtime_dir`]): `$XDG_RUNTIME_DIR/auvmpc`
 //! when that variable names a directory of this user with mode 0700 (as systemd makes it)
-//! and the socket paths fit in it, else `/tmp/auvmpc-<uid>`. It is created with mode 0700,
+//! and the socket paths fit in it, else [`fallback_runtime_dir`] (`/dev/shm/auv-<uid>`, on
+//! tmpfs, or `/tmp/auvmpc-<uid>` where there is no `/dev/shm`). It is created with mode 0700,
 //! and one that belongs to another user or is open to group or others is refused: two
 //! users' runs never share a directory, and nobody else can read or remove a run's files.
 
@@ -54,8 +55,8 @@ pub fn user_id() -> u32 {
 
 /// The per-user directory under which every domain's root lives: `$XDG_RUNTIME_DIR/auvmpc`
 /// if `$XDG_RUNTIME_DIR` is an existing directory owned by this user with no group or other
-/// permissions and short enough ([`MAX_RUNTIME_DIR`]), else `/tmp/auvmpc-<uid>`. Nothing is
-/// created here (see [`Domain::iceoryx_config`]).
+/// permissions and short enough ([`MAX_RUNTIME_DIR`]), else [`fallback_runtime_dir`]. Nothing
+/// is created here (see [`Domain::iceoryx_config`]).
 pub fn runtime_dir() -> PathBuf {
     let uid = user_id();
     if let Some(xdg) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
@@ -66,7 +67,21 @@ pub fn runtime_dir() -> PathBuf {
             return candidate;
         }
     }
-    PathBuf::from(format!("/tmp/auvmpc-{uid}"))
+    fallback_runtime_dir(uid)
+}
+
+/// The runtime directory of user `uid` without a usable `$XDG_RUNTIME_DIR`: `/dev/shm/auv-<uid>`
+/// where `/dev/shm` exists — tmpfs, where iceoryx2's shared memory already lives, because
+/// iceoryx2 fsyncs the files it writes under its root (~130 per loop): on a disk file system
+/// they cost ~4 ms each under load, on tmpfs nothing (experiment 1 took 62.7 s in `/tmp` on ext4
+/// and 9.7 s on tmpfs at the same load) — else `/tmp/auvmpc-<uid>`. The name is short so that
+/// any uid fits [`MAX_RUNTIME_DIR`].
+pub fn fallback_runtime_dir(uid: u32) -> PathBuf {
+    if Path::new("/dev/shm").is_dir() {
+        PathBuf::from(format!("/dev/shm/auv-{uid}"))
+    } else {
+        PathBuf::from(format!("/tmp/auvmpc-{uid}"))
+    }
 }
 
 /// Makes sure `dir` is a directory of this user that nobody else can enter: creates it
@@ -301,8 +316,10 @@ mod tests {
         let domain = Domain::with_root(&"n".repeat(Domain::MAX_NAME), PathBuf::from(longest)).unwrap();
         let socket = format!("{}{}{}.event", domain.root_path().display(), domain.prefix(), "9".repeat(39));
         assert_eq!(socket.len() + 1, 108, "{socket}");
-        let fallback = format!("/tmp/auvmpc-{}", u32::MAX);
-        assert!(fallback.len() <= MAX_RUNTIME_DIR);
+        for fallback in [format!("/dev/shm/auv-{}", u32::MAX), format!("/tmp/auvmpc-{}", u32::MAX)] {
+            assert!(fallback.len() <= MAX_RUNTIME_DIR, "{fallback}");
+        }
+        assert!(fallback_runtime_dir(u32::MAX).as_os_str().len() <= MAX_RUNTIME_DIR);
         assert!(runtime_dir().as_os_str().len() <= MAX_RUNTIME_DIR);
     }
 

@@ -78,9 +78,14 @@ pub fn clean_stale_domains() {
         }
     }
     // Every place a root of this user can be claims its domains: with and without
-    // XDG_RUNTIME_DIR, and the shared /tmp/auvmpc of earlier versions.
-    let roots =
-        [base, PathBuf::from(format!("/tmp/auvmpc-{}", crate::ipc::domain::user_id())), PathBuf::from("/tmp/auvmpc")];
+    // XDG_RUNTIME_DIR, and the /tmp/auvmpc-<uid> and shared /tmp/auvmpc of earlier versions.
+    let uid = crate::ipc::domain::user_id();
+    let roots = [
+        base,
+        crate::ipc::domain::fallback_runtime_dir(uid),
+        PathBuf::from(format!("/tmp/auvmpc-{uid}")),
+        PathBuf::from("/tmp/auvmpc"),
+    ];
     for prefix in crate::ipc::domain::remove_orphaned_shared_memory(&roots, STALE_AFTER) {
         tracing::info!(prefix, "removed shared memory of a domain without a root");
     }
