@@ -310,6 +310,12 @@ fn run_loops(
         for _ in 0..jobs {
             scope.spawn(|| {
                 while !stop.load(Ordering::Relaxed) {
+                    // A signal that came as a loop ended (it then finishes normally) stops the
+                    // experiment before the next one.
+                    if crate::signals::termination().is_some() {
+                        stop.store(true, Ordering::Relaxed);
+                        break;
+                    }
                     let Some(spec) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else { break };
                     let result = spec
                         .plan(config, &runs_dir.join(spec.dir_name()))

@@ -7,12 +7,14 @@
 
 use super::chapter::{self, StateMetric, StateTable};
 use super::figures;
+use super::{ReportError, content_error};
 use crate::config::{Config, LinearModelChoice, OperatingPoint, Reading, ReportKind};
 use crate::control::Scheme;
 use crate::control::condensed::PredictionModel;
 use crate::estimate::NoiseProfile;
 use crate::metrics::mean_ci95;
 use crate::plan::{ExperimentResults, RunResult};
+use crate::record::file_error;
 use crate::record::latency::LatencySummary;
 use crate::record::latency::{read_interval_log, summarize, write_percentile_distribution};
 use hdrhistogram::Histogram;
@@ -33,14 +35,42 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn mean3(results: &[&RunResult], pick: impl Fn(&RunResult) -> [f64; 3]) -> ([f64; 3], [f64; 3]) {
-    let mut mean = [0.0; 3];
-    let mut std = [0.0; 3];
+/// A metric over the seeds: its mean and its sample standard deviation (n − 1), each of the
+/// metric's shape (a number, or x / y / ψ, or X / Y / N).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeanStd<T> {
+    /// Mean over the seeds.
+    pub mean: T,
+    /// Sample standard deviation over the seeds.
+    pub std: T,
+}
+
+impl<T> MeanStd<T> {
+    /// (mean, std).
+    pub fn into_pair(self) -> (T, T) {
+        (self.mean, self.std)
+    }
+}
+
+impl MeanStd<[f64; 3]> {
+    /// Both, scaled by `k`.
+    fn scaled(self, k: f64) -> Self {
+        Self { mean: self.mean.map(|v| v * k), std: self.std.map(|v| v * k) }
+    }
+}
+
+fn mean1(results: &[&RunResult], pick: impl Fn(&RunResult) -> f64) -> MeanStd<f64> {
+    let (mean, std) = mean_std(&results.iter().map(|r| pick(r)).collect::<Vec<_>>());
+    MeanStd { mean, std }
+}
+
+fn mean3(results: &[&RunResult], pick: impl Fn(&RunResult) -> [f64; 3]) -> MeanStd<[f64; 3]> {
+    let mut out = MeanStd { mean: [0.0; 3], std: [0.0; 3] };
     for i in 0..3 {
         let values: Vec<f64> = results.iter().map(|r| pick(r)[i]).collect();
-        (mean[i], std[i]) = mean_std(&values);
+        (out.mean[i], out.std[i]) = mean_std(&values);
     }
-    (mean, std)
+    out
 }
 
 /// Runtime percentiles in µs (the `summary.json` shape).
@@ -64,29 +94,31 @@ impl From<LatencySummary> for Runtime {
     }
 }
 
-/// One scheme of a tracking experiment (means over seeds; `*_std` their standard deviations).
+/// One scheme of a tracking experiment: each metric's mean and standard deviation over the
+/// seeds. `summary.json` writes them flat, `<metric>` and `<metric>_std` (the README's schema).
 #[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(into = "SchemeSummaryFile")]
 pub struct SchemeSummary {
     /// Seeds aggregated.
     pub seeds: usize,
     /// MSE of x − x̂ for (x, y, ψ) (the chapter's reading).
-    pub mse_est: [f64; 3],
+    pub mse_est: MeanStd<[f64; 3]>,
     /// MSE of x − x_ref.
-    pub mse_track: [f64; 3],
+    pub mse_track: MeanStd<[f64; 3]>,
     /// |x − x̂| at the last tick.
-    pub ess_est: [f64; 3],
+    pub ess_est: MeanStd<[f64; 3]>,
     /// |x − x_ref| at the last tick.
-    pub ess_track: [f64; 3],
+    pub ess_track: MeanStd<[f64; 3]>,
     /// Σ (x − x̂)²·Ts.
-    pub jt_est: [f64; 3],
+    pub jt_est: MeanStd<[f64; 3]>,
     /// Σ (x − x_ref)²·Ts.
-    pub jt_track: [f64; 3],
+    pub jt_track: MeanStd<[f64; 3]>,
     /// J_c for (X, Y, N).
-    pub jc: [f64; 3],
+    pub jc: MeanStd<[f64; 3]>,
     /// Σ J_c.
-    pub jc_total: f64,
+    pub jc_total: MeanStd<f64>,
     /// ΣΔu² per input over the run (= K·J_c), the size of the chapter's Table 3.6 values.
-    pub du2_sum: [f64; 3],
+    pub du2_sum: MeanStd<[f64; 3]>,
     /// Per-tick controller compute (estimate received → command ready) over all seeds, from
     /// the merged HDR histogram.
     pub runtime_us: Runtime,
@@ -95,39 +127,79 @@ pub struct SchemeSummary {
     /// Deadline misses over all seeds.
     pub missed_ticks: u64,
     /// Ticks whose command came from each fallback level, over all seeds.
-    #[serde(default)]
     pub fallbacks: crate::record::summary::FallbackCounts,
-    /// Standard deviations over seeds of the arrays above.
-    pub mse_est_std: [f64; 3],
-    /// …
-    pub mse_track_std: [f64; 3],
-    /// …
-    pub ess_est_std: [f64; 3],
-    /// …
-    pub ess_track_std: [f64; 3],
-    /// …
-    pub jt_est_std: [f64; 3],
-    /// …
-    pub jt_track_std: [f64; 3],
-    /// …
-    pub jc_std: [f64; 3],
-    /// …
-    pub jc_total_std: f64,
-    /// …
-    pub du2_sum_std: [f64; 3],
+}
+
+/// [`SchemeSummary`] as `summary.json` holds it.
+#[derive(Serialize)]
+struct SchemeSummaryFile {
+    seeds: usize,
+    mse_est: [f64; 3],
+    mse_track: [f64; 3],
+    ess_est: [f64; 3],
+    ess_track: [f64; 3],
+    jt_est: [f64; 3],
+    jt_track: [f64; 3],
+    jc: [f64; 3],
+    jc_total: f64,
+    du2_sum: [f64; 3],
+    runtime_us: Runtime,
+    iterations_mean: f64,
+    missed_ticks: u64,
+    fallbacks: crate::record::summary::FallbackCounts,
+    mse_est_std: [f64; 3],
+    mse_track_std: [f64; 3],
+    ess_est_std: [f64; 3],
+    ess_track_std: [f64; 3],
+    jt_est_std: [f64; 3],
+    jt_track_std: [f64; 3],
+    jc_std: [f64; 3],
+    jc_total_std: f64,
+    du2_sum_std: [f64; 3],
+}
+
+impl From<SchemeSummary> for SchemeSummaryFile {
+    fn from(s: SchemeSummary) -> Self {
+        Self {
+            seeds: s.seeds,
+            mse_est: s.mse_est.mean,
+            mse_track: s.mse_track.mean,
+            ess_est: s.ess_est.mean,
+            ess_track: s.ess_track.mean,
+            jt_est: s.jt_est.mean,
+            jt_track: s.jt_track.mean,
+            jc: s.jc.mean,
+            jc_total: s.jc_total.mean,
+            du2_sum: s.du2_sum.mean,
+            runtime_us: s.runtime_us,
+            iterations_mean: s.iterations_mean,
+            missed_ticks: s.missed_ticks,
+            fallbacks: s.fallbacks,
+            mse_est_std: s.mse_est.std,
+            mse_track_std: s.mse_track.std,
+            ess_est_std: s.ess_est.std,
+            ess_track_std: s.ess_track.std,
+            jt_est_std: s.jt_est.std,
+            jt_track_std: s.jt_track.std,
+            jc_std: s.jc.std,
+            jc_total_std: s.jc_total.std,
+            du2_sum_std: s.du2_sum.std,
+        }
+    }
 }
 
 impl SchemeSummary {
     /// (mean, std over seeds) of a metric of (x, y, ψ).
     pub fn state(&self, metric: StateMetric) -> ([f64; 3], [f64; 3]) {
         match metric {
-            StateMetric::MseEstimation => (self.mse_est, self.mse_est_std),
-            StateMetric::MseTracking => (self.mse_track, self.mse_track_std),
-            StateMetric::FinalEstimation => (self.ess_est, self.ess_est_std),
-            StateMetric::FinalTracking => (self.ess_track, self.ess_track_std),
-            StateMetric::CostEstimation => (self.jt_est, self.jt_est_std),
-            StateMetric::CostTracking => (self.jt_track, self.jt_track_std),
+            StateMetric::MseEstimation => self.mse_est,
+            StateMetric::MseTracking => self.mse_track,
+            StateMetric::FinalEstimation => self.ess_est,
+            StateMetric::FinalTracking => self.ess_track,
+            StateMetric::CostEstimation => self.jt_est,
+            StateMetric::CostTracking => self.jt_track,
         }
+        .into_pair()
     }
 }
 
@@ -211,13 +283,13 @@ pub struct ExperimentSummary {
 }
 
 /// Merges the `.hlog` files `latency/<name>.hlog` of `results`.
-fn merged(results: &[&RunResult], name: &str) -> Result<Histogram<u64>, String> {
+fn merged(results: &[&RunResult], name: &str) -> Result<Histogram<u64>, ReportError> {
     let mut total = crate::record::latency::new_histogram();
     for r in results {
         let path = r.dir.join("latency").join(format!("{name}.hlog"));
-        let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let (h, _) = read_interval_log(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
-        total.add(&h).map_err(|e| format!("{}: {e:?}", path.display()))?;
+        let bytes = fs::read(&path).map_err(file_error(&path))?;
+        let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
+        total.add(&h).map_err(|e| content_error(&path)(format!("cannot merge its histogram: {e:?}")))?;
     }
     Ok(total)
 }
@@ -225,15 +297,17 @@ fn merged(results: &[&RunResult], name: &str) -> Result<Histogram<u64>, String> 
 /// Writes `<dir>/latency/<tag>.hgrm` and `.hlog` for a merged histogram. The `.hlog` holds one
 /// untagged interval per run (so HdrHistogram's `HistogramLogProcessor` reads it without `-tag`),
 /// each after a comment line `#run <run directory>` naming its run.
-fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Result<Histogram<u64>, String> {
+fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Result<Histogram<u64>, ReportError> {
     use hdrhistogram::serialization::V2DeflateSerializer;
     use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
     let latency = dir.join("latency");
-    fs::create_dir_all(&latency).map_err(|e| e.to_string())?;
+    fs::create_dir_all(&latency).map_err(file_error(&latency))?;
     let total = merged(results, name)?;
     let mut hgrm = Vec::new();
-    write_percentile_distribution(&total, &mut hgrm, 1000.0).map_err(|e| e.to_string())?;
-    fs::write(latency.join(format!("{tag}.hgrm")), hgrm).map_err(|e| e.to_string())?;
+    let hgrm_path = latency.join(format!("{tag}.hgrm"));
+    write_percentile_distribution(&total, &mut hgrm, 1000.0).map_err(content_error(&hgrm_path))?;
+    fs::write(&hgrm_path, hgrm).map_err(file_error(&hgrm_path))?;
+    let hlog_path = latency.join(format!("{tag}.hlog"));
     let mut hlog = Vec::new();
     let mut serializer = V2DeflateSerializer::new();
     let mut builder = IntervalLogWriterBuilder::new();
@@ -242,17 +316,18 @@ fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Re
         results.len()
     ));
     builder.with_max_value_divisor(1000.0);
-    let mut writer = builder.begin_log_with(&mut hlog, &mut serializer).map_err(|e| e.to_string())?;
+    let mut writer = builder.begin_log_with(&mut hlog, &mut serializer).map_err(content_error(&hlog_path))?;
     for (i, r) in results.iter().enumerate() {
-        let bytes = fs::read(r.dir.join("latency").join(format!("{name}.hlog"))).map_err(|e| e.to_string())?;
-        let (h, _) = read_interval_log(&bytes)?;
-        writer.write_comment(&format!("run {}", r.spec.dir_name())).map_err(|e| e.to_string())?;
+        let path = r.dir.join("latency").join(format!("{name}.hlog"));
+        let bytes = fs::read(&path).map_err(file_error(&path))?;
+        let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
+        writer.write_comment(&format!("run {}", r.spec.dir_name())).map_err(content_error(&hlog_path))?;
         writer
             .write_histogram(&h, std::time::Duration::from_secs(i as u64), std::time::Duration::from_secs(1), None)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| content_error(&hlog_path)(format!("{e:?}")))?;
     }
     drop(writer);
-    fs::write(latency.join(format!("{tag}.hlog")), hlog).map_err(|e| e.to_string())?;
+    fs::write(&hlog_path, hlog).map_err(file_error(&hlog_path))?;
     Ok(total)
 }
 
@@ -277,7 +352,7 @@ pub fn shown(mean: f64, std: f64) -> String {
 }
 
 /// Writes the report of `runs` into its experiment directory and returns the summary.
-pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<ExperimentSummary, String> {
+pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<ExperimentSummary, ReportError> {
     let dir = &runs.dir;
     let results: Vec<&RunResult> = runs.results.iter().collect();
     let timing = Timing {
@@ -295,7 +370,7 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
         timing,
     };
     let figures_dir = dir.join("figures");
-    fs::create_dir_all(&figures_dir).map_err(|e| e.to_string())?;
+    fs::create_dir_all(&figures_dir).map_err(file_error(&figures_dir))?;
     let mut report = String::new();
     match config.experiment.report {
         ReportKind::Tracking => tracking_report(config, dir, &results, &mut summary, &mut report)?,
@@ -303,9 +378,10 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
     }
     timing_section(&summary.timing, results.len(), &mut report);
     recompute_section(config, &mut report);
-    fs::write(dir.join("report.md"), report).map_err(|e| e.to_string())?;
-    let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
-    fs::write(dir.join("summary.json"), json + "\n").map_err(|e| e.to_string())?;
+    let (report_path, summary_path) = (dir.join("report.md"), dir.join("summary.json"));
+    fs::write(&report_path, report).map_err(file_error(&report_path))?;
+    let json = serde_json::to_string_pretty(&summary).map_err(content_error(&summary_path))?;
+    fs::write(&summary_path, json + "\n").map_err(file_error(&summary_path))?;
     Ok(summary)
 }
 
@@ -826,7 +902,7 @@ fn control_cost_table(view: &View, glance: &mut Vec<Glance>, out: &mut String) {
     }
     let _ = writeln!(out, "{head}\n{rule}");
     let pick = |s: &SchemeSummary, i: usize| -> (f64, f64) {
-        if i < 3 { (s.jc[i], s.jc_std[i]) } else { (s.jc_total, s.jc_total_std) }
+        if i < 3 { (s.jc.mean[i], s.jc.std[i]) } else { (s.jc_total.mean, s.jc_total.std) }
     };
     let mut ratios = Vec::new();
     for (i, input) in ["X (N²)", "Y (N²)", "N ((N·m)²)", "total"].iter().enumerate() {
@@ -856,10 +932,10 @@ fn control_cost_table(view: &View, glance: &mut Vec<Glance>, out: &mut String) {
     let published: Vec<(Scheme, f64)> =
         view.schemes.iter().filter_map(|&s| chapter::control_cost(s).map(|(_, t)| (s, t))).collect();
     let _ = writeln!(out, "\nOrder of the schemes, lowest first (≈: within two standard errors over the seeds):\n");
-    let value = |r: Reading, s: Scheme| view.get(r, s).map(|x| (x.jc_total, x.jc_total_std, x.seeds));
+    let value = |r: Reading, s: Scheme| view.get(r, s).map(|x| (x.jc_total.mean, x.jc_total.std, x.seeds));
     let verdicts = ranking_line("total", &published, like, &view.others(like), value, out);
     let pairs = |r: Reading, s: Scheme| match (view.get(r, s), chapter::control_cost(s)) {
-        (Some(x), Some((parts, _))) => (0..3).map(|i| (x.jc[i], parts[i])).collect(),
+        (Some(x), Some((parts, _))) => (0..3).map(|i| (x.jc.mean[i], parts[i])).collect(),
         _ => Vec::new(),
     };
     let _ = writeln!(
@@ -903,33 +979,25 @@ fn glance_table(glance: &[Glance], out: &mut String) {
 
 /// Mean and standard deviation over seeds of every metric of one reading and scheme, and its
 /// merged latency histograms (`latency/<reading>-<scheme>.{compute,solve}.*`).
-fn scheme_summary(dir: &Path, tag: &str, rs: &[&RunResult], ticks: u64) -> Result<SchemeSummary, String> {
+fn scheme_summary(dir: &Path, tag: &str, rs: &[&RunResult], ticks: u64) -> Result<SchemeSummary, ReportError> {
     let m = |f: fn(&RunResult) -> [f64; 3]| mean3(rs, f);
-    let (mse_est, mse_est_std) = m(|r| r.summary.metrics.estimation.mse);
-    let (mse_track, mse_track_std) = m(|r| r.summary.metrics.tracking.mse);
-    let (ess_est, ess_est_std) = m(|r| r.summary.metrics.estimation.steady_state);
-    let (ess_track, ess_track_std) = m(|r| r.summary.metrics.tracking.steady_state);
-    let (jt_est, jt_est_std) = m(|r| r.summary.metrics.estimation.error_cost);
-    let (jt_track, jt_track_std) = m(|r| r.summary.metrics.tracking.error_cost);
-    let (jc, jc_std) = m(|r| r.summary.metrics.control_cost);
-    let (jc_total, jc_total_std) =
-        mean_std(&rs.iter().map(|r| r.summary.metrics.control_cost_total).collect::<Vec<_>>());
+    let jc = m(|r| r.summary.metrics.control_cost);
     let k = ticks as f64;
     let compute = write_merged(dir, &format!("{tag}.compute"), rs, "controller-1.compute")?;
     write_merged(dir, &format!("{tag}.solve"), rs, "controller-1.solve")?;
     Ok(SchemeSummary {
         seeds: rs.len(),
-        mse_est,
-        mse_track,
-        ess_est,
-        ess_track,
-        jt_est,
-        jt_track,
+        mse_est: m(|r| r.summary.metrics.estimation.mse),
+        mse_track: m(|r| r.summary.metrics.tracking.mse),
+        ess_est: m(|r| r.summary.metrics.estimation.steady_state),
+        ess_track: m(|r| r.summary.metrics.tracking.steady_state),
+        jt_est: m(|r| r.summary.metrics.estimation.error_cost),
+        jt_track: m(|r| r.summary.metrics.tracking.error_cost),
         jc,
-        jc_total,
-        du2_sum: jc.map(|v| v * k),
+        jc_total: mean1(rs, |r| r.summary.metrics.control_cost_total),
+        du2_sum: jc.scaled(k),
         runtime_us: summarize(&compute).into(),
-        iterations_mean: mean_std(&rs.iter().map(|r| r.summary.metrics.iterations_mean).collect::<Vec<_>>()).0,
+        iterations_mean: mean1(rs, |r| r.summary.metrics.iterations_mean).mean,
         missed_ticks: rs.iter().filter_map(|r| r.summary.missed_ticks).sum(),
         fallbacks: rs.iter().fold(Default::default(), |mut a, r| {
             let f = r.summary.metrics.fallbacks;
@@ -938,15 +1006,6 @@ fn scheme_summary(dir: &Path, tag: &str, rs: &[&RunResult], ticks: u64) -> Resul
             a.brake += f.brake;
             a
         }),
-        mse_est_std,
-        mse_track_std,
-        ess_est_std,
-        ess_track_std,
-        jt_est_std,
-        jt_track_std,
-        jc_std,
-        jc_total_std,
-        du2_sum_std: jc_std.map(|v| v * k),
     })
 }
 
@@ -956,7 +1015,7 @@ fn tracking_report(
     results: &[&RunResult],
     summary: &mut ExperimentSummary,
     report: &mut String,
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
     let title = format!(
         "Experiment 1: set-point tracking, N = {}, Nu = {}",
         config.experiment.horizons.first().copied().unwrap_or(config.mpc.horizon),
@@ -1006,7 +1065,7 @@ fn tracking_report(
     let _ = writeln!(report, "## Figures\n");
     for &reading in &readings {
         let figures_dir = dir.join("figures").join(reading.name());
-        fs::create_dir_all(&figures_dir).map_err(|e| e.to_string())?;
+        fs::create_dir_all(&figures_dir).map_err(file_error(&figures_dir))?;
         let of_reading: Vec<&RunResult> = results.iter().copied().filter(|r| r.spec.reading == reading).collect();
         let label = format!("reading `{reading}`");
         let figure_list = figures::tracking_figures(config, &of_reading, &schemes, &figures_dir, &label)?;
@@ -1021,11 +1080,11 @@ fn latency_figure(
     present: &[Scheme],
     figure_list: &[(String, String)],
     report: &mut String,
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
     let mut curves = Vec::new();
     for s in present {
         let path = dir.join("latency").join(format!("{reading}-{s}.compute.hlog"));
-        let (h, _) = read_interval_log(&fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?)?;
+        let (h, _) = read_interval_log(&fs::read(&path).map_err(file_error(&path))?).map_err(content_error(&path))?;
         curves.push((s.title().to_owned(), figures::CurveColour::Scheme(*s), h));
     }
     figures::latency_percentiles(&curves, &dir.join(format!("figures/{reading}/latency.svg")))?;
@@ -1047,7 +1106,7 @@ fn horizons_report(
     results: &[&RunResult],
     summary: &mut ExperimentSummary,
     report: &mut String,
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
     header(config, "Experiment 2: runtime against the prediction and control horizons", report);
     let readings = present(&config.experiment.readings, results, |r| r.spec.reading);
     let schemes = present(&config.experiment.schemes, results, |r| r.spec.scheme);
@@ -1073,7 +1132,7 @@ fn horizons_report(
             solve_mean_us: mean_std(&rs.iter().map(|r| r.summary.solve_us.mean).collect::<Vec<_>>()).0,
             iterations_mean: mean_std(&rs.iter().map(|r| r.summary.metrics.iterations_mean).collect::<Vec<_>>()).0,
             iterations_max: rs.iter().map(|r| r.summary.metrics.iterations_max).max().unwrap_or(0),
-            mse_track: mean3(rs, |r| r.summary.metrics.tracking.mse).0,
+            mse_track: mean3(rs, |r| r.summary.metrics.tracking.mse).mean,
         });
     }
     let _ = writeln!(
@@ -1090,7 +1149,7 @@ fn horizons_report(
         let grid: Vec<GridCell> = summary.grid.iter().filter(|c| c.reading == reading).cloned().collect();
         horizons_tables(reading, &grid, &schemes, report);
         let figure = dir.join("figures").join(reading.name());
-        fs::create_dir_all(&figure).map_err(|e| e.to_string())?;
+        fs::create_dir_all(&figure).map_err(file_error(&figure))?;
         let controls = sorted_unique(grid.iter().map(|c| c.control_horizon));
         let points: Vec<figures::HorizonPoint> = grid
             .iter()
@@ -1330,9 +1389,9 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
                     "{:<14} {:<28} {:>11} {:>11} {:>11} {:>12.2} {:>12.2} {:>10} {:>10}",
                     reading.name(),
                     scheme.title(),
-                    sci(s.mse_track[0]),
-                    sci(s.mse_track[1]),
-                    sci(s.mse_track[2]),
+                    sci(s.mse_track.mean[0]),
+                    sci(s.mse_track.mean[1]),
+                    sci(s.mse_track.mean[2]),
                     s.runtime_us.mean,
                     s.runtime_us.p99,
                     chapter_us.map_or("–".into(), |c| format!("{:.1}ms", c / 1e3)),

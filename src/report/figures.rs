@@ -1,10 +1,11 @@
 //! SVG figures of experiment reports (plotters' SVG backend: no fonts or system libraries;
 //! text is left to the SVG viewer's sans-serif).
 
+use super::ReportError;
 use crate::config::Config;
 use crate::control::Scheme;
 use crate::plan::RunResult;
-use crate::record::{TrajectoryRow, read_trajectory};
+use crate::record::{TrajectoryRow, file_error, read_trajectory};
 use hdrhistogram::Histogram;
 use plotters::prelude::*;
 use std::path::Path;
@@ -18,14 +19,17 @@ fn colour(scheme: Scheme) -> RGBColor {
     }
 }
 
-fn err(e: impl std::fmt::Debug) -> String {
-    format!("plotting: {e:?}")
+/// For `map_err` while drawing the figure `path`: the plotting library's error, naming the file.
+fn drawing<E: std::error::Error + Send + Sync>(
+    path: &Path,
+) -> impl Fn(DrawingAreaErrorKind<E>) -> ReportError + Copy + '_ {
+    move |e| ReportError::Content { path: path.to_path_buf(), message: format!("cannot draw it: {e}") }
 }
 
-fn load(result: &RunResult) -> Result<Vec<TrajectoryRow>, String> {
+fn load(result: &RunResult) -> Result<Vec<TrajectoryRow>, ReportError> {
     let path = result.dir.join("trajectory.csv");
-    let file = std::fs::File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    read_trajectory(std::io::BufReader::new(file)).map_err(|e| format!("{}: {e}", path.display()))
+    let file = std::fs::File::open(&path).map_err(file_error(&path))?;
+    Ok(read_trajectory(std::io::BufReader::new(file)).map_err(|e| e.in_file(&path))?)
 }
 
 /// One quantity of a row.
@@ -45,7 +49,8 @@ fn time_panels(
     panels: &[Panel],
     schemes: &[(Scheme, Vec<Vec<TrajectoryRow>>)],
     ts: f64,
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
+    let err = drawing(path);
     let root = SVGBackend::new(path, (1400, 360 * panels.len() as u32 + 60)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (top, body) = root.split_vertically(50);
@@ -141,7 +146,7 @@ pub fn tracking_figures(
     schemes: &[Scheme],
     dir: &Path,
     label: &str,
-) -> Result<Vec<(String, String)>, String> {
+) -> Result<Vec<(String, String)>, ReportError> {
     let mut data = Vec::new();
     for &scheme in schemes {
         let mut runs: Vec<&&RunResult> = results.iter().filter(|r| r.spec.scheme == scheme).collect();
@@ -240,7 +245,8 @@ pub enum CurveColour {
 }
 
 /// The HdrHistogram percentile plot: latency against 1/(1 − p), both on log axes.
-pub fn latency_percentiles(curves: &[(String, CurveColour, Histogram<u64>)], path: &Path) -> Result<(), String> {
+pub fn latency_percentiles(curves: &[(String, CurveColour, Histogram<u64>)], path: &Path) -> Result<(), ReportError> {
+    let err = drawing(path);
     let root = SVGBackend::new(path, (1200, 760)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut points = Vec::new();
@@ -307,9 +313,11 @@ pub fn latency_percentiles(curves: &[(String, CurveColour, Histogram<u64>)], pat
 /// A legend drawn in its own strip above the panels, so it never hides data: one entry per
 /// (label, colour, dashed).
 fn legend_strip<DB: DrawingBackend>(
+    path: &Path,
     area: &DrawingArea<DB, plotters::coord::Shift>,
     entries: &[(String, RGBColor, bool)],
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
+    let err = drawing(path);
     let (width, height) = area.dim_in_pixel();
     let slot = (width as i32 - 40) / entries.len().max(1) as i32;
     let y = height as i32 / 2;
@@ -350,7 +358,8 @@ pub fn runtime_vs_horizon(
     schemes: &[Scheme],
     controls: &[usize],
     path: &Path,
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
+    let err = drawing(path);
     let root = SVGBackend::new(path, (1400, 540)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (strip, root) = root.split_vertically(44);
@@ -363,7 +372,7 @@ pub fn runtime_vs_horizon(
             entries.push((format!("{} (chapter)", scheme.title()), colour(scheme), true));
         }
     }
-    legend_strip(&strip, &entries)?;
+    legend_strip(path, &strip, &entries)?;
     let (n_lo, n_hi) = grid.iter().fold((usize::MAX, 0), |(a, b), c| (a.min(c.horizon), b.max(c.horizon)));
     let ours = grid.iter().flat_map(|c| [c.mean_us - c.mean_ci95_us, c.mean_us + c.mean_ci95_us]).filter(|v| *v > 0.0);
     let theirs = grid
@@ -448,7 +457,8 @@ pub fn switch_timeline(
     reference: &crate::model::StateVector,
     controllers: &[(u32, String)],
     switches: &[(f64, String)],
-) -> Result<(), String> {
+) -> Result<(), ReportError> {
+    let err = drawing(path);
     let panels: [(&str, Pick, Option<f64>); 6] = [
         ("x [m]", |r| r.state[0], Some(reference[0])),
         ("y [m]", |r| r.state[1], Some(reference[1])),
@@ -465,7 +475,7 @@ pub fn switch_timeline(
     let mut entries: Vec<(String, RGBColor, bool)> =
         controllers.iter().map(|(id, label)| (label.clone(), controller_colour(*id), false)).collect();
     entries.push(("switch".into(), BLACK, true));
-    legend_strip(&strip, &entries)?;
+    legend_strip(path, &strip, &entries)?;
     let t_end = rows.last().map_or(1.0, |r| r.t.max(1e-9));
     for (index, (area, (label, pick, reference))) in body.split_evenly((panels.len(), 1)).iter().zip(panels).enumerate()
     {

@@ -3,13 +3,14 @@
 //! per-controller latency, and a trajectory figure with the switch instants marked. Every
 //! number is recomputed from the run's files.
 
+use super::ReportError;
 use crate::config::Config;
 use crate::record::events::{Event, controller_schemes, read_events};
 use crate::record::latency::LatencySummary;
 use crate::record::latency::{read_interval_log, summarize};
 use crate::record::plant_report::{PlantReport, SwapRecord};
 use crate::record::run_log::{RunLog, TickLog, read_run_log_file};
-use crate::record::{TrajectoryRow, read_trajectory};
+use crate::record::{TrajectoryRow, file_error, read_trajectory};
 use crate::report::figures::{CurveColour, latency_percentiles, switch_timeline};
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -99,10 +100,9 @@ pub struct RunReport {
     pub controllers: Vec<ControllerReport>,
 }
 
-fn read(dir: &Path, name: &str) -> Result<Vec<u8>, String> {
-    fs::read(dir.join(name)).map_err(|e| {
-        format!("{}: {e} (is {} a run directory of `auvctl run`?)", dir.join(name).display(), dir.display())
-    })
+fn read(dir: &Path, name: &str) -> Result<Vec<u8>, ReportError> {
+    let path = dir.join(name);
+    fs::read(&path).map_err(|e| ReportError::NotARun { dir: dir.to_path_buf(), missing: file_error(&path)(e) })
 }
 
 fn us_between(from_ns: u64, to_ns: u64) -> f64 {
@@ -170,16 +170,17 @@ fn hlog_summary(path: &Path) -> LatencySummary {
 
 /// Reads the run in `dir`, writes `dir/report/` (report.md, report.json, trajectory.svg,
 /// latency.svg) and returns what it computed.
-pub fn write_run_report(dir: &Path) -> Result<RunReport, String> {
+pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
     read(dir, "config.toml")?;
-    let config: Config = crate::config::load(Some(&dir.join("config.toml")), &[]).map_err(|e| e.to_string())?.config;
-    let plant: PlantReport = serde_json::from_slice(&read(dir, "plant.json")?)
-        .map_err(|e| format!("{}: {e}", dir.join("plant.json").display()))?;
+    let config: Config = crate::config::load(Some(&dir.join("config.toml")), &[])?.config;
+    let plant_path = dir.join("plant.json");
+    let plant: PlantReport =
+        serde_json::from_slice(&read(dir, "plant.json")?).map_err(super::content_error(&plant_path))?;
     let rows: Vec<TrajectoryRow> = read_trajectory(std::io::Cursor::new(read(dir, "trajectory.csv")?))
-        .map_err(|e| e.in_file(&dir.join("trajectory.csv")).to_string())?;
-    let log = read_run_log_file(&dir.join("run.log")).map_err(|e| e.to_string())?;
-    let mut events = read_events(&dir.join("events.jsonl")).map_err(|e| e.to_string())?;
-    events.extend(read_events(&dir.join("injected.jsonl")).map_err(|e| e.to_string())?);
+        .map_err(|e| e.in_file(&dir.join("trajectory.csv")))?;
+    let log = read_run_log_file(&dir.join("run.log"))?;
+    let mut events = read_events(&dir.join("events.jsonl"))?;
+    events.extend(read_events(&dir.join("injected.jsonl"))?);
     events.sort_by_key(|e| e.time_ns);
 
     let mut schemes = controller_schemes(&events);
@@ -227,7 +228,7 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, String> {
     };
 
     let out = dir.join("report");
-    fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    fs::create_dir_all(&out).map_err(file_error(&out))?;
     let label = |id: u32| format!("{id} {}", schemes.get(&id).map_or("?", String::as_str));
     let legend: Vec<(u32, String)> =
         schemes.keys().map(|&id| (id, label(id))).chain([(0, "0 held".to_owned())]).collect();
@@ -254,12 +255,11 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, String> {
         }
     }
     latency_percentiles(&curves, &out.join("latency.svg"))?;
-    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-    fs::write(out.join("report.json"), json + "\n")
-        .map_err(|e| format!("{}: {e}", out.join("report.json").display()))?;
+    let (json_path, md_path) = (out.join("report.json"), out.join("report.md"));
+    let json = serde_json::to_string_pretty(&report).map_err(super::content_error(&json_path))?;
+    fs::write(&json_path, json + "\n").map_err(file_error(&json_path))?;
     let start_ns = log.ticks.first().map_or(0, |t| t.published_ns);
-    fs::write(out.join("report.md"), markdown(dir, &report, &events, &rows, start_ns, &label))
-        .map_err(|e| format!("{}: {e}", out.join("report.md").display()))?;
+    fs::write(&md_path, markdown(dir, &report, &events, &rows, start_ns, &label)).map_err(file_error(&md_path))?;
     Ok(report)
 }
 

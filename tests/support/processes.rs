@@ -68,9 +68,10 @@ impl Child {
                 return status;
             }
             if Instant::now() > deadline {
+                let tree = process_tree(self.child.id() as i32);
                 let _ = self.child.kill();
                 let _ = self.child.wait();
-                panic!("the process did not exit within {limit:?}: {}", self.stderr());
+                panic!("the process did not exit within {limit:?}: {}\nits processes then:\n{tree}", self.stderr());
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -113,6 +114,34 @@ pub fn spawn_auvctl_job(args: &[&str]) -> Child {
     let mut command = Command::new(bin("auvctl"));
     command.args(args).process_group(0);
     Child::spawn(command)
+}
+
+/// `pid` and its descendants, one line each with every thread's state and kernel wait channel,
+/// for the message of a test whose process hangs.
+pub fn process_tree(pid: i32) -> String {
+    let field = |pid: i32, name: &str| fs::read_to_string(format!("/proc/{pid}/{name}")).unwrap_or_default();
+    let mut out = String::new();
+    let mut todo = vec![pid];
+    while let Some(p) = todo.pop() {
+        let cmdline = field(p, "cmdline").replace('\0', " ");
+        let mut threads = Vec::new();
+        for task in fs::read_dir(format!("/proc/{p}/task")).into_iter().flatten().flatten() {
+            let stat = fs::read_to_string(task.path().join("stat")).unwrap_or_default();
+            let state = stat.rsplit_once(") ").map_or("?", |(_, r)| r.split_whitespace().next().unwrap_or("?"));
+            let wchan = fs::read_to_string(task.path().join("wchan")).unwrap_or_default();
+            threads.push(format!("{}:{state}:{wchan}", task.file_name().to_string_lossy()));
+        }
+        out.push_str(&format!("  {p} {} [{}]\n", cmdline.trim(), threads.join(" ")));
+        for entry in fs::read_dir("/proc").into_iter().flatten().flatten() {
+            let Ok(child) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+            let stat = fs::read_to_string(entry.path().join("stat")).unwrap_or_default();
+            let ppid = stat.rsplit_once(") ").and_then(|(_, r)| r.split_whitespace().nth(1)?.parse::<i32>().ok());
+            if ppid == Some(p) {
+                todo.push(child);
+            }
+        }
+    }
+    out
 }
 
 /// The children of `parent` that are zombies (exited, not yet reaped).
