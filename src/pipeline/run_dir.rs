@@ -61,7 +61,15 @@ pub const STALE_AFTER: Duration = Duration::from_secs(2);
 /// segments of this user that no domain root claims any more (see
 /// [`crate::ipc::domain::remove_orphaned_shared_memory`]). A domain with a live node, or
 /// younger than [`STALE_AFTER`], is left alone: deleting a live run's files would corrupt it.
+/// Once per process: an experiment's hundreds of loops need it before the first only (their
+/// own domains each clean up after themselves), and every listing of another run's nodes is
+/// time the loop does not tick.
 pub fn clean_stale_domains() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(clean_stale_domains_now);
+}
+
+fn clean_stale_domains_now() {
     let base = crate::ipc::runtime_dir();
     for entry in fs::read_dir(&base).into_iter().flatten().flatten() {
         let young = entry
