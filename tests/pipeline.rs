@@ -812,7 +812,12 @@ fn java_reads_as_we_wrote(jar: &str, hlog: &Path) -> u64 {
     }
     assert_eq!(table, ours, "{}: Java's output has other lines than ours", hgrm.display());
     let parsed = parse_percentile_distribution(&ours).unwrap();
-    assert!(parsed.rows.len() > 2, "{}: a table of {} rows", hgrm.display(), parsed.rows.len());
+    assert!(
+        parsed.rows.len() > 2 || parsed.total_count == 0,
+        "{}: a table of {} rows",
+        hgrm.display(),
+        parsed.rows.len()
+    );
     parsed.total_count
 }
 
@@ -870,7 +875,9 @@ fn hdr_files_are_what_the_java_histogram_log_processor_reads() {
                 // after the plant stopped); a controller computes on the newest estimate only,
                 // so a standby skips ticks the loop ran ahead of it.
                 let sent = timing.iter().filter(|r| r.controller.to_string() == id).count() as u64;
-                if clock == "lockstep" && id == "1" { ticks..=ticks } else { sent.max(1)..=sent + 1 }
+                // (A standby the loaded machine starved may have sent none: its log then holds
+                // one empty interval, as the recorder below.)
+                if clock == "lockstep" && id == "1" { ticks..=ticks } else { sent..=sent + 1 }
             } else if clock == "lockstep" {
                 ticks..=ticks
             } else {
@@ -880,6 +887,19 @@ fn hdr_files_are_what_the_java_histogram_log_processor_reads() {
             assert!(expected.contains(&count), "{clock} {name}: {count} values, expected {expected:?}");
         }
     }
+    // A recorder that never recorded (a standby that never answered): its log has one empty
+    // interval, which Java reads (it fails on a log without intervals), and its `.hgrm` is
+    // Java's table of an empty histogram.
+    let empty = tmp.path().join("empty");
+    fs::create_dir_all(&empty).unwrap();
+    let mut recorder =
+        auvmpc::record::latency::LatencyRecorder::create(&empty, "controller-9.compute", Duration::from_secs(1))
+            .unwrap();
+    recorder.flush().unwrap();
+    drop(recorder);
+    let file = empty.join("controller-9.compute.hlog");
+    assert_eq!(java_reads_as_we_wrote(&jar, &file), 0);
+    assert_eq!(read_interval_log(&fs::read(&file).unwrap()).unwrap().1, 1, "one interval");
     // An experiment's merged files: one untagged interval per run.
     let out = tmp.path().join("exp");
     let result = Process::new(bin("auvctl"))

@@ -95,6 +95,8 @@ pub struct LatencyRecorder {
     interval_length: Duration,
     serializer: V2DeflateSerializer,
     line: Vec<u8>,
+    /// Intervals in the log (earlier ones of a continued log included).
+    intervals: usize,
 }
 
 impl LatencyRecorder {
@@ -105,10 +107,12 @@ impl LatencyRecorder {
         let hlog_path = dir.join(format!("{tag}.hlog"));
         let mut total = new_histogram();
         let mut log_start = None;
+        let mut intervals = 0;
         if let Ok(bytes) = std::fs::read(&hlog_path)
             && !bytes.is_empty()
         {
-            let (earlier, _) = read_interval_log(&bytes)
+            let earlier;
+            (earlier, intervals) = read_interval_log(&bytes)
                 .map_err(|e| io::Error::other(format!("{}: cannot continue it: {e}", hlog_path.display())))?;
             total.add(&earlier).map_err(|e| io::Error::other(format!("{e:?}")))?;
             log_start = start_time(&bytes).map(|since_epoch| UNIX_EPOCH + since_epoch);
@@ -141,6 +145,7 @@ impl LatencyRecorder {
             interval_length,
             serializer: V2DeflateSerializer::new(),
             line: Vec::with_capacity(4096),
+            intervals,
         })
     }
 
@@ -160,14 +165,17 @@ impl LatencyRecorder {
     /// Closes the current interval if it has lasted `interval_length`. Call it outside the
     /// timed part of a cycle: encoding and appending take tens of µs, once per interval.
     pub fn roll_if_due(&mut self) -> io::Result<()> {
-        if self.interval_start.0.elapsed() >= self.interval_length { self.close_interval() } else { Ok(()) }
+        if self.interval_start.0.elapsed() >= self.interval_length { self.close_interval(false) } else { Ok(()) }
     }
 
-    /// Appends the current interval (if it has values) to the log and flushes it.
-    fn close_interval(&mut self) -> io::Result<()> {
+    /// Appends the current interval to the log and flushes it: if it has values, or if
+    /// `even_empty` and the log has no interval yet — so that a log of a process that recorded
+    /// nothing (a standby that never answered) still holds one interval, which HdrHistogram's
+    /// `HistogramLogProcessor` needs (it fails on a log without one).
+    fn close_interval(&mut self, even_empty: bool) -> io::Result<()> {
         let now = (crate::clock::now(), crate::clock::wall());
         let started = std::mem::replace(&mut self.interval_start, now);
-        if self.interval.is_empty() {
+        if self.interval.is_empty() && !(even_empty && self.intervals == 0) {
             return Ok(());
         }
         // A header-less writer for one line: the builder adds only the divisor comment,
@@ -189,12 +197,13 @@ impl LatencyRecorder {
         self.log.write_all(&self.line[body..])?;
         self.log.flush()?;
         self.interval.reset();
+        self.intervals += 1;
         Ok(())
     }
 
     /// Closes the current interval and writes `<tag>.hgrm` (the whole log so far).
     pub fn flush(&mut self) -> io::Result<()> {
-        self.close_interval()?;
+        self.close_interval(true)?;
         let mut hgrm = Vec::new();
         write_percentile_distribution(&self.total, &mut hgrm, 1000.0)?;
         write_atomically(&self.hgrm_path, &hgrm)
