@@ -145,7 +145,10 @@ fn a_counterfactual_is_that_scheme_on_the_recorded_inputs() {
 fn export_gives_everything_in_the_run_log_as_csv_and_json() {
     let tmp = Leftovers::guard();
     let run = tmp.path().join("run");
-    lockstep_run(&run, "rnn", 30, &["--standby", "lmpc:2"]);
+    // The standby becomes active at tick 20, so that it surely sends commands: a standby in
+    // lockstep answers as the scheduler lets it (the plant waits for the active alone), and on
+    // a loaded machine it may miss every tick of a short run.
+    lockstep_run(&run, "rnn", 30, &["--standby", "lmpc:2", "--swap-at", "20:2"]);
     let (code, out, err) = auvctl(&["export", run.to_str().unwrap(), "--format", "csv"]);
     assert_eq!(code, Some(0), "{out}{err}");
     assert!(out.starts_with("exported 30 ticks"), "{out}");
@@ -159,11 +162,14 @@ fn export_gives_everything_in_the_run_log_as_csv_and_json() {
         assert_eq!(columns, 28);
         assert_eq!(exported.split(',').take(columns).collect::<Vec<_>>().join(","), written);
     }
-    // commands.csv has the active's and the standby's command of every tick (lockstep: all in time).
+    // commands.csv has every command the run log holds, the active's and the standby's.
     let commands = fs::read_to_string(run.join("export/commands.csv")).unwrap();
     let per_id = |id: &str| commands.lines().skip(1).filter(|l| l.split(',').nth(1) == Some(id)).count();
-    assert_eq!(per_id("1"), 30);
-    assert!(per_id("2") > 0, "{commands}");
+    let log = auvmpc::record::run_log::read_run_log_file(&run.join("run.log")).unwrap();
+    let logged = |id: u32| log.ticks.iter().flat_map(|t| &t.commands).filter(|c| c.controller == id).count();
+    assert_eq!((per_id("1"), per_id("2")), (logged(1), logged(2)), "{commands}");
+    // Lockstep: the active of each tick answered it (1 until tick 19, 2 from tick 20).
+    assert!(logged(1) >= 20 && logged(2) >= 10, "{commands}");
 
     let (code, _, err) =
         auvctl(&["export", run.to_str().unwrap(), "--format", "json", "--out", tmp.path().join("j").to_str().unwrap()]);

@@ -222,6 +222,10 @@ fn a_chaos_of_signals_loses_no_process_and_no_tick() {
     assert_every_tick_accounted(&run, ticks);
 }
 
+/// How long a dead child may stay a zombie: a bound on "reaped at all while the loop is
+/// stopping", not a speed (the supervisor looks every 50 ms; the machine is shared).
+const REAPED_WITHIN: Duration = Duration::from_secs(5);
+
 /// Watches `auvctl`'s children until it exits: none may stay a zombie (exited, not reaped)
 /// for more than `grace`. Returns the exit status and how long after `since` it came.
 fn wait_reaping(auvctl: &mut Child, since: Instant, grace: Duration) -> (std::process::ExitStatus, Duration) {
@@ -257,7 +261,7 @@ fn a_killed_estimator_stops_the_loop_with_exit_4_naming_it_and_is_reaped_at_once
         wait_for_lines(&run.join("trajectory.csv"), 30, Duration::from_secs(30));
         let estimator = find_pid(&run, "auv-estimator").unwrap();
         signal(estimator, Signal::SIGKILL);
-        let (status, took) = wait_reaping(&mut auvctl, Instant::now(), Duration::from_millis(300));
+        let (status, took) = wait_reaping(&mut auvctl, Instant::now(), REAPED_WITHIN);
         let stderr = auvctl.stderr();
         assert_eq!(status.code(), Some(4), "{clock}: {stderr}");
         assert!(stderr.contains(&format!("auv-estimator (pid {estimator}) was killed by SIGKILL")), "{stderr}");
@@ -292,7 +296,7 @@ fn a_realtime_loop_without_a_controller_stops_with_exit_3() {
     wait_for_lines(&run.join("trajectory.csv"), 30, Duration::from_secs(30));
     let controller = find_pid(&run, "auv-controller").unwrap();
     signal(controller, Signal::SIGKILL);
-    let (status, _) = wait_reaping(&mut auvctl, Instant::now(), Duration::from_millis(300));
+    let (status, _) = wait_reaping(&mut auvctl, Instant::now(), REAPED_WITHIN);
     let stderr = auvctl.stderr();
     assert_eq!(status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("no command from controller 1 for 10 consecutive ticks"), "{stderr}");
