@@ -32,7 +32,7 @@ import time
 import tomllib
 from pathlib import Path
 
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 FINISHED = 1  # PlantState.flags bit 0
 PLANT_STATE = "auv/plant/state"
 ESTIMATE = "auv/estimate"
@@ -46,7 +46,7 @@ TOPIC_QOS = dict(max_publishers=2, max_subscribers=16, history=1, buffer=64)
 
 
 # ----------------------------------------------------------------------------------------
-# Sample layouts (README "Sample layouts", layout version 2). Type identity in iceoryx2 is
+# Sample layouts (README "Sample layouts", layout version 3). Type identity in iceoryx2 is
 # type name + size + alignment, so the names must be exactly the Rust #[type_name]s.
 # ----------------------------------------------------------------------------------------
 class PlantState(ctypes.Structure):
@@ -78,6 +78,7 @@ class Estimate(ctypes.Structure):
         ("estimate", ctypes.c_double * 6),  # 16
         ("applied_previous", ctypes.c_double * 3),  # 64
         ("reference", ctypes.c_double * 6),  # 88
+        ("disturbance", ctypes.c_double * 3),  # 136
     ]
 
     @staticmethod
@@ -95,8 +96,8 @@ def _check_layout(cls, size: int, offsets: dict[str, int]) -> None:
 
 _check_layout(PlantState, 104, dict(layout_version=0, flags=4, tick=8, time=16, state=24,
                                     applied=72, applied_by=96, padding=100))
-_check_layout(Estimate, 136, dict(layout_version=0, filter=4, tick=8, estimate=16,
-                                  applied_previous=64, reference=88))
+_check_layout(Estimate, 160, dict(layout_version=0, filter=4, tick=8, estimate=16,
+                                  applied_previous=64, reference=88, disturbance=136))
 
 
 class UserError(Exception):
@@ -216,7 +217,7 @@ def open_error_hint(err: str) -> str:
     hints = {
         "DoesNotExist": "the service does not exist (yet): is the loop running?",
         "IncompatibleTypes": "type name/size/alignment differ: the run was built with another "
-                             "layout or iceoryx2 version than this script (layout 2, iceoryx2 0.10.0)",
+                             "layout or iceoryx2 version than this script (layout 3, iceoryx2 0.10.0)",
         "DoesNotSupportRequestedAmountOfSubscribers": "all 16 subscriber slots are taken (or dead "
                                                       "readers still hold them: see iox2 node list)",
         "DoesNotSupportRequestedAmountOfListeners": "all listener slots are taken",

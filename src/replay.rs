@@ -33,6 +33,9 @@ pub enum ReplayError {
     /// The run's configuration, or a `--set` override, is bad.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The run cannot be replayed (the message says why).
+    #[error("{0}")]
+    Unsupported(String),
     /// The controller id never ran in this run.
     #[error("controller {id} never ran in {dir}; its controllers: {known}")]
     UnknownController {
@@ -124,6 +127,12 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
         )));
     }
     let config = crate::config::load(Some(&config_path), &options.overrides)?.config;
+    if config.estimator.disturbance == crate::config::DisturbanceModel::Input {
+        return Err(ReplayError::Unsupported(format!(
+            "{}: estimator.disturbance = \"input\": the controllers predicted with the disturbance estimate d̂, which run.log does not record, so a replay could not reproduce them",
+            config_path.display()
+        )));
+    }
     let log_path = dir.join("run.log");
     let log = read_run_log_file(&log_path)?;
     let rows = log

@@ -168,6 +168,12 @@ impl EstimationStage {
         }
     }
 
+    /// d̂(k), the filter's input-disturbance estimate after the last [`Self::estimate`] (zero
+    /// unless `estimator.disturbance = "input"`).
+    pub fn disturbance(&self) -> InputVector {
+        self.estimator.disturbance()
+    }
+
     /// x̂(k) from the true x(k) (measured here) and τ(k−1). Check it with [`check_estimate`].
     pub fn estimate(&mut self, truth: &StateVector, applied_previous: &InputVector) -> StateVector {
         let y = self.sensor.measure(truth);
@@ -270,7 +276,8 @@ impl ClosedLoop {
         let state = *self.vehicle.state();
         let previous = *self.vehicle.applied();
         let estimate = self.estimation.estimate(&state, &previous);
-        let input = ControlInput { tick, estimate, reference: self.reference, applied_previous: previous };
+        let disturbance = self.estimation.disturbance();
+        let input = ControlInput { tick, estimate, reference: self.reference, applied_previous: previous, disturbance };
         let active = self.active_at(tick);
         let mut chosen = None;
         for (id, controller) in &mut self.controllers {

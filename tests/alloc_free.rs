@@ -113,6 +113,41 @@ fn the_chapters_reading_allocates_nothing_either() {
 }
 
 #[test]
+fn the_disturbance_augmented_filters_and_their_controllers_allocate_nothing_either() {
+    // `estimator.disturbance = "input"` under a constant current: the 9-state KF/EKF (every
+    // Jacobian, the fixed model's linear KF), every scheme predicting with d̂, and the
+    // fallbacks' disturbed rollouts and brake (a one-step network, a two-iteration QP).
+    let mut base = Config::default();
+    base.estimator.disturbance = auvmpc::config::DisturbanceModel::Input;
+    base.disturbance.drift_initial = [3.0, -2.0];
+    let mut configs = Vec::new();
+    for jacobian in [
+        auvmpc::estimate::TransitionJacobian::Exact,
+        auvmpc::estimate::TransitionJacobian::Euler,
+        auvmpc::estimate::TransitionJacobian::Zoh,
+    ] {
+        let mut c = base.clone();
+        c.estimator.jacobian = jacobian;
+        configs.push(c);
+    }
+    let mut fixed = base.clone();
+    fixed.lmpc.model = auvmpc::config::LinearModelChoice::Fixed;
+    fixed.lmpc.operating_point = auvmpc::config::OperatingPoint::Setpoint;
+    configs.push(fixed);
+    let mut forced = base.clone();
+    forced.rnn.max_iterations = 1;
+    forced.qp.max_iterations = 2;
+    forced.mpc.yaw_rate_max = 0.05;
+    configs.push(forced);
+    for config in &configs {
+        for scheme in Scheme::ALL {
+            let count = allocations_per_tick(config, scheme);
+            assert_eq!(count, 0, "{scheme} with {:?}: {count} allocations", config.estimator.jacobian);
+        }
+    }
+}
+
+#[test]
 fn a_non_finite_input_allocates_nothing() {
     let config = Config::default();
     for scheme in Scheme::ALL {
@@ -122,6 +157,7 @@ fn a_non_finite_input_allocates_nothing() {
             estimate: config.initial_state(),
             reference: config.reference(),
             applied_previous: auvmpc::model::InputVector::zeros(),
+            disturbance: auvmpc::model::InputVector::zeros(),
         };
         auvmpc::control::Controller::step(&mut controller, &input);
         input.tick = 1;

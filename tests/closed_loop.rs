@@ -4,7 +4,7 @@
 use crate::util::{calm_config, run_auvctl, run_loop, temp_dir};
 use auvmpc::config::FilterChoice;
 use auvmpc::control::Scheme;
-use auvmpc::model::{Plant, PlantForces, state_difference};
+use auvmpc::model::{InputVector, Plant, PlantForces, state_difference};
 use auvmpc::record::read_trajectory;
 use std::fs;
 
@@ -269,8 +269,13 @@ fn a_non_finite_estimate_is_ridden_out_and_the_loop_recovers() {
         if (30..35).contains(&k) {
             estimate[3] = f64::NAN;
         }
-        let input =
-            ControlInput { tick: k, estimate, reference: config.reference(), applied_previous: *vehicle.applied() };
+        let input = ControlInput {
+            tick: k,
+            estimate,
+            reference: config.reference(),
+            applied_previous: *vehicle.applied(),
+            disturbance: InputVector::zeros(),
+        };
         let out = controller.step(&input);
         assert!(out.command.iter().all(|v| v.is_finite()), "tick {k}");
         seen.push(out.fallback);
@@ -304,7 +309,13 @@ fn the_brake_slows_every_velocity_over_a_tick_and_never_reverses_it() {
             for axis in 0..3 {
                 let mut x = StateVector::zeros();
                 x[3 + axis] = 0.5;
-                let input = ControlInput { tick: 0, estimate: x, reference: x, applied_previous: InputVector::zeros() };
+                let input = ControlInput {
+                    tick: 0,
+                    estimate: x,
+                    reference: x,
+                    applied_previous: InputVector::zeros(),
+                    disturbance: InputVector::zeros(),
+                };
                 let tau = net.brake(&input);
                 let next = model.step(&x, &tau, ts, 4000)[3 + axis];
                 let (m, d) = (config.model.mass[axis], config.model.damping[axis]);

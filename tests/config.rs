@@ -42,6 +42,26 @@ fn bad_values_are_reported_with_file_line_and_key() {
         ("[rnn]\nyaw_rate_rows = 12\n", "bad.toml:2:", "rnn.yaw_rate_rows", "≤ mpc.horizon"),
         ("colour = 1\n", "bad.toml:1:", "colour", "unknown field"),
         ("[mpc\nhorizon = 3\n", "bad.toml:1:", "", "expected"),
+        ("[estimator]\ndisturbance = \"output\"\n", "bad.toml:2:", "estimator.disturbance", "unknown variant"),
+        ("[estimator]\nfilter = \"truth\"\ndisturbance = \"input\"\n", "bad.toml:3:", "estimator.disturbance", "truth"),
+        (
+            "[scenario]\nsetpoint_velocity = [0.5, 0, 0]\n[estimator]\ndisturbance = \"input\"\n",
+            "bad.toml:4:",
+            "estimator.disturbance",
+            "scenario.setpoint_velocity",
+        ),
+        (
+            "[estimator]\ndisturbance_noise_std = [0.1, -1, 0.1]\n",
+            "bad.toml:2:",
+            "estimator.disturbance_noise_std",
+            "≥ 0",
+        ),
+        (
+            "[estimator]\ndisturbance_initial_std = [1, 1, 1e4]\n",
+            "bad.toml:2:",
+            "estimator.disturbance_initial_std",
+            "≤",
+        ),
     ];
     for (text, location, key, words) in cases {
         let (got_location, got_key, message) = rejected(text);
@@ -203,7 +223,7 @@ pub fn bounds() -> Vec<Bound> {
         ),
     ];
     // Per-component magnitudes: every component at its bound (signs mixed), then one past.
-    let vectors: [(&'static str, Vec<f64>, &'static str); 12] = [
+    let vectors: [(&'static str, Vec<f64>, &'static str); 14] = [
         ("scenario.initial_position", vec![10_000.0, -10_000.0, -2.0 * PI], "10000.0"),
         ("scenario.setpoint_position", vec![-10_000.0, 10_000.0, 2.0 * PI], "10000.0"),
         ("scenario.initial_velocity", vec![10.0, -10.0, PI], "10.0"),
@@ -216,6 +236,8 @@ pub fn bounds() -> Vec<Bound> {
         ("estimator.measurement_noise_std", vec![1000.0, 1000.0, PI], "1000.0"),
         ("estimator.process_noise_std", vec![1000.0, 1000.0, PI, 10.0, 10.0, PI], "1000.0"),
         ("mpc.state_weight", vec![1e12; 6], "1000000000000"),
+        ("estimator.disturbance_noise_std", vec![4000.0, 4000.0, 1000.0], "1000.0"),
+        ("estimator.disturbance_initial_std", vec![4000.0, 4000.0, 1000.0], "1000.0"),
     ];
     for (key, at, words) in vectors {
         let list = |values: &[f64]| values.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ");

@@ -311,3 +311,60 @@ fn the_linear_kfs_transition_does_not_depend_on_the_estimate() {
     turning.predict(&u);
     assert_ne!(rest.covariance(), turning.covariance());
 }
+
+#[test]
+fn the_augmented_linear_kf_is_the_textbook_kf_on_the_augmented_model() {
+    // `estimator.disturbance = "input"` on the fixed model: the 9-state KF on z = (x, d) with
+    // F_z = [[F, G Γ(ψ₀)], [0, I]], G_z = [G; 0], Q_z = diag(Q_c, Q_d), H = [I₃ 0], written
+    // out here (standard form, explicit inverse) against ours (Joseph form, Cholesky) along a
+    // closed loop under a current; 1e-10 relative as for the plain linear KF above.
+    let mut config = fixed_model_config();
+    config.estimator.disturbance = auvmpc::config::DisturbanceModel::Input;
+    config.disturbance.drift_initial = [3.0, -2.0];
+    let (f, g) = fixed_model_by_hand(&config);
+    let psi0 = config.scenario.initial_position[2];
+    let gamma = Matrix3::new(psi0.cos(), psi0.sin(), 0.0, -psi0.sin(), psi0.cos(), 0.0, 0.0, 0.0, 1.0);
+    let mut fz = SMatrix::<f64, 9, 9>::identity();
+    fz.fixed_view_mut::<6, 6>(0, 0).copy_from(&f);
+    fz.fixed_view_mut::<6, 3>(0, 6).copy_from(&(g * gamma));
+    let mut gz = SMatrix::<f64, 9, 3>::zeros();
+    gz.fixed_view_mut::<6, 3>(0, 0).copy_from(&g);
+    let s = config.filter_settings(FilterKind::Kf);
+    let d = config.disturbance_settings();
+    let block = |a: &StateMatrix, b: &Matrix3<f64>| {
+        let mut m = SMatrix::<f64, 9, 9>::zeros();
+        m.fixed_view_mut::<6, 6>(0, 0).copy_from(a);
+        m.fixed_view_mut::<3, 3>(6, 6).copy_from(b);
+        m
+    };
+    let qz = block(&s.process_noise, &d.process_noise);
+    let mut p = block(&s.initial_covariance, &d.initial_covariance);
+    let mut z = SMatrix::<f64, 9, 1>::zeros();
+    z.fixed_rows_mut::<6>(0).copy_from(&config.initial_state());
+    let h = SMatrix::<f64, 3, 9>::from_fn(|r, c| if r == c { 1.0 } else { 0.0 });
+    let auvmpc::estimate::Estimator::Augmented(mut filter) = config.estimator(auvmpc::config::Filter::Kf) else {
+        panic!("the disturbance model gives the augmented filter")
+    };
+    let (rows, _) = crate::util::run_loop(&config, auvmpc::control::Scheme::Lmpc, 3);
+    let mut rng = test_rng(7);
+    let mut worst = 0.0f64;
+    for (k, row) in rows.iter().enumerate() {
+        if k > 0 {
+            let u = rows[k - 1].command;
+            filter.predict(&u);
+            z = fz * z + gz * u;
+            p = fz * p * fz.transpose() + qz;
+        }
+        let y = Vector3::from_fn(|i, _| row.state[i] + 0.05 * rng.sample::<f64, _>(StandardNormal));
+        filter.update(&y);
+        let gain = p * h.transpose() * (h * p * h.transpose() + s.measurement_noise).try_inverse().unwrap();
+        z += gain * (y - h * z);
+        p = (SMatrix::<f64, 9, 9>::identity() - gain * h) * p;
+        let ours = filter.state().iter().chain(filter.disturbance().iter()).copied().collect::<Vec<_>>();
+        let difference = ours.iter().zip(z.iter()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        worst = worst.max(difference / z.amax().max(1e-3));
+        worst = worst.max((filter.covariance() - p).amax() / p.amax());
+    }
+    assert!(filter.disturbance().norm() > 0.5, "the loop exercised d̂: {}", filter.disturbance());
+    assert!(worst < 1e-10, "relative difference {worst:e}");
+}

@@ -52,6 +52,18 @@ fn replay_of_every_schemes_run_is_bit_identical() {
 }
 
 #[test]
+fn replay_refuses_a_run_whose_controllers_used_a_disturbance_estimate() {
+    // run.log does not record d̂, so a replay of an `estimator.disturbance = "input"` run
+    // could only disagree: it says why, exit 2.
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("input");
+    lockstep_run(&run, "nmpc", 10, &["--set", "estimator.disturbance=\"input\""]);
+    let (code, out, err) = auvctl(&["replay", run.to_str().unwrap()]);
+    assert_eq!(code, Some(2), "{out}{err}");
+    assert!(err.contains("estimator.disturbance") && err.contains("does not record"), "{err}");
+}
+
+#[test]
 fn replay_checks_every_controller_of_a_swap_run() {
     let tmp = Leftovers::guard();
     let run = tmp.path().join("swap");

@@ -67,7 +67,8 @@ fn readme_tables_match_the_compiled_layouts() {
             tick: "u64",
             estimate: "[f64; 6]",
             applied_previous: "[f64; 3]",
-            reference: "[f64; 6]"
+            reference: "[f64; 6]",
+            disturbance: "[f64; 3]"
         }),
         layout!(CommandHeader { controller_id: "u32", generation: "u32" }),
         layout!(Command {

@@ -32,7 +32,10 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
     // whose cap of 2 fails whenever more rows are active: the shifted plan or the brake), so
     // that the fallback levels travel through the wire code and the plant's record too.
     let forced = ["--set", "rnn.max_iterations=1", "--set", "qp.max_iterations=2", "--set", "mpc.yaw_rate_max=0.05"];
-    let cases: [(&str, &[&str]); 5] = [("lmpc", &[]), ("nmpc", &[]), ("rnn", &[]), ("qp", &[]), ("rnn", &forced)];
+    // The disturbance model under a current: d̂ travels in the Estimate sample.
+    let input = ["--set", "estimator.disturbance=\"input\"", "--set", "disturbance.drift_initial=[3.0,-2.0]"];
+    let cases: [(&str, &[&str]); 6] =
+        [("lmpc", &[]), ("nmpc", &[]), ("rnn", &[]), ("qp", &[]), ("rnn", &forced), ("nmpc", &input)];
     for (i, (scheme, extra)) in cases.into_iter().enumerate() {
         let sim = tmp.path().join(format!("sim-{i}-{scheme}"));
         let run = tmp.path().join(format!("run-{i}-{scheme}"));
@@ -51,7 +54,7 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
             "{scheme} {extra:?}: the pipeline must reproduce auvctl sim byte for byte"
         );
         assert_eq!(summary(&run)["missed_ticks"], 0);
-        if !extra.is_empty() {
+        if extra == forced {
             let text = String::from_utf8(trajectory).unwrap();
             assert!(text.contains(",max_iterations+qp\n"), "the forced run exercises fallback 1");
             let later = text.contains("+shifted_plan\n") || text.contains("+brake\n");
@@ -307,6 +310,7 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
                 estimate: e.estimate.into(),
                 reference: e.reference.into(),
                 applied_previous: e.applied_previous.into(),
+                disturbance: e.disturbance.into(),
             };
             let out = controller.step(&input);
             let good =

@@ -107,6 +107,7 @@ fn trajectory_linearization_matches_finite_differences_of_the_rollout() {
         estimate: state_from_parts([0.3, 0.1, 0.4], [0.9, 0.2, 0.25]),
         reference: config.reference(),
         applied_previous: InputVector::new(60.0, 20.0, -3.0),
+        disturbance: InputVector::zeros(),
     };
     let nominal = [10.0, -5.0, 1.0, 4.0, 2.0, -0.5, -3.0, 1.0, 0.2];
     problem.build(&input, PredictionModel::PlannedTrajectory, &nominal);

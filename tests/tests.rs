@@ -14,5 +14,6 @@ mod filters;
 mod layers;
 mod layouts;
 mod nmpc;
+mod offset_free;
 mod prediction;
 mod qp_solver;

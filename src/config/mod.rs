@@ -13,7 +13,7 @@ use crate::control::nmpc::{LmSettings, NmpcSettings};
 use crate::control::qp::{ActiveSetSettings, SoftPenalty};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
 use crate::control::{AnyController, LinearPrediction, MpcSettings, Scheme, YawRateConstraint};
-use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
+use crate::estimate::{AugmentedFilter, DisturbanceSettings, Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
     ControlModel, ControlModelParameters, DisturbanceParameters, InputLimits, InputVector, LinearModel,
@@ -237,9 +237,21 @@ impl Config {
         }
     }
 
+    /// Q_d and P_d(0|−1) of the augmented filter.
+    pub fn disturbance_settings(&self) -> DisturbanceSettings {
+        let e = &self.estimator;
+        let diagonal = |std: &[f64; 3]| Matrix3::from_diagonal(&Vector3::from(std.map(|s| s * s)));
+        DisturbanceSettings {
+            process_noise: diagonal(&e.disturbance_noise_std),
+            initial_covariance: diagonal(&e.disturbance_initial_std),
+        }
+    }
+
     /// The estimator `filter`.
     /// The KF filters with linear MPC's model: the linear model of [`Self::linear_model`] if
     /// `lmpc.model = "fixed"`, else the relinearized one.
+    /// With `estimator.disturbance = "input"`, the same filter augmented with the input
+    /// disturbance ([`AugmentedFilter`]).
     pub fn estimator(&self, filter: Filter) -> Estimator {
         let kind = match filter {
             Filter::Truth => return Estimator::Truth,
@@ -247,6 +259,19 @@ impl Config {
             Filter::Ekf => FilterKind::Ekf,
         };
         let (model, settings, initial) = (self.control_model(), self.filter_settings(kind), self.initial_state());
+        if self.estimator.disturbance == DisturbanceModel::Input {
+            let linear = match (kind, self.linear_prediction()) {
+                (FilterKind::Kf, LinearPrediction::Fixed(linear)) => Some(linear),
+                _ => None,
+            };
+            return Estimator::Augmented(AugmentedFilter::new(
+                model,
+                settings,
+                self.disturbance_settings(),
+                linear,
+                initial,
+            ));
+        }
         Estimator::Filter(match (kind, self.linear_prediction()) {
             (FilterKind::Kf, LinearPrediction::Fixed(linear)) => {
                 KalmanFilter::on_linear_model(model, settings, linear, initial)

@@ -159,6 +159,18 @@ pub enum FilterChoice {
     Truth,
 }
 
+/// Which disturbance the filter estimates (`estimator.disturbance`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DisturbanceModel {
+    /// None: the chapter's filters (experiments 1 and 2).
+    #[default]
+    None,
+    /// Three integrating input disturbances (earth-frame force, body moment) for offset-free
+    /// tracking ([`crate::estimate::augmented`]).
+    Input,
+}
+
 /// The estimator a loop runs: [`FilterChoice`] with `auto` resolved for its scheme.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -201,6 +213,12 @@ impl From<Filter> for FilterChoice {
     }
 }
 
+/// The default √diag(Q_d) (N, N, N·m per interval): a random walk of 0.1 N (0.01 N·m) per
+/// interval, chosen from closed-loop runs under a current (the README's offset-free section).
+pub const DEFAULT_DISTURBANCE_NOISE_STD: [f64; 3] = [0.1, 0.1, 0.01];
+/// The default √diag of P_d(0|−1) (N, N, N·m): the current and moment are unknown at start.
+pub const DEFAULT_DISTURBANCE_INITIAL_STD: [f64; 3] = [5.0, 5.0, 0.5];
+
 /// `[estimator]`: the KF/EKF.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -222,6 +240,16 @@ pub struct EstimatorConfig {
     pub initial_covariance: f64,
     /// RK4 substeps per interval in the EKF prediction, 1 ≤ n ≤ 100.
     pub substeps: usize,
+    /// `none` | `input`: augment the KF/EKF with three integrating input disturbances
+    /// (earth-frame X/Y force, body N moment) that every controller predicts with; needs a
+    /// filter (not `truth`) and a set-point at rest (`scenario.setpoint_velocity` = 0).
+    pub disturbance: DisturbanceModel,
+    /// √diag(Q_d): σ of the disturbance's random walk per interval (N, N, N·m), each ≥ 0 and
+    /// ≤ 10× the channel's actuator limit.
+    pub disturbance_noise_std: [f64; 3],
+    /// √diag of the disturbance block of P(0|−1) (N, N, N·m), bounded as
+    /// `disturbance_noise_std`; d̂(0) = 0.
+    pub disturbance_initial_std: [f64; 3],
 }
 
 impl Default for EstimatorConfig {
@@ -234,6 +262,9 @@ impl Default for EstimatorConfig {
             jacobian: TransitionJacobian::Exact,
             initial_covariance: 1e-4,
             substeps: 1,
+            disturbance: DisturbanceModel::None,
+            disturbance_noise_std: DEFAULT_DISTURBANCE_NOISE_STD,
+            disturbance_initial_std: DEFAULT_DISTURBANCE_INITIAL_STD,
         }
     }
 }

@@ -4,7 +4,7 @@
 //! Each bound is a constant here, documented with its key in [`super::schema`] and the
 //! README's Configuration table, and each refusal says the bound and why.
 
-use super::schema::Config;
+use super::schema::{Config, DisturbanceModel, FilterChoice};
 use nalgebra::Matrix3;
 use std::f64::consts::PI;
 
@@ -309,6 +309,27 @@ fn check_estimator(k: &mut Checker, c: &Config) {
     k.positive("estimator.initial_covariance", &[e.initial_covariance]);
     k.magnitudes("estimator.initial_covariance", &[e.initial_covariance], &[MAX_INITIAL_COVARIANCE], "σ = 1 km");
     k.count("estimator.substeps", e.substeps as u64, MAX_MODEL_SUBSTEPS as u64, WHY_SUBSTEPS);
+    let force_limits = thrust_limits(c).map(|l| DISTURBANCE_MULTIPLE * l);
+    let why_force = "10× the actuator limit of the channel: beyond it the thrusters are irrelevant";
+    let stds = [
+        ("estimator.disturbance_noise_std", &e.disturbance_noise_std),
+        ("estimator.disturbance_initial_std", &e.disturbance_initial_std),
+    ];
+    for (key, values) in stds {
+        k.non_negative(key, values);
+        k.magnitudes(key, values, &force_limits, why_force);
+    }
+    if e.disturbance == DisturbanceModel::Input {
+        k.check(e.filter != FilterChoice::Truth, "estimator.disturbance", || {
+            "\"input\" estimates the disturbance with the KF/EKF; estimator.filter = \"truth\" has none: choose a filter or disturbance = \"none\"".into()
+        });
+        k.check_related(
+            c.scenario.setpoint_velocity.iter().all(|&v| v == 0.0),
+            "estimator.disturbance",
+            "scenario.setpoint_velocity",
+            || "the offset-free target (x_s, u_s) is a state at rest at the set-point: set scenario.setpoint_velocity = [0, 0, 0]".into(),
+        );
+    }
 }
 
 /// `[model]`: the controllers' model.

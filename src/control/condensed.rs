@@ -84,6 +84,7 @@ impl CondensedProblem {
     /// Predicts X_free, forms G with `prediction`, and builds H and g. `nominal` holds the
     /// nominal moves ΔU⁰ (3·Nu values) for `PlannedTrajectory` and is ignored otherwise.
     pub fn build(&mut self, input: &ControlInput, prediction: PredictionModel, nominal: &[f64]) {
+        self.model = self.model.with_disturbance(&input.disturbance);
         let s = &self.settings;
         let ubar = input.applied_previous;
         if matches!(prediction, PredictionModel::Affine | PredictionModel::CurrentPoint) {
@@ -149,10 +150,17 @@ impl CondensedProblem {
     pub fn build_fixed(&mut self, input: &ControlInput, linear: &LinearModel) {
         self.linearization = linear.discrete;
         self.step_response.fill(&linear.discrete.a, &linear.discrete.b);
+        self.model = self.model.with_disturbance(&input.disturbance);
         let mut x = linear.near(&input.estimate);
         let branch = input.estimate - x;
+        // The held input plus Γ(ψ̄) d̂, the disturbance as the fixed model takes it.
+        let held = if input.disturbance.iter().all(|&d| d == 0.0) {
+            input.applied_previous
+        } else {
+            input.applied_previous + linear.disturbance_input(&input.disturbance)
+        };
         for slot in self.free_response.iter_mut() {
-            x = linear.step(&x, &input.applied_previous);
+            x = linear.step(&x, &held);
             *slot = x + branch;
         }
         self.assemble(input);

@@ -22,6 +22,11 @@
 //!    weak to stop a vehicle that a failed solve left spinning, which the Munk moment
 //!    (m_v − m_u)uv keeps feeding from surge and sway.
 //!
+//! With a disturbance estimate d̂ (`estimator.disturbance = "input"`) the plan's rollout
+//! predicts with it and the brake adds the feed-forward −Γ(ψ̂) d̂ that holds the vehicle
+//! against it ([`SafetyNet::brake`]); the brake's dissipativity argument below then holds for
+//! the forces beyond the estimated disturbance.
+//!
 //! u(k−1) is never held on: a plan expires after N − 1 ticks, and the brake does not depend
 //! on the last command. The brake is dissipative for the true vehicle too: its kinetic energy
 //! T = ½νᵀMν obeys Ṫ = νᵀτ − νᵀDν (C(ν) does no work), and each component of the brake has
@@ -202,9 +207,10 @@ impl SafetyNet {
             previous = u;
         }
         let mut x = input.estimate;
+        let model = self.model.with_disturbance(&input.disturbance);
         for i in age..n {
             let u = self.plan[i.min(nu - 1)];
-            x = self.model.step(&x, &u, self.settings.ts, self.settings.substeps);
+            x = model.step(&x, &u, self.settings.ts, self.settings.substeps);
             if x[R].is_nan() || x[R].abs() > self.settings.yaw_rate_max {
                 return None;
             }
@@ -212,7 +218,10 @@ impl SafetyNet {
         Some(current)
     }
 
-    /// Level 3: the braking command of the module's point 3 (0 where ν̂ is not finite).
+    /// Level 3: the braking command of the module's point 3 (0 where ν̂ is not finite), plus,
+    /// with a disturbance estimate d̂ ≠ 0, the feed-forward −Γ(ψ̂) d̂ that cancels it (the
+    /// input u_s of the steady-state target at the current heading, [`super::SteadyTarget`]):
+    /// without it a vehicle braked in a current drifts with it.
     pub fn brake(&self, input: &ControlInput) -> InputVector {
         let p = self.model.parameters();
         let (ts, t_b) = (self.settings.ts, self.settings.brake_time_constant);
@@ -225,7 +234,11 @@ impl SafetyNet {
             let gain = m * (-x).exp() * (-ts * (a + 1.0 / t_b)).exp_m1() / (ts * phi);
             if v.is_finite() { gain * v } else { 0.0 }
         });
-        self.settings.limits.saturate(&tau)
+        if input.disturbance.iter().all(|&d| d == 0.0) {
+            return self.settings.limits.saturate(&tau);
+        }
+        let hold = super::SteadyTarget::new(&input.estimate, &input.disturbance).input;
+        self.settings.limits.saturate(&(tau + hold))
     }
 }
 

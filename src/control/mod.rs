@@ -170,6 +170,38 @@ pub struct ControlInput {
     pub reference: StateVector,
     /// u(k−1), the saturated input applied over the last interval (N, N, N·m).
     pub applied_previous: InputVector,
+    /// d̂(k), the input-disturbance estimate (N, N earth frame, N·m body frame) every
+    /// prediction adds through Γ(ψ) ([`crate::model::ControlModel::with_disturbance`]); zero
+    /// with `estimator.disturbance = "none"`.
+    pub disturbance: InputVector,
+}
+
+/// The steady-state target of offset-free MPC (Muske & Badgwell 2002; Pannocchia & Rawlings
+/// 2003, eq. 13; Pannocchia, Gabiccini & Artoni 2015, §3): the model's equilibrium whose
+/// tracked outputs (x, y, ψ) are the reference, under the disturbance estimate d̂,
+///   x_s = f_d(x_s, u_s) ⇔ ν_s = 0 and u_s + Γ(ψ_ref) d̂ = 0,   H x_s = η_ref
+/// (at rest the kinematics, the Coriolis terms and the damping vanish, so the equations are
+/// solved in closed form, for the nonlinear model and for any of its linearizations alike).
+/// The schemes' costs weigh x − x_s and Δu, never u − u_s, so x_s is what the prediction is
+/// driven to (the reference, which `estimator.disturbance = "input"` requires to be at rest)
+/// and u_s, the input that holds it, is the brake's feed-forward ([`fallback`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SteadyTarget {
+    /// x_s = (η_ref, 0).
+    pub state: StateVector,
+    /// u_s = −Γ(ψ_ref) d̂ (N, N, N·m).
+    pub input: InputVector,
+}
+
+impl SteadyTarget {
+    /// The target for `reference` under `disturbance`.
+    pub fn new(reference: &StateVector, disturbance: &InputVector) -> Self {
+        let mut state = *reference;
+        state.fixed_rows_mut::<3>(crate::model::state::U).fill(0.0);
+        let (s, c) = reference[crate::model::state::PSI].sin_cos();
+        let input = -crate::model::control_model::disturbance_force(disturbance, s, c);
+        Self { state, input }
+    }
 }
 
 /// What a controller answers at tick k.
@@ -266,7 +298,7 @@ pub struct YawRateBias {
     ts: f64,
     substeps: usize,
     enabled: bool,
-    previous: Option<(u64, StateVector)>,
+    previous: Option<(u64, StateVector, InputVector)>,
 }
 
 impl YawRateBias {
@@ -275,18 +307,20 @@ impl YawRateBias {
         Self { model, ts: settings.ts, substeps: settings.substeps, enabled: settings.yaw_rate_bias, previous: None }
     }
 
-    /// d(k) for this tick's input (which must be finite), remembering x̂(k) for the next.
+    /// d(k) for this tick's input (which must be finite), remembering x̂(k) (and d̂(k), which
+    /// the model predicts with) for the next.
     pub fn update(&mut self, input: &ControlInput) -> f64 {
         use crate::model::process::ProcessModel;
         let bias = match self.previous {
-            Some((tick, x)) if self.enabled && tick + 1 == input.tick => {
-                let predicted = self.model.step(&x, &input.applied_previous, self.ts, self.substeps);
+            Some((tick, x, d)) if self.enabled && tick + 1 == input.tick => {
+                let model = self.model.with_disturbance(&d);
+                let predicted = model.step(&x, &input.applied_previous, self.ts, self.substeps);
                 let d = input.estimate[crate::model::state::R] - predicted[crate::model::state::R];
                 if d.is_finite() { d } else { 0.0 }
             }
             _ => 0.0,
         };
-        self.previous = Some((input.tick, input.estimate));
+        self.previous = Some((input.tick, input.estimate, input.disturbance));
         bias
     }
 
@@ -368,7 +402,12 @@ impl ControlInput {
     /// True if every number is finite. Controllers answer a non-finite input with
     /// `numerical_error` and the fallback chain, without touching their warm starts.
     pub fn is_finite(&self) -> bool {
-        self.estimate.iter().chain(self.reference.iter()).chain(self.applied_previous.iter()).all(|v| v.is_finite())
+        self.estimate
+            .iter()
+            .chain(self.reference.iter())
+            .chain(self.applied_previous.iter())
+            .chain(self.disturbance.iter())
+            .all(|v| v.is_finite())
     }
 }
 

@@ -24,7 +24,7 @@
 use crate::model::discretize::{Discretization, LinearModel, discretize};
 use crate::model::process::ProcessModel;
 use crate::model::state::{InputVector, PSI, StateMatrix, StateVector, wrap_angle};
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Which filter runs.
@@ -152,24 +152,35 @@ impl<M: ProcessModel> KalmanFilter<M> {
     /// wrapped), or `None` (state unchanged) if the innovation covariance is not positive
     /// definite, which only a corrupted covariance can cause.
     pub fn update(&mut self, y: &Vector3<f64>) -> Option<Vector3<f64>> {
-        let p = &self.covariance;
-        let ph_t: SMatrix<f64, 6, 3> = p.fixed_view::<6, 3>(0, 0).into_owned();
-        let s = p.fixed_view::<3, 3>(0, 0) + self.settings.measurement_noise;
-        let s_chol = s.cholesky()?;
-        // K = P Hᵀ S⁻¹, computed as (S⁻¹ H P)ᵀ since S and P are symmetric.
-        let gain: SMatrix<f64, 6, 3> = s_chol.solve(&ph_t.transpose()).transpose();
-        let mut innovation = y - self.mean.fixed_rows::<3>(0);
-        innovation[2] = wrap_angle(innovation[2]);
-        self.mean += gain * innovation;
-        self.mean[PSI] = wrap_angle(self.mean[PSI]);
-        let mut i_kh = StateMatrix::identity();
-        for r in 0..6 {
-            for c in 0..3 {
-                i_kh[(r, c)] -= gain[(r, c)];
-            }
-        }
-        self.covariance =
-            i_kh * self.covariance * i_kh.transpose() + gain * self.settings.measurement_noise * gain.transpose();
-        Some(innovation)
+        measurement_update(&mut self.mean, &mut self.covariance, &self.settings.measurement_noise, y)
     }
+}
+
+/// The measurement update of the module docs on an N-state filter whose first three states
+/// are the measured (x, y, ψ) (the KF and EKF, N = 6, and their disturbance-augmented forms,
+/// N = 9). Returns the innovation, or `None` (nothing changed) if S is not positive definite.
+pub(crate) fn measurement_update<const N: usize>(
+    mean: &mut SVector<f64, N>,
+    covariance: &mut SMatrix<f64, N, N>,
+    measurement_noise: &Matrix3<f64>,
+    y: &Vector3<f64>,
+) -> Option<Vector3<f64>> {
+    let p = &*covariance;
+    let ph_t: SMatrix<f64, N, 3> = p.fixed_view::<N, 3>(0, 0).into_owned();
+    let s = p.fixed_view::<3, 3>(0, 0) + measurement_noise;
+    let s_chol = s.cholesky()?;
+    // K = P Hᵀ S⁻¹, computed as (S⁻¹ H P)ᵀ since S and P are symmetric.
+    let gain: SMatrix<f64, N, 3> = s_chol.solve(&ph_t.transpose()).transpose();
+    let mut innovation = y - mean.fixed_rows::<3>(0);
+    innovation[2] = wrap_angle(innovation[2]);
+    *mean += gain * innovation;
+    mean[PSI] = wrap_angle(mean[PSI]);
+    let mut i_kh = SMatrix::<f64, N, N>::identity();
+    for r in 0..N {
+        for c in 0..3 {
+            i_kh[(r, c)] -= gain[(r, c)];
+        }
+    }
+    *covariance = i_kh * *covariance * i_kh.transpose() + gain * measurement_noise * gain.transpose();
+    Some(innovation)
 }

@@ -1,9 +1,11 @@
 //! State estimation: the sensor model and the filters that turn measurements into x̂.
 
+pub mod augmented;
 pub mod kalman;
 pub mod noise;
 pub mod sensor;
 
+pub use augmented::{AugmentedFilter, DisturbanceSettings};
 pub use kalman::{FilterKind, FilterSettings, KalmanFilter, TransitionJacobian};
 pub use noise::NoiseProfile;
 pub use sensor::{Measurement, Sensor};
@@ -16,6 +18,8 @@ use crate::model::{ControlModel, InputVector, StateVector};
 pub enum Estimator {
     /// A KF or EKF over the controller model.
     Filter(KalmanFilter<ControlModel>),
+    /// A KF or EKF augmented with the input disturbance d (`estimator.disturbance = "input"`).
+    Augmented(AugmentedFilter),
     /// Perfect state feedback: x̂ = x (for studies that isolate the controller).
     Truth,
 }
@@ -38,15 +42,33 @@ impl Estimator {
                 let _ = filter.update(measurement);
                 *filter.mean()
             }
+            Estimator::Augmented(filter) => {
+                if let Some(u) = applied_previous {
+                    filter.predict(u);
+                }
+                let _ = filter.update(measurement);
+                filter.state()
+            }
             Estimator::Truth => *truth,
+        }
+    }
+
+    /// d̂(k), the input-disturbance estimate after the last [`Self::step`] (N, N earth frame,
+    /// N·m): zero unless the filter is augmented.
+    pub fn disturbance(&self) -> InputVector {
+        match self {
+            Estimator::Augmented(filter) => filter.disturbance(),
+            _ => InputVector::zeros(),
         }
     }
 
     /// Propagates through an interval whose measurement never arrived (the filter predicts
     /// with `applied`, the best guess of the input that acted, and skips the update).
     pub fn coast(&mut self, applied: &InputVector) {
-        if let Estimator::Filter(filter) = self {
-            filter.predict(applied);
+        match self {
+            Estimator::Filter(filter) => filter.predict(applied),
+            Estimator::Augmented(filter) => filter.predict(applied),
+            Estimator::Truth => {}
         }
     }
 }

@@ -14,7 +14,7 @@ use crate::model::{InputVector, StateVector};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of every layout in this module; bumped on any change.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// `auv/plant/state`: the true state at the start of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -61,6 +61,9 @@ pub struct Estimate {
     pub applied_previous: [f64; 3],
     /// The set-point x_ref (same units as the state).
     pub reference: [f64; 6],
+    /// d̂(k), the input-disturbance estimate (N, N earth frame, N·m body frame); zero with
+    /// `estimator.disturbance = "none"`.
+    pub disturbance: [f64; 3],
 }
 
 /// User header of `auv/command`: who sent it.
@@ -430,7 +433,12 @@ impl PlantState {
 impl Estimate {
     /// Checks version, finiteness and (if given) the tick.
     pub fn validate(&self, expected_tick: Option<u64>) -> Result<(), Rejection> {
-        check(self.layout_version, &[&self.estimate, &self.applied_previous, &self.reference], self.tick, expected_tick)
+        check(
+            self.layout_version,
+            &[&self.estimate, &self.applied_previous, &self.reference, &self.disturbance],
+            self.tick,
+            expected_tick,
+        )
     }
 }
 

@@ -9,9 +9,29 @@
 //! The chapter prints "−m_u u r" in (3.19e), but its own A_k and its C(ν) both say "+"; we
 //! follow A_k. The off-diagonal terms of the plant's M and D are dropped on purpose: the
 //! plant/model mismatch is part of the study.
+//!
+//! With `estimator.disturbance = "input"` the model carries the estimate d̂ = (d_X, d_Y, d_N)
+//! of three integrating input disturbances ([`ControlModel::with_disturbance`]): τ in
+//! (3.19d–f) becomes τ + Γ(ψ) d̂ with Γ(ψ) = diag(Rᵀ₂(ψ), 1) ([`disturbance_force`]), so d_X,
+//! d_Y are an earth-frame force, as the plant's current Rᵀ(ψ) b is (see
+//! [`super::plant`]), and d_N a body-frame moment. The offset-free design built on it is in
+//! [`crate::estimate::augmented`].
 
 use super::process::ProcessModel;
 use super::state::{InputMatrix, InputVector, PSI, R, StateMatrix, StateVector, U, V, X, Y};
+
+/// Γ(ψ) d = (cos ψ d_X + sin ψ d_Y, −sin ψ d_X + cos ψ d_Y, d_N): the body-frame force and
+/// moment of the earth-frame force (d_X, d_Y) and the body moment d_N, given sin ψ and cos ψ.
+#[inline]
+pub fn disturbance_force(d: &InputVector, s: f64, c: f64) -> InputVector {
+    InputVector::new(c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2])
+}
+
+/// ∂(Γ(ψ) d)/∂ψ, given sin ψ and cos ψ (the moment does not turn).
+#[inline]
+fn disturbance_force_turn(d: &InputVector, s: f64, c: f64) -> InputVector {
+    InputVector::new(-s * d[0] + c * d[1], -c * d[0] - s * d[1], 0.0)
+}
 
 /// Coefficients of the diagonal model.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,12 +53,30 @@ impl Default for ControlModelParameters {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlModel {
     p: ControlModelParameters,
+    /// d̂, and whether it is non-zero: an undisturbed model evaluates exactly the
+    /// expressions it did before the disturbance existed (so `disturbance = "none"` runs are
+    /// bit for bit what they were).
+    disturbance: InputVector,
+    disturbed: bool,
 }
 
 impl ControlModel {
     /// A model with the given coefficients (masses must be positive; configs validate it).
     pub fn new(p: ControlModelParameters) -> Self {
-        Self { p }
+        Self { p, disturbance: InputVector::zeros(), disturbed: false }
+    }
+
+    /// This model with the input disturbance d̂ = (d_X N, d_Y N earth frame, d_N N·m body
+    /// frame) acting through Γ(ψ) (see the module docs).
+    pub fn with_disturbance(mut self, d: &InputVector) -> Self {
+        self.disturbance = *d;
+        self.disturbed = d.iter().any(|&v| v != 0.0);
+        self
+    }
+
+    /// d̂ (zero for an undisturbed model).
+    pub fn disturbance(&self) -> &InputVector {
+        &self.disturbance
     }
 
     /// The coefficients.
@@ -57,6 +95,10 @@ impl ControlModel {
     /// some d_i = 0. A rollout beyond it has diverged numerically, not physically.
     pub fn kinetic_bound(&self, from: f64, tau_max: &InputVector) -> f64 {
         let gamma = (0..3).map(|i| self.p.damping[i] / self.p.mass[i]).fold(f64::INFINITY, f64::min);
+        // |Γ(ψ) d̂|_i ≤ ‖(d_X, d_Y)‖ on the force axes and |d_N| on the moment, for any ψ.
+        let d = &self.disturbance;
+        let reach = [d[0].hypot(d[1]), d[0].hypot(d[1]), d[2].abs()];
+        let tau_max = InputVector::from_fn(|i, _| if self.disturbed { tau_max[i] + reach[i] } else { tau_max[i] });
         let force = (0..3).map(|i| tau_max[i] * tau_max[i] / self.p.mass[i]).sum::<f64>().sqrt();
         if gamma > 0.0 { from.max(force / gamma) } else { f64::INFINITY }
     }
@@ -67,6 +109,13 @@ impl ControlModel {
         let [mu, mv, mr] = self.p.mass;
         let [du, dv, dr] = self.p.damping;
         let (u, v, r) = (x[U], x[V], x[R]);
+        let forced;
+        let tau = if self.disturbed {
+            forced = tau + disturbance_force(&self.disturbance, s, c);
+            &forced
+        } else {
+            tau
+        };
         StateVector::from_column_slice(&[
             u * c - v * s,
             u * s + v * c,
@@ -100,6 +149,11 @@ impl ControlModel {
         a[(R, U)] = -(mv - mu) * v / mr;
         a[(R, V)] = -(mv - mu) * u / mr;
         a[(R, R)] = -dr / mr;
+        if self.disturbed {
+            let turn = disturbance_force_turn(&self.disturbance, s, c);
+            a[(U, PSI)] = turn[0] / mu;
+            a[(V, PSI)] = turn[1] / mv;
+        }
         a
     }
 }
@@ -121,9 +175,13 @@ impl ProcessModel for ControlModel {
     }
 
     /// A T over the 16 entries A_c can have (rows x, y: ψ, u, v; ψ: r; u, v, r: u, v, r),
-    /// summed in the dense product's order, so the result equals `a * t`.
+    /// summed in the dense product's order, so the result equals `a * t`. A disturbed model's
+    /// u and v rows also depend on ψ: it takes the dense product.
     #[inline]
     fn jacobian_product(&self, a: &StateMatrix, t: &InputMatrix) -> InputMatrix {
+        if self.disturbed {
+            return a * t;
+        }
         let mut out = InputMatrix::zeros();
         for c in 0..3 {
             let (tp, tu, tv, tr) = (t[(PSI, c)], t[(U, c)], t[(V, c)], t[(R, c)]);
@@ -201,6 +259,32 @@ mod tests {
                 assert_close(&a, j, &central(|s| m.derivative(s, &tau), &x, j, 1e-6), FD_TOL);
             }
         }
+    }
+
+    #[test]
+    fn the_disturbed_model_and_its_jacobian_match_central_differences() {
+        // f_d(x, τ) = f(x, τ + Γ(ψ) d): the ψ column gains ∂(Γ(ψ)d)/∂ψ; the sensitivities and
+        // the (dense) tangent product follow.
+        let d = InputVector::new(3.0, -2.0, 0.4);
+        let m = ControlModel::new(ControlModelParameters::default()).with_disturbance(&d);
+        let plain = ControlModel::new(ControlModelParameters::default());
+        let tau = InputVector::new(120.0, -40.0, 7.0);
+        let t = InputMatrix::from_fn(|i, j| (i as f64 - 2.5) * 0.7 + j as f64 * 0.3);
+        for x in sample_states() {
+            let (s, c) = x[PSI].sin_cos();
+            assert_eq!(m.derivative(&x, &tau), plain.derivative(&x, &(tau + disturbance_force(&d, s, c))));
+            let a = m.state_jacobian(&x);
+            for j in 0..6 {
+                assert_close(&a, j, &central(|s| m.derivative(s, &tau), &x, j, 1e-6), FD_TOL);
+            }
+            assert!((m.jacobian_product(&a, &t) - a * t).amax() < 1e-15);
+            let (_, phi_x, _) = m.step_with_sensitivities(&x, &tau, 0.2, 2);
+            for j in 0..6 {
+                assert_close(&phi_x, j, &central(|s| m.step(s, &tau, 0.2, 2), &x, j, 1e-6), FD_TOL);
+            }
+        }
+        // A zero disturbance is no disturbance: the same model, bit for bit.
+        assert_eq!(plain.with_disturbance(&InputVector::zeros()), plain);
     }
 
     #[test]

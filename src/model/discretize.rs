@@ -109,6 +109,15 @@ impl LinearModel {
         self.state + d.a * (x - self.state) + d.b * (tau - self.input) + d.offset
     }
 
+    /// Γ(ψ̄) d: the input disturbance d = (d_X, d_Y earth frame, d_N) as the body-frame
+    /// input it adds, at the heading linearized at — the linearization of Γ(ψ) d at d̄ = 0
+    /// (see [`super::control_model::disturbance_force`]). The `fixed` linear model, its KF
+    /// and its MPC all take d this way: x⁺ = x̄ + A_d (x − x̄) + B_d (τ + Γ(ψ̄) d − ū) + c.
+    pub fn disturbance_input(&self, d: &InputVector) -> InputVector {
+        let (s, c) = self.state[super::state::PSI].sin_cos();
+        super::control_model::disturbance_force(d, s, c)
+    }
+
     /// x with its heading moved by a multiple of 2π to within π of ψ̄.
     #[inline]
     pub fn near(&self, x: &StateVector) -> StateVector {

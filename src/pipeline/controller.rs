@@ -55,6 +55,7 @@ impl Answering<'_> {
             estimate: StateVector::from(estimate.estimate),
             reference: StateVector::from(estimate.reference),
             applied_previous: InputVector::from(estimate.applied_previous),
+            disturbance: InputVector::from(estimate.disturbance),
         };
         let out = match self.controller.as_mut() {
             Some(c) => c.step(&input),

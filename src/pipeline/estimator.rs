@@ -71,6 +71,7 @@ impl Filtering<'_> {
             estimate: xhat.into(),
             applied_previous: s.applied,
             reference: self.reference,
+            disturbance: self.stage.disturbance().into(),
         })?;
         self.step_time.record(clock.elapsed_ns());
         self.next_tick = s.tick + 1;

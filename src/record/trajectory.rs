@@ -145,6 +145,8 @@ pub fn read_trajectory_file(path: &std::path::Path) -> Result<Vec<TrajectoryRow>
 
 /// What the controller saw at each recorded tick: x̂(k), the set-point and the applied
 /// τ(k−1) (zero before the first tick) — the inputs to replay a controller on a recording.
+/// The disturbance estimate d̂ is not recorded: it is zero here, so these are a run's inputs
+/// only with `estimator.disturbance = "none"` (replay refuses the others).
 pub fn controller_inputs(rows: &[TrajectoryRow], reference: &StateVector) -> Vec<ControlInput> {
     let mut previous = InputVector::zeros();
     rows.iter()
@@ -154,6 +156,7 @@ pub fn controller_inputs(rows: &[TrajectoryRow], reference: &StateVector) -> Vec
                 estimate: row.estimate,
                 reference: *reference,
                 applied_previous: previous,
+                disturbance: InputVector::zeros(),
             };
             previous = row.command;
             input

@@ -122,6 +122,7 @@ impl Controller for Nmpc {
             return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         let yaw_bias = self.bias.update(input);
+        self.problem.set_disturbance(&input.disturbance);
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
         self.initial_guess(input);
         let clock = Stopwatch::start();

@@ -85,6 +85,12 @@ impl TrackingResiduals {
         6 * settings.horizon.prediction + 3 * settings.horizon.control
     }
 
+    /// Sets the input-disturbance estimate d̂(k) the rollouts predict with (call before
+    /// [`Self::set_tick`], whose divergence bound depends on it).
+    pub fn set_disturbance(&mut self, disturbance: &InputVector) {
+        self.model = self.model.with_disturbance(disturbance);
+    }
+
     /// Sets x̂(k), x_ref, u(k−1) and the yaw-rate correction of the limited outputs
     /// ([`crate::control::YawRateBias`]) for the next solve.
     pub fn set_tick(
