@@ -117,32 +117,35 @@ fn the_steady_state_target_is_an_equilibrium_at_the_reference() {
     }
 }
 
-#[test]
-fn every_scheme_removes_a_constant_currents_offset() {
-    // Issue 13: (3, −2) N, sensors at σ = 1e-6, no random force, 300 ticks: below 1e-3 m and
-    // 1e-3 rad at the end with the disturbance model (measured 1e-6 to 2.3e-4 m), and the
-    // offset of today without it (measured 1.4–2.1 m: the `none` runs are the chapter's
-    // filters, bit for bit what they were).
-    for (name, scheme, config) in variants(&quiet_current(DisturbanceModel::Input)) {
+/// The plant of the mismatch study: −20 % mass, +20 % damping against the controllers' model.
+fn mismatched(mut c: Config) -> Config {
+    c.plant.mass_scale = 0.8;
+    c.plant.damping_scale = 1.2;
+    c
+}
+
+/// Issue 13: (3, −2) N, sensors at σ = 1e-6, no random force, 300 ticks: below 1e-3 m and
+/// 1e-3 rad at the end with the disturbance model, and the offset of today without it (the
+/// `none` runs are the chapter's filters, bit for bit what they were).
+fn assert_offset_free(plant: impl Fn(Config) -> Config, label: &str) {
+    for (name, scheme, config) in variants(&plant(quiet_current(DisturbanceModel::Input))) {
         let (_, closed_loop) = run_loop(&config, scheme, 1);
         let (position, heading) = errors(&config, closed_loop.vehicle().state());
-        assert!(position < 1e-3 && heading < 1e-3, "{name} with input: {position:e} m, {heading:e} rad");
+        assert!(position < 1e-3 && heading < 1e-3, "{name}, {label}, with input: {position:e} m, {heading:e} rad");
     }
-    for (name, scheme, config) in variants(&quiet_current(DisturbanceModel::None)) {
+    for (name, scheme, config) in variants(&plant(quiet_current(DisturbanceModel::None))) {
         let (_, closed_loop) = run_loop(&config, scheme, 1);
         let (position, _) = errors(&config, closed_loop.vehicle().state());
-        assert!(position > 0.5, "{name} without input: the offset is {position} m");
+        assert!(position > 0.5, "{name}, {label}, without input: the offset is {position} m");
     }
 }
 
-#[test]
-fn with_noise_every_scheme_stays_near_the_reference() {
-    // Issue 13: the filters and the default sensor noise (σ 0.05 m, 0.05 rad) and random
-    // force, the same current: the mean error over the last 50 of 300 ticks below 0.03 m and
-    // 0.02 rad, averaged over seeds 1–4 (one seed's is noise-dominated: single seeds measured
-    // up to 0.030 m and 0.022 rad).
+/// Issue 13: the filters and the default sensor noise (σ 0.05 m, 0.05 rad) and random force,
+/// the same current: the mean error over the last 50 of 300 ticks below 0.03 m and 0.02 rad,
+/// averaged over seeds 1–4 (a single seed's is noise-dominated).
+fn assert_near_with_noise(plant: impl Fn(Config) -> Config, label: &str) {
     const SEEDS: [u64; 4] = [1, 2, 3, 4];
-    for (name, scheme, config) in variants(&current(DisturbanceModel::Input)) {
+    for (name, scheme, config) in variants(&plant(current(DisturbanceModel::Input))) {
         let (mut position, mut heading) = (0.0, 0.0);
         for seed in SEEDS {
             let (rows, _) = run_loop(&config, scheme, seed);
@@ -152,6 +155,39 @@ fn with_noise_every_scheme_stays_near_the_reference() {
                 heading += h / (50.0 * SEEDS.len() as f64);
             }
         }
-        assert!(position < 0.03 && heading < 0.02, "{name}: mean {position} m, {heading} rad");
+        assert!(position < 0.03 && heading < 0.02, "{name}, {label}: mean {position} m, {heading} rad");
     }
+}
+
+#[test]
+fn every_scheme_removes_a_constant_currents_offset() {
+    // Measured: 1e-6 to 2.3e-4 m with input; 1.4–2.1 m without.
+    assert_offset_free(|c| c, "nominal plant");
+}
+
+#[test]
+fn every_scheme_removes_the_offset_of_a_mismatched_plant_too() {
+    // Measured: 4e-6 to 5.3e-4 m with input; 1.4–2.1 m without.
+    assert_offset_free(mismatched, "−20 % mass, +20 % damping");
+}
+
+#[test]
+fn with_noise_every_scheme_stays_near_the_reference() {
+    // Measured: seed means ≤ 0.022 m, 0.015 rad; single seeds up to 0.030 m, 0.022 rad.
+    assert_near_with_noise(|c| c, "nominal plant");
+}
+
+#[test]
+fn with_noise_every_scheme_stays_near_the_reference_of_a_mismatched_plant() {
+    // Measured: seed means ≤ 0.020 m, 0.016 rad; single seeds up to 0.026 m, 0.022 rad.
+    assert_near_with_noise(mismatched, "−20 % mass, +20 % damping");
+}
+
+#[test]
+fn the_mismatch_knobs_scale_the_simulated_vehicle_only() {
+    let config = mismatched(Config::default());
+    let (nominal, scaled) = (Config::default().plant_parameters(), config.plant_parameters());
+    assert_eq!(scaled.mass, nominal.mass * 0.8);
+    assert_eq!(scaled.damping, nominal.damping * 1.2);
+    assert_eq!(config.control_model(), Config::default().control_model(), "the controllers keep model.*");
 }

@@ -63,12 +63,13 @@ impl Config {
         InputLimits { lower: InputVector::from(self.plant.tau_min), upper: InputVector::from(self.plant.tau_max) }
     }
 
-    /// The simulated vehicle's parameters.
+    /// The simulated vehicle's parameters: `plant.mass` and `plant.damping` scaled by
+    /// `plant.mass_scale` and `plant.damping_scale` (exact at the default 1).
     pub fn plant_parameters(&self) -> PlantParameters {
         let p = &self.plant;
         PlantParameters {
-            mass: Matrix3::from_fn(|r, c| p.mass[r][c]),
-            damping: Matrix3::from_fn(|r, c| p.damping[r][c]),
+            mass: Matrix3::from_fn(|r, c| p.mass[r][c] * p.mass_scale),
+            damping: Matrix3::from_fn(|r, c| p.damping[r][c] * p.damping_scale),
             limits: self.input_limits(),
             substeps: p.substeps,
         }

@@ -89,6 +89,12 @@ pub struct PlantConfig {
     /// RK4 substeps per interval, 1 ≤ n ≤ 10⁴, with the step Ts/n ≤ 0.05 s and ≤ a tenth of
     /// the fastest time constant 1/ρ(M⁻¹D) ([`crate::config::validate::MAX_PLANT_STEP`]).
     pub substeps: usize,
+    /// The simulated vehicle's M is `mass_scale`·`mass` (the controllers' model keeps
+    /// `model.mass`): a mismatch knob for robustness studies, in [0.1, 10]
+    /// ([`crate::config::validate::PARAMETER_SCALE`]); 1 is the chapter's vehicle.
+    pub mass_scale: f64,
+    /// The simulated vehicle's D is `damping_scale`·`damping`, bounded as `mass_scale`.
+    pub damping_scale: f64,
 }
 
 impl Default for PlantConfig {
@@ -99,6 +105,8 @@ impl Default for PlantConfig {
             tau_min: [-400.0, -400.0, -100.0],
             tau_max: [400.0, 400.0, 100.0],
             substeps: 10,
+            mass_scale: 1.0,
+            damping_scale: 1.0,
         }
     }
 }

@@ -28,6 +28,9 @@ pub const MAX_PLANT_STEP: f64 = 0.05;
 /// constant 1/ρ(M⁻¹D) (4.7 s for the default vehicle): RK4's error on that mode is then
 /// ~(hλ)⁵/120 ≈ 1e-7 per step. It only binds for a stiffer vehicle than the default.
 pub const PLANT_STEP_FRACTION: f64 = 0.1;
+/// `plant.mass_scale` and `plant.damping_scale` in [0.1, 10]: a robustness study's mismatch
+/// is tens of percent; a vehicle 10× off its model is another vehicle.
+pub const PARAMETER_SCALE: [f64; 2] = [0.1, 10.0];
 /// `plant.substeps` ≤ 10⁴: ~1.3 ms of RK4 per tick (measured: 100 ticks of `auvctl sim` in
 /// 0.13 s), far below any tick.
 pub const MAX_PLANT_SUBSTEPS: usize = 10_000;
@@ -261,7 +264,15 @@ fn check_plant(k: &mut Checker, c: &Config) {
         format!("must be ≥ 0 so that zero thrust is admissible, got {:?}", p.tau_max)
     });
     k.count("plant.substeps", p.substeps as u64, MAX_PLANT_SUBSTEPS as u64, "~1.3 ms of RK4 per tick");
-    check_plant_step(k, c, &mass, &damping);
+    for (key, scale) in [("plant.mass_scale", p.mass_scale), ("plant.damping_scale", p.damping_scale)] {
+        k.finite(key, &[scale]);
+        k.check((PARAMETER_SCALE[0]..=PARAMETER_SCALE[1]).contains(&scale), key, || {
+            format!(
+                "must be in [0.1, 10] (a vehicle 10× off its model is another vehicle, not a mismatch), got {scale}"
+            )
+        });
+    }
+    check_plant_step(k, c, &(mass * p.mass_scale), &(damping * p.damping_scale));
 }
 
 /// `[disturbance]` and `[sensor]`: forces and noise.
