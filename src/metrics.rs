@@ -16,7 +16,7 @@ use crate::control::{Fallback, Scheme, SolveStatus};
 use crate::model::state::{PSI, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
 use crate::record::latency::LatencySummary;
-use crate::record::summary::{ErrorMetrics, FailureCounts, FallbackCounts, RunMetrics, RunSummary};
+use crate::record::summary::{ErrorMetrics, FailureCounts, FallbackCounts, PathMetrics, RunMetrics, RunSummary};
 
 /// Ticks per status other than `solved`.
 fn failure_counts(rows: &[TrajectoryRow]) -> FailureCounts {
@@ -68,6 +68,11 @@ fn errors(rows: &[TrajectoryRow], ts: f64, other: impl Fn(&TrajectoryRow) -> Sta
 
 /// Metrics of the recorded ticks for the set-point `reference` and interval `ts` (s).
 pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> RunMetrics {
+    run_metrics_along(rows, &crate::control::ReferencePath::new(*reference, false, ts), ts)
+}
+
+/// [`run_metrics`] against a reference that may move (x_ref(k) for row k).
+pub fn run_metrics_along(rows: &[TrajectoryRow], reference: &crate::control::ReferencePath, ts: f64) -> RunMetrics {
     let k = rows.len().max(1) as f64;
     let mut control_cost = [0.0; 3];
     for row in rows {
@@ -76,7 +81,7 @@ pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> 
         }
     }
     RunMetrics {
-        tracking: errors(rows, ts, |_| *reference),
+        tracking: errors(rows, ts, |row| reference.at(row.tick)),
         estimation: errors(rows, ts, |r| r.estimate),
         control_cost,
         control_cost_total: control_cost.iter().sum(),
@@ -86,6 +91,25 @@ pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> 
         failed: failure_counts(rows),
         fallbacks: fallback_counts(rows),
     }
+}
+
+/// [`PathMetrics`] of the recorded ticks along `reference`.
+pub fn path_metrics(rows: &[TrajectoryRow], reference: &crate::control::ReferencePath) -> PathMetrics {
+    let mut m = PathMetrics::default();
+    let k = rows.len().max(1) as f64;
+    for row in rows {
+        let r = reference.at(row.tick);
+        let (s, c) = r[PSI].sin_cos();
+        let cross = -s * (row.state[0] - r[0]) + c * (row.state[1] - r[1]);
+        let heading = wrap_angle(row.state[PSI] - r[PSI]);
+        m.cross_track_rms += cross * cross / k;
+        m.heading_rms += heading * heading / k;
+        m.cross_track_max = m.cross_track_max.max(cross.abs());
+        m.heading_max = m.heading_max.max(heading.abs());
+    }
+    m.cross_track_rms = m.cross_track_rms.sqrt();
+    m.heading_rms = m.heading_rms.sqrt();
+    m
 }
 
 /// The summary of one closed loop of `scheme` (seed `seed`, configuration `config`) from its
@@ -100,7 +124,8 @@ pub fn run_summary(
     final_state: &StateVector,
     (compute_ns, solve_ns): (&[u64], &[u64]),
 ) -> RunSummary {
-    let reference = config.reference();
+    let path = config.reference_path();
+    let reference = path.at(rows.last().map_or(0, |row| row.tick + 1));
     let final_error = crate::model::state_difference(final_state, &reference);
     let (horizon, control_horizon) = (config.mpc.horizon, config.mpc.control_horizon);
     RunSummary {
@@ -113,12 +138,13 @@ pub fn run_summary(
         control_horizon,
         neurons: (scheme == Scheme::Rnn).then(|| config.rnn_settings().layout.dimensions(horizon, control_horizon).1),
         final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
-        metrics: run_metrics(rows, &reference, config.scenario.ts),
+        metrics: run_metrics_along(rows, &path, config.scenario.ts),
         compute_us: LatencySummary::from_nanoseconds(compute_ns),
         solve_us: LatencySummary::from_nanoseconds(solve_ns),
         pipeline: None,
         swaps: None,
         missed_ticks: None,
+        path: path.is_moving().then(|| path_metrics(rows, &path)),
     }
 }
 

@@ -16,7 +16,7 @@ use crate::control::fallback::{decode_status, status_code, status_name};
 use crate::control::{ControlInput, Controller, Scheme};
 use crate::record::events::{controller_schemes, read_events};
 use crate::record::run_log::{RunLog, read_run_log_file};
-use crate::record::{FormatError, RecordError, controller_inputs, file_error, read_timing};
+use crate::record::{FormatError, RecordError, controller_inputs_along, file_error, read_timing};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -141,7 +141,7 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
         .map(|t| t.row())
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| RecordError::Format(FormatError { file: Some(log_path.clone()), ..e }))?;
-    let inputs = controller_inputs(&rows, &config.reference());
+    let inputs = controller_inputs_along(&rows, &config.reference_path());
 
     if let Some(scheme) = options.scheme {
         return counterfactual(dir, &config, &log, &inputs, scheme, options);

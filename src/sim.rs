@@ -211,7 +211,7 @@ pub struct ClosedLoop {
     estimation: EstimationStage,
     controllers: Vec<(u32, AnyController)>,
     schedule: Vec<(u64, u32)>,
-    reference: StateVector,
+    reference: crate::control::ReferencePath,
     ticks: u64,
 }
 
@@ -239,7 +239,7 @@ impl ClosedLoop {
             estimation: EstimationStage::new(config, config.filter_choice(controllers[0].1), seed),
             controllers: controllers.iter().map(|&(id, scheme)| (id, config.controller(scheme))).collect(),
             schedule: schedule.to_vec(),
-            reference: config.reference(),
+            reference: config.reference_path(),
             ticks: config.scenario.ticks,
         }
     }
@@ -277,7 +277,13 @@ impl ClosedLoop {
         let previous = *self.vehicle.applied();
         let estimate = self.estimation.estimate(&state, &previous);
         let disturbance = self.estimation.disturbance();
-        let input = ControlInput { tick, estimate, reference: self.reference, applied_previous: previous, disturbance };
+        let input = ControlInput {
+            tick,
+            estimate,
+            reference: self.reference.at(tick),
+            applied_previous: previous,
+            disturbance,
+        };
         let active = self.active_at(tick);
         let mut chosen = None;
         for (id, controller) in &mut self.controllers {

@@ -116,7 +116,8 @@ fn the_chapters_reading_allocates_nothing_either() {
 fn the_disturbance_augmented_filters_and_their_controllers_allocate_nothing_either() {
     // `estimator.disturbance = "input"` under a constant current: the 9-state KF/EKF (every
     // Jacobian, the fixed model's linear KF), every scheme predicting with d̂, and the
-    // fallbacks' disturbed rollouts and brake (a one-step network, a two-iteration QP).
+    // fallbacks' disturbed rollouts and brake (a one-step network, a two-iteration QP); the
+    // line and circle references carried over the horizon.
     let mut base = Config::default();
     base.estimator.disturbance = auvmpc::config::DisturbanceModel::Input;
     base.disturbance.drift_initial = [3.0, -2.0];
@@ -134,6 +135,12 @@ fn the_disturbance_augmented_filters_and_their_controllers_allocate_nothing_eith
     fixed.lmpc.model = auvmpc::config::LinearModelChoice::Fixed;
     fixed.lmpc.operating_point = auvmpc::config::OperatingPoint::Setpoint;
     configs.push(fixed);
+    let mut line = base.clone();
+    line.scenario.reference = auvmpc::config::ReferenceKind::Line;
+    configs.push(line);
+    let mut circle = base.clone();
+    circle.scenario.reference = auvmpc::config::ReferenceKind::Circle;
+    configs.push(circle);
     let mut forced = base.clone();
     forced.rnn.max_iterations = 1;
     forced.qp.max_iterations = 2;

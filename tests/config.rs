@@ -50,6 +50,20 @@ fn bad_values_are_reported_with_file_line_and_key() {
             "estimator.disturbance",
             "scenario.setpoint_velocity",
         ),
+        ("[scenario]\nreference = \"spiral\"\n", "bad.toml:2:", "scenario.reference", "unknown variant"),
+        (
+            "[scenario]\nreference = \"line\"\nsetpoint_velocity = [0.5, 0, 0]\n",
+            "bad.toml:2:",
+            "scenario.reference",
+            "setpoint_velocity",
+        ),
+        ("[scenario]\nreference_radius = 0.0\n", "bad.toml:2:", "scenario.reference_radius", "> 0"),
+        (
+            "[scenario]\nreference = \"circle\"\nreference_speed = 4.0\nreference_radius = 1.0\n",
+            "bad.toml:4:",
+            "scenario.reference_radius",
+            "≤ π rad/s",
+        ),
         (
             "[estimator]\ndisturbance_noise_std = [0.1, -1, 0.1]\n",
             "bad.toml:2:",
@@ -172,6 +186,20 @@ pub fn bounds() -> Vec<Bound> {
             true,
         ),
         b("plant.substeps", &[s("plant.substeps=10000")], &[s("plant.substeps=10001")], "≤ 10000", true),
+        b(
+            "scenario.reference_speed",
+            &[s("scenario.reference_speed=10")],
+            &[format!("scenario.reference_speed={}", up(10.0))],
+            "10.0",
+            true,
+        ),
+        b(
+            "scenario.reference_radius",
+            &[s("scenario.reference_radius=10000")],
+            &[format!("scenario.reference_radius={}", up(10_000.0))],
+            "10000",
+            true,
+        ),
         b(
             "plant.mass_scale",
             &[s("plant.mass_scale=10")],

@@ -3,7 +3,7 @@
 //! a constant current's offset in closed loop (issue 13's "What must hold").
 
 use crate::util::run_loop;
-use auvmpc::config::{Config, DisturbanceModel, LinearModelChoice, OperatingPoint};
+use auvmpc::config::{Config, DisturbanceModel, LinearModelChoice, OperatingPoint, ReferenceKind};
 use auvmpc::control::{Scheme, SteadyTarget};
 use auvmpc::estimate::augmented::disturbance_matrix;
 use auvmpc::model::state::state_from_parts;
@@ -190,4 +190,73 @@ fn the_mismatch_knobs_scale_the_simulated_vehicle_only() {
     assert_eq!(scaled.mass, nominal.mass * 0.8);
     assert_eq!(scaled.damping, nominal.damping * 1.2);
     assert_eq!(config.control_model(), Config::default().control_model(), "the controllers keep model.*");
+}
+
+#[test]
+fn the_reference_ahead_is_the_kinematics_integrated() {
+    // Closed form against 20 000 RK4 steps of η̇ = R(ψ)ν with ν held (error ~h⁴, < 1e-12 here),
+    // for a line, a turn, a turn with sway, and a set-point (exactly itself).
+    let starts = [
+        state_from_parts([2.4, 2.0, 0.8], [0.5, 0.0, 0.0]),
+        state_from_parts([2.4, 2.0, 0.8], [0.5, 0.0, 0.1]),
+        state_from_parts([-1.0, 3.0, -2.9], [1.2, -0.3, -0.7]),
+    ];
+    let kinematics = |x: &StateVector| {
+        let (s, c) = x[2].sin_cos();
+        state_from_parts([x[3] * c - x[4] * s, x[3] * s + x[4] * c, x[5]], [0.0; 3])
+    };
+    for start in starts {
+        let t = 7.3;
+        let numeric = auvmpc::model::rk4::rk4_integrate(kinematics, &start, t, 20_000);
+        let closed = auvmpc::model::state::reference_ahead(&start, t);
+        assert!((closed - numeric).amax() < 1e-10, "{start}: {closed} vs {numeric}");
+    }
+    let setpoint = Config::default().reference();
+    assert_eq!(auvmpc::model::state::reference_ahead(&setpoint, 5.0), setpoint);
+}
+
+/// The line of issue 13: 0.5 m/s from the set-point along its heading, the (3, −2) N current,
+/// the default noise, 300 ticks.
+fn line(disturbance: DisturbanceModel) -> Config {
+    let mut c = current(disturbance);
+    c.scenario.reference = ReferenceKind::Line;
+    c.scenario.reference_speed = 0.5;
+    c
+}
+
+#[test]
+fn on_a_line_every_scheme_holds_the_cross_track_error_with_input() {
+    // Issue 13: steady cross-track error below 0.05 m with input — its RMS over the last 50
+    // of 300 ticks, each of seeds 1–4 (measured 0.023–0.048 m); without input the current pushes
+    // the vehicle off the line by more than 0.5 m (measured 1.29–1.39 m).
+    for scheme in Scheme::ALL {
+        for seed in [1, 2, 3, 4] {
+            let config = line(DisturbanceModel::Input);
+            let (rows, _) = run_loop(&config, scheme, seed);
+            let steady = auvmpc::metrics::path_metrics(&rows[rows.len() - 50..], &config.reference_path());
+            assert!(steady.cross_track_rms < 0.05, "{scheme}, seed {seed}: {steady:?}");
+        }
+        let config = line(DisturbanceModel::None);
+        let (rows, _) = run_loop(&config, scheme, 1);
+        let steady = auvmpc::metrics::path_metrics(&rows[rows.len() - 50..], &config.reference_path());
+        assert!(steady.cross_track_rms > 0.5, "{scheme} without input: {steady:?}");
+    }
+}
+
+#[test]
+fn a_moving_reference_reaches_the_summary_and_a_set_point_does_not() {
+    let config = line(DisturbanceModel::Input);
+    let (rows, closed_loop) = run_loop(&config, Scheme::Nmpc, 1);
+    let summary =
+        auvmpc::metrics::run_summary(&config, Scheme::Nmpc, 1, &rows, closed_loop.vehicle().state(), (&[1], &[1]));
+    let path = summary.path.expect("a line has path metrics");
+    assert_eq!(path, auvmpc::metrics::path_metrics(&rows, &config.reference_path()));
+    // The final error is against where the line's reference is at the end, 0.5 m/s × 60 s on.
+    assert!(summary.final_error[0] < 0.1 && summary.final_error[1] < 0.1, "{:?}", summary.final_error);
+    let setpoint = Config::default();
+    let (rows, closed_loop) = run_loop(&setpoint, Scheme::Nmpc, 1);
+    let summary =
+        auvmpc::metrics::run_summary(&setpoint, Scheme::Nmpc, 1, &rows, closed_loop.vehicle().state(), (&[1], &[1]));
+    assert!(summary.path.is_none());
+    assert!(!serde_json::to_string(&summary).unwrap().contains("cross_track"), "set-point summaries are unchanged");
 }

@@ -32,8 +32,16 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
     // whose cap of 2 fails whenever more rows are active: the shifted plan or the brake), so
     // that the fallback levels travel through the wire code and the plant's record too.
     let forced = ["--set", "rnn.max_iterations=1", "--set", "qp.max_iterations=2", "--set", "mpc.yaw_rate_max=0.05"];
-    // The disturbance model under a current: d̂ travels in the Estimate sample.
-    let input = ["--set", "estimator.disturbance=\"input\"", "--set", "disturbance.drift_initial=[3.0,-2.0]"];
+    // The disturbance model under a current, along a line: d̂ and the moving x_ref(k) travel
+    // in the Estimate sample.
+    let input = [
+        "--set",
+        "estimator.disturbance=\"input\"",
+        "--set",
+        "disturbance.drift_initial=[3.0,-2.0]",
+        "--set",
+        "scenario.reference=\"line\"",
+    ];
     let cases: [(&str, &[&str]); 6] =
         [("lmpc", &[]), ("nmpc", &[]), ("rnn", &[]), ("qp", &[]), ("rnn", &forced), ("nmpc", &input)];
     for (i, (scheme, extra)) in cases.into_iter().enumerate() {

@@ -12,7 +12,7 @@ pub use schema::*;
 use crate::control::nmpc::{LmSettings, NmpcSettings};
 use crate::control::qp::{ActiveSetSettings, SoftPenalty};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
-use crate::control::{AnyController, LinearPrediction, MpcSettings, Scheme, YawRateConstraint};
+use crate::control::{AnyController, LinearPrediction, MpcSettings, ReferencePath, Scheme, YawRateConstraint};
 use crate::estimate::{AugmentedFilter, DisturbanceSettings, Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
@@ -53,9 +53,21 @@ impl Config {
         state_from_parts(self.scenario.initial_position, self.scenario.initial_velocity)
     }
 
-    /// The set-point x_ref = (η_d, ν_d).
+    /// The set-point x_ref = (η_d, ν_d); for a moving reference (`scenario.reference` = line or
+    /// circle) its state at t = 0, with the reference's own velocity.
     pub fn reference(&self) -> StateVector {
-        state_from_parts(self.scenario.setpoint_position, self.scenario.setpoint_velocity)
+        let s = &self.scenario;
+        let velocity = match s.reference {
+            ReferenceKind::Setpoint => s.setpoint_velocity,
+            ReferenceKind::Line => [s.reference_speed, 0.0, 0.0],
+            ReferenceKind::Circle => [s.reference_speed, 0.0, s.reference_speed / s.reference_radius],
+        };
+        state_from_parts(s.setpoint_position, velocity)
+    }
+
+    /// The reference as a function of the tick.
+    pub fn reference_path(&self) -> ReferencePath {
+        ReferencePath::new(self.reference(), self.scenario.reference != ReferenceKind::Setpoint, self.scenario.ts)
     }
 
     /// Actuator limits.
@@ -105,6 +117,7 @@ impl Config {
             brake_time_constant: self.mpc.brake_time_constant,
             discretization: self.model.discretization,
             substeps: self.model.substeps,
+            moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
         }
     }
 

@@ -59,6 +59,28 @@ pub struct ScenarioConfig {
     pub setpoint_position: [f64; 3],
     /// ν_d = (u m/s, v m/s, r rad/s) at the set-point; bounded as ν₀.
     pub setpoint_velocity: [f64; 3],
+    /// `setpoint` | `line` | `circle`: a line starts at the set-point pose and runs along its
+    /// heading at `reference_speed`; a circle starts there tangentially, counter-clockwise, of
+    /// radius `reference_radius` (both need `setpoint_velocity` = 0; the reference's velocity
+    /// is (speed, 0, 0) or (speed, 0, speed/radius)).
+    pub reference: ReferenceKind,
+    /// The moving reference's speed (m/s), in [0, 10].
+    pub reference_speed: f64,
+    /// The circle's radius (m), in (0, 10 km], with speed/radius ≤ π rad/s.
+    pub reference_radius: f64,
+}
+
+/// What the vehicle tracks (`scenario.reference`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceKind {
+    /// The set-point (η_d, ν_d), held (the chapter's).
+    #[default]
+    Setpoint,
+    /// A straight line at constant speed.
+    Line,
+    /// A circle at constant speed.
+    Circle,
 }
 
 impl Default for ScenarioConfig {
@@ -70,6 +92,9 @@ impl Default for ScenarioConfig {
             initial_velocity: [0.0; 3],
             setpoint_position: [2.4, 2.0, PI / 4.0],
             setpoint_velocity: [0.0; 3],
+            reference: ReferenceKind::Setpoint,
+            reference_speed: 0.5,
+            reference_radius: 5.0,
         }
     }
 }

@@ -4,7 +4,7 @@
 //! Each bound is a constant here, documented with its key in [`super::schema`] and the
 //! README's Configuration table, and each refusal says the bound and why.
 
-use super::schema::{Config, DisturbanceModel, FilterChoice};
+use super::schema::{Config, DisturbanceModel, FilterChoice, ReferenceKind};
 use nalgebra::Matrix3;
 use std::f64::consts::PI;
 
@@ -232,6 +232,24 @@ fn check_scenario(k: &mut Checker, c: &Config) {
     k.magnitudes("scenario.initial_velocity", &s.initial_velocity, &MAX_VELOCITY, why_velocity);
     k.magnitudes("scenario.setpoint_position", &s.setpoint_position, &position, why_position);
     k.magnitudes("scenario.setpoint_velocity", &s.setpoint_velocity, &MAX_VELOCITY, why_velocity);
+    k.non_negative("scenario.reference_speed", &[s.reference_speed]);
+    k.magnitudes("scenario.reference_speed", &[s.reference_speed], &MAX_VELOCITY[..1], why_velocity);
+    k.positive("scenario.reference_radius", &[s.reference_radius]);
+    k.magnitudes("scenario.reference_radius", &[s.reference_radius], &[MAX_POSITION], why_position);
+    if s.reference != ReferenceKind::Setpoint {
+        k.check_related(
+            s.setpoint_velocity.iter().all(|&v| v == 0.0),
+            "scenario.reference",
+            "scenario.setpoint_velocity",
+            || "a line or circle moves with its own velocity (scenario.reference_speed): set scenario.setpoint_velocity = [0, 0, 0]".into(),
+        );
+    }
+    if s.reference == ReferenceKind::Circle {
+        let rate = s.reference_speed / s.reference_radius;
+        k.check_related(rate <= MAX_VELOCITY[2], "scenario.reference_radius", "scenario.reference_speed", || {
+            format!("the circle's yaw rate speed/radius = {rate} rad/s must be ≤ π rad/s (the velocity bound): enlarge the radius")
+        });
+    }
 }
 
 /// `[plant]`: the vehicle's matrices, limits and integration step.

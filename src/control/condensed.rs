@@ -174,8 +174,10 @@ impl CondensedProblem {
         let tau_max = InputVector::from_fn(|i, _| l.lower[i].abs().max(l.upper[i].abs()));
         let bound = 1.5 * self.model.kinetic_bound(self.model.kinetic_norm(&input.estimate), &tau_max);
         self.valid = self.free_response.iter().all(|x| self.model.kinetic_norm(x) <= bound);
-        let reference = reference_near(&input.reference, &input.estimate);
+        let fixed = reference_near(&input.reference, &input.estimate);
         for (i, x) in self.free_response.iter().enumerate() {
+            let reference =
+                if self.settings.moving_reference { self.settings.reference_for_step(input, i + 1) } else { fixed };
             for j in 0..6 {
                 self.tracking_error[6 * i + j] = reference[j] - x[j];
             }

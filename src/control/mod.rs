@@ -204,6 +204,33 @@ impl SteadyTarget {
     }
 }
 
+/// The reference x_ref(k) of every tick: a set-point held, or (`moving`) the start state
+/// carried along by its own velocity ([`crate::model::state::reference_ahead`]), which is
+/// also how the controllers extend x_ref(k) over their horizon.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferencePath {
+    start: StateVector,
+    moving: bool,
+    ts: f64,
+}
+
+impl ReferencePath {
+    /// The path from x_ref(0) = `start`, sampled every `ts` seconds.
+    pub fn new(start: StateVector, moving: bool, ts: f64) -> Self {
+        Self { start, moving, ts }
+    }
+
+    /// x_ref(k).
+    pub fn at(&self, tick: u64) -> StateVector {
+        if self.moving { crate::model::state::reference_ahead(&self.start, tick as f64 * self.ts) } else { self.start }
+    }
+
+    /// True for a line or circle.
+    pub fn is_moving(&self) -> bool {
+        self.moving
+    }
+}
+
 /// What a controller answers at tick k.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlOutput {
@@ -258,6 +285,23 @@ pub struct MpcSettings {
     pub discretization: Discretization,
     /// RK4 substeps per interval of the controller model.
     pub substeps: usize,
+    /// The reference moves (`scenario.reference` = line or circle): the prediction of x(k+i)
+    /// is compared with the reference i intervals on, [`crate::model::state::reference_ahead`]
+    /// of x_ref(k), not with x_ref(k) itself.
+    pub moving_reference: bool,
+}
+
+impl MpcSettings {
+    /// The reference for the prediction of x(k + i), on the heading branch nearest x̂(k).
+    #[inline]
+    pub fn reference_for_step(&self, input: &ControlInput, i: usize) -> StateVector {
+        if self.moving_reference {
+            let ahead = crate::model::state::reference_ahead(&input.reference, i as f64 * self.ts);
+            crate::model::state::reference_near(&ahead, &input.estimate)
+        } else {
+            crate::model::state::reference_near(&input.reference, &input.estimate)
+        }
+    }
 }
 
 /// How the yaw-rate limit |r_i| ≤ r_max over the prediction enters the optimizers.

@@ -56,6 +56,34 @@ pub fn reference_near(reference: &StateVector, current: &StateVector) -> StateVe
     r
 }
 
+/// The reference `t` seconds on: the pose moved by the kinematics η̇ = R(ψ)ν with the
+/// reference's own body velocity ν held — a straight line at r = 0, a circle of radius
+/// √(u² + v²)/|r| otherwise, in closed form:
+///   ψ(t) = ψ + r t,  x(t) = x + [u (sin ψ(t) − sin ψ) + v (cos ψ(t) − cos ψ)] / r,
+///   y(t) = y − [u (cos ψ(t) − cos ψ) − v (sin ψ(t) − sin ψ)] / r.
+/// The heading is not wrapped (a moving reference's heading is continuous; compare it with
+/// [`reference_near`]). A reference at rest stays where it is, bit for bit.
+pub fn reference_ahead(reference: &StateVector, t: f64) -> StateVector {
+    let (u, v, r) = (reference[U], reference[V], reference[R]);
+    if u == 0.0 && v == 0.0 && r == 0.0 {
+        return *reference;
+    }
+    let psi = reference[PSI];
+    let (s0, c0) = psi.sin_cos();
+    let mut ahead = *reference;
+    // r t below ~1e-9 rad: the arc is a line to within (rt)²·|ν|t, far below rounding.
+    if (r * t).abs() < 1e-9 {
+        ahead[X] += t * (u * c0 - v * s0);
+        ahead[Y] += t * (u * s0 + v * c0);
+    } else {
+        let (s1, c1) = (psi + r * t).sin_cos();
+        ahead[X] += (u * (s1 - s0) + v * (c1 - c0)) / r;
+        ahead[Y] += (-u * (c1 - c0) + v * (s1 - s0)) / r;
+    }
+    ahead[PSI] = psi + r * t;
+    ahead
+}
+
 /// The rotation R(ψ) from body to earth frame for the planar motion (Fossen 2011, eq. 2.59
 /// restricted to yaw): η̇ = R(ψ) ν.
 pub fn rotation(psi: f64) -> Matrix3<f64> {

@@ -24,7 +24,7 @@ pub struct EstimatorReport {
 struct Filtering<'a> {
     stage: EstimationStage,
     filter_code: u32,
-    reference: [f64; 6],
+    reference: crate::control::ReferencePath,
     estimate_out: &'a Outbox<Estimate>,
     step_time: LatencyRecorder,
     next_tick: u64,
@@ -70,7 +70,7 @@ impl Filtering<'_> {
             tick: s.tick,
             estimate: xhat.into(),
             applied_previous: s.applied,
-            reference: self.reference,
+            reference: self.reference.at(s.tick).into(),
             disturbance: self.stage.disturbance().into(),
         })?;
         self.step_time.record(clock.elapsed_ns());
@@ -93,7 +93,7 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
     let mut filtering = Filtering {
         stage: EstimationStage::new(&plan.config, plan.filter, plan.seed),
         filter_code: plan.filter.code(),
-        reference: plan.config.reference().into(),
+        reference: plan.config.reference_path(),
         estimate_out: &estimate_out,
         step_time: role.recorder("estimator")?,
         next_tick: 0,

@@ -17,7 +17,8 @@ pub mod trajectory;
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
 pub use trajectory::{
-    TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, read_trajectory, read_trajectory_file,
+    TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, controller_inputs_along, read_trajectory,
+    read_trajectory_file,
 };
 
 /// A file that could not be read, written or created, and why.

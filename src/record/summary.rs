@@ -113,6 +113,10 @@ pub struct RunSummary {
     /// Ticks without a valid command in time, τ held (pipeline runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub missed_ticks: Option<u64>,
+    /// Errors along a moving reference (`scenario.reference` = line or circle; absent for a
+    /// set-point).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathMetrics>,
 }
 
 /// Per-controller latency of a pipeline run, from its HDR histograms (µs).
@@ -163,6 +167,22 @@ fn row(f: &mut fmt::Formatter<'_>, label: &str, v: &[f64; 3]) -> fmt::Result {
     writeln!(f, "  {label:<26}{:>13.4e}{:>13.4e}{:>13.4e}", v[0], v[1], v[2])
 }
 
+/// Tracking errors along a moving reference, over every recorded tick k against x_ref(k):
+/// the cross-track error is the position error perpendicular to the reference's course χ_ref
+/// = ψ_ref (its sway is 0), e_ct = −sin χ_ref (x − x_ref) + cos χ_ref (y − y_ref) — for a line
+/// the distance to it, for a circle the radial error to first order.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct PathMetrics {
+    /// RMS of e_ct (m).
+    pub cross_track_rms: f64,
+    /// max |e_ct| (m).
+    pub cross_track_max: f64,
+    /// RMS of the wrapped heading error ψ − ψ_ref (rad).
+    pub heading_rms: f64,
+    /// max |ψ − ψ_ref| (rad).
+    pub heading_max: f64,
+}
+
 impl fmt::Display for RunSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let m = &self.metrics;
@@ -184,6 +204,13 @@ impl fmt::Display for RunSummary {
         row(f, "MSE, estimation x - xhat", &m.estimation.mse)?;
         row(f, "e_ss, tracking", &m.tracking.steady_state)?;
         row(f, "e_ss, estimation", &m.estimation.steady_state)?;
+        if let Some(p) = &self.path {
+            writeln!(
+                f,
+                "  along the path          cross-track RMS {:.4e} m, max {:.4e} m; heading RMS {:.4e} rad, max {:.4e} rad",
+                p.cross_track_rms, p.cross_track_max, p.heading_rms, p.heading_max
+            )?;
+        }
         writeln!(
             f,
             "  control cost J_c        X {:.4e}  Y {:.4e}  N {:.4e}  total {:.4e}",

@@ -148,13 +148,18 @@ pub fn read_trajectory_file(path: &std::path::Path) -> Result<Vec<TrajectoryRow>
 /// The disturbance estimate d̂ is not recorded: it is zero here, so these are a run's inputs
 /// only with `estimator.disturbance = "none"` (replay refuses the others).
 pub fn controller_inputs(rows: &[TrajectoryRow], reference: &StateVector) -> Vec<ControlInput> {
+    controller_inputs_along(rows, &crate::control::ReferencePath::new(*reference, false, 0.0))
+}
+
+/// [`controller_inputs`] for a reference that may move: x_ref(k) at row k.
+pub fn controller_inputs_along(rows: &[TrajectoryRow], reference: &crate::control::ReferencePath) -> Vec<ControlInput> {
     let mut previous = InputVector::zeros();
     rows.iter()
         .map(|row| {
             let input = ControlInput {
                 tick: row.tick,
                 estimate: row.estimate,
-                reference: *reference,
+                reference: reference.at(row.tick),
                 applied_previous: previous,
                 disturbance: InputVector::zeros(),
             };

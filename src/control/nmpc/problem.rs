@@ -43,6 +43,8 @@ pub struct TrackingResiduals {
     jacobian_method: JacobianMethod,
     estimate: StateVector,
     reference: StateVector,
+    /// With a moving reference, the reference of each predicted state x_1 … x_N.
+    references: Vec<StateVector>,
     applied_previous: InputVector,
     yaw_bias: f64,
     /// 1.5× the model's kinetic bound from x̂ ([`ControlModel::kinetic_bound`]): a rollout past
@@ -70,6 +72,7 @@ impl TrackingResiduals {
             jacobian_method,
             estimate: StateVector::zeros(),
             reference: StateVector::zeros(),
+            references: vec![StateVector::zeros(); settings.horizon.prediction],
             applied_previous: InputVector::zeros(),
             yaw_bias: 0.0,
             divergence: f64::INFINITY,
@@ -102,6 +105,12 @@ impl TrackingResiduals {
     ) {
         self.estimate = estimate;
         self.reference = reference_near(&reference, &estimate);
+        if self.settings.moving_reference {
+            for (i, slot) in self.references.iter_mut().enumerate() {
+                let ahead = crate::model::state::reference_ahead(&reference, (i + 1) as f64 * self.settings.ts);
+                *slot = reference_near(&ahead, &estimate);
+            }
+        }
         self.applied_previous = applied_previous;
         self.yaw_bias = yaw_bias;
         let l = &self.settings.limits;
@@ -132,8 +141,9 @@ impl TrackingResiduals {
 
     /// The 6 tracking rows of the state x_i (i ≥ 1).
     fn write_state_rows(&self, i: usize, x: &StateVector, r: &mut DVector<f64>) {
+        let reference = if self.settings.moving_reference { &self.references[i - 1] } else { &self.reference };
         for j in 0..6 {
-            let e = x[j] - self.reference[j];
+            let e = x[j] - reference[j];
             r[6 * (i - 1) + j] = self.sqrt_state_weight[j] * e;
         }
     }
