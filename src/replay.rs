@@ -16,7 +16,7 @@ use crate::control::fallback::{decode_status, status_code, status_name};
 use crate::control::{ControlInput, Controller, Scheme};
 use crate::record::events::{controller_schemes, read_events};
 use crate::record::run_log::{RunLog, read_run_log_file};
-use crate::record::{FormatError, RecordError, controller_inputs, file_error, read_timing};
+use crate::record::{FormatError, RecordError, controller_inputs_along, file_error, read_timing};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -33,6 +33,9 @@ pub enum ReplayError {
     /// The run's configuration, or a `--set` override, is bad.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The run cannot be replayed (the message says why).
+    #[error("{0}")]
+    Unsupported(String),
     /// The controller id never ran in this run.
     #[error("controller {id} never ran in {dir}; its controllers: {known}")]
     UnknownController {
@@ -124,6 +127,12 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
         )));
     }
     let config = crate::config::load(Some(&config_path), &options.overrides)?.config;
+    if config.estimator.disturbance == crate::config::DisturbanceModel::Input {
+        return Err(ReplayError::Unsupported(format!(
+            "{}: estimator.disturbance = \"input\": the controllers predicted with the disturbance estimate d̂, which run.log does not record, so a replay could not reproduce them",
+            config_path.display()
+        )));
+    }
     let log_path = dir.join("run.log");
     let log = read_run_log_file(&log_path)?;
     let rows = log
@@ -132,7 +141,7 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
         .map(|t| t.row())
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| RecordError::Format(FormatError { file: Some(log_path.clone()), ..e }))?;
-    let inputs = controller_inputs(&rows, &config.reference());
+    let inputs = controller_inputs_along(&rows, &config.reference_path());
 
     if let Some(scheme) = options.scheme {
         return counterfactual(dir, &config, &log, &inputs, scheme, options);

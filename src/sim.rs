@@ -168,6 +168,12 @@ impl EstimationStage {
         }
     }
 
+    /// d̂(k), the filter's input-disturbance estimate after the last [`Self::estimate`] (zero
+    /// unless `estimator.disturbance = "input"`).
+    pub fn disturbance(&self) -> InputVector {
+        self.estimator.disturbance()
+    }
+
     /// x̂(k) from the true x(k) (measured here) and τ(k−1). Check it with [`check_estimate`].
     pub fn estimate(&mut self, truth: &StateVector, applied_previous: &InputVector) -> StateVector {
         let y = self.sensor.measure(truth);
@@ -205,7 +211,7 @@ pub struct ClosedLoop {
     estimation: EstimationStage,
     controllers: Vec<(u32, AnyController)>,
     schedule: Vec<(u64, u32)>,
-    reference: StateVector,
+    reference: crate::control::ReferencePath,
     ticks: u64,
 }
 
@@ -233,7 +239,7 @@ impl ClosedLoop {
             estimation: EstimationStage::new(config, config.filter_choice(controllers[0].1), seed),
             controllers: controllers.iter().map(|&(id, scheme)| (id, config.controller(scheme))).collect(),
             schedule: schedule.to_vec(),
-            reference: config.reference(),
+            reference: config.reference_path(),
             ticks: config.scenario.ticks,
         }
     }
@@ -270,7 +276,14 @@ impl ClosedLoop {
         let state = *self.vehicle.state();
         let previous = *self.vehicle.applied();
         let estimate = self.estimation.estimate(&state, &previous);
-        let input = ControlInput { tick, estimate, reference: self.reference, applied_previous: previous };
+        let disturbance = self.estimation.disturbance();
+        let input = ControlInput {
+            tick,
+            estimate,
+            reference: self.reference.at(tick),
+            applied_previous: previous,
+            disturbance,
+        };
         let active = self.active_at(tick);
         let mut chosen = None;
         for (id, controller) in &mut self.controllers {

@@ -42,6 +42,40 @@ fn bad_values_are_reported_with_file_line_and_key() {
         ("[rnn]\nyaw_rate_rows = 12\n", "bad.toml:2:", "rnn.yaw_rate_rows", "≤ mpc.horizon"),
         ("colour = 1\n", "bad.toml:1:", "colour", "unknown field"),
         ("[mpc\nhorizon = 3\n", "bad.toml:1:", "", "expected"),
+        ("[estimator]\ndisturbance = \"output\"\n", "bad.toml:2:", "estimator.disturbance", "unknown variant"),
+        ("[estimator]\nfilter = \"truth\"\ndisturbance = \"input\"\n", "bad.toml:3:", "estimator.disturbance", "truth"),
+        (
+            "[scenario]\nsetpoint_velocity = [0.5, 0, 0]\n[estimator]\ndisturbance = \"input\"\n",
+            "bad.toml:4:",
+            "estimator.disturbance",
+            "scenario.setpoint_velocity",
+        ),
+        ("[scenario]\nreference = \"spiral\"\n", "bad.toml:2:", "scenario.reference", "unknown variant"),
+        (
+            "[scenario]\nreference = \"line\"\nsetpoint_velocity = [0.5, 0, 0]\n",
+            "bad.toml:2:",
+            "scenario.reference",
+            "setpoint_velocity",
+        ),
+        ("[scenario]\nreference_radius = 0.0\n", "bad.toml:2:", "scenario.reference_radius", "> 0"),
+        (
+            "[scenario]\nreference = \"circle\"\nreference_speed = 4.0\nreference_radius = 1.0\n",
+            "bad.toml:4:",
+            "scenario.reference_radius",
+            "≤ π rad/s",
+        ),
+        (
+            "[estimator]\ndisturbance_noise_std = [0.1, -1, 0.1]\n",
+            "bad.toml:2:",
+            "estimator.disturbance_noise_std",
+            "≥ 0",
+        ),
+        (
+            "[estimator]\ndisturbance_initial_std = [1, 1, 1e4]\n",
+            "bad.toml:2:",
+            "estimator.disturbance_initial_std",
+            "≤",
+        ),
     ];
     for (text, location, key, words) in cases {
         let (got_location, got_key, message) = rejected(text);
@@ -152,6 +186,48 @@ pub fn bounds() -> Vec<Bound> {
             true,
         ),
         b("plant.substeps", &[s("plant.substeps=10000")], &[s("plant.substeps=10001")], "≤ 10000", true),
+        b(
+            "scenario.reference_speed",
+            &[s("scenario.reference_speed=10")],
+            &[format!("scenario.reference_speed={}", up(10.0))],
+            "10.0",
+            true,
+        ),
+        b(
+            "scenario.reference_radius",
+            &[s("scenario.reference_radius=10000")],
+            &[format!("scenario.reference_radius={}", up(10_000.0))],
+            "10000",
+            true,
+        ),
+        b(
+            "plant.mass_scale",
+            &[s("plant.mass_scale=10")],
+            &[format!("plant.mass_scale={}", up(10.0))],
+            "[0.1, 10]",
+            true,
+        ),
+        b(
+            "plant.mass_scale",
+            &[s("plant.mass_scale=0.1"), s("plant.substeps=20")],
+            &[format!("plant.mass_scale={:?}", 0.1f64.next_down()), s("plant.substeps=20")],
+            "[0.1, 10]",
+            true,
+        ),
+        b(
+            "plant.damping_scale",
+            &[s("plant.damping_scale=0.1")],
+            &[format!("plant.damping_scale={:?}", 0.1f64.next_down())],
+            "[0.1, 10]",
+            true,
+        ),
+        b(
+            "plant.damping_scale",
+            &[s("plant.damping_scale=10"), s("plant.substeps=20")],
+            &[format!("plant.damping_scale={}", up(10.0)), s("plant.substeps=20")],
+            "[0.1, 10]",
+            true,
+        ),
         b("model.substeps", &[s("model.substeps=100")], &[s("model.substeps=101")], "≤ 100", true),
         b("estimator.substeps", &[s("estimator.substeps=100")], &[s("estimator.substeps=101")], "≤ 100", true),
         b("mpc.horizon", &[s("mpc.horizon=200")], &[s("mpc.horizon=201")], "≤ 200", true),
@@ -203,7 +279,7 @@ pub fn bounds() -> Vec<Bound> {
         ),
     ];
     // Per-component magnitudes: every component at its bound (signs mixed), then one past.
-    let vectors: [(&'static str, Vec<f64>, &'static str); 12] = [
+    let vectors: [(&'static str, Vec<f64>, &'static str); 14] = [
         ("scenario.initial_position", vec![10_000.0, -10_000.0, -2.0 * PI], "10000.0"),
         ("scenario.setpoint_position", vec![-10_000.0, 10_000.0, 2.0 * PI], "10000.0"),
         ("scenario.initial_velocity", vec![10.0, -10.0, PI], "10.0"),
@@ -216,6 +292,8 @@ pub fn bounds() -> Vec<Bound> {
         ("estimator.measurement_noise_std", vec![1000.0, 1000.0, PI], "1000.0"),
         ("estimator.process_noise_std", vec![1000.0, 1000.0, PI, 10.0, 10.0, PI], "1000.0"),
         ("mpc.state_weight", vec![1e12; 6], "1000000000000"),
+        ("estimator.disturbance_noise_std", vec![4000.0, 4000.0, 1000.0], "1000.0"),
+        ("estimator.disturbance_initial_std", vec![4000.0, 4000.0, 1000.0], "1000.0"),
     ];
     for (key, at, words) in vectors {
         let list = |values: &[f64]| values.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ");

@@ -12,8 +12,8 @@ pub use schema::*;
 use crate::control::nmpc::{LmSettings, NmpcSettings};
 use crate::control::qp::{ActiveSetSettings, SoftPenalty};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
-use crate::control::{AnyController, LinearPrediction, MpcSettings, Scheme, YawRateConstraint};
-use crate::estimate::{Estimator, FilterKind, FilterSettings, KalmanFilter};
+use crate::control::{AnyController, LinearPrediction, MpcSettings, ReferencePath, Scheme, YawRateConstraint};
+use crate::estimate::{AugmentedFilter, DisturbanceSettings, Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
     ControlModel, ControlModelParameters, DisturbanceParameters, InputLimits, InputVector, LinearModel,
@@ -53,9 +53,21 @@ impl Config {
         state_from_parts(self.scenario.initial_position, self.scenario.initial_velocity)
     }
 
-    /// The set-point x_ref = (η_d, ν_d).
+    /// The set-point x_ref = (η_d, ν_d); for a moving reference (`scenario.reference` = line or
+    /// circle) its state at t = 0, with the reference's own velocity.
     pub fn reference(&self) -> StateVector {
-        state_from_parts(self.scenario.setpoint_position, self.scenario.setpoint_velocity)
+        let s = &self.scenario;
+        let velocity = match s.reference {
+            ReferenceKind::Setpoint => s.setpoint_velocity,
+            ReferenceKind::Line => [s.reference_speed, 0.0, 0.0],
+            ReferenceKind::Circle => [s.reference_speed, 0.0, s.reference_speed / s.reference_radius],
+        };
+        state_from_parts(s.setpoint_position, velocity)
+    }
+
+    /// The reference as a function of the tick.
+    pub fn reference_path(&self) -> ReferencePath {
+        ReferencePath::new(self.reference(), self.scenario.reference != ReferenceKind::Setpoint, self.scenario.ts)
     }
 
     /// Actuator limits.
@@ -63,12 +75,13 @@ impl Config {
         InputLimits { lower: InputVector::from(self.plant.tau_min), upper: InputVector::from(self.plant.tau_max) }
     }
 
-    /// The simulated vehicle's parameters.
+    /// The simulated vehicle's parameters: `plant.mass` and `plant.damping` scaled by
+    /// `plant.mass_scale` and `plant.damping_scale` (exact at the default 1).
     pub fn plant_parameters(&self) -> PlantParameters {
         let p = &self.plant;
         PlantParameters {
-            mass: Matrix3::from_fn(|r, c| p.mass[r][c]),
-            damping: Matrix3::from_fn(|r, c| p.damping[r][c]),
+            mass: Matrix3::from_fn(|r, c| p.mass[r][c] * p.mass_scale),
+            damping: Matrix3::from_fn(|r, c| p.damping[r][c] * p.damping_scale),
             limits: self.input_limits(),
             substeps: p.substeps,
         }
@@ -104,6 +117,7 @@ impl Config {
             brake_time_constant: self.mpc.brake_time_constant,
             discretization: self.model.discretization,
             substeps: self.model.substeps,
+            moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
         }
     }
 
@@ -237,9 +251,21 @@ impl Config {
         }
     }
 
+    /// Q_d and P_d(0|−1) of the augmented filter.
+    pub fn disturbance_settings(&self) -> DisturbanceSettings {
+        let e = &self.estimator;
+        let diagonal = |std: &[f64; 3]| Matrix3::from_diagonal(&Vector3::from(std.map(|s| s * s)));
+        DisturbanceSettings {
+            process_noise: diagonal(&e.disturbance_noise_std),
+            initial_covariance: diagonal(&e.disturbance_initial_std),
+        }
+    }
+
     /// The estimator `filter`.
     /// The KF filters with linear MPC's model: the linear model of [`Self::linear_model`] if
     /// `lmpc.model = "fixed"`, else the relinearized one.
+    /// With `estimator.disturbance = "input"`, the same filter augmented with the input
+    /// disturbance ([`AugmentedFilter`]).
     pub fn estimator(&self, filter: Filter) -> Estimator {
         let kind = match filter {
             Filter::Truth => return Estimator::Truth,
@@ -247,6 +273,19 @@ impl Config {
             Filter::Ekf => FilterKind::Ekf,
         };
         let (model, settings, initial) = (self.control_model(), self.filter_settings(kind), self.initial_state());
+        if self.estimator.disturbance == DisturbanceModel::Input {
+            let linear = match (kind, self.linear_prediction()) {
+                (FilterKind::Kf, LinearPrediction::Fixed(linear)) => Some(linear),
+                _ => None,
+            };
+            return Estimator::Augmented(AugmentedFilter::new(
+                model,
+                settings,
+                self.disturbance_settings(),
+                linear,
+                initial,
+            ));
+        }
         Estimator::Filter(match (kind, self.linear_prediction()) {
             (FilterKind::Kf, LinearPrediction::Fixed(linear)) => {
                 KalmanFilter::on_linear_model(model, settings, linear, initial)

@@ -59,6 +59,28 @@ pub struct ScenarioConfig {
     pub setpoint_position: [f64; 3],
     /// ν_d = (u m/s, v m/s, r rad/s) at the set-point; bounded as ν₀.
     pub setpoint_velocity: [f64; 3],
+    /// `setpoint` | `line` | `circle`: a line starts at the set-point pose and runs along its
+    /// heading at `reference_speed`; a circle starts there tangentially, counter-clockwise, of
+    /// radius `reference_radius` (both need `setpoint_velocity` = 0; the reference's velocity
+    /// is (speed, 0, 0) or (speed, 0, speed/radius)).
+    pub reference: ReferenceKind,
+    /// The moving reference's speed (m/s), in [0, 10].
+    pub reference_speed: f64,
+    /// The circle's radius (m), in (0, 10 km], with speed/radius ≤ π rad/s.
+    pub reference_radius: f64,
+}
+
+/// What the vehicle tracks (`scenario.reference`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceKind {
+    /// The set-point (η_d, ν_d), held (the chapter's).
+    #[default]
+    Setpoint,
+    /// A straight line at constant speed.
+    Line,
+    /// A circle at constant speed.
+    Circle,
 }
 
 impl Default for ScenarioConfig {
@@ -70,6 +92,9 @@ impl Default for ScenarioConfig {
             initial_velocity: [0.0; 3],
             setpoint_position: [2.4, 2.0, PI / 4.0],
             setpoint_velocity: [0.0; 3],
+            reference: ReferenceKind::Setpoint,
+            reference_speed: 0.5,
+            reference_radius: 5.0,
         }
     }
 }
@@ -89,6 +114,12 @@ pub struct PlantConfig {
     /// RK4 substeps per interval, 1 ≤ n ≤ 10⁴, with the step Ts/n ≤ 0.05 s and ≤ a tenth of
     /// the fastest time constant 1/ρ(M⁻¹D) ([`crate::config::validate::MAX_PLANT_STEP`]).
     pub substeps: usize,
+    /// The simulated vehicle's M is `mass_scale`·`mass` (the controllers' model keeps
+    /// `model.mass`): a mismatch knob for robustness studies, in [0.1, 10]
+    /// ([`crate::config::validate::PARAMETER_SCALE`]); 1 is the chapter's vehicle.
+    pub mass_scale: f64,
+    /// The simulated vehicle's D is `damping_scale`·`damping`, bounded as `mass_scale`.
+    pub damping_scale: f64,
 }
 
 impl Default for PlantConfig {
@@ -99,6 +130,8 @@ impl Default for PlantConfig {
             tau_min: [-400.0, -400.0, -100.0],
             tau_max: [400.0, 400.0, 100.0],
             substeps: 10,
+            mass_scale: 1.0,
+            damping_scale: 1.0,
         }
     }
 }
@@ -159,6 +192,18 @@ pub enum FilterChoice {
     Truth,
 }
 
+/// Which disturbance the filter estimates (`estimator.disturbance`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DisturbanceModel {
+    /// None: the chapter's filters (experiments 1 and 2).
+    #[default]
+    None,
+    /// Three integrating input disturbances (earth-frame force, body moment) for offset-free
+    /// tracking ([`crate::estimate::augmented`]).
+    Input,
+}
+
 /// The estimator a loop runs: [`FilterChoice`] with `auto` resolved for its scheme.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -201,6 +246,12 @@ impl From<Filter> for FilterChoice {
     }
 }
 
+/// The default √diag(Q_d) (N, N, N·m per interval): a random walk of 0.1 N (0.01 N·m) per
+/// interval, chosen from closed-loop runs under a current (the README's offset-free section).
+pub const DEFAULT_DISTURBANCE_NOISE_STD: [f64; 3] = [0.1, 0.1, 0.01];
+/// The default √diag of P_d(0|−1) (N, N, N·m): the current and moment are unknown at start.
+pub const DEFAULT_DISTURBANCE_INITIAL_STD: [f64; 3] = [5.0, 5.0, 0.5];
+
 /// `[estimator]`: the KF/EKF.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -222,6 +273,16 @@ pub struct EstimatorConfig {
     pub initial_covariance: f64,
     /// RK4 substeps per interval in the EKF prediction, 1 ≤ n ≤ 100.
     pub substeps: usize,
+    /// `none` | `input`: augment the KF/EKF with three integrating input disturbances
+    /// (earth-frame X/Y force, body N moment) that every controller predicts with; needs a
+    /// filter (not `truth`) and a set-point at rest (`scenario.setpoint_velocity` = 0).
+    pub disturbance: DisturbanceModel,
+    /// √diag(Q_d): σ of the disturbance's random walk per interval (N, N, N·m), each ≥ 0 and
+    /// ≤ 10× the channel's actuator limit.
+    pub disturbance_noise_std: [f64; 3],
+    /// √diag of the disturbance block of P(0|−1) (N, N, N·m), bounded as
+    /// `disturbance_noise_std`; d̂(0) = 0.
+    pub disturbance_initial_std: [f64; 3],
 }
 
 impl Default for EstimatorConfig {
@@ -234,6 +295,9 @@ impl Default for EstimatorConfig {
             jacobian: TransitionJacobian::Exact,
             initial_covariance: 1e-4,
             substeps: 1,
+            disturbance: DisturbanceModel::None,
+            disturbance_noise_std: DEFAULT_DISTURBANCE_NOISE_STD,
+            disturbance_initial_std: DEFAULT_DISTURBANCE_INITIAL_STD,
         }
     }
 }

@@ -4,7 +4,7 @@
 //! Each bound is a constant here, documented with its key in [`super::schema`] and the
 //! README's Configuration table, and each refusal says the bound and why.
 
-use super::schema::Config;
+use super::schema::{Config, DisturbanceModel, FilterChoice, ReferenceKind};
 use nalgebra::Matrix3;
 use std::f64::consts::PI;
 
@@ -28,6 +28,9 @@ pub const MAX_PLANT_STEP: f64 = 0.05;
 /// constant 1/ρ(M⁻¹D) (4.7 s for the default vehicle): RK4's error on that mode is then
 /// ~(hλ)⁵/120 ≈ 1e-7 per step. It only binds for a stiffer vehicle than the default.
 pub const PLANT_STEP_FRACTION: f64 = 0.1;
+/// `plant.mass_scale` and `plant.damping_scale` in [0.1, 10]: a robustness study's mismatch
+/// is tens of percent; a vehicle 10× off its model is another vehicle.
+pub const PARAMETER_SCALE: [f64; 2] = [0.1, 10.0];
 /// `plant.substeps` ≤ 10⁴: ~1.3 ms of RK4 per tick (measured: 100 ticks of `auvctl sim` in
 /// 0.13 s), far below any tick.
 pub const MAX_PLANT_SUBSTEPS: usize = 10_000;
@@ -229,6 +232,24 @@ fn check_scenario(k: &mut Checker, c: &Config) {
     k.magnitudes("scenario.initial_velocity", &s.initial_velocity, &MAX_VELOCITY, why_velocity);
     k.magnitudes("scenario.setpoint_position", &s.setpoint_position, &position, why_position);
     k.magnitudes("scenario.setpoint_velocity", &s.setpoint_velocity, &MAX_VELOCITY, why_velocity);
+    k.non_negative("scenario.reference_speed", &[s.reference_speed]);
+    k.magnitudes("scenario.reference_speed", &[s.reference_speed], &MAX_VELOCITY[..1], why_velocity);
+    k.positive("scenario.reference_radius", &[s.reference_radius]);
+    k.magnitudes("scenario.reference_radius", &[s.reference_radius], &[MAX_POSITION], why_position);
+    if s.reference != ReferenceKind::Setpoint {
+        k.check_related(
+            s.setpoint_velocity.iter().all(|&v| v == 0.0),
+            "scenario.reference",
+            "scenario.setpoint_velocity",
+            || "a line or circle moves with its own velocity (scenario.reference_speed): set scenario.setpoint_velocity = [0, 0, 0]".into(),
+        );
+    }
+    if s.reference == ReferenceKind::Circle {
+        let rate = s.reference_speed / s.reference_radius;
+        k.check_related(rate <= MAX_VELOCITY[2], "scenario.reference_radius", "scenario.reference_speed", || {
+            format!("the circle's yaw rate speed/radius = {rate} rad/s must be ≤ π rad/s (the velocity bound): enlarge the radius")
+        });
+    }
 }
 
 /// `[plant]`: the vehicle's matrices, limits and integration step.
@@ -261,7 +282,15 @@ fn check_plant(k: &mut Checker, c: &Config) {
         format!("must be ≥ 0 so that zero thrust is admissible, got {:?}", p.tau_max)
     });
     k.count("plant.substeps", p.substeps as u64, MAX_PLANT_SUBSTEPS as u64, "~1.3 ms of RK4 per tick");
-    check_plant_step(k, c, &mass, &damping);
+    for (key, scale) in [("plant.mass_scale", p.mass_scale), ("plant.damping_scale", p.damping_scale)] {
+        k.finite(key, &[scale]);
+        k.check((PARAMETER_SCALE[0]..=PARAMETER_SCALE[1]).contains(&scale), key, || {
+            format!(
+                "must be in [0.1, 10] (a vehicle 10× off its model is another vehicle, not a mismatch), got {scale}"
+            )
+        });
+    }
+    check_plant_step(k, c, &(mass * p.mass_scale), &(damping * p.damping_scale));
 }
 
 /// `[disturbance]` and `[sensor]`: forces and noise.
@@ -309,6 +338,27 @@ fn check_estimator(k: &mut Checker, c: &Config) {
     k.positive("estimator.initial_covariance", &[e.initial_covariance]);
     k.magnitudes("estimator.initial_covariance", &[e.initial_covariance], &[MAX_INITIAL_COVARIANCE], "σ = 1 km");
     k.count("estimator.substeps", e.substeps as u64, MAX_MODEL_SUBSTEPS as u64, WHY_SUBSTEPS);
+    let force_limits = thrust_limits(c).map(|l| DISTURBANCE_MULTIPLE * l);
+    let why_force = "10× the actuator limit of the channel: beyond it the thrusters are irrelevant";
+    let stds = [
+        ("estimator.disturbance_noise_std", &e.disturbance_noise_std),
+        ("estimator.disturbance_initial_std", &e.disturbance_initial_std),
+    ];
+    for (key, values) in stds {
+        k.non_negative(key, values);
+        k.magnitudes(key, values, &force_limits, why_force);
+    }
+    if e.disturbance == DisturbanceModel::Input {
+        k.check(e.filter != FilterChoice::Truth, "estimator.disturbance", || {
+            "\"input\" estimates the disturbance with the KF/EKF; estimator.filter = \"truth\" has none: choose a filter or disturbance = \"none\"".into()
+        });
+        k.check_related(
+            c.scenario.setpoint_velocity.iter().all(|&v| v == 0.0),
+            "estimator.disturbance",
+            "scenario.setpoint_velocity",
+            || "the offset-free target (x_s, u_s) is a state at rest at the set-point: set scenario.setpoint_velocity = [0, 0, 0]".into(),
+        );
+    }
 }
 
 /// `[model]`: the controllers' model.
