@@ -20,7 +20,7 @@ struct Args {
     /// This controller's id (≥ 1), unique among the loop's controllers.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     id: u32,
-    /// What it runs: lmpc, nmpc, rnn, or noop (answers u(k−1) at once: transport benchmarks)
+    /// What it runs: lmpc, nmpc, rnn, qp, or noop (answers u(k−1) at once: transport benchmarks)
     /// [default: the plan's controller with this id].
     #[arg(long, value_name = "SCHEME", value_parser = kind)]
     scheme: Option<ControllerKind>,

@@ -80,6 +80,7 @@ pub fn run_metrics_along(rows: &[TrajectoryRow], reference: &crate::control::Ref
             *c += row.delta[i] * row.delta[i] / k;
         }
     }
+    let failed = failure_counts(rows);
     RunMetrics {
         tracking: errors(rows, ts, |row| reference.at(row.tick)),
         estimation: errors(rows, ts, |r| r.estimate),
@@ -87,8 +88,8 @@ pub fn run_metrics_along(rows: &[TrajectoryRow], reference: &crate::control::Ref
         control_cost_total: control_cost.iter().sum(),
         iterations_mean: rows.iter().map(|r| f64::from(r.iterations)).sum::<f64>() / k,
         iterations_max: rows.iter().map(|r| r.iterations).max().unwrap_or(0),
-        unsolved_ticks: rows.iter().filter(|r| r.status != SolveStatus::Solved).count() as u64,
-        failed: failure_counts(rows),
+        unsolved_ticks: failed.total(),
+        failed,
         fallbacks: fallback_counts(rows),
     }
 }

@@ -325,6 +325,17 @@ impl RunPlan {
             }
             ids.push(c.id);
         }
+        // The estimator is stored resolved for the processes; it must be what the
+        // configuration resolves to, which the summary reports.
+        let resolved = self.config.filter_choice(self.scheme);
+        if self.filter != resolved {
+            return usage(format!(
+                "filter = \"{}\", but the configuration resolves estimator.filter to \"{}\" for {}; make them agree",
+                self.filter.name(),
+                resolved.name(),
+                self.scheme
+            ));
+        }
         if ids.len() > MAX_CONTROLLERS {
             return usage(format!("{} controllers; at most {MAX_CONTROLLERS} fit one loop", ids.len()));
         }

@@ -107,8 +107,8 @@ fn far(k: f64) -> auvmpc::config::Config {
 
 /// Runs every (scheme, scale, seed) and checks what must hold on every tick: nothing
 /// non-finite, |r| within what the actuators can produce, and every failed solve counted as a
-/// fallback (status `solved` exactly when no fallback acted). Returns the worst final position
-/// and heading errors per scheme.
+/// fallback (status `solved` exactly when no fallback acted); then that each scheme did not spin
+/// and reached the set-point.
 fn far_setpoint_loops(cases: &[(Scheme, f64)], seeds: std::ops::RangeInclusive<u64>, truth: bool) {
     for &(scheme, scale) in cases {
         let mut config = far(scale);
@@ -155,6 +155,10 @@ fn far_setpoint_loops(cases: &[(Scheme, f64)], seeds: std::ops::RangeInclusive<u
         // seeds at every scale); with a filter, the filter test's bar, justified there (measured
         // ≤ 0.083 m, 0.096 rad).
         let (position, heading) = if truth { (0.05, 0.06) } else { (0.10, 0.14) };
+        // The energy bound above only rules out numerical blow-up; a spin like the 128 rad/s the
+        // held command produced must fail too: twice the largest yaw rate a working loop of
+        // these reaches (1.1 rad/s).
+        assert!(worst_r <= 2.2, "{scheme} at {scale}×: max |r| {worst_r} rad/s, a spin");
         assert!(
             worst_position <= position && worst_heading <= heading,
             "{scheme} at {scale}×: did not reach the set-point"

@@ -11,8 +11,8 @@ use super::{ControlInput, MpcSettings};
 use crate::model::control_model::ControlModel;
 use crate::model::discretize::{DiscreteModel, LinearModel, discretize};
 use crate::model::process::ProcessModel;
+use crate::model::state::StateVector;
 use crate::model::state::{InputMatrix, InputVector};
-use crate::model::state::{StateVector, reference_near};
 use crate::predict::{StepResponse, affine_free_response, nonlinear_free_response};
 use nalgebra::{DMatrix, DVector};
 
@@ -171,13 +171,10 @@ impl CondensedProblem {
     /// H and g from X_free and G.
     fn assemble(&mut self, input: &ControlInput) {
         let l = &self.settings.limits;
-        let tau_max = InputVector::from_fn(|i, _| l.lower[i].abs().max(l.upper[i].abs()));
-        let bound = 1.5 * self.model.kinetic_bound(self.model.kinetic_norm(&input.estimate), &tau_max);
+        let bound = self.model.rollout_bound(&input.estimate, &l.lower, &l.upper);
         self.valid = self.free_response.iter().all(|x| self.model.kinetic_norm(x) <= bound);
-        let fixed = reference_near(&input.reference, &input.estimate);
         for (i, x) in self.free_response.iter().enumerate() {
-            let reference =
-                if self.settings.moving_reference { self.settings.reference_for_step(input, i + 1) } else { fixed };
+            let reference = self.settings.reference_for_step(&input.reference, &input.estimate, i + 1);
             for j in 0..6 {
                 self.tracking_error[6 * i + j] = reference[j] - x[j];
             }

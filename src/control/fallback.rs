@@ -194,14 +194,13 @@ impl SafetyNet {
             return None;
         }
         self.age = Some(age);
-        let limits = &self.settings.limits;
         let current = self.plan[age.min(nu - 1)];
         let mut previous = input.applied_previous;
         for j in age..nu.max(age + 1) {
             let u = self.plan[j.min(nu - 1)];
-            let inside = (0..3).all(|c| u[c] >= limits.lower[c] && u[c] <= limits.upper[c]);
+            // Within the amplitude limits by construction: every plan entry was saturated.
             let gentle = self.rate_limit.is_none_or(|r| (0..3).all(|c| (u[c] - previous[c]).abs() <= r[c]));
-            if !inside || !gentle {
+            if !gentle {
                 return None;
             }
             previous = u;

@@ -183,8 +183,9 @@ pub struct ControlInput {
 /// (at rest the kinematics, the Coriolis terms and the damping vanish, so the equations are
 /// solved in closed form, for the nonlinear model and for any of its linearizations alike).
 /// The schemes' costs weigh x − x_s and Δu, never u − u_s, so x_s is what the prediction is
-/// driven to (the reference, which `estimator.disturbance = "input"` requires to be at rest)
-/// and u_s, the input that holds it, is the brake's feed-forward ([`fallback`]).
+/// driven to for a set-point (a moving reference is tracked along its path instead, and x_s
+/// does not apply) and u_s, the input that holds it, is the brake's feed-forward
+/// ([`fallback`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SteadyTarget {
     /// x_s = (η_ref, 0).
@@ -294,12 +295,12 @@ pub struct MpcSettings {
 impl MpcSettings {
     /// The reference for the prediction of x(k + i), on the heading branch nearest x̂(k).
     #[inline]
-    pub fn reference_for_step(&self, input: &ControlInput, i: usize) -> StateVector {
+    pub fn reference_for_step(&self, reference: &StateVector, estimate: &StateVector, i: usize) -> StateVector {
         if self.moving_reference {
-            let ahead = crate::model::state::reference_ahead(&input.reference, i as f64 * self.ts);
-            crate::model::state::reference_near(&ahead, &input.estimate)
+            let ahead = crate::model::state::reference_ahead(reference, i as f64 * self.ts);
+            crate::model::state::reference_near(&ahead, estimate)
         } else {
-            crate::model::state::reference_near(&input.reference, &input.estimate)
+            crate::model::state::reference_near(reference, estimate)
         }
     }
 }

@@ -103,6 +103,14 @@ impl ControlModel {
         if gamma > 0.0 { from.max(force / gamma) } else { f64::INFINITY }
     }
 
+    /// The bound a rollout from `x` must stay within under the limits (lower, upper): 1.5× the
+    /// [`Self::kinetic_bound`] from x's ‖ν‖_M with τ̄_i = max(|lower_i|, |upper_i|). A rollout
+    /// beyond it is a diverging integration, never a problem to solve.
+    pub fn rollout_bound(&self, x: &StateVector, lower: &InputVector, upper: &InputVector) -> f64 {
+        let tau_max = InputVector::from_fn(|i, _| lower[i].abs().max(upper[i].abs()));
+        1.5 * self.kinetic_bound(self.kinetic_norm(x), &tau_max)
+    }
+
     /// f(x, τ) given sin ψ and cos ψ.
     #[inline]
     fn derivative_at(&self, x: &StateVector, tau: &InputVector, s: f64, c: f64) -> StateVector {

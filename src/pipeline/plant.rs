@@ -194,10 +194,6 @@ fn timing_row(tick: u64, controller: u32, c: &Command) -> TimingRow {
     TimingRow { tick, controller, compute_ns: c.compute_ns, solve_ns: c.solve_ns }
 }
 
-fn now_ns() -> u64 {
-    crate::clock::wall_ns()
-}
-
 fn elapsed_ns(since: Instant) -> u64 {
     u64::try_from(since.elapsed().as_nanos()).unwrap_or(u64::MAX)
 }
@@ -458,7 +454,7 @@ impl PlantLoop<'_> {
     fn tick(&mut self, k: u64, deadline: TickDeadline) -> Step {
         self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, 0)?;
         let published = crate::clock::now();
-        let published_ns = now_ns();
+        let published_ns = crate::clock::wall_ns();
         let (latency, stop) = self.collect(k, deadline, published)?;
         let active_in_hand = latency.is_some();
         if let Some(why) = &stop
@@ -469,7 +465,7 @@ impl PlantLoop<'_> {
             return Ok(ControlFlow::Break(Stop::Asked(why.clone())));
         }
         let estimate = self.latest_estimate(k)?;
-        let applied_ns = now_ns();
+        let applied_ns = crate::clock::wall_ns();
         let previous = *self.vehicle.applied();
         let decided = match self.choose(k)? {
             Some((c, id)) => {
@@ -623,7 +619,7 @@ impl PlantLoop<'_> {
     }
 
     fn record_switch(&mut self, tick: u64, from: u32, to: u32, reason: u32) -> Result<(), PipelineError> {
-        let time_ns = now_ns();
+        let time_ns = crate::clock::wall_ns();
         let name = SwitchEvent::reason_name(reason);
         self.report.swaps.push(SwapRecord { tick, from, to, reason: name.to_owned(), time_ns });
         tracing::info!(tick, from, to, reason = name, "switched controllers");
@@ -637,7 +633,7 @@ impl PlantLoop<'_> {
             tick = self.vehicle.tick(),
             "the plant was late past this tick's deadline (paused or starved); τ held over it"
         );
-        let now = now_ns();
+        let now = crate::clock::wall_ns();
         let held = Decided::held(StateVector::from_element(f64::NAN), *self.vehicle.applied(), true, now, now);
         self.apply_and_record(held)
     }

@@ -15,7 +15,8 @@ use std::time::Duration;
 
 /// What a run writes into its directory: `--force` removes these first, so that nothing of
 /// an earlier run (a latency log, an injected event) is mistaken for this one's.
-const RUN_FILES: [&str; 12] = [
+const RUN_FILES: [&str; 13] = [
+    "plan.toml",
     "trajectory.csv",
     "timing.csv",
     "run.log",

@@ -69,6 +69,13 @@ pub struct FallbackCounts {
     pub brake: u64,
 }
 
+impl FailureCounts {
+    /// All ticks whose status was not `solved`.
+    pub fn total(&self) -> u64 {
+        self.max_iterations + self.max_time + self.infeasible + self.numerical_error + self.held
+    }
+}
+
 impl FallbackCounts {
     /// All ticks that fell back.
     pub fn total(&self) -> u64 {

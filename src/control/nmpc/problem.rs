@@ -9,7 +9,7 @@
 //!                                                  one-step yaw-rate error, see
 //!                                                  [`crate::control::YawRateBias`])
 //! so ‖ρ‖² is the chapter's cost (eq. 2.34), and the solver ([`super::lm`]) adds the exact
-//! penalty ρ₁v + ρ₂v² of each excess v_i = max(0, |r_i| − r_max) — the same the QP schemes
+//! penalty ρ₁v + ρ₂v² of each excess v_i = max(0, |g_i| − r_max) — the same the QP schemes
 //! carry. The Jacobians are analytic: the state sensitivities S_i = ∂x_i/∂U propagate through
 //! every RK4 stage in forward mode ([`ProcessModel::step_with_tangents`]), or come from
 //! forward differences as an option.
@@ -107,15 +107,13 @@ impl TrackingResiduals {
         self.reference = reference_near(&reference, &estimate);
         if self.settings.moving_reference {
             for (i, slot) in self.references.iter_mut().enumerate() {
-                let ahead = crate::model::state::reference_ahead(&reference, (i + 1) as f64 * self.settings.ts);
-                *slot = reference_near(&ahead, &estimate);
+                *slot = self.settings.reference_for_step(&reference, &estimate, i + 1);
             }
         }
         self.applied_previous = applied_previous;
         self.yaw_bias = yaw_bias;
         let l = &self.settings.limits;
-        let tau_max = InputVector::from_fn(|i, _| l.lower[i].abs().max(l.upper[i].abs()));
-        self.divergence = 1.5 * self.model.kinetic_bound(self.model.kinetic_norm(&estimate), &tau_max);
+        self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
     }
 
     /// True if x is beyond what the model can reach (see `divergence`).

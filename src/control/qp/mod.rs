@@ -8,7 +8,8 @@
 //! standard slack form s_i ≥ 0, l_i − s_i ≤ E_i z ≤ h_i + s_i with cost ρ₁ s_i + ρ₂ s_i²
 //! ([`DenseQp::with_slacks`]) with the slack eliminated: the recurrent network handles it as a
 //! neuron whose activation is the prox of φ (one neuron per row, as for a hard row), the
-//! active-set solver through the slack form.
+//! active-set solver natively (a soft row in its working set at its kink or elastic, no slack
+//! variables; see [`active_set`]); the slack form is what `--dump-qp` writes.
 //! [`active_set`] solves it exactly by a dual active-set method (Goldfarb & Idnani 1983;
 //! Arnström, Bemporad & Axehill 2022); [`crate::control::rnn::dual_network`] by the chapter's
 //! recurrent network. Both share [`factor`]: the Cholesky factor of W (exploiting

@@ -5,7 +5,7 @@
 //! The decision is z = ΔU, the Nu moves. With H, g of [`crate::control::condensed`], W = 2H
 //! and c = −2g, so the objective equals J(ΔU) up to a constant, plus Σ ρ₁ v_i + ρ₂ v_i² over
 //! the yaw-rate excesses v_i when those rows are soft — the exact penalty of
-//! [`YawRateConstraint::Soft`], the same the NMPC uses (see [`crate::control::qp`] for how a
+//! [`YawRateConstraint::penalty`] (soft rows, `hard = false`), the same the NMPC uses (see [`crate::control::qp`] for how a
 //! soft row is solved). The rows of E are
 //! - amplitude (hard): u_min − u(k−1) ≤ Σ_{l ≤ min(j, Nu−1)} Δu_l ≤ u_max − u(k−1), for
 //!   j < Nu (default) or j < N (the chapter's "N·m neurons" layout, which repeats rows);
