@@ -2,9 +2,9 @@
 //! overrides → validation, with errors that name the file, line, column and dotted key.
 
 use super::ConfigError;
+use super::overrides::{apply_override, one_line};
 use super::schema::Config;
 use super::validate::{Problem, validate};
-use serde::Deserialize;
 use std::path::Path;
 use toml::de::{DeTable, DeValue};
 
@@ -35,7 +35,7 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LoadedConfig, C
     let mut overridden = Vec::new();
     for spec in overrides {
         let (key, value) = parse_override(spec)?;
-        config = apply_override(&config, spec, &key, value)?;
+        config = apply_override(&config, &format!("--set {spec}"), &key, value)?;
         overridden.push(key);
     }
     if let Err(problem) = validate(&config) {
@@ -63,10 +63,6 @@ fn parse_error(name: &str, text: &str, error: &toml::de::Error) -> ConfigError {
     ConfigError::Invalid { location, key, message: one_line(error.message()) }
 }
 
-fn one_line(message: &str) -> String {
-    message.split_whitespace().collect::<Vec<_>>().join(" ")
-}
-
 fn parse_override(spec: &str) -> Result<(String, toml::Value), ConfigError> {
     let invalid = |message: &str| ConfigError::Invalid {
         location: format!("--set {spec}"),
@@ -84,32 +80,6 @@ fn parse_override(spec: &str) -> Result<(String, toml::Value), ConfigError> {
         Err(_) => toml::Value::String(raw.to_owned()),
     };
     Ok((key.to_owned(), value))
-}
-
-fn apply_override(config: &Config, spec: &str, key: &str, value: toml::Value) -> Result<Config, ConfigError> {
-    let fail =
-        |message: String| ConfigError::Invalid { location: format!("--set {spec}"), key: key.to_owned(), message };
-    let mut root = toml::Value::try_from(config).map_err(|e| fail(e.to_string()))?;
-    let segments: Vec<&str> = key.split('.').collect();
-    let mut table = root.as_table_mut().ok_or_else(|| fail("configuration is not a table".into()))?;
-    for (i, segment) in segments.iter().enumerate() {
-        if i + 1 == segments.len() {
-            table.insert((*segment).to_owned(), value);
-            break;
-        }
-        let known: Vec<String> = table.keys().cloned().collect();
-        table = match table.get_mut(*segment).and_then(toml::Value::as_table_mut) {
-            Some(t) => t,
-            None => {
-                return Err(fail(format!(
-                    "unknown table `{}`, expected one of {}",
-                    segments[..=i].join("."),
-                    known.iter().map(|k| format!("`{k}`")).collect::<Vec<_>>().join(", ")
-                )));
-            }
-        };
-    }
-    Config::deserialize(root).map_err(|e| fail(one_line(e.message())))
 }
 
 fn locate(problem: Problem, name: &str, text: &str, specs: &[String], overridden: &[String]) -> ConfigError {

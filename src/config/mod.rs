@@ -1,8 +1,10 @@
 //! Typed configuration: the TOML schema ([`schema`]), loading with `--set` overrides and
-//! located errors ([`load`]), value checks ([`validate`]), and the translation into the
+//! located errors ([`load`]), keys set by name ([`overrides`]: `--set` and experiment cells),
+//! value checks ([`validate`]), and the translation into the
 //! library's settings (this module).
 
 pub mod load;
+pub mod overrides;
 pub mod schema;
 pub mod validate;
 

@@ -193,7 +193,7 @@ pub enum FilterChoice {
 }
 
 /// Which disturbance the filter estimates (`estimator.disturbance`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum DisturbanceModel {
     /// None: the chapter's filters (experiments 1 and 2).
@@ -202,6 +202,22 @@ pub enum DisturbanceModel {
     /// Three integrating input disturbances (earth-frame force, body moment) for offset-free
     /// tracking ([`crate::estimate::augmented`]).
     Input,
+}
+
+impl DisturbanceModel {
+    /// The name used in files (`none`, `input`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DisturbanceModel::None => "none",
+            DisturbanceModel::Input => "input",
+        }
+    }
+}
+
+impl std::fmt::Display for DisturbanceModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// The estimator a loop runs: [`FilterChoice`] with `auto` resolved for its scheme.
@@ -526,6 +542,10 @@ pub enum ReportKind {
     Tracking,
     /// The chapter's experiment 2: Table 3.7, runtime against N and Nu.
     Horizons,
+    /// Experiment 3: the controllers across a grid of hard scenarios (`experiment.cells`),
+    /// with and without offset-free estimation: success rates, errors, constraint
+    /// violations, effort, fallbacks and compute per cell.
+    Stress,
 }
 
 /// A reading of the chapter: the settings an experiment's loops run with. A chapter reading
@@ -591,6 +611,32 @@ pub struct ExperimentConfig {
     /// Control horizons Nu to sweep, each ≤ 20; empty means `[mpc.control_horizon]`; each ≤
     /// every N.
     pub control_horizons: Vec<usize>,
+    /// Estimator disturbance models to run every cell with (each at most once); empty means
+    /// `[estimator.disturbance]`.
+    pub disturbance_models: Vec<DisturbanceModel>,
+    /// Scenario cells: each is this configuration with a few keys changed (at most 64 cells);
+    /// empty means the configuration itself, as one cell.
+    pub cells: Vec<CellConfig>,
+    /// A loop succeeds when every number it recorded is finite and its final position error
+    /// ‖(x, y) − (x_ref, y_ref)‖ is at most this (m, > 0).
+    pub success_position: f64,
+    /// … and its final heading error |ψ − ψ_ref| is at most this (rad, > 0).
+    pub success_heading: f64,
+}
+
+/// One scenario cell of an experiment (`[[experiment.cells]]`): a name and the keys it changes,
+/// written as `--set` would take them, e.g. `set = { "scenario.ticks" = 150 }`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CellConfig {
+    /// Its name in run directories and the report (1–24 of a-z, 0-9, -, _).
+    pub name: String,
+    /// What to say about it in the report (why it is in the grid).
+    #[serde(default)]
+    pub about: String,
+    /// Dotted key → value, applied over the configuration (each key once; not `experiment.*`).
+    #[serde(default)]
+    pub set: toml::Table,
 }
 
 impl Default for ExperimentConfig {
@@ -607,6 +653,10 @@ impl Default for ExperimentConfig {
             first_seed: 1,
             horizons: Vec::new(),
             control_horizons: Vec::new(),
+            disturbance_models: Vec::new(),
+            cells: Vec::new(),
+            success_position: 0.2,
+            success_heading: 0.1,
         }
     }
 }

@@ -443,6 +443,48 @@ fn check_qp(k: &mut Checker, c: &Config) {
     k.at_least_one("qp.max_iterations", u64::from(c.qp.max_iterations));
 }
 
+/// Cells an experiment may have (each is a column of the report's tables).
+pub const MAX_CELLS: usize = 64;
+
+/// `[[experiment.cells]]`: names, and every cell's configuration — with each of the
+/// experiment's disturbance models — valid in its own right (the message names the cell).
+fn check_cells(k: &mut Checker, c: &Config) {
+    let cells = &c.experiment.cells;
+    k.check(cells.len() <= MAX_CELLS, "experiment.cells", || format!("at most {MAX_CELLS} cells, got {}", cells.len()));
+    for (i, cell) in cells.iter().enumerate() {
+        let name_ok = !cell.name.is_empty()
+            && cell.name.len() <= 24
+            && cell.name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+        k.check(name_ok, "experiment.cells", || {
+            format!("cell {}: its name must be 1–24 of a-z, 0-9, - and _, got {:?}", i + 1, cell.name)
+        });
+        k.check(!cells[..i].iter().any(|other| other.name == cell.name), "experiment.cells", || {
+            format!("two cells are named {:?}; each needs its own name", cell.name)
+        });
+        if k.0.is_some() {
+            return;
+        }
+        let config = match super::overrides::with_cell(c, cell) {
+            Ok(config) => config,
+            Err(e) => return k.check(false, "experiment.cells", || e.to_string()),
+        };
+        let models = if c.experiment.disturbance_models.is_empty() {
+            vec![config.estimator.disturbance]
+        } else {
+            c.experiment.disturbance_models.clone()
+        };
+        for model in models {
+            let mut run = config.clone();
+            run.estimator.disturbance = model;
+            if let Err(p) = validate(&run) {
+                return k.check(false, "experiment.cells", || {
+                    format!("cell `{}` with estimator.disturbance = {model}: {}: {}", cell.name, p.key, p.message)
+                });
+            }
+        }
+    }
+}
+
 /// `[experiment]`: the sweep, against the horizons it sweeps.
 fn check_experiment(k: &mut Checker, c: &Config) {
     let (h, r) = (&c.mpc, &c.rnn);
@@ -476,14 +518,34 @@ fn check_experiment(k: &mut Checker, c: &Config) {
             )
         },
     );
-    let runs = [x.readings.len(), x.schemes.len(), x.horizons.len().max(1), x.control_horizons.len().max(1)]
-        .iter()
-        .fold(x.seeds as u128, |product, &n| product * n as u128);
+    let runs = [
+        x.readings.len(),
+        x.schemes.len(),
+        x.horizons.len().max(1),
+        x.control_horizons.len().max(1),
+        x.cells.len().max(1),
+        x.disturbance_models.len().max(1),
+    ]
+    .iter()
+    .fold(x.seeds as u128, |product, &n| product * n as u128);
     k.check(runs <= u128::from(MAX_EXPERIMENT_RUNS), "experiment.seeds", || {
         format!(
-            "readings × schemes × horizons × control_horizons × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each: ~20 min)"
+            "readings × schemes × horizons × control_horizons × cells × disturbance_models × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each: ~20 min)"
         )
     });
+    k.positive("experiment.success_position", &[x.success_position]);
+    k.positive("experiment.success_heading", &[x.success_heading]);
+    k.check(
+        x.disturbance_models.iter().enumerate().all(|(i, d)| !x.disturbance_models[..i].contains(d)),
+        "experiment.disturbance_models",
+        || {
+            format!(
+                "must name each model once, got {:?}",
+                x.disturbance_models.iter().map(|d| d.name()).collect::<Vec<_>>()
+            )
+        },
+    );
+    check_cells(k, c);
     let smallest_n = x.horizons.iter().copied().min().unwrap_or(h.horizon);
     let largest_nu = x.control_horizons.iter().copied().max().unwrap_or(h.control_horizon);
     k.check_related(largest_nu <= smallest_n, "experiment.control_horizons", "experiment.horizons", || {
