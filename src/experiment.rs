@@ -7,9 +7,10 @@
 //! `--resume DIR`, which reruns only the runs without a `summary.json`.
 
 use crate::config::Config;
+use crate::config::ReportKind;
 use crate::pipeline::PipelineError;
-use crate::pipeline::supervisor::{SupervisorOptions, run as run_loop};
-use crate::plan::{ExperimentResults, RunResult, RunSpec, experiment_runs};
+use crate::pipeline::supervisor::{SupervisorOptions, record_divergence, run as run_loop};
+use crate::plan::{ExperimentResults, RunPlan, RunResult, RunSpec, experiment_runs};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::record::file_error;
 use crate::record::lock::DirLock;
@@ -196,7 +197,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
     let runs_dir = dir.join("runs");
     fs::create_dir_all(&runs_dir).map_err(file_error(runs_dir.clone()))?;
     let planned = experiment_runs(config);
-    let todo = unfinished(&planned, &runs_dir)?;
+    let todo = unfinished(config, &planned, &runs_dir)?;
     let jobs = options.jobs.clamp(1, cores());
     let bar = progress_bar(options.progress, &config.experiment.name, planned.len(), planned.len() - todo.len());
 
@@ -208,7 +209,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
     let results: Vec<RunResult> = planned
         .iter()
         .filter_map(|spec| {
-            let run_dir = runs_dir.join(spec.dir_name());
+            let run_dir = runs_dir.join(spec.dir_name(config));
             read_summary(&run_dir).map(|summary| RunResult { spec: *spec, dir: run_dir, summary })
         })
         .collect();
@@ -224,7 +225,7 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
         return Err(ExperimentError::RunsFailed {
             failed: failures.len(),
             total: planned.len(),
-            first: format!("{}: {message}", spec.dir_name()),
+            first: format!("{}: {message}", spec.dir_name(config)),
             exit: *exit,
             dir,
         });
@@ -260,10 +261,10 @@ fn open_directory(config: &Config, options: &ExperimentOptions) -> Result<PathBu
 
 /// The planned runs without a summary; an unfinished run of an interrupted invocation is
 /// removed, to be redone.
-fn unfinished(planned: &[RunSpec], runs_dir: &Path) -> Result<Vec<RunSpec>, ExperimentError> {
+fn unfinished(config: &Config, planned: &[RunSpec], runs_dir: &Path) -> Result<Vec<RunSpec>, ExperimentError> {
     let mut todo = Vec::new();
     for spec in planned {
-        let run_dir = runs_dir.join(spec.dir_name());
+        let run_dir = runs_dir.join(spec.dir_name(config));
         if read_summary(&run_dir).is_none() {
             if run_dir.exists() {
                 fs::remove_dir_all(&run_dir).map_err(file_error(run_dir.clone()))?;
@@ -317,10 +318,10 @@ fn run_loops(
                         break;
                     }
                     let Some(spec) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else { break };
-                    let result = spec
-                        .plan(config, &runs_dir.join(spec.dir_name()))
-                        .map_err(PipelineError::from)
-                        .and_then(|plan| run_loop(&plan, &supervisor));
+                    let result =
+                        spec.plan(config, &runs_dir.join(spec.dir_name(config))).map_err(PipelineError::from).and_then(
+                            |plan| run_loop(&plan, &supervisor).or_else(|e| divergence_as_outcome(config, &plan, e)),
+                        );
                     match result {
                         Ok(_) => bar.inc(1),
                         Err(PipelineError::Interrupted { .. }) => stop.store(true, Ordering::Relaxed),
@@ -335,6 +336,18 @@ fn run_loops(
         }
     });
     (stop.load(Ordering::Relaxed), failures.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner))
+}
+
+/// A stress experiment measures whether its loops survive: there a loop whose state or estimate
+/// became non-finite is a result (its `summary.json` says so, [`record_divergence`]), not a
+/// failure of the experiment. Every other error, and a divergence elsewhere, stays an error.
+fn divergence_as_outcome(config: &Config, plan: &RunPlan, error: PipelineError) -> Result<RunSummary, PipelineError> {
+    let diverged = matches!(error, PipelineError::Diverged(_) | PipelineError::EstimateDiverged(_));
+    if !diverged || config.experiment.report != ReportKind::Stress {
+        return Err(error);
+    }
+    tracing::info!(run = %plan.run_dir.display(), "recorded as diverged: {error}");
+    record_divergence(plan, &error)
 }
 
 #[cfg(test)]

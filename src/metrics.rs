@@ -13,7 +13,7 @@
 
 use crate::config::Config;
 use crate::control::{Fallback, Scheme, SolveStatus};
-use crate::model::state::{PSI, StateVector, wrap_angle};
+use crate::model::state::{PSI, R, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
 use crate::record::latency::LatencySummary;
 use crate::record::summary::{ErrorMetrics, FailureCounts, FallbackCounts, PathMetrics, RunMetrics, RunSummary};
@@ -66,19 +66,26 @@ fn errors(rows: &[TrajectoryRow], ts: f64, other: impl Fn(&TrajectoryRow) -> Sta
     m
 }
 
-/// Metrics of the recorded ticks for the set-point `reference` and interval `ts` (s).
-pub fn run_metrics(rows: &[TrajectoryRow], reference: &StateVector, ts: f64) -> RunMetrics {
-    run_metrics_along(rows, &crate::control::ReferencePath::new(*reference, false, ts), ts)
-}
-
-/// [`run_metrics`] against a reference that may move (x_ref(k) for row k).
-pub fn run_metrics_along(rows: &[TrajectoryRow], reference: &crate::control::ReferencePath, ts: f64) -> RunMetrics {
+/// Metrics of the recorded ticks against `reference` (x_ref(k) for row k, which may move),
+/// at the interval `ts` (s), with the yaw-rate limit `yaw_rate_max` (rad/s).
+pub fn run_metrics(
+    rows: &[TrajectoryRow],
+    reference: &crate::control::ReferencePath,
+    ts: f64,
+    yaw_rate_max: f64,
+) -> RunMetrics {
     let k = rows.len().max(1) as f64;
     let mut control_cost = [0.0; 3];
+    let mut effort = [0.0; 3];
+    let mut yaw_rate_excess_max = 0.0_f64;
     for row in rows {
-        for (i, c) in control_cost.iter_mut().enumerate() {
-            *c += row.delta[i] * row.delta[i] / k;
+        for i in 0..3 {
+            control_cost[i] += row.delta[i] * row.delta[i] / k;
+            effort[i] += row.command[i] * row.command[i] / k;
         }
+        // NaN-propagating: a non-finite yaw rate makes the excess NaN, not 0.
+        let excess = (row.state[R].abs() - yaw_rate_max).max(0.0);
+        yaw_rate_excess_max = if row.state[R].is_nan() { f64::NAN } else { yaw_rate_excess_max.max(excess) };
     }
     let failed = failure_counts(rows);
     RunMetrics {
@@ -86,6 +93,8 @@ pub fn run_metrics_along(rows: &[TrajectoryRow], reference: &crate::control::Ref
         estimation: errors(rows, ts, |r| r.estimate),
         control_cost,
         control_cost_total: control_cost.iter().sum(),
+        effort,
+        yaw_rate_excess_max,
         iterations_mean: rows.iter().map(|r| f64::from(r.iterations)).sum::<f64>() / k,
         iterations_max: rows.iter().map(|r| r.iterations).max().unwrap_or(0),
         unsolved_ticks: failed.total(),
@@ -139,12 +148,13 @@ pub fn run_summary(
         control_horizon,
         neurons: (scheme == Scheme::Rnn).then(|| config.rnn_settings().layout.dimensions(horizon, control_horizon).1),
         final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
-        metrics: run_metrics_along(rows, &path, config.scenario.ts),
+        metrics: run_metrics(rows, &path, config.scenario.ts, config.mpc.yaw_rate_max),
         compute_us: LatencySummary::from_nanoseconds(compute_ns),
         solve_us: LatencySummary::from_nanoseconds(solve_ns),
         pipeline: None,
         swaps: None,
         missed_ticks: None,
+        diverged: None,
         path: path.is_moving().then(|| path_metrics(rows, &path)),
     }
 }

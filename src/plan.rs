@@ -10,7 +10,7 @@
 //! [`Domain`]. A plan file is human-readable TOML; a key it does not know or another version
 //! is refused ([`PlanError`], exit 2).
 
-use crate::config::{Config, Filter, Reading};
+use crate::config::{Config, DisturbanceModel, Filter, Reading};
 use crate::control::Scheme;
 use crate::ipc::{Domain, MAX_CONTROLLERS, Waiting};
 use crate::record::summary::RunSummary;
@@ -419,19 +419,43 @@ pub struct RunSpec {
     pub control_horizon: usize,
     /// The seed.
     pub seed: u64,
+    /// The scenario cell: an index into `experiment.cells` (0 when it has none).
+    pub cell: usize,
+    /// The estimator's disturbance model.
+    pub disturbance: DisturbanceModel,
 }
 
 impl RunSpec {
-    /// The run's directory name, e.g. `chapter-rnn-N9-Nu1-s007`.
-    pub fn dir_name(&self) -> String {
-        format!("{}-{}-N{}-Nu{}-s{:03}", self.reading, self.scheme, self.horizon, self.control_horizon, self.seed)
+    /// The run's directory name in `experiment`, e.g. `chapter-rnn-N9-Nu1-s007`, with the
+    /// cell's name and the disturbance model after the reading when the experiment sweeps
+    /// them (`ours-far3-input-nmpc-N9-Nu1-s007`).
+    pub fn dir_name(&self, experiment: &Config) -> String {
+        let x = &experiment.experiment;
+        let mut name = self.reading.name().to_owned();
+        if let Some(cell) = x.cells.get(self.cell) {
+            name = format!("{name}-{}", cell.name);
+        }
+        if !x.disturbance_models.is_empty() {
+            name = format!("{name}-{}", self.disturbance);
+        }
+        format!("{name}-{}-N{}-Nu{}-s{:03}", self.scheme, self.horizon, self.control_horizon, self.seed)
     }
 
-    /// The experiment's configuration under this run's reading, with its horizons.
+    /// The experiment's configuration under this run's reading and cell, with its horizons and
+    /// disturbance model.
+    ///
+    /// # Panics
+    /// If a cell of `experiment` does not apply: [`crate::config::validate::validate`] refuses
+    /// such a configuration, so a loaded one always applies.
     pub fn config(&self, experiment: &Config) -> Config {
         let mut c = experiment.for_reading(self.reading);
+        if let Some(cell) = experiment.experiment.cells.get(self.cell) {
+            c = crate::config::overrides::with_cell(&c, cell).unwrap_or_else(|e| panic!("an unvalidated cell: {e}"));
+        }
+        c.experiment.cells.clear();
         c.mpc.horizon = self.horizon;
         c.mpc.control_horizon = self.control_horizon;
+        c.estimator.disturbance = self.disturbance;
         c
     }
 
@@ -453,20 +477,28 @@ impl RunSpec {
     }
 }
 
-/// Every loop of the experiment in `config` — reading × Nu × N × scheme × seed — in the order
-/// they are run (reading by reading, cell by cell, seeds inside).
+/// Every loop of the experiment in `config` — reading × cell × disturbance model × Nu × N ×
+/// scheme × seed — in the order they are run (reading by reading, cell by cell, seeds inside).
 pub fn experiment_runs(config: &Config) -> Vec<RunSpec> {
     let x = &config.experiment;
-    let horizons = if x.horizons.is_empty() { vec![config.mpc.horizon] } else { x.horizons.clone() };
-    let controls =
-        if x.control_horizons.is_empty() { vec![config.mpc.control_horizon] } else { x.control_horizons.clone() };
+    let or = |listed: &[usize], default: usize| if listed.is_empty() { vec![default] } else { listed.to_vec() };
+    let horizons = or(&x.horizons, config.mpc.horizon);
+    let controls = or(&x.control_horizons, config.mpc.control_horizon);
+    let models =
+        if x.disturbance_models.is_empty() { vec![config.estimator.disturbance] } else { x.disturbance_models.clone() };
     let mut runs = Vec::new();
     for &reading in &x.readings {
-        for &control_horizon in &controls {
-            for &horizon in &horizons {
-                for &scheme in &x.schemes {
-                    for seed in x.first_seed..x.first_seed + x.seeds {
-                        runs.push(RunSpec { reading, scheme, horizon, control_horizon, seed });
+        for cell in 0..x.cells.len().max(1) {
+            for &disturbance in &models {
+                for &control_horizon in &controls {
+                    for &horizon in &horizons {
+                        for &scheme in &x.schemes {
+                            for seed in x.first_seed..x.first_seed + x.seeds {
+                                let spec =
+                                    RunSpec { reading, scheme, horizon, control_horizon, seed, cell, disturbance };
+                                runs.push(spec);
+                            }
+                        }
                     }
                 }
             }

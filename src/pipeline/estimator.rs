@@ -123,6 +123,7 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
             Outcome::Finished => break "the plant's last state".to_owned(),
             Outcome::Diverged(e) => {
                 tracing::error!("exiting: {e}");
+                super::run_dir::write_estimate_diverged(&plan.run_dir, &e);
                 filtering.step_time.flush().map_err(role.latency_error())?;
                 role.status.phase(NodeStatus::FAILED)?;
                 return Err(PipelineError::EstimateDiverged(e));

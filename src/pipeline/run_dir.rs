@@ -160,6 +160,24 @@ impl EventLog {
     }
 }
 
+/// The file the estimator leaves when its estimate became non-finite, so that the supervisor
+/// can tell that death from any other (JSON of [`crate::estimate::EstimateDiverged`]).
+pub(crate) const ESTIMATE_DIVERGED_FILE: &str = "estimate_diverged.json";
+
+/// Records the estimator's divergence in `out` (best effort: its log says it too).
+pub(crate) fn write_estimate_diverged(out: &Path, diverged: &crate::estimate::EstimateDiverged) {
+    let path = out.join(ESTIMATE_DIVERGED_FILE);
+    let json = serde_json::to_string(diverged).expect("a divergence serializes");
+    if let Err(e) = fs::write(&path, json + "\n") {
+        tracing::warn!("cannot write {}: {e}", path.display());
+    }
+}
+
+/// The estimator's divergence, if it left one.
+pub(crate) fn read_estimate_diverged(out: &Path) -> Option<crate::estimate::EstimateDiverged> {
+    serde_json::from_str(&fs::read_to_string(out.join(ESTIMATE_DIVERGED_FILE)).ok()?).ok()
+}
+
 pub(crate) fn read_plant_report(out: &Path) -> Option<PlantReport> {
     serde_json::from_str(&fs::read_to_string(out.join("plant.json")).ok()?).ok()
 }

@@ -5,7 +5,9 @@ use super::PipelineError;
 use super::child::{ChildProcess, describe_exit};
 use super::fleet::{Fleet, start_error};
 use super::requests::{Action, Request, changed, decide};
-use super::run_dir::{DomainFiles, EventLog, hdr_summary, prepare_directory, read_plant_report, scheme_from_log};
+use super::run_dir::{
+    DomainFiles, EventLog, hdr_summary, prepare_directory, read_estimate_diverged, read_plant_report, scheme_from_log,
+};
 use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
@@ -533,6 +535,17 @@ fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Result<(), Pi
     Ok(())
 }
 
+/// A process's death, named: the estimator's exit after its estimate became non-finite is
+/// [`PipelineError::EstimateDiverged`] (it leaves a record saying so), any other stays as it is.
+fn named_death(error: PipelineError, out: &Path) -> PipelineError {
+    match &error {
+        PipelineError::ProcessDied { process, .. } if process == "auv-estimator" => {
+            read_estimate_diverged(out).map_or(error, PipelineError::EstimateDiverged)
+        }
+        _ => error,
+    }
+}
+
 /// How the run ended, as an error for every end but a finished one; the plant's report then.
 fn conclude(
     plan: &RunPlan,
@@ -545,7 +558,7 @@ fn conclude(
     let report = read_plant_report(out);
     match ended {
         Ended::Interrupted => return Err(interrupted(report.as_ref().map_or(0, |r| r.ticks), out)),
-        Ended::Died(error) => return Err(error),
+        Ended::Died(error) => return Err(named_death(error, out)),
         Ended::Plant => {}
     }
     let Some(report) = report else {
@@ -572,6 +585,31 @@ fn conclude(
         }),
         PlantOutcome::Diverged(d) => Err(PipelineError::Diverged(*d)),
     }
+}
+
+/// The summary of a loop that diverged (`error` is [`PipelineError::Diverged`] or
+/// [`PipelineError::EstimateDiverged`]), written to its `summary.json`: the metrics of the
+/// ticks on disk before it, the final error that of the state after them (the plant's report),
+/// and the reason in `diverged`. For experiments that count a divergence as an outcome rather than an error.
+pub fn record_divergence(plan: &RunPlan, error: &PipelineError) -> Result<RunSummary, PipelineError> {
+    let out = &plan.run_dir;
+    let rows = read_trajectory_file(&out.join("trajectory.csv"))?;
+    let timing_path = out.join("timing.csv");
+    let timing = fs::File::open(&timing_path).map_err(file_error(timing_path.clone()))?;
+    let timing = read_timing(timing).map_err(|e| e.in_file(&timing_path))?;
+    let active = plan.active().id;
+    let own = timing.iter().filter(|r| r.controller == active);
+    let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
+    // x(K) after the last recorded row: the plant's, which it reports when it is stopped.
+    let last = read_plant_report(out)
+        .map(|report| report.final_state.into())
+        .unwrap_or_else(|| rows.last().map_or_else(|| plan.config.initial_state(), |r| r.state));
+    let mut summary = run_summary(&plan.config, plan.scheme, plan.seed, &rows, &last, (&compute, &solve));
+    summary.diverged = Some(crate::exit::error_chain(error));
+    let path = out.join("summary.json");
+    let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
+    fs::write(&path, json + "\n").map_err(file_error(path))?;
+    Ok(summary)
 }
 
 /// How long `--wait-for-readers` waits.

@@ -29,6 +29,13 @@ pub struct RunMetrics {
     pub control_cost: [f64; 3],
     /// Σ of `control_cost`.
     pub control_cost_total: f64,
+    /// Control effort (1/K) Σ τ_i(k)² per input of the applied commands (N², N², (N·m)²).
+    #[serde(default)]
+    pub effort: [f64; 3],
+    /// The largest excess of the yaw rate over its limit, max_k max(0, |r(k)| − r_max) (rad/s);
+    /// NaN if a yaw rate was not finite.
+    #[serde(default)]
+    pub yaw_rate_excess_max: f64,
     /// Mean solver iterations per tick.
     pub iterations_mean: f64,
     /// Largest solver iterations of a tick.
@@ -120,6 +127,11 @@ pub struct RunSummary {
     /// Ticks without a valid command in time, τ held (pipeline runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub missed_ticks: Option<u64>,
+    /// Why the loop stopped before its last tick, when it diverged (the state or the estimate
+    /// became non-finite) and the experiment records that as its outcome (`experiment.report =
+    /// "stress"`); the metrics are then over the ticks before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diverged: Option<String>,
     /// Errors along a moving reference (`scenario.reference` = line or circle; absent for a
     /// set-point).
     #[serde(default, skip_serializing_if = "Option::is_none")]
