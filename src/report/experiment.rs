@@ -5,6 +5,7 @@
 //! tables put each of the chapter's numbers beside the one metric and reading of ours that
 //! [`chapter`] documents for it (the like-for-like comparison), and the other readings beside.
 
+use super::aggregate::{Runtime, mean_std, pm, sci, write_merged};
 use super::chapter::{self, StateMetric, StateTable};
 use super::figures;
 use super::{ReportError, content_error};
@@ -15,25 +16,12 @@ use crate::estimate::NoiseProfile;
 use crate::metrics::mean_ci95;
 use crate::plan::{ExperimentResults, RunResult};
 use crate::record::file_error;
-use crate::record::latency::LatencySummary;
-use crate::record::latency::{read_interval_log, summarize, write_percentile_distribution};
-use hdrhistogram::Histogram;
+use crate::record::latency::{read_interval_log, summarize};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::Path;
-
-/// Mean and sample standard deviation of a list.
-pub fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    if values.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = values.iter().sum::<f64>() / n;
-    let var = if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
-    (mean, var.sqrt())
-}
 
 /// A metric over the seeds: its mean and its sample standard deviation (n − 1), each of the
 /// metric's shape (a number, or x / y / ψ, or X / Y / N).
@@ -71,27 +59,6 @@ fn mean3(results: &[&RunResult], pick: impl Fn(&RunResult) -> [f64; 3]) -> MeanS
         (out.mean[i], out.std[i]) = mean_std(&values);
     }
     out
-}
-
-/// Runtime percentiles in µs (the `summary.json` shape).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Runtime {
-    /// Mean.
-    pub mean: f64,
-    /// Median.
-    pub p50: f64,
-    /// 90th percentile.
-    pub p90: f64,
-    /// 99th percentile.
-    pub p99: f64,
-    /// Largest.
-    pub max: f64,
-}
-
-impl From<LatencySummary> for Runtime {
-    fn from(s: LatencySummary) -> Self {
-        Self { mean: s.mean, p50: s.p50, p90: s.p90, p99: s.p99, max: s.max }
-    }
 }
 
 /// One scheme of a tracking experiment: each metric's mean and standard deviation over the
@@ -278,71 +245,11 @@ pub struct ExperimentSummary {
     /// Per (scheme, N, Nu) (horizon sweeps).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub grid: Vec<GridCell>,
+    /// Per (cell, disturbance model, scheme) (stress experiments).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub cells: Vec<super::stress::StressCell>,
     /// Where the time went.
     pub timing: Timing,
-}
-
-/// Merges the `.hlog` files `latency/<name>.hlog` of `results`.
-fn merged(results: &[&RunResult], name: &str) -> Result<Histogram<u64>, ReportError> {
-    let mut total = crate::record::latency::new_histogram();
-    for r in results {
-        let path = r.dir.join("latency").join(format!("{name}.hlog"));
-        let bytes = fs::read(&path).map_err(file_error(&path))?;
-        let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
-        total.add(&h).map_err(|e| content_error(&path)(format!("cannot merge its histogram: {e:?}")))?;
-    }
-    Ok(total)
-}
-
-/// Writes `<dir>/latency/<tag>.hgrm` and `.hlog` for a merged histogram. The `.hlog` holds one
-/// untagged interval per run (so HdrHistogram's `HistogramLogProcessor` reads it without `-tag`),
-/// each after a comment line `#run <run directory>` naming its run.
-fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Result<Histogram<u64>, ReportError> {
-    use hdrhistogram::serialization::V2DeflateSerializer;
-    use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
-    let latency = dir.join("latency");
-    fs::create_dir_all(&latency).map_err(file_error(&latency))?;
-    let total = merged(results, name)?;
-    let mut hgrm = Vec::new();
-    let hgrm_path = latency.join(format!("{tag}.hgrm"));
-    write_percentile_distribution(&total, &mut hgrm, 1000.0).map_err(content_error(&hgrm_path))?;
-    fs::write(&hgrm_path, hgrm).map_err(file_error(&hgrm_path))?;
-    let hlog_path = latency.join(format!("{tag}.hlog"));
-    let mut hlog = Vec::new();
-    let mut serializer = V2DeflateSerializer::new();
-    let mut builder = IntervalLogWriterBuilder::new();
-    builder.add_comment(&format!(
-        "auvmpc: `{name}` of {} runs, one interval per run (after its `#run` line), values in ns",
-        results.len()
-    ));
-    builder.with_max_value_divisor(1000.0);
-    let mut writer = builder.begin_log_with(&mut hlog, &mut serializer).map_err(content_error(&hlog_path))?;
-    for (i, r) in results.iter().enumerate() {
-        let path = r.dir.join("latency").join(format!("{name}.hlog"));
-        let bytes = fs::read(&path).map_err(file_error(&path))?;
-        let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
-        writer.write_comment(&format!("run {}", r.spec.dir_name())).map_err(content_error(&hlog_path))?;
-        writer
-            .write_histogram(&h, std::time::Duration::from_secs(i as u64), std::time::Duration::from_secs(1), None)
-            .map_err(|e| content_error(&hlog_path)(format!("{e:?}")))?;
-    }
-    drop(writer);
-    fs::write(&hlog_path, hlog).map_err(file_error(&hlog_path))?;
-    Ok(total)
-}
-
-fn sci(v: f64) -> String {
-    if v == 0.0 {
-        "0".into()
-    } else if v.is_finite() {
-        format!("{v:.3e}")
-    } else {
-        "–".into()
-    }
-}
-
-fn pm(mean: f64, std: f64) -> String {
-    format!("{} ± {}", sci(mean), sci(std))
 }
 
 /// The text of one `summary.json`-reported number as it appears in `report.md` (so a test
@@ -367,6 +274,7 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
         config: config.clone(),
         readings: BTreeMap::new(),
         grid: Vec::new(),
+        cells: Vec::new(),
         timing,
     };
     let figures_dir = dir.join("figures");
@@ -375,9 +283,12 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
     match config.experiment.report {
         ReportKind::Tracking => tracking_report(config, dir, &results, &mut summary, &mut report)?,
         ReportKind::Horizons => horizons_report(config, dir, &results, &mut summary, &mut report)?,
+        ReportKind::Stress => summary.cells = super::stress::stress_report(config, dir, &results, &mut report)?,
     }
     timing_section(&summary.timing, results.len(), &mut report);
-    recompute_section(config, &mut report);
+    if config.experiment.report != ReportKind::Stress {
+        recompute_section(config, &mut report);
+    }
     let (report_path, summary_path) = (dir.join("report.md"), dir.join("summary.json"));
     fs::write(&report_path, report).map_err(file_error(&report_path))?;
     let json = serde_json::to_string_pretty(&summary).map_err(content_error(&summary_path))?;
@@ -1422,6 +1333,9 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
                 published
             );
         }
+    }
+    if !summary.cells.is_empty() {
+        out.push_str(&super::stress::main_table(&summary.cells));
     }
     out
 }

@@ -35,10 +35,30 @@ fn load(result: &RunResult) -> Result<Vec<TrajectoryRow>, ReportError> {
 /// One quantity of a row.
 type Pick = fn(&TrajectoryRow) -> f64;
 
+/// What a panel draws dashed as its reference.
+#[derive(Clone, Copy)]
+enum Reference {
+    /// Nothing.
+    None,
+    /// The zero line.
+    Zero,
+    /// Component i of x_ref(k): the set-point, or the moving reference along its path.
+    State(usize),
+}
+
 struct Panel {
     label: &'static str,
     pick: Pick,
-    reference: Option<f64>,
+    reference: Reference,
+}
+
+/// The reference curve of `panel` at the ticks of `rows`, (t, value).
+fn reference_curve(panel: &Panel, path: &crate::control::ReferencePath, rows: &[TrajectoryRow]) -> Vec<(f64, f64)> {
+    match panel.reference {
+        Reference::None => Vec::new(),
+        Reference::Zero => rows.iter().map(|r| (r.t, 0.0)).collect(),
+        Reference::State(i) => rows.iter().map(|r| (r.t, path.at(r.tick)[i])).collect(),
+    }
 }
 
 /// A figure of stacked panels against time: for each scheme the figure seed's curve and,
@@ -48,6 +68,7 @@ fn time_panels(
     title: &str,
     panels: &[Panel],
     schemes: &[(Scheme, Vec<Vec<TrajectoryRow>>)],
+    reference: &crate::control::ReferencePath,
     ts: f64,
 ) -> Result<(), ReportError> {
     let err = drawing(path);
@@ -72,9 +93,11 @@ fn time_panels(
                 }
             }
         }
-        if let Some(r) = panel.reference {
-            lo = lo.min(r);
-            hi = hi.max(r);
+        let longest = schemes.iter().flat_map(|(_, runs)| runs).max_by_key(|rows| rows.len());
+        let curve = longest.map(|rows| reference_curve(panel, reference, rows)).unwrap_or_default();
+        for &(_, v) in &curve {
+            lo = lo.min(v);
+            hi = hi.max(v);
         }
         if !lo.is_finite() {
             (lo, hi) = (-1.0, 1.0);
@@ -116,9 +139,9 @@ fn time_panels(
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
             }
         }
-        if let Some(r) = panel.reference {
+        if !curve.is_empty() {
             chart
-                .draw_series(DashedLineSeries::new(vec![(0.0, r), (t_end, r)], 8, 6, BLACK.stroke_width(1)))
+                .draw_series(DashedLineSeries::new(curve, 8, 6, BLACK.stroke_width(1)))
                 .map_err(err)?
                 .label("reference")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK));
@@ -155,7 +178,7 @@ pub fn tracking_figures(
         data.push((scheme, rows));
     }
     let ts = config.scenario.ts;
-    let reference = config.reference();
+    let reference = config.reference_path();
     let seed = config.experiment.first_seed;
     let figures: Vec<(&str, String, Vec<Panel>)> = vec![
         (
@@ -164,46 +187,46 @@ pub fn tracking_figures(
                 "Figures 3.3–3.6: position and heading against the set-point, {label} (seed {seed}; bands: all seeds)"
             ),
             vec![
-                Panel { label: "x [m]", pick: |r| r.state[0], reference: Some(reference[0]) },
-                Panel { label: "y [m]", pick: |r| r.state[1], reference: Some(reference[1]) },
-                Panel { label: "ψ [rad]", pick: |r| r.state[2], reference: Some(reference[2]) },
+                Panel { label: "x [m]", pick: |r| r.state[0], reference: Reference::State(0) },
+                Panel { label: "y [m]", pick: |r| r.state[1], reference: Reference::State(1) },
+                Panel { label: "ψ [rad]", pick: |r| r.state[2], reference: Reference::State(2) },
             ],
         ),
         (
             "inputs.svg",
             format!("Figure 3.7: applied inputs, {label} (seed {seed}; bands: all seeds)"),
             vec![
-                Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: None },
-                Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: None },
-                Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: None },
+                Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None },
+                Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None },
+                Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None },
             ],
         ),
         (
             "velocities.svg",
             format!("Figure 3.8: velocities, {label} (seed {seed}; bands: all seeds)"),
             vec![
-                Panel { label: "u [m/s]", pick: |r| r.state[3], reference: Some(0.0) },
-                Panel { label: "v [m/s]", pick: |r| r.state[4], reference: Some(0.0) },
-                Panel { label: "r [rad/s]", pick: |r| r.state[5], reference: Some(0.0) },
+                Panel { label: "u [m/s]", pick: |r| r.state[3], reference: Reference::State(3) },
+                Panel { label: "v [m/s]", pick: |r| r.state[4], reference: Reference::State(4) },
+                Panel { label: "r [rad/s]", pick: |r| r.state[5], reference: Reference::State(5) },
             ],
         ),
         (
             "estimation_errors.svg",
             format!("Figures 3.9–3.11: estimation errors x − x̂, {label} (seed {seed}; bands: all seeds)"),
             vec![
-                Panel { label: "x − x̂ [m]", pick: |r| r.state[0] - r.estimate[0], reference: Some(0.0) },
-                Panel { label: "y − ŷ [m]", pick: |r| r.state[1] - r.estimate[1], reference: Some(0.0) },
+                Panel { label: "x − x̂ [m]", pick: |r| r.state[0] - r.estimate[0], reference: Reference::Zero },
+                Panel { label: "y − ŷ [m]", pick: |r| r.state[1] - r.estimate[1], reference: Reference::Zero },
                 Panel {
                     label: "ψ − ψ̂ [rad]",
                     pick: |r| crate::model::wrap_angle(r.state[2] - r.estimate[2]),
-                    reference: Some(0.0),
+                    reference: Reference::Zero,
                 },
             ],
         ),
     ];
     let mut list = Vec::new();
     for (file, caption, panels) in figures {
-        time_panels(&dir.join(file), &caption, &panels, &data, ts)?;
+        time_panels(&dir.join(file), &caption, &panels, &data, &reference, ts)?;
         list.push((file.to_owned(), caption));
     }
     Ok(list)
@@ -454,18 +477,18 @@ pub fn switch_timeline(
     path: &Path,
     title: &str,
     rows: &[TrajectoryRow],
-    reference: &crate::model::StateVector,
+    reference: &crate::control::ReferencePath,
     controllers: &[(u32, String)],
     switches: &[(f64, String)],
 ) -> Result<(), ReportError> {
     let err = drawing(path);
-    let panels: [(&str, Pick, Option<f64>); 6] = [
-        ("x [m]", |r| r.state[0], Some(reference[0])),
-        ("y [m]", |r| r.state[1], Some(reference[1])),
-        ("ψ [rad]", |r| r.state[2], Some(reference[2])),
-        ("τ_X [N]", |r| r.command[0], None),
-        ("τ_Y [N]", |r| r.command[1], None),
-        ("τ_N [N·m]", |r| r.command[2], None),
+    let panels = [
+        Panel { label: "x [m]", pick: |r| r.state[0], reference: Reference::State(0) },
+        Panel { label: "y [m]", pick: |r| r.state[1], reference: Reference::State(1) },
+        Panel { label: "ψ [rad]", pick: |r| r.state[2], reference: Reference::State(2) },
+        Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None },
+        Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None },
+        Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None },
     ];
     let root = SVGBackend::new(path, (1400, 230 * panels.len() as u32 + 110)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -477,9 +500,10 @@ pub fn switch_timeline(
     entries.push(("switch".into(), BLACK, true));
     legend_strip(path, &strip, &entries)?;
     let t_end = rows.last().map_or(1.0, |r| r.t.max(1e-9));
-    for (index, (area, (label, pick, reference))) in body.split_evenly((panels.len(), 1)).iter().zip(panels).enumerate()
-    {
-        let values = rows.iter().map(pick).chain(reference).filter(|v| v.is_finite());
+    for (index, (area, panel)) in body.split_evenly((panels.len(), 1)).iter().zip(&panels).enumerate() {
+        let (label, pick) = (panel.label, panel.pick);
+        let curve = reference_curve(panel, reference, rows);
+        let values = rows.iter().map(pick).chain(curve.iter().map(|&(_, v)| v)).filter(|v| v.is_finite());
         let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
         let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (-1.0, 1.0) };
         let pad = ((hi - lo) * 0.08).max(1e-9);
@@ -506,10 +530,8 @@ pub fn switch_timeline(
                 )
             }))
             .map_err(err)?;
-        if let Some(r) = reference {
-            chart
-                .draw_series(DashedLineSeries::new(vec![(0.0, r), (t_end, r)], 8, 6, BLACK.mix(0.5).stroke_width(1)))
-                .map_err(err)?;
+        if !curve.is_empty() {
+            chart.draw_series(DashedLineSeries::new(curve, 8, 6, BLACK.mix(0.5).stroke_width(1))).map_err(err)?;
         }
         for (t, text) in switches {
             chart
@@ -522,5 +544,224 @@ pub fn switch_timeline(
             }
         }
     }
+    root.present().map_err(err)
+}
+
+/// The colour of a success rate in [0, 1]: red (0) through yellow to green (1); grey if none.
+fn rate_colour(rate: Option<f64>) -> RGBColor {
+    let Some(p) = rate.filter(|p| p.is_finite()) else { return RGBColor(210, 210, 210) };
+    let p = p.clamp(0.0, 1.0);
+    let (r, g) = if p < 0.5 { (215.0, 48.0 + 2.0 * p * 167.0) } else { (215.0 - 2.0 * (p - 0.5) * 189.0, 215.0) };
+    RGBColor(r as u8, g as u8, 60)
+}
+
+/// Experiment 3's heat map: one panel per scheme, a row per cell and a column per disturbance
+/// model, each square coloured by its success rate and labelled with it in percent.
+pub fn success_heat_map(
+    cells: &[String],
+    models: &[crate::config::DisturbanceModel],
+    schemes: &[Scheme],
+    rate: &dyn Fn(&str, crate::config::DisturbanceModel, Scheme) -> Option<f64>,
+    path: &Path,
+) -> Result<(), ReportError> {
+    let err = drawing(path);
+    let (row_h, col_w, label_w) = (30_i32, 90_i32, 150_i32);
+    let panel_w = label_w + col_w * models.len() as i32 + 30;
+    let height = 110 + row_h * cells.len() as i32;
+    let root =
+        SVGBackend::new(path, ((panel_w * schemes.len().max(1) as i32) as u32, height as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    for (p, &scheme) in schemes.iter().enumerate() {
+        let x0 = p as i32 * panel_w;
+        root.draw(&Text::new(scheme.title().to_owned(), (x0 + 10, 12), ("sans-serif", 18))).map_err(err)?;
+        for (j, model) in models.iter().enumerate() {
+            let x = x0 + label_w + col_w * j as i32;
+            root.draw(&Text::new(model.name().to_owned(), (x + 20, 50), ("sans-serif", 15))).map_err(err)?;
+        }
+        for (i, cell) in cells.iter().enumerate() {
+            let y = 75 + row_h * i as i32;
+            root.draw(&Text::new(cell.clone(), (x0 + 10, y + 8), ("sans-serif", 14))).map_err(err)?;
+            for (j, &model) in models.iter().enumerate() {
+                let x = x0 + label_w + col_w * j as i32;
+                let r = rate(cell, model, scheme);
+                root.draw(&Rectangle::new([(x, y), (x + col_w - 4, y + row_h - 4)], rate_colour(r).filled()))
+                    .map_err(err)?;
+                let text = r.map_or_else(|| "–".to_owned(), |v| format!("{:.0} %", 100.0 * v));
+                root.draw(&Text::new(text, (x + 22, y + 7), ("sans-serif", 14))).map_err(err)?;
+            }
+        }
+    }
+    root.present().map_err(err)
+}
+
+/// One bar of [`error_bars`]: a group's mean and standard deviation in one cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ErrorBar {
+    /// The cell's index (its row in `cells`).
+    pub cell: usize,
+    /// The scheme.
+    pub scheme: Scheme,
+    /// The disturbance model.
+    pub disturbance: crate::config::DisturbanceModel,
+    /// Mean over the seeds.
+    pub mean: f64,
+    /// Sample standard deviation over the seeds.
+    pub std: f64,
+}
+
+/// Experiment 3's error bars: per cell, a mean ± standard deviation bar for each scheme and
+/// model (filled marker: `input`, open: `none`), on a log axis, with the success tolerance
+/// dashed.
+pub fn error_bars(
+    cells: &[String],
+    models: &[crate::config::DisturbanceModel],
+    schemes: &[Scheme],
+    bars: &[ErrorBar],
+    tolerance: f64,
+    path: &Path,
+) -> Result<(), ReportError> {
+    let err = drawing(path);
+    let root = SVGBackend::new(path, (1400, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (strip, body) = root.split_vertically(44);
+    let entries: Vec<(String, RGBColor, bool)> =
+        schemes.iter().map(|&s| (s.title().to_owned(), colour(s), false)).collect();
+    legend_strip(path, &strip, &entries)?;
+    let values =
+        bars.iter().flat_map(|b| [b.mean, b.mean + b.std]).chain([tolerance]).filter(|v| v.is_finite() && *v > 0.0);
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = if lo.is_finite() { (lo * 0.5, hi * 2.0) } else { (1e-3, 1.0) };
+    let n = cells.len().max(1);
+    let mut chart = ChartBuilder::on(&body)
+        .margin(12)
+        .x_label_area_size(90)
+        .y_label_area_size(80)
+        .build_cartesian_2d(-0.5..(n as f64 - 0.5), (lo..hi).log_scale())
+        .map_err(err)?;
+    let names = cells.to_vec();
+    chart
+        .configure_mesh()
+        .x_labels(n)
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 {
+                names.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .x_label_style(("sans-serif", 13).into_font().transform(FontTransform::Rotate90))
+        .y_desc("final position error [m]")
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
+        .disable_x_mesh()
+        .draw()
+        .map_err(err)?;
+    let slots = (schemes.len() * models.len()).max(1);
+    let width = 0.8 / slots as f64;
+    for b in bars {
+        let (Some(si), Some(mi)) =
+            (schemes.iter().position(|s| *s == b.scheme), models.iter().position(|m| *m == b.disturbance))
+        else {
+            continue;
+        };
+        if !(b.mean.is_finite() && b.mean > 0.0) {
+            continue;
+        }
+        let x = b.cell as f64 - 0.4 + width * ((si * models.len() + mi) as f64 + 0.5);
+        let c = colour(b.scheme);
+        let top = if b.std.is_finite() { b.mean + b.std } else { b.mean };
+        let bottom = if b.std.is_finite() { (b.mean - b.std).max(lo) } else { b.mean };
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(x, bottom), (x, top)], c.stroke_width(2))))
+            .map_err(err)?;
+        let style =
+            if b.disturbance == crate::config::DisturbanceModel::Input { c.filled() } else { c.stroke_width(2) };
+        chart.draw_series(std::iter::once(Circle::new((x, b.mean), 4, style))).map_err(err)?;
+    }
+    chart
+        .draw_series(DashedLineSeries::new(
+            vec![(-0.5, tolerance), (n as f64 - 0.5, tolerance)],
+            8,
+            6,
+            BLACK.stroke_width(1),
+        ))
+        .map_err(err)?;
+    root.present().map_err(err)
+}
+
+/// The vehicle's path in the plane (y against x) for each of `results` (one seed: a run per
+/// scheme and model; solid `input`, dashed `none`), with the reference path in black and the
+/// start marked.
+pub fn plane_trajectories(
+    config: &Config,
+    results: &[&RunResult],
+    label: &str,
+    path: &Path,
+) -> Result<(), ReportError> {
+    let err = drawing(path);
+    let mut runs = Vec::new();
+    for r in results {
+        runs.push((r.spec.scheme, r.spec.disturbance, load(r)?));
+    }
+    let reference = config.reference_path();
+    let ticks = runs.iter().map(|(_, _, rows)| rows.len() as u64).max().unwrap_or(0);
+    let ref_curve: Vec<(f64, f64)> = (0..=ticks).map(|k| reference.at(k)).map(|x| (x[0], x[1])).collect();
+    let points = runs
+        .iter()
+        .flat_map(|(_, _, rows)| rows.iter().map(|r| (r.state[0], r.state[1])))
+        .chain(ref_curve.iter().copied());
+    let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for (x, y) in points.filter(|(x, y)| x.is_finite() && y.is_finite()) {
+        (x_lo, x_hi, y_lo, y_hi) = (x_lo.min(x), x_hi.max(x), y_lo.min(y), y_hi.max(y));
+    }
+    if !x_lo.is_finite() {
+        (x_lo, x_hi, y_lo, y_hi) = (-1.0, 1.0, -1.0, 1.0);
+    }
+    let pad = ((x_hi - x_lo).max(y_hi - y_lo) * 0.08).max(1e-3);
+    let root = SVGBackend::new(path, (1000, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (top, body) = root.split_vertically(50);
+    top.titled(&format!("The vehicle in the plane, {label}"), ("sans-serif", 22)).map_err(err)?;
+    let (strip, body) = body.split_vertically(44);
+    let mut entries: Vec<(String, RGBColor, bool)> = Vec::new();
+    for (scheme, model, _) in &runs {
+        let dashed = *model == crate::config::DisturbanceModel::None;
+        entries.push((format!("{} {model}", scheme.name()), colour(*scheme), dashed));
+    }
+    entries.push(("reference".into(), BLACK, false));
+    legend_strip(path, &strip, &entries)?;
+    let mut chart = ChartBuilder::on(&body)
+        .margin(12)
+        .x_label_area_size(48)
+        .y_label_area_size(70)
+        .build_cartesian_2d((x_lo - pad)..(x_hi + pad), (y_lo - pad)..(y_hi + pad))
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("x [m] (earth)")
+        .y_desc("y [m] (earth)")
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 17))
+        .draw()
+        .map_err(err)?;
+    for (scheme, model, rows) in &runs {
+        let c = colour(*scheme);
+        let line: Vec<(f64, f64)> =
+            rows.iter().map(|r| (r.state[0], r.state[1])).filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
+        if *model == crate::config::DisturbanceModel::None {
+            chart.draw_series(DashedLineSeries::new(line, 8, 6, c.stroke_width(2))).map_err(err)?;
+        } else {
+            chart.draw_series(LineSeries::new(line, c.stroke_width(2))).map_err(err)?;
+        }
+    }
+    if reference.is_moving() {
+        chart.draw_series(LineSeries::new(ref_curve.clone(), BLACK.stroke_width(1))).map_err(err)?;
+    }
+    if let Some(&goal) = ref_curve.first() {
+        chart.draw_series(std::iter::once(Cross::new(goal, 8, BLACK.stroke_width(2)))).map_err(err)?;
+    }
+    let start = config.scenario.initial_position;
+    chart.draw_series(std::iter::once(Circle::new((start[0], start[1]), 6, BLACK.stroke_width(2)))).map_err(err)?;
     root.present().map_err(err)
 }

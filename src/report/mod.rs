@@ -1,9 +1,11 @@
 //! Reports of runs.
 
+pub mod aggregate;
 pub mod chapter;
 pub mod experiment;
 pub mod figures;
 pub mod run;
+pub mod stress;
 
 use crate::record::{FileError, RecordError};
 use std::path::{Path, PathBuf};

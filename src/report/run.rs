@@ -241,7 +241,7 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
         &out.join("trajectory.svg"),
         "The run, coloured by the controller applied each tick (dashed: switches)",
         &rows,
-        &config.reference(),
+        &config.reference_path(),
         &legend,
         &marks,
     )?;

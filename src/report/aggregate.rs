@@ -1,0 +1,115 @@
+//! What every experiment report computes the same way: means and standard deviations over
+//! seeds, runtime percentiles, merged latency histograms, and how numbers are printed.
+
+use super::{ReportError, content_error};
+use crate::plan::RunResult;
+use crate::record::file_error;
+use crate::record::latency::LatencySummary;
+use crate::record::latency::{read_interval_log, write_percentile_distribution};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use std::fs;
+use std::path::Path;
+
+/// Mean and sample standard deviation of a list.
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = values.iter().sum::<f64>() / n;
+    let var = if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
+}
+
+/// Runtime percentiles in µs (the `summary.json` shape).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Runtime {
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl From<LatencySummary> for Runtime {
+    fn from(s: LatencySummary) -> Self {
+        Self { mean: s.mean, p50: s.p50, p90: s.p90, p99: s.p99, max: s.max }
+    }
+}
+
+/// Merges the `.hlog` files `latency/<name>.hlog` of `results`.
+pub fn merged(results: &[&RunResult], name: &str) -> Result<Histogram<u64>, ReportError> {
+    let mut total = crate::record::latency::new_histogram();
+    for r in results {
+        let path = r.dir.join("latency").join(format!("{name}.hlog"));
+        let bytes = fs::read(&path).map_err(file_error(&path))?;
+        let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
+        total.add(&h).map_err(|e| content_error(&path)(format!("cannot merge its histogram: {e:?}")))?;
+    }
+    Ok(total)
+}
+
+/// Writes `<dir>/latency/<tag>.hgrm` and `.hlog` for a merged histogram. The `.hlog` holds one
+/// untagged interval per run (so HdrHistogram's `HistogramLogProcessor` reads it without `-tag`),
+/// each after a comment line `#run <run directory>` naming its run.
+pub fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Result<Histogram<u64>, ReportError> {
+    use hdrhistogram::serialization::V2DeflateSerializer;
+    use hdrhistogram::serialization::interval_log::IntervalLogWriterBuilder;
+    let latency = dir.join("latency");
+    fs::create_dir_all(&latency).map_err(file_error(&latency))?;
+    let total = merged(results, name)?;
+    let mut hgrm = Vec::new();
+    let hgrm_path = latency.join(format!("{tag}.hgrm"));
+    write_percentile_distribution(&total, &mut hgrm, 1000.0).map_err(content_error(&hgrm_path))?;
+    fs::write(&hgrm_path, hgrm).map_err(file_error(&hgrm_path))?;
+    let hlog_path = latency.join(format!("{tag}.hlog"));
+    let mut hlog = Vec::new();
+    let mut serializer = V2DeflateSerializer::new();
+    let mut builder = IntervalLogWriterBuilder::new();
+    builder.add_comment(&format!(
+        "auvmpc: `{name}` of {} runs, one interval per run (after its `#run` line), values in ns",
+        results.len()
+    ));
+    builder.with_max_value_divisor(1000.0);
+    let mut writer = builder.begin_log_with(&mut hlog, &mut serializer).map_err(content_error(&hlog_path))?;
+    for (i, r) in results.iter().enumerate() {
+        let path = r.dir.join("latency").join(format!("{name}.hlog"));
+        let bytes = fs::read(&path).map_err(file_error(&path))?;
+        let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
+        writer.write_comment(&format!("run {}", run_name(r))).map_err(content_error(&hlog_path))?;
+        writer
+            .write_histogram(&h, std::time::Duration::from_secs(i as u64), std::time::Duration::from_secs(1), None)
+            .map_err(|e| content_error(&hlog_path)(format!("{e:?}")))?;
+    }
+    drop(writer);
+    fs::write(&hlog_path, hlog).map_err(file_error(&hlog_path))?;
+    Ok(total)
+}
+
+/// The name of a run's directory.
+pub fn run_name(r: &RunResult) -> String {
+    r.dir.file_name().map_or_else(|| r.dir.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// A number as the reports print it: 3 decimals in scientific notation, 0 as `0`, a
+/// non-finite one as `–`.
+pub fn sci(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else if v.is_finite() {
+        format!("{v:.3e}")
+    } else {
+        "–".into()
+    }
+}
+
+/// `mean ± std` as the reports print it.
+pub fn pm(mean: f64, std: f64) -> String {
+    format!("{} ± {}", sci(mean), sci(std))
+}
