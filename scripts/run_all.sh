@@ -2,11 +2,12 @@
 # Reruns the chapter's experiments end to end — every closed loop as plant, estimator and
 # controller processes over iceoryx2 — and writes their reports beside the thesis's numbers.
 #
-#   scripts/run_all.sh exp1 | exp2 | all [auvctl exp flags: --jobs J, --out DIR, --set k=v, --quiet]
+#   scripts/run_all.sh exp1 | exp2 | exp3 | all [auvctl exp flags: --jobs J, --out DIR, --set k=v, --quiet]
 #   scripts/run_all.sh swap [--out DIR]
 #
 # exp1: Tables 3.2–3.6 and Figures 3.3–3.11 (config/exp1.toml); exp2: Table 3.7
-# (config/exp2.toml). Reports go to runs/<exp>/<timestamp>/report.md (runs/<exp>/latest is the
+# (config/exp2.toml); exp3: every scheme with and without offset-free estimation across hard
+# scenario cells (config/exp3.toml; ours, not the chapter's). Reports go to runs/<exp>/<timestamp>/report.md (runs/<exp>/latest is the
 # newest). The release binaries are built first if they are missing or stale.
 #
 # swap: the hot-swap scenario, 20 s in real time at the chapter's tick and set-point: NMPC
@@ -19,7 +20,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 usage() {
-    echo "usage: scripts/run_all.sh exp1|exp2|all [--jobs J] [--out DIR] [--set key=value ...] [--quiet]" >&2
+    echo "usage: scripts/run_all.sh exp1|exp2|exp3|all [--jobs J] [--out DIR] [--set key=value ...] [--quiet]" >&2
     echo "       scripts/run_all.sh swap [--out DIR]" >&2
 }
 
@@ -82,9 +83,9 @@ swap_scenario() {
 }
 
 case "${1:-}" in
-    exp1 | exp2) experiments=("$1") ;;
+    exp1 | exp2 | exp3) experiments=("$1") ;;
     swap) experiments=(swap) ;;
-    all) experiments=(exp1 exp2) ;;
+    all) experiments=(exp1 exp2 exp3) ;;
     -h | --help)
         usage
         exit 0
