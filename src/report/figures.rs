@@ -724,12 +724,15 @@ pub fn plane_trajectories(
     let (top, body) = root.split_vertically(50);
     top.titled(&format!("The vehicle in the plane, {label}"), ("sans-serif", 22)).map_err(err)?;
     let (strip, body) = body.split_vertically(44);
+    // One entry per scheme and one per line style: nine labels would not fit.
     let mut entries: Vec<(String, RGBColor, bool)> = Vec::new();
-    for (scheme, model, _) in &runs {
-        let dashed = *model == crate::config::DisturbanceModel::None;
-        entries.push((format!("{} {model}", scheme.name()), colour(*scheme), dashed));
+    for (scheme, _, _) in &runs {
+        if !entries.iter().any(|(name, _, _)| name == scheme.name()) {
+            entries.push((scheme.name().to_owned(), colour(*scheme), false));
+        }
     }
-    entries.push(("reference".into(), BLACK, false));
+    let grey = RGBColor(110, 110, 110);
+    entries.extend([("input".to_owned(), grey, false), ("none".to_owned(), grey, true), ("reference".into(), BLACK, false)]);
     legend_strip(path, &strip, &entries)?;
     let mut chart = ChartBuilder::on(&body)
         .margin(12)
