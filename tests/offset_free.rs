@@ -244,6 +244,32 @@ fn on_a_line_every_scheme_holds_the_cross_track_error_with_input() {
 }
 
 #[test]
+fn on_a_circle_every_scheme_holds_the_cross_track_and_heading_errors_with_input() {
+    // A circle of 5 m at 0.5 m/s (r_ref = 0.1 rad/s) under the (3, −2) N current: in the body
+    // frame the current turns with the vehicle, so only the earth-frame d̂ (Γ(ψ)) stays
+    // constant. Steady (last 50 of 300 ticks) cross-track RMS below 0.05 m, as the line's
+    // bound, and heading RMS below 0.05 rad (the sensor's σ) with input, seeds 1–4 (measured
+    // 0.025–0.041 m and 0.030–0.047 rad; the runs are deterministic); without input the
+    // current pushes the vehicle off by more than 0.5 m (measured 1.01–1.05 m).
+    for scheme in Scheme::ALL {
+        for seed in [1, 2, 3, 4] {
+            let mut config = line(DisturbanceModel::Input);
+            config.scenario.reference = ReferenceKind::Circle;
+            config.scenario.reference_radius = 5.0;
+            let (rows, _) = run_loop(&config, scheme, seed);
+            let steady = auvmpc::metrics::path_metrics(&rows[rows.len() - 50..], &config.reference_path());
+            assert!(steady.cross_track_rms < 0.05 && steady.heading_rms < 0.05, "{scheme}, seed {seed}: {steady:?}");
+        }
+        let mut config = line(DisturbanceModel::None);
+        config.scenario.reference = ReferenceKind::Circle;
+        config.scenario.reference_radius = 5.0;
+        let (rows, _) = run_loop(&config, scheme, 1);
+        let steady = auvmpc::metrics::path_metrics(&rows[rows.len() - 50..], &config.reference_path());
+        assert!(steady.cross_track_rms > 0.5, "{scheme} without input: {steady:?}");
+    }
+}
+
+#[test]
 fn a_moving_reference_reaches_the_summary_and_a_set_point_does_not() {
     let config = line(DisturbanceModel::Input);
     let (rows, closed_loop) = run_loop(&config, Scheme::Nmpc, 1);

@@ -732,7 +732,11 @@ pub fn plane_trajectories(
         }
     }
     let grey = RGBColor(110, 110, 110);
-    entries.extend([("input".to_owned(), grey, false), ("none".to_owned(), grey, true), ("reference".into(), BLACK, false)]);
+    entries.extend([
+        ("input".to_owned(), grey, false),
+        ("none".to_owned(), grey, true),
+        ("reference".into(), BLACK, false),
+    ]);
     legend_strip(path, &strip, &entries)?;
     let mut chart = ChartBuilder::on(&body)
         .margin(12)
