@@ -270,11 +270,13 @@ enum Command {
     Run(RunArgs),
     /// Run every closed loop of an experiment through the pipeline and write its report.
     ///
-    /// Runs scheme × N × Nu × seed as listed in the configuration's [experiment] table, each
-    /// as three processes over iceoryx2 (lockstep), into a new directory OUT/<name>/<UTC
-    /// timestamp>/ (OUT/<name>/latest points at the newest), then writes report.md (the
-    /// chapter's tables with our numbers beside), summary.json, figures/*.svg and merged
-    /// latency histograms there, and prints the main table. Ctrl-C stops the running loops
+    /// Runs reading × cell × disturbance model × scheme × N × Nu × seed as listed in the
+    /// configuration's [experiment] table, each as three processes over iceoryx2 (lockstep),
+    /// into a new directory OUT/<name>/<UTC timestamp>/ (OUT/<name>/latest points at the
+    /// newest), then writes report.md (config/exp1.toml, exp2.toml: the chapter's tables with
+    /// our numbers beside; config/exp3.toml: success rates and errors per scenario cell),
+    /// summary.json, figures/*.svg and merged latency histograms there, and prints the main
+    /// table. Ctrl-C stops the running loops
     /// and keeps the finished ones; --resume DIR reruns only what is missing.
     Exp(ExpArgs),
     /// List the controllers of a running loop: id, scheme, role, pid, last tick, p99 compute.

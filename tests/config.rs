@@ -338,3 +338,27 @@ fn every_bound_accepts_its_value_and_refuses_one_past_it_naming_the_bound() {
         }
     }
 }
+
+#[test]
+fn config_exp3_toml_is_valid_and_round_trips_through_its_toml() {
+    // `auvctl exp --resume` compares the stored config.toml with the configuration: the cells'
+    // values (arrays, floats such as 1e9, strings) must come back equal.
+    let loaded = load(Some(&repo_path("config/exp3.toml")), &[]).expect("config/exp3.toml is valid");
+    let c = loaded.config;
+    assert_eq!(c.experiment.cells.len(), 12);
+    assert_eq!(c.experiment.report, auvmpc::config::ReportKind::Stress);
+    let text = toml::to_string(&c).unwrap();
+    let back: auvmpc::config::Config = toml::from_str(&text).unwrap();
+    assert_eq!(back, c);
+    // Every planned loop's configuration is its cell's: 12 × 2 × 4 × 20 loops, and the cell
+    // `current` sets its keys over the base.
+    let runs = auvmpc::plan::experiment_runs(&c);
+    assert_eq!(runs.len(), 12 * 2 * 4 * 20);
+    let current = c.experiment.cells.iter().position(|cell| cell.name == "current").unwrap();
+    let spec = runs.iter().find(|r| r.cell == current).unwrap();
+    let run = spec.config(&c);
+    assert_eq!(run.disturbance.drift_initial, [3.0, -2.0]);
+    assert_eq!(run.scenario.ticks, 150);
+    assert!(run.experiment.cells.is_empty(), "a loop's configuration has no cells of its own");
+    assert_eq!(spec.dir_name(&c), "ours-current-none-lmpc-N9-Nu1-s001");
+}
