@@ -21,7 +21,7 @@ use crate::record::file_error;
 use crate::record::lock::DirLock;
 use crate::record::plant_report::{PlantOutcome, PlantReport};
 use crate::record::summary::{ControllerLatency, PipelineSummary, RunSummary};
-use crate::record::{read_timing, read_trajectory_file};
+use crate::record::{TrajectoryRow, read_timing, read_trajectory_file};
 use iceoryx2::prelude::ipc;
 use iceoryx2::waitset::WaitSet;
 use std::fs;
@@ -587,11 +587,12 @@ fn conclude(
     }
 }
 
-/// The summary of a loop that diverged (`error` is [`PipelineError::Diverged`] or
-/// [`PipelineError::EstimateDiverged`]), written to its `summary.json`: the metrics of the
-/// ticks on disk before it, the final error that of the state after them (the plant's report),
-/// and the reason in `diverged`. For experiments that count a divergence as an outcome rather than an error.
-pub fn record_divergence(plan: &RunPlan, error: &PipelineError) -> Result<RunSummary, PipelineError> {
+/// The rows of `trajectory.csv`, and the active controller's exact compute and solver times
+/// (ns) from `timing.csv`: what a run's summary is computed from.
+type RecordedTicks = (Vec<TrajectoryRow>, Vec<u64>, Vec<u64>);
+
+/// Reads [`RecordedTicks`] from the run directory.
+fn recorded_ticks(plan: &RunPlan) -> Result<RecordedTicks, PipelineError> {
     let out = &plan.run_dir;
     let rows = read_trajectory_file(&out.join("trajectory.csv"))?;
     let timing_path = out.join("timing.csv");
@@ -599,7 +600,18 @@ pub fn record_divergence(plan: &RunPlan, error: &PipelineError) -> Result<RunSum
     let timing = read_timing(timing).map_err(|e| e.in_file(&timing_path))?;
     let active = plan.active().id;
     let own = timing.iter().filter(|r| r.controller == active);
-    let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
+    let (compute, solve) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
+    Ok((rows, compute, solve))
+}
+
+/// The summary of a loop that diverged (`error` is [`PipelineError::Diverged`] or
+/// [`PipelineError::EstimateDiverged`]), written to its `summary.json`: the metrics of the
+/// ticks on disk before it, the final error that of the state after them (the plant's report),
+/// and the reason in `diverged`. For experiments that count a divergence as an outcome rather
+/// than an error.
+pub fn record_divergence(plan: &RunPlan, error: &PipelineError) -> Result<RunSummary, PipelineError> {
+    let out = &plan.run_dir;
+    let (rows, compute, solve) = recorded_ticks(plan)?;
     // x(K) after the last recorded row: the plant's, which it reports when it is stopped.
     let last = read_plant_report(out)
         .map(|report| report.final_state.into())
@@ -662,13 +674,7 @@ fn summarize_run(
     (startup, wall): (Duration, Duration),
 ) -> Result<RunSummary, PipelineError> {
     let out = &plan.run_dir;
-    let rows = read_trajectory_file(&out.join("trajectory.csv"))?;
-    let timing_path = out.join("timing.csv");
-    let timing = fs::File::open(&timing_path).map_err(file_error(timing_path.clone()))?;
-    let timing = read_timing(timing).map_err(|e| e.in_file(&timing_path))?;
-    let active = plan.active().id;
-    let own = timing.iter().filter(|r| r.controller == active);
-    let (compute, solve): (Vec<u64>, Vec<u64>) = own.map(|r| (r.compute_ns, r.solve_ns)).unzip();
+    let (rows, compute, solve) = recorded_ticks(plan)?;
     let latency = out.join("latency");
     let mut controllers = Vec::new();
     for entry in fs::read_dir(&latency).map_err(file_error(latency.clone()))?.flatten() {
