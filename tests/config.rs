@@ -52,6 +52,20 @@ fn bad_values_are_reported_with_file_line_and_key() {
         ),
         ("[scenario]\nreference = \"spiral\"\n", "bad.toml:2:", "scenario.reference", "unknown variant"),
         (
+            "[experiment]\ndisturbance_models = [\"none\", \"input\"]\n",
+            "bad.toml:2:",
+            "experiment.disturbance_models",
+            "need report = \"stress\"",
+        ),
+        (
+            "[experiment]\ndisturbance_models = [\"input\", \"input\"]\n",
+            "bad.toml:2:",
+            "experiment.disturbance_models",
+            "once",
+        ),
+        ("[experiment]\nreport = \"stress\"\n", "bad.toml:2:", "experiment.report", "one reading"),
+        ("[experiment]\nsuccess_heading = -0.1\n", "bad.toml:2:", "experiment.success_heading", "> 0"),
+        (
             "[scenario]\nreference = \"line\"\nsetpoint_velocity = [0.5, 0, 0]\n",
             "bad.toml:2:",
             "scenario.reference",

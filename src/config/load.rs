@@ -83,19 +83,18 @@ fn parse_override(spec: &str) -> Result<(String, toml::Value), ConfigError> {
 }
 
 fn locate(problem: Problem, name: &str, text: &str, specs: &[String], overridden: &[String]) -> ConfigError {
-    let candidates = std::iter::once(problem.key.as_str()).chain(problem.related.iter().map(String::as_str));
-    let mut location = None;
-    for key in candidates {
-        if let Some(i) = overridden.iter().rposition(|k| k == key) {
-            location = Some(format!("--set {}", specs[i]));
-            break;
-        }
-        if let Some(offset) = key_offset(text, key) {
-            let (line, column) = line_column(text, offset);
-            location = Some(format!("{name}:{line}:{column}"));
-            break;
-        }
-    }
+    let candidates: Vec<&str> =
+        std::iter::once(problem.key.as_str()).chain(problem.related.iter().map(String::as_str)).collect();
+    // An override of either key first (it is the latest change), then the file.
+    let overridden_at = candidates.iter().find_map(|key| overridden.iter().rposition(|k| k == key));
+    let location = overridden_at.map(|i| format!("--set {}", specs[i])).or_else(|| {
+        candidates.iter().find_map(|key| {
+            key_offset(text, key).map(|offset| {
+                let (line, column) = line_column(text, offset);
+                format!("{name}:{line}:{column}")
+            })
+        })
+    });
     ConfigError::Invalid {
         location: location.unwrap_or_else(|| format!("{name} (default value)")),
         key: problem.key,

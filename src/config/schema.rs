@@ -548,6 +548,17 @@ pub enum ReportKind {
     Stress,
 }
 
+impl ReportKind {
+    /// The name used in files (`tracking`, `horizons`, `stress`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ReportKind::Tracking => "tracking",
+            ReportKind::Horizons => "horizons",
+            ReportKind::Stress => "stress",
+        }
+    }
+}
+
 /// A reading of the chapter: the settings an experiment's loops run with. A chapter reading
 /// overrides three keys of the configuration (`lmpc.model`, `rnn.linearization`,
 /// `estimator.profile`); `ours` leaves the configuration as it is.

@@ -4,7 +4,7 @@
 //! Each bound is a constant here, documented with its key in [`super::schema`] and the
 //! README's Configuration table, and each refusal says the bound and why.
 
-use super::schema::{Config, DisturbanceModel, FilterChoice, ReferenceKind};
+use super::schema::{Config, DisturbanceModel, FilterChoice, ReferenceKind, ReportKind};
 use nalgebra::Matrix3;
 use std::f64::consts::PI;
 
@@ -545,6 +545,23 @@ fn check_experiment(k: &mut Checker, c: &Config) {
             )
         },
     );
+    // Each report aggregates over what it does not sweep: it must sweep nothing it would mix.
+    let stress = x.report == ReportKind::Stress;
+    let mixed = |what: &str| {
+        format!("{what} need report = \"stress\" (the {} report would average them together)", x.report.name())
+    };
+    k.check_related(stress || x.cells.is_empty(), "experiment.cells", "experiment.report", || mixed("cells"));
+    k.check_related(
+        stress || x.disturbance_models.len() <= 1,
+        "experiment.disturbance_models",
+        "experiment.report",
+        || mixed("several disturbance models"),
+    );
+    let single = x.readings.len() == 1 && x.horizons.len() <= 1 && x.control_horizons.len() <= 1;
+    k.check_related(!stress || single, "experiment.report", "experiment.readings", || {
+        "the stress report aggregates per cell, model and scheme: give it one reading and at most one N and one Nu"
+            .into()
+    });
     check_cells(k, c);
     let smallest_n = x.horizons.iter().copied().min().unwrap_or(h.horizon);
     let largest_nu = x.control_horizons.iter().copied().max().unwrap_or(h.control_horizon);
