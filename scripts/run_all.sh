@@ -7,8 +7,9 @@
 #
 # exp1: Tables 3.2–3.6 and Figures 3.3–3.11 (config/exp1.toml); exp2: Table 3.7
 # (config/exp2.toml); exp3: every scheme with and without offset-free estimation across hard
-# scenario cells (config/exp3.toml; ours, not the chapter's). Reports go to runs/<exp>/<timestamp>/report.md (runs/<exp>/latest is the
-# newest). The release binaries are built first if they are missing or stale.
+# scenario cells (config/exp3.toml; ours, not the chapter's). Reports go to
+# runs/<exp>/<timestamp>/report.md (runs/<exp>/latest is the newest). The release binaries are
+# built first if they are missing or stale.
 #
 # swap: the hot-swap scenario, 20 s in real time at the chapter's tick and set-point: NMPC
 # active from the start; an MPC-RNN standby joins at 5 s; swap to it at 10 s; the NMPC
