@@ -5,6 +5,7 @@ use anyhow::Context;
 use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, exit_of, init_logging};
 use auvmpc::control::Scheme;
 use auvmpc::experiment::ExperimentOptions;
+use auvmpc::experiment::shard::Shard;
 use auvmpc::ipc::Waiting;
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
@@ -123,7 +124,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Command::Exp(ExpArgs { merge: Some(ExpCommand::Merge(args)), .. }) => merge(&args),
         Command::Exp(args) => {
+            let shard = match args.shard.as_deref() {
+                None => None,
+                Some("env") => {
+                    let shard = Shard::from_env(|name| std::env::var(name).ok())?;
+                    eprintln!("auvctl: shard {shard} (from the environment)");
+                    Some(shard)
+                }
+                Some(text) => Some(Shard::parse(text)?),
+            };
             let loaded = args.config.load()?;
             let cores = auvmpc::experiment::cores();
             let jobs = usize::try_from(args.jobs).unwrap_or(usize::MAX);
@@ -137,11 +148,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bin_dir: bin_dir()?,
                 progress: !args.quiet,
                 config_path: args.config.config.clone(),
+                shard,
             };
             let runs = auvmpc::experiment::run(&loaded.config, &options)?;
             let results = &runs.results;
             let summary =
                 write_report(&loaded.config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
+            if let Some(manifest) = &runs.shard {
+                auvmpc::experiment::shard::mark_report(&results.dir, manifest)?;
+                println!(
+                    "shard {}: {} of the experiment's {} loops in {}; merge all {} shards with: auvctl exp merge {} …",
+                    manifest.shard,
+                    manifest.loops.len(),
+                    manifest.plan.len(),
+                    results.dir.display(),
+                    manifest.shard.count,
+                    results.dir.display()
+                );
+            }
             print!("{}", main_table(&summary));
             println!(
                 "{} loops in {:.1} s; report: {}",
@@ -482,7 +506,10 @@ struct RunArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 struct ExpArgs {
+    #[command(subcommand)]
+    merge: Option<ExpCommand>,
     #[command(flatten)]
     config: ConfigArgs,
     /// Root of the experiment directories (a resumed experiment stays where it is, so the
@@ -496,9 +523,59 @@ struct ExpArgs {
     /// Finish an interrupted experiment directory (rerunning only runs without a summary).
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
+    /// Run only shard I of N (1-based) of the experiment's loops, into
+    /// OUT/<name>/shard-<I>-of-<N>/; the same command again continues it.
+    ///
+    /// The cut is deterministic (the same on every machine for the same configuration and
+    /// version) and balances the loops' estimated work (NMPC and longer loops weigh more).
+    /// `env` reads a batch system's task: Slurm's SLURM_ARRAY_TASK_ID as I (submit with
+    /// --array=1-N) with N from AUVMPC_SHARD_COUNT or SLURM_ARRAY_TASK_COUNT, or Kubernetes'
+    /// 0-based JOB_COMPLETION_INDEX as I − 1 with N from AUVMPC_SHARD_COUNT. Merge the shards
+    /// with `auvctl exp merge`.
+    #[arg(long, value_name = "I/N|env", conflicts_with = "resume")]
+    shard: Option<String>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum ExpCommand {
+    /// Merge the shard directories of one experiment into its experiment directory.
+    ///
+    /// Checks that the shards come from the same experiment (the same resolved configuration
+    /// and auvmpc version) and hold every loop exactly once, finished — otherwise it says what
+    /// differs, is missing or is duplicated, writes nothing and exits 2 — then writes
+    /// OUT/<name>/<UTC timestamp>/ (OUT/<name>/latest points at it) as `auvctl exp` does: the
+    /// configuration, every run directory under runs/ (hard links, or copies across file
+    /// systems), report.md, summary.json, figures/ and the merged latency histograms, each
+    /// run's host on its `#run` line.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+struct MergeArgs {
+    /// The shard directories (OUT/<name>/shard-<I>-of-<N>/ of `auvctl exp --shard`).
+    #[arg(value_name = "SHARD_DIR", required = true)]
+    shards: Vec<PathBuf>,
+    /// Root of the experiment directories.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    out: PathBuf,
+}
+
+/// `auvctl exp merge`: the experiment of its shards, and its report.
+fn merge(args: &MergeArgs) -> anyhow::Result<()> {
+    let (config, runs) = auvmpc::experiment::merge::merge(&args.shards, &args.out)?;
+    let results = &runs.results;
+    let summary = write_report(&config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
+    print!("{}", main_table(&summary));
+    println!(
+        "{} loops from {} shards; report: {}",
+        results.results.len(),
+        results.shards.len(),
+        results.dir.join("report.md").display()
+    );
+    Ok(())
 }
 
 /// Which running loop.

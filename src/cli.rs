@@ -280,6 +280,12 @@ fn own_code(e: &(dyn std::error::Error + 'static)) -> Option<crate::exit::Exit> 
     if let Some(e) = e.downcast_ref::<ExperimentError>() {
         return Some(e.exit());
     }
+    if let Some(e) = e.downcast_ref::<crate::experiment::merge::MergeError>() {
+        return Some(e.exit());
+    }
+    if e.is::<crate::experiment::shard::ShardError>() {
+        return Some(Exit::Usage);
+    }
     if let Some(e) = e.downcast_ref::<ClientError>() {
         return Some(e.exit());
     }

@@ -5,6 +5,12 @@
 //! `<out>/<name>/latest` points at the newest. Each loop is an ordinary run directory under
 //! `runs/`. An interrupted experiment keeps its finished runs and can be resumed with
 //! `--resume DIR`, which reruns only the runs without a `summary.json`.
+//!
+//! `--shard I/N` runs only shard I of N into `<out>/<name>/shard-<I>-of-<N>/` ([`shard`]);
+//! `auvctl exp merge` makes the experiment of its shards ([`merge`]).
+
+pub mod merge;
+pub mod shard;
 
 use crate::config::Config;
 use crate::pipeline::PipelineError;
@@ -37,6 +43,8 @@ pub struct ExperimentOptions {
     pub progress: bool,
     /// The configuration file, for the resume hint.
     pub config_path: Option<PathBuf>,
+    /// Run only this shard of the experiment, in its own directory.
+    pub shard: Option<shard::Shard>,
 }
 
 /// Why an experiment did not complete.
@@ -50,10 +58,13 @@ pub enum ExperimentError {
     BadResume(String),
     /// Ctrl-C or SIGTERM.
     #[error(
-        "interrupted after {done} of {total} runs; the finished runs are kept in {}. Resume with: auvctl exp {}--resume {}",
+        "interrupted after {done} of {total} runs; the finished runs are kept in {}. Resume with: auvctl exp {}{}",
         dir.display(),
         config.as_ref().map(|c| format!("--config {} ", c.display())).unwrap_or_default(),
-        dir.display()
+        match shard {
+            Some(s) => format!("--shard {s} (the same command: a shard continues where it stopped)"),
+            None => format!("--resume {}", dir.display()),
+        }
     )]
     Interrupted {
         /// Runs finished.
@@ -64,6 +75,8 @@ pub enum ExperimentError {
         dir: PathBuf,
         /// The configuration file.
         config: Option<PathBuf>,
+        /// The shard, if one was run.
+        shard: Option<shard::Shard>,
     },
     /// Some runs failed; the others are reported.
     #[error("{failed} of {total} runs failed (first: {first}); their logs are in {}", dir.display())]
@@ -89,6 +102,9 @@ pub enum ExperimentError {
     /// disk has free.
     #[error(transparent)]
     Budget(#[from] BudgetError),
+    /// A shard that cannot be run: more shards than loops, or its directory holds another.
+    #[error("{0}")]
+    BadShard(String),
 }
 
 impl ExperimentError {
@@ -97,7 +113,10 @@ impl ExperimentError {
     pub fn exit(&self) -> crate::exit::Exit {
         use crate::exit::Exit;
         match self {
-            ExperimentError::BadResume(_) | ExperimentError::Busy(_) | ExperimentError::Budget(_) => Exit::Usage,
+            ExperimentError::BadResume(_)
+            | ExperimentError::Busy(_)
+            | ExperimentError::Budget(_)
+            | ExperimentError::BadShard(_) => Exit::Usage,
             ExperimentError::Interrupted { .. } => Exit::Interrupted,
             ExperimentError::RunsFailed { exit, .. } => *exit,
             ExperimentError::File(_) | ExperimentError::Report(_) => Exit::Failed,
@@ -163,6 +182,8 @@ pub struct ExperimentRuns {
     pub results: ExperimentResults,
     /// The experiment directory's lock, held until this value is dropped.
     pub lock: DirLock,
+    /// The shard's manifest, when a shard was run.
+    pub shard: Option<shard::ShardManifest>,
 }
 
 /// The report's own files: the figures grow with the ticks (~0.9 KB per tick measured on
@@ -174,10 +195,9 @@ const MERGED_BYTES_PER_RUN: u64 = 2 << 10;
 
 /// Refuses an experiment whose runs and report together would exceed the budget of a run
 /// directory or the free space of `out`, before anything is written.
-fn check_budget(config: &Config, out: &Path) -> Result<(), BudgetError> {
-    let planned = experiment_runs(config);
+fn check_budget(config: &Config, planned: &[RunSpec], out: &Path) -> Result<(), BudgetError> {
     let mut total = REPORT_BYTES.saturating_add(config.scenario.ticks.saturating_mul(REPORT_BYTES_PER_TICK));
-    for spec in &planned {
+    for spec in planned {
         let run =
             RunFiles { ticks: spec.config(config).scenario.ticks, controllers: 1, pace: Pace::Lockstep, qp_numbers: 0 };
         total = total.saturating_add(run.bytes()).saturating_add(MERGED_BYTES_PER_RUN);
@@ -189,13 +209,26 @@ fn check_budget(config: &Config, out: &Path) -> Result<(), BudgetError> {
 /// Runs (or resumes) the experiment's loops. The report is written by
 /// [`crate::report::experiment::write_report`].
 pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRuns, ExperimentError> {
-    check_budget(config, &options.out)?;
-    let dir = open_directory(config, options)?;
+    let planned = match options.shard {
+        Some(s) => shard_plan(config, s)?,
+        None => experiment_runs(config),
+    };
+    check_budget(config, &planned, &options.out)?;
+    let (dir, mut manifest) = match options.shard {
+        Some(s) => {
+            let (dir, manifest) = open_shard(config, options, s)?;
+            (dir, Some(manifest))
+        }
+        None => (open_directory(config, options)?, None),
+    };
     // Held until the report is written: a second `--resume` of this directory is refused.
     let lock = DirLock::acquire(&dir)?;
+    if manifest.is_some() {
+        // Read again under the lock: an invocation that ended meanwhile has recorded itself.
+        manifest = Some(shard::ShardManifest::read(&dir).map_err(ExperimentError::BadShard)?);
+    }
     let runs_dir = dir.join("runs");
     fs::create_dir_all(&runs_dir).map_err(file_error(runs_dir.clone()))?;
-    let planned = experiment_runs(config);
     let todo = unfinished(&planned, &runs_dir)?;
     let jobs = options.jobs.clamp(1, cores());
     let bar = progress_bar(options.progress, &config.experiment.name, planned.len(), planned.len() - todo.len());
@@ -209,15 +242,24 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
         .iter()
         .filter_map(|spec| {
             let run_dir = runs_dir.join(spec.dir_name());
-            read_summary(&run_dir).map(|summary| RunResult { spec: *spec, dir: run_dir, summary })
+            read_summary(&run_dir).map(|summary| RunResult { spec: *spec, dir: run_dir, summary, host: None })
         })
         .collect();
+    let mut results = results;
+    if let Some(manifest) = &mut manifest {
+        record_invocation(manifest, &dir, &todo, &results, wall, jobs)?;
+        let hosts = manifest.hosts();
+        for r in &mut results {
+            r.host = hosts.get(r.spec.dir_name().as_str()).map(|h| (*h).to_owned());
+        }
+    }
     if stopped {
         return Err(ExperimentError::Interrupted {
             done: results.len(),
             total: planned.len(),
             dir,
             config: options.config_path.clone(),
+            shard: options.shard,
         });
     }
     if let Some((spec, message, exit)) = failures.first() {
@@ -229,7 +271,82 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
             dir,
         });
     }
-    Ok(ExperimentRuns { results: ExperimentResults { dir, results, wall, jobs }, lock })
+    let results = ExperimentResults { dir, results, wall, jobs, shards: Vec::new() };
+    Ok(ExperimentRuns { results, lock, shard: manifest })
+}
+
+/// The loops of `shard`; more shards than loops is refused (a shard must hold a loop).
+fn shard_plan(config: &Config, s: shard::Shard) -> Result<Vec<RunSpec>, ExperimentError> {
+    let all = experiment_runs(config);
+    if s.count > all.len() {
+        return Err(ExperimentError::BadShard(format!(
+            "--shard {s}: the experiment has {} loops, fewer than {} shards; cut it into at most {} shards",
+            all.len(),
+            s.count,
+            all.len()
+        )));
+    }
+    Ok(shard::shard_runs(&all, config, s))
+}
+
+/// The shard's directory: new (with the whole experiment's configuration and the shard's
+/// manifest), or, if it exists, the same shard of the same experiment to continue.
+fn open_shard(
+    config: &Config,
+    options: &ExperimentOptions,
+    s: shard::Shard,
+) -> Result<(PathBuf, shard::ShardManifest), ExperimentError> {
+    let dir = shard::shard_directory(&options.out, config, s);
+    let fresh = shard::ShardManifest::new(config, &experiment_runs(config), s);
+    if !dir.join(shard::SHARD_FILE).exists() {
+        fs::create_dir_all(&dir).map_err(file_error(dir.clone()))?;
+        let path = dir.join("config.toml");
+        fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(file_error(path))?;
+        fresh.write(&dir)?;
+        return Ok((dir, fresh));
+    }
+    let refuse = |why: String| {
+        ExperimentError::BadShard(format!(
+            "{}: {why}; give another --out, or remove the directory to start the shard over",
+            dir.display()
+        ))
+    };
+    let stored = shard::ShardManifest::read(&dir).map_err(&refuse)?;
+    let stored_config =
+        fs::read_to_string(dir.join("config.toml")).ok().and_then(|text| toml::from_str::<Config>(&text).ok());
+    match &stored_config {
+        Some(stored) if stored == config => {}
+        Some(stored) => {
+            return Err(refuse(format!(
+                "it holds shard {s} of another configuration of `{}` ({})",
+                config.experiment.name,
+                shard::config_difference(stored, config)
+            )));
+        }
+        None => return Err(refuse("its config.toml is missing or unreadable".to_owned())),
+    }
+    if (&stored.version, &stored.plan, &stored.loops) != (&fresh.version, &fresh.plan, &fresh.loops) {
+        return Err(refuse(format!(
+            "it was planned by auvmpc {} with another cut of the loops (this is {})",
+            stored.version, fresh.version
+        )));
+    }
+    Ok((dir, stored))
+}
+
+/// Adds this invocation to the shard's manifest: where it ran, and which loops it finished.
+fn record_invocation(
+    manifest: &mut shard::ShardManifest,
+    dir: &Path,
+    todo: &[RunSpec],
+    results: &[RunResult],
+    wall: std::time::Duration,
+    jobs: usize,
+) -> Result<(), ExperimentError> {
+    let finished: std::collections::HashSet<RunSpec> = results.iter().map(|r| r.spec).collect();
+    let ran: Vec<String> = todo.iter().filter(|spec| finished.contains(spec)).map(RunSpec::dir_name).collect();
+    manifest.invocations.push(shard::Invocation { host: shard::host(), wall_s: wall.as_secs_f64(), jobs, ran });
+    Ok(manifest.write(dir)?)
 }
 
 /// The experiment directory: a new one (with the configuration and the `latest` link), or

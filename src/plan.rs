@@ -484,6 +484,23 @@ pub struct RunResult {
     pub dir: PathBuf,
     /// Its summary.
     pub summary: RunSummary,
+    /// The machine it ran on, when the experiment was sharded (`auvctl exp --shard`).
+    pub host: Option<String>,
+}
+
+/// Where one shard of a merged experiment ran (`auvctl exp merge`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ShardOrigin {
+    /// `I/N`.
+    pub shard: String,
+    /// The machines its invocations ran on, in order.
+    pub hosts: Vec<String>,
+    /// Its loops.
+    pub loops: usize,
+    /// Wall time of its invocations' loops, summed (s).
+    pub wall_s: f64,
+    /// Loops it ran at once (the most of any invocation).
+    pub jobs: usize,
 }
 
 /// The finished loops of an experiment and how long they took: what its report is made of.
@@ -497,6 +514,8 @@ pub struct ExperimentResults {
     pub wall: Duration,
     /// Loops run at once.
     pub jobs: usize,
+    /// The shards it was merged from (none for an experiment run in one piece).
+    pub shards: Vec<ShardOrigin>,
 }
 
 #[cfg(test)]

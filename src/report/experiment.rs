@@ -263,6 +263,9 @@ pub struct Timing {
     pub loops_s: f64,
     /// Σ over runs of controller compute (s).
     pub compute_s: f64,
+    /// The shards it was merged from and where they ran (`auvctl exp merge` only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub shards: Vec<crate::plan::ShardOrigin>,
 }
 
 /// `summary.json` of an experiment.
@@ -321,7 +324,8 @@ fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -> Re
         let path = r.dir.join("latency").join(format!("{name}.hlog"));
         let bytes = fs::read(&path).map_err(file_error(&path))?;
         let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
-        writer.write_comment(&format!("run {}", r.spec.dir_name())).map_err(content_error(&hlog_path))?;
+        let host = r.host.as_ref().map(|h| format!(" host {h}")).unwrap_or_default();
+        writer.write_comment(&format!("run {}{host}", r.spec.dir_name())).map_err(content_error(&hlog_path))?;
         writer
             .write_histogram(&h, std::time::Duration::from_secs(i as u64), std::time::Duration::from_secs(1), None)
             .map_err(|e| content_error(&hlog_path)(format!("{e:?}")))?;
@@ -361,6 +365,7 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
         startup_s: results.iter().filter_map(|r| r.summary.pipeline.as_ref()).map(|p| p.startup_s).sum(),
         loops_s: results.iter().filter_map(|r| r.summary.pipeline.as_ref()).map(|p| p.wall_time_s).sum(),
         compute_s: results.iter().map(|r| r.summary.compute_us.mean * r.summary.compute_us.count as f64 / 1e6).sum(),
+        shards: runs.shards.clone(),
     };
     let mut summary = ExperimentSummary {
         experiment: config.experiment.name.clone(),
@@ -1069,9 +1074,27 @@ fn tracking_report(
         let of_reading: Vec<&RunResult> = results.iter().copied().filter(|r| r.spec.reading == reading).collect();
         let label = format!("reading `{reading}`");
         let figure_list = figures::tracking_figures(config, &of_reading, &schemes, &figures_dir, &label)?;
-        latency_figure(dir, reading, &schemes, &figure_list, report)?;
+        // A shard may hold some of a reading's schemes only.
+        let of_reading_schemes = present(&schemes, &of_reading, |r| r.spec.scheme);
+        latency_figure(dir, reading, &of_reading_schemes, &figure_list, &hosts_note(&of_reading), report)?;
     }
     Ok(())
+}
+
+/// "; measured on a (12 runs), b (8 runs)" for runs of a sharded experiment, "" otherwise.
+fn hosts_note(results: &[&RunResult]) -> String {
+    let mut hosts: Vec<(&str, usize)> = Vec::new();
+    for host in results.iter().filter_map(|r| r.host.as_deref()) {
+        match hosts.iter_mut().find(|(h, _)| *h == host) {
+            Some((_, n)) => *n += 1,
+            None => hosts.push((host, 1)),
+        }
+    }
+    if hosts.is_empty() {
+        return String::new();
+    }
+    let list: Vec<String> = hosts.iter().map(|(h, n)| format!("{h} ({n} runs)")).collect();
+    format!("; measured on {}", list.join(", "))
 }
 
 fn latency_figure(
@@ -1079,6 +1102,7 @@ fn latency_figure(
     reading: Reading,
     present: &[Scheme],
     figure_list: &[(String, String)],
+    hosts: &str,
     report: &mut String,
 ) -> Result<(), ReportError> {
     let mut curves = Vec::new();
@@ -1095,7 +1119,7 @@ fn latency_figure(
     let _ = writeln!(
         report,
         "![latency](figures/{reading}/latency.svg)\n\n*Per-tick compute, percentile distribution (log \
-         scales), all seeds merged, reading `{reading}`.*\n"
+         scales), all seeds merged, reading `{reading}`{hosts}.*\n"
     );
     Ok(())
 }
@@ -1344,6 +1368,26 @@ fn timing_section(t: &Timing, runs: usize, report: &mut String) {
          rest of each loop is the transport (three wake-ups per tick) and the plant's per-tick files.\n",
         t.wall_s, t.jobs, t.startup_s, t.loops_s, t.compute_s
     );
+    if !t.shards.is_empty() {
+        let _ = writeln!(
+            report,
+            "Merged from {} shards (`auvctl exp merge`); the wall time above is theirs summed and the latency \
+             numbers are each shard's machine's (each run's host is on its `#run` line in `latency/*.hlog`):\n",
+            t.shards.len()
+        );
+        for s in &t.shards {
+            let _ = writeln!(
+                report,
+                "- shard {} on {}: {} loops in {:.1} s wall with {} at a time",
+                s.shard,
+                s.hosts.join(", "),
+                s.loops,
+                s.wall_s,
+                s.jobs
+            );
+        }
+        let _ = writeln!(report);
+    }
 }
 
 fn recompute_section(config: &Config, report: &mut String) {
