@@ -154,25 +154,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let results = &runs.results;
             let summary =
                 write_report(&loaded.config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
-            if let Some(manifest) = &runs.shard {
-                auvmpc::experiment::shard::mark_report(&results.dir, manifest)?;
-                println!(
-                    "shard {}: {} of the experiment's {} loops in {}; merge all {} shards with: auvctl exp merge {} …",
-                    manifest.shard,
-                    manifest.loops.len(),
-                    manifest.plan.len(),
-                    results.dir.display(),
-                    manifest.shard.count,
-                    results.dir.display()
-                );
-            }
-            print!("{}", main_table(&summary));
-            println!(
-                "{} loops in {:.1} s; report: {}",
+            let mut text = main_table(&summary);
+            text += &format!(
+                "{} loops in {:.1} s; report: {}\n",
                 results.results.len(),
                 results.wall.as_secs_f64(),
                 results.dir.join("report.md").display()
             );
+            if let Some(manifest) = &runs.shard {
+                auvmpc::experiment::shard::mark_report(&results.dir, manifest)?;
+                let siblings = results.dir.parent().unwrap_or(&results.dir);
+                text += &format!(
+                    "shard {}: {} of the experiment's {} loops; when all {} are done: auvctl exp merge {}/shard-*-of-{}\n",
+                    manifest.shard,
+                    manifest.loops.len(),
+                    manifest.plan.len(),
+                    manifest.shard.count,
+                    siblings.display(),
+                    manifest.shard.count
+                );
+            }
+            say(&text);
             Ok(())
         }
         Command::Controllers(target) => {
@@ -568,14 +570,21 @@ fn merge(args: &MergeArgs) -> anyhow::Result<()> {
     let (config, runs) = auvmpc::experiment::merge::merge(&args.shards, &args.out)?;
     let results = &runs.results;
     let summary = write_report(&config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
-    print!("{}", main_table(&summary));
-    println!(
-        "{} loops from {} shards; report: {}",
+    say(&format!(
+        "{}{} loops from {} shards; report: {}\n",
+        main_table(&summary),
         results.results.len(),
         results.shards.len(),
         results.dir.join("report.md").display()
-    );
+    ));
     Ok(())
+}
+
+/// Prints `text` on stdout. A reader that closed it (`| head -1`) is no failure: the work is
+/// done and written by then.
+fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().lock().write_all(text.as_bytes());
 }
 
 /// Which running loop.

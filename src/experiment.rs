@@ -299,6 +299,14 @@ fn open_shard(
     let dir = shard::shard_directory(&options.out, config, s);
     let fresh = shard::ShardManifest::new(config, &experiment_runs(config), s);
     if !dir.join(shard::SHARD_FILE).exists() {
+        // Runs without a manifest could be of any configuration: never continue them.
+        if dir.exists() && !crate::record::lock::is_empty_but_lock(&dir).map_err(file_error(dir.clone()))? {
+            return Err(ExperimentError::BadShard(format!(
+                "{}: not empty but without {}, so not a shard of this auvctl; give another --out, or remove it",
+                dir.display(),
+                shard::SHARD_FILE
+            )));
+        }
         fs::create_dir_all(&dir).map_err(file_error(dir.clone()))?;
         let path = dir.join("config.toml");
         fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(file_error(path))?;

@@ -110,7 +110,12 @@ fn exp1_in_three_shards_merges_to_the_unsharded_experiment() {
     let shards_root = tmp.path().join("shards");
     for i in 1..=3 {
         let stdout = ok(&exp(&config, &shards_root, &["--shard", &format!("{i}/3")]));
-        assert!(stdout.contains(&format!("shard {i}/3: ")), "{stdout}");
+        assert!(
+            stdout.contains(&format!(
+                "shard {i}/3: 12 of the experiment's 36 loops; when all 3 are done: auvctl exp merge "
+            )),
+            "{stdout}"
+        );
     }
     let shards = shard_dirs(&shards_root, "exp1", 3);
 
@@ -308,6 +313,12 @@ fn a_shard_run_again_reruns_only_its_unfinished_loops_and_refuses_another_config
     let result = exp(&config, &root, &["--shard", "5/5"]);
     assert_eq!(result.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&result.stderr).contains("the experiment has 4 loops, fewer than 5 shards"));
+    // A directory in the shard's place that is not a shard is not continued.
+    let stranger = root.join("exp1").join("shard-1-of-3");
+    fs::create_dir_all(stranger.join("runs")).unwrap();
+    let result = exp(&config, &root, &["--shard", "1/3"]);
+    assert_eq!(result.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&result.stderr).contains("not empty but without shard.json"));
     // `--shard env` as a Kubernetes Indexed Job's second pod: shard 2 of 2.
     let mut args = vec!["exp", "--quiet", "--out", root.to_str().unwrap(), "--shard", "env"];
     args.extend_from_slice(&config);
@@ -430,4 +441,56 @@ fn sweep_slurm_dry_run_prints_the_array_and_the_dependent_merge_and_its_scripts_
     let merged = Command::new("bash").arg(&merge_file).output().unwrap();
     assert!(ok(&merged).contains("4 loops from 3 shards"));
     assert!(latest(&out, "exp1").join("report.md").is_file());
+}
+
+#[test]
+fn an_interrupted_shard_keeps_its_loops_and_the_same_command_finishes_it() {
+    let tmp = Leftovers::guard();
+    let root = tmp.path().join("shards");
+    let args = [
+        "exp",
+        "--quiet",
+        "--out",
+        root.to_str().unwrap(),
+        "--config",
+        &repo("config/exp1.toml"),
+        "--set",
+        "experiment.seeds=8",
+        "--set",
+        "scenario.ticks=200",
+        "--set",
+        "experiment.readings=[\"ours\"]",
+        "--shard",
+        "1/2",
+    ];
+    let mut shard = processes::spawn_auvctl(&args);
+    let dir = shard_dirs(&root, "exp1", 2).remove(0);
+    let finished = |dir: &Path| {
+        fs::read_dir(dir.join("runs"))
+            .map(|d| d.flatten().filter(|e| e.path().join("summary.json").exists()).count())
+            .unwrap_or(0)
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while finished(&dir) < 3 {
+        assert!(std::time::Instant::now() < deadline, "no runs finished: {}", shard.stderr());
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    shard.signal(nix::sys::signal::Signal::SIGINT);
+    let status = shard.wait_timeout(std::time::Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130), "{}", shard.stderr());
+    let stderr = shard.stderr();
+    assert!(stderr.contains("interrupted after") && stderr.contains("--shard 1/2 (the same command"), "{stderr}");
+    let done = finished(&dir);
+    assert!((3..16).contains(&done), "{done} of 16 finished");
+    let manifest = json(&dir.join("shard.json"));
+    assert_eq!(
+        manifest["invocations"][0]["ran"].as_array().unwrap().len(),
+        done,
+        "the interrupted invocation recorded"
+    );
+    let result = Command::new(bin("auvctl")).args(args).output().unwrap();
+    ok(&result);
+    let manifest = json(&dir.join("shard.json"));
+    assert_eq!(manifest["invocations"][1]["ran"].as_array().unwrap().len(), 16 - done, "only the rest ran");
+    assert_eq!(finished(&dir), 16);
 }
