@@ -301,7 +301,9 @@ enum Command {
     /// timestamp>/ (OUT/<name>/latest points at the newest), then writes report.md (the
     /// chapter's tables with our numbers beside), summary.json, figures/*.svg and merged
     /// latency histograms there, and prints the main table. Ctrl-C stops the running loops
-    /// and keeps the finished ones; --resume DIR reruns only what is missing.
+    /// and keeps the finished ones; --resume DIR reruns only what is missing. --shard I/N runs
+    /// one shard of the loops (for a cluster), `auvctl exp merge` makes the experiment of its
+    /// shards.
     Exp(ExpArgs),
     /// List the controllers of a running loop: id, scheme, role, pid, last tick, p99 compute.
     Controllers(Target),
