@@ -18,13 +18,12 @@
 # GNU parallel missing, otherwise the first failing shard's or the merge's code.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
+me=sweep_parallel
+# shellcheck source=scripts/sweep_common.sh
+source "$repo/scripts/sweep_common.sh"
 
 usage() {
-    sed -n '5,6p' "$0" | sed 's/^# \{0,3\}//' >&2
-}
-die() {
-    echo "sweep_parallel: $*" >&2
-    exit 2
+    sed -n '6,7p' "$0" | sed 's/^# \{0,3\}//' >&2
 }
 
 config="" shards="" slots="" sshlogin="" jobs=1 out=runs dry_run=0
@@ -43,11 +42,8 @@ while [ $# -gt 0 ]; do
         *) usage; die "unknown argument '$1'" ;;
     esac
 done
-[ -n "$config" ] || { usage; die "--config FILE is required"; }
-[ -f "$config" ] || die "--config $config: no such file"
-[[ "$shards" =~ ^[1-9][0-9]*$ ]] || { usage; die "--shards N is required (a whole number ≥ 1), got '$shards'"; }
-[ -z "$slots" ] || [[ "$slots" =~ ^[1-9][0-9]*$ ]] || die "--slots $slots: expected a whole number ≥ 1"
-[[ "$jobs" =~ ^[1-9][0-9]*$ ]] || die "--jobs $jobs: expected a whole number ≥ 1"
+check_common_options
+[ -z "$slots" ] || whole --slots "$slots"
 
 if ! command -v parallel >/dev/null || ! parallel --version 2>/dev/null | grep -q "GNU parallel"; then
     die "GNU parallel is not installed (or 'parallel' is another program, e.g. moreutils'): \
@@ -56,23 +52,10 @@ or from https://www.gnu.org/software/parallel/, then run this again"
 fi
 
 # Absolute paths: the shards may run on other machines, in another working directory.
-config=$(cd "$(dirname "$config")" && pwd)/$(basename "$config")
-mkdir -p "$out"
-out=$(cd "$out" && pwd)
-if [ -n "${AUVCTL:-}" ]; then
-    auvctl=$(cd "$(dirname "$AUVCTL")" && pwd)/$(basename "$AUVCTL")
-else
-    auvctl=$repo/target/release/auvctl
-    if [ "$dry_run" = 0 ]; then
-        echo "sweep_parallel: building the release binaries (skipped when up to date)" >&2
-        (cd "$repo" && cargo build --release --quiet --bins)
-    fi
-fi
+resolve_paths
+[[ "$out" = /* ]] || out=$PWD/$out
 
-# The experiment's name, from the resolved configuration (the shard directories are under it).
-name=$("$auvctl" config show --config "$config" "${sets[@]}" |
-    awk '/^\[experiment\]$/ { e = 1; next } /^\[/ { e = 0 } e && $1 == "name" { gsub(/"/, "", $3); print $3; exit }')
-[ -n "$name" ] || die "cannot read experiment.name from '$auvctl config show --config $config'"
+name=$(experiment_name)
 
 where=(--jobs "${slots:-$(nproc)}")
 [ -z "$sshlogin" ] || where+=(--sshlogin "$sshlogin")

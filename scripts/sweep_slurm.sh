@@ -19,13 +19,12 @@
 # that build instead of building one (a dry run builds nothing either).
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/.." && pwd)
+me=sweep_slurm
+# shellcheck source=scripts/sweep_common.sh
+source "$repo/scripts/sweep_common.sh"
 
 usage() {
     sed -n '5,6p' "$0" | sed 's/^# \{0,3\}//' >&2
-}
-die() {
-    echo "sweep_slurm: $*" >&2
-    exit 2
 }
 
 config="" shards="" max_running="" jobs=1 out=runs dry_run=0 extra=""
@@ -44,33 +43,18 @@ while [ $# -gt 0 ]; do
         *) usage; die "unknown argument '$1'" ;;
     esac
 done
-[ -n "$config" ] || { usage; die "--config FILE is required"; }
-[ -f "$config" ] || die "--config $config: no such file"
-[[ "$shards" =~ ^[1-9][0-9]*$ ]] || { usage; die "--shards N is required (a whole number ≥ 1), got '$shards'"; }
-[ -z "$max_running" ] || [[ "$max_running" =~ ^[1-9][0-9]*$ ]] || die "--max-running $max_running: expected a whole number ≥ 1"
-[[ "$jobs" =~ ^[1-9][0-9]*$ ]] || die "--jobs $jobs: expected a whole number ≥ 1"
+check_common_options
+[ -z "$max_running" ] || whole --max-running "$max_running"
 if [ "$dry_run" = 0 ] && ! command -v sbatch >/dev/null; then
     die "sbatch is not on PATH: run this on a Slurm login node (or use --dry-run to see the batch scripts)"
 fi
 
 # Absolute paths: the tasks run on other machines, in another working directory.
-config=$(cd "$(dirname "$config")" && pwd)/$(basename "$config")
+resolve_paths
 abs_out=$out
 [[ "$abs_out" = /* ]] || abs_out=$PWD/$out
-if [ -n "${AUVCTL:-}" ]; then
-    auvctl=$(cd "$(dirname "$AUVCTL")" && pwd)/$(basename "$AUVCTL")
-else
-    auvctl=$repo/target/release/auvctl
-    if [ "$dry_run" = 0 ] || [ ! -x "$auvctl" ]; then
-        echo "sweep_slurm: building the release binaries (skipped when up to date)" >&2
-        (cd "$repo" && cargo build --release --quiet --bins)
-    fi
-fi
 
-# The experiment's name, from the resolved configuration (the shard directories are under it).
-name=$("$auvctl" config show --config "$config" "${sets[@]}" |
-    awk '/^\[experiment\]$/ { e = 1; next } /^\[/ { e = 0 } e && $1 == "name" { gsub(/"/, "", $3); print $3; exit }')
-[ -n "$name" ] || die "cannot read experiment.name from '$auvctl config show --config $config'"
+name=$(experiment_name)
 
 dir=$abs_out/$name
 array=1-$shards${max_running:+%$max_running}
