@@ -253,7 +253,12 @@ fn merging_a_missing_duplicated_unfinished_or_foreign_shard_is_refused_and_write
     let copy = tmp.path().join("copy-of-2");
     fs::create_dir(&copy).unwrap();
     ok(&Command::new("cp").args(["-r", &format!("{}/.", two.display()), copy.to_str().unwrap()]).output().unwrap());
-    refused(&[one.clone(), two.clone(), copy], &out, &["2 loops are in more than one shard, shard 2/2"]);
+    refused(&[one.clone(), two.clone(), copy.clone()], &out, &["2 loops are in more than one shard, shard 2/2"]);
+    // A configuration edited by hand into one that does not validate.
+    let edited = fs::read_to_string(copy.join("config.toml")).unwrap();
+    assert!(edited.contains("\nseeds = 1\n"));
+    fs::write(copy.join("config.toml"), edited.replace("\nseeds = 1\n", "\nseeds = 0\n")).unwrap();
+    refused(&[one.clone(), copy], &out, &["config.toml: experiment.seeds"]);
 
     let other_root = tmp.path().join("other");
     let other = tiny(5);

@@ -69,6 +69,8 @@ fn read_shard(dir: &Path) -> Result<Given, MergeError> {
     let path = dir.join("config.toml");
     let text = fs::read_to_string(&path).map_err(|e| refuse(format!("{}: {e}", path.display())))?;
     let config: Config = toml::from_str(&text).map_err(|e| refuse(format!("{}: {}", path.display(), e.message())))?;
+    crate::config::validate::validate(&config)
+        .map_err(|p| refuse(format!("{}: {}: {}", path.display(), p.key, p.message)))?;
     let (finished, unfinished) =
         manifest.loops.iter().cloned().partition(|run| read_summary(&dir.join("runs").join(run)).is_some());
     Ok(Given { dir: dir.to_path_buf(), manifest, config, finished, unfinished })
@@ -309,7 +311,8 @@ fn write_runs(dir: &Path, config: &Config, given: &[Given], planned: &[RunSpec])
         results.push(RunResult { spec: *spec, dir: run_dir, summary, host: host.map(str::to_owned) });
     }
     let shards: Vec<ShardOrigin> = given.iter().map(origin).collect();
-    let wall = std::time::Duration::from_secs_f64(shards.iter().map(|s| s.wall_s).sum::<f64>().max(0.0));
+    let wall = std::time::Duration::try_from_secs_f64(shards.iter().map(|s| s.wall_s).sum::<f64>())
+        .unwrap_or(std::time::Duration::ZERO);
     let jobs = shards.iter().map(|s| s.jobs).max().unwrap_or(1);
     let results = ExperimentResults { dir: dir.to_path_buf(), results, wall, jobs, shards };
     Ok(ExperimentRuns { results, lock, shard: None })

@@ -268,7 +268,10 @@ impl ShardManifest {
                 format.map_or_else(|| "none".to_owned(), |f| f.to_string())
             ));
         }
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+        let manifest: Self = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        Shard::new(manifest.shard.index, manifest.shard.count)
+            .map_err(|why| format!("{}: `shard`: {why}", path.display()))?;
+        Ok(manifest)
     }
 
     /// Writes it to `dir` (through a temporary file, so a crash leaves the old one whole).
@@ -491,8 +494,10 @@ mod tests {
         let back = ShardManifest::read(dir.path()).unwrap();
         assert_eq!(back, manifest);
         assert_eq!(back.hosts().get(manifest.loops[1].as_str()), Some(&"node7"));
-        let text =
-            std::fs::read_to_string(dir.path().join(SHARD_FILE)).unwrap().replace("\"format\": 1", "\"format\": 9");
+        let good = std::fs::read_to_string(dir.path().join(SHARD_FILE)).unwrap();
+        std::fs::write(dir.path().join(SHARD_FILE), good.replace("\"count\": 3", "\"count\": 0")).unwrap();
+        assert!(ShardManifest::read(dir.path()).unwrap_err().contains("`shard`: N = 0"));
+        let text = good.replace("\"format\": 1", "\"format\": 9");
         std::fs::write(dir.path().join(SHARD_FILE), text).unwrap();
         assert!(ShardManifest::read(dir.path()).unwrap_err().contains("shard format 9"));
         assert!(ShardManifest::read(&dir.path().join("none")).unwrap_err().contains("not a shard directory"));
