@@ -247,10 +247,10 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
         .collect();
     let mut results = results;
     if let Some(manifest) = &mut manifest {
-        record_invocation(manifest, &dir, &todo, &results, wall, jobs)?;
+        record_invocation(config, manifest, &dir, &todo, &results, wall, jobs)?;
         let hosts = manifest.hosts();
         for r in &mut results {
-            r.host = hosts.get(r.spec.dir_name().as_str()).map(|h| (*h).to_owned());
+            r.host = hosts.get(shard::run_name(&r.spec, config).as_str()).map(|h| (*h).to_owned());
         }
     }
     if stopped {
@@ -344,6 +344,7 @@ fn open_shard(
 
 /// Adds this invocation to the shard's manifest: where it ran, and which loops it finished.
 fn record_invocation(
+    config: &Config,
     manifest: &mut shard::ShardManifest,
     dir: &Path,
     todo: &[RunSpec],
@@ -352,7 +353,8 @@ fn record_invocation(
     jobs: usize,
 ) -> Result<(), ExperimentError> {
     let finished: std::collections::HashSet<RunSpec> = results.iter().map(|r| r.spec).collect();
-    let ran: Vec<String> = todo.iter().filter(|spec| finished.contains(spec)).map(RunSpec::dir_name).collect();
+    let ran: Vec<String> =
+        todo.iter().filter(|spec| finished.contains(spec)).map(|s| shard::run_name(s, config)).collect();
     manifest.invocations.push(shard::Invocation { host: shard::host(), wall_s: wall.as_secs_f64(), jobs, ran });
     Ok(manifest.write(dir)?)
 }

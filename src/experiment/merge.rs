@@ -9,7 +9,7 @@
 //! caller, the report — the same code as an unsharded run's, on the same runs in plan order, so
 //! every number derived from the runs' files is the same.
 
-use super::shard::{ShardManifest, config_difference};
+use super::shard::{ShardManifest, config_difference, run_name};
 use super::{ExperimentRuns, new_directory, point_latest, read_summary};
 use crate::config::Config;
 use crate::plan::{ExperimentResults, RunResult, RunSpec, ShardOrigin, experiment_runs};
@@ -154,7 +154,7 @@ fn check_cover(given: &[Given], planned: &[RunSpec], config: &Config) -> Result<
     // Loops no shard holds, by the shard that would (when all were cut the same way).
     let listed: std::collections::HashSet<&str> =
         given.iter().flat_map(|g| g.manifest.loops.iter().map(String::as_str)).collect();
-    let names: Vec<String> = planned.iter().map(RunSpec::dir_name).collect();
+    let names: Vec<String> = planned.iter().map(|s| run_name(s, config)).collect();
     let absent: Vec<usize> = (0..planned.len())
         .filter(|&i| !listed.contains(names[i].as_str()) && !holders.contains_key(names[i].as_str()))
         .collect();
@@ -260,7 +260,7 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<(Config, ExperimentRuns),
     let given = shards.iter().map(|d| read_shard(d)).collect::<Result<Vec<_>, _>>()?;
     let config = given[0].config.clone();
     let planned = experiment_runs(&config);
-    let plan: Vec<String> = planned.iter().map(RunSpec::dir_name).collect();
+    let plan: Vec<String> = planned.iter().map(|s| run_name(s, &config)).collect();
     check_same_experiment(&given, &plan)?;
     check_cover(&given, &planned, &config)?;
 
@@ -301,7 +301,7 @@ fn write_runs(dir: &Path, config: &Config, given: &[Given], planned: &[RunSpec])
     let runs_dir = dir.join("runs");
     let mut results = Vec::with_capacity(planned.len());
     for spec in planned {
-        let name = spec.dir_name();
+        let name = run_name(spec, config);
         let (shard_dir, host) = source[name.as_str()];
         let run_dir = runs_dir.join(&name);
         link_tree(&shard_dir.join("runs").join(&name), &run_dir)?;

@@ -190,6 +190,12 @@ pub fn shard_runs(planned: &[RunSpec], experiment: &Config, shard: Shard) -> Vec
     planned.iter().zip(shard_of).filter(|&(_, s)| s + 1 == shard.index).map(|(spec, _)| *spec).collect()
 }
 
+/// A loop's run directory name in `experiment`, the key shards and merges know loops by (the
+/// one place that follows [`RunSpec::dir_name`]).
+pub fn run_name(spec: &RunSpec, _experiment: &Config) -> String {
+    spec.dir_name()
+}
+
 /// This machine's name (`/proc/sys/kernel/hostname`, else `$HOSTNAME`), for the record of
 /// where a shard ran.
 pub fn host() -> String {
@@ -243,8 +249,8 @@ impl ShardManifest {
             version: env!("CARGO_PKG_VERSION").to_owned(),
             experiment: experiment.experiment.name.clone(),
             shard,
-            plan: planned.iter().map(RunSpec::dir_name).collect(),
-            loops: shard_runs(planned, experiment, shard).iter().map(RunSpec::dir_name).collect(),
+            plan: planned.iter().map(|s| run_name(s, experiment)).collect(),
+            loops: shard_runs(planned, experiment, shard).iter().map(|s| run_name(s, experiment)).collect(),
             invocations: Vec::new(),
         }
     }
