@@ -5,6 +5,7 @@ use anyhow::Context;
 use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, exit_of, init_logging};
 use auvmpc::control::Scheme;
 use auvmpc::experiment::ExperimentOptions;
+use auvmpc::experiment::shard::Shard;
 use auvmpc::ipc::Waiting;
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
@@ -123,7 +124,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Command::Exp(ExpArgs { merge: Some(ExpCommand::Merge(args)), .. }) => merge(&args),
         Command::Exp(args) => {
+            let shard = match args.shard.as_deref() {
+                None => None,
+                Some("env") => {
+                    let shard = Shard::from_env(|name| std::env::var(name).ok())?;
+                    eprintln!("auvctl: shard {shard} (from the environment)");
+                    Some(shard)
+                }
+                Some(text) => Some(Shard::parse(text)?),
+            };
             let loaded = args.config.load()?;
             let cores = auvmpc::experiment::cores();
             let jobs = usize::try_from(args.jobs).unwrap_or(usize::MAX);
@@ -137,18 +148,33 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 bin_dir: bin_dir()?,
                 progress: !args.quiet,
                 config_path: args.config.config.clone(),
+                shard,
             };
             let runs = auvmpc::experiment::run(&loaded.config, &options)?;
             let results = &runs.results;
             let summary =
                 write_report(&loaded.config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
-            print!("{}", main_table(&summary));
-            println!(
-                "{} loops in {:.1} s; report: {}",
+            let mut text = main_table(&summary);
+            text += &format!(
+                "{} loops in {:.1} s; report: {}\n",
                 results.results.len(),
                 results.wall.as_secs_f64(),
                 results.dir.join("report.md").display()
             );
+            if let Some(manifest) = &runs.shard {
+                auvmpc::experiment::shard::mark_report(&results.dir, manifest)?;
+                let siblings = results.dir.parent().unwrap_or(&results.dir);
+                text += &format!(
+                    "shard {}: {} of the experiment's {} loops; when all {} are done: auvctl exp merge {}/shard-*-of-{}\n",
+                    manifest.shard,
+                    manifest.loops.len(),
+                    manifest.plan.len(),
+                    manifest.shard.count,
+                    siblings.display(),
+                    manifest.shard.count
+                );
+            }
+            say(&text);
             Ok(())
         }
         Command::Controllers(target) => {
@@ -276,8 +302,9 @@ enum Command {
     /// newest), then writes report.md (config/exp1.toml, exp2.toml: the chapter's tables with
     /// our numbers beside; config/exp3.toml: success rates and errors per scenario cell),
     /// summary.json, figures/*.svg and merged latency histograms there, and prints the main
-    /// table. Ctrl-C stops the running loops
-    /// and keeps the finished ones; --resume DIR reruns only what is missing.
+    /// table. Ctrl-C stops the running loops and keeps the finished ones; --resume DIR reruns
+    /// only what is missing. --shard I/N runs one shard of the loops (for a cluster), `auvctl
+    /// exp merge` makes the experiment of its shards.
     Exp(ExpArgs),
     /// List the controllers of a running loop: id, scheme, role, pid, last tick, p99 compute.
     Controllers(Target),
@@ -484,7 +511,10 @@ struct RunArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 struct ExpArgs {
+    #[command(subcommand)]
+    merge: Option<ExpCommand>,
     #[command(flatten)]
     config: ConfigArgs,
     /// Root of the experiment directories (a resumed experiment stays where it is, so the
@@ -498,9 +528,66 @@ struct ExpArgs {
     /// Finish an interrupted experiment directory (rerunning only runs without a summary).
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
+    /// Run only shard I of N (1-based) of the experiment's loops, into
+    /// OUT/<name>/shard-<I>-of-<N>/; the same command again continues it.
+    ///
+    /// The cut is deterministic (the same on every machine for the same configuration and
+    /// version) and balances the loops' estimated work (NMPC and longer loops weigh more).
+    /// `env` reads a batch system's task: Slurm's SLURM_ARRAY_TASK_ID as I (submit with
+    /// --array=1-N) with N from AUVMPC_SHARD_COUNT or SLURM_ARRAY_TASK_COUNT, or Kubernetes'
+    /// 0-based JOB_COMPLETION_INDEX as I − 1 with N from AUVMPC_SHARD_COUNT. Merge the shards
+    /// with `auvctl exp merge`.
+    #[arg(long, value_name = "I/N|env", conflicts_with = "resume")]
+    shard: Option<String>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum ExpCommand {
+    /// Merge the shard directories of one experiment into its experiment directory.
+    ///
+    /// Checks that the shards come from the same experiment (the same resolved configuration
+    /// and auvmpc version) and hold every loop exactly once, finished — otherwise it says what
+    /// differs, is missing or is duplicated, writes nothing and exits 2 — then writes
+    /// OUT/<name>/<UTC timestamp>/ (OUT/<name>/latest points at it) as `auvctl exp` does: the
+    /// configuration, every run directory under runs/ (hard links, or copies across file
+    /// systems), report.md, summary.json, figures/ and the merged latency histograms, each
+    /// run's host on its `#run` line.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+struct MergeArgs {
+    /// The shard directories (OUT/<name>/shard-<I>-of-<N>/ of `auvctl exp --shard`).
+    #[arg(value_name = "SHARD_DIR", required = true)]
+    shards: Vec<PathBuf>,
+    /// Root of the experiment directories.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    out: PathBuf,
+}
+
+/// `auvctl exp merge`: the experiment of its shards, and its report.
+fn merge(args: &MergeArgs) -> anyhow::Result<()> {
+    let (config, runs) = auvmpc::experiment::merge::merge(&args.shards, &args.out)?;
+    let results = &runs.results;
+    let summary = write_report(&config, results).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
+    say(&format!(
+        "{}{} loops from {} shards; report: {}\n",
+        main_table(&summary),
+        results.results.len(),
+        results.shards.len(),
+        results.dir.join("report.md").display()
+    ));
+    Ok(())
+}
+
+/// Prints `text` on stdout. A reader that closed it (`| head -1`) is no failure: the work is
+/// done and written by then.
+fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().lock().write_all(text.as_bytes());
 }
 
 /// Which running loop.

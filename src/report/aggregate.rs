@@ -82,7 +82,8 @@ pub fn write_merged(dir: &Path, tag: &str, results: &[&RunResult], name: &str) -
         let path = r.dir.join("latency").join(format!("{name}.hlog"));
         let bytes = fs::read(&path).map_err(file_error(&path))?;
         let (h, _) = read_interval_log(&bytes).map_err(content_error(&path))?;
-        writer.write_comment(&format!("run {}", run_name(r))).map_err(content_error(&hlog_path))?;
+        let host = r.host.as_ref().map(|h| format!(" host {h}")).unwrap_or_default();
+        writer.write_comment(&format!("run {}{host}", run_name(r))).map_err(content_error(&hlog_path))?;
         writer
             .write_histogram(&h, std::time::Duration::from_secs(i as u64), std::time::Duration::from_secs(1), None)
             .map_err(|e| content_error(&hlog_path)(format!("{e:?}")))?;
