@@ -29,10 +29,9 @@
 //! (d̂ lags it by the filter's bandwidth, set by Q_d), nor about the velocities, which are
 //! not tracked outputs.
 
-use super::kalman::{FilterKind, FilterSettings, TransitionJacobian, measurement_update};
+use super::kalman::{FilterKind, FilterSettings, measurement_update, transition};
 use crate::model::control_model::ControlModel;
-use crate::model::discretize::{Discretization, LinearModel, discretize};
-use crate::model::process::ProcessModel;
+use crate::model::discretize::LinearModel;
 use crate::model::state::{InputMatrix, InputVector, PSI, StateMatrix, StateVector, rotation, wrap_angle};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -106,32 +105,14 @@ impl AugmentedFilter {
         let d = self.disturbance();
         let model = self.model.with_disturbance(&d);
         let gamma = disturbance_matrix(x[PSI]);
-        let (next, phi_x, phi_d): (StateVector, StateMatrix, InputMatrix) = match (&self.linear, s.kind, s.jacobian) {
-            (Some(linear), _, _) => {
+        let (next, phi_x, phi_d): (StateVector, StateMatrix, InputMatrix) = match &self.linear {
+            Some(linear) => {
                 let forced = applied + linear.disturbance_input(&d);
                 let phi_d = linear.discrete.b * disturbance_matrix(linear.state[PSI]);
                 (linear.step(&linear.near(&x), &forced), linear.discrete.a, phi_d)
             }
-            (None, FilterKind::Ekf, TransitionJacobian::Exact) => {
-                let (next, phi_x, phi_u) = model.step_with_sensitivities(&x, applied, s.ts, s.substeps);
-                (next, phi_x, phi_u * gamma)
-            }
-            (None, kind, jacobian) => {
-                let next = match kind {
-                    FilterKind::Kf => x + model.derivative(&x, applied) * s.ts,
-                    FilterKind::Ekf => model.step(&x, applied, s.ts, s.substeps),
-                };
-                let a_c = model.state_jacobian(&x);
-                let b_c = model.input_jacobian();
-                let (phi_x, phi_u) = match jacobian {
-                    TransitionJacobian::Zoh => {
-                        let dm = discretize(&a_c, &b_c, &StateVector::zeros(), s.ts, Discretization::Zoh);
-                        (dm.a, dm.b)
-                    }
-                    TransitionJacobian::Euler | TransitionJacobian::Exact => {
-                        (StateMatrix::identity() + a_c * s.ts, b_c * s.ts)
-                    }
-                };
+            None => {
+                let (next, phi_x, phi_u) = transition(&model, s, &x, applied);
                 (next, phi_x, phi_u * gamma)
             }
         };

@@ -23,7 +23,7 @@
 
 use crate::model::discretize::{Discretization, LinearModel, discretize};
 use crate::model::process::ProcessModel;
-use crate::model::state::{InputVector, PSI, StateMatrix, StateVector, wrap_angle};
+use crate::model::state::{InputMatrix, InputVector, PSI, StateMatrix, StateVector, wrap_angle};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -120,27 +120,11 @@ impl<M: ProcessModel> KalmanFilter<M> {
     pub fn predict(&mut self, applied: &InputVector) {
         let s = &self.settings;
         let x = self.mean;
-        let (next, phi) = match (&self.linear, s.kind, s.jacobian) {
-            (Some(linear), _, _) => (linear.step(&linear.near(&x), applied), linear.discrete.a),
-            (None, FilterKind::Ekf, TransitionJacobian::Exact) => {
-                let (next, phi_x, _) = self.model.step_with_sensitivities(&x, applied, s.ts, s.substeps);
+        let (next, phi) = match &self.linear {
+            Some(linear) => (linear.step(&linear.near(&x), applied), linear.discrete.a),
+            None => {
+                let (next, phi_x, _) = transition(&self.model, s, &x, applied);
                 (next, phi_x)
-            }
-            (None, kind, jacobian) => {
-                let next = match kind {
-                    FilterKind::Kf => x + self.model.derivative(&x, applied) * s.ts,
-                    FilterKind::Ekf => self.model.step(&x, applied, s.ts, s.substeps),
-                };
-                let a_c = self.model.state_jacobian(&x);
-                let phi = match jacobian {
-                    TransitionJacobian::Zoh => {
-                        discretize(&a_c, &self.model.input_jacobian(), &StateVector::zeros(), s.ts, Discretization::Zoh)
-                            .a
-                    }
-                    // For the KF, Euler is also the exact derivative of its transition.
-                    TransitionJacobian::Euler | TransitionJacobian::Exact => StateMatrix::identity() + a_c * s.ts,
-                };
-                (next, phi)
             }
         };
         self.mean = next;
@@ -154,6 +138,38 @@ impl<M: ProcessModel> KalmanFilter<M> {
     pub fn update(&mut self, y: &Vector3<f64>) -> Option<Vector3<f64>> {
         measurement_update(&mut self.mean, &mut self.covariance, &self.settings.measurement_noise, y)
     }
+}
+
+/// The filter's own transition of x̂ over one interval with τ held at `applied` — Euler for the
+/// KF, RK4 for the EKF — and its Jacobians (Φ_x, Φ_u) as `settings.jacobian` says: `exact`
+/// (the EKF's RK4 sensitivities; for the KF, Euler is the exact derivative of its transition),
+/// `euler` (I + Ts·A_c, Ts·B_c) or `zoh` (the ZOH discretization of (A_c, B_c)). Shared by the
+/// plain filters and their disturbance-augmented forms ([`super::augmented`]), which also use
+/// Φ_u.
+pub(crate) fn transition<M: ProcessModel>(
+    model: &M,
+    settings: &FilterSettings,
+    x: &StateVector,
+    applied: &InputVector,
+) -> (StateVector, StateMatrix, InputMatrix) {
+    let s = settings;
+    if let (FilterKind::Ekf, TransitionJacobian::Exact) = (s.kind, s.jacobian) {
+        return model.step_with_sensitivities(x, applied, s.ts, s.substeps);
+    }
+    let next = match s.kind {
+        FilterKind::Kf => x + model.derivative(x, applied) * s.ts,
+        FilterKind::Ekf => model.step(x, applied, s.ts, s.substeps),
+    };
+    let a_c = model.state_jacobian(x);
+    let b_c = model.input_jacobian();
+    let (phi_x, phi_u) = match s.jacobian {
+        TransitionJacobian::Zoh => {
+            let dm = discretize(&a_c, &b_c, &StateVector::zeros(), s.ts, Discretization::Zoh);
+            (dm.a, dm.b)
+        }
+        TransitionJacobian::Euler | TransitionJacobian::Exact => (StateMatrix::identity() + a_c * s.ts, b_c * s.ts),
+    };
+    (next, phi_x, phi_u)
 }
 
 /// The measurement update of the module docs on an N-state filter whose first three states
