@@ -79,9 +79,15 @@ fn replay_checks_every_controller_of_a_swap_run() {
         let (code, out, err) = auvctl(&["replay", run.to_str().unwrap(), "--id", &id.to_string()]);
         assert_eq!(code, Some(0), "{out}{err}");
         assert!(out.contains(&format!("controller {id} ({scheme}): bit-identical")), "{out}");
-        // Shadow commands are compared too, not only the applied ones (20 ticks each).
+        // Every command of the controller that run.log recorded is compared: its 20 applied
+        // ones and the shadow commands it sent as a standby. (How many shadow commands are
+        // recorded depends on the scheduling: run.log keeps those that came before the active
+        // controller's, so the count comes from run.log, not from a guess.)
+        let log = auvmpc::record::run_log::read_run_log_file(&run.join("run.log")).unwrap();
+        let recorded = log.ticks.iter().flat_map(|t| &t.commands).filter(|c| c.controller == id).count();
         let compared: usize = out.split("— ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
-        assert!(compared > 20, "controller {id} compared only {compared}: {out}");
+        assert_eq!(compared, recorded, "controller {id}: {out}");
+        assert!(compared >= 20, "controller {id} compared only {compared}: {out}");
     }
     let (code, _, err) = auvctl(&["replay", run.to_str().unwrap(), "--id", "7"]);
     assert_eq!(code, Some(2));
