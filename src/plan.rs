@@ -484,12 +484,22 @@ pub fn experiment_runs(config: &Config) -> Vec<RunSpec> {
     let or = |listed: &[usize], default: usize| if listed.is_empty() { vec![default] } else { listed.to_vec() };
     let horizons = or(&x.horizons, config.mpc.horizon);
     let controls = or(&x.control_horizons, config.mpc.control_horizon);
-    let models =
-        if x.disturbance_models.is_empty() { vec![config.estimator.disturbance] } else { x.disturbance_models.clone() };
+    // A cell that sets `estimator.disturbance` itself runs with it when no models are listed.
+    let models: Vec<Vec<DisturbanceModel>> = match x.cells.as_slice() {
+        [] => vec![x.models_or(config.estimator.disturbance)],
+        cells => cells
+            .iter()
+            .map(|cell| {
+                let own = crate::config::overrides::with_cell(config, cell)
+                    .map_or(config.estimator.disturbance, |c| c.estimator.disturbance);
+                x.models_or(own)
+            })
+            .collect(),
+    };
     let mut runs = Vec::new();
     for &reading in &x.readings {
-        for cell in 0..x.cells.len().max(1) {
-            for &disturbance in &models {
+        for (cell, models) in models.iter().enumerate() {
+            for &disturbance in models {
                 for &control_horizon in &controls {
                     for &horizon in &horizons {
                         for &scheme in &x.schemes {

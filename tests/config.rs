@@ -376,3 +376,21 @@ fn config_exp3_toml_is_valid_and_round_trips_through_its_toml() {
     assert!(run.experiment.cells.is_empty(), "a loop's configuration has no cells of its own");
     assert_eq!(spec.dir_name(&c), "ours-current-none-lmpc-N9-Nu1-s001");
 }
+
+#[test]
+fn a_cell_that_sets_its_own_disturbance_model_runs_with_it_unless_models_are_listed() {
+    let text = "[experiment]\nname = \"own\"\nreport = \"stress\"\nreadings = [\"ours\"]\nschemes = [\"lmpc\"]\nseeds = 1\n\
+                [[experiment.cells]]\nname = \"plain\"\n\
+                [[experiment.cells]]\nname = \"offsetfree\"\nset = { \"estimator.disturbance\" = \"input\" }\n";
+    let config = from_str("own.toml", text).unwrap();
+    let runs = auvmpc::plan::experiment_runs(&config);
+    let models: Vec<_> =
+        runs.iter().map(|r| (r.cell, r.disturbance, r.config(&config).estimator.disturbance)).collect();
+    use auvmpc::config::DisturbanceModel::{Input, None};
+    assert_eq!(models, [(0, None, None), (1, Input, Input)]);
+    // Listed models win over the cell's own.
+    let listed =
+        from_str("own.toml", &text.replace("seeds = 1\n", "seeds = 1\ndisturbance_models = [\"none\"]\n")).unwrap();
+    let runs = auvmpc::plan::experiment_runs(&listed);
+    assert!(runs.iter().all(|r| r.disturbance == None && r.config(&listed).estimator.disturbance == None));
+}

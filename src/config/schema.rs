@@ -635,6 +635,14 @@ pub struct ExperimentConfig {
     pub success_heading: f64,
 }
 
+impl ExperimentConfig {
+    /// The disturbance models a cell runs with: `disturbance_models`, or, when it is empty, the
+    /// cell's own `estimator.disturbance` (`default`).
+    pub fn models_or(&self, default: DisturbanceModel) -> Vec<DisturbanceModel> {
+        if self.disturbance_models.is_empty() { vec![default] } else { self.disturbance_models.clone() }
+    }
+}
+
 /// One scenario cell of an experiment (`[[experiment.cells]]`): a name and the keys it changes,
 /// written as `--set` would take them, e.g. `set = { "scenario.ticks" = 150 }`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

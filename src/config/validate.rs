@@ -468,11 +468,7 @@ fn check_cells(k: &mut Checker, c: &Config) {
             Ok(config) => config,
             Err(e) => return k.check(false, "experiment.cells", || e.to_string()),
         };
-        let models = if c.experiment.disturbance_models.is_empty() {
-            vec![config.estimator.disturbance]
-        } else {
-            c.experiment.disturbance_models.clone()
-        };
+        let models = c.experiment.models_or(config.estimator.disturbance);
         for model in models {
             let mut run = config.clone();
             run.estimator.disturbance = model;

@@ -156,10 +156,18 @@ fn cells(config: &Config) -> Vec<CellConfig> {
     }
 }
 
-/// The disturbance models the experiment runs, in its order.
-fn models(config: &Config) -> Vec<DisturbanceModel> {
-    let listed = &config.experiment.disturbance_models;
-    if listed.is_empty() { vec![config.estimator.disturbance] } else { listed.clone() }
+/// The disturbance models the runs have, in the experiment's order (`none` before `input` when
+/// it lists none and its cells set their own).
+fn models(config: &Config, results: &[&RunResult]) -> Vec<DisturbanceModel> {
+    let listed = config.experiment.models_or(config.estimator.disturbance);
+    let all = listed.iter().chain(&[DisturbanceModel::None, DisturbanceModel::Input]).copied();
+    let mut present: Vec<DisturbanceModel> = Vec::new();
+    for model in all {
+        if !present.contains(&model) && results.iter().any(|r| r.spec.disturbance == model) {
+            present.push(model);
+        }
+    }
+    present
 }
 
 /// Writes experiment 3's report sections and figures; returns `summary.json`'s `cells`.
@@ -175,7 +183,7 @@ pub fn stress_report(
         groups.entry((r.spec.cell, r.spec.disturbance, r.spec.scheme)).or_default().push(r);
     }
     let cells = cells(config);
-    let models = models(config);
+    let models = models(config, results);
     let schemes: Vec<Scheme> =
         config.experiment.schemes.iter().copied().filter(|s| results.iter().any(|r| r.spec.scheme == *s)).collect();
     // In the configuration's order: cell, model, scheme.
@@ -188,7 +196,7 @@ pub fn stress_report(
             }
         }
     }
-    header(config, &cells, results.len(), report);
+    header(config, &cells, models.len(), results.len(), report);
     success_table(&summary, &cells, &models, &schemes, report);
     findings(config, &summary, &cells, &models, &schemes, report);
     detail_tables(&summary, &cells, report);
@@ -199,7 +207,7 @@ pub fn stress_report(
     Ok(summary)
 }
 
-fn header(config: &Config, cells: &[CellConfig], runs: usize, report: &mut String) {
+fn header(config: &Config, cells: &[CellConfig], models: usize, runs: usize, report: &mut String) {
     let x = &config.experiment;
     let s = &config.scenario;
     let _ = writeln!(report, "# Experiment 3: the controllers where they differ\n");
@@ -213,7 +221,7 @@ fn header(config: &Config, cells: &[CellConfig], runs: usize, report: &mut Strin
          (`experiment.success_position`, `experiment.success_heading`).\n",
         x.name,
         cells.len(),
-        models(config).len(),
+        models,
         x.schemes.len(),
         x.seeds,
         x.first_seed,
@@ -551,8 +559,8 @@ fn recompute_section(config: &Config, report: &mut String) {
     let _ = writeln!(report, "## How to recompute every number\n");
     let _ = writeln!(
         report,
-        "Each loop's run directory is `runs/<reading>-<cell>-<model>-<scheme>-N<N>-Nu<Nu>-s<seed>/`, with the \
-         resolved `config.toml` (the cell's keys and the model applied), `trajectory.csv`, `summary.json` and \
+        "Each loop's run directory is `runs/<reading>-<cell>[-<model>]-<scheme>-N<N>-Nu<Nu>-s<seed>/` (the model \
+         when the experiment lists them in `experiment.disturbance_models`), with the resolved `config.toml` (the cell's keys and the model applied), `trajectory.csv`, `summary.json` and \
          `latency/*.hlog`. From each run's `summary.json`: the final error `final_error` (|x − x_ref|, \
          |y − y_ref|, |ψ − ψ_ref| at t = K·Ts; position = the hypotenuse of the first two); RMS position = \
          √(mse_x + mse_y) and RMS ψ = √mse_ψ of `metrics.tracking.mse`; `metrics.yaw_rate_excess_max`; thrust = \
