@@ -113,6 +113,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 wait_for_readers: args.wait_for_readers,
             };
             let plan = RunPlan::new(&loaded.config, &request)?;
+            let plan = if args.await_controller { plan.with_outside_active() } else { plan };
             let options = SupervisorOptions { bin_dir: bin_dir()?, force: args.common.force, announce: true };
             let summary = run_pipeline(&plan, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.common.out.display()))?;
@@ -481,6 +482,11 @@ struct RunArgs {
     /// (the plant and up to 12 controllers on auv/estimate).
     #[arg(long, value_name = "N", default_value_t = 0)]
     wait_for_readers: usize,
+    /// Do not start the active controller (--id, --scheme): wait up to 60 s, before tick 0,
+    /// for a controller with that id and scheme started outside auvctl to join (e.g.
+    /// `scripts/py_controller.py --run DIR --id ID`), and apply its commands from tick 0.
+    #[arg(long, conflicts_with = "noop_controller")]
+    await_controller: bool,
 }
 
 #[derive(Debug, Args)]

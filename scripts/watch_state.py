@@ -22,211 +22,24 @@ Needs the PyPI binding that matches the Rust side exactly: pip install iceoryx2=
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
 import math
 import os
-import stat
 import sys
 import time
-import tomllib
-from pathlib import Path
 
-LAYOUT_VERSION = 3
-FINISHED = 1  # PlantState.flags bit 0
-PLANT_STATE = "auv/plant/state"
-ESTIMATE = "auv/estimate"
+from auvmpc_ipc import (  # the shared mirrors and domain lookup (scripts/auvmpc_ipc.py)
+    ESTIMATE, FINISHED, LAYOUT_VERSION, PLANT_STATE, TOPIC_QOS, Estimate, PlantState, UserError,
+    import_iceoryx2, open_error_hint, resolve_domain,
+)
+
 NODE_NAME = "watch_state"
 STATE_COLUMNS = ["x", "y", "psi", "u", "v", "r"]
 CSV_HEADER = ["tick", "t", *STATE_COLUMNS, *(c + "hat" for c in STATE_COLUMNS)]
 
-# QoS of both topics, exactly as src/ipc/services.rs pins them. iceoryx2 treats an opener's
-# QoS as minimum requirements: asking for more than the service has is an open error.
-TOPIC_QOS = dict(max_publishers=2, max_subscribers=16, history=1, buffer=64)
-
-
-# ----------------------------------------------------------------------------------------
-# Sample layouts (README "Sample layouts", layout version 3). Type identity in iceoryx2 is
-# type name + size + alignment, so the names must be exactly the Rust #[type_name]s.
-# ----------------------------------------------------------------------------------------
-class PlantState(ctypes.Structure):
-    """auvmpc::PlantState on auv/plant/state: the true state at the start of tick k."""
-
-    _fields_ = [
-        ("layout_version", ctypes.c_uint32),  # 0
-        ("flags", ctypes.c_uint32),  # 4, bit 0: finished
-        ("tick", ctypes.c_uint64),  # 8
-        ("time", ctypes.c_double),  # 16, s
-        ("state", ctypes.c_double * 6),  # 24, x y psi (earth) u v r (body)
-        ("applied", ctypes.c_double * 3),  # 72, tau(k-1)
-        ("applied_by", ctypes.c_uint32),  # 96
-        ("padding", ctypes.c_uint32),  # 100
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "auvmpc::PlantState"
-
-
-class Estimate(ctypes.Structure):
-    """auvmpc::Estimate on auv/estimate: x̂(k)."""
-
-    _fields_ = [
-        ("layout_version", ctypes.c_uint32),  # 0
-        ("filter", ctypes.c_uint32),  # 4, 0 truth 1 KF 2 EKF
-        ("tick", ctypes.c_uint64),  # 8
-        ("estimate", ctypes.c_double * 6),  # 16
-        ("applied_previous", ctypes.c_double * 3),  # 64
-        ("reference", ctypes.c_double * 6),  # 88
-        ("disturbance", ctypes.c_double * 3),  # 136
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "auvmpc::Estimate"
-
-
-def _check_layout(cls, size: int, offsets: dict[str, int]) -> None:
-    assert ctypes.sizeof(cls) == size, f"{cls.__name__}: size {ctypes.sizeof(cls)} != {size}"
-    assert ctypes.alignment(cls) == 8, f"{cls.__name__}: alignment {ctypes.alignment(cls)} != 8"
-    for field, offset in offsets.items():
-        got = getattr(cls, field).offset
-        assert got == offset, f"{cls.__name__}.{field}: offset {got} != {offset}"
-
-
-_check_layout(PlantState, 104, dict(layout_version=0, flags=4, tick=8, time=16, state=24,
-                                    applied=72, applied_by=96, padding=100))
-_check_layout(Estimate, 160, dict(layout_version=0, filter=4, tick=8, estimate=16,
-                                  applied_previous=64, reference=88, disturbance=136))
-
-
-class UserError(Exception):
-    """An expected failure: printed as one clear message, no traceback."""
-
-    def __init__(self, message: str, code: int = 1):
-        super().__init__(message)
-        self.code = code
-
 
 def log(msg: str) -> None:
     print(f"watch_state: {msg}", file=sys.stderr, flush=True)
-
-
-# ----------------------------------------------------------------------------------------
-# Where the run's domain is
-# ----------------------------------------------------------------------------------------
-# The longest runtime directory whose socket paths fit in sun_path (src/ipc/domain.rs).
-MAX_RUNTIME_DIR = 23
-
-
-def runtime_dir() -> str:
-    """This user's auvmpc runtime directory, chosen as src/ipc/domain.rs's runtime_dir() does:
-    $XDG_RUNTIME_DIR/auvmpc if that is a directory of this user with mode 0700 and short
-    enough, else /dev/shm/auv-<uid> (tmpfs) or, without /dev/shm, /tmp/auvmpc-<uid>."""
-    uid = os.getuid()
-    xdg = os.environ.get("XDG_RUNTIME_DIR")
-    if xdg and os.path.isabs(xdg):
-        candidate = os.path.join(xdg, "auvmpc")
-        try:
-            st = os.lstat(xdg)
-        except OSError:
-            st = None
-        if (st is not None and stat.S_ISDIR(st.st_mode) and st.st_uid == uid
-                and st.st_mode & 0o077 == 0 and len(os.fsencode(candidate)) <= MAX_RUNTIME_DIR):
-            return candidate
-    if os.path.isdir("/dev/shm"):
-        return f"/dev/shm/auv-{uid}"
-    return f"/tmp/auvmpc-{uid}"
-
-
-def domain_of_name(name: str) -> tuple[str, str, str]:
-    """(label, prefix, root) as auvmpc's src/ipc/domain.rs derives them from a domain name."""
-    if not (1 <= len(name) <= 16 and all(c.islower() or c.isdigit() or c == "-" for c in name)
-            and name.isascii()):
-        raise UserError(f"--domain {name!r}: a domain name is 1-16 of a-z 0-9 '-' "
-                        "(e.g. r23936a1f, see the prefix in DIR/config/iceoryx2.toml)", 2)
-    # The prefix has '-' replaced by '_'; the root path keeps the name as given.
-    return name, f"auv_{name.replace('-', '_')}_", f"{runtime_dir()}/{name}/"
-
-
-def domain_of_run(run: Path) -> tuple[str, str, str]:
-    """(label, prefix, root) read from RUN/config/iceoryx2.toml."""
-    if not run.exists():
-        raise UserError(f"run directory {run} does not exist: pass the --out DIR of an "
-                        "`auvctl run` (or use --wait to wait for it to appear)", 2)
-    if not run.is_dir():
-        raise UserError(f"{run} is not a directory: pass the --out DIR of an `auvctl run`", 2)
-    toml_path = run / "config" / "iceoryx2.toml"
-    if not toml_path.is_file():
-        raise UserError(f"{toml_path} not found: {run} is not an `auvctl run` directory, or the run "
-                        "has not started yet (use --wait to wait for it)", 2)
-    try:
-        with open(toml_path, "rb") as f:
-            doc = tomllib.load(f)
-        prefix = doc["global"]["prefix"]
-        root = doc["global"]["root-path"]
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise UserError(f"cannot read {toml_path}: {e}", 2) from None
-    except (KeyError, TypeError):
-        raise UserError(f"{toml_path} has no [global] prefix and root-path: it is not the "
-                        "iceoryx2.toml auvctl writes", 2) from None
-    if not isinstance(prefix, str) or not isinstance(root, str):
-        raise UserError(f"{toml_path}: [global] prefix and root-path must be strings", 2)
-    return f"{prefix} (from {toml_path})", prefix, root
-
-
-def resolve_domain(args, deadline: float) -> tuple[str, str, str]:
-    """The domain, waiting (with --wait) until a run directory with a live domain appears."""
-    while True:
-        try:
-            if args.run is not None:
-                label, prefix, root = domain_of_run(Path(args.run))
-            else:
-                label, prefix, root = domain_of_name(args.domain)
-            if os.path.isdir(root):
-                return label, prefix, root
-            problem = UserError(
-                f"domain {label} is not live: its root path {root} does not exist. The loop is not "
-                "running (auvctl removes a run's iceoryx2 files when it ends); start it with "
-                "`auvctl run ... --out DIR` and pass --run DIR while it runs", 1)
-        except UserError as e:
-            if e.code == 2 and (args.domain is not None or not args.wait):
-                raise
-            problem = e
-        if not args.wait or time.monotonic() >= deadline:
-            raise problem
-        # Waiting for a run to appear is a start-up poll of the file system (20 Hz), not
-        # of samples. A stale toml left by an earlier --force run has no live root, so it
-        # is read again until auvctl has written the new one.
-        time.sleep(0.05)
-
-
-# ----------------------------------------------------------------------------------------
-# iceoryx2
-# ----------------------------------------------------------------------------------------
-def import_iceoryx2():
-    try:
-        import iceoryx2 as iox2
-    except ImportError:
-        raise UserError("the Python module iceoryx2 is missing: pip install iceoryx2==0.10.0 "
-                        "(it must match the Rust crate's 0.10.0 exactly)", 2) from None
-    return iox2
-
-
-def open_error_hint(err: str) -> str:
-    hints = {
-        "DoesNotExist": "the service does not exist (yet): is the loop running?",
-        "IncompatibleTypes": "type name/size/alignment differ: the run was built with another "
-                             "layout or iceoryx2 version than this script (layout 3, iceoryx2 0.10.0)",
-        "DoesNotSupportRequestedAmountOfSubscribers": "all 16 subscriber slots are taken (or dead "
-                                                      "readers still hold them: see iox2 node list)",
-        "DoesNotSupportRequestedAmountOfListeners": "all listener slots are taken",
-        "ExceedsMaxNumberOfNodes": "the service's node limit is reached",
-    }
-    for key, hint in hints.items():
-        if key in err:
-            return hint
-    return "the QoS this script asks for differs from src/ipc/services.rs"
 
 
 class Reader:

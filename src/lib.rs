@@ -36,6 +36,7 @@ pub mod monitor;
 pub mod pipeline;
 pub mod plan;
 pub mod predict;
+pub mod process;
 pub mod record;
 pub mod replay;
 pub mod report;

@@ -161,6 +161,10 @@ pub struct ControllerPlan {
     pub id: u32,
     /// What it runs.
     pub kind: ControllerKind,
+    /// Started outside the supervisor (`auvctl run --await-controller`, e.g.
+    /// `scripts/py_controller.py`): the supervisor waits for it to join instead of starting it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub outside: bool,
 }
 
 /// A swap planned ahead: from tick `tick` apply controller `id`.
@@ -284,9 +288,13 @@ impl RunPlan {
         let mut controllers = vec![ControllerPlan {
             id: request.id,
             kind: if request.noop { ControllerKind::Noop } else { ControllerKind::Scheme(request.scheme) },
+            outside: false,
         }];
-        controllers
-            .extend(request.standbys.iter().map(|&(s, id)| ControllerPlan { id, kind: ControllerKind::Scheme(s) }));
+        controllers.extend(request.standbys.iter().map(|&(s, id)| ControllerPlan {
+            id,
+            kind: ControllerKind::Scheme(s),
+            outside: false,
+        }));
         let swaps = request.swaps.iter().map(|&(tick, id)| PlannedSwap { tick, id }).collect();
         let plan = Self {
             version: PLAN_VERSION,
@@ -356,6 +364,14 @@ impl RunPlan {
             previous = tick;
         }
         Ok(())
+    }
+
+    /// The plan with its active controller started outside the supervisor: the loop waits,
+    /// before tick 0, for a controller with that id and scheme to join (its heartbeat on
+    /// `auv/status`), and applies its commands from tick 0.
+    pub fn with_outside_active(mut self) -> Self {
+        self.controllers[0].outside = true;
+        self
     }
 
     /// The active controller at tick 0.

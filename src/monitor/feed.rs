@@ -95,6 +95,9 @@ pub fn watch(
                 heard.insert(s.id, crate::clock::now());
             }
             state.on_status(&s);
+            if s.role == NodeStatus::CONTROLLER && state.needs_language(s.id, s.pid) {
+                state.set_language(s.id, s.pid, crate::process::language(s.pid));
+            }
         })?;
         commands.drain(|h: CommandHeader, c: Command| state.on_command(&h, &c))?;
         switches.drain(|_, s: SwitchEvent| state.on_switch(&s))?;

@@ -34,6 +34,8 @@ pub struct ControllerView {
     pub last_tick: Option<u64>,
     /// Compute time of the commands seen since the monitor attached (ns).
     pub compute_ns: Histogram<u64>,
+    /// The language of process `pid` (`rust`, `python`, …), once looked up ([`feed`] does).
+    pub language: Option<(u32, String)>,
 }
 
 impl ControllerView {
@@ -45,6 +47,7 @@ impl ControllerView {
             silent: false,
             last_tick: None,
             compute_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static histogram bounds are valid"),
+            language: None,
         }
     }
 }
@@ -112,6 +115,18 @@ impl MonitorState {
                 c.silent = false;
             }
             _ => {}
+        }
+    }
+
+    /// Whether controller `id`'s process `pid` has no language noted yet.
+    pub fn needs_language(&self, id: u32, pid: u32) -> bool {
+        self.controllers.get(&id).is_some_and(|c| c.language.as_ref().is_none_or(|(p, _)| *p != pid))
+    }
+
+    /// Notes the language of controller `id`'s process `pid`.
+    pub fn set_language(&mut self, id: u32, pid: u32, language: String) {
+        if let Some(c) = self.controllers.get_mut(&id) {
+            c.language = Some((pid, language));
         }
     }
 
@@ -233,6 +248,11 @@ pub fn render(state: &MonitorState, area: Rect, buf: &mut Buffer) {
     let mut rows = Vec::new();
     for (id, c) in &state.controllers {
         let scheme = c.scheme.map_or("noop", Scheme::name);
+        // Another language than the supervisor's own is shown beside the scheme: `lmpc/py`.
+        let scheme = match &c.language {
+            Some((_, l)) if l != "rust" && l != "?" => format!("{scheme}/{}", l.chars().take(2).collect::<String>()),
+            _ => scheme.to_owned(),
+        };
         let last = c.last_tick.map_or("–".to_owned(), |t| t.to_string());
         let h = &c.compute_ns;
         let (p50, p99, max) = if h.is_empty() {
@@ -242,7 +262,7 @@ pub fn render(state: &MonitorState, area: Rect, buf: &mut Buffer) {
         };
         rows.push(Row::new([
             id.to_string(),
-            scheme.to_owned(),
+            scheme,
             state.role(*id, c).to_owned(),
             c.pid.to_string(),
             last,
@@ -347,6 +367,18 @@ mod tests {
         // active one is who the plant applied (3), not the stale order (2); the duplicate
         // switch sample is shown once, in tick order; NaN is a dash.
         assert_eq!(to_text(&scenario(), 100, 24).lines().collect::<Vec<_>>(), EXPECTED);
+    }
+
+    #[test]
+    fn a_controller_in_another_language_says_so_beside_its_scheme() {
+        let mut m = scenario();
+        assert!(m.needs_language(3, 1003));
+        m.set_language(3, 1003, "python".into());
+        m.set_language(2, 1002, "rust".into());
+        assert!(!m.needs_language(3, 1003) && m.needs_language(3, 1004), "a new process is looked up again");
+        let text = to_text(&m, 100, 24);
+        assert!(text.contains(" lmpc/py "), "{text}");
+        assert!(text.contains(" rnn ") && !text.contains("rnn/"), "{text}");
     }
 
     #[test]

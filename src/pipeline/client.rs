@@ -168,13 +168,13 @@ pub fn wait_until_answering(domain: &Domain, id: u32, timeout: Duration) -> Resu
     }
 }
 
-/// The controller table of an answer.
+/// The controller table of an answer (the language read from each running process).
 pub fn format_controllers(answer: &ControlResponse) -> String {
     let mut out = format!("plant at tick {}, active controller {}\n", answer.tick, answer.active_id);
     let _ = writeln!(
         out,
-        "{:>4}  {:<6} {:<9} {:>8} {:>10} {:>12}",
-        "id", "scheme", "role", "pid", "last tick", "p99 compute"
+        "{:>4}  {:<6} {:<8} {:<9} {:>8} {:>10} {:>12}",
+        "id", "scheme", "language", "role", "pid", "last tick", "p99 compute"
     );
     for e in &answer.controllers[..answer.count as usize] {
         let scheme = crate::control::Scheme::from_code(e.scheme).map_or("noop", |s| s.name());
@@ -186,7 +186,14 @@ pub fn format_controllers(answer: &ControlResponse) -> String {
         };
         let last = if e.last_tick == u64::MAX { "–".to_owned() } else { e.last_tick.to_string() };
         let p99 = if e.p99_ns == 0 { "–".to_owned() } else { format!("{:.1} µs", e.p99_ns as f64 / 1e3) };
-        let _ = writeln!(out, "{:>4}  {:<6} {:<9} {:>8} {:>10} {:>12}", e.id, scheme, role, e.pid, last, p99);
+        // From the process on this host (the supervisor's and this client's): `rust`, `python`, …
+        let language =
+            if e.role == ControllerEntry::EXITED { "–".to_owned() } else { crate::process::language(e.pid) };
+        let _ = writeln!(
+            out,
+            "{:>4}  {:<6} {:<8} {:<9} {:>8} {:>10} {:>12}",
+            e.id, scheme, language, role, e.pid, last, p99
+        );
     }
     out
 }

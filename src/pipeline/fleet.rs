@@ -1,25 +1,63 @@
 //! The controller processes of one loop, as the supervisor manages them: start, watch,
 //! stop, and answer for them (`auvctl controllers`, `swap`, `start-controller`,
-//! `stop-controller`).
+//! `stop-controller`). Besides its own children, a fleet takes in controllers started outside
+//! the supervisor (`scripts/py_controller.py`, an `auv-controller` started by hand) when their
+//! heartbeat arrives ([`Fleet::join`]), and watches them by their pid.
 
 use super::PipelineError;
-use super::child::ChildProcess;
+use super::child::{ChildProcess, describe_exit};
 use super::requests::FleetView;
 use crate::ipc::{ControllerEntry, MAX_CONTROLLERS, NodeStatus};
 use crate::plan::ControllerKind;
 use nix::sys::signal::{Signal, kill};
-use std::collections::BTreeMap;
+use nix::unistd::Pid;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
-use std::process::ExitStatus;
 use std::time::Duration;
+
+/// How the supervisor knows a controller process.
+enum Origin {
+    /// Its own child, with its log.
+    Spawned(ChildProcess),
+    /// Started outside the supervisor: known from its heartbeat, watched by its pid (on this
+    /// host). Its commands count whatever their generation (it chose its own).
+    Joined {
+        /// Its process id.
+        pid: u32,
+        /// Its heartbeat said it finished.
+        finished: bool,
+    },
+}
 
 struct Member {
     kind: ControllerKind,
-    child: ChildProcess,
+    origin: Origin,
     generation: u32,
     last_tick: Option<u64>,
     p99_ns: u64,
-    exit: Option<ExitStatus>,
+    exited: bool,
+}
+
+impl Member {
+    fn pid(&self) -> u32 {
+        match &self.origin {
+            Origin::Spawned(child) => child.pid().as_raw() as u32,
+            Origin::Joined { pid, .. } => *pid,
+        }
+    }
+}
+
+/// A controller whose process ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Gone {
+    /// Its id.
+    pub id: u32,
+    /// Its process id.
+    pub pid: u32,
+    /// How it ended (`exited with code 0`, `was killed by SIGKILL`, …).
+    pub how: String,
+    /// It ended as asked (exit code 0, or a joined one's finished heartbeat).
+    pub success: bool,
 }
 
 /// The controllers of one loop, by id.
@@ -29,12 +67,21 @@ pub struct Fleet {
     logs: PathBuf,
     members: BTreeMap<u32, Member>,
     generations: BTreeMap<u32, u32>,
+    /// Pids of outside processes already considered for joining.
+    considered: BTreeSet<u32>,
 }
 
 impl Fleet {
     /// A fleet whose processes read the run plan `plan` and log into `logs/`.
     pub fn new(bin_dir: PathBuf, plan: PathBuf, logs: PathBuf) -> Self {
-        Self { bin_dir, plan, logs, members: BTreeMap::new(), generations: BTreeMap::new() }
+        Self {
+            bin_dir,
+            plan,
+            logs,
+            members: BTreeMap::new(),
+            generations: BTreeMap::new(),
+            considered: BTreeSet::new(),
+        }
     }
 
     /// Starts controller `id` running `kind` and returns its pid.
@@ -42,10 +89,10 @@ impl Fleet {
         if id == 0 {
             return Err("controller ids start at 1".into());
         }
-        if self.members.get(&id).is_some_and(|m| m.exit.is_none()) {
+        if self.alive(id) {
             return Err(format!("controller {id} is already running"));
         }
-        if self.members.values().filter(|m| m.exit.is_none()).count() >= MAX_CONTROLLERS {
+        if self.running().len() >= MAX_CONTROLLERS {
             return Err(format!("already {MAX_CONTROLLERS} controllers running, the most one loop takes"));
         }
         let generation = self.generations.get(&id).map_or(1, |g| g + 1);
@@ -66,34 +113,80 @@ impl Fleet {
             ChildProcess::spawn_logged("auv-controller", &self.bin_dir, &args, &log).map_err(|e| e.to_string())?;
         let pid = child.pid().as_raw() as u32;
         self.generations.insert(id, generation);
-        self.members.insert(id, Member { kind, child, generation, last_tick: None, p99_ns: 0, exit: None });
+        let origin = Origin::Spawned(child);
+        self.members.insert(id, Member { kind, origin, generation, last_tick: None, p99_ns: 0, exited: false });
         Ok(pid)
+    }
+
+    /// Takes in controller `id` (process `pid`, running `kind`), started outside the
+    /// supervisor, from its first heartbeat. Refused if the id is running already, the fleet
+    /// is full, or the process is not running on this host.
+    pub fn join(&mut self, id: u32, kind: ControllerKind, pid: u32) -> Result<(), String> {
+        if id == 0 {
+            return Err("controller ids start at 1".into());
+        }
+        if self.alive(id) {
+            return Err(format!("controller {id} is already running (pid {})", self.members[&id].pid()));
+        }
+        if self.running().len() >= MAX_CONTROLLERS {
+            return Err(format!("already {MAX_CONTROLLERS} controllers running, the most one loop takes"));
+        }
+        if !crate::process::is_running(pid) {
+            return Err(format!("its process {pid} does not run on this host"));
+        }
+        let origin = Origin::Joined { pid, finished: false };
+        self.members.insert(id, Member { kind, origin, generation: 0, last_tick: None, p99_ns: 0, exited: false });
+        Ok(())
+    }
+
+    /// True the first time it is asked about `pid`: an outside process is considered for
+    /// joining once (a refusal is not repeated on each of its heartbeats).
+    pub fn first_sight(&mut self, pid: u32) -> bool {
+        self.considered.insert(pid)
     }
 
     /// Notes a valid command of `id` for `tick`.
     pub fn note_command(&mut self, id: u32, generation: u32, tick: u64) {
-        if let Some(m) = self.members.get_mut(&id).filter(|m| m.generation == generation && m.exit.is_none()) {
+        let current = |m: &&mut Member| m.generation == generation || matches!(m.origin, Origin::Joined { .. });
+        if let Some(m) = self.members.get_mut(&id).filter(|m| !m.exited).filter(current) {
             m.last_tick = Some(m.last_tick.map_or(tick, |t| t.max(tick)));
         }
     }
 
-    /// Notes the status of controller `id` (if it is this fleet's process with that id).
-    pub fn note_status(&mut self, id: u32, status: &NodeStatus) {
-        if let Some(m) = self.members.get_mut(&id).filter(|m| m.child.pid().as_raw() as u32 == status.pid) {
-            m.p99_ns = status.p99_ns;
+    /// Notes the status of controller `id`; false if no member with that id has the
+    /// status's pid (a controller this fleet does not know: one to [`Fleet::join`]).
+    pub fn note_status(&mut self, id: u32, status: &NodeStatus) -> bool {
+        let Some(m) = self.members.get_mut(&id).filter(|m| m.pid() == status.pid) else { return false };
+        m.p99_ns = status.p99_ns;
+        if let Origin::Joined { finished, .. } = &mut m.origin {
+            *finished |= status.is_done();
         }
+        true
     }
 
-    /// Reaps controllers that exited since the last call; returns their ids, pids and exit
-    /// statuses.
-    pub fn reap(&mut self) -> Vec<(u32, u32, ExitStatus)> {
+    /// Reaps controllers that exited since the last call (a joined one: its process no longer
+    /// runs, or its heartbeat said it finished).
+    pub fn reap(&mut self) -> Vec<Gone> {
         let mut gone = Vec::new();
         for (id, m) in &mut self.members {
-            if m.exit.is_none()
-                && let Some(status) = m.child.poll()
-            {
-                m.exit = Some(status);
-                gone.push((*id, m.child.pid().as_raw() as u32, status));
+            if m.exited {
+                continue;
+            }
+            let ended = match &mut m.origin {
+                Origin::Spawned(child) => child.poll().map(|status| (describe_exit(status), status.success())),
+                Origin::Joined { pid, finished } => {
+                    if *finished {
+                        Some(("finished (its heartbeat said so)".to_owned(), true))
+                    } else if !crate::process::is_running(*pid) {
+                        Some(("ended (started outside auvctl, so its exit status is unknown)".to_owned(), false))
+                    } else {
+                        None
+                    }
+                }
+            };
+            if let Some((how, success)) = ended {
+                m.exited = true;
+                gone.push(Gone { id: *id, pid: m.pid(), how, success });
             }
         }
         gone
@@ -101,7 +194,7 @@ impl Fleet {
 
     /// Whether `id` runs.
     pub fn alive(&self, id: u32) -> bool {
-        self.members.get(&id).is_some_and(|m| m.exit.is_none())
+        self.members.get(&id).is_some_and(|m| !m.exited)
     }
 
     /// Whether `id` ever ran.
@@ -121,7 +214,7 @@ impl Fleet {
 
     /// The ids of the running controllers.
     pub fn running(&self) -> Vec<u32> {
-        self.members.iter().filter(|(_, m)| m.exit.is_none()).map(|(id, _)| *id).collect()
+        self.members.iter().filter(|(_, m)| !m.exited).map(|(id, _)| *id).collect()
     }
 
     /// The lowest-id controller other than `active` that runs and answered tick `tick` or
@@ -129,38 +222,49 @@ impl Fleet {
     pub fn healthy_standby(&self, active: u32, tick: u64) -> Option<u32> {
         self.members
             .iter()
-            .find(|(id, m)| **id != active && m.exit.is_none() && m.last_tick.is_some_and(|t| t + 1 >= tick))
+            .find(|(id, m)| **id != active && !m.exited && m.last_tick.is_some_and(|t| t + 1 >= tick))
             .map(|(id, _)| *id)
     }
 
     /// Asks `id` to exit (SIGTERM; it flushes its histograms).
     pub fn terminate(&mut self, id: u32) {
-        if let Some(m) = self.members.get(&id).filter(|m| m.exit.is_none()) {
-            let _ = kill(m.child.pid(), Signal::SIGTERM);
+        if let Some(m) = self.members.get(&id).filter(|m| !m.exited) {
+            let _ = kill(Pid::from_raw(i32::try_from(m.pid()).unwrap_or(i32::MAX)), Signal::SIGTERM);
         }
     }
 
-    /// Stops every controller (SIGTERM after `grace`, then SIGKILL) and reaps it.
+    /// Stops every controller: its own children by SIGTERM after `grace`, then SIGKILL, and
+    /// reaps them; a joined one (not its child, it exits on the STOP order) is waited for up
+    /// to `grace`, so that its latency files are complete before the summary reads them.
     pub fn finish_all(&mut self, grace: Duration) {
-        for m in self.members.values_mut() {
-            if m.exit.is_none() {
-                m.exit = Some(m.child.finish(grace));
+        for m in self.members.values_mut().filter(|m| !m.exited) {
+            if let Origin::Spawned(child) = &mut m.origin {
+                child.finish(grace);
             }
+        }
+        let until = crate::clock::now() + grace;
+        for m in self.members.values_mut().filter(|m| !m.exited) {
+            if let Origin::Joined { pid, .. } = m.origin {
+                while crate::process::is_running(pid) && crate::clock::now() < until {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            m.exited = true;
         }
     }
 
     /// The table `auvctl controllers` shows: the running controllers, then as many exited
     /// ones as fit.
     pub fn entries(&self, active: u32) -> Vec<ControllerEntry> {
-        let running = self.members.iter().filter(|(_, m)| m.exit.is_none());
-        let exited = self.members.iter().filter(|(_, m)| m.exit.is_some());
+        let running = self.members.iter().filter(|(_, m)| !m.exited);
+        let exited = self.members.iter().filter(|(_, m)| m.exited);
         running
             .chain(exited)
             .take(MAX_CONTROLLERS)
             .map(|(id, m)| ControllerEntry {
                 id: *id,
                 scheme: m.kind.code(),
-                role: if m.exit.is_some() {
+                role: if m.exited {
                     ControllerEntry::EXITED
                 } else if *id == active {
                     ControllerEntry::ACTIVE
@@ -169,16 +273,20 @@ impl Fleet {
                 } else {
                     ControllerEntry::STANDBY
                 },
-                pid: m.child.pid().as_raw() as u32,
+                pid: m.pid(),
                 last_tick: m.last_tick.unwrap_or(u64::MAX),
                 p99_ns: m.p99_ns,
             })
             .collect()
     }
 
-    /// The log tail of `id` (for error messages).
+    /// The log tail of `id` (for error messages; a joined one's log is not ours).
     pub fn log_tail(&self, id: u32) -> String {
-        self.members.get(&id).map(|m| m.child.log_tail()).unwrap_or_default()
+        match self.members.get(&id).map(|m| &m.origin) {
+            Some(Origin::Spawned(child)) => child.log_tail(),
+            Some(Origin::Joined { pid, .. }) => format!("started outside auvctl as pid {pid}; see its own output"),
+            None => String::new(),
+        }
     }
 }
 

@@ -182,12 +182,12 @@ pub(crate) fn read_plant_report(out: &Path) -> Option<PlantReport> {
     serde_json::from_str(&fs::read_to_string(out.join("plant.json")).ok()?).ok()
 }
 
-/// The scheme of a controller started during the run, from the supervisor's event log.
+/// The scheme of a controller started (or joined) during the run, from the supervisor's event log.
 pub(crate) fn scheme_from_log(out: &Path, id: u32) -> String {
     read_events(&out.join("events.jsonl"))
         .unwrap_or_default()
         .into_iter()
-        .find(|e| e.event == "start_request" && e.id == id)
+        .find(|e| (e.event == "start_request" || e.event == "controller_joined") && e.id == id)
         .map_or_else(|| "?".into(), |e| e.scheme)
 }
 

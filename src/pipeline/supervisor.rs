@@ -3,7 +3,7 @@
 
 use super::PipelineError;
 use super::child::{ChildProcess, describe_exit};
-use super::fleet::{Fleet, start_error};
+use super::fleet::{Fleet, Gone, start_error};
 use super::requests::{Action, Request, changed, decide};
 use super::run_dir::{
     DomainFiles, EventLog, hdr_summary, prepare_directory, read_estimate_diverged, read_plant_report, scheme_from_log,
@@ -15,7 +15,7 @@ use crate::ipc::{
     NodeStatus, Outbox, PlantState, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
 };
 use crate::metrics::run_summary;
-use crate::plan::{Clock, PLAN_FILE, RunPlan};
+use crate::plan::{Clock, ControllerKind, PLAN_FILE, RunPlan};
 use crate::record::budget::{self, Pace, RunFiles};
 use crate::record::file_error;
 use crate::record::lock::DirLock;
@@ -123,8 +123,12 @@ impl Processes {
         let estimator = ChildProcess::spawn("auv-estimator", &options.bin_dir, &args, &logs)?;
         let mut fleet = Fleet::new(options.bin_dir.clone(), plan_file, logs);
         for (n, c) in plan.controllers.iter().enumerate() {
-            fleet.start(c.id, c.kind).map_err(|e| start_error(c.id, e))?;
             let role = if n == 0 { "at start, active" } else { "at start, standby" };
+            if c.outside {
+                events.write(0, "await_controller", c.id, c.kind.name(), &format!("{role}; started outside auvctl"))?;
+                continue;
+            }
+            fleet.start(c.id, c.kind).map_err(|e| start_error(c.id, e))?;
             events.write(0, "start_controller", c.id, c.kind.name(), role)?;
         }
         for swap in &plan.swaps {
@@ -134,35 +138,75 @@ impl Processes {
         Ok(Self { plant, estimator, fleet })
     }
 
-    /// Waits until every process has its ports open (reported `ready`), at most 30 s.
-    fn await_ready(&mut self, ports: &Ports, waitset: &WaitSet<ipc::Service>, out: &Path) -> Result<(), PipelineError> {
+    /// Waits until every process has its ports open (reported `ready`), at most 30 s — or
+    /// [`OUTSIDE_TIMEOUT`] if a controller started outside the supervisor is awaited (it is
+    /// taken into the fleet when its heartbeat arrives).
+    fn await_ready(
+        &mut self,
+        ports: &Ports,
+        waitset: &WaitSet<ipc::Service>,
+        plan: &RunPlan,
+        events: &mut EventLog,
+    ) -> Result<(), PipelineError> {
+        let out = &plan.run_dir;
         let mut expected: Vec<Sender> = vec![Sender::Plant, Sender::Estimator];
         expected.extend(self.fleet.running().into_iter().map(Sender::Controller));
-        let mut limit = RunningTimeout::new(Duration::from_secs(30));
+        let outside: Vec<_> = plan.controllers.iter().filter(|c| c.outside).collect();
+        expected.extend(outside.iter().map(|c| Sender::Controller(c.id)));
+        for c in &outside {
+            eprintln!(
+                "auvctl: waiting up to {} s for controller {} ({}) to join: e.g. scripts/py_controller.py --run {} --id {}",
+                OUTSIDE_TIMEOUT.as_secs(),
+                c.id,
+                c.kind.name(),
+                out.display(),
+                c.id
+            );
+        }
+        let wait_for = if outside.is_empty() { Duration::from_secs(30) } else { OUTSIDE_TIMEOUT };
+        let mut limit = RunningTimeout::new(wait_for);
         while !expected.is_empty() {
             for child in [&mut self.plant, &mut self.estimator] {
                 if let Some(status) = child.poll() {
                     return Err(died_early(child.name(), child.pid().as_raw() as u32, status, &child.log_tail()));
                 }
             }
-            if let Some((gone, pid, status)) = self.fleet.reap().first() {
-                let name = format!("auv-controller {gone}");
-                return Err(died_early(&name, *pid, *status, &self.fleet.log_tail(*gone)));
+            if let Some(gone) = self.fleet.reap().first() {
+                let name = format!("controller {}", gone.id);
+                return Err(PipelineError::ProcessDied {
+                    process: name,
+                    pid: gone.pid,
+                    how: format!("{} before it was ready ({})", gone.how, self.fleet.log_tail(gone.id)),
+                    tick: 0,
+                    log: PathBuf::new(),
+                });
             }
             if limit.expired() {
                 return Err(PipelineError::Process(format!(
-                    "not ready within 30 s: {expected:?}; see {}/logs/",
+                    "not ready within {} s: {expected:?}; see {}/logs/",
+                    wait_for.as_secs(),
                     out.display()
                 )));
             }
             if wait(waitset, Duration::from_millis(100))? == Woke::Terminate {
                 return Err(interrupted(0, out));
             }
-            ports.status_in.drain(|_, s: NodeStatus| {
-                if let Some(sender) = s.sender().filter(|_| s.is_ready()) {
+            let mut statuses = Vec::new();
+            ports.status_in.drain(|_, s: NodeStatus| statuses.push(s))?;
+            for s in statuses {
+                if let Some(Sender::Controller(id)) = s.sender()
+                    && !self.fleet.note_status(id, &s)
+                    && let Err(refusal) = take_in(&mut self.fleet, events, 0, &s, plan)?
+                    && outside.iter().any(|c| c.id == id)
+                {
+                    return Err(PipelineError::Process(format!("the awaited controller {id} {refusal}")));
+                }
+                if let Some(sender) = s.sender().filter(|_| s.is_ready())
+                    && !matches!(sender, Sender::Controller(id) if !self.fleet.alive(id))
+                {
                     expected.retain(|e| *e != sender);
                 }
-            })?;
+            }
         }
         Ok(())
     }
@@ -174,6 +218,49 @@ impl Processes {
         self.estimator.finish(Duration::from_secs(2));
         self.fleet.finish_all(Duration::from_secs(2));
         plant
+    }
+}
+
+/// How long `auvctl run --await-controller` waits for the controller to join.
+const OUTSIDE_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The heartbeat `s` of a controller the fleet does not know: a controller started outside
+/// the supervisor. Takes it in (event `controller_joined`, detail `<language>, pid <pid>, …`)
+/// unless it is done, its id is taken, its scheme is unknown or not the one the plan awaits
+/// for that id; a refusal is logged and recorded once per process (`join_refused`), and
+/// returned.
+fn take_in(
+    fleet: &mut Fleet,
+    events: &mut EventLog,
+    tick: u64,
+    s: &NodeStatus,
+    plan: &RunPlan,
+) -> Result<Result<(), String>, PipelineError> {
+    if s.is_done() || !fleet.first_sight(s.pid) {
+        return Ok(Ok(()));
+    }
+    let language = crate::process::language(s.pid);
+    let kind = ControllerKind::from_code(s.scheme);
+    let awaited = plan.controller(s.id).filter(|c| c.outside).map(|c| c.kind);
+    let joined = match (kind, awaited) {
+        (None, _) => Err(format!("sent the unknown scheme code {}", s.scheme)),
+        (Some(k), Some(a)) if k != a => Err(format!("runs {} but the run awaits {} for it", k.name(), a.name())),
+        (Some(k), _) => fleet.join(s.id, k, s.pid).map(|()| k),
+    };
+    let name = kind.map_or("?", ControllerKind::name);
+    match joined {
+        Ok(k) => {
+            let detail = format!("{language}, pid {}, started outside auvctl", s.pid);
+            tracing::info!(tick, "controller {} ({}, {detail}) joined as a standby", s.id, k.name());
+            events.write(tick, "controller_joined", s.id, k.name(), &detail)?;
+            Ok(Ok(()))
+        }
+        Err(refusal) => {
+            let refusal = format!("(pid {}, {language}) {refusal}", s.pid);
+            tracing::warn!(tick, "not taking in controller {} {refusal}; its commands are ignored", s.id);
+            events.write(tick, "join_refused", s.id, name, &refusal)?;
+            Ok(Err(refusal))
+        }
     }
 }
 
@@ -240,27 +327,33 @@ impl Supervision {
         ports: &Ports,
         waitset: &WaitSet<ipc::Service>,
         procs: &mut Processes,
+        plan: &RunPlan,
     ) -> Result<Ended, PipelineError> {
         loop {
             if wait(waitset, Duration::from_millis(50))? == Woke::Terminate {
                 return Ok(Ended::Interrupted);
             }
-            self.read_samples(ports, &mut procs.fleet)?;
+            self.read_samples(ports, &mut procs.fleet, plan)?;
             self.follow_switches(ports, &mut procs.fleet)?;
-            if let Some(ended) = self.notice_deaths(ports, procs)? {
+            if let Some(ended) = self.notice_deaths(ports, procs, plan)? {
                 return Ok(ended);
             }
             self.answer_requests(ports, &mut procs.fleet)?;
         }
     }
 
-    fn read_samples(&mut self, ports: &Ports, fleet: &mut Fleet) -> Result<(), PipelineError> {
+    fn read_samples(&mut self, ports: &Ports, fleet: &mut Fleet, plan: &RunPlan) -> Result<(), PipelineError> {
         let mut finished = false;
+        let mut newcomers = Vec::new();
         ports.status_in.drain(|_, s: NodeStatus| match s.sender() {
             Some(Sender::Plant) => finished |= s.is_done(),
-            Some(Sender::Controller(id)) => fleet.note_status(id, &s),
+            Some(Sender::Controller(id)) if !fleet.note_status(id, &s) => newcomers.push(s),
             _ => {}
         })?;
+        for s in newcomers {
+            // A refusal is logged and recorded; the loop goes on without that process.
+            let _ = take_in(fleet, &mut self.events, self.plant_tick, &s, plan)?;
+        }
         ports.commands_in.drain(|h, c| {
             if c.validate(None).is_ok() {
                 fleet.note_command(h.controller_id, h.generation, c.tick);
@@ -311,7 +404,12 @@ impl Supervision {
     /// the plant's (or its last state) ends the supervision; the estimator's, before the plant
     /// finished, stops the loop; an active controller's fails over to a standby if one is
     /// ready.
-    fn notice_deaths(&mut self, ports: &Ports, procs: &mut Processes) -> Result<Option<Ended>, PipelineError> {
+    fn notice_deaths(
+        &mut self,
+        ports: &Ports,
+        procs: &mut Processes,
+        plan: &RunPlan,
+    ) -> Result<Option<Ended>, PipelineError> {
         if self.plant_finished || procs.plant.poll().is_some() {
             return Ok(Some(Ended::Plant));
         }
@@ -321,7 +419,7 @@ impl Supervision {
             self.estimator_exited = true;
             // Its normal end follows the plant's last state; anything else leaves the loop
             // without estimates.
-            self.read_samples(ports, &mut procs.fleet)?;
+            self.read_samples(ports, &mut procs.fleet, plan)?;
             let how = procs.estimator.describe_end(status);
             let pid = procs.estimator.pid().as_raw() as u32;
             self.events.write(self.plant_tick, "process_exited", 0, "auv-estimator", &format!("pid {pid} {how}"))?;
@@ -335,25 +433,19 @@ impl Supervision {
                 })));
             }
         }
-        for (gone, pid, status) in procs.fleet.reap() {
-            self.controller_exited(ports, &mut procs.fleet, gone, pid, status)?;
+        for gone in procs.fleet.reap() {
+            self.controller_exited(ports, &mut procs.fleet, &gone)?;
         }
         Ok(None)
     }
 
-    fn controller_exited(
-        &mut self,
-        ports: &Ports,
-        fleet: &mut Fleet,
-        gone: u32,
-        pid: u32,
-        status: std::process::ExitStatus,
-    ) -> Result<(), PipelineError> {
+    fn controller_exited(&mut self, ports: &Ports, fleet: &mut Fleet, gone: &Gone) -> Result<(), PipelineError> {
+        let Gone { id: gone, pid, how: ref ended, success } = *gone;
         let scheme = fleet.scheme_name(gone);
-        let how = format!("controller {gone} ({scheme}, pid {pid}) {}", describe_exit(status));
-        self.events.write(self.plant_tick, "controller_exited", gone, scheme, &describe_exit(status))?;
+        let how = format!("controller {gone} ({scheme}, pid {pid}) {ended}");
+        self.events.write(self.plant_tick, "controller_exited", gone, scheme, ended)?;
         if gone != self.order.active_id {
-            if self.stop_after_switch != Some(gone) && !status.success() {
+            if self.stop_after_switch != Some(gone) && !success {
                 tracing::warn!(tick = self.plant_tick, "standby {how}");
             } else {
                 tracing::info!(tick = self.plant_tick, "{how}");
@@ -487,13 +579,13 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
 
     let spawned = crate::clock::now();
     let mut procs = Processes::start(plan, options, &mut events)?;
-    procs.await_ready(&ports, &waitset, out)?;
+    procs.await_ready(&ports, &waitset, plan, &mut events)?;
     wait_for_readers(&ports.services, plan.wait_for_readers, procs.fleet.running().len(), &waitset, out)?;
     let started = crate::clock::now();
     order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
     ports.orders.send(order)?;
     let mut supervision = Supervision::new(order, events);
-    let ended = supervision.supervise(&ports, &waitset, &mut procs)?;
+    let ended = supervision.supervise(&ports, &waitset, &mut procs, plan)?;
     let order = supervision.order;
     ports.orders.send(Supervisor { mode: Supervisor::STOP, generation: order.generation + 1, ..order })?;
     let plant_exit = procs.stop_all();

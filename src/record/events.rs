@@ -75,14 +75,27 @@ pub fn read_events(path: &Path) -> Result<Vec<Event>, RecordError> {
         .collect()
 }
 
-/// The scheme name each controller id started with (`start_controller` at the start,
-/// `start_request` later), from a run's events.
+/// Whether `e` says a controller came up: started by the supervisor (`start_controller` at
+/// the start, `start_request` later) or joined from outside it (`controller_joined`, whose
+/// detail starts with the language: `python, pid 4711, started outside auvctl`).
+fn controller_started(e: &Event) -> bool {
+    matches!(e.event.as_str(), "start_controller" | "start_request" | "controller_joined")
+}
+
+/// The scheme name each controller id started with, from a run's events.
 pub fn controller_schemes(events: &[Event]) -> BTreeMap<u32, String> {
-    events
-        .iter()
-        .filter(|e| e.event == "start_controller" || e.event == "start_request")
-        .map(|e| (e.id, e.scheme.clone()))
-        .collect()
+    events.iter().filter(|e| controller_started(e)).map(|e| (e.id, e.scheme.clone())).collect()
+}
+
+/// The language each controller id ran in, from a run's events: `rust` for the supervisor's
+/// own `auv-controller`s, the `controller_joined` detail's first word for one joined from
+/// outside (`python`, …). The last start of an id wins, as in [`controller_schemes`].
+pub fn controller_languages(events: &[Event]) -> BTreeMap<u32, String> {
+    let language = |e: &Event| match e.event.as_str() {
+        "controller_joined" => e.detail.split(',').next().unwrap_or("?").trim().to_owned(),
+        _ => "rust".to_owned(),
+    };
+    events.iter().filter(|e| controller_started(e)).map(|e| (e.id, language(e))).collect()
 }
 
 #[cfg(test)]
@@ -103,5 +116,12 @@ mod tests {
         std::fs::write(&path, "{\"time_ns\": 1}\n").unwrap();
         assert!(read_events(&path).unwrap_err().to_string().contains("events.jsonl:1:"));
         assert_eq!(read_events(&dir.path().join("none.jsonl")).unwrap(), Vec::new());
+        let mut w = EventWriter::create(&path).unwrap();
+        w.write(0, "start_controller", 1, "nmpc", "at start, active").unwrap();
+        w.write(7, "controller_joined", 2, "lmpc", "python, pid 4711, started outside auvctl").unwrap();
+        let events = read_events(&path).unwrap();
+        assert_eq!(controller_schemes(&events).get(&2).map(String::as_str), Some("lmpc"));
+        let languages = controller_languages(&events);
+        assert_eq!((languages[&1].as_str(), languages[&2].as_str()), ("rust", "python"));
     }
 }

@@ -5,7 +5,7 @@
 
 use super::ReportError;
 use crate::config::Config;
-use crate::record::events::{Event, controller_schemes, read_events};
+use crate::record::events::{Event, controller_languages, controller_schemes, read_events};
 use crate::record::latency::LatencySummary;
 use crate::record::latency::{read_interval_log, summarize};
 use crate::record::plant_report::{PlantReport, SwapRecord};
@@ -73,6 +73,9 @@ pub struct ControllerReport {
     pub id: u32,
     /// Scheme name.
     pub scheme: String,
+    /// What it ran in: `rust` (`auv-controller`), or the language of a controller joined from
+    /// outside the supervisor (`python` for `scripts/py_controller.py`).
+    pub language: String,
     /// Ticks its command was applied.
     pub applied_ticks: usize,
     /// Estimate received → command ready, from its HDR interval log (µs).
@@ -188,6 +191,8 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
         schemes.entry(row.controller).or_insert_with(|| "?".into());
     }
     schemes.remove(&0);
+    let languages = controller_languages(&events);
+    let language = |id: u32| languages.get(&id).map_or("?", String::as_str);
 
     let switches: Vec<SwitchReport> = plant
         .swaps
@@ -212,6 +217,7 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
         .map(|(&id, scheme)| ControllerReport {
             id,
             scheme: scheme.clone(),
+            language: language(id).to_owned(),
             applied_ticks: rows.iter().filter(|r| r.controller == id).count(),
             compute_us: hlog_summary(&latency.join(format!("controller-{id}.compute.hlog"))),
             solve_us: hlog_summary(&latency.join(format!("controller-{id}.solve.hlog"))),
@@ -229,7 +235,14 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
 
     let out = dir.join("report");
     fs::create_dir_all(&out).map_err(file_error(&out))?;
-    let label = |id: u32| format!("{id} {}", schemes.get(&id).map_or("?", String::as_str));
+    // A controller in another language than the supervisor's own says so: `2 lmpc (python)`.
+    let label = |id: u32| {
+        let scheme = schemes.get(&id).map_or("?", String::as_str);
+        match language(id) {
+            "rust" | "?" => format!("{id} {scheme}"),
+            other => format!("{id} {scheme} ({other})"),
+        }
+    };
     let legend: Vec<(u32, String)> =
         schemes.keys().map(|&id| (id, label(id))).chain([(0, "0 held".to_owned())]).collect();
     let marks: Vec<(f64, String)> = report
