@@ -37,6 +37,13 @@ fn main() -> ExitCode {
     let args = Args::parse();
     process_main("auv-controller", &args.plan, |plan| {
         let kind = match args.scheme.or_else(|| plan.controller(args.id).map(|c| c.kind)) {
+            Some(ControllerKind::Custom) => {
+                return Err(PipelineError::Usage(
+                    "`custom` is a controller of one's own that joins from outside (scripts/py_controller.py \
+                     --scheme custom); auv-controller cannot run it"
+                        .into(),
+                ));
+            }
             Some(kind) => kind,
             None => {
                 return Err(PipelineError::Usage(format!(

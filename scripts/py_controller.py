@@ -2,6 +2,7 @@
 """A controller process in Python that joins a running auvmpc loop as a standby.
 
     py_controller.py --run DIR --id N [--scheme lmpc] [--generation G] [--timeout S] [--quiet]
+    py_controller.py --run DIR --id N --scheme custom --controller FILE.py:CLASS ...
 
 Subscribes to `auv/estimate`, answers every estimate with a command on `auv/command`
 (user header: controller id N, generation G), publishes its heartbeat on `auv/status` (as a
@@ -19,6 +20,13 @@ the formulation of src/control/condensed.rs and src/control/linear_mpc.rs, from 
 resolved configuration (DIR/config.toml). If the rollout leaves the model's kinetic bound or H
 is not positive definite it holds u(k−1) (status 5, held); the Rust controller's fallback
 chain (shifted plan, brake) is not reproduced.
+
+With `--scheme custom` it runs a controller of one's own instead: CLASS from FILE.py, built
+as CLASS(config) with the run's resolved configuration (a dict of DIR/config.toml) and asked
+for τ(k) = obj.step(estimate, reference, applied_previous, disturbance) (numpy arrays of 6, 6,
+3, 3 numbers; see scripts/pd_controller.py and the README). Its τ is saturated to
+plant.tau_min/tau_max; a non-finite τ holds u(k−1) (status 5). Its commands carry scheme
+code 254 (`custom`).
 
 It exits on the supervisor's STOP, on SIGINT/SIGTERM, or when the run's domain disappears
 (the loop ended without a STOP), and logs why.
@@ -46,7 +54,7 @@ from auvmpc_ipc import (  # the shared mirrors and domain lookup (scripts/auvmpc
     NodeStatus, Supervisor, UserError, import_iceoryx2, open_error_hint, resolve_domain,
 )
 
-SCHEMES = {"lmpc": 0}  # scheme name → Command.scheme code
+SCHEMES = {"lmpc": 0, "custom": 254}  # scheme name → Command.scheme code (plan.rs ControllerKind)
 HELD = 5  # Command.status: τ(k−1) held
 LATENCY_INTERVAL_S = 1.0  # as the Rust recorders (record/latency.rs)
 MAX_LATENCY_NS = 10_000_000_000
@@ -233,6 +241,38 @@ class LinearMpc:
         return np.clip(u_prev + moves[:3], self.lower, self.upper), 0, solve_ns
 
 
+class CustomController:
+    """A controller of one's own (--controller FILE.py:CLASS) behind the interface of LinearMpc."""
+
+    def __init__(self, spec: str, cfg: dict, np):
+        import importlib.util
+        path, _, name = spec.rpartition(":")
+        if not path or not name:
+            raise UserError(f"--controller {spec!r}: expected FILE.py:CLASS", 2)
+        try:
+            module_spec = importlib.util.spec_from_file_location(Path(path).stem, path)
+            if module_spec is None or module_spec.loader is None:
+                raise ImportError(f"not a Python file: {path}")
+            module = importlib.util.module_from_spec(module_spec)
+            module_spec.loader.exec_module(module)
+            cls = getattr(module, name)
+        except (OSError, ImportError, AttributeError, SyntaxError) as e:
+            raise UserError(f"--controller {spec!r}: cannot load it: {e}", 2) from None
+        self.np = np
+        self.obj = cls(cfg)
+        self.lower = np.array(cfg["plant"]["tau_min"], dtype=float)
+        self.upper = np.array(cfg["plant"]["tau_max"], dtype=float)
+
+    def step(self, xhat, reference, u_prev, d):
+        np = self.np
+        start = time.perf_counter_ns()
+        tau = np.asarray(self.obj.step(xhat, reference, u_prev, d), dtype=float).reshape(3)
+        solve_ns = time.perf_counter_ns() - start
+        if not np.all(np.isfinite(tau)):
+            return u_prev.copy(), HELD, solve_ns
+        return np.clip(tau, self.lower, self.upper), 0, solve_ns
+
+
 # ----------------------------------------------------------------------------------------
 # Latency files (the Rust recorders' names and format, record/latency.rs)
 # ----------------------------------------------------------------------------------------
@@ -357,12 +397,15 @@ class Ports:
                 raise UserError(f"cannot open {name}: {err}: {open_error_hint(err)}") from None
 
     def controllers_with_id(self, controller_id: int) -> set[int]:
-        """Pids of other live controllers with this id, from the status topic's history (each
-        publisher's last heartbeats reach a new subscriber). The subscriber is dropped after."""
+        """Pids of other live controllers with this id, from their heartbeats on the status
+        topic: every controller sends one at least once a second, and a publisher hands its
+        history to a new subscriber when it next sends, so 1.5 s of listening sees them all.
+        The subscriber is dropped after."""
         sub = self.status_data.subscriber_builder().buffer_size(QOS[STATUS]["buffer"]).create()
         pids = set()
+        until = time.monotonic() + 1.5
         try:
-            for _ in range(3):  # the history arrives once the new subscriber is connected
+            while time.monotonic() < until:  # a start-up check, polled at 20 Hz for 1.5 s
                 while (s := sub.receive()) is not None:
                     st = s.payload().contents
                     if (st.layout_version == LAYOUT_VERSION and st.role == NodeStatus.CONTROLLER
@@ -515,7 +558,9 @@ def parse_args(argv):
     p.add_argument("--id", type=int, required=True, metavar="N",
                    help="this controller's id (≥ 1, not taken by another controller of the loop)")
     p.add_argument("--scheme", choices=sorted(SCHEMES), default="lmpc",
-                   help="the controller (default lmpc: linear MPC, closed form)")
+                   help="the controller (default lmpc: linear MPC, closed form; custom: --controller's)")
+    p.add_argument("--controller", metavar="FILE.py:CLASS",
+                   help="with --scheme custom: the class of one's own controller (see scripts/pd_controller.py)")
     p.add_argument("--generation", type=int, default=1, metavar="G",
                    help="the generation in the command header (default 1; raise it when restarting an id)")
     p.add_argument("--timeout", type=float, default=30.0, metavar="SECONDS",
@@ -528,6 +573,8 @@ def parse_args(argv):
         p.error("--generation must fit u32")
     if not args.timeout > 0:
         p.error("--timeout must be positive")
+    if (args.scheme == "custom") != (args.controller is not None):
+        p.error("--controller FILE.py:CLASS goes with --scheme custom, and only with it")
     return args
 
 
@@ -549,7 +596,7 @@ def run(args) -> int:
         import hdrh.histogram  # noqa: F401
     except ImportError:
         raise UserError("the HdrHistogram module is missing: pip install hdrhistogram", 2) from None
-    mpc = LinearMpc(cfg, np)
+    mpc = CustomController(args.controller, cfg, np) if args.scheme == "custom" else LinearMpc(cfg, np)
     iox2 = import_iceoryx2()
     latency_dir = run_dir / "latency"
     latency_dir.mkdir(exist_ok=True)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The Python reader against a real loop: installs the PyPI binding iceoryx2==0.10.0 in a venv,
-# runs a lockstep loop that holds tick 0 until the reader is subscribed, and checks that
-# scripts/watch_state.py received every tick with exactly the values of trajectory.csv.
+# The Python reader against a real loop: installs the PyPI binding iceoryx2==0.10.0 in a venv
+# (scripts/py_venv.sh), runs a lockstep loop that holds tick 0 until the reader is subscribed,
+# and checks that scripts/watch_state.py received every tick with exactly the values of
+# trajectory.csv.
 #
 #   scripts/test_watch_state.sh [VENV_DIR]     (default: target/py-venv; reused if present)
 #
@@ -10,11 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-venv=${1:-target/py-venv}
-if [ ! -x "$venv/bin/python" ]; then
-    python3 -m venv "$venv"
-fi
-"$venv/bin/python" -c 'import iceoryx2' 2>/dev/null || "$venv/bin/pip" install --quiet iceoryx2==0.10.0
+python=$(scripts/py_venv.sh "${1:-target/py-venv}")
 [ -x target/release/auvctl ] || cargo build --release --quiet
 
 work=$(mktemp -d)
@@ -29,11 +26,11 @@ ticks=150
 target/release/auvctl run --scheme nmpc --seed 9 --set scenario.ticks=$ticks --wait-for-readers 1 \
     --out "$work/run" >"$work/run.out" 2>&1 &
 run_pid=$!
-"$venv/bin/python" scripts/watch_state.py --run "$work/run" --wait --timeout 60 --quiet --csv "$work/watched.csv"
+"$python" scripts/watch_state.py --run "$work/run" --wait --timeout 60 --quiet --csv "$work/watched.csv"
 wait "$run_pid" || { cat "$work/run.out" >&2; exit 1; }
 run_pid=
 
-"$venv/bin/python" - "$work/run/trajectory.csv" "$work/watched.csv" "$ticks" <<'EOF'
+"$python" - "$work/run/trajectory.csv" "$work/watched.csv" "$ticks" <<'EOF'
 import csv, sys
 trajectory, watched, ticks = sys.argv[1], sys.argv[2], int(sys.argv[3])
 columns = ["tick", "t", "x", "y", "psi", "u", "v", "r", "xhat", "yhat", "psihat", "uhat", "vhat", "rhat"]

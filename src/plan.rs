@@ -88,25 +88,32 @@ mod nanoseconds {
     }
 }
 
-/// What a controller process runs: a scheme, or the no-op controller of transport benchmarks
-/// (it answers u(k−1) at once). In files: the scheme's name, or `noop`.
+/// What a controller process runs: a scheme, the no-op controller of transport benchmarks
+/// (it answers u(k−1) at once), or a controller of one's own written outside auvmpc (it joins
+/// a loop from outside, e.g. `scripts/py_controller.py --scheme custom`; `auv-controller`
+/// cannot run it). In files: the scheme's name, `noop` or `custom`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum ControllerKind {
     /// An MPC scheme.
     Scheme(Scheme),
     /// The no-op controller.
     Noop,
+    /// A controller of one's own, joined from outside.
+    Custom,
 }
 
 impl ControllerKind {
     /// The code of `Command::scheme` (the scheme's, 255 for the no-op controller).
     pub const NOOP_CODE: u32 = 255;
+    /// The code of a controller of one's own.
+    pub const CUSTOM_CODE: u32 = 254;
 
     /// `lmpc`, `nmpc`, `rnn`, …, or `noop`.
     pub fn name(self) -> &'static str {
         match self {
             ControllerKind::Scheme(s) => s.name(),
             ControllerKind::Noop => "noop",
+            ControllerKind::Custom => "custom",
         }
     }
 
@@ -115,24 +122,33 @@ impl ControllerKind {
         match self {
             ControllerKind::Scheme(s) => s.code(),
             ControllerKind::Noop => Self::NOOP_CODE,
+            ControllerKind::Custom => Self::CUSTOM_CODE,
         }
     }
 
     /// The kind of wire code `code`, if it is one.
     pub fn from_code(code: u32) -> Option<Self> {
-        if code == Self::NOOP_CODE { Some(ControllerKind::Noop) } else { Scheme::from_code(code).map(Self::Scheme) }
+        match code {
+            Self::NOOP_CODE => Some(ControllerKind::Noop),
+            Self::CUSTOM_CODE => Some(ControllerKind::Custom),
+            _ => Scheme::from_code(code).map(Self::Scheme),
+        }
     }
 
     /// The kind named `name`, if it is one.
     pub fn from_name(name: &str) -> Option<Self> {
-        if name == "noop" { Some(ControllerKind::Noop) } else { Scheme::from_name(name).map(Self::Scheme) }
+        match name {
+            "noop" => Some(ControllerKind::Noop),
+            "custom" => Some(ControllerKind::Custom),
+            _ => Scheme::from_name(name).map(Self::Scheme),
+        }
     }
 
-    /// The scheme, unless this is the no-op controller.
+    /// The scheme, unless this is the no-op or a custom controller.
     pub fn scheme(self) -> Option<Scheme> {
         match self {
             ControllerKind::Scheme(s) => Some(s),
-            ControllerKind::Noop => None,
+            ControllerKind::Noop | ControllerKind::Custom => None,
         }
     }
 }
@@ -147,7 +163,7 @@ impl<'de> Deserialize<'de> for ControllerKind {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let name = String::deserialize(d)?;
         Self::from_name(&name).ok_or_else(|| {
-            let known: Vec<&str> = Scheme::ALL.iter().map(|s| s.name()).chain(["noop"]).collect();
+            let known: Vec<&str> = Scheme::ALL.iter().map(|s| s.name()).chain(["noop", "custom"]).collect();
             serde::de::Error::custom(format!("unknown controller `{name}`, expected one of {}", known.join(", ")))
         })
     }

@@ -14,6 +14,7 @@ const LAYERS: &[(&str, u8)] = &[
     ("exit", 0),
     ("floats", 0),
     ("linalg", 0),
+    ("process", 0),
     ("rng", 0),
     ("signals", 0),
     ("model", 1),

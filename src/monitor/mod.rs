@@ -9,9 +9,9 @@
 pub mod feed;
 pub mod terminal;
 
-use crate::control::Scheme;
 use crate::ipc::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supervisor, SwitchEvent};
 use crate::model::state_difference;
+use crate::plan::ControllerKind;
 use hdrhistogram::Histogram;
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -22,8 +22,8 @@ use std::collections::BTreeMap;
 /// One controller as the monitor knows it.
 #[derive(Debug, Clone)]
 pub struct ControllerView {
-    /// Its scheme, from its heartbeat or its commands (`None`: the no-op controller).
-    pub scheme: Option<Scheme>,
+    /// What it runs (a scheme, `noop`, `custom`), from its heartbeat or its commands.
+    pub kind: Option<ControllerKind>,
     /// Its process id (0 until a heartbeat arrived).
     pub pid: u32,
     /// The last phase it reported ([`NodeStatus::RUNNING`], …).
@@ -41,7 +41,7 @@ pub struct ControllerView {
 impl ControllerView {
     fn new() -> Self {
         Self {
-            scheme: None,
+            kind: None,
             pid: 0,
             phase: 0,
             silent: false,
@@ -109,7 +109,7 @@ impl MonitorState {
             NodeStatus::PLANT => self.plant = Some((s.misses, s.rejected, s.p99_ns)),
             NodeStatus::CONTROLLER => {
                 let c = self.controllers.entry(s.id).or_insert_with(ControllerView::new);
-                c.scheme = Scheme::from_code(s.scheme);
+                c.kind = ControllerKind::from_code(s.scheme);
                 c.pid = s.pid;
                 c.phase = s.phase;
                 c.silent = false;
@@ -133,7 +133,7 @@ impl MonitorState {
     /// A controller's command.
     pub fn on_command(&mut self, header: &CommandHeader, c: &Command) {
         let view = self.controllers.entry(header.controller_id).or_insert_with(ControllerView::new);
-        view.scheme = view.scheme.or(Scheme::from_code(c.scheme));
+        view.kind = view.kind.or(ControllerKind::from_code(c.scheme));
         view.last_tick = Some(view.last_tick.map_or(c.tick, |t| t.max(c.tick)));
         let _ = view.compute_ns.record(c.compute_ns.max(1));
     }
@@ -247,7 +247,7 @@ pub fn render(state: &MonitorState, area: Rect, buf: &mut Buffer) {
 
     let mut rows = Vec::new();
     for (id, c) in &state.controllers {
-        let scheme = c.scheme.map_or("noop", Scheme::name);
+        let scheme = c.kind.map_or("?", ControllerKind::name);
         // Another language than the supervisor's own is shown beside the scheme: `lmpc/py`.
         let scheme = match &c.language {
             Some((_, l)) if l != "rust" && l != "?" => format!("{scheme}/{}", l.chars().take(2).collect::<String>()),
@@ -309,6 +309,7 @@ pub fn to_text(state: &MonitorState, width: u16, height: u16) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::Scheme;
 
     /// A loop at tick 81 of the swap scenario: controller 2 (rnn) died, 3 (lmpc) took over.
     fn scenario() -> MonitorState {

@@ -177,7 +177,7 @@ pub fn format_controllers(answer: &ControlResponse) -> String {
         "id", "scheme", "language", "role", "pid", "last tick", "p99 compute"
     );
     for e in &answer.controllers[..answer.count as usize] {
-        let scheme = crate::control::Scheme::from_code(e.scheme).map_or("noop", |s| s.name());
+        let scheme = crate::plan::ControllerKind::from_code(e.scheme).map_or("?", |k| k.name());
         let role = match e.role {
             ControllerEntry::ACTIVE => "active",
             ControllerEntry::STANDBY => "standby",

@@ -89,6 +89,11 @@ impl Fleet {
         if id == 0 {
             return Err("controller ids start at 1".into());
         }
+        if kind == ControllerKind::Custom {
+            return Err("a custom controller runs outside auvctl: start it yourself (e.g. scripts/py_controller.py \
+                        --scheme custom); it joins from its heartbeat"
+                .into());
+        }
         if self.alive(id) {
             return Err(format!("controller {id} is already running"));
         }
@@ -311,4 +316,41 @@ impl FleetView for Fleet {
 /// Converts a spawn failure for the supervisor's own start-up.
 pub fn start_error(id: u32, message: String) -> PipelineError {
     PipelineError::Process(format!("cannot start controller {id}: {message}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::Scheme;
+
+    fn status(id: u32, pid: u32, phase: u32) -> NodeStatus {
+        NodeStatus { role: NodeStatus::CONTROLLER, id, pid, phase, p99_ns: 7, ..NodeStatus::default() }
+    }
+
+    #[test]
+    fn a_controller_started_outside_joins_once_and_leaves_with_its_heartbeat() {
+        let mut fleet = Fleet::new(PathBuf::new(), PathBuf::new(), PathBuf::new());
+        let lmpc = ControllerKind::Scheme(Scheme::Lmpc);
+        let me = std::process::id();
+        assert!(!fleet.note_status(2, &status(2, me, NodeStatus::READY)), "unknown until it joins");
+        assert!(fleet.first_sight(me) && !fleet.first_sight(me), "considered once");
+        assert!(fleet.join(2, lmpc, 0).unwrap_err().contains("does not run on this host"));
+        fleet.join(2, lmpc, me).unwrap();
+        assert!(fleet.join(2, lmpc, me).unwrap_err().contains(&format!("already running (pid {me})")));
+        assert!(fleet.note_status(2, &status(2, me, NodeStatus::RUNNING)));
+        // Its commands count whatever generation it chose.
+        fleet.note_command(2, 9, 41);
+        assert_eq!(fleet.last_tick(2), Some(41));
+        let entry = fleet.entries(1)[0];
+        assert_eq!((entry.id, entry.pid, entry.role, entry.p99_ns), (2, me, ControllerEntry::STANDBY, 7));
+        assert_eq!(fleet.healthy_standby(1, 42), Some(2));
+        assert!(fleet.reap().is_empty(), "it still runs");
+        fleet.note_status(2, &status(2, me, NodeStatus::FINISHED));
+        let gone = fleet.reap();
+        assert_eq!(gone.len(), 1);
+        assert_eq!((gone[0].id, gone[0].pid, gone[0].success), (2, me, true));
+        assert!(!fleet.alive(2) && fleet.known(2));
+        assert_eq!(fleet.entries(1)[0].role, ControllerEntry::EXITED);
+        assert_eq!(fleet.healthy_standby(1, 42), None);
+    }
 }

@@ -257,7 +257,12 @@ fn take_in(
         }
         Err(refusal) => {
             let refusal = format!("(pid {}, {language}) {refusal}", s.pid);
-            tracing::warn!(tick, "not taking in controller {} {refusal}; its commands are ignored", s.id);
+            tracing::warn!(
+                tick,
+                "not taking in controller {} {refusal}; its commands still reach the plant under id {}: stop it",
+                s.id,
+                s.id
+            );
             events.write(tick, "join_refused", s.id, name, &refusal)?;
             Ok(Err(refusal))
         }
