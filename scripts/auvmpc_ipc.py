@@ -13,8 +13,10 @@ Needs the PyPI binding that matches the Rust side exactly: pip install iceoryx2=
 from __future__ import annotations
 
 import ctypes
+import gc
 import os
 import stat
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -311,3 +313,62 @@ def open_error_hint(err: str) -> str:
     return "the QoS this script asks for differs from src/ipc/services.rs"
 
 
+
+
+def open_topic(iox2, node, name: str, payload, deadline: float, header=None):
+    """The publish-subscribe service `name` (payload type, optional user header type) and its
+    event service, opened with the pinned QoS of QOS[name] — open(), never open_or_create():
+    an outside process joins a loop's services, it never makes them. Retries until `deadline`
+    while they do not exist yet (the loop may be creating them)."""
+    service_name = iox2.ServiceName.new(name)
+    q = QOS[name]
+    while True:
+        try:
+            builder = node.service_builder(service_name).publish_subscribe(payload)
+            if header is not None:
+                builder = builder.user_header(header)
+            data = (builder.max_publishers(q["max_publishers"]).max_subscribers(q["max_subscribers"])
+                    .history_size(q["history"]).subscriber_max_buffer_size(q["buffer"])
+                    .enable_safe_overflow(True).open())
+            event = (node.service_builder(service_name).event()
+                     .max_notifiers(q["max_publishers"] + 2)
+                     .max_listeners(q["max_subscribers"] + 2).open())
+            return data, event
+        except (iox2.PublishSubscribeOpenError, iox2.EventOpenError) as e:
+            err = str(e.args[0] if e.args else e)
+            kind = "event service" if isinstance(e, iox2.EventOpenError) else "service"
+            if "DoesNotExist" in err and time.monotonic() < deadline:
+                time.sleep(0.05)  # start-up only: the loop may be creating its services
+                continue
+            raise UserError(f"cannot open the {kind} {name}: {err}: {open_error_hint(err)}") from None
+
+
+def script_main(run, args, log) -> int:
+    """Runs `run(args)` as a script's main: a UserError is one line (its exit code), Ctrl-C
+    is 130, a closed stdout (piped into `head`) is a normal end."""
+    try:
+        return run(args)
+    except UserError as e:
+        log(f"error: {e}")
+        return e.code
+    except KeyboardInterrupt:
+        log("interrupted")
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def close_ports(holder, names) -> None:
+    """Deletes the iceoryx2 objects held in holder's attributes `names` (ports, WaitSet guards,
+    lists of them) in that order, then its node: a node left with live ports ends `Dead`
+    instead of gone. Objects already gone with the run's files are skipped."""
+    for name in names:
+        obj = holder.__dict__.pop(name, None)
+        for o in (obj if isinstance(obj, list) else [obj]):
+            if o is not None and hasattr(o, "delete"):
+                try:
+                    o.delete()
+                except Exception:  # already gone with the run's files
+                    pass
+    holder.__dict__.pop("node", None)
+    gc.collect()

@@ -41,7 +41,6 @@ venv with them).
 from __future__ import annotations
 
 import argparse
-import gc
 import math
 import os
 import sys
@@ -51,7 +50,7 @@ from pathlib import Path
 
 from auvmpc_ipc import (  # the shared mirrors and domain lookup (scripts/auvmpc_ipc.py)
     COMMAND, ESTIMATE, LAYOUT_VERSION, QOS, STATUS, SUPERVISOR, Command, CommandHeader, Estimate,
-    NodeStatus, Supervisor, UserError, import_iceoryx2, open_error_hint, resolve_domain,
+    NodeStatus, Supervisor, UserError, close_ports, import_iceoryx2, open_topic, resolve_domain, script_main,
 )
 
 SCHEMES = {"lmpc": 0, "custom": 254}  # scheme name → Command.scheme code (plan.rs ControllerKind)
@@ -375,26 +374,7 @@ class Ports:
                        self.waitset.attach_notification(self.order_listener)]
 
     def _open(self, name: str, payload, header, deadline: float):
-        iox2, q = self.iox2, QOS[name]
-        service = iox2.ServiceName.new(name)
-        while True:
-            try:
-                builder = self.node.service_builder(service).publish_subscribe(payload)
-                if header is not None:
-                    builder = builder.user_header(header)
-                # open(), not open_or_create(): a controller joins a loop, never makes one.
-                data = (builder.max_publishers(q["max_publishers"]).max_subscribers(q["max_subscribers"])
-                        .history_size(q["history"]).subscriber_max_buffer_size(q["buffer"])
-                        .enable_safe_overflow(True).open())
-                event = (self.node.service_builder(service).event()
-                         .max_notifiers(q["max_publishers"] + 2).max_listeners(q["max_subscribers"] + 2).open())
-                return data, event
-            except (iox2.PublishSubscribeOpenError, iox2.EventOpenError) as e:
-                err = str(e.args[0] if e.args else e)
-                if "DoesNotExist" in err and time.monotonic() < deadline:
-                    time.sleep(0.05)  # start-up only: the loop may be creating its services
-                    continue
-                raise UserError(f"cannot open {name}: {err}: {open_error_hint(err)}") from None
+        return open_topic(self.iox2, self.node, name, payload, deadline, header)
 
     def controllers_with_id(self, controller_id: int) -> set[int]:
         """Pids of other live controllers with this id, from their heartbeats on the status
@@ -435,17 +415,8 @@ class Ports:
                 s.delete()
 
     def close(self) -> None:
-        for attr in ("guards", "waitset", "estimate_listener", "order_listener", "estimates", "orders",
-                     "commands", "command_notifier", "status", "status_notifier", "status_data"):
-            obj = self.__dict__.pop(attr, None)
-            for o in (obj if isinstance(obj, list) else [obj]):
-                if o is not None and hasattr(o, "delete"):
-                    try:
-                        o.delete()
-                    except Exception:  # already gone with the run's files
-                        pass
-        self.__dict__.pop("node", None)
-        gc.collect()
+        close_ports(self, ("guards", "waitset", "estimate_listener", "order_listener", "estimates", "orders",
+                           "commands", "command_notifier", "status", "status_notifier", "status_data"))
 
 
 def process_runs(pid: int) -> bool:
@@ -624,15 +595,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    args = parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        return run(args)
-    except UserError as e:
-        log(f"error: {e}")
-        return e.code
-    except KeyboardInterrupt:
-        log("interrupted")
-        return 130
+    return script_main(run, parse_args(sys.argv[1:] if argv is None else argv), log)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ Needs the PyPI binding that matches the Rust side exactly: pip install iceoryx2=
 from __future__ import annotations
 
 import argparse
-import gc
 import math
 import os
 import sys
@@ -30,7 +29,7 @@ import time
 
 from auvmpc_ipc import (  # the shared mirrors and domain lookup (scripts/auvmpc_ipc.py)
     ESTIMATE, FINISHED, LAYOUT_VERSION, PLANT_STATE, TOPIC_QOS, Estimate, PlantState, UserError,
-    import_iceoryx2, open_error_hint, resolve_domain,
+    close_ports, import_iceoryx2, open_topic, resolve_domain, script_main,
 )
 
 NODE_NAME = "watch_state"
@@ -62,26 +61,8 @@ class Reader:
 
     def _open(self, payload, name: str, deadline: float):
         iox2 = self.iox2
-        service_name = iox2.ServiceName.new(name)
         q = TOPIC_QOS
-        while True:
-            try:
-                # open(), not open_or_create(): a reader must never create the run's services.
-                data = (self.node.service_builder(service_name).publish_subscribe(payload)
-                        .max_publishers(q["max_publishers"]).max_subscribers(q["max_subscribers"])
-                        .history_size(q["history"]).subscriber_max_buffer_size(q["buffer"])
-                        .enable_safe_overflow(True).open())
-                event = (self.node.service_builder(service_name).event()
-                         .max_notifiers(q["max_publishers"] + 2)
-                         .max_listeners(q["max_subscribers"] + 2).open())
-                break
-            except (iox2.PublishSubscribeOpenError, iox2.EventOpenError) as e:
-                err = str(e.args[0] if e.args else e)
-                kind = "event service" if isinstance(e, iox2.EventOpenError) else "service"
-                if "DoesNotExist" in err and time.monotonic() < deadline:
-                    time.sleep(0.05)  # start-up only: the loop may be creating its services
-                    continue
-                raise UserError(f"cannot open the {kind} {name}: {err}: {open_error_hint(err)}") from None
+        data, event = open_topic(iox2, self.node, name, payload, deadline)
         port_name = iox2.PortName.new(NODE_NAME)
         try:
             sub = data.subscriber_builder().name(port_name).buffer_size(q["buffer"]).create()
@@ -125,16 +106,8 @@ class Reader:
 
     def close(self):
         """Drops every port, then the node, so that the node ends Alive→gone (not Dead)."""
-        for attr in ("state_guard", "est_guard", "waitset", "state_listener", "est_listener",
-                     "state_sub", "est_sub"):
-            obj = self.__dict__.pop(attr, None)
-            if obj is not None and hasattr(obj, "delete"):
-                try:
-                    obj.delete()
-                except Exception:  # already gone with the run's files
-                    pass
-        self.__dict__.pop("node", None)
-        gc.collect()
+        close_ports(self, ("state_guard", "est_guard", "waitset", "state_listener", "est_listener",
+                           "state_sub", "est_sub"))
 
 
 # ----------------------------------------------------------------------------------------
@@ -458,17 +431,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    args = parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        return run(args)
-    except UserError as e:
-        log(f"error: {e}")
-        return e.code
-    except KeyboardInterrupt:
-        log("interrupted")
-        return 130
-    except BrokenPipeError:
-        return 0
+    return script_main(run, parse_args(sys.argv[1:] if argv is None else argv), log)
 
 
 if __name__ == "__main__":

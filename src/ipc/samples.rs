@@ -100,7 +100,8 @@ pub struct Command {
     pub solve_ns: u64,
     /// Solver iterations.
     pub iterations: u32,
-    /// 0 lmpc, 1 nmpc, 2 rnn, 3 qp, 255 no-op (transport benchmarks).
+    /// 0 lmpc, 1 nmpc, 2 rnn, 3 qp, 254 custom (a controller of one's own, joined from
+    /// outside), 255 no-op (transport benchmarks).
     pub scheme: u32,
 }
 
