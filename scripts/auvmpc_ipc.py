@@ -233,17 +233,17 @@ def domain_of_name(name: str) -> tuple[str, str, str]:
     return name, f"auv_{name.replace('-', '_')}_", f"{runtime_dir()}/{name}/"
 
 
-def domain_of_run(run: Path) -> tuple[str, str, str]:
+def domain_of_run(run: Path, waiting: bool = False) -> tuple[str, str, str]:
     """(label, prefix, root) read from RUN/config/iceoryx2.toml."""
     if not run.exists():
         raise UserError(f"run directory {run} does not exist: pass the --out DIR of an "
-                        "`auvctl run` (or use --wait to wait for it to appear)", 2)
+                        "`auvctl run`" + ("" if waiting else " (or use --wait to wait for it to appear)"), 2)
     if not run.is_dir():
         raise UserError(f"{run} is not a directory: pass the --out DIR of an `auvctl run`", 2)
     toml_path = run / "config" / "iceoryx2.toml"
     if not toml_path.is_file():
         raise UserError(f"{toml_path} not found: {run} is not an `auvctl run` directory, or the run "
-                        "has not started yet (use --wait to wait for it)", 2)
+                        "has not started yet" + ("" if waiting else " (use --wait to wait for it)"), 2)
     try:
         with open(toml_path, "rb") as f:
             doc = tomllib.load(f)
@@ -264,7 +264,7 @@ def resolve_domain(args, deadline: float) -> tuple[str, str, str]:
     while True:
         try:
             if args.run is not None:
-                label, prefix, root = domain_of_run(Path(args.run))
+                label, prefix, root = domain_of_run(Path(args.run), args.wait)
             else:
                 label, prefix, root = domain_of_name(args.domain)
             if os.path.isdir(root):

@@ -28,8 +28,8 @@ for τ(k) = obj.step(estimate, reference, applied_previous, disturbance) (numpy 
 plant.tau_min/tau_max; a non-finite τ holds u(k−1) (status 5). Its commands carry scheme
 code 254 (`custom`).
 
-It exits on the supervisor's STOP, on SIGINT/SIGTERM, or when the run's domain disappears
-(the loop ended without a STOP), and logs why.
+It exits on the supervisor's STOP, on SIGINT/SIGTERM, or when `auvctl run` no longer holds
+the run directory's lock (the loop ended without a STOP), and logs why.
 
 Exit codes: 0 stopped as asked; 1 an iceoryx2 or file error; 2 bad arguments, run directory
 or configuration; 130 interrupted before joining.
@@ -419,6 +419,25 @@ class Ports:
                            "commands", "command_notifier", "status", "status_notifier", "status_data"))
 
 
+def run_is_live(run_dir: Path) -> bool:
+    """Whether an `auvctl run` still holds DIR/.auvmpc.lock (src/record/lock.rs: an exclusive
+    flock for as long as it runs, dropped by the kernel however it exits): a shared lock
+    cannot be had then. The loop may end without a STOP (an error, a SIGKILL of auvctl) and
+    leave its domain's files for a later cleaning while we are attached."""
+    import fcntl
+    try:
+        fd = os.open(run_dir / ".auvmpc.lock", os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # closing drops a lock we got at once
+    return False
+
+
 def process_runs(pid: int) -> bool:
     """Whether process pid runs (a zombie does not), as src/process.rs reads /proc."""
     try:
@@ -475,15 +494,15 @@ class Controller:
         self.last_tick = e.tick
         self.answered += 1
 
-    def run(self, root: str) -> str:
+    def run(self, root: str, run_dir: Path) -> str:
         iox2, ports = self.ports.iox2, self.ports
         self.publish_status(NodeStatus.READY)
         while True:
             _, result = ports.waitset.wait_and_process_with_timeout(iox2.Duration.from_millis(500))
             if result in (iox2.WaitSetRunResult.Interrupt, iox2.WaitSetRunResult.TerminationRequest):
                 return "a stopping signal (SIGINT or SIGTERM)"
-            if not os.path.isdir(root):
-                return "the run's domain is gone (the loop ended)"
+            if not os.path.isdir(root) or not run_is_live(run_dir):
+                return "the loop ended without a STOP (auvctl no longer runs on this directory)"
             self.heartbeat()
             stop = []
             ports.drain(ports.order_listener, ports.orders,
@@ -585,7 +604,7 @@ def run(args) -> int:
         log(f"controller {args.id} ({args.scheme}, python, pid {os.getpid()}) joined domain {label}; "
             f"answering as a standby")
     try:
-        reason = controller.run(root)
+        reason = controller.run(root, run_dir)
     finally:
         controller.close()
         ports.close()
