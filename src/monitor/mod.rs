@@ -9,9 +9,9 @@
 pub mod feed;
 pub mod terminal;
 
-use crate::control::Scheme;
 use crate::ipc::{Command, CommandHeader, Estimate, NodeStatus, PlantState, Supervisor, SwitchEvent};
 use crate::model::state_difference;
+use crate::plan::ControllerKind;
 use hdrhistogram::Histogram;
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -22,8 +22,8 @@ use std::collections::BTreeMap;
 /// One controller as the monitor knows it.
 #[derive(Debug, Clone)]
 pub struct ControllerView {
-    /// Its scheme, from its heartbeat or its commands (`None`: the no-op controller).
-    pub scheme: Option<Scheme>,
+    /// What it runs (a scheme, `noop`, `custom`), from its heartbeat or its commands.
+    pub kind: Option<ControllerKind>,
     /// Its process id (0 until a heartbeat arrived).
     pub pid: u32,
     /// The last phase it reported ([`NodeStatus::RUNNING`], …).
@@ -34,17 +34,20 @@ pub struct ControllerView {
     pub last_tick: Option<u64>,
     /// Compute time of the commands seen since the monitor attached (ns).
     pub compute_ns: Histogram<u64>,
+    /// The language of process `pid` (`rust`, `python`, …), once looked up ([`feed`] does).
+    pub language: Option<(u32, String)>,
 }
 
 impl ControllerView {
     fn new() -> Self {
         Self {
-            scheme: None,
+            kind: None,
             pid: 0,
             phase: 0,
             silent: false,
             last_tick: None,
             compute_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static histogram bounds are valid"),
+            language: None,
         }
     }
 }
@@ -106,7 +109,7 @@ impl MonitorState {
             NodeStatus::PLANT => self.plant = Some((s.misses, s.rejected, s.p99_ns)),
             NodeStatus::CONTROLLER => {
                 let c = self.controllers.entry(s.id).or_insert_with(ControllerView::new);
-                c.scheme = Scheme::from_code(s.scheme);
+                c.kind = ControllerKind::from_code(s.scheme);
                 c.pid = s.pid;
                 c.phase = s.phase;
                 c.silent = false;
@@ -115,10 +118,22 @@ impl MonitorState {
         }
     }
 
+    /// Whether controller `id`'s process `pid` has no language noted yet.
+    pub fn needs_language(&self, id: u32, pid: u32) -> bool {
+        self.controllers.get(&id).is_some_and(|c| c.language.as_ref().is_none_or(|(p, _)| *p != pid))
+    }
+
+    /// Notes the language of controller `id`'s process `pid`.
+    pub fn set_language(&mut self, id: u32, pid: u32, language: String) {
+        if let Some(c) = self.controllers.get_mut(&id) {
+            c.language = Some((pid, language));
+        }
+    }
+
     /// A controller's command.
     pub fn on_command(&mut self, header: &CommandHeader, c: &Command) {
         let view = self.controllers.entry(header.controller_id).or_insert_with(ControllerView::new);
-        view.scheme = view.scheme.or(Scheme::from_code(c.scheme));
+        view.kind = view.kind.or(ControllerKind::from_code(c.scheme));
         view.last_tick = Some(view.last_tick.map_or(c.tick, |t| t.max(c.tick)));
         let _ = view.compute_ns.record(c.compute_ns.max(1));
     }
@@ -232,7 +247,12 @@ pub fn render(state: &MonitorState, area: Rect, buf: &mut Buffer) {
 
     let mut rows = Vec::new();
     for (id, c) in &state.controllers {
-        let scheme = c.scheme.map_or("noop", Scheme::name);
+        let scheme = c.kind.map_or("?", ControllerKind::name);
+        // Another language than the supervisor's own is shown beside the scheme: `lmpc/py`.
+        let scheme = match &c.language {
+            Some((_, l)) if l != "rust" && l != "?" => format!("{scheme}/{}", l.chars().take(2).collect::<String>()),
+            _ => scheme.to_owned(),
+        };
         let last = c.last_tick.map_or("–".to_owned(), |t| t.to_string());
         let h = &c.compute_ns;
         let (p50, p99, max) = if h.is_empty() {
@@ -242,7 +262,7 @@ pub fn render(state: &MonitorState, area: Rect, buf: &mut Buffer) {
         };
         rows.push(Row::new([
             id.to_string(),
-            scheme.to_owned(),
+            scheme,
             state.role(*id, c).to_owned(),
             c.pid.to_string(),
             last,
@@ -289,6 +309,7 @@ pub fn to_text(state: &MonitorState, width: u16, height: u16) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::Scheme;
 
     /// A loop at tick 81 of the swap scenario: controller 2 (rnn) died, 3 (lmpc) took over.
     fn scenario() -> MonitorState {
@@ -347,6 +368,18 @@ mod tests {
         // active one is who the plant applied (3), not the stale order (2); the duplicate
         // switch sample is shown once, in tick order; NaN is a dash.
         assert_eq!(to_text(&scenario(), 100, 24).lines().collect::<Vec<_>>(), EXPECTED);
+    }
+
+    #[test]
+    fn a_controller_in_another_language_says_so_beside_its_scheme() {
+        let mut m = scenario();
+        assert!(m.needs_language(3, 1003));
+        m.set_language(3, 1003, "python".into());
+        m.set_language(2, 1002, "rust".into());
+        assert!(!m.needs_language(3, 1003) && m.needs_language(3, 1004), "a new process is looked up again");
+        let text = to_text(&m, 100, 24);
+        assert!(text.contains(" lmpc/py "), "{text}");
+        assert!(text.contains(" rnn ") && !text.contains("rnn/"), "{text}");
     }
 
     #[test]
