@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The Python reader against a real loop: installs the PyPI binding iceoryx2==0.10.0 in a venv
-# (scripts/py_venv.sh), runs a lockstep loop that holds tick 0 until the reader is subscribed,
-# and checks that scripts/watch_state.py received every tick with exactly the values of
+# (scripts/py_venv.sh), runs a loop (realtime, 20 ms a tick) that holds tick 0 until the reader
+# is subscribed, and checks that scripts/watch_state.py received every tick with exactly the values of
 # trajectory.csv.
 #
 #   scripts/test_watch_state.sh [VENV_DIR]     (default: target/py-venv; reused if present)
@@ -23,8 +23,12 @@ cleanup() {
 trap cleanup EXIT
 
 ticks=150
+# Realtime at 20 ms a tick (3 s), not lockstep: an outside reader is not waited for after tick
+# 0, and a lockstep loop runs its 150 ticks in tens of ms, faster than a Python reader drains
+# the 64-sample subscriber buffer when the machine is busy (CI lost 15 ticks so). The values
+# are the same either way (the seed fixes them; the clock only paces the ticks).
 target/release/auvctl run --scheme nmpc --seed 9 --set scenario.ticks=$ticks --wait-for-readers 1 \
-    --out "$work/run" >"$work/run.out" 2>&1 &
+    --clock realtime --period-ms 20 --out "$work/run" >"$work/run.out" 2>&1 &
 run_pid=$!
 "$python" scripts/watch_state.py --run "$work/run" --wait --timeout 60 --quiet --csv "$work/watched.csv"
 wait "$run_pid" || { cat "$work/run.out" >&2; exit 1; }
