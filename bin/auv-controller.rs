@@ -27,6 +27,10 @@ struct Args {
     /// Start count of this id (set by the supervisor on restarts).
     #[arg(long, default_value_t = 1)]
     generation: u32,
+    /// This process reaches the loop over a link from another host (set by `auvctl join`):
+    /// its heartbeat says so, and the loop's supervisor watches it by that heartbeat.
+    #[arg(long)]
+    linked: bool,
 }
 
 fn kind(name: &str) -> Result<ControllerKind, String> {
@@ -52,6 +56,6 @@ fn main() -> ExitCode {
                 )));
             }
         };
-        run(plan, ControllerStart { id: args.id, kind, generation: args.generation }).map(drop)
+        run(plan, ControllerStart { id: args.id, kind, generation: args.generation, linked: args.linked }).map(drop)
     })
 }

@@ -10,8 +10,9 @@ use auvmpc::ipc::Waiting;
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers, wait_until_answering};
+use auvmpc::pipeline::linking::{DEFAULT_ENDPOINT, Endpoint, JoinRequest, LinkOptions, join};
 use auvmpc::pipeline::supervisor::{SupervisorOptions, run as run_pipeline};
-use auvmpc::plan::{RunPlan, RunRequest};
+use auvmpc::plan::{ControllerKind, RunPlan, RunRequest};
 use auvmpc::record::export::{ExportFormat, export_run};
 use auvmpc::replay::{ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
@@ -104,7 +105,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let request = RunRequest {
                 scheme,
                 noop: args.noop_controller,
-                id: args.id,
+                id: args.remote_controller.unwrap_or(args.id),
                 seed: args.common.seed,
                 out: args.common.out.clone(),
                 clock: args.clock.clock(loaded.config.scenario.ts)?,
@@ -114,8 +115,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 wait_for_readers: args.wait_for_readers,
             };
             let plan = RunPlan::new(&loaded.config, &request)?;
-            let plan = if args.await_controller { plan.with_outside_active() } else { plan };
-            let options = SupervisorOptions { bin_dir: bin_dir()?, force: args.common.force, announce: true };
+            let outside = args.await_controller || args.remote_controller.is_some();
+            let plan = if outside { plan.with_outside_active() } else { plan };
+            let link = args.link_listen.map(|listen| LinkOptions { listen, zenoh_config: args.link_config.clone() });
+            let options = SupervisorOptions { bin_dir: bin_dir()?, force: args.common.force, announce: true, link };
             let summary = run_pipeline(&plan, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.common.out.display()))?;
             println!("{summary}");
@@ -262,6 +265,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", toml::to_string(&loaded.config).context("serializing the configuration")?);
             Ok(())
         }
+        Command::Join(args) => {
+            let request = JoinRequest {
+                out: args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/join-{}", args.id))),
+                endpoint: args.endpoint.clone(),
+                zenoh_config: args.link_config.clone(),
+                kind: ControllerKind::Scheme(args.scheme.into()),
+                id: args.id,
+                force: args.force,
+                bin_dir: bin_dir()?,
+            };
+            let report =
+                join(&request).with_context(|| format!("controller {} over the link to {}", args.id, args.endpoint))?;
+            println!("controller {} answered up to tick {} and {}", report.id, report.last_tick, report.how);
+            println!("  wrote {}/ (plan.toml, latency/, logs/)", request.out.display());
+            Ok(())
+        }
     }
 }
 
@@ -361,6 +380,42 @@ enum Command {
     /// Print the resolved configuration as TOML.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// Run a controller on this host for a loop on another, linked over Zenoh.
+    ///
+    /// Makes an iceoryx2 domain of this host's own, starts auv-link connected to ENDPOINT
+    /// (where the loop's `auvctl run --link-listen ENDPOINT` listens), receives the loop's
+    /// plan over the link (so the controller runs exactly the loop's configuration), and
+    /// starts auv-controller --id ID --scheme SCHEME in it. The loop takes it in as it takes a
+    /// local controller (`auvctl controllers` shows it as link:<this host>): a standby, or the
+    /// active one with `--remote-controller ID`; it can be swapped to and from, and the loop
+    /// fails over from it when it, the link or this host goes silent for 3 s (the plant
+    /// already at the first tick it misses). OUT gets plan.toml, latency/controller-<id>.*
+    /// (its HDR histograms) and logs/. Ends with the loop (exit 0 on its STOP), when the link
+    /// is lost (exit 4), or on Ctrl-C (130). Needs the `link` cargo feature.
+    Join(JoinArgs),
+}
+
+#[derive(Debug, Args)]
+struct JoinArgs {
+    /// The loop's link, e.g. tcp/192.168.1.10:7447 (what its --link-listen printed).
+    #[arg(value_name = "ENDPOINT", value_parser = Endpoint::parse)]
+    endpoint: Endpoint,
+    /// The controller's scheme.
+    #[arg(long, value_enum)]
+    scheme: SchemeArg,
+    /// Its id in the loop (≥ 1; the loop refuses an id that runs already).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    id: u32,
+    /// Where its plan, latency files and logs go [default: runs/join-<ID>].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Overwrite the files of an earlier join in OUT.
+    #[arg(long)]
+    force: bool,
+    /// A Zenoh configuration file (JSON5) for this side's link: TLS, access control (README,
+    /// "Across hosts").
+    #[arg(long, value_name = "FILE")]
+    link_config: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -514,6 +569,24 @@ struct RunArgs {
     /// `scripts/py_controller.py --run DIR --id ID`), and apply its commands from tick 0.
     #[arg(long, conflicts_with = "noop_controller")]
     await_controller: bool,
+    /// Make the loop reachable over Zenoh at ENDPOINT, for controllers on other hosts
+    /// (`auvctl join ENDPOINT` there) [default ENDPOINT: tcp/127.0.0.1:7447, this host only].
+    ///
+    /// Whoever reaches the endpoint reads the estimates and sends commands the plant applies:
+    /// across a network, listen on the one interface needed and give --link-config with TLS
+    /// and access control. Needs the `link` cargo feature (cargo build --release --features
+    /// link).
+    #[arg(long, value_name = "ENDPOINT", num_args = 0..=1, default_missing_value = DEFAULT_ENDPOINT, value_parser = Endpoint::parse)]
+    link_listen: Option<Endpoint>,
+    /// A Zenoh configuration file (JSON5) for the loop's link: TLS, access control (README,
+    /// "Across hosts").
+    #[arg(long, value_name = "FILE", requires = "link_listen")]
+    link_config: Option<PathBuf>,
+    /// Start no local controller for the active role: wait up to 60 s, before tick 0, for
+    /// controller ID (running --scheme) to join over the link (`auvctl join ENDPOINT --id ID
+    /// --scheme SCHEME` on its host), and apply its commands from tick 0.
+    #[arg(long, value_name = "ID", requires = "link_listen", conflicts_with_all = ["await_controller", "noop_controller", "id"], value_parser = clap::value_parser!(u32).range(1..))]
+    remote_controller: Option<u32>,
 }
 
 #[derive(Debug, Args)]

@@ -21,7 +21,7 @@ import time
 import tomllib
 from pathlib import Path
 
-LAYOUT_VERSION = 3
+LAYOUT_VERSION = 4
 FINISHED = 1  # PlantState.flags bit 0
 PLANT_STATE = "auv/plant/state"
 ESTIMATE = "auv/estimate"
@@ -164,6 +164,9 @@ class NodeStatus(ctypes.Structure):
         ("misses", ctypes.c_uint64),  # 32
         ("rejected", ctypes.c_uint64),  # 40
         ("p99_ns", ctypes.c_uint64),  # 48
+        ("linked", ctypes.c_uint32),  # 56, 1 over a link from another host (auvctl join)
+        ("padding", ctypes.c_uint32),  # 60
+        ("host", ctypes.c_char * 32),  # 64, host name, NUL-padded
     ]
 
     CONTROLLER = 3
@@ -184,8 +187,8 @@ _check_layout(Command, 88, dict(layout_version=0, status=4, tick=8, tau=16, delt
                                 solve_ns=72, iterations=80, scheme=84))
 _check_layout(Supervisor, 40, dict(layout_version=0, mode=4, active_id=8, generation=12, ticks=16,
                                    effective_tick=24, reason=32, padding=36))
-_check_layout(NodeStatus, 56, dict(layout_version=0, role=4, id=8, phase=12, tick=16, pid=24, scheme=28,
-                                   misses=32, rejected=40, p99_ns=48))
+_check_layout(NodeStatus, 96, dict(layout_version=0, role=4, id=8, phase=12, tick=16, pid=24, scheme=28,
+                                   misses=32, rejected=40, p99_ns=48, linked=56, padding=60, host=64))
 
 
 class UserError(Exception):

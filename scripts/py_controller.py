@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import socket
 import sys
 import time
 import tomllib
@@ -459,7 +460,8 @@ class Controller:
         self.compute = LatencyLog(latency_dir, f"{tag}.compute")
         self.solve = LatencyLog(latency_dir, f"{tag}.solve")
         self.status = NodeStatus(layout_version=LAYOUT_VERSION, role=NodeStatus.CONTROLLER, id=args.id,
-                                 phase=0, pid=os.getpid(), scheme=self.scheme)
+                                 phase=0, pid=os.getpid(), scheme=self.scheme,
+                                 host=socket.gethostname().encode()[:32])
         self.last_status = 0.0
         self.last_tick = None
         self.answered = self.rejected = self.skipped = 0

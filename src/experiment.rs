@@ -433,7 +433,7 @@ fn run_loops(
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let failures: Mutex<Vec<Failure>> = Mutex::new(Vec::new());
-    let supervisor = SupervisorOptions { bin_dir: options.bin_dir.clone(), force: false, announce: false };
+    let supervisor = SupervisorOptions { bin_dir: options.bin_dir.clone(), force: false, announce: false, link: None };
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| {

@@ -419,10 +419,16 @@ impl RunPlan {
     pub fn read(path: &Path) -> Result<Self, PlanError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| PlanError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// A plan from its TOML, read from `path` (a file, or where it came from, for messages);
+    /// refused as [`RunPlan::read`] refuses a file.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, PlanError> {
         let invalid = |message: String| PlanError::Invalid { path: path.to_path_buf(), message };
         // The version first, so that another version is named as such rather than as its
         // first unknown key.
-        let version = toml::from_str::<toml::Table>(&text)
+        let version = toml::from_str::<toml::Table>(text)
             .map_err(|e| invalid(e.message().to_owned()))?
             .get("version")
             .and_then(toml::Value::as_integer);
@@ -430,7 +436,7 @@ impl RunPlan {
             let found = version.map_or_else(|| "none".to_owned(), |v| v.to_string());
             return Err(invalid(format!("its `version` is {found}")));
         }
-        let plan: Self = toml::from_str(&text).map_err(|e| invalid(e.to_string().trim().replace('\n', " ")))?;
+        let plan: Self = toml::from_str(text).map_err(|e| invalid(e.to_string().trim().replace('\n', " ")))?;
         plan.check().map_err(|e| invalid(e.to_string()))?;
         crate::config::validate::validate(&plan.config)
             .map_err(|p| invalid(format!("config.{}: {}", p.key, p.message)))?;

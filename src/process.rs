@@ -16,6 +16,11 @@ pub fn is_running(pid: u32) -> bool {
     !matches!(state, None | Some('Z' | 'X' | 'x'))
 }
 
+/// This host's name (`/proc/sys/kernel/hostname`; `?` if it cannot be read).
+pub fn host_name() -> String {
+    fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| "?".into(), |h| h.trim().to_owned())
+}
+
 /// The language a controller process runs in, from its command name (`/proc/<pid>/comm`):
 /// `rust` for `auv-controller`, `python` for a Python interpreter, else the command name
 /// itself; `?` if the process is gone or not on this host.

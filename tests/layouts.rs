@@ -3,8 +3,8 @@
 
 use crate::util::repo_path;
 use auvmpc::ipc::{
-    Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, NodeStatus, PlantState,
-    Supervisor, SwitchEvent,
+    Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, NodeStatus, PlanText,
+    PlantState, Supervisor, SwitchEvent,
 };
 use std::collections::BTreeMap;
 use std::mem::{align_of, offset_of, size_of};
@@ -110,7 +110,17 @@ fn readme_tables_match_the_compiled_layouts() {
             flags: "u32",
             padding: "u32"
         }),
-        layout!(ControllerEntry { id: "u32", scheme: "u32", role: "u32", pid: "u32", last_tick: "u64", p99_ns: "u64" }),
+        layout!(ControllerEntry {
+            id: "u32",
+            scheme: "u32",
+            role: "u32",
+            pid: "u32",
+            last_tick: "u64",
+            p99_ns: "u64",
+            linked: "u32",
+            padding: "u32",
+            host: "[u8; 32]"
+        }),
         layout!(ControlResponse {
             layout_version: "u32",
             status: "u32",
@@ -131,8 +141,12 @@ fn readme_tables_match_the_compiled_layouts() {
             scheme: "u32",
             misses: "u64",
             rejected: "u64",
-            p99_ns: "u64"
+            p99_ns: "u64",
+            linked: "u32",
+            padding: "u32",
+            host: "[u8; 32]"
         }),
+        layout!(PlanText { layout_version: "u32", len: "u32", text: "[u8; 16384]" }),
     ];
     let readme = readme_layouts();
     assert_eq!(readme.len(), compiled.len(), "one README table per sample type: {:?}", readme.keys());
@@ -149,6 +163,8 @@ fn readme_tables_match_the_compiled_layouts() {
             "[f64; 6]" => 48,
             "[ControllerEntry; 12]" => 12 * size_of::<ControllerEntry>(),
             "[u8; 240]" => 240,
+            "[u8; 32]" => 32,
+            "[u8; 16384]" => 16384,
             other => panic!("unknown type {other}"),
         };
         let mut end = 0;
@@ -173,6 +189,7 @@ fn type_names_are_the_documented_ones() {
     assert_eq!(type_name_of::<ControlRequest>(), "auvmpc::ControlRequest");
     assert_eq!(type_name_of::<ControllerEntry>(), "auvmpc::ControllerEntry");
     assert_eq!(type_name_of::<ControlResponse>(), "auvmpc::ControlResponse");
+    assert_eq!(type_name_of::<PlanText>(), "auvmpc::PlanText");
 
     fn type_name_of<T: ZeroCopySend>() -> &'static str {
         // SAFETY: this only reads the name; the layout it vouches for is what the test above

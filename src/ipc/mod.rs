@@ -9,8 +9,9 @@ pub mod waiting;
 
 pub use domain::{Domain, runtime_dir};
 pub use samples::{
-    Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, LAYOUT_VERSION,
-    MAX_CONTROLLERS, NodeStatus, PlantState, Rejection, Sender, Supervisor, SwitchEvent,
+    Command, CommandHeader, ControlRequest, ControlResponse, ControllerEntry, Estimate, HOST_LEN, LAYOUT_VERSION,
+    MAX_CONTROLLERS, NodeStatus, PLAN_TEXT_CAPACITY, PlanText, PlantState, Rejection, Sender, Supervisor, SwitchEvent,
+    host_bytes, host_text,
 };
 pub use services::{Inbox, Outbox, Services, Topic};
 pub use waiting::{RunningTimeout, Waiting, Woke};

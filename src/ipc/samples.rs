@@ -14,7 +14,7 @@ use crate::model::{InputVector, StateVector};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of every layout in this module; bumped on any change.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 /// `auv/plant/state`: the true state at the start of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -233,6 +233,12 @@ pub struct ControllerEntry {
     pub last_tick: u64,
     /// p99 of its compute time so far (ns).
     pub p99_ns: u64,
+    /// 1 if it reached the loop over a link (`auvctl join`), 0 if it runs on this host.
+    pub linked: u32,
+    /// Explicit padding; always 0.
+    pub padding: u32,
+    /// The host it runs on ([`NodeStatus::host`]).
+    pub host: [u8; HOST_LEN],
 }
 
 impl ControllerEntry {
@@ -329,6 +335,34 @@ pub struct NodeStatus {
     pub rejected: u64,
     /// p99 of the role's per-tick latency so far (ns): compute for controllers, loop for the plant.
     pub p99_ns: u64,
+    /// 1 if the sender reached the loop's domain over a link (a controller started by
+    /// `auvctl join` on another host), 0 if it runs on the loop's host. A linked sender's pid
+    /// is of its own host: the supervisor watches it by its heartbeat instead.
+    pub linked: u32,
+    /// Explicit padding; always 0.
+    pub padding: u32,
+    /// The sender's host name (UTF-8, NUL-padded, cut at [`HOST_LEN`] bytes).
+    pub host: [u8; HOST_LEN],
+}
+
+/// Bytes of a host name in [`NodeStatus`] and [`ControllerEntry`].
+pub const HOST_LEN: usize = 32;
+
+/// `name` as the NUL-padded bytes of a sample's `host` field (cut at a character boundary).
+pub fn host_bytes(name: &str) -> [u8; HOST_LEN] {
+    let mut end = name.len().min(HOST_LEN);
+    while !name.is_char_boundary(end) {
+        end -= 1;
+    }
+    let mut bytes = [0; HOST_LEN];
+    bytes[..end].copy_from_slice(&name.as_bytes()[..end]);
+    bytes
+}
+
+/// The host name in a sample's `host` field.
+pub fn host_text(bytes: &[u8; HOST_LEN]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(HOST_LEN);
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
 }
 
 impl NodeStatus {
@@ -463,5 +497,49 @@ mod tests {
         let mut nan = good;
         nan.tau[1] = f64::NAN;
         assert_eq!(nan.validate(Some(4)), Err(Rejection::NonFinite));
+    }
+}
+
+/// Bytes of plan text one [`PlanText`] carries.
+pub const PLAN_TEXT_CAPACITY: usize = 16384;
+
+/// `auv/plan` (history 1): the run plan as TOML (`plan.toml`), published by the supervisor of a
+/// loop that listens on a link (`auvctl run --link-listen`), so that a controller joining from
+/// another host (`auvctl join`) runs exactly the loop's configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("auvmpc::PlanText")]
+#[repr(C)]
+pub struct PlanText {
+    /// [`LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Bytes of `text` used.
+    pub len: u32,
+    /// The plan's TOML (UTF-8), `len` bytes of it.
+    pub text: [u8; PLAN_TEXT_CAPACITY],
+}
+
+impl Default for PlanText {
+    fn default() -> Self {
+        Self { layout_version: LAYOUT_VERSION, len: 0, text: [0; PLAN_TEXT_CAPACITY] }
+    }
+}
+
+impl PlanText {
+    /// `toml` as a sample; `None` if it does not fit.
+    pub fn new(toml: &str) -> Option<Self> {
+        let bytes = toml.as_bytes();
+        let mut plan = Self::default();
+        plan.text.get_mut(..bytes.len())?.copy_from_slice(bytes);
+        plan.len = bytes.len() as u32;
+        Some(plan)
+    }
+
+    /// The plan's TOML; `None` for another layout version, a bad length or bytes that are not
+    /// UTF-8.
+    pub fn toml(&self) -> Option<&str> {
+        if self.layout_version != LAYOUT_VERSION {
+            return None;
+        }
+        std::str::from_utf8(self.text.get(..self.len as usize)?).ok()
     }
 }

@@ -9,7 +9,8 @@
 use super::IpcError;
 use super::domain::Domain;
 use super::samples::{
-    Command, CommandHeader, ControlRequest, ControlResponse, Estimate, NodeStatus, PlantState, Supervisor, SwitchEvent,
+    Command, CommandHeader, ControlRequest, ControlResponse, Estimate, NodeStatus, PlanText, PlantState, Supervisor,
+    SwitchEvent,
 };
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
@@ -36,6 +37,13 @@ pub const SWITCH: &str = "auv/switch";
 pub const CONTROL_REQUEST: &str = "auv/control/request";
 /// `auv/control/response`.
 pub const CONTROL_RESPONSE: &str = "auv/control/response";
+/// `auv/plan`.
+pub const PLAN: &str = "auv/plan";
+
+/// The topics a link carries between the loop's host and a controller's (`auvctl join`):
+/// what a controller reads (estimates, the supervisor's orders, the plan) and writes (commands,
+/// heartbeats). The plant's state, switches and the control requests stay on the loop's host.
+pub const LINKED_TOPICS: [&str; 5] = [ESTIMATE, SUPERVISOR, COMMAND, STATUS, PLAN];
 
 /// Pinned QoS of one topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,6 +74,8 @@ pub fn qos(name: &str) -> TopicQos {
         SWITCH => TopicQos { max_publishers: 2, max_subscribers: 8, history: 16, buffer: 16 },
         CONTROL_REQUEST => TopicQos { max_publishers: 8, max_subscribers: 2, history: 0, buffer: 16 },
         CONTROL_RESPONSE => TopicQos { max_publishers: 2, max_subscribers: 8, history: 0, buffer: 16 },
+        // The supervisor and a link publish it; a joining controller's host reads the latest.
+        PLAN => TopicQos { max_publishers: 2, max_subscribers: 4, history: 1, buffer: 1 },
         other => panic!("no QoS for unknown topic {other}"),
     }
 }
@@ -145,6 +155,12 @@ where
         Ok(Outbox { name: self.name, publisher, notifier })
     }
 
+    /// A listener alone, woken by every sample sent on this topic: for a process that moves
+    /// the samples by other means (the link, which holds its own ports).
+    pub fn listener(&self) -> Result<Listener<ipc::Service>, IpcError> {
+        self.event.listener_builder().create().map_err(|e| IpcError::setup(format!("listener on {}", self.name), e))
+    }
+
     /// A subscriber (and listener) on this topic.
     pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
         let subscriber = self
@@ -174,6 +190,16 @@ where
         sample.write_payload(value).send().map_err(|e| IpcError::runtime(format!("sending on {}", self.name), e))?;
         self.notifier.notify().map_err(|e| IpcError::runtime(format!("notifying on {}", self.name), e))?;
         Ok(())
+    }
+
+    /// Connects subscribers that came since the last send and hands them the topic's history
+    /// (iceoryx2 does so only when the publisher sends or is told to): for a sample sent once
+    /// and read late, as the plan by a link that starts after it.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections as _;
+        self.publisher
+            .update_connections()
+            .map_err(|e| IpcError::runtime(format!("connecting subscribers on {}", self.name), e))
     }
 
     /// Sends `value` (default header) and wakes the listeners.
@@ -223,6 +249,8 @@ pub struct Services {
     pub control_request: Topic<ControlRequest>,
     /// `auv/control/response`.
     pub control_response: Topic<ControlResponse>,
+    /// `auv/plan`.
+    pub plan: Topic<PlanText>,
 }
 
 impl Services {
@@ -246,6 +274,7 @@ impl Services {
             switch: open_topic(&node, SWITCH)?,
             control_request: open_topic(&node, CONTROL_REQUEST)?,
             control_response: open_topic(&node, CONTROL_RESPONSE)?,
+            plan: open_topic(&node, PLAN)?,
             node,
         })
     }

@@ -96,7 +96,13 @@ pub fn watch(
             }
             state.on_status(&s);
             if s.role == NodeStatus::CONTROLLER && state.needs_language(s.id, s.pid) {
-                state.set_language(s.id, s.pid, crate::process::language(s.pid));
+                // A linked controller's pid is another host's: it is `auvctl join`'s auv-controller.
+                let language = if s.linked == 0 {
+                    crate::process::language(s.pid)
+                } else {
+                    format!("rust, link:{}", crate::ipc::host_text(&s.host))
+                };
+                state.set_language(s.id, s.pid, language);
             }
         })?;
         commands.drain(|h: CommandHeader, c: Command| state.on_command(&h, &c))?;

@@ -76,9 +76,23 @@ impl ChildProcess {
 
     /// Waits up to `grace` for the process to exit, then sends SIGTERM, then SIGKILL.
     pub(crate) fn finish(&mut self, grace: Duration) -> ExitStatus {
-        for signal in [None, Some(Signal::SIGTERM), Some(Signal::SIGKILL)] {
-            if let Some(signal) = signal {
-                let _ = kill(self.pid(), signal);
+        self.escalate(&[None, Some(Signal::SIGTERM), Some(Signal::SIGKILL)], grace)
+    }
+
+    /// Sends SIGTERM at once, waits up to `grace`, then SIGKILL: for a process that does not
+    /// end by itself (the link).
+    pub(crate) fn terminate(&mut self, grace: Duration) -> ExitStatus {
+        self.escalate(&[Some(Signal::SIGTERM), Some(Signal::SIGKILL)], grace)
+    }
+
+    /// Sends each of `signals` in turn (`None`: nothing), waiting up to `grace` after each for
+    /// the process to exit; reaps it.
+    fn escalate(&mut self, signals: &[Option<Signal>], grace: Duration) -> ExitStatus {
+        for signal in signals {
+            if self.poll().is_none()
+                && let Some(signal) = signal
+            {
+                let _ = kill(self.pid(), *signal);
             }
             let until = crate::clock::now() + grace;
             while crate::clock::now() < until {

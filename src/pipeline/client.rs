@@ -173,8 +173,8 @@ pub fn format_controllers(answer: &ControlResponse) -> String {
     let mut out = format!("plant at tick {}, active controller {}\n", answer.tick, answer.active_id);
     let _ = writeln!(
         out,
-        "{:>4}  {:<6} {:<8} {:<9} {:>8} {:>10} {:>12}",
-        "id", "scheme", "language", "role", "pid", "last tick", "p99 compute"
+        "{:>4}  {:<6} {:<8} {:<16} {:<9} {:>8} {:>10} {:>12}",
+        "id", "scheme", "language", "where", "role", "pid", "last tick", "p99 compute"
     );
     for e in &answer.controllers[..answer.count as usize] {
         let scheme = crate::plan::ControllerKind::from_code(e.scheme).map_or("?", |k| k.name());
@@ -186,13 +186,18 @@ pub fn format_controllers(answer: &ControlResponse) -> String {
         };
         let last = if e.last_tick == u64::MAX { "–".to_owned() } else { e.last_tick.to_string() };
         let p99 = if e.p99_ns == 0 { "–".to_owned() } else { format!("{:.1} µs", e.p99_ns as f64 / 1e3) };
-        // From the process on this host (the supervisor's and this client's): `rust`, `python`, …
-        let language =
-            if e.role == ControllerEntry::EXITED { "–".to_owned() } else { crate::process::language(e.pid) };
+        // From the process on this host (the supervisor's and this client's): `rust`, `python`,
+        // …; one linked from another host is the `auv-controller` that `auvctl join` started.
+        let language = match (e.role, e.linked) {
+            (ControllerEntry::EXITED, _) => "–".to_owned(),
+            (_, 0) => crate::process::language(e.pid),
+            _ => "rust".to_owned(),
+        };
+        let place = if e.linked == 0 { "local".to_owned() } else { format!("link:{}", crate::ipc::host_text(&e.host)) };
         let _ = writeln!(
             out,
-            "{:>4}  {:<6} {:<8} {:<9} {:>8} {:>10} {:>12}",
-            e.id, scheme, language, role, e.pid, last, p99
+            "{:>4}  {:<6} {:<8} {:<16} {:<9} {:>8} {:>10} {:>12}",
+            e.id, scheme, language, place, role, e.pid, last, p99
         );
     }
     out

@@ -22,6 +22,9 @@ pub struct ControllerStart {
     pub kind: ControllerKind,
     /// Incremented by the supervisor each time a process with this id starts.
     pub generation: u32,
+    /// It reaches the loop's domain over a link (started by `auvctl join` on another host):
+    /// its heartbeat says so, and the supervisor watches it by that heartbeat.
+    pub linked: bool,
 }
 
 /// How a controller run went.
@@ -123,6 +126,9 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
     };
     let mut pending: Option<(Estimate, Stopwatch)> = None;
     let mut stop = false;
+    if start.linked {
+        role.status.mark_linked();
+    }
     role.status.phase(NodeStatus::READY)?;
 
     let reason = loop {

@@ -1,19 +1,27 @@
 //! The controller processes of one loop, as the supervisor manages them: start, watch,
 //! stop, and answer for them (`auvctl controllers`, `swap`, `start-controller`,
 //! `stop-controller`). Besides its own children, a fleet takes in controllers started outside
-//! the supervisor (`scripts/py_controller.py`, an `auv-controller` started by hand) when their
-//! heartbeat arrives ([`Fleet::join`]), and watches them by their pid.
+//! the supervisor (`scripts/py_controller.py`, an `auv-controller` started by hand, or one
+//! joined over a link from another host by `auvctl join`) when their heartbeat arrives
+//! ([`Fleet::join`]), and watches them by their pid — or, over a link, where the pid is
+//! another host's, by their heartbeat ([`LINK_SILENCE`]).
 
 use super::PipelineError;
 use super::child::{ChildProcess, describe_exit};
 use super::requests::FleetView;
-use crate::ipc::{ControllerEntry, MAX_CONTROLLERS, NodeStatus};
+use crate::ipc::{ControllerEntry, MAX_CONTROLLERS, NodeStatus, host_bytes};
 use crate::plan::ControllerKind;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// Silence after which a controller joined over a link counts as gone: its heartbeat comes at
+/// least once a second (`StatusReporter`), so three missed ones mean the process or the link
+/// died. Only the supervisor's view waits this long: the plant fails over at the first tick
+/// whose command is missing.
+pub const LINK_SILENCE: Duration = Duration::from_secs(3);
 
 /// How the supervisor knows a controller process.
 enum Origin {
@@ -24,6 +32,18 @@ enum Origin {
     Joined {
         /// Its process id.
         pid: u32,
+        /// Its heartbeat said it finished.
+        finished: bool,
+    },
+    /// Joined over a link from another host: its pid is that host's, so it is watched by its
+    /// heartbeat.
+    Linked {
+        /// Its process id on its own host.
+        pid: u32,
+        /// Its host's name.
+        host: String,
+        /// When its last heartbeat arrived.
+        heard: Instant,
         /// Its heartbeat said it finished.
         finished: bool,
     },
@@ -42,7 +62,20 @@ impl Member {
     fn pid(&self) -> u32 {
         match &self.origin {
             Origin::Spawned(child) => child.pid().as_raw() as u32,
-            Origin::Joined { pid, .. } => *pid,
+            Origin::Joined { pid, .. } | Origin::Linked { pid, .. } => *pid,
+        }
+    }
+
+    /// Whether `status` is this member's heartbeat.
+    fn sent(&self, status: &NodeStatus) -> bool {
+        let linked = matches!(self.origin, Origin::Linked { .. });
+        self.pid() == status.pid && linked == (status.linked != 0)
+    }
+
+    fn host(&self) -> Option<&str> {
+        match &self.origin {
+            Origin::Linked { host, .. } => Some(host),
+            _ => None,
         }
     }
 }
@@ -67,8 +100,8 @@ pub struct Fleet {
     logs: PathBuf,
     members: BTreeMap<u32, Member>,
     generations: BTreeMap<u32, u32>,
-    /// Pids of outside processes already considered for joining.
-    considered: BTreeSet<u32>,
+    /// Outside processes already considered for joining: (linked, host, pid).
+    considered: BTreeSet<(bool, [u8; crate::ipc::HOST_LEN], u32)>,
 }
 
 impl Fleet {
@@ -124,9 +157,10 @@ impl Fleet {
     }
 
     /// Takes in controller `id` (process `pid`, running `kind`), started outside the
-    /// supervisor, from its first heartbeat. Refused if the id is running already, the fleet
-    /// is full, or the process is not running on this host.
-    pub fn join(&mut self, id: u32, kind: ControllerKind, pid: u32) -> Result<(), String> {
+    /// supervisor, from its first heartbeat; `linked` names the host of one that reached the
+    /// loop over a link. Refused if the id is running already, the fleet is full, or a
+    /// process said to be on this host is not running here.
+    pub fn join(&mut self, id: u32, kind: ControllerKind, pid: u32, linked: Option<&str>) -> Result<(), String> {
         if id == 0 {
             return Err("controller ids start at 1".into());
         }
@@ -136,41 +170,50 @@ impl Fleet {
         if self.running().len() >= MAX_CONTROLLERS {
             return Err(format!("already {MAX_CONTROLLERS} controllers running, the most one loop takes"));
         }
-        if !crate::process::is_running(pid) {
-            return Err(format!("its process {pid} does not run on this host"));
-        }
-        let origin = Origin::Joined { pid, finished: false };
+        let origin = match linked {
+            Some(host) => Origin::Linked { pid, host: host.to_owned(), heard: crate::clock::now(), finished: false },
+            None if !crate::process::is_running(pid) => {
+                return Err(format!("its process {pid} does not run on this host"));
+            }
+            None => Origin::Joined { pid, finished: false },
+        };
         self.members.insert(id, Member { kind, origin, generation: 0, last_tick: None, p99_ns: 0, exited: false });
         Ok(())
     }
 
-    /// True the first time it is asked about `pid`: an outside process is considered for
-    /// joining once (a refusal is not repeated on each of its heartbeats).
-    pub fn first_sight(&mut self, pid: u32) -> bool {
-        self.considered.insert(pid)
+    /// True the first time it is asked about the sender of `status`: an outside process is
+    /// considered for joining once (a refusal is not repeated on each of its heartbeats).
+    pub fn first_sight(&mut self, status: &NodeStatus) -> bool {
+        self.considered.insert((status.linked != 0, status.host, status.pid))
     }
 
     /// Notes a valid command of `id` for `tick`.
     pub fn note_command(&mut self, id: u32, generation: u32, tick: u64) {
-        let current = |m: &&mut Member| m.generation == generation || matches!(m.origin, Origin::Joined { .. });
+        let current = |m: &&mut Member| m.generation == generation || !matches!(m.origin, Origin::Spawned(_));
         if let Some(m) = self.members.get_mut(&id).filter(|m| !m.exited).filter(current) {
             m.last_tick = Some(m.last_tick.map_or(tick, |t| t.max(tick)));
         }
     }
 
-    /// Notes the status of controller `id`; false if no member with that id has the
-    /// status's pid (a controller this fleet does not know: one to [`Fleet::join`]).
+    /// Notes the status of controller `id`; false if no member with that id sent it (a
+    /// controller this fleet does not know: one to [`Fleet::join`]).
     pub fn note_status(&mut self, id: u32, status: &NodeStatus) -> bool {
-        let Some(m) = self.members.get_mut(&id).filter(|m| m.pid() == status.pid) else { return false };
+        let Some(m) = self.members.get_mut(&id).filter(|m| m.sent(status)) else { return false };
         m.p99_ns = status.p99_ns;
-        if let Origin::Joined { finished, .. } = &mut m.origin {
-            *finished |= status.is_done();
+        match &mut m.origin {
+            Origin::Joined { finished, .. } => *finished |= status.is_done(),
+            Origin::Linked { finished, heard, .. } => {
+                *finished |= status.is_done();
+                *heard = crate::clock::now();
+            }
+            Origin::Spawned(_) => {}
         }
         true
     }
 
     /// Reaps controllers that exited since the last call (a joined one: its process no longer
-    /// runs, or its heartbeat said it finished).
+    /// runs, or its heartbeat said it finished; a linked one: its heartbeat said it finished,
+    /// or stopped for [`LINK_SILENCE`]).
     pub fn reap(&mut self) -> Vec<Gone> {
         let mut gone = Vec::new();
         for (id, m) in &mut self.members {
@@ -184,6 +227,16 @@ impl Fleet {
                         Some(("finished (its heartbeat said so)".to_owned(), true))
                     } else if !crate::process::is_running(*pid) {
                         Some(("ended (started outside auvctl, so its exit status is unknown)".to_owned(), false))
+                    } else {
+                        None
+                    }
+                }
+                Origin::Linked { finished, heard, host, .. } => {
+                    if *finished {
+                        Some(("finished (its heartbeat said so)".to_owned(), true))
+                    } else if heard.elapsed() > LINK_SILENCE {
+                        let silent = LINK_SILENCE.as_secs();
+                        Some((format!("went silent over the link from {host} (no heartbeat for {silent} s)"), false))
                     } else {
                         None
                     }
@@ -217,6 +270,11 @@ impl Fleet {
         self.members.get(&id).map_or("?", |m| m.kind.name())
     }
 
+    /// How many running controllers are linked from another host.
+    pub fn linked(&self) -> usize {
+        self.members.values().filter(|m| !m.exited && m.host().is_some()).count()
+    }
+
     /// The ids of the running controllers.
     pub fn running(&self) -> Vec<u32> {
         self.members.iter().filter(|(_, m)| !m.exited).map(|(id, _)| *id).collect()
@@ -240,7 +298,9 @@ impl Fleet {
 
     /// Stops every controller: its own children by SIGTERM after `grace`, then SIGKILL, and
     /// reaps them; a joined one (not its child, it exits on the STOP order) is waited for up
-    /// to `grace`, so that its latency files are complete before the summary reads them.
+    /// to `grace`, so that its latency files are complete before the summary reads them. A
+    /// linked one is not waited for: its files are on its own host, and it ends on the STOP
+    /// order the link carries to it (or when the link ends).
     pub fn finish_all(&mut self, grace: Duration) {
         for m in self.members.values_mut().filter(|m| !m.exited) {
             if let Origin::Spawned(child) = &mut m.origin {
@@ -281,6 +341,9 @@ impl Fleet {
                 pid: m.pid(),
                 last_tick: m.last_tick.unwrap_or(u64::MAX),
                 p99_ns: m.p99_ns,
+                linked: u32::from(m.host().is_some()),
+                padding: 0,
+                host: host_bytes(m.host().unwrap_or_default()),
             })
             .collect()
     }
@@ -290,6 +353,9 @@ impl Fleet {
         match self.members.get(&id).map(|m| &m.origin) {
             Some(Origin::Spawned(child)) => child.log_tail(),
             Some(Origin::Joined { pid, .. }) => format!("started outside auvctl as pid {pid}; see its own output"),
+            Some(Origin::Linked { pid, host, .. }) => {
+                format!("joined over the link from {host} as pid {pid} there; see auvctl join's output on {host}")
+            }
             None => String::new(),
         }
     }
@@ -333,10 +399,11 @@ mod tests {
         let lmpc = ControllerKind::Scheme(Scheme::Lmpc);
         let me = std::process::id();
         assert!(!fleet.note_status(2, &status(2, me, NodeStatus::READY)), "unknown until it joins");
-        assert!(fleet.first_sight(me) && !fleet.first_sight(me), "considered once");
-        assert!(fleet.join(2, lmpc, 0).unwrap_err().contains("does not run on this host"));
-        fleet.join(2, lmpc, me).unwrap();
-        assert!(fleet.join(2, lmpc, me).unwrap_err().contains(&format!("already running (pid {me})")));
+        let first = status(2, me, NodeStatus::READY);
+        assert!(fleet.first_sight(&first) && !fleet.first_sight(&first), "considered once");
+        assert!(fleet.join(2, lmpc, 0, None).unwrap_err().contains("does not run on this host"));
+        fleet.join(2, lmpc, me, None).unwrap();
+        assert!(fleet.join(2, lmpc, me, None).unwrap_err().contains(&format!("already running (pid {me})")));
         assert!(fleet.note_status(2, &status(2, me, NodeStatus::RUNNING)));
         // Its commands count whatever generation it chose.
         fleet.note_command(2, 9, 41);
@@ -352,5 +419,31 @@ mod tests {
         assert!(!fleet.alive(2) && fleet.known(2));
         assert_eq!(fleet.entries(1)[0].role, ControllerEntry::EXITED);
         assert_eq!(fleet.healthy_standby(1, 42), None);
+    }
+
+    #[test]
+    fn a_controller_joined_over_a_link_is_watched_by_its_heartbeat() {
+        let mut fleet = Fleet::new(PathBuf::new(), PathBuf::new(), PathBuf::new());
+        let lmpc = ControllerKind::Scheme(Scheme::Lmpc);
+        // A pid of another host: nothing runs under it here, and that is no reason to refuse.
+        let remote = NodeStatus { linked: 1, host: host_bytes("vehicle"), ..status(3, 0, NodeStatus::READY) };
+        assert!(fleet.first_sight(&remote));
+        let local_twin = status(3, 0, NodeStatus::READY);
+        assert!(fleet.first_sight(&local_twin), "a local process with that pid is another sender");
+        fleet.join(3, lmpc, 0, Some("vehicle")).unwrap();
+        assert!(fleet.note_status(3, &remote));
+        assert!(!fleet.note_status(3, &local_twin), "the same pid on this host is not the linked member");
+        let entry = fleet.entries(1)[0];
+        assert_eq!((entry.linked, crate::ipc::host_text(&entry.host)), (1, "vehicle".to_owned()));
+        assert!(fleet.log_tail(3).contains("over the link from vehicle"));
+        assert!(fleet.reap().is_empty(), "heard just now");
+        // Silence past LINK_SILENCE: gone, not a success.
+        if let Some(Member { origin: Origin::Linked { heard, .. }, .. }) = fleet.members.get_mut(&3) {
+            *heard -= LINK_SILENCE + Duration::from_millis(10);
+        }
+        let gone = fleet.reap();
+        assert_eq!(gone.len(), 1);
+        assert!(!gone[0].success && gone[0].how.contains("went silent over the link from vehicle"), "{:?}", gone[0]);
+        assert!(!fleet.alive(3));
     }
 }

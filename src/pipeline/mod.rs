@@ -24,6 +24,9 @@ pub mod client;
 pub mod controller;
 pub mod estimator;
 pub(crate) mod fleet;
+#[cfg(feature = "link")]
+pub mod link;
+pub mod linking;
 pub mod plant;
 pub(crate) mod requests;
 pub(crate) mod run_dir;
@@ -264,9 +267,15 @@ impl StatusReporter {
             phase: 0,
             pid: std::process::id(),
             scheme,
+            host: crate::ipc::host_bytes(&crate::process::host_name()),
             ..NodeStatus::default()
         };
         Ok(Self { outbox: services.status.outbox()?, status, last: crate::clock::now() })
+    }
+
+    /// Says from now on that this process reached the loop's domain over a link.
+    pub fn mark_linked(&mut self) {
+        self.status.linked = 1;
     }
 
     /// Publishes `phase` now.

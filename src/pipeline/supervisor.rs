@@ -4,6 +4,7 @@
 use super::PipelineError;
 use super::child::{ChildProcess, describe_exit};
 use super::fleet::{Fleet, Gone, start_error};
+use super::linking::{LinkOptions, LinkSide, spawn_link};
 use super::requests::{Action, Request, changed, decide};
 use super::run_dir::{
     DomainFiles, EventLog, hdr_summary, prepare_directory, read_estimate_diverged, read_plant_report, scheme_from_log,
@@ -12,7 +13,7 @@ use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
     Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, MAX_CONTROLLERS,
-    NodeStatus, Outbox, PlantState, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
+    NodeStatus, Outbox, PlanText, PlantState, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
 };
 use crate::metrics::run_summary;
 use crate::plan::{Clock, ControllerKind, PLAN_FILE, RunPlan};
@@ -40,6 +41,9 @@ pub struct SupervisorOptions {
     /// Print the run's iceoryx2 domain (name, root) on stderr once it exists, for outside
     /// readers.
     pub announce: bool,
+    /// Make the loop reachable over a link (`--link-listen`): an `auv-link` process listens,
+    /// and the plan is published on `auv/plan` for controllers that join from elsewhere.
+    pub link: Option<LinkOptions>,
 }
 
 /// The most `--wait-for-readers` may ask for: an outside reader takes one subscriber on both
@@ -52,14 +56,16 @@ pub fn max_outside_readers() -> usize {
     state.min(estimate)
 }
 
-fn check_readers(readers: usize) -> Result<(), PipelineError> {
-    let most = max_outside_readers();
+/// Refuses more outside readers than fit; a link takes one more subscriber on `auv/estimate`.
+fn check_readers(readers: usize, linked: bool) -> Result<(), PipelineError> {
+    let most = max_outside_readers() - usize::from(linked);
     if readers <= most {
         return Ok(());
     }
+    let link = if linked { " and the link" } else { "" };
     Err(PipelineError::Usage(format!(
         "--wait-for-readers {readers}: at most {most} outside readers fit: {ESTIMATE} allows {} subscribers \
-         (its QoS), of which the plant and up to {MAX_CONTROLLERS} controllers are the loop's own",
+         (its QoS), of which the plant{link} and up to {MAX_CONTROLLERS} controllers are the loop's own",
         qos(ESTIMATE).max_subscribers
     )))
 }
@@ -87,12 +93,32 @@ struct Ports {
     requests_in: Inbox<ControlRequest>,
     responses: Outbox<ControlResponse>,
     orders: Outbox<Supervisor>,
+    /// The plan on `auv/plan` for controllers that join over the link, and when it was last
+    /// sent ([`Ports::offer_plan`]).
+    plan_out: Option<(Outbox<PlanText>, Box<PlanText>, std::cell::Cell<std::time::Instant>)>,
 }
 
 impl Ports {
-    fn open(domain: &Domain) -> Result<Self, PipelineError> {
+    /// Opens the supervisor's ports; `plan` (the plan's TOML) if the loop is linked.
+    fn open(domain: &Domain, plan: Option<String>) -> Result<Self, PipelineError> {
         let services = Services::open(domain, "auvctl")?;
+        let plan_out = match plan {
+            Some(text) => {
+                let sample = PlanText::new(&text).ok_or_else(|| {
+                    PipelineError::Usage(format!(
+                        "the plan is {} bytes, more than the {} a controller joining over the link can receive",
+                        text.len(),
+                        crate::ipc::PLAN_TEXT_CAPACITY
+                    ))
+                })?;
+                let outbox = services.plan.outbox()?;
+                outbox.send(sample)?;
+                Some((outbox, Box::new(sample), std::cell::Cell::new(crate::clock::now())))
+            }
+            None => None,
+        };
         Ok(Self {
+            plan_out,
             status_in: services.status.inbox()?,
             commands_in: services.command.inbox()?,
             states_in: services.plant_state.inbox()?,
@@ -105,11 +131,31 @@ impl Ports {
     }
 }
 
+/// How often a linked loop publishes its plan again.
+const PLAN_PERIOD: Duration = Duration::from_secs(1);
+
+impl Ports {
+    /// Publishes the plan again if [`PLAN_PERIOD`] has passed: the loop's link relays a sample
+    /// only to the far sides connected when it is sent (history does not cross the link), and
+    /// a controller may join from another host at any time.
+    fn offer_plan(&self) -> Result<(), PipelineError> {
+        if let Some((outbox, sample, sent)) = &self.plan_out
+            && sent.get().elapsed() >= PLAN_PERIOD
+        {
+            outbox.send(**sample)?;
+            sent.set(crate::clock::now());
+        }
+        Ok(())
+    }
+}
+
 /// The processes of one loop.
 struct Processes {
     plant: ChildProcess,
     estimator: ChildProcess,
     fleet: Fleet,
+    /// The loop's end of the link (`--link-listen`), until it exits.
+    link: Option<ChildProcess>,
 }
 
 impl Processes {
@@ -119,6 +165,34 @@ impl Processes {
         let logs = plan.run_dir.join("logs");
         let plan_file = plan.run_dir.join(PLAN_FILE);
         let args = ["--plan".to_owned(), plan_file.display().to_string()];
+        // The link first: a controller joining from elsewhere can come while the rest start.
+        let link = match &options.link {
+            Some(l) => {
+                let log = logs.join("auv-link.log");
+                let config = l.zenoh_config.as_deref();
+                let child = spawn_link(&options.bin_dir, &plan.domain, LinkSide::Listen, &l.listen, config, &log)?;
+                events.write(0, "link_listening", 0, "auv-link", &format!("pid {} at {}", child.pid(), l.listen))?;
+                if options.announce {
+                    eprintln!(
+                        "auvctl: the loop listens for linked controllers at {} (auv-link pid {}, log {}): \
+                         on their host, `auvctl join {} --scheme SCHEME --id N`",
+                        l.listen,
+                        child.pid(),
+                        log.display(),
+                        l.listen
+                    );
+                }
+                if !l.listen.is_local() && l.zenoh_config.is_none() {
+                    tracing::warn!(
+                        "the link listens on {} without a Zenoh configuration: anyone who reaches it can read the \
+                         estimates and send commands; use TLS and access control (--link-config, README \"Across hosts\")",
+                        l.listen
+                    );
+                }
+                Some(child)
+            }
+            None => None,
+        };
         let plant = ChildProcess::spawn("auv-plant", &options.bin_dir, &args, &logs)?;
         let estimator = ChildProcess::spawn("auv-estimator", &options.bin_dir, &args, &logs)?;
         let mut fleet = Fleet::new(options.bin_dir.clone(), plan_file, logs);
@@ -135,7 +209,7 @@ impl Processes {
             let detail = format!("from tick {}", swap.tick);
             events.write(0, "swap_planned", swap.id, fleet.scheme_name(swap.id), &detail)?;
         }
-        Ok(Self { plant, estimator, fleet })
+        Ok(Self { plant, estimator, fleet, link })
     }
 
     /// Waits until every process has its ports open (reported `ready`), at most 30 s — or
@@ -146,6 +220,7 @@ impl Processes {
         ports: &Ports,
         waitset: &WaitSet<ipc::Service>,
         plan: &RunPlan,
+        link: Option<&LinkOptions>,
         events: &mut EventLog,
     ) -> Result<(), PipelineError> {
         let out = &plan.run_dir;
@@ -154,19 +229,21 @@ impl Processes {
         let outside: Vec<_> = plan.controllers.iter().filter(|c| c.outside).collect();
         expected.extend(outside.iter().map(|c| Sender::Controller(c.id)));
         for c in &outside {
+            let how = match link {
+                Some(l) => format!("on its host, auvctl join {} --scheme {} --id {}", l.listen, c.kind.name(), c.id),
+                None => format!("e.g. scripts/py_controller.py --run {} --id {}", out.display(), c.id),
+            };
             eprintln!(
-                "auvctl: waiting up to {} s for controller {} ({}) to join: e.g. scripts/py_controller.py --run {} --id {}",
+                "auvctl: waiting up to {} s for controller {} ({}) to join: {how}",
                 OUTSIDE_TIMEOUT.as_secs(),
                 c.id,
                 c.kind.name(),
-                out.display(),
-                c.id
             );
         }
         let wait_for = if outside.is_empty() { Duration::from_secs(30) } else { OUTSIDE_TIMEOUT };
         let mut limit = RunningTimeout::new(wait_for);
         while !expected.is_empty() {
-            for child in [&mut self.plant, &mut self.estimator] {
+            for child in [&mut self.plant, &mut self.estimator].into_iter().chain(self.link.as_mut()) {
                 if let Some(status) = child.poll() {
                     return Err(died_early(child.name(), child.pid().as_raw() as u32, status, &child.log_tail()));
                 }
@@ -191,6 +268,7 @@ impl Processes {
             if wait(waitset, Duration::from_millis(100))? == Woke::Terminate {
                 return Err(interrupted(0, out));
             }
+            ports.offer_plan()?;
             let mut statuses = Vec::new();
             ports.status_in.drain(|_, s: NodeStatus| statuses.push(s))?;
             for s in statuses {
@@ -217,6 +295,10 @@ impl Processes {
         let plant = self.plant.finish(Duration::from_secs(2));
         self.estimator.finish(Duration::from_secs(2));
         self.fleet.finish_all(Duration::from_secs(2));
+        // The link last: the STOP order and the controllers' last heartbeats cross it first.
+        if let Some(link) = &mut self.link {
+            link.terminate(Duration::from_secs(2));
+        }
         plant
     }
 }
@@ -236,27 +318,33 @@ fn take_in(
     s: &NodeStatus,
     plan: &RunPlan,
 ) -> Result<Result<(), String>, PipelineError> {
-    if s.is_done() || !fleet.first_sight(s.pid) {
+    if s.is_done() || !fleet.first_sight(s) {
         return Ok(Ok(()));
     }
-    let language = crate::process::language(s.pid);
+    // A linked controller is an `auv-controller` that `auvctl join` started on its own host.
+    let linked = (s.linked != 0).then(|| crate::ipc::host_text(&s.host));
+    let language = if linked.is_some() { "rust".to_owned() } else { crate::process::language(s.pid) };
+    let whence = linked.as_ref().map_or_else(
+        || format!("pid {}, started outside auvctl", s.pid),
+        |host| format!("pid {} on {host}, joined over the link", s.pid),
+    );
     let kind = ControllerKind::from_code(s.scheme);
     let awaited = plan.controller(s.id).filter(|c| c.outside).map(|c| c.kind);
     let joined = match (kind, awaited) {
         (None, _) => Err(format!("sent the unknown scheme code {}", s.scheme)),
         (Some(k), Some(a)) if k != a => Err(format!("runs {} but the run awaits {} for it", k.name(), a.name())),
-        (Some(k), _) => fleet.join(s.id, k, s.pid).map(|()| k),
+        (Some(k), _) => fleet.join(s.id, k, s.pid, linked.as_deref()).map(|()| k),
     };
     let name = kind.map_or("?", ControllerKind::name);
     match joined {
         Ok(k) => {
-            let detail = format!("{language}, pid {}, started outside auvctl", s.pid);
+            let detail = format!("{language}, {whence}");
             tracing::info!(tick, "controller {} ({}, {detail}) joined as a standby", s.id, k.name());
             events.write(tick, "controller_joined", s.id, k.name(), &detail)?;
             Ok(Ok(()))
         }
         Err(refusal) => {
-            let refusal = format!("(pid {}, {language}) {refusal}", s.pid);
+            let refusal = format!("({whence}, {language}) {refusal}");
             tracing::warn!(
                 tick,
                 "not taking in controller {} {refusal}; its commands still reach the plant under id {}: stop it",
@@ -310,6 +398,8 @@ struct Supervision {
     unreplaced: Option<String>,
     /// The estimator's exit has been seen (it ends after the plant's last state).
     estimator_exited: bool,
+    /// The link's exit has been seen.
+    link_exited: bool,
 }
 
 impl Supervision {
@@ -323,6 +413,7 @@ impl Supervision {
             events,
             unreplaced: None,
             estimator_exited: false,
+            link_exited: false,
         }
     }
 
@@ -338,6 +429,7 @@ impl Supervision {
             if wait(waitset, Duration::from_millis(50))? == Woke::Terminate {
                 return Ok(Ended::Interrupted);
             }
+            ports.offer_plan()?;
             self.read_samples(ports, &mut procs.fleet, plan)?;
             self.follow_switches(ports, &mut procs.fleet)?;
             if let Some(ended) = self.notice_deaths(ports, procs, plan)? {
@@ -440,6 +532,26 @@ impl Supervision {
         }
         for gone in procs.fleet.reap() {
             self.controller_exited(ports, &mut procs.fleet, &gone)?;
+        }
+        if let Some(link) = procs.link.as_mut().filter(|_| !self.link_exited)
+            && let Some(status) = link.poll()
+        {
+            // Not the loop's end: a controller linked from elsewhere goes silent and is
+            // replaced as any dead controller is; the local ones go on.
+            self.link_exited = true;
+            let how = link.describe_end(status);
+            tracing::warn!(
+                tick = self.plant_tick,
+                "the link (auv-link, pid {}) {how}; linked controllers will go silent",
+                link.pid()
+            );
+            self.events.write(
+                self.plant_tick,
+                "process_exited",
+                0,
+                "auv-link",
+                &format!("pid {} {how}", link.pid()),
+            )?;
         }
         Ok(None)
     }
@@ -552,7 +664,7 @@ impl Supervision {
 /// exit code, [`crate::exit`]): a stopping signal, a process that died, no command for
 /// `max_misses` ticks, a diverged plant state.
 pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, PipelineError> {
-    check_readers(plan.wait_for_readers)?;
+    check_readers(plan.wait_for_readers, options.link.is_some())?;
     check_budget(plan)?;
     // Refuses a runtime directory of another user before anything is written.
     plan.domain.iceoryx_config()?;
@@ -564,7 +676,7 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
     // Removes the domain's files however the run ends (declared before the ports: dropped after).
     let domain_files = DomainFiles(plan.domain.clone());
 
-    let ports = Ports::open(&plan.domain)?;
+    let ports = Ports::open(&plan.domain, options.link.as_ref().map(|_| plan.to_toml()))?;
     let waitset = new_waitset()?;
     let _status_guard = attach(&waitset, ports.status_in.listener())?;
     let _switch_guard = attach(&waitset, ports.switches_in.listener())?;
@@ -584,8 +696,10 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
 
     let spawned = crate::clock::now();
     let mut procs = Processes::start(plan, options, &mut events)?;
-    procs.await_ready(&ports, &waitset, plan, &mut events)?;
-    wait_for_readers(&ports.services, plan.wait_for_readers, procs.fleet.running().len(), &waitset, out)?;
+    procs.await_ready(&ports, &waitset, plan, options.link.as_ref(), &mut events)?;
+    // Subscribers of the loop's own on auv/estimate: the local controllers and the link.
+    let own = procs.fleet.running().len() - procs.fleet.linked() + usize::from(procs.link.is_some());
+    wait_for_readers(&ports.services, plan.wait_for_readers, own, &waitset, out)?;
     let started = crate::clock::now();
     order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
     ports.orders.send(order)?;

@@ -98,6 +98,25 @@ pub fn controller_languages(events: &[Event]) -> BTreeMap<u32, String> {
     events.iter().filter(|e| controller_started(e)).map(|e| (e.id, language(e))).collect()
 }
 
+/// The host each controller id joined from over a link, from a run's events (the
+/// `controller_joined` detail `rust, pid 4711 on vehicle, joined over the link`); ids that ran
+/// on the loop's host are absent. The last start of an id wins.
+pub fn controller_hosts(events: &[Event]) -> BTreeMap<u32, String> {
+    let host = |e: &Event| {
+        let linked = e.event == "controller_joined" && e.detail.ends_with(", joined over the link");
+        let host = e.detail.split(" on ").nth(1).and_then(|rest| rest.split(',').next());
+        linked.then_some(host).flatten().map(str::to_owned)
+    };
+    let mut hosts = BTreeMap::new();
+    for e in events.iter().filter(|e| controller_started(e)) {
+        match host(e) {
+            Some(h) => hosts.insert(e.id, h),
+            None => hosts.remove(&e.id),
+        };
+    }
+    hosts
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,9 +138,13 @@ mod tests {
         let mut w = EventWriter::create(&path).unwrap();
         w.write(0, "start_controller", 1, "nmpc", "at start, active").unwrap();
         w.write(7, "controller_joined", 2, "lmpc", "python, pid 4711, started outside auvctl").unwrap();
+        w.write(8, "controller_joined", 5, "nmpc", "rust, pid 99 on vehicle, joined over the link").unwrap();
         let events = read_events(&path).unwrap();
         assert_eq!(controller_schemes(&events).get(&2).map(String::as_str), Some("lmpc"));
         let languages = controller_languages(&events);
         assert_eq!((languages[&1].as_str(), languages[&2].as_str()), ("rust", "python"));
+        assert_eq!(languages[&5], "rust");
+        let hosts = controller_hosts(&events);
+        assert_eq!(hosts.into_iter().collect::<Vec<_>>(), vec![(5, "vehicle".to_owned())], "only the linked one");
     }
 }

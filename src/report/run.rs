@@ -5,7 +5,7 @@
 
 use super::ReportError;
 use crate::config::Config;
-use crate::record::events::{Event, controller_languages, controller_schemes, read_events};
+use crate::record::events::{Event, controller_hosts, controller_languages, controller_schemes, read_events};
 use crate::record::latency::LatencySummary;
 use crate::record::latency::{read_interval_log, summarize};
 use crate::record::plant_report::{PlantReport, SwapRecord};
@@ -76,6 +76,9 @@ pub struct ControllerReport {
     /// What it ran in: `rust` (`auv-controller`), or the language of a controller joined from
     /// outside the supervisor (`python` for `scripts/py_controller.py`).
     pub language: String,
+    /// Where it ran: `local` (the loop's host) or `link:<host>` (joined over a link by
+    /// `auvctl join`; its latency files are on that host).
+    pub place: String,
     /// Ticks its command was applied.
     pub applied_ticks: usize,
     /// Estimate received → command ready, from its HDR interval log (µs).
@@ -193,6 +196,8 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
     schemes.remove(&0);
     let languages = controller_languages(&events);
     let language = |id: u32| languages.get(&id).map_or("?", String::as_str);
+    let hosts = controller_hosts(&events);
+    let place = |id: u32| hosts.get(&id).map_or_else(|| "local".to_owned(), |h| format!("link:{h}"));
 
     let switches: Vec<SwitchReport> = plant
         .swaps
@@ -218,6 +223,7 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
             id,
             scheme: scheme.clone(),
             language: language(id).to_owned(),
+            place: place(id),
             applied_ticks: rows.iter().filter(|r| r.controller == id).count(),
             compute_us: hlog_summary(&latency.join(format!("controller-{id}.compute.hlog"))),
             solve_us: hlog_summary(&latency.join(format!("controller-{id}.solve.hlog"))),
@@ -238,9 +244,10 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
     // A controller in another language than the supervisor's own says so: `2 lmpc (python)`.
     let label = |id: u32| {
         let scheme = schemes.get(&id).map_or("?", String::as_str);
-        match language(id) {
-            "rust" | "?" => format!("{id} {scheme}"),
-            other => format!("{id} {scheme} ({other})"),
+        match (language(id), hosts.get(&id)) {
+            (_, Some(host)) => format!("{id} {scheme} (link:{host})"),
+            ("rust" | "?", None) => format!("{id} {scheme}"),
+            (other, None) => format!("{id} {scheme} ({other})"),
         }
     };
     let legend: Vec<(u32, String)> =

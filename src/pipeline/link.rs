@@ -1,0 +1,284 @@
+//! The `auv-link` process (cargo feature `link`): iceoryx2's link between this host's domain
+//! and another's over a Zenoh session — a `Tunnel` over a `ZenohCarrier` (crates
+//! `iceoryx2-link`, `iceoryx2-link-tunnel`, `iceoryx2-integrations-zenoh-link-carrier`, 0.10,
+//! marked experimental upstream). It relays the [`LINKED_TOPICS`] both ways, each sample as
+//! the bytes it is (our layouts are fixed-size `repr(C)`, so the far side reads what a local
+//! subscriber would), and their notifications, so that the far side's WaitSets wake as they
+//! do here.
+//!
+//! What we found, and why this module is shaped as it is:
+//! - The link mirrors a remote service with iceoryx2's default QoS (2 publishers, a buffer of
+//!   2) when none exists locally. Our QoS must win, so this process opens every topic first
+//!   through [`Services`] — the QoS are then those of [`crate::ipc::services::qos`].
+//! - The link's node holds ports on every service it bridges: one more publisher and one more
+//!   subscriber on each (the QoS leave room; `--wait-for-readers` counts it).
+//! - The link wakes (its `listener()`) only for the far side's activity, on a process-local
+//!   service that a WaitSet of ours cannot hold. A thread turns each of its wakes into an
+//!   event on this domain that the WaitSet watches beside the listeners of our own topics, so
+//!   that a sample is carried as soon as it is sent on either side, with no polling.
+//! - Zenoh's default scouting finds every peer on the network by multicast: it is off; the
+//!   two sides meet only at the endpoint given.
+
+use super::PipelineError;
+use super::linking::{Endpoint, LinkSide};
+use crate::ipc::services::LINKED_TOPICS;
+use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::{Domain, IpcError, Services, Woke};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::{NodeBuilder, NodeName, ServiceName, SignalHandlingMode, ipc};
+use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
+use iceoryx2_link::Link;
+use iceoryx2_link_tunnel::Tunnel;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// What one `auv-link` process links.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkStart {
+    /// This host's domain.
+    pub domain: Domain,
+    /// Listen (the loop's host) or connect (the controller's).
+    pub side: LinkSide,
+    /// Where the two sides meet.
+    pub endpoint: Endpoint,
+    /// A Zenoh configuration file (JSON5) to start from (TLS, access control).
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// How often the link looks for services that appeared or went on either side.
+const DISCOVERY_PERIOD: Duration = Duration::from_millis(50);
+/// How long a connecting link waits, once it lost its only peer, before it gives up.
+pub const PEER_LOSS: Duration = Duration::from_secs(3);
+
+/// The Zenoh configuration of `start`: its file (or Zenoh's defaults), a peer, multicast
+/// scouting off, listening on or connecting to the endpoint.
+pub fn zenoh_config(start: &LinkStart) -> Result<zenoh::Config, PipelineError> {
+    let usage = |what: String| PipelineError::Usage(what);
+    let mut config = match &start.zenoh_config {
+        Some(file) => zenoh::Config::from_file(file)
+            .map_err(|e| usage(format!("{}: not a Zenoh configuration: {e}", file.display())))?,
+        None => zenoh::Config::default(),
+    };
+    let endpoints = serde_json::to_string(&[start.endpoint.as_str()]).expect("a string serializes");
+    let (ours, other) = match start.side {
+        LinkSide::Listen => ("listen/endpoints", "connect/endpoints"),
+        LinkSide::Connect => ("connect/endpoints", "listen/endpoints"),
+    };
+    let settings =
+        [("mode", "\"peer\""), ("scouting/multicast/enabled", "false"), (ours, endpoints.as_str()), (other, "[]")];
+    for (key, value) in settings {
+        config.insert_json5(key, value).map_err(|e| usage(format!("Zenoh configuration {key} = {value}: {e}")))?;
+    }
+    Ok(config)
+}
+
+/// How the link ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkReport {
+    /// Why it stopped (a stopping signal, its parent gone).
+    pub reason: String,
+    /// Peers it saw connect.
+    pub peers_seen: u64,
+}
+
+/// Runs the link until a stopping signal, its parent's exit, or — when connecting — the loss
+/// of the far side for [`PEER_LOSS`] (an error: the loop is out of reach).
+pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
+    // iceoryx2's own log (the link's warnings, and with IOX2_LOG_LEVEL=Trace what each bridge
+    // carried) goes to this process's log too.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    let services = Services::open(&start.domain, "link-topics")?;
+    let topic_listeners = topic_listeners(&services)?;
+    let config = start.domain.iceoryx_config()?;
+    let node = NodeBuilder::new()
+        .name(&NodeName::new("link").map_err(|e| IpcError::setup("node name link".into(), e))?)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::setup(format!("the link's node in domain {}", start.domain.name()), e))?;
+    let session = zenoh::open(zenoh_config(start)?)
+        .wait()
+        .map_err(|e| PipelineError::Process(format!("cannot open a Zenoh session on {}: {e}", start.endpoint)))?;
+    let carrier = ZenohCarrier::open(session.clone())
+        .map_err(|e| PipelineError::Process(format!("the link's Zenoh carrier: {e}")))?;
+    let tunnel = Tunnel::new(carrier, &config);
+    let mut link = Link::new(node, tunnel).with_filter(|name: &ServiceName| LINKED_TOPICS.contains(&name.as_str()));
+    if std::env::var_os("IOX2_LOG_LEVEL").is_some() {
+        link = link.with_monitoring();
+    }
+    let far_wake = link.listener().map_err(|e| PipelineError::Process(format!("the link's wake: {e}")))?;
+    let wake = WakeRelay::start(&services, far_wake)?;
+
+    let waitset = new_waitset()?;
+    let _guards =
+        topic_listeners.iter().chain([&wake.listener]).map(|l| attach(&waitset, l)).collect::<Result<Vec<_>, _>>()?;
+    let parent = super::ParentWatch::new();
+    let mut peers = Peers::new(start.side);
+    let mut last_discovery: Option<Instant> = None;
+    tracing::info!(
+        "linking domain {} over Zenoh ({} {}); topics {}",
+        start.domain.name(),
+        match start.side {
+            LinkSide::Listen => "listening on",
+            LinkSide::Connect => "connecting to",
+        },
+        start.endpoint,
+        LINKED_TOPICS.join(", ")
+    );
+    let reason = loop {
+        let woke = wait(&waitset, DISCOVERY_PERIOD)?;
+        for listener in topic_listeners.iter().chain([&wake.listener]) {
+            listener.try_wait(|_| {}).map_err(|e| IpcError::runtime("draining the link's wake-ups".into(), e))?;
+        }
+        if last_discovery.is_none_or(|t| t.elapsed() >= DISCOVERY_PERIOD) {
+            let was_empty = link.bridges().empty();
+            if let Err(e) = link.discover() {
+                tracing::warn!("discovery failed ({e}); trying again");
+            }
+            if was_empty != link.bridges().empty() {
+                tracing::debug!("bridges: {}", if was_empty { "some" } else { "none" });
+            }
+            if tracing::enabled!(tracing::Level::TRACE) {
+                let _ = <ipc::Service as iceoryx2::service::Service>::list(&config, |details| {
+                    let name = details.static_details.name();
+                    let nodes = details.dynamic_details.as_ref().map_or(0, |d| d.nodes.len());
+                    tracing::trace!(
+                        "service {} ({:?}), {nodes} nodes",
+                        name.as_str(),
+                        details.static_details.messaging_pattern()
+                    );
+                    iceoryx2::prelude::CallbackProgression::Continue
+                });
+            }
+            last_discovery = Some(crate::clock::now());
+        }
+        if let Err(e) = link.propagate() {
+            tracing::warn!("carrying samples failed ({e}); trying again");
+        }
+        if woke == Woke::Terminate {
+            break crate::signals::termination().unwrap_or("a stopping signal").to_owned();
+        }
+        if parent.orphaned() {
+            break "its parent is gone".to_owned();
+        }
+        peers.check(&session, &start.endpoint)?;
+    };
+    tracing::info!("exiting after {} peer connection(s): {reason}", peers.seen);
+    Ok(LinkReport { reason, peers_seen: peers.seen })
+}
+
+/// A listener on each linked topic: a sample sent here wakes the link at once.
+fn topic_listeners(services: &Services) -> Result<Vec<Listener<ipc::Service>>, IpcError> {
+    Ok(vec![
+        services.estimate.listener()?,
+        services.supervisor.listener()?,
+        services.command.listener()?,
+        services.status.listener()?,
+        services.plan.listener()?,
+    ])
+}
+
+/// The far side's wake-ups, turned into events on this domain by a thread.
+struct WakeRelay {
+    listener: Listener<ipc::Service>,
+}
+
+impl WakeRelay {
+    fn start(
+        services: &Services,
+        far: Listener<iceoryx2::service::local_threadsafe::Service>,
+    ) -> Result<Self, PipelineError> {
+        let name = format!("auv/link/{}/wake", std::process::id());
+        let service_name: ServiceName =
+            name.as_str().try_into().map_err(|e| IpcError::setup(format!("service name {name}"), e))?;
+        let event = services
+            .node()
+            .service_builder(&service_name)
+            .event()
+            .open_or_create()
+            .map_err(|e| IpcError::setup(format!("opening {name}"), e))?;
+        let listener =
+            event.listener_builder().create().map_err(|e| IpcError::setup(format!("listener on {name}"), e))?;
+        let config = services.node().config().clone();
+        std::thread::Builder::new()
+            .name("link-wake".into())
+            .spawn(move || relay_wakes(&config, &service_name, &far))
+            .map_err(|e| PipelineError::Process(format!("cannot start the link's wake thread: {e}")))?;
+        Ok(Self { listener })
+    }
+}
+
+/// The wake thread: each wake of the link's own listener becomes a notification on
+/// `service_name` (a node of its own: ports do not cross threads).
+fn relay_wakes(
+    config: &iceoryx2::config::Config,
+    service_name: &ServiceName,
+    far: &Listener<iceoryx2::service::local_threadsafe::Service>,
+) {
+    let notifier = NodeBuilder::new()
+        .config(config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .ok()
+        .and_then(|node| {
+            let event = node.service_builder(service_name).event().open_or_create().ok()?;
+            let notifier = event.notifier_builder().create().ok()?;
+            Some((node, event, notifier))
+        });
+    let Some((_node, _event, notifier)) = notifier else {
+        tracing::error!(
+            "the link's wake thread cannot notify {service_name}: samples from the far side wait for the next discovery"
+        );
+        return;
+    };
+    loop {
+        // An interruption by a signal returns early: notifying once too often is harmless.
+        let _ = far.timed_wait(|_| {}, Duration::from_millis(100));
+        let _ = notifier.notify();
+    }
+}
+
+/// The far side's presence, from the Zenoh session's peers.
+struct Peers {
+    side: LinkSide,
+    connected: usize,
+    /// Since when a connecting link has had no peer, after it had one.
+    alone_since: Option<Instant>,
+    last_check: Instant,
+    seen: u64,
+}
+
+impl Peers {
+    fn new(side: LinkSide) -> Self {
+        Self { side, connected: 0, alone_since: None, last_check: crate::clock::now(), seen: 0 }
+    }
+
+    /// Logs peers that came or went (every 200 ms at most); a connecting link that has been
+    /// alone for [`PEER_LOSS`] after it had a peer fails.
+    fn check(&mut self, session: &zenoh::Session, endpoint: &Endpoint) -> Result<(), PipelineError> {
+        if self.last_check.elapsed() < Duration::from_millis(200) {
+            return Ok(());
+        }
+        self.last_check = crate::clock::now();
+        let now = session.info().peers_zid().wait().count();
+        if now > self.connected {
+            self.seen += (now - self.connected) as u64;
+            tracing::info!("{now} peer(s) linked at {endpoint}");
+            self.alone_since = None;
+        } else if now < self.connected {
+            tracing::warn!("a peer left the link at {endpoint} ({now} left)");
+        }
+        if now == 0 && self.seen > 0 && self.side == LinkSide::Connect {
+            let since = *self.alone_since.get_or_insert(self.last_check);
+            if since.elapsed() >= PEER_LOSS {
+                return Err(PipelineError::Process(format!(
+                    "lost the far side at {endpoint}: no peer for {} s (the loop ended, or the network dropped)",
+                    PEER_LOSS.as_secs()
+                )));
+            }
+        }
+        self.connected = now;
+        Ok(())
+    }
+}
