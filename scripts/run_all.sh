@@ -60,7 +60,7 @@ swap_scenario() {
     ctl start-controller --scheme lmpc --id 3 --wait
     at_tick 80 "SIGKILL the active MPC-RNN process"
     local pid
-    pid=$(ctl controllers | awk '$1 == 2 && $4 == "active" { print $5 }')  # id scheme language role pid …
+    pid=$(ctl controllers | awk '$1 == 2 && $5 == "active" { print $6 }')  # id scheme language where role pid …
     if [ -z "$pid" ]; then
         echo "run_all: controller 2 is not the active one at tick 80:" >&2
         ctl controllers >&2

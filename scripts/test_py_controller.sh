@@ -92,15 +92,15 @@ pids+=("$!")
 controllers() { $auvctl controllers --run "$work/rt"; }
 # Until the supervisor lists it as a standby that has answered (it joins from its heartbeat).
 for _ in $(seq 100); do
-    controllers 2>/dev/null | grep -Eq '^ +2 +lmpc +python +standby' && break
+    controllers 2>/dev/null | grep -Eq '^ +2 +lmpc +python +local +standby' && break
     sleep 0.1
 done
-controllers | grep -Eq '^ +2 +lmpc +python +standby' || fail "controller 2 is not listed as a python standby"
+controllers | grep -Eq '^ +2 +lmpc +python +local +standby' || fail "controller 2 is not listed as a python standby"
 for _ in $(seq 50); do
-    controllers 2>/dev/null | grep -Eq '^ +3 +custom +python +standby' && break
+    controllers 2>/dev/null | grep -Eq '^ +3 +custom +python +local +standby' && break
     sleep 0.1
 done
-controllers | grep -Eq '^ +3 +custom +python +standby' || fail "controller 3 is not listed as a custom python standby"
+controllers | grep -Eq '^ +3 +custom +python +local +standby' || fail "controller 3 is not listed as a custom python standby"
 # An id that is taken is refused by the Python controller itself.
 if "$python" scripts/py_controller.py --run "$work/rt" --id 1 --timeout 5 >"$work/clash.out" 2>&1; then
     fail "a second controller with id 1 was not refused"
@@ -112,7 +112,7 @@ $auvctl swap --run "$work/rt" --to 1 >/dev/null
 sleep 1.5
 $auvctl swap --run "$work/rt" --to 2 >/dev/null
 sleep 1.5
-controllers | grep -Eq '^ +2 +lmpc +python +active' || fail "controller 2 is not active after the swap"
+controllers | grep -Eq '^ +2 +lmpc +python +local +active' || fail "controller 2 is not active after the swap"
 kill -KILL "$py"
 wait "$py" 2>/dev/null || true
 # The failover to controller 1 shows in the table; once the plant has ticked twice more (so
