@@ -161,6 +161,12 @@ where
         self.event.listener_builder().create().map_err(|e| IpcError::setup(format!("listener on {}", self.name), e))
     }
 
+    /// A notifier alone: wakes this topic's listeners without a sample (the link, after it
+    /// published samples that came from the far side).
+    pub fn notifier(&self) -> Result<Notifier<ipc::Service>, IpcError> {
+        self.event.notifier_builder().create().map_err(|e| IpcError::setup(format!("notifier on {}", self.name), e))
+    }
+
     /// A subscriber (and listener) on this topic.
     pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
         let subscriber = self

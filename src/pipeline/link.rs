@@ -46,7 +46,7 @@ pub struct LinkStart {
     pub zenoh_config: Option<PathBuf>,
 }
 
-/// How often the link looks for services that appeared or went on either side.
+/// Discovery's period in its fast phase ([`Discovery`]).
 const DISCOVERY_PERIOD: Duration = Duration::from_millis(50);
 /// How long a connecting link waits, once it lost its only peer, before it gives up.
 pub const PEER_LOSS: Duration = Duration::from_secs(3);
@@ -90,6 +90,7 @@ pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     let services = Services::open(&start.domain, "link-topics")?;
     let topic_listeners = topic_listeners(&services)?;
+    let topic_notifiers = topic_notifiers(&services)?;
     let config = start.domain.iceoryx_config()?;
     let node = NodeBuilder::new()
         .name(&NodeName::new("link").map_err(|e| IpcError::setup("node name link".into(), e))?)
@@ -115,7 +116,7 @@ pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
         topic_listeners.iter().chain([&wake.listener]).map(|l| attach(&waitset, l)).collect::<Result<Vec<_>, _>>()?;
     let parent = super::ParentWatch::new();
     let mut peers = Peers::new(start.side);
-    let mut last_discovery: Option<Instant> = None;
+    let mut discovery = Discovery::new(crate::clock::now());
     tracing::info!(
         "linking domain {} over Zenoh ({} {}); topics {}",
         start.domain.name(),
@@ -128,33 +129,20 @@ pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
     );
     let reason = loop {
         let woke = wait(&waitset, DISCOVERY_PERIOD)?;
-        for listener in topic_listeners.iter().chain([&wake.listener]) {
-            listener.try_wait(|_| {}).map_err(|e| IpcError::runtime("draining the link's wake-ups".into(), e))?;
+        let now = crate::clock::now();
+        let (local, far) = drain_wakes(&topic_listeners, &wake.listener)?;
+        if local || far {
+            discovery.traffic(now);
         }
-        if last_discovery.is_none_or(|t| t.elapsed() >= DISCOVERY_PERIOD) {
-            let was_empty = link.bridges().empty();
-            if let Err(e) = link.discover() {
-                tracing::warn!("discovery failed ({e}); trying again");
-            }
-            if was_empty != link.bridges().empty() {
-                tracing::debug!("bridges: {}", if was_empty { "some" } else { "none" });
-            }
-            if tracing::enabled!(tracing::Level::TRACE) {
-                let _ = <ipc::Service as iceoryx2::service::Service>::list(&config, |details| {
-                    let name = details.static_details.name();
-                    let nodes = details.dynamic_details.as_ref().map_or(0, |d| d.nodes.len());
-                    tracing::trace!(
-                        "service {} ({:?}), {nodes} nodes",
-                        name.as_str(),
-                        details.static_details.messaging_pattern()
-                    );
-                    iceoryx2::prelude::CallbackProgression::Continue
-                });
-            }
-            last_discovery = Some(crate::clock::now());
+        if discovery.due(now) {
+            discover(|| link.discover());
+            discovery.ran(crate::clock::now());
         }
         if let Err(e) = link.propagate() {
             tracing::warn!("carrying samples failed ({e}); trying again");
+        }
+        if far {
+            wake_local_readers(&topic_notifiers);
         }
         if woke == Woke::Terminate {
             break crate::signals::termination().unwrap_or("a stopping signal").to_owned();
@@ -168,6 +156,94 @@ pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
     Ok(LinkReport { reason, peers_seen: peers.seen })
 }
 
+/// Clears the pending wake-ups: whether there were any from this domain's topics, and from
+/// the far side (traffic, not a timeout).
+fn drain_wakes(topics: &[Listener<ipc::Service>], far: &Listener<ipc::Service>) -> Result<(bool, bool), IpcError> {
+    let drain = |listener: &Listener<ipc::Service>| {
+        let mut woken = false;
+        listener
+            .try_wait(|_| woken = true)
+            .map_err(|e| IpcError::runtime("draining the link's wake-ups".into(), e))
+            .map(|_| woken)
+    };
+    let mut local = false;
+    for listener in topics {
+        local |= drain(listener)?;
+    }
+    Ok((local, drain(far)?))
+}
+
+/// Wakes every reader of the linked topics here, after samples from the far side were
+/// published: the link relays a sample and its notification on separate channels, and a
+/// notification that comes first wakes a reader that finds nothing and sleeps on while the
+/// sample waits (measured: 12 missed ticks in 150 at the 200 ms tick, a 61 ms p99 round trip).
+/// A reader woken with nothing new drains nothing and waits again.
+fn wake_local_readers(notifiers: &[iceoryx2::port::notifier::Notifier<ipc::Service>]) {
+    for notifier in notifiers {
+        let _ = notifier.notify();
+    }
+}
+
+/// One discovery cycle (`cycle`: the link's), logged at debug level with its duration.
+fn discover(cycle: impl FnOnce() -> Result<(), iceoryx2_link::DiscoveryError>) {
+    let started = crate::clock::now();
+    if let Err(e) = cycle() {
+        tracing::warn!("discovery failed ({e}); trying again");
+    }
+    tracing::debug!("discovery took {:?}", started.elapsed());
+}
+
+/// When the link looks for services that came or went. A lookup (`Link::discover`) lists every
+/// service of the domain and blocks the samples meanwhile: 10–33 ms here, which every 50 ms
+/// cost a realtime loop at the 200 ms tick 17 missed ticks in 150 and a p99 round trip of 88 ms.
+/// So it runs every [`DISCOVERY_PERIOD`] only for the first [`DISCOVERY_WARM_UP`] (the bridges
+/// open then: our topics exist before the link starts), then once per [`DISCOVERY_SETTLED`] when
+/// no sample has moved for [`DISCOVERY_IDLE`] (between a loop's ticks), and at least every
+/// [`DISCOVERY_FORCED`] (a lockstep loop is never idle).
+#[derive(Debug, Clone, Copy)]
+struct Discovery {
+    started: Instant,
+    last: Option<Instant>,
+    traffic: Instant,
+}
+
+/// Discovery's fast phase.
+const DISCOVERY_WARM_UP: Duration = Duration::from_secs(2);
+/// Discovery's period once settled, when idle: our five topics exist before the link starts
+/// (it opens them), so after the warm-up a lookup only notices a topic that went away.
+const DISCOVERY_SETTLED: Duration = Duration::from_secs(5);
+/// Quiet needed before a settled discovery.
+const DISCOVERY_IDLE: Duration = Duration::from_millis(20);
+/// The longest a busy link goes without a discovery.
+const DISCOVERY_FORCED: Duration = Duration::from_secs(30);
+
+impl Discovery {
+    fn new(now: Instant) -> Self {
+        Self { started: now, last: None, traffic: now }
+    }
+
+    /// Samples moved at `now`.
+    fn traffic(&mut self, now: Instant) {
+        self.traffic = now;
+    }
+
+    /// A discovery ended at `now`.
+    fn ran(&mut self, now: Instant) {
+        self.last = Some(now);
+    }
+
+    /// Whether a discovery is due at `now`.
+    fn due(&self, now: Instant) -> bool {
+        let Some(last) = self.last else { return true };
+        let since = now.saturating_duration_since(last);
+        if now.saturating_duration_since(self.started) < DISCOVERY_WARM_UP {
+            return since >= DISCOVERY_PERIOD;
+        }
+        let idle = now.saturating_duration_since(self.traffic) >= DISCOVERY_IDLE;
+        (idle && since >= DISCOVERY_SETTLED) || since >= DISCOVERY_FORCED
+    }
+}
+
 /// A listener on each linked topic: a sample sent here wakes the link at once.
 fn topic_listeners(services: &Services) -> Result<Vec<Listener<ipc::Service>>, IpcError> {
     Ok(vec![
@@ -176,6 +252,17 @@ fn topic_listeners(services: &Services) -> Result<Vec<Listener<ipc::Service>>, I
         services.command.listener()?,
         services.status.listener()?,
         services.plan.listener()?,
+    ])
+}
+
+/// A notifier on each linked topic ([`wake_local_readers`]).
+fn topic_notifiers(services: &Services) -> Result<Vec<iceoryx2::port::notifier::Notifier<ipc::Service>>, IpcError> {
+    Ok(vec![
+        services.estimate.notifier()?,
+        services.supervisor.notifier()?,
+        services.command.notifier()?,
+        services.status.notifier()?,
+        services.plan.notifier()?,
     ])
 }
 
@@ -233,9 +320,12 @@ fn relay_wakes(
         return;
     };
     loop {
-        // An interruption by a signal returns early: notifying once too often is harmless.
-        let _ = far.timed_wait(|_| {}, Duration::from_millis(100));
-        let _ = notifier.notify();
+        // A timeout (or a signal) wakes nobody: only the far side's traffic does.
+        let mut woken = false;
+        let _ = far.timed_wait(|_| woken = true, Duration::from_millis(100));
+        if woken {
+            let _ = notifier.notify();
+        }
     }
 }
 
@@ -280,5 +370,38 @@ impl Peers {
         }
         self.connected = now;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn discovery_is_fast_at_first_then_waits_for_quiet_but_not_forever() {
+        let t0 = crate::clock::now();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        let mut d = Discovery::new(t0);
+        assert!(d.due(t0), "at once");
+        d.ran(t0);
+        assert!(!d.due(ms(40)) && d.due(ms(50)), "every 50 ms while warming up, traffic or not");
+        d.traffic(ms(60));
+        d.ran(ms(60));
+        assert!(d.due(ms(110)));
+        // Settled: a busy link waits for 20 ms of quiet, 5 s after the last.
+        d.ran(ms(3000));
+        d.traffic(ms(7990));
+        assert!(!d.due(ms(8000)), "traffic 10 ms ago");
+        assert!(d.due(ms(8010)), "20 ms of quiet, 5 s after the last");
+        d.ran(ms(8010));
+        d.traffic(ms(8500));
+        assert!(!d.due(ms(8520)), "quiet, but less than 5 s since the last");
+        // Never quiet (lockstep): forced after 30 s.
+        for t in (9000..38_010).step_by(10) {
+            d.traffic(ms(t));
+            assert!(!d.due(ms(t)), "at {t} ms");
+        }
+        d.traffic(ms(38_010));
+        assert!(d.due(ms(38_010)), "30 s since the last");
     }
 }
