@@ -79,6 +79,16 @@ fn monitor(args: &MonitorArgs) -> anyhow::Result<()> {
 }
 
 /// The directory of this executable, where the `auv-*` binaries are installed beside it.
+/// `file` if it names a readable file; a usage error (exit 2) naming `flag` if not.
+fn readable_file(file: Option<&std::path::Path>, flag: &str) -> anyhow::Result<Option<PathBuf>> {
+    match file {
+        Some(path) if std::fs::File::open(path).is_err() || !path.is_file() => {
+            Err(UsageError(format!("{flag} {}: not a readable file", path.display())).into())
+        }
+        other => Ok(other.map(PathBuf::from)),
+    }
+}
+
 fn bin_dir() -> anyhow::Result<PathBuf> {
     std::env::current_exe()
         .context("locating auvctl")?
@@ -117,7 +127,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let plan = RunPlan::new(&loaded.config, &request)?;
             let outside = args.await_controller || args.remote_controller.is_some();
             let plan = if outside { plan.with_outside_active() } else { plan };
-            let link = args.link_listen.map(|listen| LinkOptions { listen, zenoh_config: args.link_config.clone() });
+            let zenoh_config = readable_file(args.link_config.as_deref(), "--link-config")?;
+            let link = args.link_listen.map(|listen| LinkOptions { listen, zenoh_config });
             let options = SupervisorOptions { bin_dir: bin_dir()?, force: args.common.force, announce: true, link };
             let summary = run_pipeline(&plan, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.common.out.display()))?;
@@ -269,7 +280,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let request = JoinRequest {
                 out: args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/join-{}", args.id))),
                 endpoint: args.endpoint.clone(),
-                zenoh_config: args.link_config.clone(),
+                zenoh_config: readable_file(args.link_config.as_deref(), "--link-config")?,
                 kind: ControllerKind::Scheme(args.scheme.into()),
                 id: args.id,
                 force: args.force,

@@ -199,5 +199,19 @@ fn a_bad_endpoint_and_a_remote_controller_without_a_link_are_refused() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a Zenoh endpoint"));
     let refused = run_auvctl(&["run", "--remote-controller", "1"]);
     assert_eq!(refused.status.code(), Some(2), "--remote-controller needs --link-listen");
-    let _ = tmp;
+    let out = tmp.path().join("run");
+    let no_config = run_auvctl(&[
+        "run",
+        "--link-listen",
+        "--link-config",
+        "/nonexistent/zenoh.json5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(no_config.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&no_config.stderr)
+            .contains("--link-config /nonexistent/zenoh.json5: not a readable file")
+    );
+    assert!(!out.join("trajectory.csv").exists(), "nothing ran");
 }
