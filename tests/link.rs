@@ -202,6 +202,8 @@ fn a_bad_endpoint_and_a_remote_controller_without_a_link_are_refused() {
     let out = tmp.path().join("run");
     let no_config = run_auvctl(&[
         "run",
+        "--scheme",
+        "lmpc",
         "--link-listen",
         "--link-config",
         "/nonexistent/zenoh.json5",
