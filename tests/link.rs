@@ -197,8 +197,9 @@ fn a_bad_endpoint_and_a_remote_controller_without_a_link_are_refused() {
     let bad = run_auvctl(&["join", "127.0.0.1:7447", "--scheme", "lmpc", "--id", "2"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a Zenoh endpoint"));
-    let refused = run_auvctl(&["run", "--remote-controller", "1"]);
+    let refused = run_auvctl(&["run", "--scheme", "lmpc", "--remote-controller", "1"]);
     assert_eq!(refused.status.code(), Some(2), "--remote-controller needs --link-listen");
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--link-listen"), "{refused:?}");
     let out = tmp.path().join("run");
     let no_config = run_auvctl(&[
         "run",
