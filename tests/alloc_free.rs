@@ -57,7 +57,8 @@ fn allocations_per_tick(config: &Config, scheme: Scheme) -> u64 {
 
 #[test]
 fn closed_loop_ticks_allocate_nothing_after_warm_up() {
-    for (horizon, control, rows) in [(9, 1, None), (11, 5, None), (9, 3, Some(0))] {
+    // N = 50 and 100 run the pre-stabilized prediction (`mpc.prestabilize = "auto"`).
+    for (horizon, control, rows) in [(9, 1, None), (11, 5, None), (9, 3, Some(0)), (50, 10, None), (100, 3, None)] {
         let mut config = Config::default();
         config.mpc.horizon = horizon;
         config.mpc.control_horizon = control;
@@ -105,9 +106,12 @@ fn fallbacks_exact_penalties_and_hard_limits_allocate_nothing_either() {
 fn the_chapters_reading_allocates_nothing_either() {
     // Linear MPC and the linear KF on the fixed model, MPC-RNN at the current point.
     for reading in [auvmpc::config::Reading::Chapter, auvmpc::config::Reading::ChapterTuned] {
-        let config = Config::default().for_reading(reading);
-        for scheme in Scheme::ALL {
-            assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme} under {reading}");
+        for prestabilize in [auvmpc::config::Prestabilize::Never, auvmpc::config::Prestabilize::Always] {
+            let mut config = Config::default().for_reading(reading);
+            config.mpc.prestabilize = prestabilize;
+            for scheme in Scheme::ALL {
+                assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme} under {reading}, {prestabilize:?}");
+            }
         }
     }
 }

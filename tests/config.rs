@@ -247,9 +247,9 @@ pub fn bounds() -> Vec<Bound> {
         b("mpc.horizon", &[s("mpc.horizon=200")], &[s("mpc.horizon=201")], "≤ 200", true),
         b(
             "mpc.control_horizon",
-            &[s("mpc.horizon=200"), s("mpc.control_horizon=20")],
-            &[s("mpc.horizon=200"), s("mpc.control_horizon=21")],
-            "≤ 20",
+            &[s("mpc.horizon=200"), s("mpc.control_horizon=200")],
+            &[s("mpc.horizon=200"), s("mpc.control_horizon=201")],
+            "≤ 200",
             true,
         ),
         b("nmpc.max_iterations", &[s("nmpc.max_iterations=10000")], &[s("nmpc.max_iterations=10001")], "≤ 10000", true),
@@ -272,9 +272,9 @@ pub fn bounds() -> Vec<Bound> {
         ),
         b(
             "experiment.control_horizons",
-            &[s("experiment.horizons=[200]"), s("experiment.control_horizons=[1, 20]")],
-            &[s("experiment.horizons=[200]"), s("experiment.control_horizons=[1, 21]")],
-            "1..=20",
+            &[s("experiment.horizons=[200]"), s("experiment.control_horizons=[1, 200]")],
+            &[s("experiment.horizons=[200]"), s("experiment.control_horizons=[1, 201]")],
+            "1..=200",
             false,
         ),
         b(

@@ -13,6 +13,7 @@ mod config;
 mod filters;
 mod layers;
 mod layouts;
+mod long_horizons;
 mod nmpc;
 mod offset_free;
 mod prediction;

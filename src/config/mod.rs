@@ -120,6 +120,7 @@ impl Config {
             discretization: self.model.discretization,
             substeps: self.model.substeps,
             moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
+            prestabilize: self.mpc.prestabilize.enabled(self.mpc.horizon),
         }
     }
 

@@ -344,8 +344,12 @@ impl Default for ModelConfig {
 pub struct MpcConfig {
     /// Prediction horizon N (intervals), 1 ≤ N ≤ 200 ([`crate::config::validate::MAX_HORIZON`]).
     pub horizon: usize,
-    /// Control horizon Nu (free moves), 1 ≤ Nu ≤ min(N, 20).
+    /// Control horizon Nu (free moves), 1 ≤ Nu ≤ N (Nu = N: no move blocking).
     pub control_horizon: usize,
+    /// Whether linear MPC's and the QP schemes' predictions run with the pre-stabilizing
+    /// feedback u_i = w_i − K(x_i − x̂) ([`crate::predict::feedback`]): `auto` (for N above the
+    /// chapter's N ≤ 11), `always` or `never` (inputs held after the last move, the chapter's).
+    pub prestabilize: Prestabilize,
     /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²].
     pub state_weight: [f64; 6],
     /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each in (0, 10¹²].
@@ -374,6 +378,35 @@ pub struct MpcConfig {
     pub failover_after_fallbacks: u64,
 }
 
+/// `mpc.prestabilize`: when predictions use the pre-stabilizing feedback.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Prestabilize {
+    /// For N > [`Prestabilize::CHAPTER_HORIZON`]; the chapter's held inputs up to it.
+    #[default]
+    Auto,
+    /// Always.
+    Always,
+    /// Never: inputs held after the last move at every N.
+    Never,
+}
+
+impl Prestabilize {
+    /// The longest horizon of the chapter's experiments (N = 8…11), below which `auto` keeps
+    /// its held-input prediction: there G stays small (cond H < 1e9 measured at N = 9) and
+    /// the chapter's results stay what they were.
+    pub const CHAPTER_HORIZON: usize = 11;
+
+    /// Whether horizon `n` predicts with the feedback.
+    pub fn enabled(self, n: usize) -> bool {
+        match self {
+            Prestabilize::Auto => n > Self::CHAPTER_HORIZON,
+            Prestabilize::Always => true,
+            Prestabilize::Never => false,
+        }
+    }
+}
+
 /// How the yaw-rate limit enters the optimizers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -390,6 +423,7 @@ impl Default for MpcConfig {
         Self {
             horizon: 9,
             control_horizon: 1,
+            prestabilize: Prestabilize::Auto,
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,
@@ -619,7 +653,7 @@ pub struct ExperimentConfig {
     pub first_seed: u64,
     /// Prediction horizons N to sweep, each ≤ 200; empty means `[mpc.horizon]`.
     pub horizons: Vec<usize>,
-    /// Control horizons Nu to sweep, each ≤ 20; empty means `[mpc.control_horizon]`; each ≤
+    /// Control horizons Nu to sweep, each ≤ 200; empty means `[mpc.control_horizon]`; each ≤
     /// every N.
     pub control_horizons: Vec<usize>,
     /// Estimator disturbance models to run every cell with (each at most once); empty means

@@ -42,9 +42,10 @@ pub const MAX_MODEL_SUBSTEPS: usize = 100;
 /// to 4N rows; at N = 200, Nu = 20 an NMPC tick takes ~70 ms and an MPC-RNN tick with all
 /// 800 rows ~0.5 s (measured), within memory by far (the issue's N = 10⁹ asked for 144 GB).
 pub const MAX_HORIZON: usize = 200;
-/// `mpc.control_horizon` Nu ≤ 20: 60 decision variables; NMPC's Gauss–Newton system and
-/// MPC-RNN's W grow with (3Nu)².
-pub const MAX_CONTROL_HORIZON: usize = 20;
+/// `mpc.control_horizon` Nu ≤ N ≤ 200: no move blocking at any horizon (Nu = N); the
+/// decision has 3Nu variables, and NMPC's Gauss–Newton system and the QP's W grow with (3Nu)²
+/// (N = Nu = 100: an NMPC tick ~0.1 s).
+pub const MAX_CONTROL_HORIZON: usize = MAX_HORIZON;
 /// |x|, |y| of `scenario.initial_position` and `setpoint_position` ≤ 10 km: far beyond a
 /// set-point step (the chapter's is 3 m), and the error terms Q·e² stay ≤ 1e12·4e8.
 pub const MAX_POSITION: f64 = 10_000.0;
@@ -194,7 +195,7 @@ const WHY_SUBSTEPS: &str = "a step of Ts/100 is far below the model's time const
 /// Why N is bounded (for `mpc.horizon` and `experiment.horizons`).
 const WHY_HORIZON: &str = "the condensed matrices grow as (6N)×(3Nu); N = 200 is ~70 ms per NMPC tick";
 /// Why Nu is bounded.
-const WHY_CONTROL: &str = "60 decision variables; the solvers grow with (3Nu)²";
+const WHY_CONTROL: &str = "Nu ≤ N; the dense solvers grow with (3Nu)²";
 
 /// Returns the first problem of `c`, if any: the tables in order, each key against its type's
 /// range and its bound (see the constants above for each bound and why).

@@ -6,14 +6,24 @@
 //!   H = Gᵀ Q̄ G + R̄,  g = Gᵀ Q̄ e,  Q̄ = I_N ⊗ Q,  R̄ = I_Nu ⊗ R          (chapter eq. 2.34)
 //! so the unconstrained optimum is ΔU* = H⁻¹ g (eq. 3.20) and the QP of MPC-RNN has
 //! W = 2H and c = −2g.
+//!
+//! **Pre-stabilized** (`mpc.prestabilize`, [`crate::predict::feedback`]): the prediction runs
+//! with u_i = w_i − K(x_i − x̂), the decision ΔU being the moves of w; X_free and G are those of
+//! the closed loop (A − BK), and the input moves the cost weighs are the predicted ones,
+//! Δu_j = u_j − u_{j−1} = D_free,j + G_Δ,j ΔU for j < Nu, so
+//!   H = GᵀQ̄G + G_ΔᵀR̄G_Δ,  g = GᵀQ̄e − G_ΔᵀR̄ D_free.
+//! With Nu = N this is the same problem as the held one in other coordinates (ΔU ↔ ΔW is a
+//! bijection, and u₀ = u(k−1) + Δw₀ since x₀ = x̂), so the applied move agrees to rounding;
+//! with Nu < N the tail after the last move follows the feedback instead of a held input —
+//! dual-mode prediction (Rossiter 2003, §6.5; Mayne et al. 2000), not the chapter's blocking.
 
 use super::{ControlInput, MpcSettings};
 use crate::model::control_model::ControlModel;
 use crate::model::discretize::{DiscreteModel, LinearModel, discretize};
 use crate::model::process::ProcessModel;
 use crate::model::state::StateVector;
-use crate::model::state::{InputMatrix, InputVector};
-use crate::predict::{StepResponse, affine_free_response, nonlinear_free_response};
+use crate::model::state::{InputMatrix, InputVector, PSI};
+use crate::predict::{FeedbackMatrix, PrestabilizingGain, StepResponse, affine_free_response, nonlinear_free_response};
 use nalgebra::{DMatrix, DVector};
 
 /// Which models produce X_free and G.
@@ -54,6 +64,63 @@ pub struct CondensedProblem {
     /// False if the rollout of the last build left the model's kinetic bound (see
     /// [`Self::is_valid`]).
     valid: bool,
+    /// The pre-stabilized prediction's workspace (`None`: inputs held, the chapter's).
+    feedback: Option<Prestabilized>,
+}
+
+/// The buffers of the pre-stabilized prediction (see the module docs).
+#[derive(Debug, Clone)]
+struct Prestabilized {
+    gain: PrestabilizingGain,
+    /// K(ψ̂) of this tick.
+    k: FeedbackMatrix,
+    /// ∂x_i/∂ΔU (6 × 3Nu) along the rollout, and the next one.
+    tangent: DMatrix<f64>,
+    next: DMatrix<f64>,
+    /// ∂u_i/∂ΔU (3N × 3Nu) and u_i at ΔU = 0, i < N.
+    input_response: DMatrix<f64>,
+    input_free: Vec<InputVector>,
+    /// G_Δ (3Nu × 3Nu) and D_free (3Nu): the predicted moves Δu_j, j < Nu.
+    move_response: DMatrix<f64>,
+    move_free: DVector<f64>,
+}
+
+/// How one prediction step is taken: x⁺, Φ_x and Φ_u from (x, u).
+#[derive(Clone, Copy)]
+enum Stepper<'a> {
+    /// The affine Taylor model at (x̂, ū).
+    Affine(&'a DiscreteModel, StateVector, InputVector),
+    /// The `fixed` linear model, with the disturbance input added to u.
+    Fixed(&'a LinearModel, InputVector),
+    /// RK4 of the nonlinear model, Φ from the linearization at the current point.
+    CurrentPoint(&'a DiscreteModel),
+    /// RK4 of the nonlinear model with its exact sensitivities.
+    Exact,
+}
+
+impl Prestabilized {
+    /// `None` if the Riccati iteration fails (never for the controller model with positive
+    /// weights: (A, B) at rest is controllable); the prediction then holds its inputs.
+    fn new(settings: &MpcSettings, model: &ControlModel) -> Option<Self> {
+        let (n, nu) = (settings.horizon.prediction, settings.horizon.control);
+        let gain = PrestabilizingGain::lqr(
+            model,
+            &settings.state_weight,
+            &settings.input_rate_weight,
+            settings.ts,
+            settings.discretization,
+        )?;
+        Some(Self {
+            gain,
+            k: FeedbackMatrix::zeros(),
+            tangent: DMatrix::zeros(6, 3 * nu),
+            next: DMatrix::zeros(6, 3 * nu),
+            input_response: DMatrix::zeros(3 * n, 3 * nu),
+            input_free: vec![InputVector::zeros(); n],
+            move_response: DMatrix::zeros(3 * nu, 3 * nu),
+            move_free: DVector::zeros(3 * nu),
+        })
+    }
 }
 
 impl CondensedProblem {
@@ -73,7 +140,60 @@ impl CondensedProblem {
             hessian: DMatrix::zeros(3 * nu, 3 * nu),
             gradient: DVector::zeros(3 * nu),
             valid: true,
+            feedback: if settings.prestabilize { Prestabilized::new(&settings, &model) } else { None },
         }
+    }
+
+    /// True if the prediction is pre-stabilized.
+    pub fn is_prestabilized(&self) -> bool {
+        self.feedback.is_some()
+    }
+
+    /// K(ψ̂) of the last build (zero when the inputs are held).
+    pub fn feedback_gain(&self) -> FeedbackMatrix {
+        self.feedback.as_ref().map_or_else(FeedbackMatrix::zeros, |f| f.k)
+    }
+
+    /// The predicted inputs u_j = u_free,j + (∂u_j/∂ΔU) ΔU for j < Nu (3·Nu values, N, N, N·m)
+    /// under `moves`, into `out`: the plan a fallback replays. Held inputs: u(k−1) plus the
+    /// cumulative moves.
+    pub fn planned_inputs(&self, applied_previous: &InputVector, moves: &[f64], out: &mut [f64]) {
+        let nu = self.settings.horizon.control;
+        match &self.feedback {
+            None => {
+                let mut u = *applied_previous;
+                for j in 0..nu {
+                    for c in 0..3 {
+                        u[c] += moves[3 * j + c];
+                        out[3 * j + c] = u[c];
+                    }
+                }
+            }
+            Some(f) => {
+                for j in 0..nu {
+                    for c in 0..3 {
+                        let row = 3 * j + c;
+                        let mut u = f.input_free[j][c];
+                        for (col, m) in moves.iter().enumerate() {
+                            u += f.input_response[(row, col)] * m;
+                        }
+                        out[row] = u;
+                    }
+                }
+            }
+        }
+    }
+
+    /// With pre-stabilization, (∂u_i/∂ΔU, u_free,i for i < N): the rows and offsets of the
+    /// predicted inputs, which the QP's amplitude rows bound.
+    pub fn input_rows(&self) -> Option<(&DMatrix<f64>, &[InputVector])> {
+        self.feedback.as_ref().map(|f| (&f.input_response, f.input_free.as_slice()))
+    }
+
+    /// With pre-stabilization, (G_Δ, D_free): the predicted moves Δu_j, j < Nu, which the
+    /// QP's rate rows bound.
+    pub fn move_rows(&self) -> Option<(&DMatrix<f64>, &DVector<f64>)> {
+        self.feedback.as_ref().map(|f| (&f.move_response, &f.move_free))
     }
 
     /// The settings.
@@ -91,6 +211,23 @@ impl CondensedProblem {
             let (f0, a_c) = self.model.derivative_and_jacobian(&input.estimate, &ubar);
             let b_c = self.model.input_jacobian();
             self.linearization = discretize(&a_c, &b_c, &f0, s.ts, s.discretization);
+        }
+        if let Some(mut feedback) = self.feedback.take() {
+            let linearization = self.linearization;
+            let stepper = match prediction {
+                PredictionModel::Affine => Stepper::Affine(&linearization, input.estimate, ubar),
+                PredictionModel::CurrentPoint => Stepper::CurrentPoint(&linearization),
+                PredictionModel::FreeTrajectory | PredictionModel::PlannedTrajectory => Stepper::Exact,
+            };
+            let planned = prediction == PredictionModel::PlannedTrajectory;
+            feedback.k = feedback.gain.at_heading(input.estimate[PSI]);
+            self.rollout(&mut feedback, stepper, input, planned.then_some(nominal));
+            if prediction == PredictionModel::Affine {
+                self.restabilize(&mut feedback, stepper, input, &linearization);
+            }
+            self.feedback = Some(feedback);
+            self.assemble(input);
+            return;
         }
         match prediction {
             PredictionModel::Affine => {
@@ -149,8 +286,20 @@ impl CondensedProblem {
     /// ψ̂.
     pub fn build_fixed(&mut self, input: &ControlInput, linear: &LinearModel) {
         self.linearization = linear.discrete;
-        self.step_response.fill(&linear.discrete.a, &linear.discrete.b);
         self.model = self.model.with_disturbance(&input.disturbance);
+        if let Some(mut feedback) = self.feedback.take() {
+            let disturbance = if input.disturbance.iter().all(|&d| d == 0.0) {
+                InputVector::zeros()
+            } else {
+                linear.disturbance_input(&input.disturbance)
+            };
+            feedback.k = feedback.gain.at_heading(input.estimate[PSI]);
+            self.rollout(&mut feedback, Stepper::Fixed(linear, disturbance), input, None);
+            self.feedback = Some(feedback);
+            self.assemble(input);
+            return;
+        }
+        self.step_response.fill(&linear.discrete.a, &linear.discrete.b);
         let mut x = linear.near(&input.estimate);
         let branch = input.estimate - x;
         // The held input plus Γ(ψ̄) d̂, the disturbance as the fixed model takes it.
@@ -164,6 +313,129 @@ impl CondensedProblem {
             *slot = x + branch;
         }
         self.assemble(input);
+    }
+
+    /// The pre-stabilized prediction: x₀ = x̂, u_i = w_i − K(ψ̂)(x_i − x̂) with
+    /// w_i = u(k−1) + Σ_{l ≤ min(i, Nu−1)} (ΔU⁰_l if planned), stepped by `stepper`; the tangents
+    /// T_i = ∂x_i/∂ΔU follow T_{i+1} = Φ_x T_i + Φ_u (C_i − K T_i), C_i the moves' sum of
+    /// step i. Fills X_free, G, the input rows and the move rows (linearly extrapolated to
+    /// ΔU = 0 from a planned rollout, as in `PlannedTrajectory`).
+    fn rollout(&mut self, f: &mut Prestabilized, stepper: Stepper<'_>, input: &ControlInput, nominal: Option<&[f64]>) {
+        let s = self.settings;
+        let (n, nu) = (s.horizon.prediction, s.horizon.control);
+        let cols = 3 * nu;
+        let k = f.k;
+        let (origin, branch) = match stepper {
+            Stepper::Fixed(linear, _) => {
+                let near = linear.near(&input.estimate);
+                (near, input.estimate - near)
+            }
+            _ => (input.estimate, StateVector::zeros()),
+        };
+        f.tangent.fill(0.0);
+        let mut x = origin;
+        let mut w = input.applied_previous;
+        for i in 0..n {
+            if let Some(nominal) = nominal
+                && i < nu
+            {
+                w += InputVector::new(nominal[3 * i], nominal[3 * i + 1], nominal[3 * i + 2]);
+            }
+            let u = w - k * (x - origin);
+            f.input_free[i] = u;
+            // ∂u_i/∂ΔU = C_i − K T_i
+            let moves = i.min(nu - 1);
+            for c in 0..cols {
+                for ch in 0..3 {
+                    let mut v = if c % 3 == ch && c / 3 <= moves { 1.0 } else { 0.0 };
+                    for j in 0..6 {
+                        v -= k[(ch, j)] * f.tangent[(j, c)];
+                    }
+                    f.input_response[(3 * i + ch, c)] = v;
+                }
+            }
+            let (next, phi_x, phi_u) = match stepper {
+                Stepper::Affine(d, estimate, ubar) => {
+                    (estimate + d.a * (x - estimate) + d.offset + d.b * (u - ubar), d.a, d.b)
+                }
+                Stepper::Fixed(linear, disturbance) => {
+                    (linear.step(&x, &(u + disturbance)), linear.discrete.a, linear.discrete.b)
+                }
+                Stepper::CurrentPoint(d) => (self.model.step(&x, &u, s.ts, s.substeps), d.a, d.b),
+                Stepper::Exact => self.model.step_with_sensitivities(&x, &u, s.ts, s.substeps),
+            };
+            // T_{i+1} = Φ_x T_i + Φ_u (∂u_i/∂ΔU)
+            for c in 0..cols {
+                for r in 0..6 {
+                    let mut v = 0.0;
+                    for j in 0..6 {
+                        v += phi_x[(r, j)] * f.tangent[(j, c)];
+                    }
+                    for ch in 0..3 {
+                        v += phi_u[(r, ch)] * f.input_response[(3 * i + ch, c)];
+                    }
+                    f.next[(r, c)] = v;
+                }
+            }
+            std::mem::swap(&mut f.tangent, &mut f.next);
+            self.step_response.set_rows(i, &f.tangent);
+            x = next;
+            self.free_response[i] = next + branch;
+        }
+        if let Some(nominal) = nominal {
+            // X_free = X(ΔU⁰) − G ΔU⁰, u_free = u(ΔU⁰) − (∂u/∂ΔU) ΔU⁰
+            let g = self.step_response.matrix();
+            for (i, x) in self.free_response.iter_mut().enumerate() {
+                for j in 0..6 {
+                    x[j] -= (0..cols).map(|c| g[(6 * i + j, c)] * nominal[c]).sum::<f64>();
+                }
+            }
+            for (i, u) in f.input_free.iter_mut().enumerate() {
+                for ch in 0..3 {
+                    u[ch] -= (0..cols).map(|c| f.input_response[(3 * i + ch, c)] * nominal[c]).sum::<f64>();
+                }
+            }
+        }
+        // Δu_j = u_j − u_{j−1}, u_{−1} = u(k−1), for j < Nu.
+        for j in 0..nu {
+            for ch in 0..3 {
+                let row = 3 * j + ch;
+                let before = if j == 0 { input.applied_previous[ch] } else { f.input_free[j - 1][ch] };
+                f.move_free[row] = f.input_free[j][ch] - before;
+                for c in 0..cols {
+                    let previous = if j == 0 { 0.0 } else { f.input_response[(row - 3, c)] };
+                    f.move_response[(row, c)] = f.input_response[(row, c)] - previous;
+                }
+            }
+        }
+    }
+
+    /// The affine model at speed may be unstable under K(ψ̂), the gain at rest: then its
+    /// closed-loop X_free leaves the kinetic bound although the linear model is what it is. The
+    /// prediction is then redone with the LQR gain of this tick's own (A_d, B_d) (one Riccati
+    /// solve, on such ticks only: 1 tick in 100 at N = 100 measured).
+    fn restabilize(
+        &mut self,
+        f: &mut Prestabilized,
+        stepper: Stepper<'_>,
+        input: &ControlInput,
+        linearization: &DiscreteModel,
+    ) {
+        let l = &self.settings.limits;
+        let bound = self.model.rollout_bound(&input.estimate, &l.lower, &l.upper);
+        if self.free_response.iter().all(|x| self.model.kinetic_norm(x) <= bound) {
+            return;
+        }
+        let s = &self.settings;
+        if let Some(k) = crate::predict::feedback::lqr_gain(
+            &linearization.a,
+            &linearization.b,
+            &s.state_weight,
+            &s.input_rate_weight,
+        ) {
+            f.k = k;
+            self.rollout(f, stepper, input, None);
+        }
     }
 
     /// Whether X_free stays within 1.5× the model's kinetic bound (a rollout past it is a
@@ -213,9 +485,34 @@ impl CondensedProblem {
             }
             self.gradient[a] = sum;
         }
-        for l in 0..nu {
-            for j in 0..3 {
-                self.hessian[(3 * l + j, 3 * l + j)] += s.input_rate_weight[j];
+        match &self.feedback {
+            None => {
+                for l in 0..nu {
+                    for j in 0..3 {
+                        self.hessian[(3 * l + j, 3 * l + j)] += s.input_rate_weight[j];
+                    }
+                }
+            }
+            Some(f) => {
+                // + G_ΔᵀR̄G_Δ and − G_ΔᵀR̄ D_free (G_Δ is block lower triangular as G is).
+                let (gd, free) = (&f.move_response, &f.move_free);
+                for a in 0..3 * nu {
+                    for b in a..3 * nu {
+                        let mut sum = 0.0;
+                        for r in 3 * (b / 3)..3 * nu {
+                            sum += s.input_rate_weight[r % 3] * gd[(r, a)] * gd[(r, b)];
+                        }
+                        self.hessian[(a, b)] += sum;
+                        if a != b {
+                            self.hessian[(b, a)] += sum;
+                        }
+                    }
+                    let mut sum = 0.0;
+                    for r in 3 * (a / 3)..3 * nu {
+                        sum += s.input_rate_weight[r % 3] * gd[(r, a)] * free[r];
+                    }
+                    self.gradient[a] -= sum;
+                }
             }
         }
     }

@@ -37,6 +37,8 @@ pub struct LinearMpc {
     prediction: LinearPrediction,
     factor: DMatrix<f64>,
     moves: DVector<f64>,
+    /// The predicted inputs of the pre-stabilized plan (3·Nu), for the fallback chain.
+    plan: DVector<f64>,
     net: SafetyNet,
 }
 
@@ -49,6 +51,7 @@ impl LinearMpc {
             prediction,
             factor: DMatrix::zeros(n, n),
             moves: DVector::zeros(n),
+            plan: DVector::zeros(n),
             net: SafetyNet::new(settings, model, None),
         }
     }
@@ -98,7 +101,12 @@ impl Controller for LinearMpc {
         if status != SolveStatus::Solved {
             return self.net.fallback(input, status, 0, solve_ns);
         }
-        self.net.record_moves(&input.applied_previous, self.moves.as_slice());
+        if self.problem.is_prestabilized() {
+            self.problem.planned_inputs(&input.applied_previous, self.moves.as_slice(), self.plan.as_mut_slice());
+            self.net.record_inputs(self.plan.as_slice());
+        } else {
+            self.net.record_moves(&input.applied_previous, self.moves.as_slice());
+        }
         let settings = *self.problem.settings();
         ControlOutput {
             command: saturated_command(&settings, &input.applied_previous, self.moves.as_slice()),

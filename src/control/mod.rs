@@ -290,6 +290,9 @@ pub struct MpcSettings {
     /// is compared with the reference i intervals on, [`crate::model::state::reference_ahead`]
     /// of x_ref(k), not with x_ref(k) itself.
     pub moving_reference: bool,
+    /// Predict with the pre-stabilizing feedback u_i = w_i − K(x_i − x̂)
+    /// ([`crate::predict::feedback`]) in linear MPC's and the QP schemes' condensed problems.
+    pub prestabilize: bool,
 }
 
 impl MpcSettings {

@@ -9,9 +9,11 @@
 //! the blocks, which is the dynamic matrix of the velocity-form (augmented) model; with the
 //! plain (A, B) and Δu as the decision it is wrong, and the loop built on it diverges.
 
+pub mod feedback;
 pub mod free_response;
 pub mod step_response;
 
+pub use feedback::{FeedbackMatrix, PrestabilizingGain};
 pub use free_response::{affine_free_response, nonlinear_free_response};
 pub use step_response::StepResponse;
 

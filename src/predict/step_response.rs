@@ -43,6 +43,13 @@ impl StepResponse {
         self.matrix.fixed_view_mut::<6, 3>(6 * i, 3 * l).copy_from(block);
     }
 
+    /// Sets the six rows of G for x_{i+1} (∂x_{i+1}/∂ΔU, 6 × 3Nu), for G built from a
+    /// pre-stabilized rollout's tangents.
+    #[inline]
+    pub fn set_rows(&mut self, i: usize, rows: &DMatrix<f64>) {
+        self.matrix.rows_mut(6 * i, 6).copy_from(rows);
+    }
+
     /// Rebuilds G from A_d and B_d: S_0 = B_d, S_j = S_{j−1} + A_dʲ B_d.
     pub fn fill(&mut self, a: &StateMatrix, b: &InputMatrix) {
         let mut impulse = *b;

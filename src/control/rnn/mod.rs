@@ -152,16 +152,16 @@ impl MpcRnn {
         }
     }
 
+    /// Keeps the solved plan's predicted inputs (for the next tick's nominal moves and the
+    /// fallback chain).
     fn store_plan(&mut self, input: &ControlInput) {
-        let mut u = input.applied_previous;
-        for j in 0..self.settings.horizon.control {
-            for c in 0..3 {
-                u[c] += self.solution[3 * j + c];
-                self.plan[3 * j + c] = u[c];
-            }
-        }
+        self.problem.planned_inputs(&input.applied_previous, self.solution.as_slice(), self.plan.as_mut_slice());
         self.has_plan = self.plan.iter().all(|v| v.is_finite());
-        self.net.record_moves(&input.applied_previous, self.solution.as_slice());
+        if self.problem.is_prestabilized() {
+            self.net.record_inputs(self.plan.as_slice());
+        } else {
+            self.net.record_moves(&input.applied_previous, self.solution.as_slice());
+        }
     }
 
     /// The exact solve; true if it succeeded (the solution then in `solution`).

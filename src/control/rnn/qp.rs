@@ -89,22 +89,51 @@ impl QpLayout {
             AmplitudeRows::ControlHorizon => nu,
             AmplitudeRows::PredictionHorizon => settings.horizon.prediction,
         };
-        for j in 0..amplitude_blocks {
-            for ch in 0..3 {
-                for l in 0..=j.min(nu - 1) {
-                    qp.e[(row, 3 * l + ch)] = 1.0;
+        match problem.input_rows() {
+            None => {
+                for j in 0..amplitude_blocks {
+                    for ch in 0..3 {
+                        for l in 0..=j.min(nu - 1) {
+                            qp.e[(row, 3 * l + ch)] = 1.0;
+                        }
+                        qp.lower[row] = settings.limits.lower[ch] - applied_previous[ch];
+                        qp.upper[row] = settings.limits.upper[ch] - applied_previous[ch];
+                        row += 1;
+                    }
                 }
-                qp.lower[row] = settings.limits.lower[ch] - applied_previous[ch];
-                qp.upper[row] = settings.limits.upper[ch] - applied_previous[ch];
-                row += 1;
+            }
+            Some((response, free)) => {
+                // Pre-stabilized: u_j = u_free,j + (∂u_j/∂ΔU) ΔU, dense rows after the first.
+                for j in 0..amplitude_blocks {
+                    for ch in 0..3 {
+                        for c in 0..moves {
+                            qp.e[(row, c)] = response[(3 * j + ch, c)];
+                        }
+                        qp.lower[row] = settings.limits.lower[ch] - free[j][ch];
+                        qp.upper[row] = settings.limits.upper[ch] - free[j][ch];
+                        row += 1;
+                    }
+                }
             }
         }
         if let Some(limit) = self.rate_limit {
+            let move_rows = problem.move_rows();
             for l in 0..nu {
                 for (ch, &bound) in limit.iter().enumerate() {
-                    qp.e[(row, 3 * l + ch)] = 1.0;
-                    qp.lower[row] = -bound;
-                    qp.upper[row] = bound;
+                    let offset = match move_rows {
+                        None => {
+                            qp.e[(row, 3 * l + ch)] = 1.0;
+                            0.0
+                        }
+                        Some((response, free)) => {
+                            for c in 0..moves {
+                                qp.e[(row, c)] = response[(3 * l + ch, c)];
+                            }
+                            free[3 * l + ch]
+                        }
+                    };
+                    qp.lower[row] = -bound - offset;
+                    qp.upper[row] = bound - offset;
                     row += 1;
                 }
             }

@@ -1,0 +1,181 @@
+//! Long horizons (issue 16): every scheme at N ∈ {9, 20, 50, 100} × Nu ∈ {1, 3, 10} in the
+//! experiment-1 scenario, the pre-stabilized prediction against the held one, and the QPs of
+//! long horizons against Clarabel.
+
+use crate::reference::clarabel_solve;
+use crate::util::{recorded_inputs, relative_error, run_loop};
+use auvmpc::config::{Config, Prestabilize};
+use auvmpc::control::qp::DenseQp;
+use auvmpc::control::{AnyController, Controller, Fallback, Scheme, SolveStatus};
+use auvmpc::model::state_difference;
+use nalgebra::DVector;
+
+const HORIZONS: [usize; 4] = [9, 20, 50, 100];
+const CONTROL_HORIZONS: [usize; 3] = [1, 3, 10];
+const SEEDS: [u64; 5] = [1, 2, 3, 4, 5];
+
+/// The experiment-1 scenario (`Config::default`) at (N, Nu).
+fn at(n: usize, nu: usize) -> Config {
+    let mut c = Config::default();
+    (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
+    c
+}
+
+/// (N, Nu) of the grid that are valid (Nu ≤ N: N = 9 takes Nu ≤ 9).
+fn grid() -> impl Iterator<Item = (usize, usize)> {
+    HORIZONS.into_iter().flat_map(|n| CONTROL_HORIZONS.into_iter().filter(move |&nu| nu <= n).map(move |nu| (n, nu)))
+}
+
+/// Final position error (m) of one loop and the statuses it met.
+fn final_error_and_statuses(config: &Config, scheme: Scheme, seed: u64) -> (f64, Vec<(SolveStatus, Fallback)>) {
+    let mut closed_loop = auvmpc::sim::ClosedLoop::new(config, scheme, seed, 1);
+    let mut statuses = Vec::new();
+    while !closed_loop.finished() {
+        let out = closed_loop.step().output;
+        statuses.push((out.status, out.fallback));
+    }
+    let e = state_difference(closed_loop.vehicle().state(), &config.reference());
+    (e[0].hypot(e[1]), statuses)
+}
+
+#[test]
+fn linear_mpc_and_the_qp_schemes_solve_every_tick_of_every_long_horizon() {
+    // Every tick solved by the scheme's own solver (MPC-RNN: or by the exact QP it falls back
+    // to first, whose answer is the optimum as well), never `numerical_error`. The final error
+    // is judged against the same scheme at N = 9 and the same Nu (Nu = 9 for Nu = 10) and seed:
+    // a longer horizon may not make it worse by more than 0.10 m — the filter's own position
+    // error bound (closed_loop.rs), which no horizon removes.
+    for scheme in [Scheme::Lmpc, Scheme::Qp, Scheme::Rnn] {
+        for seed in SEEDS {
+            let base: Vec<f64> = CONTROL_HORIZONS
+                .iter()
+                .map(|&nu| final_error_and_statuses(&at(9, nu.min(9)), scheme, seed).0)
+                .collect();
+            for (n, nu) in grid() {
+                let (error, statuses) = final_error_and_statuses(&at(n, nu), scheme, seed);
+                for (k, &(status, fallback)) in statuses.iter().enumerate() {
+                    let ok = status == SolveStatus::Solved
+                        || (scheme == Scheme::Rnn && status == SolveStatus::MaxIterations && fallback == Fallback::Qp);
+                    assert!(ok, "{scheme} N={n} Nu={nu} seed {seed} tick {k}: {status} ({fallback})");
+                }
+                let reference = base[CONTROL_HORIZONS.iter().position(|&v| v == nu).unwrap()];
+                assert!(
+                    error <= reference + 0.10,
+                    "{scheme} N={n} Nu={nu} seed {seed}: final error {error:.3} m vs {reference:.3} m at N = 9"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn nmpc_meets_no_numerical_error_at_long_horizons() {
+    // NMPC keeps its own formulation (absolute inputs held after Nu, a box; see README): no
+    // `numerical_error` at any tick for Nu ≤ 3. (At Nu = 10 and N ≥ 50 LM reaches its iteration
+    // cap on many ticks: left open, README.)
+    for seed in SEEDS {
+        for (n, nu) in grid().filter(|&(_, nu)| nu <= 3) {
+            let (_, statuses) = final_error_and_statuses(&at(n, nu), Scheme::Nmpc, seed);
+            for (k, &(status, _)) in statuses.iter().enumerate() {
+                assert_eq!(status, SolveStatus::Solved, "nmpc N={n} Nu={nu} seed {seed} tick {k}");
+            }
+        }
+    }
+}
+
+#[test]
+fn long_horizon_qps_are_solved_to_clarabels_optimum() {
+    // Every 10th tick of a loop: the QP MPC-QP and MPC-RNN solved, the solution they used
+    // against Clarabel's (1e-6 relative, as in qp_solver.rs; Clarabel's 1e-10 tolerances leave
+    // it ~1e-9 accurate); linear MPC's unconstrained optimum against Clarabel on W = 2H, c = −2g.
+    for (n, nu) in [(20, 3), (50, 10), (100, 3), (100, 10)] {
+        let config = at(n, nu);
+        for scheme in [Scheme::Qp, Scheme::Rnn] {
+            let mut closed_loop = auvmpc::sim::ClosedLoop::new(&config, scheme, 1, 1);
+            while !closed_loop.finished() {
+                let tick = closed_loop.step().row.tick;
+                if !tick.is_multiple_of(10) {
+                    continue;
+                }
+                let c = closed_loop.controller().qp_controller().expect("a QP scheme");
+                let (reference, status) = clarabel_solve(c.qp());
+                assert_eq!(status, clarabel::solver::SolverStatus::Solved, "{scheme} N={n} Nu={nu} tick {tick}");
+                let error = relative_error(c.solution(), &reference);
+                assert!(error <= 1e-6, "{scheme} N={n} Nu={nu} tick {tick}: relative error {error:e}");
+            }
+        }
+        let mut closed_loop = auvmpc::sim::ClosedLoop::new(&config, Scheme::Lmpc, 1, 1);
+        while !closed_loop.finished() {
+            let tick = closed_loop.step().row.tick;
+            if !tick.is_multiple_of(10) {
+                continue;
+            }
+            let AnyController::Lmpc(lmpc) = closed_loop.controller() else { unreachable!() };
+            let p = lmpc.problem();
+            let moves = p.hessian().nrows();
+            let qp = DenseQp::hard(
+                p.hessian() * 2.0,
+                -p.gradient() * 2.0,
+                nalgebra::DMatrix::identity(moves, moves),
+                DVector::from_element(moves, f64::NEG_INFINITY),
+                DVector::from_element(moves, f64::INFINITY),
+            );
+            let (reference, _) = clarabel_solve(&qp);
+            let error = relative_error(lmpc.moves(), &reference);
+            assert!(error <= 1e-6, "lmpc N={n} Nu={nu} tick {tick}: relative error {error:e}");
+        }
+    }
+}
+
+#[test]
+fn without_move_blocking_prestabilized_and_held_predictions_give_the_same_move() {
+    // Nu = N: u_i = w_i − K(x_i − x̂) is a change of variables of the same problem, and
+    // u₀ = u(k−1) + Δw₀, so linear MPC's applied move is the same up to the rounding of two
+    // different solves: 1e-9 relative to the move's size, the issue's bar. Both linear models:
+    // the affine one relinearized each tick and the chapter's fixed one.
+    for fixed in [false, true] {
+        let mut config = at(9, 9);
+        if fixed {
+            config = config.for_reading(auvmpc::config::Reading::ChapterTuned);
+        }
+        let (rows, _) = run_loop(&config, Scheme::Lmpc, 1);
+        let mut held = config.clone();
+        held.mpc.prestabilize = Prestabilize::Never;
+        let mut stabilized = config.clone();
+        stabilized.mpc.prestabilize = Prestabilize::Always;
+        let (mut a, mut b) = (held.controller(Scheme::Lmpc), stabilized.controller(Scheme::Lmpc));
+        for (k, input) in recorded_inputs(&config, &rows).iter().enumerate() {
+            a.step(input);
+            b.step(input);
+            let (AnyController::Lmpc(a), AnyController::Lmpc(b)) = (&a, &b) else { unreachable!() };
+            let (da, db) = (a.moves().rows(0, 3).into_owned(), b.moves().rows(0, 3).into_owned());
+            let error = (&da - &db).amax() / da.amax().max(1.0);
+            assert!(error <= 1e-9, "fixed={fixed} tick {k}: Δu₀ {da} vs {db} (relative {error:e})");
+        }
+    }
+}
+
+#[test]
+fn long_horizon_nmpc_costs_match_panoc() {
+    // NMPC at N = 50, Nu = 3 on every 10th tick of its loop: LM's merit within 1e-6 (relative)
+    // of OpEn PANOC's where PANOC converges (as in nmpc.rs).
+    let config = at(50, 3);
+    let (rows, _) = run_loop(&config, Scheme::Nmpc, 1);
+    let mut controller = config.controller(Scheme::Nmpc);
+    let mut compared = 0;
+    for (k, input) in recorded_inputs(&config, &rows).iter().enumerate() {
+        let out = controller.step(input);
+        if !k.is_multiple_of(10) {
+            continue;
+        }
+        assert_eq!(out.status, SolveStatus::Solved, "tick {k}");
+        let AnyController::Nmpc(nmpc) = &controller else { unreachable!() };
+        let lm = nmpc.last_report().expect("solved").cost;
+        if let Ok((open, _)) = crate::reference::panoc_solve(&config, input) {
+            let gap = (lm - open) / open.max(1e-12);
+            assert!(gap <= 1e-6, "tick {k}: LM {lm} vs PANOC {open} (relative {gap:e})");
+            compared += 1;
+        }
+    }
+    assert!(compared >= 5, "PANOC converged on only {compared} of 10 sampled ticks");
+}
