@@ -46,6 +46,7 @@ fn linear_mpc_and_the_qp_schemes_solve_every_tick_of_every_long_horizon() {
     // a longer horizon may not make it worse by more than 0.10 m — the filter's own position
     // error bound (closed_loop.rs), which no horizon removes.
     for scheme in [Scheme::Lmpc, Scheme::Qp, Scheme::Rnn] {
+        let (mut worst, mut largest) = (f64::NEG_INFINITY, 0.0f64);
         for seed in SEEDS {
             let base: Vec<f64> = CONTROL_HORIZONS
                 .iter()
@@ -59,12 +60,16 @@ fn linear_mpc_and_the_qp_schemes_solve_every_tick_of_every_long_horizon() {
                     assert!(ok, "{scheme} N={n} Nu={nu} seed {seed} tick {k}: {status} ({fallback})");
                 }
                 let reference = base[CONTROL_HORIZONS.iter().position(|&v| v == nu).unwrap()];
+                if n > 9 {
+                    (worst, largest) = (worst.max(error - reference), largest.max(error));
+                }
                 assert!(
                     error <= reference + 0.10,
                     "{scheme} N={n} Nu={nu} seed {seed}: final error {error:.3} m vs {reference:.3} m at N = 9"
                 );
             }
         }
+        eprintln!("{scheme}, N > 9: largest final error {largest:.3} m, largest excess over N = 9 {worst:+.3} m");
     }
 }
 

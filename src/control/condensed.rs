@@ -83,6 +83,9 @@ struct Prestabilized {
     /// G_Δ (3Nu × 3Nu) and D_free (3Nu): the predicted moves Δu_j, j < Nu.
     move_response: DMatrix<f64>,
     move_free: DVector<f64>,
+    /// [√Q̄ G; √R̄ G_Δ] ((6N + 3Nu) × 3Nu) and [√Q̄ e; −√R̄ D_free].
+    scaled: DMatrix<f64>,
+    target: DVector<f64>,
 }
 
 /// How one prediction step is taken: x⁺, Φ_x and Φ_u from (x, u).
@@ -119,6 +122,8 @@ impl Prestabilized {
             input_free: vec![InputVector::zeros(); n],
             move_response: DMatrix::zeros(3 * nu, 3 * nu),
             move_free: DVector::zeros(3 * nu),
+            scaled: DMatrix::zeros(6 * n + 3 * nu, 3 * nu),
+            target: DVector::zeros(6 * n + 3 * nu),
         })
     }
 }
@@ -343,16 +348,14 @@ impl CondensedProblem {
             }
             let u = w - k * (x - origin);
             f.input_free[i] = u;
-            // ∂u_i/∂ΔU = C_i − K T_i
-            let moves = i.min(nu - 1);
+            // ∂u_i/∂ΔU = C_i − K T_i, column by column (static 3×6 · 6 products)
             for c in 0..cols {
-                for ch in 0..3 {
-                    let mut v = if c % 3 == ch && c / 3 <= moves { 1.0 } else { 0.0 };
-                    for j in 0..6 {
-                        v -= k[(ch, j)] * f.tangent[(j, c)];
-                    }
-                    f.input_response[(3 * i + ch, c)] = v;
+                let t = StateVector::from_column_slice(&f.tangent.as_slice()[6 * c..6 * c + 6]);
+                let mut v = -(k * t);
+                if c / 3 <= i.min(nu - 1) {
+                    v[c % 3] += 1.0;
                 }
+                f.input_response.fixed_view_mut::<3, 1>(3 * i, c).copy_from(&v);
             }
             let (next, phi_x, phi_u) = match stepper {
                 Stepper::Affine(d, estimate, ubar) => {
@@ -366,16 +369,9 @@ impl CondensedProblem {
             };
             // T_{i+1} = Φ_x T_i + Φ_u (∂u_i/∂ΔU)
             for c in 0..cols {
-                for r in 0..6 {
-                    let mut v = 0.0;
-                    for j in 0..6 {
-                        v += phi_x[(r, j)] * f.tangent[(j, c)];
-                    }
-                    for ch in 0..3 {
-                        v += phi_u[(r, ch)] * f.input_response[(3 * i + ch, c)];
-                    }
-                    f.next[(r, c)] = v;
-                }
+                let t = StateVector::from_column_slice(&f.tangent.as_slice()[6 * c..6 * c + 6]);
+                let v: InputVector = f.input_response.fixed_view::<3, 1>(3 * i, c).into_owned();
+                f.next.fixed_view_mut::<6, 1>(0, c).copy_from(&(phi_x * t + phi_u * v));
             }
             std::mem::swap(&mut f.tangent, &mut f.next);
             self.step_response.set_rows(i, &f.tangent);
@@ -458,6 +454,10 @@ impl CondensedProblem {
     /// of G is zero for l > i (move l acts from step l on), so the blocks of moves a ≤ b meet
     /// only on steps i ≥ b.
     fn weigh(&mut self) {
+        if self.feedback.is_some() {
+            self.weigh_scaled();
+            return;
+        }
         let s = &self.settings;
         let (n, nu) = (s.horizon.prediction, s.horizon.control);
         let g = self.step_response.matrix();
@@ -485,35 +485,57 @@ impl CondensedProblem {
             }
             self.gradient[a] = sum;
         }
-        match &self.feedback {
-            None => {
-                for l in 0..nu {
-                    for j in 0..3 {
-                        self.hessian[(3 * l + j, 3 * l + j)] += s.input_rate_weight[j];
-                    }
-                }
+        for l in 0..nu {
+            for j in 0..3 {
+                self.hessian[(3 * l + j, 3 * l + j)] += s.input_rate_weight[j];
             }
-            Some(f) => {
-                // + G_ΔᵀR̄G_Δ and − G_ΔᵀR̄ D_free (G_Δ is block lower triangular as G is).
-                let (gd, free) = (&f.move_response, &f.move_free);
-                for a in 0..3 * nu {
-                    for b in a..3 * nu {
-                        let mut sum = 0.0;
-                        for r in 3 * (b / 3)..3 * nu {
-                            sum += s.input_rate_weight[r % 3] * gd[(r, a)] * gd[(r, b)];
-                        }
-                        self.hessian[(a, b)] += sum;
-                        if a != b {
-                            self.hessian[(b, a)] += sum;
-                        }
-                    }
-                    let mut sum = 0.0;
-                    for r in 3 * (a / 3)..3 * nu {
-                        sum += s.input_rate_weight[r % 3] * gd[(r, a)] * free[r];
-                    }
-                    self.gradient[a] -= sum;
-                }
+        }
+    }
+
+    /// The pre-stabilized H = GᵀQ̄G + G_ΔᵀR̄G_Δ and g = GᵀQ̄e − G_ΔᵀR̄D_free as dot products
+    /// of the columns of the row-scaled [√Q̄ G; √R̄ G_Δ], each from the first row where both
+    /// can be nonzero (G and G_Δ are block lower triangular): the same sums as
+    /// [`Self::weigh`], over contiguous slices.
+    fn weigh_scaled(&mut self) {
+        let s = self.settings;
+        let (n, nu) = (s.horizon.prediction, s.horizon.control);
+        let f = self.feedback.as_mut().expect("pre-stabilized");
+        let (states, moves) = (6 * n, 3 * nu);
+        let (sq, sr) = (s.state_weight.map(f64::sqrt), s.input_rate_weight.map(f64::sqrt));
+        let g = self.step_response.matrix().as_slice();
+        let d = f.move_response.as_slice();
+        let height = states + moves;
+        let scaled = f.scaled.as_mut_slice();
+        for c in 0..moves {
+            let column = &mut scaled[c * height..(c + 1) * height];
+            for (r, (out, v)) in column[..states].iter_mut().zip(&g[c * states..(c + 1) * states]).enumerate() {
+                *out = sq[r % 6] * v;
             }
+            for (r, (out, v)) in column[states..].iter_mut().zip(&d[c * moves..(c + 1) * moves]).enumerate() {
+                *out = sr[r % 3] * v;
+            }
+        }
+        for r in 0..states {
+            f.target[r] = sq[r % 6] * self.tracking_error[r];
+        }
+        for r in 0..moves {
+            f.target[states + r] = -sr[r % 3] * f.move_free[r];
+        }
+        let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+        let target = f.target.as_slice();
+        for a in 0..moves {
+            let column_a = &scaled[a * height..(a + 1) * height];
+            for b in a..moves {
+                let column_b = &scaled[b * height..(b + 1) * height];
+                let (first, first_move) = (6 * (b / 3), 3 * (b / 3));
+                let h = dot(&column_a[first..states], &column_b[first..states])
+                    + dot(&column_a[states + first_move..], &column_b[states + first_move..]);
+                self.hessian[(a, b)] = h;
+                self.hessian[(b, a)] = h;
+            }
+            let (first, first_move) = (6 * (a / 3), 3 * (a / 3));
+            self.gradient[a] = dot(&column_a[first..states], &target[first..states])
+                + dot(&column_a[states + first_move..], &target[states + first_move..]);
         }
     }
 
