@@ -7,6 +7,9 @@
 //! linearize + predict + solve; `solver::*` is the QP solve alone — the network, the
 //! active-set solver and Clarabel on the same QPs, those MPC-QP's loop produced, each
 //! warm-started tick to tick where it can be — and OpEn's PANOC on the NMPC's problems.
+//! `scaling::*` is one tick of each scheme at N ∈ {9, 20, 50, 100} × Nu ∈ {1, 3, 10} (Nu ≤ N;
+//! `mpc.prestabilize = "auto"`, so N > 11 predicts pre-stabilized): the README's growth
+//! exponents are fitted to its medians (`scripts/scaling_fit.py`).
 //! `constrained` is the constrained loop: τ limits ±5 N / ±0.5 N·m,
 //! `mpc.yaw_rate_max = 0.05`, `mpc.control_horizon = 3` (N = 9).
 #![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
@@ -112,6 +115,56 @@ mod controller {
     #[divan::bench(args = CASES)]
     fn qp(bencher: Bencher, case: &str) {
         replay(bencher, case, Scheme::Qp);
+    }
+}
+
+/// The scaling grid: `N{n}_Nu{nu}`.
+const SCALING: [&str; 11] = [
+    "N9_Nu1",
+    "N9_Nu3",
+    "N20_Nu1",
+    "N20_Nu3",
+    "N20_Nu10",
+    "N50_Nu1",
+    "N50_Nu3",
+    "N50_Nu10",
+    "N100_Nu1",
+    "N100_Nu3",
+    "N100_Nu10",
+];
+
+fn scaling_config(case: &str) -> Config {
+    let (n, nu) = case.trim_start_matches('N').split_once("_Nu").expect("N{n}_Nu{nu}");
+    let mut c = Config::default();
+    (c.mpc.horizon, c.mpc.control_horizon) = (n.parse().unwrap(), nu.parse().unwrap());
+    c
+}
+
+mod scaling {
+    use super::*;
+
+    /// Linear MPC.
+    #[divan::bench(args = SCALING, sample_count = 30)]
+    fn lmpc(bencher: Bencher, case: &str) {
+        replay_config(bencher, scaling_config(case), Scheme::Lmpc);
+    }
+
+    /// NMPC.
+    #[divan::bench(args = SCALING, sample_count = 30)]
+    fn nmpc(bencher: Bencher, case: &str) {
+        replay_config(bencher, scaling_config(case), Scheme::Nmpc);
+    }
+
+    /// MPC-RNN.
+    #[divan::bench(args = SCALING, sample_count = 30)]
+    fn rnn(bencher: Bencher, case: &str) {
+        replay_config(bencher, scaling_config(case), Scheme::Rnn);
+    }
+
+    /// MPC-QP.
+    #[divan::bench(args = SCALING, sample_count = 30)]
+    fn qp(bencher: Bencher, case: &str) {
+        replay_config(bencher, scaling_config(case), Scheme::Qp);
     }
 }
 

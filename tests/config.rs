@@ -399,7 +399,7 @@ fn a_cell_that_sets_its_own_disturbance_model_runs_with_it_unless_models_are_lis
 fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
     // Their own tables are [experiment]; everything else is experiment 1's (so their numbers are
     // about the same controllers and filters; exp2.toml once kept an older MPC-RNN stop).
-    for file in ["config/exp2.toml", "config/exp3.toml"] {
+    for file in ["config/exp2.toml", "config/exp2_long.toml", "config/exp3.toml"] {
         let mut c = load(Some(&repo_path(file)), &[]).unwrap().config;
         c.experiment = Config::default().experiment;
         assert_eq!(c, Config::default(), "{file}");
