@@ -184,3 +184,26 @@ fn long_horizon_nmpc_costs_match_panoc() {
     }
     assert!(compared >= 5, "PANOC converged on only {compared} of 10 sampled ticks");
 }
+
+#[test]
+fn the_chapters_reading_predicts_long_horizons_without_a_numerical_error() {
+    // The chapter's models: linear MPC on its one fixed linear model (pre-stabilized by K at
+    // that model's own heading) and the QP schemes linearized at the current point (MPC-NPL).
+    // At N ≥ 20 no tick meets `numerical_error` (at N = 9 MPC-NPL's Nu ≥ 3 loops diverge, the
+    // chapter's own reading; see config/exp2.toml).
+    for scheme in [Scheme::Lmpc, Scheme::Qp, Scheme::Rnn] {
+        for seed in [1, 2] {
+            for (n, nu) in grid().filter(|&(n, _)| n >= 20) {
+                let config = at(n, nu).for_reading(auvmpc::config::Reading::ChapterTuned);
+                let (_, statuses) = final_error_and_statuses(&config, scheme, seed);
+                for (k, &(status, fallback)) in statuses.iter().enumerate() {
+                    assert_ne!(
+                        status,
+                        SolveStatus::NumericalError,
+                        "{scheme} N={n} Nu={nu} seed {seed} tick {k} ({fallback})"
+                    );
+                }
+            }
+        }
+    }
+}

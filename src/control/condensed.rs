@@ -298,7 +298,9 @@ impl CondensedProblem {
             } else {
                 linear.disturbance_input(&input.disturbance)
             };
-            feedback.k = feedback.gain.at_heading(input.estimate[PSI]);
+            // The fixed model's kinematics are those of its own heading ψ̄, and K(ψ̄) is its
+            // exact LQR gain (it is linearized at rest).
+            feedback.k = feedback.gain.at_heading(linear.state[PSI]);
             self.rollout(&mut feedback, Stepper::Fixed(linear, disturbance), input, None);
             self.feedback = Some(feedback);
             self.assemble(input);
