@@ -74,18 +74,26 @@ fn linear_mpc_and_the_qp_schemes_solve_every_tick_of_every_long_horizon() {
 }
 
 #[test]
-fn nmpc_meets_no_numerical_error_at_long_horizons() {
-    // NMPC keeps its own formulation (absolute inputs held after Nu, a box; see README): no
-    // `numerical_error` at any tick for Nu ≤ 3. (At Nu = 10 and N ≥ 50 LM reaches its iteration
-    // cap on many ticks: left open, README.)
+fn nmpc_solves_every_tick_of_every_long_horizon() {
+    // NMPC predicts pre-stabilized too (for N > 11): every tick solved by LM, none at its
+    // iteration cap or `numerical_error`, and the final error judged against N = 9 as above.
+    let (mut worst, mut largest) = (f64::NEG_INFINITY, 0.0f64);
     for seed in SEEDS {
-        for (n, nu) in grid().filter(|&(_, nu)| nu <= 3) {
-            let (_, statuses) = final_error_and_statuses(&at(n, nu), Scheme::Nmpc, seed);
+        let base: Vec<f64> = CONTROL_HORIZONS
+            .iter()
+            .map(|&nu| final_error_and_statuses(&at(9, nu.min(9)), Scheme::Nmpc, seed).0)
+            .collect();
+        for (n, nu) in grid().filter(|&(n, _)| n > 9) {
+            let (error, statuses) = final_error_and_statuses(&at(n, nu), Scheme::Nmpc, seed);
             for (k, &(status, _)) in statuses.iter().enumerate() {
                 assert_eq!(status, SolveStatus::Solved, "nmpc N={n} Nu={nu} seed {seed} tick {k}");
             }
+            let reference = base[CONTROL_HORIZONS.iter().position(|&v| v == nu).unwrap()];
+            assert!(error <= reference + 0.10, "nmpc N={n} Nu={nu} seed {seed}: {error:.3} m vs {reference:.3} m");
+            (worst, largest) = (worst.max(error - reference), largest.max(error));
         }
     }
+    eprintln!("nmpc, N > 9: largest final error {largest:.3} m, largest excess over N = 9 {worst:+.3} m");
 }
 
 #[test]
@@ -162,9 +170,16 @@ fn without_move_blocking_prestabilized_and_held_predictions_give_the_same_move()
 
 #[test]
 fn long_horizon_nmpc_costs_match_panoc() {
-    // NMPC at N = 50, Nu = 3 on every 10th tick of its loop: LM's merit within 1e-6 (relative)
-    // of OpEn PANOC's where PANOC converges (as in nmpc.rs).
-    let config = at(50, 3);
+    // NMPC at N = 50 and 100, Nu = 3, on every 10th tick of its loop: LM's merit within 1e-6
+    // (relative) of OpEn PANOC's on the same (pre-stabilized) problem where PANOC converges (as
+    // in nmpc.rs).
+    for n in [50, 100] {
+        panoc_agrees(&at(n, 3));
+    }
+}
+
+fn panoc_agrees(config: &Config) {
+    let config = config.clone();
     let (rows, _) = run_loop(&config, Scheme::Nmpc, 1);
     let mut controller = config.controller(Scheme::Nmpc);
     let mut compared = 0;
@@ -178,7 +193,7 @@ fn long_horizon_nmpc_costs_match_panoc() {
         let lm = nmpc.last_report().expect("solved").cost;
         if let Ok((open, _)) = crate::reference::panoc_solve(&config, input) {
             let gap = (lm - open) / open.max(1e-12);
-            assert!(gap <= 1e-6, "tick {k}: LM {lm} vs PANOC {open} (relative {gap:e})");
+            assert!(gap <= 1e-6, "N={} tick {k}: LM {lm} vs PANOC {open} (relative {gap:e})", config.mpc.horizon);
             compared += 1;
         }
     }

@@ -120,4 +120,41 @@ pub trait ProcessModel {
         }
         state
     }
+
+    /// Like [`Self::step_with_tangents`], with ∂τ/∂p_l = `inputs[l]` (3×3, held over the step)
+    /// instead of I or 0: for an input that feeds back the state, τ = w − K(x − x̂), whose
+    /// derivative C_l − K·(∂x/∂p_l) the caller forms at the start of the step.
+    fn step_with_input_tangents(
+        &self,
+        x: &StateVector,
+        tau: &InputVector,
+        ts: f64,
+        substeps: usize,
+        tangents: &mut [InputMatrix],
+        inputs: &[nalgebra::Matrix3<f64>],
+    ) -> StateVector {
+        let h = ts / substeps as f64;
+        let b = self.input_jacobian();
+        let mut state = *x;
+        for _ in 0..substeps {
+            let (k1, a1) = self.derivative_and_jacobian(&state, tau);
+            let (k2, a2) = self.derivative_and_jacobian(&(state + k1 * (0.5 * h)), tau);
+            let (k3, a3) = self.derivative_and_jacobian(&(state + k2 * (0.5 * h)), tau);
+            let (k4, a4) = self.derivative_and_jacobian(&(state + k3 * h), tau);
+            let stages = [a1, a2, a3, a4];
+            for (t, d) in tangents.iter_mut().zip(inputs) {
+                let input = b * d;
+                if input.iter().all(|v| *v == 0.0) && t.iter().all(|v| *v == 0.0) {
+                    continue;
+                }
+                let d1 = self.jacobian_product(&stages[0], t) + input;
+                let d2 = self.jacobian_product(&stages[1], &(*t + d1 * (0.5 * h))) + input;
+                let d3 = self.jacobian_product(&stages[2], &(*t + d2 * (0.5 * h))) + input;
+                let d4 = self.jacobian_product(&stages[3], &(*t + d3 * h)) + input;
+                *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
+            }
+            state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+        }
+        state
+    }
 }

@@ -134,6 +134,9 @@ pub struct LevenbergMarquardt {
     factor: DMatrix<f64>,
     /// Per variable: held at its upper (`Some(true)`) or lower bound by the last subproblem.
     at_bound: Vec<Option<bool>>,
+    /// Stop as solved when a rejected step's predicted decrease is below 16ε·Φ
+    /// ([`Self::with_rounding_stop`]).
+    rounding_stop: bool,
 }
 
 impl LevenbergMarquardt {
@@ -166,7 +169,18 @@ impl LevenbergMarquardt {
             qp: ActiveSetSolver::new(qp_settings, n, n + p),
             factor: DMatrix::zeros(n, n),
             at_bound: vec![None; n],
+            rounding_stop: false,
         }
+    }
+
+    /// Also stop (solved) when a rejected step's predicted decrease is below Φ's rounding,
+    /// 16ε·Φ: a stationary point at working precision. The pre-stabilized NMPC needs it (its Φ
+    /// carries the feedback's rounding; without it 3 of 100 ticks at N = 20, Nu = 1 raised μ
+    /// until the subproblem failed, `numerical_error`); the held NMPC keeps the chapter-time
+    /// rules, so experiments 1 and 2 stay byte-identical.
+    pub fn with_rounding_stop(mut self, on: bool) -> Self {
+        self.rounding_stop = on;
+        self
     }
 
     /// The settings.
@@ -252,6 +266,12 @@ impl LevenbergMarquardt {
                     return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost };
                 }
             } else {
+                if self.rounding_stop && predicted > 0.0 && predicted <= 16.0 * f64::EPSILON * cost {
+                    // The model's decrease is below Φ's own rounding: no step can be judged any
+                    // more, so this is a stationary point at working precision (without this,
+                    // μ grows until the subproblem breaks down).
+                    return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost };
+                }
                 mu *= nu;
                 nu *= 2.0;
                 if !mu.is_finite() {

@@ -58,7 +58,8 @@ impl Nmpc {
             penalty: settings.yaw_rate.penalty(),
             merit: settings.yaw_rate.weights,
         };
-        let solver = LevenbergMarquardt::new(nmpc.lm, limit, n, problem.residual_count(), problem.limit_count());
+        let solver = LevenbergMarquardt::new(nmpc.lm, limit, n, problem.residual_count(), problem.limit_count())
+            .with_rounding_stop(problem.is_prestabilized());
         let lower = DVector::from_fn(n, |i, _| settings.limits.lower[i % 3]);
         let upper = DVector::from_fn(n, |i, _| settings.limits.upper[i % 3]);
         Self {

@@ -8,6 +8,11 @@
 //!   g(U) = (r_1, …, r_N) + d                      (limited: |g_i| ≤ r_max; d the model's last
 //!                                                  one-step yaw-rate error, see
 //!                                                  [`crate::control::YawRateBias`])
+//! **Pre-stabilized** (`mpc.prestabilize`, as the condensed problems, [`crate::predict::feedback`]):
+//! u_i = sat(U_{min(i, Nu−1)} − K(ψ̂)(x_i − x̂)) — U stays the box-bounded decision (u₀ = U₀, as
+//! x₀ = x̂), the tail follows the feedback, the saturation is the plant's own — and the rate
+//! rows weigh the predicted moves u_j − u_{j−1}, j < Nu.
+//!
 //! so ‖ρ‖² is the chapter's cost (eq. 2.34), and the solver ([`super::lm`]) adds the exact
 //! penalty ρ₁v + ρ₂v² of each excess v_i = max(0, |g_i| − r_max) — the same the QP schemes
 //! carry. The Jacobians are analytic: the state sensitivities S_i = ∂x_i/∂U propagate through
@@ -18,7 +23,9 @@ use super::lm::LeastSquares;
 use crate::control::MpcSettings;
 use crate::model::control_model::ControlModel;
 use crate::model::process::ProcessModel;
-use crate::model::state::{InputMatrix, InputVector, R, StateVector, reference_near};
+use crate::model::state::{InputMatrix, InputVector, PSI, R, StateVector, reference_near};
+use crate::predict::{FeedbackMatrix, PrestabilizingGain};
+use nalgebra::Matrix3;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
@@ -56,6 +63,14 @@ pub struct TrackingResiduals {
     perturbed: DVector<f64>,
     perturbed_residual: DVector<f64>,
     perturbed_limited: DVector<f64>,
+    /// The pre-stabilizing gain (`None`: inputs held, the chapter's) and K(ψ̂) of this tick.
+    feedback: Option<PrestabilizingGain>,
+    gain: FeedbackMatrix,
+    /// Pre-stabilized: the predicted inputs u_j, j < Nu, of the last rollout, ∂u_j/∂U_l
+    /// (row-major j·Nu + l), and this step's ∂u_i/∂U_l.
+    planned: Vec<InputVector>,
+    planned_derivatives: Vec<Matrix3<f64>>,
+    step_derivatives: Vec<Matrix3<f64>>,
 }
 
 impl TrackingResiduals {
@@ -81,11 +96,31 @@ impl TrackingResiduals {
             perturbed: DVector::zeros(n),
             perturbed_residual: DVector::zeros(m),
             perturbed_limited: DVector::zeros(settings.horizon.prediction),
+            feedback: if settings.prestabilize {
+                PrestabilizingGain::lqr(
+                    &model,
+                    &settings.state_weight,
+                    &settings.input_rate_weight,
+                    settings.ts,
+                    settings.discretization,
+                )
+            } else {
+                None
+            },
+            gain: FeedbackMatrix::zeros(),
+            planned: vec![InputVector::zeros(); nu],
+            planned_derivatives: vec![Matrix3::zeros(); nu * nu],
+            step_derivatives: vec![Matrix3::zeros(); nu],
         }
     }
 
     fn count(settings: &MpcSettings) -> usize {
         6 * settings.horizon.prediction + 3 * settings.horizon.control
+    }
+
+    /// True if the rollout is pre-stabilized.
+    pub fn is_prestabilized(&self) -> bool {
+        self.feedback.is_some()
     }
 
     /// Sets the input-disturbance estimate d̂(k) the rollouts predict with (call before
@@ -112,6 +147,9 @@ impl TrackingResiduals {
         }
         self.applied_previous = applied_previous;
         self.yaw_bias = yaw_bias;
+        if let Some(f) = &self.feedback {
+            self.gain = f.at_heading(estimate[PSI]);
+        }
         let l = &self.settings.limits;
         self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
     }
@@ -137,6 +175,15 @@ impl TrackingResiduals {
         InputVector::new(u[3 * block], u[3 * block + 1], u[3 * block + 2])
     }
 
+    /// The pre-stabilized input of step i at x_i: sat(U_block − K(x_i − x̂)), and which
+    /// channels saturated.
+    fn fed_back(&self, u: &DVector<f64>, i: usize, x: &StateVector) -> (InputVector, [bool; 3]) {
+        let raw = self.input(u, i) - self.gain * (x - self.estimate);
+        let l = &self.settings.limits;
+        let saturated = [0, 1, 2].map(|c| raw[c] < l.lower[c] || raw[c] > l.upper[c]);
+        (l.saturate(&raw), saturated)
+    }
+
     /// The 6 tracking rows of the state x_i (i ≥ 1).
     fn write_state_rows(&self, i: usize, x: &StateVector, r: &mut DVector<f64>) {
         let reference = if self.settings.moving_reference { &self.references[i - 1] } else { &self.reference };
@@ -148,9 +195,11 @@ impl TrackingResiduals {
 
     fn write_rate_rows(&self, u: &DVector<f64>, r: &mut DVector<f64>) {
         let base = 6 * self.settings.horizon.prediction;
+        let fed_back = self.feedback.is_some();
+        let input = |j: usize| if fed_back { self.planned[j] } else { self.input(u, j) };
         for j in 0..self.settings.horizon.control {
-            let previous = if j == 0 { self.applied_previous } else { self.input(u, j - 1) };
-            let current = self.input(u, j);
+            let previous = if j == 0 { self.applied_previous } else { input(j - 1) };
+            let current = input(j);
             for c in 0..3 {
                 r[base + 3 * j + c] = self.sqrt_rate_weight[c] * (current[c] - previous[c]);
             }
@@ -165,6 +214,9 @@ impl TrackingResiduals {
         g: &mut DVector<f64>,
         gj: &mut DMatrix<f64>,
     ) {
+        if self.feedback.is_some() {
+            return self.analytic_fed_back(u, r, jac, g, gj);
+        }
         let s = self.settings;
         let nu = s.horizon.control;
         jac.fill(0.0);
@@ -203,6 +255,84 @@ impl TrackingResiduals {
                 jac[(base + 3 * j + c, 3 * j + c)] = self.sqrt_rate_weight[c];
                 if j > 0 {
                     jac[(base + 3 * j + c, 3 * (j - 1) + c)] = -self.sqrt_rate_weight[c];
+                }
+            }
+        }
+    }
+
+    /// [`Self::analytic`] for the pre-stabilized rollout: ∂u_i/∂U_l = ([l = block(i)] I − K T_l)
+    /// with the saturated channels' rows zeroed, T_l = ∂x_i/∂U_l through every RK4 stage
+    /// ([`ProcessModel::step_with_input_tangents`]); the rate rows are dense in l ≤ j.
+    fn analytic_fed_back(
+        &mut self,
+        u: &DVector<f64>,
+        r: &mut DVector<f64>,
+        jac: &mut DMatrix<f64>,
+        g: &mut DVector<f64>,
+        gj: &mut DMatrix<f64>,
+    ) {
+        let s = self.settings;
+        let nu = s.horizon.control;
+        jac.fill(0.0);
+        gj.fill(0.0);
+        for t in self.tangents.iter_mut() {
+            t.fill(0.0);
+        }
+        let mut x = self.estimate;
+        for i in 0..s.horizon.prediction {
+            let (ui, saturated) = self.fed_back(u, i, &x);
+            let block = i.min(nu - 1);
+            for l in 0..nu {
+                let mut d = -(self.gain * self.tangents[l]);
+                if l == block {
+                    d += Matrix3::identity();
+                }
+                for (c, &sat) in saturated.iter().enumerate() {
+                    if sat {
+                        d.row_mut(c).fill(0.0);
+                    }
+                }
+                self.step_derivatives[l] = d;
+            }
+            if i < nu {
+                self.planned[i] = ui;
+                self.planned_derivatives[i * nu..(i + 1) * nu].copy_from_slice(&self.step_derivatives);
+            }
+            x = self.model.step_with_input_tangents(
+                &x,
+                &ui,
+                s.ts,
+                s.substeps,
+                &mut self.tangents,
+                &self.step_derivatives,
+            );
+            if self.diverged(&x) {
+                r.fill(f64::NAN);
+                return;
+            }
+            self.write_state_rows(i + 1, &x, r);
+            g[i] = x[R] + self.yaw_bias;
+            for (l, t) in self.tangents.iter().enumerate().take(block + 1) {
+                for c in 0..3 {
+                    for j in 0..6 {
+                        jac[(6 * i + j, 3 * l + c)] = self.sqrt_state_weight[j] * t[(j, c)];
+                    }
+                    gj[(i, 3 * l + c)] = t[(R, c)];
+                }
+            }
+        }
+        self.write_rate_rows(u, r);
+        let base = 6 * s.horizon.prediction;
+        for j in 0..nu {
+            for l in 0..=j {
+                let mut d = self.planned_derivatives[j * nu + l];
+                if j > 0 {
+                    d -= self.planned_derivatives[(j - 1) * nu + l];
+                }
+                for c in 0..3 {
+                    for col in 0..3 {
+                        jac[(base + 3 * j + c, 3 * l + col)] = self.sqrt_rate_weight[c] * d[(c, col)];
+                    }
                 }
             }
         }
@@ -255,7 +385,16 @@ impl LeastSquares for TrackingResiduals {
         let s = self.settings;
         let mut x = self.estimate;
         for i in 0..s.horizon.prediction {
-            x = self.model.step(&x, &self.input(u, i), s.ts, s.substeps);
+            let ui = if self.feedback.is_some() {
+                let (ui, _) = self.fed_back(u, i, &x);
+                if i < s.horizon.control {
+                    self.planned[i] = ui;
+                }
+                ui
+            } else {
+                self.input(u, i)
+            };
+            x = self.model.step(&x, &ui, s.ts, s.substeps);
             if self.diverged(&x) {
                 r.fill(f64::NAN);
                 return;
