@@ -346,9 +346,9 @@ pub struct MpcConfig {
     pub horizon: usize,
     /// Control horizon Nu (free moves), 1 ≤ Nu ≤ N (Nu = N: no move blocking).
     pub control_horizon: usize,
-    /// Whether linear MPC's and the QP schemes' predictions run with the pre-stabilizing
-    /// feedback u_i = w_i − K(x_i − x̂) ([`crate::predict::feedback`]): `auto` (for N above the
-    /// chapter's N ≤ 11), `always` or `never` (inputs held after the last move, the chapter's).
+    /// Whether every scheme's predictions run with the pre-stabilizing feedback
+    /// u_i = w_i − K(x_i − x̂) ([`crate::predict::feedback`]): `auto` (for N above the chapter's
+    /// N ≤ 11), `always` or `never` (inputs held after the last move, the chapter's).
     pub prestabilize: Prestabilize,
     /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²].
     pub state_weight: [f64; 6],

@@ -291,7 +291,8 @@ pub struct MpcSettings {
     /// of x_ref(k), not with x_ref(k) itself.
     pub moving_reference: bool,
     /// Predict with the pre-stabilizing feedback u_i = w_i − K(x_i − x̂)
-    /// ([`crate::predict::feedback`]) in linear MPC's and the QP schemes' condensed problems.
+    /// ([`crate::predict::feedback`]): in linear MPC's and the QP schemes' condensed problems
+    /// and in NMPC's rollout.
     pub prestabilize: bool,
 }
 

@@ -96,29 +96,8 @@ pub trait ProcessModel {
         tangents: &mut [InputMatrix],
         driven: &[bool],
     ) -> StateVector {
-        let h = ts / substeps as f64;
         let b = self.input_jacobian();
-        let mut state = *x;
-        for _ in 0..substeps {
-            let (k1, a1) = self.derivative_and_jacobian(&state, tau);
-            let (k2, a2) = self.derivative_and_jacobian(&(state + k1 * (0.5 * h)), tau);
-            let (k3, a3) = self.derivative_and_jacobian(&(state + k2 * (0.5 * h)), tau);
-            let (k4, a4) = self.derivative_and_jacobian(&(state + k3 * h), tau);
-            let stages = [a1, a2, a3, a4];
-            for (t, &drive) in tangents.iter_mut().zip(driven) {
-                if !drive && t.iter().all(|v| *v == 0.0) {
-                    continue;
-                }
-                let input = if drive { b } else { InputMatrix::zeros() };
-                let d1 = self.jacobian_product(&stages[0], t) + input;
-                let d2 = self.jacobian_product(&stages[1], &(*t + d1 * (0.5 * h))) + input;
-                let d3 = self.jacobian_product(&stages[2], &(*t + d2 * (0.5 * h))) + input;
-                let d4 = self.jacobian_product(&stages[3], &(*t + d3 * h)) + input;
-                *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
-            }
-            state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
-        }
-        state
+        rk4_tangents(self, x, tau, ts, substeps, tangents, |l| driven[l].then_some(b))
     }
 
     /// Like [`Self::step_with_tangents`], with ∂τ/∂p_l = `inputs[l]` (3×3, held over the step)
@@ -133,28 +112,47 @@ pub trait ProcessModel {
         tangents: &mut [InputMatrix],
         inputs: &[nalgebra::Matrix3<f64>],
     ) -> StateVector {
-        let h = ts / substeps as f64;
         let b = self.input_jacobian();
-        let mut state = *x;
-        for _ in 0..substeps {
-            let (k1, a1) = self.derivative_and_jacobian(&state, tau);
-            let (k2, a2) = self.derivative_and_jacobian(&(state + k1 * (0.5 * h)), tau);
-            let (k3, a3) = self.derivative_and_jacobian(&(state + k2 * (0.5 * h)), tau);
-            let (k4, a4) = self.derivative_and_jacobian(&(state + k3 * h), tau);
-            let stages = [a1, a2, a3, a4];
-            for (t, d) in tangents.iter_mut().zip(inputs) {
-                let input = b * d;
-                if input.iter().all(|v| *v == 0.0) && t.iter().all(|v| *v == 0.0) {
-                    continue;
-                }
-                let d1 = self.jacobian_product(&stages[0], t) + input;
-                let d2 = self.jacobian_product(&stages[1], &(*t + d1 * (0.5 * h))) + input;
-                let d3 = self.jacobian_product(&stages[2], &(*t + d2 * (0.5 * h))) + input;
-                let d4 = self.jacobian_product(&stages[3], &(*t + d3 * h)) + input;
-                *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
-            }
-            state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
-        }
-        state
+        rk4_tangents(self, x, tau, ts, substeps, tangents, |l| {
+            let input = b * inputs[l];
+            (!input.iter().all(|v| *v == 0.0)).then_some(input)
+        })
     }
+}
+
+/// The RK4 map with forward-mode tangents shared by [`ProcessModel::step_with_tangents`] and
+/// [`ProcessModel::step_with_input_tangents`]: `input(l)` is ∂ẋ/∂p_l through τ (B·∂τ/∂p_l),
+/// `None` for none; a tangent that is zero and not driven is skipped.
+fn rk4_tangents<M: ProcessModel + ?Sized>(
+    model: &M,
+    x: &StateVector,
+    tau: &InputVector,
+    ts: f64,
+    substeps: usize,
+    tangents: &mut [InputMatrix],
+    input: impl Fn(usize) -> Option<InputMatrix>,
+) -> StateVector {
+    let h = ts / substeps as f64;
+    let mut state = *x;
+    for _ in 0..substeps {
+        let (k1, a1) = model.derivative_and_jacobian(&state, tau);
+        let (k2, a2) = model.derivative_and_jacobian(&(state + k1 * (0.5 * h)), tau);
+        let (k3, a3) = model.derivative_and_jacobian(&(state + k2 * (0.5 * h)), tau);
+        let (k4, a4) = model.derivative_and_jacobian(&(state + k3 * h), tau);
+        let stages = [a1, a2, a3, a4];
+        for (l, t) in tangents.iter_mut().enumerate() {
+            let drive = input(l);
+            if drive.is_none() && t.iter().all(|v| *v == 0.0) {
+                continue;
+            }
+            let input = drive.unwrap_or_else(InputMatrix::zeros);
+            let d1 = model.jacobian_product(&stages[0], t) + input;
+            let d2 = model.jacobian_product(&stages[1], &(*t + d1 * (0.5 * h))) + input;
+            let d3 = model.jacobian_product(&stages[2], &(*t + d2 * (0.5 * h))) + input;
+            let d4 = model.jacobian_product(&stages[3], &(*t + d3 * h)) + input;
+            *t += (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
+        }
+        state += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+    }
+    state
 }

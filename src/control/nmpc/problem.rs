@@ -193,6 +193,19 @@ impl TrackingResiduals {
         }
     }
 
+    /// The Jacobian rows of x_{i+1} (tracking) and r_{i+1} (limited) from the tangents of the
+    /// blocks 0…`block` that have acted by step i.
+    fn write_sensitivity_rows(&self, i: usize, block: usize, jac: &mut DMatrix<f64>, gj: &mut DMatrix<f64>) {
+        for (l, t) in self.tangents.iter().enumerate().take(block + 1) {
+            for c in 0..3 {
+                for j in 0..6 {
+                    jac[(6 * i + j, 3 * l + c)] = self.sqrt_state_weight[j] * t[(j, c)];
+                }
+                gj[(i, 3 * l + c)] = t[(R, c)];
+            }
+        }
+    }
+
     fn write_rate_rows(&self, u: &DVector<f64>, r: &mut DVector<f64>) {
         let base = 6 * self.settings.horizon.prediction;
         let fed_back = self.feedback.is_some();
@@ -239,14 +252,7 @@ impl TrackingResiduals {
             }
             self.write_state_rows(i + 1, &x, r);
             g[i] = x[R] + self.yaw_bias;
-            for (l, t) in self.tangents.iter().enumerate().take(block + 1) {
-                for c in 0..3 {
-                    for j in 0..6 {
-                        jac[(6 * i + j, 3 * l + c)] = self.sqrt_state_weight[j] * t[(j, c)];
-                    }
-                    gj[(i, 3 * l + c)] = t[(R, c)];
-                }
-            }
+            self.write_sensitivity_rows(i, block, jac, gj);
         }
         self.write_rate_rows(u, r);
         let base = 6 * s.horizon.prediction;
@@ -312,14 +318,7 @@ impl TrackingResiduals {
             }
             self.write_state_rows(i + 1, &x, r);
             g[i] = x[R] + self.yaw_bias;
-            for (l, t) in self.tangents.iter().enumerate().take(block + 1) {
-                for c in 0..3 {
-                    for j in 0..6 {
-                        jac[(6 * i + j, 3 * l + c)] = self.sqrt_state_weight[j] * t[(j, c)];
-                    }
-                    gj[(i, 3 * l + c)] = t[(R, c)];
-                }
-            }
+            self.write_sensitivity_rows(i, block, jac, gj);
         }
         self.write_rate_rows(u, r);
         let base = 6 * s.horizon.prediction;
