@@ -20,7 +20,7 @@ use std::process::ExitCode;
 /// Security: whoever reaches the endpoint can read the loop's estimates and send commands
 /// the plant applies. Listen on a loopback address (the default of `--link-listen`) or, across
 /// a network, give a Zenoh configuration with TLS and access control (--zenoh-config; see the
-/// README, "Across hosts").
+/// README, "Controllers on another host").
 #[derive(Debug, Parser)]
 #[command(name = "auv-link", version, about, long_about)]
 #[command(group(ArgGroup::new("side").required(true).args(["listen", "connect"])))]

@@ -424,7 +424,7 @@ struct JoinArgs {
     #[arg(long)]
     force: bool,
     /// A Zenoh configuration file (JSON5) for this side's link: TLS, access control (README,
-    /// "Across hosts").
+    /// "Controllers on another host").
     #[arg(long, value_name = "FILE")]
     link_config: Option<PathBuf>,
 }
@@ -590,7 +590,7 @@ struct RunArgs {
     #[arg(long, value_name = "ENDPOINT", num_args = 0..=1, default_missing_value = DEFAULT_ENDPOINT, value_parser = Endpoint::parse)]
     link_listen: Option<Endpoint>,
     /// A Zenoh configuration file (JSON5) for the loop's link: TLS, access control (README,
-    /// "Across hosts").
+    /// "Controllers on another host").
     #[arg(long, value_name = "FILE", requires = "link_listen")]
     link_config: Option<PathBuf>,
     /// Start no local controller for the active role: wait up to 60 s, before tick 0, for

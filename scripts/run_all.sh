@@ -26,6 +26,7 @@ usage() {
 }
 
 # AUVCTL=path/to/auvctl uses that build (its sibling binaries too) instead of building one.
+# AUVMPC_FEATURES=link builds with those cargo features (the Zenoh link), as the test command does.
 auvctl=${AUVCTL:-target/release/auvctl}
 
 # The swap scenario; $1 is the run directory.
@@ -100,7 +101,9 @@ shift
 
 if [ -z "${AUVCTL:-}" ]; then
     echo "run_all: building the release binaries (skipped when up to date)" >&2
-    cargo build --release --quiet --bins
+    # AUVMPC_FEATURES (e.g. `link`): build with these cargo features, as the test command
+    # does, so that .ci/run compiles the library once for both.
+    cargo build --release --quiet --bins ${AUVMPC_FEATURES:+--features "$AUVMPC_FEATURES"}
 fi
 
 if [ "${experiments[0]}" = swap ]; then

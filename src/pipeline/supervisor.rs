@@ -129,12 +129,7 @@ impl Ports {
             services,
         })
     }
-}
 
-/// How often a linked loop publishes its plan again.
-const PLAN_PERIOD: Duration = Duration::from_secs(1);
-
-impl Ports {
     /// Publishes the plan again if [`PLAN_PERIOD`] has passed: the loop's link relays a sample
     /// only to the far sides connected when it is sent (history does not cross the link), and
     /// a controller may join from another host at any time.
@@ -148,6 +143,9 @@ impl Ports {
         Ok(())
     }
 }
+
+/// How often a linked loop publishes its plan again.
+const PLAN_PERIOD: Duration = Duration::from_secs(1);
 
 /// The processes of one loop.
 struct Processes {
@@ -166,33 +164,7 @@ impl Processes {
         let plan_file = plan.run_dir.join(PLAN_FILE);
         let args = ["--plan".to_owned(), plan_file.display().to_string()];
         // The link first: a controller joining from elsewhere can come while the rest start.
-        let link = match &options.link {
-            Some(l) => {
-                let log = logs.join("auv-link.log");
-                let config = l.zenoh_config.as_deref();
-                let child = spawn_link(&options.bin_dir, &plan.domain, LinkSide::Listen, &l.listen, config, &log)?;
-                events.write(0, "link_listening", 0, "auv-link", &format!("pid {} at {}", child.pid(), l.listen))?;
-                if options.announce {
-                    eprintln!(
-                        "auvctl: the loop listens for linked controllers at {} (auv-link pid {}, log {}): \
-                         on their host, `auvctl join {} --scheme SCHEME --id N`",
-                        l.listen,
-                        child.pid(),
-                        log.display(),
-                        l.listen
-                    );
-                }
-                if !l.listen.is_local() && l.zenoh_config.is_none() {
-                    tracing::warn!(
-                        "the link listens on {} without a Zenoh configuration: anyone who reaches it can read the \
-                         estimates and send commands; use TLS and access control (--link-config, README \"Across hosts\")",
-                        l.listen
-                    );
-                }
-                Some(child)
-            }
-            None => None,
-        };
+        let link = options.link.as_ref().map(|l| start_link(l, plan, options, events)).transpose()?;
         let plant = ChildProcess::spawn("auv-plant", &options.bin_dir, &args, &logs)?;
         let estimator = ChildProcess::spawn("auv-estimator", &options.bin_dir, &args, &logs)?;
         let mut fleet = Fleet::new(options.bin_dir.clone(), plan_file, logs);
@@ -301,6 +273,39 @@ impl Processes {
         }
         plant
     }
+}
+
+/// Starts the loop's end of the link (`--link-listen`), records it, and says where it
+/// listens; warns when it listens beyond this host without a Zenoh configuration.
+fn start_link(
+    link: &LinkOptions,
+    plan: &RunPlan,
+    options: &SupervisorOptions,
+    events: &mut EventLog,
+) -> Result<ChildProcess, PipelineError> {
+    let log = plan.run_dir.join("logs/auv-link.log");
+    let config = link.zenoh_config.as_deref();
+    let child = spawn_link(&options.bin_dir, &plan.domain, LinkSide::Listen, &link.listen, config, &log)?;
+    events.write(0, "link_listening", 0, "auv-link", &format!("pid {} at {}", child.pid(), link.listen))?;
+    if options.announce {
+        eprintln!(
+            "auvctl: the loop listens for linked controllers at {} (auv-link pid {}, log {}): \
+             on their host, `auvctl join {} --scheme SCHEME --id N`",
+            link.listen,
+            child.pid(),
+            log.display(),
+            link.listen
+        );
+    }
+    if !link.listen.is_local() && link.zenoh_config.is_none() {
+        tracing::warn!(
+            "the link listens on {} without a Zenoh configuration: anyone who reaches it can read the \
+             estimates and send commands; use TLS and access control (--link-config; README, \
+             \"Controllers on another host\")",
+            link.listen
+        );
+    }
+    Ok(child)
 }
 
 /// How long `auvctl run --await-controller` waits for the controller to join.
