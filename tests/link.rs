@@ -88,6 +88,10 @@ fn a_lockstep_loop_whose_only_controller_is_linked_equals_the_in_process_loop() 
     ok(&["report", run.to_str().unwrap()]);
     let report = json(&run.join("report/report.json"));
     assert_eq!(report["controllers"][0]["place"].as_str().map(|p| p.starts_with("link:")), Some(true), "{report}");
+    // Its latency files are on its own host: the report says so instead of printing zeros.
+    let md = fs::read_to_string(run.join("report/report.md")).unwrap();
+    let row = md.lines().find(|l| l.starts_with("| 1 nmpc (link:")).expect("the linked controller's row");
+    assert!(row.contains("– (its files are on ") && !row.contains("0.0 µs"), "{row}");
 }
 
 /// A realtime loop at the chapter's 200 ms tick (deadline 160 ms) with the NMPC active and

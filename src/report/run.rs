@@ -401,6 +401,15 @@ fn markdown(
     );
     for c in &report.controllers {
         let l = &c.compute_us;
+        if l.count == 0 {
+            // No histogram here: a controller linked from another host keeps its files there.
+            let whence = c
+                .place
+                .strip_prefix("link:")
+                .map_or_else(|| "no latency file".to_owned(), |host| format!("its files are on {host}"));
+            let _ = writeln!(md, "| {} | {} | – ({whence}) | – | – | – | – | – | 0 |", label(c.id), c.applied_ticks);
+            continue;
+        }
         let _ = writeln!(
             md,
             "| {} | {} | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {:.1} µs | {} |",
