@@ -198,16 +198,6 @@ where
         Ok(())
     }
 
-    /// Connects subscribers that came since the last send and hands them the topic's history
-    /// (iceoryx2 does so only when the publisher sends or is told to): for a sample sent once
-    /// and read late, as the plan by a link that starts after it.
-    pub fn update_connections(&self) -> Result<(), IpcError> {
-        use iceoryx2::port::update_connections::UpdateConnections as _;
-        self.publisher
-            .update_connections()
-            .map_err(|e| IpcError::runtime(format!("connecting subscribers on {}", self.name), e))
-    }
-
     /// Sends `value` (default header) and wakes the listeners.
     pub fn send(&self, value: T) -> Result<(), IpcError> {
         self.send_with_header(H::default(), value)

@@ -845,8 +845,8 @@ const READERS_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// Holds tick 0 until `readers` outside subscribers are on both the state and the estimate
 /// topic, so that they see every tick. Our own subscribers are known: the state topic has
-/// this supervisor's and the estimator's, the estimate topic the plant's and one per
-/// controller.
+/// this supervisor's and the estimator's, the estimate topic the plant's and `controllers`
+/// more (one per controller on this host, and the link's if there is one).
 fn wait_for_readers(
     services: &Services,
     readers: usize,
