@@ -35,6 +35,28 @@ pub fn cholesky_leading_in_place(a: &mut DMatrix<f64>, n: usize) -> bool {
     true
 }
 
+/// xᵀy over the common length, summed in four interleaved partial sums (element k into sum
+/// k mod 4, then (s₀ + s₂) + (s₁ + s₃)): four independent add chains instead of one, which is
+/// what makes a long dot product run at the machine's multiply–add rate rather than its
+/// add latency. The rounding differs from a left-to-right sum by the usual O(n·ε·Σ|xᵢyᵢ|).
+#[inline]
+pub fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len());
+    let (x, y) = (&x[..n], &y[..n]);
+    let mut sums = [0.0; 4];
+    let (xs, ys) = (x.chunks_exact(4), y.chunks_exact(4));
+    let (x_tail, y_tail) = (xs.remainder(), ys.remainder());
+    for (a, b) in xs.zip(ys) {
+        for k in 0..4 {
+            sums[k] += a[k] * b[k];
+        }
+    }
+    for (k, (a, b)) in x_tail.iter().zip(y_tail).enumerate() {
+        sums[k] += a * b;
+    }
+    (sums[0] + sums[2]) + (sums[1] + sums[3])
+}
+
 /// Solves L y = b in place (b ← L⁻¹ b) with L the lower triangle of `l`.
 pub fn forward_substitute(l: &DMatrix<f64>, b: &mut [f64]) {
     let n = b.len();
@@ -86,6 +108,18 @@ mod tests {
         let mut x = rhs.clone();
         cholesky_solve(&ours, &mut x);
         assert!((&spd * x - rhs).amax() < 1e-10);
+    }
+
+    #[test]
+    fn dot_agrees_with_a_left_to_right_sum() {
+        for n in [0, 1, 3, 4, 5, 8, 13, 600] {
+            let x: Vec<f64> = (0..n).map(|i| ((i * 7 + 3) % 11) as f64 - 4.5).collect();
+            let y: Vec<f64> = (0..n).map(|i| ((i * 5 + 1) % 13) as f64 * 0.25 - 1.0).collect();
+            let plain: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
+            // Every product and partial sum here is a multiple of 1/8 below 2⁵³/8: exact.
+            assert_eq!(dot(&x, &y), plain, "n = {n}");
+        }
+        assert_eq!(dot(&[1.0, 2.0, 3.0], &[1.0, 1.0]), 3.0, "the common length");
     }
 
     #[test]

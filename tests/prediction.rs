@@ -255,3 +255,75 @@ fn fixed_linear_mpc_moves_equal_clarabels_on_the_qp_of_its_one_model() {
         assert!(inputs.iter().any(|i| i.estimate[3].abs() > 0.3), "the loop moved");
     }
 }
+
+/// The pre-stabilized affine prediction simulated step by step, outside the controller's code:
+/// x₀ = x̂, w_i = ū + Σ_{l ≤ min(i, Nu−1)} ΔU_l, u_i = w_i − K(x_i − x̂),
+/// x_{i+1} = x̂ + A(x_i − x̂) + d + B(u_i − ū). Returns (X, U) stacked.
+fn simulate_prestabilized(
+    lin: &auvmpc::model::discretize::DiscreteModel,
+    k: &nalgebra::SMatrix<f64, 3, 6>,
+    xhat: &StateVector,
+    ubar: &InputVector,
+    horizon: Horizon,
+    moves: &DVector<f64>,
+) -> (DVector<f64>, DVector<f64>) {
+    let (mut x, mut w) = (*xhat, *ubar);
+    let mut states = DVector::zeros(6 * horizon.prediction);
+    let mut inputs = DVector::zeros(3 * horizon.prediction);
+    for i in 0..horizon.prediction {
+        if i < horizon.control {
+            w += InputVector::new(moves[3 * i], moves[3 * i + 1], moves[3 * i + 2]);
+        }
+        let u = w - k * (x - xhat);
+        inputs.rows_mut(3 * i, 3).copy_from(&u);
+        x = xhat + lin.a * (x - xhat) + lin.offset + lin.b * (u - ubar);
+        states.rows_mut(6 * i, 6).copy_from(&x);
+    }
+    (states, inputs)
+}
+
+#[test]
+fn prestabilized_step_response_equals_brute_force_simulation() {
+    // Linear MPC's pre-stabilized G (moves 1…Nu−1 are shifted copies of move 0's columns),
+    // X_free and the input rows ∂u/∂ΔU, u_free against the closed-loop affine prediction
+    // simulated directly. The prediction is linear in ΔU, so column j of G is the response to
+    // the unit move e_j exactly, up to the rounding of two simulations' difference: 1e-9 of the column's
+    // size (the closed loop is stable, so nothing grows).
+    let mut config = calm_config();
+    config.mpc.prestabilize = auvmpc::config::Prestabilize::Always;
+    let model = config.control_model();
+    let xhat = state_from_parts([0.5, -0.3, 0.9], [0.8, -0.2, 0.3]);
+    let ubar = InputVector::new(80.0, -30.0, 5.0);
+    for (n, nu) in [(12, 1), (20, 3), (50, 10), (9, 9)] {
+        (config.mpc.horizon, config.mpc.control_horizon) = (n, nu);
+        let horizon = Horizon { prediction: n, control: nu };
+        let mut problem = CondensedProblem::new(config.mpc_settings(), model);
+        assert!(problem.is_prestabilized());
+        let input = auvmpc::control::ControlInput {
+            tick: 0,
+            estimate: xhat,
+            reference: config.reference(),
+            applied_previous: ubar,
+            disturbance: InputVector::zeros(),
+        };
+        problem.build(&input, PredictionModel::Affine, &[]);
+        let (lin, k) = (*problem.linearization(), problem.feedback_gain());
+        let (free, free_inputs) = simulate_prestabilized(&lin, &k, &xhat, &ubar, horizon, &DVector::zeros(3 * nu));
+        let stacked = DVector::from_iterator(6 * n, problem.free_response().iter().flat_map(|x| x.iter().copied()));
+        assert!(relative_error(&stacked, &free) < 1e-12, "N {n} Nu {nu}: X_free");
+        let (rows, offsets) = problem.input_rows().expect("pre-stabilized");
+        let offsets = DVector::from_iterator(3 * n, offsets.iter().flat_map(|u| u.iter().copied()));
+        assert!(relative_error(&offsets, &free_inputs) < 1e-12, "N {n} Nu {nu}: u_free");
+        for j in 0..3 * nu {
+            let mut unit = DVector::zeros(3 * nu);
+            unit[j] = 1.0;
+            let (states, inputs) = simulate_prestabilized(&lin, &k, &xhat, &ubar, horizon, &unit);
+            let (g, d) = (problem.step_response().column(j).into_owned(), rows.column(j).into_owned());
+            // Relative to the column's own size (G's entries are ~1e-3 m per N).
+            let error = (&g - (states - &free)).amax() / g.amax();
+            assert!(error < 1e-9, "N {n} Nu {nu} column {j} of G: {error:e}");
+            let error = (&d - (inputs - &free_inputs)).amax() / d.amax();
+            assert!(error < 1e-9, "N {n} Nu {nu} column {j} of ∂u/∂ΔU: {error:e}");
+        }
+    }
+}

@@ -101,6 +101,14 @@ enum Stepper<'a> {
     Exact,
 }
 
+impl Stepper<'_> {
+    /// True if Φ_x and Φ_u are the same at every step (a linear model, or the current point's
+    /// linearization), so the tangent recursion is time-invariant.
+    fn is_time_invariant(&self) -> bool {
+        !matches!(self, Stepper::Exact)
+    }
+}
+
 impl Prestabilized {
     /// `None` if the Riccati iteration fails (never for the controller model with positive
     /// weights: (A, B) at rest is controllable); the prediction then holds its inputs.
@@ -339,6 +347,11 @@ impl CondensedProblem {
             }
             _ => (input.estimate, StateVector::zeros()),
         };
+        // With a constant (Φ_x, Φ_u) and K the tangent recursion is time-invariant, and move l
+        // is move 0's step delayed by l steps: only move 0's three columns are propagated and
+        // the others are shifted copies (G is block Toeplitz, as in the held prediction).
+        let invariant = stepper.is_time_invariant();
+        let propagated = if invariant { 3 } else { cols };
         f.tangent.fill(0.0);
         let mut x = origin;
         let mut w = input.applied_previous;
@@ -351,7 +364,7 @@ impl CondensedProblem {
             let u = w - k * (x - origin);
             f.input_free[i] = u;
             // ∂u_i/∂ΔU = C_i − K T_i, column by column (static 3×6 · 6 products)
-            for c in 0..cols {
+            for c in 0..propagated {
                 let t = StateVector::from_column_slice(&f.tangent.as_slice()[6 * c..6 * c + 6]);
                 let mut v = -(k * t);
                 if c / 3 <= i.min(nu - 1) {
@@ -370,7 +383,7 @@ impl CondensedProblem {
                 Stepper::Exact => self.model.step_with_sensitivities(&x, &u, s.ts, s.substeps),
             };
             // T_{i+1} = Φ_x T_i + Φ_u (∂u_i/∂ΔU)
-            for c in 0..cols {
+            for c in 0..propagated {
                 let t = StateVector::from_column_slice(&f.tangent.as_slice()[6 * c..6 * c + 6]);
                 let v: InputVector = f.input_response.fixed_view::<3, 1>(3 * i, c).into_owned();
                 f.next.fixed_view_mut::<6, 1>(0, c).copy_from(&(phi_x * t + phi_u * v));
@@ -379,6 +392,9 @@ impl CondensedProblem {
             self.step_response.set_rows(i, &f.tangent);
             x = next;
             self.free_response[i] = next + branch;
+        }
+        if invariant {
+            self.delay_moves(f);
         }
         if let Some(nominal) = nominal {
             // X_free = X(ΔU⁰) − G ΔU⁰, u_free = u(ΔU⁰) − (∂u/∂ΔU) ΔU⁰
@@ -404,6 +420,25 @@ impl CondensedProblem {
                     let previous = if j == 0 { 0.0 } else { f.input_response[(row - 3, c)] };
                     f.move_response[(row, c)] = f.input_response[(row, c)] - previous;
                 }
+            }
+        }
+    }
+
+    /// Fills the columns of moves 1…Nu−1 of G and of ∂u/∂ΔU from move 0's: block (i, l) is
+    /// block (i − l, 0) for i ≥ l and zero before (the move has not acted yet).
+    fn delay_moves(&mut self, f: &mut Prestabilized) {
+        let s = self.settings;
+        let (n, nu) = (s.horizon.prediction, s.horizon.control);
+        for l in 1..nu {
+            for i in 0..n {
+                let (g, u) = if i >= l {
+                    let g: InputMatrix = self.step_response.matrix().fixed_view::<6, 3>(6 * (i - l), 0).into_owned();
+                    (g, f.input_response.fixed_view::<3, 3>(3 * (i - l), 0).into_owned())
+                } else {
+                    (InputMatrix::zeros(), nalgebra::Matrix3::zeros())
+                };
+                self.step_response.set_block(i, l, &g);
+                f.input_response.fixed_view_mut::<3, 3>(3 * i, 3 * l).copy_from(&u);
             }
         }
     }
@@ -523,7 +558,7 @@ impl CondensedProblem {
         for r in 0..moves {
             f.target[states + r] = -sr[r % 3] * f.move_free[r];
         }
-        let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+        let dot = crate::linalg::dot;
         let target = f.target.as_slice();
         for a in 0..moves {
             let column_a = &scaled[a * height..(a + 1) * height];
