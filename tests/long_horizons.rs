@@ -222,3 +222,53 @@ fn the_chapters_reading_predicts_long_horizons_without_a_numerical_error() {
         }
     }
 }
+
+#[test]
+fn pre_stabilized_nmpc_plans_the_inputs_its_prediction_applies() {
+    // The fallback replays the plan's inputs. Pre-stabilized, they are not the decision U but
+    // u_j = sat(U_j − K(ψ̂)(x_j − x̂)) along the rollout; recomputed here from the model and
+    // the LQR gain directly. Agreement to 1e-9 N (rounding of one RK4 step and a 3×6 product
+    // on inputs of O(100) N), and U_1 must differ from u_1 for the check to mean anything.
+    let config = at(20, 3);
+    let (rows, _) = run_loop(&config, Scheme::Nmpc, 1);
+    let settings = config.mpc_settings();
+    let model = config.control_model();
+    let gain = auvmpc::predict::PrestabilizingGain::lqr(
+        &model,
+        &settings.state_weight,
+        &settings.input_rate_weight,
+        settings.ts,
+        settings.discretization,
+    )
+    .expect("the LQR gain exists");
+    let mut controller = config.controller(Scheme::Nmpc);
+    let mut largest_difference: f64 = 0.0;
+    for input in recorded_inputs(&config, &rows).iter().take(30) {
+        controller.step(input);
+        let AnyController::Nmpc(nmpc) = &controller else { unreachable!() };
+        if nmpc.last_report().map(|r| r.status) != Some(SolveStatus::Solved) {
+            continue;
+        }
+        let (u, plan) = (nmpc.decision(), nmpc.plan());
+        let k = gain.at_heading(input.estimate[auvmpc::model::state::PSI]);
+        let model = model.with_disturbance(&input.disturbance);
+        let mut x = input.estimate;
+        for j in 0..3 {
+            let block = auvmpc::model::InputVector::new(u[3 * j], u[3 * j + 1], u[3 * j + 2]);
+            let expected = settings.limits.saturate(&(block - k * state_difference(&x, &input.estimate)));
+            for c in 0..3 {
+                assert!(
+                    (plan[3 * j + c] - expected[c]).abs() <= 1e-9,
+                    "tick {} u_{j}: {plan} vs {expected}",
+                    input.tick
+                );
+            }
+            largest_difference = largest_difference.max((block - expected).amax());
+            x = auvmpc::model::ProcessModel::step(&model, &x, &expected, settings.ts, settings.substeps);
+        }
+    }
+    assert!(
+        largest_difference > 1.0,
+        "U and the planned inputs never differed by 1 N: the test would not tell them apart"
+    );
+}

@@ -105,3 +105,38 @@ fn analytic_jacobian_matches_forward_differences() {
         assert!((&gja - &gjn).amax() <= 1e-6 * gja.amax().max(1e-3), "{}", (&gja - &gjn).amax());
     }
 }
+
+#[test]
+fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit() {
+    // LM evaluates a trial that may end the solve by its residuals alone, and decides with them
+    // exactly as with those of a full evaluation: the two must be the same bits, for the held
+    // and the pre-stabilized rollouts, with and without an estimated disturbance.
+    let config = calm_config();
+    let (rows, _) = run_loop(&config, Scheme::Nmpc, 3);
+    let inputs = recorded_inputs(&config, &rows);
+    for (n, nu, prestabilize) in [(9, 1, false), (11, 5, false), (20, 3, true), (50, 10, true)] {
+        for disturbed in [false, true] {
+            let mut c = config.clone();
+            (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
+            c.mpc.prestabilize =
+                if prestabilize { auvmpc::config::Prestabilize::Always } else { auvmpc::config::Prestabilize::Never };
+            let mut problem = TrackingResiduals::new(c.mpc_settings(), c.control_model(), JacobianMethod::Analytic);
+            if disturbed {
+                problem.set_disturbance(&auvmpc::model::InputVector::new(4.0, -3.0, 0.5));
+            }
+            let (m, k, d) = (problem.residual_count(), problem.limit_count(), problem.dimension());
+            for input in inputs.iter().step_by(7) {
+                problem.set_tick(input.estimate, input.reference, input.applied_previous, 0.01);
+                let u = DVector::from_fn(d, |i, _| input.applied_previous[i % 3] + 3.0 * (i / 3) as f64 - 2.0);
+                let (mut r_full, mut r_alone) = (DVector::zeros(m), DVector::zeros(m));
+                let (mut g_full, mut g_alone) = (DVector::zeros(k), DVector::zeros(k));
+                let (mut jac, mut gj) = (DMatrix::zeros(m, d), DMatrix::zeros(k, d));
+                problem.residual_and_jacobian(&u, &mut r_full, &mut jac, &mut g_full, &mut gj);
+                problem.residual(&u, &mut r_alone, &mut g_alone);
+                let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&r_full), bits(&r_alone), "N {n} Nu {nu} disturbed {disturbed}: ρ");
+                assert_eq!(bits(&g_full), bits(&g_alone), "N {n} Nu {nu} disturbed {disturbed}: g");
+            }
+        }
+    }
+}

@@ -352,7 +352,7 @@ impl CondensedProblem {
         // the others are shifted copies (G is block Toeplitz, as in the held prediction).
         let invariant = stepper.is_time_invariant();
         let propagated = if invariant { 3 } else { cols };
-        f.tangent.fill(0.0);
+        f.tangent.as_mut_slice().fill(0.0);
         let mut x = origin;
         let mut w = input.applied_previous;
         for i in 0..n {
@@ -499,7 +499,7 @@ impl CondensedProblem {
         let (n, nu) = (s.horizon.prediction, s.horizon.control);
         let g = self.step_response.matrix();
         let q = s.state_weight;
-        self.hessian.fill(0.0);
+        self.hessian.as_mut_slice().fill(0.0);
         for a in 0..3 * nu {
             for b in a..3 * nu {
                 let first = b / 3;

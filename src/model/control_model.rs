@@ -182,10 +182,23 @@ impl ProcessModel for ControlModel {
         self.jacobian_at(x, sn, cs)
     }
 
+    /// B_c·D over B_c's three entries: rows u, v, r of D scaled by 1/m (rows x, y, ψ zero).
+    #[inline]
+    fn input_product(&self, d: &nalgebra::Matrix3<f64>) -> InputMatrix {
+        let mut out = InputMatrix::zeros();
+        for i in 0..3 {
+            let scale = 1.0 / self.p.mass[i];
+            for c in 0..3 {
+                out[(U + i, c)] = scale * d[(i, c)];
+            }
+        }
+        out
+    }
+
     /// A T over the 16 entries A_c can have (rows x, y: ψ, u, v; ψ: r; u, v, r: u, v, r),
     /// summed in the dense product's order, so the result equals `a * t`. A disturbed model's
     /// u and v rows also depend on ψ: it takes the dense product.
-    #[inline]
+    #[inline(always)]
     fn jacobian_product(&self, a: &StateMatrix, t: &InputMatrix) -> InputMatrix {
         if self.disturbed {
             return a * t;
@@ -331,6 +344,13 @@ mod tests {
             let a = m.state_jacobian(&x);
             assert!((m.jacobian_product(&a, &t) - a * t).amax() < 1e-15);
         }
+    }
+
+    #[test]
+    fn the_sparse_input_product_equals_the_dense_one() {
+        let m = ControlModel::new(ControlModelParameters::default());
+        let d = nalgebra::Matrix3::from_fn(|i, j| (i as f64 - 1.5) * 0.9 + j as f64 * 0.4);
+        assert_eq!(m.input_product(&d), m.input_jacobian() * d);
     }
 
     #[test]

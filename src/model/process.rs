@@ -21,6 +21,12 @@ pub trait ProcessModel {
         a * t
     }
 
+    /// B_c D for a 3×3 D (a model may exploit B_c's zeros).
+    #[inline]
+    fn input_product(&self, d: &nalgebra::Matrix3<f64>) -> InputMatrix {
+        self.input_jacobian() * d
+    }
+
     /// f(x, τ) and A_c(x) together (a model may share work between them, e.g. sin ψ, cos ψ).
     #[inline]
     fn derivative_and_jacobian(&self, x: &StateVector, tau: &InputVector) -> (StateVector, StateMatrix) {
@@ -112,9 +118,8 @@ pub trait ProcessModel {
         tangents: &mut [InputMatrix],
         inputs: &[nalgebra::Matrix3<f64>],
     ) -> StateVector {
-        let b = self.input_jacobian();
         rk4_tangents(self, x, tau, ts, substeps, tangents, |l| {
-            let input = b * inputs[l];
+            let input = self.input_product(&inputs[l]);
             (!input.iter().all(|v| *v == 0.0)).then_some(input)
         })
     }

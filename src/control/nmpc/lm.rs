@@ -43,7 +43,8 @@ pub trait LeastSquares {
     fn limit_count(&self) -> usize {
         0
     }
-    /// ρ(x) into `residual` and g(x) into `limited`.
+    /// ρ(x) into `residual` and g(x) into `limited`: the same bits as
+    /// [`Self::residual_and_jacobian`] gives for them (the solver takes either for the other).
     fn residual(&mut self, x: &DVector<f64>, residual: &mut DVector<f64>, limited: &mut DVector<f64>);
     /// ρ(x), J = ∂ρ/∂x, g(x) and G = ∂g/∂x (p×n).
     fn residual_and_jacobian(
@@ -231,9 +232,9 @@ impl LevenbergMarquardt {
                 Ok(model) => model,
                 Err(status) => return LmReport { status, iterations: iteration, cost },
             };
-            let mut step_norm = self.take_step(problem, x, lower, upper);
-            let mut trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
             let predicted = cost - model;
+            let (mut step_norm, mut differentiated) = self.take_step(problem, x, lower, upper, cost, predicted);
+            let mut trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
             let mut gain = (cost - trial_cost) / predicted;
             if (gain.is_nan() || gain <= 0.0)
                 && predicted > 0.0
@@ -244,13 +245,23 @@ impl LevenbergMarquardt {
                 // §14.4): the exact penalty can reject a good step because of the limited
                 // outputs' curvature (the Maratos effect); the same subproblem with their
                 // linearization re-anchored at the trial point restores them to second order.
-                step_norm = self.take_step(problem, x, lower, upper);
+                (step_norm, differentiated) = self.take_step(problem, x, lower, upper, cost, predicted);
                 trial_cost = self.merit(&self.trial_residual, &self.trial_limited);
                 gain = (cost - trial_cost) / predicted;
             }
             if predicted > 0.0 && gain > 0.0 && trial_cost.is_finite() {
                 let small_reduction = predicted <= self.settings.cost_tolerance * cost
                     && cost - trial_cost <= self.settings.cost_tolerance * cost;
+                let ends = small_reduction || self.is_short(step_norm);
+                if !differentiated {
+                    if ends {
+                        x.copy_from(&self.trial);
+                        return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost: trial_cost };
+                    }
+                    // It could have ended the solve and did not: the next iteration needs the
+                    // Jacobian there (the residual comes out the same, bit for bit).
+                    self.differentiate_trial(problem);
+                }
                 x.copy_from(&self.trial);
                 std::mem::swap(&mut self.residual, &mut self.trial_residual);
                 std::mem::swap(&mut self.jacobian, &mut self.trial_jacobian);
@@ -260,9 +271,7 @@ impl LevenbergMarquardt {
                 self.refresh_normal_equations();
                 mu *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
-                if small_reduction
-                    || step_norm <= self.settings.step_tolerance * (x.norm() + self.settings.step_tolerance)
-                {
+                if ends {
                     return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost };
                 }
             } else {
@@ -285,21 +294,36 @@ impl LevenbergMarquardt {
         LmReport { status, iterations: self.settings.max_iterations, cost }
     }
 
+    /// JᵀJ and Jᵀρ. JᵀJ is symmetric: its upper triangle's column dot products are mirrored,
+    /// each the same nalgebra dot `tr_mul_to` would take for that entry (so the same bits),
+    /// in a little over half its work.
     fn refresh_normal_equations(&mut self) {
-        self.jacobian.tr_mul_to(&self.jacobian, &mut self.normal);
+        let n = self.jacobian.ncols();
+        for a in 0..n {
+            for b in a..n {
+                let v = self.jacobian.column(a).dot(&self.jacobian.column(b));
+                self.normal[(a, b)] = v;
+                self.normal[(b, a)] = v;
+            }
+        }
         self.gradient.gemv_tr(1.0, &self.jacobian, &self.residual, 0.0);
     }
 
     /// Moves to the trial point x + δ (δ in `step`; an active box row exactly on its bound) and
-    /// evaluates it with its Jacobian (most trials are accepted, and then it is the next one).
-    /// Returns ‖δ‖ as taken.
+    /// evaluates it with its Jacobian (most trials are accepted, and then it is the next one) —
+    /// or, when accepting it could end the solve (a predicted decrease `predicted` within the
+    /// cost tolerance of Φ = `cost`, or a short step), with its residuals only: the last
+    /// accepted trial's Jacobian would never be used, and it is most of an evaluation's cost.
+    /// Returns ‖δ‖ as taken and whether the Jacobian was evaluated.
     fn take_step(
         &mut self,
         problem: &mut impl LeastSquares,
         x: &DVector<f64>,
         lower: &DVector<f64>,
         upper: &DVector<f64>,
-    ) -> f64 {
+        cost: f64,
+        predicted: f64,
+    ) -> (f64, bool) {
         for i in 0..x.len() {
             self.trial[i] = match self.at_bound[i] {
                 // An active box row of the subproblem: exactly on the bound, not one rounding off.
@@ -309,6 +333,18 @@ impl LevenbergMarquardt {
             };
             self.step[i] = self.trial[i] - x[i];
         }
+        let step_norm = self.step.norm();
+        let could_end = predicted <= self.settings.cost_tolerance * cost || self.is_short(step_norm);
+        if could_end {
+            problem.residual(&self.trial, &mut self.trial_residual, &mut self.trial_limited);
+        } else {
+            self.differentiate_trial(problem);
+        }
+        (step_norm, !could_end)
+    }
+
+    /// The trial point's residuals and Jacobians.
+    fn differentiate_trial(&mut self, problem: &mut impl LeastSquares) {
         problem.residual_and_jacobian(
             &self.trial,
             &mut self.trial_residual,
@@ -316,7 +352,12 @@ impl LevenbergMarquardt {
             &mut self.trial_limited,
             &mut self.trial_limited_jacobian,
         );
-        self.step.norm()
+    }
+
+    /// The step-length stop: ‖δ‖ ≤ tol·(‖x + δ‖ + tol), with x + δ the trial point.
+    fn is_short(&self, step_norm: f64) -> bool {
+        let tolerance = self.settings.step_tolerance;
+        step_norm <= tolerance * (self.trial.norm() + tolerance)
     }
 
     /// The second-order correction of the last step δ: the subproblem again, with each limited

@@ -12,6 +12,7 @@ use super::fallback::{Fallback, SafetyNet};
 use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, YawRateBias};
 use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
+use crate::model::state::InputVector;
 use nalgebra::DVector;
 
 /// Settings of the NMPC beyond the shared MPC ones.
@@ -41,6 +42,8 @@ pub struct Nmpc {
     decision: DVector<f64>,
     previous: DVector<f64>,
     has_previous: bool,
+    /// The inputs u_j, j < Nu, of the solved plan (3·Nu values), for the fallback chain.
+    plan: DVector<f64>,
     lower: DVector<f64>,
     upper: DVector<f64>,
     net: SafetyNet,
@@ -70,6 +73,7 @@ impl Nmpc {
             decision: DVector::zeros(n),
             previous: DVector::zeros(n),
             has_previous: false,
+            plan: DVector::zeros(n),
             lower,
             upper,
             net: SafetyNet::new(settings, model, None),
@@ -81,6 +85,12 @@ impl Nmpc {
     /// U of the last solve (absolute inputs, N, N, N·m).
     pub fn decision(&self) -> &DVector<f64> {
         &self.decision
+    }
+
+    /// The inputs u_j, j < Nu, of the last solved plan (3·Nu values, N, N, N·m): what the
+    /// fallback chain replays. With held inputs they are U; pre-stabilized, the fed-back inputs.
+    pub fn plan(&self) -> &DVector<f64> {
+        &self.plan
     }
 
     /// LM's report of the last solve.
@@ -98,12 +108,18 @@ impl Nmpc {
         (&self.lower, &self.upper)
     }
 
-    fn initial_guess(&mut self, input: &ControlInput) {
+    /// U⁰ of this tick. `carried` is the last tick's feedback at this tick's estimate,
+    /// K(ψ̂(k−1))(x̂(k) − x̂(k−1)) (zero for held inputs): the last plan applied
+    /// U_{j+1} − K(x − x̂(k−1)) along its prediction, and this tick's feedback is anchored
+    /// at x̂(k), so the shifted plan keeps its inputs with U⁰_j = U_{j+1} − carried (exact at
+    /// x̂(k), to the heading's change of K further on). Shifting U alone starts a long
+    /// pre-stabilized horizon far from its optimum (measured at N = 100: Φ⁰ ≈ 20–50× Φ*).
+    fn initial_guess(&mut self, input: &ControlInput, carried: &InputVector) {
         let n = self.decision.len();
         if self.has_previous && self.nmpc.warm_start {
             // Shift: move j of this tick starts from move j+1 of the last one.
             for i in 0..n {
-                self.decision[i] = self.previous[(i + 3).min(n - 3 + i % 3)];
+                self.decision[i] = self.previous[(i + 3).min(n - 3 + i % 3)] - carried[i % 3];
             }
         } else {
             for i in 0..n {
@@ -123,9 +139,10 @@ impl Controller for Nmpc {
             return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         let yaw_bias = self.bias.update(input);
+        let carried = self.problem.feedback_at(&input.estimate);
         self.problem.set_disturbance(&input.disturbance);
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
-        self.initial_guess(input);
+        self.initial_guess(input, &carried);
         let clock = Stopwatch::start();
         let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
         let solve_ns = clock.elapsed_ns();
@@ -139,7 +156,8 @@ impl Controller for Nmpc {
         }
         self.previous.copy_from(&self.decision);
         self.has_previous = true;
-        self.net.record_inputs(self.decision.as_slice());
+        self.problem.planned_inputs(&self.decision, self.plan.as_mut_slice());
+        self.net.record_inputs(self.plan.as_slice());
         let command = self.settings.limits.saturate(&nalgebra::Vector3::new(
             self.decision[0],
             self.decision[1],

@@ -23,7 +23,7 @@ use super::lm::LeastSquares;
 use crate::control::MpcSettings;
 use crate::model::control_model::ControlModel;
 use crate::model::process::ProcessModel;
-use crate::model::state::{InputMatrix, InputVector, PSI, R, StateVector, reference_near};
+use crate::model::state::{InputMatrix, InputVector, PSI, R, StateVector, reference_near, state_difference};
 use crate::predict::{FeedbackMatrix, PrestabilizingGain};
 use nalgebra::Matrix3;
 use nalgebra::{DMatrix, DVector};
@@ -154,6 +154,30 @@ impl TrackingResiduals {
         self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
     }
 
+    /// The pre-stabilizing feedback K(ψ̂)(x − x̂) of the tick set last, heading difference
+    /// wrapped (zero when the inputs are held).
+    pub fn feedback_at(&self, x: &StateVector) -> InputVector {
+        if self.feedback.is_none() {
+            return InputVector::zeros();
+        }
+        self.gain * state_difference(x, &self.estimate)
+    }
+
+    /// The inputs u_j, j < Nu, that the prediction applies under `u` (3·Nu values, N, N, N·m,
+    /// into `out`): U's blocks when they are held; pre-stabilized, the fed-back and saturated
+    /// inputs of the rollout's first Nu steps — the plan a fallback replays.
+    pub fn planned_inputs(&self, u: &DVector<f64>, out: &mut [f64]) {
+        let s = &self.settings;
+        let mut x = self.estimate;
+        for j in 0..s.horizon.control {
+            let uj = if self.feedback.is_some() { self.fed_back(u, j, &x).0 } else { self.input(u, j) };
+            out[3 * j..3 * j + 3].copy_from_slice(uj.as_slice());
+            if self.feedback.is_some() && j + 1 < s.horizon.control {
+                x = self.model.step(&x, &uj, s.ts, s.substeps);
+            }
+        }
+    }
+
     /// True if x is beyond what the model can reach (see `divergence`).
     fn diverged(&self, x: &StateVector) -> bool {
         let norm = self.model.kinetic_norm(x);
@@ -232,8 +256,8 @@ impl TrackingResiduals {
         }
         let s = self.settings;
         let nu = s.horizon.control;
-        jac.fill(0.0);
-        gj.fill(0.0);
+        jac.as_mut_slice().fill(0.0); // a memset: nalgebra's fill walks a strided iterator
+        gj.as_mut_slice().fill(0.0);
         for t in self.tangents.iter_mut() {
             t.fill(0.0);
         }
@@ -279,8 +303,8 @@ impl TrackingResiduals {
     ) {
         let s = self.settings;
         let nu = s.horizon.control;
-        jac.fill(0.0);
-        gj.fill(0.0);
+        jac.as_mut_slice().fill(0.0); // a memset: nalgebra's fill walks a strided iterator
+        gj.as_mut_slice().fill(0.0);
         for t in self.tangents.iter_mut() {
             t.fill(0.0);
         }

@@ -491,7 +491,7 @@ impl ActiveSetSolver {
 
     /// w = M̂_Aᵀλ, z = z₀ + L⁻ᵀw and E z; returns (‖z‖_W, ‖z₀‖_W).
     fn primal_point(&mut self) -> (f64, f64) {
-        self.w.fill(0.0);
+        self.w.as_mut_slice().fill(0.0);
         for (p, &i) in self.active.iter().enumerate() {
             let l = self.lambda[p];
             for (wj, mj) in self.w.iter_mut().zip(self.normalized.column(i).iter()) {

@@ -91,8 +91,8 @@ impl DenseQp {
         let (n, m) = (self.variables(), self.rows());
         let slacks = self.soft_rows();
         debug_assert_eq!((out.variables(), out.rows()), (n + slacks, m + 2 * slacks));
-        out.w.fill(0.0);
-        out.e.fill(0.0);
+        out.w.as_mut_slice().fill(0.0);
+        out.e.as_mut_slice().fill(0.0);
         out.w.view_mut((0, 0), (n, n)).copy_from(&self.w);
         out.c.rows_mut(0, n).copy_from(&self.c);
         out.soft.fill(None);

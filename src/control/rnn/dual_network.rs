@@ -277,7 +277,7 @@ impl DualNetwork {
         let n = qp.variables();
         let k = self.factor.dense_block();
         let l = self.factor.matrix();
-        self.gram.fill(0.0);
+        self.gram.as_mut_slice().fill(0.0);
         for i in 0..qp.rows() {
             let (cols, vals) = self.rows.row(i);
             // Leading part: L₁⁻¹ E_i[..k]; tail entries: E_ij / √D_j.

@@ -75,8 +75,8 @@ impl QpLayout {
         let moves = 3 * nu;
         let h = problem.hessian();
         let g = problem.gradient();
-        qp.w.fill(0.0);
-        qp.e.fill(0.0);
+        qp.w.as_mut_slice().fill(0.0);
+        qp.e.as_mut_slice().fill(0.0);
         qp.soft.fill(None);
         for r in 0..moves {
             for c in 0..moves {
