@@ -107,7 +107,7 @@ fn analytic_jacobian_matches_forward_differences() {
 }
 
 #[test]
-fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit() {
+fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit_and_j_is_written_whole() {
     // LM evaluates a trial that may end the solve by its residuals alone, and decides with them
     // exactly as with those of a full evaluation: the two must be the same bits, for the held
     // and the pre-stabilized rollouts, with and without an estimated disturbance.
@@ -133,6 +133,17 @@ fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit() {
                 let (mut jac, mut gj) = (DMatrix::zeros(m, d), DMatrix::zeros(k, d));
                 problem.residual_and_jacobian(&u, &mut r_full, &mut jac, &mut g_full, &mut gj);
                 problem.residual(&u, &mut r_alone, &mut g_alone);
+                // The rollout writes only J's structurally nonzero entries and clears the rest:
+                // into matrices full of NaN it must give the same J.
+                let (mut jac_dirty, mut gj_dirty) =
+                    (DMatrix::from_element(m, d, f64::NAN), DMatrix::from_element(k, d, f64::NAN));
+                let mut r_dirty = DVector::zeros(m);
+                problem.residual_and_jacobian(&u, &mut r_dirty, &mut jac_dirty, &mut g_alone.clone(), &mut gj_dirty);
+                assert_eq!(
+                    (&jac_dirty, &gj_dirty),
+                    (&jac, &gj),
+                    "N {n} Nu {nu} disturbed {disturbed}: J into a dirty matrix"
+                );
                 let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&r_full), bits(&r_alone), "N {n} Nu {nu} disturbed {disturbed}: ρ");
                 assert_eq!(bits(&g_full), bits(&g_alone), "N {n} Nu {nu} disturbed {disturbed}: g");

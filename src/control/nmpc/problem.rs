@@ -230,6 +230,23 @@ impl TrackingResiduals {
         }
     }
 
+    /// Zeroes the Jacobian entries the analytic rollout does not write: the tracking and
+    /// limited rows of the steps before a block acts (steps i < l for block l) and the rate
+    /// rows. Per column they are contiguous runs (column-major), a few percent of J at long
+    /// horizons — clearing all of J each evaluation cost 7 % of NMPC's instructions at N = 100.
+    fn zero_unwritten(&self, jac: &mut DMatrix<f64>, gj: &mut DMatrix<f64>) {
+        let (m, p) = (jac.nrows(), gj.nrows());
+        let base = 6 * self.settings.horizon.prediction;
+        let jac = jac.as_mut_slice();
+        let gj = gj.as_mut_slice();
+        for col in 0..3 * self.settings.horizon.control {
+            let block = col / 3;
+            jac[col * m..col * m + 6 * block].fill(0.0);
+            jac[col * m + base..(col + 1) * m].fill(0.0);
+            gj[col * p..col * p + block].fill(0.0);
+        }
+    }
+
     fn write_rate_rows(&self, u: &DVector<f64>, r: &mut DVector<f64>) {
         let base = 6 * self.settings.horizon.prediction;
         let fed_back = self.feedback.is_some();
@@ -256,8 +273,7 @@ impl TrackingResiduals {
         }
         let s = self.settings;
         let nu = s.horizon.control;
-        jac.as_mut_slice().fill(0.0); // a memset: nalgebra's fill walks a strided iterator
-        gj.as_mut_slice().fill(0.0);
+        self.zero_unwritten(jac, gj);
         for t in self.tangents.iter_mut() {
             t.fill(0.0);
         }
@@ -303,8 +319,7 @@ impl TrackingResiduals {
     ) {
         let s = self.settings;
         let nu = s.horizon.control;
-        jac.as_mut_slice().fill(0.0); // a memset: nalgebra's fill walks a strided iterator
-        gj.as_mut_slice().fill(0.0);
+        self.zero_unwritten(jac, gj);
         for t in self.tangents.iter_mut() {
             t.fill(0.0);
         }
