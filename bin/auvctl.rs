@@ -2,7 +2,7 @@
 #![forbid(unsafe_code)]
 
 use anyhow::Context;
-use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, exit_of, init_logging};
+use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, WaitArg, exit_of, init_logging};
 use auvmpc::control::Scheme;
 use auvmpc::experiment::ExperimentOptions;
 use auvmpc::experiment::shard::Shard;
@@ -119,7 +119,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed: args.common.seed,
                 out: args.common.out.clone(),
                 clock: args.clock.clock(loaded.config.scenario.ts)?,
-                waiting: if args.busy_poll { Waiting::Spin } else { Waiting::Block },
+                waiting: Waiting::from(args.wait),
                 standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
                 swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
                 wait_for_readers: args.wait_for_readers,
@@ -559,10 +559,12 @@ struct RunArgs {
     /// Use the no-op controller (answers u(k−1) at once) to measure the transport alone.
     #[arg(long)]
     noop_controller: bool,
-    /// Make every process poll instead of sleeping on its WaitSet (transport benchmarks
-    /// only: each process then burns a core).
-    #[arg(long)]
-    busy_poll: bool,
+    /// How every process of the loop waits for its inputs: `block` sleeps on the WaitSet (a
+    /// ~40 µs wake-up per hop on a VM), `spin` polls without sleeping (benchmarks only: a core
+    /// per process), `adaptive` sleeps until shortly before each input is due, spins for at
+    /// most a few hundred µs around it, then blocks. See the README's "The pipeline".
+    #[arg(long, value_enum, default_value_t = WaitArg::Adaptive)]
+    wait: WaitArg,
     /// Also start a standby controller with the loop: SCHEME:ID (repeatable).
     #[arg(long, value_name = "SCHEME:ID")]
     standby: Vec<StandbySpec>,

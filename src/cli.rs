@@ -60,6 +60,27 @@ pub enum ClockArg {
     Realtime,
 }
 
+/// How the loop's processes wait for their inputs (`--wait`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum WaitArg {
+    /// Sleep on the WaitSet until the input comes (no CPU while idle; a wake-up per hop).
+    Block,
+    /// Poll without ever sleeping (transport benchmarks only: each process burns a core).
+    Spin,
+    /// Sleep until shortly before each input is due, spin briefly around it, then block.
+    Adaptive,
+}
+
+impl From<WaitArg> for crate::ipc::Waiting {
+    fn from(w: WaitArg) -> Self {
+        match w {
+            WaitArg::Block => Self::Block,
+            WaitArg::Spin => Self::Spin,
+            WaitArg::Adaptive => Self::Adaptive,
+        }
+    }
+}
+
 /// The plant's clock flags.
 #[derive(Debug, Clone, Args)]
 pub struct ClockArgs {

@@ -42,4 +42,10 @@ impl Stopwatch {
     pub fn elapsed_ns(&self) -> u64 {
         u64::try_from(self.0.elapsed().as_nanos()).unwrap_or(u64::MAX)
     }
+
+    /// The instant it started.
+    #[inline]
+    pub fn started(&self) -> Instant {
+        self.0
+    }
 }

@@ -208,7 +208,7 @@ pub struct RunPlan {
     pub run_dir: PathBuf,
     /// The estimator (the chapter's pairing already resolved).
     pub filter: Filter,
-    /// How every process waits: blocking (the default) or spinning (transport benchmarks).
+    /// How every process waits (`--wait`).
     pub waiting: Waiting,
     /// Outside readers to wait for before tick 0 (`--wait-for-readers`).
     pub wait_for_readers: usize,
@@ -506,7 +506,7 @@ impl RunSpec {
             seed: self.seed,
             out: out.to_path_buf(),
             clock: Clock::LOCKSTEP,
-            waiting: Waiting::Block,
+            waiting: Waiting::default(),
             standbys: Vec::new(),
             swaps: Vec::new(),
             wait_for_readers: 0,
@@ -632,6 +632,13 @@ mod tests {
         assert_eq!(RunPlan::read(&path).unwrap(), plan);
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.contains("deadline_ns = 100000001"), "exact durations:\n{text}");
+        for waiting in [Waiting::Block, Waiting::Spin, Waiting::Adaptive] {
+            let plan = RunPlan::new(&Config::default(), &RunRequest { waiting, ..request() }).unwrap();
+            plan.write(&path).unwrap();
+            assert_eq!(RunPlan::read(&path).unwrap().waiting, waiting);
+            let text = std::fs::read_to_string(&path).unwrap();
+            assert!(text.contains(&format!("waiting = \"{}\"", waiting.name())), "{text}");
+        }
     }
 
     #[test]
@@ -644,6 +651,7 @@ mod tests {
             ("seed = 7", "seed = 7\nseeed = 8", "unknown field `seeed`"),
             ("kind = \"lmpc\"", "kind = \"pid\"", "unknown controller `pid`"),
             ("max_misses = 5", "max_misses = 5\njitter_ns = 3", "unknown field `jitter_ns`"),
+            ("waiting = \"block\"", "waiting = \"busy_poll\"", "unknown variant `busy_poll`"),
         ] {
             let text = plan.to_toml().replacen(from, to, 1);
             std::fs::write(&path, text).unwrap();

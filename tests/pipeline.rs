@@ -71,6 +71,32 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
     }
 }
 
+/// Every `--wait` mode moves the same samples: a lockstep loop in each is byte-identical to
+/// `auvctl sim`, and each process logs how often its input missed the spin window.
+#[test]
+fn every_wait_mode_runs_a_lockstep_loop_byte_identical_to_the_in_process_loop() {
+    let tmp = Leftovers::guard();
+    let sim = tmp.path().join("sim");
+    let ticks = ["--set", "scenario.ticks=300"];
+    let out =
+        run_auvctl(&[&["sim", "--scheme", "nmpc", "--seed", "5", "--out", sim.to_str().unwrap()], &ticks[..]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let reference = fs::read(sim.join("trajectory.csv")).unwrap();
+    for mode in ["block", "spin", "adaptive"] {
+        let run = tmp.path().join(mode);
+        let args = ["run", "--scheme", "nmpc", "--seed", "5", "--wait", mode, "--out", run.to_str().unwrap()];
+        let out = run_auvctl(&[&args[..], &ticks[..]].concat());
+        assert!(out.status.success(), "{mode}: {}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(reference, fs::read(run.join("trajectory.csv")).unwrap(), "--wait {mode}");
+        let plan = fs::read_to_string(run.join("plan.toml")).unwrap();
+        assert!(plan.contains(&format!("waiting = \"{mode}\"")), "{mode}: the mode travels in the plan");
+        for log in ["auv-plant", "auv-estimator", "auv-controller-1"] {
+            let text = fs::read_to_string(run.join("logs").join(format!("{log}.log"))).unwrap();
+            assert!(text.contains("spin_fallbacks="), "{mode} {log}: {text}");
+        }
+    }
+}
+
 #[test]
 fn latency_files_decode_and_agree_with_the_summary() {
     let tmp = Leftovers::guard();
@@ -386,6 +412,20 @@ fn wrong_arguments_exit_2_with_clap_errors() {
     ] {
         let out = Process::new(bin(program)).args(&args).output().unwrap();
         assert_eq!(out.status.code(), Some(2), "{program} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    // `--wait` takes one of its three modes, and `--busy-poll` is gone (`--wait spin`).
+    for (args, words) in [
+        (
+            vec!["run", "--scheme", "rnn", "--out", &dir, "--wait", "sometimes"],
+            "[possible values: block, spin, adaptive]",
+        ),
+        (vec!["run", "--scheme", "rnn", "--out", &dir, "--wait"], "a value is required for '--wait <WAIT>'"),
+        (vec!["run", "--scheme", "rnn", "--out", &dir, "--busy-poll"], "unexpected argument '--busy-poll'"),
+    ] {
+        let out = run_auvctl(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(words), "{args:?}: {err}");
     }
     for args in [
         vec!["run", "--scheme", "rnn"],

@@ -2,7 +2,8 @@
 //!
 //! Every topic is a publish-subscribe service plus an event service of the same name: the
 //! publisher sends, then notifies; consumers block on a WaitSet attached to the listener and
-//! drain the subscriber (no busy polling). All QoS values live here, so every process opens
+//! drain the subscriber; an adaptive waiter also polls the subscriber around an input's due
+//! instant (`waiting::Pace`). All QoS values live here, so every process opens
 //! every service with the same settings (iceoryx2 treats an opener's QoS as minimum
 //! requirements, and a mismatch is an error).
 
@@ -223,6 +224,17 @@ where
             f(*sample.user_header(), *sample);
         }
         Ok(())
+    }
+}
+
+impl<T, H> super::waiting::Pending for Inbox<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    fn pending(&self) -> bool {
+        // A failed connection is "pending" too: the drain that follows reports it.
+        self.subscriber.has_samples().unwrap_or(true)
     }
 }
 

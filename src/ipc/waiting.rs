@@ -16,26 +16,220 @@ use std::time::{Duration, Instant};
 /// `epoll_wait` call (and so interrupts nothing) is seen within this.
 pub const MAX_SLICE: Duration = Duration::from_millis(100);
 
-/// How a process waits for its next sample.
+/// How a process waits for its next sample (`--wait`; it travels in the run plan).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Waiting {
-    /// Sleep on the WaitSet until a listener fires (the default; no CPU while idle).
-    #[default]
+    /// Sleep on the WaitSet until a listener fires: no CPU while idle, one wake-up (~40 µs on
+    /// this VM) per hop.
     Block,
-    /// Poll without sleeping (transport benchmarks only: each process burns a core).
+    /// Poll without sleeping (transport benchmarks only: each process burns a core, and three
+    /// on two cores fight over them).
     Spin,
+    /// Sleep until shortly before the next input is due, spin around its arrival for a
+    /// bounded time ([`SpinWindow`]), then block: [`Pace`] decides (the default: see the
+    /// README's "The pipeline").
+    #[default]
+    Adaptive,
 }
 
 impl Waiting {
-    /// The timeout to give the WaitSet: `timeout` when blocking, zero when spinning.
-    pub fn timeout(self, timeout: Duration) -> Duration {
+    /// Its name on the command line and in the plan.
+    pub fn name(self) -> &'static str {
         match self {
-            Waiting::Block => timeout,
-            Waiting::Spin => Duration::ZERO,
+            Waiting::Block => "block",
+            Waiting::Spin => "spin",
+            Waiting::Adaptive => "adaptive",
         }
     }
 }
+
+/// Where an adaptive waiter spins, relative to the instant its input is due.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SpinWindow {
+    /// Spinning starts this long before the input is due: it covers how late a sleep ends
+    /// (timer slack and wake-up, ~60–100 µs here) and how early a sample can come.
+    pub lead: Duration,
+    /// Spinning stops this long after the input was due, and the waiter blocks: the most CPU
+    /// one late input costs.
+    pub budget: Duration,
+}
+
+/// The window every stage uses: 150 µs before the input is due to 300 µs after.
+pub const SPIN_WINDOW: SpinWindow = SpinWindow { lead: Duration::from_micros(150), budget: Duration::from_micros(300) };
+
+/// Gaps shorter than this before the spin window are slept precisely (a plain sleep), longer
+/// ones on the WaitSet, whose timeouts have epoll's 1 ms granularity.
+const PRECISE_SLEEP: Duration = Duration::from_millis(2);
+
+/// The longest stretch of spinning [`Waiting::Spin`] does before it looks at its deadline
+/// and the stop flags again.
+const SPIN_SLICE: Duration = Duration::from_millis(1);
+
+/// What a waiter does next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    /// Block on the WaitSet for at most this long (an input wakes it).
+    Block(Duration),
+    /// Sleep this long without watching the inputs: the spin window is near.
+    Sleep(Duration),
+    /// Poll the inputs for at most this long.
+    Spin(Duration),
+}
+
+/// The adaptive waiter's state machine: when the next input is due and what to do until it
+/// comes. Pure (the caller passes the clock), so its rules are tested without timing.
+///
+/// * Nothing expected: block.
+/// * More than the window's lead before the input is due: sleep until the lead starts (on the
+///   WaitSet if the gap is long, so an early input still wakes it).
+/// * From the lead until the budget after the due instant: spin.
+/// * Past the budget: give up on this input (counted in [`Pace::fallbacks`]) and block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Pace {
+    mode: Waiting,
+    window: SpinWindow,
+    due: Option<Instant>,
+    fallbacks: u64,
+}
+
+impl Pace {
+    /// A waiter in `mode` with `window`, expecting nothing yet.
+    pub fn new(mode: Waiting, window: SpinWindow) -> Self {
+        Self { mode, window, due: None, fallbacks: 0 }
+    }
+
+    /// The next input is due at `at`.
+    pub fn expect(&mut self, at: Instant) {
+        self.due = Some(at);
+    }
+
+    /// The input came: nothing is expected until the next [`Pace::expect`].
+    pub fn arrived(&mut self) {
+        self.due = None;
+    }
+
+    /// Inputs that did not come within the spin window, after which the waiter blocked.
+    pub fn fallbacks(&self) -> u64 {
+        self.fallbacks
+    }
+
+    /// What to do at `now`, with `timeout` left of the caller's wait.
+    pub fn next(&mut self, now: Instant, timeout: Duration) -> Action {
+        match self.mode {
+            Waiting::Block => Action::Block(timeout),
+            Waiting::Spin => Action::Spin(timeout.min(SPIN_SLICE)),
+            Waiting::Adaptive => self.adaptive(now, timeout),
+        }
+    }
+
+    fn adaptive(&mut self, now: Instant, timeout: Duration) -> Action {
+        let Some(due) = self.due else { return Action::Block(timeout) };
+        let start = due.checked_sub(self.window.lead).unwrap_or(due);
+        let end = due + self.window.budget;
+        if now < start {
+            let gap = start - now;
+            return if gap > timeout {
+                Action::Block(timeout)
+            } else if gap >= PRECISE_SLEEP {
+                // epoll rounds to whole milliseconds: wake a millisecond early at most.
+                Action::Block(gap - Duration::from_millis(1))
+            } else {
+                Action::Sleep(gap)
+            };
+        }
+        if now < end {
+            return Action::Spin((end - now).min(timeout));
+        }
+        self.fallbacks += 1;
+        self.due = None;
+        Action::Block(timeout)
+    }
+}
+
+/// An input a spinning waiter polls: true if a sample is waiting (or the port failed, which
+/// its drain then reports).
+pub trait Pending {
+    /// A sample is waiting.
+    fn pending(&self) -> bool;
+}
+
+/// Waits on a WaitSet the way [`Pace`] says.
+pub struct Waiter<'w> {
+    waitset: &'w WaitSet<ipc::Service>,
+    pace: Pace,
+}
+
+impl<'w> Waiter<'w> {
+    /// A waiter on `waitset` (its listeners attached already) in `mode`.
+    pub fn new(waitset: &'w WaitSet<ipc::Service>, mode: Waiting) -> Self {
+        Self { waitset, pace: Pace::new(mode, SPIN_WINDOW) }
+    }
+
+    /// The next input is due at `at` (see [`Pace::expect`]).
+    pub fn expect(&mut self, at: Instant) {
+        self.pace.expect(at);
+    }
+
+    /// The input came (see [`Pace::arrived`]).
+    pub fn arrived(&mut self) {
+        self.pace.arrived();
+    }
+
+    /// Inputs that did not come within the spin window.
+    pub fn fallbacks(&self) -> u64 {
+        self.pace.fallbacks()
+    }
+
+    /// Waits at most `timeout` (capped at [`MAX_SLICE`]) until one of `inputs` has a sample;
+    /// the caller drains its inboxes either way. `inputs` are the inboxes whose listeners are
+    /// attached to the WaitSet.
+    pub fn wait(&mut self, timeout: Duration, inputs: &[&dyn Pending]) -> Result<Woke, IpcError> {
+        let until = crate::clock::now() + timeout.min(MAX_SLICE);
+        loop {
+            if stop_requested() == Woke::Terminate {
+                return Ok(Woke::Terminate);
+            }
+            let now = crate::clock::now();
+            if now >= until {
+                return Ok(Woke::Events);
+            }
+            match self.pace.next(now, until - now) {
+                Action::Block(d) => return wait(self.waitset, d),
+                Action::Sleep(d) => std::thread::sleep(d),
+                Action::Spin(d) => {
+                    if spin(now + d, inputs) {
+                        return Ok(stop_requested());
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Polls `inputs` until one has a sample (true), a stop is requested (true) or `until`
+/// passes (false).
+fn spin(until: Instant, inputs: &[&dyn Pending]) -> bool {
+    loop {
+        if inputs.iter().any(|i| i.pending()) || crate::signals::termination().is_some() {
+            return true;
+        }
+        if crate::clock::now() >= until {
+            return false;
+        }
+        for _ in 0..SPINS_PER_POLL {
+            std::hint::spin_loop();
+        }
+        // Three processes share two cores: a spinner that holds its core while the stage it
+        // waits for is runnable on it would delay its own input (up to a time slice). Yielding
+        // hands the core over at once, and costs one cheap syscall when nobody else wants it.
+        std::thread::yield_now();
+    }
+}
+
+/// `spin_loop` hints between two polls of the inputs (a poll reads shared memory; the hints
+/// keep a spinning core from hammering it), before the yield.
+const SPINS_PER_POLL: u32 = 16;
 
 /// What a bounded wait ended with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -144,6 +338,97 @@ impl RunningTimeout {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const W: SpinWindow = SPIN_WINDOW;
+    const LONG: Duration = Duration::from_millis(500);
+
+    fn us(n: u64) -> Duration {
+        Duration::from_micros(n)
+    }
+
+    #[test]
+    fn block_and_spin_ignore_when_the_input_is_due() {
+        let t0 = Instant::now();
+        for due in [None, Some(t0), Some(t0 + Duration::from_millis(20))] {
+            let mut block = Pace::new(Waiting::Block, W);
+            let mut spin = Pace::new(Waiting::Spin, W);
+            if let Some(at) = due {
+                block.expect(at);
+                spin.expect(at);
+            }
+            assert_eq!(block.next(t0, LONG), Action::Block(LONG));
+            // Spinning forever, in slices that let the caller look at its stop flags.
+            assert_eq!(spin.next(t0, LONG), Action::Spin(SPIN_SLICE));
+            assert_eq!(spin.next(t0, us(10)), Action::Spin(us(10)));
+        }
+    }
+
+    #[test]
+    fn adaptive_sleeps_until_the_lead_spins_through_the_budget_then_blocks() {
+        let t0 = Instant::now();
+        let due = t0 + Duration::from_millis(20);
+        let mut pace = Pace::new(Waiting::Adaptive, W);
+        // Nothing expected: block for the whole timeout.
+        assert_eq!(pace.next(t0, LONG), Action::Block(LONG));
+        pace.expect(due);
+        // Far from the window: on the WaitSet, waking 1 ms before the lead (epoll's grain).
+        let gap = Duration::from_millis(20) - W.lead;
+        assert_eq!(pace.next(t0, LONG), Action::Block(gap - Duration::from_millis(1)));
+        // A shorter timeout than the gap wins.
+        assert_eq!(pace.next(t0, us(100)), Action::Block(us(100)));
+        // Close to the window: a precise sleep to the lead.
+        let near = due - W.lead - us(700);
+        assert_eq!(pace.next(near, LONG), Action::Sleep(us(700)));
+        // In the window: spin until the budget after the due instant is used up.
+        assert_eq!(pace.next(due - W.lead, LONG), Action::Spin(W.lead + W.budget));
+        assert_eq!(pace.next(due, LONG), Action::Spin(W.budget));
+        assert_eq!(pace.next(due, us(5)), Action::Spin(us(5)));
+        assert_eq!(pace.fallbacks(), 0);
+        // Past it: one fallback, then blocking until something is expected again.
+        assert_eq!(pace.next(due + W.budget, LONG), Action::Block(LONG));
+        assert_eq!(pace.fallbacks(), 1);
+        assert_eq!(pace.next(due, LONG), Action::Block(LONG));
+        assert_eq!(pace.fallbacks(), 1);
+    }
+
+    #[test]
+    fn an_input_that_came_stops_the_spinning() {
+        let t0 = Instant::now();
+        let mut pace = Pace::new(Waiting::Adaptive, W);
+        pace.expect(t0);
+        assert!(matches!(pace.next(t0, LONG), Action::Spin(_)));
+        pace.arrived();
+        assert_eq!(pace.next(t0, LONG), Action::Block(LONG));
+        assert_eq!(pace.fallbacks(), 0);
+    }
+
+    /// Follows the actions on a simulated clock for an input that never comes: the time spent
+    /// spinning adds up to the window and no more, and the waiter then blocks for good.
+    #[test]
+    fn an_input_that_never_comes_costs_one_window_of_spinning() {
+        let t0 = Instant::now();
+        let mut pace = Pace::new(Waiting::Adaptive, W);
+        pace.expect(t0 + Duration::from_millis(5));
+        let (mut now, mut spun, mut blocks) = (t0, Duration::ZERO, 0);
+        for _ in 0..1000 {
+            match pace.next(now, Duration::from_millis(100)) {
+                Action::Spin(d) => {
+                    // A spin polls until its time is up; here in steps of at most 7 µs.
+                    let step = d.min(us(7));
+                    spun += step;
+                    now += step;
+                }
+                Action::Sleep(d) => now += d,
+                Action::Block(d) => {
+                    blocks += 1;
+                    now += d;
+                }
+            }
+        }
+        assert_eq!(spun, W.lead + W.budget);
+        assert_eq!(pace.fallbacks(), 1);
+        assert!(blocks > 900, "{blocks}");
+    }
 
     #[test]
     fn a_running_timeout_does_not_count_a_pause() {

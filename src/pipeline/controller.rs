@@ -6,7 +6,7 @@ use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::control::fallback::status_code;
 use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, SolveStatus};
-use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::waiting::{Waiter, attach, new_waitset};
 use crate::ipc::{Command, CommandHeader, Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Supervisor};
 use crate::model::{InputVector, StateVector};
 use crate::plan::{ControllerKind, RunPlan};
@@ -129,11 +129,12 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
     if start.linked {
         role.status.mark_linked();
     }
+    let mut waiter = Waiter::new(&waitset, plan.waiting);
     role.status.phase(NodeStatus::READY)?;
 
     let reason = loop {
         // Wait; follow the supervisor; keep the newest valid estimate; answer it.
-        let woke = wait(&waitset, plan.waiting.timeout(Duration::from_millis(500)))?;
+        let woke = waiter.wait(Duration::from_millis(500), &[&estimates, &supervisor])?;
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
@@ -157,6 +158,7 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
         let dump = crate::signals::take_dump_request();
         if let Some((estimate, received)) = pending.take() {
             answering.answer(&estimate, received)?;
+            waiter.expect(super::next_input_due(&plan.clock, received.started()));
         }
         answering.roll(dump).map_err(role.latency_error())?;
         let p99 = answering.compute.total().value_at_quantile(0.99);
@@ -164,7 +166,12 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
         role.status.progress(answering.last_tick.unwrap_or(0), report.skipped, report.rejected, p99)?;
     };
     let report = answering.report;
-    tracing::info!("exiting after {} commands (last tick {:?}): {reason}", report.answered, answering.last_tick);
+    tracing::info!(
+        spin_fallbacks = waiter.fallbacks(),
+        "exiting after {} commands (last tick {:?}): {reason}",
+        report.answered,
+        answering.last_tick
+    );
     answering.roll(true).map_err(role.latency_error())?;
     role.status.phase(NodeStatus::FINISHED)?;
     Ok(report)

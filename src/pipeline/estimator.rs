@@ -4,7 +4,7 @@
 use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::estimate::{EstimateDiverged, check_estimate};
-use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::waiting::{Waiter, attach, new_waitset};
 use crate::ipc::{Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Supervisor};
 use crate::plan::RunPlan;
 use crate::record::latency::LatencyRecorder;
@@ -99,13 +99,14 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         next_tick: 0,
         report: EstimatorReport::default(),
     };
+    let mut waiter = Waiter::new(&waitset, plan.waiting);
     role.status.phase(NodeStatus::READY)?;
 
     let mut stop = false;
     let reason = loop {
         // Wait; follow the supervisor; take the states that came; keep the files and the
         // heartbeat up to date.
-        let woke = wait(&waitset, plan.waiting.timeout(Duration::from_millis(500)))?;
+        let woke = waiter.wait(Duration::from_millis(500), &[&states, &supervisor])?;
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
@@ -113,11 +114,16 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         supervisor
             .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         let mut outcome = Ok(Outcome::Continue);
+        let mut arrived = None;
         states.drain(|_, s: PlantState| {
+            arrived.get_or_insert_with(crate::clock::now);
             if matches!(outcome, Ok(Outcome::Continue)) {
                 outcome = filtering.on_state(&s);
             }
         })?;
+        if let Some(at) = arrived {
+            waiter.expect(super::next_input_due(&plan.clock, at));
+        }
         match outcome? {
             Outcome::Continue => {}
             Outcome::Finished => break "the plant's last state".to_owned(),
@@ -139,7 +145,11 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         let report = filtering.report;
         role.status.progress(filtering.next_tick.saturating_sub(1), report.skipped, report.rejected, p99)?;
     };
-    tracing::info!("exiting after tick {}: {reason}", filtering.next_tick.saturating_sub(1));
+    tracing::info!(
+        spin_fallbacks = waiter.fallbacks(),
+        "exiting after tick {}: {reason}",
+        filtering.next_tick.saturating_sub(1)
+    );
     filtering.step_time.flush().map_err(role.latency_error())?;
     role.status.phase(NodeStatus::FINISHED)?;
     Ok(filtering.report)

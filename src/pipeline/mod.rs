@@ -250,6 +250,17 @@ pub(crate) fn interruption(woke: crate::ipc::Woke, parent: &ParentWatch) -> Opti
     }
 }
 
+/// When a stage's next input is due, given that its last one came at `arrived` and it has
+/// just answered it: one period later on the realtime clock (the plant publishes x(k) on its
+/// schedule and every stage follows within microseconds); at once in lockstep, where the
+/// next input is the loop's answer to this stage's output.
+pub(crate) fn next_input_due(clock: &crate::plan::Clock, arrived: std::time::Instant) -> std::time::Instant {
+    match *clock {
+        crate::plan::Clock::Realtime { period, .. } => arrived + period,
+        crate::plan::Clock::Lockstep { .. } => crate::clock::now(),
+    }
+}
+
 /// Publishes this process's [`NodeStatus`] on changes and at least once per second.
 pub struct StatusReporter {
     outbox: Outbox<NodeStatus>,

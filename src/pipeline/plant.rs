@@ -4,7 +4,7 @@
 use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption};
 use crate::control::fallback::decode_status;
 use crate::control::{Fallback, SolveStatus};
-use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
+use crate::ipc::waiting::{Waiter, attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
     Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Rejection,
     RunningTimeout, Services, Supervisor, SwitchEvent,
@@ -393,7 +393,8 @@ struct Decided {
 struct PlantLoop<'a> {
     options: &'a RunPlan,
     ports: &'a Ports,
-    waitset: &'a WaitSet<ipc::Service>,
+    /// Waits for the commands: due as soon as x(k) is published.
+    waiter: Waiter<'a>,
     role: Role,
     selection: Selection,
     vehicle: VehicleSimulator,
@@ -525,6 +526,7 @@ impl PlantLoop<'_> {
         published: Instant,
     ) -> Result<(Option<u64>, Option<String>), PipelineError> {
         self.received.clear();
+        self.waiter.expect(published);
         let mut stop = None;
         loop {
             let in_time = !deadline.remaining().is_zero();
@@ -536,13 +538,14 @@ impl PlantLoop<'_> {
                 self.record_switch(since, from, to, reason)?;
             }
             if self.received.iter().any(|(id, _)| *id == self.selection.active()) {
+                self.waiter.arrived();
                 return Ok((Some(elapsed_ns(published)), stop));
             }
             let left = deadline.remaining();
             if stop.is_some() || left.is_zero() {
                 return Ok((None, stop));
             }
-            let woke = wait(self.waitset, self.options.waiting.timeout(left))?;
+            let woke = self.waiter.wait(left, &[&self.ports.commands, &self.ports.supervisor])?;
             if let Some(why) = interruption(woke, &self.role.parent) {
                 return Ok((None, Some(why)));
             }
@@ -744,7 +747,7 @@ pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
     let mut plant = PlantLoop {
         options: plan,
         ports: &ports,
-        waitset: &waitset,
+        waiter: Waiter::new(&waitset, plan.waiting),
         role,
         selection: Selection::new(&orders, &planned_swaps(plan))
             .with_fallback_failover(plan.config.mpc.failover_after_fallbacks),
@@ -766,7 +769,12 @@ pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
         ),
         ControlFlow::Break(Stop::Diverged(d)) => (PlantOutcome::Diverged(d), Err(PipelineError::Diverged(d))),
     };
-    tracing::info!("exiting after {} ticks: {}", plant.report.ticks, outcome.describe());
+    tracing::info!(
+        spin_fallbacks = plant.waiter.fallbacks(),
+        "exiting after {} ticks: {}",
+        plant.report.ticks,
+        outcome.describe()
+    );
     plant.finish(outcome)?;
     plant.role.status.phase(if result.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
     result.map(|()| plant.report.clone())
