@@ -1,33 +1,75 @@
 #!/usr/bin/env bash
-# Pipeline benchmarks (the numbers in the README's "Performance" section):
-#   1. transport: plant → estimator → no-op controller → plant, lockstep, 10 000 ticks, with
-#      blocking wake-ups and with busy polling;
-#   2. load: realtime at a 1 ms period for 10 000 ticks per scheme (misses);
-#   3. misses per 1 000 realtime ticks for periods from 20 ms down to 0.5 ms, beside the
+# Pipeline benchmarks (the numbers in the README's "Performance" section), from one run:
+#   1. transport: plant → estimator → no-op controller → plant, lockstep, 5 000 ticks, for each
+#      --wait mode (block, spin, adaptive): loop latency p50/p99/p99.9 and the CPU each process
+#      used per second of wall time;
+#   2. the same no-op loop on the realtime clock at the chapter's 200 ms tick (misses must be 0)
+#      and at 20 ms, for each mode;
+#   3. lockstep tick cost: `auvctl run` against `auvctl sim`, 5 000 ticks, every scheme at the
+#      default N9/Nu1, as a ratio of wall times (default --wait);
+#   4. load: realtime at a 1 ms period for 10 000 ticks per scheme (misses);
+#   5. misses per 1 000 realtime ticks for periods from 20 ms down to 0.5 ms, beside the
 #      machine's own baseline (plain sleeps that overshoot by half a period).
-# Run it alone: the machine is shared and every number is wall-clock.
+# Run it alone: the machine is shared and every number is wall-clock. CPU is in % of one core,
+# from /proc/<pid>/schedstat, start-up and shutdown excluded (scripts/cpu_of_run.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
 auvctl=target/release/auvctl
+cpu="python3 scripts/cpu_of_run.py"
 out=$(mktemp -d "${TMPDIR:-/tmp}/auvmpc-bench.XXXXXX")
 trap 'rm -rf "$out"' EXIT
+echo "machine: $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg), $(date -u +%FT%TZ)"
 
 field() { # field FILE python-expression-over-d
     python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print($2)" "$1"
 }
+latency() { # latency SUMMARY: p50/p99/p99.9 of the loop latency in µs
+    field "$1" '"p50 %.1f  p99 %.1f  p99.9 %.1f" % tuple(d["pipeline"]["loop_latency_us"][k] for k in ("p50", "p99", "p999"))'
+}
+fallbacks() { # fallbacks DIR: inputs that missed the spin window, per process
+    grep -ho 'spin_fallbacks=[0-9]*' "$1"/logs/auv-*.log | cut -d= -f2 | paste -sd/ -
+}
 
-echo "== transport round trip (no-op controller, lockstep, 10000 ticks): loop latency µs"
-for mode in block busy; do
-    flag=(); [ "$mode" = busy ] && flag=(--busy-poll)
-    "$auvctl" run --scheme lmpc --noop-controller --out "$out/transport-$mode" --set scenario.ticks=10000 "${flag[@]}" >/dev/null
-    s="$out/transport-$mode/summary.json"
-    echo "$mode: p50 $(field "$s" 'd["pipeline"]["loop_latency_us"]["p50"]')  p99 $(field "$s" 'd["pipeline"]["loop_latency_us"]["p99"]')  max $(field "$s" 'd["pipeline"]["loop_latency_us"]["max"]')"
+echo "== transport round trip (no-op controller, lockstep, 5000 ticks): loop latency µs, CPU % of a core"
+for mode in block spin adaptive; do
+    dir="$out/transport-$mode"
+    usage=$($cpu --skip 0.05 -- "$auvctl" run --scheme lmpc --noop-controller --wait "$mode" --out "$dir" --set scenario.ticks=5000 2>/dev/null)
+    echo "$mode: $(latency "$dir/summary.json")  | ticking $(field "$dir/summary.json" '"%.2f" % d["pipeline"]["wall_time_s"]') s | CPU $usage | spin fallbacks $(fallbacks "$dir")"
+done
+
+for period in 200 20; do
+    ticks=$((period == 200 ? 50 : 500))
+    echo "== realtime no-op loop, ${period} ms period, $ticks ticks: loop latency µs, misses, CPU % of a core"
+    for mode in block spin adaptive; do
+        dir="$out/realtime-$period-$mode"
+        usage=$($cpu --skip 1 -- "$auvctl" run --scheme lmpc --noop-controller --wait "$mode" --clock realtime --period-ms "$period" --out "$dir" --set scenario.ticks=$ticks 2>/dev/null)
+        echo "$mode: $(latency "$dir/summary.json")  missed $(field "$dir/summary.json" 'd["missed_ticks"]') | CPU $usage | spin fallbacks $(fallbacks "$dir")"
+    done
+done
+
+echo "== lockstep tick cost, 5000 ticks, N9/Nu1: wall s of auvctl sim vs auvctl run (--wait adaptive)"
+for scheme in lmpc rnn qp nmpc; do
+    python3 - "$auvctl" "$scheme" "$out" <<'PY'
+import json, subprocess, sys, time
+auvctl, scheme, out = sys.argv[1:]
+def wall(cmd, dirname):
+    t = time.perf_counter()
+    subprocess.run([auvctl, cmd, "--scheme", scheme, "--out", f"{out}/{dirname}", "--set", "scenario.ticks=5000"],
+                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+sim = wall("sim", f"cost-sim-{scheme}")
+run = wall("run", f"cost-run-{scheme}")
+ticking = json.load(open(f"{out}/cost-run-{scheme}/summary.json"))["pipeline"]["wall_time_s"]
+same = open(f"{out}/cost-sim-{scheme}/trajectory.csv", "rb").read() == open(f"{out}/cost-run-{scheme}/trajectory.csv", "rb").read()
+print(f"{scheme}: sim {sim:.3f} s, run {run:.3f} s (ticking {ticking:.3f} s), ratio {run / sim:.2f}; "
+      f"per tick sim {sim / 5e3 * 1e6:.1f} µs, run {ticking / 5e3 * 1e6:.1f} µs; byte-identical {same}")
+PY
 done
 
 echo "== realtime, 1 ms period, 10000 ticks: misses and compute µs (pipeline HDR)"
 for scheme in lmpc rnn nmpc; do
-    "$auvctl" run --scheme "$scheme" --out "$out/load-$scheme" --clock realtime --period-ms 1 --set scenario.ticks=10000 >/dev/null
+    "$auvctl" run --scheme "$scheme" --out "$out/load-$scheme" --clock realtime --period-ms 1 --set scenario.ticks=10000 >/dev/null 2>&1
     s="$out/load-$scheme/summary.json"
     echo "$scheme: missed $(field "$s" 'd["missed_ticks"]') / 10000, compute p50 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p50"]') p99 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p99"]'), loop p99 $(field "$s" 'd["pipeline"]["loop_latency_us"]["p99"]')"
 done
@@ -37,7 +79,7 @@ printf '%-8s' period; for scheme in lmpc rnn nmpc; do printf '%8s' "$scheme"; do
 for period in 20 10 5 2 1 0.5; do
     printf '%-8s' "$period"
     for scheme in lmpc rnn nmpc; do
-        "$auvctl" run --scheme "$scheme" --out "$out/period-$scheme-$period" --clock realtime --period-ms "$period" --set scenario.ticks=1000 >/dev/null
+        "$auvctl" run --scheme "$scheme" --out "$out/period-$scheme-$period" --clock realtime --period-ms "$period" --set scenario.ticks=1000 >/dev/null 2>&1
         printf '%8s' "$(field "$out/period-$scheme-$period/summary.json" 'd["missed_ticks"]')"
     done
     # The same machine's baseline, without auvmpc: 1000 sleeps of one period, counting those

@@ -13,7 +13,7 @@ pub use samples::{
     MAX_CONTROLLERS, NodeStatus, PLAN_TEXT_CAPACITY, PlanText, PlantState, Rejection, Sender, Supervisor, SwitchEvent,
     host_bytes, host_text,
 };
-pub use services::{Inbox, Outbox, Services, Topic};
+pub use services::{Inbox, Outbox, Reader, Services, Topic};
 pub use waiting::{Pace, Pending, RunningTimeout, SPIN_WINDOW, SpinWindow, Waiter, Waiting, Woke};
 
 /// A failure of the transport.

@@ -95,6 +95,12 @@ pub struct Outbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + '
     notifier: Notifier<ipc::Service>,
 }
 
+/// A subscriber without a listener: for a process that reads a topic but never waits for
+/// it (its publisher's notifications then skip it).
+pub struct Reader<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
+    name: &'static str,
+    subscriber: Subscriber<ipc::Service, T, H>,
+}
 /// A subscriber and its listener.
 pub struct Inbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
     name: &'static str,
@@ -168,6 +174,15 @@ where
         self.event.notifier_builder().create().map_err(|e| IpcError::setup(format!("notifier on {}", self.name), e))
     }
 
+    /// A subscriber alone on this topic (see [`Reader`]).
+    pub fn reader(&self) -> Result<Reader<T, H>, IpcError> {
+        let subscriber = self
+            .data
+            .subscriber_builder()
+            .create()
+            .map_err(|e| IpcError::setup(format!("subscriber on {}", self.name), e))?;
+        Ok(Reader { name: self.name, subscriber })
+    }
     /// A subscriber (and listener) on this topic.
     pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
         let subscriber = self
@@ -216,8 +231,15 @@ where
     }
 
     /// Clears pending wake-ups and hands every buffered sample (oldest first) to `f`.
-    pub fn drain(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
-        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {}", self.name), e))?;
+    pub fn drain(&self, f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        super::waiting::Pending::clear_wake_ups(self)?;
+        self.take(f)
+    }
+
+    /// Hands every buffered sample (oldest first) to `f`, leaving the wake-ups: for an inbox
+    /// a [`super::Waiter`] watches, which clears them itself before it blocks (a wake-up
+    /// costs a syscall or two to clear, and a spinning waiter needs none).
+    pub fn take(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
         while let Some(sample) =
             self.subscriber.receive().map_err(|e| IpcError::runtime(format!("receiving on {}", self.name), e))?
         {
@@ -227,6 +249,21 @@ where
     }
 }
 
+impl<T, H> Reader<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    /// Hands every buffered sample (oldest first) to `f`.
+    pub fn take(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        while let Some(sample) =
+            self.subscriber.receive().map_err(|e| IpcError::runtime(format!("receiving on {}", self.name), e))?
+        {
+            f(*sample.user_header(), *sample);
+        }
+        Ok(())
+    }
+}
 impl<T, H> super::waiting::Pending for Inbox<T, H>
 where
     T: Debug + ZeroCopySend + Copy + 'static,
@@ -235,6 +272,11 @@ where
     fn pending(&self) -> bool {
         // A failed connection is "pending" too: the drain that follows reports it.
         self.subscriber.has_samples().unwrap_or(true)
+    }
+
+    fn clear_wake_ups(&self) -> Result<(), IpcError> {
+        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {}", self.name), e))?;
+        Ok(())
     }
 }
 

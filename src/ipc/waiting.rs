@@ -147,11 +147,12 @@ impl Pace {
     }
 }
 
-/// An input a spinning waiter polls: true if a sample is waiting (or the port failed, which
-/// its drain then reports).
+/// An input a [`Waiter`] watches.
 pub trait Pending {
-    /// A sample is waiting.
+    /// A sample is waiting (or the port failed, which its drain then reports).
     fn pending(&self) -> bool;
+    /// Clears the wake-ups its listener holds, so that the WaitSet blocks until the next one.
+    fn clear_wake_ups(&self) -> Result<(), IpcError>;
 }
 
 /// Waits on a WaitSet the way [`Pace`] says.
@@ -182,8 +183,9 @@ impl<'w> Waiter<'w> {
     }
 
     /// Waits at most `timeout` (capped at [`MAX_SLICE`]) until one of `inputs` has a sample;
-    /// the caller drains its inboxes either way. `inputs` are the inboxes whose listeners are
-    /// attached to the WaitSet.
+    /// the caller takes its samples either way. `inputs` are all the inboxes whose listeners
+    /// are attached to the WaitSet: this clears their wake-ups, so the caller reads them with
+    /// `Inbox::take`.
     pub fn wait(&mut self, timeout: Duration, inputs: &[&dyn Pending]) -> Result<Woke, IpcError> {
         let until = crate::clock::now() + timeout.min(MAX_SLICE);
         loop {
@@ -195,7 +197,18 @@ impl<'w> Waiter<'w> {
                 return Ok(Woke::Events);
             }
             match self.pace.next(now, until - now) {
-                Action::Block(d) => return wait(self.waitset, d),
+                Action::Block(d) => {
+                    // The wake-ups of samples already taken would end the block at once. A
+                    // sample that came before the clearing is seen here; one after it
+                    // notifies again.
+                    for input in inputs {
+                        input.clear_wake_ups()?;
+                    }
+                    if inputs.iter().any(|i| i.pending()) {
+                        return Ok(stop_requested());
+                    }
+                    return wait(self.waitset, d);
+                }
                 Action::Sleep(d) => std::thread::sleep(d),
                 Action::Spin(d) => {
                     if spin(now + d, inputs) {

@@ -139,13 +139,12 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
             break why;
         }
         role.status.heartbeat()?;
-        supervisor
-            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         if stop {
             break "the supervisor's STOP".to_owned();
         }
         let (last_tick, report) = (answering.last_tick, &mut answering.report);
-        estimates.drain(|_, e: Estimate| {
+        estimates.take(|_, e: Estimate| {
             let received = Stopwatch::start();
             let fresh = last_tick.is_none_or(|t| e.tick > t);
             if !fresh || e.validate(None).is_err() {
@@ -161,8 +160,8 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
             waiter.expect(super::next_input_due(&plan.clock, received.started()));
         }
         answering.roll(dump).map_err(role.latency_error())?;
-        let p99 = answering.compute.total().value_at_quantile(0.99);
-        let report = answering.report;
+        let (report, compute) = (answering.report, answering.compute.total());
+        let p99 = || compute.value_at_quantile(0.99);
         role.status.progress(answering.last_tick.unwrap_or(0), report.skipped, report.rejected, p99)?;
     };
     let report = answering.report;
@@ -173,6 +172,7 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
         answering.last_tick
     );
     answering.roll(true).map_err(role.latency_error())?;
+    role.status.set_p99(answering.compute.total().value_at_quantile(0.99));
     role.status.phase(NodeStatus::FINISHED)?;
     Ok(report)
 }

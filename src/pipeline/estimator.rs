@@ -111,11 +111,10 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
             break why;
         }
         role.status.heartbeat()?;
-        supervisor
-            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         let mut outcome = Ok(Outcome::Continue);
         let mut arrived = None;
-        states.drain(|_, s: PlantState| {
+        states.take(|_, s: PlantState| {
             arrived.get_or_insert_with(crate::clock::now);
             if matches!(outcome, Ok(Outcome::Continue)) {
                 outcome = filtering.on_state(&s);
@@ -141,8 +140,8 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         let dump = crate::signals::take_dump_request();
         let rolled = if dump { filtering.step_time.flush() } else { filtering.step_time.roll_if_due() };
         rolled.map_err(role.latency_error())?;
-        let p99 = filtering.step_time.total().value_at_quantile(0.99);
-        let report = filtering.report;
+        let (report, step_time) = (filtering.report, filtering.step_time.total());
+        let p99 = || step_time.value_at_quantile(0.99);
         role.status.progress(filtering.next_tick.saturating_sub(1), report.skipped, report.rejected, p99)?;
     };
     tracing::info!(
@@ -151,6 +150,7 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         filtering.next_tick.saturating_sub(1)
     );
     filtering.step_time.flush().map_err(role.latency_error())?;
+    role.status.set_p99(filtering.step_time.total().value_at_quantile(0.99));
     role.status.phase(NodeStatus::FINISHED)?;
     Ok(filtering.report)
 }

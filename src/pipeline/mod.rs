@@ -295,19 +295,39 @@ impl StatusReporter {
         self.send()
     }
 
-    /// Updates the counters and publishes if a second has passed.
-    pub fn progress(&mut self, tick: u64, misses: u64, rejected: u64, p99_ns: u64) -> Result<(), IpcError> {
+    /// Updates the counters and publishes if a second has passed; `p99_ns` is asked only then
+    /// (a quantile of a histogram is not free, and a tick can take microseconds).
+    pub fn progress(
+        &mut self,
+        tick: u64,
+        misses: u64,
+        rejected: u64,
+        p99_ns: impl FnOnce() -> u64,
+    ) -> Result<(), IpcError> {
         self.status.tick = tick;
         self.status.misses = misses;
         self.status.rejected = rejected;
+        if self.due() {
+            self.status.p99_ns = p99_ns();
+            self.send()
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Sets the p99 the next status carries (before the last one, [`Self::phase`]).
+    pub fn set_p99(&mut self, p99_ns: u64) {
         self.status.p99_ns = p99_ns;
-        self.heartbeat()
+    }
+
+    fn due(&self) -> bool {
+        self.last.elapsed() >= Duration::from_secs(1)
     }
 
     /// Publishes the last status again if a second has passed. Besides telling the
     /// supervisor the process is alive, each send hands the history to late subscribers.
     pub fn heartbeat(&mut self) -> Result<(), IpcError> {
-        if self.last.elapsed() >= Duration::from_secs(1) { self.send() } else { Ok(()) }
+        if self.due() { self.send() } else { Ok(()) }
     }
 
     fn send(&mut self) -> Result<(), IpcError> {

@@ -6,8 +6,8 @@ use crate::control::fallback::decode_status;
 use crate::control::{Fallback, SolveStatus};
 use crate::ipc::waiting::{Waiter, attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
-    Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Rejection,
-    RunningTimeout, Services, Supervisor, SwitchEvent,
+    Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Reader,
+    Rejection, RunningTimeout, Services, Supervisor, SwitchEvent,
 };
 use crate::model::Diverged;
 use crate::model::{InputVector, StateVector};
@@ -286,7 +286,8 @@ struct Ports {
     state_out: Outbox<PlantState>,
     switch_out: Outbox<SwitchEvent>,
     commands: Inbox<Command, CommandHeader>,
-    estimates: Inbox<Estimate>,
+    /// Read after each tick's command, never waited for.
+    estimates: Reader<Estimate>,
     supervisor: Inbox<Supervisor>,
 }
 
@@ -296,7 +297,7 @@ impl Ports {
             state_out: services.plant_state.outbox()?,
             switch_out: services.switch.outbox()?,
             commands: services.command.inbox()?,
-            estimates: services.estimate.inbox()?,
+            estimates: services.estimate.reader()?,
             supervisor: services.supervisor.inbox()?,
         })
     }
@@ -304,7 +305,7 @@ impl Ports {
     /// Takes the supervisor's orders into `selection`; true if one of them is STOP.
     fn follow_orders(&self, selection: &mut Selection) -> Result<bool, IpcError> {
         let mut stop = false;
-        self.supervisor.drain(|_, s: Supervisor| {
+        self.supervisor.take(|_, s: Supervisor| {
             if s.layout_version == LAYOUT_VERSION {
                 stop |= s.mode == Supervisor::STOP;
                 selection.order(&s);
@@ -565,7 +566,7 @@ impl PlantLoop<'_> {
                 timing_failed.get_or_insert(e);
             }
         };
-        ports.commands.drain(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
+        ports.commands.take(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
             Ok(()) => {
                 log_timing(k, header.controller_id, &c);
                 if in_time {
@@ -591,7 +592,7 @@ impl PlantLoop<'_> {
     /// The estimator's x̂(k) as the controllers saw it (NaN if it never came).
     fn latest_estimate(&self, k: u64) -> Result<StateVector, PipelineError> {
         let mut estimate = StateVector::from_element(f64::NAN);
-        self.ports.estimates.drain(|_, e: Estimate| {
+        self.ports.estimates.take(|_, e: Estimate| {
             if e.validate(Some(k)).is_ok() {
                 estimate = StateVector::from(e.estimate);
             }
@@ -669,8 +670,8 @@ impl PlantLoop<'_> {
         self.files.write_tick(&row, &log)?;
         self.report.ticks = k + 1;
         self.files.roll_latency(crate::signals::take_dump_request())?;
-        let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
-        self.role.status.progress(k, self.report.misses, self.report.rejected, p99)?;
+        let latency = self.files.loop_latency.total();
+        self.role.status.progress(k, self.report.misses, self.report.rejected, || latency.value_at_quantile(0.99))?;
         Ok(match self.vehicle.check_state() {
             Ok(()) => ControlFlow::Continue(()),
             Err(diverged) => ControlFlow::Break(Stop::Diverged(diverged)),
@@ -687,7 +688,8 @@ impl PlantLoop<'_> {
         self.report.outcome = outcome;
         write_report(&self.options.run_dir, &self.report)?;
         let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
-        self.role.status.progress(self.report.ticks, self.report.misses, self.report.rejected, p99)?;
+        self.role.status.set_p99(p99);
+        self.role.status.progress(self.report.ticks, self.report.misses, self.report.rejected, || p99)?;
         Ok(())
     }
 }
