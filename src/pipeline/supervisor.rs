@@ -13,7 +13,7 @@ use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
     Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, MAX_CONTROLLERS,
-    NodeStatus, Outbox, PlanText, PlantState, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
+    NodeStatus, Outbox, PlanText, PlantState, Reader, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
 };
 use crate::metrics::run_summary;
 use crate::plan::{Clock, ControllerKind, PLAN_FILE, RunPlan};
@@ -87,8 +87,9 @@ fn check_budget(plan: &RunPlan) -> Result<(), PipelineError> {
 struct Ports {
     services: Services,
     status_in: Inbox<NodeStatus>,
-    commands_in: Inbox<Command, CommandHeader>,
-    states_in: Inbox<PlantState>,
+    /// Read every wake-up, never waited for (so the loop's publishers do not notify it).
+    commands_in: Reader<Command, CommandHeader>,
+    states_in: Reader<PlantState>,
     switches_in: Inbox<SwitchEvent>,
     requests_in: Inbox<ControlRequest>,
     responses: Outbox<ControlResponse>,
@@ -120,8 +121,8 @@ impl Ports {
         Ok(Self {
             plan_out,
             status_in: services.status.inbox()?,
-            commands_in: services.command.inbox()?,
-            states_in: services.plant_state.inbox()?,
+            commands_in: services.command.reader()?,
+            states_in: services.plant_state.reader()?,
             switches_in: services.switch.inbox()?,
             requests_in: services.control_request.inbox()?,
             responses: services.control_response.outbox()?,
@@ -456,13 +457,13 @@ impl Supervision {
             // A refusal is logged and recorded; the loop goes on without that process.
             let _ = take_in(fleet, &mut self.events, self.plant_tick, &s, plan)?;
         }
-        ports.commands_in.drain(|h, c| {
+        ports.commands_in.take(|h, c| {
             if c.validate(None).is_ok() {
                 fleet.note_command(h.controller_id, h.generation, c.tick);
             }
         })?;
         let mut tick = self.plant_tick;
-        ports.states_in.drain(|_, s| {
+        ports.states_in.take(|_, s| {
             tick = tick.max(s.tick);
             finished |= s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0;
         })?;
