@@ -12,7 +12,7 @@ use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::client::{domain_of_run, format_controllers, wait_until_answering};
 use auvmpc::pipeline::linking::{DEFAULT_ENDPOINT, Endpoint, JoinRequest, LinkOptions, join};
 use auvmpc::pipeline::supervisor::{SupervisorOptions, run as run_pipeline};
-use auvmpc::plan::{ControllerKind, RunPlan, RunRequest};
+use auvmpc::plan::{ControllerKind, RunPlan, RunRequest, default_waiting};
 use auvmpc::record::export::{ExportFormat, export_run};
 use auvmpc::replay::{ReplayOptions, ReplayOutcome, replay};
 use auvmpc::report::experiment::{main_table, write_report};
@@ -112,14 +112,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => {
             let loaded = args.common.config.load()?;
             let scheme: Scheme = args.common.scheme.into();
+            let clock = args.clock.clock(loaded.config.scenario.ts)?;
             let request = RunRequest {
                 scheme,
                 noop: args.noop_controller,
                 id: args.remote_controller.unwrap_or(args.id),
                 seed: args.common.seed,
                 out: args.common.out.clone(),
-                clock: args.clock.clock(loaded.config.scenario.ts)?,
-                waiting: Waiting::from(args.wait),
+                clock,
+                waiting: args.wait.map_or_else(|| default_waiting(&clock), Waiting::from),
                 standbys: args.standby.iter().map(|s| (s.scheme.into(), s.id)).collect(),
                 swaps: args.swap_at.iter().map(|s| (s.tick, s.id)).collect(),
                 wait_for_readers: args.wait_for_readers,
@@ -562,9 +563,10 @@ struct RunArgs {
     /// How every process of the loop waits for its inputs: `block` sleeps on the WaitSet (a
     /// ~40 µs wake-up per hop on a VM), `spin` polls without sleeping (benchmarks only: a core
     /// per process), `adaptive` sleeps until shortly before each input is due, spins for at
-    /// most a few hundred µs around it, then blocks. See the README's "The pipeline".
-    #[arg(long, value_enum, default_value_t = WaitArg::Adaptive)]
-    wait: WaitArg,
+    /// most a few hundred µs around it, then blocks [default: adaptive with the lockstep clock,
+    /// block with realtime]. See the README's "The pipeline".
+    #[arg(long, value_enum)]
+    wait: Option<WaitArg>,
     /// Also start a standby controller with the loop: SCHEME:ID (repeatable).
     #[arg(long, value_name = "SCHEME:ID")]
     standby: Vec<StandbySpec>,

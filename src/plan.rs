@@ -74,6 +74,18 @@ impl Clock {
     }
 }
 
+/// How the processes wait when `--wait` is not given, by clock, as measured on this 2-core VM
+/// (README, *Performance: The pipeline*): in lockstep only one stage works at a time and
+/// spinning around each input cuts the tick cost ~2×; on the realtime clock, with other work on
+/// the machine, a spinner's yields hand its core to that work for a whole time slice and short
+/// periods miss more deadlines than with blocking, so realtime blocks unless asked.
+pub fn default_waiting(clock: &Clock) -> Waiting {
+    match clock {
+        Clock::Lockstep { .. } => Waiting::Adaptive,
+        Clock::Realtime { .. } => Waiting::Block,
+    }
+}
+
 /// A duration as a whole number of nanoseconds in the file.
 mod nanoseconds {
     use serde::{Deserialize, Deserializer, Serializer};
@@ -506,7 +518,7 @@ impl RunSpec {
             seed: self.seed,
             out: out.to_path_buf(),
             clock: Clock::LOCKSTEP,
-            waiting: Waiting::default(),
+            waiting: default_waiting(&Clock::LOCKSTEP),
             standbys: Vec::new(),
             swaps: Vec::new(),
             wait_for_readers: 0,
@@ -632,6 +644,9 @@ mod tests {
         assert_eq!(RunPlan::read(&path).unwrap(), plan);
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.contains("deadline_ns = 100000001"), "exact durations:\n{text}");
+        // Without `--wait`: spin around each input in lockstep, block on the realtime clock.
+        assert_eq!(default_waiting(&Clock::LOCKSTEP), Waiting::Adaptive);
+        assert_eq!(default_waiting(&request().clock), Waiting::Block);
         for waiting in [Waiting::Block, Waiting::Spin, Waiting::Adaptive] {
             let plan = RunPlan::new(&Config::default(), &RunRequest { waiting, ..request() }).unwrap();
             plan.write(&path).unwrap();

@@ -103,8 +103,7 @@ pub struct Reader<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + '
 }
 /// A subscriber and its listener.
 pub struct Inbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
-    name: &'static str,
-    subscriber: Subscriber<ipc::Service, T, H>,
+    reader: Reader<T, H>,
     listener: Listener<ipc::Service>,
 }
 
@@ -185,17 +184,7 @@ where
     }
     /// A subscriber (and listener) on this topic.
     pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
-        let subscriber = self
-            .data
-            .subscriber_builder()
-            .create()
-            .map_err(|e| IpcError::setup(format!("subscriber on {}", self.name), e))?;
-        let listener = self
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| IpcError::setup(format!("listener on {}", self.name), e))?;
-        Ok(Inbox { name: self.name, subscriber, listener })
+        Ok(Inbox { reader: self.reader()?, listener: self.listener()? })
     }
 }
 
@@ -239,13 +228,8 @@ where
     /// Hands every buffered sample (oldest first) to `f`, leaving the wake-ups: for an inbox
     /// a [`super::Waiter`] watches, which clears them itself before it blocks (a wake-up
     /// costs a syscall or two to clear, and a spinning waiter needs none).
-    pub fn take(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
-        while let Some(sample) =
-            self.subscriber.receive().map_err(|e| IpcError::runtime(format!("receiving on {}", self.name), e))?
-        {
-            f(*sample.user_header(), *sample);
-        }
-        Ok(())
+    pub fn take(&self, f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        self.reader.take(f)
     }
 }
 
@@ -271,11 +255,12 @@ where
 {
     fn pending(&self) -> bool {
         // A failed connection is "pending" too: the drain that follows reports it.
-        self.subscriber.has_samples().unwrap_or(true)
+        self.reader.subscriber.has_samples().unwrap_or(true)
     }
 
     fn clear_wake_ups(&self) -> Result<(), IpcError> {
-        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {}", self.name), e))?;
+        let name = self.reader.name;
+        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {name}"), e))?;
         Ok(())
     }
 }

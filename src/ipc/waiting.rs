@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 pub const MAX_SLICE: Duration = Duration::from_millis(100);
 
 /// How a process waits for its next sample (`--wait`; it travels in the run plan).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Waiting {
     /// Sleep on the WaitSet until a listener fires: no CPU while idle, one wake-up (~40 µs on
@@ -27,9 +27,8 @@ pub enum Waiting {
     /// on two cores fight over them).
     Spin,
     /// Sleep until shortly before the next input is due, spin around its arrival for a
-    /// bounded time ([`SpinWindow`]), then block: [`Pace`] decides (the default: see the
-    /// README's "The pipeline").
-    #[default]
+    /// bounded time ([`SpinWindow`]), then block: [`Pace`] decides (the lockstep default:
+    /// see `plan::default_waiting`).
     Adaptive,
 }
 
@@ -361,7 +360,7 @@ mod tests {
 
     #[test]
     fn block_and_spin_ignore_when_the_input_is_due() {
-        let t0 = Instant::now();
+        let t0 = crate::clock::now();
         for due in [None, Some(t0), Some(t0 + Duration::from_millis(20))] {
             let mut block = Pace::new(Waiting::Block, W);
             let mut spin = Pace::new(Waiting::Spin, W);
@@ -378,7 +377,7 @@ mod tests {
 
     #[test]
     fn adaptive_sleeps_until_the_lead_spins_through_the_budget_then_blocks() {
-        let t0 = Instant::now();
+        let t0 = crate::clock::now();
         let due = t0 + Duration::from_millis(20);
         let mut pace = Pace::new(Waiting::Adaptive, W);
         // Nothing expected: block for the whole timeout.
@@ -406,7 +405,7 @@ mod tests {
 
     #[test]
     fn an_input_that_came_stops_the_spinning() {
-        let t0 = Instant::now();
+        let t0 = crate::clock::now();
         let mut pace = Pace::new(Waiting::Adaptive, W);
         pace.expect(t0);
         assert!(matches!(pace.next(t0, LONG), Action::Spin(_)));
@@ -419,7 +418,7 @@ mod tests {
     /// spinning adds up to the window and no more, and the waiter then blocks for good.
     #[test]
     fn an_input_that_never_comes_costs_one_window_of_spinning() {
-        let t0 = Instant::now();
+        let t0 = crate::clock::now();
         let mut pace = Pace::new(Waiting::Adaptive, W);
         pace.expect(t0 + Duration::from_millis(5));
         let (mut now, mut spun, mut blocks) = (t0, Duration::ZERO, 0);

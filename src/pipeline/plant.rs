@@ -457,7 +457,8 @@ impl PlantLoop<'_> {
         self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, 0)?;
         let published = crate::clock::now();
         let published_ns = crate::clock::wall_ns();
-        let (latency, stop) = self.collect(k, deadline, published)?;
+        let mut deadline = deadline;
+        let (latency, stop) = self.collect(k, &mut deadline, published)?;
         let active_in_hand = latency.is_some();
         if let Some(why) = &stop
             && !active_in_hand
@@ -466,7 +467,7 @@ impl PlantLoop<'_> {
             // run's last row is a real one rather than a held τ.
             return Ok(ControlFlow::Break(Stop::Asked(why.clone())));
         }
-        let estimate = self.latest_estimate(k)?;
+        let estimate = self.latest_estimate(k, !self.received.is_empty(), &mut deadline)?;
         let applied_ns = crate::clock::wall_ns();
         let previous = *self.vehicle.applied();
         let decided = match self.choose(k)? {
@@ -523,7 +524,7 @@ impl PlantLoop<'_> {
     fn collect(
         &mut self,
         k: u64,
-        mut deadline: TickDeadline,
+        deadline: &mut TickDeadline,
         published: Instant,
     ) -> Result<(Option<u64>, Option<String>), PipelineError> {
         self.received.clear();
@@ -589,15 +590,29 @@ impl PlantLoop<'_> {
         Ok(())
     }
 
-    /// The estimator's x̂(k) as the controllers saw it (NaN if it never came).
-    fn latest_estimate(&self, k: u64) -> Result<StateVector, PipelineError> {
-        let mut estimate = StateVector::from_element(f64::NAN);
-        self.ports.estimates.take(|_, e: Estimate| {
-            if e.validate(Some(k)).is_ok() {
-                estimate = StateVector::from(e.estimate);
+    /// The estimator's x̂(k) as the controllers saw it (NaN if it never came). With a command
+    /// for tick k in hand (`answered`) x̂(k) was published, but a controller that polls can
+    /// answer before the estimator's send has reached this subscriber too (a send delivers to
+    /// one subscriber after another, and notifies only at the end): then it is polled for until
+    /// the tick's deadline.
+    fn latest_estimate(
+        &self,
+        k: u64,
+        answered: bool,
+        deadline: &mut TickDeadline,
+    ) -> Result<StateVector, PipelineError> {
+        let mut estimate = None;
+        loop {
+            self.ports.estimates.take(|_, e: Estimate| {
+                if e.validate(Some(k)).is_ok() {
+                    estimate = Some(StateVector::from(e.estimate));
+                }
+            })?;
+            if estimate.is_some() || !answered || deadline.remaining().is_zero() {
+                return Ok(estimate.unwrap_or_else(|| StateVector::from_element(f64::NAN)));
             }
-        })?;
-        Ok(estimate)
+            std::thread::yield_now();
+        }
     }
 
     /// The command the plant applies at tick k, and who sent it; `None`: hold τ(k−1).
