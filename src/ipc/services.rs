@@ -2,7 +2,8 @@
 //!
 //! Every topic is a publish-subscribe service plus an event service of the same name: the
 //! publisher sends, then notifies; consumers block on a WaitSet attached to the listener and
-//! drain the subscriber (no busy polling). All QoS values live here, so every process opens
+//! drain the subscriber; an adaptive waiter also polls the subscriber around an input's due
+//! instant (`waiting::Pace`). All QoS values live here, so every process opens
 //! every service with the same settings (iceoryx2 treats an opener's QoS as minimum
 //! requirements, and a mismatch is an error).
 
@@ -94,10 +95,15 @@ pub struct Outbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + '
     notifier: Notifier<ipc::Service>,
 }
 
-/// A subscriber and its listener.
-pub struct Inbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
+/// A subscriber without a listener: for a process that reads a topic but never waits for
+/// it (its publisher's notifications then skip it).
+pub struct Reader<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
     name: &'static str,
     subscriber: Subscriber<ipc::Service, T, H>,
+}
+/// A subscriber and its listener.
+pub struct Inbox<T: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static = ()> {
+    reader: Reader<T, H>,
     listener: Listener<ipc::Service>,
 }
 
@@ -167,19 +173,18 @@ where
         self.event.notifier_builder().create().map_err(|e| IpcError::setup(format!("notifier on {}", self.name), e))
     }
 
-    /// A subscriber (and listener) on this topic.
-    pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
+    /// A subscriber alone on this topic (see [`Reader`]).
+    pub fn reader(&self) -> Result<Reader<T, H>, IpcError> {
         let subscriber = self
             .data
             .subscriber_builder()
             .create()
             .map_err(|e| IpcError::setup(format!("subscriber on {}", self.name), e))?;
-        let listener = self
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| IpcError::setup(format!("listener on {}", self.name), e))?;
-        Ok(Inbox { name: self.name, subscriber, listener })
+        Ok(Reader { name: self.name, subscriber })
+    }
+    /// A subscriber (and listener) on this topic.
+    pub fn inbox(&self) -> Result<Inbox<T, H>, IpcError> {
+        Ok(Inbox { reader: self.reader()?, listener: self.listener()? })
     }
 }
 
@@ -215,13 +220,47 @@ where
     }
 
     /// Clears pending wake-ups and hands every buffered sample (oldest first) to `f`.
-    pub fn drain(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
-        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {}", self.name), e))?;
+    pub fn drain(&self, f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        super::waiting::Pending::clear_wake_ups(self)?;
+        self.take(f)
+    }
+
+    /// Hands every buffered sample (oldest first) to `f`, leaving the wake-ups: for an inbox
+    /// a [`super::Waiter`] watches, which clears them itself before it blocks (a wake-up
+    /// costs a syscall or two to clear, and a spinning waiter needs none).
+    pub fn take(&self, f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        self.reader.take(f)
+    }
+}
+
+impl<T, H> Reader<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    /// Hands every buffered sample (oldest first) to `f`.
+    pub fn take(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
         while let Some(sample) =
             self.subscriber.receive().map_err(|e| IpcError::runtime(format!("receiving on {}", self.name), e))?
         {
             f(*sample.user_header(), *sample);
         }
+        Ok(())
+    }
+}
+impl<T, H> super::waiting::Pending for Inbox<T, H>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    fn pending(&self) -> bool {
+        // A failed connection is "pending" too: the drain that follows reports it.
+        self.reader.subscriber.has_samples().unwrap_or(true)
+    }
+
+    fn clear_wake_ups(&self) -> Result<(), IpcError> {
+        let name = self.reader.name;
+        self.listener.try_wait(|_| {}).map_err(|e| IpcError::runtime(format!("waking on {name}"), e))?;
         Ok(())
     }
 }

@@ -4,7 +4,7 @@
 use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::estimate::{EstimateDiverged, check_estimate};
-use crate::ipc::waiting::{attach, new_waitset, wait};
+use crate::ipc::waiting::{Waiter, attach, new_waitset};
 use crate::ipc::{Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Supervisor};
 use crate::plan::RunPlan;
 use crate::record::latency::LatencyRecorder;
@@ -99,25 +99,30 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         next_tick: 0,
         report: EstimatorReport::default(),
     };
+    let mut waiter = Waiter::new(&waitset, plan.waiting);
     role.status.phase(NodeStatus::READY)?;
 
     let mut stop = false;
     let reason = loop {
         // Wait; follow the supervisor; take the states that came; keep the files and the
         // heartbeat up to date.
-        let woke = wait(&waitset, plan.waiting.timeout(Duration::from_millis(500)))?;
+        let woke = waiter.wait(Duration::from_millis(500), &[&states, &supervisor])?;
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
         role.status.heartbeat()?;
-        supervisor
-            .drain(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         let mut outcome = Ok(Outcome::Continue);
-        states.drain(|_, s: PlantState| {
+        let mut arrived = None;
+        states.take(|_, s: PlantState| {
+            arrived.get_or_insert_with(crate::clock::now);
             if matches!(outcome, Ok(Outcome::Continue)) {
                 outcome = filtering.on_state(&s);
             }
         })?;
+        if let Some(at) = arrived {
+            waiter.expect(super::next_input_due(&plan.clock, at));
+        }
         match outcome? {
             Outcome::Continue => {}
             Outcome::Finished => break "the plant's last state".to_owned(),
@@ -135,12 +140,17 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         let dump = crate::signals::take_dump_request();
         let rolled = if dump { filtering.step_time.flush() } else { filtering.step_time.roll_if_due() };
         rolled.map_err(role.latency_error())?;
-        let p99 = filtering.step_time.total().value_at_quantile(0.99);
-        let report = filtering.report;
+        let (report, step_time) = (filtering.report, filtering.step_time.total());
+        let p99 = || step_time.value_at_quantile(0.99);
         role.status.progress(filtering.next_tick.saturating_sub(1), report.skipped, report.rejected, p99)?;
     };
-    tracing::info!("exiting after tick {}: {reason}", filtering.next_tick.saturating_sub(1));
+    tracing::info!(
+        spin_fallbacks = waiter.fallbacks(),
+        "exiting after tick {}: {reason}",
+        filtering.next_tick.saturating_sub(1)
+    );
     filtering.step_time.flush().map_err(role.latency_error())?;
+    role.status.set_p99(filtering.step_time.total().value_at_quantile(0.99));
     role.status.phase(NodeStatus::FINISHED)?;
     Ok(filtering.report)
 }

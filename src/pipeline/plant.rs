@@ -4,10 +4,10 @@
 use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption};
 use crate::control::fallback::decode_status;
 use crate::control::{Fallback, SolveStatus};
-use crate::ipc::waiting::{attach, new_waitset, sleep_until, wait};
+use crate::ipc::waiting::{Waiter, attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
-    Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Rejection,
-    RunningTimeout, Services, Supervisor, SwitchEvent,
+    Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Reader,
+    Rejection, RunningTimeout, Services, Supervisor, SwitchEvent,
 };
 use crate::model::Diverged;
 use crate::model::{InputVector, StateVector};
@@ -286,7 +286,8 @@ struct Ports {
     state_out: Outbox<PlantState>,
     switch_out: Outbox<SwitchEvent>,
     commands: Inbox<Command, CommandHeader>,
-    estimates: Inbox<Estimate>,
+    /// Read after each tick's command, never waited for.
+    estimates: Reader<Estimate>,
     supervisor: Inbox<Supervisor>,
 }
 
@@ -296,7 +297,7 @@ impl Ports {
             state_out: services.plant_state.outbox()?,
             switch_out: services.switch.outbox()?,
             commands: services.command.inbox()?,
-            estimates: services.estimate.inbox()?,
+            estimates: services.estimate.reader()?,
             supervisor: services.supervisor.inbox()?,
         })
     }
@@ -304,7 +305,7 @@ impl Ports {
     /// Takes the supervisor's orders into `selection`; true if one of them is STOP.
     fn follow_orders(&self, selection: &mut Selection) -> Result<bool, IpcError> {
         let mut stop = false;
-        self.supervisor.drain(|_, s: Supervisor| {
+        self.supervisor.take(|_, s: Supervisor| {
             if s.layout_version == LAYOUT_VERSION {
                 stop |= s.mode == Supervisor::STOP;
                 selection.order(&s);
@@ -393,7 +394,8 @@ struct Decided {
 struct PlantLoop<'a> {
     options: &'a RunPlan,
     ports: &'a Ports,
-    waitset: &'a WaitSet<ipc::Service>,
+    /// Waits for the commands: due as soon as x(k) is published.
+    waiter: Waiter<'a>,
     role: Role,
     selection: Selection,
     vehicle: VehicleSimulator,
@@ -455,7 +457,8 @@ impl PlantLoop<'_> {
         self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, 0)?;
         let published = crate::clock::now();
         let published_ns = crate::clock::wall_ns();
-        let (latency, stop) = self.collect(k, deadline, published)?;
+        let mut deadline = deadline;
+        let (latency, stop) = self.collect(k, &mut deadline, published)?;
         let active_in_hand = latency.is_some();
         if let Some(why) = &stop
             && !active_in_hand
@@ -464,7 +467,7 @@ impl PlantLoop<'_> {
             // run's last row is a real one rather than a held τ.
             return Ok(ControlFlow::Break(Stop::Asked(why.clone())));
         }
-        let estimate = self.latest_estimate(k)?;
+        let estimate = self.latest_estimate(k, !self.received.is_empty(), &mut deadline)?;
         let applied_ns = crate::clock::wall_ns();
         let previous = *self.vehicle.applied();
         let decided = match self.choose(k)? {
@@ -521,10 +524,11 @@ impl PlantLoop<'_> {
     fn collect(
         &mut self,
         k: u64,
-        mut deadline: TickDeadline,
+        deadline: &mut TickDeadline,
         published: Instant,
     ) -> Result<(Option<u64>, Option<String>), PipelineError> {
         self.received.clear();
+        self.waiter.expect(published);
         let mut stop = None;
         loop {
             let in_time = !deadline.remaining().is_zero();
@@ -536,13 +540,14 @@ impl PlantLoop<'_> {
                 self.record_switch(since, from, to, reason)?;
             }
             if self.received.iter().any(|(id, _)| *id == self.selection.active()) {
+                self.waiter.arrived();
                 return Ok((Some(elapsed_ns(published)), stop));
             }
             let left = deadline.remaining();
             if stop.is_some() || left.is_zero() {
                 return Ok((None, stop));
             }
-            let woke = wait(self.waitset, self.options.waiting.timeout(left))?;
+            let woke = self.waiter.wait(left, &[&self.ports.commands, &self.ports.supervisor])?;
             if let Some(why) = interruption(woke, &self.role.parent) {
                 return Ok((None, Some(why)));
             }
@@ -562,7 +567,7 @@ impl PlantLoop<'_> {
                 timing_failed.get_or_insert(e);
             }
         };
-        ports.commands.drain(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
+        ports.commands.take(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
             Ok(()) => {
                 log_timing(k, header.controller_id, &c);
                 if in_time {
@@ -585,15 +590,29 @@ impl PlantLoop<'_> {
         Ok(())
     }
 
-    /// The estimator's x̂(k) as the controllers saw it (NaN if it never came).
-    fn latest_estimate(&self, k: u64) -> Result<StateVector, PipelineError> {
-        let mut estimate = StateVector::from_element(f64::NAN);
-        self.ports.estimates.drain(|_, e: Estimate| {
-            if e.validate(Some(k)).is_ok() {
-                estimate = StateVector::from(e.estimate);
+    /// The estimator's x̂(k) as the controllers saw it (NaN if it never came). With a command
+    /// for tick k in hand (`answered`) x̂(k) was published, but a controller that polls can
+    /// answer before the estimator's send has reached this subscriber too (a send delivers to
+    /// one subscriber after another, and notifies only at the end): then it is polled for until
+    /// the tick's deadline.
+    fn latest_estimate(
+        &self,
+        k: u64,
+        answered: bool,
+        deadline: &mut TickDeadline,
+    ) -> Result<StateVector, PipelineError> {
+        let mut estimate = None;
+        loop {
+            self.ports.estimates.take(|_, e: Estimate| {
+                if e.validate(Some(k)).is_ok() {
+                    estimate = Some(StateVector::from(e.estimate));
+                }
+            })?;
+            if estimate.is_some() || !answered || deadline.remaining().is_zero() {
+                return Ok(estimate.unwrap_or_else(|| StateVector::from_element(f64::NAN)));
             }
-        })?;
-        Ok(estimate)
+            std::thread::yield_now();
+        }
     }
 
     /// The command the plant applies at tick k, and who sent it; `None`: hold τ(k−1).
@@ -666,8 +685,8 @@ impl PlantLoop<'_> {
         self.files.write_tick(&row, &log)?;
         self.report.ticks = k + 1;
         self.files.roll_latency(crate::signals::take_dump_request())?;
-        let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
-        self.role.status.progress(k, self.report.misses, self.report.rejected, p99)?;
+        let latency = self.files.loop_latency.total();
+        self.role.status.progress(k, self.report.misses, self.report.rejected, || latency.value_at_quantile(0.99))?;
         Ok(match self.vehicle.check_state() {
             Ok(()) => ControlFlow::Continue(()),
             Err(diverged) => ControlFlow::Break(Stop::Diverged(diverged)),
@@ -684,7 +703,8 @@ impl PlantLoop<'_> {
         self.report.outcome = outcome;
         write_report(&self.options.run_dir, &self.report)?;
         let p99 = self.files.loop_latency.total().value_at_quantile(0.99);
-        self.role.status.progress(self.report.ticks, self.report.misses, self.report.rejected, p99)?;
+        self.role.status.set_p99(p99);
+        self.role.status.progress(self.report.ticks, self.report.misses, self.report.rejected, || p99)?;
         Ok(())
     }
 }
@@ -744,7 +764,7 @@ pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
     let mut plant = PlantLoop {
         options: plan,
         ports: &ports,
-        waitset: &waitset,
+        waiter: Waiter::new(&waitset, plan.waiting),
         role,
         selection: Selection::new(&orders, &planned_swaps(plan))
             .with_fallback_failover(plan.config.mpc.failover_after_fallbacks),
@@ -766,7 +786,12 @@ pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
         ),
         ControlFlow::Break(Stop::Diverged(d)) => (PlantOutcome::Diverged(d), Err(PipelineError::Diverged(d))),
     };
-    tracing::info!("exiting after {} ticks: {}", plant.report.ticks, outcome.describe());
+    tracing::info!(
+        spin_fallbacks = plant.waiter.fallbacks(),
+        "exiting after {} ticks: {}",
+        plant.report.ticks,
+        outcome.describe()
+    );
     plant.finish(outcome)?;
     plant.role.status.phase(if result.is_ok() { NodeStatus::FINISHED } else { NodeStatus::FAILED })?;
     result.map(|()| plant.report.clone())
