@@ -133,6 +133,11 @@ const SCALING: [&str; 11] = [
     "N100_Nu10",
 ];
 
+/// Samples per scaling case: the recorded run's 100 ticks, so that (at one iteration per
+/// sample) the median is over every tick of the run once — start-up transient and steady
+/// state in the run's own proportions, not its first ticks only.
+const SCALING_SAMPLES: u32 = 100;
+
 fn scaling_config(case: &str) -> Config {
     let (n, nu) = case.trim_start_matches('N').split_once("_Nu").expect("N{n}_Nu{nu}");
     let mut c = Config::default();
@@ -144,25 +149,25 @@ mod scaling {
     use super::*;
 
     /// Linear MPC.
-    #[divan::bench(args = SCALING, sample_count = 30)]
+    #[divan::bench(args = SCALING, sample_count = SCALING_SAMPLES)]
     fn lmpc(bencher: Bencher, case: &str) {
         replay_config(bencher, scaling_config(case), Scheme::Lmpc);
     }
 
     /// NMPC.
-    #[divan::bench(args = SCALING, sample_count = 30)]
+    #[divan::bench(args = SCALING, sample_count = SCALING_SAMPLES)]
     fn nmpc(bencher: Bencher, case: &str) {
         replay_config(bencher, scaling_config(case), Scheme::Nmpc);
     }
 
     /// MPC-RNN.
-    #[divan::bench(args = SCALING, sample_count = 30)]
+    #[divan::bench(args = SCALING, sample_count = SCALING_SAMPLES)]
     fn rnn(bencher: Bencher, case: &str) {
         replay_config(bencher, scaling_config(case), Scheme::Rnn);
     }
 
     /// MPC-QP.
-    #[divan::bench(args = SCALING, sample_count = 30)]
+    #[divan::bench(args = SCALING, sample_count = SCALING_SAMPLES)]
     fn qp(bencher: Bencher, case: &str) {
         replay_config(bencher, scaling_config(case), Scheme::Qp);
     }

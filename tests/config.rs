@@ -17,6 +17,26 @@ fn the_resolved_configuration_round_trips_through_toml() {
     assert_eq!(from_str("resolved", &text).unwrap(), config);
 }
 
+#[test]
+fn initial_damping_takes_a_number_or_auto_resolved_by_the_prediction() {
+    use auvmpc::config::InitialDamping;
+    let at = |text: &str, horizon: usize| {
+        let mut c = from_str("t.toml", text).unwrap();
+        c.mpc.horizon = horizon;
+        (c.nmpc.initial_damping, c.nmpc_settings().lm.initial_damping)
+    };
+    assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 9), (InitialDamping::Auto, 1e-5), "held: the chapter's");
+    assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 50), (InitialDamping::Auto, 1e-6), "pre-stabilized");
+    assert_eq!(at("[nmpc]\ninitial_damping = 1e-3\n", 50), (InitialDamping::Value(1e-3), 1e-3), "a number is kept");
+    assert_eq!(at("[nmpc]\ninitial_damping = 2\n", 9), (InitialDamping::Value(2.0), 2.0), "an integer too");
+    let (location, key, message) = rejected("[nmpc]\ninitial_damping = \"big\"\n");
+    assert!(location.starts_with("bad.toml:2:") && key == "nmpc.initial_damping", "{location} {key}");
+    assert!(message.contains("a positive number or \"auto\""), "{message}");
+    let mut c = Config::default();
+    c.nmpc.initial_damping = InitialDamping::Value(3e-7);
+    assert_eq!(from_str("resolved", &toml::to_string(&c).unwrap()).unwrap(), c, "a number round-trips");
+}
+
 /// (location, key, message) of a rejected text.
 fn rejected(text: &str) -> (String, String, String) {
     match from_str("bad.toml", text) {

@@ -159,7 +159,7 @@ impl Config {
                 gradient_tolerance: n.gradient_tolerance,
                 cost_tolerance: n.cost_tolerance,
                 step_tolerance: n.step_tolerance,
-                initial_damping: n.initial_damping,
+                initial_damping: n.initial_damping.value(self.mpc.prestabilize.enabled(self.mpc.horizon)),
             },
             jacobian: n.jacobian,
             warm_start: n.warm_start,

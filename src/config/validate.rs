@@ -411,7 +411,9 @@ fn check_nmpc(k: &mut Checker, c: &Config) {
     k.positive("nmpc.gradient_tolerance", &[n.gradient_tolerance]);
     k.positive("nmpc.cost_tolerance", &[n.cost_tolerance]);
     k.positive("nmpc.step_tolerance", &[n.step_tolerance]);
-    k.positive("nmpc.initial_damping", &[n.initial_damping]);
+    if let crate::config::schema::InitialDamping::Value(tau) = n.initial_damping {
+        k.positive("nmpc.initial_damping", &[tau]);
+    }
 }
 
 /// `[rnn]`.
