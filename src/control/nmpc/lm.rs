@@ -275,10 +275,12 @@ impl LevenbergMarquardt {
                     return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost };
                 }
             } else {
-                if self.rounding_stop && predicted > 0.0 && predicted <= 16.0 * f64::EPSILON * cost {
-                    // The model's decrease is below Φ's own rounding: no step can be judged any
-                    // more, so this is a stationary point at working precision (without this,
-                    // μ grows until the subproblem breaks down).
+                if self.rounding_stop && predicted.abs() <= 16.0 * f64::EPSILON * cost {
+                    // The model's decrease is below Φ's own rounding (exactly zero included:
+                    // the subproblem minimizes the model, so it cannot be negative beyond
+                    // rounding): no step can be judged any more, so this is a stationary point
+                    // at working precision (without this, μ grows until the subproblem breaks
+                    // down — seen with a zero decrease at N = 50, Nu = 1, τ = 1e-6).
                     return LmReport { status: SolveStatus::Solved, iterations: iteration + 1, cost };
                 }
                 mu *= nu;
