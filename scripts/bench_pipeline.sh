@@ -69,7 +69,12 @@ done
 
 echo "== realtime, 1 ms period, 10000 ticks: misses and compute µs (pipeline HDR)"
 for scheme in lmpc rnn nmpc; do
-    "$auvctl" run --scheme "$scheme" --out "$out/load-$scheme" --clock realtime --period-ms 1 --set scenario.ticks=10000 >/dev/null 2>&1
+    rc=0
+    "$auvctl" run --scheme "$scheme" --out "$out/load-$scheme" --clock realtime --period-ms 1 --set scenario.ticks=10000 >/dev/null 2>&1 || rc=$?
+    if [ "$rc" -ne 0 ]; then
+        echo "$scheme: stopped, exit $rc (exit 4: --max-misses deadlines missed in a row)"
+        continue
+    fi
     s="$out/load-$scheme/summary.json"
     echo "$scheme: missed $(field "$s" 'd["missed_ticks"]') / 10000, compute p50 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p50"]') p99 $(field "$s" 'd["pipeline"]["controllers"][0]["compute_us"]["p99"]'), loop p99 $(field "$s" 'd["pipeline"]["loop_latency_us"]["p99"]')"
 done
@@ -79,8 +84,13 @@ printf '%-8s' period; for scheme in lmpc rnn nmpc; do printf '%8s' "$scheme"; do
 for period in 20 10 5 2 1 0.5; do
     printf '%-8s' "$period"
     for scheme in lmpc rnn nmpc; do
-        "$auvctl" run --scheme "$scheme" --out "$out/period-$scheme-$period" --clock realtime --period-ms "$period" --set scenario.ticks=1000 >/dev/null 2>&1
-        printf '%8s' "$(field "$out/period-$scheme-$period/summary.json" 'd["missed_ticks"]')"
+        # A loop that misses --max-misses deadlines in a row stops (exit 4, no summary):
+        # printed as "stop", not a count.
+        if "$auvctl" run --scheme "$scheme" --out "$out/period-$scheme-$period" --clock realtime --period-ms "$period" --set scenario.ticks=1000 >/dev/null 2>&1; then
+            printf '%8s' "$(field "$out/period-$scheme-$period/summary.json" 'd["missed_ticks"]')"
+        else
+            printf '%8s' "stop"
+        fi
     done
     # The same machine's baseline, without auvmpc: 1000 sleeps of one period, counting those
     # that overshoot by more than half a period (what would be a miss).
