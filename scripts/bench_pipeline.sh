@@ -5,10 +5,12 @@
 #      used per second of wall time;
 #   2. the same no-op loop on the realtime clock at the chapter's 200 ms tick (misses must be 0)
 #      and at 20 ms, for each mode;
-#   3. lockstep tick cost: `auvctl run` against `auvctl sim`, 5 000 ticks, every scheme at the
+#   3. the machine's timer slack: how late a short sleep ends with Linux's default and with the
+#      1 ns the realtime stages set (ipc::waiting::precise_timers);
+#   4. lockstep tick cost: `auvctl run` against `auvctl sim`, 5 000 ticks, every scheme at the
 #      default N9/Nu1, as a ratio of wall times (default --wait);
-#   4. load: realtime at a 1 ms period for 10 000 ticks per scheme (misses);
-#   5. misses per 1 000 realtime ticks for periods from 20 ms down to 0.5 ms, beside the
+#   5. load: realtime at a 1 ms period for 10 000 ticks per scheme (misses);
+#   6. misses per 1 000 realtime ticks for periods from 20 ms down to 0.5 ms, beside the
 #      machine's own baseline (plain sleeps that overshoot by half a period).
 # Run it alone: the machine is shared and every number is wall-clock. CPU is in % of one core,
 # from /proc/<pid>/schedstat, start-up and shutdown excluded (scripts/cpu_of_run.py).
@@ -47,6 +49,26 @@ for period in 200 20; do
         echo "$mode: $(latency "$dir/summary.json")  missed $(field "$dir/summary.json" 'd["missed_ticks"]') | CPU $usage | spin fallbacks $(fallbacks "$dir")"
     done
 done
+
+echo "== timer slack: how late a 1 ms sleep after 18 ms idle ends (300 sleeps; µs p50/p90/p99)"
+python3 - <<'PY'
+import ctypes, time
+libc = ctypes.CDLL(None, use_errno=True)
+PR_SET_TIMERSLACK = 29
+def overshoot(label):
+    late = []
+    for _ in range(300):
+        time.sleep(0.018)
+        t = time.perf_counter()
+        time.sleep(0.001)
+        late.append((time.perf_counter() - t - 0.001) * 1e6)
+    late.sort()
+    print(f"{label}: p50 {late[150]:.1f}  p90 {late[270]:.1f}  p99 {late[297]:.1f}")
+overshoot("default slack (50 µs)")
+if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) != 0:
+    raise SystemExit(f"prctl(PR_SET_TIMERSLACK) failed: errno {ctypes.get_errno()}")
+overshoot("slack 1 ns (what the realtime stages set)")
+PY
 
 echo "== lockstep tick cost, 5000 ticks, N9/Nu1: wall s of auvctl sim vs auvctl run (--wait adaptive)"
 for scheme in lmpc rnn qp nmpc; do

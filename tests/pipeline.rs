@@ -147,39 +147,44 @@ fn latency_files_decode_and_agree_with_the_summary() {
 }
 
 #[test]
-fn a_realtime_run_keeps_its_cadence_without_misses() {
+fn a_realtime_run_keeps_its_cadence_without_misses_and_applies_what_lockstep_applies() {
     // The chapter's tick and a generous deadline (150 ms against ~0.1 ms of work): this checks
     // that the realtime clock ticks on schedule and applies every command, not how fast the
     // machine is. (This VM stalls for 40+ ms a few times a minute; shorter deadlines miss.)
+    // With every command in time the loop applies what lockstep applies, whichever way the
+    // stages wait: `adaptive` sleeps until its input is due on the tick grid (`Cadence`) and
+    // spins around it, and a wrong due instant would cost latency, never a sample.
     let tmp = Leftovers::guard();
-    for scheme in ["lmpc", "rnn"] {
-        let run = tmp.path().join(scheme);
+    for (scheme, wait) in [("lmpc", "block"), ("rnn", "block"), ("lmpc", "adaptive")] {
+        let run = tmp.path().join(format!("{scheme}-{wait}"));
+        let lockstep = tmp.path().join(format!("{scheme}-{wait}-lockstep"));
+        let args = ["run", "--scheme", scheme, "--set", "scenario.ticks=15", "--out"];
+        let out = run_auvctl(&[&args[..], &[lockstep.to_str().unwrap()]].concat());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let started = Instant::now();
-        let out = run_auvctl(&[
-            "run",
-            "--scheme",
-            scheme,
-            "--out",
-            run.to_str().unwrap(),
-            "--clock",
-            "realtime",
-            "--period-ms",
-            "200",
-            "--deadline-ms",
-            "150",
-            "--set",
-            "scenario.ticks=15",
-        ]);
+        let out = run_auvctl(
+            &[
+                &args[..],
+                &[run.to_str().unwrap(), "--clock", "realtime", "--period-ms", "200", "--deadline-ms", "150"],
+                &["--wait", wait],
+            ]
+            .concat(),
+        );
         let wall = started.elapsed();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let s = summary(&run);
         assert_eq!(s["pipeline"]["clock"], "realtime");
-        assert_eq!(s["missed_ticks"], 0, "{scheme}: {s}");
+        assert_eq!(s["missed_ticks"], 0, "{scheme}, --wait {wait}: {s}");
         let ticking = s["pipeline"]["wall_time_s"].as_f64().unwrap();
         // 15 ticks on a 200 ms schedule: the last starts at 2.8 s.
-        assert!((2.8..4.0).contains(&ticking), "{scheme}: 15 ticks took {ticking} s");
+        assert!((2.8..4.0).contains(&ticking), "{scheme}, --wait {wait}: 15 ticks took {ticking} s");
         assert!(wall >= Duration::from_millis(2800));
         assert_eq!(read_rows(&run).len(), 15);
+        assert_eq!(
+            fs::read(run.join("trajectory.csv")).unwrap(),
+            fs::read(lockstep.join("trajectory.csv")).unwrap(),
+            "{scheme}, --wait {wait}: the realtime loop applied other commands than lockstep"
+        );
     }
 }
 

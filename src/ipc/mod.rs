@@ -14,7 +14,7 @@ pub use samples::{
     host_bytes, host_text,
 };
 pub use services::{Inbox, Outbox, Reader, Services, Topic};
-pub use waiting::{Pace, Pending, RunningTimeout, SPIN_WINDOW, SpinWindow, Waiter, Waiting, Woke};
+pub use waiting::{Cadence, Pace, Pending, RunningTimeout, SPIN_WINDOW, SpinWindow, Waiter, Waiting, Woke};
 
 /// A failure of the transport.
 #[derive(Debug, thiserror::Error)]

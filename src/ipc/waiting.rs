@@ -146,6 +146,55 @@ impl Pace {
     }
 }
 
+/// When the next sample of a periodic stream is due on the realtime clock, from the ticks and
+/// arrival instants of the samples seen so far: the earliest arrival relative to the tick grid
+/// (the least-delayed sample), allowed to move later by [`Cadence::DRIFT_PER_PERIOD`] of a
+/// period per tick so that a peer whose clock runs slow (a controller on another host) is
+/// followed.
+///
+/// Why not "the last arrival plus a period": an arrival is late by the sender's wake-up and by
+/// this stage's own (a VM's timer wake-up overshoots by 20–700 µs here), and a due instant taken
+/// from a late arrival is late itself, so the next spin window starts after its sample came
+/// and the waiter blocks (measured: the estimator's window opened 46 µs *after* x(k) at the
+/// median). The tick grid of the plant's schedule does not move, so its lower envelope is the
+/// instant to spin around.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cadence {
+    period: Duration,
+    /// The envelope's arrival instant for `.0`, the last tick seen.
+    anchor: Option<(u64, Instant)>,
+}
+
+impl Cadence {
+    /// How much later per tick, as a fraction of the period, the envelope may follow arrivals:
+    /// 1e-4 (100 ppm) covers two hosts' oscillators (±50 ppm) with room.
+    pub const DRIFT_PER_PERIOD: f64 = 1e-4;
+
+    /// A cadence of `period`, nothing seen yet.
+    pub fn new(period: Duration) -> Self {
+        Self { period, anchor: None }
+    }
+
+    /// The sample of `tick` arrived at `at`.
+    pub fn observe(&mut self, tick: u64, at: Instant) {
+        let envelope = match self.anchor {
+            Some((seen, was)) if tick > seen => {
+                let ticks = u32::try_from(tick - seen).unwrap_or(u32::MAX);
+                let relaxed = self.period.mul_f64(1.0 + Self::DRIFT_PER_PERIOD);
+                was.checked_add(relaxed.saturating_mul(ticks)).map_or(at, |e| e.min(at))
+            }
+            // A repeated or older tick (a restarted stream): start over from it.
+            _ => at,
+        };
+        self.anchor = Some((tick, envelope));
+    }
+
+    /// When the sample after the last one seen is due (`None` before any).
+    pub fn next_due(&self) -> Option<Instant> {
+        self.anchor.map(|(_, at)| at + self.period)
+    }
+}
+
 /// An input a [`Waiter`] watches.
 pub trait Pending {
     /// A sample is waiting (or the port failed, which its drain then reports).
@@ -254,6 +303,18 @@ pub enum Woke {
 
 fn stop_requested() -> Woke {
     if crate::signals::termination().is_some() { Woke::Terminate } else { Woke::Events }
+}
+
+/// Ends this thread's timed sleeps as close to their deadlines as the kernel can: timer slack
+/// of 1 ns instead of Linux's default 50 µs, which a sleep otherwise overshoots by (measured by
+/// `scripts/bench_pipeline.sh`: a 1 ms sleep after 18 ms of idling ends 74 µs late at the median
+/// with the default slack, 20 µs with 1 ns). The realtime clock's stages sleep until a spin
+/// window or a slot a few hundred µs away, so the slack is most of their error. Best effort: a
+/// kernel that refuses leaves the default, which costs accuracy, not correctness.
+pub fn precise_timers() {
+    if let Err(e) = nix::sys::prctl::set_timerslack(1) {
+        tracing::warn!("could not lower the timer slack (sleeps end up to ~50 µs late): {e}");
+    }
 }
 
 /// A WaitSet that leaves signals to [`crate::signals`].
@@ -440,6 +501,45 @@ mod tests {
         assert_eq!(spun, W.lead + W.budget);
         assert_eq!(pace.fallbacks(), 1);
         assert!(blocks > 900, "{blocks}");
+    }
+
+    #[test]
+    fn a_cadence_follows_the_earliest_arrival_on_the_tick_grid() {
+        let period = Duration::from_millis(20);
+        let t0 = crate::clock::now();
+        let grid = |k: u64| t0 + period * k as u32;
+        let mut c = Cadence::new(period);
+        assert_eq!(c.next_due(), None);
+        // Tick 0 came 80 µs late, tick 1 10 µs late: tick 2 is due 10 µs after its slot.
+        c.observe(0, grid(0) + us(80));
+        assert_eq!(c.next_due(), Some(grid(1) + us(80)));
+        c.observe(1, grid(1) + us(10));
+        assert_eq!(c.next_due(), Some(grid(2) + us(10)));
+        // A late arrival (a stall) moves the envelope by the drift allowance only.
+        c.observe(2, grid(2) + us(900));
+        let drift = period.mul_f64(Cadence::DRIFT_PER_PERIOD);
+        assert_eq!(c.next_due(), Some(grid(3) + us(10) + drift));
+        // Lost ticks: the grid holds across the gap.
+        c.observe(6, grid(6) + us(500));
+        assert_eq!(c.next_due(), Some(grid(7) + us(10) + drift * 5));
+    }
+
+    #[test]
+    fn a_cadence_follows_a_peer_whose_clock_runs_slow_and_restarts_on_an_old_tick() {
+        let period = Duration::from_millis(20);
+        let t0 = crate::clock::now();
+        let mut c = Cadence::new(period);
+        // 50 ppm slow: every arrival 1 µs later on the grid than the one before.
+        for k in 0..1000u32 {
+            c.observe(u64::from(k), t0 + period * k + us(u64::from(k)));
+        }
+        let due = c.next_due().expect("seen");
+        let next = t0 + period * 1000 + us(1000);
+        assert!(due <= next && next - due < us(2), "{:?}", next - due);
+        // A stream that starts over (tick 0 again) is followed from its new first sample.
+        let later = t0 + Duration::from_secs(30);
+        c.observe(0, later);
+        assert_eq!(c.next_due(), Some(later + period));
     }
 
     #[test]

@@ -130,6 +130,7 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
         role.status.mark_linked();
     }
     let mut waiter = Waiter::new(&waitset, plan.waiting);
+    let mut next_input = super::NextInput::new(&plan.clock);
     role.status.phase(NodeStatus::READY)?;
 
     let reason = loop {
@@ -157,7 +158,7 @@ pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport
         let dump = crate::signals::take_dump_request();
         if let Some((estimate, received)) = pending.take() {
             answering.answer(&estimate, received)?;
-            waiter.expect(super::next_input_due(&plan.clock, received.started()));
+            waiter.expect(next_input.after(estimate.tick, received.started()));
         }
         answering.roll(dump).map_err(role.latency_error())?;
         let (report, compute) = (answering.report, answering.compute.total());

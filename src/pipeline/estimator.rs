@@ -100,6 +100,7 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         report: EstimatorReport::default(),
     };
     let mut waiter = Waiter::new(&waitset, plan.waiting);
+    let mut next_input = super::NextInput::new(&plan.clock);
     role.status.phase(NodeStatus::READY)?;
 
     let mut stop = false;
@@ -115,13 +116,13 @@ pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
         let mut outcome = Ok(Outcome::Continue);
         let mut arrived = None;
         states.take(|_, s: PlantState| {
-            arrived.get_or_insert_with(crate::clock::now);
+            arrived.get_or_insert_with(|| (s.tick, crate::clock::now()));
             if matches!(outcome, Ok(Outcome::Continue)) {
                 outcome = filtering.on_state(&s);
             }
         })?;
-        if let Some(at) = arrived {
-            waiter.expect(super::next_input_due(&plan.clock, at));
+        if let Some((tick, at)) = arrived {
+            waiter.expect(next_input.after(tick, at));
         }
         match outcome? {
             Outcome::Continue => {}

@@ -33,7 +33,7 @@ pub(crate) mod run_dir;
 pub mod supervisor;
 
 use crate::config::ConfigError;
-use crate::ipc::{IpcError, NodeStatus, Outbox, Services};
+use crate::ipc::{Cadence, IpcError, NodeStatus, Outbox, Services};
 use crate::plan::{ControllerKind, RunPlan};
 use crate::record::file_error;
 use crate::record::latency::LatencyRecorder;
@@ -194,6 +194,9 @@ impl Role {
     /// Opens `role`'s node in `plan`'s domain and creates the run's `latency/` directory.
     pub(crate) fn open(plan: &RunPlan, role: RoleId) -> Result<Self, PipelineError> {
         let services = Services::open(&plan.domain, &role.node_name())?;
+        if matches!(plan.clock, crate::plan::Clock::Realtime { .. }) {
+            crate::ipc::waiting::precise_timers();
+        }
         let (code, id, scheme) = role.status_fields();
         let status = StatusReporter::new(&services, code, id, scheme)?;
         let latency_dir = plan.run_dir.join("latency");
@@ -250,14 +253,29 @@ pub(crate) fn interruption(woke: crate::ipc::Woke, parent: &ParentWatch) -> Opti
     }
 }
 
-/// When a stage's next input is due, given that its last one came at `arrived` and it has
-/// just answered it: one period later on the realtime clock (the plant publishes x(k) on its
-/// schedule and every stage follows within microseconds); at once in lockstep, where the
-/// next input is the loop's answer to this stage's output.
-pub(crate) fn next_input_due(clock: &crate::plan::Clock, arrived: std::time::Instant) -> std::time::Instant {
-    match *clock {
-        crate::plan::Clock::Realtime { period, .. } => arrived + period,
-        crate::plan::Clock::Lockstep { .. } => crate::clock::now(),
+/// When a stage's next input is due. On the realtime clock the plant publishes x(k) on its
+/// schedule and every stage follows within microseconds, so the next input is due a period
+/// after the earliest arrival on the tick grid ([`Cadence`]); in lockstep it is due at once,
+/// the next input being the loop's answer to this stage's output.
+pub(crate) struct NextInput(Option<Cadence>);
+
+impl NextInput {
+    pub(crate) fn new(clock: &crate::plan::Clock) -> Self {
+        match *clock {
+            crate::plan::Clock::Realtime { period, .. } => Self(Some(Cadence::new(period))),
+            crate::plan::Clock::Lockstep { .. } => Self(None),
+        }
+    }
+
+    /// The input of `tick` came at `at` and was answered: when the next one is due.
+    pub(crate) fn after(&mut self, tick: u64, at: Instant) -> Instant {
+        match &mut self.0 {
+            Some(cadence) => {
+                cadence.observe(tick, at);
+                cadence.next_due().unwrap_or(at)
+            }
+            None => crate::clock::now(),
+        }
     }
 }
 
