@@ -153,7 +153,7 @@ impl Pace {
 /// followed.
 ///
 /// Why not "the last arrival plus a period": an arrival is late by the sender's wake-up and by
-/// this stage's own (a VM's timer wake-up overshoots by 20–700 µs here), and a due instant taken
+/// this stage's own (a timed wait overshot by 50–350 µs here), and a due instant taken
 /// from a late arrival is late itself, so the next spin window starts after its sample came
 /// and the waiter blocks (measured: the estimator's window opened 46 µs *after* x(k) at the
 /// median). The tick grid of the plant's schedule does not move, so its lower envelope is the
@@ -310,8 +310,8 @@ fn stop_requested() -> Woke {
 /// `scripts/bench_pipeline.sh`: a 1 ms sleep after 18 ms of idling ends 85 µs late at the median
 /// with the default slack, 51 µs with 1 ns, in Python, whose own overhead is in both). The
 /// realtime clock's stages sleep until a spin window 150 µs ahead of their input, so the slack
-/// is a third of that lead. Best effort: a
-/// kernel that refuses leaves the default, which costs accuracy, not correctness.
+/// is a third of that lead. Best effort: a kernel that refuses leaves the default, which costs
+/// accuracy, not correctness.
 pub fn precise_timers() {
     if let Err(e) = nix::sys::prctl::set_timerslack(1) {
         tracing::warn!("could not lower the timer slack (sleeps end up to ~50 µs late): {e}");
