@@ -65,7 +65,9 @@ def overshoot(label):
     late.sort()
     print(f"{label}: p50 {late[150]:.1f}  p90 {late[270]:.1f}  p99 {late[297]:.1f}")
 overshoot("default slack (50 µs)")
-if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) != 0:
+# prctl is variadic over unsigned longs: every argument is passed as one.
+zero = ctypes.c_ulong(0)
+if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), zero, zero, zero) != 0:
     raise SystemExit(f"prctl(PR_SET_TIMERSLACK) failed: errno {ctypes.get_errno()}")
 overshoot("slack 1 ns (what the realtime stages set)")
 PY

@@ -308,9 +308,9 @@ fn stop_requested() -> Woke {
 /// Ends this thread's timed sleeps as close to their deadlines as the kernel can: timer slack
 /// of 1 ns instead of Linux's default 50 µs, which a sleep otherwise overshoots by (measured by
 /// `scripts/bench_pipeline.sh`: a 1 ms sleep after 18 ms of idling ends 85 µs late at the median
-/// with the default slack, 51 µs with 1 ns, in Python, whose own overhead is in both). The
-/// realtime clock's stages sleep until a spin window 150 µs ahead of their input, so the slack
-/// is a third of that lead. Best effort: a kernel that refuses leaves the default, which costs
+/// with the default slack, 51 µs with 1 ns, in Python, whose own overhead is in both). On the
+/// realtime clock the plant sleeps until each slot and an adaptive stage until a spin window
+/// 150 µs ahead of its input, so the default slack would be a third of that lead. Best effort: a kernel that refuses leaves the default, which costs
 /// accuracy, not correctness.
 pub fn precise_timers() {
     if let Err(e) = nix::sys::prctl::set_timerslack(1) {
