@@ -3,7 +3,7 @@
 
 use auvmpc::cli::{PlanArgs, process_main};
 use auvmpc::pipeline::PipelineError;
-use auvmpc::pipeline::controller::{ControllerStart, run};
+use auvmpc::pipeline::controller::{ControllerStart, run_on};
 use auvmpc::plan::ControllerKind;
 use clap::Parser;
 use std::process::ExitCode;
@@ -21,8 +21,8 @@ struct Args {
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     id: u32,
     /// What it runs: lmpc, nmpc, rnn, qp, or noop (answers u(k−1) at once: transport benchmarks)
-    /// [default: the plan's controller with this id].
-    #[arg(long, value_name = "SCHEME", value_parser = kind)]
+    /// [default: the plan's controller with this id; with --serve, each loop's].
+    #[arg(long, value_name = "SCHEME", value_parser = kind, conflicts_with = "serve")]
     scheme: Option<ControllerKind>,
     /// Start count of this id (set by the supervisor on restarts).
     #[arg(long, default_value_t = 1)]
@@ -39,7 +39,9 @@ fn kind(name: &str) -> Result<ControllerKind, String> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    process_main("auv-controller", &args.plan, |plan| {
+    let node = auvmpc::pipeline::controller_node_name(args.id);
+    let log_name = format!("auv-controller-{}.log", args.id);
+    process_main("auv-controller", &args.plan, (&node, &log_name), |plan, services| {
         let kind = match args.scheme.or_else(|| plan.controller(args.id).map(|c| c.kind)) {
             Some(ControllerKind::Custom) => {
                 return Err(PipelineError::Usage(
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
                 )));
             }
         };
-        run(plan, ControllerStart { id: args.id, kind, generation: args.generation, linked: args.linked }).map(drop)
+        let start = ControllerStart { id: args.id, kind, generation: args.generation, linked: args.linked };
+        run_on(plan, start, services).map(drop)
     })
 }

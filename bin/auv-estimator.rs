@@ -17,5 +17,8 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    process_main("auv-estimator", &args.plan, |plan| auvmpc::pipeline::estimator::run(plan).map(drop))
+    let node = auvmpc::pipeline::RoleId::Estimator.node_name();
+    process_main("auv-estimator", &args.plan, (&node, "auv-estimator.log"), |plan, services| {
+        auvmpc::pipeline::estimator::run_on(plan, services).map(drop)
+    })
 }

@@ -19,5 +19,8 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    process_main("auv-plant", &args.plan, |plan| auvmpc::pipeline::plant::run(plan).map(drop))
+    let node = auvmpc::pipeline::RoleId::Plant.node_name();
+    process_main("auv-plant", &args.plan, (&node, "auv-plant.log"), |plan, services| {
+        auvmpc::pipeline::plant::run_on(plan, services).map(drop)
+    })
 }

@@ -165,6 +165,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 progress: !args.quiet,
                 config_path: args.config.config.clone(),
                 shard,
+                fresh_processes: args.fresh_processes,
             };
             let runs = auvmpc::experiment::run(&loaded.config, &options)?;
             let results = &runs.results;
@@ -636,6 +637,12 @@ struct ExpArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Start new plant, estimator and controller processes for every loop, as `auvctl run`
+    /// does. By default each job keeps its three processes from loop to loop (they serve one
+    /// loop after another in the job's own iceoryx2 domain), which makes a loop ~4× cheaper;
+    /// the loops' results are the same either way.
+    #[arg(long)]
+    fresh_processes: bool,
 }
 
 #[derive(Debug, Subcommand)]

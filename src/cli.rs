@@ -175,30 +175,38 @@ impl ClockArgs {
     }
 }
 
-/// The flag every pipeline process takes: its run plan (written by `auvctl run` into the run
-/// directory; see [`crate::plan`]).
+/// The flags every pipeline process takes: its run plan (written by `auvctl run` into the run
+/// directory; see [`crate::plan`]), or `--serve` for one loop after another.
 #[derive(Debug, Clone, Args)]
 pub struct PlanArgs {
     /// The run plan: `plan.toml` in the run directory.
-    #[arg(long, value_name = "FILE")]
-    pub plan: PathBuf,
+    #[arg(long, value_name = "FILE", required_unless_present = "serve", conflicts_with = "serve")]
+    pub plan: Option<PathBuf>,
+    /// Serve loops one after another (how `auvctl exp` keeps a loop's processes across its loops):
+    /// read the path of each loop's plan.toml from stdin, one per line, log into that run's
+    /// logs/, and answer `done` on stdout after each; exit 0 at the end of the input. Every plan
+    /// must be of the first one's iceoryx2 domain (the node stays open).
+    #[arg(long)]
+    pub serve: bool,
 }
 
-impl PlanArgs {
-    /// Reads the plan.
-    pub fn read(&self) -> Result<crate::plan::RunPlan, crate::plan::PlanError> {
-        crate::plan::RunPlan::read(&self.plan)
-    }
-}
-
-/// A process main: logging and signals ([`init_process`]), the plan, `body`, and the exit
+/// A process main: logging and signals ([`init_process`]), then `body` on each plan — the one
+/// of `--plan` on a node `node` opened in its domain, or with `--serve` every plan read from
+/// stdin ([`crate::pipeline::serve`], logging into `logs/<log_name>`) — and the exit
 /// ([`exit_with`]).
 pub fn process_main(
     program: &str,
-    plan: &PlanArgs,
-    body: impl FnOnce(&crate::plan::RunPlan) -> Result<(), crate::pipeline::PipelineError>,
+    args: &PlanArgs,
+    (node, log_name): (&str, &str),
+    mut body: impl FnMut(&crate::plan::RunPlan, &crate::ipc::Services) -> Result<(), crate::pipeline::PipelineError>,
 ) -> std::process::ExitCode {
-    let result = init_process().and_then(|()| plan.read().map_err(Into::into)).and_then(|plan| body(&plan));
+    let result = init_process().and_then(|()| match &args.plan {
+        Some(path) if !args.serve => {
+            let plan = crate::plan::RunPlan::read(path)?;
+            body(&plan, &crate::ipc::Services::open(&plan.domain, node)?)
+        }
+        _ => crate::pipeline::serve::serve(node, log_name, body),
+    });
     exit_with(program, result)
 }
 

@@ -16,6 +16,7 @@ use crate::config::Config;
 use crate::config::ReportKind;
 use crate::pipeline::PipelineError;
 use crate::pipeline::supervisor::{SupervisorOptions, record_divergence, run as run_loop};
+use crate::pipeline::warm::WarmLoops;
 use crate::plan::{ExperimentResults, RunPlan, RunResult, RunSpec, experiment_runs};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::record::file_error;
@@ -46,6 +47,9 @@ pub struct ExperimentOptions {
     pub config_path: Option<PathBuf>,
     /// Run only this shard of the experiment, in its own directory.
     pub shard: Option<shard::Shard>,
+    /// New processes for every loop, as `auvctl run` starts them, instead of one set per job
+    /// kept from loop to loop ([`WarmLoops`]).
+    pub fresh_processes: bool,
 }
 
 /// Why an experiment did not complete.
@@ -437,6 +441,8 @@ fn run_loops(
     std::thread::scope(|scope| {
         for _ in 0..jobs {
             scope.spawn(|| {
+                // This worker's processes, kept from loop to loop (None: not started yet).
+                let mut warm = None;
                 while !stop.load(Ordering::Relaxed) {
                     // A signal that came as a loop ended (it then finishes normally) stops the
                     // experiment before the next one.
@@ -445,10 +451,17 @@ fn run_loops(
                         break;
                     }
                     let Some(spec) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else { break };
-                    let result =
-                        spec.plan(config, &runs_dir.join(spec.dir_name(config))).map_err(PipelineError::from).and_then(
-                            |plan| run_loop(&plan, &supervisor).or_else(|e| divergence_as_outcome(config, &plan, e)),
-                        );
+                    let result = spec
+                        .plan(config, &runs_dir.join(spec.dir_name(config)))
+                        .map_err(PipelineError::from)
+                        .and_then(|plan| {
+                            let run = if options.fresh_processes {
+                                run_loop(&plan, &supervisor)
+                            } else {
+                                run_warm(&mut warm, &plan, &supervisor)
+                            };
+                            run.or_else(|e| divergence_as_outcome(config, &plan, e))
+                        });
                     match result {
                         Ok(_) => bar.inc(1),
                         Err(PipelineError::Interrupted { .. }) => stop.store(true, Ordering::Relaxed),
@@ -463,6 +476,19 @@ fn run_loops(
         }
     });
     (stop.load(Ordering::Relaxed), failures.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner))
+}
+
+/// Runs `plan` on the worker's kept processes ([`WarmLoops`]), starting them with its first loop.
+fn run_warm(
+    warm: &mut Option<WarmLoops>,
+    plan: &RunPlan,
+    supervisor: &SupervisorOptions,
+) -> Result<RunSummary, PipelineError> {
+    let loops = match warm {
+        Some(loops) => loops,
+        None => warm.insert(WarmLoops::new(&supervisor.bin_dir)?),
+    };
+    loops.run(plan, supervisor)
 }
 
 /// A stress experiment measures whether its loops survive: there a loop whose state or estimate

@@ -253,7 +253,8 @@ fn a_run_waits_for_its_readers_and_they_see_every_tick() {
     assert!(written.lines().count() <= 1, "ticked without its reader: {written}");
 
     let reader = Services::open(&domain, "test-reader").unwrap();
-    let (states_in, estimates_in) = (reader.plant_state.inbox().unwrap(), reader.estimate.inbox().unwrap());
+    let (states_in, estimates_in) =
+        (reader.plant_state().unwrap().inbox().unwrap(), reader.estimate().unwrap().inbox().unwrap());
     let (mut states, mut estimates) = (Vec::new(), Vec::new());
     // Until the plant's "finished" sample; the estimate of the last tick precedes it.
     while !states.iter().any(|s: &PlantState| s.flags & PlantState::FINISHED != 0) {

@@ -318,9 +318,9 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
     let mut plant = spawn_alone("auv-plant", &domain, &dir, 3, &[]);
     let mut estimator = spawn_alone("auv-estimator", &domain, &dir, 3, &[]);
     let services = Services::open(&domain, "fake-controller").unwrap();
-    let estimates = services.estimate.inbox().unwrap();
-    let commands = services.command.outbox().unwrap();
-    let orders = services.supervisor.outbox().unwrap();
+    let estimates = services.estimate().unwrap().inbox().unwrap();
+    let commands = services.command().unwrap().outbox().unwrap();
+    let orders = services.supervisor().unwrap().outbox().unwrap();
     processes::wait_until_ready(&domain, &[NodeStatus::PLANT, NodeStatus::ESTIMATOR], Duration::from_secs(10));
     let ticks = 30u64;
     orders
@@ -1051,7 +1051,7 @@ fn wait_for_readers_is_bounded_by_the_subscriber_qos_and_its_bound_works() {
     let readers: Vec<_> = (0..most)
         .map(|i| {
             let node = Services::open(&domain, &format!("test-reader-{i}")).unwrap();
-            let inboxes = (node.plant_state.inbox().unwrap(), node.estimate.inbox().unwrap());
+            let inboxes = (node.plant_state().unwrap().inbox().unwrap(), node.estimate().unwrap().inbox().unwrap());
             (node, inboxes)
         })
         .collect();
@@ -1286,7 +1286,7 @@ fn processes_started_from_a_plan_file_alone_reproduce_the_lockstep_run() {
         processes::spawn_on_plan("auv-controller", &dir, &["--id", "1"]),
     ];
     let services = Services::open(&plan.domain, "test-supervisor").unwrap();
-    let orders = services.supervisor.outbox().unwrap();
+    let orders = services.supervisor().unwrap().outbox().unwrap();
     let roles = [NodeStatus::PLANT, NodeStatus::ESTIMATOR, NodeStatus::CONTROLLER];
     processes::wait_until_ready(&plan.domain, &roles, Duration::from_secs(10));
     let order = auvmpc::ipc::Supervisor {

@@ -347,8 +347,8 @@ fn an_estimator_whose_estimate_diverges_stops_with_exit_4_instead_of_publishing_
     processes::plan_in(&dir, &domain, auvmpc::control::Scheme::Nmpc, 1);
     let mut estimator = processes::spawn_on_plan("auv-estimator", &dir, &[]);
     let services = Services::open(&domain, "fake-plant").unwrap();
-    let states = services.plant_state.outbox().unwrap();
-    let estimates = services.estimate.inbox().unwrap();
+    let states = services.plant_state().unwrap().outbox().unwrap();
+    let estimates = services.estimate().unwrap().inbox().unwrap();
     processes::wait_until_ready(&domain, &[NodeStatus::ESTIMATOR], Duration::from_secs(10));
     let huge = 1e300;
     for tick in 0..3 {

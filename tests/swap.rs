@@ -371,7 +371,7 @@ fn controllers_join_and_leave_twenty_times_without_leaks() {
     assert!(states.len() <= 6, "plant, estimator, one controller, auvctl and clients at most: {states:#?}");
     let mut statuses = 0;
     let probe = auvmpc::ipc::Services::open(&domain, "test-probe").unwrap();
-    let inbox = probe.status.inbox().unwrap();
+    let inbox = probe.status().unwrap().inbox().unwrap();
     std::thread::sleep(Duration::from_millis(1200));
     inbox.drain(|_, s: NodeStatus| statuses += usize::from(s.role == NodeStatus::CONTROLLER && s.id == 1)).unwrap();
     assert!(statuses >= 1, "controller 1 still reports");

@@ -20,6 +20,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{NodeBuilder, NodeName, ServiceName, ZeroCopySend, ipc};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::cell::OnceCell;
 use std::fmt::Debug;
 
 /// `auv/plant/state`.
@@ -265,32 +266,44 @@ where
     }
 }
 
-/// A node of the run's domain with every topic opened.
+/// A node of the run's domain and the topics it uses, each opened on first use: a process
+/// opens only its own (the estimator four of the nine), which is most of what starting a
+/// process of the loop costs (measured: 0.7–1 ms a topic, 7–20 ms for all nine, against ~1 ms
+/// for the node). The supervisor creates them all before it starts the loop
+/// ([`Services::open_all`]), so every other process only opens.
 pub struct Services {
     node: Node<ipc::Service>,
-    /// `auv/plant/state`.
-    pub plant_state: Topic<PlantState>,
-    /// `auv/estimate`.
-    pub estimate: Topic<Estimate>,
-    /// `auv/command`.
-    pub command: Topic<Command, CommandHeader>,
-    /// `auv/supervisor`.
-    pub supervisor: Topic<Supervisor>,
-    /// `auv/status`.
-    pub status: Topic<NodeStatus>,
-    /// `auv/switch`.
-    pub switch: Topic<SwitchEvent>,
-    /// `auv/control/request`.
-    pub control_request: Topic<ControlRequest>,
-    /// `auv/control/response`.
-    pub control_response: Topic<ControlResponse>,
-    /// `auv/plan`.
-    pub plan: Topic<PlanText>,
+    plant_state: OnceCell<Topic<PlantState>>,
+    estimate: OnceCell<Topic<Estimate>>,
+    command: OnceCell<Topic<Command, CommandHeader>>,
+    supervisor: OnceCell<Topic<Supervisor>>,
+    status: OnceCell<Topic<NodeStatus>>,
+    switch: OnceCell<Topic<SwitchEvent>>,
+    control_request: OnceCell<Topic<ControlRequest>>,
+    control_response: OnceCell<Topic<ControlResponse>>,
+    plan: OnceCell<Topic<PlanText>>,
+}
+
+/// The topic in `cell`, opened (or created) on `node` the first time it is asked for.
+fn lazy<'a, T, H>(
+    node: &Node<ipc::Service>,
+    cell: &'a OnceCell<Topic<T, H>>,
+    name: &'static str,
+) -> Result<&'a Topic<T, H>, IpcError>
+where
+    T: Debug + ZeroCopySend + Copy + 'static,
+    H: Debug + ZeroCopySend + Copy + 'static,
+{
+    if let Some(topic) = cell.get() {
+        return Ok(topic);
+    }
+    let topic = open_topic(node, name)?;
+    Ok(cell.get_or_init(|| topic))
 }
 
 impl Services {
-    /// Creates the node `node_name` in `domain` (cleaning up what dead nodes of the domain
-    /// left behind) and opens every topic. The node leaves signals to [`crate::signals`].
+    /// Creates the node `node_name` in `domain`; topics open when first asked for. The node
+    /// leaves signals to [`crate::signals`].
     pub fn open(domain: &Domain, node_name: &str) -> Result<Self, IpcError> {
         let config = domain.iceoryx_config()?;
         let name = NodeName::new(node_name).map_err(|e| IpcError::setup(format!("node name {node_name}"), e))?;
@@ -301,17 +314,77 @@ impl Services {
             .create::<ipc::Service>()
             .map_err(|e| IpcError::setup(format!("node {node_name} in domain {}", domain.name()), e))?;
         Ok(Self {
-            plant_state: open_topic(&node, PLANT_STATE)?,
-            estimate: open_topic(&node, ESTIMATE)?,
-            command: open_topic(&node, COMMAND)?,
-            supervisor: open_topic(&node, SUPERVISOR)?,
-            status: open_topic(&node, STATUS)?,
-            switch: open_topic(&node, SWITCH)?,
-            control_request: open_topic(&node, CONTROL_REQUEST)?,
-            control_response: open_topic(&node, CONTROL_RESPONSE)?,
-            plan: open_topic(&node, PLAN)?,
             node,
+            plant_state: OnceCell::new(),
+            estimate: OnceCell::new(),
+            command: OnceCell::new(),
+            supervisor: OnceCell::new(),
+            status: OnceCell::new(),
+            switch: OnceCell::new(),
+            control_request: OnceCell::new(),
+            control_response: OnceCell::new(),
+            plan: OnceCell::new(),
         })
+    }
+
+    /// Opens (creates, in a new domain) every topic: the supervisor does, before it starts the
+    /// loop, so that the others find them and they live as long as the run.
+    pub fn open_all(&self) -> Result<(), IpcError> {
+        self.plant_state()?;
+        self.estimate()?;
+        self.command()?;
+        self.supervisor()?;
+        self.status()?;
+        self.switch()?;
+        self.control_request()?;
+        self.control_response()?;
+        self.plan()?;
+        Ok(())
+    }
+
+    /// `auv/plant/state`.
+    pub fn plant_state(&self) -> Result<&Topic<PlantState>, IpcError> {
+        lazy(&self.node, &self.plant_state, PLANT_STATE)
+    }
+
+    /// `auv/estimate`.
+    pub fn estimate(&self) -> Result<&Topic<Estimate>, IpcError> {
+        lazy(&self.node, &self.estimate, ESTIMATE)
+    }
+
+    /// `auv/command`.
+    pub fn command(&self) -> Result<&Topic<Command, CommandHeader>, IpcError> {
+        lazy(&self.node, &self.command, COMMAND)
+    }
+
+    /// `auv/supervisor`.
+    pub fn supervisor(&self) -> Result<&Topic<Supervisor>, IpcError> {
+        lazy(&self.node, &self.supervisor, SUPERVISOR)
+    }
+
+    /// `auv/status`.
+    pub fn status(&self) -> Result<&Topic<NodeStatus>, IpcError> {
+        lazy(&self.node, &self.status, STATUS)
+    }
+
+    /// `auv/switch`.
+    pub fn switch(&self) -> Result<&Topic<SwitchEvent>, IpcError> {
+        lazy(&self.node, &self.switch, SWITCH)
+    }
+
+    /// `auv/control/request`.
+    pub fn control_request(&self) -> Result<&Topic<ControlRequest>, IpcError> {
+        lazy(&self.node, &self.control_request, CONTROL_REQUEST)
+    }
+
+    /// `auv/control/response`.
+    pub fn control_response(&self) -> Result<&Topic<ControlResponse>, IpcError> {
+        lazy(&self.node, &self.control_response, CONTROL_RESPONSE)
+    }
+
+    /// `auv/plan`.
+    pub fn plan(&self) -> Result<&Topic<PlanText>, IpcError> {
+        lazy(&self.node, &self.plan, PLAN)
     }
 
     /// The node.

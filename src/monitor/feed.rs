@@ -14,6 +14,10 @@ use std::time::{Duration, Instant};
 /// A controller without a heartbeat for this long is shown as silent (they beat ≥ 1/s).
 pub const SILENT_AFTER: Duration = Duration::from_secs(3);
 
+/// How long after the plant's last state the monitor waits for the controllers' exits before
+/// its last snapshot.
+const SETTLE: Duration = Duration::from_millis(500);
+
 /// Why watching stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum MonitorError {
@@ -68,12 +72,12 @@ pub fn watch(
         return Err(MonitorError::NoLoop(domain.name().to_owned(), root.display().to_string()));
     }
     let services = Services::open(domain, "auvctl-monitor")?;
-    let states = services.plant_state.inbox()?;
-    let estimates = services.estimate.inbox()?;
-    let statuses = services.status.inbox()?;
-    let commands = services.command.inbox()?;
-    let switches = services.switch.inbox()?;
-    let orders = services.supervisor.inbox()?;
+    let states = services.plant_state()?.inbox()?;
+    let estimates = services.estimate()?.inbox()?;
+    let statuses = services.status()?.inbox()?;
+    let commands = services.command()?.inbox()?;
+    let switches = services.switch()?.inbox()?;
+    let orders = services.supervisor()?.inbox()?;
     let waitset = new_waitset()?;
     let _state_guard = attach(&waitset, states.listener())?;
     let _status_guard = attach(&waitset, statuses.listener())?;
@@ -82,6 +86,7 @@ pub fn watch(
     let mut heard: BTreeMap<u32, Instant> = BTreeMap::new();
     let mut last_update = crate::clock::now() - refresh;
     let mut last_sample = crate::clock::now();
+    let mut finished_at = None;
     loop {
         let woke = wait(&waitset, refresh)?;
         states.drain(|_, s: PlantState| {
@@ -113,9 +118,13 @@ pub fn watch(
                 state.mark_silent(*id);
             }
         }
+        let settled = || state.controllers.values().all(|c| c.phase >= NodeStatus::FINISHED || c.silent);
         let ended = if woke == Woke::Terminate {
             Some(Ended::Interrupted)
-        } else if state.finished {
+        } else if state.finished && (settled() || finished_at.get_or_insert_with(crate::clock::now).elapsed() > SETTLE)
+        {
+            // The controllers end on the supervisor's STOP, which follows the plant's last
+            // state by a millisecond or so: the last snapshot waits for them (briefly).
             Some(Ended::Finished)
         } else if !root.exists() || (last_sample.elapsed() > SILENT_AFTER && domain.live_nodes() <= 1) {
             // The files are gone, or the loop went silent and only this node is left.

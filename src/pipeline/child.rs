@@ -1,15 +1,19 @@
 //! A child process of `auvctl run`: spawned with its output appended to a log, reaped as soon
 //! as it exits (a zombie still looks alive to iceoryx2 and to `ps`), and killed and reaped if
-//! it is still running when dropped, so that no process outlives the supervisor's run.
+//! it is still running when dropped, so that no process outlives the supervisor's run. A child
+//! serving loops (`--serve`, [`super::serve`]) is given each loop's plan on its stdin and
+//! answers on its stdout.
 
 use super::PipelineError;
 use crate::record::file_error;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::fs;
+use std::io::{BufRead, Write};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ChildStdin, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
 use std::time::Duration;
 
 /// A child process.
@@ -18,6 +22,17 @@ pub(crate) struct ChildProcess {
     child: Child,
     log: PathBuf,
     exit: Option<ExitStatus>,
+    serving: Option<Serving>,
+}
+
+/// The pipes of a child serving loops.
+struct Serving {
+    /// Takes the plan of each loop (closed: no more loops).
+    plans: Option<ChildStdin>,
+    /// Its answers, line by line, read by a thread (which ends when the child's stdout closes).
+    answers: mpsc::Receiver<String>,
+    /// It answered [`super::serve::DONE`] to the loop it was given last.
+    done: bool,
 }
 
 impl ChildProcess {
@@ -49,7 +64,83 @@ impl ChildProcess {
             .stderr(err)
             .spawn()
             .map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))?;
-        Ok(Self { name, child, log, exit: None })
+        Ok(Self { name, child, log, exit: None, serving: None })
+    }
+
+    /// Starts `name` with `args` and `--serve`, its stderr appended to `log` until its first
+    /// loop ([`Self::serve`]) points it elsewhere.
+    pub(crate) fn spawn_serving(
+        name: &'static str,
+        bin_dir: &Path,
+        args: &[String],
+        log: &Path,
+    ) -> Result<Self, PipelineError> {
+        let program = bin_dir.join(name);
+        let file = fs::OpenOptions::new().create(true).append(true).open(log).map_err(file_error(log))?;
+        let mut child = Command::new(&program)
+            .args(args)
+            .arg("--serve")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(file)
+            .spawn()
+            .map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))?;
+        let (plans, stdout) = (child.stdin.take(), child.stdout.take());
+        let (send, answers) = mpsc::channel();
+        if let Some(stdout) = stdout {
+            let reader = std::thread::Builder::new().name(format!("{name} answers")).spawn(move || {
+                for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+                    if send.send(line).is_err() {
+                        break;
+                    }
+                }
+            });
+            reader.map_err(|e| PipelineError::Process(format!("cannot read the answers of {name}: {e}")))?;
+        }
+        let serving = Some(Serving { plans, answers, done: false });
+        Ok(Self { name, child, log: log.to_path_buf(), exit: None, serving })
+    }
+
+    /// Gives a serving child its next loop, whose plan is `plan` and whose log (the child
+    /// points its stderr there) `log`.
+    pub(crate) fn serve(&mut self, plan: &Path, log: &Path) -> Result<(), PipelineError> {
+        let name = self.name;
+        let fail = |e: std::io::Error| PipelineError::Process(format!("cannot give {name} its next loop: {e}"));
+        let serving = self.serving.as_mut().ok_or_else(|| fail(std::io::ErrorKind::Unsupported.into()))?;
+        let plans = serving.plans.as_mut().ok_or_else(|| fail(std::io::ErrorKind::BrokenPipe.into()))?;
+        let line =
+            plan.to_str().filter(|p| !p.contains('\n')).ok_or_else(|| fail(std::io::ErrorKind::InvalidInput.into()))?;
+        writeln!(plans, "{line}").and_then(|()| plans.flush()).map_err(fail)?;
+        serving.done = false;
+        self.log = log.to_path_buf();
+        Ok(())
+    }
+
+    /// Waits up to `grace` for a serving child to answer that its loop is done; a child that
+    /// does not (or that serves no loops) is then stopped as [`Self::finish`] stops it.
+    /// Returns the exit status, or success for a child that answered and serves on.
+    pub(crate) fn end_loop(&mut self, grace: Duration) -> ExitStatus {
+        if let Some(serving) = self.serving.as_mut() {
+            serving.done = serving.answers.recv_timeout(grace).is_ok_and(|a| a == super::serve::DONE);
+            if serving.done && self.poll().is_none() {
+                return ExitStatus::default();
+            }
+        }
+        self.finish(grace)
+    }
+
+    /// Whether it serves loops, answered its last and still runs: it can take another.
+    pub(crate) fn can_serve(&mut self) -> bool {
+        self.serving.as_ref().is_some_and(|s| s.done && s.plans.is_some()) && self.poll().is_none()
+    }
+
+    /// Tells a serving child there are no more loops (it exits 0) and waits up to `grace`
+    /// for it, then stops it as [`Self::finish`] does.
+    pub(crate) fn close(&mut self, grace: Duration) -> ExitStatus {
+        if let Some(serving) = self.serving.as_mut() {
+            serving.plans = None;
+        }
+        self.finish(grace)
     }
 
     /// The program's name (`auv-plant`, …).

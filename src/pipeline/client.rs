@@ -103,8 +103,8 @@ pub fn request(
     timeout: Duration,
 ) -> Result<ControlResponse, ClientError> {
     let services = Services::open(domain, &format!("auvctl-client-{}", std::process::id()))?;
-    let answers = services.control_response.inbox()?;
-    let requests = services.control_request.outbox()?;
+    let answers = services.control_response()?.inbox()?;
+    let requests = services.control_request()?.outbox()?;
     let waitset = new_waitset()?;
     let _guard = attach(&waitset, answers.listener())?;
     request.layout_version = LAYOUT_VERSION;

@@ -7,7 +7,9 @@ use crate::clock::Stopwatch;
 use crate::control::fallback::status_code;
 use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, SolveStatus};
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
-use crate::ipc::{Command, CommandHeader, Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Supervisor};
+use crate::ipc::{
+    Command, CommandHeader, Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Services, Supervisor,
+};
 use crate::model::{InputVector, StateVector};
 use crate::plan::{ControllerKind, RunPlan};
 use crate::record::latency::LatencyRecorder;
@@ -106,10 +108,20 @@ impl Answering<'_> {
 /// Runs until a STOP, a stopping signal or the parent's exit, and logs which.
 pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport, PipelineError> {
     let role_id = RoleId::Controller { id: start.id, kind: start.kind };
-    let mut role = Role::open(plan, role_id)?;
-    let estimates = role.services.estimate.inbox()?;
-    let command_out = role.services.command.outbox()?;
-    let supervisor = role.services.supervisor.inbox()?;
+    run_on(plan, start, &Services::open(&plan.domain, &role_id.node_name())?)
+}
+
+/// [`run`] on a node already open in the plan's domain (a process serving several loops).
+pub fn run_on(
+    plan: &RunPlan,
+    start: ControllerStart,
+    services: &Services,
+) -> Result<ControllerRunReport, PipelineError> {
+    let role_id = RoleId::Controller { id: start.id, kind: start.kind };
+    let mut role = Role::new(plan, role_id, services)?;
+    let estimates = role.services.estimate()?.inbox()?;
+    let command_out = role.services.command()?.outbox()?;
+    let supervisor = role.services.supervisor()?.inbox()?;
     let waitset = new_waitset()?;
     let _estimate_guard = attach(&waitset, estimates.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;

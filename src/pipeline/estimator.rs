@@ -5,7 +5,7 @@ use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::estimate::{EstimateDiverged, check_estimate};
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
-use crate::ipc::{Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Supervisor};
+use crate::ipc::{Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Services, Supervisor};
 use crate::plan::RunPlan;
 use crate::record::latency::LatencyRecorder;
 use crate::sim::EstimationStage;
@@ -83,10 +83,15 @@ impl Filtering<'_> {
 /// logs which. States that never arrived are coasted through and reported as `misses` in the
 /// status; an estimate that is not finite stops the process (exit 4) without being published.
 pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
-    let mut role = Role::open(plan, RoleId::Estimator)?;
-    let states = role.services.plant_state.inbox()?;
-    let estimate_out = role.services.estimate.outbox()?;
-    let supervisor = role.services.supervisor.inbox()?;
+    run_on(plan, &Services::open(&plan.domain, &RoleId::Estimator.node_name())?)
+}
+
+/// [`run`] on a node already open in the plan's domain (a process serving several loops).
+pub fn run_on(plan: &RunPlan, services: &Services) -> Result<EstimatorReport, PipelineError> {
+    let mut role = Role::new(plan, RoleId::Estimator, services)?;
+    let states = role.services.plant_state()?.inbox()?;
+    let estimate_out = role.services.estimate()?.outbox()?;
+    let supervisor = role.services.supervisor()?.inbox()?;
     let waitset = new_waitset()?;
     let _state_guard = attach(&waitset, states.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;

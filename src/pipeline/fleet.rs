@@ -156,6 +156,22 @@ impl Fleet {
         Ok(pid)
     }
 
+    /// Takes in `child`, a process serving loops given this loop already
+    /// ([`ChildProcess::serve`]), as controller `id` running `kind` (generation 1).
+    pub(crate) fn adopt(&mut self, id: u32, kind: ControllerKind, child: ChildProcess) {
+        self.generations.insert(id, 1);
+        let origin = Origin::Spawned(child);
+        self.members.insert(id, Member { kind, origin, generation: 1, last_tick: None, p99_ns: 0, exited: false });
+    }
+
+    /// Gives back controller `id`'s process, if the fleet started or adopted it.
+    pub(crate) fn release(&mut self, id: u32) -> Option<ChildProcess> {
+        match self.members.remove(&id)?.origin {
+            Origin::Spawned(child) => Some(child),
+            _ => None,
+        }
+    }
+
     /// Takes in controller `id` (process `pid`, running `kind`), started outside the
     /// supervisor, from its first heartbeat; `linked` names the host of one that reached the
     /// loop over a link. Refused if the id is running already, the fleet is full, or a
@@ -304,7 +320,8 @@ impl Fleet {
     pub fn finish_all(&mut self, grace: Duration) {
         for m in self.members.values_mut().filter(|m| !m.exited) {
             if let Origin::Spawned(child) = &mut m.origin {
-                child.finish(grace);
+                // A process serving loops ends its loop and serves on.
+                child.end_loop(grace);
             }
         }
         let until = crate::clock::now() + grace;
@@ -316,6 +333,17 @@ impl Fleet {
             }
             m.exited = true;
         }
+    }
+
+    /// Ends every controller process for good: one serving loops is told there are no more
+    /// and given `grace` to exit; any other is stopped as [`Self::finish_all`] stops it.
+    pub(crate) fn close_all(&mut self, grace: Duration) {
+        for m in self.members.values_mut().filter(|m| !m.exited) {
+            if let Origin::Spawned(child) = &mut m.origin {
+                child.close(grace);
+            }
+        }
+        self.finish_all(grace);
     }
 
     /// The table `auvctl controllers` shows: the running controllers, then as many exited

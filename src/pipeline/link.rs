@@ -247,22 +247,22 @@ impl Discovery {
 /// A listener on each linked topic: a sample sent here wakes the link at once.
 fn topic_listeners(services: &Services) -> Result<Vec<Listener<ipc::Service>>, IpcError> {
     Ok(vec![
-        services.estimate.listener()?,
-        services.supervisor.listener()?,
-        services.command.listener()?,
-        services.status.listener()?,
-        services.plan.listener()?,
+        services.estimate()?.listener()?,
+        services.supervisor()?.listener()?,
+        services.command()?.listener()?,
+        services.status()?.listener()?,
+        services.plan()?.listener()?,
     ])
 }
 
 /// A notifier on each linked topic ([`wake_local_readers`]).
 fn topic_notifiers(services: &Services) -> Result<Vec<iceoryx2::port::notifier::Notifier<ipc::Service>>, IpcError> {
     Ok(vec![
-        services.estimate.notifier()?,
-        services.supervisor.notifier()?,
-        services.command.notifier()?,
-        services.status.notifier()?,
-        services.plan.notifier()?,
+        services.estimate()?.notifier()?,
+        services.supervisor()?.notifier()?,
+        services.command()?.notifier()?,
+        services.status()?.notifier()?,
+        services.plan()?.notifier()?,
     ])
 }
 

@@ -182,8 +182,8 @@ pub fn join(request: &JoinRequest) -> Result<JoinReport, PipelineError> {
     // Every topic opened here first, with its pinned QoS: the mirrors the link makes of the
     // loop's services are then ours, not iceoryx2's defaults.
     let services = Services::open(&domain, "auvctl-join")?;
-    let plans = services.plan.inbox()?;
-    let statuses = services.status.inbox()?;
+    let plans = services.plan()?.inbox()?;
+    let statuses = services.status()?.inbox()?;
     let waitset = new_waitset()?;
     let _plan_guard = attach(&waitset, plans.listener())?;
     let _status_guard = attach(&waitset, statuses.listener())?;

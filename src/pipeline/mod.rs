@@ -30,7 +30,9 @@ pub mod linking;
 pub mod plant;
 pub(crate) mod requests;
 pub(crate) mod run_dir;
+pub mod serve;
 pub mod supervisor;
+pub mod warm;
 
 use crate::config::ConfigError;
 use crate::ipc::{Cadence, IpcError, NodeStatus, Outbox, Services};
@@ -166,7 +168,7 @@ impl RoleId {
         match self {
             RoleId::Plant => "plant".into(),
             RoleId::Estimator => "estimator".into(),
-            RoleId::Controller { id, .. } => format!("controller-{id}"),
+            RoleId::Controller { id, .. } => controller_node_name(id),
         }
     }
 
@@ -180,25 +182,31 @@ impl RoleId {
     }
 }
 
-/// What every process of a loop starts with: its node with every topic opened in the run's
-/// domain, its heartbeat, and a watch on its parent. The role's loop then takes its ports
-/// from `services`, attaches them to its WaitSet, and reports `ready`.
-pub(crate) struct Role {
-    pub(crate) services: Services,
+/// The node name of controller `id` (also its latency files' prefix).
+pub fn controller_node_name(id: u32) -> String {
+    format!("controller-{id}")
+}
+
+/// What every process of a loop starts with: its node in the run's domain (topics open on
+/// first use), its heartbeat, and a watch on its parent. The role's loop then takes its ports
+/// from `services`, attaches them to its WaitSet, and reports `ready`. The node may outlive
+/// the loop: a process serving an experiment's loops ([`serve`]) keeps it for the next.
+pub(crate) struct Role<'s> {
+    pub(crate) services: &'s Services,
     pub(crate) status: StatusReporter,
     pub(crate) parent: ParentWatch,
     latency_dir: PathBuf,
 }
 
-impl Role {
-    /// Opens `role`'s node in `plan`'s domain and creates the run's `latency/` directory.
-    pub(crate) fn open(plan: &RunPlan, role: RoleId) -> Result<Self, PipelineError> {
-        let services = Services::open(&plan.domain, &role.node_name())?;
+impl<'s> Role<'s> {
+    /// `role` of `plan` on `services` (its node in `plan`'s domain); creates the run's
+    /// `latency/` directory.
+    pub(crate) fn new(plan: &RunPlan, role: RoleId, services: &'s Services) -> Result<Self, PipelineError> {
         if matches!(plan.clock, crate::plan::Clock::Realtime { .. }) {
             crate::ipc::waiting::precise_timers();
         }
         let (code, id, scheme) = role.status_fields();
-        let status = StatusReporter::new(&services, code, id, scheme)?;
+        let status = StatusReporter::new(services, code, id, scheme)?;
         let latency_dir = plan.run_dir.join("latency");
         std::fs::create_dir_all(&latency_dir).map_err(file_error(latency_dir.clone()))?;
         Ok(Self { services, status, parent: ParentWatch::new(), latency_dir })
@@ -299,7 +307,7 @@ impl StatusReporter {
             host: crate::ipc::host_bytes(&crate::process::host_name()),
             ..NodeStatus::default()
         };
-        Ok(Self { outbox: services.status.outbox()?, status, last: crate::clock::now() })
+        Ok(Self { outbox: services.status()?.outbox()?, status, last: crate::clock::now() })
     }
 
     /// Says from now on that this process reached the loop's domain over a link.

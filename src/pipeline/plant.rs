@@ -294,11 +294,11 @@ struct Ports {
 impl Ports {
     fn open(services: &Services) -> Result<Self, PipelineError> {
         Ok(Self {
-            state_out: services.plant_state.outbox()?,
-            switch_out: services.switch.outbox()?,
-            commands: services.command.inbox()?,
-            estimates: services.estimate.reader()?,
-            supervisor: services.supervisor.inbox()?,
+            state_out: services.plant_state()?.outbox()?,
+            switch_out: services.switch()?.outbox()?,
+            commands: services.command()?.inbox()?,
+            estimates: services.estimate()?.reader()?,
+            supervisor: services.supervisor()?.inbox()?,
         })
     }
 
@@ -396,7 +396,7 @@ struct PlantLoop<'a> {
     ports: &'a Ports,
     /// Waits for the commands: due as soon as x(k) is published.
     waiter: Waiter<'a>,
-    role: Role,
+    role: Role<'a>,
     selection: Selection,
     vehicle: VehicleSimulator,
     files: Files,
@@ -743,8 +743,13 @@ fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
 /// Runs the plant until K ticks are done, a stop, or a failure of the loop (no command for
 /// `max_misses` ticks, a diverged state). Every tick it ran is on disk either way.
 pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
-    let mut role = Role::open(plan, RoleId::Plant)?;
-    let ports = Ports::open(&role.services)?;
+    run_on(plan, &Services::open(&plan.domain, &RoleId::Plant.node_name())?)
+}
+
+/// [`run`] on a node already open in the plan's domain (a process serving several loops).
+pub fn run_on(plan: &RunPlan, services: &Services) -> Result<PlantReport, PipelineError> {
+    let mut role = Role::new(plan, RoleId::Plant, services)?;
+    let ports = Ports::open(role.services)?;
     let waitset = new_waitset()?;
     let _command_guard = attach(&waitset, ports.commands.listener())?;
     let _supervisor_guard = attach(&waitset, ports.supervisor.listener())?;

@@ -72,7 +72,7 @@ fn check_readers(readers: usize, linked: bool) -> Result<(), PipelineError> {
 
 /// Refuses a run whose files would exceed the run-directory budget or the free space
 /// ([`crate::record::budget`]), before anything is written.
-fn check_budget(plan: &RunPlan) -> Result<(), PipelineError> {
+pub(super) fn check_budget(plan: &RunPlan) -> Result<(), PipelineError> {
     let pace = match plan.clock {
         Clock::Realtime { period, .. } => Pace::Realtime(period.as_secs_f64()),
         Clock::Lockstep { .. } => Pace::Lockstep,
@@ -84,7 +84,7 @@ fn check_budget(plan: &RunPlan) -> Result<(), PipelineError> {
 }
 
 /// The supervisor's ports on the run's domain.
-struct Ports {
+pub(super) struct Ports {
     services: Services,
     status_in: Inbox<NodeStatus>,
     /// Read every wake-up, never waited for (so the loop's publishers do not notify it).
@@ -101,8 +101,9 @@ struct Ports {
 
 impl Ports {
     /// Opens the supervisor's ports; `plan` (the plan's TOML) if the loop is linked.
-    fn open(domain: &Domain, plan: Option<String>) -> Result<Self, PipelineError> {
+    pub(super) fn open(domain: &Domain, plan: Option<String>) -> Result<Self, PipelineError> {
         let services = Services::open(domain, "auvctl")?;
+        services.open_all()?;
         let plan_out = match plan {
             Some(text) => {
                 let sample = PlanText::new(&text).ok_or_else(|| {
@@ -112,7 +113,7 @@ impl Ports {
                         crate::ipc::PLAN_TEXT_CAPACITY
                     ))
                 })?;
-                let outbox = services.plan.outbox()?;
+                let outbox = services.plan()?.outbox()?;
                 outbox.send(sample)?;
                 Some((outbox, Box::new(sample), std::cell::Cell::new(crate::clock::now())))
             }
@@ -120,15 +121,27 @@ impl Ports {
         };
         Ok(Self {
             plan_out,
-            status_in: services.status.inbox()?,
-            commands_in: services.command.reader()?,
-            states_in: services.plant_state.reader()?,
-            switches_in: services.switch.inbox()?,
-            requests_in: services.control_request.inbox()?,
-            responses: services.control_response.outbox()?,
-            orders: services.supervisor.outbox()?,
+            status_in: services.status()?.inbox()?,
+            commands_in: services.command()?.reader()?,
+            states_in: services.plant_state()?.reader()?,
+            switches_in: services.switch()?.inbox()?,
+            requests_in: services.control_request()?.inbox()?,
+            responses: services.control_response()?.outbox()?,
+            orders: services.supervisor()?.outbox()?,
             services,
         })
+    }
+
+    /// Drops what earlier loops on this domain left in the supervisor's subscribers (statuses,
+    /// commands, states, switches, unanswered requests): a loop starts from its own. Their
+    /// processes have ended those loops, so nothing more of them is on the way.
+    pub(super) fn forget_earlier_loops(&self) -> Result<(), PipelineError> {
+        self.status_in.drain(|_, _| {})?;
+        self.commands_in.take(|_, _| {})?;
+        self.states_in.take(|_, _| {})?;
+        self.switches_in.drain(|_, _| {})?;
+        self.requests_in.drain(|_, _| {})?;
+        Ok(())
     }
 
     /// Publishes the plan again if [`PLAN_PERIOD`] has passed: the loop's link relays a sample
@@ -149,12 +162,12 @@ impl Ports {
 const PLAN_PERIOD: Duration = Duration::from_secs(1);
 
 /// The processes of one loop.
-struct Processes {
-    plant: ChildProcess,
-    estimator: ChildProcess,
-    fleet: Fleet,
+pub(super) struct Processes {
+    pub(super) plant: ChildProcess,
+    pub(super) estimator: ChildProcess,
+    pub(super) fleet: Fleet,
     /// The loop's end of the link (`--link-listen`), until it exits.
-    link: Option<ChildProcess>,
+    pub(super) link: Option<ChildProcess>,
 }
 
 impl Processes {
@@ -265,8 +278,9 @@ impl Processes {
     /// Stops every process: STOP, a grace period, then SIGTERM and SIGKILL; reaps them all.
     /// Returns the plant's exit status.
     fn stop_all(&mut self) -> std::process::ExitStatus {
-        let plant = self.plant.finish(Duration::from_secs(2));
-        self.estimator.finish(Duration::from_secs(2));
+        // A process serving loops ends its loop and serves on.
+        let plant = self.plant.end_loop(Duration::from_secs(2));
+        self.estimator.end_loop(Duration::from_secs(2));
         self.fleet.finish_all(Duration::from_secs(2));
         // The link last: the STOP order and the controllers' last heartbeats cross it first.
         if let Some(link) = &mut self.link {
@@ -674,20 +688,37 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
     check_budget(plan)?;
     // Refuses a runtime directory of another user before anything is written.
     plan.domain.iceoryx_config()?;
-    let out = &plan.run_dir;
-    let _lock = DirLock::acquire(out)?;
-    prepare_directory(out, options.force)?;
+    let _lock = DirLock::acquire(&plan.run_dir)?;
+    prepare_directory(&plan.run_dir, options.force)?;
     write_run_files(plan, options)?;
     super::run_dir::clean_stale_domains();
     // Removes the domain's files however the run ends (declared before the ports: dropped after).
     let domain_files = DomainFiles(plan.domain.clone());
 
     let ports = Ports::open(&plan.domain, options.link.as_ref().map(|_| plan.to_toml()))?;
-    let waitset = new_waitset()?;
-    let _status_guard = attach(&waitset, ports.status_in.listener())?;
-    let _switch_guard = attach(&waitset, ports.switches_in.listener())?;
-    let _request_guard = attach(&waitset, ports.requests_in.listener())?;
-    let mut order = Supervisor {
+    let (order, mut events) = open_loop(plan, &ports)?;
+    let spawned = crate::clock::now();
+    let mut procs = Processes::start(plan, options, &mut events)?;
+    let looped = drive(plan, options.link.as_ref(), &ports, &mut procs, (order, events, spawned))?;
+    // The supervisor's own ports go before the domain's files.
+    drop(ports);
+    drop(domain_files);
+    finish_run(plan, looped, &procs)
+}
+
+/// A loop driven to its end ([`drive`]): how it ended, what the supervisor saw, the plant's
+/// exit, and (start-up, ticking) times.
+pub(super) struct Looped {
+    ended: Ended,
+    supervision: Supervision,
+    plant_exit: std::process::ExitStatus,
+    timing: (Duration, Duration),
+}
+
+/// Holds the loop (the WAIT order, which a process that subscribes later finds as the topic's
+/// history) and opens its event log.
+pub(super) fn open_loop(plan: &RunPlan, ports: &Ports) -> Result<(Supervisor, EventLog), PipelineError> {
+    let order = Supervisor {
         layout_version: LAYOUT_VERSION,
         mode: Supervisor::WAIT,
         active_id: plan.active().id,
@@ -698,32 +729,42 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
         padding: 0,
     };
     ports.orders.send(order)?;
-    let mut events = EventLog::create(&out.join("events.jsonl"))?;
+    Ok((order, EventLog::create(&plan.run_dir.join("events.jsonl"))?))
+}
 
-    let spawned = crate::clock::now();
-    let mut procs = Processes::start(plan, options, &mut events)?;
-    procs.await_ready(&ports, &waitset, plan, options.link.as_ref(), &mut events)?;
+/// Drives started processes through one loop: until they are ready, RUN, the supervision, STOP,
+/// and the end of every process (or of its loop, for one that serves loops).
+pub(super) fn drive(
+    plan: &RunPlan,
+    link: Option<&LinkOptions>,
+    ports: &Ports,
+    procs: &mut Processes,
+    (order, mut events, spawned): (Supervisor, EventLog, std::time::Instant),
+) -> Result<Looped, PipelineError> {
+    let waitset = new_waitset()?;
+    let _status_guard = attach(&waitset, ports.status_in.listener())?;
+    let _switch_guard = attach(&waitset, ports.switches_in.listener())?;
+    let _request_guard = attach(&waitset, ports.requests_in.listener())?;
+    procs.await_ready(ports, &waitset, plan, link, &mut events)?;
     // Subscribers of the loop's own on auv/estimate: the local controllers and the link.
     let own = procs.fleet.running().len() - procs.fleet.linked() + usize::from(procs.link.is_some());
-    wait_for_readers(&ports.services, plan.wait_for_readers, own, &waitset, out)?;
+    wait_for_readers(&ports.services, plan.wait_for_readers, own, &waitset, &plan.run_dir)?;
     let started = crate::clock::now();
-    order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
+    let order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
     ports.orders.send(order)?;
     let mut supervision = Supervision::new(order, events);
-    let ended = supervision.supervise(&ports, &waitset, &mut procs, plan)?;
+    let ended = supervision.supervise(ports, &waitset, procs, plan)?;
     let order = supervision.order;
     ports.orders.send(Supervisor { mode: Supervisor::STOP, generation: order.generation + 1, ..order })?;
     let plant_exit = procs.stop_all();
-    let timing = (started - spawned, started.elapsed());
-    // The supervisor's own ports go before the domain's files.
-    drop((_status_guard, _switch_guard, _request_guard));
-    drop(waitset);
-    drop(ports);
-    drop(domain_files);
+    Ok(Looped { ended, supervision, plant_exit, timing: (started - spawned, started.elapsed()) })
+}
 
-    let report = conclude(plan, ended, &supervision, &procs, plant_exit)?;
-    let summary = summarize_run(plan, &report, timing)?;
-    let path = out.join("summary.json");
+/// Concludes a loop from its files: its error, or its summary (written to `summary.json`).
+pub(super) fn finish_run(plan: &RunPlan, looped: Looped, procs: &Processes) -> Result<RunSummary, PipelineError> {
+    let report = conclude(plan, looped.ended, &looped.supervision, procs, looped.plant_exit)?;
+    let summary = summarize_run(plan, &report, looped.timing)?;
+    let path = plan.run_dir.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(file_error(path))?;
     Ok(summary)
@@ -731,7 +772,7 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
 
 /// Writes what the processes read (the plan, the configuration, the domain's iceoryx2
 /// settings) and announces the domain.
-fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Result<(), PipelineError> {
+pub(super) fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Result<(), PipelineError> {
     let out = &plan.run_dir;
     let config_path = out.join("config.toml");
     fs::write(&config_path, toml::to_string(&plan.config).expect("the configuration serializes"))
@@ -862,7 +903,7 @@ fn wait_for_readers(
     tracing::info!(readers, "waiting for outside readers on {PLANT_STATE} and {ESTIMATE}");
     let limit = crate::clock::now() + READERS_TIMEOUT;
     loop {
-        let (states, estimates) = (services.plant_state.subscribers(), services.estimate.subscribers());
+        let (states, estimates) = (services.plant_state()?.subscribers(), services.estimate()?.subscribers());
         if states >= state_needed && estimates >= estimate_needed {
             return Ok(());
         }

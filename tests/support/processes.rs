@@ -279,7 +279,7 @@ pub fn wait_for_domain(run: &Path, child: &Child, limit: Duration) -> Domain {
 /// in `domain`.
 pub fn wait_until_ready(domain: &Domain, roles: &[u32], limit: Duration) {
     let probe = Services::open(domain, "test-probe").expect("probe node");
-    let status = probe.status.inbox().unwrap();
+    let status = probe.status().unwrap().inbox().unwrap();
     let deadline = Instant::now() + limit;
     let mut seen = Vec::new();
     loop {
