@@ -41,7 +41,8 @@ fn main() -> ExitCode {
     let args = Args::parse();
     let node = auvmpc::pipeline::controller_node_name(args.id);
     let log_name = format!("auv-controller-{}.log", args.id);
-    process_main("auv-controller", &args.plan, (&node, &log_name), |plan, services| {
+    let open = auvmpc::pipeline::controller::Ports::open;
+    process_main("auv-controller", &args.plan, (&node, &log_name), open, |plan, services, ports| {
         let kind = match args.scheme.or_else(|| plan.controller(args.id).map(|c| c.kind)) {
             Some(ControllerKind::Custom) => {
                 return Err(PipelineError::Usage(
@@ -59,6 +60,6 @@ fn main() -> ExitCode {
             }
         };
         let start = ControllerStart { id: args.id, kind, generation: args.generation, linked: args.linked };
-        run_on(plan, start, services).map(drop)
+        run_on(plan, start, services, ports).map(drop)
     })
 }

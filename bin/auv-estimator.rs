@@ -18,7 +18,8 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     let node = auvmpc::pipeline::RoleId::Estimator.node_name();
-    process_main("auv-estimator", &args.plan, (&node, "auv-estimator.log"), |plan, services| {
-        auvmpc::pipeline::estimator::run_on(plan, services).map(drop)
+    let open = auvmpc::pipeline::estimator::Ports::open;
+    process_main("auv-estimator", &args.plan, (&node, "auv-estimator.log"), open, |plan, services, ports| {
+        auvmpc::pipeline::estimator::run_on(plan, services, ports).map(drop)
     })
 }

@@ -20,7 +20,8 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     let node = auvmpc::pipeline::RoleId::Plant.node_name();
-    process_main("auv-plant", &args.plan, (&node, "auv-plant.log"), |plan, services| {
-        auvmpc::pipeline::plant::run_on(plan, services).map(drop)
+    let open = auvmpc::pipeline::plant::Ports::open;
+    process_main("auv-plant", &args.plan, (&node, "auv-plant.log"), open, |plan, services, ports| {
+        auvmpc::pipeline::plant::run_on(plan, services, ports).map(drop)
     })
 }

@@ -191,21 +191,23 @@ pub struct PlanArgs {
 }
 
 /// A process main: logging and signals ([`init_process`]), then `body` on each plan — the one
-/// of `--plan` on a node `node` opened in its domain, or with `--serve` every plan read from
-/// stdin ([`crate::pipeline::serve`], logging into `logs/<log_name>`) — and the exit
-/// ([`exit_with`]).
-pub fn process_main(
+/// of `--plan` on a node `node` opened in its domain with the role's ports (`open`), or with
+/// `--serve` every plan read from stdin on one node and one set of ports
+/// ([`crate::pipeline::serve`], logging into `logs/<log_name>`) — and the exit ([`exit_with`]).
+pub fn process_main<P>(
     program: &str,
     args: &PlanArgs,
     (node, log_name): (&str, &str),
-    mut body: impl FnMut(&crate::plan::RunPlan, &crate::ipc::Services) -> Result<(), crate::pipeline::PipelineError>,
+    open: impl Fn(&crate::ipc::Services) -> Result<P, crate::pipeline::PipelineError>,
+    mut body: impl FnMut(&crate::plan::RunPlan, &crate::ipc::Services, &P) -> Result<(), crate::pipeline::PipelineError>,
 ) -> std::process::ExitCode {
     let result = init_process().and_then(|()| match &args.plan {
         Some(path) if !args.serve => {
             let plan = crate::plan::RunPlan::read(path)?;
-            body(&plan, &crate::ipc::Services::open(&plan.domain, node)?)
+            let services = crate::ipc::Services::open(&plan.domain, node)?;
+            body(&plan, &services, &open(&services)?)
         }
-        _ => crate::pipeline::serve::serve(node, log_name, body),
+        _ => crate::pipeline::serve::serve(node, log_name, open, body),
     });
     exit_with(program, result)
 }

@@ -8,7 +8,7 @@ use crate::control::fallback::status_code;
 use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, SolveStatus};
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
 use crate::ipc::{
-    Command, CommandHeader, Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Services, Supervisor,
+    Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Services, Supervisor,
 };
 use crate::model::{InputVector, StateVector};
 use crate::plan::{ControllerKind, RunPlan};
@@ -108,20 +108,42 @@ impl Answering<'_> {
 /// Runs until a STOP, a stopping signal or the parent's exit, and logs which.
 pub fn run(plan: &RunPlan, start: ControllerStart) -> Result<ControllerRunReport, PipelineError> {
     let role_id = RoleId::Controller { id: start.id, kind: start.kind };
-    run_on(plan, start, &Services::open(&plan.domain, &role_id.node_name())?)
+    let services = Services::open(&plan.domain, &role_id.node_name())?;
+    run_on(plan, start, &services, &Ports::open(&services)?)
 }
 
-/// [`run`] on a node already open in the plan's domain (a process serving several loops).
+/// A controller's ports, kept from loop to loop by a process serving loops.
+pub struct Ports {
+    estimates: Inbox<Estimate>,
+    command_out: Outbox<Command, CommandHeader>,
+    supervisor: Inbox<Supervisor>,
+}
+
+impl Ports {
+    /// Opens them on `services`.
+    pub fn open(services: &Services) -> Result<Self, PipelineError> {
+        Ok(Self {
+            estimates: services.estimate()?.inbox()?,
+            command_out: services.command()?.outbox()?,
+            supervisor: services.supervisor()?.inbox()?,
+        })
+    }
+}
+
+/// [`run`] on a node already open in the plan's domain, with its ports (a process serving
+/// several loops keeps both).
 pub fn run_on(
     plan: &RunPlan,
     start: ControllerStart,
     services: &Services,
+    ports: &Ports,
 ) -> Result<ControllerRunReport, PipelineError> {
     let role_id = RoleId::Controller { id: start.id, kind: start.kind };
     let mut role = Role::new(plan, role_id, services)?;
-    let estimates = role.services.estimate()?.inbox()?;
-    let command_out = role.services.command()?.outbox()?;
-    let supervisor = role.services.supervisor()?.inbox()?;
+    let Ports { estimates, command_out, supervisor } = ports;
+    // What an earlier loop left (its last estimates and orders): its processes have ended it.
+    estimates.drain(|_, _| {})?;
+    supervisor.drain(|_, _| {})?;
     let waitset = new_waitset()?;
     let _estimate_guard = attach(&waitset, estimates.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
@@ -130,7 +152,7 @@ pub fn run_on(
         controller: start.kind.scheme().map(|s| plan.config.controller(s)),
         header: CommandHeader { controller_id: start.id, generation: start.generation },
         scheme_code: start.kind.code(),
-        command_out: &command_out,
+        command_out,
         compute: role.recorder(&format!("{node}.compute"))?,
         solve: role.recorder(&format!("{node}.solve"))?,
         last_tick: None,
@@ -147,7 +169,7 @@ pub fn run_on(
 
     let reason = loop {
         // Wait; follow the supervisor; keep the newest valid estimate; answer it.
-        let woke = waiter.wait(Duration::from_millis(500), &[&estimates, &supervisor])?;
+        let woke = waiter.wait(Duration::from_millis(500), &[estimates, supervisor])?;
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }

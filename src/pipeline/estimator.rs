@@ -5,7 +5,7 @@ use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::estimate::{EstimateDiverged, check_estimate};
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
-use crate::ipc::{Estimate, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Services, Supervisor};
+use crate::ipc::{Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Services, Supervisor};
 use crate::plan::RunPlan;
 use crate::record::latency::LatencyRecorder;
 use crate::sim::EstimationStage;
@@ -83,15 +83,36 @@ impl Filtering<'_> {
 /// logs which. States that never arrived are coasted through and reported as `misses` in the
 /// status; an estimate that is not finite stops the process (exit 4) without being published.
 pub fn run(plan: &RunPlan) -> Result<EstimatorReport, PipelineError> {
-    run_on(plan, &Services::open(&plan.domain, &RoleId::Estimator.node_name())?)
+    let services = Services::open(&plan.domain, &RoleId::Estimator.node_name())?;
+    run_on(plan, &services, &Ports::open(&services)?)
 }
 
-/// [`run`] on a node already open in the plan's domain (a process serving several loops).
-pub fn run_on(plan: &RunPlan, services: &Services) -> Result<EstimatorReport, PipelineError> {
+/// The estimator's ports, kept from loop to loop by a process serving loops.
+pub struct Ports {
+    states: Inbox<PlantState>,
+    estimate_out: Outbox<Estimate>,
+    supervisor: Inbox<Supervisor>,
+}
+
+impl Ports {
+    /// Opens them on `services`.
+    pub fn open(services: &Services) -> Result<Self, PipelineError> {
+        Ok(Self {
+            states: services.plant_state()?.inbox()?,
+            estimate_out: services.estimate()?.outbox()?,
+            supervisor: services.supervisor()?.inbox()?,
+        })
+    }
+}
+
+/// [`run`] on a node already open in the plan's domain, with its ports (a process serving
+/// several loops keeps both).
+pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<EstimatorReport, PipelineError> {
     let mut role = Role::new(plan, RoleId::Estimator, services)?;
-    let states = role.services.plant_state()?.inbox()?;
-    let estimate_out = role.services.estimate()?.outbox()?;
-    let supervisor = role.services.supervisor()?.inbox()?;
+    let Ports { states, estimate_out, supervisor } = ports;
+    // What an earlier loop left (its last states and orders): its processes have ended it.
+    states.drain(|_, _| {})?;
+    supervisor.drain(|_, _| {})?;
     let waitset = new_waitset()?;
     let _state_guard = attach(&waitset, states.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
@@ -99,7 +120,7 @@ pub fn run_on(plan: &RunPlan, services: &Services) -> Result<EstimatorReport, Pi
         stage: EstimationStage::new(&plan.config, plan.filter, plan.seed),
         filter_code: plan.filter.code(),
         reference: plan.config.reference_path(),
-        estimate_out: &estimate_out,
+        estimate_out,
         step_time: role.recorder("estimator")?,
         next_tick: 0,
         report: EstimatorReport::default(),
@@ -112,7 +133,7 @@ pub fn run_on(plan: &RunPlan, services: &Services) -> Result<EstimatorReport, Pi
     let reason = loop {
         // Wait; follow the supervisor; take the states that came; keep the files and the
         // heartbeat up to date.
-        let woke = waiter.wait(Duration::from_millis(500), &[&states, &supervisor])?;
+        let woke = waiter.wait(Duration::from_millis(500), &[states, supervisor])?;
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }

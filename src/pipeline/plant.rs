@@ -281,8 +281,9 @@ impl Files {
     }
 }
 
-/// The plant's ports.
-struct Ports {
+/// The plant's ports: opened once per process and kept from loop to loop by a process serving
+/// loops (creating a port costs ~0.3–0.6 ms: it connects to every port of its peers).
+pub struct Ports {
     state_out: Outbox<PlantState>,
     switch_out: Outbox<SwitchEvent>,
     commands: Inbox<Command, CommandHeader>,
@@ -292,7 +293,8 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(services: &Services) -> Result<Self, PipelineError> {
+    /// Opens them on `services`.
+    pub fn open(services: &Services) -> Result<Self, PipelineError> {
         Ok(Self {
             state_out: services.plant_state()?.outbox()?,
             switch_out: services.switch()?.outbox()?,
@@ -300,6 +302,14 @@ impl Ports {
             estimates: services.estimate()?.reader()?,
             supervisor: services.supervisor()?.inbox()?,
         })
+    }
+
+    /// Drops what an earlier loop left in the inputs (its last orders and commands): every
+    /// process of that loop had ended it before this one began, so nothing more of it comes.
+    fn forget_earlier_loops(&self) -> Result<(), IpcError> {
+        self.commands.drain(|_, _| {})?;
+        self.estimates.take(|_, _| {})?;
+        self.supervisor.drain(|_, _| {})
     }
 
     /// Takes the supervisor's orders into `selection`; true if one of them is STOP.
@@ -743,18 +753,20 @@ fn write_report(dir: &Path, report: &PlantReport) -> Result<(), PipelineError> {
 /// Runs the plant until K ticks are done, a stop, or a failure of the loop (no command for
 /// `max_misses` ticks, a diverged state). Every tick it ran is on disk either way.
 pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
-    run_on(plan, &Services::open(&plan.domain, &RoleId::Plant.node_name())?)
+    let services = Services::open(&plan.domain, &RoleId::Plant.node_name())?;
+    run_on(plan, &services, &Ports::open(&services)?)
 }
 
-/// [`run`] on a node already open in the plan's domain (a process serving several loops).
-pub fn run_on(plan: &RunPlan, services: &Services) -> Result<PlantReport, PipelineError> {
+/// [`run`] on a node already open in the plan's domain, with its ports (a process serving
+/// several loops keeps both).
+pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<PlantReport, PipelineError> {
     let mut role = Role::new(plan, RoleId::Plant, services)?;
-    let ports = Ports::open(role.services)?;
+    ports.forget_earlier_loops()?;
     let waitset = new_waitset()?;
     let _command_guard = attach(&waitset, ports.commands.listener())?;
     let _supervisor_guard = attach(&waitset, ports.supervisor.listener())?;
     role.status.phase(NodeStatus::READY)?;
-    let orders = match await_start(&ports, &waitset, &mut role.status, &role.parent)? {
+    let orders = match await_start(ports, &waitset, &mut role.status, &role.parent)? {
         Ok(orders) => orders,
         Err(why) => {
             tracing::info!("exiting before the first tick: {why}");
@@ -768,7 +780,7 @@ pub fn run_on(plan: &RunPlan, services: &Services) -> Result<PlantReport, Pipeli
     let ticks = if orders.ticks > 0 { orders.ticks } else { plan.config.scenario.ticks };
     let mut plant = PlantLoop {
         options: plan,
-        ports: &ports,
+        ports,
         waiter: Waiter::new(&waitset, plan.waiting),
         role,
         selection: Selection::new(&orders, &planned_swaps(plan))

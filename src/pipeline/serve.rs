@@ -21,13 +21,16 @@ use std::path::Path;
 pub const DONE: &str = "done";
 
 /// Serves loops read from stdin as node `node`, logging each into `logs/<log_name>` of its
-/// run directory; `body` runs one loop on the open node.
-pub fn serve(
+/// run directory; `body` runs one loop on the open node and the role's ports, which `open`
+/// makes once.
+pub fn serve<P>(
     node: &str,
     log_name: &str,
-    mut body: impl FnMut(&RunPlan, &Services) -> Result<(), PipelineError>,
+    open: impl Fn(&Services) -> Result<P, PipelineError>,
+    mut body: impl FnMut(&RunPlan, &Services, &P) -> Result<(), PipelineError>,
 ) -> Result<(), PipelineError> {
-    let mut services: Option<(Domain, Services)> = None;
+    // The ports first: they go before the node.
+    let mut services: Option<(Domain, P, Services)> = None;
     let mut line = String::new();
     let mut served = 0_u64;
     loop {
@@ -45,11 +48,13 @@ pub fn serve(
             tracing::info!("exiting before loop {}: {by}", served + 1);
             return Ok(());
         }
-        let (domain, services) = match &services {
-            Some(open) => (&open.0, &open.1),
+        let (domain, services, ports) = match &services {
+            Some((domain, ports, services)) => (domain, services, ports),
             None => {
-                let open = services.insert((plan.domain.clone(), Services::open(&plan.domain, node)?));
-                (&open.0, &open.1)
+                let node = Services::open(&plan.domain, node)?;
+                let ports = open(&node)?;
+                let (domain, ports, services) = services.insert((plan.domain.clone(), ports, node));
+                (&*domain, &*services, &*ports)
             }
         };
         if plan.domain != *domain {
@@ -60,7 +65,7 @@ pub fn serve(
                 domain.name()
             )));
         }
-        body(&plan, services)?;
+        body(&plan, services, ports)?;
         served += 1;
         let mut out = std::io::stdout().lock();
         writeln!(out, "{DONE}").and_then(|()| out.flush()).map_err(file_error("standard output (the answer)"))?;

@@ -4,20 +4,24 @@
 //! A loop of 100 lockstep ticks takes ~10 ms; starting its processes took four times that,
 //! most of it each process opening its node and topics and the supervisor creating them
 //! (measured with per-phase timestamps: the supervisor's ports 8 ms, spawning 6–15 ms, the
-//! children ready 19 ms later, their teardown and the domain's removal 6–9 ms). Here the
-//! processes serve loops ([`super::serve`]): the worker's domain, its topics and the processes'
-//! nodes stay open, and a loop costs its run files, the processes' ports and its ticks.
+//! children ready 19 ms later, their teardown and the domain's removal 6–9 ms), and next the
+//! ports (0.3–0.6 ms each: a new port connects to every port of its peers). Here the processes
+//! serve loops ([`super::serve`]): the worker's domain, its topics, the processes' nodes and
+//! their ports stay open, and a loop costs its run files, its files' reading and its ticks.
 //!
 //! What makes a loop on reused processes the same as one on fresh processes:
-//! - every process creates its ports for the loop and drops them when the loop is over, before
-//!   it answers; history lives in the publishers, so a subscriber of the next loop sees none
-//!   of theirs. The supervisor's publisher of orders persists: it sends the loop's WAIT before
-//!   it hands out the plan, so the history a new subscriber is given (with the next order) is
-//!   that WAIT, never the last loop's STOP;
-//! - the supervisor's own subscribers, which persist, are drained once every process has
-//!   answered ([`super::supervisor::Ports::forget_earlier_loops`]);
+//! - every sample of the last loop was sent before this loop's plan went out (every process
+//!   answered that its loop was over, and a sample is in its subscribers' buffers when its
+//!   send returns), so a process that drops what its inputs hold when its loop starts (each
+//!   `run_on` does) has nothing of the last loop left. The supervisor sends this loop's WAIT
+//!   before the plan, so it is dropped with them; nothing depends on it (the plant waits for
+//!   RUN, the others for STOP, both sent only after every process reported ready), and a
+//!   process that subscribes later (a standby started during the loop) is given it as the
+//!   topic's history, never the last loop's STOP;
+//! - the supervisor's own subscribers are drained once every process has answered
+//!   ([`super::supervisor::Ports::forget_earlier_loops`]);
 //! - every state a loop computes with is built from its plan (seeded streams, filters,
-//!   controllers); the processes keep only their nodes.
+//!   controllers); the processes keep only their nodes and ports.
 //!
 //! A loop that fails retires its processes (they exit, or are stopped) and the next loop starts
 //! fresh ones, so a failure is seen exactly as with processes of one loop; so do loops this
