@@ -9,8 +9,10 @@
 #      1 ns the realtime stages set (ipc::waiting::precise_timers);
 #   4. lockstep tick cost: `auvctl run` against `auvctl sim`, 5 000 ticks, every scheme at the
 #      default N9/Nu1, as a ratio of wall times (default --wait);
-#   5. load: realtime at a 1 ms period for 10 000 ticks per scheme (misses);
-#   6. misses per 1 000 realtime ticks for periods from 20 ms down to 0.5 ms, beside the
+#   5. experiment 1 end to end (`auvctl exp`, 240 loops): kept processes (the default) against
+#      --fresh-processes, one job and two, wall s and the loops' median start-up and ticking;
+#   6. load: realtime at a 1 ms period for 10 000 ticks per scheme (misses);
+#   7. misses per 1 000 realtime ticks for periods from 20 ms down to 0.5 ms, beside the
 #      machine's own baseline (plain sleeps that overshoot by half a period).
 # Run it alone: the machine is shared and every number is wall-clock. CPU is in % of one core,
 # from /proc/<pid>/schedstat, start-up and shutdown excluded (scripts/cpu_of_run.py).
@@ -89,6 +91,25 @@ same = open(f"{out}/cost-sim-{scheme}/trajectory.csv", "rb").read() == open(f"{o
 print(f"{scheme}: sim {sim:.3f} s, run {run:.3f} s (ticking {ticking:.3f} s), ratio {run / sim:.2f}; "
       f"per tick sim {sim / 5e3 * 1e6:.1f} µs, run {ticking / 5e3 * 1e6:.1f} µs; byte-identical {same}")
 PY
+done
+
+echo "== experiment 1 end to end (240 loops): wall s; per loop median start-up and ticking ms"
+for jobs in 1 2; do
+    for how in kept fresh; do
+        flag=(); [ "$how" = fresh ] && flag=(--fresh-processes)
+        python3 - "$auvctl" "$out/exp1-$how-$jobs" "$jobs" "$how" "${flag[@]}" <<'PY'
+import glob, json, statistics, subprocess, sys, time
+auvctl, root, jobs, how, *flag = sys.argv[1:]
+t = time.perf_counter()
+subprocess.run([auvctl, "exp", "--config", "config/exp1.toml", "--quiet", "--jobs", jobs, "--out", root, *flag],
+               check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+wall = time.perf_counter() - t
+runs = [json.load(open(f))["pipeline"] for f in glob.glob(f"{root}/exp1/latest/runs/*/summary.json")]
+median = lambda key: statistics.median(r[key] for r in runs) * 1e3
+print(f"--jobs {jobs}, {how} processes: {len(runs)} loops in {wall:.2f} s; "
+      f"start-up {median('startup_s'):.1f} ms, ticking {median('wall_time_s'):.1f} ms")
+PY
+    done
 done
 
 echo "== realtime, 1 ms period, 10000 ticks: misses and compute µs (pipeline HDR)"
