@@ -53,18 +53,8 @@ impl ChildProcess {
         args: &[String],
         log: &Path,
     ) -> Result<Self, PipelineError> {
-        let program = bin_dir.join(name);
-        let log = log.to_path_buf();
-        let file = fs::OpenOptions::new().create(true).append(true).open(&log).map_err(file_error(log.clone()))?;
-        let err = file.try_clone().map_err(file_error(log.clone()))?;
-        let child = Command::new(&program)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(file)
-            .stderr(err)
-            .spawn()
-            .map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))?;
-        Ok(Self { name, child, log, exit: None, serving: None })
+        let child = start(name, bin_dir, args, log, false)?;
+        Ok(Self { name, child, log: log.to_path_buf(), exit: None, serving: None })
     }
 
     /// Starts `name` with `args` and `--serve`, its stderr appended to `log` until its first
@@ -75,17 +65,10 @@ impl ChildProcess {
         args: &[String],
         log: &Path,
     ) -> Result<Self, PipelineError> {
-        let program = bin_dir.join(name);
-        let file = fs::OpenOptions::new().create(true).append(true).open(log).map_err(file_error(log))?;
-        let mut child = Command::new(&program)
-            .args(args)
-            .arg("--serve")
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(file)
-            .spawn()
-            .map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))?;
-        let (plans, stdout) = (child.stdin.take(), child.stdout.take());
+        let child = start(name, bin_dir, &[args, &["--serve".to_owned()]].concat(), log, true)?;
+        // Owned first, so that a failure below kills and reaps it (Drop).
+        let mut this = Self { name, child, log: log.to_path_buf(), exit: None, serving: None };
+        let (plans, stdout) = (this.child.stdin.take(), this.child.stdout.take());
         let (send, answers) = mpsc::channel();
         if let Some(stdout) = stdout {
             let reader = std::thread::Builder::new().name(format!("{name} answers")).spawn(move || {
@@ -97,8 +80,8 @@ impl ChildProcess {
             });
             reader.map_err(|e| PipelineError::Process(format!("cannot read the answers of {name}: {e}")))?;
         }
-        let serving = Some(Serving { plans, answers, done: false });
-        Ok(Self { name, child, log: log.to_path_buf(), exit: None, serving })
+        this.serving = Some(Serving { plans, answers, done: false });
+        Ok(this)
     }
 
     /// Gives a serving child its next loop, whose plan is `plan` and whose log (the child
@@ -225,6 +208,21 @@ impl ChildProcess {
         let lines: Vec<&str> = text.lines().collect();
         lines[lines.len().saturating_sub(5)..].join(" | ")
     }
+}
+
+/// Starts `bin_dir/name` with `args` and its stderr appended to `log`; its stdin and stdout are
+/// pipes if `piped`, else nothing and `log`.
+fn start(name: &str, bin_dir: &Path, args: &[String], log: &Path, piped: bool) -> Result<Child, PipelineError> {
+    let program = bin_dir.join(name);
+    let file = fs::OpenOptions::new().create(true).append(true).open(log).map_err(file_error(log))?;
+    let mut command = Command::new(&program);
+    command.args(args);
+    if piped {
+        command.stdin(Stdio::piped()).stdout(Stdio::piped());
+    } else {
+        command.stdin(Stdio::null()).stdout(file.try_clone().map_err(file_error(log))?);
+    }
+    command.stderr(file).spawn().map_err(|e| PipelineError::Process(format!("cannot start {}: {e}", program.display())))
 }
 
 impl Drop for ChildProcess {

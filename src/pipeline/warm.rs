@@ -120,16 +120,23 @@ impl WarmLoops {
         let _lock = DirLock::acquire(&plan.run_dir)?;
         prepare_directory(&plan.run_dir, options.force)?;
         write_run_files(plan, options)?;
+        let result = self.run_written(plan);
+        // The domain goes on to the job's next loop: a reader that found it from this run's
+        // directory would see that loop, not this one.
+        let _ = std::fs::remove_file(plan.run_dir.join("config/iceoryx2.toml"));
+        let _ = std::fs::remove_dir(plan.run_dir.join("config"));
+        result
+    }
+
+    /// The loop of `plan`, whose files are written, from its WAIT to its summary; keeps its
+    /// processes for the next loop if it succeeded, retires them otherwise.
+    fn run_written(&mut self, plan: &RunPlan) -> Result<RunSummary, PipelineError> {
         self.ports.forget_earlier_loops()?;
         let (order, mut events) = open_loop(plan, &self.ports)?;
         let spawned = crate::clock::now();
         let mut procs = self.lend(plan, &mut events)?;
         let result = drive(plan, None, &self.ports, &mut procs, (order, events, spawned))
             .and_then(|looped| finish_run(plan, looped, &procs));
-        // The domain goes on to the job's next loop: a reader that found it from this run's
-        // directory would see that loop, not this one.
-        let _ = std::fs::remove_file(plan.run_dir.join("config/iceoryx2.toml"));
-        let _ = std::fs::remove_dir(plan.run_dir.join("config"));
         match result {
             Ok(_) => self.take_back(procs, plan.active().id),
             Err(_) => retire(procs),
