@@ -639,8 +639,8 @@ struct ExpArgs {
     quiet: bool,
     /// Start new plant, estimator and controller processes for every loop, as `auvctl run`
     /// does. By default each job keeps its three processes from loop to loop (they serve one
-    /// loop after another in the job's own iceoryx2 domain), which makes a loop ~4× cheaper;
-    /// the loops' results are the same either way.
+    /// loop after another in the job's own iceoryx2 domain), which makes a loop of experiment 1
+    /// ~3× cheaper here (12 against 41 ms); the loops' results are the same either way.
     #[arg(long)]
     fresh_processes: bool,
 }
