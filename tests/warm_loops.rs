@@ -1,7 +1,7 @@
 //! Warm loops: `auvctl exp` keeps each job's plant, estimator and controller processes from one
 //! loop to the next (`--serve`). A loop on kept processes must be the loop fresh processes run,
 //! byte for byte; a kept process that dies is noticed and replaced; no process outlives the
-//! experiment.
+//! experiment, even one that is killed.
 #![allow(clippy::disallowed_methods)] // tests time things with the clock itself
 
 #[path = "support/processes.rs"]
@@ -240,4 +240,57 @@ fn a_serving_process_answers_done_and_refuses_a_plan_of_another_domain() {
     assert!(second.contains("is of domain") && second.contains("(exit 2)"), "{second}");
     drop((orders, services));
     let _ = domain.remove_files();
+}
+
+/// The processes whose parent is `parent`.
+fn children_of(parent: i32) -> Vec<i32> {
+    let mut children = Vec::new();
+    for entry in fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(stat) = fs::read_to_string(entry.path().join("stat")) else { continue };
+        // `pid (comm) state ppid …`; comm may hold spaces and parentheses.
+        let ppid = stat.rsplit_once(") ").and_then(|(_, r)| r.split_whitespace().nth(1)?.parse::<i32>().ok());
+        if ppid == Some(parent) {
+            children.push(pid);
+        }
+    }
+    children
+}
+
+/// `auvctl exp` SIGKILLed in the middle of its loops: its kept processes notice, log why, and
+/// exit (nothing outlives the experiment by more than a moment).
+#[test]
+fn kept_processes_end_when_the_experiment_is_killed() {
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("killed");
+    let mut exp = processes::spawn_auvctl(&["exp", "--quiet", "--out", out.to_str().unwrap()]);
+    // A few loops done: the processes are the kept ones by then.
+    let runs = || fs::read_dir(out.join("exp1/latest/runs")).map(|d| d.flatten().count()).unwrap_or(0);
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while runs() < 5 {
+        assert!(std::time::Instant::now() < deadline, "no loops after 60 s: {}", exp.stderr());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let kept = children_of(exp.pid());
+    assert_eq!(kept.len(), 3, "plant, estimator and controller: {kept:?}");
+    exp.signal(Signal::SIGKILL);
+    exp.wait_timeout(Duration::from_secs(10));
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while kept.iter().any(|&p| alive(p as u32)) {
+        assert!(std::time::Instant::now() < deadline, "{kept:?} outlived the killed experiment by 5 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let logs: String = fs::read_dir(out.join("exp1/latest/runs"))
+        .unwrap()
+        .flatten()
+        .flat_map(|run| fs::read_dir(run.path().join("logs")).into_iter().flatten().flatten())
+        .map(|log| fs::read_to_string(log.path()).unwrap_or_default())
+        .collect();
+    assert!(logs.matches("its parent (auvctl) is gone").count() >= 3, "{logs}");
+    // Nobody was left to remove the job's domain: the loop that was running still names it.
+    for run in fs::read_dir(out.join("exp1/latest/runs")).unwrap().flatten() {
+        if let Ok(domain) = auvmpc::pipeline::client::domain_of_run(&run.path()) {
+            let _ = domain.remove_files();
+        }
+    }
 }

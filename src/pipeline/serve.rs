@@ -33,6 +33,7 @@ pub fn serve<P>(
     let mut services: Option<(Domain, P, Services)> = None;
     let mut line = String::new();
     let mut served = 0_u64;
+    let parent = super::ParentWatch::new();
     loop {
         line.clear();
         let read =
@@ -67,6 +68,11 @@ pub fn serve<P>(
         }
         body(&plan, services, ports)?;
         served += 1;
+        if parent.orphaned() {
+            // The loop ended because the supervisor is gone: nobody to answer.
+            tracing::info!("exiting after {served} loops: its parent (auvctl) is gone");
+            return Ok(());
+        }
         let mut out = std::io::stdout().lock();
         writeln!(out, "{DONE}").and_then(|()| out.flush()).map_err(file_error("standard output (the answer)"))?;
         if let Some(by) = crate::signals::termination() {
