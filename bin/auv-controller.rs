@@ -40,7 +40,7 @@ fn kind(name: &str) -> Result<ControllerKind, String> {
 fn main() -> ExitCode {
     let args = Args::parse();
     let node = auvmpc::pipeline::controller_node_name(args.id);
-    let log_name = format!("auv-controller-{}.log", args.id);
+    let log_name = auvmpc::pipeline::controller_log_name(args.id);
     let open = auvmpc::pipeline::controller::Ports::open;
     process_main("auv-controller", &args.plan, (&node, &log_name), open, |plan, services, ports| {
         let kind = match args.scheme.or_else(|| plan.controller(args.id).map(|c| c.kind)) {

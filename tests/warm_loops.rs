@@ -39,8 +39,9 @@ fn controller_pid(run: &Path) -> u32 {
     text[at..].split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
 }
 
+/// Runs and has not exited (a zombie not yet reaped counts as exited).
 fn alive(pid: u32) -> bool {
-    kill(Pid::from_raw(pid as i32), None).is_ok()
+    auvmpc::process::is_running(pid)
 }
 
 #[test]
@@ -242,21 +243,6 @@ fn a_serving_process_answers_done_and_refuses_a_plan_of_another_domain() {
     let _ = domain.remove_files();
 }
 
-/// The processes whose parent is `parent`.
-fn children_of(parent: i32) -> Vec<i32> {
-    let mut children = Vec::new();
-    for entry in fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
-        let Ok(stat) = fs::read_to_string(entry.path().join("stat")) else { continue };
-        // `pid (comm) state ppid …`; comm may hold spaces and parentheses.
-        let ppid = stat.rsplit_once(") ").and_then(|(_, r)| r.split_whitespace().nth(1)?.parse::<i32>().ok());
-        if ppid == Some(parent) {
-            children.push(pid);
-        }
-    }
-    children
-}
-
 /// `auvctl exp` SIGKILLed in the middle of its loops: its kept processes notice, log why, and
 /// exit (nothing outlives the experiment by more than a moment).
 #[test]
@@ -271,7 +257,7 @@ fn kept_processes_end_when_the_experiment_is_killed() {
         assert!(std::time::Instant::now() < deadline, "no loops after 60 s: {}", exp.stderr());
         std::thread::sleep(Duration::from_millis(10));
     }
-    let kept = children_of(exp.pid());
+    let kept = processes::children_of(exp.pid());
     assert_eq!(kept.len(), 3, "plant, estimator and controller: {kept:?}");
     exp.signal(Signal::SIGKILL);
     exp.wait_timeout(Duration::from_secs(10));

@@ -146,7 +146,7 @@ impl Fleet {
             "--scheme".to_owned(),
             kind.name().to_owned(),
         ];
-        let log = self.logs.join(format!("auv-controller-{id}.log"));
+        let log = self.logs.join(super::controller_log_name(id));
         let child =
             ChildProcess::spawn_logged("auv-controller", &self.bin_dir, &args, &log).map_err(|e| e.to_string())?;
         let pid = child.pid().as_raw() as u32;
@@ -374,6 +374,14 @@ impl Fleet {
                 host: host_bytes(m.host().unwrap_or_default()),
             })
             .collect()
+    }
+
+    /// The log file of `id`, if the fleet started or adopted it (a joined one's is not ours).
+    pub fn log(&self, id: u32) -> PathBuf {
+        match self.members.get(&id).map(|m| &m.origin) {
+            Some(Origin::Spawned(child)) => child.log().to_path_buf(),
+            _ => PathBuf::new(),
+        }
     }
 
     /// The log tail of `id` (for error messages; a joined one's log is not ours).

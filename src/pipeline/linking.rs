@@ -213,7 +213,7 @@ pub fn join(request: &JoinRequest) -> Result<JoinReport, PipelineError> {
         request.kind.name().to_owned(),
         "--linked".to_owned(),
     ];
-    let log = logs.join(format!("auv-controller-{}.log", request.id));
+    let log = logs.join(super::controller_log_name(request.id));
     let mut controller = ChildProcess::spawn_logged("auv-controller", &request.bin_dir, &args, &log)?;
     eprintln!(
         "auvctl: controller {} ({}, pid {}) joined the loop at {}; its files go to {}",

@@ -182,6 +182,11 @@ impl RoleId {
     }
 }
 
+/// The log file of controller `id` in a run's `logs/`.
+pub fn controller_log_name(id: u32) -> String {
+    format!("auv-controller-{id}.log")
+}
+
 /// The node name of controller `id` (also its latency files' prefix).
 pub fn controller_node_name(id: u32) -> String {
     format!("controller-{id}")

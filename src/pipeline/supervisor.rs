@@ -241,7 +241,7 @@ impl Processes {
                     pid: gone.pid,
                     how: format!("{} before it was ready ({})", gone.how, self.fleet.log_tail(gone.id)),
                     tick: 0,
-                    log: PathBuf::new(),
+                    log: self.fleet.log(gone.id),
                 });
             }
             if limit.expired() {
@@ -275,8 +275,9 @@ impl Processes {
         Ok(())
     }
 
-    /// Stops every process: STOP, a grace period, then SIGTERM and SIGKILL; reaps them all.
-    /// Returns the plant's exit status.
+    /// Stops every process: STOP, a grace period, then SIGTERM and SIGKILL; reaps them all. A
+    /// process serving loops that answers within the grace period serves on (its status is
+    /// then success). Returns the plant's exit status.
     fn stop_all(&mut self) -> std::process::ExitStatus {
         // A process serving loops ends its loop and serves on.
         let plant = self.plant.end_loop(Duration::from_secs(2));

@@ -150,7 +150,7 @@ impl WarmLoops {
         let logs = plan.run_dir.join("logs");
         let plan_file = plan.run_dir.join(PLAN_FILE);
         let active = plan.active();
-        let controller_log = logs.join(format!("auv-controller-{}.log", active.id));
+        let controller_log = logs.join(super::controller_log_name(active.id));
         let idle = match self.idle.take() {
             Some(mut idle) => match idle.ended() {
                 None if idle.controller.1 == active.id => Some(idle),

@@ -144,9 +144,9 @@ pub fn process_tree(pid: i32) -> String {
     out
 }
 
-/// The children of `parent` that are zombies (exited, not yet reaped).
-pub fn zombie_children(parent: i32) -> Vec<i32> {
-    let mut zombies = Vec::new();
+/// The children of `parent`, each with its state letter (`R`, `S`, `Z`, …).
+fn children_with_state(parent: i32) -> Vec<(i32, String)> {
+    let mut children = Vec::new();
     for entry in fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Ok(pid) = entry.file_name().to_string_lossy().parse::<i32>() else { continue };
         let Ok(stat) = fs::read_to_string(entry.path().join("stat")) else { continue };
@@ -154,11 +154,23 @@ pub fn zombie_children(parent: i32) -> Vec<i32> {
         let Some(rest) = stat.rsplit_once(") ").map(|(_, r)| r) else { continue };
         let mut fields = rest.split_whitespace();
         let (state, ppid) = (fields.next(), fields.next().and_then(|p| p.parse::<i32>().ok()));
-        if state == Some("Z") && ppid == Some(parent) {
-            zombies.push(pid);
+        if let (Some(state), Some(parent_pid)) = (state, ppid)
+            && parent_pid == parent
+        {
+            children.push((pid, state.to_owned()));
         }
     }
-    zombies
+    children
+}
+
+/// The children of `parent`.
+pub fn children_of(parent: i32) -> Vec<i32> {
+    children_with_state(parent).into_iter().map(|(pid, _)| pid).collect()
+}
+
+/// The children of `parent` that are zombies (exited, not yet reaped).
+pub fn zombie_children(parent: i32) -> Vec<i32> {
+    children_with_state(parent).into_iter().filter(|(_, state)| state == "Z").map(|(pid, _)| pid).collect()
 }
 
 /// Writes the plan of a lockstep loop of `scheme` with `seed`, in `domain`, into `dir`
