@@ -69,9 +69,8 @@ pub struct WarmLoops {
     /// Dropped first ([`Drop`]): the processes exit before the ports and files go.
     idle: Option<Idle>,
     ports: Ports,
-    domain: Domain,
-    /// Removes the domain's files when the worker is done (after the ports).
-    _files: DomainFiles,
+    /// The worker's domain; removes its files when the worker is done (after the ports).
+    domain: DomainFiles,
     /// Loops run on processes kept from an earlier loop.
     kept: u64,
 }
@@ -82,9 +81,8 @@ impl WarmLoops {
         let domain = Domain::unique();
         domain.iceoryx_config()?;
         super::run_dir::clean_stale_domains();
-        let files = DomainFiles(domain.clone());
         let ports = Ports::open(&domain, None)?;
-        Ok(Self { bin_dir: bin_dir.to_path_buf(), idle: None, ports, domain, _files: files, kept: 0 })
+        Ok(Self { bin_dir: bin_dir.to_path_buf(), idle: None, ports, domain: DomainFiles(domain), kept: 0 })
     }
 
     /// Loops that ran on processes kept from an earlier loop.
@@ -115,7 +113,7 @@ impl WarmLoops {
         if !Self::fits(plan, options) {
             return run_fresh(plan, options);
         }
-        let plan = &RunPlan { domain: self.domain.clone(), ..plan.clone() };
+        let plan = &RunPlan { domain: self.domain.0.clone(), ..plan.clone() };
         check_budget(plan)?;
         let _lock = DirLock::acquire(&plan.run_dir)?;
         prepare_directory(&plan.run_dir, options.force)?;
