@@ -349,3 +349,58 @@ fn monitors_attach_and_die_without_touching_a_realtime_loop() {
         "the monitored realtime run differs from the in-process loop"
     );
 }
+
+/// While a realtime loop runs, every process's status carries its p99 (the plant's loop
+/// latency, the estimator's step, each controller's compute), and `auvctl controllers` shows
+/// each controller's: the once-a-second status is the heartbeat too, and must not go out
+/// without the numbers.
+#[test]
+fn a_running_loop_reports_every_processs_p99() {
+    use auvmpc::ipc::{LAYOUT_VERSION, NodeStatus, Services};
+    use std::collections::BTreeSet;
+    use std::time::Duration;
+    let tmp = Leftovers::guard();
+    let run = tmp.path().join("run");
+    let dir = run.to_str().unwrap();
+    let ticks = "scenario.ticks=300";
+    let args = ["run", "--scheme", "lmpc", "--standby", "nmpc:2", "--clock", "realtime", "--period-ms", "50"];
+    let mut looping = processes::spawn_auvctl(&[&args[..], &["--set", ticks, "--out", dir]].concat());
+    let domain = processes::wait_for_domain(&run, &looping, Duration::from_secs(20));
+    let probe = Services::open(&domain, "test-p99").unwrap();
+    let statuses = probe.status().unwrap().inbox().unwrap();
+    // (role, id) of every process whose running status carried a p99.
+    let want: BTreeSet<(u32, u32)> =
+        [(NodeStatus::PLANT, 0), (NodeStatus::ESTIMATOR, 0), (NodeStatus::CONTROLLER, 1), (NodeStatus::CONTROLLER, 2)]
+            .into();
+    let mut seen = BTreeSet::new();
+    let mut listed = String::new();
+    let shown = |table: &str| {
+        let rows: Vec<&str> = table.lines().filter(|l| l.contains(" local ")).collect();
+        rows.len() == 2 && rows.iter().all(|r| r.ends_with(" µs") && !r.contains("exited"))
+    };
+    while seen != want || !shown(&listed) {
+        assert!(
+            looping.try_status().is_none(),
+            "the loop ended before every process reported a p99 while running: {seen:?} of {want:?}; \
+             last `auvctl controllers`:\n{listed}{}",
+            looping.stderr()
+        );
+        statuses
+            .drain(|_, s: NodeStatus| {
+                let running = s.phase == NodeStatus::READY || s.phase == NodeStatus::RUNNING;
+                if s.layout_version == LAYOUT_VERSION && running && s.p99_ns > 0 {
+                    let id = if s.role == NodeStatus::CONTROLLER { s.id } else { 0 };
+                    seen.insert((s.role, id));
+                }
+            })
+            .unwrap();
+        if !shown(&listed) {
+            let (_, out, _) = auvctl(&["controllers", "--run", dir]);
+            listed = out;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop((statuses, probe));
+    looping.signal(nix::sys::signal::Signal::SIGINT);
+    looping.wait_timeout(Duration::from_secs(30));
+}

@@ -173,7 +173,6 @@ pub fn run_on(
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
-        role.status.heartbeat()?;
         supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         if stop {
             break "the supervisor's STOP".to_owned();

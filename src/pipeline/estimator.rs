@@ -132,12 +132,11 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Esti
     let mut stop = false;
     let reason = loop {
         // Wait; follow the supervisor; take the states that came; keep the files and the
-        // heartbeat up to date.
+        // status up to date (the status, sent at least once a second, is the heartbeat).
         let woke = waiter.wait(Duration::from_millis(500), &[states, supervisor])?;
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
-        role.status.heartbeat()?;
         supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
         let mut outcome = Ok(Outcome::Continue);
         let mut arrived = None;

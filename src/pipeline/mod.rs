@@ -357,6 +357,10 @@ impl StatusReporter {
 
     /// Publishes the last status again if a second has passed. Besides telling the
     /// supervisor the process is alive, each send hands the history to late subscribers.
+    ///
+    /// Only for waits outside the loop (before the start): a loop calls [`Self::progress`]
+    /// every round instead, which is the heartbeat too. Both beside each other, the heartbeat
+    /// takes every due second first and the status never carries a p99.
     pub fn heartbeat(&mut self) -> Result<(), IpcError> {
         if self.due() { self.send() } else { Ok(()) }
     }
