@@ -34,30 +34,40 @@ run_pid=$!
 wait "$run_pid" || { cat "$work/run.out" >&2; exit 1; }
 run_pid=
 
-"$python" - "$work/run/trajectory.csv" "$work/watched.csv" "$ticks" <<'EOF'
-import csv, sys
-trajectory, watched, ticks = sys.argv[1], sys.argv[2], int(sys.argv[3])
+"$python" - "$work/run/trajectory.csv" "$work/watched.csv" "$work/run/plant.json" "$ticks" <<'EOF'
+import csv, json, sys
+trajectory, watched, plant, ticks = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 columns = ["tick", "t", "x", "y", "psi", "u", "v", "r", "xhat", "yhat", "psihat", "uhat", "vhat", "rhat"]
 with open(trajectory) as f:
-    recorded = [[row[c] for c in columns] for row in csv.DictReader(f)]
+    recorded = {int(row["tick"]): [row[c] for c in columns] for row in csv.DictReader(f)}
 with open(watched) as f:
     seen = list(csv.DictReader(f))
-assert list(seen[0].keys()) == columns, f"watched columns {list(seen[0].keys())}"
+assert seen and list(seen[0].keys()) == columns, f"watched columns {list(seen[0].keys()) if seen else []}"
 seen = [[row[c] for c in columns] for row in seen]
-assert len(recorded) == ticks, f"trajectory.csv has {len(recorded)} rows, expected {ticks}"
-assert len(seen) == ticks, f"the reader got {len(seen)} of {ticks} ticks"
+assert sorted(recorded) == list(range(ticks)), f"trajectory.csv has {len(recorded)} ticks, expected 0…{ticks - 1}"
+# A realtime tick whose slot and deadline passed before the plant could publish it (the plant
+# starved on a loaded machine) is recorded with τ held but never published: plant.json counts
+# it as `lost`. Every published tick must reach the reader, once, in order.
+with open(plant) as f:
+    lost = json.load(f)["lost"]
+got = [int(row[0]) for row in seen]
+assert got == sorted(set(got)), f"the reader got ticks out of order or twice: {got}"
+assert len(got) + lost == ticks, (
+    f"the reader got {len(got)} ticks and the plant lost {lost}: {len(got)} + {lost} is not the {ticks} ticks run")
 late = 0
-for want, got in zip(recorded, seen):
+for row in seen:
+    want = recorded[int(row[0])]
     # Both sides print floats in shortest round-trip form; compare the numbers they denote,
     # exactly: the samples carry the same f64 bits the plant wrote to trajectory.csv.
-    want, got = [float(v) for v in want], [float(v) for v in got]
+    want, got_row = [float(v) for v in want], [float(v) for v in row]
     if all(v != v for v in want[8:]):
         # The plant closed this tick before the estimate reached it (a realtime tick late on
         # a loaded machine: trajectory.csv says NaN). The reader's estimate of that tick has
         # nothing to be compared with; its state still has.
         late += 1
-        want, got = want[:8], got[:8]
-    assert want == got, f"tick {int(want[0])}: {want} != {got}"
-print(f"test_watch_state: {ticks} ticks received, every value equal to trajectory.csv"
+        want, got_row = want[:8], got_row[:8]
+    assert want == got_row, f"tick {int(want[0])}: {want} != {got_row}"
+print(f"test_watch_state: {len(seen)} of {ticks} ticks received, every value equal to trajectory.csv"
+      + (f"; {lost} lost by the plant (never published)" if lost else "")
       + (f" ({late} ticks the plant closed before its estimate came: states compared)" if late else ""))
 EOF
