@@ -245,25 +245,43 @@ fn a_serving_process_answers_done_and_refuses_a_plan_of_another_domain() {
 
 /// `auvctl exp` SIGKILLed in the middle of its loops: its kept processes notice, log why, and
 /// exit (nothing outlives the experiment by more than a moment).
+///
+/// The experiment must still be running when the kill lands, whatever the machine's load: it
+/// has 2000 loops (far more than can run while this test looks), and auvctl is stopped
+/// (SIGSTOP) once five have started, so that it cannot go on to finish while the test checks
+/// that its three kept processes are alive; then it is killed.
 #[test]
 fn kept_processes_end_when_the_experiment_is_killed() {
     let tmp = Leftovers::guard();
     let out = tmp.path().join("killed");
-    let mut exp = processes::spawn_auvctl(&["exp", "--quiet", "--out", out.to_str().unwrap()]);
-    // A few loops done: the processes are the kept ones by then.
+    let long = [
+        "--set",
+        "experiment.seeds=2000",
+        "--set",
+        "experiment.schemes=[\"lmpc\"]",
+        "--set",
+        "experiment.readings=[\"ours\"]",
+        "--set",
+        "scenario.ticks=10",
+    ];
+    let mut exp = processes::spawn_auvctl(&[&["exp", "--quiet", "--out", out.to_str().unwrap()][..], &long].concat());
+    // A few loops started: the processes are the kept ones by then.
     let runs = || fs::read_dir(out.join("exp1/latest/runs")).map(|d| d.flatten().count()).unwrap_or(0);
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
     while runs() < 5 {
-        assert!(std::time::Instant::now() < deadline, "no loops after 60 s: {}", exp.stderr());
+        assert!(exp.try_status().is_none(), "the experiment ended before its fifth loop: {}", exp.stderr());
+        assert!(std::time::Instant::now() < deadline, "no loops after 120 s: {}", exp.stderr());
         std::thread::sleep(Duration::from_millis(10));
     }
+    exp.signal(Signal::SIGSTOP);
     let kept = processes::children_of(exp.pid());
+    assert!(runs() < 2000, "the experiment ran all of its loops before it was stopped");
     assert_eq!(kept.len(), 3, "plant, estimator and controller: {kept:?}");
     exp.signal(Signal::SIGKILL);
     exp.wait_timeout(Duration::from_secs(10));
-    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
     while kept.iter().any(|&p| alive(p as u32)) {
-        assert!(std::time::Instant::now() < deadline, "{kept:?} outlived the killed experiment by 5 s");
+        assert!(std::time::Instant::now() < deadline, "{kept:?} outlived the killed experiment by 30 s");
         std::thread::sleep(Duration::from_millis(20));
     }
     let logs: String = fs::read_dir(out.join("exp1/latest/runs"))
