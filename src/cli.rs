@@ -293,8 +293,11 @@ fn own_code(e: &(dyn std::error::Error + 'static)) -> Option<crate::exit::Exit> 
     use crate::record::lock::LockError;
     use crate::replay::ReplayError;
     use crate::sim::SimError;
-    if e.is::<ConfigError>() || e.is::<LockError>() || e.is::<UsageError>() || e.is::<ClockError>() {
+    if e.is::<ConfigError>() || e.is::<UsageError>() || e.is::<ClockError>() {
         return Some(Exit::Usage);
+    }
+    if let Some(e) = e.downcast_ref::<LockError>() {
+        return Some(e.exit());
     }
     if e.is::<crate::replay::Differs>() {
         return Some(Exit::Differs);

@@ -53,14 +53,49 @@ impl From<Exit> for std::process::ExitCode {
     }
 }
 
-/// An error and its causes as one line: `outer: cause: root cause`.
+/// An error and its causes as one line: `outer: cause: root cause`. A cause whose text the
+/// message already ends with (an error that prints its own source, as `path: why` does) is
+/// not repeated.
 pub fn error_chain(error: &(dyn Error + 'static)) -> String {
     let mut message = error.to_string();
     let mut source = error.source();
     while let Some(cause) = source {
-        message.push_str(": ");
-        message.push_str(&cause.to_string());
+        let text = cause.to_string();
+        if !message.ends_with(&text) {
+            message.push_str(": ");
+            message.push_str(&text);
+        }
         source = cause.source();
     }
     message
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `path: why`, with `why` as its source too (as the file errors print themselves).
+    #[derive(Debug)]
+    struct Wrapped(&'static str, Box<dyn Error + 'static>);
+
+    impl std::fmt::Display for Wrapped {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "{}: {}", self.0, self.1)
+        }
+    }
+
+    impl Error for Wrapped {
+        fn source(&self) -> Option<&(dyn Error + 'static)> {
+            Some(self.1.as_ref())
+        }
+    }
+
+    #[test]
+    fn a_chain_names_every_cause_once() {
+        let io = || Box::new(std::io::Error::from(std::io::ErrorKind::NotFound));
+        let why = io().to_string();
+        assert_eq!(error_chain(&Wrapped("run.log", io())), format!("run.log: {why}"));
+        let twice = Wrapped("replaying", Box::new(Wrapped("run.log", io())));
+        assert_eq!(error_chain(&twice), format!("replaying: run.log: {why}"));
+    }
 }

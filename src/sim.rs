@@ -321,9 +321,6 @@ pub struct SimOptions {
 /// Why a run could not complete.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    /// The output directory holds files and `force` was not given.
-    #[error("{0}: the output directory is not empty; choose a new one or pass --force")]
-    NotEmpty(PathBuf),
     /// `--dump-qp` was given for a scheme without a QP.
     #[error("--dump-qp needs the rnn or qp scheme (only MPC-RNN and MPC-QP solve a QP), got {0}")]
     NoQp(Scheme),
@@ -333,7 +330,8 @@ pub enum SimError {
     /// A file could not be written.
     #[error(transparent)]
     File(#[from] crate::record::FileError),
-    /// Another run holds the output directory.
+    /// The output directory is not free: another run holds it, or it holds files and `force`
+    /// was not given.
     #[error(transparent)]
     Busy(#[from] crate::record::lock::LockError),
     /// The vehicle's state became non-finite; every tick before it is on disk.
@@ -359,7 +357,8 @@ impl SimError {
     pub fn exit(&self) -> crate::exit::Exit {
         use crate::exit::Exit;
         match self {
-            SimError::NotEmpty(_) | SimError::NoQp(_) | SimError::Busy(_) | SimError::Budget(_) => Exit::Usage,
+            SimError::Busy(e) => e.exit(),
+            SimError::NoQp(_) | SimError::Budget(_) => Exit::Usage,
             SimError::Diverged(_) | SimError::EstimateDiverged(_) => Exit::Died,
             SimError::Interrupted { .. } => Exit::Interrupted,
             SimError::File(_) => Exit::Failed,
@@ -401,10 +400,7 @@ pub fn run_to_directory(
     }
     // The budget first: a refused run writes nothing, not even the directory and its lock.
     check_budget(config, options, out)?;
-    let _lock = crate::record::lock::DirLock::acquire(out)?;
-    if !options.force && !crate::record::lock::is_empty_but_lock(out).map_err(file_error(out))? {
-        return Err(SimError::NotEmpty(out.to_path_buf()));
-    }
+    let _lock = crate::record::lock::DirLock::claim(out, options.force)?;
     let config_path = out.join("config.toml");
     let resolved = toml::to_string(config).expect("the configuration serializes to TOML");
     fs::write(&config_path, resolved).map_err(file_error(&config_path))?;

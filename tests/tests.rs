@@ -18,3 +18,4 @@ mod nmpc;
 mod offset_free;
 mod prediction;
 mod qp_solver;
+mod refusals;

@@ -17,7 +17,6 @@ use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{Domain, NodeStatus, PlanText, RunningTimeout, Sender, Services, Woke};
 use crate::plan::{ControllerKind, PLAN_FILE, RunPlan};
 use crate::record::file_error;
-use crate::record::lock::DirLock;
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -87,6 +86,33 @@ pub struct LinkOptions {
     pub zenoh_config: Option<PathBuf>,
 }
 
+impl LinkOptions {
+    /// Refuses a plan too large for [`crate::ipc::PlanText`], which carries it to controllers
+    /// that join over the link (checked before the run writes anything).
+    pub(crate) fn check_plan_fits(&self, plan: &crate::plan::RunPlan) -> Result<(), PipelineError> {
+        let bytes = plan.to_toml().len();
+        if bytes <= crate::ipc::PLAN_TEXT_CAPACITY {
+            return Ok(());
+        }
+        Err(PipelineError::Usage(format!(
+            "the plan is {bytes} bytes, more than the {} a controller joining over the link can receive",
+            crate::ipc::PLAN_TEXT_CAPACITY
+        )))
+    }
+}
+
+/// Refuses a build without `auv-link` (the cargo feature `link`), saying how to build it.
+pub(crate) fn check_link_built(bin_dir: &Path) -> Result<(), PipelineError> {
+    if bin_dir.join("auv-link").is_file() {
+        return Ok(());
+    }
+    Err(PipelineError::Usage(format!(
+        "{}/auv-link is not built: the link is the cargo feature `link`; build it with \
+         `cargo build --release --features link`",
+        bin_dir.display()
+    )))
+}
+
 /// How an `auv-link` reaches the other side.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinkSide {
@@ -106,13 +132,7 @@ pub(crate) fn spawn_link(
     zenoh_config: Option<&Path>,
     log: &Path,
 ) -> Result<ChildProcess, PipelineError> {
-    if !bin_dir.join("auv-link").is_file() {
-        return Err(PipelineError::Usage(format!(
-            "{}/auv-link is not built: the link is the cargo feature `link`; build it with \
-             `cargo build --release --features link`",
-            bin_dir.display()
-        )));
-    }
+    check_link_built(bin_dir)?;
     let flag = match side {
         LinkSide::Listen => "--listen",
         LinkSide::Connect => "--connect",
@@ -170,14 +190,57 @@ pub const PLAN_TIMEOUT: Duration = Duration::from_secs(30);
 /// or a stopping signal; each is an error but the first. Both processes are reaped.
 pub fn join(request: &JoinRequest) -> Result<JoinReport, PipelineError> {
     let out = &request.out;
-    std::fs::create_dir_all(out).map_err(file_error(out.clone()))?;
-    let _lock = DirLock::acquire(out)?;
-    prepare_directory(out, request.force)?;
-    let logs = out.join("logs");
-    std::fs::create_dir_all(&logs).map_err(file_error(logs.clone()))?;
-    super::run_dir::clean_stale_domains();
+    // The refusals that need no link come before anything is written.
+    check_link_built(&request.bin_dir)?;
     let domain = Domain::unique();
     domain.iceoryx_config()?;
+    let before = Untouched::of(out);
+    let lock = prepare_directory(out, request.force)?;
+    let joined = join_claimed(request, domain);
+    if let Err(e) = &joined
+        && e.exit() == crate::exit::Exit::Usage
+    {
+        // Refused by what only the loop could tell (its plan): leave the directory as it was.
+        drop(lock);
+        before.restore(out);
+    }
+    joined
+}
+
+/// What of a join's output directory existed before it was claimed, so that a refusal after
+/// the claim can take back what the join created (nothing it found is removed). A directory
+/// it created goes entirely; in one that existed, its lock file stays (removing a lock file
+/// could let two runs lock two files of one name; it does not make the directory non-empty).
+struct Untouched {
+    existed: bool,
+    entries: std::collections::HashSet<std::ffi::OsString>,
+}
+
+impl Untouched {
+    fn of(dir: &Path) -> Self {
+        let entries = std::fs::read_dir(dir).into_iter().flatten().flatten().map(|e| e.file_name()).collect();
+        Self { existed: dir.exists(), entries }
+    }
+
+    fn restore(&self, dir: &Path) {
+        if !self.existed {
+            let _ = std::fs::remove_dir_all(dir);
+            return;
+        }
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            if !self.entries.contains(&entry.file_name()) && entry.file_name() != crate::record::lock::LOCK_FILE {
+                let path = entry.path();
+                let _ = if path.is_dir() { std::fs::remove_dir_all(&path) } else { std::fs::remove_file(&path) };
+            }
+        }
+    }
+}
+
+/// [`join`] in its claimed output directory.
+fn join_claimed(request: &JoinRequest, domain: Domain) -> Result<JoinReport, PipelineError> {
+    let out = &request.out;
+    let logs = out.join("logs");
+    super::run_dir::clean_stale_domains();
     let _domain_files = DomainFiles(domain.clone());
     // Every topic opened here first, with its pinned QoS: the mirrors the link makes of the
     // loop's services are then ours, not iceoryx2's defaults.

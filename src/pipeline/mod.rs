@@ -92,15 +92,13 @@ pub enum PipelineError {
         /// Its log file.
         log: PathBuf,
     },
-    /// Another run holds the run directory.
+    /// The run directory is not free: another run holds it, or it holds files and `--force`
+    /// was not given.
     #[error(transparent)]
     Busy(#[from] crate::record::lock::LockError),
     /// Something else went wrong with a process (it did not become ready in time, …).
     #[error("{0}")]
     Process(String),
-    /// The output directory holds files.
-    #[error("{0}: the output directory is not empty; choose a new one or pass --force")]
-    NotEmpty(PathBuf),
     /// The run plan could not be made, read or written.
     #[error(transparent)]
     Plan(#[from] crate::plan::PlanError),
@@ -128,11 +126,10 @@ impl PipelineError {
         use crate::exit::Exit;
         match self {
             PipelineError::Config(_)
-            | PipelineError::NotEmpty(_)
             | PipelineError::Usage(_)
-            | PipelineError::Busy(_)
             | PipelineError::Budget(_)
             | PipelineError::Ipc(IpcError::BadDomain(_) | IpcError::RuntimeDir { .. }) => Exit::Usage,
+            PipelineError::Busy(e) => e.exit(),
             PipelineError::NoCommand { .. } => Exit::NoCommand,
             PipelineError::Diverged(_) | PipelineError::EstimateDiverged(_) | PipelineError::ProcessDied { .. } => {
                 Exit::Died

@@ -7,7 +7,7 @@ use crate::ipc::Domain;
 use crate::record::events::{EventWriter, read_events};
 use crate::record::file_error;
 use crate::record::latency::{LatencySummary, read_interval_log, summarize};
-use crate::record::lock::{LOCK_FILE, is_empty_but_lock};
+use crate::record::lock::{DirLock, LOCK_FILE};
 use crate::record::plant_report::PlantReport;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -31,14 +31,14 @@ const RUN_FILES: [&str; 13] = [
     "report",
 ];
 
-/// Makes `out` ready for a run: empty (but for its lock), or emptied of an earlier run's
-/// files with `force`. The caller holds the lock, so no live run's files are touched.
-pub(crate) fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineError> {
+/// Claims `out` for a run and makes it ready: refused, with nothing written, if another run
+/// holds it or (without `force`) it holds files ([`DirLock::claim`]); with `force`, emptied of
+/// an earlier run's files. The lock returned keeps every other run out until it is dropped,
+/// so no live run's files are touched.
+pub(crate) fn prepare_directory(out: &Path, force: bool) -> Result<DirLock, PipelineError> {
     debug_assert!(!RUN_FILES.contains(&LOCK_FILE));
-    if !is_empty_but_lock(out).map_err(file_error(out))? {
-        if !force {
-            return Err(PipelineError::NotEmpty(out.to_path_buf()));
-        }
+    let lock = DirLock::claim(out, force)?;
+    if force {
         for name in RUN_FILES {
             let path = out.join(name);
             let removed = if path.is_dir() { fs::remove_dir_all(&path) } else { fs::remove_file(&path) };
@@ -51,7 +51,7 @@ pub(crate) fn prepare_directory(out: &Path, force: bool) -> Result<(), PipelineE
     for dir in [out.to_path_buf(), out.join("latency"), out.join("logs"), out.join("config")] {
         fs::create_dir_all(&dir).map_err(file_error(dir))?;
     }
-    Ok(())
+    Ok(lock)
 }
 
 /// A domain directory younger than this is never cleaned: its first node may be starting.

@@ -19,7 +19,6 @@ use crate::metrics::run_summary;
 use crate::plan::{Clock, ControllerKind, PLAN_FILE, RunPlan};
 use crate::record::budget::{self, Pace, RunFiles};
 use crate::record::file_error;
-use crate::record::lock::DirLock;
 use crate::record::plant_report::{PlantOutcome, PlantReport};
 use crate::record::summary::{ControllerLatency, PipelineSummary, RunSummary};
 use crate::record::{TrajectoryRow, read_timing, read_trajectory_file};
@@ -680,7 +679,7 @@ impl Supervision {
 /// Runs the closed loop of `plan` as separate processes; returns its summary (also in
 /// `summary.json`).
 ///
-/// The run directory is locked for the whole run ([`DirLock`]): a second run on it is
+/// The run directory is locked for the whole run ([`crate::record::lock::DirLock`]): a second run on it is
 /// refused before anything is touched. Every way the loop can end has its error (and so its
 /// exit code, [`crate::exit`]): a stopping signal, a process that died, no command for
 /// `max_misses` ticks, a diverged plant state.
@@ -689,8 +688,11 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
     check_budget(plan)?;
     // Refuses a runtime directory of another user before anything is written.
     plan.domain.iceoryx_config()?;
-    let _lock = DirLock::acquire(&plan.run_dir)?;
-    prepare_directory(&plan.run_dir, options.force)?;
+    if let Some(link) = &options.link {
+        super::linking::check_link_built(&options.bin_dir)?;
+        link.check_plan_fits(plan)?;
+    }
+    let _lock = prepare_directory(&plan.run_dir, options.force)?;
     write_run_files(plan, options)?;
     super::run_dir::clean_stale_domains();
     // Removes the domain's files however the run ends (declared before the ports: dropped after).

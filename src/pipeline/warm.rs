@@ -36,7 +36,6 @@ use super::supervisor::{
 };
 use crate::ipc::Domain;
 use crate::plan::{ControllerKind, PLAN_FILE, RunPlan};
-use crate::record::lock::DirLock;
 use crate::record::summary::RunSummary;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -115,8 +114,7 @@ impl WarmLoops {
         }
         let plan = &RunPlan { domain: self.domain.0.clone(), ..plan.clone() };
         check_budget(plan)?;
-        let _lock = DirLock::acquire(&plan.run_dir)?;
-        prepare_directory(&plan.run_dir, options.force)?;
+        let _lock = prepare_directory(&plan.run_dir, options.force)?;
         write_run_files(plan, options)?;
         let result = self.run_written(plan);
         // The domain goes on to the job's next loop: a reader that found it from this run's

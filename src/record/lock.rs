@@ -37,6 +37,12 @@ pub enum LockError {
         /// Who holds it.
         holder: String,
     },
+    /// A new run's output directory holds files, and `--force` was not given.
+    #[error("{}: the output directory is not empty; choose a new one or pass --force", dir.display())]
+    NotEmpty {
+        /// The directory.
+        dir: PathBuf,
+    },
     /// The directory or its lock file could not be created or locked.
     #[error("{}: cannot lock it: {source}", path.display())]
     Io {
@@ -46,6 +52,17 @@ pub enum LockError {
         #[source]
         source: io::Error,
     },
+}
+
+impl LockError {
+    /// The exit code ([`crate::exit`]): a directory that is not free is a refusal (2); one
+    /// that cannot be created or locked, a failure (1).
+    pub fn exit(&self) -> crate::exit::Exit {
+        match self {
+            LockError::Io { .. } => crate::exit::Exit::Failed,
+            _ => crate::exit::Exit::Usage,
+        }
+    }
 }
 
 /// An exclusive lock on a directory, held until dropped.
@@ -98,6 +115,29 @@ impl DirLock {
             .and_then(|()| file.write_all(stamp.as_bytes()))
             .map_err(|source| LockError::Io { path, source })?;
         Ok(Self { _file: file })
+    }
+}
+
+impl DirLock {
+    /// Claims `dir` as a new run's output directory: refuses it, writing nothing — not even the
+    /// directory or its lock file — if another run holds it ([`LockError::Busy`]) or, without
+    /// `force`, if it holds any file but the lock ([`LockError::NotEmpty`]); then creates and
+    /// locks it. Every refusal of a run is decided before its first write, so a refused run
+    /// leaves the directory as it was; the one exception is a run that starts writing into
+    /// `dir` between the check and the lock (then its lock file is left behind, empty-handed).
+    pub fn claim(dir: &Path, force: bool) -> Result<Self, LockError> {
+        if let Some(holder) = holder(dir) {
+            return Err(LockError::Busy { dir: dir.to_path_buf(), holder });
+        }
+        let emptiness = |dir: &Path| match is_empty_but_lock(dir) {
+            Ok(false) if !force => Err(LockError::NotEmpty { dir: dir.to_path_buf() }),
+            Err(e) if e.kind() != io::ErrorKind::NotFound => Err(LockError::Io { path: dir.to_path_buf(), source: e }),
+            _ => Ok(()),
+        };
+        emptiness(dir)?;
+        let lock = Self::acquire(dir)?;
+        // Again under the lock: a run that wrote into it meanwhile is not overwritten.
+        emptiness(dir).map(|()| lock)
     }
 }
 
