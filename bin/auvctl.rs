@@ -4,8 +4,8 @@
 use anyhow::Context;
 use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, WaitArg, exit_of, init_logging};
 use auvmpc::control::Scheme;
-use auvmpc::experiment::ExperimentOptions;
 use auvmpc::experiment::shard::Shard;
+use auvmpc::experiment::{ExperimentOptions, shell_word};
 use auvmpc::ipc::Waiting;
 use auvmpc::ipc::{ControlRequest, ControlResponse};
 use auvmpc::pipeline::PipelineError;
@@ -30,7 +30,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             let exit = exit_of(error.as_ref());
-            eprintln!("auvctl: {error:#} (exit {})", exit.code());
+            eprintln!("auvctl: {} (exit {})", auvmpc::exit::error_chain(error.as_ref()), exit.code());
             exit.into()
         }
     }
@@ -163,7 +163,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 resume: args.resume.clone(),
                 bin_dir: bin_dir()?,
                 progress: !args.quiet,
-                config_path: args.config.config.clone(),
                 shard,
                 fresh_processes: args.fresh_processes,
             };
@@ -182,13 +181,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 auvmpc::experiment::shard::mark_report(&results.dir, manifest)?;
                 let siblings = results.dir.parent().unwrap_or(&results.dir);
                 text += &format!(
-                    "shard {}: {} of the experiment's {} loops; when all {} are done: auvctl exp merge {}/shard-*-of-{}\n",
+                    "shard {}: {} of the experiment's {} loops; when all {} are done: auvctl exp merge {}/shard-*-of-{} --out {}\n",
                     manifest.shard,
                     manifest.loops.len(),
                     manifest.plan.len(),
                     manifest.shard.count,
-                    siblings.display(),
-                    manifest.shard.count
+                    shell_word(&siblings.to_string_lossy()),
+                    manifest.shard.count,
+                    shell_word(&args.out.to_string_lossy())
                 );
             }
             say(&text);

@@ -43,8 +43,6 @@ pub struct ExperimentOptions {
     pub bin_dir: PathBuf,
     /// Draw a progress bar on stderr.
     pub progress: bool,
-    /// The configuration file, for the resume hint.
-    pub config_path: Option<PathBuf>,
     /// Run only this shard of the experiment, in its own directory.
     pub shard: Option<shard::Shard>,
     /// New processes for every loop, as `auvctl run` starts them, instead of one set per job
@@ -63,13 +61,8 @@ pub enum ExperimentError {
     BadResume(String),
     /// Ctrl-C or SIGTERM.
     #[error(
-        "interrupted after {done} of {total} runs; the finished runs are kept in {}. Resume with: auvctl exp {}{}",
-        dir.display(),
-        config.as_ref().map(|c| format!("--config {} ", c.display())).unwrap_or_default(),
-        match shard {
-            Some(s) => format!("--shard {s} (the same command: a shard continues where it stopped)"),
-            None => format!("--resume {}", dir.display()),
-        }
+        "interrupted after {done} of {total} runs; the finished runs are kept in {}. Resume with: {resume}",
+        dir.display()
     )]
     Interrupted {
         /// Runs finished.
@@ -78,10 +71,8 @@ pub enum ExperimentError {
         total: usize,
         /// The experiment directory.
         dir: PathBuf,
-        /// The configuration file.
-        config: Option<PathBuf>,
-        /// The shard, if one was run.
-        shard: Option<shard::Shard>,
+        /// The command that continues it ([`resume_command`]).
+        resume: String,
     },
     /// Some runs failed; the others are reported.
     #[error("{failed} of {total} runs failed (first: {first}); their logs are in {}", dir.display())]
@@ -259,13 +250,8 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
         }
     }
     if stopped {
-        return Err(ExperimentError::Interrupted {
-            done: results.len(),
-            total: planned.len(),
-            dir,
-            config: options.config_path.clone(),
-            shard: options.shard,
-        });
+        let resume = resume_command(&dir, options.shard.map(|s| (s, options.out.as_path())));
+        return Err(ExperimentError::Interrupted { done: results.len(), total: planned.len(), dir, resume });
     }
     if let Some((spec, message, exit)) = failures.first() {
         return Err(ExperimentError::RunsFailed {
@@ -278,6 +264,32 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
     }
     let results = ExperimentResults { dir, results, wall, jobs, shards: Vec::new() };
     Ok(ExperimentRuns { results, lock, shard: manifest })
+}
+
+/// The command that continues the experiment (or shard) in `dir` where it stopped: from the
+/// resolved configuration the directory holds (`dir/config.toml`, which the experiment was
+/// checked against: whatever `--config` and `--set` made it), so it works however the first
+/// command was spelled. A shard continues by running its command again (`--shard I/N --out
+/// OUT`), an experiment by `--resume DIR`.
+pub fn resume_command(dir: &Path, shard: Option<(shard::Shard, &Path)>) -> String {
+    let config = shell_word(&dir.join("config.toml").to_string_lossy());
+    match shard {
+        Some((s, out)) => {
+            format!("auvctl exp --config {config} --shard {s} --out {}", shell_word(&out.to_string_lossy()))
+        }
+        None => format!("auvctl exp --config {config} --resume {}", shell_word(&dir.to_string_lossy())),
+    }
+}
+
+/// `word` as one word of a POSIX shell command line: as it is if it holds nothing the shell
+/// reads specially, single-quoted otherwise.
+pub fn shell_word(word: &str) -> String {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "_-./:=@%+,".contains(c);
+    if !word.is_empty() && word.chars().all(plain) {
+        word.to_owned()
+    } else {
+        format!("'{}'", word.replace('\'', "'\\''"))
+    }
 }
 
 /// The loops of `shard`; more shards than loops is refused (a shard must hold a loop).

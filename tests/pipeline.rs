@@ -732,16 +732,21 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
         "experiment.readings=[\"ours\"]",
     ]);
     let runs = out.join("exp1/latest/runs");
+    let finished = || {
+        fs::read_dir(&runs).map(|d| d.flatten().filter(|e| e.path().join("summary.json").exists()).count()).unwrap_or(0)
+    };
     let deadline = Instant::now() + Duration::from_secs(60);
-    while fs::read_dir(&runs)
-        .map(|d| d.flatten().filter(|e| e.path().join("summary.json").exists()).count())
-        .unwrap_or(0)
-        < 3
-    {
+    while finished() < 3 {
+        assert!(exp.try_status().is_none(), "the experiment ended: {}", exp.stderr());
         assert!(Instant::now() < deadline, "no runs finished");
         std::thread::sleep(Duration::from_millis(20));
     }
+    // Stopped first, so that it cannot finish its loops before the interrupt lands, however
+    // loaded the machine (only auvctl writes a summary.json).
+    exp.signal(nix::sys::signal::Signal::SIGSTOP);
+    assert!(finished() < 32, "all 32 loops finished before the experiment could be stopped");
     exp.signal(nix::sys::signal::Signal::SIGINT);
+    exp.signal(nix::sys::signal::Signal::SIGCONT);
     let status = exp.wait_timeout(Duration::from_secs(30));
     assert_eq!(status.code(), Some(130), "{}", exp.stderr());
     let stderr = exp.stderr();
@@ -753,34 +758,18 @@ fn an_interrupted_experiment_keeps_its_runs_and_resumes() {
     assert!(!dir.join("report.md").exists(), "no report for an unfinished experiment");
     let kept: Vec<_> = finished.iter().map(|e| fs::read(e.path().join("trajectory.csv")).unwrap()).collect();
 
-    let resumed = Process::new(bin("auvctl"))
-        .args([
-            "exp",
-            "--config",
-            &config,
-            "--out",
-            out.to_str().unwrap(),
-            "--quiet",
-            "--set",
-            "experiment.seeds=8",
-            "--set",
-            "scenario.ticks=200",
-            "--set",
-            "experiment.readings=[\"ours\"]",
-            "--resume",
-            dir.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    // The hint, as printed (the first command had --config and --set; the hint needs neither).
+    let (hint, resumed) = processes::run_hint(&stderr, "Resume with: ");
+    assert!(resumed.status.success(), "{hint}: {}", String::from_utf8_lossy(&resumed.stderr));
     let summary: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     for scheme in ["lmpc", "nmpc", "rnn", "qp"] {
-        assert_eq!(summary["readings"]["ours"]["schemes"][scheme]["seeds"], 8);
+        assert_eq!(summary["readings"]["ours"]["schemes"][scheme]["seeds"], 8, "{hint}");
     }
     for (entry, bytes) in finished.iter().zip(kept) {
         assert_eq!(fs::read(entry.path().join("trajectory.csv")).unwrap(), bytes, "finished runs are kept, not rerun");
     }
+    assert_eq!(fs::read_dir(out.join("exp1")).unwrap().count(), 2, "{hint} resumed in place: one directory and latest");
 }
 
 fn repo_config(relative: &str) -> String {

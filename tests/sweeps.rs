@@ -108,13 +108,14 @@ fn exp1_in_three_shards_merges_to_the_unsharded_experiment() {
     ok(&exp(&config, &single_root, &[]));
     let single = latest(&single_root, "exp1");
     let shards_root = tmp.path().join("shards");
+    let mut hint = String::new();
     for i in 1..=3 {
-        let stdout = ok(&exp(&config, &shards_root, &["--shard", &format!("{i}/3")]));
+        hint = ok(&exp(&config, &shards_root, &["--shard", &format!("{i}/3")]));
         assert!(
-            stdout.contains(&format!(
+            hint.contains(&format!(
                 "shard {i}/3: 12 of the experiment's 36 loops; when all 3 are done: auvctl exp merge "
             )),
-            "{stdout}"
+            "{hint}"
         );
     }
     let shards = shard_dirs(&shards_root, "exp1", 3);
@@ -151,10 +152,12 @@ fn exp1_in_three_shards_merges_to_the_unsharded_experiment() {
     held.sort();
     assert_eq!(held, runs(&single), "the shards hold every loop exactly once");
 
-    let merged_root = tmp.path().join("merged");
-    let stdout = ok(&merge(&shards, &merged_root));
-    assert!(stdout.contains("36 loops from 3 shards"), "{stdout}");
-    let merged = latest(&merged_root, "exp1");
+    // The merge the last shard's hint names, run as printed (its glob by the shell), from
+    // another working directory: it merges into the shards' root.
+    let (command, merged) = processes::run_hint(&hint, "when all 3 are done: ");
+    let stdout = ok(&merged);
+    assert!(stdout.contains("36 loops from 3 shards"), "{command}: {stdout}");
+    let merged = latest(&shards_root, "exp1");
     assert_eq!(runs(&merged), runs(&single));
     for run in runs(&single) {
         let (a, b) = (single.join("runs").join(&run), merged.join("runs").join(&run));
@@ -480,11 +483,16 @@ fn an_interrupted_shard_keeps_its_loops_and_the_same_command_finishes_it() {
         assert!(std::time::Instant::now() < deadline, "no runs finished: {}", shard.stderr());
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
+    // Stopped first, so that it cannot finish its loops before the interrupt lands, however
+    // loaded the machine (only auvctl writes a summary.json).
+    shard.signal(nix::sys::signal::Signal::SIGSTOP);
+    assert!(finished(&dir) < 16, "all 16 loops finished before the shard could be stopped");
     shard.signal(nix::sys::signal::Signal::SIGINT);
+    shard.signal(nix::sys::signal::Signal::SIGCONT);
     let status = shard.wait_timeout(std::time::Duration::from_secs(30));
     assert_eq!(status.code(), Some(130), "{}", shard.stderr());
     let stderr = shard.stderr();
-    assert!(stderr.contains("interrupted after") && stderr.contains("--shard 1/2 (the same command"), "{stderr}");
+    assert!(stderr.contains("interrupted after") && stderr.contains("--shard 1/2 --out"), "{stderr}");
     let done = finished(&dir);
     assert!((3..16).contains(&done), "{done} of 16 finished");
     let manifest = json(&dir.join("shard.json"));
@@ -493,9 +501,25 @@ fn an_interrupted_shard_keeps_its_loops_and_the_same_command_finishes_it() {
         done,
         "the interrupted invocation recorded"
     );
-    let result = Command::new(bin("auvctl")).args(args).output().unwrap();
-    ok(&result);
+    // A merge now is refused, and names the command that finishes the shard; run from
+    // elsewhere (the shard named relative to the temporary directory), the command still works.
+    let merge = Command::new(bin("auvctl"))
+        .args(["exp", "merge", "shards/exp1/shard-1-of-2", "--out", "merged"])
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(merge.status.code(), Some(2), "{}", String::from_utf8_lossy(&merge.stderr));
+    let refusal = String::from_utf8_lossy(&merge.stderr).into_owned();
+    assert!(refusal.contains("is unfinished"), "{refusal}");
+    // Its hint, run as printed, continues the shard where it stopped; the interruption's hint
+    // then finds nothing left to run, in the same directory.
+    let (hint, result) = processes::run_hint(&refusal, "finish it with: ");
+    assert!(result.status.success(), "{hint}: {}", String::from_utf8_lossy(&result.stderr));
     let manifest = json(&dir.join("shard.json"));
-    assert_eq!(manifest["invocations"][1]["ran"].as_array().unwrap().len(), 16 - done, "only the rest ran");
+    assert_eq!(manifest["invocations"][1]["ran"].as_array().unwrap().len(), 16 - done, "{hint}: only the rest ran");
+    let (hint, result) = processes::run_hint(&stderr, "Resume with: ");
+    assert!(result.status.success(), "{hint}: {}", String::from_utf8_lossy(&result.stderr));
+    let manifest = json(&dir.join("shard.json"));
+    assert_eq!(manifest["invocations"][2]["ran"].as_array().unwrap().len(), 0, "{hint}: nothing left to run");
     assert_eq!(finished(&dir), 16);
 }

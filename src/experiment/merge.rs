@@ -140,14 +140,17 @@ fn check_cover(given: &[Given], planned: &[RunSpec], config: &Config) -> Result<
         }
         let unfinished: Vec<&str> = g.unfinished.iter().map(String::as_str).collect();
         if !unfinished.is_empty() {
+            // The shard directory is OUT/<name>/shard-I-of-N: its command continues it there
+            // (absolute: the directory may have been named relative to anywhere).
+            let dir = fs::canonicalize(&g.dir).unwrap_or_else(|_| g.dir.clone());
+            let out = dir.parent().and_then(Path::parent).unwrap_or(Path::new("."));
             problems.push(format!(
-                "{} is unfinished: {} of its {} loops have no summary.json ({}); run its `auvctl exp --shard {}` \
-                 command again to finish it",
+                "{} is unfinished: {} of its {} loops have no summary.json ({}); finish it with: {}",
                 g.label(),
                 unfinished.len(),
                 g.manifest.loops.len(),
                 some(&unfinished),
-                g.manifest.shard
+                super::resume_command(&dir, Some((g.manifest.shard, out)))
             ));
         }
     }

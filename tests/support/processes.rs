@@ -309,3 +309,19 @@ pub fn wait_until_ready(domain: &Domain, roles: &[u32], limit: Duration) {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// Runs, with `sh`, the command a message printed after `marker` (to the end of its line,
+/// without auvctl's closing ` (exit N)`), with this build's binaries first on PATH: the
+/// hints auvmpc prints must work as printed.
+pub fn run_hint(message: &str, marker: &str) -> (String, Output) {
+    let at = message.find(marker).unwrap_or_else(|| panic!("no {marker:?} in {message}")) + marker.len();
+    let line = message[at..].lines().next().unwrap_or("").trim();
+    let command = match line.rfind(" (exit ") {
+        Some(cut) if line.ends_with(')') => &line[..cut],
+        _ => line,
+    };
+    let bins = bin("auvctl").parent().unwrap().to_path_buf();
+    let path = format!("{}:{}", bins.display(), std::env::var("PATH").unwrap_or_default());
+    let output = Command::new("sh").arg("-c").arg(command).env("PATH", path).output().expect("sh starts");
+    (command.to_owned(), output)
+}
