@@ -9,7 +9,8 @@ Subscribes to `auv/estimate`, answers every estimate with a command on `auv/comm
 Rust `auv-controller` does, so the supervisor lists it in `auvctl controllers`, can swap to
 it with `auvctl swap DIR --to N` and fails over from it when it dies), and records its
 compute and solver times as HdrHistogram interval logs in DIR/latency/controller-N.compute.hlog
-and .solve.hlog (and their .hgrm), which `auvctl report DIR` reads beside the Rust ones.
+and .solve.hlog, which `auvctl report DIR` reads beside the Rust ones (auvctl writes their .hgrm
+from them, as for every latency file: one writer of the percentile table).
 
 The controller is the README's linear MPC ("successive": the affine Taylor model at
 (x̂(k), u(k−1)), relinearized every tick) in closed form with numpy:
@@ -277,14 +278,15 @@ class CustomController:
 # Latency files (the Rust recorders' names and format, record/latency.rs)
 # ----------------------------------------------------------------------------------------
 class LatencyLog:
-    """DIR/latency/<tag>.hlog (interval log, values in ns, V2 compressed, 1 s intervals) and,
-    at exit, <tag>.hgrm (percentile distribution in µs). An existing log is continued."""
+    """DIR/latency/<tag>.hlog (interval log, values in ns, V2 compressed, 1 s intervals). An
+    existing log is continued. No .hgrm: auvctl writes it from the .hlog when the run ends (PyPI
+    hdrhistogram prints another table than HdrHistogram's Java tools, which every .hgrm of a
+    run is checked against)."""
 
     def __init__(self, directory: Path, tag: str):
         from hdrh.histogram import HdrHistogram
         self.make = lambda: HdrHistogram(1, MAX_LATENCY_NS, 3)
         self.hlog = directory / f"{tag}.hlog"
-        self.hgrm = directory / f"{tag}.hgrm"
         self.total, self.interval = self.make(), self.make()
         now = time.time()
         self.start = now
@@ -334,10 +336,6 @@ class LatencyLog:
 
     def flush(self) -> None:
         self._close_interval(True)
-        tmp = self.hgrm.with_suffix(".tmp")
-        with open(tmp, "wb") as f:
-            self.total.output_percentile_distribution(f, 1000.0)
-        os.replace(tmp, self.hgrm)
 
     def close(self) -> None:
         self.flush()

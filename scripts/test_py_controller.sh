@@ -8,7 +8,9 @@
 #     is listed by `auvctl controllers`, is swapped to, from and to again, then SIGKILLed while
 #     active → failover to the Rust standby; a controller of one's own (scripts/pd_controller.py,
 #     --scheme custom) joins too and is swapped to for the rest of the run; 0 missed ticks, the
-#     set-point reached; a second Python controller with a taken id is refused.
+#     set-point reached; a second Python controller with a taken id is refused;
+#  3. the .hgrm of every Python controller's latency log, written by auvctl, is what
+#     HdrHistogram's Java HistogramLogProcessor prints for the .hlog.
 #
 #   scripts/test_py_controller.sh [VENV_DIR]     (default: target/py-venv; reused if present)
 #
@@ -106,19 +108,31 @@ if "$python" scripts/py_controller.py --run "$work/rt" --id 1 --timeout 5 >"$wor
     fail "a second controller with id 1 was not refused"
 fi
 grep -q "controller id 1 is taken" "$work/clash.out" || fail "the id clash's message"
-$auvctl swap --run "$work/rt" --to 2 >/dev/null
-sleep 1.5
-$auvctl swap --run "$work/rt" --to 1 >/dev/null
-sleep 1.5
-$auvctl swap --run "$work/rt" --to 2 >/dev/null
-sleep 1.5
-controllers | grep -Eq '^ +2 +lmpc +python +local +active' || fail "controller 2 is not active after the swap"
+# Each swap waits until the plant has ticked past the tick it takes effect at (the swap's
+# answer names it: "controller 2 becomes active from tick K"), not for a time: the supervisor
+# takes a swap at once, the plant carries it out at K, and a second swap before K would
+# supersede the first.
+plant_tick() { controllers 2>/dev/null | sed -n 's/^plant at tick \([0-9]*\),.*/\1/p'; }
+swap_to() {
+    local answer from
+    answer=$($auvctl swap --run "$work/rt" --to "$1") || fail "the swap to controller $1"
+    from=$(sed -n 's/.*becomes active from tick \([0-9]*\).*/\1/p' <<<"$answer")
+    [ -n "$from" ] || fail "the swap's answer names no tick: $answer"
+    for _ in $(seq 300); do
+        [ "$(plant_tick)" -gt "$from" ] 2>/dev/null && break
+        sleep 0.1
+    done
+    [ "$(plant_tick)" -gt "$from" ] || fail "the plant did not reach tick $from in 30 s after the swap to $1"
+    controllers | grep -Eq "^ +$1 +lmpc +$2 +local +active" || fail "controller $1 is not active after the swap to it"
+}
+swap_to 2 python
+swap_to 1 rust
+swap_to 2 python
 kill -KILL "$py"
 wait "$py" 2>/dev/null || true
 # The failover to controller 1 shows in the table; once the plant has ticked twice more (so
 # that it applied the failover, rather than this later swap superseding it), the PD
 # controller takes the rest.
-plant_tick() { controllers 2>/dev/null | sed -n 's/^plant at tick \([0-9]*\),.*/\1/p'; }
 for _ in $(seq 50); do
     controllers 2>/dev/null | grep -Eq '^ +1 +lmpc +rust +active' && break
     sleep 0.1
@@ -151,4 +165,30 @@ EOF
 $auvctl report "$work/rt" >/dev/null || fail "auvctl report of the realtime run"
 grep -q '| 2 lmpc (python) |' "$work/rt/report/report.md" || fail "the realtime report lists the Python controller"
 grep -q '| 3 custom (python) |' "$work/rt/report/report.md" || fail "the realtime report lists the custom controller"
+# ---- 3. the Python controllers' .hgrm: written by auvctl, what HdrHistogram's Java tools print --
+# The Python side writes only the .hlog (PyPI hdrhistogram prints another percentile table);
+# auvctl writes every .hgrm from it when the run ends. Java's HistogramLogProcessor must print
+# exactly that .hgrm for each: the lockstep controller, the SIGKILLed one (its log up to the
+# kill) and the custom one.
+jar=/usr/share/java/hdrhistogram.jar
+{ [ -f "$jar" ] && command -v java >/dev/null; } ||
+    fail "HdrHistogram's Java tools are missing (apt-get install default-jre-headless libhdrhistogram-java)"
+compared=0
+for hlog in "$work"/lock/latency/controller-1.*.hlog "$work"/rt/latency/controller-[23].*.hlog; do
+    hgrm=${hlog%.hlog}.hgrm
+    [ -f "$hgrm" ] || fail "no $hgrm: auvctl did not write the .hgrm of a Python controller's log"
+    java -cp "$jar" org.HdrHistogram.HistogramLogProcessor -i "$hlog" -outputValueUnitRatio 1000 \
+        >"$work/java.out" 2>"$work/java.err" || fail "Java's HistogramLogProcessor on $hlog"
+    # The processor runs in a thread of its own: an exception there still exits 0.
+    if grep -v '^Picked up ' "$work/java.err" | grep -q .; then
+        fail "Java's HistogramLogProcessor complained about $hlog: $(cat "$work/java.err")"
+    fi
+    # Java prints the log's StartTime first; the .hgrm holds the table alone.
+    sed '1{/^#\[StartTime: /d;}' "$work/java.out" >"$work/java.hgrm"
+    cmp -s "$work/java.hgrm" "$hgrm" ||
+        fail "$hgrm is not what Java prints for its .hlog: $(diff "$work/java.hgrm" "$hgrm" | head -5)"
+    compared=$((compared + 1))
+done
+[ "$compared" = 6 ] || fail "compared $compared .hgrm files, expected 6 (2 files × 3 Python controllers)"
+echo "test_py_controller: the $compared .hgrm of the Python controllers are what Java's HistogramLogProcessor prints"
 echo "test_py_controller: ok"

@@ -765,12 +765,28 @@ pub(super) fn drive(
 
 /// Concludes a loop from its files: its error, or its summary (written to `summary.json`).
 pub(super) fn finish_run(plan: &RunPlan, looped: Looped, procs: &Processes) -> Result<RunSummary, PipelineError> {
+    write_missing_distributions(&plan.run_dir);
     let report = conclude(plan, looped.ended, &looped.supervision, procs, looped.plant_exit)?;
     let summary = summarize_run(plan, &report, looped.timing)?;
     let path = plan.run_dir.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(file_error(path))?;
     Ok(summary)
+}
+
+/// The `.hgrm` of every latency log that has none (a controller in another language writes
+/// only its `.hlog`): every process of the loop has ended by now. An unreadable log is an
+/// outside process's, not the run's failure: warned about, and left as it is.
+fn write_missing_distributions(run_dir: &Path) {
+    let latency = run_dir.join("latency");
+    match crate::record::latency::write_missing_distributions(&latency) {
+        Ok((_, unreadable)) => {
+            for why in unreadable {
+                tracing::warn!("no .hgrm for a latency log that does not decode: {why}");
+            }
+        }
+        Err(e) => tracing::warn!("writing the .hgrm of {}: {e}", latency.display()),
+    }
 }
 
 /// Writes what the processes read (the plan, the configuration, the domain's iceoryx2

@@ -210,6 +210,39 @@ impl LatencyRecorder {
     }
 }
 
+/// Writes `<tag>.hgrm` beside every `<tag>.hlog` in `dir` that has none: the percentile
+/// distribution of the whole log ([`write_percentile_distribution`], as HdrHistogram's
+/// `HistogramLogProcessor` prints it). Every `.hgrm` of a run then comes from this one writer,
+/// whoever wrote the interval log: a controller in another language (scripts/py_controller.py)
+/// writes only the `.hlog`, and auvctl writes its `.hgrm` when the run ends (and `auvctl
+/// report` for a run that ended without). Returns the `.hgrm` files written, and the logs it
+/// could not read with why (not an error of the run: an outside process's file).
+pub fn write_missing_distributions(dir: &Path) -> io::Result<(Vec<PathBuf>, Vec<String>)> {
+    let (mut written, mut unreadable) = (Vec::new(), Vec::new());
+    let mut logs: Vec<PathBuf> = match std::fs::read_dir(dir) {
+        Ok(entries) => entries.flatten().map(|e| e.path()).filter(|p| p.extension() == Some("hlog".as_ref())).collect(),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok((written, unreadable)),
+        Err(e) => return Err(e),
+    };
+    logs.sort();
+    for log in logs {
+        let hgrm = log.with_extension("hgrm");
+        if hgrm.exists() {
+            continue;
+        }
+        match read_interval_log(&std::fs::read(&log)?) {
+            Ok((histogram, _)) => {
+                let mut text = Vec::new();
+                write_percentile_distribution(&histogram, &mut text, 1000.0)?;
+                write_atomically(&hgrm, &text)?;
+                written.push(hgrm);
+            }
+            Err(why) => unreadable.push(format!("{}: {why}", log.display())),
+        }
+    }
+    Ok((written, unreadable))
+}
+
 /// The first StartTime of an interval log (since the Unix epoch).
 fn start_time(bytes: &[u8]) -> Option<Duration> {
     IntervalLogIterator::new(bytes).find_map(|entry| match entry {
@@ -601,6 +634,32 @@ mod tests {
         assert_eq!(table.rows.last().map(|r| r.2), Some(1000));
         let log = std::fs::read_to_string(dir.path().join("unit.hlog")).unwrap();
         assert!(!log.contains("Tag="), "intervals are untagged, for HistogramLogProcessor without -tag:\n{log}");
+    }
+
+    #[test]
+    fn a_log_without_its_distribution_gets_the_one_its_recorder_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut recorder = LatencyRecorder::create(dir.path(), "ours", Duration::from_secs(3600)).unwrap();
+        for i in 1..=500u64 {
+            recorder.record(i * 997);
+        }
+        recorder.flush().unwrap();
+        drop(recorder);
+        let own = std::fs::read(dir.path().join("ours.hgrm")).unwrap();
+        // A log without its `.hgrm` (as another language's controller leaves it), one with,
+        // and one that does not decode.
+        std::fs::copy(dir.path().join("ours.hlog"), dir.path().join("theirs.hlog")).unwrap();
+        std::fs::write(dir.path().join("kept.hgrm"), "left as it is").unwrap();
+        std::fs::copy(dir.path().join("ours.hlog"), dir.path().join("kept.hlog")).unwrap();
+        std::fs::write(dir.path().join("broken.hlog"), "0.000,1.000,1.0,not-base64!\n").unwrap();
+        let (written, unreadable) = write_missing_distributions(dir.path()).unwrap();
+        assert_eq!(written, [dir.path().join("theirs.hgrm")]);
+        assert_eq!(std::fs::read(dir.path().join("theirs.hgrm")).unwrap(), own, "the same bytes as its recorder's");
+        assert_eq!(std::fs::read_to_string(dir.path().join("kept.hgrm")).unwrap(), "left as it is");
+        assert!(matches!(unreadable.as_slice(), [why] if why.contains("broken.hlog")), "{unreadable:?}");
+        assert!(!dir.path().join("broken.hgrm").exists());
+        let missing = dir.path().join("no-such-dir");
+        assert_eq!(write_missing_distributions(&missing).unwrap(), (Vec::new(), Vec::new()));
     }
 
     #[test]

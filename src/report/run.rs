@@ -185,6 +185,14 @@ pub fn write_run_report(dir: &Path) -> Result<RunReport, ReportError> {
     let rows: Vec<TrajectoryRow> = read_trajectory(std::io::Cursor::new(read(dir, "trajectory.csv")?))
         .map_err(|e| e.in_file(&dir.join("trajectory.csv")))?;
     let log = read_run_log_file(&dir.join("run.log"))?;
+    // A run the supervisor did not see to its end (a controller in another language that
+    // wrote its `.hlog` after): the `.hgrm` from the same writer as every other's.
+    let latency = dir.join("latency");
+    let (_, unreadable) =
+        crate::record::latency::write_missing_distributions(&latency).map_err(file_error(&latency))?;
+    if let Some(why) = unreadable.first() {
+        return Err(ReportError::Content { path: latency, message: format!("a latency log does not decode: {why}") });
+    }
     let mut events = read_events(&dir.join("events.jsonl"))?;
     events.extend(read_events(&dir.join("injected.jsonl"))?);
     events.sort_by_key(|e| e.time_ns);
