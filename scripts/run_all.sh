@@ -26,7 +26,8 @@ usage() {
 }
 
 # AUVCTL=path/to/auvctl uses that build (its sibling binaries too) instead of building one.
-# AUVMPC_FEATURES=link builds with those cargo features (the Zenoh link), as the test command does.
+# AUVMPC_FEATURES=link builds with those cargo features (the Zenoh link), as the test command does;
+# AUVMPC_ALL_TARGETS=1 builds the test targets too, in the same invocation (see below).
 auvctl=${AUVCTL:-target/release/auvctl}
 
 # The swap scenario; $1 is the run directory.
@@ -102,8 +103,13 @@ shift
 if [ -z "${AUVCTL:-}" ]; then
     echo "run_all: building the release binaries (skipped when up to date)" >&2
     # AUVMPC_FEATURES (e.g. `link`): build with these cargo features, as the test command
-    # does, so that .ci/run compiles the library once for both.
-    cargo build --release --quiet --bins ${AUVMPC_FEATURES:+--features "$AUVMPC_FEATURES"}
+    # does; AUVMPC_ALL_TARGETS=1: the test targets too. Both so that .ci/run compiles once for
+    # both commands: a build of the binaries alone resolves the dependencies' features without
+    # the dev-dependencies' (clap's `env`, num's, rustix's, …), so the test build would compile
+    # ~200 crates again (5 min on 2 cores).
+    targets=(--bins)
+    [ -z "${AUVMPC_ALL_TARGETS:-}" ] || targets=(--bins --tests)
+    cargo build --release --quiet "${targets[@]}" ${AUVMPC_FEATURES:+--features "$AUVMPC_FEATURES"}
 fi
 
 if [ "${experiments[0]}" = swap ]; then

@@ -6,7 +6,10 @@
 //! The protocol, on the process's standard streams: the supervisor writes one line per loop,
 //! the path of the loop's `plan.toml`; the process points its stderr at the loop's log
 //! (`<run>/logs/<log name>`, as a process of one loop has it), runs the loop, and answers
-//! [`DONE`] on stdout. At the end of its input it exits 0. A loop that fails ends the process
+//! [`DONE`] on stdout. After the last loop the supervisor writes [`END`] and closes the pipe:
+//! the process exits 0; input that ends without [`END`] means the supervisor is gone (killed),
+//! and the process says so (its parent may not yet be its reaper when the pipe closes, so the
+//! parent's pid alone cannot tell). A loop that fails ends the process
 //! with the loop's error (and so its exit code), as it ends a process of one loop; a stopping
 //! signal ends it after the loop it stopped; a plan of another domain is refused (exit 2).
 
@@ -19,6 +22,9 @@ use std::path::Path;
 
 /// What a serving process answers after each loop.
 pub const DONE: &str = "done";
+
+/// The line after the last plan: there are no more loops.
+pub const END: &str = "end";
 
 /// Serves loops read from stdin as node `node`, logging each into `logs/<log_name>` of its
 /// run directory; `body` runs one loop on the open node and the role's ports, which `open`
@@ -39,6 +45,12 @@ pub fn serve<P>(
         let read =
             std::io::stdin().lock().read_line(&mut line).map_err(file_error("standard input (the plan to run)"))?;
         if read == 0 {
+            tracing::info!(
+                "exiting after {served} loops: its parent (auvctl) is gone (its input ended without `{END}`)"
+            );
+            return Ok(());
+        }
+        if line.trim_end() == END {
             tracing::info!("exiting after {served} loops: the supervisor has no more");
             return Ok(());
         }
