@@ -113,8 +113,11 @@ pub struct ClockError {
     message: String,
 }
 
+/// A duration flag in ms, within the bounds every clock is checked against
+/// ([`crate::plan::Clock::check`], plan files too).
 fn positive_ms(flag: &'static str, ms: f64) -> Result<Duration, ClockError> {
-    if (0.001..=3.6e6).contains(&ms) {
+    use crate::plan::{MAX_CLOCK_DURATION, MIN_CLOCK_DURATION};
+    if (MIN_CLOCK_DURATION.as_secs_f64() * 1e3..=MAX_CLOCK_DURATION.as_secs_f64() * 1e3).contains(&ms) {
         // Whole nanoseconds, so that the clock a child parses is this one exactly.
         Ok(Duration::from_nanos((ms * 1e6).round() as u64))
     } else {

@@ -337,8 +337,9 @@ fn open_shard(
         ))
     };
     let stored = shard::ShardManifest::read(&dir).map_err(&refuse)?;
-    let stored_config =
-        fs::read_to_string(dir.join("config.toml")).ok().and_then(|text| toml::from_str::<Config>(&text).ok());
+    let stored_config = crate::config::read_input_file(&dir.join("config.toml"))
+        .ok()
+        .and_then(|text| toml::from_str::<Config>(&text).ok());
     match &stored_config {
         Some(stored) if stored == config => {}
         Some(stored) => {
@@ -387,7 +388,7 @@ fn open_directory(config: &Config, options: &ExperimentOptions) -> Result<PathBu
         point_latest(&root, &dir)?;
         return Ok(dir);
     };
-    let stored = fs::read_to_string(dir.join("config.toml")).map_err(|_| {
+    let stored = crate::config::read_input_file(&dir.join("config.toml")).map_err(|_| {
         ExperimentError::BadResume(format!("{}: not an experiment directory (no config.toml)", dir.display()))
     })?;
     let stored: Config = toml::from_str(&stored)

@@ -54,9 +54,46 @@ pub enum Clock {
     },
 }
 
+/// The shortest period, deadline or lockstep timeout: 1 µs (a tick below it is no tick on a
+/// general-purpose OS).
+pub const MIN_CLOCK_DURATION: Duration = Duration::from_micros(1);
+/// The longest: one hour.
+pub const MAX_CLOCK_DURATION: Duration = Duration::from_secs(3600);
+
 impl Clock {
     /// The experiments' clock: lockstep with the default timeout and misses.
     pub const LOCKSTEP: Clock = Clock::Lockstep { timeout: DEFAULT_TIMEOUT, max_misses: DEFAULT_LOCKSTEP_MISSES };
+
+    /// Refuses a clock outside the bounds `auvctl run` accepts: every duration in
+    /// [[`MIN_CLOCK_DURATION`], [`MAX_CLOCK_DURATION`]], a deadline within its period, at least
+    /// one miss. The one check for the command line and for a plan file alike.
+    pub fn check(&self) -> Result<(), String> {
+        let within = |name: &str, d: Duration| {
+            if (MIN_CLOCK_DURATION..=MAX_CLOCK_DURATION).contains(&d) {
+                Ok(())
+            } else {
+                Err(format!("{name} must be from 1 µs to one hour, got {} ns", d.as_nanos()))
+            }
+        };
+        match *self {
+            Clock::Lockstep { timeout, .. } => within("the lockstep timeout", timeout)?,
+            Clock::Realtime { period, deadline, .. } => {
+                within("the period", period)?;
+                within("the deadline", deadline)?;
+                if deadline > period {
+                    return Err(format!(
+                        "the deadline ({} ns) must not exceed the period ({} ns)",
+                        deadline.as_nanos(),
+                        period.as_nanos()
+                    ));
+                }
+            }
+        }
+        if self.max_misses() == 0 {
+            return Err("max_misses must be ≥ 1".into());
+        }
+        Ok(())
+    }
 
     /// `lockstep` or `realtime`.
     pub fn name(&self) -> &'static str {
@@ -346,6 +383,10 @@ impl RunPlan {
     /// ticks the run reaches, in order.
     fn check(&self) -> Result<(), PlanError> {
         let usage = |m: String| Err(PlanError::Usage(m));
+        self.clock.check().map_err(|m| PlanError::Usage(format!("the clock: {m}")))?;
+        if let Some(refusal) = crate::ipc::services::outside_readers_refusal(self.wait_for_readers, false) {
+            return usage(refusal);
+        }
         let mut ids: Vec<u32> = Vec::new();
         for c in &self.controllers {
             if c.id == 0 {
@@ -428,10 +469,29 @@ impl RunPlan {
 
     /// Reads a plan file; refuses one of another version, with an unknown key, or whose
     /// values do not make a plan.
+    ///
+    /// A plan file is checked as the command line is ([`Self::check`], the configuration's
+    /// validation), read as a configuration file is (a regular file of at most
+    /// [`crate::config::MAX_INPUT_BYTES`]), and its `run_dir` must be the directory it is in:
+    /// a process writes nowhere else, and creates no directory tree.
     pub fn read(path: &Path) -> Result<Self, PlanError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| PlanError::Read { path: path.to_path_buf(), source })?;
-        Self::from_toml(&text, path)
+        let text = crate::config::read_input_file(path)
+            .map_err(|source| PlanError::Read { path: path.to_path_buf(), source })?;
+        let plan = Self::from_toml(&text, path)?;
+        let invalid = |message: String| PlanError::Invalid { path: path.to_path_buf(), message };
+        let home = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let same = match (std::fs::canonicalize(home), std::fs::canonicalize(&plan.run_dir)) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => false,
+        };
+        if !same {
+            return Err(invalid(format!(
+                "its run_dir = \"{}\" is not the directory the plan is in ({}): a process writes into its plan's directory only",
+                plan.run_dir.display(),
+                home.display()
+            )));
+        }
+        Ok(plan)
     }
 
     /// A plan from its TOML, read from `path` (a file, or where it came from, for messages);
@@ -640,6 +700,11 @@ mod tests {
         assert_eq!(plan.config.estimator.filter, crate::config::FilterChoice::Ekf, "no `auto` left");
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(PLAN_FILE);
+        // A plan names the directory it is in; one written elsewhere is refused.
+        plan.write(&path).unwrap();
+        let refused = RunPlan::read(&path).unwrap_err().to_string();
+        assert!(refused.contains("is not the directory the plan is in"), "{refused}");
+        let plan = RunPlan { run_dir: dir.path().to_path_buf(), ..plan };
         plan.write(&path).unwrap();
         assert_eq!(RunPlan::read(&path).unwrap(), plan);
         let text = std::fs::read_to_string(&path).unwrap();
@@ -648,7 +713,8 @@ mod tests {
         assert_eq!(default_waiting(&Clock::LOCKSTEP), Waiting::Adaptive);
         assert_eq!(default_waiting(&request().clock), Waiting::Block);
         for waiting in [Waiting::Block, Waiting::Spin, Waiting::Adaptive] {
-            let plan = RunPlan::new(&Config::default(), &RunRequest { waiting, ..request() }).unwrap();
+            let out = dir.path().to_path_buf();
+            let plan = RunPlan::new(&Config::default(), &RunRequest { waiting, out, ..request() }).unwrap();
             plan.write(&path).unwrap();
             assert_eq!(RunPlan::read(&path).unwrap().waiting, waiting);
             let text = std::fs::read_to_string(&path).unwrap();

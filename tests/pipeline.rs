@@ -1192,7 +1192,7 @@ fn a_second_user_runs_a_loop_beside_the_first() {
     let ours = tmp.path().join("first");
     let realtime = ["--clock", "realtime", "--period-ms", "50"];
     let mut first = spawn_auvctl(
-        &[&["run", "--scheme", "lmpc", "--out", ours.to_str().unwrap(), "--set", "scenario.ticks=60"][..], &realtime]
+        &[&["run", "--scheme", "lmpc", "--out", ours.to_str().unwrap(), "--set", "scenario.ticks=400"][..], &realtime]
             .concat(),
     );
     wait_for_lines(&ours.join("trajectory.csv"), 5, Duration::from_secs(30));
@@ -1218,10 +1218,41 @@ fn a_second_user_runs_a_loop_beside_the_first() {
         assert_eq!(meta.permissions().mode() & 0o777, 0o700, "{}", dir.display());
         assert_eq!(meta.uid(), uid, "{}", dir.display());
     }
-
-    assert_eq!(first.wait_timeout(Duration::from_secs(60)).code(), Some(0), "ours: {}", first.stderr());
+    // Every shared-memory file of either loop is its user's alone (0600) — iceoryx2 makes its
+    // global_mgmt segment 0666 for every user, and the loop's processes make it private — so
+    // the second user cannot write into ours.
+    let shm_files = |domain: &auvmpc::ipc::Domain| -> Vec<std::path::PathBuf> {
+        fs::read_dir(auvmpc::ipc::domain::SHM_DIR)
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&domain.prefix()))
+            .map(|e| e.path())
+            .collect()
+    };
+    for (domain, uid) in [(&our_domain, 0), (&their_domain, user.uid)] {
+        let files = shm_files(domain);
+        assert!(files.iter().any(|f| f.to_string_lossy().ends_with(".global_mgmt")), "{files:?}");
+        for file in &files {
+            let meta = fs::metadata(file).unwrap();
+            assert_eq!((meta.uid(), meta.permissions().mode() & 0o777), (uid, 0o600), "{}", file.display());
+        }
+    }
+    let ours_mgmt = shm_files(&our_domain).into_iter().find(|f| f.to_string_lossy().ends_with(".global_mgmt")).unwrap();
+    let before = fs::read(&ours_mgmt).unwrap();
+    let overwrite = Process::new("runuser")
+        .args(["-u", user.name, "--", "sh", "-c", "printf 'their bytes' > \"$0\""])
+        .arg(&ours_mgmt)
+        .output()
+        .unwrap();
+    assert!(!overwrite.status.success(), "the second user wrote into {}", ours_mgmt.display());
+    assert_eq!(fs::read(&ours_mgmt).unwrap(), before);
+    let listed = run_auvctl(&["controllers", "--run", ours.to_str().unwrap()]);
+    assert!(listed.status.success(), "{}", String::from_utf8_lossy(&listed.stderr));
     assert_eq!(second.wait_timeout(Duration::from_secs(60)).code(), Some(0), "theirs: {}", second.stderr());
-    assert_eq!(read_rows(&ours).len(), 60);
+    first.signal(nix::sys::signal::Signal::SIGINT);
+
+    assert_eq!(first.wait_timeout(Duration::from_secs(60)).code(), Some(130), "ours: {}", first.stderr());
+    assert!(read_rows(&ours).len() > 5);
     assert_eq!(read_rows(&their_run).len(), 40);
     // Each run removed its own files, shared memory included.
     for domain in [&our_domain, &their_domain] {

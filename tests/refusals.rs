@@ -28,6 +28,9 @@ fn snapshot(root: &Path) -> BTreeMap<PathBuf, (char, u32, Vec<u8>)> {
             } else if meta.is_dir() {
                 todo.push(path.clone());
                 ('d', Vec::new())
+            } else if !meta.is_file() {
+                // A FIFO fixture: reading it would block.
+                ('p', Vec::new())
             } else {
                 ('f', fs::read(&path).unwrap())
             };
@@ -81,6 +84,30 @@ fn fixtures(root: &Path) -> Fixtures {
     let busy = busy.unwrap().path();
     fs::rename(&busy, root.join("busy/exp1/one")).unwrap();
     let _ = fs::remove_file(root.join("busy/exp1/latest"));
+    // Input files that must be refused before they are read: a FIFO without a writer, one
+    // over the size limit; a lock file planted as a link to a file of the user's.
+    nix::unistd::mkfifo(&root.join("fifo.toml"), nix::sys::stat::Mode::S_IRWXU).unwrap();
+    fs::write(root.join("huge.toml"), vec![b'#'; (auvmpc::config::MAX_INPUT_BYTES + 1) as usize]).unwrap();
+    fs::create_dir(root.join("linked")).unwrap();
+    std::os::unix::fs::symlink("../keep/notes.txt", root.join("linked/.auvmpc.lock")).unwrap();
+    // Plans a process must refuse as the command line refuses their values: each a copy of
+    // the finished run's plan in a directory of its own, with one line changed.
+    let plan = fs::read_to_string(root.join("full/plan.toml")).unwrap();
+    for (name, from, to) in [
+        ("elsewhere", "run_dir = \"full\"", "run_dir = \"keep\""),
+        ("timeout", "timeout_ns = 2000000000", "timeout_ns = 0"),
+        ("misses", "max_misses = 3", "max_misses = 0"),
+        ("readers", "wait_for_readers = 0", "wait_for_readers = 99"),
+        ("nan-mass", "mass_scale = 1.0", "mass_scale = nan"),
+    ] {
+        assert!(plan.contains(from), "{from} in the plan:\n{plan}");
+        let dir = root.join("plans").join(name);
+        fs::create_dir_all(&dir).unwrap();
+        let run_dir = format!("run_dir = \"plans/{name}\"");
+        let text = plan.replace("run_dir = \"full\"", &run_dir).replace(from, to);
+        let text = if name == "elsewhere" { plan.replace(from, to) } else { text };
+        fs::write(dir.join("plan.toml"), text).unwrap();
+    }
     // The binaries without auv-link.
     let no_link = root.join("bins");
     fs::create_dir(&no_link).unwrap();
@@ -126,6 +153,28 @@ const CASES: &[Case] = &[
     auvctl(&["run", "--scheme", "lmpc", "--set", "mpc.horizon=0", "--out", "o"], "mpc.horizon"),
     auvctl(&["exp", "--set", "experiment.seeds=0", "--out", "o"], "experiment.seeds"),
     auvctl(&["config", "show", "--set", "mpc.horizn=9"], "mpc.horizn"),
+    // Input that must be refused before any numerical work or any blocking read.
+    auvctl(&["sim", "--scheme", "lmpc", "--set", "plant.mass_scale=nan", "--out", "o"], "plant.mass_scale"),
+    auvctl(&["sim", "--scheme", "lmpc", "--set", "plant.damping_scale=inf", "--out", "o"], "plant.damping_scale"),
+    auvctl(
+        &["sim", "--scheme", "lmpc", "--set", "plant.mass=[[nan,0,0],[0,33.8,1],[0,1,2.76]]", "--out", "o"],
+        "plant.mass",
+    ),
+    auvctl(&["sim", "--scheme", "lmpc", "--set", "model.mass=[1e308,33.8,2.76]", "--out", "o"], "model.mass"),
+    auvctl(&["sim", "--scheme", "lmpc", "--set", "model.damping=[2,7,1e300]", "--out", "o"], "model.damping"),
+    auvctl(&["sim", "--scheme", "lmpc", "--config", "/dev/zero", "--out", "o"], "is a device"),
+    auvctl(&["sim", "--scheme", "lmpc", "--config", "fifo.toml", "--out", "o"], "is a FIFO"),
+    auvctl(&["run", "--scheme", "lmpc", "--config", "huge.toml", "--out", "o"], "more than the 1048576"),
+    auvctl(&["exp", "--config", "fifo.toml", "--out", "o"], "is a FIFO"),
+    auvctl(&["sim", "--scheme", "lmpc", "--out", "linked"], "is a symbolic link"),
+    auvctl(&["run", "--scheme", "lmpc", "--out", "linked", "--force"], "is a symbolic link"),
+    // Plan files, checked as the command line is.
+    Case { program: Some("auv-plant"), args: &["--plan", "fifo.toml"], words: "is a FIFO" },
+    Case { program: Some("auv-plant"), args: &["--plan", "plans/elsewhere/plan.toml"], words: "is not the directory" },
+    Case { program: Some("auv-estimator"), args: &["--plan", "plans/timeout/plan.toml"], words: "timeout" },
+    Case { program: Some("auv-plant"), args: &["--plan", "plans/misses/plan.toml"], words: "max_misses" },
+    Case { program: Some("auv-controller"), args: &["--plan", "plans/readers/plan.toml", "--id", "1"], words: "99" },
+    Case { program: Some("auv-plant"), args: &["--plan", "plans/nan-mass/plan.toml"], words: "mass_scale" },
     // auvctl sim.
     auvctl(&["sim", "--scheme", "lmpc", "--dump-qp", "q.jsonl", "--out", "o"], "--dump-qp"),
     auvctl(&["sim", "--scheme", "lmpc", "--out", "keep"], "not empty"),
@@ -236,6 +285,31 @@ const CASES: &[Case] = &[
     Case { program: Some("auv-plant"), args: &["--plan", "full/plan.toml", "--serve"], words: "--serve" },
 ];
 
+/// How long a refusal may take before it counts as a hang: not a speed (a refusal takes
+/// milliseconds), a bound that keeps a hanging command from hanging the suite.
+const HANG: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// Runs `command` to its exit, with stdin closed and stderr captured: (exit code, stderr), or
+/// `None` if it was still running after [`HANG`] (then it is killed).
+fn run_bounded(mut command: Command) -> Option<(Option<i32>, String)> {
+    use std::process::Stdio;
+    let stderr = tempfile::NamedTempFile::new().unwrap();
+    let mut child =
+        command.stdin(Stdio::null()).stdout(Stdio::null()).stderr(stderr.reopen().unwrap()).spawn().unwrap();
+    let deadline = std::time::Instant::now() + HANG;
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return Some((status.code(), fs::read_to_string(stderr.path()).unwrap_or_default()));
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
 #[test]
 fn every_refusal_leaves_the_file_system_as_it_was() {
     let tmp = temp_dir();
@@ -251,20 +325,19 @@ fn every_refusal_leaves_the_file_system_as_it_was() {
             Some(name) => built.join(name),
         };
         let before = snapshot(&root);
-        let out = Command::new(&program)
-            .args(case.args)
-            .current_dir(&root)
-            .env_remove("SLURM_ARRAY_TASK_ID")
-            .env_remove("SLURM_ARRAY_TASK_COUNT")
-            .env_remove("JOB_COMPLETION_INDEX")
-            .env_remove("AUVMPC_SHARD_COUNT")
-            .output()
-            .unwrap();
-        let message = String::from_utf8_lossy(&out.stderr).into_owned();
-        let after = snapshot(&root);
+        let mut command = Command::new(&program);
+        command.args(case.args).current_dir(&root);
+        for var in ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "JOB_COMPLETION_INDEX", "AUVMPC_SHARD_COUNT"] {
+            command.env_remove(var);
+        }
         let what = format!("{} {}", program.file_name().unwrap().to_string_lossy(), case.args.join(" "));
-        if out.status.code() != Some(2) {
-            failures.push(format!("{what}: exit {:?}, not 2: {message}", out.status.code()));
+        let Some((code, message)) = run_bounded(command) else {
+            failures.push(format!("{what}: still running after {HANG:?}: it hung instead of refusing (killed)"));
+            continue;
+        };
+        let after = snapshot(&root);
+        if code != Some(2) {
+            failures.push(format!("{what}: exit {code:?}, not 2: {message}"));
         } else if !message.contains(case.words) {
             failures.push(format!("{what}: the message lacks {:?}: {message}", case.words));
         }
@@ -281,6 +354,28 @@ fn every_refusal_leaves_the_file_system_as_it_was() {
         }
     }
     assert!(failures.is_empty(), "{} of {} refusals:\n{}", failures.len(), CASES.len(), failures.join("\n"));
+    // A lock file another user made (in a directory both may write to) is not this user's lock.
+    if nix::unistd::getuid().is_root() {
+        let theirs = root.join("theirs");
+        fs::create_dir(&theirs).unwrap();
+        fs::write(theirs.join(auvmpc::record::lock::LOCK_FILE), "").unwrap();
+        std::os::unix::fs::chown(theirs.join(auvmpc::record::lock::LOCK_FILE), Some(65534), Some(65534)).unwrap();
+        let before = snapshot(&root);
+        let out = crate::util::auvctl()
+            .args(["sim", "--scheme", "lmpc", "--out", "theirs"])
+            .current_dir(&root)
+            .output()
+            .unwrap();
+        let message = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{message}");
+        assert!(message.contains("belongs to another user (uid 65534)"), "{message}");
+        assert_eq!(snapshot(&root), before);
+    } else {
+        eprintln!("skipped: a lock file of another user needs root (chown)");
+    }
+    // A lock file this user makes is private: 0600.
+    let mode = fs::metadata(root.join("full").join(auvmpc::record::lock::LOCK_FILE)).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o600, "the lock file's mode is {:o}", mode & 0o777);
     // The message of a refusal is one line (clap's usage errors aside).
     let out = run_auvctl(&["sim", "--scheme", "lmpc", "--out", root.join("keep").to_str().unwrap()]);
     assert_eq!(String::from_utf8_lossy(&out.stderr).lines().count(), 1);

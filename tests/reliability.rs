@@ -307,6 +307,40 @@ fn a_realtime_loop_without_a_controller_stops_with_exit_3() {
     assert!(log.ticks.iter().rev().take(10).all(|t| t.missed), "the last ten ticks held τ");
 }
 
+/// The estimator paused (SIGSTOP, held until the loop ends): the commands stop because the
+/// estimates did, and the message names the estimator, not the controller that had nothing
+/// to answer.
+#[test]
+fn a_loop_whose_estimator_stops_names_the_estimator() {
+    let tmp = Leftovers::guard();
+    for clock in ["realtime", "lockstep"] {
+        let run = tmp.path().join(clock);
+        let mut args = vec!["run", "--scheme", "lmpc", "--clock", clock, "--max-misses", "5"];
+        args.extend(["--set", "scenario.ticks=100000", "--out", run.to_str().unwrap()]);
+        if clock == "realtime" {
+            args.extend(["--period-ms", "20"]);
+        } else {
+            args.extend(["--timeout-ms", "100"]);
+        }
+        let mut auvctl = spawn_auvctl(&args);
+        wait_for_lines(&run.join("trajectory.csv"), 10, Duration::from_secs(30));
+        let estimator = find_pid(&run, "auv-estimator").unwrap();
+        signal(estimator, Signal::SIGSTOP);
+        let status = auvctl.wait_timeout(Duration::from_secs(60));
+        let _ = kill(Pid::from_raw(estimator), Signal::SIGCONT);
+        let stderr = auvctl.stderr();
+        assert_eq!(status.code(), Some(3), "{clock}: {stderr}");
+        assert!(
+            stderr.contains("no estimate from the estimator for 5 consecutive ticks")
+                && stderr.contains("so controller 1 had nothing to answer"),
+            "{clock}: {stderr}"
+        );
+        let plant: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(run.join("plant.json")).unwrap()).unwrap();
+        assert_eq!(plant["outcome"]["estimator_silent"], true, "{clock}: {plant}");
+    }
+}
+
 #[test]
 fn a_diverging_plant_exits_4_and_keeps_every_finite_tick() {
     let tmp = Leftovers::guard();

@@ -19,13 +19,58 @@ pub struct LoadedConfig {
     pub overrides: Vec<String>,
 }
 
+/// The largest configuration or plan file read: 1 MiB (a full configuration is ~6 KB, a plan
+/// ~7 KB). A larger file is refused before it is read.
+pub const MAX_INPUT_BYTES: u64 = 1 << 20;
+
+/// The text of an input file — a configuration or a run plan — refused at once, with the
+/// reason, unless it is a regular file (following links) of at most [`MAX_INPUT_BYTES`] in
+/// UTF-8: a FIFO without a writer or a device such as /dev/zero must not block or fill memory.
+/// Opened without blocking; the size is checked on the opened file too, and no more than the
+/// limit is read, so a file that grows meanwhile cannot either.
+pub fn read_input_file(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+    let refuse = |why: String| std::io::Error::new(std::io::ErrorKind::InvalidInput, why);
+    let check = |meta: &std::fs::Metadata| {
+        let kind = meta.file_type();
+        let what = if kind.is_dir() {
+            Some("a directory")
+        } else if kind.is_fifo() {
+            Some("a FIFO")
+        } else if kind.is_char_device() || kind.is_block_device() {
+            Some("a device")
+        } else if kind.is_socket() {
+            Some("a socket")
+        } else {
+            None
+        };
+        match what {
+            Some(what) => Err(refuse(format!("is {what}, not a regular file"))),
+            None if meta.len() > MAX_INPUT_BYTES => {
+                Err(refuse(format!("is {} bytes, more than the {MAX_INPUT_BYTES} an input file may have", meta.len())))
+            }
+            None => Ok(()),
+        }
+    };
+    check(&std::fs::metadata(path)?)?;
+    let file = std::fs::OpenOptions::new().read(true).custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits()).open(path)?;
+    check(&file.metadata()?)?;
+    let mut bytes = Vec::new();
+    file.take(MAX_INPUT_BYTES + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > MAX_INPUT_BYTES {
+        return Err(refuse(format!("grew beyond the {MAX_INPUT_BYTES} bytes an input file may have")));
+    }
+    String::from_utf8(bytes).map_err(|_| refuse("is not UTF-8 text".to_owned()))
+}
+
 /// Loads `path` (or the built-in default), applies `overrides` (`key.path=value`, the value
 /// in TOML syntax or a bare word for a string) and validates the result.
 pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LoadedConfig, ConfigError> {
     let (name, text) = match path {
         Some(p) => {
             let name = p.display().to_string();
-            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read { path: name.clone(), source })?;
+            let text = read_input_file(p).map_err(|source| ConfigError::Read { path: name.clone(), source })?;
             (Some(name), text)
         }
         None => (None, String::new()),

@@ -8,7 +8,7 @@ pub mod overrides;
 pub mod schema;
 pub mod validate;
 
-pub use load::{LoadedConfig, load};
+pub use load::{LoadedConfig, MAX_INPUT_BYTES, load, read_input_file};
 pub use schema::*;
 
 use crate::control::nmpc::{LmSettings, NmpcSettings};

@@ -58,6 +58,15 @@ pub const MAX_VELOCITY: [f64; 3] = [10.0, 10.0, PI];
 /// |τ| ≤ 10⁶ N (N·m) in `plant.tau_min` / `tau_max`: a ship's thrust; beyond it the model is
 /// not an underwater vehicle.
 pub const MAX_THRUST: f64 = 1e6;
+/// |entries| of the vehicle's and the controllers' model's inertia and damping ≤ 10⁶ (kg,
+/// kg·m², N·s/m, N·m·s): a 1000-tonne vessel; with the thrust and velocity bounds every
+/// product in the dynamics stays far from f64 overflow (`model.mass = [1e308, …]` overflowed
+/// in the first prediction).
+pub const MAX_INERTIA: f64 = 1e6;
+/// Iterations allowed to the 3×3 eigenvalue decomposition behind the plant's time constant
+/// (nalgebra's Schur form converges in a handful; its unbounded default never returns on a
+/// matrix it cannot reduce): validation must end, whatever the input.
+const EIGEN_ITERATIONS: usize = 1_000;
 /// Disturbance forces (`disturbance.drift_std`, `drift_initial`, `random_force_scale`) ≤ 10×
 /// the actuator limit of their channel: beyond that the thrusters are irrelevant and the
 /// run says nothing about control.
@@ -153,9 +162,15 @@ fn positive_definite(m: &Matrix3<f64>) -> bool {
     sym.cholesky().is_some()
 }
 
-/// The plant's fastest linear time constant 1/ρ(M⁻¹D) (s), if M is invertible.
+/// The plant's fastest linear time constant 1/ρ(M⁻¹D) (s), if M is invertible and the
+/// eigenvalues are found within [`EIGEN_ITERATIONS`] (never on a non-finite matrix).
 pub fn plant_time_constant(mass: &Matrix3<f64>, damping: &Matrix3<f64>) -> Option<f64> {
-    let rate = (mass.try_inverse()? * damping).complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max);
+    let system = mass.try_inverse()? * damping;
+    if !system.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let schur = nalgebra::Schur::try_new(system, f64::EPSILON, EIGEN_ITERATIONS)?;
+    let rate = schur.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max);
     (rate > 0.0 && rate.is_finite()).then(|| 1.0 / rate)
 }
 
@@ -258,10 +273,11 @@ fn check_plant(k: &mut Checker, c: &Config) {
     let p = &c.plant;
     let mass = Matrix3::from_fn(|r, col| p.mass[r][col]);
     let damping = Matrix3::from_fn(|r, col| p.damping[r][col]);
-    k.finite("plant.mass", mass.as_slice());
+    let why_inertia = "a 1000-tonne vessel: every product in the dynamics stays far from overflow";
+    k.magnitudes("plant.mass", mass.as_slice(), &[MAX_INERTIA], why_inertia);
     k.check((mass - mass.transpose()).amax() == 0.0, "plant.mass", || "must be symmetric".into());
     k.check(positive_definite(&mass), "plant.mass", || "must be positive definite".into());
-    k.finite("plant.damping", damping.as_slice());
+    k.magnitudes("plant.damping", damping.as_slice(), &[MAX_INERTIA], why_inertia);
     k.check(positive_definite(&damping), "plant.damping", || {
         "its symmetric part must be positive definite (a dissipative vehicle)".into()
     });
@@ -291,7 +307,11 @@ fn check_plant(k: &mut Checker, c: &Config) {
             )
         });
     }
-    check_plant_step(k, c, &(mass * p.mass_scale), &(damping * p.damping_scale));
+    // Only on a vehicle that passed every check above: the eigenvalues of a non-finite or
+    // indefinite system say nothing (and must not be asked of it).
+    if k.0.is_none() {
+        check_plant_step(k, c, &(mass * p.mass_scale), &(damping * p.damping_scale));
+    }
 }
 
 /// `[disturbance]` and `[sensor]`: forces and noise.
@@ -366,8 +386,11 @@ fn check_estimator(k: &mut Checker, c: &Config) {
 fn check_model(k: &mut Checker, c: &Config) {
     let s = &c.scenario;
     let m = &c.model;
+    let why_inertia = "a 1000-tonne vessel: every product in the predictions stays far from overflow";
     k.positive("model.mass", &m.mass);
+    k.magnitudes("model.mass", &m.mass, &[MAX_INERTIA], why_inertia);
     k.non_negative("model.damping", &m.damping);
+    k.magnitudes("model.damping", &m.damping, &[MAX_INERTIA], why_inertia);
     k.count("model.substeps", m.substeps as u64, MAX_MODEL_SUBSTEPS as u64, WHY_SUBSTEPS);
     if let Some(t) = model_time_constant(&m.mass, &m.damping) {
         k.check_related(s.ts <= t, "scenario.ts", "model.damping", || {

@@ -67,7 +67,7 @@ fn read_shard(dir: &Path) -> Result<Given, MergeError> {
     crate::record::lock::ensure_finished(dir).map_err(|e| refuse(e.to_string()))?;
     let manifest = ShardManifest::read(dir).map_err(refuse)?;
     let path = dir.join("config.toml");
-    let text = fs::read_to_string(&path).map_err(|e| refuse(format!("{}: {e}", path.display())))?;
+    let text = crate::config::read_input_file(&path).map_err(|e| refuse(format!("{}: {e}", path.display())))?;
     let config: Config = toml::from_str(&text).map_err(|e| refuse(format!("{}: {}", path.display(), e.message())))?;
     crate::config::validate::validate(&config)
         .map_err(|p| refuse(format!("{}: {}: {}", path.display(), p.key, p.message)))?;

@@ -229,6 +229,31 @@ impl Domain {
 /// Where iceoryx2 keeps shared memory on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
 
+impl Domain {
+    /// Makes this user's shared memory of the domain owner-only (0600): iceoryx2 0.10 creates
+    /// its `…_node.0_10_0.global_mgmt` segment for every user on purpose (`enable_global_access`,
+    /// mode 0666; its services' segments are 0600), so another user could overwrite it and make
+    /// this domain's node creation fail. Called right after each node of the domain is created;
+    /// between iceoryx2's chmod to 0666 and this one there is a window of microseconds in which
+    /// another user could open the segment — closing it would take a change in iceoryx2.
+    /// Returns the files it made private.
+    pub fn protect_shared_memory(&self) -> Vec<PathBuf> {
+        use std::os::unix::fs::PermissionsExt;
+        let (uid, prefix) = (user_id(), self.prefix());
+        let mut protected = Vec::new();
+        for entry in std::fs::read_dir(SHM_DIR).into_iter().flatten().flatten() {
+            let open = entry.metadata().is_ok_and(|m| m.uid() == uid && m.permissions().mode() & 0o077 != 0);
+            if open && entry.file_name().to_string_lossy().starts_with(&prefix) {
+                let path = entry.path();
+                if std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).is_ok() {
+                    protected.push(path);
+                }
+            }
+        }
+        protected
+    }
+}
+
 /// Removes this user's files in [`SHM_DIR`] whose names start with `prefix` (another user's
 /// are left alone, even when run as root).
 fn remove_shared_memory(prefix: &str) {

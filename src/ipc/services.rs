@@ -60,6 +60,32 @@ pub struct TopicQos {
     pub buffer: usize,
 }
 
+/// The most `--wait-for-readers` may ask for: an outside reader takes one subscriber on both
+/// `auv/plant/state` and `auv/estimate`, whose QoS ([`qos`]) caps them, and the loop's own must
+/// still fit — on the state the supervisor and the estimator, on the estimate the plant and up
+/// to [`super::MAX_CONTROLLERS`] controllers (standbys may join).
+pub fn max_outside_readers() -> usize {
+    let state = qos(PLANT_STATE).max_subscribers.saturating_sub(2);
+    let estimate = qos(ESTIMATE).max_subscribers.saturating_sub(1 + super::MAX_CONTROLLERS);
+    state.min(estimate)
+}
+
+/// Why `readers` outside readers do not fit a loop (`linked`: the link takes one more
+/// subscriber on `auv/estimate`), or `None` if they do.
+pub fn outside_readers_refusal(readers: usize, linked: bool) -> Option<String> {
+    let most = max_outside_readers() - usize::from(linked);
+    if readers <= most {
+        return None;
+    }
+    let link = if linked { " and the link" } else { "" };
+    Some(format!(
+        "--wait-for-readers {readers}: at most {most} outside readers fit: {ESTIMATE} allows {} subscribers \
+         (its QoS), of which the plant{link} and up to {} controllers are the loop's own",
+        qos(ESTIMATE).max_subscribers,
+        super::MAX_CONTROLLERS
+    ))
+}
+
 /// The QoS of `name`.
 pub fn qos(name: &str) -> TopicQos {
     match name {
@@ -313,6 +339,7 @@ impl Services {
             .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| IpcError::setup(format!("node {node_name} in domain {}", domain.name()), e))?;
+        domain.protect_shared_memory();
         Ok(Self {
             node,
             plant_state: OnceCell::new(),

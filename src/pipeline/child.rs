@@ -120,8 +120,12 @@ impl ChildProcess {
     /// Tells a serving child there are no more loops (it exits 0) and waits up to `grace`
     /// for it, then stops it as [`Self::finish`] does.
     pub(crate) fn close(&mut self, grace: Duration) -> ExitStatus {
-        if let Some(serving) = self.serving.as_mut() {
-            serving.plans = None;
+        if let Some(serving) = self.serving.as_mut()
+            && let Some(mut plans) = serving.plans.take()
+        {
+            // Said, so that the pipe's end alone means the supervisor is gone. A child that
+            // cannot read it any more is stopped below.
+            let _ = writeln!(plans, "{}", super::serve::END).and_then(|()| plans.flush());
         }
         self.finish(grace)
     }
@@ -206,6 +210,9 @@ impl ChildProcess {
     pub(crate) fn log_tail(&self) -> String {
         let text = fs::read_to_string(&self.log).unwrap_or_default();
         let lines: Vec<&str> = text.lines().collect();
+        if lines.is_empty() {
+            return "it logged nothing".to_owned();
+        }
         lines[lines.len().saturating_sub(5)..].join(" | ")
     }
 }

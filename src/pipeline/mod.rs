@@ -39,7 +39,7 @@ use crate::ipc::{Cadence, IpcError, NodeStatus, Outbox, Services};
 use crate::plan::{ControllerKind, RunPlan};
 use crate::record::file_error;
 use crate::record::latency::LatencyRecorder;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// Why a pipeline process stopped with an error.
@@ -59,7 +59,8 @@ pub enum PipelineError {
     Record(#[from] crate::record::RecordError),
     /// The plant got no valid command for `--max-misses` consecutive ticks.
     #[error(
-        "the loop stopped: no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick}){}",
+        "the loop stopped: {}{}",
+        crate::record::plant_report::no_command_text(*controller, *ticks, *tick, *estimator_silent),
         cause.as_deref().map(|c| format!("; {c}")).unwrap_or_default()
     )]
     NoCommand {
@@ -69,6 +70,8 @@ pub enum PipelineError {
         ticks: u64,
         /// The tick it stopped at.
         tick: u64,
+        /// No estimate came for those ticks either: the estimator stopped first.
+        estimator_silent: bool,
         /// What the supervisor saw happen to the controller, if anything.
         cause: Option<String>,
     },
@@ -79,7 +82,7 @@ pub enum PipelineError {
     #[error(transparent)]
     EstimateDiverged(#[from] crate::estimate::EstimateDiverged),
     /// A process of the loop died (or exited) before the loop was done.
-    #[error("{process} (pid {pid}) {how} at tick {tick}; the loop cannot go on without it (its log: {})", log.display())]
+    #[error("{process} (pid {pid}) {how} at tick {tick}; the loop cannot go on without it ({})", log_note(log))]
     ProcessDied {
         /// `auv-plant`, `auv-estimator`, …
         process: String,
@@ -118,6 +121,16 @@ pub enum PipelineError {
         /// The run directory.
         dir: PathBuf,
     },
+}
+
+/// Where a dead process's log is, for [`PipelineError::ProcessDied`]: a process started outside
+/// auvctl keeps its own.
+fn log_note(log: &Path) -> String {
+    if log.as_os_str().is_empty() {
+        "its log is its own: it was started outside auvctl".to_owned()
+    } else {
+        format!("its log: {}", log.display())
+    }
 }
 
 impl PipelineError {

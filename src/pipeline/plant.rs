@@ -223,6 +223,8 @@ enum Stop {
         ticks: u64,
         /// The tick it stopped at.
         tick: u64,
+        /// No estimate came for those ticks either: the estimator stopped first.
+        estimator_silent: bool,
     },
     /// x(k) became non-finite.
     Diverged(Diverged),
@@ -415,6 +417,10 @@ struct PlantLoop<'a> {
     applied_by: u32,
     /// Ticks in a row whose state was published but for which no command came.
     consecutive_misses: u64,
+    /// Ticks in a row whose state was published but whose estimate did not come by the time
+    /// the tick was decided: when the commands stop too, the estimator is the first stage
+    /// that stopped, and the stop names it rather than the controller.
+    consecutive_without_estimate: u64,
     /// Tick k's valid commands that came in time: (controller id, command).
     received: Vec<(u32, Command)>,
 }
@@ -478,6 +484,11 @@ impl PlantLoop<'_> {
             return Ok(ControlFlow::Break(Stop::Asked(why.clone())));
         }
         let estimate = self.latest_estimate(k, !self.received.is_empty(), &mut deadline)?;
+        if estimate.iter().all(|v| v.is_finite()) {
+            self.consecutive_without_estimate = 0;
+        } else {
+            self.consecutive_without_estimate += 1;
+        }
         let applied_ns = crate::clock::wall_ns();
         let previous = *self.vehicle.applied();
         let decided = match self.choose(k)? {
@@ -522,6 +533,7 @@ impl PlantLoop<'_> {
                 controller: self.selection.active(),
                 ticks: self.consecutive_misses,
                 tick: k,
+                estimator_silent: self.consecutive_without_estimate >= self.consecutive_misses,
             }));
         }
         Ok(ControlFlow::Continue(()))
@@ -790,6 +802,7 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Plan
         report: PlantReport::default(),
         applied_by: 0,
         consecutive_misses: 0,
+        consecutive_without_estimate: 0,
         received: Vec::with_capacity(16),
     };
     plant.role.status.phase(NodeStatus::RUNNING)?;
@@ -797,9 +810,9 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Plan
     let (outcome, result) = match stopped {
         ControlFlow::Continue(()) => (PlantOutcome::Finished, Ok(())),
         ControlFlow::Break(Stop::Asked(why)) => (PlantOutcome::Stopped { by: why }, Ok(())),
-        ControlFlow::Break(Stop::NoCommand { controller, ticks, tick }) => (
-            PlantOutcome::NoCommand { controller, ticks, tick },
-            Err(PipelineError::NoCommand { controller, ticks, tick, cause: None }),
+        ControlFlow::Break(Stop::NoCommand { controller, ticks, tick, estimator_silent }) => (
+            PlantOutcome::NoCommand { controller, ticks, tick, estimator_silent },
+            Err(PipelineError::NoCommand { controller, ticks, tick, estimator_silent, cause: None }),
         ),
         ControlFlow::Break(Stop::Diverged(d)) => (PlantOutcome::Diverged(d), Err(PipelineError::Diverged(d))),
     };

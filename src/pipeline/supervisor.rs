@@ -9,11 +9,11 @@ use super::requests::{Action, Request, changed, decide};
 use super::run_dir::{
     DomainFiles, EventLog, hdr_summary, prepare_directory, read_estimate_diverged, read_plant_report, scheme_from_log,
 };
-use crate::ipc::services::{ESTIMATE, PLANT_STATE, qos};
+use crate::ipc::services::{ESTIMATE, PLANT_STATE};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
-    Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, MAX_CONTROLLERS,
-    NodeStatus, Outbox, PlanText, PlantState, Reader, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
+    Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, NodeStatus, Outbox,
+    PlanText, PlantState, Reader, RunningTimeout, Sender, Services, Supervisor, SwitchEvent, Woke,
 };
 use crate::metrics::run_summary;
 use crate::plan::{Clock, ControllerKind, PLAN_FILE, RunPlan};
@@ -45,28 +45,11 @@ pub struct SupervisorOptions {
     pub link: Option<LinkOptions>,
 }
 
-/// The most `--wait-for-readers` may ask for: an outside reader takes one subscriber on both
-/// `auv/plant/state` and `auv/estimate`, whose QoS ([`crate::ipc::services::qos`]) caps
-/// them, and the loop's own must still fit — on the state the supervisor and the estimator,
-/// on the estimate the plant and up to [`MAX_CONTROLLERS`] controllers (standbys may join).
-pub fn max_outside_readers() -> usize {
-    let state = qos(PLANT_STATE).max_subscribers.saturating_sub(2);
-    let estimate = qos(ESTIMATE).max_subscribers.saturating_sub(1 + MAX_CONTROLLERS);
-    state.min(estimate)
-}
+pub use crate::ipc::services::max_outside_readers;
 
 /// Refuses more outside readers than fit; a link takes one more subscriber on `auv/estimate`.
 fn check_readers(readers: usize, linked: bool) -> Result<(), PipelineError> {
-    let most = max_outside_readers() - usize::from(linked);
-    if readers <= most {
-        return Ok(());
-    }
-    let link = if linked { " and the link" } else { "" };
-    Err(PipelineError::Usage(format!(
-        "--wait-for-readers {readers}: at most {most} outside readers fit: {ESTIMATE} allows {} subscribers \
-         (its QoS), of which the plant{link} and up to {MAX_CONTROLLERS} controllers are the loop's own",
-        qos(ESTIMATE).max_subscribers
-    )))
+    crate::ipc::services::outside_readers_refusal(readers, linked).map_or(Ok(()), |m| Err(PipelineError::Usage(m)))
 }
 
 /// Refuses a run whose files would exceed the run-directory budget or the free space
@@ -230,7 +213,7 @@ impl Processes {
         while !expected.is_empty() {
             for child in [&mut self.plant, &mut self.estimator].into_iter().chain(self.link.as_mut()) {
                 if let Some(status) = child.poll() {
-                    return Err(died_early(child.name(), child.pid().as_raw() as u32, status, &child.log_tail()));
+                    return Err(died_early(child, status));
                 }
             }
             if let Some(gone) = self.fleet.reap().first() {
@@ -377,13 +360,13 @@ fn take_in(
     }
 }
 
-fn died_early(name: &str, pid: u32, status: std::process::ExitStatus, tail: &str) -> PipelineError {
+fn died_early(child: &ChildProcess, status: std::process::ExitStatus) -> PipelineError {
     PipelineError::ProcessDied {
-        process: name.to_owned(),
-        pid,
-        how: format!("{} before it was ready ({tail})", describe_exit(status)),
+        process: child.name().to_owned(),
+        pid: child.pid().as_raw() as u32,
+        how: format!("{} before it was ready ({})", describe_exit(status), child.log_tail()),
         tick: 0,
-        log: PathBuf::new(),
+        log: child.log().to_path_buf(),
     }
 }
 
@@ -854,10 +837,11 @@ fn conclude(
             ticks: report.ticks,
             dir: out.clone(),
         }),
-        PlantOutcome::NoCommand { controller, ticks, tick } => Err(PipelineError::NoCommand {
+        PlantOutcome::NoCommand { controller, ticks, tick, estimator_silent } => Err(PipelineError::NoCommand {
             controller: *controller,
             ticks: *ticks,
             tick: *tick,
+            estimator_silent: *estimator_silent,
             cause: supervision.unreplaced.clone(),
         }),
         PlantOutcome::Diverged(d) => Err(PipelineError::Diverged(*d)),

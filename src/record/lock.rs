@@ -43,6 +43,15 @@ pub enum LockError {
         /// The directory.
         dir: PathBuf,
     },
+    /// The lock file is not one this user can trust: a symbolic link, not a regular file, or
+    /// another user's.
+    #[error("{}: {why}; refusing to use it as this run's lock (remove it if it is not another user's live run)", path.display())]
+    Unsafe {
+        /// The lock file.
+        path: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
     /// The directory or its lock file could not be created or locked.
     #[error("{}: cannot lock it: {source}", path.display())]
     Io {
@@ -71,16 +80,49 @@ pub struct DirLock {
     _file: File,
 }
 
+/// Opens `dir/.auvmpc.lock`, creating `dir` and the file (exclusively, mode 0600) if missing.
+/// A lock file that is a symbolic link, not a regular file, or another user's is refused: in a
+/// directory others can write to, a link planted there would have a run write its pid over the
+/// file it points to, and a lock another user can open is a lock they can hold.
 fn open_lock_file(dir: &Path) -> Result<(File, PathBuf), LockError> {
+    use std::os::unix::fs::{MetadataExt, OpenOptionsExt, PermissionsExt};
     std::fs::create_dir_all(dir).map_err(|source| LockError::Io { path: dir.to_path_buf(), source })?;
     let path = dir.join(LOCK_FILE);
-    let file = OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(|source| LockError::Io { path: path.clone(), source })?;
+    let io = |source: io::Error| LockError::Io { path: path.clone(), source };
+    // Never follow a link; never block on a FIFO planted under the name.
+    let no_follow = (nix::fcntl::OFlag::O_NOFOLLOW | nix::fcntl::OFlag::O_NONBLOCK).bits();
+    let mut created = false;
+    let file = loop {
+        match OpenOptions::new().read(true).write(true).custom_flags(no_follow).open(&path) {
+            Ok(file) => break file,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+            Err(e) if e.raw_os_error() == Some(nix::errno::Errno::ELOOP as i32) => {
+                return Err(LockError::Unsafe { path, why: "is a symbolic link".into() });
+            }
+            Err(e) => return Err(io(e)),
+        }
+        match OpenOptions::new().read(true).write(true).create_new(true).mode(0o600).custom_flags(no_follow).open(&path)
+        {
+            Ok(file) => {
+                created = true;
+                break file;
+            }
+            // Another run created it in between: open that one.
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(io(e)),
+        }
+    };
+    let meta = file.metadata().map_err(io)?;
+    if !meta.is_file() {
+        return Err(LockError::Unsafe { path, why: "is not a regular file".into() });
+    }
+    if meta.uid() != nix::unistd::getuid().as_raw() {
+        return Err(LockError::Unsafe { path, why: format!("belongs to another user (uid {})", meta.uid()) });
+    }
+    if !created && meta.permissions().mode() & 0o077 != 0 {
+        // A lock file of an earlier auvmpc (mode 0644): ours, made private.
+        file.set_permissions(std::fs::Permissions::from_mode(0o600)).map_err(io)?;
+    }
     Ok((file, path))
 }
 
@@ -144,7 +186,9 @@ impl DirLock {
 /// The holder of `dir`'s lock, if a run holds it now (for commands that read a run and must
 /// not read a live one). A directory without a lock file is not held.
 pub fn holder(dir: &Path) -> Option<String> {
-    let mut file = OpenOptions::new().read(true).open(dir.join(LOCK_FILE)).ok()?;
+    use std::os::unix::fs::OpenOptionsExt;
+    let no_follow = (nix::fcntl::OFlag::O_NOFOLLOW | nix::fcntl::OFlag::O_NONBLOCK).bits();
+    let mut file = OpenOptions::new().read(true).custom_flags(no_follow).open(dir.join(LOCK_FILE)).ok()?;
     match file.try_lock_shared() {
         Ok(()) => {
             let _ = file.unlock();

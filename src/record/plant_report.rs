@@ -51,6 +51,10 @@ pub enum PlantOutcome {
         ticks: u64,
         /// The last of them.
         tick: u64,
+        /// No estimate came for those ticks either: the estimator stopped first, and the
+        /// controller had nothing to answer.
+        #[serde(default)]
+        estimator_silent: bool,
     },
     /// The vehicle's state became non-finite.
     Diverged(crate::model::Diverged),
@@ -62,11 +66,23 @@ impl PlantOutcome {
         match self {
             PlantOutcome::Finished => "finished".into(),
             PlantOutcome::Stopped { by } => format!("stopped by {by}"),
-            PlantOutcome::NoCommand { controller, ticks, tick } => {
-                format!("no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick})")
+            PlantOutcome::NoCommand { controller, ticks, tick, estimator_silent } => {
+                no_command_text(*controller, *ticks, *tick, *estimator_silent)
             }
             PlantOutcome::Diverged(d) => d.to_string(),
         }
+    }
+}
+
+/// Why a loop stopped for want of commands, naming the first stage that stopped: the
+/// estimator when its estimates stopped too (the controller then had nothing to answer).
+pub fn no_command_text(controller: u32, ticks: u64, tick: u64, estimator_silent: bool) -> String {
+    if estimator_silent {
+        format!(
+            "no estimate from the estimator for {ticks} consecutive ticks (last at tick {tick}), so controller {controller} had nothing to answer"
+        )
+    } else {
+        format!("no command from controller {controller} for {ticks} consecutive ticks (last at tick {tick})")
     }
 }
 
