@@ -5,6 +5,7 @@ use crate::config::{ConfigError, LoadedConfig, load};
 use crate::control::Scheme;
 use crate::plan::{Clock, DEFAULT_LOCKSTEP_MISSES, DEFAULT_TIMEOUT};
 use clap::{Args, ValueEnum};
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -207,6 +208,7 @@ pub fn process_main<P>(
     let result = init_process().and_then(|()| match &args.plan {
         Some(path) if !args.serve => {
             let plan = crate::plan::RunPlan::read(path)?;
+            crate::record::reserve::hold(&crate::pipeline::run_dir::reserve_path(&plan.run_dir, log_name));
             let services = crate::ipc::Services::open(&plan.domain, node)?;
             body(&plan, &services, &open(&services)?)
         }
@@ -230,6 +232,8 @@ pub fn init_logging(default_level: &str) {
 /// why it exits) and the signal handlers of [`crate::signals`].
 pub fn init_process() -> Result<(), crate::pipeline::PipelineError> {
     init_logging("info");
+    // The parent (auvctl) as the process starts: every loop's watch compares with it.
+    let _ = crate::pipeline::ParentWatch::new();
     crate::signals::install()
         .map_err(|e| crate::pipeline::PipelineError::File(crate::record::file_error("the signal handlers")(e)))
 }
@@ -237,11 +241,16 @@ pub fn init_process() -> Result<(), crate::pipeline::PipelineError> {
 /// Ends a process main: logs and prints the error chain as one line prefixed by `program`
 /// and exits with its code ([`crate::exit`]).
 pub fn exit_with(program: &str, result: Result<(), crate::pipeline::PipelineError>) -> std::process::ExitCode {
+    // The reserve goes first: on a full disk it is the room the last line needs.
+    crate::record::reserve::release();
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
             let exit = exit_of(&error);
-            eprintln!("{program}: {} (exit {})", crate::exit::error_chain(&error), exit.code());
+            // Not eprintln!: it panics when stderr cannot be written (a log on a full disk), and
+            // the exit code must stay the error's.
+            let _ =
+                writeln!(std::io::stderr(), "{program}: {} (exit {})", crate::exit::error_chain(&error), exit.code());
             exit.into()
         }
     }

@@ -341,6 +341,76 @@ fn a_loop_whose_estimator_stops_names_the_estimator() {
     }
 }
 
+/// Fills `path`'s file system: writes until it is refused for want of space.
+fn fill(path: &Path) {
+    use std::io::Write;
+    let mut file = fs::File::create(path).unwrap();
+    for chunk in [1 << 20, 4 << 10, 1] {
+        let bytes = vec![0u8; chunk];
+        while file.write_all(&bytes).is_ok() {}
+    }
+}
+
+/// A small tmpfs, unmounted on drop.
+struct Tmpfs(std::path::PathBuf);
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// A disk that fills in the middle of a run: the loop stops (exit 4) naming the cause — a
+/// full disk, the file, os error 28 — in auvctl's message and in the dying process's log (its
+/// reserve made room for it), events.jsonl still parses and records the exit, and
+/// trajectory.csv holds whole rows only.
+#[test]
+fn a_disk_that_fills_mid_run_is_named_and_leaves_whole_rows() {
+    if !nix::unistd::getuid().is_root() {
+        eprintln!("skipped: mounting a small tmpfs needs root; run the suite as root to check a full disk");
+        return;
+    }
+    let tmp = Leftovers::guard();
+    let mnt = tmp.path().join("small");
+    fs::create_dir(&mnt).unwrap();
+    let mounted =
+        std::process::Command::new("mount").args(["-t", "tmpfs", "-o", "size=256m", "tmpfs"]).arg(&mnt).status();
+    if !mounted.is_ok_and(|s| s.success()) {
+        eprintln!("skipped: cannot mount a tmpfs here (a container without CAP_SYS_ADMIN?)");
+        return;
+    }
+    let _unmount = Tmpfs(mnt.clone());
+    let run = mnt.join("run");
+    let mut auvctl =
+        spawn_auvctl(&["run", "--scheme", "lmpc", "--set", "scenario.ticks=200000", "--out", run.to_str().unwrap()]);
+    wait_for_lines(&run.join("trajectory.csv"), 20, Duration::from_secs(30));
+    // The plant paused while the disk fills, so that the fill, not the run's end, comes first.
+    let plant = find_pid(&run, "auv-plant").unwrap();
+    signal(plant, Signal::SIGSTOP);
+    fill(&mnt.join("filler"));
+    signal(plant, Signal::SIGCONT);
+    let status = auvctl.wait_timeout(Duration::from_secs(60));
+    let stderr = auvctl.stderr();
+    assert_eq!(status.code(), Some(4), "{stderr}");
+    assert!(stderr.contains("disk full writing ") && stderr.contains("(os error 28)"), "{stderr}");
+    assert!(stderr.contains(run.to_str().unwrap()), "the file is named: {stderr}");
+    let logs: String = fs::read_dir(run.join("logs"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".log"))
+        .map(|e| fs::read_to_string(e.path()).unwrap())
+        .collect();
+    assert!(logs.contains("disk full writing"), "the dying process logged why: {logs}");
+    let events = auvmpc::record::events::read_events(&run.join("events.jsonl")).unwrap();
+    let last = events.last().unwrap();
+    assert!(last.event == "loop_ended" && last.id == 4 && last.detail.contains("disk full writing"), "{events:?}");
+    let text = fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    assert!(text.ends_with('\n'), "trajectory.csv ends in a whole row");
+    let rows = auvmpc::record::read_trajectory(text.as_bytes()).unwrap();
+    assert!(rows.len() >= 20, "{} rows", rows.len());
+    fs::remove_file(mnt.join("filler")).unwrap();
+}
+
 #[test]
 fn a_diverging_plant_exits_4_and_keeps_every_finite_tick() {
     let tmp = Leftovers::guard();

@@ -281,7 +281,22 @@ fn kept_processes_end_when_the_experiment_is_killed() {
     exp.wait_timeout(Duration::from_secs(10));
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     while kept.iter().any(|&p| alive(p as u32)) {
-        assert!(std::time::Instant::now() < deadline, "{kept:?} outlived the killed experiment by 30 s");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{kept:?} outlived the killed experiment by 30 s:\n{}",
+            kept.iter()
+                .map(|&p| format!(
+                    "{}{}",
+                    processes::process_tree(p),
+                    fs::read_to_string(format!("/proc/{p}/status"))
+                        .unwrap_or_default()
+                        .lines()
+                        .filter(|l| l.starts_with("PPid") || l.starts_with("State"))
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                ))
+                .collect::<String>()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let logs: String = fs::read_dir(out.join("exp1/latest/runs"))

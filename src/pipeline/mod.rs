@@ -105,6 +105,14 @@ pub enum PipelineError {
     /// The run plan could not be made, read or written.
     #[error(transparent)]
     Plan(#[from] crate::plan::PlanError),
+    /// Writing tick `tick`'s records failed (a full disk says so: `disk full writing …`).
+    #[error("{error} at tick {tick}")]
+    Write {
+        /// The tick whose records were being written.
+        tick: u64,
+        /// The file and why (not a `source`: the message is whole as it is).
+        error: crate::record::FileError,
+    },
     /// Run options that contradict each other (what, and how to fix it).
     #[error("{0}")]
     Usage(String),
@@ -149,9 +157,21 @@ impl PipelineError {
             }
             PipelineError::Interrupted { .. } => Exit::Interrupted,
             PipelineError::Plan(e) => e.exit(),
-            PipelineError::Ipc(_) | PipelineError::File(_) | PipelineError::Record(_) | PipelineError::Process(_) => {
-                Exit::Failed
-            }
+            PipelineError::Ipc(_)
+            | PipelineError::File(_)
+            | PipelineError::Write { .. }
+            | PipelineError::Record(_)
+            | PipelineError::Process(_) => Exit::Failed,
+        }
+    }
+}
+
+impl PipelineError {
+    /// This error, placed at `tick` if it is a file's (the tick whose records failed).
+    pub(crate) fn at_tick(self, tick: u64) -> Self {
+        match self {
+            PipelineError::File(error) => PipelineError::Write { tick, error },
+            other => other,
         }
     }
 }
@@ -246,10 +266,17 @@ pub struct ParentWatch {
     parent: u32,
 }
 
+/// The parent this process had when it first asked ([`ParentWatch::new`]; a process main
+/// asks as it starts, [`crate::cli::init_process`]).
+static FIRST_PARENT: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+
 impl ParentWatch {
-    /// Remembers the current parent.
+    /// Remembers the parent the process started with: the first call's, for every later one.
+    /// A loop's own watch (made when the loop starts) must not take the parent of that moment:
+    /// a serving process can start a loop whose plan auvctl wrote just before it was killed,
+    /// and would then watch its new parent (init), never noticing it was orphaned.
     pub fn new() -> Self {
-        Self { parent: std::os::unix::process::parent_id() }
+        Self { parent: *FIRST_PARENT.get_or_init(std::os::unix::process::parent_id) }
     }
 
     /// True if the parent has exited.

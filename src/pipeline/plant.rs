@@ -16,12 +16,12 @@ use crate::record::file_error;
 use crate::record::latency::LatencyRecorder;
 use crate::record::plant_report::{PlantOutcome, PlantReport, SwapRecord};
 use crate::record::run_log::{CommandLog, FORMAT_VERSION, LogHeader, MAGIC, RunLogWriter, TickLog};
+use crate::record::whole::WholeRecords;
 use crate::record::{TimingRow, TimingWriter, TrajectoryRow, TrajectoryWriter};
 use crate::sim::VehicleSimulator;
 use iceoryx2::prelude::ipc;
 use iceoryx2::waitset::WaitSet;
 use std::fs::{self, File};
-use std::io::BufWriter;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -233,9 +233,10 @@ enum Stop {
 /// The files the plant writes, with errors that name them.
 struct Files {
     dir: PathBuf,
-    trajectory: TrajectoryWriter<BufWriter<File>>,
-    timing: TimingWriter<BufWriter<File>>,
-    log: RunLogWriter<BufWriter<File>>,
+    // Whole records: a failed write (a full disk) leaves no half row for a reader.
+    trajectory: TrajectoryWriter<WholeRecords>,
+    timing: TimingWriter<WholeRecords>,
+    log: RunLogWriter<WholeRecords>,
     loop_latency: LatencyRecorder,
 }
 
@@ -245,7 +246,7 @@ impl Files {
         fs::create_dir_all(dir.join("latency")).map_err(file_error(dir.join("latency")))?;
         let open = |name: &str| {
             let path = dir.join(name);
-            File::create(&path).map(BufWriter::new).map_err(file_error(path))
+            File::create(&path).and_then(WholeRecords::new).map_err(file_error(path))
         };
         let header = LogHeader {
             magic: MAGIC,
@@ -606,7 +607,7 @@ impl PlantLoop<'_> {
             Err(_) => report.rejected += 1,
         })?;
         if let Some(e) = timing_failed {
-            return Err(Files::error(&files.dir, "timing.csv")(e));
+            return Err(Files::error(&files.dir, "timing.csv")(e).at_tick(k));
         }
         report.late += late_active;
         Ok(())
@@ -704,7 +705,7 @@ impl PlantLoop<'_> {
             })
             .collect();
         let log = TickLog::from_row(&row, d.missed, d.lost, d.latency, commands, (d.published_ns, d.applied_ns));
-        self.files.write_tick(&row, &log)?;
+        self.files.write_tick(&row, &log).map_err(|e| e.at_tick(k))?;
         self.report.ticks = k + 1;
         self.files.roll_latency(crate::signals::take_dump_request())?;
         let latency = self.files.loop_latency.total();

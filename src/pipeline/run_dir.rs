@@ -54,6 +54,12 @@ pub(crate) fn prepare_directory(out: &Path, force: bool) -> Result<DirLock, Pipe
     Ok(lock)
 }
 
+/// Where a process of the loop keeps its reserve ([`crate::record::reserve`]): beside its log
+/// `logs/<log_name>`.
+pub(crate) fn reserve_path(run_dir: &Path, log_name: &str) -> PathBuf {
+    run_dir.join("logs").join(format!(".{log_name}.reserve"))
+}
+
 /// A domain directory younger than this is never cleaned: its first node may be starting.
 pub const STALE_AFTER: Duration = Duration::from_secs(2);
 

@@ -56,6 +56,7 @@ pub fn serve<P>(
         }
         let plan = RunPlan::read(Path::new(line.trim_end_matches('\n')))?;
         log_into(&plan.run_dir.join("logs").join(log_name))?;
+        crate::record::reserve::hold(&super::run_dir::reserve_path(&plan.run_dir, log_name));
         if let Some(by) = crate::signals::termination() {
             // Stopped between two loops: this one was never started.
             tracing::info!("exiting before loop {}: {by}", served + 1);

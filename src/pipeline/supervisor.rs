@@ -676,6 +676,10 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
         link.check_plan_fits(plan)?;
     }
     let _lock = prepare_directory(&plan.run_dir, options.force)?;
+    // Room for the events that say how the run ended, should the disk fill meanwhile; given
+    // back however the run ends.
+    crate::record::reserve::hold(&super::run_dir::reserve_path(&plan.run_dir, "auvctl"));
+    let _reserve = ReleaseOnDrop;
     write_run_files(plan, options)?;
     super::run_dir::clean_stale_domains();
     // Removes the domain's files however the run ends (declared before the ports: dropped after).
@@ -690,6 +694,15 @@ pub fn run(plan: &RunPlan, options: &SupervisorOptions) -> Result<RunSummary, Pi
     drop(ports);
     drop(domain_files);
     finish_run(plan, looped, &procs)
+}
+
+/// Gives this process's reserve back when dropped ([`crate::record::reserve`]).
+struct ReleaseOnDrop;
+
+impl Drop for ReleaseOnDrop {
+    fn drop(&mut self) {
+        crate::record::reserve::release();
+    }
 }
 
 /// A loop driven to its end ([`drive`]): how it ended, what the supervisor saw, the plant's
@@ -749,8 +762,20 @@ pub(super) fn drive(
 /// Concludes a loop from its files: its error, or its summary (written to `summary.json`).
 pub(super) fn finish_run(plan: &RunPlan, looped: Looped, procs: &Processes) -> Result<RunSummary, PipelineError> {
     write_missing_distributions(&plan.run_dir);
-    let report = conclude(plan, looped.ended, &looped.supervision, procs, looped.plant_exit)?;
-    let summary = summarize_run(plan, &report, looped.timing)?;
+    let Looped { ended, mut supervision, plant_exit, timing } = looped;
+    let concluded = conclude(plan, ended, &supervision, procs, plant_exit);
+    // How the loop ended, as the last event (on a full disk the reserve makes room for it);
+    // a failure to record it does not hide the loop's own outcome.
+    let detail = match &concluded {
+        Ok(_) => "finished".to_owned(),
+        Err(e) => crate::exit::error_chain(e),
+    };
+    let exit = concluded.as_ref().err().map_or(crate::exit::Exit::Finished, PipelineError::exit);
+    let noted =
+        supervision.events.write(supervision.plant_tick, "loop_ended", u32::from(exit.code()), "auvctl", &detail);
+    let report = concluded?;
+    noted?;
+    let summary = summarize_run(plan, &report, timing)?;
     let path = plan.run_dir.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
     fs::write(&path, json + "\n").map_err(file_error(path))?;

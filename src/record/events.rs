@@ -7,7 +7,7 @@ use super::{FormatError, RecordError};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::path::Path;
 
 /// One event.
@@ -32,13 +32,14 @@ pub struct Event {
 /// Appends events to a file, flushing each.
 #[derive(Debug)]
 pub struct EventWriter {
-    out: BufWriter<File>,
+    /// Whole lines: a failed write (a full disk) leaves no half event behind.
+    out: super::whole::WholeRecords,
 }
 
 impl EventWriter {
     /// Creates (truncates) `path`.
     pub fn create(path: &Path) -> io::Result<Self> {
-        Ok(Self { out: BufWriter::new(File::create(path)?) })
+        Ok(Self { out: super::whole::WholeRecords::new(File::create(path)?)? })
     }
 
     /// Appends one event stamped now.
@@ -47,8 +48,16 @@ impl EventWriter {
         let record =
             Event { time_ns, tick, event: event.to_owned(), id, scheme: scheme.to_owned(), detail: detail.to_owned() };
         let line = serde_json::to_string(&record).map_err(io::Error::other)?;
-        writeln!(self.out, "{line}")?;
-        self.out.flush()
+        let written = writeln!(self.out, "{line}").and_then(|()| self.out.flush());
+        match written {
+            // The disk is full: the process's reserve makes room for this event (the exit
+            // it is likely to record), once.
+            Err(e) if matches!(e.raw_os_error(), Some(28 | 122)) && super::reserve::release() => {
+                writeln!(self.out, "{line}")?;
+                self.out.flush()
+            }
+            other => other,
+        }
     }
 }
 

@@ -9,10 +9,12 @@ pub mod latency;
 pub mod lock;
 pub mod plant_report;
 pub mod qp_dump;
+pub mod reserve;
 pub mod run_log;
 pub mod summary;
 pub mod timing;
 pub mod trajectory;
+pub mod whole;
 
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
@@ -21,9 +23,10 @@ pub use trajectory::{
     read_trajectory_file,
 };
 
-/// A file that could not be read, written or created, and why.
+/// A file that could not be read, written or created, and why; a full disk says so first
+/// (`disk full writing DIR/trajectory.csv: No space left on device (os error 28)`).
 #[derive(Debug, thiserror::Error)]
-#[error("{}: {source}", path.display())]
+#[error("{}{}: {source}", if source.raw_os_error() == Some(28) { "disk full writing " } else { "" }, path.display())]
 pub struct FileError {
     /// The file (or directory).
     pub path: std::path::PathBuf,
