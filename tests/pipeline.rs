@@ -966,10 +966,10 @@ fn hdr_files_are_what_the_java_histogram_log_processor_reads() {
     }
 }
 
-/// What a refusal may take: it happens before anything is spawned or written (milliseconds);
-/// the limit is generous because the machine is shared, and "nothing written" is what shows
-/// that nothing started.
-const REFUSAL_WALL: Duration = Duration::from_secs(5);
+/// How long a refusal may take before it counts as a hang: not a speed (a refusal takes
+/// milliseconds and happens before anything is spawned or written; "nothing written" is what
+/// shows that nothing started), a bound far above any load of the machine.
+const REFUSAL_WALL: Duration = Duration::from_secs(30);
 
 /// `auvctl args` (with `env`) exits 2 at once with one line containing `words`, and `out`
 /// does not exist.

@@ -81,10 +81,13 @@ impl RunFiles {
             Pace::Realtime(period) => self.ticks as f64 * period,
         };
         let intervals = seconds.ceil().min(u64::MAX as f64) as u64;
+        // A pipeline run's processes (plant, estimator, controllers, auvctl) each hold a
+        // reserve in logs/ while they run ([`super::reserve`]).
+        let reserves = if self.pace == Pace::InProcess { 0 } else { (3 + c) * super::reserve::RESERVE_BYTES as u64 };
         self.ticks
             .saturating_mul(self.bytes_per_tick())
             .saturating_add(intervals.saturating_mul(latency_files * HLOG_INTERVAL))
-            .saturating_add(FIXED + FIXED_PER_CONTROLLER * c)
+            .saturating_add(FIXED + FIXED_PER_CONTROLLER * c + reserves)
     }
 }
 
