@@ -17,12 +17,12 @@ pub const RESERVE_BYTES: usize = 64 << 10;
 
 static HELD: Mutex<Option<PathBuf>> = Mutex::new(None);
 
-/// Writes the reserve at `path` (real bytes, so that the file system allocates them) and holds
-/// it for this process, replacing (and removing) one held before. A reserve that cannot be
-/// written is not an error of the run: the run goes on without one.
+/// Writes the reserve at `path` (real bytes: the file system accounts for them as they are
+/// written, delayed allocation included, so no fsync — which costs milliseconds a loop on a
+/// loaded disk) and holds it for this process, replacing (and removing) one held before. A
+/// reserve that cannot be written is not an error of the run: the run goes on without one.
 pub fn hold(path: &Path) {
-    let written =
-        std::fs::File::create(path).and_then(|mut f| f.write_all(&[0u8; RESERVE_BYTES]).and_then(|()| f.sync_data()));
+    let written = std::fs::File::create(path).and_then(|mut f| f.write_all(&[0u8; RESERVE_BYTES]));
     let mut held = HELD.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     if let Some(old) = held.take() {
         let _ = std::fs::remove_file(old);
