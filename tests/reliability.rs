@@ -485,7 +485,7 @@ fn one_directory_holds_one_run_at_a_time() {
         "--seed",
         "4",
         "--set",
-        "scenario.ticks=300",
+        "scenario.ticks=60",
         "--out",
         reference.to_str().unwrap(),
     ]);
@@ -494,7 +494,7 @@ fn one_directory_holds_one_run_at_a_time() {
     for attempt in 0..20 {
         let dir = tmp.path().join(format!("race-{attempt}"));
         let args =
-            ["run", "--scheme", "lmpc", "--seed", "4", "--set", "scenario.ticks=300", "--out", dir.to_str().unwrap()];
+            ["run", "--scheme", "lmpc", "--seed", "4", "--set", "scenario.ticks=60", "--out", dir.to_str().unwrap()];
         let mut first = spawn_auvctl(&args);
         let mut second = spawn_auvctl(&args);
         let codes =
@@ -515,15 +515,18 @@ fn one_directory_holds_one_run_at_a_time() {
         );
     }
 
-    // --force into a live run's directory is refused too, and the live run is untouched.
-    let reference = tmp.path().join("long-reference");
-    let ticks = "scenario.ticks=20000";
+    // --force into a live run's directory is refused too, and the live run is untouched. The
+    // run is held live (not made long: a long lockstep run's length depends on the machine's
+    // load) by waiting for an outside reader, which this test attaches once it is done.
+    let reference = tmp.path().join("held-reference");
+    let ticks = "scenario.ticks=50";
     assert!(
         run_auvctl(&["sim", "--scheme", "lmpc", "--set", ticks, "--out", reference.to_str().unwrap()]).status.success()
     );
     let live = tmp.path().join("live");
-    let mut running = spawn_auvctl(&["run", "--scheme", "lmpc", "--set", ticks, "--out", live.to_str().unwrap()]);
-    wait_for_lines(&live.join("trajectory.csv"), 10, Duration::from_secs(30));
+    let held = ["run", "--scheme", "lmpc", "--set", ticks, "--wait-for-readers", "1", "--out", live.to_str().unwrap()];
+    let mut running = spawn_auvctl(&held);
+    let domain = processes::wait_for_domain(&live, &running, Duration::from_secs(30));
     for args in [
         vec!["run", "--scheme", "rnn", "--force", "--out", live.to_str().unwrap()],
         vec!["sim", "--scheme", "rnn", "--force", "--out", live.to_str().unwrap()],
@@ -536,7 +539,11 @@ fn one_directory_holds_one_run_at_a_time() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
         assert!(stderr.contains(&format!("pid {}", running.pid())), "{args:?} names the holder: {stderr}");
     }
+    // The reader the run waits for: on both topics, kept until the run is over.
+    let reader = auvmpc::ipc::Services::open(&domain, "test-reader").unwrap();
+    let inboxes = (reader.plant_state().unwrap().inbox().unwrap(), reader.estimate().unwrap().inbox().unwrap());
     assert_eq!(running.wait_timeout(Duration::from_secs(60)).code(), Some(0), "{}", running.stderr());
+    drop((inboxes, reader));
     assert_eq!(fs::read(live.join("trajectory.csv")).unwrap(), fs::read(reference.join("trajectory.csv")).unwrap());
     assert!(!live.join("export").exists() && !live.join("report").exists());
 }
