@@ -1,6 +1,9 @@
 //! `auv-link`: carries a loop's topics between this host's iceoryx2 domain and another host's
 //! over Zenoh (iceoryx2's link; cargo feature `link`).
 #![forbid(unsafe_code)]
+// Input a user gets wrong and I/O end in a named error, never a panic (clippy.toml lets
+// tests unwrap); an `expect` left states an invariant the code itself keeps.
+#![deny(clippy::unwrap_used, clippy::expect_used)]
 
 use auvmpc::cli::{exit_with, init_process};
 use auvmpc::ipc::Domain;

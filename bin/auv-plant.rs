@@ -1,5 +1,8 @@
 //! `auv-plant`: the simulated vehicle and the clock of one closed loop.
 #![forbid(unsafe_code)]
+// Input a user gets wrong and I/O end in a named error, never a panic (clippy.toml lets
+// tests unwrap); an `expect` left states an invariant the code itself keeps.
+#![deny(clippy::unwrap_used, clippy::expect_used)]
 
 use auvmpc::cli::{PlanArgs, process_main};
 use clap::Parser;

@@ -1,5 +1,8 @@
 //! `auvctl`: run and inspect auvmpc closed loops.
 #![forbid(unsafe_code)]
+// Input a user gets wrong and I/O end in a named error, never a panic (clippy.toml lets
+// tests unwrap); an `expect` left states an invariant the code itself keeps.
+#![deny(clippy::unwrap_used, clippy::expect_used)]
 
 use anyhow::Context;
 use auvmpc::cli::{ClockArgs, ConfigArgs, SchemeArg, SwapAt, UsageError, WaitArg, exit_of, init_logging};
@@ -30,7 +33,12 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             let exit = exit_of(error.as_ref());
-            eprintln!("auvctl: {} (exit {})", auvmpc::exit::error_chain(error.as_ref()), exit.code());
+            // Not eprintln!, which panics when stderr cannot be written (a file on a full disk).
+            let message = auvmpc::exit::error_chain(error.as_ref());
+            let _ = std::io::Write::write_all(
+                &mut std::io::stderr(),
+                format!("auvctl: {message} (exit {})\n", exit.code()).as_bytes(),
+            );
             exit.into()
         }
     }

@@ -326,7 +326,7 @@ fn open_shard(
         }
         fs::create_dir_all(&dir).map_err(file_error(dir.clone()))?;
         let path = dir.join("config.toml");
-        fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(file_error(path))?;
+        fs::write(&path, crate::record::to_toml(config)).map_err(file_error(path))?;
         fresh.write(&dir)?;
         return Ok((dir, fresh));
     }
@@ -384,7 +384,7 @@ fn open_directory(config: &Config, options: &ExperimentOptions) -> Result<PathBu
         let root = options.out.join(&config.experiment.name);
         let dir = new_directory(&root)?;
         let path = dir.join("config.toml");
-        fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(file_error(path))?;
+        fs::write(&path, crate::record::to_toml(config)).map_err(file_error(path))?;
         point_latest(&root, &dir)?;
         return Ok(dir);
     };
@@ -419,6 +419,7 @@ fn unfinished(config: &Config, planned: &[RunSpec], runs_dir: &Path) -> Result<V
     Ok(todo)
 }
 
+#[expect(clippy::expect_used, reason = "the bar's template is a constant that parses")]
 fn progress_bar(shown: bool, name: &str, total: usize, done: usize) -> indicatif::ProgressBar {
     if !shown {
         return indicatif::ProgressBar::hidden();

@@ -18,7 +18,11 @@
 //!     println!("{}", record.row.to_csv());
 //! }
 //! ```
-#![deny(unsafe_code)] // only ipc::samples allows it, for iceoryx2's ZeroCopySend derive
+#![deny(unsafe_code)]
+// only ipc::samples allows it, for iceoryx2's ZeroCopySend derive
+// Input a user gets wrong and I/O end in a named error, never a panic (clippy.toml lets
+// tests unwrap); an `expect` left states an invariant the code itself keeps, with its reason.
+#![deny(clippy::unwrap_used, clippy::expect_used)]
 
 pub mod cli;
 pub mod clock;

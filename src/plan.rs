@@ -459,7 +459,7 @@ impl RunPlan {
             "# auvmpc run plan (format version {PLAN_VERSION}): every process of this loop reads it.\n\
              # Durations in nanoseconds; `config` is the resolved configuration.\n"
         );
-        header + &toml::to_string(self).expect("a run plan serializes")
+        header + &crate::record::to_toml(self)
     }
 
     /// Writes the plan to `path`.

@@ -39,6 +39,7 @@ pub struct VehicleSimulator {
 impl VehicleSimulator {
     /// The vehicle at x(0) with the run's disturbance stream.
     pub fn new(config: &Config, seed: u64) -> Self {
+        #[expect(clippy::expect_used, reason = "a validated configuration's plant.mass is positive definite")]
         let plant = Plant::new(config.plant_parameters()).expect("validated: plant.mass is positive definite");
         let disturbance = Disturbance::new(
             config.disturbance_parameters(),
@@ -294,6 +295,7 @@ impl ClosedLoop {
                 chosen = Some((output, compute_ns));
             }
         }
+        #[expect(clippy::expect_used, reason = "the loop steps its active controller every tick")]
         let (output, compute_ns) = chosen.expect("the active controller runs");
         let row = self.vehicle.advance(&output.command).row(
             estimate,
@@ -402,7 +404,7 @@ pub fn run_to_directory(
     check_budget(config, options, out)?;
     let _lock = crate::record::lock::DirLock::claim(out, options.force)?;
     let config_path = out.join("config.toml");
-    let resolved = toml::to_string(config).expect("the configuration serializes to TOML");
+    let resolved = crate::record::to_toml(config);
     fs::write(&config_path, resolved).map_err(file_error(&config_path))?;
 
     let create = |name: &str| {
@@ -452,7 +454,7 @@ pub fn run_to_directory(
     }
     let summary = run_summary(config, scheme, seed, &rows, closed_loop.vehicle().state(), (&compute, &solve));
     let summary_path = out.join("summary.json");
-    let json = serde_json::to_string_pretty(&summary).expect("the summary serializes to JSON");
+    let json = crate::record::to_json_pretty(&summary);
     fs::write(&summary_path, json + "\n").map_err(file_error(&summary_path))?;
     Ok(summary)
 }

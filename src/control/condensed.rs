@@ -536,6 +536,7 @@ impl CondensedProblem {
     fn weigh_scaled(&mut self) {
         let s = self.settings;
         let (n, nu) = (s.horizon.prediction, s.horizon.control);
+        #[expect(clippy::expect_used, reason = "called only on the pre-stabilized path, which has the feedback")]
         let f = self.feedback.as_mut().expect("pre-stabilized");
         let (states, moves) = (6 * n, 3 * nu);
         let (sq, sr) = (s.state_weight.map(f64::sqrt), s.input_rate_weight.map(f64::sqrt));

@@ -293,7 +293,7 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<(Config, ExperimentRuns),
 fn write_runs(dir: &Path, config: &Config, given: &[Given], planned: &[RunSpec]) -> Result<ExperimentRuns, MergeError> {
     let lock = DirLock::acquire(dir)?;
     let path = dir.join("config.toml");
-    fs::write(&path, toml::to_string(config).expect("the configuration serializes")).map_err(file_error(&path))?;
+    fs::write(&path, crate::record::to_toml(config)).map_err(file_error(&path))?;
     let mut source: BTreeMap<&str, (&Path, Option<&str>)> = BTreeMap::new();
     let hosts: Vec<BTreeMap<&str, &str>> = given.iter().map(|g| g.manifest.hosts()).collect();
     for (g, hosts) in given.iter().zip(&hosts) {

@@ -287,7 +287,7 @@ impl ShardManifest {
     pub fn write(&self, dir: &Path) -> Result<(), crate::record::FileError> {
         let path = dir.join(SHARD_FILE);
         let tmp = dir.join(format!(".{SHARD_FILE}.tmp"));
-        let json = serde_json::to_string_pretty(self).expect("a shard manifest serializes") + "\n";
+        let json = crate::record::to_json_pretty(self) + "\n";
         std::fs::write(&tmp, json).map_err(crate::record::file_error(tmp.clone()))?;
         std::fs::rename(&tmp, &path).map_err(crate::record::file_error(path))
     }

@@ -39,6 +39,7 @@ pub struct ControllerView {
 }
 
 impl ControllerView {
+    #[expect(clippy::expect_used, reason = "constant bounds that HdrHistogram accepts")]
     fn new() -> Self {
         Self {
             kind: None,

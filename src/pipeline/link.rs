@@ -60,7 +60,7 @@ pub fn zenoh_config(start: &LinkStart) -> Result<zenoh::Config, PipelineError> {
             .map_err(|e| usage(format!("{}: not a Zenoh configuration: {e}", file.display())))?,
         None => zenoh::Config::default(),
     };
-    let endpoints = serde_json::to_string(&[start.endpoint.as_str()]).expect("a string serializes");
+    let endpoints = crate::record::to_json(&[start.endpoint.as_str()]);
     let (ours, other) = match start.side {
         LinkSide::Listen => ("listen/endpoints", "connect/endpoints"),
         LinkSide::Connect => ("connect/endpoints", "listen/endpoints"),

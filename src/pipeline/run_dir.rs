@@ -173,7 +173,7 @@ pub(crate) const ESTIMATE_DIVERGED_FILE: &str = "estimate_diverged.json";
 /// Records the estimator's divergence in `out` (best effort: its log says it too).
 pub(crate) fn write_estimate_diverged(out: &Path, diverged: &crate::estimate::EstimateDiverged) {
     let path = out.join(ESTIMATE_DIVERGED_FILE);
-    let json = serde_json::to_string(diverged).expect("a divergence serializes");
+    let json = crate::record::to_json(diverged);
     if let Err(e) = fs::write(&path, json + "\n") {
         tracing::warn!("cannot write {}: {e}", path.display());
     }

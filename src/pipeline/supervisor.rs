@@ -777,7 +777,7 @@ pub(super) fn finish_run(plan: &RunPlan, looped: Looped, procs: &Processes) -> R
     noted?;
     let summary = summarize_run(plan, &report, timing)?;
     let path = plan.run_dir.join("summary.json");
-    let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
+    let json = crate::record::to_json_pretty(&summary);
     fs::write(&path, json + "\n").map_err(file_error(path))?;
     Ok(summary)
 }
@@ -802,8 +802,7 @@ fn write_missing_distributions(run_dir: &Path) {
 pub(super) fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Result<(), PipelineError> {
     let out = &plan.run_dir;
     let config_path = out.join("config.toml");
-    fs::write(&config_path, toml::to_string(&plan.config).expect("the configuration serializes"))
-        .map_err(file_error(config_path))?;
+    fs::write(&config_path, crate::record::to_toml(&plan.config)).map_err(file_error(config_path))?;
     plan.write(&out.join(PLAN_FILE))?;
     let iox_path = out.join("config/iceoryx2.toml");
     fs::write(&iox_path, plan.domain.iceoryx_toml()).map_err(file_error(iox_path))?;
@@ -905,7 +904,7 @@ pub fn record_divergence(plan: &RunPlan, error: &PipelineError) -> Result<RunSum
     let mut summary = run_summary(&plan.config, plan.scheme, plan.seed, &rows, &last, (&compute, &solve));
     summary.diverged = Some(crate::exit::error_chain(error));
     let path = out.join("summary.json");
-    let json = serde_json::to_string_pretty(&summary).expect("the summary serializes");
+    let json = crate::record::to_json_pretty(&summary);
     fs::write(&path, json + "\n").map_err(file_error(path))?;
     Ok(summary)
 }

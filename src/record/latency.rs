@@ -79,6 +79,7 @@ pub const MAX_LATENCY_NS: u64 = 10_000_000_000;
 const MAX_VALUE_DIVISOR: f64 = 1000.0;
 
 /// An empty latency histogram (ns, 1 ns … 10 s, 3 significant digits).
+#[expect(clippy::expect_used, reason = "constant bounds that HdrHistogram accepts")]
 pub fn new_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, MAX_LATENCY_NS, SIGNIFICANT_DIGITS).expect("valid histogram bounds")
 }

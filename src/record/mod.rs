@@ -35,6 +35,25 @@ pub struct FileError {
     pub source: std::io::Error,
 }
 
+/// `value` as TOML, for the files auvmpc writes of its own types: they always serialize (no
+/// map with keys TOML cannot hold, no value out of its range), so a failure is a bug.
+#[expect(clippy::expect_used, reason = "auvmpc's own file types always serialize; a failure is a bug")]
+pub fn to_toml<T: serde::Serialize + ?Sized>(value: &T) -> String {
+    toml::to_string(value).expect("auvmpc's types serialize to TOML")
+}
+
+/// `value` as one line of JSON (see [`to_toml`]).
+#[expect(clippy::expect_used, reason = "auvmpc's own file types always serialize; a failure is a bug")]
+pub fn to_json<T: serde::Serialize + ?Sized>(value: &T) -> String {
+    serde_json::to_string(value).expect("auvmpc's types serialize to JSON")
+}
+
+/// `value` as indented JSON (see [`to_toml`]).
+#[expect(clippy::expect_used, reason = "auvmpc's own file types always serialize; a failure is a bug")]
+pub fn to_json_pretty<T: serde::Serialize + ?Sized>(value: &T) -> String {
+    serde_json::to_string_pretty(value).expect("auvmpc's types serialize to JSON")
+}
+
 /// Wraps an I/O error with the file it happened to, for `map_err`: `.map_err(file_error(&path))?`.
 pub fn file_error(path: impl Into<std::path::PathBuf>) -> impl FnOnce(std::io::Error) -> FileError {
     let path = path.into();

@@ -219,6 +219,7 @@ impl Controller for MpcRnn {
             }
             QpSolver::ActiveSet => {
                 let solved = self.solve_exactly();
+                #[expect(clippy::expect_used, reason = "solve_exactly sets the report it returns from")]
                 let report = self.last_exact.expect("just solved");
                 (report.status, report.iterations, solved.then_some(Fallback::None))
             }
