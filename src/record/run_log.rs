@@ -172,8 +172,11 @@ impl<W: Write> RunLogWriter<W> {
     }
 }
 
+/// Encodes first, then writes: an I/O error (a full disk) stays the I/O error it is — written
+/// through postcard's writer it became "the serialize buffer is full".
 fn write_record(out: &mut impl Write, record: &LogRecord) -> io::Result<()> {
-    postcard::to_io(record, &mut *out).map_err(|e| io::Error::other(format!("postcard: {e}")))?;
+    let bytes = postcard::to_stdvec(record).map_err(|e| io::Error::other(format!("postcard: {e}")))?;
+    out.write_all(&bytes)?;
     out.flush()
 }
 
@@ -220,4 +223,24 @@ pub fn read_run_log(bytes: &[u8]) -> Result<RunLog, FormatError> {
         }
     }
     Ok(RunLog { header, ticks, truncated_bytes: rest.len() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A full device (`/dev/full`): the writer's error is the device's ENOSPC, not postcard's.
+    #[test]
+    fn a_full_disk_is_an_io_error_of_its_own() {
+        let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") else { return };
+        let header = LogHeader {
+            magic: MAGIC,
+            format_version: FORMAT_VERSION,
+            seed: 1,
+            clock: "lockstep".into(),
+            config_toml: String::new(),
+        };
+        let error = RunLogWriter::new(full, &header).unwrap_err();
+        assert_eq!(error.raw_os_error(), Some(28), "{error}");
+    }
 }
