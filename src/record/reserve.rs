@@ -12,8 +12,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-/// The room kept: 64 KiB, hundreds of log lines and events.
-pub const RESERVE_BYTES: usize = 64 << 10;
+/// The room kept: 16 KiB, about eighty log lines or events — what a process says as it stops
+/// (each process writes one a loop, so more would cost an experiment's thousands of loops).
+pub const RESERVE_BYTES: usize = 16 << 10;
 
 static HELD: Mutex<Option<PathBuf>> = Mutex::new(None);
 
