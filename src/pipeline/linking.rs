@@ -197,10 +197,12 @@ pub fn join(request: &JoinRequest) -> Result<JoinReport, PipelineError> {
     let before = Untouched::of(out);
     let lock = prepare_directory(out, request.force)?;
     let joined = join_claimed(request, domain);
+    // Refused by what only the loop could tell (its plan), before the plan was taken (then
+    // plan.toml would be written): leave the directory as it was.
     if let Err(e) = &joined
         && e.exit() == crate::exit::Exit::Usage
+        && !out.join(PLAN_FILE).exists()
     {
-        // Refused by what only the loop could tell (its plan): leave the directory as it was.
         drop(lock);
         before.restore(out);
     }
