@@ -21,7 +21,7 @@ import time
 import tomllib
 from pathlib import Path
 
-LAYOUT_VERSION = 4
+LAYOUT_VERSION = 5
 FINISHED = 1  # PlantState.flags bit 0
 PLANT_STATE = "auv/plant/state"
 ESTIMATE = "auv/estimate"
@@ -140,7 +140,13 @@ class Supervisor(ctypes.Structure):
         ("ticks", ctypes.c_uint64),  # 16
         ("effective_tick", ctypes.c_uint64),  # 24
         ("reason", ctypes.c_uint32),  # 32
-        ("padding", ctypes.c_uint32),  # 36
+        ("registry", ctypes.c_uint32),  # 36, 1: the fields below say whose samples count
+        ("plant_pid", ctypes.c_uint32),  # 40
+        ("estimator_pid", ctypes.c_uint32),  # 44
+        ("link_pid", ctypes.c_uint32),  # 48
+        ("controllers", ctypes.c_uint32),  # 52
+        ("controller_ids", ctypes.c_uint32 * 12),  # 56
+        ("controller_pids", ctypes.c_uint32 * 12),  # 104
     ]
 
     STOP = 2
@@ -185,8 +191,9 @@ def _check_align(cls, size: int, align: int) -> None:
 _check_align(CommandHeader, 8, 4)
 _check_layout(Command, 88, dict(layout_version=0, status=4, tick=8, tau=16, delta=40, compute_ns=64,
                                 solve_ns=72, iterations=80, scheme=84))
-_check_layout(Supervisor, 40, dict(layout_version=0, mode=4, active_id=8, generation=12, ticks=16,
-                                   effective_tick=24, reason=32, padding=36))
+_check_layout(Supervisor, 152, dict(layout_version=0, mode=4, active_id=8, generation=12, ticks=16,
+                                    effective_tick=24, reason=32, registry=36, plant_pid=40, estimator_pid=44,
+                                    link_pid=48, controllers=52, controller_ids=56, controller_pids=104))
 _check_layout(NodeStatus, 96, dict(layout_version=0, role=4, id=8, phase=12, tick=16, pid=24, scheme=28,
                                    misses=32, rejected=40, p99_ns=48, linked=56, padding=60, host=64))
 

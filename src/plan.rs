@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// Version of the [`RunPlan`] format; bumped on any change.
-pub const PLAN_VERSION: u32 = 1;
+pub const PLAN_VERSION: u32 = 2;
 /// The plan's file name in a run directory.
 pub const PLAN_FILE: &str = "plan.toml";
 
@@ -265,6 +265,11 @@ pub struct RunPlan {
     pub clock: Clock,
     /// The run's iceoryx2 domain.
     pub domain: Domain,
+    /// The pid (as iceoryx2 stamps it, [`crate::ipc::senders`]) whose `auv/supervisor`
+    /// samples the loop's processes obey: the process that made the plan (auvctl, the
+    /// supervisor), or on the host of a controller joined over a link, that host's link
+    /// (which relays the loop's orders there). Every other sender's orders are dropped.
+    pub orders_from: u32,
     /// The controllers started with the loop; the first is the active one.
     pub controllers: Vec<ControllerPlan>,
     /// Swaps planned ahead, in increasing tick order.
@@ -371,6 +376,7 @@ impl RunPlan {
             wait_for_readers: request.wait_for_readers,
             clock: request.clock,
             domain: Domain::unique(),
+            orders_from: crate::ipc::senders::own_pid(),
             controllers,
             swaps,
             config: config.resolved_for(request.scheme),
@@ -383,6 +389,9 @@ impl RunPlan {
     /// ticks the run reaches, in order.
     fn check(&self) -> Result<(), PlanError> {
         let usage = |m: String| Err(PlanError::Usage(m));
+        if self.orders_from == 0 {
+            return usage("orders_from = 0: the plan names no process whose orders the loop obeys".into());
+        }
         self.clock.check().map_err(|m| PlanError::Usage(format!("the clock: {m}")))?;
         if let Some(refusal) = crate::ipc::services::outside_readers_refusal(self.wait_for_readers, false) {
             return usage(refusal);
@@ -728,7 +737,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(PLAN_FILE);
         for (from, to, words) in [
-            ("version = 1", "version = 2", "its `version` is 2"),
+            (&*format!("version = {PLAN_VERSION}"), "version = 99", "its `version` is 99"),
             ("seed = 7", "seed = 7\nseeed = 8", "unknown field `seeed`"),
             ("kind = \"lmpc\"", "kind = \"pid\"", "unknown controller `pid`"),
             ("max_misses = 5", "max_misses = 5\njitter_ns = 3", "unknown field `jitter_ns`"),

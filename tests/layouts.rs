@@ -90,7 +90,13 @@ fn readme_tables_match_the_compiled_layouts() {
             ticks: "u64",
             effective_tick: "u64",
             reason: "u32",
-            padding: "u32"
+            registry: "u32",
+            plant_pid: "u32",
+            estimator_pid: "u32",
+            link_pid: "u32",
+            controllers: "u32",
+            controller_ids: "[u32; 12]",
+            controller_pids: "[u32; 12]"
         }),
         layout!(SwitchEvent {
             layout_version: "u32",
@@ -164,6 +170,7 @@ fn readme_tables_match_the_compiled_layouts() {
             "[ControllerEntry; 12]" => 12 * size_of::<ControllerEntry>(),
             "[u8; 240]" => 240,
             "[u8; 32]" => 32,
+            "[u32; 12]" => 48,
             "[u8; 16384]" => 16384,
             other => panic!("unknown type {other}"),
         };

@@ -332,7 +332,7 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
             ticks,
             effective_tick: 0,
             reason: 0,
-            padding: 0,
+            ..auvmpc::ipc::Supervisor::default()
         })
         .unwrap();
     let mut controller = config.controller(Scheme::Rnn);
@@ -379,7 +379,7 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
             ticks,
             effective_tick: 0,
             reason: 0,
-            padding: 0,
+            ..auvmpc::ipc::Supervisor::default()
         })
         .unwrap();
     estimator.wait_timeout(Duration::from_secs(5));
@@ -1341,7 +1341,7 @@ fn a_process_refuses_a_plan_it_cannot_use_with_exit_2() {
     let good = plan.to_toml();
     let path = dir.join(auvmpc::plan::PLAN_FILE);
     for (text, words) in [
-        (good.replacen("version = 1", "version = 99", 1), "its `version` is 99"),
+        (good.replacen(&format!("version = {}", auvmpc::plan::PLAN_VERSION), "version = 99", 1), "its `version` is 99"),
         (good.replacen("seed = 1", "seed = 1\ncolour = \"red\"", 1), "unknown field `colour`"),
         (good.replacen("filter = \"kf\"", "filter = \"ukf\"", 1), "unknown variant `ukf`"),
         (good.replacen("ts = 0.2", "ts = -0.2", 1), "config.scenario.ts"),

@@ -453,7 +453,16 @@ fn an_estimator_whose_estimate_diverges_stops_with_exit_4_instead_of_publishing_
     let services = Services::open(&domain, "fake-plant").unwrap();
     let states = services.plant_state().unwrap().outbox().unwrap();
     let estimates = services.estimate().unwrap().inbox().unwrap();
+    let orders = services.supervisor().unwrap().outbox().unwrap();
     processes::wait_until_ready(&domain, &[NodeStatus::ESTIMATOR], Duration::from_secs(10));
+    // As the supervisor (the plan's `orders_from` is this process): this process is the plant.
+    let order = auvmpc::ipc::Supervisor {
+        layout_version: LAYOUT_VERSION,
+        registry: 1,
+        plant_pid: std::process::id(),
+        ..auvmpc::ipc::Supervisor::default()
+    };
+    orders.send(order).unwrap();
     let huge = 1e300;
     for tick in 0..3 {
         let state = [huge * (tick as f64 + 1.0), -huge, 1.0, huge, huge, 1.0];
@@ -470,7 +479,7 @@ fn an_estimator_whose_estimate_diverges_stops_with_exit_4_instead_of_publishing_
     let mut published = Vec::new();
     estimates.drain(|_, e| published.push(e)).unwrap();
     assert!(published.iter().all(|e| e.estimate.iter().all(|v| v.is_finite())), "no non-finite estimate was published");
-    drop((states, estimates, services));
+    drop((states, estimates, orders, services));
     let _ = domain.remove_files();
 }
 
@@ -577,4 +586,107 @@ fn an_interrupted_sim_exits_130_and_keeps_its_ticks() {
     assert!(sim.stderr().contains("interrupted by SIGINT"), "{}", sim.stderr());
     let text = fs::read_to_string(dir.join("trajectory.csv")).unwrap();
     assert!(text.ends_with('\n'), "whole rows only");
+}
+
+/// A second iceoryx2 process of the same user — this test — opens publishers on a live
+/// loop's services before its first tick and sends what a rogue would: the supervisor's STOP
+/// and a switch to a controller 9 that does not exist, commands as the active controller 1
+/// for every tick, plant states (to the estimator), estimates (to the controller) and a
+/// heartbeat claiming the plant finished. None of it is obeyed: the loop runs its ticks and
+/// its trajectory is byte for byte the in-process loop's; the plant counts every forged order
+/// and command (all sent before tick 0, so all in its buffers: the count is exact) and
+/// names this process's pid, in plant.json, the summary and events.jsonl.
+#[test]
+fn a_second_publisher_on_a_live_loop_is_counted_and_never_obeyed() {
+    use auvmpc::ipc::{Command, CommandHeader, Estimate, LAYOUT_VERSION, NodeStatus, PlantState, Services, Supervisor};
+    let tmp = Leftovers::guard();
+    let (reference, run) = (tmp.path().join("reference"), tmp.path().join("run"));
+    let ticks = 40u64;
+    let set_ticks = format!("scenario.ticks={ticks}");
+    let sim = run_auvctl(&[
+        "sim",
+        "--scheme",
+        "lmpc",
+        "--seed",
+        "5",
+        "--set",
+        &set_ticks,
+        "--out",
+        reference.to_str().unwrap(),
+    ]);
+    assert!(sim.status.success(), "{}", String::from_utf8_lossy(&sim.stderr));
+    // One outside reader (this test) holds tick 0 until the forgeries are in the buffers.
+    let mut auvctl = spawn_auvctl(&[
+        "run",
+        "--scheme",
+        "lmpc",
+        "--seed",
+        "5",
+        "--set",
+        &set_ticks,
+        "--wait-for-readers",
+        "1",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    let domain = processes::wait_for_domain(&run, &auvctl, Duration::from_secs(20));
+    let roles = [NodeStatus::PLANT, NodeStatus::ESTIMATOR, NodeStatus::CONTROLLER];
+    processes::wait_until_ready(&domain, &roles, Duration::from_secs(20));
+    let rogue = Services::open(&domain, "rogue").unwrap();
+    let (orders, commands) =
+        (rogue.supervisor().unwrap().outbox().unwrap(), rogue.command().unwrap().outbox().unwrap());
+    let order =
+        Supervisor { layout_version: LAYOUT_VERSION, active_id: 1, generation: 1000, ticks, ..Supervisor::default() };
+    orders.send(Supervisor { mode: Supervisor::STOP, ..order }).unwrap();
+    orders.send(Supervisor { mode: Supervisor::RUN, active_id: 9, generation: 1001, ..order }).unwrap();
+    for tick in 0..ticks {
+        let forged = Command { layout_version: LAYOUT_VERSION, tick, tau: [123.0, -77.0, 11.0], ..Command::default() };
+        commands.send_with_header(CommandHeader { controller_id: 1, generation: 1 }, forged).unwrap();
+    }
+    let state = PlantState {
+        layout_version: LAYOUT_VERSION,
+        state: [123.0, -77.0, 11.0, 0.0, 0.0, 0.0],
+        ..PlantState::default()
+    };
+    rogue.plant_state().unwrap().outbox().unwrap().send(state).unwrap();
+    let estimate = Estimate {
+        layout_version: LAYOUT_VERSION,
+        estimate: [123.0, -77.0, 11.0, 0.0, 0.0, 0.0],
+        ..Estimate::default()
+    };
+    rogue.estimate().unwrap().outbox().unwrap().send(estimate).unwrap();
+    let finished = NodeStatus {
+        layout_version: LAYOUT_VERSION,
+        role: NodeStatus::PLANT,
+        phase: NodeStatus::FINISHED,
+        pid: std::process::id(),
+        ..NodeStatus::default()
+    };
+    rogue.status().unwrap().outbox().unwrap().send(finished).unwrap();
+    // Now the outside reader: the loop starts.
+    let _states = rogue.plant_state().unwrap().reader().unwrap();
+    let _estimates = rogue.estimate().unwrap().reader().unwrap();
+    let status = auvctl.wait_timeout(Duration::from_secs(60));
+    assert_eq!(status.code(), Some(0), "{}", auvctl.stderr());
+    assert_eq!(
+        fs::read(run.join("trajectory.csv")).unwrap(),
+        fs::read(reference.join("trajectory.csv")).unwrap(),
+        "the loop did what the in-process loop does"
+    );
+    let plant: serde_json::Value = serde_json::from_str(&fs::read_to_string(run.join("plant.json")).unwrap()).unwrap();
+    let me = u64::from(std::process::id());
+    assert_eq!(plant["foreign_samples"], 2 + ticks, "both orders and every command: {plant}");
+    assert_eq!(plant["foreign_senders"], serde_json::json!([me]), "{plant}");
+    assert_eq!(plant["swaps"], serde_json::json!([]), "no switch: {plant}");
+    assert_eq!(plant["outcome"]["kind"], "finished", "{plant}");
+    let s = summary(&run);
+    assert!(s["pipeline"]["foreign_samples"].as_u64().unwrap() >= 2 + ticks, "{s}");
+    let events = fs::read_to_string(run.join("events.jsonl")).unwrap();
+    let named = events.lines().filter(|l| l.contains("\"foreign_sample\"")).any(|l| l.contains(&me.to_string()));
+    assert!(named, "an event names the foreign sender {me}: {events}");
+    // The estimator and the controller dropped theirs, each naming this pid once.
+    for log in ["auv-estimator.log", "auv-controller-1.log"] {
+        let text = fs::read_to_string(run.join("logs").join(log)).unwrap();
+        assert!(text.contains(&format!("from pid {me}")), "{log}: {text}");
+    }
 }

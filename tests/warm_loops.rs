@@ -63,11 +63,13 @@ fn an_experiment_on_kept_processes_writes_what_fresh_processes_write() {
         for file in ["trajectory.csv", "plan.toml", "config.toml"] {
             let (a, b) = (fs::read(w.join(file)).unwrap(), fs::read(f.join(file)).unwrap());
             if file == "plan.toml" {
-                // The run directory and the domain differ (one per job against one per loop);
+                // The run directory and the domain differ (one per job against one per loop),
+                // and the supervisor's pid (`orders_from`, each experiment its own auvctl);
                 // nothing else does.
                 let strip = |t: &[u8]| {
                     let text = String::from_utf8_lossy(t).into_owned();
-                    let other = |l: &&str| ["run_dir =", "name =", "root ="].iter().any(|k| l.starts_with(k));
+                    let keys = ["run_dir =", "name =", "root =", "orders_from ="];
+                    let other = |l: &&str| keys.iter().any(|k| l.starts_with(k));
                     text.lines().filter(|l| !other(l)).collect::<Vec<_>>().join("\n")
                 };
                 assert_eq!(strip(&a), strip(&b), "{}", w.display());

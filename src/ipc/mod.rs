@@ -1,9 +1,10 @@
 //! Inter-process communication over iceoryx2: the sample layouts ([`samples`]), the services
-//! with their pinned QoS and ports ([`services`]), the per-run domain ([`domain`]) and the
-//! rules for waiting on a WaitSet ([`waiting`]).
+//! with their pinned QoS and ports ([`services`]), the per-run domain ([`domain`]), who sent a sample
+//! ([`senders`]) and the rules for waiting on a WaitSet ([`waiting`]).
 
 pub mod domain;
 pub mod samples;
+pub mod senders;
 pub mod services;
 pub mod waiting;
 

@@ -14,7 +14,7 @@ use crate::model::{InputVector, StateVector};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of every layout in this module; bumped on any change.
-pub const LAYOUT_VERSION: u32 = 4;
+pub const LAYOUT_VERSION: u32 = 5;
 
 /// `auv/plant/state`: the true state at the start of tick k.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -124,8 +124,23 @@ pub struct Supervisor {
     pub effective_tick: u64,
     /// Why `active_id` changed: [`SwitchEvent::MANUAL`] or [`SwitchEvent::FAILOVER`].
     pub reason: u32,
-    /// Explicit padding; always 0.
-    pub padding: u32,
+    /// 1: the fields below register who the loop's processes are, and samples from any other
+    /// sender are dropped ([`super::senders`]); 0: no registry (a loop driven by hand, as some
+    /// tests do), every sender's samples are taken. The supervisor always registers.
+    pub registry: u32,
+    /// The pid (as iceoryx2 stamps it, [`super::senders`]) of the plant, 0 if none.
+    pub plant_pid: u32,
+    /// The estimator's.
+    pub estimator_pid: u32,
+    /// The loop's link (`--link-listen`), which publishes far controllers' commands and heartbeats.
+    pub link_pid: u32,
+    /// How many of `controller_ids` / `controller_pids` are registered.
+    pub controllers: u32,
+    /// Registered controller ids.
+    pub controller_ids: [u32; MAX_CONTROLLERS],
+    /// The pid whose commands count as each registered controller's (for a controller joined
+    /// over the link, the link's).
+    pub controller_pids: [u32; MAX_CONTROLLERS],
 }
 
 impl Supervisor {
@@ -135,6 +150,40 @@ impl Supervisor {
     pub const RUN: u32 = 1;
     /// Finish the current tick and exit.
     pub const STOP: u32 = 2;
+
+    /// Whether a sample from `from` (its sender's pid) is the plant's.
+    pub fn is_plant(&self, from: u32) -> bool {
+        self.registry == 0 || from == self.plant_pid
+    }
+
+    /// Whether a sample from `from` is the estimator's.
+    pub fn is_estimator(&self, from: u32) -> bool {
+        self.registry == 0 || from == self.estimator_pid
+    }
+
+    /// Whether a command or heartbeat from `from` is controller `id`'s.
+    pub fn is_controller(&self, id: u32, from: u32) -> bool {
+        self.registry == 0 || self.controller_pid(id) == Some(from)
+    }
+
+    /// The pid registered for controller `id`, if it is registered.
+    pub fn controller_pid(&self, id: u32) -> Option<u32> {
+        let n = (self.controllers as usize).min(MAX_CONTROLLERS);
+        self.controller_ids[..n].iter().position(|&i| i == id).map(|at| self.controller_pids[at])
+    }
+
+    /// Registers exactly `controllers` (id, pid), in id order; more than [`MAX_CONTROLLERS`]
+    /// are cut off (a fleet holds no more).
+    pub fn register_controllers(&mut self, controllers: impl IntoIterator<Item = (u32, u32)>) {
+        self.controller_ids = [0; MAX_CONTROLLERS];
+        self.controller_pids = [0; MAX_CONTROLLERS];
+        let mut n = 0;
+        for (id, pid) in controllers.into_iter().take(MAX_CONTROLLERS) {
+            (self.controller_ids[n], self.controller_pids[n]) = (id, pid);
+            n += 1;
+        }
+        self.controllers = n as u32;
+    }
 }
 
 /// `auv/switch` (history 16): the plant tells everyone whose commands it applies from now on.

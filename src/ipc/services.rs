@@ -258,6 +258,17 @@ where
     pub fn take(&self, f: impl FnMut(H, T)) -> Result<(), IpcError> {
         self.reader.take(f)
     }
+
+    /// [`Inbox::drain`] with each sample's sender ([`Reader::take_from`]).
+    pub fn drain_from(&self, f: impl FnMut(u32, H, T)) -> Result<(), IpcError> {
+        super::waiting::Pending::clear_wake_ups(self)?;
+        self.take_from(f)
+    }
+
+    /// [`Inbox::take`] with each sample's sender ([`Reader::take_from`]).
+    pub fn take_from(&self, f: impl FnMut(u32, H, T)) -> Result<(), IpcError> {
+        self.reader.take_from(f)
+    }
 }
 
 impl<T, H> Reader<T, H>
@@ -267,10 +278,16 @@ where
 {
     /// Hands every buffered sample (oldest first) to `f`.
     pub fn take(&self, mut f: impl FnMut(H, T)) -> Result<(), IpcError> {
+        self.take_from(|_, header, sample| f(header, sample))
+    }
+
+    /// Hands every buffered sample (oldest first) to `f` with its sender's pid
+    /// ([`super::senders::sender_pid`]).
+    pub fn take_from(&self, mut f: impl FnMut(u32, H, T)) -> Result<(), IpcError> {
         while let Some(sample) =
             self.subscriber.receive().map_err(|e| IpcError::runtime(format!("receiving on {}", self.name), e))?
         {
-            f(*sample.user_header(), *sample);
+            f(super::senders::sender_pid(sample.header().publisher_id()), *sample.user_header(), *sample);
         }
         Ok(())
     }

@@ -6,6 +6,8 @@ use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::control::fallback::status_code;
 use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, SolveStatus};
+use crate::ipc::senders::Trust;
+use crate::ipc::services::ESTIMATE;
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
 use crate::ipc::{
     Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, Services, Supervisor,
@@ -143,7 +145,12 @@ pub fn run_on(
     let Ports { estimates, command_out, supervisor } = ports;
     // What an earlier loop left (its last estimates and orders): its processes have ended it.
     estimates.drain(|_, _| {})?;
-    supervisor.drain(|_, _| {})?;
+    // Their registry is taken (a standby that starts mid-run has only the latest order, as
+    // history), their STOP is not: it may be an earlier loop's.
+    let mut trust = Trust::new(plan.orders_from);
+    supervisor.drain_from(|from, _, s| {
+        trust.order(from, &s);
+    })?;
     let waitset = new_waitset()?;
     let _estimate_guard = attach(&waitset, estimates.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
@@ -173,12 +180,20 @@ pub fn run_on(
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
-        supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        supervisor.take_from(|from, _, s: Supervisor| {
+            stop |= trust.order(from, &s) && s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP;
+        })?;
         if stop {
             break "the supervisor's STOP".to_owned();
         }
         let (last_tick, report) = (answering.last_tick, &mut answering.report);
-        estimates.take(|_, e: Estimate| {
+        estimates.take_from(|from, _, e: Estimate| {
+            // Over a link, the estimates come from this host's link, as the orders do.
+            let genuine =
+                if start.linked { trust.orders_sender(from, ESTIMATE) } else { trust.estimator(from, ESTIMATE) };
+            if !genuine {
+                return;
+            }
             let received = Stopwatch::start();
             let fresh = last_tick.is_none_or(|t| e.tick > t);
             if !fresh || e.validate(None).is_err() {
@@ -201,6 +216,7 @@ pub fn run_on(
     let report = answering.report;
     tracing::info!(
         spin_fallbacks = waiter.fallbacks(),
+        foreign_samples = trust.foreign.count,
         "exiting after {} commands (last tick {:?}): {reason}",
         report.answered,
         answering.last_tick

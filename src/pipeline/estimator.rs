@@ -4,6 +4,8 @@
 use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::estimate::{EstimateDiverged, check_estimate};
+use crate::ipc::senders::Trust;
+use crate::ipc::services::PLANT_STATE;
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
 use crate::ipc::{Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Services, Supervisor};
 use crate::plan::RunPlan;
@@ -112,7 +114,11 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Esti
     let Ports { states, estimate_out, supervisor } = ports;
     // What an earlier loop left (its last states and orders): its processes have ended it.
     states.drain(|_, _| {})?;
-    supervisor.drain(|_, _| {})?;
+    // Their registry is taken, their STOP is not: it may be an earlier loop's.
+    let mut trust = Trust::new(plan.orders_from);
+    supervisor.drain_from(|from, _, s| {
+        trust.order(from, &s);
+    })?;
     let waitset = new_waitset()?;
     let _state_guard = attach(&waitset, states.listener())?;
     let _supervisor_guard = attach(&waitset, supervisor.listener())?;
@@ -137,10 +143,15 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Esti
         if let Some(why) = interruption(woke, &role.parent) {
             break why;
         }
-        supervisor.take(|_, s: Supervisor| stop |= s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP)?;
+        supervisor.take_from(|from, _, s: Supervisor| {
+            stop |= trust.order(from, &s) && s.layout_version == LAYOUT_VERSION && s.mode == Supervisor::STOP;
+        })?;
         let mut outcome = Ok(Outcome::Continue);
         let mut arrived = None;
-        states.take(|_, s: PlantState| {
+        states.take_from(|from, _, s: PlantState| {
+            if !trust.plant(from, PLANT_STATE) {
+                return;
+            }
             arrived.get_or_insert_with(|| (s.tick, crate::clock::now()));
             if matches!(outcome, Ok(Outcome::Continue)) {
                 outcome = filtering.on_state(&s);
@@ -172,6 +183,7 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Esti
     };
     tracing::info!(
         spin_fallbacks = waiter.fallbacks(),
+        foreign_samples = trust.foreign.count,
         "exiting after tick {}: {reason}",
         filtering.next_tick.saturating_sub(1)
     );

@@ -266,6 +266,16 @@ impl Fleet {
         gone
     }
 
+    /// (id, pid) of every running controller, the pid as iceoryx2 stamps its samples
+    /// ([`crate::ipc::senders`]): its own process's, or for one joined over the link, the
+    /// loop's link (`link`), which publishes its commands and heartbeats here.
+    pub fn registered(&self, link: u32) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.members.iter().filter(|(_, m)| !m.exited).map(move |(&id, m)| match m.origin {
+            Origin::Linked { .. } => (id, link),
+            _ => (id, crate::ipc::senders::iceoryx_pid(m.pid())),
+        })
+    }
+
     /// Whether `id` runs.
     pub fn alive(&self, id: u32) -> bool {
         self.members.get(&id).is_some_and(|m| !m.exited)

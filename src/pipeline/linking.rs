@@ -264,7 +264,9 @@ fn join_claimed(request: &JoinRequest, domain: Domain) -> Result<JoinReport, Pip
     );
 
     let plan = receive_plan(request, &plans, &waitset, &mut link)?;
-    let plan = RunPlan { domain: domain.clone(), run_dir: out.clone(), ..plan };
+    // Here the loop's orders (and estimates) come from this host's link, which relays them.
+    let orders_from = crate::ipc::senders::iceoryx_pid(link.pid().as_raw() as u32);
+    let plan = RunPlan { domain: domain.clone(), run_dir: out.clone(), orders_from, ..plan };
     plan.write(&out.join(PLAN_FILE))?;
     let iox = out.join("config/iceoryx2.toml");
     std::fs::create_dir_all(out.join("config")).map_err(file_error(out.join("config")))?;

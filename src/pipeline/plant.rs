@@ -4,6 +4,8 @@
 use super::{ParentWatch, PipelineError, Role, RoleId, StatusReporter, interruption};
 use crate::control::fallback::decode_status;
 use crate::control::{Fallback, SolveStatus};
+use crate::ipc::senders::Trust;
+use crate::ipc::services::COMMAND;
 use crate::ipc::waiting::{Waiter, attach, new_waitset, sleep_until, wait};
 use crate::ipc::{
     Command, CommandHeader, Estimate, Inbox, IpcError, LAYOUT_VERSION, NodeStatus, Outbox, PlantState, Reader,
@@ -309,20 +311,32 @@ impl Ports {
 
     /// Drops what an earlier loop left in the inputs (its last orders and commands): every
     /// process of that loop had ended it before this one began, so nothing more of it comes.
-    fn forget_earlier_loops(&self) -> Result<(), IpcError> {
+    /// Their orders' registry is taken into `trust`, not their STOP (it is that loop's).
+    fn forget_earlier_loops(&self, trust: &mut Trust) -> Result<(), IpcError> {
         self.commands.drain(|_, _| {})?;
         self.estimates.take(|_, _| {})?;
-        self.supervisor.drain(|_, _| {})
+        self.supervisor.drain_from(|from, _, s| {
+            trust.order(from, &s);
+        })
     }
 
-    /// Takes the supervisor's orders into `selection`; true if one of them is STOP.
-    fn follow_orders(&self, selection: &mut Selection) -> Result<bool, IpcError> {
+    /// Takes the supervisor's orders (only its: `trust`) into `selection`; true if one of
+    /// them is STOP. A switch to a controller the order does not register is refused.
+    fn follow_orders(&self, selection: &mut Selection, trust: &mut Trust) -> Result<bool, IpcError> {
         let mut stop = false;
-        self.supervisor.take(|_, s: Supervisor| {
-            if s.layout_version == LAYOUT_VERSION {
-                stop |= s.mode == Supervisor::STOP;
-                selection.order(&s);
+        self.supervisor.take_from(|from, _, s: Supervisor| {
+            if !trust.order(from, &s) || s.layout_version != LAYOUT_VERSION {
+                return;
             }
+            stop |= s.mode == Supervisor::STOP;
+            if s.registry != 0 && s.controller_pid(s.active_id).is_none() {
+                tracing::warn!(
+                    "refused the order to switch to controller {}: the order registers no such controller",
+                    s.active_id
+                );
+                return;
+            }
+            selection.order(&s);
         })?;
         Ok(stop)
     }
@@ -348,13 +362,13 @@ impl Ports {
 fn await_start(
     ports: &Ports,
     waitset: &WaitSet<ipc::Service>,
-    status: &mut StatusReporter,
+    (status, trust): (&mut StatusReporter, &mut Trust),
     parent: &ParentWatch,
 ) -> Result<Result<Supervisor, String>, PipelineError> {
     let mut orders = Supervisor::default();
     loop {
-        ports.supervisor.drain(|_, s| {
-            if s.layout_version == LAYOUT_VERSION {
+        ports.supervisor.drain_from(|from, _, s| {
+            if trust.order(from, &s) && s.layout_version == LAYOUT_VERSION {
                 orders = s;
             }
         })?;
@@ -424,6 +438,8 @@ struct PlantLoop<'a> {
     consecutive_without_estimate: u64,
     /// Tick k's valid commands that came in time: (controller id, command).
     received: Vec<(u32, Command)>,
+    /// Whose orders and commands count.
+    trust: Trust,
 }
 
 impl PlantLoop<'_> {
@@ -453,12 +469,12 @@ impl PlantLoop<'_> {
 
     /// Realtime: sleeps until `slot`, following orders meanwhile.
     fn sleep_until(&mut self, slot: Instant) -> Step {
-        let (ports, selection, parent) = (self.ports, &mut self.selection, &self.role.parent);
+        let (ports, selection, parent, trust) = (self.ports, &mut self.selection, &self.role.parent, &mut self.trust);
         let mut asked = None;
         let woke = sleep_until(self.role.services.node(), slot, Duration::from_millis(50), || {
             if parent.orphaned() {
                 asked = Some("its parent (auvctl) is gone".to_owned());
-            } else if ports.follow_orders(selection)? {
+            } else if ports.follow_orders(selection, trust)? {
                 asked = Some("the supervisor's STOP".to_owned());
             }
             Ok(asked.is_some())
@@ -556,7 +572,7 @@ impl PlantLoop<'_> {
         loop {
             let in_time = !deadline.remaining().is_zero();
             self.drain_commands(k, in_time)?;
-            if self.ports.follow_orders(&mut self.selection)? {
+            if self.ports.follow_orders(&mut self.selection, &mut self.trust)? {
                 stop = Some("the supervisor's STOP".to_owned());
             }
             if let Some((from, to, reason, since)) = self.selection.advance_to(k) {
@@ -581,7 +597,7 @@ impl PlantLoop<'_> {
     /// the others counted as late or rejected; every valid one goes to `timing.csv`.
     fn drain_commands(&mut self, k: u64, in_time: bool) -> Result<(), PipelineError> {
         let (active_now, active_since) = (self.selection.active(), self.selection.active_since());
-        let Self { ports, files, report, received, .. } = self;
+        let Self { ports, files, report, received, trust, .. } = self;
         let mut late_active = 0;
         // The drain callback cannot return an error; the first failed write is kept.
         let mut timing_failed = None;
@@ -590,7 +606,9 @@ impl PlantLoop<'_> {
                 timing_failed.get_or_insert(e);
             }
         };
-        ports.commands.take(|header: CommandHeader, c: Command| match c.validate(Some(k)) {
+        ports.commands.take_from(|from, header: CommandHeader, c: Command| match c.validate(Some(k)) {
+            // Only the registered controller's own (a second publisher's are counted).
+            _ if !trust.controller(header.controller_id, from, COMMAND) => {}
             Ok(()) => {
                 log_timing(k, header.controller_id, &c);
                 if in_time {
@@ -722,6 +740,7 @@ impl PlantLoop<'_> {
         self.ports.publish(&self.vehicle, self.options.config.scenario.ts, self.applied_by, PlantState::FINISHED)?;
         self.files.roll_latency(true)?;
         self.report.final_state = (*self.vehicle.state()).into();
+        self.report = with_foreign(std::mem::take(&mut self.report), &self.trust);
         self.report.interrupted = matches!(outcome, PlantOutcome::Stopped { .. });
         self.report.outcome = outcome;
         write_report(&self.options.run_dir, &self.report)?;
@@ -752,6 +771,16 @@ impl Decided {
 }
 
 /// The plan's swaps as (first tick, id) pairs.
+/// `report` with what `trust` dropped.
+fn with_foreign(report: PlantReport, trust: &Trust) -> PlantReport {
+    PlantReport {
+        foreign_samples: trust.foreign.count,
+        foreign_senders: trust.foreign.senders().to_vec(),
+        unregistered_commands: trust.unregistered,
+        ..report
+    }
+}
+
 fn planned_swaps(plan: &RunPlan) -> Vec<(u64, u32)> {
     plan.swaps.iter().map(|s| (s.tick, s.id)).collect()
 }
@@ -774,18 +803,22 @@ pub fn run(plan: &RunPlan) -> Result<PlantReport, PipelineError> {
 /// several loops keeps both).
 pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<PlantReport, PipelineError> {
     let mut role = Role::new(plan, RoleId::Plant, services)?;
-    ports.forget_earlier_loops()?;
+    let mut trust = Trust::new(plan.orders_from);
+    ports.forget_earlier_loops(&mut trust)?;
     let waitset = new_waitset()?;
     let _command_guard = attach(&waitset, ports.commands.listener())?;
     let _supervisor_guard = attach(&waitset, ports.supervisor.listener())?;
     role.status.phase(NodeStatus::READY)?;
-    let orders = match await_start(ports, &waitset, &mut role.status, &role.parent)? {
+    let orders = match await_start(ports, &waitset, (&mut role.status, &mut trust), &role.parent)? {
         Ok(orders) => orders,
         Err(why) => {
             tracing::info!("exiting before the first tick: {why}");
             role.status.phase(NodeStatus::FINISHED)?;
-            let report =
-                PlantReport { interrupted: true, outcome: PlantOutcome::Stopped { by: why }, ..PlantReport::default() };
+            let report = PlantReport {
+                interrupted: true,
+                outcome: PlantOutcome::Stopped { by: why },
+                ..with_foreign(PlantReport::default(), &trust)
+            };
             write_report(&plan.run_dir, &report)?;
             return Ok(report);
         }
@@ -805,6 +838,7 @@ pub fn run_on(plan: &RunPlan, services: &Services, ports: &Ports) -> Result<Plan
         consecutive_misses: 0,
         consecutive_without_estimate: 0,
         received: Vec::with_capacity(16),
+        trust,
     };
     plant.role.status.phase(NodeStatus::RUNNING)?;
     let stopped = plant.run(ticks)?;

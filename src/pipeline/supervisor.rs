@@ -9,7 +9,8 @@ use super::requests::{Action, Request, changed, decide};
 use super::run_dir::{
     DomainFiles, EventLog, hdr_summary, prepare_directory, read_estimate_diverged, read_plant_report, scheme_from_log,
 };
-use crate::ipc::services::{ESTIMATE, PLANT_STATE};
+use crate::ipc::senders::Foreign;
+use crate::ipc::services::{ESTIMATE, PLANT_STATE, STATUS, SWITCH};
 use crate::ipc::waiting::{attach, new_waitset, wait};
 use crate::ipc::{
     Command, CommandHeader, ControlRequest, ControlResponse, Domain, Inbox, LAYOUT_VERSION, NodeStatus, Outbox,
@@ -189,7 +190,7 @@ impl Processes {
         waitset: &WaitSet<ipc::Service>,
         plan: &RunPlan,
         link: Option<&LinkOptions>,
-        events: &mut EventLog,
+        (order, events): (&Supervisor, &mut EventLog),
     ) -> Result<(), PipelineError> {
         let out = &plan.run_dir;
         let mut expected: Vec<Sender> = vec![Sender::Plant, Sender::Estimator];
@@ -238,7 +239,14 @@ impl Processes {
             }
             ports.offer_plan()?;
             let mut statuses = Vec::new();
-            ports.status_in.drain(|_, s: NodeStatus| statuses.push(s))?;
+            let fleet = &self.fleet;
+            ports.status_in.drain_from(|from, _, s: NodeStatus| {
+                if genuine_status(order, fleet, from, &s) {
+                    statuses.push(s);
+                } else {
+                    tracing::warn!("before tick 0: dropped a heartbeat of pid {from} claiming to be {}", claim(&s));
+                }
+            })?;
             for s in statuses {
                 if let Some(Sender::Controller(id)) = s.sender()
                     && !self.fleet.note_status(id, &s)
@@ -255,6 +263,20 @@ impl Processes {
             }
         }
         Ok(())
+    }
+
+    /// `order` with the registry of these processes: the plant, the estimator, the link and
+    /// the running controllers, by the pids iceoryx2 stamps on their samples.
+    fn register(&self, order: Supervisor) -> Supervisor {
+        let pid = |child: &ChildProcess| crate::ipc::senders::iceoryx_pid(child.pid().as_raw() as u32);
+        let order = Supervisor {
+            registry: 1,
+            plant_pid: pid(&self.plant),
+            estimator_pid: pid(&self.estimator),
+            link_pid: self.link.as_ref().map_or(0, pid),
+            ..order
+        };
+        with_registry(order, &self.fleet)
     }
 
     /// Stops every process: STOP, a grace period, then SIGTERM and SIGKILL; reaps them all. A
@@ -304,6 +326,40 @@ fn start_link(
         );
     }
     Ok(child)
+}
+
+/// Whether heartbeat `s`, sent by `from`, is from the process it names: the registered plant,
+/// estimator or running controller, or — for a controller not registered yet (one that joins
+/// from outside) — from the process itself: its own pid on this host, or the loop's link for
+/// one that says it came over the link.
+fn genuine_status(order: &Supervisor, fleet: &Fleet, from: u32, s: &NodeStatus) -> bool {
+    match s.sender() {
+        Some(Sender::Plant) => order.is_plant(from),
+        Some(Sender::Estimator) => order.is_estimator(from),
+        Some(Sender::Controller(id)) if fleet.alive(id) && order.controller_pid(id).is_some() => {
+            order.is_controller(id, from)
+        }
+        Some(Sender::Controller(_)) if s.linked != 0 => order.link_pid != 0 && from == order.link_pid,
+        Some(Sender::Controller(_)) => from == crate::ipc::senders::iceoryx_pid(s.pid),
+        None => true,
+    }
+}
+
+/// What heartbeat `s` claims to be, for a message.
+fn claim(s: &NodeStatus) -> String {
+    match s.sender() {
+        Some(Sender::Plant) => "the plant".to_owned(),
+        Some(Sender::Estimator) => "the estimator".to_owned(),
+        Some(Sender::Controller(id)) => format!("controller {id} (pid {})", s.pid),
+        None => format!("role {}", s.role),
+    }
+}
+
+/// `order` with the fleet's running controllers registered (the plant, estimator and link
+/// stay as they are registered in it).
+fn with_registry(mut order: Supervisor, fleet: &Fleet) -> Supervisor {
+    order.register_controllers(fleet.registered(order.link_pid));
+    order
 }
 
 /// How long `auvctl run --await-controller` waits for the controller to join.
@@ -403,6 +459,12 @@ struct Supervision {
     estimator_exited: bool,
     /// The link's exit has been seen.
     link_exited: bool,
+    /// Samples dropped as not from the process registered for their role.
+    foreign: Foreign,
+    /// Subscribers of the orders when the order was last offered ([`Supervision::offer_order`]).
+    order_subscribers: usize,
+    /// When the order was last offered.
+    order_sent: std::time::Instant,
 }
 
 impl Supervision {
@@ -417,7 +479,21 @@ impl Supervision {
             unreplaced: None,
             estimator_exited: false,
             link_exited: false,
+            foreign: Foreign::default(),
+            order_subscribers: 0,
+            order_sent: crate::clock::now(),
         }
+    }
+
+    /// Counts a sample on `topic` from `from` that is not the registered sender's, and names
+    /// each such sender once, in the log and as an event `foreign_sample`.
+    fn foreign_sample(&mut self, from: u32, topic: &str, claim: &str) -> Result<(), PipelineError> {
+        if self.foreign.note(from) {
+            let detail = format!("pid {from} on {topic}, claiming to be {claim}: not obeyed");
+            tracing::warn!(tick = self.plant_tick, "dropped a sample of another process: {detail}");
+            self.events.write(self.plant_tick, "foreign_sample", 0, "foreign", &detail)?;
+        }
+        Ok(())
     }
 
     /// Watches the loop until the plant is done, a signal arrives or a process it needs dies.
@@ -433,6 +509,7 @@ impl Supervision {
                 return Ok(Ended::Interrupted);
             }
             ports.offer_plan()?;
+            self.offer_order(ports)?;
             self.read_samples(ports, &mut procs.fleet, plan)?;
             self.follow_switches(ports, &mut procs.fleet)?;
             if let Some(ended) = self.notice_deaths(ports, procs, plan)? {
@@ -442,47 +519,88 @@ impl Supervision {
         }
     }
 
+    /// Sends the order in force again when a process subscribed to the orders since it was
+    /// last sent, and at least every [`PLAN_PERIOD`]: a new subscriber (a standby starting) is
+    /// given the latest order as history only when the publisher next sends, and without its
+    /// registry it takes no estimate. The plant ignores an order it has seen (same generation).
+    fn offer_order(&mut self, ports: &Ports) -> Result<(), PipelineError> {
+        let subscribers = ports.services.supervisor()?.subscribers();
+        if subscribers != self.order_subscribers || self.order_sent.elapsed() >= PLAN_PERIOD {
+            ports.orders.send(self.order)?;
+            self.order_sent = crate::clock::now();
+            self.order_subscribers = subscribers;
+        }
+        Ok(())
+    }
+
     fn read_samples(&mut self, ports: &Ports, fleet: &mut Fleet, plan: &RunPlan) -> Result<(), PipelineError> {
         let mut finished = false;
         let mut newcomers = Vec::new();
-        ports.status_in.drain(|_, s: NodeStatus| match s.sender() {
-            Some(Sender::Plant) => finished |= s.is_done(),
-            Some(Sender::Controller(id)) if !fleet.note_status(id, &s) => newcomers.push(s),
-            _ => {}
+        let mut foreign = Vec::new();
+        let order = self.order;
+        ports.status_in.drain_from(|from, _, s: NodeStatus| {
+            if !genuine_status(&order, fleet, from, &s) {
+                foreign.push((from, STATUS, claim(&s)));
+                return;
+            }
+            match s.sender() {
+                Some(Sender::Plant) => finished |= s.is_done(),
+                Some(Sender::Controller(id)) if !fleet.note_status(id, &s) => newcomers.push(s),
+                _ => {}
+            }
         })?;
+        let mut joined = false;
         for s in newcomers {
             // A refusal is logged and recorded; the loop goes on without that process.
-            let _ = take_in(fleet, &mut self.events, self.plant_tick, &s, plan)?;
+            joined |= take_in(fleet, &mut self.events, self.plant_tick, &s, plan)?.is_ok() && fleet.alive(s.id);
         }
-        ports.commands_in.take(|h, c| {
-            if c.validate(None).is_ok() {
+        if joined {
+            // Registered: its commands count from now on.
+            self.order = with_registry(self.order, fleet);
+            ports.orders.send(self.order)?;
+        }
+        ports.commands_in.take_from(|from, h, c| {
+            if c.validate(None).is_ok() && order.is_controller(h.controller_id, from) {
                 fleet.note_command(h.controller_id, h.generation, c.tick);
             }
         })?;
         let mut tick = self.plant_tick;
-        ports.states_in.take(|_, s| {
+        ports.states_in.take_from(|from, _, s| {
+            if !order.is_plant(from) {
+                foreign.push((from, PLANT_STATE, "the plant".to_owned()));
+                return;
+            }
             tick = tick.max(s.tick);
             finished |= s.layout_version == LAYOUT_VERSION && s.flags & PlantState::FINISHED != 0;
         })?;
         self.plant_tick = tick;
         self.plant_finished |= finished;
+        for (from, topic, claim) in foreign {
+            self.foreign_sample(from, topic, &claim)?;
+        }
         Ok(())
     }
 
     /// Records the plant's switches; follows a failover the plant made by itself.
     fn follow_switches(&mut self, ports: &Ports, fleet: &mut Fleet) -> Result<(), PipelineError> {
-        let mut switched = Vec::new();
-        ports.switches_in.drain(|_, e: SwitchEvent| {
-            if e.layout_version == LAYOUT_VERSION {
+        let (mut switched, mut foreign) = (Vec::new(), Vec::new());
+        let order = self.order;
+        ports.switches_in.drain_from(|from, _, e: SwitchEvent| {
+            if !order.is_plant(from) {
+                foreign.push(from);
+            } else if e.layout_version == LAYOUT_VERSION {
                 switched.push(e);
             }
         })?;
+        for from in foreign {
+            self.foreign_sample(from, SWITCH, "the plant")?;
+        }
         for e in switched {
             let detail = format!("from {} ({})", e.from, SwitchEvent::reason_name(e.reason));
             self.events.write(e.tick, "switch", e.to, fleet.scheme_name(e.to), &detail)?;
             if self.order.active_id != e.to {
                 // The plant failed over by itself: follow it, so that later orders agree.
-                self.order = changed(&self.order, e.to, 0, e.reason);
+                self.order = with_registry(changed(&self.order, e.to, 0, e.reason), fleet);
                 ports.orders.send(self.order)?;
             }
             if self.stop_after_switch.is_some_and(|old| old == e.from) {
@@ -575,7 +693,7 @@ impl Supervision {
         match fleet.healthy_standby(gone, self.plant_tick) {
             Some(to) => {
                 tracing::warn!(tick = self.plant_tick, "the active {how}; failing over to controller {to}");
-                self.order = changed(&self.order, to, 0, SwitchEvent::FAILOVER);
+                self.order = with_registry(changed(&self.order, to, 0, SwitchEvent::FAILOVER), fleet);
                 ports.orders.send(self.order)?;
                 let detail = format!("controller {gone} died");
                 self.events.write(self.plant_tick, "failover_ordered", to, fleet.scheme_name(to), &detail)?;
@@ -635,12 +753,16 @@ impl Supervision {
             Action::List { reply } => Ok(reply),
             Action::Start { id, kind } => {
                 let pid = fleet.start(id, kind)?;
+                // Registered before it can send: its commands count from its first.
+                self.order = with_registry(self.order, fleet);
+                send(self.order)?;
                 Ok(format!(
                     "started controller {id} ({}, pid {pid}) as a standby; it answers from the next estimate",
                     kind.name()
                 ))
             }
             Action::Order { order, reply } => {
+                let order = with_registry(order, fleet);
                 send(order)?;
                 self.order = order;
                 Ok(reply)
@@ -650,6 +772,7 @@ impl Supervision {
                 Ok(format!("stopping standby controller {id}"))
             }
             Action::FailoverThenStop { order, stop, reply } => {
+                let order = with_registry(order, fleet);
                 send(order)?;
                 self.order = order;
                 self.stop_after_switch = Some(stop);
@@ -725,7 +848,9 @@ pub(super) fn open_loop(plan: &RunPlan, ports: &Ports) -> Result<(Supervisor, Ev
         ticks: plan.config.scenario.ticks,
         effective_tick: 0,
         reason: SwitchEvent::MANUAL,
-        padding: 0,
+        // Registered from the start: until the processes are (at RUN), nobody's samples count.
+        registry: 1,
+        ..Supervisor::default()
     };
     ports.orders.send(order)?;
     Ok((order, EventLog::create(&plan.run_dir.join("events.jsonl"))?))
@@ -744,12 +869,16 @@ pub(super) fn drive(
     let _status_guard = attach(&waitset, ports.status_in.listener())?;
     let _switch_guard = attach(&waitset, ports.switches_in.listener())?;
     let _request_guard = attach(&waitset, ports.requests_in.listener())?;
-    procs.await_ready(ports, &waitset, plan, link, &mut events)?;
+    // The processes registered before they are waited for: their heartbeats are checked
+    // against it, and the plant holds it from its first order.
+    let order = procs.register(order);
+    ports.orders.send(order)?;
+    procs.await_ready(ports, &waitset, plan, link, (&order, &mut events))?;
     // Subscribers of the loop's own on auv/estimate: the local controllers and the link.
     let own = procs.fleet.running().len() - procs.fleet.linked() + usize::from(procs.link.is_some());
     wait_for_readers(&ports.services, plan.wait_for_readers, own, &waitset, &plan.run_dir)?;
     let started = crate::clock::now();
-    let order = Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order };
+    let order = procs.register(Supervisor { mode: Supervisor::RUN, generation: order.generation + 1, ..order });
     ports.orders.send(order)?;
     let mut supervision = Supervision::new(order, events);
     let ended = supervision.supervise(ports, &waitset, procs, plan)?;
@@ -770,12 +899,21 @@ pub(super) fn finish_run(plan: &RunPlan, looped: Looped, procs: &Processes) -> R
         Ok(_) => "finished".to_owned(),
         Err(e) => crate::exit::error_chain(e),
     };
+    if let Ok(report) = &concluded
+        && report.foreign_samples > 0
+    {
+        let detail = format!(
+            "the plant dropped {} samples of other processes than the loop's (pids {:?})",
+            report.foreign_samples, report.foreign_senders
+        );
+        supervision.events.write(supervision.plant_tick, "foreign_sample", 0, "foreign", &detail)?;
+    }
     let exit = concluded.as_ref().err().map_or(crate::exit::Exit::Finished, PipelineError::exit);
     let noted =
         supervision.events.write(supervision.plant_tick, "loop_ended", u32::from(exit.code()), "auvctl", &detail);
     let report = concluded?;
     noted?;
-    let summary = summarize_run(plan, &report, timing)?;
+    let summary = summarize_run(plan, &report, timing, supervision.foreign.count)?;
     let path = plan.run_dir.join("summary.json");
     let json = crate::record::to_json_pretty(&summary);
     fs::write(&path, json + "\n").map_err(file_error(path))?;
@@ -957,6 +1095,7 @@ fn summarize_run(
     plan: &RunPlan,
     report: &PlantReport,
     (startup, wall): (Duration, Duration),
+    supervisor_foreign: u64,
 ) -> Result<RunSummary, PipelineError> {
     let out = &plan.run_dir;
     let (rows, compute, solve) = recorded_ticks(plan)?;
@@ -994,6 +1133,7 @@ fn summarize_run(
         late_commands: report.late,
         covered_ticks: report.covered,
         lost_ticks: report.lost,
+        foreign_samples: report.foreign_samples + supervisor_foreign,
         loop_latency_us: hdr_summary(&latency.join("plant.loop.hlog")),
         estimator_us: hdr_summary(&latency.join("estimator.hlog")),
         controllers,

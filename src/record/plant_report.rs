@@ -18,6 +18,17 @@ pub struct PlantReport {
     pub late: u64,
     /// Ticks whose active controller had no command in time and a standby's was applied.
     pub covered: u64,
+    /// Samples dropped because another process than the one registered for their role sent
+    /// them (a second publisher on the loop's services: a forged order, command or state).
+    #[serde(default)]
+    pub foreign_samples: u64,
+    /// The first pids that sent them.
+    #[serde(default)]
+    pub foreign_senders: Vec<u32>,
+    /// Commands dropped because their controller id was not registered (a rogue's made-up
+    /// id, or a standby's first command before the order that registered it).
+    #[serde(default)]
+    pub unregistered_commands: u64,
     /// True if a stopping signal, a supervisor STOP or the parent's exit ended the run early.
     pub interrupted: bool,
     /// How the run ended.

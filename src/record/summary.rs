@@ -174,6 +174,11 @@ pub struct PipelineSummary {
     /// deadline); counted in `missed_ticks` too.
     #[serde(default)]
     pub lost_ticks: u64,
+    /// Samples the plant and the supervisor dropped as sent by a process other than the one
+    /// registered for their role (`plant.json`'s `foreign_samples` plus the supervisor's own;
+    /// each foreign sender is an event `foreign_sample` in `events.jsonl`).
+    #[serde(default)]
+    pub foreign_samples: u64,
     /// State published → active command received, from `latency/plant.loop.hlog`.
     pub loop_latency_us: LatencySummary,
     /// The estimator's step, from `latency/estimator.hlog`.
@@ -280,6 +285,13 @@ impl fmt::Display for RunSummary {
                 l.p99,
                 l.max
             )?;
+            if p.foreign_samples > 0 {
+                write!(
+                    f,
+                    "\n  foreign samples         {} dropped (another process published on the loop's services; events.jsonl names it)",
+                    p.foreign_samples
+                )?;
+            }
             for swap in self.swaps.iter().flatten() {
                 write!(f, "\n  switch at tick {:<11} {} → {} ({})", swap.tick, swap.from, swap.to, swap.reason)?;
             }
