@@ -5,7 +5,7 @@
 // tests unwrap); an `expect` left states an invariant the code itself keeps.
 #![deny(clippy::unwrap_used, clippy::expect_used)]
 
-use auvmpc::cli::{exit_with, init_process};
+use auvmpc::cli::{exit_with, init_process_with};
 use auvmpc::ipc::Domain;
 use auvmpc::pipeline::PipelineError;
 use auvmpc::pipeline::link::{LinkStart, run};
@@ -20,13 +20,15 @@ use std::process::ExitCode;
 /// the loop's host (--listen) and by `auvctl join` on the controller's (--connect); it runs
 /// until SIGTERM or SIGINT, its parent's exit, or (--connect) the loss of the other end for 3 s.
 ///
-/// Security: whoever reaches the endpoint can read the loop's estimates and send commands
-/// the plant applies. Listen on a loopback address (the default of `--link-listen`) or, across
-/// a network, give a Zenoh configuration with TLS and access control (--zenoh-config; see the
-/// README, "Controllers on another host").
+/// Security: with --key, the listening link admits only peers that prove the run's key
+/// (Zenoh's user/password authentication, challenge and response) and lets them publish only a
+/// controller's topics (auv/command, auv/status; Zenoh access control); a refused peer is
+/// logged with its address. It does not encrypt: across a network, add TLS (--zenoh-config;
+/// see the README, "Controllers on another host"). --insecure-no-auth admits every peer.
 #[derive(Debug, Parser)]
 #[command(name = "auv-link", version, about, long_about)]
 #[command(group(ArgGroup::new("side").required(true).args(["listen", "connect"])))]
+#[command(group(ArgGroup::new("auth").required(true).args(["key", "insecure_no_auth"])))]
 struct Args {
     /// This host's domain name (the run's `config/iceoryx2.toml` gives it).
     #[arg(long, value_name = "NAME")]
@@ -44,18 +46,28 @@ struct Args {
     /// multicast scouting and the endpoints are set by auv-link).
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
+    /// The run's key file (`link.key`, mode 0600): listening, admit only peers that prove it;
+    /// connecting, prove it. A path, not the key: command lines are every user's to read.
+    #[arg(long, value_name = "FILE")]
+    key: Option<PathBuf>,
+    /// Admit (listening) every peer that reaches the endpoint, or connect without a key.
+    #[arg(long)]
+    insecure_no_auth: bool,
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let result = init_process().and_then(|()| {
+    // Zenoh's refusals of peers (authentication, access control) become warnings naming them.
+    let result = init_process_with(auvmpc::pipeline::link_refusals::layer()).and_then(|()| {
         let domain = Domain::with_root(&args.domain, args.domain_root.clone()).map_err(PipelineError::from)?;
         let (side, endpoint) = match (args.listen.clone(), args.connect.clone()) {
             (Some(e), _) => (LinkSide::Listen, e),
             (None, Some(e)) => (LinkSide::Connect, e),
             (None, None) => unreachable!("clap requires --listen or --connect"),
         };
-        run(&LinkStart { domain, side, endpoint, zenoh_config: args.zenoh_config.clone() }).map(drop)
+        let start =
+            LinkStart { domain, side, endpoint, zenoh_config: args.zenoh_config.clone(), key: args.key.clone() };
+        run(&start).map(drop)
     });
     exit_with("auv-link", result)
 }

@@ -137,7 +137,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let outside = args.await_controller || args.remote_controller.is_some();
             let plan = if outside { plan.with_outside_active() } else { plan };
             let zenoh_config = readable_file(args.link_config.as_deref(), "--link-config")?;
-            let link = args.link_listen.map(|listen| LinkOptions { listen, zenoh_config });
+            let insecure_no_auth = args.link_insecure_no_auth;
+            let link = args.link_listen.map(|listen| LinkOptions { listen, zenoh_config, insecure_no_auth });
             let options = SupervisorOptions { bin_dir: bin_dir()?, force: args.common.force, announce: true, link };
             let summary = run_pipeline(&plan, &options)
                 .with_context(|| format!("running {scheme} through the pipeline into {}", args.common.out.display()))?;
@@ -291,6 +292,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out: args.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/join-{}", args.id))),
                 endpoint: args.endpoint.clone(),
                 zenoh_config: readable_file(args.link_config.as_deref(), "--link-config")?,
+                key: args.link_key.clone(),
                 kind: ControllerKind::Scheme(args.scheme.into()),
                 id: args.id,
                 force: args.force,
@@ -433,10 +435,18 @@ struct JoinArgs {
     /// Overwrite the files of an earlier join in OUT.
     #[arg(long)]
     force: bool,
-    /// A Zenoh configuration file (JSON5) for this side's link: TLS, access control (README,
-    /// "Controllers on another host").
+    /// A Zenoh configuration file (JSON5) for this side's link: TLS (README, "Controllers on
+    /// another host").
     #[arg(long, value_name = "FILE")]
     link_config: Option<PathBuf>,
+    /// The loop's key: a copy of the `link.key` its `auvctl run --link-listen` wrote in its run
+    /// directory (mode 0600, this user's; a file others may read is refused). This side's link
+    /// proves it to the loop's, which admits no peer without it.
+    #[arg(long, value_name = "FILE", required_unless_present = "link_insecure_no_auth")]
+    link_key: Option<PathBuf>,
+    /// Join a loop that listens with --link-insecure-no-auth: no key.
+    #[arg(long, conflicts_with = "link_key")]
+    link_insecure_no_auth: bool,
 }
 
 #[derive(Debug, Args)]
@@ -594,18 +604,29 @@ struct RunArgs {
     #[arg(long, conflicts_with = "noop_controller")]
     await_controller: bool,
     /// Make the loop reachable over Zenoh at ENDPOINT, for controllers on other hosts
-    /// (`auvctl join ENDPOINT` there) [default ENDPOINT: tcp/127.0.0.1:7447, this host only].
+    /// (`auvctl join ENDPOINT --link-key FILE` there) [default ENDPOINT: tcp/127.0.0.1:7447,
+    /// this host only].
     ///
-    /// Whoever reaches the endpoint reads the estimates and sends commands the plant applies:
-    /// across a network, listen on the one interface needed and give --link-config with TLS
-    /// and access control. Needs the `link` cargo feature (cargo build --release --features
-    /// link).
+    /// The run writes a key, OUT/link.key (256 random bits, mode 0600); the link admits only
+    /// peers that prove it, and lets them publish only a controller's topics (its commands and
+    /// status), never the supervisor's, the plant's or the estimator's; a refused peer is logged
+    /// with its address in OUT/logs/auv-link.log. The link does not encrypt: across a network,
+    /// listen on the one interface needed and give --link-config with TLS. Needs the `link`
+    /// cargo feature (cargo build --release --features link).
     #[arg(long, value_name = "ENDPOINT", num_args = 0..=1, default_missing_value = DEFAULT_ENDPOINT, value_parser = Endpoint::parse)]
     link_listen: Option<Endpoint>,
-    /// A Zenoh configuration file (JSON5) for the loop's link: TLS, access control (README,
-    /// "Controllers on another host").
+    /// A Zenoh configuration file (JSON5) for the loop's link: TLS (README, "Controllers on
+    /// another host"). The link's key and access control replace the file's
+    /// `transport.auth.usrpwd` and `access_control`, unless --link-insecure-no-auth.
     #[arg(long, value_name = "FILE", requires = "link_listen")]
     link_config: Option<PathBuf>,
+    /// INSECURE: no key and no access control of ours — the link admits every peer that
+    /// reaches ENDPOINT (any user of this host, on loopback too), which then reads the
+    /// estimates and the plan and can send commands, supervisor orders and a STOP. Only with a
+    /// --link-config that authenticates peers itself (TLS client certificates and its own
+    /// access_control), or on a machine that is yours alone.
+    #[arg(long, requires = "link_listen")]
+    link_insecure_no_auth: bool,
     /// Start no local controller for the active role: wait up to 60 s, before tick 0, for
     /// controller ID (running --scheme) to join over the link (`auvctl join ENDPOINT --id ID
     /// --scheme SCHEME` on its host), and apply its commands from tick 0.

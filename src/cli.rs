@@ -220,18 +220,31 @@ pub fn process_main<P>(
 /// Logs to stderr through `tracing`, filtered by `RUST_LOG` (default: `default_level`), with
 /// colours only when stderr is a terminal (a process of a loop writes into `logs/*.log`).
 pub fn init_logging(default_level: &str) {
+    init_logging_with(default_level, None);
+}
+
+/// A layer of a process's own beside its log ([`init_logging_with`]), with its own filter.
+pub type ExtraLayer = Box<dyn tracing_subscriber::Layer<tracing_subscriber::Registry> + Send + Sync>;
+
+/// [`init_logging`], and `extra` seeing the events its own filter lets through, whatever
+/// `RUST_LOG` says (the log's filter is the log's only).
+pub fn init_logging_with(default_level: &str, extra: Option<ExtraLayer>) {
     use std::io::IsTerminal;
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default_level.into()))
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr)
-        .init();
+    use tracing_subscriber::prelude::*;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default_level.into());
+    let log = tracing_subscriber::fmt::layer().with_ansi(std::io::stderr().is_terminal()).with_writer(std::io::stderr);
+    tracing_subscriber::registry().with(extra).with(log.with_filter(filter)).init();
 }
 
 /// Starts a process of a loop: logging at `info` (its stderr is its log file, and it logs
 /// why it exits) and the signal handlers of [`crate::signals`].
 pub fn init_process() -> Result<(), crate::pipeline::PipelineError> {
-    init_logging("info");
+    init_process_with(None)
+}
+
+/// [`init_process`] with a layer of the process's own ([`init_logging_with`]).
+pub fn init_process_with(extra: Option<ExtraLayer>) -> Result<(), crate::pipeline::PipelineError> {
+    init_logging_with("info", extra);
     // The parent (auvctl) as the process starts: every loop's watch compares with it.
     let _ = crate::pipeline::ParentWatch::new();
     crate::signals::install()

@@ -43,8 +43,40 @@ fn wait_for_controller(run: &str, needles: &[&str], limit: Duration) -> String {
     }
 }
 
-fn join(endpoint: &str, scheme: &str, id: u32, out: &Path) -> Child {
-    spawn_auvctl(&["join", endpoint, "--scheme", scheme, "--id", &id.to_string(), "--out", out.to_str().unwrap()])
+/// Waits until `file` contains `needle`, and returns its text.
+fn wait_for_text(file: &Path, needle: &str, limit: Duration) -> String {
+    let deadline = Instant::now() + limit;
+    loop {
+        let text = fs::read_to_string(file).unwrap_or_default();
+        if text.contains(needle) {
+            return text;
+        }
+        assert!(Instant::now() < deadline, "{} never said {needle:?}:\n{text}", file.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits until the loop writing into `run` has its link listening (its key is written then).
+fn wait_for_link(run: &Path) {
+    wait_for_text(&run.join("logs/auv-link.log"), "linking domain", Duration::from_secs(30));
+}
+
+/// `auvctl join` of the loop in `run`, with the key that loop wrote.
+fn join(endpoint: &str, run: &Path, scheme: &str, id: u32, out: &Path) -> Child {
+    wait_for_link(run);
+    let key = run.join("link.key");
+    spawn_auvctl(&[
+        "join",
+        endpoint,
+        "--link-key",
+        key.to_str().unwrap(),
+        "--scheme",
+        scheme,
+        "--id",
+        &id.to_string(),
+        "--out",
+        out.to_str().unwrap(),
+    ])
 }
 
 #[test]
@@ -67,7 +99,7 @@ fn a_lockstep_loop_whose_only_controller_is_linked_equals_the_in_process_loop() 
         "--out",
         run.to_str().unwrap(),
     ]);
-    let mut joined = join(&endpoint, "nmpc", 1, &far);
+    let mut joined = join(&endpoint, &run, "nmpc", 1, &far);
     assert_eq!(auvctl.wait_timeout(Duration::from_secs(120)).code(), Some(0), "{}", auvctl.stderr());
     assert_eq!(joined.wait_timeout(Duration::from_secs(30)).code(), Some(0), "{}", joined.stderr());
     ok(&["sim", "--scheme", "nmpc", "--seed", "7", "--out", sim.to_str().unwrap()]);
@@ -122,7 +154,7 @@ fn a_linked_standby_is_swapped_in_and_out_and_failed_over_from_when_killed() {
     let endpoint = free_endpoint();
     let mut auvctl = start_linked_realtime(&run, &endpoint, 80);
     wait_for_lines(&run.join("trajectory.csv"), 2, Duration::from_secs(30));
-    let mut joined = join(&endpoint, "lmpc", 2, &far);
+    let mut joined = join(&endpoint, &run, "lmpc", 2, &far);
     let table = wait_for_controller(dir, &["lmpc", "link:", "standby"], Duration::from_secs(30));
     assert!(table.lines().any(|l| l.contains("nmpc") && l.contains("local") && l.contains("active")), "{table}");
 
@@ -167,7 +199,7 @@ fn killing_the_link_of_an_active_linked_controller_fails_over_without_a_missed_t
     let endpoint = free_endpoint();
     let mut auvctl = start_linked_realtime(&run, &endpoint, 50);
     wait_for_lines(&run.join("trajectory.csv"), 2, Duration::from_secs(30));
-    let mut joined = join(&endpoint, "lmpc", 2, &far);
+    let mut joined = join(&endpoint, &run, "lmpc", 2, &far);
     wait_for_controller(dir, &["lmpc", "link:", "standby"], Duration::from_secs(30));
     ok(&["swap", "--run", dir, "--to", "2"]);
     wait_for_controller(dir, &["lmpc", "link:", "active"], Duration::from_secs(10));
@@ -198,7 +230,7 @@ fn killing_the_link_of_an_active_linked_controller_fails_over_without_a_missed_t
 #[test]
 fn a_bad_endpoint_and_a_remote_controller_without_a_link_are_refused() {
     let tmp = Leftovers::guard();
-    let bad = run_auvctl(&["join", "127.0.0.1:7447", "--scheme", "lmpc", "--id", "2"]);
+    let bad = run_auvctl(&["join", "127.0.0.1:7447", "--link-insecure-no-auth", "--scheme", "lmpc", "--id", "2"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a Zenoh endpoint"));
     let refused = run_auvctl(&["run", "--scheme", "lmpc", "--remote-controller", "1"]);

@@ -90,6 +90,14 @@ fn fixtures(root: &Path) -> Fixtures {
     fs::write(root.join("huge.toml"), vec![b'#'; (auvmpc::config::MAX_INPUT_BYTES + 1) as usize]).unwrap();
     fs::create_dir(root.join("linked")).unwrap();
     std::os::unix::fs::symlink("../keep/notes.txt", root.join("linked/.auvmpc.lock")).unwrap();
+    // Link keys `auvctl join --link-key` refuses: one others may read, one of the wrong size,
+    // a link to a key.
+    use std::os::unix::fs::PermissionsExt;
+    fs::write(root.join("open.key"), format!("controller:{}\n", "0".repeat(64))).unwrap();
+    fs::set_permissions(root.join("open.key"), fs::Permissions::from_mode(0o644)).unwrap();
+    fs::write(root.join("short.key"), "controller:abc\n").unwrap();
+    fs::set_permissions(root.join("short.key"), fs::Permissions::from_mode(0o600)).unwrap();
+    std::os::unix::fs::symlink("short.key", root.join("linked.key")).unwrap();
     // Plans a process must refuse as the command line refuses their values: each a copy of
     // the finished run's plan in a directory of its own, with one line changed.
     let plan = fs::read_to_string(root.join("full/plan.toml")).unwrap();
@@ -267,17 +275,75 @@ const CASES: &[Case] = &[
     auvctl(&["stop-controller", "--run", "keep", "2"], "not a run directory"),
     auvctl(&["monitor", "--run", "keep", "--plain"], "not a run directory"),
     // auvctl join.
-    auvctl(&["join", "tcp/127.0.0.1:9", "--scheme", "lmpc", "--id", "2", "--out", "keep"], "not empty"),
-    auvctl(&["join", "tcp/127.0.0.1:9", "--scheme", "lmpc", "--id", "2", "--out", "held", "--force"], "in use"),
     auvctl(
-        &["join", "tcp/127.0.0.1:9", "--scheme", "lmpc", "--id", "2", "--link-config", "missing.json5", "--out", "o"],
+        &["join", "tcp/127.0.0.1:9", "--link-insecure-no-auth", "--scheme", "lmpc", "--id", "2", "--out", "keep"],
+        "not empty",
+    ),
+    auvctl(
+        &[
+            "join",
+            "tcp/127.0.0.1:9",
+            "--link-insecure-no-auth",
+            "--scheme",
+            "lmpc",
+            "--id",
+            "2",
+            "--out",
+            "held",
+            "--force",
+        ],
+        "in use",
+    ),
+    auvctl(
+        &[
+            "join",
+            "tcp/127.0.0.1:9",
+            "--link-insecure-no-auth",
+            "--scheme",
+            "lmpc",
+            "--id",
+            "2",
+            "--link-config",
+            "missing.json5",
+            "--out",
+            "o",
+        ],
         "missing.json5",
     ),
     Case {
         program: Some("no-link"),
-        args: &["join", "tcp/127.0.0.1:9", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        args: &["join", "tcp/127.0.0.1:9", "--link-insecure-no-auth", "--scheme", "lmpc", "--id", "2", "--out", "o"],
         words: "auv-link is not built",
     },
+    // … its key: required (or the loud opt-out), and refused unless it is this user's own
+    // regular file, closed to others, of a key's size.
+    auvctl(&["join", "tcp/127.0.0.1:9", "--scheme", "lmpc", "--id", "2", "--out", "o"], "--link-key"),
+    auvctl(
+        &["join", "tcp/127.0.0.1:9", "--link-key", "missing.key", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        "missing.key: cannot be read",
+    ),
+    auvctl(
+        &["join", "tcp/127.0.0.1:9", "--link-key", "open.key", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        "chmod 600",
+    ),
+    auvctl(
+        &["join", "tcp/127.0.0.1:9", "--link-key", "short.key", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        "is 15 bytes",
+    ),
+    auvctl(
+        &["join", "tcp/127.0.0.1:9", "--link-key", "linked.key", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        "symbolic link",
+    ),
+    auvctl(
+        &["join", "tcp/127.0.0.1:9", "--link-key", "fifo.toml", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        "not a regular file",
+    ),
+    Case {
+        program: Some("no-link"),
+        args: &["join", "tcp/127.0.0.1:9", "--link-key", "open.key", "--scheme", "lmpc", "--id", "2", "--out", "o"],
+        words: "chmod 600",
+    },
+    auvctl(&["run", "--scheme", "lmpc", "--link-insecure-no-auth", "--out", "o"], "--link-listen"),
     // The process binaries, given a plan they cannot use.
     Case { program: Some("auv-plant"), args: &["--plan", "keep/plan.toml"], words: "cannot read the run plan" },
     Case { program: Some("auv-estimator"), args: &["--plan", "bad.toml"], words: "bad.toml" },

@@ -44,6 +44,11 @@ pub struct LinkStart {
     pub endpoint: Endpoint,
     /// A Zenoh configuration file (JSON5) to start from (TLS, access control).
     pub zenoh_config: Option<PathBuf>,
+    /// The run's key file ([`super::link_key`]): listening, the link admits only peers that
+    /// prove it, and lets them put only on a controller's topics
+    /// ([`super::link_access::listener_acl`]); connecting, it proves it. `None`: neither
+    /// (`--insecure-no-auth`).
+    pub key: Option<PathBuf>,
 }
 
 /// Discovery's period in its fast phase ([`Discovery`]).
@@ -52,7 +57,8 @@ const DISCOVERY_PERIOD: Duration = Duration::from_millis(50);
 pub const PEER_LOSS: Duration = Duration::from_secs(3);
 
 /// The Zenoh configuration of `start`: its file (or Zenoh's defaults), a peer, multicast
-/// scouting off, listening on or connecting to the endpoint.
+/// scouting off, listening on or connecting to the endpoint, and the key's authentication and
+/// access control ([`super::link_access::authenticate`]).
 pub fn zenoh_config(start: &LinkStart) -> Result<zenoh::Config, PipelineError> {
     let usage = |what: String| PipelineError::Usage(what);
     let mut config = match &start.zenoh_config {
@@ -69,6 +75,9 @@ pub fn zenoh_config(start: &LinkStart) -> Result<zenoh::Config, PipelineError> {
         [("mode", "\"peer\""), ("scouting/multicast/enabled", "false"), (ours, endpoints.as_str()), (other, "[]")];
     for (key, value) in settings {
         config.insert_json5(key, value).map_err(|e| usage(format!("Zenoh configuration {key} = {value}: {e}")))?;
+    }
+    if let Some(key) = &start.key {
+        super::link_access::authenticate(&mut config, key, start.side == LinkSide::Listen)?;
     }
     Ok(config)
 }
@@ -116,6 +125,7 @@ pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
         topic_listeners.iter().chain([&wake.listener]).map(|l| attach(&waitset, l)).collect::<Result<Vec<_>, _>>()?;
     let parent = super::ParentWatch::new();
     let mut peers = Peers::new(start.side);
+    let mut refusals = RefusalLog::new()?;
     let mut discovery = Discovery::new(crate::clock::now());
     tracing::info!(
         "linking domain {} over Zenoh ({} {}); topics {}",
@@ -150,8 +160,11 @@ pub fn run(start: &LinkStart) -> Result<LinkReport, PipelineError> {
         if parent.orphaned() {
             break "its parent is gone".to_owned();
         }
+        refusals.report(&session);
         peers.check(&session, &start.endpoint)?;
     };
+    refusals.report(&session);
+    refusals.summary();
     tracing::info!("exiting after {} peer connection(s): {reason}", peers.seen);
     Ok(LinkReport { reason, peers_seen: peers.seen })
 }
@@ -354,7 +367,9 @@ impl Peers {
         let now = session.info().peers_zid().wait().count();
         if now > self.connected {
             self.seen += (now - self.connected) as u64;
-            tracing::info!("{now} peer(s) linked at {endpoint}");
+            let links: Vec<String> =
+                session.info().links().wait().map(|l| format!("{} from {}", l.zid(), l.dst())).collect();
+            tracing::info!("{now} peer(s) linked at {endpoint}: {}", links.join(", "));
             self.alone_since = None;
         } else if now < self.connected {
             tracing::warn!("a peer left the link at {endpoint} ({now} left)");
@@ -370,6 +385,76 @@ impl Peers {
         }
         self.connected = now;
         Ok(())
+    }
+}
+
+/// The link's account of what Zenoh refused ([`super::link_refusals`]): each refused connection
+/// with its address, and the first message denied to each peer on each topic with the peer's
+/// address and user (the rest counted, and the counts logged at the end).
+struct RefusalLog {
+    /// Each linked topic's channel keys without the fingerprint, and what they carry.
+    channels: Vec<(String, String)>,
+    /// Messages denied per (peer, what it tried, on what).
+    denied: std::collections::BTreeMap<(String, String, String), u64>,
+}
+
+impl RefusalLog {
+    fn new() -> Result<Self, PipelineError> {
+        let mut channels = Vec::new();
+        for topic in LINKED_TOPICS {
+            let [samples, events] = super::link_access::channel_keys(topic)?;
+            for (key, what) in [(samples, "samples"), (events, "notifications")] {
+                channels.push((key.trim_end_matches('*').to_owned(), format!("{topic} ({what})")));
+            }
+        }
+        Ok(Self { channels, denied: std::collections::BTreeMap::new() })
+    }
+
+    /// The topic a key expression is a channel of, or the key itself.
+    fn topic(&self, key: &str) -> String {
+        self.channels
+            .iter()
+            .find(|(prefix, _)| key.starts_with(prefix))
+            .map_or_else(|| key.to_owned(), |(_, t)| t.clone())
+    }
+
+    /// Where the peer `zid` is connected from, and as whom.
+    fn peer(session: &zenoh::Session, zid: &str) -> String {
+        let link = session.info().links().wait().find(|l| l.zid().to_string() == zid);
+        match link {
+            Some(l) => format!("peer {zid} at {}", l.dst()),
+            None => format!("peer {zid} (gone)"),
+        }
+    }
+
+    fn report(&mut self, session: &zenoh::Session) {
+        for refusal in super::link_refusals::take() {
+            match refusal {
+                super::link_refusals::Refusal::Handshake { peer, reason } => tracing::warn!(
+                    "refused a peer at {}: {} (Zenoh: {reason})",
+                    peer.as_deref().unwrap_or("an address Zenoh did not say"),
+                    super::link_refusals::Refusal::why(&reason)
+                ),
+                super::link_refusals::Refusal::Denied { zid, action, key } => {
+                    let topic = self.topic(&key);
+                    let count = self.denied.entry((zid.clone(), action.clone(), topic.clone())).or_insert(0);
+                    *count += 1;
+                    if *count == 1 {
+                        tracing::warn!(
+                            "refused {action} on {topic} from {}: a far controller may publish only {} (later ones counted)",
+                            Self::peer(session, &zid),
+                            super::link_access::CONTROLLER_TOPICS.join(" and ")
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    fn summary(&self) {
+        for ((zid, action, topic), count) in &self.denied {
+            tracing::warn!("refused {count} × {action} on {topic} from peer {zid}");
+        }
     }
 }
 

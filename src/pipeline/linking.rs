@@ -84,9 +84,47 @@ pub struct LinkOptions {
     pub listen: Endpoint,
     /// A Zenoh configuration file (JSON5) the link starts from: TLS, access control, … .
     pub zenoh_config: Option<PathBuf>,
+    /// Admit every peer that reaches the endpoint (`--link-insecure-no-auth`): no per-run key,
+    /// no access control of ours.
+    pub insecure_no_auth: bool,
 }
 
 impl LinkOptions {
+    /// Starts the loop's `auv-link`, listening, its output in `log`: first the run's key in
+    /// `run_dir/link.key` (unless [`Self::insecure_no_auth`]), which it admits peers with.
+    pub(crate) fn spawn(
+        &self,
+        bin_dir: &Path,
+        domain: &Domain,
+        run_dir: &Path,
+        log: &Path,
+    ) -> Result<ChildProcess, PipelineError> {
+        check_link_built(bin_dir)?;
+        let key = if self.insecure_no_auth {
+            tracing::warn!(
+                "--link-insecure-no-auth: the link at {} admits every peer that reaches it — any user of this \
+                 host, and any host that can reach the address — to read the estimates and the plan and to \
+                 send commands, supervisor orders and a STOP",
+                self.listen
+            );
+            None
+        } else {
+            Some(super::link_key::LinkKey::generate()?.write_new(run_dir)?)
+        };
+        let config = self.zenoh_config.as_deref();
+        spawn_link(bin_dir, domain, LinkSide::Listen, &self.listen, config, key.as_deref(), log)
+    }
+
+    /// How a controller joins the loop in `run_dir` (`auvctl join ENDPOINT --link-key …`).
+    pub(crate) fn join_command(&self, run_dir: &Path) -> String {
+        if self.insecure_no_auth {
+            format!("auvctl join {} --link-insecure-no-auth", self.listen)
+        } else {
+            let key = run_dir.join(super::link_key::KEY_FILE);
+            format!("auvctl join {} --link-key {} (a copy of it, mode 0600)", self.listen, key.display())
+        }
+    }
+
     /// Refuses a plan too large for [`crate::ipc::PlanText`], which carries it to controllers
     /// that join over the link (checked before the run writes anything).
     pub(crate) fn check_plan_fits(&self, plan: &crate::plan::RunPlan) -> Result<(), PipelineError> {
@@ -122,14 +160,17 @@ pub enum LinkSide {
     Connect,
 }
 
-/// Starts `auv-link` for `domain`, its output in `log`. A binary built without the `link`
-/// feature is missing, and the error says how to build it.
+/// Starts `auv-link` for `domain`, its output in `log`, admitting (listening) or
+/// authenticated by (connecting) the key in `key`, or without one. A binary built without the
+/// `link` feature is missing, and the error says how to build it. The key goes as its file's
+/// path, never its text: a command line is every user's to read (`/proc/*/cmdline`).
 pub(crate) fn spawn_link(
     bin_dir: &Path,
     domain: &Domain,
     side: LinkSide,
     endpoint: &Endpoint,
     zenoh_config: Option<&Path>,
+    key: Option<&Path>,
     log: &Path,
 ) -> Result<ChildProcess, PipelineError> {
     check_link_built(bin_dir)?;
@@ -148,6 +189,10 @@ pub(crate) fn spawn_link(
     if let Some(file) = zenoh_config {
         args.extend(["--zenoh-config".to_owned(), file.display().to_string()]);
     }
+    match key {
+        Some(file) => args.extend(["--key".to_owned(), file.display().to_string()]),
+        None => args.push("--insecure-no-auth".to_owned()),
+    }
     ChildProcess::spawn_logged("auv-link", bin_dir, &args, log)
 }
 
@@ -158,6 +203,9 @@ pub struct JoinRequest {
     pub endpoint: Endpoint,
     /// A Zenoh configuration file for this side's link.
     pub zenoh_config: Option<PathBuf>,
+    /// The loop's key (`--link-key`, checked by [`super::link_key::LinkKey::read`]), or none
+    /// for a loop that listens with `--link-insecure-no-auth`.
+    pub key: Option<PathBuf>,
     /// The controller's scheme.
     pub kind: ControllerKind,
     /// Its id in the loop.
@@ -191,6 +239,9 @@ pub const PLAN_TIMEOUT: Duration = Duration::from_secs(30);
 pub fn join(request: &JoinRequest) -> Result<JoinReport, PipelineError> {
     let out = &request.out;
     // The refusals that need no link come before anything is written.
+    if let Some(key) = &request.key {
+        super::link_key::LinkKey::read(key, "--link-key")?;
+    }
     check_link_built(&request.bin_dir)?;
     let domain = Domain::unique();
     domain.iceoryx_config()?;
@@ -254,7 +305,8 @@ fn join_claimed(request: &JoinRequest, domain: Domain) -> Result<JoinReport, Pip
     let _status_guard = attach(&waitset, statuses.listener())?;
     let config = request.zenoh_config.as_deref();
     let link_log = logs.join("auv-link.log");
-    let mut link = spawn_link(&request.bin_dir, &domain, LinkSide::Connect, &request.endpoint, config, &link_log)?;
+    let key = request.key.as_deref();
+    let mut link = spawn_link(&request.bin_dir, &domain, LinkSide::Connect, &request.endpoint, config, key, &link_log)?;
     eprintln!(
         "auvctl: linking to {} (auv-link pid {}, log {}); topics {}",
         request.endpoint,
@@ -335,7 +387,8 @@ fn receive_plan(
         if limit.expired() {
             return Err(PipelineError::Process(format!(
                 "no plan came over the link from {} within {} s: is `auvctl run --link-listen {}` running there, \
-                 and can this host reach it? (auv-link's log: {})",
+                 can this host reach it, and is --link-key that run's link.key? (the loop's logs/auv-link.log names \
+                 a refused peer; this side's: {})",
                 request.endpoint,
                 PLAN_TIMEOUT.as_secs(),
                 request.endpoint,

@@ -26,6 +26,11 @@ pub mod estimator;
 pub(crate) mod fleet;
 #[cfg(feature = "link")]
 pub mod link;
+#[cfg(feature = "link")]
+pub mod link_access;
+pub mod link_key;
+#[cfg(feature = "link")]
+pub mod link_refusals;
 pub mod linking;
 pub mod plant;
 pub(crate) mod requests;

@@ -15,8 +15,9 @@ use std::time::Duration;
 
 /// What a run writes into its directory: `--force` removes these first, so that nothing of
 /// an earlier run (a latency log, an injected event) is mistaken for this one's.
-const RUN_FILES: [&str; 13] = [
+const RUN_FILES: [&str; 14] = [
     "plan.toml",
+    "link.key",
     "trajectory.csv",
     "timing.csv",
     "run.log",

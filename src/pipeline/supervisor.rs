@@ -4,7 +4,7 @@
 use super::PipelineError;
 use super::child::{ChildProcess, describe_exit};
 use super::fleet::{Fleet, Gone, start_error};
-use super::linking::{LinkOptions, LinkSide, spawn_link};
+use super::linking::LinkOptions;
 use super::requests::{Action, Request, changed, decide};
 use super::run_dir::{
     DomainFiles, EventLog, hdr_summary, prepare_directory, read_estimate_diverged, read_plant_report, scheme_from_log,
@@ -198,7 +198,7 @@ impl Processes {
         expected.extend(outside.iter().map(|c| Sender::Controller(c.id)));
         for c in &outside {
             let how = match link {
-                Some(l) => format!("on its host, auvctl join {} --scheme {} --id {}", l.listen, c.kind.name(), c.id),
+                Some(l) => format!("on its host, {} --scheme {} --id {}", l.join_command(out), c.kind.name(), c.id),
                 None => format!("e.g. scripts/py_controller.py --run {} --id {}", out.display(), c.id),
             };
             eprintln!(
@@ -282,24 +282,24 @@ fn start_link(
     events: &mut EventLog,
 ) -> Result<ChildProcess, PipelineError> {
     let log = plan.run_dir.join("logs/auv-link.log");
-    let config = link.zenoh_config.as_deref();
-    let child = spawn_link(&options.bin_dir, &plan.domain, LinkSide::Listen, &link.listen, config, &log)?;
-    events.write(0, "link_listening", 0, "auv-link", &format!("pid {} at {}", child.pid(), link.listen))?;
+    let child = link.spawn(&options.bin_dir, &plan.domain, &plan.run_dir, &log)?;
+    let auth = if link.insecure_no_auth { "no authentication" } else { "authenticated by link.key" };
+    events.write(0, "link_listening", 0, "auv-link", &format!("pid {} at {} ({auth})", child.pid(), link.listen))?;
     if options.announce {
         eprintln!(
             "auvctl: the loop listens for linked controllers at {} (auv-link pid {}, log {}): \
-             on their host, `auvctl join {} --scheme SCHEME --id N`",
+             on their host, {} --scheme SCHEME --id N",
             link.listen,
             child.pid(),
             log.display(),
-            link.listen
+            link.join_command(&plan.run_dir)
         );
     }
     if !link.listen.is_local() && link.zenoh_config.is_none() {
         tracing::warn!(
-            "the link listens on {} without a Zenoh configuration: anyone who reaches it can read the \
-             estimates and send commands; use TLS and access control (--link-config; README, \
-             \"Controllers on another host\")",
+            "the link listens on {} without a Zenoh configuration: its traffic crosses the network \
+             unencrypted, and whoever is on the path can read it and take over a connection; use TLS \
+             (--link-config; README, \"Controllers on another host\")",
             link.listen
         );
     }
