@@ -1,8 +1,12 @@
 //! A loop across two hosts, stood in for by two iceoryx2 domains on this machine that reach
-//! each other only over Zenoh on localhost TCP (`auvctl run --link-listen`, `auvctl join`):
-//! a lockstep loop whose only controller is linked equals `auvctl sim` byte for byte; a
-//! realtime loop swaps to a linked standby and back, and fails over from it when it or its
-//! link is killed, with no missed tick. (Cargo feature `link`.)
+//! each other only over Zenoh on localhost TCP (`auvctl run --link-listen`, `auvctl join
+//! --link-key`): a lockstep loop whose only controller is linked equals `auvctl sim` byte for
+//! byte; a realtime loop swaps to a linked standby and back, and fails over from it when it or
+//! its link is killed, with no missed tick. And who may use the link (issue 25): a plain PyPI
+//! eclipse-zenoh peer (`tests/support/zenoh_peer.py`, as another OS user when the suite runs
+//! as root) without the run's key, or with a wrong one, is refused and named in the loop's
+//! link log; one with the key cannot publish the supervisor's orders; without authentication
+//! (`--link-insecure-no-auth`) its forged STOP ends the loop. (Cargo feature `link`.)
 #![allow(clippy::disallowed_methods)] // tests time things with the clock itself
 
 #[path = "support/processes.rs"]
@@ -253,4 +257,320 @@ fn a_bad_endpoint_and_a_remote_controller_without_a_link_are_refused() {
             .contains("--link-config /nonexistent/zenoh.json5: not a readable file")
     );
     assert!(!out.join("trajectory.csv").exists(), "nothing ran");
+}
+
+// ---- Who may use the link: the attacks of issue 25 by a plain Zenoh peer -------------------
+
+/// The Python of the venv `scripts/py_venv.sh` makes (PyPI eclipse-zenoh among its packages;
+/// it installs what is missing).
+fn venv_python() -> std::path::PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::process::Command::new(root.join("scripts/py_venv.sh")).current_dir(root).output().unwrap();
+    assert!(out.status.success(), "scripts/py_venv.sh: {}", String::from_utf8_lossy(&out.stderr));
+    root.join(String::from_utf8_lossy(&out.stdout).trim())
+}
+
+/// A system user for the attacker when the suite runs as root, removed when dropped.
+struct OtherUser {
+    name: &'static str,
+    uid: u32,
+    gid: u32,
+}
+
+impl OtherUser {
+    fn create(name: &'static str) -> Self {
+        let id = |flag: &str| std::process::Command::new("id").args([flag, name]).output().unwrap();
+        // Another test's useradd may hold /etc/passwd's lock for a moment: try again then.
+        for attempt in 1..=5 {
+            if id("-u").status.success() {
+                break;
+            }
+            let created = std::process::Command::new("useradd")
+                .args(["--system", "--no-create-home", "--shell", "/usr/sbin/nologin", name])
+                .output()
+                .unwrap();
+            let said = String::from_utf8_lossy(&created.stderr).into_owned();
+            assert!(created.status.success() || (said.contains("lock") && attempt < 5), "useradd: {said}");
+        }
+        let number = |flag: &str| String::from_utf8_lossy(&id(flag).stdout).trim().parse().unwrap();
+        Self { name, uid: number("-u"), gid: number("-g") }
+    }
+}
+
+impl Drop for OtherUser {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("userdel").arg(self.name).output();
+    }
+}
+
+/// The attacker: `tests/support/zenoh_peer.py` under PyPI eclipse-zenoh, as another OS user
+/// when the suite runs as root (`setpriv`, which execs: killing it kills the peer), else as
+/// this user. Its report goes to `dir/NAME.report`.
+struct Attackers {
+    user: Option<OtherUser>,
+    /// The interpreter the attacker runs (another user cannot enter root's home, where the
+    /// venv's interpreter may live: then the system's, with the venv's packages on its path).
+    python: std::path::PathBuf,
+    site_packages: String,
+    dir: std::path::PathBuf,
+}
+
+impl Attackers {
+    fn new(tmp: &Path, user_name: &'static str) -> Self {
+        use std::os::unix::fs::PermissionsExt;
+        let venv = venv_python();
+        let site = std::process::Command::new(&venv)
+            .args(["-c", "import os, zenoh; print(os.path.dirname(os.path.dirname(zenoh.__file__)))"])
+            .output()
+            .unwrap();
+        assert!(site.status.success(), "the venv has no zenoh: {}", String::from_utf8_lossy(&site.stderr));
+        let site_packages = String::from_utf8_lossy(&site.stdout).trim().to_owned();
+        let dir = tmp.join("attacker");
+        fs::create_dir(&dir).unwrap();
+        if !nix::unistd::getuid().is_root() {
+            eprintln!("the attacker runs as this user (the suite is not root: no second user to make)");
+            return Self { user: None, python: venv, site_packages, dir };
+        }
+        let user = OtherUser::create(user_name);
+        // Our test directory becomes traversable for it, its own directory writable; nothing
+        // else of ours readable.
+        fs::set_permissions(tmp, fs::Permissions::from_mode(0o711)).unwrap();
+        std::os::unix::fs::chown(&dir, Some(user.uid), Some(user.gid)).unwrap();
+        let real = fs::canonicalize(&venv).unwrap();
+        let candidates = [real, "/usr/bin/python3".into(), "/usr/local/bin/python3".into()];
+        let mut this = Self { user: Some(user), python: std::path::PathBuf::new(), site_packages, dir };
+        let python = candidates.into_iter().find(|python| {
+            this.python = python.clone();
+            this.command(&["-c", "import zenoh"]).output().is_ok_and(|o| o.status.success())
+        });
+        assert!(python.is_some(), "no Python that user {user_name} can run imports the venv's zenoh");
+        this
+    }
+
+    /// `python ARGS` as the attacker.
+    fn command(&self, args: &[&str]) -> std::process::Command {
+        let mut command = match &self.user {
+            Some(user) => {
+                let mut c = std::process::Command::new("setpriv");
+                c.args(["--reuid", &user.uid.to_string(), "--regid", &user.gid.to_string(), "--clear-groups", "--"]);
+                c.arg(&self.python);
+                c
+            }
+            None => std::process::Command::new(&self.python),
+        };
+        command.args(args).env("PYTHONPATH", &self.site_packages).env("HOME", &self.dir);
+        command
+    }
+
+    /// Gives the attacker a copy of `key` it alone can read.
+    fn key_copy(&self, key: &Path) -> std::path::PathBuf {
+        let copy = self.dir.join("stolen.key");
+        fs::copy(key, &copy).unwrap();
+        if let Some(user) = &self.user {
+            std::os::unix::fs::chown(&copy, Some(user.uid), Some(user.gid)).unwrap();
+        }
+        copy
+    }
+
+    /// Starts an attacker `name` connecting to `endpoint` from `bind`, with `key` or none,
+    /// forging `forge` (`stop`, `switch`). Returns it and its report file.
+    fn spawn(
+        &self,
+        name: &str,
+        endpoint: &str,
+        bind: &str,
+        key: Option<&Path>,
+        forge: &str,
+    ) -> (Child, std::path::PathBuf) {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/zenoh_peer.py");
+        let report = self.dir.join(format!("{name}.report"));
+        let mut args = vec![
+            script.to_str().unwrap(),
+            "--connect",
+            endpoint,
+            "--bind",
+            bind,
+            "--forge",
+            forge,
+            "--report",
+            report.to_str().unwrap(),
+        ];
+        if let Some(key) = key {
+            args.extend(["--key", key.to_str().unwrap()]);
+        }
+        (Child::spawn(self.command(&args)), report)
+    }
+
+    /// Checks that the attacker reporting in `report` ran as the other user (when there is one).
+    fn assert_other_user(&self, report: &Path) {
+        let uid = self.user.as_ref().map_or_else(|| nix::unistd::getuid().as_raw(), |u| u.uid);
+        wait_for_text(report, &format!("opened as uid {uid}\n"), Duration::from_secs(30));
+    }
+}
+
+/// A free TCP port on the loopback address `host` (bound, then released), as `host:port`.
+fn free_address(host: &str) -> String {
+    let listener = std::net::TcpListener::bind((host, 0)).unwrap();
+    format!("{host}:{}", listener.local_addr().unwrap().port())
+}
+
+/// A lockstep NMPC loop (seed 7) whose only controller joins over the link, listening.
+fn start_awaiting_loop(run: &Path, endpoint: &str) -> Child {
+    spawn_auvctl(&[
+        "run",
+        "--scheme",
+        "nmpc",
+        "--seed",
+        "7",
+        "--clock",
+        "lockstep",
+        "--link-listen",
+        endpoint,
+        "--remote-controller",
+        "1",
+        "--out",
+        run.to_str().unwrap(),
+    ])
+}
+
+/// The loop in `run` applied its own controller's commands only: its trajectory is
+/// byte-identical to `auvctl sim` with the same seed, no swap happened, and no controller but
+/// 1 appears in its events.
+fn assert_unaffected(run: &Path, sim: &Path) {
+    ok(&["sim", "--scheme", "nmpc", "--seed", "7", "--out", sim.to_str().unwrap()]);
+    let piped = fs::read(run.join("trajectory.csv")).unwrap();
+    assert!(
+        piped == fs::read(sim.join("trajectory.csv")).unwrap(),
+        "the attacked loop's trajectory differs from sim's"
+    );
+    let s = json(&run.join("summary.json"));
+    assert_eq!(s["swaps"].as_array().map(Vec::len), Some(0), "{s}");
+    let events = fs::read_to_string(run.join("events.jsonl")).unwrap();
+    assert!(!events.contains("controller 9") && !events.contains("\"to\":9"), "{events}");
+}
+
+#[test]
+fn a_peer_without_the_key_or_with_a_wrong_one_is_refused_and_named_and_the_loop_is_unaffected() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = Leftovers::guard();
+    let attackers = Attackers::new(tmp.path(), "auvmpc-zpeer-a");
+    let (run, far, sim) = (tmp.path().join("run"), tmp.path().join("far"), tmp.path().join("sim"));
+    let endpoint = free_endpoint();
+    let mut auvctl = start_awaiting_loop(&run, &endpoint);
+    wait_for_link(&run);
+    let key = run.join("link.key");
+    assert_eq!(fs::metadata(&key).unwrap().permissions().mode() & 0o777, 0o600);
+    let wrong = attackers.dir.join("wrong.key");
+    fs::write(&wrong, format!("controller:{}\n", "5".repeat(64))).unwrap();
+    if let Some(user) = &attackers.user {
+        std::os::unix::fs::chown(&wrong, Some(user.uid), Some(user.gid)).unwrap();
+    }
+    let (no_key, wrong_key) = (free_address("127.0.0.2"), free_address("127.0.0.3"));
+    let (mut a, a_report) = attackers.spawn("no-key", &endpoint, &no_key, None, "switch");
+    let (mut b, b_report) = attackers.spawn("wrong-key", &endpoint, &wrong_key, Some(&wrong), "switch");
+    // Both are refused at the handshake, each named with its address; only then does the
+    // loop's controller join, and the loop runs while they keep trying.
+    let log = run.join("logs/auv-link.log");
+    wait_for_text(&log, &format!("refused a peer at tcp/{no_key}: it gave no key"), Duration::from_secs(30));
+    wait_for_text(
+        &log,
+        &format!("refused a peer at tcp/{wrong_key}: its key is not this run's"),
+        Duration::from_secs(30),
+    );
+    let mut joined = join(&endpoint, &run, "nmpc", 1, &far);
+    assert_eq!(auvctl.wait_timeout(Duration::from_secs(120)).code(), Some(0), "{}", auvctl.stderr());
+    assert_eq!(joined.wait_timeout(Duration::from_secs(30)).code(), Some(0), "{}", joined.stderr());
+    assert!(a.try_status().is_none() && b.try_status().is_none(), "the attackers kept trying to the end");
+    drop((a, b));
+    assert_unaffected(&run, &sim);
+    // They never got in: neither found one of the loop's services.
+    for report in [a_report, b_report] {
+        attackers.assert_other_user(&report);
+        let said = fs::read_to_string(&report).unwrap();
+        assert!(said.contains("opened") && !said.contains("found"), "{}: {said}", report.display());
+    }
+    // The secret is in link.key only: no log, event or plan of either side holds it.
+    let secret = fs::read_to_string(&key).unwrap().trim().split_once(':').unwrap().1.to_owned();
+    for dir in [&run, &far] {
+        for entry in fs::read_dir(dir).unwrap().chain(fs::read_dir(dir.join("logs")).unwrap()).flatten() {
+            let path = entry.path();
+            if path != key && path.is_file() {
+                let text = String::from_utf8_lossy(&fs::read(&path).unwrap()).into_owned();
+                assert!(!text.contains(&secret), "{} holds the key", path.display());
+            }
+        }
+    }
+}
+
+#[test]
+fn a_peer_with_the_key_may_not_publish_the_supervisors_orders_and_is_named() {
+    let tmp = Leftovers::guard();
+    let attackers = Attackers::new(tmp.path(), "auvmpc-zpeer-b");
+    let (run, far, sim) = (tmp.path().join("run"), tmp.path().join("far"), tmp.path().join("sim"));
+    let endpoint = free_endpoint();
+    let mut auvctl = start_awaiting_loop(&run, &endpoint);
+    wait_for_link(&run);
+    let stolen = attackers.key_copy(&run.join("link.key"));
+    let from = free_address("127.0.0.4");
+    let (mut peer, report) = attackers.spawn("with-key", &endpoint, &from, Some(&stolen), "switch");
+    // It gets in (a controller's role) and finds the loop's services; its switch to
+    // controller 9 and its STOP are dropped by the link's access control, which names it.
+    attackers.assert_other_user(&report);
+    wait_for_text(&report, "sent a STOP", Duration::from_secs(30));
+    let said = wait_for_text(&report, "sent commands as controller 9", Duration::from_secs(30));
+    assert!(said.contains("found auvmpc::Supervisor"), "{said}");
+    let log = run.join("logs/auv-link.log");
+    let logged =
+        wait_for_text(&log, "refused Put (ingress) on auv/supervisor (samples) from peer", Duration::from_secs(30));
+    let line = logged.lines().find(|l| l.contains("on auv/supervisor (samples)")).unwrap();
+    assert!(line.contains(&format!("at tcp/{from}")), "the denial names the peer's address: {line}");
+    let mut joined = join(&endpoint, &run, "nmpc", 1, &far);
+    assert_eq!(auvctl.wait_timeout(Duration::from_secs(120)).code(), Some(0), "{}", auvctl.stderr());
+    assert_eq!(joined.wait_timeout(Duration::from_secs(30)).code(), Some(0), "{}", joined.stderr());
+    assert!(peer.try_status().is_none(), "the attacker kept forging to the end");
+    drop(peer);
+    assert_unaffected(&run, &sim);
+    let log = fs::read_to_string(&log).unwrap();
+    assert!(!log.contains("on auv/command (samples) from"), "a controller's own topic is not refused:\n{log}");
+}
+
+#[test]
+fn an_insecure_link_admits_any_peer_whose_forged_stop_ends_the_loop_and_says_so() {
+    let tmp = Leftovers::guard();
+    let attackers = Attackers::new(tmp.path(), "auvmpc-zpeer-c");
+    let run = tmp.path().join("run");
+    let endpoint = free_endpoint();
+    let ticks = 6000; // 5 min at 50 ms: the forged STOP ends it long before
+    let mut auvctl = spawn_auvctl(&[
+        "run",
+        "--scheme",
+        "lmpc",
+        "--clock",
+        "realtime",
+        "--period-ms",
+        "50",
+        "--link-listen",
+        &endpoint,
+        "--link-insecure-no-auth",
+        "--set",
+        &format!("scenario.ticks={ticks}"),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    wait_for_link(&run);
+    assert!(!run.join("link.key").exists(), "no key without authentication");
+    let from = free_address("127.0.0.5");
+    let (_peer, report) = attackers.spawn("insecure", &endpoint, &from, None, "stop");
+    let code = auvctl.wait_timeout(Duration::from_secs(120)).code();
+    let stderr = auvctl.stderr();
+    assert!(
+        stderr.contains("--link-insecure-no-auth: the link at") && stderr.contains("admits every peer"),
+        "{stderr}"
+    );
+    assert_eq!(code, Some(130), "ended by the forged STOP: {stderr}");
+    assert!(stderr.contains("interrupted by the supervisor's STOP"), "{stderr}");
+    let rows = fs::read_to_string(run.join("trajectory.csv")).unwrap().lines().count() - 1;
+    assert!(rows < ticks, "{rows} ticks");
+    attackers.assert_other_user(&report);
+    assert!(fs::read_to_string(&report).unwrap().contains("sent a STOP"));
 }
