@@ -17,7 +17,6 @@
 //! The link drains them ([`take`]) as it runs and logs each refused connection, and the first
 //! denial of each peer and topic (the rest are counted, and the counts logged as it exits).
 
-use crate::cli::ExtraLayer;
 use std::cell::RefCell;
 use std::sync::{Mutex, PoisonError};
 use tracing::field::{Field, Visit};
@@ -80,8 +79,9 @@ pub fn take() -> Vec<Refusal> {
     std::mem::take(&mut *REFUSALS.lock().unwrap_or_else(PoisonError::into_inner))
 }
 
-/// The layer, for [`crate::cli::init_process_with`].
-pub fn layer() -> Option<ExtraLayer> {
+/// The layer, for `auvmpc::cli::init_process_with` (spelled out here: the pipeline sits below
+/// the command line and does not import from it).
+pub fn layer() -> Option<Box<dyn Layer<tracing_subscriber::Registry> + Send + Sync>> {
     let targets = Targets::new().with_target(ACCEPT, LevelFilter::TRACE).with_target(ACL, LevelFilter::TRACE);
     Some(Box::new(Catcher.with_filter(targets)))
 }
