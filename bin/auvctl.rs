@@ -406,7 +406,8 @@ enum Command {
     /// Run a controller on this host for a loop on another, linked over Zenoh.
     ///
     /// Makes an iceoryx2 domain of this host's own, starts auv-link connected to ENDPOINT
-    /// (where the loop's `auvctl run --link-listen ENDPOINT` listens), receives the loop's
+    /// (where the loop's `auvctl run --link-listen ENDPOINT` listens) with the loop's key
+    /// (--link-key: a copy of the run's link.key), receives the loop's
     /// plan over the link (so the controller runs exactly the loop's configuration), and
     /// starts auv-controller --id ID --scheme SCHEME in it. The loop takes it in as it takes a
     /// local controller (`auvctl controllers` shows it as link:<this host>): a standby, or the
@@ -628,8 +629,8 @@ struct RunArgs {
     #[arg(long, requires = "link_listen")]
     link_insecure_no_auth: bool,
     /// Start no local controller for the active role: wait up to 60 s, before tick 0, for
-    /// controller ID (running --scheme) to join over the link (`auvctl join ENDPOINT --id ID
-    /// --scheme SCHEME` on its host), and apply its commands from tick 0.
+    /// controller ID (running --scheme) to join over the link (`auvctl join ENDPOINT --link-key
+    /// OUT/link.key --id ID --scheme SCHEME` on its host), and apply its commands from tick 0.
     #[arg(long, value_name = "ID", requires = "link_listen", conflicts_with_all = ["await_controller", "noop_controller", "id"], value_parser = clap::value_parser!(u32).range(1..))]
     remote_controller: Option<u32>,
 }
