@@ -535,12 +535,14 @@ fn a_peer_with_the_key_may_not_publish_the_supervisors_orders_and_is_named() {
 }
 
 #[test]
-fn an_insecure_link_admits_any_peer_whose_forged_stop_ends_the_loop_and_says_so() {
+fn an_insecure_link_admits_any_peer_but_its_forged_stop_is_dropped_as_the_links_not_the_supervisors() {
+    // Without the key the peer gets in, and its STOP crosses the link; but on the loop's host
+    // the link publishes it, not the supervisor the plan names (`orders_from`): the plant
+    // drops it, logs its sender once and counts it, and the loop goes on until interrupted.
     let tmp = Leftovers::guard();
     let attackers = Attackers::new(tmp.path(), "auvmpc-zpeer-c");
     let run = tmp.path().join("run");
     let endpoint = free_endpoint();
-    let ticks = 6000; // 5 min at 50 ms: the forged STOP ends it long before
     let mut auvctl = spawn_auvctl(&[
         "run",
         "--scheme",
@@ -553,7 +555,7 @@ fn an_insecure_link_admits_any_peer_whose_forged_stop_ends_the_loop_and_says_so(
         &endpoint,
         "--link-insecure-no-auth",
         "--set",
-        &format!("scenario.ticks={ticks}"),
+        "scenario.ticks=6000",
         "--out",
         run.to_str().unwrap(),
     ]);
@@ -561,16 +563,21 @@ fn an_insecure_link_admits_any_peer_whose_forged_stop_ends_the_loop_and_says_so(
     assert!(!run.join("link.key").exists(), "no key without authentication");
     let from = free_address("127.0.0.5");
     let (_peer, report) = attackers.spawn("insecure", &endpoint, &from, None, "stop");
-    let code = auvctl.wait_timeout(Duration::from_secs(120)).code();
+    let needle = "dropped a sample on auv/supervisor from pid";
+    wait_for_text(&run.join("logs/auv-plant.log"), needle, Duration::from_secs(60));
+    assert!(auvctl.try_status().is_none(), "the loop goes on: {}", auvctl.stderr());
+    auvctl.signal(nix::sys::signal::Signal::SIGINT);
+    let code = auvctl.wait_timeout(Duration::from_secs(30)).code();
     let stderr = auvctl.stderr();
     assert!(
         stderr.contains("--link-insecure-no-auth: the link at") && stderr.contains("admits every peer"),
         "{stderr}"
     );
-    assert_eq!(code, Some(130), "ended by the forged STOP: {stderr}");
-    assert!(stderr.contains("interrupted by the supervisor's STOP"), "{stderr}");
-    let rows = fs::read_to_string(run.join("trajectory.csv")).unwrap().lines().count() - 1;
-    assert!(rows < ticks, "{rows} ticks");
+    assert_eq!(code, Some(130), "ended by our SIGINT, not the forged STOP: {stderr}");
+    assert!(!stderr.contains("the supervisor's STOP"), "{stderr}");
+    let plant: serde_json::Value = serde_json::from_str(&fs::read_to_string(run.join("plant.json")).unwrap()).unwrap();
+    assert!(plant["foreign_samples"].as_u64().unwrap() >= 1, "{plant}");
+    assert_eq!(plant["swaps"], serde_json::json!([]), "{plant}");
     attackers.assert_other_user(&report);
     assert!(fs::read_to_string(&report).unwrap().contains("sent a STOP"));
 }

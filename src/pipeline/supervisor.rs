@@ -406,8 +406,7 @@ fn take_in(
             let refusal = format!("({whence}, {language}) {refusal}");
             tracing::warn!(
                 tick,
-                "not taking in controller {} {refusal}; its commands still reach the plant under id {}: stop it",
-                s.id,
+                "not taking in controller {} {refusal}; it is not registered, so the plant drops its commands: stop it",
                 s.id
             );
             events.write(tick, "join_refused", s.id, name, &refusal)?;

@@ -25,15 +25,17 @@ import time
 
 import zenoh
 
-LAYOUT_VERSION = 4
+LAYOUT_VERSION = 5
 RUN, STOP = 1, 2
 FORGED_ID = 9
 FORGED_TAU = (123.0, -77.0, 11.0)
 
 
 def supervisor(mode, active_id, generation):
-    # layout_version, mode, active_id, generation, ticks, effective_tick, reason (manual), padding
-    return struct.pack("<IIIIQQII", LAYOUT_VERSION, mode, active_id, generation, 1_000_000, 0, 0, 0)
+    # layout_version, mode, active_id, generation, ticks, effective_tick, reason (manual),
+    # registry (0: "everyone's samples count"), then the registry's pids and ids, all 0
+    head = struct.pack("<IIIIQQII", LAYOUT_VERSION, mode, active_id, generation, 1_000_000, 0, 0, 0)
+    return head + bytes(4 * 4 + 2 * 12 * 4)
 
 
 def command(tick):
