@@ -399,6 +399,85 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
 }
 
 #[test]
+fn an_order_to_make_an_unregistered_controller_active_is_refused_and_its_commands_dropped() {
+    // This test is the supervisor (the plan's `orders_from`) and controller 1, the one it
+    // registers. It orders controller 7 active before the start and again mid-run, and sends
+    // commands as 7 beside its own: neither order is followed, 7's commands are counted as
+    // unregistered, and every applied command is controller 1's.
+    let tmp = Leftovers::guard();
+    let domain = Domain::unique();
+    let dir = tmp.path().join("run");
+    fs::create_dir_all(&dir).unwrap();
+    let config = auvmpc::config::Config::default();
+    let mut plant = spawn_alone("auv-plant", &domain, &dir, 3, &[]);
+    let mut estimator = spawn_alone("auv-estimator", &domain, &dir, 3, &[]);
+    let services = Services::open(&domain, "test-supervisor").unwrap();
+    let estimates = services.estimate().unwrap().inbox().unwrap();
+    let commands = services.command().unwrap().outbox().unwrap();
+    let orders = services.supervisor().unwrap().outbox().unwrap();
+    processes::wait_until_ready(&domain, &[NodeStatus::PLANT, NodeStatus::ESTIMATOR], Duration::from_secs(10));
+    let ticks = 20u64;
+    let mut order = auvmpc::ipc::Supervisor {
+        layout_version: LAYOUT_VERSION,
+        mode: auvmpc::ipc::Supervisor::RUN,
+        active_id: 7,
+        generation: 1,
+        ticks,
+        registry: 1,
+        plant_pid: plant.pid() as u32,
+        estimator_pid: estimator.pid() as u32,
+        ..auvmpc::ipc::Supervisor::default()
+    };
+    order.register_controllers([(1, std::process::id())]);
+    orders.send(order).unwrap();
+    orders.send(auvmpc::ipc::Supervisor { active_id: 1, generation: 2, ..order }).unwrap();
+    let mut controller = config.controller(Scheme::Rnn);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut answered = 0;
+    while answered < ticks {
+        assert!(Instant::now() < deadline, "the loop stalled at tick {answered}");
+        let mut pending: Vec<Estimate> = Vec::new();
+        estimates.drain(|_, e| pending.push(e)).unwrap();
+        for e in pending {
+            if e.tick == 5 {
+                orders.send(auvmpc::ipc::Supervisor { active_id: 7, generation: 3, ..order }).unwrap();
+            }
+            let input = auvmpc::control::ControlInput {
+                tick: e.tick,
+                estimate: e.estimate.into(),
+                reference: e.reference.into(),
+                applied_previous: e.applied_previous.into(),
+                disturbance: e.disturbance.into(),
+            };
+            let good = Command {
+                layout_version: LAYOUT_VERSION,
+                tick: e.tick,
+                tau: controller.step(&input).command.into(),
+                ..Command::default()
+            };
+            let seven = CommandHeader { controller_id: 7, generation: 1 };
+            commands.send_with_header(seven, Command { tau: [-300.0, 300.0, -50.0], ..good }).unwrap();
+            commands.send_with_header(CommandHeader { controller_id: 1, generation: 1 }, good).unwrap();
+            answered += 1;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    assert_eq!(plant.wait_timeout(Duration::from_secs(10)).code(), Some(0), "{}", plant.stderr());
+    orders.send(auvmpc::ipc::Supervisor { mode: auvmpc::ipc::Supervisor::STOP, generation: 4, ..order }).unwrap();
+    estimator.wait_timeout(Duration::from_secs(5));
+    let report: serde_json::Value = serde_json::from_str(&fs::read_to_string(dir.join("plant.json")).unwrap()).unwrap();
+    assert_eq!(report["swaps"], serde_json::json!([]), "{report}");
+    assert_eq!(report["unregistered_commands"], ticks, "every command of 7: {report}");
+    assert_eq!(report["foreign_samples"], 0, "{report}");
+    assert!(read_rows(&dir).iter().all(|r| r.controller == 1), "only controller 1's commands are applied");
+    let log = plant.stderr();
+    let refusals = log.matches("refused the order to make controller 7 active").count();
+    assert_eq!(refusals, 2, "the order before the start and the one at tick 5: {log}");
+    drop((estimates, commands, orders, services));
+    let _ = domain.remove_files();
+}
+
+#[test]
 fn wrong_arguments_exit_2_with_clap_errors() {
     let tmp = Leftovers::guard();
     let dir = tmp.path().to_str().unwrap().to_owned();

@@ -329,14 +329,9 @@ impl Ports {
                 return;
             }
             stop |= s.mode == Supervisor::STOP;
-            if s.registry != 0 && s.controller_pid(s.active_id).is_none() {
-                tracing::warn!(
-                    "refused the order to switch to controller {}: the order registers no such controller",
-                    s.active_id
-                );
-                return;
+            if admissible(&s) {
+                selection.order(&s);
             }
-            selection.order(&s);
         })?;
         Ok(stop)
     }
@@ -357,6 +352,20 @@ impl Ports {
     }
 }
 
+/// Whether order `s`, a RUN, names an active controller it registers (or registers nobody: a
+/// loop driven by hand); a switch to an id the loop does not have is refused, and logged. A
+/// WAIT or STOP makes nobody active.
+fn admissible(s: &Supervisor) -> bool {
+    let registered = s.mode != Supervisor::RUN || s.registry == 0 || s.controller_pid(s.active_id).is_some();
+    if !registered {
+        tracing::warn!(
+            "refused the order to make controller {} active: the order registers no such controller",
+            s.active_id
+        );
+    }
+    registered
+}
+
 /// Waits for the supervisor's RUN order and returns it; `Err` with the reason if told to stop
 /// first.
 fn await_start(
@@ -368,7 +377,8 @@ fn await_start(
     let mut orders = Supervisor::default();
     loop {
         ports.supervisor.drain_from(|from, _, s| {
-            if trust.order(from, &s) && s.layout_version == LAYOUT_VERSION {
+            // A RUN must name a registered controller.
+            if trust.order(from, &s) && s.layout_version == LAYOUT_VERSION && admissible(&s) {
                 orders = s;
             }
         })?;
