@@ -182,6 +182,36 @@ mod tests {
     }
 
     #[test]
+    fn only_the_orders_sender_s_registry_counts_and_what_it_registers() {
+        let mut trust = Trust::new(100);
+        // Before any order nobody's samples count.
+        assert!(!trust.plant(200, "auv/plant/state"));
+        let mut order = Supervisor {
+            layout_version: super::super::LAYOUT_VERSION,
+            registry: 1,
+            plant_pid: 200,
+            estimator_pid: 300,
+            ..Supervisor::default()
+        };
+        order.register_controllers([(1, 400), (2, 500)]);
+        // A forged order changes nothing, whatever it registers.
+        let forged = Supervisor { registry: 0, ..order };
+        assert!(!trust.order(666, &forged));
+        assert!(!trust.plant(200, "auv/plant/state"));
+        assert!(trust.order(100, &order));
+        assert!(trust.plant(200, "auv/plant/state") && !trust.plant(666, "auv/plant/state"));
+        assert!(trust.estimator(300, "auv/estimate") && !trust.estimator(200, "auv/estimate"));
+        assert!(trust.controller(2, 500, "auv/command"));
+        // Controller 1's id from controller 2's process is foreign; an unregistered id is not.
+        assert!(!trust.controller(1, 500, "auv/command"));
+        assert!(!trust.controller(9, 666, "auv/command"));
+        // Dropped: 200 twice before the order, 666's order and state, 200 as the estimator,
+        // 500 as controller 1.
+        assert_eq!((trust.foreign.count, trust.unregistered), (6, 1));
+        assert_eq!(trust.foreign.senders(), &[200, 666, 500]);
+    }
+
+    #[test]
     fn foreign_senders_are_named_once_each_and_all_counted() {
         let mut foreign = Foreign::default();
         assert!(foreign.note(7));
