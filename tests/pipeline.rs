@@ -306,22 +306,39 @@ fn a_run_after_a_killed_run_cleans_up_and_works() {
     assert!(!leftover_shm, "no shared memory of the dead run remains");
 }
 
+/// A plant and an estimator started alone on one plan (seed 3) in `tmp/run`, both ready, and
+/// this test's node on their domain: the test plays the supervisor and the controller.
+struct HandDriven {
+    domain: Domain,
+    dir: std::path::PathBuf,
+    plant: processes::Child,
+    estimator: processes::Child,
+    services: Services,
+}
+
+impl HandDriven {
+    fn start(tmp: &Leftovers, node: &str) -> Self {
+        let domain = Domain::unique();
+        let dir = tmp.path().join("run");
+        fs::create_dir_all(&dir).unwrap();
+        let plant = spawn_alone("auv-plant", &domain, &dir, 3, &[]);
+        let estimator = spawn_alone("auv-estimator", &domain, &dir, 3, &[]);
+        let services = Services::open(&domain, node).unwrap();
+        processes::wait_until_ready(&domain, &[NodeStatus::PLANT, NodeStatus::ESTIMATOR], Duration::from_secs(10));
+        Self { domain, dir, plant, estimator, services }
+    }
+}
+
 #[test]
 fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
     // This test is the controller: for every estimate it sends a NaN command, one for a
     // future tick, one from an unknown id, then the valid one. Only the valid one may act.
     let tmp = Leftovers::guard();
-    let domain = Domain::unique();
-    let dir = tmp.path().join("run");
-    fs::create_dir_all(&dir).unwrap();
+    let HandDriven { domain, dir, mut plant, mut estimator, services } = HandDriven::start(&tmp, "fake-controller");
     let config = auvmpc::config::Config::default();
-    let mut plant = spawn_alone("auv-plant", &domain, &dir, 3, &[]);
-    let mut estimator = spawn_alone("auv-estimator", &domain, &dir, 3, &[]);
-    let services = Services::open(&domain, "fake-controller").unwrap();
     let estimates = services.estimate().unwrap().inbox().unwrap();
     let commands = services.command().unwrap().outbox().unwrap();
     let orders = services.supervisor().unwrap().outbox().unwrap();
-    processes::wait_until_ready(&domain, &[NodeStatus::PLANT, NodeStatus::ESTIMATOR], Duration::from_secs(10));
     let ticks = 30u64;
     orders
         .send(auvmpc::ipc::Supervisor {
@@ -344,13 +361,7 @@ fn invalid_and_unexpected_commands_are_rejected_and_never_applied() {
         let mut pending: Vec<Estimate> = Vec::new();
         estimates.drain(|_, e| pending.push(e)).unwrap();
         for e in pending {
-            let input = auvmpc::control::ControlInput {
-                tick: e.tick,
-                estimate: e.estimate.into(),
-                reference: e.reference.into(),
-                applied_previous: e.applied_previous.into(),
-                disturbance: e.disturbance.into(),
-            };
+            let input = auvmpc::pipeline::controller::control_input(&e);
             let out = controller.step(&input);
             let good =
                 Command { layout_version: LAYOUT_VERSION, tick: e.tick, tau: out.command.into(), ..Command::default() };
@@ -405,17 +416,11 @@ fn an_order_to_make_an_unregistered_controller_active_is_refused_and_its_command
     // commands as 7 beside its own: neither order is followed, 7's commands are counted as
     // unregistered, and every applied command is controller 1's.
     let tmp = Leftovers::guard();
-    let domain = Domain::unique();
-    let dir = tmp.path().join("run");
-    fs::create_dir_all(&dir).unwrap();
+    let HandDriven { domain, dir, mut plant, mut estimator, services } = HandDriven::start(&tmp, "test-supervisor");
     let config = auvmpc::config::Config::default();
-    let mut plant = spawn_alone("auv-plant", &domain, &dir, 3, &[]);
-    let mut estimator = spawn_alone("auv-estimator", &domain, &dir, 3, &[]);
-    let services = Services::open(&domain, "test-supervisor").unwrap();
     let estimates = services.estimate().unwrap().inbox().unwrap();
     let commands = services.command().unwrap().outbox().unwrap();
     let orders = services.supervisor().unwrap().outbox().unwrap();
-    processes::wait_until_ready(&domain, &[NodeStatus::PLANT, NodeStatus::ESTIMATOR], Duration::from_secs(10));
     let ticks = 20u64;
     let mut order = auvmpc::ipc::Supervisor {
         layout_version: LAYOUT_VERSION,
@@ -442,13 +447,7 @@ fn an_order_to_make_an_unregistered_controller_active_is_refused_and_its_command
             if e.tick == 5 {
                 orders.send(auvmpc::ipc::Supervisor { active_id: 7, generation: 3, ..order }).unwrap();
             }
-            let input = auvmpc::control::ControlInput {
-                tick: e.tick,
-                estimate: e.estimate.into(),
-                reference: e.reference.into(),
-                applied_previous: e.applied_previous.into(),
-                disturbance: e.disturbance.into(),
-            };
+            let input = auvmpc::pipeline::controller::control_input(&e);
             let good = Command {
                 layout_version: LAYOUT_VERSION,
                 tick: e.tick,

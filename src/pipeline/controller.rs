@@ -54,16 +54,22 @@ struct Answering<'a> {
     report: ControllerRunReport,
 }
 
+/// What a controller is given for `estimate`: its tick, x̂(k), the reference, the applied
+/// u(k−1) and the disturbance estimate, as the sample carries them.
+pub fn control_input(estimate: &Estimate) -> ControlInput {
+    ControlInput {
+        tick: estimate.tick,
+        estimate: StateVector::from(estimate.estimate),
+        reference: StateVector::from(estimate.reference),
+        applied_previous: InputVector::from(estimate.applied_previous),
+        disturbance: InputVector::from(estimate.disturbance),
+    }
+}
+
 impl Answering<'_> {
     /// Computes τ(k) for `estimate` (received at `received`) and publishes it.
     fn answer(&mut self, estimate: &Estimate, received: Stopwatch) -> Result<(), IpcError> {
-        let input = ControlInput {
-            tick: estimate.tick,
-            estimate: StateVector::from(estimate.estimate),
-            reference: StateVector::from(estimate.reference),
-            applied_previous: InputVector::from(estimate.applied_previous),
-            disturbance: InputVector::from(estimate.disturbance),
-        };
+        let input = control_input(estimate);
         let out = match self.controller.as_mut() {
             Some(c) => c.step(&input),
             // The no-op controller: u(k−1) at once, to measure the transport alone.
