@@ -29,6 +29,7 @@ fn failure_counts(rows: &[TrajectoryRow]) -> FailureCounts {
             SolveStatus::Infeasible => c.infeasible += 1,
             SolveStatus::NumericalError => c.numerical_error += 1,
             SolveStatus::Held => c.held += 1,
+            SolveStatus::RealTimeIteration => c.real_time_iteration += 1,
         }
     }
     c

@@ -11,7 +11,7 @@ pub mod validate;
 pub use load::{LoadedConfig, MAX_INPUT_BYTES, load, read_input_file};
 pub use schema::*;
 
-use crate::control::nmpc::{LmSettings, NmpcSettings};
+use crate::control::nmpc::{LmSettings, NmpcMethod, NmpcSettings, SqpSettings};
 use crate::control::qp::{ActiveSetSettings, SoftPenalty};
 use crate::control::rnn::{NetworkSettings, QpLayout, RnnSettings};
 use crate::control::{AnyController, LinearPrediction, MpcSettings, ReferencePath, Scheme, YawRateConstraint};
@@ -154,6 +154,13 @@ impl Config {
     pub fn nmpc_settings(&self) -> NmpcSettings {
         let n = &self.nmpc;
         NmpcSettings {
+            method: n.method,
+            sqp: SqpSettings {
+                max_iterations: n.sqp_max_iterations,
+                kkt_tolerance: n.kkt_tolerance,
+                hessian: n.hessian,
+                ..SqpSettings::default()
+            },
             lm: LmSettings {
                 max_iterations: n.max_iterations,
                 gradient_tolerance: n.gradient_tolerance,
@@ -202,6 +209,7 @@ impl Config {
             Reading::ChapterTuned => crate::estimate::NoiseProfile::Tuned,
         };
         c.lmpc.model = LinearModelChoice::Fixed;
+        c.nmpc.method = NmpcMethod::Lm;
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
         c

@@ -539,11 +539,23 @@ pub struct LmpcConfig {
     pub operating_point: OperatingPoint,
 }
 
-/// `[nmpc]`: the Levenberg–Marquardt solver.
+/// `[nmpc]`: the NMPC's solver — SQP (ours) or Levenberg–Marquardt (the chapter's).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NmpcConfig {
-    /// Iteration cap, 1 ≤ n ≤ 10⁴.
+    /// `sqp` (Gauss–Newton SQP to a KKT residual ≤ `kkt_tolerance`, with the cold-start
+    /// safeguard), `sqp_rti` (one SQP step per tick, the real-time iteration) or `lm`
+    /// (Levenberg–Marquardt, the chapter's reading).
+    pub method: crate::control::nmpc::NmpcMethod,
+    /// ε_KKT of SQP: `solved` when the scaled KKT residual (stationarity, complementarity, the
+    /// next step relative to the actuator range) is at most this, in [1e-14, 1e-2].
+    pub kkt_tolerance: f64,
+    /// SQP's iteration cap (subproblems per tick), 1 ≤ n ≤ 10⁴ (`sqp_rti` takes one).
+    pub sqp_max_iterations: u32,
+    /// SQP's Hessian: `newton` (the Lagrangian's, by differences of its analytic gradient) or
+    /// `gauss_newton` (2JᵀJ: converges only linearly far from the set-point).
+    pub hessian: crate::control::nmpc::Hessian,
+    /// LM's iteration cap, 1 ≤ n ≤ 10⁴.
     pub max_iterations: u32,
     /// ε_g: stop when ‖x − P(x − ∇F)‖∞ ≤ ε_g·max(1, F), > 0.
     pub gradient_tolerance: f64,
@@ -563,6 +575,10 @@ impl Default for NmpcConfig {
     fn default() -> Self {
         let lm = crate::control::nmpc::LmSettings::default();
         Self {
+            method: crate::control::nmpc::NmpcMethod::Sqp,
+            kkt_tolerance: crate::control::nmpc::SqpSettings::default().kkt_tolerance,
+            sqp_max_iterations: crate::control::nmpc::SqpSettings::default().max_iterations,
+            hessian: crate::control::nmpc::Hessian::Newton,
             max_iterations: lm.max_iterations,
             gradient_tolerance: lm.gradient_tolerance,
             cost_tolerance: lm.cost_tolerance,

@@ -431,9 +431,17 @@ fn check_nmpc(k: &mut Checker, c: &Config) {
     let n = &c.nmpc;
     let why_iterations = "the per-tick compute; ~0.6 ms per iteration at N = 200, Nu = 20";
     k.count("nmpc.max_iterations", n.max_iterations as u64, MAX_NMPC_ITERATIONS as u64, why_iterations);
+    k.count("nmpc.sqp_max_iterations", n.sqp_max_iterations as u64, MAX_NMPC_ITERATIONS as u64, why_iterations);
     k.positive("nmpc.gradient_tolerance", &[n.gradient_tolerance]);
     k.positive("nmpc.cost_tolerance", &[n.cost_tolerance]);
     k.positive("nmpc.step_tolerance", &[n.step_tolerance]);
+    k.finite("nmpc.kkt_tolerance", &[n.kkt_tolerance]);
+    k.check((1e-14..=1e-2).contains(&n.kkt_tolerance), "nmpc.kkt_tolerance", || {
+        format!(
+            "must be in [1e-14, 1e-2] (below 1e-14 rounding cannot certify a point; above 1e-2 \"solved\" says little), got {}",
+            n.kkt_tolerance
+        )
+    });
     if let crate::config::schema::InitialDamping::Value(tau) = n.initial_damping {
         k.positive("nmpc.initial_damping", &[tau]);
     }

@@ -112,17 +112,21 @@ pub enum SolveStatus {
     NumericalError,
     /// No valid command arrived in time; the plant held τ(k−1) (pipeline only).
     Held,
+    /// One real-time SQP iteration (`nmpc.method = "sqp_rti"`) was applied as the scheme's
+    /// command without a convergence check: not a failure (no fallback acted), not certified.
+    RealTimeIteration,
 }
 
 impl SolveStatus {
     /// Every status, in code order.
-    pub const ALL: [SolveStatus; 6] = [
+    pub const ALL: [SolveStatus; 7] = [
         SolveStatus::Solved,
         SolveStatus::MaxIterations,
         SolveStatus::MaxTime,
         SolveStatus::Infeasible,
         SolveStatus::NumericalError,
         SolveStatus::Held,
+        SolveStatus::RealTimeIteration,
     ];
 
     /// The name used in files.
@@ -134,6 +138,7 @@ impl SolveStatus {
             SolveStatus::Infeasible => "infeasible",
             SolveStatus::NumericalError => "numerical_error",
             SolveStatus::Held => "held",
+            SolveStatus::RealTimeIteration => "real_time_iteration",
         }
     }
 
@@ -241,7 +246,8 @@ pub struct ControlOutput {
     pub iterations: u32,
     /// How the scheme's own solve ended.
     pub status: SolveStatus,
-    /// Which fallback produced `command` ([`Fallback::None`] exactly when `status` is solved).
+    /// Which fallback produced `command` ([`Fallback::None`] exactly when `status` is solved or
+    /// real_time_iteration: the scheme's own command).
     pub fallback: Fallback,
     /// Wall time of the solver proper, fallback solves included (ns); measured, so never
     /// part of the trajectory.

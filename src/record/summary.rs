@@ -63,6 +63,10 @@ pub struct FailureCounts {
     pub numerical_error: u64,
     /// No command in time: τ(k−1) held by the plant (pipeline runs).
     pub held: u64,
+    /// One real-time SQP iteration applied uncertified (`nmpc.method = "sqp_rti"`; not a
+    /// failure: no fallback acted).
+    #[serde(default)]
+    pub real_time_iteration: u64,
 }
 
 /// Ticks per fallback level (see [`crate::control::fallback`]).

@@ -1,12 +1,23 @@
 //! NMPC (paired with the EKF): the nonlinear tracking problem of [`problem`] solved every
-//! tick by the projected Levenberg–Marquardt method of [`lm`], warm-started from the
-//! previous solution shifted by one move.
+//! tick, warm-started from the previous solution shifted by one move, by one of two methods
+//! ([`NmpcMethod`]): SQP with a Gauss–Newton Hessian and the exact active-set QP as its
+//! subproblem ([`sqp`], ours), or the projected Levenberg–Marquardt method of [`lm`] (the
+//! chapter's).
+//!
+//! **Safeguard against bad local optima** (SQP only): the warm start carries the last tick's
+//! local optimum forward, and a far set-point can leave it in a worse basin than a plain start.
+//! After the warm-started solve, Φ is evaluated at three cheap cold starts — every move held at
+//! u(k−1), every move zero, and every move the brake's input ([`SafetyNet::brake`]) — and if one
+//! of them costs less than the solution found, SQP runs again from the cheapest and the better
+//! certified result is taken. Such ticks are counted ([`Nmpc::restarts`]).
 
 pub mod lm;
 pub mod problem;
+pub mod sqp;
 
 pub use lm::{LeastSquares, LevenbergMarquardt, LmReport, LmSettings, OutputLimit};
 pub use problem::{JacobianMethod, TrackingResiduals};
+pub use sqp::{Hessian, KktResidual, Sqp, SqpReport, SqpSettings};
 
 use super::fallback::{Fallback, SafetyNet};
 use super::{ControlInput, ControlOutput, Controller, MpcSettings, Scheme, SolveStatus, YawRateBias};
@@ -14,12 +25,43 @@ use crate::clock::Stopwatch;
 use crate::model::control_model::ControlModel;
 use crate::model::state::InputVector;
 use nalgebra::DVector;
+use serde::{Deserialize, Serialize};
+
+/// How NMPC solves its problem each tick (`nmpc.method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum NmpcMethod {
+    /// SQP to convergence (KKT residual within `nmpc.kkt_tolerance`), with the safeguard.
+    #[default]
+    Sqp,
+    /// The real-time iteration: one SQP step per tick from the shifted solution, applied
+    /// uncertified (status `real_time_iteration`, or `solved` when the warm start was already
+    /// a KKT point).
+    SqpRti,
+    /// Levenberg–Marquardt (the chapter's reading).
+    Lm,
+}
+
+impl NmpcMethod {
+    /// The name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            NmpcMethod::Sqp => "sqp",
+            NmpcMethod::SqpRti => "sqp_rti",
+            NmpcMethod::Lm => "lm",
+        }
+    }
+}
 
 /// Settings of the NMPC beyond the shared MPC ones.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NmpcSettings {
+    /// Which solver runs.
+    pub method: NmpcMethod,
     /// Stopping rules and damping of LM.
     pub lm: LmSettings,
+    /// Stopping rules of SQP (`max_iterations` is 1 for the real-time iteration).
+    pub sqp: SqpSettings,
     /// Analytic or forward-difference Jacobian.
     pub jacobian: JacobianMethod,
     /// Start from the previous solution shifted by one move (else from u(k−1)).
@@ -28,7 +70,13 @@ pub struct NmpcSettings {
 
 impl Default for NmpcSettings {
     fn default() -> Self {
-        Self { lm: LmSettings::default(), jacobian: JacobianMethod::Analytic, warm_start: true }
+        Self {
+            method: NmpcMethod::Sqp,
+            lm: LmSettings::default(),
+            sqp: SqpSettings::default(),
+            jacobian: JacobianMethod::Analytic,
+            warm_start: true,
+        }
     }
 }
 
@@ -39,7 +87,13 @@ pub struct Nmpc {
     nmpc: NmpcSettings,
     problem: TrackingResiduals,
     solver: LevenbergMarquardt,
+    sqp: Sqp,
     decision: DVector<f64>,
+    /// A cold start of the safeguard, and the best solution found so far this tick.
+    candidate: DVector<f64>,
+    best: DVector<f64>,
+    /// Ticks on which the safeguard's cold start won.
+    restarts: u64,
     previous: DVector<f64>,
     has_previous: bool,
     /// The inputs u_j, j < Nu, of the solved plan (3·Nu values), for the fallback chain.
@@ -49,6 +103,7 @@ pub struct Nmpc {
     net: SafetyNet,
     bias: YawRateBias,
     last_report: Option<LmReport>,
+    last_sqp: Option<SqpReport>,
 }
 
 impl Nmpc {
@@ -63,6 +118,11 @@ impl Nmpc {
         };
         let solver = LevenbergMarquardt::new(nmpc.lm, limit, n, problem.residual_count(), problem.limit_count())
             .with_rounding_stop(problem.is_prestabilized());
+        let mut sqp_settings = nmpc.sqp;
+        if nmpc.method == NmpcMethod::SqpRti {
+            sqp_settings.max_iterations = 1;
+        }
+        let sqp = Sqp::new(sqp_settings, limit, n, problem.residual_count(), problem.limit_count());
         let lower = DVector::from_fn(n, |i, _| settings.limits.lower[i % 3]);
         let upper = DVector::from_fn(n, |i, _| settings.limits.upper[i % 3]);
         Self {
@@ -70,7 +130,11 @@ impl Nmpc {
             nmpc,
             problem,
             solver,
+            sqp,
             decision: DVector::zeros(n),
+            candidate: DVector::zeros(n),
+            best: DVector::zeros(n),
+            restarts: 0,
             previous: DVector::zeros(n),
             has_previous: false,
             plan: DVector::zeros(n),
@@ -79,7 +143,69 @@ impl Nmpc {
             net: SafetyNet::new(settings, model, None),
             bias: YawRateBias::new(&settings, model),
             last_report: None,
+            last_sqp: None,
         }
+    }
+
+    /// Ticks on which the safeguard's cold start gave a better solution than the warm start.
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+
+    /// SQP's report of the last solve (`None` with LM).
+    pub fn last_sqp_report(&self) -> Option<SqpReport> {
+        self.last_sqp
+    }
+
+    /// The solve of this tick from the guess in `decision`: (status, iterations).
+    fn solve(&mut self, input: &ControlInput) -> (SolveStatus, u32) {
+        if self.nmpc.method == NmpcMethod::Lm {
+            let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
+            self.last_report = Some(report);
+            return (report.status, report.iterations);
+        }
+        let mut report = self.sqp.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
+        let mut iterations = report.iterations;
+        if self.nmpc.method == NmpcMethod::Sqp && report.cost.is_finite() {
+            if self.cheapest_cold_start(input, report.cost) {
+                self.best.copy_from(&self.decision);
+                self.decision.copy_from(&self.candidate);
+                let again = self.sqp.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
+                iterations += again.iterations;
+                let better = again.cost < report.cost
+                    && (again.status == SolveStatus::Solved || report.status != SolveStatus::Solved);
+                if better {
+                    self.restarts += 1;
+                    report = again;
+                } else {
+                    self.decision.copy_from(&self.best);
+                }
+            }
+        }
+        self.last_sqp = Some(report);
+        (report.status, iterations)
+    }
+
+    /// The cheapest of the safeguard's cold starts (hold u(k−1), zero, the brake) if it costs
+    /// less than `cost`, in `candidate`.
+    fn cheapest_cold_start(&mut self, input: &ControlInput, cost: f64) -> bool {
+        let brake = self.net.brake(input);
+        let mut best = (cost, None);
+        for (which, u) in [input.applied_previous, InputVector::zeros(), brake].iter().enumerate() {
+            for i in 0..self.candidate.len() {
+                self.candidate[i] = u[i % 3].clamp(self.lower[i], self.upper[i]);
+            }
+            let phi = self.sqp.cost_at(&mut self.problem, &self.candidate);
+            if phi < best.0 {
+                best = (phi, Some(which));
+            }
+        }
+        let Some(which) = best.1 else { return false };
+        let u = [input.applied_previous, InputVector::zeros(), brake][which];
+        for i in 0..self.candidate.len() {
+            self.candidate[i] = u[i % 3].clamp(self.lower[i], self.upper[i]);
+        }
+        true
     }
 
     /// U of the last solve (absolute inputs, N, N, N·m).
@@ -144,15 +270,16 @@ impl Controller for Nmpc {
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
         self.initial_guess(input, &carried);
         let clock = Stopwatch::start();
-        let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
+        let (status, iterations) = self.solve(input);
         let solve_ns = clock.elapsed_ns();
-        self.last_report = Some(report);
-        let solved = report.status == SolveStatus::Solved && self.decision.iter().all(|u| u.is_finite());
+        // The real-time iteration's step is applied as the scheme's own command, uncertified.
+        let applied = matches!(status, SolveStatus::Solved | SolveStatus::RealTimeIteration);
+        let solved = applied && self.decision.iter().all(|u| u.is_finite());
         if !solved {
             // The last solution no longer fits the vehicle the fallback leaves: start the next
             // solve from what was applied.
             self.has_previous = false;
-            return self.net.fallback(input, report.status, report.iterations, solve_ns);
+            return self.net.fallback(input, status, iterations, solve_ns);
         }
         self.previous.copy_from(&self.decision);
         self.has_previous = true;
@@ -163,13 +290,7 @@ impl Controller for Nmpc {
             self.decision[1],
             self.decision[2],
         ));
-        ControlOutput {
-            command,
-            iterations: report.iterations,
-            status: report.status,
-            fallback: Fallback::None,
-            solve_ns,
-        }
+        ControlOutput { command, iterations, status, fallback: Fallback::None, solve_ns }
     }
 
     fn reset(&mut self) {
