@@ -155,6 +155,7 @@ pub fn run_summary(
         pipeline: None,
         swaps: None,
         missed_ticks: None,
+        safeguard_restarts: None,
         diverged: None,
         path: path.is_moving().then(|| path_metrics(rows, &path)),
     }

@@ -452,7 +452,10 @@ pub fn run_to_directory(
         rows.push(record.row);
         closed_loop.vehicle().check_state()?;
     }
-    let summary = run_summary(config, scheme, seed, &rows, closed_loop.vehicle().state(), (&compute, &solve));
+    let mut summary = run_summary(config, scheme, seed, &rows, closed_loop.vehicle().state(), (&compute, &solve));
+    if let crate::control::AnyController::Nmpc(nmpc) = closed_loop.controller() {
+        summary.safeguard_restarts = nmpc.has_safeguard().then(|| nmpc.restarts());
+    }
     let summary_path = out.join("summary.json");
     let json = crate::record::to_json_pretty(&summary);
     fs::write(&summary_path, json + "\n").map_err(file_error(&summary_path))?;

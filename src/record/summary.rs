@@ -131,6 +131,10 @@ pub struct RunSummary {
     /// Ticks without a valid command in time, τ held (pipeline runs).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub missed_ticks: Option<u64>,
+    /// NMPC by SQP (`auvctl sim`): ticks on which a cold start (hold, zero, brake) gave a
+    /// better certified solution than the warm start ([`crate::control::nmpc`]'s safeguard).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub safeguard_restarts: Option<u64>,
     /// Why the loop stopped before its last tick, when it diverged (the state or the estimate
     /// became non-finite) and the experiment records that as its outcome (`experiment.report =
     /// "stress"`); the metrics are then over the ticks before it.

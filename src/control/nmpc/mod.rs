@@ -152,6 +152,11 @@ impl Nmpc {
         self.restarts
     }
 
+    /// True if the safeguard runs (`nmpc.method = "sqp"`).
+    pub fn has_safeguard(&self) -> bool {
+        self.nmpc.method == NmpcMethod::Sqp
+    }
+
     /// SQP's report of the last solve (`None` with LM).
     pub fn last_sqp_report(&self) -> Option<SqpReport> {
         self.last_sqp

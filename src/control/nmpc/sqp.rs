@@ -680,3 +680,116 @@ fn range(lower: &DVector<f64>, upper: &DVector<f64>, j: usize) -> f64 {
     let r = upper[j] - lower[j];
     if r > 0.0 && r.is_finite() { r } else { 1.0 }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::qp::SoftPenalty;
+
+    /// Rosenbrock as least squares, ρ = (10(x₂ − x₁²), 1 − x₁), with the limited output g = x₂.
+    struct Rosenbrock;
+    impl LeastSquares for Rosenbrock {
+        fn dimension(&self) -> usize {
+            2
+        }
+        fn residual_count(&self) -> usize {
+            2
+        }
+        fn limit_count(&self) -> usize {
+            1
+        }
+        fn residual(&mut self, x: &DVector<f64>, r: &mut DVector<f64>, g: &mut DVector<f64>) {
+            r[0] = 10.0 * (x[1] - x[0] * x[0]);
+            r[1] = 1.0 - x[0];
+            g[0] = x[1];
+        }
+        fn residual_and_jacobian(
+            &mut self,
+            x: &DVector<f64>,
+            r: &mut DVector<f64>,
+            j: &mut DMatrix<f64>,
+            g: &mut DVector<f64>,
+            gj: &mut DMatrix<f64>,
+        ) {
+            self.residual(x, r, g);
+            j[(0, 0)] = -20.0 * x[0];
+            j[(0, 1)] = 10.0;
+            j[(1, 0)] = -1.0;
+            j[(1, 1)] = 0.0;
+            gj[(0, 0)] = 0.0;
+            gj[(0, 1)] = 1.0;
+        }
+    }
+
+    fn limit(max: f64, l1: f64) -> OutputLimit {
+        let penalty = SoftPenalty { l1, quadratic: 1.0 };
+        OutputLimit { max, penalty: Some(penalty), merit: penalty }
+    }
+
+    fn boxed(l: f64, u: f64) -> (DVector<f64>, DVector<f64>) {
+        (DVector::from_element(2, l), DVector::from_element(2, u))
+    }
+
+    #[test]
+    fn newton_sqp_finds_the_rosenbrock_minimum_and_certifies_it() {
+        let mut sqp = Sqp::new(SqpSettings::default(), limit(10.0, 1.0), 2, 2, 1);
+        let (lower, upper) = boxed(-5.0, 5.0);
+        let mut x = DVector::from_vec(vec![-1.2, 1.0]);
+        let report = sqp.solve(&mut Rosenbrock, &mut x, &lower, &upper);
+        assert_eq!(report.status, SolveStatus::Solved, "{report:?}");
+        assert!(report.kkt.max() <= 1e-8, "{report:?}");
+        assert!((x[0] - 1.0).abs() < 1e-8 && (x[1] - 1.0).abs() < 1e-8, "{x}");
+    }
+
+    #[test]
+    fn the_exact_penalty_holds_the_output_limit_at_the_constrained_minimum() {
+        // |x₂| ≤ 0.5: the minimum is on x₂ = 0.5 with x₁ = argmin 100(0.5 − x₁²)² + (1 − x₁)²,
+        // the root of 400x₁³ − 198x₁ − 2 = 0 near 0.7057 (computed here by bisection), where the
+        // limit's multiplier 200(0.5 − x₁²) ≈ 0.40 is below ρ₁ = 10.
+        let mut sqp = Sqp::new(SqpSettings::default(), limit(0.5, 10.0), 2, 2, 1);
+        let (lower, upper) = boxed(-5.0, 5.0);
+        let mut x = DVector::from_vec(vec![-1.2, 1.0]);
+        let report = sqp.solve(&mut Rosenbrock, &mut x, &lower, &upper);
+        assert_eq!(report.status, SolveStatus::Solved, "{report:?}");
+        let (mut a, mut b) = (0.6, 0.8);
+        for _ in 0..100 {
+            let m = 0.5 * (a + b);
+            if 400.0 * m * m * m - 198.0 * m - 2.0 > 0.0 { b = m } else { a = m }
+        }
+        assert!((x[1] - 0.5).abs() < 1e-9, "{x}");
+        assert!((x[0] - a).abs() < 1e-7, "{x} vs {a}");
+    }
+
+    #[test]
+    fn a_bound_is_held_exactly() {
+        // x₁ ≤ 0.5: the minimum is (0.5, 0.25) on the bound.
+        let mut sqp = Sqp::new(SqpSettings::default(), limit(10.0, 1.0), 2, 2, 1);
+        let lower = DVector::from_vec(vec![-2.0, -2.0]);
+        let upper = DVector::from_vec(vec![0.5, 2.0]);
+        let mut x = DVector::from_vec(vec![-1.2, 1.0]);
+        let report = sqp.solve(&mut Rosenbrock, &mut x, &lower, &upper);
+        assert_eq!(report.status, SolveStatus::Solved, "{report:?}");
+        assert_eq!(x[0], 0.5);
+        assert!((x[1] - 0.25).abs() < 1e-9, "{x}");
+    }
+
+    #[test]
+    fn an_uncertified_point_is_never_called_solved() {
+        // Gauss–Newton converges only linearly on Rosenbrock from far away; three iterations
+        // end far from the minimum, and the report must say so.
+        let settings = SqpSettings { max_iterations: 3, hessian: Hessian::GaussNewton, ..SqpSettings::default() };
+        let mut sqp = Sqp::new(settings, limit(10.0, 1.0), 2, 2, 1);
+        let (lower, upper) = boxed(-5.0, 5.0);
+        let mut x = DVector::from_vec(vec![-1.2, 1.0]);
+        let report = sqp.solve(&mut Rosenbrock, &mut x, &lower, &upper);
+        assert!((x[0] - 1.0).abs() > 1e-3, "{x}");
+        assert_eq!(report.status, SolveStatus::MaxIterations, "{report:?}");
+        // One iteration is the real-time iteration: applied, not certified.
+        let rti = SqpSettings { max_iterations: 1, ..SqpSettings::default() };
+        let mut sqp = Sqp::new(rti, limit(10.0, 1.0), 2, 2, 1);
+        let mut x = DVector::from_vec(vec![-1.2, 1.0]);
+        let report = sqp.solve(&mut Rosenbrock, &mut x, &lower, &upper);
+        assert_eq!(report.status, SolveStatus::RealTimeIteration, "{report:?}");
+        assert_ne!(x, DVector::from_vec(vec![-1.2, 1.0]), "the step is taken");
+    }
+}
