@@ -109,7 +109,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Sim(args) => {
             let loaded = args.common.config.load()?;
-            let options = SimOptions { dump_qp: args.dump_qp, force: args.common.force, controller_id: args.id };
+            let options = SimOptions {
+                dump_qp: args.dump_qp,
+                dump_nmpc: args.dump_nmpc,
+                force: args.common.force,
+                controller_id: args.id,
+            };
             let scheme: Scheme = args.common.scheme.into();
             let summary = run_to_directory(&loaded.config, scheme, args.common.seed, &args.common.out, &options)
                 .with_context(|| format!("simulating {scheme} into {}", args.common.out.display()))?;
@@ -563,6 +568,11 @@ struct SimArgs {
     /// as JSON lines to FILE (rnn only).
     #[arg(long, value_name = "FILE.jsonl")]
     dump_qp: Option<PathBuf>,
+    /// Also write NMPC's problem of every tick (Ts, horizons, weights, model, x̂, references,
+    /// u(k−1), limits, warm start, solution, merit Φ, status) as JSON lines to FILE (nmpc only;
+    /// scripts/nmpc_reference.py re-solves them with IPOPT).
+    #[arg(long, value_name = "FILE.jsonl")]
+    dump_nmpc: Option<PathBuf>,
     /// Controller id recorded in the trajectory's `controller` column.
     #[arg(long, default_value_t = 1)]
     id: u32,

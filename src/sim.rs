@@ -16,7 +16,7 @@ use crate::model::{Disturbance, DisturbanceSample, Diverged, InputVector, Plant,
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::record::file_error;
 use crate::record::summary::RunSummary;
-use crate::record::{QpDumpWriter, TimingWriter, TrajectoryWriter, qp_record};
+use crate::record::{NmpcDumpWriter, QpDumpWriter, TimingWriter, TrajectoryWriter, nmpc_record, qp_record};
 use crate::record::{TimingRow, TrajectoryRow};
 use crate::rng::{Stream, stream};
 use std::fs::{self, File};
@@ -314,6 +314,9 @@ impl ClosedLoop {
 pub struct SimOptions {
     /// Write MPC-RNN's QP of every tick as JSON lines to this file.
     pub dump_qp: Option<PathBuf>,
+    /// Write NMPC's problem of every tick as JSON lines to this file
+    /// ([`crate::record::nmpc_dump`]).
+    pub dump_nmpc: Option<PathBuf>,
     /// Overwrite a non-empty output directory.
     pub force: bool,
     /// Id recorded in the `controller` column.
@@ -326,6 +329,9 @@ pub enum SimError {
     /// `--dump-qp` was given for a scheme without a QP.
     #[error("--dump-qp needs the rnn or qp scheme (only MPC-RNN and MPC-QP solve a QP), got {0}")]
     NoQp(Scheme),
+    /// `--dump-nmpc` was given for another scheme than NMPC.
+    #[error("--dump-nmpc needs the nmpc scheme (it records NMPC's nonlinear problem), got {0}")]
+    NoNmpc(Scheme),
     /// The run would write more than a run directory may hold, or than the disk has free.
     #[error(transparent)]
     Budget(#[from] BudgetError),
@@ -360,7 +366,7 @@ impl SimError {
         use crate::exit::Exit;
         match self {
             SimError::Busy(e) => e.exit(),
-            SimError::NoQp(_) | SimError::Budget(_) => Exit::Usage,
+            SimError::NoQp(_) | SimError::NoNmpc(_) | SimError::Budget(_) => Exit::Usage,
             SimError::Diverged(_) | SimError::EstimateDiverged(_) => Exit::Died,
             SimError::Interrupted { .. } => Exit::Interrupted,
             SimError::File(_) => Exit::Failed,
@@ -368,7 +374,7 @@ impl SimError {
     }
 }
 
-/// Refuses a run whose files (with its `--dump-qp` file) would exceed the run-directory
+/// Refuses a run whose files (with its `--dump-qp` or `--dump-nmpc` file) would exceed the run-directory
 /// budget or the free space, before anything is written.
 fn check_budget(config: &Config, options: &SimOptions, out: &Path) -> Result<(), BudgetError> {
     let qp_numbers = match options.dump_qp {
@@ -379,7 +385,16 @@ fn check_budget(config: &Config, options: &SimOptions, out: &Path) -> Result<(),
         }
         None => 0,
     };
-    let files = RunFiles { ticks: config.scenario.ticks, controllers: 1, pace: Pace::InProcess, qp_numbers };
+    let nmpc_numbers = match options.dump_nmpc {
+        Some(_) => budget::nmpc_numbers(config.mpc.horizon, config.mpc.control_horizon),
+        None => 0,
+    };
+    let files = RunFiles {
+        ticks: config.scenario.ticks,
+        controllers: 1,
+        pace: Pace::InProcess,
+        qp_numbers: qp_numbers + nmpc_numbers,
+    };
     let detail = || format!("{} ticks × {} B", files.ticks, files.bytes_per_tick());
     budget::check("the run", files.bytes(), detail, out)
 }
@@ -400,6 +415,9 @@ pub fn run_to_directory(
     if options.dump_qp.is_some() && !matches!(scheme, Scheme::Rnn | Scheme::Qp) {
         return Err(SimError::NoQp(scheme));
     }
+    if options.dump_nmpc.is_some() && scheme != Scheme::Nmpc {
+        return Err(SimError::NoNmpc(scheme));
+    }
     // The budget first: a refused run writes nothing, not even the directory and its lock.
     check_budget(config, options, out)?;
     let _lock = crate::record::lock::DirLock::claim(out, options.force)?;
@@ -415,13 +433,18 @@ pub fn run_to_directory(
     let timing_path = out.join("timing.csv");
     let mut trajectory = TrajectoryWriter::new(create("trajectory.csv")?).map_err(file_error(&trajectory_path))?;
     let mut timing = TimingWriter::new(create("timing.csv")?).map_err(file_error(&timing_path))?;
-    let mut dump = match &options.dump_qp {
-        Some(path) => {
-            if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-                fs::create_dir_all(parent).map_err(file_error(parent))?;
-            }
-            Some(QpDumpWriter::new(BufWriter::new(File::create(path).map_err(file_error(path))?)))
+    let dump_file = |path: &Path| -> Result<BufWriter<File>, SimError> {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            fs::create_dir_all(parent).map_err(file_error(parent))?;
         }
+        Ok(BufWriter::new(File::create(path).map_err(file_error(path))?))
+    };
+    let mut dump = match &options.dump_qp {
+        Some(path) => Some(QpDumpWriter::new(dump_file(path)?)),
+        None => None,
+    };
+    let mut nmpc_dump = match &options.dump_nmpc {
+        Some(path) => Some(NmpcDumpWriter::new(dump_file(path)?)),
         None => None,
     };
 
@@ -445,6 +468,12 @@ pub fn run_to_directory(
             let value =
                 qp_record(record.row.tick, rnn.qp(), rnn.solution(), record.output.iterations, record.output.status);
             let path = options.dump_qp.as_deref().unwrap_or(out);
+            writer.write(&value).map_err(file_error(path))?;
+        }
+        if let (Some(writer), Some(nmpc)) = (nmpc_dump.as_mut(), closed_loop.controller().nmpc_controller()) {
+            let output = &record.output;
+            let value = nmpc_record(record.row.tick, nmpc, output.status, output.iterations, &output.command);
+            let path = options.dump_nmpc.as_deref().unwrap_or(out);
             writer.write(&value).map_err(file_error(path))?;
         }
         compute.push(record.timing.compute_ns);

@@ -426,6 +426,14 @@ impl AnyController {
             _ => None,
         }
     }
+
+    /// The NMPC, if this is one.
+    pub fn nmpc_controller(&self) -> Option<&Nmpc> {
+        match self {
+            AnyController::Nmpc(c) => Some(c),
+            _ => None,
+        }
+    }
 }
 
 impl Controller for AnyController {

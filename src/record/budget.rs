@@ -33,7 +33,7 @@ const LOCKSTEP_TICK_SECONDS: f64 = 1e-3;
 /// headers, per run and per controller.
 const FIXED: u64 = 64 << 10;
 const FIXED_PER_CONTROLLER: u64 = 16 << 10;
-/// A number in a `--dump-qp` JSON line (shortest round-trip f64 and a comma).
+/// A number in a `--dump-qp` or `--dump-nmpc` JSON line (shortest round-trip f64 and a comma).
 const QP_NUMBER: u64 = 25;
 
 /// How a run keeps time, as far as its size is concerned.
@@ -56,7 +56,7 @@ pub struct RunFiles {
     pub controllers: u64,
     /// How it keeps time.
     pub pace: Pace,
-    /// Numbers per tick in a `--dump-qp` file (0: none).
+    /// Numbers per tick in a `--dump-qp` or `--dump-nmpc` file (0: none).
     pub qp_numbers: u64,
 }
 
@@ -96,6 +96,13 @@ impl RunFiles {
 pub fn qp_numbers(variables: usize, rows: usize) -> u64 {
     let (n, m) = (variables as u64, rows as u64);
     n * n + m * n + 2 * n + 2 * m
+}
+
+/// Numbers in one `--dump-nmpc` record at horizons N and Nu, keys counted as numbers: the
+/// N references, U⁰ and U, K, M, D, a terminal P, and the scalars.
+pub fn nmpc_numbers(horizon: usize, control_horizon: usize) -> u64 {
+    let (n, nu) = (horizon as u64, control_horizon as u64);
+    6 * n + 2 * 3 * nu + 18 + 18 + 81 + 9 + 64
 }
 
 /// A run that would write too much.

@@ -1,4 +1,4 @@
-//! Files a run writes: trajectory and timing CSVs, QP dumps, the binary run log, latency
+//! Files a run writes: trajectory and timing CSVs, QP and NMPC-problem dumps, the binary run log, latency
 //! histograms, the supervisor's event log, the run directory's lock, and the JSON summaries
 //! (`summary.json`, `plant.json`): the file schemas every reader shares.
 
@@ -7,6 +7,7 @@ pub mod events;
 pub mod export;
 pub mod latency;
 pub mod lock;
+pub mod nmpc_dump;
 pub mod plant_report;
 pub mod qp_dump;
 pub mod reserve;
@@ -16,6 +17,7 @@ pub mod timing;
 pub mod trajectory;
 pub mod whole;
 
+pub use nmpc_dump::{NmpcDumpWriter, NmpcProblemRecord, nmpc_record};
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
 pub use trajectory::{

@@ -40,6 +40,8 @@ pub struct Nmpc {
     problem: TrackingResiduals,
     solver: LevenbergMarquardt,
     decision: DVector<f64>,
+    /// U⁰ of the last solve: the guess it started from, before the box clamps it.
+    start: DVector<f64>,
     previous: DVector<f64>,
     has_previous: bool,
     /// The inputs u_j, j < Nu, of the solved plan (3·Nu values), for the fallback chain.
@@ -71,6 +73,7 @@ impl Nmpc {
             problem,
             solver,
             decision: DVector::zeros(n),
+            start: DVector::zeros(n),
             previous: DVector::zeros(n),
             has_previous: false,
             plan: DVector::zeros(n),
@@ -91,6 +94,27 @@ impl Nmpc {
     /// fallback chain replays. With held inputs they are U; pre-stabilized, the fed-back inputs.
     pub fn plan(&self) -> &DVector<f64> {
         &self.plan
+    }
+
+    /// U⁰ of the last solve (absolute inputs, N, N, N·m): the warm start (or u(k−1) held)
+    /// it began from, before the box clamped it.
+    pub fn warm_start(&self) -> &DVector<f64> {
+        &self.start
+    }
+
+    /// The solver's name, as `nmpc.method` spells it.
+    pub fn method(&self) -> &'static str {
+        "lm"
+    }
+
+    /// The MPC settings.
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    /// The residual function as set up for the last tick.
+    pub fn problem(&self) -> &TrackingResiduals {
+        &self.problem
     }
 
     /// LM's report of the last solve.
@@ -143,6 +167,7 @@ impl Controller for Nmpc {
         self.problem.set_disturbance(&input.disturbance);
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
         self.initial_guess(input, &carried);
+        self.start.copy_from(&self.decision);
         let clock = Stopwatch::start();
         let report = self.solver.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
         let solve_ns = clock.elapsed_ns();

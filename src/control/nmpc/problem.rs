@@ -154,6 +154,42 @@ impl TrackingResiduals {
         self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
     }
 
+    /// The settings the problem was built for.
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    /// The model of the rollouts, with the d̂(k) of [`Self::set_disturbance`].
+    pub fn model(&self) -> &ControlModel {
+        &self.model
+    }
+
+    /// x̂(k) of the tick set last.
+    pub fn estimate(&self) -> &StateVector {
+        &self.estimate
+    }
+
+    /// The reference the tracking rows compare x_i with (i = 1…N), as [`Self::set_tick`] set it:
+    /// ψ_ref on the branch nearest ψ̂, moved i intervals on with a moving reference.
+    pub fn reference_for(&self, i: usize) -> &StateVector {
+        if self.settings.moving_reference { &self.references[i - 1] } else { &self.reference }
+    }
+
+    /// u(k−1) of the tick set last.
+    pub fn applied_previous(&self) -> &InputVector {
+        &self.applied_previous
+    }
+
+    /// The yaw-rate correction added to every limited output g_i of the tick set last.
+    pub fn yaw_bias(&self) -> f64 {
+        self.yaw_bias
+    }
+
+    /// K(ψ̂) of the tick set last, if the rollout is pre-stabilized.
+    pub fn gain(&self) -> Option<&FeedbackMatrix> {
+        self.feedback.is_some().then_some(&self.gain)
+    }
+
     /// The pre-stabilizing feedback K(ψ̂)(x − x̂) of the tick set last, heading difference
     /// wrapped (zero when the inputs are held).
     pub fn feedback_at(&self, x: &StateVector) -> InputVector {
@@ -210,7 +246,7 @@ impl TrackingResiduals {
 
     /// The 6 tracking rows of the state x_i (i ≥ 1).
     fn write_state_rows(&self, i: usize, x: &StateVector, r: &mut DVector<f64>) {
-        let reference = if self.settings.moving_reference { &self.references[i - 1] } else { &self.reference };
+        let reference = self.reference_for(i);
         for j in 0..6 {
             let e = x[j] - reference[j];
             r[6 * (i - 1) + j] = self.sqrt_state_weight[j] * e;
