@@ -9,10 +9,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 venv=${1:-target/py-venv}
+# Tests that need the venv may call this side by side: one makes or completes it at a time.
+mkdir -p "$(dirname "$venv")"
+exec 9>"$venv.lock"
+flock 9
 if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv" >&2
 fi
-if ! "$venv/bin/python" -c 'import iceoryx2, numpy, hdrh, zenoh' 2>/dev/null; then
+if ! "$venv/bin/python" -c 'import iceoryx2, numpy, hdrh, zenoh, casadi' 2>/dev/null; then
     "$venv/bin/pip" install --quiet -r scripts/requirements-py.txt >&2
 fi
 echo "$venv/bin/python"

@@ -1,8 +1,8 @@
 //! `auvctl` as a user meets it: exit codes, one-line errors, nothing written on bad input,
-//! and the QP dump.
+//! and the QP and NMPC dumps.
 
 use crate::util::{clarabel_solve, relative_error, run_auvctl, temp_dir};
-use auvmpc::record::parse_qp_record;
+use auvmpc::record::{NmpcProblemRecord, parse_qp_record};
 use std::fs;
 
 fn stderr(out: &std::process::Output) -> String {
@@ -126,6 +126,60 @@ fn dump_qp_writes_one_checkable_qp_per_tick() {
         let (qp, solution) = parse_qp_record(record).expect("a complete QP");
         let (reference, _) = clarabel_solve(&qp);
         assert!(relative_error(&solution, &reference) < 1e-6, "tick {k}");
+    }
+}
+
+#[test]
+fn dump_nmpc_writes_every_ticks_problem_and_changes_nothing() {
+    // Held inputs (N = 9, the chapter's) and the pre-stabilized rollout (N = 12, its gain
+    // recorded), at 3× the chapter's distance with the yaw-rate limit active. The dump must not
+    // touch the loop: the trajectory is the same bytes with and without it. (The records'
+    // numbers are checked against an independent rebuild in tests/nmpc_reference.rs.)
+    let tmp = temp_dir();
+    for (horizon, prestabilize) in [("9", "never"), ("12", "always")] {
+        let sim = |name: &str, dump: Option<&std::path::Path>| {
+            let out = tmp.path().join(format!("{name}-{horizon}"));
+            let n = format!("mpc.horizon={horizon}");
+            let p = format!("mpc.prestabilize={prestabilize}");
+            let mut args = vec!["sim", "--scheme", "nmpc", "--out", out.to_str().unwrap(), "--set", &n, "--set", &p];
+            args.extend(["--set", "mpc.control_horizon=3", "--set", "mpc.yaw_rate_max=0.05"]);
+            args.extend(["--set", "scenario.setpoint_position=[7.2, 6.0, 0.785398]", "--set", "scenario.ticks=40"]);
+            if let Some(dump) = dump {
+                args.extend(["--dump-nmpc", dump.to_str().unwrap()]);
+            }
+            let result = run_auvctl(&args);
+            assert!(result.status.success(), "{}", stderr(&result));
+            fs::read_to_string(out.join("trajectory.csv")).unwrap()
+        };
+        let dump = tmp.path().join(format!("nested/nmpc-{horizon}.jsonl"));
+        let dumped = sim("dumped", Some(&dump));
+        assert_eq!(dumped, sim("plain", None), "N = {horizon}: the dump changed the loop");
+        let statuses: Vec<&str> = dumped.lines().skip(1).map(|l| l.rsplit(',').next().unwrap()).collect();
+        let text = fs::read_to_string(&dump).unwrap();
+        let records: Vec<NmpcProblemRecord> =
+            text.lines().map(|l| serde_json::from_str(l).expect("an NmpcProblemRecord per line")).collect();
+        assert_eq!(records.len(), 40);
+        for (k, record) in records.iter().enumerate() {
+            assert_eq!(record.tick, k as u64);
+            assert_eq!(
+                (record.method.as_str(), record.horizon, record.control_horizon),
+                ("lm", horizon.parse().unwrap(), 3)
+            );
+            assert_eq!(record.references.len(), record.horizon);
+            assert_eq!((record.warm_start.len(), record.solution.len()), (9, 9));
+            assert!(statuses[k].starts_with(&record.status), "tick {k}: {} vs {}", statuses[k], record.status);
+            assert_eq!(record.prestabilized.is_some(), prestabilize == "always");
+            assert!(record.terminal.is_none() && record.safeguard.is_none());
+            assert_eq!(record.yaw_rate_max, 0.05);
+            assert!(record.merit.is_finite() && record.merit > 0.0);
+            // U⁰ is the shifted last solution after a solved tick: its first moves are the
+            // last solution's later ones (pre-stabilized, less the carried feedback).
+            if k > 0 && records[k - 1].status == "solved" && prestabilize == "never" {
+                assert_eq!(record.warm_start[..6], records[k - 1].solution[3..]);
+            }
+        }
+        // The solutions are where the solver ended, not where it started.
+        assert!(records.iter().filter(|r| r.solution != r.warm_start).count() > 30);
     }
 }
 

@@ -185,6 +185,7 @@ const CASES: &[Case] = &[
     Case { program: Some("auv-plant"), args: &["--plan", "plans/nan-mass/plan.toml"], words: "mass_scale" },
     // auvctl sim.
     auvctl(&["sim", "--scheme", "lmpc", "--dump-qp", "q.jsonl", "--out", "o"], "--dump-qp"),
+    auvctl(&["sim", "--scheme", "rnn", "--dump-nmpc", "n.jsonl", "--out", "o"], "--dump-nmpc needs the nmpc scheme"),
     auvctl(&["sim", "--scheme", "lmpc", "--out", "keep"], "not empty"),
     auvctl(&["sim", "--scheme", "lmpc", "--out", "full"], "not empty"),
     auvctl(&["sim", "--scheme", "lmpc", "--out", "held", "--force"], "in use by another run"),

@@ -15,6 +15,7 @@ mod layers;
 mod layouts;
 mod long_horizons;
 mod nmpc;
+mod nmpc_reference;
 mod offset_free;
 mod prediction;
 mod qp_solver;
