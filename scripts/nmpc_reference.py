@@ -364,8 +364,11 @@ def main():
         }
         best = (math.inf, None, None, None)
         statuses = {}
+        solved = []
         for name, u0 in starts.items():
-            value, u, status = problem.solve(u0, p, rec)
+            same = next((r for start, r in solved if np.array_equal(start, u0)), None)
+            value, u, status = same if same is not None else problem.solve(u0, p, rec)
+            solved.append((u0, (value, u, status)))
             statuses[name] = status
             if value < best[0]:
                 best = (value, u, status, name)

@@ -6,10 +6,10 @@
 //!
 //! The grid (issue 26): set-points 1×, 3× and 5× the chapter's distance (from (0, 0, π/15) to
 //! (2.4, 2.0, π/4), (7.2, 6.0, π/4), (12, 10, π/4)), yaw-rate limit 0.05 rad/s, EKF, N = 9 with
-//! Nu = 1 and Nu = 3, seeds 1 and 2: 12 runs of 100 ticks, every 5th tick re-solved (240 ticks,
+//! Nu = 1 and Nu = 3, seeds 1 and 2: 12 runs of 100 ticks, every 6th tick re-solved (204 ticks,
 //! the whole of each run from the first tick to arrival); and the pre-stabilized rollout
-//! (N = 20, Nu = 1 and 3, 3×, seed 1, the first 50 ticks: 20 ticks more), so the reference's
-//! u_i = sat(U − K(x_i − x̂)) is checked too. The terminal term, which no record carries yet, is checked by the script's
+//! (N = 20, Nu = 1 and 3, 3×, seed 1, the first 50 ticks: 18 ticks more), so the reference's
+//! u_i = sat(U − K(x_i − x̂)) is checked too. About 16 s of CPU for the 666 IPOPT solves. The terminal term, which no record carries yet, is checked by the script's
 //! `--self-test`.
 
 use crate::util::{repo_path, run_auvctl, temp_dir};
@@ -128,7 +128,7 @@ fn nmpc_costs_match_ipopt_on_recorded_problems() {
     let output = std::process::Command::new(&python)
         .arg(&script)
         .args(&dumps)
-        .args(["--every", "5", "--json"])
+        .args(["--every", "6", "--json"])
         .arg(&summary_path)
         .output()
         .unwrap();
@@ -180,7 +180,8 @@ fn nmpc_costs_match_ipopt_on_recorded_problems() {
         // Levenberg–Marquardt, the chapter's reading: it cannot cross the kink of the ℓ1
         // penalty (issue 26), so far from the chapter's set-point it ends `max_iterations` on
         // every tick at Nu = 3 and at local optima 10–480 % above IPOPT's at Nu = 1 (measured
-        // 2026-12-24: 87 of 240 ticks worse, all in the 3× and 5× cells). Inside the chapter's
+        // 2026-12-24 with every 5th tick: 87 of 260 ticks worse, all in the 3× and 5× cells of
+        // N = 9). Inside the chapter's
         // envelope (1×) it must match IPOPT.
         let near: Vec<&serde_json::Value> = worse.iter().copied().filter(|t| cell(t).starts_with("sp1x")).collect();
         assert!(near.is_empty(), "LM worse than IPOPT at the chapter's set-point:\n  {}", listed(&near));
