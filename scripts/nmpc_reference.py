@@ -22,13 +22,16 @@ optimum s_i = max(0, |r_i + b| − r_max), so Φ is our merit with its exact pen
 
 Per tick it
   1. evaluates this Φ at our recorded U* and compares it with our recorded Φ(U*): they must
-     agree to 1e-12 relative (`check`), which shows the two implementations compute the same
-     function — the prerequisite for comparing minima;
+     agree to rounding (`check`; ~1e-13 relative, bound 1e-10 for points on the penalty's kink),
+     which shows the two implementations compute the same function — the prerequisite for
+     comparing minima;
   2. solves with IPOPT (tol 1e-10, exact Hessian) from zero, from our warm start U⁰ and from
      our U*, and takes the best Φ (evaluated by the same function at IPOPT's U clamped into the
      box, with the slacks at their optimum);
   3. reports (Φ_ours − Φ_ipopt) / max(1, Φ_ipopt) and lists the ticks where ours is worse than
-     the tolerance (default 1e-6), with our status, and the ticks a safeguard acted on.
+     the tolerance (default 1e-6), with our status, and the ticks a safeguard acted on; the JSON
+     carries IPOPT's best U per tick (`ipopt_solution`), so that our own merit can be evaluated
+     there (tests/nmpc_reference.rs does).
 
 `--self-test` checks the terminal term (which no record carries yet) on the first record
 instead. Prints a summary and writes it as JSON with --json. Exits 1 if the check of 1. fails on any
@@ -45,7 +48,9 @@ import time
 import casadi as ca
 import numpy as np
 
-CHECK_TOLERANCE = 1e-12
+# Rounding only: ~1e-13 relative; up to ~1e-11 where U* sits on the penalty's kink, where
+# ρ₁ = 1e7 makes Φ steep (tests/nmpc_reference.rs measures and justifies it).
+CHECK_TOLERANCE = 1e-10
 
 
 def structure(rec):
@@ -372,7 +377,7 @@ def main():
             statuses[name] = status
             if value < best[0]:
                 best = (value, u, status, name)
-        ipopt, _, ipopt_status, start = best
+        ipopt, ipopt_u, ipopt_status, start = best
         relative = (ours - ipopt) / max(1.0, ipopt) if math.isfinite(ipopt) else math.nan
         ticks.append(
             {
@@ -387,6 +392,7 @@ def main():
                 "check": check,
                 "ipopt": ipopt,
                 "ipopt_start": start,
+                "ipopt_solution": None if ipopt_u is None else [float(v) for v in ipopt_u],
                 "ipopt_status": ipopt_status,
                 "ipopt_statuses": statuses,
                 "relative": relative,

@@ -2,7 +2,8 @@
 //! records every tick's problem, and `scripts/nmpc_reference.py` (CasADi + IPOPT from PyPI, in
 //! the venv of `scripts/py_venv.sh`) rebuilds each from the equations alone, checks that its Φ
 //! at our U* is our recorded Φ, and re-solves it with IPOPT (tol 1e-10) from zero, from our warm
-//! start and from our U*.
+//! start and from our U*; here our own merit is evaluated at IPOPT's best U, and must be IPOPT's
+//! Φ there.
 //!
 //! The grid (issue 26): set-points 1×, 3× and 5× the chapter's distance (from (0, 0, π/15) to
 //! (2.4, 2.0, π/4), (7.2, 6.0, π/4), (12, 10, π/4)), yaw-rate limit 0.05 rad/s, EKF, N = 9 with
@@ -13,6 +14,10 @@
 //! `--self-test`.
 
 use crate::util::{repo_path, run_auvctl, temp_dir};
+use auvmpc::control::nmpc::{JacobianMethod, TrackingResiduals};
+use auvmpc::model::state::{InputVector, StateVector};
+use auvmpc::record::NmpcProblemRecord;
+use nalgebra::DVector;
 use std::path::{Path, PathBuf};
 
 /// Extra `--set`s of every run: the solver under test. Empty: the configuration's default
@@ -26,10 +31,15 @@ const METHOD: &[&str] = &[];
 /// stopping rules, and is far below the gap between distinct local minima (≥ 1e-5 measured).
 const COST_TOLERANCE: f64 = 1e-6;
 
-/// Φ at our U* recomputed by the reference against our recorded Φ: the same function computed
-/// by different code (different operation order in RK4, M⁻¹ as a matrix product): rounding
-/// only, ~1e-13 relative measured on Φ ~ 1e5–1e7.
-const CHECK_TOLERANCE: f64 = 1e-12;
+/// Φ computed by the two implementations at one U (ours at the reference's optimum, the
+/// reference's at our U*): the same function by different code (operation order in RK4, M⁻¹ as a
+/// matrix product), so rounding only — ~1e-13 relative on Φ ~ 1e5–1e7 (measured ≤ 1.3e-13 at
+/// LM's U*). At points on the penalty's kink — IPOPT's optima, and an SQP's, where some
+/// |r_i + b| − r_max are ±1e-11 — ρ₁ = 1e7 makes Φ steep: perturbing U by 1e-13 relative moves Φ
+/// by 1.7e-9 relative (measured at 5×, Nu = 3), so rounding moves it by ~1e-12 there (measured
+/// up to 6.2e-12 at IPOPT's optima). 1e-10 is an order of magnitude above that and 1e4 below the
+/// cost tolerance. The script applies the same bound to its own check.
+const CHECK_TOLERANCE: f64 = 1e-10;
 
 const SETPOINTS: [(&str, &str); 3] = [
     ("1x", "[2.4, 2.0, 0.7853981633974483]"),
@@ -147,6 +157,33 @@ fn nmpc_costs_match_ipopt_on_recorded_problems() {
     for t in ticks {
         let check = t["check"].as_f64().unwrap();
         assert!(check <= CHECK_TOLERANCE, "{}: Φ(U*) recomputed {check:e} relative off ours", t["source"]);
+    }
+
+    // 1b. And the other way round: our merit (TrackingResiduals::merit, set up from the run's
+    // config.toml and the record's tick data as the controller sets it up) at IPOPT's best U is
+    // IPOPT's Φ — so a gap below is a gap in our own function, not in the reimplementation.
+    for t in ticks {
+        let source = t["source"].as_str().unwrap();
+        let (file, line) = source.rsplit_once(':').unwrap();
+        let text = std::fs::read_to_string(file).unwrap();
+        let line: usize = line.parse().unwrap();
+        let record: NmpcProblemRecord = serde_json::from_str(text.lines().nth(line - 1).unwrap()).unwrap();
+        let run = Path::new(file).with_extension("");
+        let config = auvmpc::config::load(Some(&run.join("config.toml")), &[]).unwrap().config;
+        let mut problem =
+            TrackingResiduals::new(config.mpc_settings(), config.control_model(), JacobianMethod::Analytic);
+        problem.set_disturbance(&InputVector::from(record.disturbance));
+        problem.set_tick(
+            StateVector::from(record.estimate),
+            StateVector::from(record.references[0]),
+            InputVector::from(record.applied_previous),
+            record.yaw_rate_bias,
+        );
+        let u: Vec<f64> = t["ipopt_solution"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let ours_there = problem.merit(&DVector::from_vec(u), config.mpc_settings().yaw_rate.weights);
+        let ipopt = t["ipopt"].as_f64().unwrap();
+        let error = (ours_there - ipopt).abs() / ipopt.max(1.0);
+        assert!(error <= CHECK_TOLERANCE, "{source}: our Φ at IPOPT's U {ours_there} vs IPOPT's {ipopt}");
     }
 
     // 2. Our cost against IPOPT's best, per tick.
