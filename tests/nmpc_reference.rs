@@ -10,7 +10,7 @@
 //! Nu = 1 and Nu = 3, seeds 1 and 2: 12 runs of 100 ticks, every 6th tick re-solved (204 ticks,
 //! the whole of each run from the first tick to arrival); and the pre-stabilized rollout
 //! (N = 20, Nu = 1 and 3, 3×, seed 1, the first 50 ticks: 18 ticks more), so the reference's
-//! u_i = sat(U − K(x_i − x̂)) is checked too. About 16 s of CPU for the 666 IPOPT solves. The terminal term, which no record carries yet, is checked by the script's
+//! u_i = sat(U − K(x_i − x̂)) is checked too. About 16 s of CPU for the 666 IPOPT solves (3 starts × 222 ticks). The terminal term, which no record carries yet, is checked by the script's
 //! `--self-test`.
 
 use crate::util::{repo_path, run_auvctl, temp_dir};
