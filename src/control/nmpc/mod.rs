@@ -92,8 +92,11 @@ pub struct Nmpc {
     /// A cold start of the safeguard, and the best solution found so far this tick.
     candidate: DVector<f64>,
     best: DVector<f64>,
-    /// Ticks on which the safeguard's cold start won.
+    /// Ticks on which the safeguard's cold start won, and whether it did on the last one.
     restarts: u64,
+    restarted: bool,
+    /// U⁰ of the last solve: the guess it started from, before the box clamps it.
+    start: DVector<f64>,
     previous: DVector<f64>,
     has_previous: bool,
     /// The inputs u_j, j < Nu, of the solved plan (3·Nu values), for the fallback chain.
@@ -135,6 +138,8 @@ impl Nmpc {
             candidate: DVector::zeros(n),
             best: DVector::zeros(n),
             restarts: 0,
+            restarted: false,
+            start: DVector::zeros(n),
             previous: DVector::zeros(n),
             has_previous: false,
             plan: DVector::zeros(n),
@@ -169,6 +174,7 @@ impl Nmpc {
             self.last_report = Some(report);
             return (report.status, report.iterations);
         }
+        self.restarted = false;
         let mut report = self.sqp.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
         let mut iterations = report.iterations;
         if self.nmpc.method == NmpcMethod::Sqp && report.cost.is_finite() {
@@ -181,6 +187,7 @@ impl Nmpc {
                     && (again.status == SolveStatus::Solved || report.status != SolveStatus::Solved);
                 if better {
                     self.restarts += 1;
+                    self.restarted = true;
                     report = again;
                 } else {
                     self.decision.copy_from(&self.best);
@@ -222,6 +229,32 @@ impl Nmpc {
     /// fallback chain replays. With held inputs they are U; pre-stabilized, the fed-back inputs.
     pub fn plan(&self) -> &DVector<f64> {
         &self.plan
+    }
+
+    /// U⁰ of the last solve (absolute inputs, N, N, N·m): the warm start (or u(k−1) held)
+    /// it began from, before the box clamped it.
+    pub fn warm_start(&self) -> &DVector<f64> {
+        &self.start
+    }
+
+    /// The solver's name, as `nmpc.method` spells it.
+    pub fn method(&self) -> &'static str {
+        self.nmpc.method.name()
+    }
+
+    /// True if the safeguard's cold start replaced the warm-started solution on the last tick.
+    pub fn safeguard_acted(&self) -> bool {
+        self.restarted
+    }
+
+    /// The MPC settings.
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    /// The residual function as set up for the last tick.
+    pub fn problem(&self) -> &TrackingResiduals {
+        &self.problem
     }
 
     /// LM's report of the last solve.
@@ -274,6 +307,7 @@ impl Controller for Nmpc {
         self.problem.set_disturbance(&input.disturbance);
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
         self.initial_guess(input, &carried);
+        self.start.copy_from(&self.decision);
         let clock = Stopwatch::start();
         let (status, iterations) = self.solve(input);
         let solve_ns = clock.elapsed_ns();
