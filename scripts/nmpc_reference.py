@@ -369,12 +369,14 @@ def main():
         }
         best = (math.inf, None, None, None)
         statuses = {}
+        values = {}
         solved = []
         for name, u0 in starts.items():
             same = next((r for start, r in solved if np.array_equal(start, u0)), None)
             value, u, status = same if same is not None else problem.solve(u0, p, rec)
             solved.append((u0, (value, u, status)))
             statuses[name] = status
+            values[name] = value
             if value < best[0]:
                 best = (value, u, status, name)
         ipopt, ipopt_u, ipopt_status, start = best
@@ -396,6 +398,11 @@ def main():
                 "ipopt_status": ipopt_status,
                 "ipopt_statuses": statuses,
                 "relative": relative,
+                # IPOPT started from our solution: what it improves there is our solution's
+                # own distance from the local minimum it sits in.
+                "relative_from_ours": (ours - values["ours"]) / max(1.0, values["ours"])
+                if math.isfinite(values["ours"])
+                else None,
             }
         )
     seconds = time.monotonic() - started

@@ -543,9 +543,10 @@ pub struct LmpcConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NmpcConfig {
-    /// `sqp` (Gauss–Newton SQP to a KKT residual ≤ `kkt_tolerance`, with the cold-start
-    /// safeguard), `sqp_rti` (one SQP step per tick, the real-time iteration) or `lm`
-    /// (Levenberg–Marquardt, the chapter's reading).
+    /// `lm` (Levenberg–Marquardt, the chapter's and still the default: see the README's SQP
+    /// section for where SQP is not yet as good), `sqp` (SQP to a KKT residual ≤
+    /// `kkt_tolerance`, with the cold-start safeguard) or `sqp_rti` (one SQP step per tick, the
+    /// real-time iteration).
     pub method: crate::control::nmpc::NmpcMethod,
     /// ε_KKT of SQP: `solved` when the scaled KKT residual (stationarity, complementarity, the
     /// next step relative to the actuator range) is at most this, in [1e-14, 1e-2].
@@ -575,7 +576,7 @@ impl Default for NmpcConfig {
     fn default() -> Self {
         let lm = crate::control::nmpc::LmSettings::default();
         Self {
-            method: crate::control::nmpc::NmpcMethod::Sqp,
+            method: crate::control::nmpc::NmpcMethod::Lm,
             kkt_tolerance: crate::control::nmpc::SqpSettings::default().kkt_tolerance,
             sqp_max_iterations: crate::control::nmpc::SqpSettings::default().max_iterations,
             hessian: crate::control::nmpc::Hessian::Newton,

@@ -32,13 +32,13 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "snake_case")]
 pub enum NmpcMethod {
     /// SQP to convergence (KKT residual within `nmpc.kkt_tolerance`), with the safeguard.
-    #[default]
     Sqp,
     /// The real-time iteration: one SQP step per tick from the shifted solution, applied
     /// uncertified (status `real_time_iteration`, or `solved` when the warm start was already
     /// a KKT point).
     SqpRti,
-    /// Levenberg–Marquardt (the chapter's reading).
+    /// Levenberg–Marquardt (the chapter's reading, and the default).
+    #[default]
     Lm,
 }
 
@@ -71,7 +71,7 @@ pub struct NmpcSettings {
 impl Default for NmpcSettings {
     fn default() -> Self {
         Self {
-            method: NmpcMethod::Sqp,
+            method: NmpcMethod::Lm,
             lm: LmSettings::default(),
             sqp: SqpSettings::default(),
             jacobian: JacobianMethod::Analytic,
