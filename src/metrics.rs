@@ -16,7 +16,9 @@ use crate::control::{Fallback, Scheme, SolveStatus};
 use crate::model::state::{PSI, R, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
 use crate::record::latency::LatencySummary;
-use crate::record::summary::{ErrorMetrics, FailureCounts, FallbackCounts, PathMetrics, RunMetrics, RunSummary};
+use crate::record::summary::{
+    ErrorMetrics, FailureCounts, FallbackCounts, PathMetrics, RunMetrics, RunSummary, YawRateLimit,
+};
 
 /// Ticks per status other than `solved`.
 fn failure_counts(rows: &[TrajectoryRow]) -> FailureCounts {
@@ -66,6 +68,34 @@ fn errors(rows: &[TrajectoryRow], ts: f64, other: impl Fn(&TrajectoryRow) -> Sta
     m
 }
 
+/// The plant's hold of the yaw-rate limit `yaw_rate_max` (rad/s) over the recorded ticks,
+/// from the true yaw rate r(k) of each row (see [`YawRateLimit`]): peak |r| and its tick,
+/// ticks with |r| > r_max, and ∫ max(0, |r| − r_max) dt ≈ Σ_k max(0, |r(k)| − r_max)·`ts`
+/// (rectangle rule, r held over each interval as it is sampled). A NaN yaw rate makes the
+/// peak, its ratio and the integral NaN.
+pub fn yaw_rate_limit(rows: &[TrajectoryRow], ts: f64, yaw_rate_max: f64) -> YawRateLimit {
+    let mut m = YawRateLimit { r_max: yaw_rate_max, ..YawRateLimit::default() };
+    for row in rows {
+        let r = row.state[R];
+        let magnitude = r.abs();
+        if r.is_nan() {
+            m.peak = f64::NAN;
+        } else if magnitude > m.peak {
+            m.peak = magnitude;
+            m.peak_tick = row.tick;
+        }
+        if magnitude > yaw_rate_max {
+            m.ticks_over += 1;
+        }
+        m.excess_integral += crate::record::trajectory::yaw_excess(r, yaw_rate_max) * ts;
+    }
+    if m.peak.is_nan() {
+        m.peak_tick = 0;
+    }
+    m.peak_ratio = m.peak / yaw_rate_max;
+    m
+}
+
 /// Metrics of the recorded ticks against `reference` (x_ref(k) for row k, which may move),
 /// at the interval `ts` (s), with the yaw-rate limit `yaw_rate_max` (rad/s).
 pub fn run_metrics(
@@ -95,6 +125,7 @@ pub fn run_metrics(
         control_cost_total: control_cost.iter().sum(),
         effort,
         yaw_rate_excess_max,
+        yaw_rate_limit: yaw_rate_limit(rows, ts, yaw_rate_max),
         iterations_mean: rows.iter().map(|r| f64::from(r.iterations)).sum::<f64>() / k,
         iterations_max: rows.iter().map(|r| r.iterations).max().unwrap_or(0),
         unsolved_ticks: failed.total(),
@@ -146,6 +177,7 @@ pub fn run_summary(
         ts: config.scenario.ts,
         horizon,
         control_horizon,
+        prediction: Some(config.prediction()),
         neurons: (scheme == Scheme::Rnn).then(|| config.rnn_settings().layout.dimensions(horizon, control_horizon).1),
         final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
         metrics: run_metrics(rows, &path, config.scenario.ts, config.mpc.yaw_rate_max),

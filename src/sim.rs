@@ -34,6 +34,8 @@ pub struct VehicleSimulator {
     ts: f64,
     tick: u64,
     applied: InputVector,
+    /// r_max (rad/s, `mpc.yaw_rate_max`), against which the plant judges its own yaw rate.
+    yaw_rate_max: f64,
 }
 
 impl VehicleSimulator {
@@ -54,6 +56,7 @@ impl VehicleSimulator {
             ts: config.scenario.ts,
             tick: 0,
             applied: InputVector::zeros(),
+            yaw_rate_max: config.mpc.yaw_rate_max,
         }
     }
 
@@ -96,6 +99,7 @@ impl VehicleSimulator {
             previous: self.applied,
             applied,
             disturbance,
+            yaw_excess: crate::record::trajectory::yaw_excess(self.state[crate::model::state::R], self.yaw_rate_max),
         };
         self.previous = self.state;
         self.state = self.plant.step(&self.state, &forces, self.ts);
@@ -120,6 +124,8 @@ pub struct PlantStep {
     pub applied: InputVector,
     /// b(k) and w(k), acting over it.
     pub disturbance: DisturbanceSample,
+    /// The plant's yaw-rate excess at x(k), max(0, |r(k)| − r_max) (rad/s).
+    pub yaw_excess: f64,
 }
 
 impl PlantStep {
@@ -147,6 +153,7 @@ impl PlantStep {
             iterations,
             status,
             fallback,
+            yaw_excess: self.yaw_excess,
         }
     }
 }

@@ -57,7 +57,8 @@ fn allocations_per_tick(config: &Config, scheme: Scheme) -> u64 {
 
 #[test]
 fn closed_loop_ticks_allocate_nothing_after_warm_up() {
-    // N = 50 and 100 run the pre-stabilized prediction (`mpc.prestabilize = "auto"`).
+    // Every N runs the pre-stabilized prediction (`mpc.prestabilize = "feedback"`, the default);
+    // the held one is covered with both formulations below.
     for (horizon, control, rows) in [(9, 1, None), (11, 5, None), (9, 3, Some(0)), (50, 10, None), (100, 3, None)] {
         let mut config = Config::default();
         config.mpc.horizon = horizon;
@@ -106,7 +107,7 @@ fn fallbacks_exact_penalties_and_hard_limits_allocate_nothing_either() {
 fn the_chapters_reading_allocates_nothing_either() {
     // Linear MPC and the linear KF on the fixed model, MPC-RNN at the current point.
     for reading in [auvmpc::config::Reading::Chapter, auvmpc::config::Reading::ChapterTuned] {
-        for prestabilize in [auvmpc::config::Prestabilize::Never, auvmpc::config::Prestabilize::Always] {
+        for prestabilize in [auvmpc::config::Prestabilize::None, auvmpc::config::Prestabilize::Feedback] {
             let mut config = Config::default().for_reading(reading);
             config.mpc.prestabilize = prestabilize;
             for scheme in Scheme::ALL {

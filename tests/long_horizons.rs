@@ -153,9 +153,9 @@ fn without_move_blocking_prestabilized_and_held_predictions_give_the_same_move()
         }
         let (rows, _) = run_loop(&config, Scheme::Lmpc, 1);
         let mut held = config.clone();
-        held.mpc.prestabilize = Prestabilize::Never;
+        held.mpc.prestabilize = Prestabilize::None;
         let mut stabilized = config.clone();
-        stabilized.mpc.prestabilize = Prestabilize::Always;
+        stabilized.mpc.prestabilize = Prestabilize::Feedback;
         let (mut a, mut b) = (held.controller(Scheme::Lmpc), stabilized.controller(Scheme::Lmpc));
         for (k, input) in recorded_inputs(&config, &rows).iter().enumerate() {
             a.step(input);

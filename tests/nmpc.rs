@@ -119,7 +119,7 @@ fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit_and_j_is_
             let mut c = config.clone();
             (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
             c.mpc.prestabilize =
-                if prestabilize { auvmpc::config::Prestabilize::Always } else { auvmpc::config::Prestabilize::Never };
+                if prestabilize { auvmpc::config::Prestabilize::Feedback } else { auvmpc::config::Prestabilize::None };
             let mut problem = TrackingResiduals::new(c.mpc_settings(), c.control_model(), JacobianMethod::Analytic);
             if disturbed {
                 problem.set_disturbance(&auvmpc::model::InputVector::new(4.0, -3.0, 0.5));

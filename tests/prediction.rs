@@ -290,7 +290,7 @@ fn prestabilized_step_response_equals_brute_force_simulation() {
     // the unit move e_j exactly, up to the rounding of two simulations' difference: 1e-9 of the column's
     // size (the closed loop is stable, so nothing grows).
     let mut config = calm_config();
-    config.mpc.prestabilize = auvmpc::config::Prestabilize::Always;
+    config.mpc.prestabilize = auvmpc::config::Prestabilize::Feedback;
     let model = config.control_model();
     let xhat = state_from_parts([0.5, -0.3, 0.9], [0.8, -0.2, 0.3]);
     let ubar = InputVector::new(80.0, -30.0, 5.0);

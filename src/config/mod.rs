@@ -120,8 +120,13 @@ impl Config {
             discretization: self.model.discretization,
             substeps: self.model.substeps,
             moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
-            prestabilize: self.mpc.prestabilize.enabled(self.mpc.horizon),
+            prestabilize: self.prediction() == Prediction::Prestabilized,
         }
+    }
+
+    /// The prediction this configuration runs: `mpc.prestabilize` resolved at `mpc.horizon`.
+    pub fn prediction(&self) -> Prediction {
+        self.mpc.prestabilize.resolve(self.mpc.horizon)
     }
 
     /// The yaw-rate limit's formulation.
@@ -159,7 +164,7 @@ impl Config {
                 gradient_tolerance: n.gradient_tolerance,
                 cost_tolerance: n.cost_tolerance,
                 step_tolerance: n.step_tolerance,
-                initial_damping: n.initial_damping.value(self.mpc.prestabilize.enabled(self.mpc.horizon)),
+                initial_damping: n.initial_damping.value(self.prediction() == Prediction::Prestabilized),
             },
             jacobian: n.jacobian,
             warm_start: n.warm_start,
@@ -193,7 +198,8 @@ impl Config {
     }
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
-    /// `rnn.linearization` and `estimator.profile`; `ours` changes nothing.
+    /// `rnn.linearization`, `estimator.profile` and `mpc.prestabilize` (`auto`, the chapter's
+    /// rule); `ours` changes nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -204,6 +210,7 @@ impl Config {
         c.lmpc.model = LinearModelChoice::Fixed;
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
+        c.mpc.prestabilize = Prestabilize::Auto;
         c
     }
 

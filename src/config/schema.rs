@@ -346,9 +346,9 @@ pub struct MpcConfig {
     pub horizon: usize,
     /// Control horizon Nu (free moves), 1 ≤ Nu ≤ N (Nu = N: no move blocking).
     pub control_horizon: usize,
-    /// Whether every scheme's predictions run with the pre-stabilizing feedback
-    /// u_i = w_i − K(x_i − x̂) ([`crate::predict::feedback`]): `auto` (for N above the chapter's
-    /// N ≤ 11), `always` or `never` (inputs held after the last move, the chapter's).
+    /// The prediction after the last move ([`Prestabilize`]): `feedback` (pre-stabilized by
+    /// u_i = w_i − K(x_i − x̂), [`crate::predict::feedback`]; the default), `none` (inputs held,
+    /// the chapter's) or `auto` (the chapter's rule: `feedback` for N > 11, else `none`).
     pub prestabilize: Prestabilize,
     /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²].
     pub state_weight: [f64; 6],
@@ -378,32 +378,83 @@ pub struct MpcConfig {
     pub failover_after_fallbacks: u64,
 }
 
-/// `mpc.prestabilize`: when predictions use the pre-stabilizing feedback.
+/// `mpc.prestabilize`: how every scheme predicts after the last free move.
+///
+/// Values in files: `none` (the chapter's: inputs held after the last move), `feedback`
+/// (pre-stabilized, u_i = w_i − K(x_i − x̂), K the LQR of the linearization at rest,
+/// [`crate::predict::feedback`]) and `auto` — only the chapter's rule, N > 11 → `feedback`,
+/// else `none`, that config/exp2.toml and config/exp2_long.toml pin so that experiment 2
+/// stays what it was. `never` and `always` are read as `none` and `feedback`. The default (our
+/// reading) is `feedback`, never switched by N; the chapter readings run `auto`. Every run
+/// prints the formulation it resolved to ([`Prediction`]) in `summary.json` and its reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Prestabilize {
-    /// For N > [`Prestabilize::CHAPTER_HORIZON`]; the chapter's held inputs up to it.
+    /// Inputs held after the last move at every N (the chapter's formulation).
+    #[serde(alias = "never")]
+    None,
+    /// The pre-stabilizing feedback at every N.
     #[default]
+    #[serde(alias = "always")]
+    Feedback,
+    /// The chapter's rule: `feedback` for N > [`Prestabilize::CHAPTER_HORIZON`], `none` up to it.
     Auto,
-    /// Always.
-    Always,
-    /// Never: inputs held after the last move at every N.
-    Never,
+}
+
+/// The prediction a run resolved [`Prestabilize`] to: what `summary.json`'s `prediction` and
+/// the reports print.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Prediction {
+    /// Inputs held after the last move (`mpc.prestabilize = "none"`, or `auto` at N ≤ 11).
+    Held,
+    /// Pre-stabilized by u = w − K(x − x̂) (`feedback`, or `auto` at N > 11).
+    Prestabilized,
+}
+
+impl Prediction {
+    /// The name used in files (`held`, `prestabilized`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Prediction::Held => "held",
+            Prediction::Prestabilized => "prestabilized",
+        }
+    }
+}
+
+impl std::fmt::Display for Prediction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 impl Prestabilize {
-    /// The longest horizon of the chapter's experiments (N = 8…11), below which `auto` keeps
-    /// its held-input prediction: there G stays small (cond H < 1e9 measured at N = 9) and
+    /// The longest horizon of the chapter's experiments (N = 8…11), up to which `auto` keeps
+    /// the held-input prediction: there G stays small (cond H < 1e9 measured at N = 9) and
     /// the chapter's results stay what they were.
     pub const CHAPTER_HORIZON: usize = 11;
 
+    /// The name used in files (`none`, `feedback`, `auto`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Prestabilize::None => "none",
+            Prestabilize::Feedback => "feedback",
+            Prestabilize::Auto => "auto",
+        }
+    }
+
+    /// The prediction horizon `n` runs with.
+    pub fn resolve(self, n: usize) -> Prediction {
+        match self {
+            Prestabilize::Auto if n > Self::CHAPTER_HORIZON => Prediction::Prestabilized,
+            Prestabilize::Auto | Prestabilize::None => Prediction::Held,
+            Prestabilize::Feedback => Prediction::Prestabilized,
+        }
+    }
+
     /// Whether horizon `n` predicts with the feedback.
     pub fn enabled(self, n: usize) -> bool {
-        match self {
-            Prestabilize::Auto => n > Self::CHAPTER_HORIZON,
-            Prestabilize::Always => true,
-            Prestabilize::Never => false,
-        }
+        self.resolve(n) == Prediction::Prestabilized
     }
 }
 
@@ -489,7 +540,7 @@ impl Default for MpcConfig {
         Self {
             horizon: 9,
             control_horizon: 1,
-            prestabilize: Prestabilize::Auto,
+            prestabilize: Prestabilize::Feedback,
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,
@@ -660,21 +711,22 @@ impl ReportKind {
 }
 
 /// A reading of the chapter: the settings an experiment's loops run with. A chapter reading
-/// overrides three keys of the configuration (`lmpc.model`, `rnn.linearization`,
-/// `estimator.profile`); `ours` leaves the configuration as it is.
+/// overrides four keys of the configuration (`lmpc.model`, `rnn.linearization`,
+/// `estimator.profile`, `mpc.prestabilize = "auto"`); `ours` leaves the configuration as it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Reading {
     /// The chapter's own: linear MPC on one fixed linear model with a linear KF on it
     /// (`lmpc.model = "fixed"`), MPC-RNN as MPC-NPL at the current point
-    /// (`rnn.linearization = "current_point"`), and the chapter's Q_c (`estimator.profile =
-    /// "seed"`).
+    /// (`rnn.linearization = "current_point"`), the chapter's Q_c (`estimator.profile =
+    /// "seed"`), and held inputs after the last move at the chapter's horizons
+    /// (`mpc.prestabilize = "auto"`).
     Chapter,
     /// The chapter's controllers and filters as in `chapter`, with the tuned Q_c
     /// (`estimator.profile = "tuned"`).
     ChapterTuned,
     /// The configuration as given (by default: successive linearization, the tuned Q_c,
-    /// MPC-RNN on the planned trajectory).
+    /// MPC-RNN on the planned trajectory, pre-stabilized predictions).
     Ours,
 }
 

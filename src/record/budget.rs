@@ -15,7 +15,7 @@ use std::path::Path;
 /// controller, in lockstep or at a 0.2 s realtime tick.
 pub const MAX_RUN_BYTES: u64 = 16 << 30;
 
-/// A `trajectory.csv` row: 28 columns, 25 of them floats in shortest round-trip form.
+/// A `trajectory.csv` row: 29 columns, 26 of them floats in shortest round-trip form.
 const TRAJECTORY_ROW: u64 = 600;
 /// A `timing.csv` row (per controller and tick), with 8-digit ticks and 9-digit ns.
 const TIMING_ROW: u64 = 40;

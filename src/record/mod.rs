@@ -19,8 +19,8 @@ pub mod whole;
 pub use qp_dump::{QpDumpWriter, parse_qp_record, qp_record};
 pub use timing::{TIMING_HEADER, TimingRow, TimingWriter, read_timing};
 pub use trajectory::{
-    TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, controller_inputs_along, read_trajectory,
-    read_trajectory_file,
+    TRAJECTORY_COLUMNS, TRAJECTORY_HEADER, TrajectoryRow, TrajectoryWriter, controller_inputs, controller_inputs_along,
+    read_trajectory, read_trajectory_file,
 };
 
 /// A file that could not be read, written or created, and why; a full disk says so first
@@ -61,7 +61,7 @@ pub fn file_error(path: impl Into<std::path::PathBuf>) -> impl FnOnce(std::io::E
 }
 
 /// Text or bytes that are not in the format of the file they should be, and where: the file
-/// and line when known (`trajectory.csv:12: expected 28 fields, found 3`).
+/// and line when known (`trajectory.csv:12: expected 29 fields, found 3`).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{}{message}", place(file.as_deref(), *line))]
 pub struct FormatError {

@@ -13,7 +13,7 @@ use std::path::Path;
 /// First bytes of every run log.
 pub const MAGIC: [u8; 8] = *b"AUVMPCLG";
 /// Version of the record types below.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 
 /// One record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,6 +81,9 @@ pub struct TickLog {
     pub iterations: u32,
     /// Its status code ([`crate::control::fallback::status_code`]: status + 10·fallback).
     pub status: u32,
+    /// The plant's yaw-rate excess max(0, |r(k)| − r_max) (rad/s; `trajectory.csv`'s
+    /// `yaw_excess`).
+    pub yaw_excess: f64,
     /// True if no valid active command arrived in time and τ(k−1) was held.
     pub missed: bool,
     /// True if the tick was lost: a realtime plant, itself paused or starved, reached the
@@ -120,6 +123,7 @@ impl TickLog {
             controller: row.controller,
             iterations: row.iterations,
             status: crate::control::fallback::status_code(row.status, row.fallback),
+            yaw_excess: row.yaw_excess,
             missed,
             lost,
             loop_latency_ns,
@@ -149,6 +153,7 @@ impl TickLog {
             iterations: self.iterations,
             status,
             fallback,
+            yaw_excess: self.yaw_excess,
         })
     }
 }

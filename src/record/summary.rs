@@ -36,6 +36,9 @@ pub struct RunMetrics {
     /// NaN if a yaw rate was not finite.
     #[serde(default)]
     pub yaw_rate_excess_max: f64,
+    /// The yaw-rate limit as the plant held it (true r, not the controllers' prediction).
+    #[serde(default)]
+    pub yaw_rate_limit: YawRateLimit,
     /// Mean solver iterations per tick.
     pub iterations_mean: f64,
     /// Largest solver iterations of a tick.
@@ -48,6 +51,27 @@ pub struct RunMetrics {
     /// Ticks by the fallback that produced the applied command.
     #[serde(default)]
     pub fallbacks: FallbackCounts,
+}
+
+/// How the vehicle held the yaw-rate limit |r| ≤ r_max, judged in the plant: from the true
+/// yaw rate r(k) of every recorded tick k = 0 … K−1 (`trajectory.csv`'s `r` column; x(K),
+/// after the last interval, is not a recorded tick), whatever status the controller reported.
+/// Surge and sway speeds have no configured limit, so there is nothing to judge them against.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct YawRateLimit {
+    /// r_max (rad/s), `mpc.yaw_rate_max`.
+    pub r_max: f64,
+    /// max_k |r(k)| (rad/s); NaN if a recorded yaw rate was NaN.
+    pub peak: f64,
+    /// `peak` / r_max (1 = at the limit).
+    pub peak_ratio: f64,
+    /// The first tick k at which |r(k)| = `peak` (0 with no ticks or a NaN peak).
+    pub peak_tick: u64,
+    /// Ticks with |r(k)| > r_max.
+    pub ticks_over: u64,
+    /// ∫ max(0, |r| − r_max) dt by the rectangle rule over the recorded ticks,
+    /// Σ_k max(0, |r(k)| − r_max)·Ts (rad): the heading the vehicle turned beyond the limit.
+    pub excess_integral: f64,
 }
 
 /// Ticks per status other than `solved`.
@@ -109,6 +133,10 @@ pub struct RunSummary {
     pub control_horizon: usize,
     /// Neurons of MPC-RNN's network (rows of E), if the scheme is `rnn`.
     pub neurons: Option<usize>,
+    /// The prediction after the last move, `mpc.prestabilize` resolved at N: `held` or
+    /// `prestabilized` (absent in summaries written before it was recorded).
+    #[serde(default)]
+    pub prediction: Option<crate::config::Prediction>,
     /// |x(K) − x_ref| for x (m), y (m), ψ (rad) at t = K·Ts, after the last interval.
     pub final_error: [f64; 3],
     /// Metrics over the recorded ticks.
@@ -212,7 +240,7 @@ impl fmt::Display for RunSummary {
         let m = &self.metrics;
         writeln!(
             f,
-            "{} with {} | seed {} | {} ticks × {} s | N = {}, Nu = {}{}",
+            "{} with {} | seed {} | {} ticks × {} s | N = {}, Nu = {}{}{}",
             self.scheme,
             self.filter,
             self.seed,
@@ -220,6 +248,7 @@ impl fmt::Display for RunSummary {
             self.ts,
             self.horizon,
             self.control_horizon,
+            self.prediction.map(|p| format!(", {p} prediction")).unwrap_or_default(),
             self.neurons.map(|n| format!(" | {n} neurons")).unwrap_or_default()
         )?;
         writeln!(f, "  {:<26}{:>13}{:>13}{:>13}", "", "x [m]", "y [m]", "psi [rad]")?;
@@ -235,6 +264,12 @@ impl fmt::Display for RunSummary {
                 p.cross_track_rms, p.cross_track_max, p.heading_rms, p.heading_max
             )?;
         }
+        let y = &m.yaw_rate_limit;
+        writeln!(
+            f,
+            "  yaw-rate limit (plant)  peak |r| {:.4} rad/s = {:.3} r_max at tick {} | {} ticks over | ∫excess dt {:.4e} rad",
+            y.peak, y.peak_ratio, y.peak_tick, y.ticks_over, y.excess_integral
+        )?;
         writeln!(
             f,
             "  control cost J_c        X {:.4e}  Y {:.4e}  N {:.4e}  total {:.4e}",

@@ -9,9 +9,20 @@ use crate::model::{InputVector, StateVector};
 use nalgebra::{Vector2, Vector3};
 use std::io::{self, BufRead, Write};
 
-/// The CSV header.
+/// The CSV header. The last column, `yaw_excess`, is the plant's own judgement of the
+/// yaw-rate limit at the tick, max(0, |r(k)| − r_max) of the true r (rad/s), whatever the
+/// controller's status said ([`crate::metrics::yaw_rate_limit`] sums it up in `summary.json`).
 pub const TRAJECTORY_HEADER: &str = "tick,t,x,y,psi,u,v,r,xhat,yhat,psihat,uhat,vhat,rhat,\
-tau_x,tau_y,tau_n,du_x,du_y,du_n,drift_x,drift_y,w_x,w_y,w_n,controller,iterations,status";
+tau_x,tau_y,tau_n,du_x,du_y,du_n,drift_x,drift_y,w_x,w_y,w_n,controller,iterations,status,yaw_excess";
+
+/// Columns of [`TRAJECTORY_HEADER`].
+pub const TRAJECTORY_COLUMNS: usize = 29;
+
+/// The plant's excess of the yaw rate `r` (rad/s) over the limit `r_max` (rad/s) at one tick:
+/// max(0, |r| − r_max), NaN if `r` is NaN (never hidden as 0).
+pub fn yaw_excess(r: f64, r_max: f64) -> f64 {
+    if r.is_nan() { f64::NAN } else { (r.abs() - r_max).max(0.0) }
+}
 
 /// One tick of a closed loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,6 +52,9 @@ pub struct TrajectoryRow {
     /// The fallback that produced the command ([`Fallback::None`] when `status` is solved or
     /// τ was held).
     pub fallback: Fallback,
+    /// The plant's yaw-rate excess max(0, |r(k)| − r_max) of the true r(k) (rad/s, r_max =
+    /// `mpc.yaw_rate_max`; [`yaw_excess`]).
+    pub yaw_excess: f64,
 }
 
 /// Writes f64 so that parsing gives back the same bits (Rust's `{:?}` is the shortest
@@ -63,15 +77,16 @@ impl TrajectoryRow {
         for v in self.command.iter().chain(self.delta.iter()).chain(self.drift.iter()).chain(self.random_force.iter()) {
             push_number(&mut line, *v);
         }
-        let _ = write!(line, "{},{},{}", self.controller, self.iterations, status_name(self.status, self.fallback));
+        let _ = write!(line, "{},{},{},", self.controller, self.iterations, status_name(self.status, self.fallback));
+        let _ = write!(line, "{:?}", self.yaw_excess);
         line
     }
 
     /// Parses a line written by [`Self::to_csv`].
     pub fn from_csv(line: &str) -> Result<Self, FormatError> {
         let fields: Vec<&str> = line.trim_end().split(',').collect();
-        if fields.len() != 28 {
-            return Err(FormatError::new(format!("expected 28 fields, found {}", fields.len())));
+        if fields.len() != TRAJECTORY_COLUMNS {
+            return Err(FormatError::new(format!("expected {TRAJECTORY_COLUMNS} fields, found {}", fields.len())));
         }
         let bad = |i: usize, e: &dyn std::fmt::Display| FormatError::new(format!("field {i} `{}`: {e}", fields[i]));
         let num = |i: usize| fields[i].parse::<f64>().map_err(|e| bad(i, &e));
@@ -95,6 +110,7 @@ impl TrajectoryRow {
             iterations: u32::try_from(int(26)?).map_err(|e| bad(26, &e))?,
             status: status.0,
             fallback: status.1,
+            yaw_excess: num(28)?,
         })
     }
 }

@@ -114,3 +114,51 @@ pub fn sci(v: f64) -> String {
 pub fn pm(mean: f64, std: f64) -> String {
     format!("{} ± {}", sci(mean), sci(std))
 }
+
+/// The plant's hold of the yaw-rate limit over a group of runs (each run's
+/// `metrics.yaw_rate_limit` in `summary.json`, from the true yaw rate of `trajectory.csv`):
+/// what every experiment table prints beside the solver's status.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct YawRateHold {
+    /// r_max (rad/s) of the group's runs (they share it).
+    pub r_max: f64,
+    /// Peak |r| / r_max: mean over the runs.
+    pub peak_ratio: f64,
+    /// … its sample standard deviation.
+    pub peak_ratio_std: f64,
+    /// … its largest (NaN if a run's is).
+    pub peak_ratio_max: f64,
+    /// Ticks with |r| > r_max: mean over the runs.
+    pub ticks_over: f64,
+    /// Runs in which some tick exceeded the limit.
+    pub runs_over: usize,
+    /// ∫ max(0, |r| − r_max) dt (rad, rectangle rule): mean over the runs.
+    pub excess_integral: f64,
+    /// Beside it, the controllers' view: ticks whose status was not `solved`, summed over the runs.
+    pub unsolved_ticks: u64,
+}
+
+impl YawRateHold {
+    /// Of `results`.
+    pub fn of(results: &[&RunResult]) -> Self {
+        let limit = |r: &&RunResult| r.summary.metrics.yaw_rate_limit;
+        let ratios: Vec<f64> = results.iter().map(|r| limit(r).peak_ratio).collect();
+        let (peak_ratio, peak_ratio_std) = mean_std(&ratios);
+        Self {
+            r_max: results.first().map_or(f64::NAN, |r| limit(r).r_max),
+            peak_ratio,
+            peak_ratio_std,
+            peak_ratio_max: ratios.iter().fold(0.0, |a, &v| if a.is_nan() || v.is_nan() { f64::NAN } else { a.max(v) }),
+            ticks_over: mean_std(&results.iter().map(|r| limit(r).ticks_over as f64).collect::<Vec<_>>()).0,
+            runs_over: results.iter().filter(|r| limit(r).ticks_over > 0).count(),
+            excess_integral: mean_std(&results.iter().map(|r| limit(r).excess_integral).collect::<Vec<_>>()).0,
+            unsolved_ticks: results.iter().map(|r| r.summary.metrics.unsolved_ticks).sum(),
+        }
+    }
+
+    /// `peak |r|/r_max` as the tables print it: mean ± std (max), e.g. `1.09 ± 0.03 (1.15)`.
+    pub fn peak_text(&self) -> String {
+        let fixed = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "–".into() };
+        format!("{} ± {} ({})", fixed(self.peak_ratio), fixed(self.peak_ratio_std), fixed(self.peak_ratio_max))
+    }
+}

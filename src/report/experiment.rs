@@ -5,11 +5,11 @@
 //! tables put each of the chapter's numbers beside the one metric and reading of ours that
 //! [`chapter`] documents for it (the like-for-like comparison), and the other readings beside.
 
-use super::aggregate::{Runtime, mean_std, pm, sci, write_merged};
+use super::aggregate::{Runtime, YawRateHold, mean_std, pm, sci, write_merged};
 use super::chapter::{self, StateMetric, StateTable};
 use super::figures;
 use super::{ReportError, content_error};
-use crate::config::{Config, LinearModelChoice, OperatingPoint, Reading, ReportKind};
+use crate::config::{Config, LinearModelChoice, OperatingPoint, Prediction, Reading, ReportKind};
 use crate::control::Scheme;
 use crate::control::condensed::PredictionModel;
 use crate::estimate::NoiseProfile;
@@ -95,6 +95,8 @@ pub struct SchemeSummary {
     pub missed_ticks: u64,
     /// Ticks whose command came from each fallback level, over all seeds.
     pub fallbacks: crate::record::summary::FallbackCounts,
+    /// The yaw-rate limit as the plant held it (true r, from each run's `trajectory.csv`).
+    pub yaw_rate_limit: YawRateHold,
 }
 
 /// [`SchemeSummary`] as `summary.json` holds it.
@@ -114,6 +116,7 @@ struct SchemeSummaryFile {
     iterations_mean: f64,
     missed_ticks: u64,
     fallbacks: crate::record::summary::FallbackCounts,
+    yaw_rate_limit: YawRateHold,
     mse_est_std: [f64; 3],
     mse_track_std: [f64; 3],
     ess_est_std: [f64; 3],
@@ -142,6 +145,7 @@ impl From<SchemeSummary> for SchemeSummaryFile {
             iterations_mean: s.iterations_mean,
             missed_ticks: s.missed_ticks,
             fallbacks: s.fallbacks,
+            yaw_rate_limit: s.yaw_rate_limit,
             mse_est_std: s.mse_est.std,
             mse_track_std: s.mse_track.std,
             ess_est_std: s.ess_est.std,
@@ -181,6 +185,8 @@ pub struct ReadingSummary {
     pub rnn_linearization: PredictionModel,
     /// `estimator.profile`.
     pub profile: NoiseProfile,
+    /// `mpc.prestabilize` resolved at the reading's N: `held` or `prestabilized`.
+    pub prediction: Prediction,
     /// Per scheme.
     pub schemes: BTreeMap<String, SchemeSummary>,
 }
@@ -215,6 +221,10 @@ pub struct GridCell {
     pub iterations_max: u32,
     /// Mean over seeds of the tracking MSE of (x, y, ψ).
     pub mse_track: [f64; 3],
+    /// `mpc.prestabilize` resolved at this N: `held` or `prestabilized`.
+    pub prediction: Prediction,
+    /// The yaw-rate limit as the plant held it.
+    pub yaw_rate_limit: YawRateHold,
 }
 
 /// Where the wall time went.
@@ -372,17 +382,21 @@ fn readings_section(config: &Config, readings: &[Reading], report: &mut String) 
     let _ = writeln!(
         report,
         "Every scheme ran under each reading (the run directories are `runs/<reading>-<scheme>-…`). \
-         A chapter reading sets `lmpc.model`, `rnn.linearization` and `estimator.profile`; `ours` \
-         is the configuration as given.\n"
+         A chapter reading sets `lmpc.model`, `rnn.linearization`, `estimator.profile` and \
+         `mpc.prestabilize = \"auto\"` (the chapter's rule: held inputs after the last move up to N = 11, \
+         pre-stabilized above); `ours` is the configuration as given. \"prediction\" is the formulation \
+         `mpc.prestabilize` resolved to at the configuration's N (per row of the horizon tables where N varies).\n"
     );
     let _ = writeln!(
         report,
-        "| reading | linear MPC + KF (`lmpc.model`) | MPC-RNN's G (`rnn.linearization`) | Q_c (`estimator.profile`) |"
+        "| reading | linear MPC + KF (`lmpc.model`) | MPC-RNN's G (`rnn.linearization`) | Q_c (`estimator.profile`) | prediction (`mpc.prestabilize`) |"
     );
-    let _ = writeln!(report, "|---|---|---|---|");
+    let _ = writeln!(report, "|---|---|---|---|---|");
     for &reading in readings {
-        let [lmpc, rnn, profile] = reading_settings(&config.for_reading(reading));
-        let _ = writeln!(report, "| `{reading}` | {lmpc} | {rnn} | {profile} |");
+        let c = config.for_reading(reading);
+        let [lmpc, rnn, profile] = reading_settings(&c);
+        let prediction = format!("{} (`{}` at N = {})", c.prediction(), c.mpc.prestabilize.name(), c.mpc.horizon);
+        let _ = writeln!(report, "| `{reading}` | {lmpc} | {rnn} | {profile} | {prediction} |");
     }
     let _ = writeln!(report);
 }
@@ -865,6 +879,85 @@ fn control_cost_table(view: &View, glance: &mut Vec<Glance>, out: &mut String) {
     glance.push(Glance::of_table(view, names, like, &verdicts, ratio_range(&ratios), distances));
 }
 
+/// The yaw-rate limit as the vehicle held it, per reading and scheme, beside the solver's
+/// status: `solved` says the optimizer met its own (model's) limit, this table what the plant did.
+fn yaw_rate_table(view: &View, out: &mut String) {
+    let _ = writeln!(
+        out,
+        "## The yaw-rate limit in the plant
+"
+    );
+    let _ = writeln!(
+        out,
+        "From the true yaw rate r(k) each run's plant recorded (`trajectory.csv`'s `r`, and its per-tick \
+         `yaw_excess` = max(0, |r| − r_max)): peak |r|/r_max as mean ± std over the seeds (largest in \
+         parentheses), ticks with |r| > r_max (mean per run; runs with any), and ∫ max(0, |r| − r_max) dt \
+         (rectangle rule over the recorded ticks, mean per run, rad). Beside it the ticks whose solve \
+         was not `solved`: a controller's `solved` judges its own prediction, which misses the plant's \
+         sway–yaw coupling. Surge and sway speeds have no configured limit.\n"
+    );
+    let _ = writeln!(
+        out,
+        "| reading | prediction | scheme | r_max (rad/s) | peak \\|r\\|/r_max | ticks over (runs) | ∫ excess dt (rad) | not solved (ticks) |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    for &reading in view.order {
+        let prediction = view.readings.get(reading.name()).map_or("–".into(), |r| r.prediction.to_string());
+        for &scheme in view.schemes {
+            let Some(s) = view.get(reading, scheme) else { continue };
+            let y = &s.yaw_rate_limit;
+            let _ = writeln!(
+                out,
+                "| `{reading}` | {prediction} | {} | {:.4} | {} | {:.1} ({} of {}) | {} | {} |",
+                scheme.title(),
+                y.r_max,
+                y.peak_text(),
+                y.ticks_over,
+                y.runs_over,
+                s.seeds,
+                sci(y.excess_integral),
+                y.unsolved_ticks
+            );
+        }
+    }
+    let _ = writeln!(out);
+}
+
+/// `figures/yaw_rate_peak.svg`: peak |r|/r_max per reading and scheme, mean ± std over the seeds,
+/// the limit (1) dashed.
+fn yaw_rate_figure(dir: &Path, view: &View, report: &mut String) -> Result<(), ReportError> {
+    let names: Vec<String> = view.order.iter().map(|r| r.name().to_owned()).collect();
+    let mut bars = Vec::new();
+    for (cell, &reading) in view.order.iter().enumerate() {
+        for &scheme in view.schemes {
+            if let Some(s) = view.get(reading, scheme) {
+                bars.push(figures::ErrorBar {
+                    cell,
+                    scheme,
+                    disturbance: crate::config::DisturbanceModel::Input,
+                    mean: s.yaw_rate_limit.peak_ratio,
+                    std: s.yaw_rate_limit.peak_ratio_std,
+                });
+            }
+        }
+    }
+    let models = [crate::config::DisturbanceModel::Input];
+    figures::error_bars(
+        &names,
+        &models,
+        view.schemes,
+        &bars,
+        (1.0, "peak |r| / r_max in the plant"),
+        &dir.join("figures/yaw_rate_peak.svg"),
+    )?;
+    let _ = writeln!(
+        report,
+        "![yaw-rate peak](figures/yaw_rate_peak.svg)\n\n*Peak |r|/r_max of the plant's true yaw rate per reading \
+         and scheme, mean ± standard deviation over the seeds (log scale); dashed: the limit.*\n"
+    );
+    Ok(())
+}
+
 fn glance_table(glance: &[Glance], out: &mut String) {
     let _ = writeln!(out, "## At a glance: each chapter table against its like-for-like numbers\n");
     let _ = writeln!(
@@ -921,6 +1014,7 @@ fn scheme_summary(dir: &Path, tag: &str, rs: &[&RunResult], ticks: u64) -> Resul
             a.brake += f.brake;
             a
         }),
+        yaw_rate_limit: YawRateHold::of(rs),
     })
 }
 
@@ -956,6 +1050,7 @@ fn tracking_report(
                 operating_point: c.lmpc.operating_point,
                 rnn_linearization: c.rnn.linearization,
                 profile: c.estimator.profile,
+                prediction: c.prediction(),
                 schemes: per_scheme,
             },
         );
@@ -975,9 +1070,11 @@ fn tracking_report(
     }
     runtime_table(&view, &mut glance, &mut tables);
     control_cost_table(&view, &mut glance, &mut tables);
+    yaw_rate_table(&view, &mut tables);
     glance_table(&glance, report);
     report.push_str(&tables);
     let _ = writeln!(report, "## Figures\n");
+    yaw_rate_figure(dir, &view, report)?;
     for &reading in &readings {
         let figures_dir = dir.join("figures").join(reading.name());
         fs::create_dir_all(&figures_dir).map_err(file_error(&figures_dir))?;
@@ -1067,6 +1164,8 @@ fn horizons_report(
             iterations_mean: mean_std(&rs.iter().map(|r| r.summary.metrics.iterations_mean).collect::<Vec<_>>()).0,
             iterations_max: rs.iter().map(|r| r.summary.metrics.iterations_max).max().unwrap_or(0),
             mse_track: mean3(rs, |r| r.summary.metrics.tracking.mse).mean,
+            prediction: rs[0].spec.config(config).prediction(),
+            yaw_rate_limit: YawRateHold::of(rs),
         });
     }
     let _ = writeln!(
@@ -1126,7 +1225,8 @@ fn horizons_tables(reading: Reading, grid: &[GridCell], schemes: &[Scheme], repo
     let mut head = "| Nu | scheme |".to_owned();
     let mut rule = "|---|---|".to_owned();
     for n in &horizons {
-        let _ = write!(head, " N = {n}: ours | chapter |");
+        let prediction = grid.iter().find(|c| c.horizon == *n).map_or("–".into(), |c| c.prediction.to_string());
+        let _ = write!(head, " N = {n} ({prediction}): ours | chapter |");
         rule.push_str("---|---|");
     }
     let _ = writeln!(report, "{head}\n{rule}");
@@ -1178,18 +1278,19 @@ fn horizons_tables(reading: Reading, grid: &[GridCell], schemes: &[Scheme], repo
     let _ = writeln!(report, "### Spread and work per cell, reading `{reading}`\n");
     let _ = writeln!(
         report,
-        "| scheme | N | Nu | seeds | mean (µs) | 95 % CI of the mean (µs) | p50 (µs) | p99 (µs) | max (µs) | solver mean (µs) | iterations/tick: mean, max | µs per iteration | MSE x / y / ψ (tracking) |"
+        "| scheme | N | Nu | prediction | seeds | mean (µs) | 95 % CI of the mean (µs) | p50 (µs) | p99 (µs) | max (µs) | solver mean (µs) | iterations/tick: mean, max | µs per iteration | MSE x / y / ψ (tracking) | peak \\|r\\|/r_max in the plant: mean ± std (max) | ticks over r_max (mean) | ∫ excess dt (rad) | not solved (ticks) |"
     );
-    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(report, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for c in grid {
         let per_iteration =
             if c.iterations_mean > 0.0 { format!("{:.2}", c.solve_mean_us / c.iterations_mean) } else { "–".into() };
         let _ = writeln!(
             report,
-            "| {} | {} | {} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}, {} | {} | {} / {} / {} |",
+            "| {} | {} | {} | {} | {} | {:.2} | [{:.2}, {:.2}] | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}, {} | {} | {} / {} / {} | {} | {:.1} | {} | {} |",
             c.scheme,
             c.horizon,
             c.control_horizon,
+            c.prediction,
             c.seeds,
             c.mean_us,
             c.mean_us - c.mean_ci95_us,
@@ -1203,7 +1304,11 @@ fn horizons_tables(reading: Reading, grid: &[GridCell], schemes: &[Scheme], repo
             per_iteration,
             sci(c.mse_track[0]),
             sci(c.mse_track[1]),
-            sci(c.mse_track[2])
+            sci(c.mse_track[2]),
+            c.yaw_rate_limit.peak_text(),
+            c.yaw_rate_limit.ticks_over,
+            sci(c.yaw_rate_limit.excess_integral),
+            c.yaw_rate_limit.unsolved_ticks
         );
     }
     let _ = writeln!(report);
@@ -1314,6 +1419,11 @@ fn recompute_section(config: &Config, report: &mut String) {
            entry is the mean and sample standard deviation (n − 1) over the seeds of these per-run \
            values (also in each run's `summary.json` under `metrics`); a ratio is our mean over the \
            chapter's number.\n\
+         - The yaw-rate limit in the plant, per run (`summary.json`'s `metrics.yaw_rate_limit`): from the \
+           column `r` of `trajectory.csv`, peak = max |r| and its tick, `ticks_over` = rows with |r| > r_max \
+           (`mpc.yaw_rate_max`), `excess_integral` = Σ max(0, |r| − r_max)·Ts (the column `yaw_excess` times \
+           Ts, rectangle rule); the tables show the mean, sample standard deviation and largest of peak/r_max \
+           over the seeds.\n\
          - Runtime: merge the runs' `latency/controller-1.compute.hlog` (HdrHistogram interval logs, \
            ns) — the merged histograms are `latency/*.hlog` here — and read mean, p50, p90, p99 and \
            max (µs); exact per-tick values are in each run's `timing.csv` (`compute_ns`), and a run's \

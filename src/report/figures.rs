@@ -609,15 +609,16 @@ pub struct ErrorBar {
     pub std: f64,
 }
 
-/// Experiment 3's error bars: per cell, a mean ± standard deviation bar for each scheme and
-/// model (filled marker: `input`, open: `none`), on a log axis, with the success tolerance
-/// dashed.
+/// Error bars: per cell (a scenario cell of experiment 3, or a reading of experiment 1), a
+/// mean ± standard deviation bar for each scheme and model (filled marker: `input`, open:
+/// `none`), on a log axis labelled `y_label`, with `tolerance` dashed (the success tolerance,
+/// or the yaw-rate limit at 1).
 pub fn error_bars(
     cells: &[String],
     models: &[crate::config::DisturbanceModel],
     schemes: &[Scheme],
     bars: &[ErrorBar],
-    tolerance: f64,
+    (tolerance, y_label): (f64, &str),
     path: &Path,
 ) -> Result<(), ReportError> {
     let err = drawing(path);
@@ -651,7 +652,7 @@ pub fn error_bars(
             }
         })
         .x_label_style(("sans-serif", 13).into_font().transform(FontTransform::Rotate90))
-        .y_desc("final position error [m]")
+        .y_desc(y_label)
         .label_style(("sans-serif", 14))
         .axis_desc_style(("sans-serif", 16))
         .disable_x_mesh()

@@ -11,7 +11,7 @@
 //! computed from the run directories' `summary.json` and `latency/*.hlog`.
 
 use super::ReportError;
-use super::aggregate::{Runtime, mean_std, pm, sci, write_merged};
+use super::aggregate::{Runtime, YawRateHold, mean_std, pm, sci, write_merged};
 use super::figures;
 use crate::config::{CellConfig, Config, DisturbanceModel};
 use crate::control::Scheme;
@@ -58,8 +58,13 @@ pub struct StressCell {
     pub rms_heading_rad: f64,
     /// … its standard deviation.
     pub rms_heading_std: f64,
-    /// The largest yaw-rate excess max(0, |r| − r_max) of any tick of any seed (rad/s).
+    /// The largest yaw-rate excess max(0, |r| − r_max) of the plant's true r at any tick of any
+    /// seed (rad/s).
     pub yaw_rate_excess_max: f64,
+    /// The yaw-rate limit as the plant held it: peak |r|/r_max, ticks over, ∫ excess dt.
+    pub yaw_rate_limit: YawRateHold,
+    /// `mpc.prestabilize` resolved at the cell's N: `held` or `prestabilized`.
+    pub prediction: crate::config::Prediction,
     /// RMS applied thrust √(mean τ_X² + mean τ_Y²) (N): mean over the seeds.
     pub rms_thrust_n: f64,
     /// RMS applied moment √(mean τ_N²) (N·m): mean over the seeds.
@@ -136,6 +141,8 @@ fn aggregate(config: &Config, dir: &Path, cell: &str, rs: &[&RunResult]) -> Resu
             .iter()
             .map(|r| r.summary.metrics.yaw_rate_excess_max)
             .fold(0.0, |a, v| if a.is_nan() || v.is_nan() { f64::NAN } else { a.max(v) }),
+        yaw_rate_limit: YawRateHold::of(rs),
+        prediction: first.config(config).prediction(),
         rms_thrust_n: of(&|r| (effort(r)[0] + effort(r)[1]).sqrt()).0,
         rms_moment_nm: of(&|r| effort(r)[2].sqrt()).0,
         fallback_ticks: rs.iter().map(|r| r.summary.metrics.fallbacks.total()).sum(),
@@ -381,12 +388,14 @@ fn findings(
     if let Some(worst) = whole().max_by(|a, b| a.yaw_rate_excess_max.total_cmp(&b.yaw_rate_excess_max)) {
         let _ = writeln!(
             report,
-            "- Among groups without a diverged loop, the soft yaw-rate limit (r_max = {:.4} rad/s in the base \
-             scenario) is exceeded by at most {} rad/s, by {} in `{}`.",
+            "- Among groups without a diverged loop, the plant exceeds the yaw-rate limit (r_max = {:.4} rad/s in \
+             the base scenario; judged on the vehicle's true r, not the controllers' prediction) by at most {} \
+             rad/s, by {} in `{}` (peak |r|/r_max {}).",
             config.mpc.yaw_rate_max,
             sci(worst.yaw_rate_excess_max),
             worst.label(),
-            worst.cell
+            worst.cell,
+            worst.yaw_rate_limit.peak_text()
         );
     }
     let diverged: Vec<String> = all
@@ -424,8 +433,10 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
     let _ = writeln!(
         report,
         "\"div\": loops stopped because the state or estimate became non-finite (their metrics cover the ticks \
-         before it). Final and RMS errors are mean ± standard deviation over the seeds (m, rad); \"r excess\" the largest \
-         max(0, |r| − r_max) of any tick (rad/s); thrust and moment the RMS applied τ (N, N·m); \"fb\" ticks \
+         before it). Final and RMS errors are mean ± standard deviation over the seeds (m, rad); the plant's \
+         yaw-rate limit from its true r: \"r excess\" the largest max(0, |r| − r_max) of any tick (rad/s), \
+         \"peak r/r_max\" peak |r|/r_max mean ± std (max) over the seeds, \"over\" ticks with |r| > r_max (mean \
+         per run) and \"∫ exc\" ∫ max(0, |r| − r_max) dt (rectangle rule, rad, mean per run); thrust and moment the RMS applied τ (N, N·m); \"fb\" ticks \
          commanded by a fallback and \"uns\" ticks not `solved`, summed over the seeds; compute p50/p99 over \
          every tick (µs); \"it\" mean/max solver iterations per tick.\n"
     );
@@ -438,19 +449,20 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
         let _ = writeln!(report, "### `{}`\n", cell.name);
         let _ = writeln!(
             report,
-            "| scheme | ok | div | final pos | final ψ | RMS pos | RMS ψ | r excess | thrust | moment | fb | uns | p50 | p99 | it |{}",
+            "| scheme | prediction | ok | div | final pos | final ψ | RMS pos | RMS ψ | r excess | peak r/r_max | over | ∫ exc | thrust | moment | fb | uns | p50 | p99 | it |{}",
             if path { " cross-track RMS |" } else { "" }
         );
         let _ = writeln!(
             report,
-            "|---|---:|---:|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|{}",
+            "|---|---|---:|---:|---|---|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|{}",
             if path { "---:|" } else { "" }
         );
         for c in rows {
             let _ = writeln!(
                 report,
-                "| {} | {}/{} | {} | {} | {} | {} | {} | {} | {:.2} | {:.3} | {} | {} | {:.1} | {:.1} | {:.1}/{} |{}",
+                "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {} | {:.2} | {:.3} | {} | {} | {:.1} | {:.1} | {:.1}/{} |{}",
                 c.label(),
+                c.prediction,
                 c.successes,
                 c.seeds,
                 c.diverged,
@@ -459,6 +471,9 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
                 pm(c.rms_position_m, c.rms_position_std),
                 pm(c.rms_heading_rad, c.rms_heading_std),
                 sci(c.yaw_rate_excess_max),
+                c.yaw_rate_limit.peak_text(),
+                c.yaw_rate_limit.ticks_over,
+                sci(c.yaw_rate_limit.excess_integral),
                 c.rms_thrust_n,
                 c.rms_moment_nm,
                 c.fallback_ticks,
@@ -526,13 +541,37 @@ fn stress_figures(
         models,
         schemes,
         &bars,
-        config.experiment.success_position,
+        (config.experiment.success_position, "final position error [m]"),
         &dir.join("figures/final_error.svg"),
     )?;
     let _ = writeln!(
         report,
         "![final error](figures/final_error.svg)\n\n*Final position error per cell, mean ± standard deviation over \
          the seeds (log scale; filled: `input`, open: `none`; dashed: the success tolerance).*\n"
+    );
+    let peaks: Vec<figures::ErrorBar> = all
+        .iter()
+        .map(|c| figures::ErrorBar {
+            cell: names.iter().position(|n| *n == c.cell).unwrap_or(0),
+            scheme: c.scheme,
+            disturbance: c.disturbance,
+            mean: c.yaw_rate_limit.peak_ratio,
+            std: c.yaw_rate_limit.peak_ratio_std,
+        })
+        .collect();
+    figures::error_bars(
+        &names,
+        models,
+        schemes,
+        &peaks,
+        (1.0, "peak |r| / r_max in the plant"),
+        &dir.join("figures/yaw_rate_peak.svg"),
+    )?;
+    let _ = writeln!(
+        report,
+        "![yaw-rate peak](figures/yaw_rate_peak.svg)\n\n*Peak |r|/r_max of the plant's true yaw rate per cell, mean ± \
+         standard deviation over the seeds (log scale; filled: `input`, open: `none`; dashed: the limit, each cell's \
+         own r_max).*\n"
     );
     for name in hardest(all, cells, 2) {
         let Some(index) = cells.iter().position(|c| c.name == name) else { continue };
@@ -563,7 +602,9 @@ fn recompute_section(config: &Config, report: &mut String) {
          when the experiment lists them in `experiment.disturbance_models`), with the resolved `config.toml` (the cell's keys and the model applied), `trajectory.csv`, `summary.json` and \
          `latency/*.hlog`. From each run's `summary.json`: the final error `final_error` (|x − x_ref|, \
          |y − y_ref|, |ψ − ψ_ref| at t = K·Ts; position = the hypotenuse of the first two); RMS position = \
-         √(mse_x + mse_y) and RMS ψ = √mse_ψ of `metrics.tracking.mse`; `metrics.yaw_rate_excess_max`; thrust = \
+         √(mse_x + mse_y) and RMS ψ = √mse_ψ of `metrics.tracking.mse`; `metrics.yaw_rate_excess_max` and \
+         `metrics.yaw_rate_limit` (`peak_ratio`, `ticks_over`, `excess_integral`: from the column `r` of \
+         `trajectory.csv`, |r| against r_max per row, ∫ excess dt = Σ `yaw_excess`·Ts); thrust = \
          √(effort_X + effort_Y) and moment = √effort_N of `metrics.effort` (the mean of τ² over the rows of \
          `trajectory.csv`, columns `tau_x`, `tau_y`, `tau_n`); `metrics.fallbacks` and `metrics.unsolved_ticks`; \
          `metrics.iterations_mean`/`_max`. A loop succeeds when these are finite and the final position error \
