@@ -521,6 +521,10 @@ impl RunPlan {
         plan.check().map_err(|e| invalid(e.to_string()))?;
         crate::config::validate::validate(&plan.config)
             .map_err(|p| invalid(format!("config.{}: {}", p.key, p.message)))?;
+        // A plan holds its weights resolved: under `bryson` they must be Bryson's.
+        let weights = crate::config::tuning::Explicit { state_weight: true, input_rate_weight: true };
+        crate::config::tuning::resolve_tuning(&mut plan.config.clone(), weights)
+            .map_err(|p| invalid(format!("config.{}: {}", p.key, p.message)))?;
         Ok(plan)
     }
 }

@@ -25,7 +25,16 @@ fn initial_damping_takes_a_number_or_auto_resolved_by_the_prediction() {
         c.mpc.horizon = horizon;
         (c.nmpc.initial_damping, c.nmpc_settings().lm.initial_damping)
     };
-    assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 9), (InitialDamping::Auto, 1e-5), "held: the chapter's");
+    // `auto` follows the resolved prediction: held (`none`, or the chapter's rule `auto` up to
+    // N = 11) takes the chapter's 1e-5; pre-stabilized (our default `feedback` at every N, or
+    // `auto` above N = 11) 1e-6.
+    let held = "[mpc]\nprestabilize = \"none\"\n[nmpc]\ninitial_damping = \"auto\"\n";
+    let rule = "[mpc]\nprestabilize = \"auto\"\n[nmpc]\ninitial_damping = \"auto\"\n";
+    assert_eq!(at(held, 9), (InitialDamping::Auto, 1e-5), "held: the chapter's");
+    assert_eq!(at(held, 50), (InitialDamping::Auto, 1e-5), "held at any N");
+    assert_eq!(at(rule, 11), (InitialDamping::Auto, 1e-5), "the chapter's rule at N = 11: held");
+    assert_eq!(at(rule, 12), (InitialDamping::Auto, 1e-6), "the chapter's rule at N = 12: pre-stabilized");
+    assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 9), (InitialDamping::Auto, 1e-6), "default: pre-stabilized");
     assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 50), (InitialDamping::Auto, 1e-6), "pre-stabilized");
     assert_eq!(at("[nmpc]\ninitial_damping = 1e-3\n", 50), (InitialDamping::Value(1e-3), 1e-3), "a number is kept");
     assert_eq!(at("[nmpc]\ninitial_damping = 2\n", 9), (InitialDamping::Value(2.0), 2.0), "an integer too");
@@ -418,10 +427,16 @@ fn a_cell_that_sets_its_own_disturbance_model_runs_with_it_unless_models_are_lis
 #[test]
 fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
     // Their own tables are [experiment]; everything else is experiment 1's (so their numbers are
-    // about the same controllers and filters; exp2.toml once kept an older MPC-RNN stop).
+    // about the same controllers and filters; exp2.toml once kept an older MPC-RNN stop) — but
+    // experiment 2's `mpc.prestabilize`, pinned to the chapter's rule `auto` so that its
+    // trajectories stay what they were (our default is `feedback`).
     for file in ["config/exp2.toml", "config/exp2_long.toml", "config/exp3.toml"] {
         let mut c = load(Some(&repo_path(file)), &[]).unwrap().config;
         c.experiment = Config::default().experiment;
+        if file.starts_with("config/exp2") {
+            assert_eq!(c.mpc.prestabilize, auvmpc::config::Prestabilize::Auto, "{file}");
+            c.mpc.prestabilize = Config::default().mpc.prestabilize;
+        }
         assert_eq!(c, Config::default(), "{file}");
     }
 }

@@ -171,13 +171,13 @@ fn export_gives_everything_in_the_run_log_as_csv_and_json() {
     assert_eq!(code, Some(0), "{out}{err}");
     assert!(out.starts_with("exported 30 ticks"), "{out}");
 
-    // ticks.csv carries trajectory.csv byte for byte in its first 28 columns.
+    // ticks.csv carries trajectory.csv byte for byte in its first 29 columns.
     let trajectory = fs::read_to_string(run.join("trajectory.csv")).unwrap();
     let ticks = fs::read_to_string(run.join("export/ticks.csv")).unwrap();
     assert_eq!(ticks.lines().count(), trajectory.lines().count());
     for (exported, written) in ticks.lines().zip(trajectory.lines()) {
         let columns = written.split(',').count();
-        assert_eq!(columns, 28);
+        assert_eq!(columns, auvmpc::record::TRAJECTORY_COLUMNS);
         assert_eq!(exported.split(',').take(columns).collect::<Vec<_>>().join(","), written);
     }
     // commands.csv has every command the run log holds, the active's and the standby's.

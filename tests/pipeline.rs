@@ -594,6 +594,8 @@ fn csv_metrics(dir: &Path, reference: [f64; 3], ts: f64) -> serde_json::Value {
     let du2: Vec<f64> = (0..3).map(|i| rows.iter().map(|r| r[17 + i] * r[17 + i]).sum::<f64>()).collect();
     out.insert("jc".into(), serde_json::json!(jc));
     out.insert("du2_sum".into(), serde_json::json!(du2));
+    // The plant's largest |r| (column `r`), for the yaw-rate table.
+    out.insert("peak_r".into(), serde_json::json!(rows.iter().map(|r| r[7].abs()).fold(0.0, f64::max)));
     serde_json::Value::Object(out)
 }
 
@@ -623,6 +625,11 @@ const SCHEMES: [&str; 4] = ["lmpc", "nmpc", "rnn", "qp"];
 /// The schemes with a number in the chapter.
 const CHAPTER_SCHEMES: [&str; 3] = ["lmpc", "nmpc", "rnn"];
 
+/// The prediction a reading of an exp1 summary.json resolved to.
+fn s_prediction(summary: &serde_json::Value, reading: &str) -> String {
+    summary["readings"][reading]["prediction"].as_str().unwrap().to_owned()
+}
+
 #[test]
 fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
     let tmp = Leftovers::guard();
@@ -650,14 +657,18 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
     let config = auvmpc::config::Config::default();
     let reference = config.scenario.setpoint_position;
     // Every reading ran with its own settings, written into each run's config.toml.
-    for (reading, model, linearization, profile) in [
-        ("chapter", "fixed", "current_point", "seed"),
-        ("chapter_tuned", "fixed", "current_point", "tuned"),
-        ("ours", "successive", "planned_trajectory", "tuned"),
+    for (reading, model, linearization, profile, prestabilize, prediction) in [
+        ("chapter", "fixed", "current_point", "seed", "auto", "held"),
+        ("chapter_tuned", "fixed", "current_point", "tuned", "auto", "held"),
+        ("ours", "successive", "planned_trajectory", "tuned", "feedback", "prestabilized"),
     ] {
         let r = &summary["readings"][reading];
         assert_eq!((r["lmpc_model"].as_str(), r["rnn_linearization"].as_str()), (Some(model), Some(linearization)));
         assert_eq!(r["profile"], profile, "{reading}");
+        assert_eq!(r["prediction"], prediction, "{reading}");
+        let line = format!("| `{reading}` |");
+        let row = report.lines().find(|l| l.starts_with(&line)).unwrap_or_else(|| panic!("readings: {line}"));
+        assert!(row.ends_with(&format!("| {prediction} (`{prestabilize}` at N = 9) |")), "{row}");
         let run: toml::Value = toml::from_str(
             &fs::read_to_string(dir.join(format!("runs/{reading}-lmpc-N9-Nu1-s001/config.toml"))).unwrap(),
         )
@@ -665,6 +676,12 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
         assert_eq!(run["lmpc"]["model"].as_str(), Some(model), "{reading}");
         assert_eq!(run["rnn"]["linearization"].as_str(), Some(linearization), "{reading}");
         assert_eq!(run["estimator"]["profile"].as_str(), Some(profile), "{reading}");
+        assert_eq!(run["mpc"]["prestabilize"].as_str(), Some(prestabilize), "{reading}");
+        let run_summary: serde_json::Value = serde_json::from_str(
+            &fs::read_to_string(dir.join(format!("runs/{reading}-lmpc-N9-Nu1-s001/summary.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(run_summary["prediction"], prediction, "{reading}");
     }
     // Every number of every reading against the recomputation from the run directories.
     let mut recomputed = std::collections::BTreeMap::new();
@@ -715,6 +732,23 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
                 read_interval_log(&fs::read(dir.join(format!("latency/{reading}-{scheme}.compute.hlog"))).unwrap())
                     .unwrap();
             assert_eq!((merged.len(), runs), (60, 2), "{reading} {scheme}: merged histogram of 2 × 30 ticks");
+            // The plant's peak |r|/r_max per seed from the `r` column: mean, std and largest as the
+            // yaw-rate table prints them (3 decimals) and as summary.json holds them (1e-12
+            // relative: the same operations; the std 1e-9 as above).
+            let r_max = config.mpc.yaw_rate_max;
+            let ratios: Vec<f64> = per_run.iter().map(|m| m["peak_r"].as_f64().unwrap() / r_max).collect();
+            let (mean, std) = mean_and_std(&ratios);
+            let largest = ratios.iter().copied().fold(0.0, f64::max);
+            let y = &s["yaw_rate_limit"];
+            assert!((y["peak_ratio"].as_f64().unwrap() - mean).abs() <= 1e-12 * mean, "{reading} {scheme}: {y}");
+            assert!((y["peak_ratio_std"].as_f64().unwrap() - std).abs() <= 1e-9 * std.max(1e-300), "{y}");
+            assert_eq!(y["peak_ratio_max"].as_f64(), Some(largest), "{reading} {scheme}");
+            let title = auvmpc::control::Scheme::ALL.iter().find(|x| x.name() == scheme).unwrap().title();
+            let row = format!(
+                "| `{reading}` | {} | {title} | {r_max:.4} | {mean:.3} ± {std:.3} ({largest:.3}) |",
+                s_prediction(&summary, reading)
+            );
+            assert!(report.contains(&row), "the yaw-rate table lacks {row}");
         }
         for figure in ["positions", "inputs", "velocities", "estimation_errors", "latency"] {
             let svg = fs::read_to_string(dir.join(format!("figures/{reading}/{figure}.svg"))).unwrap();
@@ -779,7 +813,18 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
         let (exact, _) = recomputed[&("chapter", scheme, "runtime", 0)];
         assert!((shown_us - exact).abs() <= 2e-3 * exact + 0.01, "Table 3.5 {scheme}: {shown_us} vs exact {exact}");
     }
-    for table in ["Table 3.2", "Table 3.3", "Table 3.4", "Table 3.5", "Table 3.6", "At a glance", "How to recompute"] {
+    let svg = fs::read_to_string(dir.join("figures/yaw_rate_peak.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && report.contains("figures/yaw_rate_peak.svg"), "the yaw-rate figure");
+    for table in [
+        "Table 3.2",
+        "Table 3.3",
+        "Table 3.4",
+        "Table 3.5",
+        "Table 3.6",
+        "The yaw-rate limit in the plant",
+        "At a glance",
+        "How to recompute",
+    ] {
         assert!(report.contains(table), "report lacks {table}");
     }
     // A second invocation never overwrites: a new directory, and `latest` moves to it.
@@ -788,6 +833,58 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
     let second = latest(&out, "exp1");
     assert_ne!(second, dir);
     assert!(dir.join("report.md").exists(), "the first experiment is untouched");
+}
+
+#[test]
+fn the_horizons_report_prints_the_prediction_and_the_plants_yaw_rate_per_row() {
+    // Experiment 2's file pins `mpc.prestabilize = "auto"`, the chapter's rule: N = 11 held,
+    // N = 12 pre-stabilized — the formulation change the report must show per row.
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("runs");
+    let args = [
+        "exp",
+        "--config",
+        "config/exp2.toml",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "experiment.seeds=1",
+        "--set",
+        "experiment.schemes=[\"lmpc\", \"qp\"]",
+        "--set",
+        "experiment.horizons=[11, 12]",
+        "--set",
+        "experiment.control_horizons=[1]",
+        "--set",
+        "scenario.ticks=10",
+    ];
+    let result = Process::new(bin("auvctl")).args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let dir = latest(&out, "exp2");
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let report = fs::read_to_string(dir.join("report.md")).unwrap();
+    let grid = summary["grid"].as_array().unwrap();
+    assert_eq!(grid.len(), 4);
+    for cell in grid {
+        let (scheme, n) = (cell["scheme"].as_str().unwrap(), cell["N"].as_u64().unwrap());
+        let expected = if n > 11 { "prestabilized" } else { "held" };
+        assert_eq!(cell["prediction"], expected, "{scheme} N = {n}");
+        let run = dir.join(format!("runs/ours-{scheme}-N{n}-Nu1-s001"));
+        let run_summary: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(run_summary["prediction"], expected, "{scheme} N = {n}: the run's own summary");
+        // The row of the spread table, with the prediction and the plant's peak |r|/r_max (one
+        // seed: std 0, the largest the same) recomputed from the run's trajectory.csv.
+        let peak = csv_metrics(&run, [0.0; 3], 0.2)["peak_r"].as_f64().unwrap() / (std::f64::consts::PI / 6.0);
+        let y = &cell["yaw_rate_limit"];
+        assert!((y["peak_ratio"].as_f64().unwrap() - peak).abs() <= 1e-12 * peak, "{y} vs {peak}");
+        let prefix = format!("| {scheme} | {n} | 1 | {expected} | 1 |");
+        let row = report.lines().find(|l| l.starts_with(&prefix)).unwrap_or_else(|| panic!("no row {prefix}"));
+        assert!(row.contains(&format!("| {peak:.3} ± 0.000 ({peak:.3}) |")), "{row}");
+    }
+    assert!(report.contains("N = 11 (held): ours") && report.contains("N = 12 (prestabilized): ours"), "Table 3.7");
 }
 
 #[test]

@@ -16,6 +16,7 @@ mod layouts;
 mod long_horizons;
 mod nmpc;
 mod offset_free;
+mod plant_metrics;
 mod prediction;
 mod qp_solver;
 mod refusals;

@@ -1,9 +1,11 @@
 //! Loading a configuration: TOML text (a file or the built-in default) → `--set`
-//! overrides → validation, with errors that name the file, line, column and dotted key.
+//! overrides → validation → the weights' tuning resolved ([`super::tuning`]), with errors
+//! that name the file, line, column and dotted key.
 
 use super::ConfigError;
 use super::overrides::{apply_override, one_line};
 use super::schema::Config;
+use super::tuning::{Explicit, resolve_tuning};
 use super::validate::{Problem, validate};
 use std::path::Path;
 use toml::de::{DeTable, DeValue};
@@ -86,14 +88,23 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LoadedConfig, C
     if let Err(problem) = validate(&config) {
         return Err(locate(problem, &display_name, &text, overrides, &overridden));
     }
+    resolve_tuning(&mut config, explicit_weights(&text, &overridden))
+        .map_err(|problem| locate(problem, &display_name, &text, overrides, &overridden))?;
     Ok(LoadedConfig { config, path: name, overrides: overrides.to_vec() })
 }
 
 /// Loads and validates TOML text (for tests and embedded configs).
 pub fn from_str(name: &str, text: &str) -> Result<Config, ConfigError> {
-    let config: Config = toml::from_str(text).map_err(|e| parse_error(name, text, &e))?;
+    let mut config: Config = toml::from_str(text).map_err(|e| parse_error(name, text, &e))?;
     validate(&config).map_err(|p| locate(p, name, text, &[], &[]))?;
+    resolve_tuning(&mut config, explicit_weights(text, &[])).map_err(|p| locate(p, name, text, &[], &[]))?;
     Ok(config)
+}
+
+/// Which of the weights `mpc.tuning` may compute the text or an override sets.
+fn explicit_weights(text: &str, overridden: &[String]) -> Explicit {
+    let given = |key: &str| key_offset(text, key).is_some() || overridden.iter().any(|k| k == key || k == "mpc");
+    Explicit { state_weight: given("mpc.state_weight"), input_rate_weight: given("mpc.input_rate_weight") }
 }
 
 fn parse_error(name: &str, text: &str, error: &toml::de::Error) -> ConfigError {

@@ -1,11 +1,12 @@
 //! Typed configuration: the TOML schema ([`schema`]), loading with `--set` overrides and
 //! located errors ([`load`]), keys set by name ([`overrides`]: `--set` and experiment cells),
-//! value checks ([`validate`]), and the translation into the
+//! value checks ([`validate`]), the weights' tuning ([`tuning`]), and the translation into the
 //! library's settings (this module).
 
 pub mod load;
 pub mod overrides;
 pub mod schema;
+pub mod tuning;
 pub mod validate;
 
 pub use load::{LoadedConfig, MAX_INPUT_BYTES, load, read_input_file};
@@ -199,7 +200,8 @@ impl Config {
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
     /// `rnn.linearization`, `estimator.profile` and `mpc.prestabilize` (`auto`, the chapter's
-    /// rule); `ours` changes nothing.
+    /// rule), and run the chapter's Q = 1e4·I, R = I where `mpc.tuning = "bryson"` (their own
+    /// weights under `chapter` tuning stay); `ours` changes nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -211,6 +213,11 @@ impl Config {
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
         c.mpc.prestabilize = Prestabilize::Auto;
+        if c.mpc.tuning == Tuning::Bryson {
+            let chapter = MpcConfig::default();
+            c.mpc.tuning = Tuning::Chapter;
+            (c.mpc.state_weight, c.mpc.input_rate_weight) = (chapter.state_weight, chapter.input_rate_weight);
+        }
         c
     }
 

@@ -350,9 +350,23 @@ pub struct MpcConfig {
     /// u_i = w_i − K(x_i − x̂), [`crate::predict::feedback`]; the default), `none` (inputs held,
     /// the chapter's) or `auto` (the chapter's rule: `feedback` for N > 11, else `none`).
     pub prestabilize: Prestabilize,
-    /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²].
+    /// Where Q and R come from ([`Tuning`]): `chapter` (`state_weight` and `input_rate_weight`
+    /// as given; the default) or `bryson` (Bryson's rule from `state_range` and the actuator
+    /// range, resolved into `state_weight` and `input_rate_weight` when the configuration is
+    /// loaded, so that the run's config.toml and plan.toml show the Q and R it used).
+    pub tuning: Tuning,
+    /// x_i,max for Bryson's rule: the acceptable error of each state (x m, y m, ψ rad, u m/s,
+    /// v m/s, r rad/s), each in [10⁻⁶, 10⁶] ([`crate::config::tuning::RANGE_BOUNDS`]); used only
+    /// with `tuning = "bryson"`. Defaults (see [`crate::config::tuning::DEFAULT_STATE_RANGE`]):
+    /// 0.2 m, 0.2 m and 0.1 rad, the experiments' success tolerances; 0.5 m/s surge and sway,
+    /// the moving references' speed; π/6 rad/s yaw rate, Table 3.1's limit.
+    pub state_range: [f64; 6],
+    /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²]. With `tuning = "bryson"` it is
+    /// computed, Q_ii = 1/state_range_i²: leave it out (or give exactly those values).
     pub state_weight: [f64; 6],
-    /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each in (0, 10¹²].
+    /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each in (0, 10¹²]. R weighs the input *change* Δu in
+    /// our cost; with `tuning = "bryson"` it is computed, R_jj = 1/Δu_j,max² with Δu_j,max =
+    /// max(|tau_min_j|, |tau_max_j|), the actuator range: leave it out (or give those values).
     pub input_rate_weight: [f64; 3],
     /// Yaw-rate limit r_max (rad/s), > 0 (Table 3.1: π/6).
     pub yaw_rate_max: f64,
@@ -524,6 +538,30 @@ impl InitialDamping {
     }
 }
 
+/// `mpc.tuning`: where the weights Q and R of the cost come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Tuning {
+    /// `mpc.state_weight` and `mpc.input_rate_weight` as given (by default the chapter's
+    /// Q = 1e4·I₆, R = I₃).
+    #[default]
+    Chapter,
+    /// Bryson's rule (Bryson & Ho 1975, §5.4; Franklin, Powell & Emami-Naeini, *Feedback
+    /// Control of Dynamic Systems*): Q_ii = 1/x_i,max² from `mpc.state_range`, R_jj =
+    /// 1/Δu_j,max² from the actuator range ([`crate::config::tuning`]).
+    Bryson,
+}
+
+impl Tuning {
+    /// The name used in files (`chapter`, `bryson`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Tuning::Chapter => "chapter",
+            Tuning::Bryson => "bryson",
+        }
+    }
+}
+
 /// How the yaw-rate limit enters the optimizers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -541,6 +579,8 @@ impl Default for MpcConfig {
             horizon: 9,
             control_horizon: 1,
             prestabilize: Prestabilize::Feedback,
+            tuning: Tuning::Chapter,
+            state_range: crate::config::tuning::DEFAULT_STATE_RANGE,
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,

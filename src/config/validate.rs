@@ -415,6 +415,14 @@ fn check_mpc(k: &mut Checker, c: &Config) {
     k.magnitudes("mpc.state_weight", &h.state_weight, &[MAX_WEIGHT], why_weight);
     k.positive("mpc.input_rate_weight", &h.input_rate_weight);
     k.magnitudes("mpc.input_rate_weight", &h.input_rate_weight, &[MAX_WEIGHT], why_weight);
+    let [low, high] = super::tuning::RANGE_BOUNDS;
+    k.finite("mpc.state_range", &h.state_range);
+    k.check(h.state_range.iter().all(|r| (low..=high).contains(r)), "mpc.state_range", || {
+        format!(
+            "each must be in [{low:e}, {high:e}] (Bryson's weights 1/range² then stay within [1e-12, 1e12]), got {}",
+            shown(&h.state_range)
+        )
+    });
     k.positive("mpc.yaw_rate_max", &[h.yaw_rate_max]);
     // Both weights are used only by soft rows, but are checked always so that switching
     // `mpc.yaw_rate_constraint` never uncovers a bad value.
