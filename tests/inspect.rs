@@ -109,9 +109,11 @@ fn first_differing_tick(config: &Config, scheme: Scheme, recorded: &[TrajectoryR
 fn a_changed_config_makes_replay_report_the_first_differing_tick() {
     let tmp = Leftovers::guard();
     let run = tmp.path().join("rnn");
-    lockstep_run(&run, "rnn", 40, &[]);
-    // The warm-started network needs one iteration at tick 0 but ~20 at tick 1 (the
-    // set-point step lands then), so an iteration cap below that changes a later tick.
+    // With the held-input prediction (the chapter's, pinned here: pre-stabilized, the default,
+    // the network needs about one step a tick and no cap would bite) the warm-started network
+    // needs one iteration at tick 0 but ~20 at tick 1 (the set-point step lands then), so an
+    // iteration cap below that changes a later tick.
+    lockstep_run(&run, "rnn", 40, &["--set", "mpc.prestabilize=none"]);
     let change = "rnn.max_iterations=15".to_owned();
     let expected = first_differing_tick(&run_config(&run, std::slice::from_ref(&change)), Scheme::Rnn, &rows(&run))
         .expect("the cap changes some tick");
