@@ -356,8 +356,8 @@ pub struct MpcConfig {
     /// loaded, so that the run's config.toml and plan.toml show the Q and R it used).
     pub tuning: Tuning,
     /// x_i,max for Bryson's rule: the acceptable error of each state (x m, y m, ψ rad, u m/s,
-    /// v m/s, r rad/s), each in [10⁻⁶, 10⁶] ([`crate::config::tuning::RANGE_BOUNDS`]); used only
-    /// with `tuning = "bryson"`. Defaults (see [`crate::config::tuning::DEFAULT_STATE_RANGE`]):
+    /// v m/s, r rad/s), each in [10⁻⁶, 10⁶] ([`RANGE_BOUNDS`]); used only
+    /// with `tuning = "bryson"`. Defaults (see [`DEFAULT_STATE_RANGE`]):
     /// 0.2 m, 0.2 m and 0.1 rad, the experiments' success tolerances; 0.5 m/s surge and sway,
     /// the moving references' speed; π/6 rad/s yaw rate, Table 3.1's limit.
     pub state_range: [f64; 6],
@@ -538,6 +538,17 @@ impl InitialDamping {
     }
 }
 
+/// The default `mpc.state_range` (x m, y m, ψ rad, u m/s, v m/s, r rad/s): 0.2 m and 0.1 rad
+/// are the errors at which an experiment counts a run as arrived (`experiment.success_position`,
+/// `success_heading`); 0.5 m/s is the speed of the moving references (`scenario.reference_speed`),
+/// a speed error as large as the speed the vehicle is asked to hold; π/6 rad/s is the yaw-rate
+/// limit of the chapter's Table 3.1. With them Q = diag(25, 25, 100, 4, 4, 3.65).
+pub const DEFAULT_STATE_RANGE: [f64; 6] = [0.2, 0.2, 0.1, 0.5, 0.5, PI / 6.0];
+
+/// Each `mpc.state_range` entry and each actuator range is in [10⁻⁶, 10⁶], so that Bryson's
+/// weights 1/range² stay within [10⁻¹², 10¹²] ([`crate::config::validate::MAX_WEIGHT`]).
+pub const RANGE_BOUNDS: [f64; 2] = [1e-6, 1e6];
+
 /// `mpc.tuning`: where the weights Q and R of the cost come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -548,7 +559,7 @@ pub enum Tuning {
     Chapter,
     /// Bryson's rule (Bryson & Ho 1975, §5.4; Franklin, Powell & Emami-Naeini, *Feedback
     /// Control of Dynamic Systems*): Q_ii = 1/x_i,max² from `mpc.state_range`, R_jj =
-    /// 1/Δu_j,max² from the actuator range ([`crate::config::tuning`]).
+    /// 1/Δu_j,max² from the actuator range (`src/config/tuning.rs`).
     Bryson,
 }
 
@@ -580,7 +591,7 @@ impl Default for MpcConfig {
             control_horizon: 1,
             prestabilize: Prestabilize::Feedback,
             tuning: Tuning::Chapter,
-            state_range: crate::config::tuning::DEFAULT_STATE_RANGE,
+            state_range: DEFAULT_STATE_RANGE,
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,

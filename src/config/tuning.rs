@@ -12,20 +12,8 @@
 //! actuators allow in one tick from rest, Δu_j,max = max(|tau_min_j|, |tau_max_j|) (400 N,
 //! 400 N, 100 N·m by default, giving R = diag(6.25e-6, 6.25e-6, 1e-4)).
 
-use super::schema::{Config, Tuning};
+use super::schema::{Config, RANGE_BOUNDS, Tuning};
 use super::validate::Problem;
-use std::f64::consts::PI;
-
-/// The default `mpc.state_range` (x m, y m, ψ rad, u m/s, v m/s, r rad/s): 0.2 m and 0.1 rad
-/// are the errors at which an experiment counts a run as arrived (`experiment.success_position`,
-/// `success_heading`); 0.5 m/s is the speed of the moving references (`scenario.reference_speed`),
-/// a speed error as large as the speed the vehicle is asked to hold; π/6 rad/s is the yaw-rate
-/// limit of the chapter's Table 3.1. With them Q = diag(25, 25, 100, 4, 4, 3.65).
-pub const DEFAULT_STATE_RANGE: [f64; 6] = [0.2, 0.2, 0.1, 0.5, 0.5, PI / 6.0];
-
-/// Each `mpc.state_range` entry and each actuator range is in [10⁻⁶, 10⁶], so that Bryson's
-/// weights 1/range² stay within [10⁻¹², 10¹²] ([`super::validate::MAX_WEIGHT`]).
-pub const RANGE_BOUNDS: [f64; 2] = [1e-6, 1e6];
 
 /// Two weights are the same when within this relative difference: a resolved file holds them
 /// in shortest round-trip form (exact), a hand-written one perhaps as `25.0` for
@@ -104,6 +92,7 @@ pub fn resolve_tuning(config: &mut Config, explicit: Explicit) -> Result<(), Pro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     #[test]
     fn bryson_weights_are_the_inverse_squared_ranges() {

@@ -415,7 +415,7 @@ fn check_mpc(k: &mut Checker, c: &Config) {
     k.magnitudes("mpc.state_weight", &h.state_weight, &[MAX_WEIGHT], why_weight);
     k.positive("mpc.input_rate_weight", &h.input_rate_weight);
     k.magnitudes("mpc.input_rate_weight", &h.input_rate_weight, &[MAX_WEIGHT], why_weight);
-    let [low, high] = super::tuning::RANGE_BOUNDS;
+    let [low, high] = super::schema::RANGE_BOUNDS;
     k.finite("mpc.state_range", &h.state_range);
     k.check(h.state_range.iter().all(|r| (low..=high).contains(r)), "mpc.state_range", || {
         format!(

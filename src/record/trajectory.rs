@@ -184,3 +184,40 @@ pub fn controller_inputs_along(rows: &[TrajectoryRow], reference: &crate::contro
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_header_names_every_column_and_yaw_excess_round_trips() {
+        let names: Vec<&str> = TRAJECTORY_HEADER.split(',').collect();
+        assert_eq!(names.len(), TRAJECTORY_COLUMNS);
+        assert_eq!(
+            names[27..],
+            ["status", "yaw_excess"],
+            "yaw_excess is appended: readers by position keep status at 27"
+        );
+        assert_eq!(yaw_excess(-0.3, 0.25), 0.3 - 0.25);
+        assert_eq!(yaw_excess(0.2, 0.25), 0.0);
+        assert!(yaw_excess(f64::NAN, 0.25).is_nan(), "a NaN yaw rate is not hidden as 0");
+        let row = TrajectoryRow {
+            tick: 3,
+            t: 0.6,
+            state: StateVector::from_fn(|i, _| 0.1 * i as f64 - 0.2),
+            estimate: StateVector::zeros(),
+            command: InputVector::new(1.0, -2.0, 0.5),
+            delta: InputVector::zeros(),
+            drift: Vector2::zeros(),
+            random_force: Vector3::zeros(),
+            controller: 1,
+            iterations: 4,
+            status: SolveStatus::Solved,
+            fallback: Fallback::None,
+            yaw_excess: yaw_excess(0.3, 0.1),
+        };
+        let line = row.to_csv();
+        assert_eq!(line.split(',').count(), TRAJECTORY_COLUMNS);
+        assert_eq!(TrajectoryRow::from_csv(&line).unwrap(), row);
+    }
+}
