@@ -89,7 +89,7 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LoadedConfig, C
         return Err(locate(problem, &display_name, &text, overrides, &overridden));
     }
     resolve_tuning(&mut config, explicit_weights(&text, &overridden))
-        .map_err(|problem| locate(problem, &display_name, &text, overrides, &overridden))?;
+        .map_err(|p| locate(tuning_problem(p), &display_name, &text, overrides, &overridden))?;
     Ok(LoadedConfig { config, path: name, overrides: overrides.to_vec() })
 }
 
@@ -97,8 +97,13 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<LoadedConfig, C
 pub fn from_str(name: &str, text: &str) -> Result<Config, ConfigError> {
     let mut config: Config = toml::from_str(text).map_err(|e| parse_error(name, text, &e))?;
     validate(&config).map_err(|p| locate(p, name, text, &[], &[]))?;
-    resolve_tuning(&mut config, explicit_weights(text, &[])).map_err(|p| locate(p, name, text, &[], &[]))?;
+    resolve_tuning(&mut config, explicit_weights(text, &[]))
+        .map_err(|p| locate(tuning_problem(p), name, text, &[], &[]))?;
     Ok(config)
+}
+
+fn tuning_problem(p: super::tuning::Problem) -> Problem {
+    Problem { key: p.key, message: p.message, related: p.related }
 }
 
 /// Which of the weights `mpc.tuning` may compute the text or an override sets.

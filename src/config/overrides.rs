@@ -57,9 +57,8 @@ pub fn with_cell(base: &Config, cell: &CellConfig) -> Result<Config, ConfigError
         config = apply_override(&config, &location, key, value.clone())?;
     }
     // `mpc.tuning = "bryson"` (the cell's or the base's) computes the weights from the cell's
-    // ranges; a weight the cell sets itself must agree. An invalid range is left to
-    // validation, which checks every cell.
-    if config.mpc.tuning == super::schema::Tuning::Bryson && super::validate::validate(&config).is_ok() {
+    // ranges; a weight the cell sets itself must agree.
+    if config.mpc.tuning == super::schema::Tuning::Bryson {
         let sets = |key: &str| cell.set.contains_key(key);
         let explicit = super::tuning::Explicit {
             state_weight: sets("mpc.state_weight"),

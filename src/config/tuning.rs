@@ -13,7 +13,18 @@
 //! 400 N, 100 N·m by default, giving R = diag(6.25e-6, 6.25e-6, 1e-4)).
 
 use super::schema::{Config, RANGE_BOUNDS, Tuning};
-use super::validate::Problem;
+
+/// Why `mpc.tuning` cannot resolve: the key to blame (`mpc.tuning` is the related one) and what
+/// to do.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    /// Dotted key.
+    pub key: String,
+    /// What is wrong and how to fix it.
+    pub message: String,
+    /// `mpc.tuning`.
+    pub related: Option<String>,
+}
 
 /// Two weights are the same when within this relative difference: a resolved file holds them
 /// in shortest round-trip form (exact), a hand-written one perhaps as `25.0` for
@@ -52,6 +63,13 @@ pub fn resolve_tuning(config: &mut Config, explicit: Explicit) -> Result<(), Pro
         return Ok(());
     }
     let [low, high] = RANGE_BOUNDS;
+    if !config.mpc.state_range.iter().all(|r| (low..=high).contains(r)) {
+        return Err(Problem {
+            key: "mpc.state_range".into(),
+            message: format!("each must be in [{low:e}, {high:e}], got {:?}", config.mpc.state_range),
+            related: Some("mpc.tuning".into()),
+        });
+    }
     let range = input_range(config);
     if let Some(j) = range.iter().position(|r| !(low..=high).contains(r)) {
         return Err(Problem {
