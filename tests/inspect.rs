@@ -109,9 +109,11 @@ fn first_differing_tick(config: &Config, scheme: Scheme, recorded: &[TrajectoryR
 fn a_changed_config_makes_replay_report_the_first_differing_tick() {
     let tmp = Leftovers::guard();
     let run = tmp.path().join("rnn");
-    lockstep_run(&run, "rnn", 40, &[]);
-    // The warm-started network needs one iteration at tick 0 but ~20 at tick 1 (the
-    // set-point step lands then), so an iteration cap below that changes a later tick.
+    // With the held-input prediction (the chapter's, pinned here: pre-stabilized, the default,
+    // the network needs about one step a tick and no cap would bite) the warm-started network
+    // needs one iteration at tick 0 but ~20 at tick 1 (the set-point step lands then), so an
+    // iteration cap below that changes a later tick.
+    lockstep_run(&run, "rnn", 40, &["--set", "mpc.prestabilize=none"]);
     let change = "rnn.max_iterations=15".to_owned();
     let expected = first_differing_tick(&run_config(&run, std::slice::from_ref(&change)), Scheme::Rnn, &rows(&run))
         .expect("the cap changes some tick");
@@ -171,13 +173,13 @@ fn export_gives_everything_in_the_run_log_as_csv_and_json() {
     assert_eq!(code, Some(0), "{out}{err}");
     assert!(out.starts_with("exported 30 ticks"), "{out}");
 
-    // ticks.csv carries trajectory.csv byte for byte in its first 28 columns.
+    // ticks.csv carries trajectory.csv byte for byte in its first 29 columns.
     let trajectory = fs::read_to_string(run.join("trajectory.csv")).unwrap();
     let ticks = fs::read_to_string(run.join("export/ticks.csv")).unwrap();
     assert_eq!(ticks.lines().count(), trajectory.lines().count());
     for (exported, written) in ticks.lines().zip(trajectory.lines()) {
         let columns = written.split(',').count();
-        assert_eq!(columns, 28);
+        assert_eq!(columns, auvmpc::record::TRAJECTORY_COLUMNS);
         assert_eq!(exported.split(',').take(columns).collect::<Vec<_>>().join(","), written);
     }
     // commands.csv has every command the run log holds, the active's and the standby's.

@@ -17,6 +17,7 @@ mod long_horizons;
 mod nmpc;
 mod nmpc_reference;
 mod offset_free;
+mod plant_metrics;
 mod prediction;
 mod qp_solver;
 mod refusals;

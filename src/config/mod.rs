@@ -1,11 +1,12 @@
 //! Typed configuration: the TOML schema ([`schema`]), loading with `--set` overrides and
 //! located errors ([`load`]), keys set by name ([`overrides`]: `--set` and experiment cells),
-//! value checks ([`validate`]), and the translation into the
+//! value checks ([`validate`]), the weights' tuning ([`tuning`]), and the translation into the
 //! library's settings (this module).
 
 pub mod load;
 pub mod overrides;
 pub mod schema;
+pub mod tuning;
 pub mod validate;
 
 pub use load::{LoadedConfig, MAX_INPUT_BYTES, load, read_input_file};
@@ -120,8 +121,13 @@ impl Config {
             discretization: self.model.discretization,
             substeps: self.model.substeps,
             moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
-            prestabilize: self.mpc.prestabilize.enabled(self.mpc.horizon),
+            prestabilize: self.prediction() == Prediction::Prestabilized,
         }
+    }
+
+    /// The prediction this configuration runs: `mpc.prestabilize` resolved at `mpc.horizon`.
+    pub fn prediction(&self) -> Prediction {
+        self.mpc.prestabilize.resolve(self.mpc.horizon)
     }
 
     /// The yaw-rate limit's formulation.
@@ -166,7 +172,7 @@ impl Config {
                 gradient_tolerance: n.gradient_tolerance,
                 cost_tolerance: n.cost_tolerance,
                 step_tolerance: n.step_tolerance,
-                initial_damping: n.initial_damping.value(self.mpc.prestabilize.enabled(self.mpc.horizon)),
+                initial_damping: n.initial_damping.value(self.prediction() == Prediction::Prestabilized),
             },
             jacobian: n.jacobian,
             warm_start: n.warm_start,
@@ -200,7 +206,9 @@ impl Config {
     }
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
-    /// `rnn.linearization` and `estimator.profile`; `ours` changes nothing.
+    /// `rnn.linearization`, `estimator.profile` and `mpc.prestabilize` (`auto`, the chapter's
+    /// rule), and run the chapter's Q = 1e4·I, R = I where `mpc.tuning = "bryson"` (their own
+    /// weights under `chapter` tuning stay); `ours` changes nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -212,6 +220,12 @@ impl Config {
         c.nmpc.method = NmpcMethod::Lm;
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
+        c.mpc.prestabilize = Prestabilize::Auto;
+        if c.mpc.tuning == Tuning::Bryson {
+            let chapter = MpcConfig::default();
+            c.mpc.tuning = Tuning::Chapter;
+            (c.mpc.state_weight, c.mpc.input_rate_weight) = (chapter.state_weight, chapter.input_rate_weight);
+        }
         c
     }
 
