@@ -154,7 +154,8 @@ fn dump_nmpc_writes_every_ticks_problem_and_changes_nothing() {
         let dump = tmp.path().join(format!("nested/nmpc-{horizon}.jsonl"));
         let dumped = sim("dumped", Some(&dump));
         assert_eq!(dumped, sim("plain", None), "N = {horizon}: the dump changed the loop");
-        let statuses: Vec<&str> = dumped.lines().skip(1).map(|l| l.rsplit(',').next().unwrap()).collect();
+        // `status` is trajectory.csv's column 27 (the README's table; yaw_excess follows it).
+        let statuses: Vec<&str> = dumped.lines().skip(1).map(|l| l.split(',').nth(27).unwrap()).collect();
         let text = fs::read_to_string(&dump).unwrap();
         let records: Vec<NmpcProblemRecord> =
             text.lines().map(|l| serde_json::from_str(l).expect("an NmpcProblemRecord per line")).collect();

@@ -26,7 +26,7 @@ fn initial_damping_takes_a_number_or_auto_resolved_by_the_prediction() {
         (c.nmpc.initial_damping, c.nmpc_settings().lm.initial_damping)
     };
     // `auto` follows the resolved prediction: held (`none`, or the chapter's rule `auto` up to
-    // N = 11) takes the chapter's 1e-5; pre-stabilized (our default `feedback` at every N, or
+    // N = 11, the default) takes the chapter's 1e-5; pre-stabilized (`feedback` at every N, or
     // `auto` above N = 11) 1e-6.
     let held = "[mpc]\nprestabilize = \"none\"\n[nmpc]\ninitial_damping = \"auto\"\n";
     let rule = "[mpc]\nprestabilize = \"auto\"\n[nmpc]\ninitial_damping = \"auto\"\n";
@@ -34,8 +34,18 @@ fn initial_damping_takes_a_number_or_auto_resolved_by_the_prediction() {
     assert_eq!(at(held, 50), (InitialDamping::Auto, 1e-5), "held at any N");
     assert_eq!(at(rule, 11), (InitialDamping::Auto, 1e-5), "the chapter's rule at N = 11: held");
     assert_eq!(at(rule, 12), (InitialDamping::Auto, 1e-6), "the chapter's rule at N = 12: pre-stabilized");
-    assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 9), (InitialDamping::Auto, 1e-6), "default: pre-stabilized");
-    assert_eq!(at("[nmpc]\ninitial_damping = \"auto\"\n", 50), (InitialDamping::Auto, 1e-6), "pre-stabilized");
+    assert_eq!(
+        at("[nmpc]\ninitial_damping = \"auto\"\n", 9),
+        (InitialDamping::Auto, 1e-5),
+        "default (auto) at N = 9: held"
+    );
+    assert_eq!(
+        at("[nmpc]\ninitial_damping = \"auto\"\n", 50),
+        (InitialDamping::Auto, 1e-6),
+        "default at N = 50: pre-stabilized"
+    );
+    let feedback = "[mpc]\nprestabilize = \"feedback\"\n[nmpc]\ninitial_damping = \"auto\"\n";
+    assert_eq!(at(feedback, 9), (InitialDamping::Auto, 1e-6), "feedback at N = 9: pre-stabilized");
     assert_eq!(at("[nmpc]\ninitial_damping = 1e-3\n", 50), (InitialDamping::Value(1e-3), 1e-3), "a number is kept");
     assert_eq!(at("[nmpc]\ninitial_damping = 2\n", 9), (InitialDamping::Value(2.0), 2.0), "an integer too");
     let (location, key, message) = rejected("[nmpc]\ninitial_damping = \"big\"\n");

@@ -44,7 +44,8 @@ fn recompute(dir: &Path) -> Recomputed {
     let lines: Vec<&str> = text.lines().skip(1).collect();
     let rows: Vec<Vec<f64>> =
         lines.iter().map(|l| l.split(',').take(25).map(|v| v.parse().unwrap()).collect()).collect();
-    let fallback_ticks = lines.iter().filter(|l| l.rsplit(',').next().unwrap().contains('+')).count() as u64;
+    // `status` is trajectory.csv's column 27 (the README's table; yaw_excess follows it).
+    let fallback_ticks = lines.iter().filter(|l| l.split(',').nth(27).unwrap().contains('+')).count() as u64;
     let k = rows.len() as f64;
     let path = config.reference_path();
     let (mut mse, mut effort, mut excess) = ([0.0; 3], [0.0; 3], 0.0_f64);

@@ -64,8 +64,10 @@ fn lockstep_runs_are_byte_identical_to_the_in_process_loop() {
         assert_eq!(summary(&run)["missed_ticks"], 0);
         if extra == forced {
             let text = String::from_utf8(trajectory).unwrap();
-            assert!(text.contains(",max_iterations+qp\n"), "the forced run exercises fallback 1");
-            let later = text.contains("+shifted_plan\n") || text.contains("+brake\n");
+            // `status` is trajectory.csv's column 27 (the README's table; yaw_excess follows it).
+            let statuses: Vec<&str> = text.lines().skip(1).filter_map(|l| l.split(',').nth(27)).collect();
+            assert!(statuses.contains(&"max_iterations+qp"), "the forced run exercises fallback 1");
+            let later = statuses.iter().any(|s| s.ends_with("+shifted_plan") || s.ends_with("+brake"));
             assert!(later, "the forced run exercises fallback 2 or 3");
         }
     }
@@ -660,7 +662,7 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
     for (reading, model, linearization, profile, prestabilize, prediction) in [
         ("chapter", "fixed", "current_point", "seed", "auto", "held"),
         ("chapter_tuned", "fixed", "current_point", "tuned", "auto", "held"),
-        ("ours", "successive", "planned_trajectory", "tuned", "feedback", "prestabilized"),
+        ("ours", "successive", "planned_trajectory", "tuned", "auto", "held"),
     ] {
         let r = &summary["readings"][reading];
         assert_eq!((r["lmpc_model"].as_str(), r["rnn_linearization"].as_str()), (Some(model), Some(linearization)));

@@ -92,12 +92,14 @@ fn the_plant_side_yaw_rate_metrics_are_recomputed_from_trajectory_csv() {
 }
 
 #[test]
-fn summary_json_prints_the_resolved_prediction_and_auto_never_applies_by_default() {
+fn summary_json_prints_the_resolved_prediction() {
     let tmp = temp_dir();
-    let cases: [(&str, &[&str], &str); 6] = [
-        // Our default, `feedback`, at the chapter's N: pre-stabilized (never switched by N).
-        ("default", &[], "prestabilized"),
-        ("default8", &["--set", "mpc.horizon=8"], "prestabilized"),
+    let cases: [(&str, &[&str], &str); 7] = [
+        // The default, the chapter's rule `auto`, at the chapter's N: held; above N = 11
+        // pre-stabilized — printed, so no table hides the switch.
+        ("default", &[], "held"),
+        ("default12", &["--set", "mpc.horizon=12"], "prestabilized"),
+        ("feedback", &["--set", "mpc.prestabilize=feedback", "--set", "mpc.horizon=8"], "prestabilized"),
         ("none", &["--set", "mpc.prestabilize=none"], "held"),
         // `auto` only where it is set: the chapter's rule N > 11.
         ("auto11", &["--set", "mpc.prestabilize=auto", "--set", "mpc.horizon=11"], "held"),
@@ -112,14 +114,14 @@ fn summary_json_prints_the_resolved_prediction_and_auto_never_applies_by_default
         let summary = sim(&out, &args);
         assert_eq!(summary["prediction"], expected, "{name}");
     }
-    // The configuration's default is `feedback`, its chapter readings `auto`.
+    // The configuration's default is the chapter's rule `auto`, and its chapter readings `auto`.
     use auvmpc::config::{Config, Prestabilize, Reading};
     let c = Config::default();
-    assert_eq!(c.mpc.prestabilize, Prestabilize::Feedback);
+    assert_eq!(c.mpc.prestabilize, Prestabilize::Auto);
     for reading in [Reading::Chapter, Reading::ChapterTuned] {
         assert_eq!(c.for_reading(reading).mpc.prestabilize, Prestabilize::Auto, "{reading}");
     }
-    assert_eq!(c.for_reading(Reading::Ours).mpc.prestabilize, Prestabilize::Feedback);
+    assert_eq!(c.for_reading(Reading::Ours).mpc.prestabilize, Prestabilize::Auto);
     // Experiment 2's files pin the chapter's rule (so its trajectories stay what they were).
     for file in ["config/exp2.toml", "config/exp2_long.toml"] {
         let loaded = auvmpc::config::load(Some(&repo_path(file)), &[]).unwrap();

@@ -408,10 +408,13 @@ pub enum Prestabilize {
     #[serde(alias = "never")]
     None,
     /// The pre-stabilizing feedback at every N.
-    #[default]
     #[serde(alias = "always")]
     Feedback,
-    /// The chapter's rule: `feedback` for N > [`Prestabilize::CHAPTER_HORIZON`], `none` up to it.
+    /// The chapter's rule: `feedback` for N > [`Prestabilize::CHAPTER_HORIZON`], `none` up to it
+    /// — still the default: `feedback` at N = 9 was measured to make the first move harder and
+    /// the plant's peak |r| 4–24× the limit in experiment 3's `yaw005` cell (README). Every
+    /// summary.json and report prints what it resolved to ([`Prediction`]).
+    #[default]
     Auto,
 }
 
@@ -589,7 +592,7 @@ impl Default for MpcConfig {
         Self {
             horizon: 9,
             control_horizon: 1,
-            prestabilize: Prestabilize::Feedback,
+            prestabilize: Prestabilize::Auto,
             tuning: Tuning::Chapter,
             state_range: DEFAULT_STATE_RANGE,
             state_weight: [1e4; 6],
