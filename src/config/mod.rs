@@ -121,6 +121,7 @@ impl Config {
             substeps: self.model.substeps,
             moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
             prestabilize: self.mpc.prestabilize.enabled(self.mpc.horizon),
+            terminal_cost: self.mpc.terminal_cost,
         }
     }
 
@@ -193,7 +194,8 @@ impl Config {
     }
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
-    /// `rnn.linearization` and `estimator.profile`; `ours` changes nothing.
+    /// `rnn.linearization`, `estimator.profile` and `mpc.terminal_cost = "none"`; `ours`
+    /// changes nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -204,6 +206,7 @@ impl Config {
         c.lmpc.model = LinearModelChoice::Fixed;
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
+        c.mpc.terminal_cost = crate::control::TerminalCostKind::None;
         c
     }
 

@@ -350,6 +350,12 @@ pub struct MpcConfig {
     /// u_i = w_i − K(x_i − x̂) ([`crate::predict::feedback`]): `auto` (for N above the chapter's
     /// N ≤ 11), `always` or `never` (inputs held after the last move, the chapter's).
     pub prestabilize: Prestabilize,
+    /// `dare` (ours) or `none` (the chapter's): add the cost-to-go beyond N, ‖z_N‖²_{P − diag(Q, 0)}
+    /// with z_N = (x_N − x_s, u_{N−1} − u_s) and P (9×9, units of Q and R) the DARE's solution
+    /// for the velocity-form linearization at the set-point at rest
+    /// ([`crate::control::terminal`]); in every scheme, at ticks whose reference is at rest (a
+    /// line or circle gets none). Needs Q > 0 on x, y and ψ (detectability).
+    pub terminal_cost: crate::control::TerminalCostKind,
     /// diag(Q) on (x, y, ψ, u, v, r) errors, each in [0, 10¹²].
     pub state_weight: [f64; 6],
     /// diag(R) on (Δτ_X, Δτ_Y, Δτ_N), each in (0, 10¹²].
@@ -490,6 +496,7 @@ impl Default for MpcConfig {
             horizon: 9,
             control_horizon: 1,
             prestabilize: Prestabilize::Auto,
+            terminal_cost: crate::control::TerminalCostKind::Dare,
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,

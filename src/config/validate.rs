@@ -413,6 +413,14 @@ fn check_mpc(k: &mut Checker, c: &Config) {
     let why_weight = "keeps the cost and its Hessian far from f64 overflow; only ratios matter";
     k.non_negative("mpc.state_weight", &h.state_weight);
     k.magnitudes("mpc.state_weight", &h.state_weight, &[MAX_WEIGHT], why_weight);
+    if h.terminal_cost == crate::control::TerminalCostKind::Dare {
+        k.check_related(h.state_weight[..3].iter().all(|&q| q > 0.0), "mpc.state_weight", "mpc.terminal_cost", || {
+            format!(
+                "mpc.terminal_cost = \"dare\" needs the weights on x, y and ψ > 0 (an unweighted position or heading is an undetectable integrator: the Riccati equation has no stabilizing solution); set them > 0 or mpc.terminal_cost = \"none\", got {}",
+                shown(&h.state_weight)
+            )
+        });
+    }
     k.positive("mpc.input_rate_weight", &h.input_rate_weight);
     k.magnitudes("mpc.input_rate_weight", &h.input_rate_weight, &[MAX_WEIGHT], why_weight);
     k.positive("mpc.yaw_rate_max", &[h.yaw_rate_max]);

@@ -16,7 +16,15 @@
 //! bijection, and u₀ = u(k−1) + Δw₀ since x₀ = x̂), so the applied move agrees to rounding;
 //! with Nu < N the tail after the last move follows the feedback instead of a held input —
 //! dual-mode prediction (Rossiter 2003, §6.5; Mayne et al. 2000), not the chapter's blocking.
+//!
+//! **Terminal cost** (`mpc.terminal_cost = "dare"`, [`super::terminal`]): at a tick whose
+//! reference is at rest, J gains ‖z_N‖²_{P_f} with z_N = (x_N − x_s, u_{N−1} − u_s) affine in
+//! ΔU, z_N = G_z ΔU − e_z (G_z: the last block row of G over the rows of u_{N−1}, which are
+//! [I … I] held or the last block of ∂u/∂ΔU pre-stabilized; e_z = (x_s − x_free,N,
+//! u_s − u_free,N−1)), so
+//!   H += G_zᵀ P_f G_z,  g += G_zᵀ P_f e_z.
 
+use super::terminal::{AugmentedVector, TerminalCost};
 use super::{ControlInput, MpcSettings};
 use crate::model::control_model::ControlModel;
 use crate::model::discretize::{DiscreteModel, LinearModel, discretize};
@@ -66,6 +74,16 @@ pub struct CondensedProblem {
     valid: bool,
     /// The pre-stabilized prediction's workspace (`None`: inputs held, the chapter's).
     feedback: Option<Prestabilized>,
+    /// The terminal cost (`None`: `mpc.terminal_cost = "none"`), whether the last build
+    /// carried it, and its workspace: G_z (9 × 3Nu), P_f G_z, e_z.
+    terminal: Option<TerminalCost>,
+    terminal_active: bool,
+    /// The heading the terminal cost is linearized at: ψ̂ (the heading of this tick's
+    /// linearization), or the `fixed` model's own ψ̄.
+    terminal_heading: f64,
+    terminal_rows: DMatrix<f64>,
+    terminal_weighted: DMatrix<f64>,
+    terminal_error: AugmentedVector,
 }
 
 /// The buffers of the pre-stabilized prediction (see the module docs).
@@ -154,7 +172,24 @@ impl CondensedProblem {
             gradient: DVector::zeros(3 * nu),
             valid: true,
             feedback: if settings.prestabilize { Prestabilized::new(&settings, &model) } else { None },
+            terminal: TerminalCost::new(&settings, &model),
+            terminal_active: false,
+            terminal_heading: 0.0,
+            terminal_rows: DMatrix::zeros(9, 3 * nu),
+            terminal_weighted: DMatrix::zeros(9, 3 * nu),
+            terminal_error: AugmentedVector::zeros(),
         }
+    }
+
+    /// The terminal cost, if configured ([`Self::has_terminal_cost`] says whether the last
+    /// build carried it).
+    pub fn terminal_cost(&self) -> Option<&TerminalCost> {
+        self.terminal.as_ref()
+    }
+
+    /// True if the last build added the terminal cost to H and g.
+    pub fn has_terminal_cost(&self) -> bool {
+        self.terminal_active
     }
 
     /// True if the prediction is pre-stabilized.
@@ -218,6 +253,7 @@ impl CondensedProblem {
     /// nominal moves ΔU⁰ (3·Nu values) for `PlannedTrajectory` and is ignored otherwise.
     pub fn build(&mut self, input: &ControlInput, prediction: PredictionModel, nominal: &[f64]) {
         self.model = self.model.with_disturbance(&input.disturbance);
+        self.terminal_heading = input.estimate[PSI];
         let s = &self.settings;
         let ubar = input.applied_previous;
         if matches!(prediction, PredictionModel::Affine | PredictionModel::CurrentPoint) {
@@ -300,6 +336,7 @@ impl CondensedProblem {
     pub fn build_fixed(&mut self, input: &ControlInput, linear: &LinearModel) {
         self.linearization = linear.discrete;
         self.model = self.model.with_disturbance(&input.disturbance);
+        self.terminal_heading = linear.state[PSI];
         if let Some(mut feedback) = self.feedback.take() {
             let disturbance = if input.disturbance.iter().all(|&d| d == 0.0) {
                 InputVector::zeros()
@@ -485,6 +522,81 @@ impl CondensedProblem {
             }
         }
         self.weigh();
+        self.add_terminal(input);
+    }
+
+    /// H += G_zᵀ P_f G_z and g += G_zᵀ P_f e_z (see the module docs), when the terminal cost
+    /// applies to this tick.
+    fn add_terminal(&mut self, input: &ControlInput) {
+        self.terminal_active = false;
+        let Some(terminal) = self.terminal.as_mut() else { return };
+        if !terminal.update(&input.reference, self.terminal_heading, &input.disturbance) {
+            return;
+        }
+        self.terminal_active = true;
+        let (n, nu) = (self.settings.horizon.prediction, self.settings.horizon.control);
+        let cols = 3 * nu;
+        let g = self.step_response.matrix();
+        let last = 6 * (n - 1);
+        for c in 0..cols {
+            for j in 0..6 {
+                self.terminal_rows[(j, c)] = g[(last + j, c)];
+            }
+        }
+        // x part: the reference is at rest, so x_s − x_free,N is the last tracking error.
+        for j in 0..6 {
+            self.terminal_error[j] = self.tracking_error[last + j];
+        }
+        let steady = *terminal.steady_input();
+        match &self.feedback {
+            None => {
+                for c in 0..cols {
+                    for ch in 0..3 {
+                        self.terminal_rows[(6 + ch, c)] = if c % 3 == ch { 1.0 } else { 0.0 };
+                    }
+                }
+                for ch in 0..3 {
+                    self.terminal_error[6 + ch] = steady[ch] - input.applied_previous[ch];
+                }
+            }
+            Some(f) => {
+                for c in 0..cols {
+                    for ch in 0..3 {
+                        self.terminal_rows[(6 + ch, c)] = f.input_response[(3 * (n - 1) + ch, c)];
+                    }
+                }
+                for ch in 0..3 {
+                    self.terminal_error[6 + ch] = steady[ch] - f.input_free[n - 1][ch];
+                }
+            }
+        }
+        let weight = terminal.weight();
+        for c in 0..cols {
+            for r in 0..9 {
+                let mut sum = 0.0;
+                for k in 0..9 {
+                    sum += weight[(r, k)] * self.terminal_rows[(k, c)];
+                }
+                self.terminal_weighted[(r, c)] = sum;
+            }
+        }
+        for a in 0..cols {
+            for b in a..cols {
+                let mut sum = 0.0;
+                for r in 0..9 {
+                    sum += self.terminal_rows[(r, a)] * self.terminal_weighted[(r, b)];
+                }
+                self.hessian[(a, b)] += sum;
+                if b != a {
+                    self.hessian[(b, a)] += sum;
+                }
+            }
+            let mut sum = 0.0;
+            for r in 0..9 {
+                sum += self.terminal_weighted[(r, a)] * self.terminal_error[r];
+            }
+            self.gradient[a] += sum;
+        }
     }
 
     /// H = GᵀQ̄G + R̄ and g = GᵀQ̄e, summed over the rows of G that can be nonzero: block (i, l)
@@ -584,7 +696,7 @@ impl CondensedProblem {
         self.valid
     }
 
-    /// H = GᵀQ̄G + R̄.
+    /// H = GᵀQ̄G + R̄ (+ G_zᵀP_fG_z with the terminal cost).
     pub fn hessian(&self) -> &DMatrix<f64> {
         &self.hessian
     }

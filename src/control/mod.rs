@@ -21,11 +21,13 @@ pub mod linear_mpc;
 pub mod nmpc;
 pub mod qp;
 pub mod rnn;
+pub mod terminal;
 
 pub use fallback::Fallback;
 pub use linear_mpc::{LinearMpc, LinearPrediction};
 pub use nmpc::{Nmpc, NmpcSettings};
 pub use rnn::{MpcRnn, QpSolver, RnnSettings};
+pub use terminal::{TerminalCost, TerminalCostKind};
 
 use crate::model::discretize::Discretization;
 use crate::model::plant::InputLimits;
@@ -294,6 +296,9 @@ pub struct MpcSettings {
     /// ([`crate::predict::feedback`]): in linear MPC's and the QP schemes' condensed problems
     /// and in NMPC's rollout.
     pub prestabilize: bool,
+    /// The terminal cost added to J ([`terminal`]): applied at ticks whose reference is at
+    /// rest, in every scheme.
+    pub terminal_cost: TerminalCostKind,
 }
 
 impl MpcSettings {

@@ -13,7 +13,13 @@
 //! x₀ = x̂), the tail follows the feedback, the saturation is the plant's own — and the rate
 //! rows weigh the predicted moves u_j − u_{j−1}, j < Nu.
 //!
-//! so ‖ρ‖² is the chapter's cost (eq. 2.34), and the solver ([`super::lm`]) adds the exact
+//! **Terminal cost** (`mpc.terminal_cost = "dare"`, [`crate::control::terminal`]): nine more
+//! rows L z_N, z_N = (x_N − x_s, u_{N−1} − u_s), LᵀL = P_f, with the Jacobian rows
+//! L [∂x_N/∂U; ∂u_{N−1}/∂U] (∂u_{N−1}/∂U: the last block's identity held; pre-stabilized,
+//! the fed-back input's derivative with saturated channels zeroed). The rows are always there
+//! when configured (so the residual count is fixed) and zero at ticks whose reference moves.
+//!
+//! so ‖ρ‖² is the chapter's cost (eq. 2.34) (plus V_f(z_N)), and the solver ([`super::lm`]) adds the exact
 //! penalty ρ₁v + ρ₂v² of each excess v_i = max(0, |g_i| − r_max) — the same the QP schemes
 //! carry. The Jacobians are analytic: the state sensitivities S_i = ∂x_i/∂U propagate through
 //! every RK4 stage in forward mode ([`ProcessModel::step_with_tangents`]), or come from
@@ -21,6 +27,7 @@
 
 use super::lm::LeastSquares;
 use crate::control::MpcSettings;
+use crate::control::terminal::{AugmentedVector, TerminalCost, TerminalCostKind};
 use crate::model::control_model::ControlModel;
 use crate::model::process::ProcessModel;
 use crate::model::state::{InputMatrix, InputVector, PSI, R, StateVector, reference_near, state_difference};
@@ -71,6 +78,9 @@ pub struct TrackingResiduals {
     planned: Vec<InputVector>,
     planned_derivatives: Vec<Matrix3<f64>>,
     step_derivatives: Vec<Matrix3<f64>>,
+    /// The terminal cost (`None`: none configured) and whether this tick carries it.
+    terminal: Option<TerminalCost>,
+    terminal_active: bool,
 }
 
 impl TrackingResiduals {
@@ -111,11 +121,84 @@ impl TrackingResiduals {
             planned: vec![InputVector::zeros(); nu],
             planned_derivatives: vec![Matrix3::zeros(); nu * nu],
             step_derivatives: vec![Matrix3::zeros(); nu],
+            terminal: TerminalCost::new(&settings, &model),
+            terminal_active: false,
         }
     }
 
     fn count(settings: &MpcSettings) -> usize {
-        6 * settings.horizon.prediction + 3 * settings.horizon.control
+        let terminal = if settings.terminal_cost == TerminalCostKind::Dare { 9 } else { 0 };
+        6 * settings.horizon.prediction + 3 * settings.horizon.control + terminal
+    }
+
+    /// The first terminal row: after the tracking and rate rows.
+    fn terminal_base(&self) -> usize {
+        6 * self.settings.horizon.prediction + 3 * self.settings.horizon.control
+    }
+
+    /// True if the tick set last carries the terminal cost.
+    pub fn has_terminal_cost(&self) -> bool {
+        self.terminal_active
+    }
+
+    /// The terminal cost, if configured.
+    pub fn terminal_cost(&self) -> Option<&TerminalCost> {
+        self.terminal.as_ref()
+    }
+
+    /// The 9 terminal rows L z_N from x_N and u_{N−1} (zero when the tick carries none).
+    fn write_terminal_rows(&self, x: &StateVector, u: &InputVector, r: &mut DVector<f64>) {
+        let Some(terminal) = self.terminal.as_ref() else { return };
+        let base = self.terminal_base();
+        if !self.terminal_active {
+            r.rows_mut(base, 9).fill(0.0);
+            return;
+        }
+        let mut z = AugmentedVector::zeros();
+        // x_s = (η_ref, 0): the reference itself, at rest when the terminal cost applies.
+        for j in 0..6 {
+            z[j] = x[j] - self.reference[j];
+        }
+        let steady = terminal.steady_input();
+        for c in 0..3 {
+            z[6 + c] = u[c] - steady[c];
+        }
+        let l = terminal.factor();
+        for i in 0..9 {
+            let mut sum = 0.0;
+            for k in i..9 {
+                sum += l[(i, k)] * z[k];
+            }
+            r[base + i] = sum;
+        }
+    }
+
+    /// The terminal Jacobian rows L [∂x_N/∂U; ∂u_{N−1}/∂U] from the tangents after the last
+    /// step and `input_derivative(l)` = ∂u_{N−1}/∂U_l.
+    fn write_terminal_jacobian(&self, jac: &mut DMatrix<f64>, input_derivative: impl Fn(usize) -> Matrix3<f64>) {
+        let Some(terminal) = self.terminal.as_ref() else { return };
+        let base = self.terminal_base();
+        let nu = self.settings.horizon.control;
+        if !self.terminal_active {
+            jac.rows_mut(base, 9).fill(0.0);
+            return;
+        }
+        let l = terminal.factor();
+        for block in 0..nu {
+            let t = &self.tangents[block];
+            let d = input_derivative(block);
+            for c in 0..3 {
+                let col = 3 * block + c;
+                for i in 0..9 {
+                    let mut sum = 0.0;
+                    for k in i..9 {
+                        let v = if k < 6 { t[(k, c)] } else { d[(k - 6, c)] };
+                        sum += l[(i, k)] * v;
+                    }
+                    jac[(base + i, col)] = sum;
+                }
+            }
+        }
     }
 
     /// True if the rollout is pre-stabilized.
@@ -150,6 +233,9 @@ impl TrackingResiduals {
         if let Some(f) = &self.feedback {
             self.gain = f.at_heading(estimate[PSI]);
         }
+        let disturbance = *self.model.disturbance();
+        self.terminal_active =
+            self.terminal.as_mut().is_some_and(|t| t.update(&reference, estimate[PSI], &disturbance));
         let l = &self.settings.limits;
         self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
     }
@@ -304,6 +390,9 @@ impl TrackingResiduals {
                 }
             }
         }
+        // u_{N−1} = U_{Nu−1}.
+        self.write_terminal_rows(&x, &self.input(u, s.horizon.prediction - 1), r);
+        self.write_terminal_jacobian(jac, |l| if l == nu - 1 { Matrix3::identity() } else { Matrix3::zeros() });
     }
 
     /// [`Self::analytic`] for the pre-stabilized rollout: ∂u_i/∂U_l = ([l = block(i)] I − K T_l)
@@ -324,8 +413,10 @@ impl TrackingResiduals {
             t.fill(0.0);
         }
         let mut x = self.estimate;
+        let mut last = InputVector::zeros();
         for i in 0..s.horizon.prediction {
             let (ui, saturated) = self.fed_back(u, i, &x);
+            last = ui;
             let block = i.min(nu - 1);
             for l in 0..nu {
                 let mut d = -(self.gain * self.tangents[l]);
@@ -374,6 +465,11 @@ impl TrackingResiduals {
                 }
             }
         }
+        // ∂u_{N−1}/∂U_l: the last step's input derivatives, still in `step_derivatives`.
+        self.write_terminal_rows(&x, &last, r);
+        let derivatives = std::mem::take(&mut self.step_derivatives);
+        self.write_terminal_jacobian(jac, |l| derivatives[l]);
+        self.step_derivatives = derivatives;
     }
 
     fn forward_difference(
@@ -422,6 +518,7 @@ impl LeastSquares for TrackingResiduals {
     fn residual(&mut self, u: &DVector<f64>, r: &mut DVector<f64>, g: &mut DVector<f64>) {
         let s = self.settings;
         let mut x = self.estimate;
+        let mut last = InputVector::zeros();
         for i in 0..s.horizon.prediction {
             let ui = if self.feedback.is_some() {
                 let (ui, _) = self.fed_back(u, i, &x);
@@ -432,6 +529,7 @@ impl LeastSquares for TrackingResiduals {
             } else {
                 self.input(u, i)
             };
+            last = ui;
             x = self.model.step(&x, &ui, s.ts, s.substeps);
             if self.diverged(&x) {
                 r.fill(f64::NAN);
@@ -441,6 +539,7 @@ impl LeastSquares for TrackingResiduals {
             g[i] = x[R] + self.yaw_bias;
         }
         self.write_rate_rows(u, r);
+        self.write_terminal_rows(&x, &last, r);
     }
 
     fn residual_and_jacobian(
