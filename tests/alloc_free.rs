@@ -159,6 +159,40 @@ fn the_disturbance_augmented_filters_and_their_controllers_allocate_nothing_eith
 }
 
 #[test]
+fn the_dare_terminal_cost_allocates_nothing_either() {
+    // `mpc.terminal_cost = "dare"` (our default, so the tests above run it too, and the
+    // chapter's readings run `none`): here explicitly, with the DARE re-solved at every tick
+    // (the heading estimate and d̂ move), held and pre-stabilized, and the `fixed` model's.
+    let mut base = Config::default();
+    base.mpc.terminal_cost = auvmpc::control::TerminalCostKind::Dare;
+    base.estimator.disturbance = auvmpc::config::DisturbanceModel::Input;
+    base.disturbance.drift_initial = [3.0, -2.0];
+    let mut configs = Vec::new();
+    for (horizon, control) in [(9, 1), (9, 3), (50, 3)] {
+        let mut c = base.clone();
+        (c.mpc.horizon, c.mpc.control_horizon) = (horizon, control);
+        configs.push(c);
+    }
+    let mut fixed = base.clone();
+    fixed.lmpc.model = auvmpc::config::LinearModelChoice::Fixed;
+    configs.push(fixed);
+    let mut zoh = base.clone();
+    zoh.model.discretization = auvmpc::model::Discretization::Zoh;
+    zoh.nmpc.jacobian = auvmpc::control::nmpc::JacobianMethod::ForwardDifference;
+    configs.push(zoh);
+    for config in &configs {
+        for scheme in Scheme::ALL {
+            let count = allocations_per_tick(config, scheme);
+            assert_eq!(
+                count, 0,
+                "{scheme} at N = {}, Nu = {}: {count} allocations",
+                config.mpc.horizon, config.mpc.control_horizon
+            );
+        }
+    }
+}
+
+#[test]
 fn a_non_finite_input_allocates_nothing() {
     let config = Config::default();
     for scheme in Scheme::ALL {

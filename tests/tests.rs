@@ -19,3 +19,4 @@ mod offset_free;
 mod prediction;
 mod qp_solver;
 mod refusals;
+mod terminal_cost;
