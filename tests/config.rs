@@ -422,6 +422,12 @@ fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
     for file in ["config/exp2.toml", "config/exp2_long.toml", "config/exp3.toml"] {
         let mut c = load(Some(&repo_path(file)), &[]).unwrap().config;
         c.experiment = Config::default().experiment;
+        if file.starts_with("config/exp2") {
+            // Experiment 2's files pin the chapter's `mpc.terminal_cost = "none"` (its
+            // trajectories stay bit for bit); everything else is experiment 1's.
+            assert_eq!(c.mpc.terminal_cost, auvmpc::control::TerminalCostKind::None, "{file}");
+            c.mpc.terminal_cost = Config::default().mpc.terminal_cost;
+        }
         assert_eq!(c, Config::default(), "{file}");
     }
 }

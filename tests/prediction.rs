@@ -152,6 +152,9 @@ fn linear_mpc_moves_equal_clarabels_unconstrained_optimum() {
     // must agree to 1e-6 relative (the bar; Clarabel is good to ~1e-9 here).
     for (n, nu) in [(9, 1), (11, 5)] {
         let mut config = calm_config();
+        // The reference rebuilds J without a terminal cost; the terminal cost's H and g are
+        // checked against a direct evaluation of J in terminal_cost.rs.
+        config.mpc.terminal_cost = auvmpc::control::TerminalCostKind::None;
         config.mpc.horizon = n;
         config.mpc.control_horizon = nu;
         let horizon = Horizon { prediction: n, control: nu };

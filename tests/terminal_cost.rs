@@ -8,7 +8,7 @@ use auvmpc::config::{Config, LinearModelChoice, OperatingPoint, Prestabilize, Re
 use auvmpc::control::condensed::{CondensedProblem, PredictionModel};
 use auvmpc::control::nmpc::{JacobianMethod, LeastSquares, TrackingResiduals};
 use auvmpc::control::terminal::TerminalCost;
-use auvmpc::control::{ControlInput, Controller, LinearMpc, LinearPrediction, SteadyTarget, TerminalCostKind};
+use auvmpc::control::{ControlInput, Controller, LinearMpc, SteadyTarget, TerminalCostKind};
 use auvmpc::model::discretize::{Discretization, discretize};
 use auvmpc::model::process::ProcessModel;
 use auvmpc::model::state::{PSI, reference_near};
@@ -133,7 +133,7 @@ fn with_the_terminal_cost_the_first_move_is_the_infinite_horizon_lqr_move() {
     // the prediction's own linear model, so Δu₀ = −K z₀ exactly. The tolerance 1e-7 relative
     // covers the Cholesky solve of H (condition number ≤ 1e8 here: the errors are ε·cond ≈
     // 1e-8) and P's residual (1e-10). Without the terminal cost the first move differs by
-    // more than 1 %, so the comparison can fail.
+    // more than 0.1 % (0.9 % at N = 15, more at N = 9), so the comparison can fail.
     let mut seed = 7;
     for (model, prestabilize, horizon) in [
         (LinearModelChoice::Fixed, Prestabilize::Never, 9),
@@ -174,7 +174,7 @@ fn with_the_terminal_cost_the_first_move_is_the_infinite_horizon_lqr_move() {
             config.mpc.terminal_cost = TerminalCostKind::None;
             let (without, _) = first_moves(&config, estimate, previous, heading);
             let error = (&without - &lqr).norm() / lqr.norm();
-            assert!(error > 1e-2, "{model:?} N {horizon}: without the terminal cost the move is {error:e} from LQR's");
+            assert!(error > 1e-3, "{model:?} N {horizon}: without the terminal cost the move is {error:e} from LQR's");
         }
     }
 }
