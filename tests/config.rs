@@ -446,6 +446,10 @@ fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
         if file.starts_with("config/exp2") {
             assert_eq!(c.mpc.prestabilize, auvmpc::config::Prestabilize::Auto, "{file}");
             c.mpc.prestabilize = Config::default().mpc.prestabilize;
+            // Experiment 2's files pin the chapter's `mpc.terminal_cost = "none"` (its
+            // trajectories stay bit for bit); everything else is experiment 1's.
+            assert_eq!(c.mpc.terminal_cost, auvmpc::control::TerminalCostKind::None, "{file}");
+            c.mpc.terminal_cost = Config::default().mpc.terminal_cost;
         }
         assert_eq!(c, Config::default(), "{file}");
     }

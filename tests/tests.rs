@@ -21,3 +21,4 @@ mod plant_metrics;
 mod prediction;
 mod qp_solver;
 mod refusals;
+mod terminal_cost;

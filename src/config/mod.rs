@@ -122,6 +122,7 @@ impl Config {
             substeps: self.model.substeps,
             moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
             prestabilize: self.prediction() == Prediction::Prestabilized,
+            terminal_cost: self.mpc.terminal_cost,
         }
     }
 
@@ -206,9 +207,10 @@ impl Config {
     }
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
-    /// `rnn.linearization`, `estimator.profile` and `mpc.prestabilize` (`auto`, the chapter's
-    /// rule), and run the chapter's Q = 1e4·I, R = I where `mpc.tuning = "bryson"` (their own
-    /// weights under `chapter` tuning stay); `ours` changes nothing.
+    /// `rnn.linearization`, `estimator.profile`, `mpc.prestabilize` (`auto`, the chapter's
+    /// rule) and `mpc.terminal_cost` (`none`), and run the chapter's Q = 1e4·I, R = I where
+    /// `mpc.tuning = "bryson"` (their own weights under `chapter` tuning stay); `ours` changes
+    /// nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -226,6 +228,7 @@ impl Config {
             c.mpc.tuning = Tuning::Chapter;
             (c.mpc.state_weight, c.mpc.input_rate_weight) = (chapter.state_weight, chapter.input_rate_weight);
         }
+        c.mpc.terminal_cost = crate::control::TerminalCostKind::None;
         c
     }
 

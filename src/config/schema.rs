@@ -350,6 +350,12 @@ pub struct MpcConfig {
     /// u_i = w_i − K(x_i − x̂), [`crate::predict::feedback`]; the default), `none` (inputs held,
     /// the chapter's) or `auto` (the chapter's rule: `feedback` for N > 11, else `none`).
     pub prestabilize: Prestabilize,
+    /// `none` (the default and the chapter's) or `dare`: add the cost-to-go beyond N, ‖z_N‖²_{P − diag(Q, 0)}
+    /// with z_N = (x_N − x_s, u_{N−1} − u_s) and P (9×9, units of Q and R) the DARE's solution
+    /// for the velocity-form linearization at the set-point at rest
+    /// ([`crate::control::terminal`]); in every scheme, at ticks whose reference is at rest (a
+    /// line or circle gets none). Needs Q > 0 on x, y and ψ (detectability).
+    pub terminal_cost: crate::control::TerminalCostKind,
     /// Where Q and R come from ([`Tuning`]): `chapter` (`state_weight` and `input_rate_weight`
     /// as given; the default) or `bryson` (Bryson's rule from `state_range` and the actuator
     /// range, resolved into `state_weight` and `input_rate_weight` when the configuration is
@@ -595,6 +601,7 @@ impl Default for MpcConfig {
             prestabilize: Prestabilize::Auto,
             tuning: Tuning::Chapter,
             state_range: DEFAULT_STATE_RANGE,
+            terminal_cost: crate::control::TerminalCostKind::None,
             state_weight: [1e4; 6],
             input_rate_weight: [1.0; 3],
             yaw_rate_max: PI / 6.0,
