@@ -181,8 +181,13 @@ pub fn bounds() -> Vec<Bound> {
     };
     let s = |text: &str| text.to_owned();
     // A controllers' model slow enough for Ts = 60 s (its fastest m/d is 67.6 s).
+    // (The diagonal model's bound: its own m/d; the coupled model's is the plant's below.)
     let slow_model = s("model.damping=[0.2, 0.5, 0.04]");
+    let diagonal = s("model.structure=diagonal");
     let t_model = 33.8f64 / 7.0;
+    let plant = auvmpc::config::Config::default().plant_parameters();
+    let t_coupled = v::plant_time_constant(&plant.mass, &plant.damping).expect("the seed's plant has one");
+    let coupled_substeps = format!("plant.substeps={}", (t_coupled / 0.05).ceil() + 1.0);
     let mut all = vec![
         b(
             "scenario.ticks",
@@ -193,8 +198,8 @@ pub fn bounds() -> Vec<Bound> {
         ),
         b(
             "scenario.ts",
-            &[s("scenario.ts=60"), s("plant.substeps=1200"), slow_model.clone()],
-            &[format!("scenario.ts={}", up(60.0)), s("plant.substeps=1200"), slow_model],
+            &[s("scenario.ts=60"), s("plant.substeps=1200"), slow_model.clone(), diagonal.clone()],
+            &[format!("scenario.ts={}", up(60.0)), s("plant.substeps=1200"), slow_model, diagonal.clone()],
             "[0.001, 60]",
             true,
         ),
@@ -207,9 +212,16 @@ pub fn bounds() -> Vec<Bound> {
         ),
         b(
             "scenario.ts",
-            &[format!("scenario.ts={t_model:?}"), s("plant.substeps=97")],
-            &[format!("scenario.ts={}", up(t_model)), s("plant.substeps=97")],
+            &[format!("scenario.ts={t_model:?}"), s("plant.substeps=97"), diagonal.clone()],
+            &[format!("scenario.ts={}", up(t_model)), s("plant.substeps=97"), diagonal],
             "must be ≤ 4.829 s",
+            true,
+        ),
+        b(
+            "scenario.ts",
+            &[format!("scenario.ts={t_coupled:?}"), coupled_substeps.clone()],
+            &[format!("scenario.ts={}", up(t_coupled)), coupled_substeps],
+            "the coupled model's fastest time constant",
             true,
         ),
         b(
@@ -419,9 +431,44 @@ fn a_cell_that_sets_its_own_disturbance_model_runs_with_it_unless_models_are_lis
 fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
     // Their own tables are [experiment]; everything else is experiment 1's (so their numbers are
     // about the same controllers and filters; exp2.toml once kept an older MPC-RNN stop).
-    for file in ["config/exp2.toml", "config/exp2_long.toml", "config/exp3.toml"] {
+    // Experiment 2 pins the chapter's diagonal model (its `ours` rows stay the chapter's runs
+    // bit for bit); experiment 3 keeps our default, the coupled one.
+    use auvmpc::config::ModelStructure;
+    for (file, structure) in [
+        ("config/exp2.toml", ModelStructure::Diagonal),
+        ("config/exp2_long.toml", ModelStructure::Diagonal),
+        ("config/exp3.toml", ModelStructure::Coupled),
+    ] {
         let mut c = load(Some(&repo_path(file)), &[]).unwrap().config;
         c.experiment = Config::default().experiment;
+        assert_eq!(c.model.structure, structure, "{file}");
+        c.model.structure = Config::default().model.structure;
         assert_eq!(c, Config::default(), "{file}");
     }
+}
+
+#[test]
+fn the_model_structure_is_coupled_for_ours_and_diagonal_for_the_chapter_readings() {
+    use auvmpc::config::{ModelStructure, Reading};
+    let ours = Config::default();
+    assert_eq!(ours.model.structure, ModelStructure::Coupled);
+    assert_eq!(ours.control_model().structure(), ModelStructure::Coupled);
+    assert_eq!(ours.for_reading(Reading::Ours).control_model().structure(), ModelStructure::Coupled);
+    for reading in [Reading::Chapter, Reading::ChapterTuned] {
+        let chapter = ours.for_reading(reading);
+        assert_eq!(chapter.model.structure, ModelStructure::Diagonal, "{reading:?}");
+        assert_eq!(chapter.control_model().structure(), ModelStructure::Diagonal, "{reading:?}");
+        assert_eq!(chapter.control_model().parameters().map(|p| p.mass), Some([25.8, 33.8, 2.76]));
+    }
+    // The coupled model takes plant.mass as written: plant.mass_scale scales the vehicle only.
+    let mut scaled = ours.clone();
+    scaled.plant.mass_scale = 2.0;
+    assert_eq!(scaled.control_model().mass_matrix(), ours.control_model().mass_matrix());
+    assert_eq!(ours.control_model().mass_matrix()[(1, 2)], 1.0115);
+    assert_eq!(ours.control_model().damping_matrix()[(2, 1)], 0.1);
+    assert_eq!(scaled.plant_parameters().mass[(1, 1)], 2.0 * 33.8);
+    // Set by name, and refused when misspelt, with its location.
+    let diagonal = load(None, &["model.structure=diagonal".to_owned()]).unwrap().config;
+    assert_eq!(diagonal.control_model().structure(), ModelStructure::Diagonal);
+    assert!(load(None, &["model.structure=full".to_owned()]).is_err());
 }

@@ -18,7 +18,7 @@ use crate::control::{AnyController, LinearPrediction, MpcSettings, ReferencePath
 use crate::estimate::{AugmentedFilter, DisturbanceSettings, Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
-    ControlModel, ControlModelParameters, DisturbanceParameters, InputLimits, InputVector, LinearModel,
+    ControlModel, ControlModelParameters, CoupledParameters, DisturbanceParameters, InputLimits, InputVector, LinearModel,
     PlantParameters, StateMatrix, StateVector,
 };
 use crate::predict::Horizon;
@@ -100,9 +100,25 @@ impl Config {
         }
     }
 
-    /// The controllers' model.
+    /// The controllers' model (`model.structure`): the diagonal one from `model.mass` and
+    /// `model.damping`, or the coupled one from `plant.mass` and `plant.damping` as written
+    /// (unscaled by `plant.mass_scale`/`damping_scale`).
     pub fn control_model(&self) -> ControlModel {
-        ControlModel::new(ControlModelParameters { mass: self.model.mass, damping: self.model.damping })
+        match self.model.structure {
+            ModelStructure::Diagonal => {
+                ControlModel::new(ControlModelParameters { mass: self.model.mass, damping: self.model.damping })
+            }
+            ModelStructure::Coupled => {
+                let p = &self.plant;
+                let parameters = CoupledParameters {
+                    mass: Matrix3::from_fn(|r, c| p.mass[r][c]),
+                    damping: Matrix3::from_fn(|r, c| p.damping[r][c]),
+                };
+                #[expect(clippy::expect_used, reason = "a validated configuration's plant.mass and plant.damping are")]
+                ControlModel::coupled(parameters)
+                    .expect("validated: plant.mass symmetric positive definite, plant.damping's symmetric part too")
+            }
+        }
     }
 
     /// Settings shared by the three MPC schemes.
@@ -117,6 +133,7 @@ impl Config {
             yaw_rate: self.yaw_rate_constraint(),
             yaw_rate_bias: self.mpc.yaw_rate_bias_correction,
             brake_time_constant: self.mpc.brake_time_constant,
+            plan_trust_radius: self.mpc.plan_trust_radius,
             discretization: self.model.discretization,
             substeps: self.model.substeps,
             moving_reference: self.scenario.reference != ReferenceKind::Setpoint,
@@ -193,7 +210,8 @@ impl Config {
     }
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
-    /// `rnn.linearization` and `estimator.profile`; `ours` changes nothing.
+    /// `rnn.linearization`, `estimator.profile` and `model.structure = "diagonal"`; `ours`
+    /// changes nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -204,6 +222,7 @@ impl Config {
         c.lmpc.model = LinearModelChoice::Fixed;
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
+        c.model.structure = ModelStructure::Diagonal;
         c
     }
 

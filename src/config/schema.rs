@@ -6,6 +6,7 @@
 use crate::control::nmpc::JacobianMethod;
 use crate::control::rnn::AmplitudeRows;
 use crate::estimate::{NoiseProfile, TransitionJacobian};
+pub use crate::model::control_model::ModelStructure;
 use crate::model::discretize::Discretization;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -318,13 +319,20 @@ impl Default for EstimatorConfig {
     }
 }
 
-/// `[model]`: the controllers' diagonal model (eq. 3.19).
+/// `[model]`: the controllers' model ([`crate::model::control_model`]), also the KF's and the
+/// EKF's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelConfig {
-    /// (m_u kg, m_v kg, m_r kg·m²), each > 0.
+    /// `coupled` (ours, the default): the plant's full M, C(ν) and D, taken from `plant.mass`
+    /// and `plant.damping` as written — not scaled by `plant.mass_scale`/`damping_scale`,
+    /// which stay the plant/model mismatch knob; `mass` and `damping` below are then unused.
+    /// `diagonal` (the chapter's readings, and experiment 2's files): eq. 3.19 with `mass`
+    /// and `damping` below, without the sway–yaw coupling.
+    pub structure: ModelStructure,
+    /// The diagonal model's (m_u kg, m_v kg, m_r kg·m²), each > 0.
     pub mass: [f64; 3],
-    /// (d_u N·s/m, d_v N·s/m, d_r N·m·s), each ≥ 0.
+    /// The diagonal model's (d_u N·s/m, d_v N·s/m, d_r N·m·s), each ≥ 0.
     pub damping: [f64; 3],
     /// Linearization: `euler` (A_d = I + Ts·A_c, the chapter's) or `zoh`.
     pub discretization: Discretization,
@@ -334,7 +342,13 @@ pub struct ModelConfig {
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        Self { mass: [25.8, 33.8, 2.76], damping: [2.0, 7.0, 0.5], discretization: Discretization::Euler, substeps: 1 }
+        Self {
+            structure: ModelStructure::Coupled,
+            mass: [25.8, 33.8, 2.76],
+            damping: [2.0, 7.0, 0.5],
+            discretization: Discretization::Euler,
+            substeps: 1,
+        }
     }
 }
 
@@ -373,6 +387,12 @@ pub struct MpcConfig {
     /// T_b (s), > 0: the braking fallback τ = −(D + M/T_b)ν̂ (the controller model's D and M)
     /// decays every velocity at least with this time constant.
     pub brake_time_constant: f64,
+    /// ρ, > 0 and finite: the shifted-plan fallback uses a plan only while its predicted state
+    /// for the tick is within ‖x̂(k) − x_p(k)‖_Q = √(Σ Q_ii e_i²) ≤ ρ of the estimate (the
+    /// Q = `state_weight` norm, so ρ² is a stage cost; at the chapter's Q = 10⁴·I the default
+    /// 10 is a Euclidean deviation of 0.1 in m, rad, m/s, rad/s). See
+    /// [`crate::control::fallback`].
+    pub plan_trust_radius: f64,
     /// M, ≥ 1: a controller whose commands the plant has applied from a fallback for this many
     /// consecutive ticks is failed over to the first standby (pipeline runs).
     pub failover_after_fallbacks: u64,
@@ -498,6 +518,7 @@ impl Default for MpcConfig {
             yaw_rate_penalty: 1e4,
             yaw_rate_bias_correction: false,
             brake_time_constant: 1.0,
+            plan_trust_radius: 10.0,
             failover_after_fallbacks: 5,
         }
     }

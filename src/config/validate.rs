@@ -392,6 +392,25 @@ fn check_model(k: &mut Checker, c: &Config) {
     k.non_negative("model.damping", &m.damping);
     k.magnitudes("model.damping", &m.damping, &[MAX_INERTIA], why_inertia);
     k.count("model.substeps", m.substeps as u64, MAX_MODEL_SUBSTEPS as u64, WHY_SUBSTEPS);
+    if m.structure == super::schema::ModelStructure::Coupled {
+        // The coupled model takes plant.mass and plant.damping, whose own checks (symmetric
+        // positive definite M, dissipative D) come first; its time constant is the plant's
+        // unscaled one.
+        let p = &c.plant;
+        let mass = Matrix3::from_fn(|r, col| p.mass[r][col]);
+        let damping = Matrix3::from_fn(|r, col| p.damping[r][col]);
+        if k.0.is_none() && positive_definite(&mass) && positive_definite(&damping) {
+            if let Some(t) = plant_time_constant(&mass, &damping) {
+                k.check_related(s.ts <= t, "scenario.ts", "model.structure", || {
+                    format!(
+                        "must be ≤ {t:.3} s, the coupled model's fastest time constant 1/ρ(M⁻¹D) of plant.mass and plant.damping: the KF's Euler prediction and A_d = I + Ts·A_c are stable only below 2× that, got {}",
+                        s.ts
+                    )
+                });
+            }
+        }
+        return;
+    }
     if let Some(t) = model_time_constant(&m.mass, &m.damping) {
         k.check_related(s.ts <= t, "scenario.ts", "model.damping", || {
             format!(
@@ -423,6 +442,7 @@ fn check_mpc(k: &mut Checker, c: &Config) {
     k.positive("mpc.yaw_rate_l1_penalty", &[h.yaw_rate_l1_penalty]);
     k.magnitudes("mpc.yaw_rate_l1_penalty", &[h.yaw_rate_l1_penalty], &[MAX_WEIGHT], why_weight);
     k.positive("mpc.brake_time_constant", &[h.brake_time_constant]);
+    k.positive("mpc.plan_trust_radius", &[h.plan_trust_radius]);
     k.at_least_one("mpc.failover_after_fallbacks", h.failover_after_fallbacks);
 }
 

@@ -1,45 +1,56 @@
 //! The fallback chain every scheme shares, for a tick whose solve failed — any status but
-//! `solved`, or a non-finite number anywhere in the answer or the input:
+//! `solved`, or a non-finite number anywhere in the answer or the input. The whole chain:
 //!
-//! 1. **`qp`** — the exact active-set solution of the same QP (MPC-RNN only: the network's QP
-//!    solved by [`crate::control::qp::ActiveSetSolver`]);
-//! 2. **`shifted_plan`** — the last solved plan (its inputs clipped to the actuator limits)
-//!    shifted by the ticks since it was made, if it is still valid: made at most N − 1 ticks
-//!    ago, every remaining input within the rate limits (if any) of the one before, and the
-//!    controller model, rolled out from x̂(k) under it, keeps |r| ≤ r_max over what is left of
-//!    its horizon;
-//! 3. **`brake`** — the constant τ that, held over the tick as the plant holds it (ZOH),
-//!    takes each velocity of the controller model (m ν̇ = τ − dν per axis, mass
-//!    M = diag(m_u, m_v, m_r), damping D = diag(d_u, d_v, d_r)) from ν̂ to β ν̂ with
-//!    β = e^{−Ts(2d/m + 1/T_b)}, T_b = [`MpcSettings::brake_time_constant`]:
-//!    τ = m e^{−aTs}·(e^{−Ts(a + 1/T_b)} − 1) / (Ts φ) · ν̂, a = d/m, φ = (1 − e^{−aTs})/(aTs),
-//!    clipped to the actuator limits (τ = 0 where ν̂ is not finite). For Ts ≪ T_b it is the
-//!    continuous brake τ = −(D + M/T_b)ν̂ (m ν̇ = −(2d + m/T_b)ν: twice the vehicle's own
-//!    damping plus the decay e^{−t/T_b}); unlike that, it never reverses or speeds up a
-//!    velocity for any T_b and Ts (0 < β < e^{−aTs}), where the continuous form held over a
-//!    tick reverses it once Ts > T_b and amplifies it once Ts > 2T_b. τ = −Dν̂ alone only
-//!    doubles the vehicle's own damping (time constants 6.5 s in surge, 2.8 s in yaw): too
-//!    weak to stop a vehicle that a failed solve left spinning, which the Munk moment
-//!    (m_v − m_u)uv keeps feeding from surge and sway.
+//! | level | `status` suffix | who | command | taken when |
+//! |---|---|---|---|---|
+//! | 0 | (none) | every scheme | its own solution's first move | the solve ended `solved`, finite |
+//! | 1 | `+qp` | MPC-RNN only | the exact active-set solution of the same QP ([`crate::control::qp::ActiveSetSolver`]); recorded as the new plan | the network failed and the exact QP is solved |
+//! | 2 | `+shifted_plan` | every scheme | U_a, the input the last recorded plan (made at tick k₀, a = k − k₀ ticks ago) has for this tick | **all of** (a) the plan was recorded after the last interruption: no brake since, and the input applied last tick, u(k−1), is the plan's U_{a−1} (to 1e-9 relative), so every command since k₀ came from it; (b) a < Nu: U_a is a move the plan made, not its last input held on (at Nu = 1 there is no shifted plan: the level is skipped); (c) trust region: the plan's own prediction for this tick, x_p(k) — the controller model (with the d̂ of k₀) rolled from x̂(k₀) under U_0 … U_{a−1} — is within ρ = `mpc.plan_trust_radius` of the estimate in the Q-weighted norm, ‖x̂(k) − x_p(k)‖_Q = √(Σ Q_ii e_i²) ≤ ρ (heading error wrapped): the state the plan was linearized along is still where the vehicle is; (d) every remaining input within the rate limits (if any) of the one before; (e) the controller model rolled out from x̂(k) under the rest of the plan keeps \|r\| ≤ r_max to the end of its horizon |
+//! | 3 | `+brake` | every scheme | the braking command below | otherwise; it ends the plan (none is re-applied after a brake) |
 //!
-//! With a disturbance estimate d̂ (`estimator.disturbance = "input"`) the plan's rollout
-//! predicts with it and the brake adds the feed-forward −Γ(ψ̂) d̂ that holds the vehicle
+//! **The brake.** The constant τ that, held over the tick as the plant holds it (ZOH), takes
+//! the velocity of the controller model's linear part M ν̇ = τ − Dν from ν̂ to
+//! e^{−Ts(2A + I/T_b)} ν̂, A = M⁻¹D, T_b = [`MpcSettings::brake_time_constant`]: with
+//! Φ = e^{−A Ts} and Γ = ∫₀^Ts e^{−A s} ds (ν(Ts) = Φν̂ + Γ M⁻¹ τ),
+//!   τ = K ν̂,   K = M Γ⁻¹ Φ (e^{−Ts/T_b} Φ − I),
+//! clipped to the actuator limits (τ = 0 where ν̂ is not finite). For the diagonal model
+//! (M = diag(m_u, m_v, m_r), D = diag(d_u, d_v, d_r)) K is diagonal, per axis
+//! τ = m e^{−aTs}·(e^{−Ts(a + 1/T_b)} − 1) / (Ts φ) · ν̂, a = d/m, φ = (1 − e^{−aTs})/(aTs),
+//! and each component is clipped; for the coupled model ([`crate::model::control_model`]) K
+//! is computed once, by the Van Loan exponential ([`crate::model::discretize::expm`]), and τ
+//! is scaled down as a whole into the limits, which keeps its direction. For Ts ≪ T_b it is
+//! the continuous brake τ = −(D + M/T_b)ν̂ (M ν̇ = −(2D + M/T_b)ν: twice the vehicle's own
+//! damping plus the decay e^{−t/T_b}); unlike that, it never reverses or speeds up a
+//! velocity for any T_b and Ts (the eigenvalues of e^{−Ts(2A + I/T_b)} lie in (0, e^{−λTs}) for
+//! each eigenvalue λ > 0 of A), where the continuous form held over a tick reverses it once
+//! Ts > T_b and amplifies it once Ts > 2T_b. τ = −Dν̂ alone only doubles the vehicle's own
+//! damping (time constants 6.5 s in surge, 2.8 s in yaw): too weak to stop a vehicle that a
+//! failed solve left spinning, which the Munk moment keeps feeding from surge and sway.
+//!
+//! With a disturbance estimate d̂ (`estimator.disturbance = "input"`) the plan's rollouts
+//! predict with it and the brake adds the feed-forward −Γ(ψ̂) d̂ that holds the vehicle
 //! against it ([`SafetyNet::brake`]); the brake's dissipativity argument below then holds for
 //! the forces beyond the estimated disturbance.
 //!
-//! u(k−1) is never held on: a plan expires after N − 1 ticks, and the brake does not depend
-//! on the last command. The brake is dissipative for the true vehicle too: its kinetic energy
-//! T = ½νᵀMν obeys Ṫ = νᵀτ − νᵀDν (C(ν) does no work), and each component of the brake has
-//! the sign opposite to its velocity, so νᵀτ ≤ 0 whenever ν̂ has ν's signs.
+//! u(k−1) is never held on: a plan is used for at most Nu − 1 ticks and only for moves it
+//! made, and the brake does not depend on the last command. The brake is dissipative for the
+//! true vehicle too: its kinetic energy T = ½νᵀMν obeys Ṫ = νᵀτ − νᵀDν (C(ν) does no work),
+//! and νᵀKν < 0: for the diagonal model each component of the brake has the sign opposite to
+//! its velocity (also after clipping); for the coupled one with D symmetric (the seed's),
+//! K = M^{1/2} g(S) M^{1/2} with S = M^{−1/2} D M^{−1/2} and g(s) = s·e^{−sTs}(e^{−Ts(s + 1/T_b)} − 1)
+//! /(1 − e^{−sTs}) < 0, so K is symmetric negative definite, and scaling keeps νᵀτ ≤ 0 — so
+//! νᵀτ ≤ 0 whenever ν̂ is close enough to ν.
 //!
 //! The level of each tick is reported beside the solver's status ([`ControlOutput::fallback`],
 //! `trajectory.csv`'s `status` column as `<status>+<level>`, e.g. `max_iterations+qp`, and
 //! [`status_code`] on the wire).
 
 use super::{ControlInput, ControlOutput, MpcSettings, SolveStatus};
-use crate::model::control_model::ControlModel;
+use crate::model::control_model::{ControlModel, ModelStructure};
+use crate::model::discretize::{Block12, expm};
 use crate::model::process::ProcessModel;
-use crate::model::state::{InputVector, R, U};
+use crate::model::state::{InputVector, R, StateVector, U, state_difference};
+use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -125,6 +136,14 @@ pub fn parse_status(name: &str) -> Option<(SolveStatus, Fallback)> {
     }
 }
 
+/// The plan a net holds: made at `tick` from the estimate x̂ and disturbance d̂ of that tick.
+#[derive(Debug, Clone, Copy)]
+struct Recorded {
+    tick: u64,
+    estimate: StateVector,
+    disturbance: InputVector,
+}
+
 /// Levels 2 and 3 of the chain, and the plan they need: each controller records its solved
 /// plan here and asks for a command when its own solve (and level 1, where it has one) failed.
 #[derive(Debug, Clone)]
@@ -134,43 +153,72 @@ pub struct SafetyNet {
     rate_limit: Option<[f64; 3]>,
     /// U_0 … U_{Nu−1}, absolute inputs (N, N, N·m) of the last solved plan.
     plan: Vec<InputVector>,
-    /// Ticks since the plan was made (0: this tick's); `None` without a plan.
-    age: Option<usize>,
+    /// When and from what the plan was made; `None` without a (usable) plan.
+    recorded: Option<Recorded>,
+    /// The coupled model's brake gain K (module docs); `None` for the diagonal model, whose
+    /// brake is computed per axis.
+    brake_gain: Option<Matrix3<f64>>,
 }
 
 impl SafetyNet {
     /// A net for the settings' horizon; `rate_limit` as in the scheme's QP (if any).
     pub fn new(settings: MpcSettings, model: ControlModel, rate_limit: Option<[f64; 3]>) -> Self {
-        Self { settings, model, rate_limit, plan: vec![InputVector::zeros(); settings.horizon.control], age: None }
+        let brake_gain = match model.structure() {
+            ModelStructure::Diagonal => None,
+            ModelStructure::Coupled => Some(brake_gain(
+                &model.mass_matrix(),
+                &model.damping_matrix(),
+                settings.ts,
+                settings.brake_time_constant,
+            )),
+        };
+        Self {
+            settings,
+            model,
+            rate_limit,
+            plan: vec![InputVector::zeros(); settings.horizon.control],
+            recorded: None,
+            brake_gain,
+        }
     }
 
     /// Records the plan solved this tick from its moves ΔU (3·Nu values, relative to the applied
     /// u(k−1)).
-    pub fn record_moves(&mut self, applied_previous: &InputVector, moves: &[f64]) {
-        let mut u = *applied_previous;
+    pub fn record_moves(&mut self, input: &ControlInput, moves: &[f64]) {
+        let mut u = input.applied_previous;
         for (j, slot) in self.plan.iter_mut().enumerate() {
             u += InputVector::new(moves[3 * j], moves[3 * j + 1], moves[3 * j + 2]);
             *slot = self.settings.limits.saturate(&u);
         }
-        self.age = self.plan.iter().all(|u| u.iter().all(|v| v.is_finite())).then_some(0);
+        self.remember(input);
     }
 
     /// Records the plan solved this tick as absolute inputs U (3·Nu values).
-    pub fn record_inputs(&mut self, inputs: &[f64]) {
+    pub fn record_inputs(&mut self, input: &ControlInput, inputs: &[f64]) {
         for (j, slot) in self.plan.iter_mut().enumerate() {
             *slot =
                 self.settings.limits.saturate(&InputVector::new(inputs[3 * j], inputs[3 * j + 1], inputs[3 * j + 2]));
         }
-        self.age = self.plan.iter().all(|u| u.iter().all(|v| v.is_finite())).then_some(0);
+        self.remember(input);
+    }
+
+    /// Keeps the plan just written if it is finite.
+    fn remember(&mut self, input: &ControlInput) {
+        let finite = self.plan.iter().all(|u| u.iter().all(|v| v.is_finite()));
+        self.recorded = finite.then_some(Recorded {
+            tick: input.tick,
+            estimate: input.estimate,
+            disturbance: input.disturbance,
+        });
     }
 
     /// Forgets the plan (a reset).
     pub fn forget(&mut self) {
-        self.age = None;
+        self.recorded = None;
     }
 
     /// The output after a failed solve with `status`: the shifted plan if valid, else the
-    /// brake. `iterations` and `solve_ns` are the failed solver's.
+    /// brake, which ends the plan. `iterations` and `solve_ns` are the failed solver's.
     pub fn fallback(
         &mut self,
         input: &ControlInput,
@@ -180,31 +228,50 @@ impl SafetyNet {
     ) -> ControlOutput {
         let (command, fallback) = match self.shifted_plan(input) {
             Some(u) => (u, Fallback::ShiftedPlan),
-            None => (self.brake(input), Fallback::Brake),
+            None => {
+                self.recorded = None;
+                (self.brake(input), Fallback::Brake)
+            }
         };
         ControlOutput { command, iterations, status, fallback, solve_ns }
     }
 
-    /// Level 2: the plan's input for this tick, if the plan is still valid (module docs).
-    fn shifted_plan(&mut self, input: &ControlInput) -> Option<InputVector> {
-        let age = self.age? + 1;
+    /// Level 2: the plan's input for this tick, if the plan passes (a)–(e) of the module docs.
+    fn shifted_plan(&self, input: &ControlInput) -> Option<InputVector> {
+        let recorded = self.recorded?;
         let (n, nu) = (self.settings.horizon.prediction, self.settings.horizon.control);
-        if age >= n {
-            self.age = None;
+        // (b) a move the plan made, not its last input held (none at Nu = 1).
+        let age = usize::try_from(input.tick.checked_sub(recorded.tick)?).ok()?;
+        if age == 0 || age >= nu {
             return None;
         }
-        self.age = Some(age);
-        let current = self.plan[age.min(nu - 1)];
-        let mut previous = input.applied_previous;
-        for j in age..nu.max(age + 1) {
-            let u = self.plan[j.min(nu - 1)];
-            // Within the amplitude limits by construction: every plan entry was saturated.
+        // (a) every command since k₀ came from the plan: the one applied last tick is U_{a−1}.
+        let last = self.plan[age - 1];
+        let applied = &input.applied_previous;
+        if (0..3).any(|c| (applied[c] - last[c]).abs() > 1e-9 * (1.0 + last[c].abs())) {
+            return None;
+        }
+        // (c) trust region: the plan's prediction for this tick against x̂(k).
+        let planned = self.model.with_disturbance(&recorded.disturbance);
+        let mut predicted = recorded.estimate;
+        for u in &self.plan[..age] {
+            predicted = planned.step(&predicted, u, self.settings.ts, self.settings.substeps);
+        }
+        let e = state_difference(&input.estimate, &predicted);
+        let distance = (0..6).map(|i| self.settings.state_weight[i] * e[i] * e[i]).sum::<f64>().sqrt();
+        if distance.is_nan() || distance > self.settings.plan_trust_radius {
+            return None;
+        }
+        // (d) rate limits; amplitudes hold by construction (every plan entry was saturated).
+        let mut previous = *applied;
+        for u in &self.plan[age..] {
             let gentle = self.rate_limit.is_none_or(|r| (0..3).all(|c| (u[c] - previous[c]).abs() <= r[c]));
             if !gentle {
                 return None;
             }
-            previous = u;
+            previous = *u;
         }
+        // (e) the yaw-rate limit over what is left of the horizon, from x̂(k).
         let mut x = input.estimate;
         let model = self.model.with_disturbance(&input.disturbance);
         for i in age..n {
@@ -214,31 +281,75 @@ impl SafetyNet {
                 return None;
             }
         }
-        Some(current)
+        Some(self.plan[age])
     }
 
-    /// Level 3: the braking command of the module's point 3 (0 where ν̂ is not finite), plus,
+    /// Level 3: the braking command of the module docs (0 where ν̂ is not finite), plus,
     /// with a disturbance estimate d̂ ≠ 0, the feed-forward −Γ(ψ̂) d̂ that cancels it (the
     /// input u_s of the steady-state target at the current heading, [`super::SteadyTarget`]):
     /// without it a vehicle braked in a current drifts with it.
     pub fn brake(&self, input: &ControlInput) -> InputVector {
-        let p = self.model.parameters();
-        let (ts, t_b) = (self.settings.ts, self.settings.brake_time_constant);
-        let tau = InputVector::from_fn(|c, _| {
-            let v = input.estimate[U + c];
-            let (m, a) = (p.mass[c], p.damping[c] / p.mass[c]);
-            let x = a * ts;
-            // φ = (1 − e^{−x})/x, → 1 as the damping vanishes.
-            let phi = if x > 1e-12 { -(-x).exp_m1() / x } else { 1.0 };
-            let gain = m * (-x).exp() * (-ts * (a + 1.0 / t_b)).exp_m1() / (ts * phi);
-            if v.is_finite() { gain * v } else { 0.0 }
-        });
+        let tau = match (&self.brake_gain, self.model.parameters()) {
+            (Some(gain), _) => {
+                let nu = InputVector::from_fn(|c, _| {
+                    let v = input.estimate[U + c];
+                    if v.is_finite() { v } else { 0.0 }
+                });
+                self.within_limits(gain * nu)
+            }
+            (None, Some(p)) => {
+                let (ts, t_b) = (self.settings.ts, self.settings.brake_time_constant);
+                InputVector::from_fn(|c, _| {
+                    let v = input.estimate[U + c];
+                    let (m, a) = (p.mass[c], p.damping[c] / p.mass[c]);
+                    let x = a * ts;
+                    // φ = (1 − e^{−x})/x, → 1 as the damping vanishes.
+                    let phi = if x > 1e-12 { -(-x).exp_m1() / x } else { 1.0 };
+                    let gain = m * (-x).exp() * (-ts * (a + 1.0 / t_b)).exp_m1() / (ts * phi);
+                    if v.is_finite() { gain * v } else { 0.0 }
+                })
+            }
+            (None, None) => InputVector::zeros(),
+        };
         if input.disturbance.iter().all(|&d| d == 0.0) {
             return self.settings.limits.saturate(&tau);
         }
         let hold = super::SteadyTarget::new(&input.estimate, &input.disturbance).input;
         self.settings.limits.saturate(&(tau + hold))
     }
+
+    /// τ scaled by the largest α ∈ [0, 1] that puts it within the actuator limits (which
+    /// contain 0), keeping its direction.
+    fn within_limits(&self, tau: InputVector) -> InputVector {
+        let l = &self.settings.limits;
+        let mut alpha = 1.0f64;
+        for c in 0..3 {
+            if tau[c] > l.upper[c] {
+                alpha = alpha.min(l.upper[c] / tau[c]);
+            } else if tau[c] < l.lower[c] {
+                alpha = alpha.min(l.lower[c] / tau[c]);
+            }
+        }
+        tau * alpha.max(0.0)
+    }
+}
+
+/// The brake gain K = M Γ⁻¹ Φ (e^{−Ts/T_b} Φ − I) of the module docs for M ν̇ = τ − Dν, with
+/// Φ = e^{−A Ts}, Γ = ∫₀^Ts e^{−A s} ds, A = M⁻¹D, from one Van Loan exponential
+/// exp([[−A Ts, I Ts], [0, 0]]) = [[Φ, Γ], [0, I]] (Van Loan 1978, Thm. 1), embedded in the
+/// 12 × 12 block [`expm`] takes. Zero if M or Γ is singular (validated models never are).
+pub fn brake_gain(mass: &Matrix3<f64>, damping: &Matrix3<f64>, ts: f64, brake_time_constant: f64) -> Matrix3<f64> {
+    let Some(mass_inverse) = mass.try_inverse() else { return Matrix3::zeros() };
+    let a = mass_inverse * damping;
+    let mut block = Block12::zeros();
+    block.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-a * ts));
+    block.fixed_view_mut::<3, 3>(0, 6).copy_from(&(Matrix3::identity() * ts));
+    let e = expm(&block);
+    let phi: Matrix3<f64> = e.fixed_view::<3, 3>(0, 0).into_owned();
+    let gamma: Matrix3<f64> = e.fixed_view::<3, 3>(0, 6).into_owned();
+    let Some(gamma_inverse) = gamma.try_inverse() else { return Matrix3::zeros() };
+    let decay = (-ts / brake_time_constant).exp();
+    mass * gamma_inverse * phi * (phi * decay - Matrix3::identity())
 }
 
 #[cfg(test)]

@@ -103,9 +103,9 @@ impl Controller for LinearMpc {
         }
         if self.problem.is_prestabilized() {
             self.problem.planned_inputs(&input.applied_previous, self.moves.as_slice(), self.plan.as_mut_slice());
-            self.net.record_inputs(self.plan.as_slice());
+            self.net.record_inputs(input, self.plan.as_slice());
         } else {
-            self.net.record_moves(&input.applied_previous, self.moves.as_slice());
+            self.net.record_moves(input, self.moves.as_slice());
         }
         let settings = *self.problem.settings();
         ControlOutput {

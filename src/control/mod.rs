@@ -282,6 +282,9 @@ pub struct MpcSettings {
     pub yaw_rate_bias: bool,
     /// T_b (s): the braking fallback decays the velocities with this time constant.
     pub brake_time_constant: f64,
+    /// ρ: the shifted-plan fallback's trust region, ‖x̂(k) − x_p(k)‖_Q ≤ ρ (√ of the stage
+    /// cost's units; [`fallback`]).
+    pub plan_trust_radius: f64,
     /// How the linearization is discretized.
     pub discretization: Discretization,
     /// RK4 substeps per interval of the controller model.

@@ -9,7 +9,7 @@ pub mod process;
 pub mod rk4;
 pub mod state;
 
-pub use control_model::{ControlModel, ControlModelParameters};
+pub use control_model::{ControlModel, ControlModelParameters, CoupledParameters, ModelStructure};
 pub use discretize::{DiscreteModel, Discretization, LinearModel, discretize};
 pub use disturbance::{Disturbance, DisturbanceParameters, DisturbanceSample};
 pub use plant::{InputLimits, Plant, PlantForces, PlantParameters};

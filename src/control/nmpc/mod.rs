@@ -157,7 +157,7 @@ impl Controller for Nmpc {
         self.previous.copy_from(&self.decision);
         self.has_previous = true;
         self.problem.planned_inputs(&self.decision, self.plan.as_mut_slice());
-        self.net.record_inputs(self.plan.as_slice());
+        self.net.record_inputs(input, self.plan.as_slice());
         let command = self.settings.limits.saturate(&nalgebra::Vector3::new(
             self.decision[0],
             self.decision[1],

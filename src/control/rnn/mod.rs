@@ -158,9 +158,9 @@ impl MpcRnn {
         self.problem.planned_inputs(&input.applied_previous, self.solution.as_slice(), self.plan.as_mut_slice());
         self.has_plan = self.plan.iter().all(|v| v.is_finite());
         if self.problem.is_prestabilized() {
-            self.net.record_inputs(self.plan.as_slice());
+            self.net.record_inputs(input, self.plan.as_slice());
         } else {
-            self.net.record_moves(&input.applied_previous, self.solution.as_slice());
+            self.net.record_moves(input, self.solution.as_slice());
         }
     }
 
