@@ -342,7 +342,9 @@ impl YawRateConstraint {
 /// (Cutler & Ramaker 1980; Maciejowski 2002, §2.3) is, assumed constant over the horizon. The
 /// diagonal model misses the plant's sway–yaw coupling (M₂₃, D₂₃, the m₂₃ r u Coriolis term),
 /// so a limit held exactly by the model is exceeded by the plant by that error; with the
-/// correction the plant's yaw rate stays near the limit itself. Zero after a reset, a skipped
+/// correction the plant's yaw rate stays near the limit itself. The coupled model
+/// (`model.structure = "coupled"`) has that coupling; its one-step error is left to noise,
+/// current and the linearization. Zero after a reset, a skipped
 /// tick, or a non-finite number.
 #[derive(Debug, Clone)]
 pub struct YawRateBias {
