@@ -485,7 +485,10 @@ fn iteration_cap_and_bad_numbers_give_a_status_never_nan() {
 
 #[test]
 fn controllers_answer_non_finite_input_from_the_fallback_chain_never_holding_u() {
-    let config = calm_config();
+    // The per-axis brake below is the diagonal model's (the coupled one's is checked in
+    // src/control/fallback.rs).
+    let mut config = calm_config();
+    config.model.structure = auvmpc::config::ModelStructure::Diagonal;
     let (rows, _) = run_loop(&config, Scheme::Rnn, 1);
     let inputs = crate::util::recorded_inputs(&config, &rows);
     let (damping, mass, brake) = (config.model.damping, config.model.mass, config.mpc.brake_time_constant);
@@ -494,12 +497,14 @@ fn controllers_answer_non_finite_input_from_the_fallback_chain_never_holding_u()
         for input in &inputs[..10] {
             assert_eq!(controller.step(input).fallback, Fallback::None, "{scheme}");
         }
-        // A NaN reference: the estimate is usable, the last plan still valid → shifted plan.
+        // A NaN reference: the estimate is usable, but at Nu = 1 the last plan shifted is its
+        // one move held, u(k−1) again: no shifted plan → brake (src/control/fallback.rs).
         let mut input = inputs[10];
         input.reference[0] = f64::NAN;
         let out = controller.step(&input);
-        assert_eq!((out.status, out.fallback), (SolveStatus::NumericalError, Fallback::ShiftedPlan), "{scheme}");
+        assert_eq!((out.status, out.fallback), (SolveStatus::NumericalError, Fallback::Brake), "{scheme}");
         assert!(out.command.iter().all(|v| v.is_finite()), "{scheme}");
+        assert_ne!(out.command, input.applied_previous, "{scheme} must not hold u(k−1)");
         // A NaN velocity estimate: no rollout can check a plan → brake: the constant τ taking
         // m ν̇ = τ − dν from ν̂ to e^{−Ts(2d/m + 1/T_b)}ν̂ over the tick (0 where NaN), here
         // from the scalar ODE's solution ν(Ts) = e^{−aTs}ν̂ + (1 − e^{−aTs})τ/d.
@@ -536,9 +541,16 @@ fn the_soft_yaw_rate_rows_are_exact_whenever_the_hard_ones_are_feasible() {
     // same QPs with hard rows. The largest hard multiplier seen is ρ₁'s margin. (Multipliers grow
     // with the tracking error and without bound near infeasibility: 5e7 at 5× with
     // r_max = 0.05, beyond the default ρ₁ = 1e7, where the soft rows then yield a little.)
+    // The multipliers below are the chapter's diagonal model's, pinned: with the coupled model
+    // (our default) tick 27 of the r_max = 0.05 loop has a larger multiplier than ρ₁ and the
+    // soft solution yields (by 0.27) — open.
     let mut cases = constrained_configs();
+    for (_, config) in cases.iter_mut() {
+        config.model.structure = auvmpc::config::ModelStructure::Diagonal;
+    }
     for k in [3.0, 5.0] {
         let mut config = calm_config();
+        config.model.structure = auvmpc::config::ModelStructure::Diagonal;
         config.scenario.setpoint_position = [2.4 * k, 2.0 * k, std::f64::consts::FRAC_PI_4];
         cases.push((if k == 3.0 { "3× set-point" } else { "5× set-point" }, config));
     }

@@ -18,8 +18,8 @@ use crate::control::{AnyController, LinearPrediction, MpcSettings, ReferencePath
 use crate::estimate::{AugmentedFilter, DisturbanceSettings, Estimator, FilterKind, FilterSettings, KalmanFilter};
 use crate::model::state::state_from_parts;
 use crate::model::{
-    ControlModel, ControlModelParameters, CoupledParameters, DisturbanceParameters, InputLimits, InputVector, LinearModel,
-    PlantParameters, StateMatrix, StateVector,
+    ControlModel, ControlModelParameters, CoupledParameters, DisturbanceParameters, InputLimits, InputVector,
+    LinearModel, PlantParameters, StateMatrix, StateVector,
 };
 use crate::predict::Horizon;
 use nalgebra::{Matrix3, Vector3};

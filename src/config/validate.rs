@@ -399,15 +399,17 @@ fn check_model(k: &mut Checker, c: &Config) {
         let p = &c.plant;
         let mass = Matrix3::from_fn(|r, col| p.mass[r][col]);
         let damping = Matrix3::from_fn(|r, col| p.damping[r][col]);
-        if k.0.is_none() && positive_definite(&mass) && positive_definite(&damping) {
-            if let Some(t) = plant_time_constant(&mass, &damping) {
-                k.check_related(s.ts <= t, "scenario.ts", "model.structure", || {
-                    format!(
-                        "must be ≤ {t:.3} s, the coupled model's fastest time constant 1/ρ(M⁻¹D) of plant.mass and plant.damping: the KF's Euler prediction and A_d = I + Ts·A_c are stable only below 2× that, got {}",
-                        s.ts
-                    )
-                });
-            }
+        if k.0.is_none()
+            && positive_definite(&mass)
+            && positive_definite(&damping)
+            && let Some(t) = plant_time_constant(&mass, &damping)
+        {
+            k.check_related(s.ts <= t, "scenario.ts", "model.structure", || {
+                format!(
+                    "must be ≤ {t:.3} s, the coupled model's fastest time constant 1/ρ(M⁻¹D) of plant.mass and plant.damping: the KF's Euler prediction and A_d = I + Ts·A_c are stable only below 2× that, got {}",
+                    s.ts
+                )
+            });
         }
         return;
     }

@@ -205,11 +205,8 @@ impl SafetyNet {
     /// Keeps the plan just written if it is finite.
     fn remember(&mut self, input: &ControlInput) {
         let finite = self.plan.iter().all(|u| u.iter().all(|v| v.is_finite()));
-        self.recorded = finite.then_some(Recorded {
-            tick: input.tick,
-            estimate: input.estimate,
-            disturbance: input.disturbance,
-        });
+        self.recorded =
+            finite.then_some(Recorded { tick: input.tick, estimate: input.estimate, disturbance: input.disturbance });
     }
 
     /// Forgets the plan (a reset).
@@ -355,6 +352,189 @@ pub fn brake_gain(mass: &Matrix3<f64>, damping: &Matrix3<f64>, ts: f64, brake_ti
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::YawRateConstraint;
+    use crate::control::qp::SoftPenalty;
+    use crate::model::state::state_from_parts;
+    use crate::model::{ControlModelParameters, CoupledParameters, InputLimits, PlantParameters};
+    use crate::predict::Horizon;
+
+    /// The chapter's settings (Ts = 0.2 s, Q = 10⁴·I, ±400 N, ±100 N·m) with horizon N, Nu.
+    fn settings(n: usize, nu: usize) -> MpcSettings {
+        MpcSettings {
+            horizon: Horizon { prediction: n, control: nu },
+            ts: 0.2,
+            state_weight: [1e4; 6],
+            input_rate_weight: [1.0; 3],
+            limits: InputLimits::symmetric(InputVector::new(400.0, 400.0, 100.0)),
+            yaw_rate_max: std::f64::consts::FRAC_PI_6,
+            yaw_rate: YawRateConstraint { weights: SoftPenalty { l1: 1e7, quadratic: 1e4 }, hard: false },
+            yaw_rate_bias: false,
+            brake_time_constant: 1.0,
+            plan_trust_radius: 10.0,
+            discretization: Default::default(),
+            substeps: 1,
+            moving_reference: false,
+            prestabilize: false,
+        }
+    }
+
+    fn models() -> [ControlModel; 2] {
+        let p = PlantParameters::default();
+        [
+            ControlModel::new(ControlModelParameters::default()),
+            ControlModel::coupled(CoupledParameters { mass: p.mass, damping: p.damping }).unwrap(),
+        ]
+    }
+
+    fn input_at(tick: u64, estimate: StateVector, applied_previous: InputVector) -> ControlInput {
+        ControlInput {
+            tick,
+            estimate,
+            reference: state_from_parts([2.4, 2.0, 0.785], [0.0; 3]),
+            applied_previous,
+            disturbance: InputVector::zeros(),
+        }
+    }
+
+    /// A net holding a gentle 3-move plan made at tick 0 from x̂₀, and where the model says the
+    /// vehicle is at tick 1 after the plan's first move.
+    fn planned(model: ControlModel, nu: usize) -> (SafetyNet, ControlInput, StateVector) {
+        let mut net = SafetyNet::new(settings(9, nu), model, None);
+        let x0 = state_from_parts([0.0, 0.0, 0.2], [0.1, 0.0, 0.0]);
+        let start = input_at(0, x0, InputVector::zeros());
+        let moves = [10.0, 5.0, 0.5, 2.0, 1.0, 0.1, -1.0, 0.0, 0.0];
+        net.record_moves(&start, &moves[..3 * nu]);
+        let first = net.plan[0];
+        let x1 = model.step(&x0, &first, 0.2, 1);
+        (net, input_at(1, x1, first), x1)
+    }
+
+    #[test]
+    fn a_fresh_plan_at_its_predicted_state_is_taken_for_its_next_move() {
+        for model in models() {
+            let (mut net, input, _) = planned(model, 3);
+            let out = net.fallback(&input, SolveStatus::MaxIterations, 5, 0);
+            assert_eq!(out.fallback, Fallback::ShiftedPlan, "{:?}", model.structure());
+            assert_eq!(out.command, InputVector::new(12.0, 6.0, 0.6));
+        }
+    }
+
+    #[test]
+    fn at_nu_1_the_shifted_plan_level_is_never_taken() {
+        // A one-move plan shifted is its move held: u(k−1) again. The old chain took it.
+        for model in models() {
+            let (mut net, input, _) = planned(model, 1);
+            let out = net.fallback(&input, SolveStatus::MaxIterations, 5, 0);
+            assert_eq!(out.fallback, Fallback::Brake, "{:?}", model.structure());
+            assert_ne!(out.command, input.applied_previous);
+        }
+    }
+
+    #[test]
+    fn after_a_brake_no_old_plan_is_re_applied() {
+        for model in models() {
+            let (mut net, input, x1) = planned(model, 3);
+            // Tick 1: a NaN velocity estimate, no plan can be checked → brake.
+            let mut broken = input;
+            broken.estimate[U] = f64::NAN;
+            assert_eq!(net.fallback(&broken, SolveStatus::NumericalError, 0, 0).fallback, Fallback::Brake);
+            // Tick 2: the estimate is fine again and even sits where the plan said, with the
+            // plan's second input as if applied: the plan was interrupted, it is not re-applied
+            // (the old chain applied its third move).
+            let second = net.plan[1];
+            let x2 = model.step(&x1, &second, 0.2, 1);
+            let later = input_at(2, x2, second);
+            let out = net.fallback(&later, SolveStatus::MaxIterations, 5, 0);
+            assert_eq!(out.fallback, Fallback::Brake, "{:?}", model.structure());
+        }
+    }
+
+    #[test]
+    fn a_plan_whose_command_was_not_applied_is_not_continued() {
+        // The plan's first move was not what the plant applied (a standby, a deadline miss):
+        // the vehicle is not on the plan.
+        let (mut net, mut input, _) = planned(models()[1], 3);
+        input.applied_previous[1] += 1.0;
+        assert_eq!(net.fallback(&input, SolveStatus::MaxIterations, 5, 0).fallback, Fallback::Brake);
+    }
+
+    #[test]
+    fn a_plan_from_a_state_far_from_the_estimate_is_refused() {
+        // ρ = 10 in the Q = 10⁴·I norm: a deviation of 0.1 (m, rad, m/s, rad/s) Euclidean.
+        // Just inside it the plan is taken; 0.5 m off in x (‖e‖_Q = 50) it is refused.
+        for model in models() {
+            for (offset, expected) in [(0.099, Fallback::ShiftedPlan), (0.101, Fallback::Brake), (0.5, Fallback::Brake)]
+            {
+                let (mut net, mut input, _) = planned(model, 3);
+                input.estimate[0] += offset;
+                let out = net.fallback(&input, SolveStatus::MaxIterations, 5, 0);
+                assert_eq!(out.fallback, expected, "{:?}, offset {offset}", model.structure());
+            }
+        }
+    }
+
+    #[test]
+    fn a_plan_is_used_for_its_moves_only_never_past_nu_minus_1_ticks() {
+        let model = models()[1];
+        let (mut net, input, x1) = planned(model, 3);
+        assert_eq!(net.fallback(&input, SolveStatus::MaxIterations, 5, 0).fallback, Fallback::ShiftedPlan);
+        let second = net.plan[1];
+        let x2 = model.step(&x1, &second, 0.2, 1);
+        let out = net.fallback(&input_at(2, x2, second), SolveStatus::MaxIterations, 5, 0);
+        assert_eq!((out.fallback, out.command), (Fallback::ShiftedPlan, net.plan[2]));
+        // Tick 3: the plan has no move left, only its last input held → brake.
+        let third = net.plan[2];
+        let x3 = model.step(&x2, &third, 0.2, 1);
+        assert_eq!(net.fallback(&input_at(3, x3, third), SolveStatus::MaxIterations, 5, 0).fallback, Fallback::Brake);
+    }
+
+    #[test]
+    fn the_coupled_brake_takes_the_velocity_to_its_target_and_is_dissipative() {
+        // τ = Kν̂ held over Ts on M ν̇ = τ − Dν must give ν(Ts) = e^{−Ts(2A + I/T_b)} ν̂,
+        // A = M⁻¹D: both sides integrated by RK4 with 20 000 steps (error ~1e-16 per step on
+        // rates ≤ 1/T_b + 2ρ(A) ≈ 1.5 /s), independent of the Van Loan exponential behind K;
+        // 1e-10 relative. And K is symmetric negative definite (D is symmetric here).
+        use nalgebra::Vector3;
+        let p = PlantParameters::default();
+        for (ts, t_b) in [(0.2, 1.0), (5.0, 1.0), (0.2, 100.0)] {
+            let k = brake_gain(&p.mass, &p.damping, ts, t_b);
+            let a = p.mass.try_inverse().unwrap() * p.damping;
+            let nu0 = Vector3::new(0.5, -0.3, 0.2);
+            let tau = k * nu0;
+            let rk4 = |f: &dyn Fn(&Vector3<f64>) -> Vector3<f64>| {
+                let steps = 20_000;
+                let h = ts / steps as f64;
+                let mut v = nu0;
+                for _ in 0..steps {
+                    let k1 = f(&v);
+                    let k2 = f(&(v + k1 * (0.5 * h)));
+                    let k3 = f(&(v + k2 * (0.5 * h)));
+                    let k4 = f(&(v + k3 * h));
+                    v += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
+                }
+                v
+            };
+            let minv = p.mass.try_inverse().unwrap();
+            let braked = rk4(&|v| minv * (tau - p.damping * v));
+            let target = rk4(&|v| -(a * 2.0 + Matrix3::identity() / t_b) * v);
+            assert!((braked - target).amax() <= 1e-10 * nu0.amax(), "Ts {ts}, T_b {t_b}: {braked} vs {target}");
+            assert!((k - k.transpose()).amax() <= 1e-9 * k.amax(), "K symmetric: {k}");
+            let eigen = nalgebra::SymmetricEigen::new((k + k.transpose()) * 0.5);
+            assert!(eigen.eigenvalues.max() < 0.0, "K negative definite: {:?}", eigen.eigenvalues);
+        }
+        // In the net: the coupled brake opposes the velocity (νᵀτ < 0), also when scaled into
+        // the limits, and keeps the direction of Kν̂.
+        let net = SafetyNet::new(settings(9, 1), models()[1], None);
+        for nu in [[0.5, -0.3, 0.2], [3.0, 2.0, -1.5]] {
+            let x = state_from_parts([0.0; 3], nu);
+            let tau = net.brake(&input_at(0, x, InputVector::zeros()));
+            let v = InputVector::from(nu);
+            assert!(v.dot(&tau) < 0.0, "{tau}");
+            let raw = brake_gain(&p.mass, &p.damping, 0.2, 1.0) * v;
+            assert!((tau.normalize() - raw.normalize()).amax() < 1e-12, "{tau} vs {raw}");
+            assert!(tau[0].abs() <= 400.0 && tau[1].abs() <= 400.0 && tau[2].abs() <= 100.0);
+        }
+    }
 
     #[test]
     fn codes_and_names_round_trip() {

@@ -307,17 +307,8 @@ impl ControlModel {
         let (m11, m22, m23) = (m[(0, 0)], m[(1, 1)], m[(1, 2)]);
         let (u, v, r) = (x[U], x[V], x[R]);
         let a = m22 * v + m23 * r;
-        let n = Matrix3::new(
-            0.0,
-            -m22 * r,
-            -(a + m23 * r),
-            m11 * r,
-            0.0,
-            m11 * u,
-            a - m11 * v,
-            (m22 - m11) * u,
-            m23 * u,
-        );
+        let n =
+            Matrix3::new(0.0, -m22 * r, -(a + m23 * r), m11 * r, 0.0, m11 * u, a - m11 * v, (m22 - m11) * u, m23 * u);
         let velocity = -(coupled.mass_inverse * (n + coupled.damping));
         let mut j = StateMatrix::zeros();
         j[(X, PSI)] = -u * s - v * c;
