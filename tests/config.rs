@@ -200,8 +200,13 @@ pub fn bounds() -> Vec<Bound> {
     };
     let s = |text: &str| text.to_owned();
     // A controllers' model slow enough for Ts = 60 s (its fastest m/d is 67.6 s).
+    // (The diagonal model's bound: its own m/d; the coupled model's is the plant's below.)
     let slow_model = s("model.damping=[0.2, 0.5, 0.04]");
+    let diagonal = s("model.structure=diagonal");
     let t_model = 33.8f64 / 7.0;
+    let plant = auvmpc::config::Config::default().plant_parameters();
+    let t_coupled = v::plant_time_constant(&plant.mass, &plant.damping).expect("the seed's plant has one");
+    let coupled_substeps = format!("plant.substeps={}", (t_coupled / 0.05).ceil() + 1.0);
     let mut all = vec![
         b(
             "scenario.ticks",
@@ -212,8 +217,8 @@ pub fn bounds() -> Vec<Bound> {
         ),
         b(
             "scenario.ts",
-            &[s("scenario.ts=60"), s("plant.substeps=1200"), slow_model.clone()],
-            &[format!("scenario.ts={}", up(60.0)), s("plant.substeps=1200"), slow_model],
+            &[s("scenario.ts=60"), s("plant.substeps=1200"), slow_model.clone(), diagonal.clone()],
+            &[format!("scenario.ts={}", up(60.0)), s("plant.substeps=1200"), slow_model, diagonal.clone()],
             "[0.001, 60]",
             true,
         ),
@@ -226,9 +231,16 @@ pub fn bounds() -> Vec<Bound> {
         ),
         b(
             "scenario.ts",
-            &[format!("scenario.ts={t_model:?}"), s("plant.substeps=97")],
-            &[format!("scenario.ts={}", up(t_model)), s("plant.substeps=97")],
+            &[format!("scenario.ts={t_model:?}"), s("plant.substeps=97"), diagonal.clone()],
+            &[format!("scenario.ts={}", up(t_model)), s("plant.substeps=97"), diagonal],
             "must be ≤ 4.829 s",
+            true,
+        ),
+        b(
+            "scenario.ts",
+            &[format!("scenario.ts={t_coupled:?}"), coupled_substeps.clone()],
+            &[format!("scenario.ts={}", up(t_coupled)), coupled_substeps],
+            "the coupled model's fastest time constant",
             true,
         ),
         b(
@@ -439,10 +451,12 @@ fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
     // Their own tables are [experiment]; everything else is experiment 1's (so their numbers are
     // about the same controllers and filters; exp2.toml once kept an older MPC-RNN stop) — but
     // experiment 2's `mpc.prestabilize`, pinned to the chapter's rule `auto` so that its
-    // trajectories stay what they were (our default is `feedback`).
+    // trajectories stay what they were (our default too).
     for file in ["config/exp2.toml", "config/exp2_long.toml", "config/exp3.toml"] {
         let mut c = load(Some(&repo_path(file)), &[]).unwrap().config;
         c.experiment = Config::default().experiment;
+        // The controllers' model: diagonal everywhere (the default; coupled is opt-in).
+        assert_eq!(c.model.structure, auvmpc::config::ModelStructure::Diagonal, "{file}");
         if file.starts_with("config/exp2") {
             assert_eq!(c.mpc.prestabilize, auvmpc::config::Prestabilize::Auto, "{file}");
             c.mpc.prestabilize = Config::default().mpc.prestabilize;
@@ -453,4 +467,33 @@ fn config_exp2_and_exp3_toml_hold_experiment_1s_scenario_key_for_key() {
         }
         assert_eq!(c, Config::default(), "{file}");
     }
+}
+
+#[test]
+fn the_model_structure_is_diagonal_by_default_coupled_when_asked_and_diagonal_for_the_chapter_readings() {
+    use auvmpc::config::{ModelStructure, Reading};
+    // Coupled is opt-in: it did not make the plant hold the yaw-rate limit (README's yaw-rate
+    // section: with true-state feedback MPC-QP's peak rose from 1.17 to 1.25 r_max).
+    assert_eq!(Config::default().model.structure, ModelStructure::Diagonal);
+    let mut ours = Config::default();
+    ours.model.structure = ModelStructure::Coupled;
+    assert_eq!(ours.control_model().structure(), ModelStructure::Coupled);
+    assert_eq!(ours.for_reading(Reading::Ours).control_model().structure(), ModelStructure::Coupled);
+    for reading in [Reading::Chapter, Reading::ChapterTuned] {
+        let chapter = ours.for_reading(reading);
+        assert_eq!(chapter.model.structure, ModelStructure::Diagonal, "{reading:?}");
+        assert_eq!(chapter.control_model().structure(), ModelStructure::Diagonal, "{reading:?}");
+        assert_eq!(chapter.control_model().parameters().map(|p| p.mass), Some([25.8, 33.8, 2.76]));
+    }
+    // The coupled model takes plant.mass as written: plant.mass_scale scales the vehicle only.
+    let mut scaled = ours.clone();
+    scaled.plant.mass_scale = 2.0;
+    assert_eq!(scaled.control_model().mass_matrix(), ours.control_model().mass_matrix());
+    assert_eq!(ours.control_model().mass_matrix()[(1, 2)], 1.0115);
+    assert_eq!(ours.control_model().damping_matrix()[(2, 1)], 0.1);
+    assert_eq!(scaled.plant_parameters().mass[(1, 1)], 2.0 * 33.8);
+    // Set by name, and refused when misspelt, with its location.
+    let diagonal = load(None, &["model.structure=diagonal".to_owned()]).unwrap().config;
+    assert_eq!(diagonal.control_model().structure(), ModelStructure::Diagonal);
+    assert!(load(None, &["model.structure=full".to_owned()]).is_err());
 }

@@ -290,6 +290,9 @@ pub struct MpcSettings {
     pub yaw_rate_bias: bool,
     /// T_b (s): the braking fallback decays the velocities with this time constant.
     pub brake_time_constant: f64,
+    /// ρ: the shifted-plan fallback's trust region, ‖x̂(k) − x_p(k)‖_Q ≤ ρ (√ of the stage
+    /// cost's units; [`fallback`]).
+    pub plan_trust_radius: f64,
     /// How the linearization is discretized.
     pub discretization: Discretization,
     /// RK4 substeps per interval of the controller model.
@@ -350,7 +353,9 @@ impl YawRateConstraint {
 /// (Cutler & Ramaker 1980; Maciejowski 2002, §2.3) is, assumed constant over the horizon. The
 /// diagonal model misses the plant's sway–yaw coupling (M₂₃, D₂₃, the m₂₃ r u Coriolis term),
 /// so a limit held exactly by the model is exceeded by the plant by that error; with the
-/// correction the plant's yaw rate stays near the limit itself. Zero after a reset, a skipped
+/// correction the plant's yaw rate stays near the limit itself. The coupled model
+/// (`model.structure = "coupled"`) has that coupling; its one-step error is left to noise,
+/// current and the linearization. Zero after a reset, a skipped
 /// tick, or a non-finite number.
 #[derive(Debug, Clone)]
 pub struct YawRateBias {
