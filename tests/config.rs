@@ -238,8 +238,8 @@ pub fn bounds() -> Vec<Bound> {
         ),
         b(
             "scenario.ts",
-            &[format!("scenario.ts={t_coupled:?}"), coupled_substeps.clone()],
-            &[format!("scenario.ts={}", up(t_coupled)), coupled_substeps],
+            &[format!("scenario.ts={t_coupled:?}"), coupled_substeps.clone(), s("model.structure=coupled")],
+            &[format!("scenario.ts={}", up(t_coupled)), coupled_substeps, s("model.structure=coupled")],
             "the coupled model's fastest time constant",
             true,
         ),

@@ -70,6 +70,7 @@ fn p_satisfies_the_riccati_equation_and_its_lqr_loop_is_stable() {
             (1.0, InputVector::new(30.0, -20.0, 5.0)),
         ] {
             let mut config = Config::default();
+            config.mpc.terminal_cost = TerminalCostKind::Dare;
             config.model.discretization = discretization;
             let mut terminal = TerminalCost::new(&config.mpc_settings(), &config.control_model()).expect("dare");
             assert!(terminal.update(&config.reference(), heading, &d));
@@ -136,13 +137,14 @@ fn with_the_terminal_cost_the_first_move_is_the_infinite_horizon_lqr_move() {
     // more than 0.1 % (0.9 % at N = 15, more at N = 9), so the comparison can fail.
     let mut seed = 7;
     for (model, prestabilize, horizon) in [
-        (LinearModelChoice::Fixed, Prestabilize::Never, 9),
-        (LinearModelChoice::Fixed, Prestabilize::Always, 12),
-        (LinearModelChoice::Successive, Prestabilize::Never, 9),
-        (LinearModelChoice::Successive, Prestabilize::Always, 15),
+        (LinearModelChoice::Fixed, Prestabilize::None, 9),
+        (LinearModelChoice::Fixed, Prestabilize::Feedback, 12),
+        (LinearModelChoice::Successive, Prestabilize::None, 9),
+        (LinearModelChoice::Successive, Prestabilize::Feedback, 15),
     ] {
         for _ in 0..4 {
             let mut config = Config::default();
+            config.mpc.terminal_cost = TerminalCostKind::Dare;
             config.lmpc.model = model;
             config.lmpc.operating_point = OperatingPoint::Setpoint;
             config.mpc.prestabilize = prestabilize;
@@ -220,9 +222,10 @@ fn the_condensed_hessian_and_gradient_equal_a_direct_evaluation_of_j() {
     // sums are O(1e6) with rounding O(1e-16) per term over ≤ 200 terms).
     let mut seed = 11;
     for (horizon, control, prestabilize, disturbed) in
-        [(9, 1, Prestabilize::Never, false), (9, 3, Prestabilize::Never, true), (20, 4, Prestabilize::Always, true)]
+        [(9, 1, Prestabilize::None, false), (9, 3, Prestabilize::None, true), (20, 4, Prestabilize::Feedback, true)]
     {
         let mut config = Config::default();
+        config.mpc.terminal_cost = TerminalCostKind::Dare;
         (config.mpc.horizon, config.mpc.control_horizon) = (horizon, control);
         config.mpc.prestabilize = prestabilize;
         let settings = config.mpc_settings();
@@ -264,9 +267,10 @@ fn nmpc_terminal_rows_and_their_jacobian_match_central_differences() {
     // negligible (the model is nearly linear in τ over a few seconds) and rounding ε|ρ|/h ≈
     // 1e-8; compare at 1e-6 of the largest Jacobian entry.
     for (horizon, control, prestabilize) in
-        [(9, 1, Prestabilize::Never), (9, 3, Prestabilize::Never), (20, 3, Prestabilize::Always)]
+        [(9, 1, Prestabilize::None), (9, 3, Prestabilize::None), (20, 3, Prestabilize::Feedback)]
     {
         let mut config = Config::default();
+        config.mpc.terminal_cost = TerminalCostKind::Dare;
         (config.mpc.horizon, config.mpc.control_horizon) = (horizon, control);
         config.mpc.prestabilize = prestabilize;
         let settings = config.mpc_settings();
@@ -300,7 +304,7 @@ fn nmpc_terminal_rows_and_their_jacobian_match_central_differences() {
         assert!(error <= 1e-6 * jac.amax(), "N {horizon} Nu {control}: {error:e} of {}", jac.amax());
         let terminal_error = (jac.rows(base, 9) - numeric.rows(base, 9)).amax();
         assert!(terminal_error <= 1e-6 * jac.rows(base, 9).amax(), "terminal rows: {terminal_error:e}");
-        if prestabilize == Prestabilize::Never {
+        if prestabilize == Prestabilize::None {
             // ‖rows‖² = z_Nᵀ P_f z_N with x_N rolled out here.
             let model = config.control_model().with_disturbance(&disturbance);
             let mut x = estimate;
@@ -324,6 +328,7 @@ fn nmpc_terminal_rows_and_their_jacobian_match_central_differences() {
 #[test]
 fn a_moving_reference_carries_no_terminal_cost_and_its_rows_stay_zero() {
     let mut config = Config::default();
+    config.mpc.terminal_cost = TerminalCostKind::Dare;
     config.scenario.reference = auvmpc::config::ReferenceKind::Line;
     let mut problem = TrackingResiduals::new(config.mpc_settings(), config.control_model(), JacobianMethod::Analytic);
     problem.set_tick(config.initial_state(), config.reference(), InputVector::zeros(), 0.0);
@@ -361,9 +366,12 @@ fn the_default_and_the_chapters_readings_run_none() {
 #[test]
 fn dare_needs_weights_on_position_and_heading() {
     let set = |s: &[&str]| load(None, &s.iter().map(|x| x.to_string()).collect::<Vec<_>>());
-    let e = set(&["mpc.state_weight=[0, 1, 1, 1, 1, 1]"]).unwrap_err().to_string();
+    let e = set(&["mpc.state_weight=[0, 1, 1, 1, 1, 1]", "mpc.terminal_cost=\"dare\""]).unwrap_err().to_string();
     assert!(e.contains("mpc.state_weight") && e.contains("terminal_cost"), "{e}");
     assert!(set(&["mpc.state_weight=[0, 1, 1, 1, 1, 1]", "mpc.terminal_cost=\"none\""]).is_ok());
-    assert!(set(&["mpc.state_weight=[1, 1, 1, 0, 0, 0]"]).is_ok(), "velocities may be unweighted");
+    assert!(
+        set(&["mpc.state_weight=[1, 1, 1, 0, 0, 0]", "mpc.terminal_cost=\"dare\""]).is_ok(),
+        "velocities may be unweighted"
+    );
     assert!(set(&["mpc.terminal_cost=\"lqr\""]).is_err());
 }

@@ -375,6 +375,7 @@ mod tests {
             substeps: 1,
             moving_reference: false,
             prestabilize: false,
+            terminal_cost: crate::control::TerminalCostKind::None,
         }
     }
 

@@ -133,9 +133,8 @@ pub fn nmpc_record(
     let problem = nmpc.problem();
     let settings = problem.settings();
     let model = problem.model();
-    let parameters = model.parameters();
-    // The controllers' model is diagonal: M = diag(m), D = diag(d).
-    let diagonal = |d: &[f64; 3]| [[d[0], 0.0, 0.0], [0.0, d[1], 0.0], [0.0, 0.0, d[2]]];
+    // The controllers' M and D as full matrices (diag(m), diag(d) for the diagonal model).
+    let matrix3 = |m: &nalgebra::Matrix3<f64>| std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
     let weights = settings.yaw_rate.weights;
     let mut evaluated = problem.clone();
     let merit = evaluated.merit(nmpc.decision(), weights);
@@ -148,8 +147,8 @@ pub fn nmpc_record(
         control_horizon: settings.horizon.control,
         state_weight: settings.state_weight,
         input_rate_weight: settings.input_rate_weight,
-        mass: diagonal(&parameters.mass),
-        damping: diagonal(&parameters.damping),
+        mass: matrix3(&model.mass_matrix()),
+        damping: matrix3(&model.damping_matrix()),
         disturbance: vector3(model.disturbance()),
         estimate: std::array::from_fn(|i| problem.estimate()[i]),
         references: (1..=settings.horizon.prediction)
