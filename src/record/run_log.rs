@@ -17,6 +17,7 @@ pub const FORMAT_VERSION: u32 = 4;
 
 /// One record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[expect(clippy::large_enum_variant, reason = "a tick is written every interval: boxing it would allocate in the loop")]
 pub enum LogRecord {
     /// The first record.
     Header(LogHeader),

@@ -177,8 +177,11 @@ impl Nmpc {
         self.restarted = false;
         let mut report = self.sqp.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);
         let mut iterations = report.iterations;
-        if self.nmpc.method == NmpcMethod::Sqp && report.cost.is_finite() {
-            if self.cheapest_cold_start(input, report.cost) {
+        if self.nmpc.method == NmpcMethod::Sqp
+            && report.cost.is_finite()
+            && self.cheapest_cold_start(input, report.cost)
+        {
+            {
                 self.best.copy_from(&self.decision);
                 self.decision.copy_from(&self.candidate);
                 let again = self.sqp.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper);

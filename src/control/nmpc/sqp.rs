@@ -48,6 +48,7 @@
 //! - primal r_p = max_j |δ_j| / (upper_j − lower_j) (box rows hold exactly at every iterate; this
 //!   is the next step relative to each variable's range), and for hard limits the largest
 //!   violation max(0, |g_i| − g_max)/g_max.
+//!
 //! `solved` means max(r_s, r_c, r_p) ≤ ε_KKT; the solver stops there (before taking the step),
 //! so the returned point is the certified one. The residual of the returned point is in the
 //! report.
