@@ -513,13 +513,15 @@ fn quadratic_form(a: &DMatrix<f64>, d: &DVector<f64>) -> f64 {
     sum
 }
 
+/// The unit tests, and their test problem (shared with [`super::sqp`]'s).
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+    use crate::control::qp::SoftPenalty;
 
     /// Rosenbrock as least squares, ρ = (10(x₂ − x₁²), 1 − x₁), with the limited output
     /// g = x₂.
-    struct Rosenbrock;
+    pub struct Rosenbrock;
     impl LeastSquares for Rosenbrock {
         fn dimension(&self) -> usize {
             2
@@ -553,7 +555,7 @@ mod tests {
         }
     }
 
-    fn limit(max: f64, l1: f64) -> OutputLimit {
+    pub fn limit(max: f64, l1: f64) -> OutputLimit {
         let penalty = SoftPenalty { l1, quadratic: 1.0 };
         OutputLimit { max, penalty: Some(penalty), merit: penalty }
     }

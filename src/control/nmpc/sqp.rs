@@ -685,47 +685,7 @@ fn range(lower: &DVector<f64>, upper: &DVector<f64>, j: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::qp::SoftPenalty;
-
-    /// Rosenbrock as least squares, ρ = (10(x₂ − x₁²), 1 − x₁), with the limited output g = x₂.
-    struct Rosenbrock;
-    impl LeastSquares for Rosenbrock {
-        fn dimension(&self) -> usize {
-            2
-        }
-        fn residual_count(&self) -> usize {
-            2
-        }
-        fn limit_count(&self) -> usize {
-            1
-        }
-        fn residual(&mut self, x: &DVector<f64>, r: &mut DVector<f64>, g: &mut DVector<f64>) {
-            r[0] = 10.0 * (x[1] - x[0] * x[0]);
-            r[1] = 1.0 - x[0];
-            g[0] = x[1];
-        }
-        fn residual_and_jacobian(
-            &mut self,
-            x: &DVector<f64>,
-            r: &mut DVector<f64>,
-            j: &mut DMatrix<f64>,
-            g: &mut DVector<f64>,
-            gj: &mut DMatrix<f64>,
-        ) {
-            self.residual(x, r, g);
-            j[(0, 0)] = -20.0 * x[0];
-            j[(0, 1)] = 10.0;
-            j[(1, 0)] = -1.0;
-            j[(1, 1)] = 0.0;
-            gj[(0, 0)] = 0.0;
-            gj[(0, 1)] = 1.0;
-        }
-    }
-
-    fn limit(max: f64, l1: f64) -> OutputLimit {
-        let penalty = SoftPenalty { l1, quadratic: 1.0 };
-        OutputLimit { max, penalty: Some(penalty), merit: penalty }
-    }
+    use crate::control::nmpc::lm::tests::{Rosenbrock, limit};
 
     fn boxed(l: f64, u: f64) -> (DVector<f64>, DVector<f64>) {
         (DVector::from_element(2, l), DVector::from_element(2, u))
