@@ -69,6 +69,20 @@ pub struct OutputLimit {
 }
 
 impl OutputLimit {
+    /// The step subproblem's shape for n variables and p limited outputs: n box rows (the
+    /// identity) then p output rows, soft with this limit's penalty (hard without one); W, c, the
+    /// outputs' rows and every bound are filled per iteration.
+    pub(crate) fn subproblem(&self, n: usize, p: usize) -> DenseQp {
+        let mut subproblem = DenseQp::zeros(n, n + p);
+        for i in 0..n {
+            subproblem.e[(i, i)] = 1.0;
+        }
+        for i in 0..p {
+            subproblem.soft[n + i] = self.penalty;
+        }
+        subproblem
+    }
+
     /// φ of the excess of |g| over the limit, in the merit function.
     pub fn cost(&self, g: f64) -> f64 {
         self.penalty.unwrap_or(self.merit).cost((g.abs() - self.max).max(0.0))
@@ -144,13 +158,7 @@ impl LevenbergMarquardt {
     /// A solver for problems with `n` variables, `m` residuals and `p` limited outputs.
     pub fn new(settings: LmSettings, limit: OutputLimit, n: usize, m: usize, p: usize) -> Self {
         let qp_settings = ActiveSetSettings { tolerance: 1e-12, max_iterations: 200, warm_start: true };
-        let mut subproblem = DenseQp::zeros(n, n + p);
-        for i in 0..n {
-            subproblem.e[(i, i)] = 1.0;
-        }
-        for i in 0..p {
-            subproblem.soft[n + i] = limit.penalty;
-        }
+        let subproblem = limit.subproblem(n, p);
         Self {
             settings,
             limit,

@@ -182,13 +182,7 @@ impl Sqp {
     pub fn new(settings: SqpSettings, limit: OutputLimit, n: usize, m: usize, p: usize) -> Self {
         // The subproblem is solved to 1e-12: its residual must sit well below ε_KKT = 1e-8.
         let qp_settings = ActiveSetSettings { tolerance: 1e-12, max_iterations: 500, warm_start: true };
-        let mut subproblem = DenseQp::zeros(n, n + p);
-        for i in 0..n {
-            subproblem.e[(i, i)] = 1.0;
-        }
-        for i in 0..p {
-            subproblem.soft[n + i] = limit.penalty;
-        }
+        let subproblem = limit.subproblem(n, p);
         Self {
             settings,
             limit,
