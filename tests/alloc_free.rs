@@ -57,8 +57,8 @@ fn allocations_per_tick(config: &Config, scheme: Scheme) -> u64 {
 
 #[test]
 fn closed_loop_ticks_allocate_nothing_after_warm_up() {
-    // Every N runs the pre-stabilized prediction (`mpc.prestabilize = "feedback"`, the default);
-    // the held one is covered with both formulations below.
+    // The default `mpc.prestabilize = "auto"`: held at N ≤ 11, pre-stabilized above (both
+    // formulations are also covered explicitly below).
     for (horizon, control, rows) in [(9, 1, None), (11, 5, None), (9, 3, Some(0)), (50, 10, None), (100, 3, None)] {
         let mut config = Config::default();
         config.mpc.horizon = horizon;
@@ -80,6 +80,37 @@ fn the_other_jacobians_and_discretizations_allocate_nothing_either() {
     config.estimator.jacobian = auvmpc::estimate::TransitionJacobian::Zoh;
     for scheme in Scheme::ALL {
         assert_eq!(allocations_per_tick(&config, scheme), 0, "{scheme}");
+    }
+}
+
+#[test]
+fn nmpc_by_sqp_allocates_nothing_either() {
+    // SQP (Newton and Gauss–Newton Hessians, trust-region rejections, second-order
+    // corrections at a binding yaw limit, the cold-start safeguard far from the set-point, hard
+    // rows) and the real-time iteration, held and pre-stabilized.
+    use auvmpc::control::nmpc::{Hessian, NmpcMethod};
+    for (method, hessian) in [
+        (NmpcMethod::Sqp, Hessian::Newton),
+        (NmpcMethod::Sqp, Hessian::GaussNewton),
+        (NmpcMethod::SqpRti, Hessian::Newton),
+    ] {
+        for (horizon, control, far, hard) in [(9, 1, false, false), (9, 3, true, false), (20, 3, false, true)] {
+            let mut config = Config::default();
+            config.nmpc.method = method;
+            config.nmpc.hessian = hessian;
+            config.nmpc.sqp_max_iterations = 30;
+            config.mpc.horizon = horizon;
+            config.mpc.control_horizon = control;
+            config.mpc.yaw_rate_max = 0.1;
+            if far {
+                config.scenario.setpoint_position = [7.2, 6.0, std::f64::consts::FRAC_PI_4];
+            }
+            if hard {
+                config.mpc.yaw_rate_constraint = auvmpc::config::YawRateKind::Hard;
+            }
+            let count = allocations_per_tick(&config, Scheme::Nmpc);
+            assert_eq!(count, 0, "{method:?} {hessian:?} N = {horizon}, Nu = {control}: {count} allocations");
+        }
     }
 }
 

@@ -105,9 +105,15 @@ pub struct FallbackCounts {
 }
 
 impl FailureCounts {
-    /// All ticks whose status was not `solved`.
+    /// All ticks whose status was not `solved` (real-time iterations included: applied, but
+    /// not certified).
     pub fn total(&self) -> u64 {
-        self.max_iterations + self.max_time + self.infeasible + self.numerical_error + self.held
+        self.max_iterations
+            + self.max_time
+            + self.infeasible
+            + self.numerical_error
+            + self.held
+            + self.real_time_iteration
     }
 }
 
@@ -307,6 +313,13 @@ impl fmt::Display for RunSummary {
              fallbacks               qp {}  shifted_plan {}  brake {}",
             x.max_iterations, x.max_time, x.infeasible, x.numerical_error, x.held, b.qp, b.shifted_plan, b.brake
         )?;
+        if x.real_time_iteration > 0 {
+            write!(
+                f,
+                "\n  uncertified             real_time_iteration {} (applied, no convergence check)",
+                x.real_time_iteration
+            )?;
+        }
         if let Some(p) = &self.pipeline {
             let l = &p.loop_latency_us;
             write!(

@@ -114,12 +114,8 @@ pub struct KktResidual {
 impl KktResidual {
     /// max(r_s, r_c, r_p); NaN propagates as +∞ (never "solved").
     pub fn max(&self) -> f64 {
-        let m = self.stationarity.max(self.complementarity).max(self.primal);
-        if m.is_nan() || [self.stationarity, self.complementarity, self.primal].iter().any(|v| v.is_nan()) {
-            f64::INFINITY
-        } else {
-            m
-        }
+        let parts = [self.stationarity, self.complementarity, self.primal];
+        if parts.iter().any(|v| v.is_nan()) { f64::INFINITY } else { parts.into_iter().fold(0.0, f64::max) }
     }
 }
 
