@@ -10,6 +10,8 @@
 //! `scaling::*` is one tick of each scheme at N ∈ {9, 20, 50, 100} × Nu ∈ {1, 3, 10} (Nu ≤ N;
 //! `mpc.prestabilize = "auto"`, so N > 11 predicts pre-stabilized): the README's growth
 //! exponents are fitted to its medians (`scripts/scaling_fit.py`).
+//! `nmpc_method::*` is one NMPC tick by each `nmpc.method` (lm, sqp, sqp_rti) at N9/Nu1, N9/Nu3
+//! and N100/Nu3.
 //! `constrained` is the constrained loop: τ limits ±5 N / ±0.5 N·m,
 //! `mpc.yaw_rate_max = 0.05`, `mpc.control_horizon = 3` (N = 9).
 #![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
@@ -170,6 +172,39 @@ mod scaling {
     #[divan::bench(args = SCALING, sample_count = SCALING_SAMPLES)]
     fn qp(bencher: Bencher, case: &str) {
         replay_config(bencher, scaling_config(case), Scheme::Qp);
+    }
+}
+
+/// NMPC's solvers side by side (`nmpc.method`): `N{n}_Nu{nu}`, each replaying a loop run with
+/// its own method, at the default (chapter) weights and limits.
+const NMPC_CASES: [&str; 3] = ["N9_Nu1", "N9_Nu3", "N100_Nu3"];
+
+mod nmpc_method {
+    use super::*;
+    use auvmpc::control::nmpc::NmpcMethod;
+
+    fn with_method(case: &str, method: NmpcMethod) -> Config {
+        let mut c = scaling_config(case);
+        c.nmpc.method = method;
+        c
+    }
+
+    /// Levenberg–Marquardt (the chapter's and the default).
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES)]
+    fn lm(bencher: Bencher, case: &str) {
+        replay_config(bencher, with_method(case, NmpcMethod::Lm), Scheme::Nmpc);
+    }
+
+    /// SQP to a KKT residual ≤ 1e-8 (Newton Hessian, trust region, cold-start safeguard).
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES)]
+    fn sqp(bencher: Bencher, case: &str) {
+        replay_config(bencher, with_method(case, NmpcMethod::Sqp), Scheme::Nmpc);
+    }
+
+    /// The real-time iteration: one SQP step per tick (no preparation/feedback split yet).
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES)]
+    fn sqp_rti(bencher: Bencher, case: &str) {
+        replay_config(bencher, with_method(case, NmpcMethod::SqpRti), Scheme::Nmpc);
     }
 }
 

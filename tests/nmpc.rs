@@ -4,6 +4,7 @@ use crate::reference::compass_search;
 use crate::util::{calm_config, panoc_solve, recorded_inputs, run_loop};
 use auvmpc::config::Config;
 use auvmpc::control::nmpc::{JacobianMethod, LeastSquares, TrackingResiduals};
+use auvmpc::control::qp::SoftPenalty;
 use auvmpc::control::{AnyController, Controller, Scheme, SolveStatus};
 use nalgebra::{DMatrix, DVector};
 
@@ -149,5 +150,40 @@ fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit_and_j_is_
                 assert_eq!(bits(&g_full), bits(&g_alone), "N {n} Nu {nu} disturbed {disturbed}: g");
             }
         }
+    }
+}
+
+#[test]
+fn sqp_never_accepts_a_step_that_raises_the_cost() {
+    // The far first tick at Nu = 3 with r_max = 0.05 rad/s, where the subproblem's slacks once
+    // let the ℓ1 merit fall while Φ doubled (7.8e6 → 1.4e7 at the third iterate). The solve is
+    // deterministic, so stopping it after k subproblems gives its k-th iterate: Φ must never
+    // rise from one to the next, nor above the start's.
+    use auvmpc::control::nmpc::NmpcMethod;
+    let mut config = Config::default();
+    config.scenario.setpoint_position = [7.2, 6.0, std::f64::consts::FRAC_PI_4];
+    config.scenario.ticks = 1;
+    config.mpc.control_horizon = 3;
+    config.mpc.yaw_rate_max = 0.05;
+    config.nmpc.method = NmpcMethod::Sqp;
+    let (rows, _) = run_loop(&config, Scheme::Nmpc, 1);
+    let input = &recorded_inputs(&config, &rows)[0];
+    let mut previous = f64::INFINITY;
+    for k in 2..=40 {
+        config.nmpc.sqp_max_iterations = k;
+        let mut controller = config.controller(Scheme::Nmpc);
+        controller.step(input);
+        let AnyController::Nmpc(nmpc) = &mut controller else { unreachable!() };
+        let (lower, upper) = nmpc.bounds();
+        let start = DVector::from_iterator(
+            nmpc.warm_start().len(),
+            nmpc.warm_start().iter().enumerate().map(|(i, u)| u.clamp(lower[i], upper[i])),
+        );
+        let weights = SoftPenalty { l1: config.mpc.yaw_rate_l1_penalty, quadratic: config.mpc.yaw_rate_penalty };
+        let start_cost = nmpc.problem_mut().merit(&start, weights);
+        let cost = nmpc.last_sqp_report().expect("sqp").cost;
+        assert!(cost <= previous, "after {k} subproblems Φ = {cost:e} rose from {previous:e}");
+        assert!(cost <= start_cost, "after {k} subproblems Φ = {cost:e} is above the start's {start_cost:e}");
+        previous = cost;
     }
 }

@@ -21,10 +21,12 @@
 //! min ‖ρ‖² + Σ φ(s_i) s.t. |g_i| ≤ g_max + s_i, s ≥ 0, and the subproblem's implicit slacks are its
 //! step in s. Steps are judged by the merit M(x, s) = ‖ρ‖² + Σ φ(s_i) + ν Σ max(0, |g_i| − g_max − s_i)
 //! with ν > ‖y‖∞ over the outputs' multipliers (Nocedal & Wright eq. 18.36; ν never decreases in a
-//! solve): the subproblem's step is then a descent direction of M (their Theorem 18.2), and the
-//! merit charges the outputs' linearization error at the multipliers' price rather than at ρ₁
-//! (1e7 by default) — with Φ itself as the merit, a far set-point's first tick accepted steps of
-//! α ≤ 1/64 and gained 0.3 % of Φ per iteration. The step is taken when
+//! solve): the subproblem's step is then a descent direction of M (their Theorem 18.2). Each row's
+//! weight is also at least φ's slope at its own excess, φ'(e_i) = ρ₁ + 2ρ₂e_i, and s is reset to
+//! the excess at every accepted point: with φ convex, M(x, s) ≥ Φ(x) for every s with equality
+//! there, so a step M accepts lowers Φ — the returned point never costs more than the start
+//! (with ν alone below ρ₁, the far first tick at Nu = 3 once accepted a step that doubled Φ,
+//! moving the outputs' excess out of s into the cheaper ν term). The step is taken when
 //! ϱ = (M(x, s) − M(x + δ, s⁺)) / (M(x, s) − L(δ)) ≥ η; the radius Δ of the trust region
 //! |δ_j| ≤ Δ·(upper_j − lower_j) (Δ = 1: the box alone) is quartered to the rejected step's size and
 //! doubled after a good step it bounded; a trust region recomputes the step for the smaller
@@ -240,10 +242,15 @@ impl Sqp {
         let mut m = residual.norm_squared();
         for (k, &g) in limited.iter().enumerate() {
             let s = slack[k];
+            let excess = g.abs() - max;
+            let mut weight = self.nu;
             if let Some(p) = self.limit.penalty {
                 m += p.cost(s);
+                // Never below φ's slope at the excess: φ is convex, so then ν(e − s) ≥ φ(e) − φ(s)
+                // and M(x, s) ≥ Φ(x) for every s — a step M accepts lowers Φ too.
+                weight = weight.max(p.l1 + 2.0 * p.quadratic * excess.max(0.0));
             }
-            m += self.nu * (g.abs() - max - s).max(0.0);
+            m += weight * (excess - s).max(0.0);
         }
         m
     }
@@ -322,7 +329,6 @@ impl Sqp {
             let step = self.relative_step(lower, upper);
             if accepted {
                 x.copy_from(&self.trial);
-                self.slack.copy_from(&self.trial_slack);
                 if ratio > 0.75 && bounded {
                     radius = (2.0 * radius).min(1.0);
                 }
@@ -330,6 +336,9 @@ impl Sqp {
                     return SqpReport { status, iterations: iteration + 1, cost, kkt: unchecked };
                 }
                 cost = self.merit(&self.residual, &self.limited);
+                // s = the excess at the new point: M(x, s) = Φ(x), so every accepted step
+                // lowers Φ (M ≥ Φ at the trial, see `slack_merit`).
+                self.reset_slack();
                 kkt = unchecked;
             } else {
                 radius = 0.25 * step;
