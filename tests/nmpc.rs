@@ -154,11 +154,11 @@ fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit_and_j_is_
 }
 
 #[test]
-fn sqp_never_accepts_a_step_that_raises_the_cost() {
-    // The far first tick at Nu = 3 with r_max = 0.05 rad/s, where the subproblem's slacks once
-    // let the ℓ1 merit fall while Φ doubled (7.8e6 → 1.4e7 at the third iterate). The solve is
-    // deterministic, so stopping it after k subproblems gives its k-th iterate: Φ must never
-    // rise from one to the next, nor above the start's.
+fn an_uncertified_sqp_solve_returns_its_cheapest_point() {
+    // The far first tick at Nu = 3 with r_max = 0.05 rad/s, where SQP's (nonmonotone) merit
+    // accepts a step that doubles Φ (7.9e6 → 1.4e7 at the second accepted point). The solve is
+    // deterministic, so stopping it after k subproblems gives its k-th iterate: what it returns
+    // must never cost more than after fewer subproblems, nor than the start.
     use auvmpc::control::nmpc::NmpcMethod;
     let mut config = Config::default();
     config.scenario.setpoint_position = [7.2, 6.0, std::f64::consts::FRAC_PI_4];

@@ -21,12 +21,10 @@
 //! min ‖ρ‖² + Σ φ(s_i) s.t. |g_i| ≤ g_max + s_i, s ≥ 0, and the subproblem's implicit slacks are its
 //! step in s. Steps are judged by the merit M(x, s) = ‖ρ‖² + Σ φ(s_i) + ν Σ max(0, |g_i| − g_max − s_i)
 //! with ν > ‖y‖∞ over the outputs' multipliers (Nocedal & Wright eq. 18.36; ν never decreases in a
-//! solve): the subproblem's step is then a descent direction of M (their Theorem 18.2). Each row's
-//! weight is also at least φ's slope at its own excess, φ'(e_i) = ρ₁ + 2ρ₂e_i, and s is reset to
-//! the excess at every accepted point: with φ convex, M(x, s) ≥ Φ(x) for every s with equality
-//! there, so a step M accepts lowers Φ — the returned point never costs more than the start
-//! (with ν alone below ρ₁, the far first tick at Nu = 3 once accepted a step that doubled Φ,
-//! moving the outputs' excess out of s into the cheaper ν term). The step is taken when
+//! solve): the subproblem's step is then a descent direction of M (their Theorem 18.2), and the
+//! merit charges the outputs' linearization error at the multipliers' price rather than at ρ₁
+//! (1e7 by default) — with Φ itself as the merit, a far set-point's first tick accepted steps of
+//! α ≤ 1/64 and gained 0.3 % of Φ per iteration. The step is taken when
 //! ϱ = (M(x, s) − M(x + δ, s⁺)) / (M(x, s) − L(δ)) ≥ η; the radius Δ of the trust region
 //! |δ_j| ≤ Δ·(upper_j − lower_j) (Δ = 1: the box alone) is quartered to the rejected step's size and
 //! doubled after a good step it bounded; a trust region recomputes the step for the smaller
@@ -35,6 +33,17 @@
 //! linearization at the trial point first (the Maratos effect). Below Φ's rounding
 //! (Δ-prediction ≤ 16ε·M) the ratio says nothing: up to three such steps are taken unchecked and
 //! the residual test decides.
+//!
+//! **Nonmonotone steps.** M(x, s) charges an output's excess beyond its slack at ν, which may be
+//! below ρ₁, so an accepted step can raise Φ itself (the far first tick at Nu = 3 with
+//! r_max = 0.05 rad/s: 7.9e6 → 1.4e7 at the second accepted point). Forcing each row's weight up
+//! to φ's slope made Φ monotone but measurably worse: on that loop (N9/Nu3, 3×, seed 1, 100
+//! ticks) 31 ticks ended `max_iterations` instead of 3, and 83 instead of 75 of the IPOPT
+//! reference's 222 ticks ended worse than 1e-6. So the steps stay nonmonotone in Φ and the
+//! solver keeps the cheapest point it accepted (the watchdog idea: Chamberlain, Powell,
+//! Lemaréchal & Pedersen, "The watchdog technique for forcing convergence in algorithms for
+//! constrained optimization", Math. Prog. Study 16, 1982): a solve that ends uncertified returns
+//! that point, never one costlier than its start.
 //!
 //! **KKT residual and `solved`.** At an iterate x the subproblem gives the step δ and its
 //! multipliers y (the network's convention: Wδ + c = Eᵀy, E the box rows then the output rows).
@@ -173,6 +182,10 @@ pub struct Sqp {
     perturbed_gradient: DVector<f64>,
     output_multipliers: DVector<f64>,
     factor: DMatrix<f64>,
+    /// The cheapest point accepted so far in a solve and its Φ: returned when the solve ends
+    /// uncertified (module docs, "Nonmonotone steps").
+    best: DVector<f64>,
+    best_cost: f64,
 }
 
 impl Sqp {
@@ -210,6 +223,8 @@ impl Sqp {
             perturbed_gradient: DVector::zeros(n),
             output_multipliers: DVector::zeros(p),
             factor: DMatrix::zeros(n, n),
+            best: DVector::zeros(n),
+            best_cost: f64::INFINITY,
         }
     }
 
@@ -242,15 +257,10 @@ impl Sqp {
         let mut m = residual.norm_squared();
         for (k, &g) in limited.iter().enumerate() {
             let s = slack[k];
-            let excess = g.abs() - max;
-            let mut weight = self.nu;
             if let Some(p) = self.limit.penalty {
                 m += p.cost(s);
-                // Never below φ's slope at the excess: φ is convex, so then ν(e − s) ≥ φ(e) − φ(s)
-                // and M(x, s) ≥ Φ(x) for every s — a step M accepts lowers Φ too.
-                weight = weight.max(p.l1 + 2.0 * p.quadratic * excess.max(0.0));
             }
-            m += weight * (excess - s).max(0.0);
+            m += self.nu * (g.abs() - max - s).max(0.0);
         }
         m
     }
@@ -265,7 +275,9 @@ impl Sqp {
     }
 
     /// Minimizes from `x` (clamped into the box first); the result is left in `x` and lies in
-    /// the box exactly.
+    /// the box exactly. A certified (`solved`) point is returned as found; otherwise (except
+    /// the real-time iteration's one full step) the cheapest point the solve accepted, so the
+    /// returned Φ is never above the start's.
     pub fn solve(
         &mut self,
         problem: &mut impl LeastSquares,
@@ -276,6 +288,36 @@ impl Sqp {
         for i in 0..x.len() {
             x[i] = x[i].clamp(lower[i], upper[i]);
         }
+        self.best_cost = f64::INFINITY;
+        let mut report = self.iterate(problem, x, lower, upper);
+        let keeps_its_point = matches!(report.status, SolveStatus::Solved | SolveStatus::RealTimeIteration);
+        // `!(a <= b)`: a NaN cost is replaced too.
+        #[expect(clippy::neg_cmp_op_on_partial_ord, reason = "NaN must compare as worse")]
+        let worse = !(report.cost <= self.best_cost);
+        if !keeps_its_point && self.best_cost.is_finite() && worse {
+            x.copy_from(&self.best);
+            report.cost = self.best_cost;
+            report.kkt = KktResidual { stationarity: f64::INFINITY, complementarity: 0.0, primal: 0.0 };
+        }
+        report
+    }
+
+    /// Keeps `best` the cheapest accepted point.
+    fn remember(&mut self, x: &DVector<f64>, cost: f64) {
+        if cost < self.best_cost {
+            self.best_cost = cost;
+            self.best.copy_from(x);
+        }
+    }
+
+    /// The SQP iterations from the clamped `x` (see `solve`).
+    fn iterate(
+        &mut self,
+        problem: &mut impl LeastSquares,
+        x: &mut DVector<f64>,
+        lower: &DVector<f64>,
+        upper: &DVector<f64>,
+    ) -> SqpReport {
         self.qp.reset();
         self.output_multipliers.fill(0.0);
         let unchecked = KktResidual { stationarity: f64::INFINITY, complementarity: 0.0, primal: 0.0 };
@@ -285,6 +327,7 @@ impl Sqp {
             return SqpReport { status, iterations: 0, cost: f64::NAN, kkt };
         }
         let mut cost = self.merit(&self.residual, &self.limited);
+        self.remember(x, cost);
         self.reset_slack();
         self.nu = 0.0;
         let mut noise_steps = 0;
@@ -329,6 +372,7 @@ impl Sqp {
             let step = self.relative_step(lower, upper);
             if accepted {
                 x.copy_from(&self.trial);
+                self.slack.copy_from(&self.trial_slack);
                 if ratio > 0.75 && bounded {
                     radius = (2.0 * radius).min(1.0);
                 }
@@ -336,9 +380,7 @@ impl Sqp {
                     return SqpReport { status, iterations: iteration + 1, cost, kkt: unchecked };
                 }
                 cost = self.merit(&self.residual, &self.limited);
-                // s = the excess at the new point: M(x, s) = Φ(x), so every accepted step
-                // lowers Φ (M ≥ Φ at the trial, see `slack_merit`).
-                self.reset_slack();
+                self.remember(x, cost);
                 kkt = unchecked;
             } else {
                 radius = 0.25 * step;
