@@ -130,6 +130,9 @@ impl KktResidual {
     }
 }
 
+/// The residual of a point not checked: +∞, never `solved`.
+const UNCHECKED: KktResidual = KktResidual { stationarity: f64::INFINITY, complementarity: 0.0, primal: 0.0 };
+
 /// The outcome of one solve.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SqpReport {
@@ -297,7 +300,7 @@ impl Sqp {
         if !keeps_its_point && self.best_cost.is_finite() && worse {
             x.copy_from(&self.best);
             report.cost = self.best_cost;
-            report.kkt = KktResidual { stationarity: f64::INFINITY, complementarity: 0.0, primal: 0.0 };
+            report.kkt = UNCHECKED;
         }
         report
     }
@@ -320,7 +323,7 @@ impl Sqp {
     ) -> SqpReport {
         self.qp.reset();
         self.output_multipliers.fill(0.0);
-        let unchecked = KktResidual { stationarity: f64::INFINITY, complementarity: 0.0, primal: 0.0 };
+        let unchecked = UNCHECKED;
         let mut kkt = unchecked;
         let mut radius = 1.0;
         if let Err(status) = self.build_model(problem, x) {
