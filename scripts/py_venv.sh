@@ -16,7 +16,7 @@ flock 9
 if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv" >&2
 fi
-if ! "$venv/bin/python" -c 'import iceoryx2, numpy, hdrh, zenoh, casadi' 2>/dev/null; then
+if ! "$venv/bin/python" -c 'import iceoryx2, numpy, hdrh, zenoh, casadi, scipy' 2>/dev/null; then
     "$venv/bin/pip" install --quiet -r scripts/requirements-py.txt >&2
 fi
 echo "$venv/bin/python"

@@ -13,7 +13,7 @@
 //! u_i = sat(U − K(x_i − x̂)) is checked too. About 16 s of CPU for the 666 IPOPT solves (3 starts × 222 ticks). The terminal term, which no record carries yet, is checked by the script's
 //! `--self-test`.
 
-use crate::util::{repo_path, run_auvctl, temp_dir};
+use crate::util::{repo_path, run_auvctl, temp_dir, venv_python};
 use auvmpc::control::nmpc::{JacobianMethod, TrackingResiduals};
 use auvmpc::model::state::{InputVector, StateVector};
 use auvmpc::record::NmpcProblemRecord;
@@ -46,15 +46,6 @@ const SETPOINTS: [(&str, &str); 3] = [
     ("3x", "[7.2, 6.0, 0.7853981633974483]"),
     ("5x", "[12.0, 10.0, 0.7853981633974483]"),
 ];
-
-/// The Python of the venv `scripts/py_venv.sh` makes (PyPI casadi among its packages; it
-/// installs what is missing).
-fn venv_python() -> PathBuf {
-    let root = repo_path("");
-    let out = std::process::Command::new(root.join("scripts/py_venv.sh")).current_dir(&root).output().unwrap();
-    assert!(out.status.success(), "scripts/py_venv.sh: {}", String::from_utf8_lossy(&out.stderr));
-    root.join(String::from_utf8_lossy(&out.stdout).trim())
-}
 
 /// One cell of the grid.
 struct Cell {

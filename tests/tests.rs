@@ -21,4 +21,5 @@ mod plant_metrics;
 mod prediction;
 mod qp_solver;
 mod refusals;
+mod statistics;
 mod terminal_cost;

@@ -64,3 +64,12 @@ pub fn test_rng(seed: u64) -> auvmpc::rng::SimRng {
     use rand::SeedableRng;
     auvmpc::rng::SimRng::seed_from_u64(seed)
 }
+
+/// The Python of the venv `scripts/py_venv.sh` makes (PyPI casadi, scipy among its packages;
+/// it installs what is missing).
+pub fn venv_python() -> PathBuf {
+    let root = repo_path("");
+    let out = std::process::Command::new(root.join("scripts/py_venv.sh")).current_dir(&root).output().unwrap();
+    assert!(out.status.success(), "scripts/py_venv.sh: {}", String::from_utf8_lossy(&out.stderr));
+    root.join(String::from_utf8_lossy(&out.stdout).trim())
+}

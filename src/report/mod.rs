@@ -5,6 +5,7 @@ pub mod chapter;
 pub mod experiment;
 pub mod figures;
 pub mod run;
+pub mod statistics;
 pub mod stress;
 
 use crate::record::{FileError, RecordError};
