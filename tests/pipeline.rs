@@ -1535,3 +1535,112 @@ fn a_process_refuses_a_plan_it_cannot_use_with_exit_2() {
     let missing = Process::new(bin("auv-plant")).arg("--plan").arg(dir.join("none.toml")).output().unwrap();
     assert_eq!(missing.status.code(), Some(2), "{}", String::from_utf8_lossy(&missing.stderr));
 }
+
+#[test]
+fn the_exp1_medians_quartiles_and_paired_p_values_equal_numpy_and_scipy_on_the_run_files() {
+    // A reduced exp1 (one reading, three schemes, 8 seeds); the run files alone, read back
+    // here, against NumPy's percentiles and SciPy's Wilcoxon test (tests/support/statistics_reference.py).
+    let tmp = Leftovers::guard();
+    let out = tmp.path().join("runs");
+    let args = [
+        "exp",
+        "--config",
+        "config/exp1.toml",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "experiment.seeds=8",
+        "--set",
+        "scenario.ticks=40",
+        "--set",
+        "experiment.readings=[\"chapter_tuned\"]",
+        "--set",
+        "experiment.schemes=[\"lmpc\", \"nmpc\", \"rnn\"]",
+    ];
+    let result = Process::new(bin("auvctl")).args(args).current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    assert!(result.status.success(), "{}", String::from_utf8_lossy(&result.stderr));
+    let dir = latest(&out, "exp1");
+    let summary: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let report = fs::read_to_string(dir.join("report.md")).unwrap();
+    let schemes = ["lmpc", "nmpc", "rnn"];
+    let metric = |run: &serde_json::Value, key: &str| -> f64 {
+        let m = &run["metrics"];
+        match key {
+            "jc_total" => m["control_cost_total"].as_f64().unwrap(),
+            "mse_position" => m["tracking"]["mse"][0].as_f64().unwrap() + m["tracking"]["mse"][1].as_f64().unwrap(),
+            _ => m["tracking"]["mse"][2].as_f64().unwrap(),
+        }
+    };
+    let keys = ["jc_total", "mse_position", "mse_heading"];
+    let runs: std::collections::BTreeMap<&str, Vec<serde_json::Value>> = schemes
+        .iter()
+        .map(|s| {
+            let per_seed = (1..=8)
+                .map(|seed| {
+                    let path = dir.join(format!("runs/chapter_tuned-{s}-N9-Nu1-s{seed:03}/summary.json"));
+                    serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
+                })
+                .collect();
+            (*s, per_seed)
+        })
+        .collect();
+    // The reference's input: each (scheme, metric)'s values, and each pair's differences with
+    // the p-value method ours must have chosen (exact: no ties among |d|, n ≤ 50).
+    let mut samples = Vec::new();
+    let mut pairs = Vec::new();
+    for s in schemes {
+        for k in keys {
+            samples.push(runs[s].iter().map(|r| metric(r, k)).collect::<Vec<f64>>());
+        }
+    }
+    for k in keys {
+        for (i, a) in schemes.iter().enumerate() {
+            for b in &schemes[i + 1..] {
+                let d: Vec<f64> = (0..8).map(|j| metric(&runs[a][j], k) - metric(&runs[b][j], k)).collect();
+                let mut abs: Vec<f64> = d.iter().filter(|v| **v != 0.0).map(|v| v.abs()).collect();
+                abs.sort_by(f64::total_cmp);
+                let tied = abs.windows(2).any(|w| w[0] == w[1]);
+                pairs.push((k, *a, *b, d, if tied { "approx" } else { "exact" }));
+            }
+        }
+    }
+    let input = tmp.path().join("reference.json");
+    let wilcoxon: Vec<serde_json::Value> =
+        pairs.iter().map(|(_, _, _, d, m)| serde_json::json!({"d": d, "method": m})).collect();
+    fs::write(&input, serde_json::json!({"quantiles": samples, "wilcoxon": wilcoxon}).to_string()).unwrap();
+    let venv = Process::new("scripts/py_venv.sh").current_dir(env!("CARGO_MANIFEST_DIR")).output().unwrap();
+    assert!(venv.status.success(), "{}", String::from_utf8_lossy(&venv.stderr));
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(String::from_utf8_lossy(&venv.stdout).trim());
+    let output = Process::new(python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/statistics_reference.py"))
+        .arg(&input)
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let reference: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    // summary.json's robust fields: the same order statistics interpolated the same way (1e-13).
+    let mut q = reference["quantiles"].as_array().unwrap().iter();
+    for s in schemes {
+        for k in keys {
+            let want = q.next().unwrap();
+            let robust = &summary["readings"]["chapter_tuned"]["schemes"][s]["robust"][k];
+            assert_eq!(robust["n"], 8);
+            for (field, i) in [("q1", 0), ("median", 1), ("q3", 2)] {
+                let (got, w) = (robust[field].as_f64().unwrap(), want[i].as_f64().unwrap());
+                assert!((got - w).abs() <= 1e-13 * w.abs().max(1e-300), "{s} {k} {field}: {got} vs NumPy {w}");
+            }
+            let (lo, hi) = (robust["ci95"][0].as_f64().unwrap(), robust["ci95"][1].as_f64().unwrap());
+            assert!(lo <= robust["median"].as_f64().unwrap() && robust["median"].as_f64().unwrap() <= hi);
+        }
+    }
+    // The report's paired rows: p as printed (4 significant digits) against SciPy's.
+    for ((k, a, b, _, _), want) in pairs.iter().zip(reference["wilcoxon"].as_array().unwrap()) {
+        let head = format!("| `chapter_tuned` | {k} | {a} | {b} | 8 |");
+        let row = report.lines().find(|l| l.starts_with(&head)).unwrap_or_else(|| panic!("no row {head}"));
+        let p: f64 = row.split('|').nth(7).unwrap().trim().parse().unwrap();
+        let w = want["p"].as_f64().unwrap();
+        assert!((p - w).abs() <= 5e-4 * w, "{row}: p vs SciPy {w}");
+    }
+}

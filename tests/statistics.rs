@@ -23,8 +23,7 @@ fn quantiles_and_signed_rank_p_values_match_numpy_and_scipy() {
         let (a, b): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random_range(0.0..1.0));
         (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
     };
-    let quantile_samples: Vec<Vec<f64>> =
-        (1..=40).map(|n| (0..n).map(|_| (normal() * 3.0).exp()).collect()).collect();
+    let quantile_samples: Vec<Vec<f64>> = (1..=40).map(|n| (0..n).map(|_| (normal() * 3.0).exp()).collect()).collect();
     // Tie-free cases (exact up to n = 50, then the normal approximation), and tied ones (the
     // normal approximation with the tie correction), with a shift so that some are significant.
     let mut cases: Vec<(Vec<f64>, PValueMethod)> = Vec::new();
@@ -55,7 +54,11 @@ fn quantiles_and_signed_rank_p_values_match_numpy_and_scipy() {
         let s = sorted(sample);
         for (p, want) in [0.25, 0.5, 0.75].iter().zip(expected.as_array().unwrap()) {
             let (got, want) = (quantile_sorted(&s, *p), want.as_f64().unwrap());
-            assert!((got - want).abs() <= 1e-13 * want.abs().max(1.0), "n = {}: q({p}) = {got} vs NumPy {want}", s.len());
+            assert!(
+                (got - want).abs() <= 1e-13 * want.abs().max(1.0),
+                "n = {}: q({p}) = {got} vs NumPy {want}",
+                s.len()
+            );
         }
     }
     // p-values: exact ones are ratios of integer counts (1e-12 relative); the normal ones differ

@@ -8,6 +8,7 @@
 use super::aggregate::{Runtime, YawRateHold, mean_std, pm, sci, write_merged};
 use super::chapter::{self, StateMetric, StateTable};
 use super::figures;
+use super::seeds::{RobustMetrics, seeds_section};
 use super::{ReportError, content_error};
 use crate::config::{Config, LinearModelChoice, OperatingPoint, Prediction, Reading, ReportKind};
 use crate::control::Scheme;
@@ -97,6 +98,8 @@ pub struct SchemeSummary {
     pub fallbacks: crate::record::summary::FallbackCounts,
     /// The yaw-rate limit as the plant held it (true r, from each run's `trajectory.csv`).
     pub yaw_rate_limit: YawRateHold,
+    /// Median, IQR and the median's bootstrap CI of the headline metrics ([`super::seeds`]).
+    pub robust: RobustMetrics,
 }
 
 /// [`SchemeSummary`] as `summary.json` holds it.
@@ -117,6 +120,7 @@ struct SchemeSummaryFile {
     missed_ticks: u64,
     fallbacks: crate::record::summary::FallbackCounts,
     yaw_rate_limit: YawRateHold,
+    robust: RobustMetrics,
     mse_est_std: [f64; 3],
     mse_track_std: [f64; 3],
     ess_est_std: [f64; 3],
@@ -146,6 +150,7 @@ impl From<SchemeSummary> for SchemeSummaryFile {
             missed_ticks: s.missed_ticks,
             fallbacks: s.fallbacks,
             yaw_rate_limit: s.yaw_rate_limit,
+            robust: s.robust,
             mse_est_std: s.mse_est.std,
             mse_track_std: s.mse_track.std,
             ess_est_std: s.ess_est.std,
@@ -987,7 +992,13 @@ fn glance_table(glance: &[Glance], out: &mut String) {
 
 /// Mean and standard deviation over seeds of every metric of one reading and scheme, and its
 /// merged latency histograms (`latency/<reading>-<scheme>.{compute,solve}.*`).
-fn scheme_summary(dir: &Path, tag: &str, rs: &[&RunResult], ticks: u64) -> Result<SchemeSummary, ReportError> {
+fn scheme_summary(
+    dir: &Path,
+    (reading, scheme): (Reading, Scheme),
+    rs: &[&RunResult],
+    ticks: u64,
+) -> Result<SchemeSummary, ReportError> {
+    let tag = format!("{reading}-{scheme}");
     let m = |f: fn(&RunResult) -> [f64; 3]| mean3(rs, f);
     let jc = m(|r| r.summary.metrics.control_cost);
     let k = ticks as f64;
@@ -1015,6 +1026,7 @@ fn scheme_summary(dir: &Path, tag: &str, rs: &[&RunResult], ticks: u64) -> Resul
             a
         }),
         yaw_rate_limit: YawRateHold::of(rs),
+        robust: RobustMetrics::of(reading, scheme, rs),
     })
 }
 
@@ -1039,8 +1051,8 @@ fn tracking_report(
         for &scheme in &schemes {
             let rs = cell_results(results, reading, scheme);
             if !rs.is_empty() {
-                let tag = format!("{reading}-{scheme}");
-                per_scheme.insert(scheme.name().to_owned(), scheme_summary(dir, &tag, &rs, c.scenario.ticks)?);
+                per_scheme
+                    .insert(scheme.name().to_owned(), scheme_summary(dir, (reading, scheme), &rs, c.scenario.ticks)?);
             }
         }
         summary.readings.insert(
@@ -1071,6 +1083,15 @@ fn tracking_report(
     runtime_table(&view, &mut glance, &mut tables);
     control_cost_table(&view, &mut glance, &mut tables);
     yaw_rate_table(&view, &mut tables);
+    let mut robust = BTreeMap::new();
+    for &r in &readings {
+        for &s in &schemes {
+            if let Some(x) = view.get(r, s) {
+                robust.insert((r, s), x.robust.clone());
+            }
+        }
+    }
+    seeds_section(&readings, &schemes, results, &robust, &mut tables);
     glance_table(&glance, report);
     report.push_str(&tables);
     let _ = writeln!(report, "## Figures\n");

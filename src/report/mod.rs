@@ -5,6 +5,7 @@ pub mod chapter;
 pub mod experiment;
 pub mod figures;
 pub mod run;
+pub mod seeds;
 pub mod statistics;
 pub mod stress;
 
