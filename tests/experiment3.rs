@@ -162,6 +162,21 @@ fn a_reduced_exp3_report_is_recomputable_from_its_runs() {
             let shown = auvmpc::report::experiment::shown(reported, reported_std);
             assert!(report.contains(&shown), "{what} {key}: report.md lacks {shown}");
         }
+        // The robust summaries: the seeds that did not diverge, their median (of one or two
+        // values: exact), the diverged seeds named.
+        for (key, pick) in [("final_position_robust", pairs[0].1), ("final_heading_robust", pairs[1].1)] {
+            let kept: Vec<f64> = runs.iter().filter(|r| !r.diverged).map(pick).collect();
+            let named: Vec<u64> = (1..=2).filter(|s| runs[*s as usize - 1].diverged).collect();
+            let robust = &entry[key];
+            assert_eq!(robust["n"].as_u64(), Some(kept.len() as u64), "{what} {key}");
+            let diverged: Vec<u64> =
+                robust["diverged"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+            assert_eq!(diverged, named, "{what} {key}: diverged seeds");
+            if !kept.is_empty() {
+                let median = kept.iter().sum::<f64>() / kept.len() as f64;
+                assert!(close(robust["median"].as_f64().unwrap(), median, 1e-12), "{what} {key}: median");
+            }
+        }
         let excess = runs.iter().map(|r| r.yaw_rate_excess).fold(0.0, f64::max);
         assert!(close(entry["yaw_rate_excess_max"].as_f64().unwrap(), excess, 1e-9), "{what}: yaw-rate excess");
         let thrust = runs.iter().map(|r| r.thrust).sum::<f64>() / 2.0;

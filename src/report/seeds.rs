@@ -9,8 +9,6 @@ use super::statistics::{Robust, wilcoxon_signed_rank};
 use crate::config::Reading;
 use crate::control::Scheme;
 use crate::plan::RunResult;
-use crate::rng::SimRng;
-use rand::SeedableRng;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -45,12 +43,6 @@ const METRICS: [Metric; 3] = [
 #[serde(transparent)]
 pub struct RobustMetrics(pub BTreeMap<&'static str, Robust>);
 
-/// FNV-1a of a label: the bootstrap of each (reading, scheme, metric) draws from its own fixed
-/// stream, so a report reproduces bit for bit and does not depend on which cells it holds.
-fn label_seed(label: &str) -> u64 {
-    label.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
-}
-
 fn values(rs: &[&RunResult], metric: &Metric) -> Vec<(u64, f64)> {
     rs.iter().map(|r| (r.spec.seed, (metric.of)(r))).collect()
 }
@@ -61,10 +53,7 @@ impl RobustMetrics {
         Self(
             METRICS
                 .iter()
-                .map(|m| {
-                    let mut rng = SimRng::seed_from_u64(label_seed(&format!("{reading}/{scheme}/{}", m.key)));
-                    (m.key, Robust::of(&values(rs, m), &mut rng))
-                })
+                .map(|m| (m.key, Robust::labelled(&format!("{reading}/{scheme}/{}", m.key), &values(rs, m))))
                 .collect(),
         )
     }
@@ -182,15 +171,4 @@ fn paired_section(readings: &[Reading], schemes: &[Scheme], results: &[&RunResul
         }
     }
     let _ = writeln!(out);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn each_label_has_its_own_stream() {
-        assert_ne!(label_seed("chapter/nmpc/jc_total"), label_seed("chapter/rnn/jc_total"));
-        assert_eq!(label_seed(""), 0xcbf2_9ce4_8422_2325);
-    }
 }

@@ -88,7 +88,19 @@ pub struct Robust {
     pub diverged: Vec<u64>,
 }
 
+/// FNV-1a of a label: a summary's bootstrap drawn from `SimRng::seed_from_u64(label_seed(…))`
+/// for a label naming what it summarizes reproduces bit for bit, whatever else a report holds.
+pub fn label_seed(label: &str) -> u64 {
+    label.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+}
+
 impl Robust {
+    /// Of `(seed, value)` pairs, the bootstrap drawn from the stream of `label` ([`label_seed`]).
+    pub fn labelled(label: &str, values: &[(u64, f64)]) -> Self {
+        use rand::SeedableRng;
+        Self::of(values, &mut SimRng::seed_from_u64(label_seed(label)))
+    }
+
     /// Of `(seed, value)` pairs, the bootstrap drawn from `rng`.
     pub fn of(values: &[(u64, f64)], rng: &mut SimRng) -> Self {
         let finite: Vec<f64> = values.iter().map(|&(_, v)| v).filter(|v| v.is_finite()).collect();
@@ -235,6 +247,12 @@ fn erfc(x: f64) -> f64 {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn each_label_has_its_own_stream() {
+        assert_ne!(label_seed("chapter/nmpc/jc_total"), label_seed("chapter/rnn/jc_total"));
+        assert_eq!(label_seed(""), 0xcbf2_9ce4_8422_2325);
+    }
 
     #[test]
     fn quantiles_interpolate_between_order_statistics() {

@@ -13,6 +13,7 @@
 use super::ReportError;
 use super::aggregate::{Runtime, YawRateHold, mean_std, pm, sci, write_merged};
 use super::figures;
+use super::statistics::Robust;
 use crate::config::{CellConfig, Config, DisturbanceModel};
 use crate::control::Scheme;
 use crate::plan::RunResult;
@@ -50,6 +51,11 @@ pub struct StressCell {
     pub final_heading_rad: f64,
     /// … its standard deviation.
     pub final_heading_std: f64,
+    /// Final position error over the seeds that did not diverge: median, quartiles and the
+    /// median's bootstrap 95 % interval; the diverged seeds named and left out.
+    pub final_position_robust: Robust,
+    /// The same for the final heading error.
+    pub final_heading_robust: Robust,
     /// RMS position error over the ticks, √(MSE_x + MSE_y) (m): mean over the seeds.
     pub rms_position_m: f64,
     /// … its standard deviation.
@@ -119,6 +125,14 @@ fn aggregate(config: &Config, dir: &Path, cell: &str, rs: &[&RunResult]) -> Resu
     let (rms_heading_rad, rms_heading_std) = of(&|r| mse(r)[2].sqrt());
     let effort = |r: &RunResult| r.summary.metrics.effort;
     let successes = rs.iter().filter(|r| succeeded(config, r)).count();
+    // A diverged loop's metrics cover the ticks before it: it is named, not summarized.
+    let robust = |what: &str, pick: &dyn Fn(&RunResult) -> f64| {
+        let values: Vec<(u64, f64)> =
+            rs.iter().map(|r| (r.spec.seed, if r.summary.diverged.is_some() { f64::NAN } else { pick(r) })).collect();
+        Robust::labelled(&format!("{tag}/{what}"), &values)
+    };
+    let final_position_robust = robust("final_position", &|r| r.summary.final_error[0].hypot(r.summary.final_error[1]));
+    let final_heading_robust = robust("final_heading", &|r| r.summary.final_error[2]);
     let moving = rs.iter().all(|r| r.summary.path.is_some());
     Ok(StressCell {
         cell: cell.to_owned(),
@@ -132,6 +146,8 @@ fn aggregate(config: &Config, dir: &Path, cell: &str, rs: &[&RunResult]) -> Resu
         final_position_std,
         final_heading_rad,
         final_heading_std,
+        final_position_robust,
+        final_heading_robust,
         rms_position_m,
         rms_position_std,
         rms_heading_rad,
@@ -205,7 +221,7 @@ pub fn stress_report(
     }
     header(config, &cells, models.len(), results.len(), report);
     success_table(&summary, &cells, &models, &schemes, report);
-    findings(config, &summary, &cells, &models, &schemes, report);
+    findings(config, (&summary, results), &cells, &models, &schemes, report);
     detail_tables(&summary, &cells, report);
     let figures_dir = dir.join("figures");
     fs::create_dir_all(&figures_dir).map_err(file_error(&figures_dir))?;
@@ -298,7 +314,7 @@ fn success_table(
 /// numbers do not support it).
 fn findings(
     config: &Config,
-    all: &[StressCell],
+    (all, results): (&[StressCell], &[&RunResult]),
     cells: &[CellConfig],
     models: &[DisturbanceModel],
     schemes: &[Scheme],
@@ -354,8 +370,10 @@ fn findings(
             let _ = writeln!(
                 report,
                 "- Offset-free estimation (`input`) divides the final position error by {median:.2} (median over \
-                 {} cell × scheme pairs; range {lo:.2}–{hi:.2}; above 1 means `input` ends closer).",
-                ratios.len()
+                 {} cell × scheme pairs of the mean errors; range {lo:.2}–{hi:.2}; above 1 means `input` ends \
+                 closer). {}",
+                ratios.len(),
+                paired_input_effect(results)
             );
         }
         if worse.is_empty() {
@@ -422,6 +440,38 @@ fn findings(
 }
 
 /// The median of `values` (sorted in place), if any.
+/// The same claim tested on the loops themselves: final position error without `input` minus
+/// with it, paired on (cell, scheme, seed), neither loop diverged; the Wilcoxon signed-rank test
+/// of those differences.
+fn paired_input_effect(results: &[&RunResult]) -> String {
+    let key = |r: &RunResult| (r.spec.cell, r.spec.scheme, r.spec.seed);
+    let error = |r: &RunResult| r.summary.final_error[0].hypot(r.summary.final_error[1]);
+    let with: BTreeMap<_, f64> = results
+        .iter()
+        .filter(|r| r.spec.disturbance == DisturbanceModel::Input && r.summary.diverged.is_none())
+        .map(|r| (key(r), error(r)))
+        .collect();
+    let mut d: Vec<f64> = results
+        .iter()
+        .filter(|r| r.spec.disturbance == DisturbanceModel::None && r.summary.diverged.is_none())
+        .filter_map(|r| with.get(&key(r)).map(|w| error(r) - w))
+        .filter(|v| v.is_finite())
+        .collect();
+    if d.is_empty() {
+        return String::new();
+    }
+    let test = super::statistics::wilcoxon_signed_rank(&d);
+    let n = d.len();
+    let m = median(&mut d).unwrap_or(f64::NAN);
+    let verdict = if test.p_value < super::seeds::ALPHA { "" } else { " — not significant at 0.05" };
+    format!(
+        "Paired on {n} loops (same cell, scheme and seed, neither diverged): the error without `input` minus \
+         with it has median {} m, Wilcoxon signed-rank p = {:.3e}{verdict}.",
+        sci(m),
+        test.p_value
+    )
+}
+
 fn median(values: &mut [f64]) -> Option<f64> {
     values.sort_by(f64::total_cmp);
     let n = values.len();
@@ -433,7 +483,9 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
     let _ = writeln!(
         report,
         "\"div\": loops stopped because the state or estimate became non-finite (their metrics cover the ticks \
-         before it). Final and RMS errors are mean ± standard deviation over the seeds (m, rad); the plant's \
+         before it). Final and RMS errors are mean ± standard deviation over the seeds (m, rad; the table under each \
+         cell gives the final errors as median [IQR] with the median's bootstrap 95 % interval, the diverged \
+         seeds named and left out); the plant's \
          yaw-rate limit from its true r: \"r excess\" the largest max(0, |r| − r_max) of any tick (rad/s), \
          \"peak r/r_max\" peak |r|/r_max mean ± std (max) over the seeds, \"over\" ticks with |r| > r_max (mean \
          per run) and \"∫ exc\" ∫ max(0, |r| − r_max) dt (rectangle rule, rad, mean per run); thrust and moment the RMS applied τ (N, N·m); \"fb\" ticks \
@@ -457,7 +509,7 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
             "|---|---|---:|---:|---|---|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|{}",
             if path { "---:|" } else { "" }
         );
-        for c in rows {
+        for c in &rows {
             let _ = writeln!(
                 report,
                 "| {} | {} | {}/{} | {} | {} | {} | {} | {} | {} | {} | {:.1} | {} | {:.2} | {:.3} | {} | {} | {:.1} | {:.1} | {:.1}/{} |{}",
@@ -486,7 +538,41 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
             );
         }
         let _ = writeln!(report);
+        robust_table(&rows, report);
     }
+}
+
+/// A cell's final errors over the seeds as median [quartiles] (bootstrap 95 % interval of the
+/// median), the diverged seeds named and left out.
+fn robust_table(rows: &[&StressCell], report: &mut String) {
+    let cell = |r: &Robust| {
+        if r.n == 0 {
+            "–".to_owned()
+        } else {
+            format!("{} [{}, {}] ({}–{})", sci(r.median), sci(r.q1), sci(r.q3), sci(r.ci95.0), sci(r.ci95.1))
+        }
+    };
+    let _ = writeln!(
+        report,
+        "| scheme | final pos, median [IQR] (95 % CI) | final ψ, median [IQR] (95 % CI) | diverged seeds |"
+    );
+    let _ = writeln!(report, "|---|---|---|---|");
+    for c in rows {
+        let diverged = &c.final_position_robust.diverged;
+        let named = if diverged.is_empty() {
+            "–".to_owned()
+        } else {
+            diverged.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+        };
+        let _ = writeln!(
+            report,
+            "| {} | {} | {} | {named} |",
+            c.label(),
+            cell(&c.final_position_robust),
+            cell(&c.final_heading_robust)
+        );
+    }
+    let _ = writeln!(report);
 }
 
 /// The hardest cells: the lowest success rate over every scheme and model (ties: the larger
