@@ -877,6 +877,17 @@ fn the_horizons_report_prints_the_prediction_and_the_plants_yaw_rate_per_row() {
         let run_summary: serde_json::Value =
             serde_json::from_str(&fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
         assert_eq!(run_summary["prediction"], expected, "{scheme} N = {n}: the run's own summary");
+        // The robust summaries of one seed: its own values, exactly, with a zero-width interval.
+        let mean_us = run_summary["compute_us"]["mean"].as_f64().unwrap();
+        let mse = &run_summary["metrics"]["tracking"]["mse"];
+        let mse_position = mse[0].as_f64().unwrap() + mse[1].as_f64().unwrap();
+        for (key, value) in [("mean_us_robust", mean_us), ("mse_position_robust", mse_position)] {
+            let r = &cell[key];
+            assert_eq!(r["n"], 1, "{scheme} N = {n} {key}");
+            for field in [&r["median"], &r["q1"], &r["q3"], &r["ci95"][0], &r["ci95"][1]] {
+                assert_eq!(field.as_f64(), Some(value), "{scheme} N = {n} {key}: {r}");
+            }
+        }
         // The row of the spread table, with the prediction and the plant's peak |r|/r_max (one
         // seed: std 0, the largest the same) recomputed from the run's trajectory.csv.
         let peak = csv_metrics(&run, [0.0; 3], 0.2)["peak_r"].as_f64().unwrap() / (std::f64::consts::PI / 6.0);

@@ -11,6 +11,14 @@ use serde::Serialize;
 use std::fs;
 use std::path::Path;
 
+/// "median [q1, q3] (lo–hi)" of a robust summary, "–" when nothing was summarized.
+pub fn robust_text(r: &super::statistics::Robust) -> String {
+    if r.n == 0 {
+        return "–".into();
+    }
+    format!("{} [{}, {}] ({}–{})", sci(r.median), sci(r.q1), sci(r.q3), sci(r.ci95.0), sci(r.ci95.1))
+}
+
 /// Mean and sample standard deviation of a list.
 pub fn mean_std(values: &[f64]) -> (f64, f64) {
     let n = values.len() as f64;

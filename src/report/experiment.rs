@@ -5,10 +5,11 @@
 //! tables put each of the chapter's numbers beside the one metric and reading of ours that
 //! [`chapter`] documents for it (the like-for-like comparison), and the other readings beside.
 
-use super::aggregate::{Runtime, YawRateHold, mean_std, pm, sci, write_merged};
+use super::aggregate::{Runtime, YawRateHold, mean_std, pm, robust_text, sci, write_merged};
 use super::chapter::{self, StateMetric, StateTable};
 use super::figures;
 use super::seeds::{RobustMetrics, seeds_section};
+use super::statistics::Robust;
 use super::{ReportError, content_error};
 use crate::config::{Config, LinearModelChoice, OperatingPoint, Prediction, Reading, ReportKind};
 use crate::control::Scheme;
@@ -230,6 +231,11 @@ pub struct GridCell {
     pub prediction: Prediction,
     /// The yaw-rate limit as the plant held it.
     pub yaw_rate_limit: YawRateHold,
+    /// Each run's exact mean per-tick compute (µs) over the seeds: median, quartiles, the
+    /// median's bootstrap 95 % interval.
+    pub mean_us_robust: Robust,
+    /// The tracking MSE of (x, y) summed (m²), the same way.
+    pub mse_position_robust: Robust,
 }
 
 /// Where the wall time went.
@@ -1187,6 +1193,16 @@ fn horizons_report(
             mse_track: mean3(rs, |r| r.summary.metrics.tracking.mse).mean,
             prediction: rs[0].spec.config(config).prediction(),
             yaw_rate_limit: YawRateHold::of(rs),
+            mean_us_robust: Robust::labelled(
+                &format!("{tag}/mean_us"),
+                &rs.iter().map(|r| (r.spec.seed, r.summary.compute_us.mean)).collect::<Vec<_>>(),
+            ),
+            mse_position_robust: Robust::labelled(
+                &format!("{tag}/mse_position"),
+                &rs.iter()
+                    .map(|r| (r.spec.seed, r.summary.metrics.tracking.mse[0] + r.summary.metrics.tracking.mse[1]))
+                    .collect::<Vec<_>>(),
+            ),
         });
     }
     let _ = writeln!(
@@ -1330,6 +1346,32 @@ fn horizons_tables(reading: Reading, grid: &[GridCell], schemes: &[Scheme], repo
             c.yaw_rate_limit.ticks_over,
             sci(c.yaw_rate_limit.excess_integral),
             c.yaw_rate_limit.unsolved_ticks
+        );
+    }
+    let _ = writeln!(report);
+    let _ = writeln!(
+        report,
+        "Over the seeds, reading `{reading}`: median [first, third quartile] (bootstrap 95 % interval of \
+         the median) of each run's mean per-tick compute and of its position tracking MSE; a run whose value \
+         is not finite is named and left out.\n"
+    );
+    let _ = writeln!(report, "| scheme | N | Nu | seeds | mean compute per run (µs) | MSE x + y (m²) | left out |");
+    let _ = writeln!(report, "|---|---|---|---|---|---|---|");
+    for c in grid {
+        let mut left: Vec<u64> = c.mean_us_robust.diverged.clone();
+        left.extend(&c.mse_position_robust.diverged);
+        left.sort_unstable();
+        left.dedup();
+        let left = if left.is_empty() { "–".to_owned() } else { format!("seeds {left:?}") };
+        let _ = writeln!(
+            report,
+            "| {} | {} | {} | {} | {} | {} | {left} |",
+            c.scheme,
+            c.horizon,
+            c.control_horizon,
+            c.seeds,
+            robust_text(&c.mean_us_robust),
+            robust_text(&c.mse_position_robust)
         );
     }
     let _ = writeln!(report);

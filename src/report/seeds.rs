@@ -4,7 +4,7 @@
 //! finite named by seed and left out; and per pair of schemes a Wilcoxon signed-rank test on the
 //! seeds both ran, which is what "A is lower than B" in this section rests on.
 
-use super::aggregate::sci;
+use super::aggregate::{robust_text, sci};
 use super::statistics::{Robust, wilcoxon_signed_rank};
 use crate::config::Reading;
 use crate::control::Scheme;
@@ -59,13 +59,6 @@ impl RobustMetrics {
     }
 }
 
-fn robust_cell(r: &Robust) -> String {
-    if r.n == 0 {
-        return "–".into();
-    }
-    format!("{} [{}, {}] ({}–{})", sci(r.median), sci(r.q1), sci(r.q3), sci(r.ci95.0), sci(r.ci95.1))
-}
-
 /// The section: one table per reading, then the paired comparisons.
 pub fn seeds_section(
     readings: &[Reading],
@@ -98,7 +91,7 @@ pub fn seeds_section(
             let mut left_out = Vec::new();
             for m in &METRICS {
                 let r = &s.0[m.key];
-                let _ = write!(line, " {} |", robust_cell(r));
+                let _ = write!(line, " {} |", robust_text(r));
                 if !r.diverged.is_empty() {
                     left_out.push(format!("{}: seeds {:?}", m.key, r.diverged));
                 }

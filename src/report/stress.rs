@@ -11,7 +11,7 @@
 //! computed from the run directories' `summary.json` and `latency/*.hlog`.
 
 use super::ReportError;
-use super::aggregate::{Runtime, YawRateHold, mean_std, pm, sci, write_merged};
+use super::aggregate::{Runtime, YawRateHold, mean_std, pm, robust_text, sci, write_merged};
 use super::figures;
 use super::statistics::Robust;
 use crate::config::{CellConfig, Config, DisturbanceModel};
@@ -545,13 +545,6 @@ fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) 
 /// A cell's final errors over the seeds as median [quartiles] (bootstrap 95 % interval of the
 /// median), the diverged seeds named and left out.
 fn robust_table(rows: &[&StressCell], report: &mut String) {
-    let cell = |r: &Robust| {
-        if r.n == 0 {
-            "–".to_owned()
-        } else {
-            format!("{} [{}, {}] ({}–{})", sci(r.median), sci(r.q1), sci(r.q3), sci(r.ci95.0), sci(r.ci95.1))
-        }
-    };
     let _ = writeln!(
         report,
         "| scheme | final pos, median [IQR] (95 % CI) | final ψ, median [IQR] (95 % CI) | diverged seeds |"
@@ -568,8 +561,8 @@ fn robust_table(rows: &[&StressCell], report: &mut String) {
             report,
             "| {} | {} | {} | {named} |",
             c.label(),
-            cell(&c.final_position_robust),
-            cell(&c.final_heading_robust)
+            robust_text(&c.final_position_robust),
+            robust_text(&c.final_heading_robust)
         );
     }
     let _ = writeln!(report);
