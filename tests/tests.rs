@@ -10,6 +10,7 @@ mod util;
 mod cli;
 mod closed_loop;
 mod config;
+mod current;
 mod filters;
 mod layers;
 mod layouts;

@@ -87,6 +87,7 @@ impl Config {
             damping: Matrix3::from_fn(|r, c| p.damping[r][c] * p.damping_scale),
             limits: self.input_limits(),
             substeps: p.substeps,
+            current: nalgebra::Vector2::from(self.disturbance.current.velocity()),
         }
     }
 
@@ -97,6 +98,7 @@ impl Config {
             drift_std: d.drift_std,
             drift_time_constant: d.drift_time_constant,
             drift_initial: d.drift_initial,
+            drift_start: d.drift_start,
             random_force_scale: d.random_force_scale,
         }
     }

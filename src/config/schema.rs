@@ -61,7 +61,8 @@ pub struct ScenarioConfig {
     /// ν_d = (u m/s, v m/s, r rad/s) at the set-point; bounded as ν₀.
     pub setpoint_velocity: [f64; 3],
     /// `setpoint` | `line` | `circle`: a line starts at the set-point pose and runs along its
-    /// heading at `reference_speed`; a circle starts there tangentially, counter-clockwise, of
+    /// heading at `reference_speed`; a circle starts there tangentially, turning to starboard
+    /// (r > 0: clockwise seen from above in NED), of
     /// radius `reference_radius` (both need `setpoint_velocity` = 0; the reference's velocity
     /// is (speed, 0, 0) or (speed, 0, speed/radius)).
     pub reference: ReferenceKind,
@@ -146,11 +147,18 @@ pub struct DisturbanceConfig {
     pub drift_std: [f64; 2],
     /// Correlation time T_b of the drift (s), > 0.
     pub drift_time_constant: f64,
-    /// b(0), the drift force at t = 0 (N, earth frame), bounded as σ_b.
+    /// b(0), the drift force at t = 0 (N, earth frame), bounded as σ_b; with `drift_start =
+    /// "initial"` only.
     pub drift_initial: [f64; 2],
+    /// `initial` (b(0) = `drift_initial`, the chapter's) or `stationary` (b(0) ~ N(0, σ_b²):
+    /// the drift is stationary from t = 0).
+    pub drift_start: crate::model::disturbance::DriftStart,
     /// σ_w of the random force w = σ_w ⊙ U(0,1)³ (N, N, N·m), ≥ 0 and ≤ 10× the channel's
     /// actuator limit (the chapter's diag(sqrt(Rc))·rand).
     pub random_force_scale: [f64; 3],
+    /// A uniform, constant ocean current as a velocity (the plant's hydrodynamics act on the
+    /// velocity relative to the water; zero, the default, is the chapter's plant bit for bit).
+    pub current: CurrentConfig,
 }
 
 impl Default for DisturbanceConfig {
@@ -159,8 +167,33 @@ impl Default for DisturbanceConfig {
             drift_std: [1.0, 1.0],
             drift_time_constant: 200.0,
             drift_initial: [0.0, 0.0],
+            drift_start: crate::model::disturbance::DriftStart::Initial,
             random_force_scale: [0.05, 0.05, 0.05],
+            current: CurrentConfig::default(),
         }
+    }
+}
+
+/// `disturbance.current = { speed, direction }`: the water's velocity in the earth frame (NED:
+/// x north, y east).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurrentConfig {
+    /// V_c (m/s), in [0, 10].
+    pub speed: f64,
+    /// β_c, the direction the water flows toward (rad): from north, positive clockwise seen
+    /// from above (0 = toward north, π/2 = toward east); finite.
+    pub direction: f64,
+}
+
+impl CurrentConfig {
+    /// (V_N, V_E) = V_c (cos β_c, sin β_c) (m/s, earth frame).
+    pub fn velocity(&self) -> [f64; 2] {
+        if self.speed == 0.0 {
+            return [0.0, 0.0];
+        }
+        let (s, c) = self.direction.sin_cos();
+        [self.speed * c, self.speed * s]
     }
 }
 

@@ -324,9 +324,25 @@ fn check_disturbance(k: &mut Checker, c: &Config) {
     k.magnitudes("disturbance.drift_std", &d.drift_std, &[drift_limit], why_force);
     k.positive("disturbance.drift_time_constant", &[d.drift_time_constant]);
     k.magnitudes("disturbance.drift_initial", &d.drift_initial, &[drift_limit], why_force);
+    let stationary = d.drift_start == crate::model::disturbance::DriftStart::Stationary;
+    k.check(!stationary || d.drift_initial == [0.0, 0.0], "disturbance.drift_initial", || {
+        format!(
+            "is b(0) of drift_start = \"initial\" only; with \"stationary\" b(0) is drawn from N(0, σ_b²): \
+             leave drift_initial at [0, 0] (got {:?}) or set drift_start = \"initial\"",
+            d.drift_initial
+        )
+    });
     k.non_negative("disturbance.random_force_scale", &d.random_force_scale);
     let force_limits = limits.map(|l| DISTURBANCE_MULTIPLE * l);
     k.magnitudes("disturbance.random_force_scale", &d.random_force_scale, &force_limits, why_force);
+    k.non_negative("disturbance.current.speed", &[d.current.speed]);
+    k.magnitudes(
+        "disturbance.current.speed",
+        &[d.current.speed],
+        &[MAX_VELOCITY[0]],
+        "the velocity bound of the states (m/s): beyond it the vehicle's model is meaningless",
+    );
+    k.finite("disturbance.current.direction", &[d.current.direction]);
 
     k.non_negative("sensor.noise_std", &c.sensor.noise_std);
     k.magnitudes("sensor.noise_std", &c.sensor.noise_std, &MEASUREMENT_NOISE, WHY_NOISE);

@@ -7,6 +7,23 @@
 //! drift force on X/Y (see [`super::disturbance`]) and w a small body-frame random force.
 //! τ, b and w are held over each sampling interval; the interval is integrated with RK4
 //! substeps.
+//!
+//! **Frames (NED).** η = (x, y, ψ): x north, y east (m), ψ the heading from north, positive
+//! clockwise seen from above (rad); ν = (u, v, r) in the body frame: u forward (surge), v to
+//! starboard (sway), r the yaw rate (positive turning to starboard). R(ψ) rotates body into
+//! earth: ẋ = u cos ψ − v sin ψ, ẏ = u sin ψ + v cos ψ.
+//!
+//! **Current as a velocity** (`disturbance.current`): with the water moving at V_c = (V_N, V_E)
+//! in the earth frame, its body-frame velocity is ν_c = Rᵀ(ψ)(V_N, V_E, 0) and the vehicle's
+//! velocity through the water ν_r = ν − ν_c. The kinetics act on ν_r (Fossen, *Handbook of
+//! Marine Craft Hydrodynamics and Motion Control*, 2011, §10.3, eq. 10.8 for an irrotational
+//! constant current): M ν̇_r + C(ν_r) ν_r + D ν_r = sat(τ) + Rᵀ(ψ) b + w, with
+//! ν̇ = ν̇_r + ν̇_c and ν̇_c = d/dt Rᵀ(ψ) V_c = r (v_c, −u_c, 0). Fossen's form takes the
+//! rigid-body Coriolis term in ν_r too, exact when it is parametrized independently of the
+//! linear velocity (his Property 8.1); the seed's lumped M does not separate M_RB from M_A,
+//! so the whole of C is taken in ν_r, which makes the unforced vehicle come to rest relative to
+//! the water (drift with the current: tested) — the physics the seed's force-form drift b
+//! cannot give. With V_c = 0 the equations are the chapter's, evaluated bit for bit as before.
 
 use super::rk4::rk4_integrate;
 use super::state::{InputVector, PSI, R, StateVector, U, V, rotation, wrap_angle};
@@ -24,6 +41,8 @@ pub struct PlantParameters {
     pub limits: InputLimits,
     /// RK4 substeps per sampling interval.
     pub substeps: usize,
+    /// The water's velocity V_c = (V_N, V_E) in the earth frame (m/s); zero: no current.
+    pub current: Vector2<f64>,
 }
 
 impl Default for PlantParameters {
@@ -34,6 +53,7 @@ impl Default for PlantParameters {
             damping: Matrix3::new(2.0, 0.0, 0.0, 0.0, 7.0, 0.1, 0.0, 0.1, 0.5),
             limits: InputLimits::symmetric(InputVector::new(400.0, 400.0, 100.0)),
             substeps: 10,
+            current: Vector2::zeros(),
         }
     }
 }
@@ -89,9 +109,18 @@ impl Plant {
         let eta_dot = rot * nu;
         let drift = Vector3::new(forces.drift_earth[0], forces.drift_earth[1], 0.0);
         let drift_body = rot.transpose() * drift;
-        let force =
-            forces.thrust + drift_body + forces.random_body - self.coriolis(&nu) * nu - self.params.damping * nu;
-        let nu_dot = self.mass_inverse * force;
+        let applied = forces.thrust + drift_body + forces.random_body;
+        if self.params.current == Vector2::zeros() {
+            // The chapter's plant, exactly as it always was evaluated.
+            let nu_dot = self.mass_inverse * (applied - self.coriolis(&nu) * nu - self.params.damping * nu);
+            return StateVector::from_column_slice(&[
+                eta_dot[0], eta_dot[1], eta_dot[2], nu_dot[0], nu_dot[1], nu_dot[2],
+            ]);
+        }
+        let nu_c = rot.transpose() * Vector3::new(self.params.current[0], self.params.current[1], 0.0);
+        let nu_r = nu - nu_c;
+        let nu_r_dot = self.mass_inverse * (applied - self.coriolis(&nu_r) * nu_r - self.params.damping * nu_r);
+        let nu_dot = nu_r_dot + Vector3::new(x[R] * nu_c[1], -x[R] * nu_c[0], 0.0);
         StateVector::from_column_slice(&[eta_dot[0], eta_dot[1], eta_dot[2], nu_dot[0], nu_dot[1], nu_dot[2]])
     }
 
