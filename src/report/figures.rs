@@ -2,6 +2,7 @@
 //! text is left to the SVG viewer's sans-serif).
 
 use super::ReportError;
+use super::statistics::quantile_sorted;
 use crate::config::Config;
 use crate::control::Scheme;
 use crate::plan::RunResult;
@@ -50,10 +51,51 @@ struct Panel {
     label: &'static str,
     pick: Pick,
     reference: Reference,
+    /// An angle: each run's series (and the reference) is unwrapped, so a heading that
+    /// crosses ±π is drawn continuous instead of jumping by 2π.
+    angle: bool,
 }
 
-/// The reference curve of `panel` at the ticks of `rows`, (t, value).
+/// `values` made continuous: each step by its difference wrapped into (−π, π].
+fn unwrapped(values: impl Iterator<Item = f64>) -> Vec<f64> {
+    let mut out: Vec<f64> = Vec::new();
+    for v in values {
+        let next = match out.last() {
+            Some(&prev) if v.is_finite() && prev.is_finite() => prev + crate::model::wrap_angle(v - prev),
+            _ => v,
+        };
+        out.push(next);
+    }
+    out
+}
+
+/// The dash pattern of a scheme's line (dash, gap in px; a gap of 0 is solid): MPC-QP and
+/// MPC-RNN often coincide, so the one drawn on top is dashed and the other stays visible.
+fn dashes(scheme: Scheme) -> (u32, u32) {
+    match scheme {
+        Scheme::Lmpc | Scheme::Nmpc => (1, 0),
+        Scheme::Rnn => (14, 6),
+        Scheme::Qp => (4, 6),
+    }
+}
+
+/// A run's values of `panel`, unwrapped if it is an angle.
+fn panel_values(panel: &Panel, rows: &[TrajectoryRow]) -> Vec<f64> {
+    let values = rows.iter().map(|r| (panel.pick)(r));
+    if panel.angle { unwrapped(values) } else { values.collect() }
+}
+
+/// The reference curve of `panel` at the ticks of `rows`, (t, value), unwrapped for an angle.
 fn reference_curve(panel: &Panel, path: &crate::control::ReferencePath, rows: &[TrajectoryRow]) -> Vec<(f64, f64)> {
+    let curve = raw_reference_curve(panel, path, rows);
+    if !panel.angle {
+        return curve;
+    }
+    let values = unwrapped(curve.iter().map(|&(_, v)| v));
+    curve.iter().zip(values).map(|(&(t, _), v)| (t, v)).collect()
+}
+
+fn raw_reference_curve(panel: &Panel, path: &crate::control::ReferencePath, rows: &[TrajectoryRow]) -> Vec<(f64, f64)> {
     match panel.reference {
         Reference::None => Vec::new(),
         Reference::Zero => rows.iter().map(|r| (r.t, 0.0)).collect(),
@@ -61,8 +103,50 @@ fn reference_curve(panel: &Panel, path: &crate::control::ReferencePath, rows: &[
     }
 }
 
-/// A figure of stacked panels against time: for each scheme the figure seed's curve and,
-/// shaded, the min–max band over all seeds; the reference dashed where there is one.
+/// Tick labels for an axis spanning [lo, hi]: enough decimals for ticks a tenth of the span
+/// apart, and never "-0.0" (a tick at zero that rounding signed).
+fn ticks(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
+    let span = (hi - lo).abs().max(1e-12);
+    let decimals = (-(span / 10.0).log10().floor()).clamp(0.0, 6.0) as usize;
+    move |v: &f64| {
+        let text = format!("{v:.decimals$}");
+        match text.strip_prefix('-') {
+            Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_owned(),
+            _ => text,
+        }
+    }
+}
+
+/// A panel's per-tick quartiles over one scheme's seeds, (t, value) each.
+struct Quartiles {
+    runs: usize,
+    q1: Vec<(f64, f64)>,
+    median: Vec<(f64, f64)>,
+    q3: Vec<(f64, f64)>,
+}
+
+impl Quartiles {
+    /// Over the ticks every run has.
+    fn of(panel: &Panel, runs: &[Vec<TrajectoryRow>]) -> Self {
+        let series: Vec<Vec<f64>> = runs.iter().map(|rows| panel_values(panel, rows)).collect();
+        let k = series.iter().map(Vec::len).min().unwrap_or(0);
+        let mut q = Self { runs: runs.len(), q1: Vec::new(), median: Vec::new(), q3: Vec::new() };
+        let Some(first) = runs.first() else { return q };
+        for i in 0..k {
+            let mut at: Vec<f64> = series.iter().map(|v| v[i]).filter(|v| v.is_finite()).collect();
+            at.sort_by(f64::total_cmp);
+            let t = first[i].t;
+            q.q1.push((t, quantile_sorted(&at, 0.25)));
+            q.median.push((t, quantile_sorted(&at, 0.5)));
+            q.q3.push((t, quantile_sorted(&at, 0.75)));
+        }
+        q
+    }
+}
+
+/// A figure of stacked panels against time: for each scheme the median over its seeds per tick
+/// (dashed for MPC-RNN and MPC-QP, which often coincide) and, shaded, their interquartile range;
+/// the reference dashed in black where there is one.
 fn time_panels(
     path: &Path,
     title: &str,
@@ -72,33 +156,31 @@ fn time_panels(
     ts: f64,
 ) -> Result<(), ReportError> {
     let err = drawing(path);
-    let root = SVGBackend::new(path, (1400, 360 * panels.len() as u32 + 60)).into_drawing_area();
+    let root = SVGBackend::new(path, (1400, 360 * panels.len() as u32 + 100)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (top, body) = root.split_vertically(50);
-    top.titled(title, ("sans-serif", 26)).map_err(err)?;
+    top.titled(title, ("sans-serif", 22)).map_err(err)?;
+    // The legend in its own strip above the panels: it never covers data. Dashed entries are
+    // the schemes drawn dashed, and the reference.
+    let (strip, body) = body.split_vertically(40);
+    let mut entries: Vec<(String, RGBColor, bool)> =
+        schemes.iter().map(|(s, _)| (s.title().to_owned(), colour(*s), dashes(*s).1 > 0)).collect();
+    entries.push(("reference".into(), BLACK, true));
+    legend_strip(path, &strip, &entries)?;
     let areas = body.split_evenly((panels.len(), 1));
-    for (index, (area, panel)) in areas.iter().zip(panels).enumerate() {
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        let mut t_end: f64 = ts;
-        for (_, runs) in schemes {
-            for rows in runs {
-                for row in rows {
-                    let v = (panel.pick)(row);
-                    if v.is_finite() {
-                        lo = lo.min(v);
-                        hi = hi.max(v);
-                    }
-                    t_end = t_end.max(row.t);
-                }
-            }
-        }
+    for (area, panel) in areas.iter().zip(panels) {
+        let t_end = schemes.iter().flat_map(|(_, runs)| runs).flatten().map(|r| r.t).fold(ts, f64::max);
+        let quartiles: Vec<(Scheme, Quartiles)> =
+            schemes.iter().map(|(scheme, runs)| (*scheme, Quartiles::of(panel, runs))).collect();
         let longest = schemes.iter().flat_map(|(_, runs)| runs).max_by_key(|rows| rows.len());
         let curve = longest.map(|rows| reference_curve(panel, reference, rows)).unwrap_or_default();
-        for &(_, v) in &curve {
-            lo = lo.min(v);
-            hi = hi.max(v);
-        }
+        // The axis spans what is drawn (the bands, the medians, the reference), not every
+        // seed: one runaway seed must not squash the rest into a line.
+        let drawn = quartiles.iter().flat_map(|(_, q)| q.q1.iter().chain(&q.q3).chain(&q.median)).chain(&curve);
+        let (mut lo, mut hi) = drawn
+            .map(|&(_, v)| v)
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
         if !lo.is_finite() {
             (lo, hi) = (-1.0, 1.0);
         }
@@ -113,48 +195,28 @@ fn time_panels(
             .configure_mesh()
             .x_desc("t [s]")
             .y_desc(panel.label)
+            .y_label_formatter(&ticks(lo - pad, hi + pad))
+            .x_label_formatter(&ticks(0.0, t_end))
             .label_style(("sans-serif", 16))
             .axis_desc_style(("sans-serif", 18))
             .draw()
             .map_err(err)?;
-        for (scheme, runs) in schemes {
-            let c = colour(*scheme);
-            if runs.len() > 1 {
-                let k = runs.iter().map(Vec::len).min().unwrap_or(0);
-                let band_lo = (0..k).map(|i| {
-                    let v = runs.iter().map(|r| (panel.pick)(&r[i])).fold(f64::INFINITY, f64::min);
-                    (runs[0][i].t, v)
-                });
-                let band_hi: Vec<(f64, f64)> = (0..k)
-                    .map(|i| (runs[0][i].t, runs.iter().map(|r| (panel.pick)(&r[i])).fold(f64::NEG_INFINITY, f64::max)))
-                    .collect();
-                let outline: Vec<(f64, f64)> = band_lo.chain(band_hi.into_iter().rev()).collect();
+        for (scheme, q) in quartiles {
+            let c = colour(scheme);
+            if q.runs > 1 {
+                let outline: Vec<(f64, f64)> = q.q1.iter().copied().chain(q.q3.iter().rev().copied()).collect();
                 chart.draw_series(std::iter::once(Polygon::new(outline, c.mix(0.15)))).map_err(err)?;
             }
-            if let Some(rows) = runs.first() {
-                chart
-                    .draw_series(LineSeries::new(rows.iter().map(|r| (r.t, (panel.pick)(r))), c.stroke_width(2)))
-                    .map_err(err)?
-                    .label(scheme.title())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
+            let (dash, gap) = dashes(scheme);
+            let style = c.stroke_width(2);
+            if gap == 0 {
+                chart.draw_series(LineSeries::new(q.median, style)).map_err(err)?;
+            } else {
+                chart.draw_series(DashedLineSeries::new(q.median, dash, gap, style)).map_err(err)?;
             }
         }
         if !curve.is_empty() {
-            chart
-                .draw_series(DashedLineSeries::new(curve, 8, 6, BLACK.stroke_width(1)))
-                .map_err(err)?
-                .label("reference")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK));
-        }
-        if index == 0 {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .label_font(("sans-serif", 15))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .draw()
-                .map_err(err)?;
+            chart.draw_series(DashedLineSeries::new(curve, 8, 6, BLACK.stroke_width(1))).map_err(err)?;
         }
     }
     root.present().map_err(err)
@@ -179,47 +241,72 @@ pub fn tracking_figures(
     }
     let ts = config.scenario.ts;
     let reference = config.reference_path();
-    let seed = config.experiment.first_seed;
     let figures: Vec<(&str, String, Vec<Panel>)> = vec![
         (
             "positions.svg",
             format!(
-                "Figures 3.3–3.6: position and heading against the set-point, {label} (seed {seed}; bands: all seeds)"
+                "Figures 3.3–3.6: position and heading against the set-point, {label} (medians over the seeds, bands: IQR)"
             ),
             vec![
-                Panel { label: "x [m]", pick: |r| r.state[0], reference: Reference::State(0) },
-                Panel { label: "y [m]", pick: |r| r.state[1], reference: Reference::State(1) },
-                Panel { label: "ψ [rad]", pick: |r| r.state[2], reference: Reference::State(2) },
+                Panel { label: "x, north [m]", pick: |r| r.state[0], reference: Reference::State(0), angle: false },
+                Panel { label: "y, east [m]", pick: |r| r.state[1], reference: Reference::State(1), angle: false },
+                Panel {
+                    label: "ψ from north, clockwise [rad]",
+                    pick: |r| r.state[2],
+                    reference: Reference::State(2),
+                    angle: true,
+                },
             ],
         ),
         (
             "inputs.svg",
-            format!("Figure 3.7: applied inputs, {label} (seed {seed}; bands: all seeds)"),
+            format!("Figure 3.7: applied inputs, {label} (medians over the seeds, bands: IQR)"),
             vec![
-                Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None },
-                Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None },
-                Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None },
+                Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None, angle: false },
+                Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None, angle: false },
+                Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None, angle: false },
             ],
         ),
         (
             "velocities.svg",
-            format!("Figure 3.8: velocities, {label} (seed {seed}; bands: all seeds)"),
+            format!("Figure 3.8: velocities, {label} (medians over the seeds, bands: IQR)"),
             vec![
-                Panel { label: "u [m/s]", pick: |r| r.state[3], reference: Reference::State(3) },
-                Panel { label: "v [m/s]", pick: |r| r.state[4], reference: Reference::State(4) },
-                Panel { label: "r [rad/s]", pick: |r| r.state[5], reference: Reference::State(5) },
+                Panel { label: "u, surge [m/s]", pick: |r| r.state[3], reference: Reference::State(3), angle: false },
+                Panel {
+                    label: "v, sway to starboard [m/s]",
+                    pick: |r| r.state[4],
+                    reference: Reference::State(4),
+                    angle: false,
+                },
+                Panel {
+                    label: "r, yaw rate [rad/s]",
+                    pick: |r| r.state[5],
+                    reference: Reference::State(5),
+                    angle: false,
+                },
             ],
         ),
         (
             "estimation_errors.svg",
-            format!("Figures 3.9–3.11: estimation errors x − x̂, {label} (seed {seed}; bands: all seeds)"),
+            format!("Figures 3.9–3.11: estimation errors x − x̂, {label} (medians over the seeds, bands: IQR)"),
             vec![
-                Panel { label: "x − x̂ [m]", pick: |r| r.state[0] - r.estimate[0], reference: Reference::Zero },
-                Panel { label: "y − ŷ [m]", pick: |r| r.state[1] - r.estimate[1], reference: Reference::Zero },
+                Panel {
+                    label: "x − x̂ [m]",
+                    pick: |r| r.state[0] - r.estimate[0],
+                    reference: Reference::Zero,
+                    angle: false,
+                },
+                Panel {
+                    label: "y − ŷ [m]",
+                    pick: |r| r.state[1] - r.estimate[1],
+                    reference: Reference::Zero,
+                    angle: false,
+                },
                 Panel {
                     label: "ψ − ψ̂ [rad]",
                     pick: |r| crate::model::wrap_angle(r.state[2] - r.estimate[2]),
                     reference: Reference::Zero,
+                    angle: false,
                 },
             ],
         ),
@@ -483,12 +570,17 @@ pub fn switch_timeline(
 ) -> Result<(), ReportError> {
     let err = drawing(path);
     let panels = [
-        Panel { label: "x [m]", pick: |r| r.state[0], reference: Reference::State(0) },
-        Panel { label: "y [m]", pick: |r| r.state[1], reference: Reference::State(1) },
-        Panel { label: "ψ [rad]", pick: |r| r.state[2], reference: Reference::State(2) },
-        Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None },
-        Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None },
-        Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None },
+        Panel { label: "x, north [m]", pick: |r| r.state[0], reference: Reference::State(0), angle: false },
+        Panel { label: "y, east [m]", pick: |r| r.state[1], reference: Reference::State(1), angle: false },
+        Panel {
+            label: "ψ from north, clockwise [rad]",
+            pick: |r| r.state[2],
+            reference: Reference::State(2),
+            angle: true,
+        },
+        Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None, angle: false },
+        Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None, angle: false },
+        Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None, angle: false },
     ];
     let root = SVGBackend::new(path, (1400, 230 * panels.len() as u32 + 110)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -501,9 +593,10 @@ pub fn switch_timeline(
     legend_strip(path, &strip, &entries)?;
     let t_end = rows.last().map_or(1.0, |r| r.t.max(1e-9));
     for (index, (area, panel)) in body.split_evenly((panels.len(), 1)).iter().zip(&panels).enumerate() {
-        let (label, pick) = (panel.label, panel.pick);
+        let label = panel.label;
         let curve = reference_curve(panel, reference, rows);
-        let values = rows.iter().map(pick).chain(curve.iter().map(|&(_, v)| v)).filter(|v| v.is_finite());
+        let series = panel_values(panel, rows);
+        let values = series.iter().copied().chain(curve.iter().map(|&(_, v)| v)).filter(|v| v.is_finite());
         let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
         let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (-1.0, 1.0) };
         let pad = ((hi - lo) * 0.08).max(1e-9);
@@ -517,15 +610,17 @@ pub fn switch_timeline(
             .configure_mesh()
             .x_desc(if index + 1 == panels.len() { "t [s]" } else { "" })
             .y_desc(label)
+            .y_label_formatter(&ticks(lo - pad, hi + pad))
+            .x_label_formatter(&ticks(0.0, t_end))
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 17))
             .draw()
             .map_err(err)?;
         // Each segment takes the colour of the controller applied at its end tick.
         chart
-            .draw_series(rows.windows(2).map(|w| {
+            .draw_series(rows.windows(2).zip(series.windows(2)).map(|(w, v)| {
                 PathElement::new(
-                    vec![(w[0].t, pick(&w[0])), (w[1].t, pick(&w[1]))],
+                    vec![(w[0].t, v[0]), (w[1].t, v[1])],
                     controller_colour(w[1].controller).stroke_width(2),
                 )
             }))
@@ -772,4 +867,25 @@ pub fn plane_trajectories(
     let start = config.scenario.initial_position;
     chart.draw_series(std::iter::once(Circle::new((start[0], start[1]), 6, BLACK.stroke_width(2)))).map_err(err)?;
     root.present().map_err(err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_labels_never_read_minus_zero() {
+        let f = ticks(-1.0, 1.0);
+        assert_eq!([f(&-0.0), f(&-0.001), f(&0.2), f(&-0.2)], ["0.0", "0.0", "0.2", "-0.2"]);
+        assert_eq!(ticks(0.0, 200.0)(&40.0), "40");
+        assert_eq!(ticks(0.0, 0.02)(&0.004), "0.004");
+    }
+
+    #[test]
+    fn an_unwrapped_heading_is_continuous_across_pi() {
+        let v = unwrapped([3.1, -3.1, -3.0, 3.0].into_iter());
+        let two_pi = std::f64::consts::TAU;
+        assert!((v[1] - (-3.1 + two_pi)).abs() < 1e-12 && (v[3] - 3.0).abs() < 1e-12, "{v:?}");
+        assert!(v.windows(2).all(|w| (w[1] - w[0]).abs() < 0.3), "{v:?}");
+    }
 }
