@@ -79,6 +79,29 @@ fn dashes(scheme: Scheme) -> (u32, u32) {
     }
 }
 
+/// x, y and ψ against their reference, in NED.
+fn pose_panels() -> [Panel; 3] {
+    [
+        Panel { label: "x, north [m]", pick: |r| r.state[0], reference: Reference::State(0), angle: false },
+        Panel { label: "y, east [m]", pick: |r| r.state[1], reference: Reference::State(1), angle: false },
+        Panel {
+            label: "ψ from north, clockwise [rad]",
+            pick: |r| r.state[2],
+            reference: Reference::State(2),
+            angle: true,
+        },
+    ]
+}
+
+/// The applied τ (body frame).
+fn input_panels() -> [Panel; 3] {
+    [
+        Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None, angle: false },
+        Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None, angle: false },
+        Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None, angle: false },
+    ]
+}
+
 /// A run's values of `panel`, unwrapped if it is an angle.
 fn panel_values(panel: &Panel, rows: &[TrajectoryRow]) -> Vec<f64> {
     let values = rows.iter().map(|r| (panel.pick)(r));
@@ -247,25 +270,12 @@ pub fn tracking_figures(
             format!(
                 "Figures 3.3–3.6: position and heading against the set-point, {label} (medians over the seeds, bands: IQR)"
             ),
-            vec![
-                Panel { label: "x, north [m]", pick: |r| r.state[0], reference: Reference::State(0), angle: false },
-                Panel { label: "y, east [m]", pick: |r| r.state[1], reference: Reference::State(1), angle: false },
-                Panel {
-                    label: "ψ from north, clockwise [rad]",
-                    pick: |r| r.state[2],
-                    reference: Reference::State(2),
-                    angle: true,
-                },
-            ],
+            pose_panels().into(),
         ),
         (
             "inputs.svg",
             format!("Figure 3.7: applied inputs, {label} (medians over the seeds, bands: IQR)"),
-            vec![
-                Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None, angle: false },
-                Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None, angle: false },
-                Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None, angle: false },
-            ],
+            input_panels().into(),
         ),
         (
             "velocities.svg",
@@ -569,19 +579,9 @@ pub fn switch_timeline(
     switches: &[(f64, String)],
 ) -> Result<(), ReportError> {
     let err = drawing(path);
-    let panels = [
-        Panel { label: "x, north [m]", pick: |r| r.state[0], reference: Reference::State(0), angle: false },
-        Panel { label: "y, east [m]", pick: |r| r.state[1], reference: Reference::State(1), angle: false },
-        Panel {
-            label: "ψ from north, clockwise [rad]",
-            pick: |r| r.state[2],
-            reference: Reference::State(2),
-            angle: true,
-        },
-        Panel { label: "τ_X [N]", pick: |r| r.command[0], reference: Reference::None, angle: false },
-        Panel { label: "τ_Y [N]", pick: |r| r.command[1], reference: Reference::None, angle: false },
-        Panel { label: "τ_N [N·m]", pick: |r| r.command[2], reference: Reference::None, angle: false },
-    ];
+    let [x, y, psi] = pose_panels();
+    let [tx, ty, tn] = input_panels();
+    let panels = [x, y, psi, tx, ty, tn];
     let root = SVGBackend::new(path, (1400, 230 * panels.len() as u32 + 110)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (top, body) = root.split_vertically(50);
