@@ -32,10 +32,10 @@ const METRICS: [Metric; 3] = [
     Metric { key: "jc_total", name: "J_c total", of: |r| r.summary.metrics.control_cost_total },
     Metric {
         key: "mse_position",
-        name: "MSE of x, y − x_ref, y_ref (m²)",
+        name: "position MSE, x and y summed (m²)",
         of: |r| r.summary.metrics.tracking.mse[0] + r.summary.metrics.tracking.mse[1],
     },
-    Metric { key: "mse_heading", name: "MSE of ψ − ψ_ref (rad²)", of: |r| r.summary.metrics.tracking.mse[2] },
+    Metric { key: "mse_heading", name: "heading MSE (rad²)", of: |r| r.summary.metrics.tracking.mse[2] },
 ];
 
 /// The robust summaries of one reading and scheme, keyed as `summary.json` writes them.
