@@ -954,6 +954,7 @@ fn yaw_rate_figure(dir: &Path, view: &View, report: &mut String) -> Result<(), R
     }
     let models = [crate::config::DisturbanceModel::Input];
     figures::error_bars(
+        "The plant's peak |r| / r_max per reading and scheme: mean ± std over the seeds (dashed: the limit)",
         &names,
         &models,
         view.schemes,

@@ -653,6 +653,7 @@ fn rate_colour(rate: Option<f64>) -> RGBColor {
 /// Experiment 3's heat map: one panel per scheme, a row per cell and a column per disturbance
 /// model, each square coloured by its success rate and labelled with it in percent.
 pub fn success_heat_map(
+    title: &str,
     cells: &[String],
     models: &[crate::config::DisturbanceModel],
     schemes: &[Scheme],
@@ -662,10 +663,12 @@ pub fn success_heat_map(
     let err = drawing(path);
     let (row_h, col_w, label_w) = (30_i32, 90_i32, 150_i32);
     let panel_w = label_w + col_w * models.len() as i32 + 30;
-    let height = 110 + row_h * cells.len() as i32;
-    let root =
+    let height = 150 + row_h * cells.len() as i32;
+    let window =
         SVGBackend::new(path, ((panel_w * schemes.len().max(1) as i32) as u32, height as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
+    window.fill(&WHITE).map_err(err)?;
+    let (top, root) = window.split_vertically(40);
+    top.titled(title, ("sans-serif", 20)).map_err(err)?;
     for (p, &scheme) in schemes.iter().enumerate() {
         let x0 = p as i32 * panel_w;
         root.draw(&Text::new(scheme.title().to_owned(), (x0 + 10, 12), ("sans-serif", 18))).map_err(err)?;
@@ -709,6 +712,7 @@ pub struct ErrorBar {
 /// `none`), on a log axis labelled `y_label`, with `tolerance` dashed (the success tolerance,
 /// or the yaw-rate limit at 1).
 pub fn error_bars(
+    title: &str,
     cells: &[String],
     models: &[crate::config::DisturbanceModel],
     schemes: &[Scheme],
@@ -717,9 +721,11 @@ pub fn error_bars(
     path: &Path,
 ) -> Result<(), ReportError> {
     let err = drawing(path);
-    let root = SVGBackend::new(path, (1400, 620)).into_drawing_area();
+    let root = SVGBackend::new(path, (1400, 660)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let (strip, body) = root.split_vertically(44);
+    let (top, rest) = root.split_vertically(40);
+    top.titled(title, ("sans-serif", 20)).map_err(err)?;
+    let (strip, body) = rest.split_vertically(44);
     let entries: Vec<(String, RGBColor, bool)> =
         schemes.iter().map(|&s| (s.title().to_owned(), colour(s), false)).collect();
     legend_strip(path, &strip, &entries)?;

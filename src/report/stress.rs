@@ -599,7 +599,14 @@ fn stress_figures(
     let names: Vec<String> = cells.iter().map(|c| c.name.clone()).collect();
     let rate = |cell: &str, model, scheme| find(all, cell, model, scheme).map(|c| c.success_rate);
     let heat = dir.join("figures/success.svg");
-    figures::success_heat_map(&names, models, schemes, &rate, &heat)?;
+    figures::success_heat_map(
+        "Success rate per cell (rows) and disturbance model (columns), one panel per scheme (green 100 %, red 0 %)",
+        &names,
+        models,
+        schemes,
+        &rate,
+        &heat,
+    )?;
     let _ = writeln!(
         report,
         "![success](figures/success.svg)\n\n*Success rate per cell (rows) and disturbance model (columns), one \
@@ -616,6 +623,7 @@ fn stress_figures(
         })
         .collect();
     figures::error_bars(
+        "Final position error per cell: mean ± std over the seeds (filled: input, open: none; dashed: the tolerance)",
         &names,
         models,
         schemes,
@@ -639,6 +647,7 @@ fn stress_figures(
         })
         .collect();
     figures::error_bars(
+        "The plant's peak |r| / r_max per cell: mean ± std over the seeds (filled: input, open: none; dashed: the limit)",
         &names,
         models,
         schemes,
