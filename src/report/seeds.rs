@@ -116,52 +116,64 @@ fn paired_section(readings: &[Reading], schemes: &[Scheme], results: &[&RunResul
     let _ = writeln!(out, "| reading | metric | A | B | pairs | median of A − B | p | verdict |");
     let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
     for &reading in readings {
-        let of = |s: Scheme| -> BTreeMap<u64, &RunResult> {
-            results
-                .iter()
-                .filter(|r| r.spec.reading == reading && r.spec.scheme == s)
-                .map(|r| (r.spec.seed, *r))
-                .collect()
-        };
+        // Each scheme's runs of this reading by seed, once.
+        let by_seed: BTreeMap<Scheme, BTreeMap<u64, &RunResult>> = schemes
+            .iter()
+            .map(|&s| {
+                let runs = results.iter().filter(|r| r.spec.reading == reading && r.spec.scheme == s);
+                (s, runs.map(|r| (r.spec.seed, *r)).collect())
+            })
+            .collect();
         for m in &METRICS {
             for (i, &a) in schemes.iter().enumerate() {
                 for &b in &schemes[i + 1..] {
-                    let (ra, rb) = (of(a), of(b));
-                    let d: Vec<f64> = ra
-                        .iter()
-                        .filter_map(|(seed, x)| rb.get(seed).map(|y| (m.of)(x) - (m.of)(y)))
-                        .filter(|v| v.is_finite())
-                        .collect();
-                    if d.is_empty() {
-                        continue;
+                    if let Some(row) = pair_row(reading, m, (a, &by_seed[&a]), (b, &by_seed[&b])) {
+                        let _ = writeln!(out, "{row}");
                     }
-                    let mut sorted = d.clone();
-                    sorted.sort_by(f64::total_cmp);
-                    let median = super::statistics::median_sorted(&sorted);
-                    let mut scale: Vec<f64> = rb.values().map(|y| (m.of)(y).abs()).filter(|v| v.is_finite()).collect();
-                    scale.sort_by(f64::total_cmp);
-                    let same = d.iter().all(|v| v.abs() <= SAME_RELATIVE * super::statistics::median_sorted(&scale));
-                    let test = wilcoxon_signed_rank(&d);
-                    let below = test.w_plus < test.n as f64 * (test.n as f64 + 1.0) / 4.0;
-                    let verdict = match (same, test.p_value < ALPHA, below) {
-                        (true, _, _) => format!("the same to {SAME_RELATIVE:e}"),
-                        (false, true, true) => format!("{} lower", a.name()),
-                        (false, true, false) => format!("{} lower", b.name()),
-                        (false, false, _) => "no difference shown".into(),
-                    };
-                    let _ = writeln!(
-                        out,
-                        "| `{reading}` | {} | {} | {} | {} | {} | {:.3e} | {verdict} |",
-                        m.key,
-                        a.name(),
-                        b.name(),
-                        d.len(),
-                        sci(median),
-                        test.p_value
-                    );
                 }
             }
         }
     }
     let _ = writeln!(out);
+}
+
+/// One pair's row: A − B on the seeds both ran (`None` if there are none).
+fn pair_row(
+    reading: Reading,
+    m: &Metric,
+    (a, ra): (Scheme, &BTreeMap<u64, &RunResult>),
+    (b, rb): (Scheme, &BTreeMap<u64, &RunResult>),
+) -> Option<String> {
+    let d: Vec<f64> = ra
+        .iter()
+        .filter_map(|(seed, x)| rb.get(seed).map(|y| (m.of)(x) - (m.of)(y)))
+        .filter(|v| v.is_finite())
+        .collect();
+    if d.is_empty() {
+        return None;
+    }
+    let scale = median(rb.values().map(|y| (m.of)(y).abs()).filter(|v| v.is_finite()).collect());
+    let same = d.iter().all(|v| v.abs() <= SAME_RELATIVE * scale);
+    let test = wilcoxon_signed_rank(&d);
+    let below = test.w_plus < test.n as f64 * (test.n as f64 + 1.0) / 4.0;
+    let verdict = match (same, test.p_value < ALPHA, below) {
+        (true, _, _) => format!("the same to {SAME_RELATIVE:e}"),
+        (false, true, true) => format!("{} lower", a.name()),
+        (false, true, false) => format!("{} lower", b.name()),
+        (false, false, _) => "no difference shown".into(),
+    };
+    Some(format!(
+        "| `{reading}` | {} | {} | {} | {} | {} | {:.3e} | {verdict} |",
+        m.key,
+        a.name(),
+        b.name(),
+        d.len(),
+        sci(median(d)),
+        test.p_value
+    ))
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    super::statistics::median_sorted(&values)
 }

@@ -472,10 +472,10 @@ fn paired_input_effect(results: &[&RunResult]) -> String {
     )
 }
 
+/// Sorts `values` (callers read its ends too) and returns their median, `None` if empty.
 fn median(values: &mut [f64]) -> Option<f64> {
     values.sort_by(f64::total_cmp);
-    let n = values.len();
-    (n > 0).then(|| if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) })
+    (!values.is_empty()).then(|| super::statistics::median_sorted(values))
 }
 
 fn detail_tables(all: &[StressCell], cells: &[CellConfig], report: &mut String) {
