@@ -90,7 +90,8 @@ def main():
             results[futures[future]] = future.result()
     bad_input = [r for r in results.values() if r[1] not in (0, 4)]
     if bad_input:
-        sys.exit(f"envelope_probe: auvctl refused a run ({bad_input[0][0]}): {bad_input[0][2]}")
+        run_dir, code, last = bad_input[0]
+        sys.exit(f"envelope_probe: a run ended with exit {code}, neither done nor diverged ({run_dir}): {last}")
     print(f"overrides: {' '.join(args.set) or '(none)'}; {args.seeds} seeds per cell")
     print()
     print("| scheme | N | Nu | arrived | limit held | peak \\|r\\|/r_max median (max) | ticks not solved, median | diverged |")

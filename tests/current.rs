@@ -59,7 +59,7 @@ fn without_a_current_the_plant_is_the_chapters_bit_for_bit() {
 #[test]
 fn a_current_is_an_offset_the_offset_free_estimator_removes() {
     // 0.2 m/s toward 1 rad for 60 s: without the disturbance model the loop stops short by the
-    // current's drag over the position gain (≈ 0.4 m measured), with it within 0.1 m.
+    // current's drag over the position gain (0.53 m measured), with it within 0.1 m (0.072 m).
     let final_error = |model: &str| {
         let sets = ["scenario.ticks=300", "disturbance.current={speed = 0.2, direction = 1.0}", model];
         let config: Config = load(None, &sets.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap().config;
