@@ -3,6 +3,7 @@
 # controller processes over iceoryx2 — and writes their reports beside the thesis's numbers.
 #
 #   scripts/run_all.sh exp1 | exp2 | exp3 | all [auvctl exp flags: --jobs J, --out DIR, --set k=v, --quiet]
+#   scripts/run_all.sh envelope [--quick] [--pipeline] [auvctl exp flags]
 #   scripts/run_all.sh swap [--out DIR]
 #
 # exp1: Tables 3.2–3.6 and Figures 3.3–3.11 (config/exp1.toml); exp2: Table 3.7
@@ -10,6 +11,12 @@
 # scenario cells (config/exp3.toml; ours, not the chapter's). Reports go to
 # runs/<exp>/<timestamp>/report.md (runs/<exp>/latest is the newest). The release binaries are
 # built first if they are missing or stale.
+#
+# envelope: where each scheme works (config/envelope.toml): both readings × every scheme ×
+# N × Nu × set-point distance × yaw-rate limit × current × 10 seeds, 32 400 loops in process
+# on every core (--jobs J to change). --quick: 3 seeds, N ∈ {9, 50}, Nu ∈ {1, 3}, distances
+# 1× and 3×, no limit or 0.05 rad/s, no current or 0.5 m/s (768 loops). --pipeline: every loop
+# as plant, estimator and controller processes over iceoryx2 (lockstep) instead.
 #
 # swap: the hot-swap scenario, 20 s in real time at the chapter's tick and set-point: NMPC
 # active from the start; an MPC-RNN standby joins at 5 s; swap to it at 10 s; the NMPC
@@ -22,6 +29,7 @@ cd "$(dirname "$0")/.."
 
 usage() {
     echo "usage: scripts/run_all.sh exp1|exp2|exp3|all [--jobs J] [--out DIR] [--set key=value ...] [--quiet]" >&2
+    echo "       scripts/run_all.sh envelope [--quick] [--pipeline] [--jobs J] [--out DIR] [--set key=value ...] [--quiet]" >&2
     echo "       scripts/run_all.sh swap [--out DIR]" >&2
 }
 
@@ -86,7 +94,7 @@ swap_scenario() {
 }
 
 case "${1:-}" in
-    exp1 | exp2 | exp3) experiments=("$1") ;;
+    exp1 | exp2 | exp3 | envelope) experiments=("$1") ;;
     swap) experiments=(swap) ;;
     all) experiments=(exp1 exp2 exp3) ;;
     -h | --help)
@@ -126,6 +134,30 @@ if [ "${experiments[0]}" = swap ]; then
     swap_scenario "$out"
     [ "$out" = "runs/swap/${out#runs/swap/}" ] && ln -sfn "${out#runs/swap/}" runs/swap/latest
     exit 0
+fi
+
+if [ "${experiments[0]}" = envelope ]; then
+    # --quick and --pipeline are this script's; the rest goes to auvctl exp as it is.
+    args=()
+    jobs_given=
+    for arg in "$@"; do
+        case "$arg" in
+            --quick)
+                args+=(--set experiment.seeds=3 --set 'experiment.horizons=[9, 50]'
+                    --set 'experiment.control_horizons=[1, 3]' --set 'experiment.grid.setpoint_scale=[1.0, 3.0]'
+                    --set 'experiment.grid.yaw_rate_max=[inf, 0.05]' --set 'experiment.grid.current_speed=[0.0, 0.5]')
+                ;;
+            --pipeline) args+=(--set experiment.runner=pipeline) ;;
+            --jobs | --jobs=*)
+                jobs_given=1
+                args+=("$arg")
+                ;;
+            *) args+=("$arg") ;;
+        esac
+    done
+    # In process the loops share nothing: one per core (auvctl exp caps --jobs at the cores).
+    [ -n "$jobs_given" ] || args+=(--jobs "$(nproc)")
+    set -- "${args[@]}"
 fi
 
 for experiment in "${experiments[@]}"; do

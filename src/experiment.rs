@@ -1,5 +1,6 @@
 //! `auvctl exp`: every closed loop of an experiment — reading × scheme × N × Nu × seed —
-//! through the process pipeline (lockstep), then its report.
+//! through the process pipeline (lockstep), or in this process (`experiment.runner =
+//! "in_process"`), then its report.
 //!
 //! An experiment directory `<out>/<name>/<UTC timestamp>/` is never overwritten;
 //! `<out>/<name>/latest` points at the newest. Each loop is an ordinary run directory under
@@ -13,7 +14,7 @@ pub mod merge;
 pub mod shard;
 
 use crate::config::Config;
-use crate::config::ReportKind;
+use crate::config::{ReportKind, Runner};
 use crate::pipeline::PipelineError;
 use crate::pipeline::supervisor::{SupervisorOptions, record_divergence, run as run_loop};
 use crate::pipeline::warm::WarmLoops;
@@ -101,6 +102,9 @@ pub enum ExperimentError {
     /// A shard that cannot be run: more shards than loops, or its directory holds another.
     #[error("{0}")]
     BadShard(String),
+    /// The envelope report without `[experiment.grid]`.
+    #[error("{0}")]
+    NoGrid(String),
 }
 
 impl ExperimentError {
@@ -112,7 +116,8 @@ impl ExperimentError {
             ExperimentError::BadResume(_)
             | ExperimentError::Busy(_)
             | ExperimentError::Budget(_)
-            | ExperimentError::BadShard(_) => Exit::Usage,
+            | ExperimentError::BadShard(_)
+            | ExperimentError::NoGrid(_) => Exit::Usage,
             ExperimentError::Interrupted { .. } => Exit::Interrupted,
             ExperimentError::RunsFailed { exit, .. } => *exit,
             ExperimentError::File(_) | ExperimentError::Report(_) => Exit::Failed,
@@ -205,6 +210,12 @@ fn check_budget(config: &Config, planned: &[RunSpec], out: &Path) -> Result<(), 
 /// Runs (or resumes) the experiment's loops. The report is written by
 /// [`crate::report::experiment::write_report`].
 pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRuns, ExperimentError> {
+    // Not in `validate`: a cell's own configuration (which has no grid) is validated too.
+    if config.experiment.report == ReportKind::Envelope && config.experiment.grid.is_none() {
+        return Err(ExperimentError::NoGrid(
+            "experiment.report = \"envelope\" needs its axes: give [experiment.grid] (see config/envelope.toml)".into(),
+        ));
+    }
     let planned = match options.shard {
         Some(s) => shard_plan(config, s)?,
         None => experiment_runs(config),
@@ -469,10 +480,10 @@ fn run_loops(
                         .plan(config, &runs_dir.join(spec.dir_name(config)))
                         .map_err(PipelineError::from)
                         .and_then(|plan| {
-                            let run = if options.fresh_processes {
-                                run_loop(&plan, &supervisor)
-                            } else {
-                                run_warm(&mut warm, &plan, &supervisor)
+                            let run = match config.experiment.runner {
+                                Runner::InProcess => run_in_process(&plan),
+                                Runner::Pipeline if options.fresh_processes => run_loop(&plan, &supervisor),
+                                Runner::Pipeline => run_warm(&mut warm, &plan, &supervisor),
                             };
                             run.or_else(|e| divergence_as_outcome(config, &plan, e))
                         });
@@ -505,12 +516,28 @@ fn run_warm(
     loops.run(plan, supervisor)
 }
 
+/// Runs `plan`'s loop in this process (`auvctl sim`'s loop: the same `trajectory.csv` bit for
+/// bit, [`crate::sim`]), into its run directory.
+fn run_in_process(plan: &RunPlan) -> Result<RunSummary, PipelineError> {
+    use crate::sim::SimError;
+    let options = crate::sim::SimOptions { controller_id: plan.active().id, ..crate::sim::SimOptions::default() };
+    crate::sim::run_to_directory(&plan.config, plan.scheme, plan.seed, &plan.run_dir, &options).map_err(|e| match e {
+        SimError::Diverged(d) => PipelineError::Diverged(d),
+        SimError::EstimateDiverged(d) => PipelineError::EstimateDiverged(d),
+        SimError::Interrupted { by, ticks, dir } => PipelineError::Interrupted { by, ticks, dir },
+        SimError::File(f) => PipelineError::File(f),
+        SimError::Busy(b) => PipelineError::Busy(b),
+        SimError::Budget(b) => PipelineError::Budget(b),
+        other @ (SimError::NoQp(_) | SimError::NoNmpc(_)) => PipelineError::Usage(other.to_string()),
+    })
+}
+
 /// A stress experiment measures whether its loops survive: there a loop whose state or estimate
 /// became non-finite is a result (its `summary.json` says so, [`record_divergence`]), not a
 /// failure of the experiment. Every other error, and a divergence elsewhere, stays an error.
 fn divergence_as_outcome(config: &Config, plan: &RunPlan, error: PipelineError) -> Result<RunSummary, PipelineError> {
     let diverged = matches!(error, PipelineError::Diverged(_) | PipelineError::EstimateDiverged(_));
-    if !diverged || config.experiment.report != ReportKind::Stress {
+    if !diverged || !matches!(config.experiment.report, ReportKind::Stress | ReportKind::Envelope) {
         return Err(error);
     }
     tracing::info!(run = %plan.run_dir.display(), "recorded as diverged: {error}");

@@ -17,7 +17,8 @@ use crate::model::state::{PSI, R, StateVector, wrap_angle};
 use crate::record::TrajectoryRow;
 use crate::record::latency::LatencySummary;
 use crate::record::summary::{
-    ErrorMetrics, FailureCounts, FallbackCounts, PathMetrics, RunMetrics, RunSummary, YawRateLimit,
+    ErrorMetrics, FailureCounts, FallbackCounts, Outcome, PathMetrics, RUNAWAY_SPEED, RUNAWAY_YAW_RATE, RunMetrics,
+    RunSummary, YawRateLimit,
 };
 
 /// Ticks per status other than `solved`.
@@ -135,6 +136,68 @@ pub fn run_metrics(
     }
 }
 
+/// The [`Outcome`] of the recorded `rows` of a loop run with `config` (see its fields for the
+/// definitions): only recorded numbers and the configuration, in an order a reader of
+/// `trajectory.csv` can repeat operation for operation (`scripts/outcome.py` does).
+pub fn outcome(config: &Config, rows: &[TrajectoryRow]) -> Outcome {
+    let x = &config.experiment;
+    let path = config.reference_path();
+    let within = |row: &TrajectoryRow| {
+        let (position, heading) = pose_errors(row, &path.at(row.tick));
+        position < x.success_position && heading < x.success_heading
+    };
+    let hold_ticks = ((x.success_hold / config.scenario.ts).round() as u64).max(1);
+    let window = rows.len().saturating_sub(hold_ticks as usize);
+    let finite = rows.iter().all(|r| r.state.iter().chain(r.estimate.iter()).all(|v| v.is_finite()));
+    let runaway_tick = rows
+        .iter()
+        .find(|r| {
+            let speed = (r.state[3] * r.state[3] + r.state[4] * r.state[4]).sqrt();
+            speed > RUNAWAY_SPEED || r.state[R].abs() > RUNAWAY_YAW_RATE
+        })
+        .map(|r| r.tick);
+    let diverged = !finite || runaway_tick.is_some();
+    let settled_from = rows.iter().rposition(|r| !within(r)).map_or(0, |last_out| last_out + 1);
+    let (position_error, heading_error) =
+        rows.last().map_or((f64::NAN, f64::NAN), |row| pose_errors(row, &path.at(row.tick)));
+    let (low, high) = (config.plant.tau_min, config.plant.tau_max);
+    let saturated = rows.iter().filter(|r| (0..3).any(|i| r.command[i] <= low[i] || r.command[i] >= high[i])).count();
+    Outcome {
+        success: !diverged && !rows.is_empty() && rows[window..].iter().all(within),
+        hold_ticks,
+        position_error,
+        heading_error,
+        settle_time_s: rows.get(settled_from).map(|r| r.t),
+        overshoot_m: overshoot(config, rows, &path),
+        saturation_fraction: saturated as f64 / rows.len().max(1) as f64,
+        runaway_tick,
+        diverged,
+    }
+}
+
+/// (e_p, e_ψ) of `row` against the reference pose `reference`: √(Δx² + Δy²) (m) and
+/// |wrap(Δψ)| (rad).
+fn pose_errors(row: &TrajectoryRow, reference: &StateVector) -> (f64, f64) {
+    let (dx, dy) = (row.state[0] - reference[0], row.state[1] - reference[1]);
+    ((dx * dx + dy * dy).sqrt(), wrap_angle(row.state[PSI] - reference[PSI]).abs())
+}
+
+/// The largest passage beyond a held set-point along the start → set-point line (m, ≥ 0).
+fn overshoot(config: &Config, rows: &[TrajectoryRow], path: &crate::control::ReferencePath) -> Option<f64> {
+    if path.is_moving() {
+        return None;
+    }
+    let (start, goal) = (config.scenario.initial_position, config.scenario.setpoint_position);
+    let (dx, dy) = (goal[0] - start[0], goal[1] - start[1]);
+    let distance = (dx * dx + dy * dy).sqrt();
+    if distance == 0.0 {
+        return None;
+    }
+    let (ex, ey) = (dx / distance, dy / distance);
+    let passed = rows.iter().map(|r| (r.state[0] - goal[0]) * ex + (r.state[1] - goal[1]) * ey);
+    Some(passed.fold(0.0_f64, f64::max))
+}
+
 /// [`PathMetrics`] of the recorded ticks along `reference`.
 pub fn path_metrics(rows: &[TrajectoryRow], reference: &crate::control::ReferencePath) -> PathMetrics {
     let mut m = PathMetrics::default();
@@ -190,6 +253,7 @@ pub fn run_summary(
         safeguard_restarts: None,
         diverged: None,
         path: path.is_moving().then(|| path_metrics(rows, &path)),
+        outcome: Some(outcome(config, rows)),
     }
 }
 

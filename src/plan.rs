@@ -555,7 +555,7 @@ impl RunSpec {
     pub fn dir_name(&self, experiment: &Config) -> String {
         let x = &experiment.experiment;
         let mut name = self.reading.name().to_owned();
-        if let Some(cell) = x.cells.get(self.cell) {
+        if let Some(cell) = crate::config::experiment_cells(experiment).get(self.cell) {
             name = format!("{name}-{}", cell.name);
         }
         if !x.disturbance_models.is_empty() {
@@ -572,10 +572,11 @@ impl RunSpec {
     /// such a configuration, so a loaded one always applies.
     pub fn config(&self, experiment: &Config) -> Config {
         let mut c = experiment.for_reading(self.reading);
-        if let Some(cell) = experiment.experiment.cells.get(self.cell) {
+        if let Some(cell) = crate::config::experiment_cells(experiment).get(self.cell) {
             c = crate::config::overrides::with_cell(&c, cell).unwrap_or_else(|e| panic!("an unvalidated cell: {e}"));
         }
         c.experiment.cells.clear();
+        c.experiment.grid = None;
         c.mpc.horizon = self.horizon;
         c.mpc.control_horizon = self.control_horizon;
         c.estimator.disturbance = self.disturbance;
@@ -607,24 +608,31 @@ pub fn experiment_runs(config: &Config) -> Vec<RunSpec> {
     let or = |listed: &[usize], default: usize| if listed.is_empty() { vec![default] } else { listed.to_vec() };
     let horizons = or(&x.horizons, config.mpc.horizon);
     let controls = or(&x.control_horizons, config.mpc.control_horizon);
-    // A cell that sets `estimator.disturbance` itself runs with it when no models are listed.
-    let models: Vec<Vec<DisturbanceModel>> = match x.cells.as_slice() {
-        [] => vec![x.models_or(config.estimator.disturbance)],
-        cells => cells
-            .iter()
-            .map(|cell| {
-                let own = crate::config::overrides::with_cell(config, cell)
-                    .map_or(config.estimator.disturbance, |c| c.estimator.disturbance);
-                x.models_or(own)
-            })
-            .collect(),
+    // A cell that sets `estimator.disturbance` itself runs with it when no models are listed;
+    // so does a reading (the chapter's have none).
+    let cells = crate::config::experiment_cells(config);
+    let models = |reading: Reading| -> Vec<Vec<DisturbanceModel>> {
+        let base = config.for_reading(reading);
+        match cells.as_slice() {
+            [] => vec![x.models_or(base.estimator.disturbance)],
+            cells => cells
+                .iter()
+                .map(|cell| {
+                    let own = crate::config::overrides::with_cell(&base, cell)
+                        .map_or(base.estimator.disturbance, |c| c.estimator.disturbance);
+                    x.models_or(own)
+                })
+                .collect(),
+        }
     };
     let mut runs = Vec::new();
     for &reading in &x.readings {
-        for (cell, models) in models.iter().enumerate() {
+        for (cell, models) in models(reading).iter().enumerate() {
             for &disturbance in models {
                 for &control_horizon in &controls {
-                    for &horizon in &horizons {
+                    // The envelope sweeps Nu past its smallest N: a move more than the
+                    // horizon is no loop ([`crate::config::validate`] refuses it elsewhere).
+                    for &horizon in horizons.iter().filter(|&&n| control_horizon <= n) {
                         for &scheme in &x.schemes {
                             for seed in x.first_seed..x.first_seed + x.seeds {
                                 let spec =

@@ -307,13 +307,13 @@ pub fn bounds() -> Vec<Bound> {
         b("rnn.max_iterations", &[s("rnn.max_iterations=100000")], &[s("rnn.max_iterations=100001")], "≤ 100000", true),
         b(
             "experiment.seeds",
-            &[s("experiment.seeds=10000"), s("experiment.schemes=[\"rnn\"]"), s("experiment.readings=[\"ours\"]")],
-            &[s("experiment.seeds=10001"), s("experiment.schemes=[\"rnn\"]"), s("experiment.readings=[\"ours\"]")],
-            "≤ 10000",
+            &[s("experiment.seeds=50000"), s("experiment.schemes=[\"rnn\"]"), s("experiment.readings=[\"ours\"]")],
+            &[s("experiment.seeds=50001"), s("experiment.schemes=[\"rnn\"]"), s("experiment.readings=[\"ours\"]")],
+            "≤ 50000",
             false,
         ),
-        // 3 readings × 4 schemes × 833 seeds = 9996 runs; 834 seeds are 10008.
-        b("experiment.seeds", &[s("experiment.seeds=833")], &[s("experiment.seeds=834")], "at most 10000", false),
+        // 3 readings × 4 schemes × 4166 seeds = 49 992 runs; 4167 seeds are 50 004.
+        b("experiment.seeds", &[s("experiment.seeds=4166")], &[s("experiment.seeds=4167")], "at most 50000", false),
         b(
             "experiment.horizons",
             &[s("experiment.horizons=[8, 200]")],

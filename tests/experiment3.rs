@@ -36,6 +36,8 @@ struct Recomputed {
     moment: f64,
     fallback_ticks: u64,
     diverged: bool,
+    /// Every one of the last round(success_hold / Ts) rows within the tolerances (strictly).
+    held: bool,
 }
 
 fn recompute(dir: &Path) -> Recomputed {
@@ -58,6 +60,14 @@ fn recompute(dir: &Path) -> Recomputed {
         }
         excess = excess.max((row[7].abs() - config.mpc.yaw_rate_max).max(0.0));
     }
+    // Arrival: the errors of each of the last rows, against the reference at its tick.
+    let x = &config.experiment;
+    let hold = ((x.success_hold / config.scenario.ts).round() as usize).max(1);
+    let held = rows[rows.len().saturating_sub(hold)..].iter().all(|row| {
+        let reference = path.at(row[0] as u64);
+        let (dx, dy) = (row[2] - reference[0], row[3] - reference[1]);
+        (dx * dx + dy * dy).sqrt() < x.success_position && wrap(row[4] - reference[2]).abs() < x.success_heading
+    });
     let plant: serde_json::Value = serde_json::from_str(&fs::read_to_string(dir.join("plant.json")).unwrap()).unwrap();
     let x: Vec<f64> = plant["final_state"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect();
     let goal = path.at(rows.len() as u64);
@@ -73,6 +83,7 @@ fn recompute(dir: &Path) -> Recomputed {
         moment: effort[2].sqrt(),
         fallback_ticks,
         diverged: summary.get("diverged").is_some() && dir.join("estimate_diverged.json").exists(),
+        held,
     }
 }
 
@@ -134,12 +145,7 @@ fn a_reduced_exp3_report_is_recomputable_from_its_runs() {
             .collect();
         let what = format!("{cell} {model} {scheme}");
         let succeeded = |r: &Recomputed| {
-            !r.diverged
-                && [r.final_position, r.final_heading, r.rms_position, r.thrust, r.yaw_rate_excess]
-                    .iter()
-                    .all(|v| v.is_finite())
-                && r.final_position <= x.success_position
-                && r.final_heading <= x.success_heading
+            !r.diverged && [r.rms_position, r.thrust, r.yaw_rate_excess].iter().all(|v| v.is_finite()) && r.held
         };
         let successes = runs.iter().filter(|r| succeeded(r)).count();
         assert_eq!(entry["successes"].as_u64(), Some(successes as u64), "{what}: successes");

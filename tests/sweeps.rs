@@ -523,3 +523,91 @@ fn an_interrupted_shard_keeps_its_loops_and_the_same_command_finishes_it() {
     assert_eq!(manifest["invocations"][2]["ran"].as_array().unwrap().len(), 0, "{hint}: nothing left to run");
     assert_eq!(finished(&dir), 16);
 }
+
+/// report.md without what the machine measures: the sections "Where the time went" and
+/// "Compute per tick (measured)".
+fn without_measured(report: &str) -> String {
+    let mut out = Vec::new();
+    let mut measured = false;
+    for line in report.lines() {
+        if line.starts_with("## ") {
+            measured = line == "## Where the time went" || line == "## Compute per tick (measured)";
+        }
+        if !measured {
+            out.push(line);
+        }
+    }
+    out.join("\n")
+}
+
+/// The envelope's summary.json without what the machine measures (`timing`, and each cell's
+/// compute percentiles).
+fn envelope_numbers(summary: &serde_json::Value) -> String {
+    let mut s = summary.clone();
+    s.as_object_mut().unwrap().remove("timing");
+    for cell in s["envelope"].as_array_mut().unwrap() {
+        let cell = cell.as_object_mut().unwrap();
+        cell.remove("compute_p50_us");
+        cell.remove("compute_p99_us");
+    }
+    s.to_string()
+}
+
+/// `scripts/run_all.sh envelope --quick` (in process, as CI runs it), then the same preset in
+/// two shards merged: the same run directories with the same bytes, the same report but for
+/// its measured compute, and every run's `outcome` recomputed from its trajectory.csv and
+/// config.toml by scripts/outcome.py (Python, none of our code) equal to the bit.
+#[test]
+fn the_quick_envelope_merged_from_shards_is_the_unsharded_one_and_its_outcomes_recompute() {
+    let tmp = Leftovers::guard();
+    let single_root = tmp.path().join("single");
+    let run = |more: &[&str]| {
+        let mut command = script("run_all.sh");
+        command.args(["envelope", "--quick", "--quiet", "--out"]).arg(&single_root).args(more);
+        command.output().unwrap()
+    };
+    let printed = ok(&run(&[]));
+    assert!(printed.contains("| reading | scheme | runs | arrived |"), "{printed}");
+    let single = latest(&single_root, "envelope");
+    let names = runs(&single);
+    // 2 readings × 4 schemes × 4 (N, Nu) × 8 cells × 3 seeds.
+    assert_eq!(names.len(), 768);
+
+    let shards_root = tmp.path().join("shards");
+    for i in 1..=2 {
+        let mut command = script("run_all.sh");
+        command.args(["envelope", "--quick", "--quiet", "--shard", &format!("{i}/2"), "--out"]).arg(&shards_root);
+        ok(&command.output().unwrap());
+    }
+    ok(&merge(&shard_dirs(&shards_root, "envelope", 2), &tmp.path().join("merged")));
+    let merged = latest(&tmp.path().join("merged"), "envelope");
+    assert_eq!(runs(&merged), names);
+    for name in &names {
+        for file in ["trajectory.csv", "config.toml"] {
+            let (a, b) = (single.join("runs").join(name).join(file), merged.join("runs").join(name).join(file));
+            assert!(fs::read(&a).unwrap() == fs::read(&b).unwrap(), "{name}/{file} differs");
+        }
+    }
+    let (s, m) = (json(&single.join("summary.json")), json(&merged.join("summary.json")));
+    assert_eq!(envelope_numbers(&s), envelope_numbers(&m));
+    let (a, b) =
+        (fs::read_to_string(single.join("report.md")).unwrap(), fs::read_to_string(merged.join("report.md")).unwrap());
+    assert_eq!(without_measured(&a), without_measured(&b));
+    for section in ["## Summary", "## The frontier", "## Success rate per (N, Nu)", "## Cost, settling"] {
+        assert!(a.contains(section), "{section}");
+    }
+
+    // The outcomes, from the files alone. Every kind is among them: arrived, not, diverged.
+    let dirs: Vec<PathBuf> = names.iter().map(|n| single.join("runs").join(n)).collect();
+    let python = Command::new("python3").arg(repo("scripts/outcome.py")).args(&dirs).output().unwrap();
+    let lines = ok(&python);
+    let mut kinds = std::collections::BTreeSet::new();
+    for (dir, line) in dirs.iter().zip(lines.lines()) {
+        let recomputed: serde_json::Value = serde_json::from_str(line).unwrap();
+        let recorded = &json(&dir.join("summary.json"))["outcome"];
+        assert_eq!(&recomputed, recorded, "{}", dir.display());
+        kinds.insert((recorded["success"].as_bool().unwrap(), recorded["diverged"].as_bool().unwrap()));
+    }
+    assert_eq!(lines.lines().count(), dirs.len());
+    assert_eq!(kinds.len(), 3, "arrived, missed and diverged runs: {kinds:?}");
+}

@@ -3,12 +3,14 @@
 //! value checks ([`validate`]), the weights' tuning ([`tuning`]), and the translation into the
 //! library's settings (this module).
 
+pub mod grid;
 pub mod load;
 pub mod overrides;
 pub mod schema;
 pub mod tuning;
 pub mod validate;
 
+pub use grid::{experiment_cells, grid_position};
 pub use load::{LoadedConfig, MAX_INPUT_BYTES, load, read_input_file};
 pub use schema::*;
 
@@ -227,9 +229,11 @@ impl Config {
 
     /// This configuration under `reading`: the chapter's readings set `lmpc.model`,
     /// `rnn.linearization`, `estimator.profile`, `mpc.prestabilize` (`auto`, the chapter's
-    /// rule), `mpc.terminal_cost` (`none`) and `model.structure` (`diagonal`), and run the
-    /// chapter's Q = 1e4·I, R = I where `mpc.tuning = "bryson"` (their own weights under
-    /// `chapter` tuning stay); `ours` changes nothing.
+    /// rule), `mpc.terminal_cost` (`none`), `model.structure` (`diagonal`), `nmpc.method`
+    /// (`lm`) and `estimator.disturbance` (`none`; an experiment's `disturbance_models` still
+    /// apply), and run the chapter's weights Q = 1e4·I, R = I (`mpc.tuning = "chapter"`) whatever
+    /// the file tunes for its own reading — so that an experiment can set our reading's weights
+    /// (the envelope does) and still compare them with the chapter's; `ours` changes nothing.
     pub fn for_reading(&self, reading: Reading) -> Config {
         let mut c = self.clone();
         let profile = match reading {
@@ -242,13 +246,13 @@ impl Config {
         c.rnn.linearization = crate::control::condensed::PredictionModel::CurrentPoint;
         c.estimator.profile = profile;
         c.mpc.prestabilize = Prestabilize::Auto;
-        if c.mpc.tuning == Tuning::Bryson {
-            let chapter = MpcConfig::default();
-            c.mpc.tuning = Tuning::Chapter;
-            (c.mpc.state_weight, c.mpc.input_rate_weight) = (chapter.state_weight, chapter.input_rate_weight);
-        }
+        // The chapter's weights (Q = 1e4·I, R = I), whatever the file tunes for its own reading.
+        let chapter = MpcConfig::default();
+        c.mpc.tuning = Tuning::Chapter;
+        (c.mpc.state_weight, c.mpc.input_rate_weight) = (chapter.state_weight, chapter.input_rate_weight);
         c.mpc.terminal_cost = crate::control::TerminalCostKind::None;
         c.model.structure = ModelStructure::Diagonal;
+        c.estimator.disturbance = DisturbanceModel::None;
         c
     }
 

@@ -45,6 +45,7 @@ pub(super) fn apply_override(
 pub fn with_cell(base: &Config, cell: &CellConfig) -> Result<Config, ConfigError> {
     let mut config = base.clone();
     config.experiment.cells.clear();
+    config.experiment.grid = None;
     for (key, value) in &cell.set {
         let location = format!("experiment.cells `{}`: \"{key}\" = {value}", cell.name);
         let invalid = |message: String| ConfigError::Invalid { location: location.clone(), key: key.clone(), message };

@@ -829,15 +829,20 @@ pub enum ReportKind {
     /// with and without offset-free estimation: success rates, errors, constraint
     /// violations, effort, fallbacks and compute per cell.
     Stress,
+    /// The envelope: success rate per (N, Nu) for every set-point distance, yaw-rate limit
+    /// and current of `experiment.grid`, where each scheme stops working, and cost and
+    /// compute beside it ([`crate::report`]'s `envelope`).
+    Envelope,
 }
 
 impl ReportKind {
-    /// The name used in files (`tracking`, `horizons`, `stress`).
+    /// The name used in files (`tracking`, `horizons`, `stress`, `envelope`).
     pub fn name(self) -> &'static str {
         match self {
             ReportKind::Tracking => "tracking",
             ReportKind::Horizons => "horizons",
             ReportKind::Stress => "stress",
+            ReportKind::Envelope => "envelope",
         }
     }
 }
@@ -912,12 +917,68 @@ pub struct ExperimentConfig {
     /// Scenario cells: each is this configuration with a few keys changed (at most 64 cells);
     /// empty means the configuration itself, as one cell.
     pub cells: Vec<CellConfig>,
-    /// A loop succeeds when every number it recorded is finite and its final position error
-    /// ‖(x, y) − (x_ref, y_ref)‖ is at most this (m, > 0).
+    /// Scenario cells as the product of three axes ([`GridConfig`]), instead of `cells`.
+    pub grid: Option<GridConfig>,
+    /// A loop arrives when its position error ‖(x, y) − (x_ref, y_ref)‖ stays below this (m,
+    /// > 0) over the last `success_hold` seconds it recorded …
     pub success_position: f64,
-    /// … and its final heading error |ψ − ψ_ref| is at most this (rad, > 0).
+    /// … and its heading error |ψ − ψ_ref| below this (rad, > 0), and it did not diverge
+    /// ([`crate::record::summary::Outcome`]).
     pub success_heading: f64,
+    /// The arrival must hold over the last this many seconds of the recording (s, > 0;
+    /// round(value / Ts) ticks, at least one).
+    pub success_hold: f64,
+    /// How `auvctl exp` runs each loop: `pipeline` (three processes over iceoryx2, the
+    /// default) or `in_process` (`auvctl sim`'s loop, the same trajectory bit for bit).
+    pub runner: Runner,
 }
+
+/// How an experiment runs its loops (`experiment.runner`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Runner {
+    /// Plant, estimator and controller processes over iceoryx2, in lockstep.
+    #[default]
+    Pipeline,
+    /// The loop of `auvctl sim` in the experiment's own process: the same trajectory bit for
+    /// bit, no process or transport latency.
+    InProcess,
+}
+
+impl Runner {
+    /// The name used in files (`pipeline`, `in_process`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Runner::Pipeline => "pipeline",
+            Runner::InProcess => "in_process",
+        }
+    }
+}
+
+/// `[experiment.grid]`: scenario cells as every combination of a set-point distance, a
+/// yaw-rate limit and a current (distance slowest, current fastest), instead of listing
+/// `[[experiment.cells]]`. Cell `d3-r0p05-c0p2` is 3× the distance, r_max = 0.05 rad/s and a
+/// 0.2 m/s current.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridConfig {
+    /// Set-point distances as multiples of the configured one: the cell's set-point position
+    /// is η₀ + s·(η_d − η₀) in x and y (the heading ψ_d kept); each > 0.
+    pub setpoint_scale: Vec<f64>,
+    /// Yaw-rate limits r_max (rad/s, each > 0); `inf` is no limit (the cell then sets
+    /// `mpc.yaw_rate_max` to [`UNLIMITED_YAW_RATE`], which no finite run reaches).
+    pub yaw_rate_max: Vec<f64>,
+    /// Current speeds (m/s, each ≥ 0), `disturbance.current.speed`.
+    pub current_speed: Vec<f64>,
+    /// The direction every current flows toward (rad from north, clockwise seen from above:
+    /// NED), `disturbance.current.direction`.
+    pub current_direction: f64,
+}
+
+/// The `mpc.yaw_rate_max` (rad/s) of a grid cell without a yaw-rate limit: far beyond what
+/// the vehicle turns at before it counts as diverged
+/// ([`crate::record::summary::RUNAWAY_YAW_RATE`]).
+pub const UNLIMITED_YAW_RATE: f64 = 1e3;
 
 impl ExperimentConfig {
     /// The disturbance models a cell runs with: `disturbance_models`, or, when it is empty, the
@@ -958,8 +1019,11 @@ impl Default for ExperimentConfig {
             control_horizons: Vec::new(),
             disturbance_models: Vec::new(),
             cells: Vec::new(),
+            grid: None,
             success_position: 0.2,
             success_heading: 0.1,
+            success_hold: 5.0,
+            runner: Runner::Pipeline,
         }
     }
 }

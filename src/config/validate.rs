@@ -85,9 +85,10 @@ pub const MAX_NMPC_ITERATIONS: u32 = 10_000;
 /// `rnn.max_iterations` ≤ 10⁵ (~0.2 ms per step with 800 neurons, measured; ~0.1 µs at
 /// the default 12).
 pub const MAX_RNN_ITERATIONS: u32 = 100_000;
-/// `experiment.seeds` ≤ 10⁴, and scheme × N × Nu × seed ≤ 10⁴ runs (an experiment-1 loop
-/// takes ~0.1 s, so 10⁴ runs are ~20 min; the chapter's experiments have 60 and 180).
-pub const MAX_EXPERIMENT_RUNS: u64 = 10_000;
+/// `experiment.seeds` ≤ 5·10⁴, and every product of the sweep ≤ 5·10⁴ runs (an experiment-1
+/// loop takes ~0.1 s in process and ~0.3 s as processes, so 5·10⁴ runs are 1.5–4 h on 2
+/// cores; the chapter's experiments have 60 and 180, the envelope 32 400).
+pub const MAX_EXPERIMENT_RUNS: u64 = 50_000;
 
 /// The first problem found: the dotted key, what is wrong, and a related key to blame if
 /// the key itself is a default (e.g. `mpc.horizon` for `mpc.control_horizon > mpc.horizon`).
@@ -537,7 +538,10 @@ pub const MAX_CELLS: usize = 64;
 /// `[[experiment.cells]]`: names, and every cell's configuration — with each of the
 /// experiment's disturbance models — valid in its own right (the message names the cell).
 fn check_cells(k: &mut Checker, c: &Config) {
-    let cells = &c.experiment.cells;
+    if let Some(grid) = &c.experiment.grid {
+        check_grid(k, c, grid);
+    }
+    let cells = &super::experiment_cells(c);
     k.check(cells.len() <= MAX_CELLS, "experiment.cells", || format!("at most {MAX_CELLS} cells, got {}", cells.len()));
     for (i, cell) in cells.iter().enumerate() {
         let name_ok = !cell.name.is_empty()
@@ -569,6 +573,33 @@ fn check_cells(k: &mut Checker, c: &Config) {
     }
 }
 
+/// `[experiment.grid]`: axes that make cells, given instead of `[[experiment.cells]]`.
+fn check_grid(k: &mut Checker, c: &Config, grid: &super::GridConfig) {
+    k.check(c.experiment.cells.is_empty(), "experiment.grid", || {
+        "give the cells either as [[experiment.cells]] or as [experiment.grid], not both".into()
+    });
+    let axis = |values: &[f64], ok: fn(f64) -> bool| !values.is_empty() && values.iter().all(|&v| ok(v));
+    k.check(axis(&grid.setpoint_scale, |v| v.is_finite() && v > 0.0), "experiment.grid.setpoint_scale", || {
+        format!("must list at least one finite multiple > 0 of the set-point distance, got {:?}", grid.setpoint_scale)
+    });
+    k.check(axis(&grid.yaw_rate_max, |v| v > 0.0), "experiment.grid.yaw_rate_max", || {
+        format!("must list at least one limit > 0 rad/s (inf: none), got {:?}", grid.yaw_rate_max)
+    });
+    k.check(axis(&grid.current_speed, |v| v.is_finite() && v >= 0.0), "experiment.grid.current_speed", || {
+        format!("must list at least one finite speed ≥ 0 m/s, got {:?}", grid.current_speed)
+    });
+    k.finite("experiment.grid.current_direction", &[grid.current_direction]);
+    for (key, values) in [
+        ("experiment.grid.setpoint_scale", &grid.setpoint_scale),
+        ("experiment.grid.yaw_rate_max", &grid.yaw_rate_max),
+        ("experiment.grid.current_speed", &grid.current_speed),
+    ] {
+        k.check(values.iter().enumerate().all(|(i, v)| !values[..i].contains(v)), key, || {
+            format!("must list each value once, got {values:?}")
+        });
+    }
+}
+
 /// `[experiment]`: the sweep, against the horizons it sweeps.
 fn check_experiment(k: &mut Checker, c: &Config) {
     let (h, r) = (&c.mpc, &c.rnn);
@@ -585,7 +616,7 @@ fn check_experiment(k: &mut Checker, c: &Config) {
     k.check(x.schemes.iter().enumerate().all(|(i, s)| !x.schemes[..i].contains(s)), "experiment.schemes", || {
         format!("must name each scheme once, got {:?}", x.schemes.iter().map(|s| s.name()).collect::<Vec<_>>())
     });
-    k.count("experiment.seeds", x.seeds, MAX_EXPERIMENT_RUNS, "~0.1 s per experiment-1 loop: 10⁴ runs are ~20 min");
+    k.count("experiment.seeds", x.seeds, MAX_EXPERIMENT_RUNS, "~0.1 s per experiment-1 loop: 5·10⁴ runs are 1.5–4 h");
     k.check(x.first_seed.checked_add(x.seeds).is_some(), "experiment.first_seed", || {
         "first_seed + seeds overflows".into()
     });
@@ -602,23 +633,28 @@ fn check_experiment(k: &mut Checker, c: &Config) {
             )
         },
     );
+    let envelope = x.report == ReportKind::Envelope;
+    let cell_count = x.grid.as_ref().map_or(x.cells.len(), |g| {
+        g.setpoint_scale.len().max(1) * g.yaw_rate_max.len().max(1) * g.current_speed.len().max(1)
+    });
     let runs = [
         x.readings.len(),
         x.schemes.len(),
         x.horizons.len().max(1),
         x.control_horizons.len().max(1),
-        x.cells.len().max(1),
+        cell_count.max(1),
         x.disturbance_models.len().max(1),
     ]
     .iter()
     .fold(x.seeds as u128, |product, &n| product * n as u128);
     k.check(runs <= u128::from(MAX_EXPERIMENT_RUNS), "experiment.seeds", || {
         format!(
-            "readings × schemes × horizons × control_horizons × cells × disturbance_models × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each: ~20 min)"
+            "readings × schemes × horizons × control_horizons × cells × disturbance_models × seeds = {runs} runs; at most {MAX_EXPERIMENT_RUNS} (~0.1 s each in process, ~0.3 s as processes)"
         )
     });
     k.positive("experiment.success_position", &[x.success_position]);
     k.positive("experiment.success_heading", &[x.success_heading]);
+    k.positive("experiment.success_hold", &[x.success_hold]);
     k.check(
         x.disturbance_models.iter().enumerate().all(|(i, d)| !x.disturbance_models[..i].contains(d)),
         "experiment.disturbance_models",
@@ -632,9 +668,22 @@ fn check_experiment(k: &mut Checker, c: &Config) {
     // Each report aggregates over what it does not sweep: it must sweep nothing it would mix.
     let stress = x.report == ReportKind::Stress;
     let mixed = |what: &str| {
-        format!("{what} need report = \"stress\" (the {} report would average them together)", x.report.name())
+        format!(
+            "{what} need report = \"stress\" or \"envelope\" (the {} report would average them together)",
+            x.report.name()
+        )
     };
-    k.check_related(stress || x.cells.is_empty(), "experiment.cells", "experiment.report", || mixed("cells"));
+    k.check_related(stress || envelope || cell_count == 0, "experiment.cells", "experiment.report", || mixed("cells"));
+    k.check_related(envelope || x.grid.is_none() || stress, "experiment.grid", "experiment.report", || {
+        mixed("grid cells")
+    });
+    // The other reports read the pipeline's own latency histograms (latency/*.hlog).
+    k.check_related(envelope || x.runner == super::Runner::Pipeline, "experiment.runner", "experiment.report", || {
+        format!(
+            "in_process needs report = \"envelope\" (the {} report reads the processes' latency histograms)",
+            x.report.name()
+        )
+    });
     k.check_related(
         stress || x.disturbance_models.len() <= 1,
         "experiment.disturbance_models",
@@ -649,9 +698,17 @@ fn check_experiment(k: &mut Checker, c: &Config) {
     check_cells(k, c);
     let smallest_n = x.horizons.iter().copied().min().unwrap_or(h.horizon);
     let largest_nu = x.control_horizons.iter().copied().max().unwrap_or(h.control_horizon);
-    k.check_related(largest_nu <= smallest_n, "experiment.control_horizons", "experiment.horizons", || {
-        format!("every Nu must be ≤ every N; the largest Nu {largest_nu} exceeds the smallest N {smallest_n}")
-    });
+    if envelope {
+        // The envelope skips the pairs with Nu > N (plan::experiment_runs); each Nu needs one N.
+        let largest_n = x.horizons.iter().copied().max().unwrap_or(h.horizon);
+        k.check_related(largest_nu <= largest_n, "experiment.control_horizons", "experiment.horizons", || {
+            format!("every Nu must be ≤ some N; the largest Nu {largest_nu} exceeds the largest N {largest_n}")
+        });
+    } else {
+        k.check_related(largest_nu <= smallest_n, "experiment.control_horizons", "experiment.horizons", || {
+            format!("every Nu must be ≤ every N; the largest Nu {largest_nu} exceeds the smallest N {smallest_n}")
+        });
+    }
     if let Some(rows) = r.yaw_rate_rows {
         k.check_related(rows <= smallest_n, "rnn.yaw_rate_rows", "experiment.horizons", || {
             format!("must be ≤ the smallest swept N = {smallest_n}, got {rows}")

@@ -1040,6 +1040,9 @@ pub fn record_divergence(plan: &RunPlan, error: &PipelineError) -> Result<RunSum
         .unwrap_or_else(|| rows.last().map_or_else(|| plan.config.initial_state(), |r| r.state));
     let mut summary = run_summary(&plan.config, plan.scheme, plan.seed, &rows, &last, (&compute, &solve));
     summary.diverged = Some(crate::exit::error_chain(error));
+    if let Some(outcome) = &mut summary.outcome {
+        (outcome.diverged, outcome.success) = (true, false);
+    }
     let path = out.join("summary.json");
     let json = crate::record::to_json_pretty(&summary);
     fs::write(&path, json + "\n").map_err(file_error(path))?;

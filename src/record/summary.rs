@@ -178,6 +178,51 @@ pub struct RunSummary {
     /// set-point).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathMetrics>,
+    /// How the loop ended, judged on its recorded rows (absent in summaries written before it
+    /// was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<Outcome>,
+}
+
+/// A recorded speed ‖(u, v)‖ (m/s) beyond which a loop counts as diverged, finite or not:
+/// the vehicle (26 kg, ±400 N) cruises at ≲ 3 m/s; at 10 m/s it is no model of anything.
+pub const RUNAWAY_SPEED: f64 = 10.0;
+/// A recorded yaw rate |r| (rad/s) beyond which a loop counts as diverged: 10 rad/s is more
+/// than a turn and a half per second.
+pub const RUNAWAY_YAW_RATE: f64 = 10.0;
+
+/// How a loop ended, computed from `trajectory.csv`'s rows and the run's `config.toml` alone
+/// ([`crate::metrics::outcome`]; `scripts/outcome.py` recomputes it to the bit). Errors are
+/// against the reference at each tick: e_p = √((x − x_ref)² + (y − y_ref)²) (m) and
+/// e_ψ = |wrap(ψ − ψ_ref)| (rad); a tick is *within* when e_p < `experiment.success_position`
+/// and e_ψ < `experiment.success_heading`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    /// Arrived: not diverged, and every one of the last `hold_ticks` recorded ticks within.
+    pub success: bool,
+    /// round(`experiment.success_hold` / Ts) (at least 1), the window the arrival must hold
+    /// over; all the rows when the run recorded fewer.
+    pub hold_ticks: u64,
+    /// e_p at the last recorded tick (m).
+    pub position_error: f64,
+    /// e_ψ at the last recorded tick (rad).
+    pub heading_error: f64,
+    /// t (s, the `t` column) of the first tick from which every recorded tick is within;
+    /// absent when the last one is not.
+    pub settle_time_s: Option<f64>,
+    /// How far the vehicle passed the set-point along the line from its start to it (m, ≥ 0):
+    /// max over the ticks of (p(k) − p_d)·ê, ê the unit vector from p(0) to p_d; absent for a
+    /// moving reference or a set-point at the start.
+    pub overshoot_m: Option<f64>,
+    /// Fraction of the recorded ticks with some input at its actuator bound (τ_i =
+    /// `plant.tau_min[i]` or `plant.tau_max[i]`: the recorded τ is the saturated one).
+    pub saturation_fraction: f64,
+    /// The first tick whose speed ‖(u, v)‖ exceeds [`RUNAWAY_SPEED`] or whose |r| exceeds
+    /// [`RUNAWAY_YAW_RATE`].
+    pub runaway_tick: Option<u64>,
+    /// A non-finite recorded state or estimate, a runaway, or a loop stopped by divergence
+    /// (`diverged` of the summary): its own outcome, never counted in the medians.
+    pub diverged: bool,
 }
 
 /// Per-controller latency of a pipeline run, from its HDR histograms (µs).

@@ -272,6 +272,9 @@ pub struct ExperimentSummary {
     /// Per (cell, disturbance model, scheme) (stress experiments).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub cells: Vec<super::stress::StressCell>,
+    /// Per (reading, scheme, N, Nu, grid cell) (the envelope).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub envelope: Vec<super::envelope::EnvelopeCell>,
     /// Where the time went.
     pub timing: Timing,
 }
@@ -300,6 +303,7 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
         readings: BTreeMap::new(),
         grid: Vec::new(),
         cells: Vec::new(),
+        envelope: Vec::new(),
         timing,
     };
     let figures_dir = dir.join("figures");
@@ -309,9 +313,12 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
         ReportKind::Tracking => tracking_report(config, dir, &results, &mut summary, &mut report)?,
         ReportKind::Horizons => horizons_report(config, dir, &results, &mut summary, &mut report)?,
         ReportKind::Stress => summary.cells = super::stress::stress_report(config, dir, &results, &mut report)?,
+        ReportKind::Envelope => {
+            summary.envelope = super::envelope::envelope_report(config, dir, &results, &mut report)?;
+        }
     }
     timing_section(&summary.timing, results.len(), &mut report);
-    if config.experiment.report != ReportKind::Stress {
+    if !matches!(config.experiment.report, ReportKind::Stress | ReportKind::Envelope) {
         recompute_section(config, &mut report);
     }
     let (report_path, summary_path) = (dir.join("report.md"), dir.join("summary.json"));
@@ -1553,6 +1560,9 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
     }
     if !summary.cells.is_empty() {
         out.push_str(&super::stress::main_table(&summary.cells));
+    }
+    if !summary.envelope.is_empty() {
+        out.push_str(&super::envelope::main_table(&summary.envelope));
     }
     out
 }

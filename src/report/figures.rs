@@ -692,6 +692,56 @@ pub fn success_heat_map(
     root.present().map_err(err)
 }
 
+/// The envelope's heat maps: a title, a panel per (row, column) — e.g. distance and current ×
+/// yaw-rate limit — labelled above, and in each panel a square per (N, Nu) (N along x, Nu
+/// down, both axes labelled), coloured by `rate(row, column, N, Nu)` and labelled with it in
+/// percent; a blank square where there is no such pair (Nu > N).
+pub fn envelope_heat_maps(
+    title: &str,
+    rows: &[String],
+    columns: &[String],
+    (ns, nus): (&[usize], &[usize]),
+    rate: &dyn Fn(usize, usize, usize, usize) -> Option<f64>,
+    path: &Path,
+) -> Result<(), ReportError> {
+    let err = drawing(path);
+    let (square_w, square_h, left, head) = (52_i32, 24_i32, 70_i32, 62_i32);
+    // Wide enough for the panel's two label lines (~7 px per character at 13 px).
+    let longest = rows.iter().chain(columns).map(|l| l.chars().count()).max().unwrap_or(0) as i32;
+    let panel_w = (left + square_w * ns.len() as i32 + 24).max(7 * longest + 24);
+    let panel_h = head + square_h * nus.len() as i32 + 30;
+    let width = (panel_w * columns.len().max(1) as i32).max(10 * title.chars().count() as i32 + 40);
+    let height = 50 + panel_h * rows.len().max(1) as i32;
+    let window = SVGBackend::new(path, (width as u32, height as u32)).into_drawing_area();
+    window.fill(&WHITE).map_err(err)?;
+    let (top, root) = window.split_vertically(50);
+    top.titled(title, ("sans-serif", 20)).map_err(err)?;
+    let text = |s: String, at: (i32, i32), size: i32| Text::new(s, at, ("sans-serif", size));
+    for (i, row) in rows.iter().enumerate() {
+        for (j, column) in columns.iter().enumerate() {
+            let (x0, y0) = (j as i32 * panel_w, i as i32 * panel_h);
+            root.draw(&text(row.clone(), (x0 + 8, y0 + 4), 13)).map_err(err)?;
+            root.draw(&text(column.clone(), (x0 + 8, y0 + 20), 13)).map_err(err)?;
+            root.draw(&text("Nu \\ N".to_owned(), (x0 + 8, y0 + 42), 12)).map_err(err)?;
+            for (a, &n) in ns.iter().enumerate() {
+                let x = x0 + left + square_w * a as i32;
+                root.draw(&text(format!("N = {n}"), (x + 4, y0 + 42), 12)).map_err(err)?;
+                for (b, &nu) in nus.iter().enumerate() {
+                    let y = y0 + head + square_h * b as i32;
+                    if a == 0 {
+                        root.draw(&text(format!("Nu = {nu}"), (x0 + 8, y + 5), 12)).map_err(err)?;
+                    }
+                    let Some(r) = rate(i, j, n, nu) else { continue };
+                    let corner = (x + square_w - 3, y + square_h - 3);
+                    root.draw(&Rectangle::new([(x, y), corner], rate_colour(Some(r)).filled())).map_err(err)?;
+                    root.draw(&text(format!("{:.0} %", 100.0 * r), (x + 10, y + 5), 12)).map_err(err)?;
+                }
+            }
+        }
+    }
+    root.present().map_err(err)
+}
+
 /// One bar of [`error_bars`]: a group's mean and standard deviation in one cell.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ErrorBar {

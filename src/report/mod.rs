@@ -2,6 +2,7 @@
 
 pub mod aggregate;
 pub mod chapter;
+pub mod envelope;
 pub mod experiment;
 pub mod figures;
 pub mod run;

@@ -3,9 +3,10 @@
 //! current, a mismatched plant, a tight yaw-rate limit, moving references — with and without
 //! offset-free estimation (`estimator.disturbance`).
 //!
-//! Per (cell, disturbance model, scheme), over the seeds: the success rate (every recorded
-//! number finite, and at the end ‖(x, y) − (x_ref, y_ref)‖ ≤ `experiment.success_position`
-//! and |ψ − ψ_ref| ≤ `experiment.success_heading`), the final and RMS errors, the largest
+//! Per (cell, disturbance model, scheme), over the seeds: the success rate (not diverged, and
+//! ‖(x, y) − (x_ref, y_ref)‖ < `experiment.success_position` and |ψ − ψ_ref| <
+//! `experiment.success_heading` at every tick of the last `experiment.success_hold` seconds
+//! recorded: [`crate::record::summary::Outcome`]), the final and RMS errors, the largest
 //! yaw-rate excess over r_max, the RMS thrust and moment, fallback and unsolved ticks, the
 //! compute percentiles of the merged HDR histogram and the solver's iterations. All of it is
 //! computed from the run directories' `summary.json` and `latency/*.hlog`.
@@ -97,8 +98,14 @@ impl StressCell {
     }
 }
 
-/// Whether a loop succeeded: every metric finite and the final errors within the tolerances.
+/// Whether a loop succeeded: its recorded [`Outcome`](crate::record::summary::Outcome) —
+/// not diverged, and within `experiment.success_position` and `success_heading` over the
+/// last `experiment.success_hold` seconds it recorded. A summary written before outcomes were
+/// recorded is judged by its final errors, as it was then.
 pub fn succeeded(config: &Config, r: &RunResult) -> bool {
+    if let Some(outcome) = &r.summary.outcome {
+        return outcome.success;
+    }
     let x = &config.experiment;
     let m = &r.summary.metrics;
     let e = r.summary.final_error;
@@ -172,10 +179,11 @@ fn aggregate(config: &Config, dir: &Path, cell: &str, rs: &[&RunResult]) -> Resu
 
 /// The cells of the experiment in its order (one `base` cell when it has none).
 fn cells(config: &Config) -> Vec<CellConfig> {
-    if config.experiment.cells.is_empty() {
+    let cells = crate::config::experiment_cells(config);
+    if cells.is_empty() {
         vec![CellConfig { name: "base".into(), about: "the configuration as given".into(), set: toml::Table::new() }]
     } else {
-        config.experiment.cells.clone()
+        cells
     }
 }
 
@@ -239,9 +247,10 @@ fn header(config: &Config, cells: &[CellConfig], models: usize, runs: usize, rep
         "Experiment `{}`: {} cells × {} disturbance model(s) × {} scheme(s) × {} seeds ({}…{}) = {runs} loops, each \
          run as three processes over iceoryx2 with the lockstep clock. Every cell is the base scenario — from \
          η₀ = ({}, {}, {:.4} rad) to η_d = ({}, {}, {:.4} rad), {} ticks of Ts = {} s, actuator limits ±{:?} N/N/N·m, \
-         |r| ≤ {:.4} rad/s — with the keys below changed. A loop **succeeds** when every number it recorded is \
-         finite and at t = K·Ts its position is within {} m and its heading within {} rad of the reference \
-         (`experiment.success_position`, `experiment.success_heading`).\n",
+         |r| ≤ {:.4} rad/s — with the keys below changed. A loop **succeeds** when it did not diverge and its \
+         position error stays below {} m and its heading error below {} rad at every tick of the last {} s it \
+         recorded (`experiment.success_position`, `success_heading`, `success_hold`; `outcome` of its \
+         `summary.json`, from `trajectory.csv` alone).\n",
         x.name,
         cells.len(),
         models,
@@ -261,6 +270,7 @@ fn header(config: &Config, cells: &[CellConfig], models: usize, runs: usize, rep
         config.mpc.yaw_rate_max,
         x.success_position,
         x.success_heading,
+        x.success_hold,
     );
     let _ = writeln!(report, "| cell | changes | why |\n|---|---|---|");
     for cell in cells {
@@ -695,8 +705,10 @@ fn recompute_section(config: &Config, report: &mut String) {
          `trajectory.csv`, |r| against r_max per row, ∫ excess dt = Σ `yaw_excess`·Ts); thrust = \
          √(effort_X + effort_Y) and moment = √effort_N of `metrics.effort` (the mean of τ² over the rows of \
          `trajectory.csv`, columns `tau_x`, `tau_y`, `tau_n`); `metrics.fallbacks` and `metrics.unsolved_ticks`; \
-         `metrics.iterations_mean`/`_max`. A loop succeeds when these are finite and the final position error \
-         ≤ {} m and heading error ≤ {} rad. Means and sample standard deviations (n − 1) over the seeds; compute \
+         `metrics.iterations_mean`/`_max`. A loop succeeds when `outcome.success`: not diverged (`outcome.diverged`: a \
+         non-finite row, |r| > 10 rad/s or a speed > 10 m/s), and position error < {} m and heading error < {} rad \
+         at each of the last `outcome.hold_ticks` rows of `trajectory.csv` against the reference \
+         (`scripts/outcome.py RUN` recomputes it). Means and sample standard deviations (n − 1) over the seeds; compute \
          percentiles from the merged histograms `latency/<cell>-<model>-<scheme>.compute.hlog` (ns). \
          `summary.json` here holds every number with full precision (`cells`).\n",
         config.experiment.success_position, config.experiment.success_heading
