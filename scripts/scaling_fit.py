@@ -46,7 +46,9 @@ def svg(medians, path):
     colors = {"lmpc": "#1f77b4", "qp": "#2ca02c", "rnn": "#d62728", "nmpc": "#9467bd"}
     dashes = {1: "", 3: "6,3", 10: "2,2"}
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="11">',
-           f'<rect width="{w}" height="{h}" fill="white"/>']
+           f'<rect width="{w}" height="{h}" fill="white"/>',
+           f'<text x="{w / 2}" y="14" text-anchor="middle" font-size="13">Per-tick cost against the horizon N, medians of cargo bench (log–log)</text>',
+           f'<text x="14" y="{(top + h - bottom) / 2}" text-anchor="middle" transform="rotate(270, 14, {(top + h - bottom) / 2})">per-tick compute [µs]</text>']
     for e in range(ly0, ly1 + 1):
         y = Y(10 ** e)
         out.append(f'<line x1="{left}" y1="{y:.1f}" x2="{w - right}" y2="{y:.1f}" stroke="#ddd"/>')

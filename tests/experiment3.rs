@@ -3,6 +3,8 @@
 //! `config.toml` — with plain arithmetic, not the library's metrics code.
 #![allow(clippy::disallowed_methods)] // tests time things with the clock itself
 
+#[path = "support/figures.rs"]
+mod figures;
 #[path = "support/processes.rs"]
 mod processes;
 
@@ -238,10 +240,15 @@ fn a_reduced_exp3_report_is_recomputable_from_its_runs() {
     }
     assert_eq!(figures.iter().filter(|n| n.starts_with("trajectories-")).count(), 2, "{figures:?}");
     for name in &figures {
-        let svg = fs::read_to_string(dir.join("figures").join(name)).unwrap();
-        assert!(svg.starts_with("<svg") && svg.contains("</svg>"), "{name}");
         assert!(report.contains(&format!("figures/{name}")), "report links {name}");
     }
+    assert_eq!(figures::check_figures(&dir.join("figures")), figures.len());
+}
+
+#[test]
+fn the_committed_figures_render_with_a_title_and_labelled_axes() {
+    let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs");
+    assert!(figures::check_figures(&docs) >= 1);
 }
 
 #[test]

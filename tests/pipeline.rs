@@ -3,6 +3,8 @@
 //! checks that none of its processes outlives it.
 #![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
+#[path = "support/figures.rs"]
+mod figures;
 #[path = "support/processes.rs"]
 mod processes;
 
@@ -815,8 +817,9 @@ fn a_reduced_exp1_report_is_recomputable_from_its_runs() {
         let (exact, _) = recomputed[&("chapter", scheme, "runtime", 0)];
         assert!((shown_us - exact).abs() <= 2e-3 * exact + 0.01, "Table 3.5 {scheme}: {shown_us} vs exact {exact}");
     }
-    let svg = fs::read_to_string(dir.join("figures/yaw_rate_peak.svg")).unwrap();
-    assert!(svg.starts_with("<svg") && report.contains("figures/yaw_rate_peak.svg"), "the yaw-rate figure");
+    assert!(report.contains("figures/yaw_rate_peak.svg"), "the yaw-rate figure");
+    // Every figure renders (rsvg-convert) with a title and labelled axes: 3 readings × 5 + 1.
+    assert_eq!(figures::check_figures(&dir.join("figures")), 16);
     for table in [
         "Table 3.2",
         "Table 3.3",
@@ -898,6 +901,7 @@ fn the_horizons_report_prints_the_prediction_and_the_plants_yaw_rate_per_row() {
         assert!(row.contains(&format!("| {peak:.3} ± 0.000 ({peak:.3}) |")), "{row}");
     }
     assert!(report.contains("N = 11 (held): ours") && report.contains("N = 12 (prestabilized): ours"), "Table 3.7");
+    assert!(figures::check_figures(&dir.join("figures")) >= 1, "the runtime figure");
 }
 
 #[test]

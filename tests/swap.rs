@@ -2,6 +2,8 @@
 //! missed tick on a failover, refusals that change nothing, and controllers that come and go.
 #![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
 
+#[path = "support/figures.rs"]
+mod figures;
 #[path = "support/processes.rs"]
 mod processes;
 
@@ -196,8 +198,7 @@ fn the_report_recomputes_switches_and_latency_from_the_run_files() {
     let md = fs::read_to_string(run.join("report/report.md")).unwrap();
     assert!(md.contains("| 30 | 1 lmpc → 2 rnn | manual |"), "{md}");
     for figure in ["trajectory.svg", "latency.svg"] {
-        let svg = fs::read_to_string(run.join("report").join(figure)).unwrap();
-        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{figure}");
+        figures::check_figure(&run.join("report").join(figure));
     }
     // A directory that is not a run is refused with the file it lacks.
     let out = run_auvctl(&["report", tmp.path().to_str().unwrap()]);

@@ -3,6 +3,8 @@
 //! must be the unsharded experiment: the same run directories, the same numbers.
 #![allow(clippy::disallowed_methods)] // the shared process helpers time their waits with the clock itself
 
+#[path = "support/figures.rs"]
+mod figures;
 #[path = "support/processes.rs"]
 mod processes;
 
@@ -151,6 +153,7 @@ fn exp1_in_three_shards_merges_to_the_unsharded_experiment() {
     }
     held.sort();
     assert_eq!(held, runs(&single), "the shards hold every loop exactly once");
+    assert_eq!(figures::check_figures(&single.join("figures")), 16, "3 readings × 5 figures and the yaw-rate peaks");
 
     // The merge the last shard's hint names, run as printed (its glob by the shell), from
     // another working directory: it merges into the shards' root.
@@ -596,6 +599,8 @@ fn the_quick_envelope_merged_from_shards_is_the_unsharded_one_and_its_outcomes_r
     for section in ["## Summary", "## The frontier", "## Success rate per (N, Nu)", "## Cost, settling"] {
         assert!(a.contains(section), "{section}");
     }
+    // A heat map per reading and scheme, each rendered and labelled.
+    assert_eq!(figures::check_figures(&single.join("figures")), 8);
 
     // The outcomes, from the files alone. Every kind is among them: arrived, not, diverged.
     let dirs: Vec<PathBuf> = names.iter().map(|n| single.join("runs").join(n)).collect();

@@ -355,6 +355,19 @@ fn percentile_label(x: &f64) -> String {
     }
 }
 
+/// The ticks of a percentile axis x = 1/(1 − p) up to `x_max`: 0 %, 90 %, 99 %, 99.9 %, …
+/// (plotters' own choice on a short log range crowds labels that round alike, "89%90%90%").
+fn nines(x_max: f64) -> Vec<f64> {
+    std::iter::successors(Some(1.0_f64), |x| Some(x * 10.0)).take_while(|x| *x <= x_max).collect()
+}
+
+/// The ticks of a log axis from `lo` to `hi`: 1, 2 and 5 times each power of ten between.
+fn one_two_five(lo: f64, hi: f64) -> Vec<f64> {
+    let first = lo.log10().floor() as i32;
+    let last = hi.log10().ceil() as i32;
+    (first..=last).flat_map(|e| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(e))).filter(|v| (lo..=hi).contains(v)).collect()
+}
+
 /// A curve's colour in [`latency_percentiles`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CurveColour {
@@ -400,12 +413,15 @@ pub fn latency_percentiles(curves: &[(String, CurveColour, Histogram<u64>)], pat
         .margin(16)
         .x_label_area_size(44)
         .y_label_area_size(80)
-        .build_cartesian_2d((1.0..x_max * 1.2).log_scale(), (lo * 0.8..hi * 1.25).log_scale())
+        .build_cartesian_2d(
+            (1.0..x_max * 1.2).log_scale().with_key_points(nines(x_max * 1.2)),
+            (lo * 0.8..hi * 1.25).log_scale().with_key_points(one_two_five(lo * 0.8, hi * 1.25)),
+        )
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("percentile")
-        .y_desc("latency")
+        .x_desc("percentile (log scale of 1 / (1 − p))")
+        .y_desc("compute per tick [time, log scale]")
         .x_label_formatter(&percentile_label)
         .y_label_formatter(&duration_label)
         .label_style(("sans-serif", 16))
@@ -480,8 +496,14 @@ pub fn runtime_vs_horizon(
     path: &Path,
 ) -> Result<(), ReportError> {
     let err = drawing(path);
-    let root = SVGBackend::new(path, (1400, 540)).into_drawing_area();
+    let root = SVGBackend::new(path, (1400, 580)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
+    let (top, root) = root.split_vertically(40);
+    top.titled(
+        "Table 3.7 as a figure: mean per-tick compute against N, per Nu (bars: 95 % CI over the seeds; dashed: the chapter's)",
+        ("sans-serif", 20),
+    )
+    .map_err(err)?;
     let (strip, root) = root.split_vertically(44);
     let mut entries = Vec::new();
     for &scheme in schemes {
@@ -512,8 +534,8 @@ pub fn runtime_vs_horizon(
             .map_err(err)?;
         chart
             .configure_mesh()
-            .x_desc("N")
-            .y_desc("per-tick compute")
+            .x_desc("prediction horizon N")
+            .y_desc("per-tick compute [time, log scale]")
             .x_labels(n_hi - n_lo + 1)
             .x_label_formatter(&|x| format!("{x:.0}"))
             .y_label_formatter(&duration_label)
@@ -898,8 +920,8 @@ pub fn plane_trajectories(
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("x [m] (earth)")
-        .y_desc("y [m] (earth)")
+        .x_desc("x, north [m]")
+        .y_desc("y, east [m]")
         .label_style(("sans-serif", 15))
         .axis_desc_style(("sans-serif", 17))
         .draw()
