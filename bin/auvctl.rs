@@ -342,13 +342,15 @@ enum Command {
     /// *.hlog (HDR histograms), logs/ (each process's stderr), config.toml, plant.json and
     /// summary.json.
     Run(RunArgs),
-    /// Run every closed loop of an experiment through the pipeline and write its report.
+    /// Run every closed loop of an experiment and write its report.
     ///
     /// Runs reading × cell × disturbance model × scheme × N × Nu × seed as listed in the
-    /// configuration's [experiment] table, each as three processes over iceoryx2 (lockstep),
-    /// into a new directory OUT/<name>/<UTC timestamp>/ (OUT/<name>/latest points at the
-    /// newest), then writes report.md (config/exp1.toml, exp2.toml: the chapter's tables with
-    /// our numbers beside; config/exp3.toml: success rates and errors per scenario cell),
+    /// configuration's [experiment] table, each as three processes over iceoryx2 (lockstep;
+    /// or in this process with experiment.runner = "in_process", as config/envelope.toml
+    /// does), into a new directory OUT/<name>/<UTC timestamp>/ (OUT/<name>/latest points at
+    /// the newest), then writes report.md (config/exp1.toml, exp2.toml: the chapter's tables
+    /// with our numbers beside; config/exp3.toml: success rates and errors per scenario cell;
+    /// config/envelope.toml: where each scheme works per N, Nu, distance, limit and current),
     /// summary.json, figures/*.svg and merged latency histograms there, and prints the main
     /// table. Ctrl-C stops the running loops and keeps the finished ones; --resume DIR reruns
     /// only what is missing. --shard I/N runs one shard of the loops (for a cluster), `auvctl
