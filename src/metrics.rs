@@ -244,6 +244,7 @@ pub fn run_summary(
         prediction: Some(config.prediction()),
         neurons: (scheme == Scheme::Rnn).then(|| config.rnn_settings().layout.dimensions(horizon, control_horizon).1),
         final_error: [final_error[0].abs(), final_error[1].abs(), final_error[2].abs()],
+        final_state: Some((*final_state).into()),
         metrics: run_metrics(rows, &path, config.scenario.ts, config.mpc.yaw_rate_max),
         compute_us: LatencySummary::from_nanoseconds(compute_ns),
         solve_us: LatencySummary::from_nanoseconds(solve_ns),

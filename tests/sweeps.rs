@@ -609,8 +609,20 @@ fn the_quick_envelope_merged_from_shards_is_the_unsharded_one_and_its_outcomes_r
     let mut kinds = std::collections::BTreeSet::new();
     for (dir, line) in dirs.iter().zip(lines.lines()) {
         let recomputed: serde_json::Value = serde_json::from_str(line).unwrap();
-        let recorded = &json(&dir.join("summary.json"))["outcome"];
+        let summary = json(&dir.join("summary.json"));
+        let recorded = &summary["outcome"];
         assert_eq!(&recomputed, recorded, "{}", dir.display());
+        // The final error is of x(K), recorded as `final_state` (trajectory.csv ends at K − 1).
+        let config: toml::Value = toml::from_str(&fs::read_to_string(dir.join("config.toml")).unwrap()).unwrap();
+        let goal: Vec<f64> =
+            config["scenario"]["setpoint_position"].as_array().unwrap().iter().map(|v| v.as_float().unwrap()).collect();
+        let x: Vec<f64> = summary["final_state"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let heading = (x[2] - goal[2]).rem_euclid(std::f64::consts::TAU);
+        let heading = if heading > std::f64::consts::PI { heading - std::f64::consts::TAU } else { heading };
+        let expected = [(x[0] - goal[0]).abs(), (x[1] - goal[1]).abs(), heading.abs()];
+        let final_error: Vec<f64> =
+            summary["final_error"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(final_error, expected, "{}: final_error from final_state", dir.display());
         kinds.insert((recorded["success"].as_bool().unwrap(), recorded["diverged"].as_bool().unwrap()));
     }
     assert_eq!(lines.lines().count(), dirs.len());

@@ -147,8 +147,15 @@ pub struct RunSummary {
     /// `prestabilized` (absent in summaries written before it was recorded).
     #[serde(default)]
     pub prediction: Option<crate::config::Prediction>,
-    /// |x(K) − x_ref| for x (m), y (m), ψ (rad) at t = K·Ts, after the last interval.
+    /// |x(K) − x_ref| for x (m), y (m), ψ (rad) at t = K·Ts, after the last interval (`null`
+    /// where x(K) is not finite).
+    #[serde(with = "crate::floats")]
     pub final_error: [f64; 3],
+    /// x(K) = (x, y, ψ, u, v, r) after the last interval, which trajectory.csv (one row per
+    /// tick with its input) does not hold: `final_error` is recomputable from it (absent in
+    /// summaries written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "crate::floats::option")]
+    pub final_state: Option<[f64; 6]>,
     /// Metrics over the recorded ticks.
     pub metrics: RunMetrics,
     /// Estimate received → command ready (µs).

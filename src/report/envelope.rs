@@ -199,7 +199,7 @@ pub fn envelope_report(
     frontier_section(config, &cells, report);
     heat_maps(config, dir, &cells, report)?;
     cost_section(results, &cells, report);
-    compute_section(&cells, report);
+    compute_section(results, &cells, report);
     recompute_section(config, report);
     Ok(cells)
 }
@@ -453,7 +453,7 @@ fn cost_section(results: &[&RunResult], cells: &[EnvelopeCell], report: &mut Str
 }
 
 /// Compute per tick, measured: the only numbers of the report that depend on the machine.
-fn compute_section(cells: &[EnvelopeCell], report: &mut String) {
+fn compute_section(results: &[&RunResult], cells: &[EnvelopeCell], report: &mut String) {
     let _ = writeln!(report, "## Compute per tick (measured)\n");
     let _ = writeln!(
         report,
@@ -461,6 +461,20 @@ fn compute_section(cells: &[EnvelopeCell], report: &mut String) {
          per tick (µs, `compute_us` of each run's `summary.json`, from its `timing.csv`). Machine-dependent: a \
          rerun on another machine, or a merge of shards run on several, gives other numbers here and only here.\n"
     );
+    // Where the experiment's own time goes: compute summed over the runs (mean × ticks).
+    let total = |keep: &dyn Fn(&RunResult) -> bool| -> f64 {
+        let seconds = |r: &RunResult| r.summary.compute_us.mean * r.summary.compute_us.count as f64 / 1e6;
+        results.iter().filter(|r| keep(r)).map(|r| seconds(r)).sum()
+    };
+    let all = total(&|_| true);
+    let shares: Vec<String> = schemes_of(cells)
+        .into_iter()
+        .map(|(reading, scheme)| {
+            let t = total(&|r| (r.spec.reading, r.spec.scheme) == (reading, scheme));
+            format!("{scheme} ({reading}) {t:.1} s ({:.0} %)", 100.0 * t / all)
+        })
+        .collect();
+    let _ = writeln!(report, "Controller compute summed over every run: {all:.1} s — {}.\n", shares.join(", "));
     let _ = writeln!(
         report,
         "| reading | scheme | N | Nu | compute p50 (µs) | compute p99 (µs) |\n|---|---|---|---|---|---|"

@@ -317,7 +317,7 @@ pub fn write_report(config: &Config, runs: &ExperimentResults) -> Result<Experim
             summary.envelope = super::envelope::envelope_report(config, dir, &results, &mut report)?;
         }
     }
-    timing_section(&summary.timing, results.len(), &mut report);
+    timing_section(&summary.timing, results.len(), config.experiment.runner, &mut report);
     if !matches!(config.experiment.report, ReportKind::Stress | ReportKind::Envelope) {
         recompute_section(config, &mut report);
     }
@@ -1445,15 +1445,24 @@ fn trend_comment(grid: &[GridCell], schemes: &[Scheme], horizons: &[usize], cont
     );
 }
 
-fn timing_section(t: &Timing, runs: usize, report: &mut String) {
+fn timing_section(t: &Timing, runs: usize, runner: crate::config::Runner, report: &mut String) {
     let _ = writeln!(report, "## Where the time went\n");
-    let _ = writeln!(
-        report,
-        "{runs} loops in {:.1} s wall with {} at a time. Summed over the loops: process start-up until \
-         all three were ready {:.1} s, tick loops {:.1} s, of which controller compute {:.3} s; the \
-         rest of each loop is the transport (three wake-ups per tick) and the plant's per-tick files.\n",
-        t.wall_s, t.jobs, t.startup_s, t.loops_s, t.compute_s
-    );
+    if runner == crate::config::Runner::InProcess {
+        let _ = writeln!(
+            report,
+            "{runs} loops in {:.1} s wall with {} at a time, in process (no processes, no transport). Summed \
+             over the loops: controller compute {:.3} s; the rest is the plant, the estimator and the files.\n",
+            t.wall_s, t.jobs, t.compute_s
+        );
+    } else {
+        let _ = writeln!(
+            report,
+            "{runs} loops in {:.1} s wall with {} at a time. Summed over the loops: process start-up until \
+             all three were ready {:.1} s, tick loops {:.1} s, of which controller compute {:.3} s; the \
+             rest of each loop is the transport (three wake-ups per tick) and the plant's per-tick files.\n",
+            t.wall_s, t.jobs, t.startup_s, t.loops_s, t.compute_s
+        );
+    }
     if !t.shards.is_empty() {
         let _ = writeln!(
             report,
