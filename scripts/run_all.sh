@@ -14,7 +14,7 @@
 #
 # envelope: where each scheme works (config/envelope.toml): both readings × every scheme ×
 # N × Nu × set-point distance × yaw-rate limit × current × 10 seeds, 32 400 loops in process
-# on every core (--jobs J to change). --quick: 3 seeds, N ∈ {9, 50}, Nu ∈ {1, 3}, distances
+# on every core (--jobs J to change). --quick: 3 seeds, N ∈ {9, 20}, Nu ∈ {1, 3}, distances
 # 1× and 3×, no limit or 0.05 rad/s, no current or 0.5 m/s (768 loops). --pipeline: every loop
 # as plant, estimator and controller processes over iceoryx2 (lockstep) instead.
 #
@@ -143,7 +143,7 @@ if [ "${experiments[0]}" = envelope ]; then
     for arg in "$@"; do
         case "$arg" in
             --quick)
-                args+=(--set experiment.seeds=3 --set 'experiment.horizons=[9, 50]'
+                args+=(--set experiment.seeds=3 --set 'experiment.horizons=[9, 20]'
                     --set 'experiment.control_horizons=[1, 3]' --set 'experiment.grid.setpoint_scale=[1.0, 3.0]'
                     --set 'experiment.grid.yaw_rate_max=[inf, 0.05]' --set 'experiment.grid.current_speed=[0.0, 0.5]')
                 ;;
