@@ -455,10 +455,21 @@ fn legend_strip<DB: DrawingBackend>(
 ) -> Result<(), ReportError> {
     let err = drawing(path);
     let (width, height) = area.dim_in_pixel();
-    let slot = (width as i32 - 40) / entries.len().max(1) as i32;
-    let y = height as i32 / 2;
-    for (i, (label, c, dashed)) in entries.iter().enumerate() {
-        let x = 20 + slot * i as i32;
+    // Entries side by side, each as wide as its label (~8.6 px per character at 16 px), on a
+    // second row when the first is full: none overprints another.
+    let widths: Vec<i32> =
+        entries.iter().map(|(label, _, _)| 70 + (8.6 * label.chars().count() as f64) as i32).collect();
+    let rows = if widths.iter().sum::<i32>() + 20 > width as i32 { 2 } else { 1 };
+    let mut at = Vec::new();
+    let (mut x, mut row) = (20, 0);
+    for w in &widths {
+        if x + w > width as i32 && row + 1 < rows {
+            (x, row) = (20, row + 1);
+        }
+        at.push((x, if rows == 1 { height as i32 / 2 } else { 12 + 20 * row }));
+        x += w;
+    }
+    for ((label, c, dashed), &(x, y)) in entries.iter().zip(&at) {
         if *dashed {
             for k in 0..3 {
                 area.draw(&PathElement::new(vec![(x + 12 * k, y), (x + 12 * k + 7, y)], c.stroke_width(2)))
@@ -554,14 +565,28 @@ pub fn runtime_vs_horizon(
             chart
                 .draw_series(cells.iter().map(|g| Circle::new((g.horizon as f64, g.mean_us), 4, c.filled())))
                 .map_err(err)?;
-            // The 95 % confidence interval of the mean over the seeds.
+            // The 95 % confidence interval of the mean over the seeds, capped at both ends; an
+            // interval reaching below the log axis (mean − CI ≤ 0 µs) ends at it uncapped.
+            let intervals: Vec<(f64, f64, f64, bool)> = cells
+                .iter()
+                .filter(|g| g.mean_ci95_us.is_finite())
+                .map(|g| {
+                    let low = g.mean_us - g.mean_ci95_us;
+                    (g.horizon as f64, low.max(lo), g.mean_us + g.mean_ci95_us, low > lo)
+                })
+                .collect();
             chart
-                .draw_series(cells.iter().filter(|g| g.mean_ci95_us.is_finite()).map(|g| {
-                    let n = g.horizon as f64;
-                    let bottom = (g.mean_us - g.mean_ci95_us).max(lo);
-                    PathElement::new(vec![(n, bottom), (n, g.mean_us + g.mean_ci95_us)], c.stroke_width(2))
-                }))
+                .draw_series(
+                    intervals
+                        .iter()
+                        .map(|&(n, low, high, _)| PathElement::new(vec![(n, low), (n, high)], c.stroke_width(2))),
+                )
                 .map_err(err)?;
+            let caps = intervals.iter().flat_map(|&(n, low, high, capped)| {
+                let cap = |v: f64| PathElement::new(vec![(n - 0.06, v), (n + 0.06, v)], c.stroke_width(2));
+                std::iter::once(cap(high)).chain(capped.then(|| cap(low)))
+            });
+            chart.draw_series(caps).map_err(err)?;
             let published: Vec<(f64, f64)> = cells
                 .iter()
                 .filter_map(|g| {
