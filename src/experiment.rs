@@ -216,6 +216,9 @@ pub fn run(config: &Config, options: &ExperimentOptions) -> Result<ExperimentRun
             "experiment.report = \"envelope\" needs its axes: give [experiment.grid] (see config/envelope.toml)".into(),
         ));
     }
+    if options.fresh_processes && config.experiment.runner == Runner::InProcess {
+        tracing::warn!("--fresh-processes has no effect: experiment.runner = \"in_process\" starts no processes");
+    }
     let planned = match options.shard {
         Some(s) => shard_plan(config, s)?,
         None => experiment_runs(config),

@@ -260,3 +260,55 @@ fn sim_and_exp_beyond_the_directory_budget_are_refused_before_writing() {
     assert!(message.contains("the experiment would write") && message.contains("240 runs"), "{message}");
     assert!(!out.exists(), "nothing may be written");
 }
+
+#[test]
+fn envelope_configurations_that_cannot_run_are_refused_with_the_key_and_write_nothing() {
+    let tmp = temp_dir();
+    let envelope = crate::util::repo_path("config/envelope.toml");
+    let envelope = envelope.to_str().unwrap();
+    let cases: [(&[&str], &str); 6] = [
+        (&["--set", "experiment.report=tracking"], "cells need report = \"stress\" or \"envelope\""),
+        (&["--set", "experiment.grid.setpoint_scale=[]"], "experiment.grid.setpoint_scale"),
+        (&["--set", "experiment.grid.yaw_rate_max=[0.1, 0.1]"], "experiment.grid.yaw_rate_max"),
+        (&["--set", "experiment.grid.current_speed=[-0.2]"], "experiment.grid.current_speed"),
+        (&["--set", "experiment.control_horizons=[101]"], "experiment.control_horizons"),
+        (&["--set", "experiment.success_hold=0"], "experiment.success_hold"),
+    ];
+    for (i, (sets, key)) in cases.iter().enumerate() {
+        let out_dir = tmp.path().join(format!("case-{i}"));
+        let mut args = vec!["exp", "--config", envelope, "--out", out_dir.to_str().unwrap()];
+        args.extend_from_slice(sets);
+        let refused = run_auvctl(&args);
+        let message = stderr(&refused);
+        assert_eq!(refused.status.code(), Some(2), "{sets:?}: {message}");
+        assert!(message.contains(key), "{sets:?}: {message} lacks {key}");
+        assert!(!out_dir.exists(), "{sets:?} wrote output");
+    }
+    // In process needs the envelope report (the others read the processes' latency files).
+    let exp1 = crate::util::repo_path("config/exp1.toml");
+    let out_dir = tmp.path().join("in-process-exp1");
+    let refused = run_auvctl(&[
+        "exp",
+        "--config",
+        exp1.to_str().unwrap(),
+        "--set",
+        "experiment.runner=in_process",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let message = stderr(&refused);
+    assert_eq!(refused.status.code(), Some(2), "{message}");
+    assert!(message.contains("experiment.runner") && message.contains("envelope"), "{message}");
+    assert!(!out_dir.exists(), "wrote output");
+    // The envelope report needs its axes: an envelope without a grid is refused before it runs.
+    let out_dir = tmp.path().join("no-grid");
+    let config = tmp.path().join("no-grid.toml");
+    let text = fs::read_to_string(envelope).unwrap();
+    let without: String = text.split("[experiment.grid]").next().unwrap().to_owned();
+    fs::write(&config, without).unwrap();
+    let refused = run_auvctl(&["exp", "--config", config.to_str().unwrap(), "--out", out_dir.to_str().unwrap()]);
+    let message = stderr(&refused);
+    assert_eq!(refused.status.code(), Some(2), "{message}");
+    assert!(message.contains("[experiment.grid]"), "{message}");
+    assert!(!out_dir.exists(), "wrote output");
+}
