@@ -555,7 +555,7 @@ impl RunSpec {
     pub fn dir_name(&self, experiment: &Config) -> String {
         let x = &experiment.experiment;
         let mut name = self.reading.name().to_owned();
-        if let Some(cell) = crate::config::experiment_cells(experiment).get(self.cell) {
+        if let Some(cell) = crate::config::experiment_cell(experiment, self.cell) {
             name = format!("{name}-{}", cell.name);
         }
         if !x.disturbance_models.is_empty() {
@@ -572,8 +572,8 @@ impl RunSpec {
     /// such a configuration, so a loaded one always applies.
     pub fn config(&self, experiment: &Config) -> Config {
         let mut c = experiment.for_reading(self.reading);
-        if let Some(cell) = crate::config::experiment_cells(experiment).get(self.cell) {
-            c = crate::config::overrides::with_cell(&c, cell).unwrap_or_else(|e| panic!("an unvalidated cell: {e}"));
+        if let Some(cell) = crate::config::experiment_cell(experiment, self.cell) {
+            c = crate::config::overrides::with_cell(&c, &cell).unwrap_or_else(|e| panic!("an unvalidated cell: {e}"));
         }
         c.experiment.cells.clear();
         c.experiment.grid = None;

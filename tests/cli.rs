@@ -266,7 +266,8 @@ fn envelope_configurations_that_cannot_run_are_refused_with_the_key_and_write_no
     let tmp = temp_dir();
     let envelope = crate::util::repo_path("config/envelope.toml");
     let envelope = envelope.to_str().unwrap();
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 7] = [
+        (&["--set", "experiment.grid.setpoint_scale=[0.1234567]"], "experiment.grid.setpoint_scale: each value names"),
         (&["--set", "experiment.report=tracking"], "cells need report = \"stress\" or \"envelope\""),
         (&["--set", "experiment.grid.setpoint_scale=[]"], "experiment.grid.setpoint_scale"),
         (&["--set", "experiment.grid.yaw_rate_max=[0.1, 0.1]"], "experiment.grid.yaw_rate_max"),

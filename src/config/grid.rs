@@ -14,6 +14,17 @@ pub fn experiment_cells(config: &Config) -> Vec<CellConfig> {
     }
 }
 
+/// Cell `index` of [`experiment_cells`], built alone (a run needs only its own: building all of
+/// them for each of an envelope's 32 400 runs was most of its start-up).
+pub fn experiment_cell(config: &Config, index: usize) -> Option<CellConfig> {
+    let Some(grid) = &config.experiment.grid else { return config.experiment.cells.get(index).cloned() };
+    let count = grid.setpoint_scale.len() * grid.yaw_rate_max.len() * grid.current_speed.len();
+    (index < count).then(|| {
+        let (d, l, c) = grid_position(grid, index);
+        cell(config, grid, grid.setpoint_scale[d], grid.yaw_rate_max[l], grid.current_speed[c])
+    })
+}
+
 /// One cell per (distance, limit, current) of `grid`, over the scenario of `config`.
 fn grid_cells(config: &Config, grid: &GridConfig) -> Vec<CellConfig> {
     let mut cells = Vec::new();
@@ -49,9 +60,19 @@ fn cell(config: &Config, grid: &GridConfig, scale: f64, limit: f64, speed: f64) 
     }
 }
 
-/// A number in a cell name: `0.05` → `0p05`, `3` → `3`, ∞ → `none`.
-fn short(value: f64) -> String {
-    if value.is_infinite() { "none".to_owned() } else { format!("{value}").replace('.', "p") }
+/// The longest a grid value may be written in a cell name: three of them, their letters and
+/// dashes fit the 24 characters of a name.
+pub const MAX_VALUE_NAME: usize = 6;
+
+/// A number in a cell name: `0.05` → `0p05`, `3` → `3`, `0.00001` → `1e-5`, ∞ → `none`
+/// (validation refuses a value longer than [`MAX_VALUE_NAME`] either way).
+pub fn short(value: f64) -> String {
+    if value.is_infinite() {
+        return "none".to_owned();
+    }
+    let plain = format!("{value}");
+    let text = if plain.len() <= MAX_VALUE_NAME { plain } else { format!("{value:e}") };
+    text.replace('.', "p")
 }
 
 /// Where cell `index` of `grid` sits on its axes: (distance, limit, current) indices.
@@ -91,6 +112,12 @@ mod tests {
                 c.name,
                 cell(&config, &grid, grid.setpoint_scale[d], grid.yaw_rate_max[l], grid.current_speed[s]).name
             );
+            assert_eq!(experiment_cell(&config, i).as_ref(), Some(c), "cell {i} alone");
         }
+        assert_eq!(experiment_cell(&config, cells.len()), None);
+        assert_eq!(
+            (short(0.00001), short(0.05), short(1e300), short(f64::INFINITY)),
+            ("1e-5".to_owned(), "0p05".to_owned(), "1e300".to_owned(), "none".to_owned())
+        );
     }
 }

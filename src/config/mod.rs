@@ -10,7 +10,7 @@ pub mod schema;
 pub mod tuning;
 pub mod validate;
 
-pub use grid::{experiment_cells, grid_position};
+pub use grid::{experiment_cell, experiment_cells, grid_position};
 pub use load::{LoadedConfig, MAX_INPUT_BYTES, load, read_input_file};
 pub use schema::*;
 

@@ -597,6 +597,15 @@ fn check_grid(k: &mut Checker, c: &Config, grid: &super::GridConfig) {
         k.check(values.iter().enumerate().all(|(i, v)| !values[..i].contains(v)), key, || {
             format!("must list each value once, got {values:?}")
         });
+        let long = values.iter().find(|&&v| super::grid::short(v).len() > super::grid::MAX_VALUE_NAME);
+        k.check(long.is_none(), key, || {
+            format!(
+                "each value names the cells it makes (`d3-r0p05-c0p2`): it must print in at most {} characters \
+                 (e.g. 0.05 or 1e-4), got {}",
+                super::grid::MAX_VALUE_NAME,
+                long.copied().unwrap_or_default()
+            )
+        });
     }
 }
 

@@ -18,7 +18,7 @@
 use super::ReportError;
 use super::aggregate::{robust_text, sci};
 use super::figures;
-use super::statistics::{Robust, median_sorted};
+use super::statistics::{Robust, median};
 use crate::config::{Config, GridConfig, Reading, grid_position};
 use crate::control::Scheme;
 use crate::plan::RunResult;
@@ -77,6 +77,13 @@ pub struct EnvelopeCell {
     pub compute_p99_us: f64,
 }
 
+impl EnvelopeCell {
+    /// (reading, scheme, N, Nu): what the tables group the grid cells by.
+    fn pair(&self) -> (Reading, Scheme, usize, usize) {
+        (self.reading, self.scheme, self.horizon, self.control_horizon)
+    }
+}
+
 /// The key that orders the cells: reading, scheme (configured order), N, Nu, grid cell.
 type Key = (usize, usize, usize, usize, usize);
 
@@ -92,12 +99,6 @@ pub fn envelope_cells(config: &Config, results: &[&RunResult]) -> Vec<EnvelopeCe
         groups.entry((reading, scheme, s.horizon, s.control_horizon, s.cell)).or_default().push(r);
     }
     groups.into_iter().map(|((.., cell), rs)| summarize(grid, cell, &rs)).collect()
-}
-
-/// The median of `values` (NaN when empty).
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    if values.is_empty() { f64::NAN } else { median_sorted(&values) }
 }
 
 fn summarize(grid: &GridConfig, cell: usize, rs: &[&RunResult]) -> EnvelopeCell {
@@ -252,7 +253,7 @@ fn introduction(config: &Config, runs: usize, report: &mut String) {
 /// Per reading and scheme: arrivals overall and per distance, diverged runs, and the medians
 /// over the grid cells of each cell's median plant peak |r| / r_max (limited cells; the worst
 /// cell's in brackets) and J_c (of the runs that did not diverge). The README's summary table
-/// is this table from a run.
+/// is this table from a run, and `auvctl exp` prints it when an envelope is done.
 pub fn summary_table(cells: &[EnvelopeCell]) -> String {
     let scales = {
         let mut v: Vec<f64> = cells.iter().map(|c| c.setpoint_scale).collect();
@@ -331,9 +332,7 @@ fn frontier_section(config: &Config, cells: &[EnvelopeCell], report: &mut String
                     let of: Vec<&EnvelopeCell> = cells
                         .iter()
                         .filter(|c| {
-                            (c.reading, c.scheme, c.horizon, c.control_horizon) == (reading, scheme, n, nu)
-                                && c.yaw_rate_max == limit
-                                && c.current_speed == speed
+                            c.pair() == (reading, scheme, n, nu) && c.yaw_rate_max == limit && c.current_speed == speed
                         })
                         .collect();
                     let text = if of.is_empty() {
@@ -374,7 +373,7 @@ fn heat_maps(config: &Config, dir: &Path, cells: &[EnvelopeCell], report: &mut S
             cells
                 .iter()
                 .find(|x| {
-                    (x.reading, x.scheme, x.horizon, x.control_horizon) == (reading, scheme, n, nu)
+                    x.pair() == (reading, scheme, n, nu)
                         && x.setpoint_scale == d
                         && x.current_speed == c
                         && x.yaw_rate_max == limits[col]
@@ -416,9 +415,7 @@ fn cost_section(results: &[&RunResult], cells: &[EnvelopeCell], report: &mut Str
     );
     for (reading, scheme) in schemes_of(cells) {
         for (n, nu) in horizons_of(cells) {
-            let same = |r: Reading, s: Scheme, h: usize, u: usize| (r, s, h, u) == (reading, scheme, n, nu);
-            let of: Vec<&EnvelopeCell> =
-                cells.iter().filter(|c| same(c.reading, c.scheme, c.horizon, c.control_horizon)).collect();
+            let of: Vec<&EnvelopeCell> = cells.iter().filter(|c| c.pair() == (reading, scheme, n, nu)).collect();
             if of.is_empty() {
                 continue;
             }
@@ -426,7 +423,9 @@ fn cost_section(results: &[&RunResult], cells: &[EnvelopeCell], report: &mut Str
             let diverged: usize = of.iter().map(|c| c.diverged.len()).sum();
             let costs: Vec<(u64, f64)> = results
                 .iter()
-                .filter(|r| same(r.spec.reading, r.spec.scheme, r.spec.horizon, r.spec.control_horizon))
+                .filter(|r| {
+                    (r.spec.reading, r.spec.scheme, r.spec.horizon, r.spec.control_horizon) == (reading, scheme, n, nu)
+                })
                 .map(|r| {
                     let gone = r.summary.outcome.as_ref().is_none_or(|o| o.diverged);
                     (r.spec.seed, if gone { f64::NAN } else { r.summary.metrics.control_cost_total })
@@ -481,10 +480,7 @@ fn compute_section(results: &[&RunResult], cells: &[EnvelopeCell], report: &mut 
     );
     for (reading, scheme) in schemes_of(cells) {
         for (n, nu) in horizons_of(cells) {
-            let of: Vec<&EnvelopeCell> = cells
-                .iter()
-                .filter(|c| (c.reading, c.scheme, c.horizon, c.control_horizon) == (reading, scheme, n, nu))
-                .collect();
+            let of: Vec<&EnvelopeCell> = cells.iter().filter(|c| c.pair() == (reading, scheme, n, nu)).collect();
             if of.is_empty() {
                 continue;
             }
@@ -520,9 +516,4 @@ fn recompute_section(config: &Config, report: &mut String) {
          here holds every cell (`envelope`) with full precision.\n",
         config.experiment.success_hold
     );
-}
-
-/// The lines `auvctl exp` prints when an envelope is done: its summary table.
-pub fn main_table(cells: &[EnvelopeCell]) -> String {
-    summary_table(cells)
 }

@@ -1571,7 +1571,7 @@ pub fn main_table(summary: &ExperimentSummary) -> String {
         out.push_str(&super::stress::main_table(&summary.cells));
     }
     if !summary.envelope.is_empty() {
-        out.push_str(&super::envelope::main_table(&summary.envelope));
+        out.push_str(&super::envelope::summary_table(&summary.envelope));
     }
     out
 }

@@ -5,7 +5,7 @@
 //! seeds both ran, which is what "A is lower than B" in this section rests on.
 
 use super::aggregate::{robust_text, sci};
-use super::statistics::{Robust, wilcoxon_signed_rank};
+use super::statistics::{Robust, median, wilcoxon_signed_rank};
 use crate::config::Reading;
 use crate::control::Scheme;
 use crate::plan::RunResult;
@@ -171,9 +171,4 @@ fn pair_row(
         sci(median(d)),
         test.p_value
     ))
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    super::statistics::median_sorted(&values)
 }

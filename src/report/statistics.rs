@@ -49,6 +49,12 @@ fn sorted(values: &[f64]) -> Vec<f64> {
     v
 }
 
+/// The median of `values` in any order (sorted here by `total_cmp`); NaN when empty.
+pub fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    median_sorted(&values)
+}
+
 /// The percentile bootstrap interval of the median at `level` (e.g. 0.95) from `resamples`
 /// resamples drawn with `rng`; (NaN, NaN) for an empty sample. Allocates two buffers.
 pub fn bootstrap_median_ci(values: &[f64], level: f64, resamples: usize, rng: &mut SimRng) -> (f64, f64) {
