@@ -111,12 +111,13 @@ shift
 if [ -z "${AUVCTL:-}" ]; then
     echo "run_all: building the release binaries (skipped when up to date)" >&2
     # AUVMPC_FEATURES (e.g. `link`): build with these cargo features, as the test command
-    # does; AUVMPC_ALL_TARGETS=1: the test targets too. Both so that .ci/run compiles once for
-    # both commands: a build of the binaries alone resolves the dependencies' features without
-    # the dev-dependencies' (clap's `env`, num's, rustix's, …), so the test build would compile
-    # ~200 crates again (5 min on 2 cores).
+    # does; AUVMPC_ALL_TARGETS=1: every target too (tests, the bench). Both so that .ci/run
+    # compiles once for both commands: a build of the binaries alone resolves the dependencies'
+    # features without the dev-dependencies' (clap's `env`, num's, rustix's, …), so the test
+    # build would compile ~200 crates again (5 min on 2 cores); and .ci/run lints in this build
+    # (clippy-driver as the compiler of our own crates), so the bench is built to be linted.
     targets=(--bins)
-    [ -z "${AUVMPC_ALL_TARGETS:-}" ] || targets=(--bins --tests)
+    [ -z "${AUVMPC_ALL_TARGETS:-}" ] || targets=(--all-targets)
     cargo build --release --quiet "${targets[@]}" ${AUVMPC_FEATURES:+--features "$AUVMPC_FEATURES"}
 fi
 
