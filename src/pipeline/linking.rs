@@ -322,7 +322,7 @@ fn join_claimed(request: &JoinRequest, domain: Domain) -> Result<JoinReport, Pip
     plan.write(&out.join(PLAN_FILE))?;
     let iox = out.join("config/iceoryx2.toml");
     std::fs::create_dir_all(out.join("config")).map_err(file_error(out.join("config")))?;
-    std::fs::write(&iox, domain.iceoryx_toml()).map_err(file_error(iox))?;
+    crate::record::whole::write_whole(&iox, domain.iceoryx_toml().as_bytes()).map_err(file_error(iox))?;
     let args = [
         "--plan".to_owned(),
         out.join(PLAN_FILE).display().to_string(),

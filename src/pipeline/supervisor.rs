@@ -942,7 +942,9 @@ pub(super) fn write_run_files(plan: &RunPlan, options: &SupervisorOptions) -> Re
     fs::write(&config_path, crate::record::to_toml(&plan.config)).map_err(file_error(config_path))?;
     plan.write(&out.join(PLAN_FILE))?;
     let iox_path = out.join("config/iceoryx2.toml");
-    fs::write(&iox_path, plan.domain.iceoryx_toml()).map_err(file_error(iox_path))?;
+    // Whole or not at all: readers poll for this file and parse it as soon as it exists.
+    crate::record::whole::write_whole(&iox_path, plan.domain.iceoryx_toml().as_bytes())
+        .map_err(file_error(iox_path))?;
     if options.announce {
         let domain = &plan.domain;
         eprintln!(

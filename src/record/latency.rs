@@ -207,7 +207,7 @@ impl LatencyRecorder {
         self.close_interval(true)?;
         let mut hgrm = Vec::new();
         write_percentile_distribution(&self.total, &mut hgrm, 1000.0)?;
-        write_atomically(&self.hgrm_path, &hgrm)
+        super::whole::write_whole(&self.hgrm_path, &hgrm)
     }
 }
 
@@ -235,7 +235,7 @@ pub fn write_missing_distributions(dir: &Path) -> io::Result<(Vec<PathBuf>, Vec<
             Ok((histogram, _)) => {
                 let mut text = Vec::new();
                 write_percentile_distribution(&histogram, &mut text, 1000.0)?;
-                write_atomically(&hgrm, &text)?;
+                super::whole::write_whole(&hgrm, &text)?;
                 written.push(hgrm);
             }
             Err(why) => unreadable.push(format!("{}: {why}", log.display())),
@@ -250,12 +250,6 @@ fn start_time(bytes: &[u8]) -> Option<Duration> {
         Ok(LogEntry::StartTime(t)) => Some(t),
         _ => None,
     })
-}
-
-fn write_atomically(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(tmp, path)
 }
 
 /// Percentile reporting ticks per half-distance to 100 %: Java's default, and the

@@ -5,6 +5,17 @@
 
 use std::fs::File;
 use std::io::{self, Seek, SeekFrom, Write};
+use std::path::Path;
+
+/// Writes `bytes` to `path` so that a reader meets the old file, or none, or the whole new one,
+/// never part of it: into `path` with the extension `tmp`, then renamed over `path` (atomic
+/// on POSIX within one directory). For files that other processes poll for, e.g. a run's
+/// `config/iceoryx2.toml` (a reader that found it half-written could not parse it).
+pub fn write_whole(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(tmp, path)
+}
 
 /// Buffers what is written and appends it on [`Write::flush`]: on success the record is on
 /// disk whole; on a failure (a full disk) the part that was written is cut off again
