@@ -154,6 +154,82 @@ fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit_and_j_is_
 }
 
 #[test]
+fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
+    // SQP's Newton Hessian differences ∇L = 2Jᵀρ − Gᵀy computed in reverse mode; it must be
+    // the forward-mode Jacobians' product, for held and pre-stabilized rollouts (with inputs on
+    // their bounds, whose derivative is zero), the diagonal and the coupled model, an estimated
+    // disturbance, the DARE terminal rows and 2 RK4 substeps. Tolerance: each entry is a sum of
+    // O(N) products in another order, so it may differ by a few ε times the sum of the terms'
+    // magnitudes; 1e-11 of that sum is ~10⁴ ε. The residuals come from the same rollout formula
+    // as `residual`: equal bit for bit.
+    use auvmpc::config::{ModelStructure, Prestabilize};
+    use auvmpc::control::TerminalCostKind;
+    let config = calm_config();
+    let (rows, _) = run_loop(&config, Scheme::Nmpc, 3);
+    let inputs = recorded_inputs(&config, &rows);
+    let mut compared = 0;
+    let mut saturated = 0;
+    for (n, nu, prestabilize) in [(9, 1, false), (11, 5, false), (20, 3, true), (50, 10, true)] {
+        for (structure, terminal, substeps, disturbed) in [
+            (ModelStructure::Diagonal, TerminalCostKind::None, 1, false),
+            (ModelStructure::Coupled, TerminalCostKind::Dare, 1, true),
+            (ModelStructure::Coupled, TerminalCostKind::Dare, 2, false),
+        ] {
+            let mut c = config.clone();
+            (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
+            c.mpc.prestabilize = if prestabilize { Prestabilize::Feedback } else { Prestabilize::None };
+            c.model.structure = structure;
+            c.model.substeps = substeps;
+            c.mpc.terminal_cost = terminal;
+            let mut problem = TrackingResiduals::new(c.mpc_settings(), c.control_model(), JacobianMethod::Analytic);
+            if disturbed {
+                problem.set_disturbance(&auvmpc::model::InputVector::new(4.0, -3.0, 0.5));
+            }
+            let (m, k, d) = (problem.residual_count(), problem.limit_count(), problem.dimension());
+            for (t, input) in inputs.iter().enumerate().step_by(11) {
+                problem.set_tick(input.estimate, input.reference, input.applied_previous, 0.01);
+                // Large moves: pre-stabilized, K(x − x̂) drives some channels onto ±400 N.
+                let u = DVector::from_fn(d, |i, _| {
+                    (input.applied_previous[i % 3] + 90.0 * ((i + t) % 7) as f64 - 250.0).clamp(-400.0, 400.0)
+                });
+                let y = DVector::from_fn(k, |i, _| 1e3 * ((i * 7 + t) % 5) as f64 - 2e3);
+                let (mut r, mut g, mut jac, mut gj) =
+                    (DVector::zeros(m), DVector::zeros(k), DMatrix::zeros(m, d), DMatrix::zeros(k, d));
+                problem.residual_and_jacobian(&u, &mut r, &mut jac, &mut g, &mut gj);
+                if r.iter().any(|v| !v.is_finite()) {
+                    continue;
+                }
+                let expected = 2.0 * jac.transpose() * &r - gj.transpose() * &y;
+                let magnitude = 2.0 * jac.abs().transpose() * r.abs() + gj.abs().transpose() * y.abs();
+                let (mut r_rev, mut g_rev, mut gradient) = (DVector::zeros(m), DVector::zeros(k), DVector::zeros(d));
+                assert!(problem.lagrangian_gradient(&u, &y, &mut r_rev, &mut g_rev, &mut gradient));
+                let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                let case = format!("N {n} Nu {nu} {structure:?} {terminal:?} substeps {substeps} tick {t}");
+                assert_eq!(bits(&r_rev), bits(&r), "{case}: ρ");
+                assert_eq!(bits(&g_rev), bits(&g), "{case}: g");
+                for i in 0..d {
+                    let error = (gradient[i] - expected[i]).abs();
+                    assert!(
+                        error <= 1e-11 * magnitude[i].max(f64::MIN_POSITIVE),
+                        "{case}: ∇L[{i}] = {} by reverse mode, {} from J (error {error:e} of {:e})",
+                        gradient[i],
+                        expected[i],
+                        magnitude[i]
+                    );
+                }
+                // Fed back, an input on its bound (among the first Nu steps') was masked.
+                let mut planned = vec![0.0; d];
+                problem.planned_inputs(&u, &mut planned);
+                saturated += usize::from(prestabilize && planned.iter().any(|v| v.abs() == 400.0 || v.abs() == 100.0));
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared >= 60, "only {compared} points compared");
+    assert!(saturated > 0, "no saturated channel: the mask of the fed-back rollout was not exercised");
+}
+
+#[test]
 fn an_uncertified_sqp_solve_returns_its_cheapest_point() {
     // The far first tick at Nu = 3 with r_max = 0.05 rad/s, where SQP's (nonmonotone) merit
     // accepts a step that doubles Φ (7.9e6 → 1.4e7 at the second accepted point). The solve is

@@ -55,6 +55,20 @@ pub trait LeastSquares {
         limited: &mut DVector<f64>,
         limited_jacobian: &mut DMatrix<f64>,
     );
+    /// ρ(x), g(x) and the gradient of the Lagrangian ‖ρ‖² − yᵀg, 2Jᵀρ − Gᵀy with y =
+    /// `multipliers`, computed without forming J and G (reverse mode), if the problem can; false
+    /// (the default, nothing written) if not, and the caller forms it from
+    /// [`Self::residual_and_jacobian`]. Where ρ is not finite the gradient is NaN.
+    fn lagrangian_gradient(
+        &mut self,
+        _x: &DVector<f64>,
+        _multipliers: &DVector<f64>,
+        _residual: &mut DVector<f64>,
+        _limited: &mut DVector<f64>,
+        _gradient: &mut DVector<f64>,
+    ) -> bool {
+        false
+    }
 }
 
 /// How the limited outputs enter: |g_i| ≤ `max`, softly (exact penalty) or hard.

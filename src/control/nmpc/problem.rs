@@ -25,6 +25,8 @@
 //! every RK4 stage in forward mode ([`ProcessModel::step_with_tangents`]), or come from
 //! forward differences as an option.
 
+mod adjoint;
+
 use super::lm::LeastSquares;
 use crate::control::MpcSettings;
 use crate::control::terminal::{AugmentedVector, TerminalCost, TerminalCostKind};
@@ -81,6 +83,8 @@ pub struct TrackingResiduals {
     /// The terminal cost (`None`: none configured) and whether this tick carries it.
     terminal: Option<TerminalCost>,
     terminal_active: bool,
+    /// The reverse-mode gradient's record of a rollout ([`adjoint`]).
+    adjoint: adjoint::AdjointWorkspace,
 }
 
 impl TrackingResiduals {
@@ -123,6 +127,7 @@ impl TrackingResiduals {
             step_derivatives: vec![Matrix3::zeros(); nu],
             terminal: TerminalCost::new(&settings, &model),
             terminal_active: false,
+            adjoint: adjoint::AdjointWorkspace::new(settings.horizon.prediction, settings.substeps),
         }
     }
 
@@ -590,5 +595,22 @@ impl LeastSquares for TrackingResiduals {
             JacobianMethod::Analytic => self.analytic(u, r, jac, g, gj),
             JacobianMethod::ForwardDifference => self.forward_difference(u, r, jac, g, gj),
         }
+    }
+
+    /// In reverse mode ([`adjoint`]) with analytic derivatives; with forward differences the
+    /// caller forms it from the Jacobian, as it always did.
+    fn lagrangian_gradient(
+        &mut self,
+        u: &DVector<f64>,
+        multipliers: &DVector<f64>,
+        r: &mut DVector<f64>,
+        g: &mut DVector<f64>,
+        gradient: &mut DVector<f64>,
+    ) -> bool {
+        if self.jacobian_method != JacobianMethod::Analytic {
+            return false;
+        }
+        self.adjoint_gradient(u, multipliers, r, g, gradient);
+        true
     }
 }

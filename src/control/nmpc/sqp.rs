@@ -98,7 +98,8 @@ pub enum Hessian {
     /// linearly (measured: a factor ≈ 0.64 per iteration at the chapter's first tick).
     GaussNewton,
     /// W = ∇²L, the Lagrangian's Hessian with the last subproblem's multipliers, by forward
-    /// differences of its analytic gradient 2Jᵀρ − Gᵀy (n extra Jacobians per iteration;
+    /// differences of its analytic gradient 2Jᵀρ − Gᵀy (n extra gradients per iteration, in
+    /// reverse mode where the problem has it, else n extra Jacobians;
     /// Nocedal & Wright 2006, §8.1), symmetrized and made positive definite by adding τI
     /// (Nocedal & Wright, Algorithm 3.3): superlinear convergence near a solution.
     #[default]
@@ -551,15 +552,29 @@ impl Sqp {
     /// W = ∇²L(x) by forward differences of ∇L with the outputs' multipliers of the last
     /// subproblem (box rows are linear and add no curvature), symmetrized, plus τI if it is
     /// not positive definite (τ from 1e-8·max|W_ii|, ×10 until a Cholesky factor exists).
+    ///
+    /// Each ∇L comes from the problem's reverse mode where it has one
+    /// ([`LeastSquares::lagrangian_gradient`]: O(N) per gradient for the tracking problem instead
+    /// of a Jacobian's O(N·Nu)), the base point's too, so that both sides of each difference are
+    /// the same computation; otherwise from Jacobians.
     fn newton_hessian(&mut self, problem: &mut impl LeastSquares, x: &DVector<f64>) {
         let n = x.len();
-        Self::lagrangian_gradient_of(
-            &self.jacobian,
-            &self.residual,
-            &self.limited_jacobian,
+        let reverse = problem.lagrangian_gradient(
+            x,
             &self.output_multipliers,
+            &mut self.trial_residual,
+            &mut self.trial_limited,
             &mut self.lagrangian_gradient,
         );
+        if !reverse {
+            Self::lagrangian_gradient_of(
+                &self.jacobian,
+                &self.residual,
+                &self.limited_jacobian,
+                &self.output_multipliers,
+                &mut self.lagrangian_gradient,
+            );
+        }
         let qp = &mut self.subproblem;
         let gauss_newton_scale = (0..n).map(|i| qp.w[(i, i)].abs()).fold(0.0, f64::max);
         self.trial.copy_from(x);
@@ -567,21 +582,31 @@ impl Sqp {
             // h ≈ √ε·max(1, |x_j|): the forward difference's truncation and rounding balance.
             let h = 1.5e-8 * x[j].abs().max(1.0);
             self.trial[j] = x[j] + h;
-            problem.residual_and_jacobian(
-                &self.trial,
-                &mut self.trial_residual,
-                &mut self.trial_jacobian,
-                &mut self.trial_limited,
-                &mut self.trial_limited_jacobian,
-            );
+            if reverse {
+                problem.lagrangian_gradient(
+                    &self.trial,
+                    &self.output_multipliers,
+                    &mut self.trial_residual,
+                    &mut self.trial_limited,
+                    &mut self.perturbed_gradient,
+                );
+            } else {
+                problem.residual_and_jacobian(
+                    &self.trial,
+                    &mut self.trial_residual,
+                    &mut self.trial_jacobian,
+                    &mut self.trial_limited,
+                    &mut self.trial_limited_jacobian,
+                );
+                Self::lagrangian_gradient_of(
+                    &self.trial_jacobian,
+                    &self.trial_residual,
+                    &self.trial_limited_jacobian,
+                    &self.output_multipliers,
+                    &mut self.perturbed_gradient,
+                );
+            }
             self.trial[j] = x[j];
-            Self::lagrangian_gradient_of(
-                &self.trial_jacobian,
-                &self.trial_residual,
-                &self.trial_limited_jacobian,
-                &self.output_multipliers,
-                &mut self.perturbed_gradient,
-            );
             for i in 0..n {
                 self.factor[(i, j)] = (self.perturbed_gradient[i] - self.lagrangian_gradient[i]) / h;
             }
@@ -641,7 +666,16 @@ impl Sqp {
 
     /// Runs the QP; the step into `step`, the box rows it holds into `at_bound`.
     fn solve_subproblem(&mut self) -> Result<(), SolveStatus> {
-        let report = self.qp.solve(&self.subproblem);
+        let mut report = self.qp.solve(&self.subproblem);
+        if report.status == SolveStatus::MaxIterations {
+            // The working set of the last subproblem is only a guess for this one; from it the
+            // dual active-set method can cycle (measured: the far first tick at N100/Nu10 after a
+            // rejected step, 500 changes without an end, where a cold start took 31). Cold, it
+            // starts from the unconstrained minimizer, as the method is defined (Goldfarb &
+            // Idnani 1983).
+            self.qp.reset();
+            report = self.qp.solve(&self.subproblem);
+        }
         match report.status {
             SolveStatus::Solved => {}
             SolveStatus::Infeasible => return Err(SolveStatus::Infeasible),
