@@ -221,6 +221,7 @@ impl Config {
                 tolerance: self.qp.tolerance,
                 max_iterations: self.qp.max_iterations,
                 warm_start: self.qp.warm_start,
+                cold_retry: self.qp.cold_retry,
             },
             warm_start: r.warm_start,
             prediction: r.linearization,
@@ -253,6 +254,8 @@ impl Config {
         c.mpc.terminal_cost = crate::control::TerminalCostKind::None;
         c.model.structure = ModelStructure::Diagonal;
         c.estimator.disturbance = DisturbanceModel::None;
+        // Added after the chapter readings' runs were recorded; without it they stay bit for bit.
+        c.qp.cold_retry = false;
         c
     }
 

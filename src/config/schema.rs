@@ -807,12 +807,20 @@ pub struct QpConfig {
     pub max_iterations: u32,
     /// Start from the previous tick's working set.
     pub warm_start: bool,
+    /// A warm start that ends at the cap is solved once more cold (the chapter readings run
+    /// without: their runs stay as they were).
+    pub cold_retry: bool,
 }
 
 impl Default for QpConfig {
     fn default() -> Self {
         let s = crate::control::qp::ActiveSetSettings::default();
-        Self { tolerance: s.tolerance, max_iterations: s.max_iterations, warm_start: s.warm_start }
+        Self {
+            tolerance: s.tolerance,
+            max_iterations: s.max_iterations,
+            warm_start: s.warm_start,
+            cold_retry: s.cold_retry,
+        }
     }
 }
 

@@ -171,7 +171,9 @@ pub struct LevenbergMarquardt {
 impl LevenbergMarquardt {
     /// A solver for problems with `n` variables, `m` residuals and `p` limited outputs.
     pub fn new(settings: LmSettings, limit: OutputLimit, n: usize, m: usize, p: usize) -> Self {
-        let qp_settings = ActiveSetSettings { tolerance: 1e-12, max_iterations: 200, warm_start: true };
+        // No cold retry: LM is the chapter readings' method, kept bit for bit.
+        let qp_settings =
+            ActiveSetSettings { tolerance: 1e-12, max_iterations: 200, warm_start: true, cold_retry: false };
         let subproblem = limit.subproblem(n, p);
         Self {
             settings,

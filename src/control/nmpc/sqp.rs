@@ -196,7 +196,8 @@ impl Sqp {
     /// A solver for problems with `n` variables, `m` residuals and `p` limited outputs.
     pub fn new(settings: SqpSettings, limit: OutputLimit, n: usize, m: usize, p: usize) -> Self {
         // The subproblem is solved to 1e-12: its residual must sit well below ε_KKT = 1e-8.
-        let qp_settings = ActiveSetSettings { tolerance: 1e-12, max_iterations: 500, warm_start: true };
+        let qp_settings =
+            ActiveSetSettings { tolerance: 1e-12, max_iterations: 500, warm_start: true, cold_retry: true };
         let subproblem = limit.subproblem(n, p);
         Self {
             settings,
@@ -666,16 +667,8 @@ impl Sqp {
 
     /// Runs the QP; the step into `step`, the box rows it holds into `at_bound`.
     fn solve_subproblem(&mut self) -> Result<(), SolveStatus> {
-        let mut report = self.qp.solve(&self.subproblem);
-        if report.status == SolveStatus::MaxIterations {
-            // The working set of the last subproblem is only a guess for this one; from it the
-            // dual active-set method can cycle (measured: the far first tick at N100/Nu10 after a
-            // rejected step, 500 changes without an end, where a cold start took 31). Cold, it
-            // starts from the unconstrained minimizer, as the method is defined (Goldfarb &
-            // Idnani 1983).
-            self.qp.reset();
-            report = self.qp.solve(&self.subproblem);
-        }
+        // (A warm start that runs into the cap is solved again cold by the solver itself.)
+        let report = self.qp.solve(&self.subproblem);
         match report.status {
             SolveStatus::Solved => {}
             SolveStatus::Infeasible => return Err(SolveStatus::Infeasible),

@@ -59,11 +59,14 @@ pub struct ActiveSetSettings {
     pub max_iterations: u32,
     /// Start from the previous solve's working set.
     pub warm_start: bool,
+    /// Should a warm start end at the cap, solve once more cold (the report's iterations then
+    /// count both). Off only where a reading must stay bit for bit as it was (the chapter's).
+    pub cold_retry: bool,
 }
 
 impl Default for ActiveSetSettings {
     fn default() -> Self {
-        Self { tolerance: 1e-10, max_iterations: 500, warm_start: true }
+        Self { tolerance: 1e-10, max_iterations: 500, warm_start: true, cold_retry: true }
     }
 }
 
@@ -235,7 +238,20 @@ impl ActiveSetSolver {
             return ActiveSetReport { status: SolveStatus::Infeasible, iterations: 0, active: 0 };
         }
         self.warm_start(qp);
-        let report = self.iterate(qp);
+        let mut report = self.iterate(qp);
+        if report.status == SolveStatus::MaxIterations && self.settings.cold_retry && !self.warm_rows.is_empty() {
+            // The last working set is only a guess for this QP, and from it the method can need
+            // more changes than the cap (measured: SQP's subproblem after a rejected step at
+            // N100/Nu10, 500 changes without an end, where a cold start took 31). Cold, it
+            // starts from the unconstrained minimizer, as the method is defined.
+            let warm = report.iterations;
+            self.active.clear();
+            self.lambda.clear();
+            self.mode.fill(Mode::Inactive);
+            self.primal.copy_from_slice(&self.unconstrained);
+            report = self.iterate(qp);
+            report.iterations += warm;
+        }
         for (p, &i) in self.active.iter().enumerate() {
             self.multipliers[i] = self.lambda[p] / self.norms[i];
         }
@@ -699,6 +715,42 @@ mod tests {
         // Warm: the same QP again needs one iteration (verify the working set).
         let warm = solver.solve(&problem);
         assert_eq!((warm.status, warm.iterations), (SolveStatus::Solved, 1));
+    }
+
+    #[test]
+    fn a_warm_start_that_runs_into_the_cap_is_solved_again_cold() {
+        // QP1: min ½‖z‖² − 5·1ᵀz, z_i ≤ 1 (6 rows): all six active. QP2: c = +0.5·1 and the
+        // seventh row z₀ ≥ 0: from QP1's working set it takes six removals and one addition,
+        // cold one addition. With the cap between the two, the warm solve alone would end at
+        // `max_iterations`; the solver must end `solved` at QP2's solution.
+        let n = 6;
+        let mut e = vec![0.0; 7 * n];
+        for i in 0..n {
+            e[i * n + i] = 1.0;
+        }
+        e[6 * n] = 1.0;
+        let identity: Vec<f64> = (0..n * n).map(|k| if k % (n + 1) == 0 { 1.0 } else { 0.0 }).collect();
+        let (mut lower, mut upper) = (vec![f64::NEG_INFINITY; 7], vec![1.0; 7]);
+        (lower[6], upper[6]) = (0.0, f64::INFINITY);
+        let first = qp(&identity, &[-5.0; 6], &e, &lower, &upper);
+        let second = qp(&identity, &[0.5; 6], &e, &lower, &upper);
+        let iterations = |warm: bool, qps: &[&DenseQp]| {
+            let settings = ActiveSetSettings { warm_start: warm, ..ActiveSetSettings::default() };
+            let mut solver = ActiveSetSolver::new(settings, n, 7);
+            qps.iter().map(|q| solver.solve(q).iterations).last().unwrap_or(0)
+        };
+        let (first_cold, second_cold) = (iterations(false, &[&first]), iterations(false, &[&second]));
+        let cap = first_cold.max(second_cold);
+        let second_warm = iterations(true, &[&first, &second]);
+        assert!(second_warm > cap, "warm {second_warm} ≤ cap {cap}: the test would not reach the cap");
+        let settings = ActiveSetSettings { max_iterations: cap, ..ActiveSetSettings::default() };
+        let mut solver = ActiveSetSolver::new(settings, n, 7);
+        assert_eq!(solver.solve(&first).status, SolveStatus::Solved);
+        let report = solver.solve(&second);
+        assert_eq!(report.status, SolveStatus::Solved, "{report:?}");
+        assert_eq!(report.iterations, cap + second_cold, "the cap's warm changes, then the cold ones");
+        let z = solver.solution();
+        assert!(z[0].abs() < 1e-14 && (1..n).all(|i| (z[i] + 0.5).abs() < 1e-14), "{z:?}");
     }
 
     #[test]
