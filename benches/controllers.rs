@@ -11,7 +11,9 @@
 //! `mpc.prestabilize = "auto"`, so N > 11 predicts pre-stabilized): the README's growth
 //! exponents are fitted to its medians (`scripts/scaling_fit.py`).
 //! `nmpc_method::*` is one NMPC tick by each `nmpc.method` (lm, sqp, sqp_rti) at N9/Nu1, N9/Nu3
-//! and N100/Nu3.
+//! and N100/Nu3; for the methods that prepare each next tick (sqp_rti_split, sqp_advanced_step)
+//! the tick's own time (`*_feedback`: what the loop waits for) and the preparation's after it
+//! (`*_prepare`), each timed alone.
 //! `constrained` is the constrained loop: τ limits ±5 N / ±0.5 N·m,
 //! `mpc.yaw_rate_max = 0.05`, `mpc.control_horizon = 3` (N = 9).
 #![allow(clippy::disallowed_methods)] // tests and benches time things with the clock itself
@@ -201,10 +203,72 @@ mod nmpc_method {
         replay_config(bencher, with_method(case, NmpcMethod::Sqp), Scheme::Nmpc);
     }
 
-    /// The real-time iteration: one SQP step per tick (no preparation/feedback split yet).
+    /// The real-time iteration: one SQP step per tick, linearized at the tick.
     #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES)]
     fn sqp_rti(bencher: Bencher, case: &str) {
         replay_config(bencher, with_method(case, NmpcMethod::SqpRti), Scheme::Nmpc);
+    }
+
+    /// The split real-time iteration's tick: the prepared model moved to the tick, one
+    /// rollout (the gate), one QP.
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES, sample_size = 1)]
+    fn sqp_rti_split_feedback(bencher: Bencher, case: &str) {
+        replay_split(bencher, with_method(case, NmpcMethod::SqpRtiSplit), Phase::Feedback);
+    }
+
+    /// The split real-time iteration's preparation after a tick.
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES, sample_size = 1)]
+    fn sqp_rti_split_prepare(bencher: Bencher, case: &str) {
+        replay_split(bencher, with_method(case, NmpcMethod::SqpRtiSplit), Phase::Prepare);
+    }
+
+    /// The advanced step's tick (the same feedback, from a converged preparation).
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES, sample_size = 1)]
+    fn sqp_advanced_step_feedback(bencher: Bencher, case: &str) {
+        replay_split(bencher, with_method(case, NmpcMethod::SqpAdvancedStep), Phase::Feedback);
+    }
+
+    /// The advanced step's preparation: SQP to convergence at the predicted tick, then the
+    /// linearization and its sensitivities.
+    #[divan::bench(args = NMPC_CASES, sample_count = SCALING_SAMPLES, sample_size = 1)]
+    fn sqp_advanced_step_prepare(bencher: Bencher, case: &str) {
+        replay_split(bencher, with_method(case, NmpcMethod::SqpAdvancedStep), Phase::Prepare);
+    }
+
+    /// Which phase of a prepared tick is timed.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Phase {
+        Feedback,
+        Prepare,
+    }
+
+    /// Replays a loop as the loop runs it — tick, then the next tick's preparation — timing
+    /// one phase; the other runs in divan's untimed input step (one iteration per sample, so
+    /// the two alternate).
+    fn replay_split(bencher: Bencher, config: Config, phase: Phase) {
+        use std::cell::{Cell, RefCell};
+        let (_, inputs) = recorded(&config, Scheme::Nmpc);
+        let controller = RefCell::new(config.controller(Scheme::Nmpc));
+        let k = Cell::new(0_usize);
+        let next = || {
+            let i = k.get();
+            k.set(i + 1);
+            if i > 0 && i.is_multiple_of(inputs.len()) {
+                controller.borrow_mut().reset(); // each pass over the run starts cold
+            }
+            &inputs[i % inputs.len()]
+        };
+        match phase {
+            Phase::Feedback => bencher
+                .with_inputs(|| {
+                    controller.borrow_mut().prepare();
+                    next()
+                })
+                .bench_local_values(|input| controller.borrow_mut().step(divan::black_box(input))),
+            Phase::Prepare => bencher
+                .with_inputs(|| controller.borrow_mut().step(next()))
+                .bench_local_values(|_| controller.borrow_mut().prepare()),
+        }
     }
 }
 

@@ -170,6 +170,8 @@ pub fn replay(dir: &Path, options: &ReplayOptions) -> Result<ReplayOutcome, Repl
     let (mut stepped, mut compared) = (0, 0);
     for input in inputs.iter().filter(|i| answered.contains(&i.tick)) {
         let out = controller.step(input);
+        // As the controller process does once its command is out.
+        controller.prepare();
         stepped += 1;
         let Some(recorded) =
             log.ticks.get(input.tick as usize).and_then(|t| t.commands.iter().find(|c| c.controller == options.id))
@@ -220,6 +222,7 @@ fn counterfactual(
     let mut max_abs_difference = [0.0f64; 3];
     for (input, tick) in inputs.iter().zip(&log.ticks) {
         let out = controller.step(input);
+        controller.prepare();
         let c = out.command;
         let a = tick.command;
         for (i, m) in max_abs_difference.iter_mut().enumerate() {

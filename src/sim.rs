@@ -15,6 +15,7 @@ use crate::metrics::run_summary;
 use crate::model::{Disturbance, DisturbanceSample, Diverged, InputVector, Plant, PlantForces, StateVector};
 use crate::record::budget::{self, BudgetError, Pace, RunFiles};
 use crate::record::file_error;
+use crate::record::latency::LatencySummary;
 use crate::record::summary::RunSummary;
 use crate::record::{NmpcDumpWriter, QpDumpWriter, TimingWriter, TrajectoryWriter, nmpc_record, qp_record};
 use crate::record::{TimingRow, TrajectoryRow};
@@ -208,6 +209,9 @@ pub struct TickRecord {
     pub timing: TimingRow,
     /// The controller's full output.
     pub output: ControlOutput,
+    /// The active controller's preparation for the next tick (ns), run after this tick's
+    /// command was applied; `None` if it has none ([`Controller::prepare`]).
+    pub prepare_ns: Option<u64>,
 }
 
 /// A closed loop: one vehicle, one estimator, and one or more controllers that all compute
@@ -312,7 +316,17 @@ impl ClosedLoop {
             output.fallback,
         );
         let timing = TimingRow { tick, controller: active, compute_ns, solve_ns: output.solve_ns };
-        TickRecord { row, timing, output }
+        // The next tick's preparation, after the command is out (as the pipeline does it).
+        let mut prepare_ns = None;
+        for (id, controller) in &mut self.controllers {
+            let clock = Stopwatch::start();
+            let prepared = controller.prepare();
+            let ns = clock.elapsed_ns();
+            if *id == active && prepared {
+                prepare_ns = Some(ns);
+            }
+        }
+        TickRecord { row, timing, output, prepare_ns }
     }
 }
 
@@ -459,6 +473,7 @@ pub fn run_to_directory(
     let mut rows = Vec::with_capacity(config.scenario.ticks as usize);
     let mut compute = Vec::with_capacity(rows.capacity());
     let mut solve = Vec::with_capacity(rows.capacity());
+    let mut prepare = Vec::new();
     while !closed_loop.finished() {
         if let Some(by) = crate::signals::termination() {
             return Err(SimError::Interrupted {
@@ -485,12 +500,15 @@ pub fn run_to_directory(
         }
         compute.push(record.timing.compute_ns);
         solve.push(record.timing.solve_ns);
+        prepare.extend(record.prepare_ns);
         rows.push(record.row);
         closed_loop.vehicle().check_state()?;
     }
     let mut summary = run_summary(config, scheme, seed, &rows, closed_loop.vehicle().state(), (&compute, &solve));
+    summary.prepare_us = (!prepare.is_empty()).then(|| LatencySummary::from_nanoseconds(&prepare));
     if let crate::control::AnyController::Nmpc(nmpc) = closed_loop.controller() {
         summary.safeguard_restarts = nmpc.has_safeguard().then(|| nmpc.restarts());
+        summary.rejected_feedbacks = nmpc.prepares().then(|| nmpc.rejected_feedbacks());
     }
     let summary_path = out.join("summary.json");
     let json = crate::record::to_json_pretty(&summary);

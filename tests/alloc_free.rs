@@ -87,12 +87,16 @@ fn the_other_jacobians_and_discretizations_allocate_nothing_either() {
 fn nmpc_by_sqp_allocates_nothing_either() {
     // SQP (Newton and Gauss–Newton Hessians, trust-region rejections, second-order
     // corrections at a binding yaw limit, the cold-start safeguard far from the set-point, hard
-    // rows) and the real-time iteration, held and pre-stabilized.
+    // rows) and the real-time iteration, whole and split into preparation and feedback (the
+    // loop runs each preparation after its tick), and the advanced step; held and
+    // pre-stabilized.
     use auvmpc::control::nmpc::{Hessian, NmpcMethod};
     for (method, hessian) in [
         (NmpcMethod::Sqp, Hessian::Newton),
         (NmpcMethod::Sqp, Hessian::GaussNewton),
         (NmpcMethod::SqpRti, Hessian::Newton),
+        (NmpcMethod::SqpRtiSplit, Hessian::Newton),
+        (NmpcMethod::SqpAdvancedStep, Hessian::Newton),
     ] {
         for (horizon, control, far, hard) in [(9, 1, false, false), (9, 3, true, false), (20, 3, false, true)] {
             let mut config = Config::default();

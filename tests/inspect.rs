@@ -52,6 +52,37 @@ fn replay_of_every_schemes_run_is_bit_identical() {
 }
 
 #[test]
+fn a_prepared_nmpc_runs_its_preparation_after_each_command_and_replays_bit_for_bit() {
+    // `sqp_rti_split` and `sqp_advanced_step` prepare each next tick after the command is out
+    // (`Controller::prepare`): the controller process does it and records its time in its own
+    // histogram, and `auvctl replay` does it too, so the recording is reproduced exactly.
+    let tmp = Leftovers::guard();
+    for method in ["sqp_rti_split", "sqp_advanced_step"] {
+        let run = tmp.path().join(method);
+        let set = format!("nmpc.method=\"{method}\"");
+        lockstep_run(&run, "nmpc", 40, &["--set", &set]);
+        let (code, out, err) = auvctl(&["replay", run.to_str().unwrap()]);
+        assert_eq!(code, Some(0), "{method}: {out}{err}");
+        assert!(out.contains("controller 1 (nmpc): bit-identical — 40 recorded commands"), "{method}: {out}");
+        let summary: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+        let controller = &summary["pipeline"]["controllers"][0];
+        // One preparation after each of the 40 commands but none after a fallback; the last
+        // one prepares a tick that never comes.
+        let prepared = controller["prepare_us"]["count"].as_u64().unwrap();
+        let fallbacks = summary["metrics"]["fallbacks"]["brake"].as_u64().unwrap()
+            + summary["metrics"]["fallbacks"]["qp"].as_u64().unwrap()
+            + summary["metrics"]["fallbacks"]["shifted_plan"].as_u64().unwrap();
+        assert_eq!(prepared + fallbacks, 40, "{method}: {controller}");
+        assert!(run.join("latency/controller-1.prepare.hlog").is_file(), "{method}");
+    }
+    // Without a preparation there is no such histogram.
+    let run = tmp.path().join("lm");
+    lockstep_run(&run, "nmpc", 5, &[]);
+    assert!(!run.join("latency/controller-1.prepare.hlog").exists());
+}
+
+#[test]
 fn replay_refuses_a_run_whose_controllers_used_a_disturbance_estimate() {
     // run.log does not record d̂, so a replay of an `estimator.disturbance = "input"` run
     // could only disagree: it says why, exit 2.

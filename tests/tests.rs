@@ -22,5 +22,6 @@ mod plant_metrics;
 mod prediction;
 mod qp_solver;
 mod refusals;
+mod rti;
 mod statistics;
 mod terminal_cost;

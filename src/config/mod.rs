@@ -187,6 +187,7 @@ impl Config {
                 max_iterations: n.sqp_max_iterations,
                 kkt_tolerance: n.kkt_tolerance,
                 hessian: n.hessian,
+                feedback_tolerance: n.feedback_tolerance,
                 ..SqpSettings::default()
             },
             lm: LmSettings {

@@ -711,17 +711,25 @@ pub struct LmpcConfig {
 pub struct NmpcConfig {
     /// `lm` (Levenberg–Marquardt, the chapter's and still the default: see the README's SQP
     /// section for where SQP is not yet as good), `sqp` (SQP to a KKT residual ≤
-    /// `kkt_tolerance`, with the cold-start safeguard) or `sqp_rti` (one SQP step per tick, the
-    /// real-time iteration).
+    /// `kkt_tolerance`, with the cold-start safeguard), `sqp_rti` (one SQP step per tick, the
+    /// real-time iteration, linearized at the tick), `sqp_rti_split` (the same step prepared
+    /// at the predicted tick after each command is out; at the tick one QP) or
+    /// `sqp_advanced_step` (SQP to convergence at the predicted tick after each command is
+    /// out; at the tick the same one-QP feedback).
     pub method: crate::control::nmpc::NmpcMethod,
     /// ε_KKT of SQP: `solved` when the scaled KKT residual (stationarity, complementarity, the
     /// next step relative to the actuator range) is at most this, in [1e-14, 1e-2].
     pub kkt_tolerance: f64,
-    /// SQP's iteration cap (subproblems per tick), 1 ≤ n ≤ 10⁴ (`sqp_rti` takes one).
+    /// SQP's iteration cap (subproblems per tick, or per preparation for
+    /// `sqp_advanced_step`), 1 ≤ n ≤ 10⁴ (`sqp_rti` and `sqp_rti_split` take one).
     pub sqp_max_iterations: u32,
     /// SQP's Hessian: `newton` (the Lagrangian's, by differences of its analytic gradient) or
     /// `gauss_newton` (2JᵀJ: converges only linearly far from the set-point).
     pub hessian: crate::control::nmpc::Hessian,
+    /// `sqp_rti_split` and `sqp_advanced_step`: the feedback phase runs only where the
+    /// prepared model predicts the tick's residuals within this relative error (one rollout at
+    /// the tick checks it); else the tick is solved whole. In (0, 1e3].
+    pub feedback_tolerance: f64,
     /// LM's iteration cap, 1 ≤ n ≤ 10⁴.
     pub max_iterations: u32,
     /// ε_g: stop when ‖x − P(x − ∇F)‖∞ ≤ ε_g·max(1, F), > 0.
@@ -746,6 +754,7 @@ impl Default for NmpcConfig {
             kkt_tolerance: crate::control::nmpc::SqpSettings::default().kkt_tolerance,
             sqp_max_iterations: crate::control::nmpc::SqpSettings::default().max_iterations,
             hessian: crate::control::nmpc::Hessian::Newton,
+            feedback_tolerance: crate::control::nmpc::SqpSettings::default().feedback_tolerance,
             max_iterations: lm.max_iterations,
             gradient_tolerance: lm.gradient_tolerance,
             cost_tolerance: lm.cost_tolerance,

@@ -497,6 +497,13 @@ fn check_nmpc(k: &mut Checker, c: &Config) {
             n.kkt_tolerance
         )
     });
+    k.finite("nmpc.feedback_tolerance", &[n.feedback_tolerance]);
+    k.check(n.feedback_tolerance > 0.0 && n.feedback_tolerance <= 1e3, "nmpc.feedback_tolerance", || {
+        format!(
+            "must be in (0, 1e3] (a relative error of the prepared model's prediction; 1e3 feeds back almost every tick), got {}",
+            n.feedback_tolerance
+        )
+    });
     if let crate::config::schema::InitialDamping::Value(tau) = n.initial_damping {
         k.positive("nmpc.initial_damping", &[tau]);
     }

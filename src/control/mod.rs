@@ -114,7 +114,7 @@ pub enum SolveStatus {
     NumericalError,
     /// No valid command arrived in time; the plant held τ(k−1) (pipeline only).
     Held,
-    /// One real-time SQP iteration (`nmpc.method = "sqp_rti"`) was applied as the scheme's
+    /// One real-time SQP iteration (`nmpc.method = "sqp_rti"`, or the feedback phase of `sqp_rti_split` and `sqp_advanced_step`) was applied as the scheme's
     /// command without a convergence check: not a failure (no fallback acted), not certified.
     RealTimeIteration,
 }
@@ -264,6 +264,13 @@ pub trait Controller {
     fn scheme(&self) -> Scheme;
     /// Computes τ(k).
     fn step(&mut self, input: &ControlInput) -> ControlOutput;
+    /// Work for the next tick that needs nothing from it, run after this tick's command is
+    /// out so that the next tick waits only for the rest: the real-time iteration's
+    /// preparation phase (Diehl, Bock & Schlöder 2005). Nothing by default.
+    /// True if it did any (its time is then the next tick's preparation time).
+    fn prepare(&mut self) -> bool {
+        false
+    }
     /// Forgets warm starts, as after a restart.
     fn reset(&mut self);
 }
@@ -464,6 +471,10 @@ impl Controller for AnyController {
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         self.inner().step(input)
+    }
+
+    fn prepare(&mut self) -> bool {
+        self.inner().prepare()
     }
 
     fn reset(&mut self) {

@@ -5,7 +5,7 @@
 use super::{PipelineError, Role, RoleId, interruption};
 use crate::clock::Stopwatch;
 use crate::control::fallback::status_code;
-use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, SolveStatus};
+use crate::control::{AnyController, ControlInput, ControlOutput, Controller, Fallback, Scheme, SolveStatus};
 use crate::ipc::senders::Trust;
 use crate::ipc::services::ESTIMATE;
 use crate::ipc::waiting::{Waiter, attach, new_waitset};
@@ -50,6 +50,9 @@ struct Answering<'a> {
     command_out: &'a Outbox<Command, CommandHeader>,
     compute: LatencyRecorder,
     solve: LatencyRecorder,
+    /// The real-time iteration's preparation for the next tick, after the command is out
+    /// (`nmpc.method = "sqp_rti_split"` or `"sqp_advanced_step"`).
+    prepare: Option<LatencyRecorder>,
     last_tick: Option<u64>,
     report: ControllerRunReport,
 }
@@ -100,15 +103,25 @@ impl Answering<'_> {
         self.solve.record(out.solve_ns);
         self.last_tick = Some(estimate.tick);
         self.report.answered += 1;
+        // The command is out: the next tick's preparation, outside its compute time.
+        if let (Some(controller), Some(recorder)) = (self.controller.as_mut(), self.prepare.as_mut()) {
+            let clock = Stopwatch::start();
+            if controller.prepare() {
+                recorder.record(clock.elapsed_ns());
+            }
+        }
         Ok(())
     }
 
-    /// Closes the latency intervals if due, or writes both files now (`dump`).
+    /// Closes the latency intervals if due, or writes the files now (`dump`).
     fn roll(&mut self, dump: bool) -> std::io::Result<()> {
+        let mut prepare = self.prepare.iter_mut();
         if dump {
-            self.compute.flush().and_then(|()| self.solve.flush())
+            self.compute.flush().and_then(|()| self.solve.flush())?;
+            prepare.try_for_each(LatencyRecorder::flush)
         } else {
-            self.compute.roll_if_due().and_then(|()| self.solve.roll_if_due())
+            self.compute.roll_if_due().and_then(|()| self.solve.roll_if_due())?;
+            prepare.try_for_each(LatencyRecorder::roll_if_due)
         }
     }
 }
@@ -168,6 +181,12 @@ pub fn run_on(
         command_out,
         compute: role.recorder(&format!("{node}.compute"))?,
         solve: role.recorder(&format!("{node}.solve"))?,
+        prepare: match start.kind.scheme() {
+            Some(Scheme::Nmpc) if plan.config.nmpc.method.prepares() => {
+                Some(role.recorder(&format!("{node}.prepare"))?)
+            }
+            _ => None,
+        },
         last_tick: None,
         report: ControllerRunReport::default(),
     };

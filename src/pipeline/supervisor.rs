@@ -1117,6 +1117,9 @@ fn summarize_run(
             scheme,
             compute_us: hdr_summary(&latency.join(format!("controller-{id}.compute.hlog"))),
             solve_us: hdr_summary(&latency.join(format!("controller-{id}.solve.hlog"))),
+            prepare_us: Some(latency.join(format!("controller-{id}.prepare.hlog")))
+                .filter(|p| p.exists())
+                .map(|p| hdr_summary(&p)),
         });
     }
     controllers.sort_by_key(|c| c.id);

@@ -87,7 +87,7 @@ pub struct FailureCounts {
     pub numerical_error: u64,
     /// No command in time: τ(k−1) held by the plant (pipeline runs).
     pub held: u64,
-    /// One real-time SQP iteration applied uncertified (`nmpc.method = "sqp_rti"`; not a
+    /// One real-time SQP iteration applied uncertified (`nmpc.method = "sqp_rti"` and the feedback of `sqp_rti_split`, `sqp_advanced_step`; not a
     /// failure: no fallback acted).
     #[serde(default)]
     pub real_time_iteration: u64,
@@ -162,6 +162,10 @@ pub struct RunSummary {
     pub compute_us: LatencySummary,
     /// Solver only (µs).
     pub solve_us: LatencySummary,
+    /// The real-time iteration's preparation phase (µs), run after each command is out and
+    /// not part of the compute or solver times (`nmpc.method = "sqp_rti_split"` or `"sqp_advanced_step"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prepare_us: Option<LatencySummary>,
     /// What only a run through the process pipeline has (absent for `auvctl sim`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pipeline: Option<PipelineSummary>,
@@ -176,6 +180,11 @@ pub struct RunSummary {
     /// better certified solution than the warm start ([`crate::control::nmpc`]'s safeguard).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safeguard_restarts: Option<u64>,
+    /// NMPC by `sqp_rti_split` or `sqp_advanced_step` (`auvctl sim`): prepared ticks whose
+    /// feedback phase was refused (the tick too far from the prediction,
+    /// `nmpc.feedback_tolerance`), each solved whole instead.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected_feedbacks: Option<u64>,
     /// Why the loop stopped before its last tick, when it diverged (the state or the estimate
     /// became non-finite) and the experiment records that as its outcome (`experiment.report =
     /// "stress"`); the metrics are then over the ticks before it.
@@ -243,6 +252,10 @@ pub struct ControllerLatency {
     pub compute_us: LatencySummary,
     /// The solver alone.
     pub solve_us: LatencySummary,
+    /// The real-time iteration's preparation phase, after the command is out
+    /// (`<node>.prepare.hlog`; `sqp_rti_split`, `sqp_advanced_step`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prepare_us: Option<LatencySummary>,
 }
 
 /// The process pipeline's own numbers.
@@ -353,6 +366,17 @@ impl fmt::Display for RunSummary {
             "  solver  [µs]            mean {:.1}  p50 {:.1}  p99 {:.1}  max {:.1}",
             s.mean, s.p50, s.p99, s.max
         )?;
+        if let Some(p) = &self.prepare_us {
+            writeln!(
+                f,
+                "  prepare [µs]            mean {:.1}  p50 {:.1}  p99 {:.1}  max {:.1}  (after each command, for the next tick){}",
+                p.mean,
+                p.p50,
+                p.p99,
+                p.max,
+                self.rejected_feedbacks.map(|n| format!(" | ticks solved whole {n}")).unwrap_or_default()
+            )?;
+        }
         write!(
             f,
             "  iterations              mean {:.1}  max {}  | ticks not solved: {}",

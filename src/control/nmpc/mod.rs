@@ -35,19 +35,37 @@ pub enum NmpcMethod {
     Sqp,
     /// The real-time iteration: one SQP step per tick from the shifted solution, applied
     /// uncertified (status `real_time_iteration`, or `solved` when the warm start was already
-    /// a KKT point).
+    /// a KKT point). Linearized at the tick, after its estimate arrives.
     SqpRti,
+    /// The real-time iteration split as acados' `SQP_RTI` is ([`sqp`]'s `rti`): linearized at
+    /// the predicted next tick after each command is out, and at the tick one QP on the
+    /// prepared model moved to the tick's estimate (`real_time_iteration`).
+    SqpRtiSplit,
+    /// Advanced-step NMPC (Zavala & Biegler, "The advanced-step NMPC controller: Optimality,
+    /// stability and robustness", Automatica 45, 2009): SQP to convergence at the predicted
+    /// next tick after each command is out, and at the tick the same feedback as
+    /// `sqp_rti_split` from that solution — the tangential predictor, exact to first order in
+    /// the prediction's error (`real_time_iteration`: the applied step is not certified).
+    SqpAdvancedStep,
     /// Levenberg–Marquardt (the chapter's reading, and the default).
     #[default]
     Lm,
 }
 
 impl NmpcMethod {
+    /// True if the method works for the next tick after each command is out
+    /// ([`Controller::prepare`]).
+    pub fn prepares(self) -> bool {
+        matches!(self, NmpcMethod::SqpRtiSplit | NmpcMethod::SqpAdvancedStep)
+    }
+
     /// The name used in files.
     pub fn name(self) -> &'static str {
         match self {
             NmpcMethod::Sqp => "sqp",
             NmpcMethod::SqpRti => "sqp_rti",
+            NmpcMethod::SqpRtiSplit => "sqp_rti_split",
+            NmpcMethod::SqpAdvancedStep => "sqp_advanced_step",
             NmpcMethod::Lm => "lm",
         }
     }
@@ -107,6 +125,14 @@ pub struct Nmpc {
     bias: YawRateBias,
     last_report: Option<LmReport>,
     last_sqp: Option<SqpReport>,
+    /// The real-time iteration's split ([`Nmpc::prepare`]): the last applied tick's input,
+    /// command and yaw-rate bias, whether the next tick is prepared, and the preparations'
+    /// count and last time.
+    last_tick: Option<(ControlInput, InputVector, f64)>,
+    prepared: bool,
+    preparations: u64,
+    rejected_feedbacks: u64,
+    prepare_ns: u64,
 }
 
 impl Nmpc {
@@ -122,7 +148,7 @@ impl Nmpc {
         let solver = LevenbergMarquardt::new(nmpc.lm, limit, n, problem.residual_count(), problem.limit_count())
             .with_rounding_stop(problem.is_prestabilized());
         let mut sqp_settings = nmpc.sqp;
-        if nmpc.method == NmpcMethod::SqpRti {
+        if matches!(nmpc.method, NmpcMethod::SqpRti | NmpcMethod::SqpRtiSplit) {
             sqp_settings.max_iterations = 1;
         }
         let sqp = Sqp::new(sqp_settings, limit, n, problem.residual_count(), problem.limit_count());
@@ -149,7 +175,29 @@ impl Nmpc {
             bias: YawRateBias::new(&settings, model),
             last_report: None,
             last_sqp: None,
+            last_tick: None,
+            prepared: false,
+            preparations: 0,
+            rejected_feedbacks: 0,
+            prepare_ns: 0,
         }
+    }
+
+    /// Preparation phases run so far (`sqp_rti_split`, `sqp_advanced_step`) and the last
+    /// one's time (ns).
+    pub fn preparations(&self) -> (u64, u64) {
+        (self.preparations, self.prepare_ns)
+    }
+
+    /// True if the method prepares each next tick (`sqp_rti_split`, `sqp_advanced_step`).
+    pub fn prepares(&self) -> bool {
+        self.nmpc.method.prepares()
+    }
+
+    /// Prepared ticks the feedback phase refused (the tick too far from the prediction), each
+    /// then solved whole.
+    pub fn rejected_feedbacks(&self) -> u64 {
+        self.rejected_feedbacks
     }
 
     /// Ticks on which the safeguard's cold start gave a better solution than the warm start.
@@ -160,6 +208,11 @@ impl Nmpc {
     /// True if the safeguard runs (`nmpc.method = "sqp"`).
     pub fn has_safeguard(&self) -> bool {
         self.nmpc.method == NmpcMethod::Sqp
+    }
+
+    /// SQP's last subproblem (for cross-checks).
+    pub fn sqp_subproblem(&self) -> &crate::control::qp::DenseQp {
+        self.sqp.subproblem()
     }
 
     /// SQP's report of the last solve (`None` with LM).
@@ -302,10 +355,15 @@ impl Controller for Nmpc {
     }
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
+        let prepared = std::mem::take(&mut self.prepared);
+        self.last_tick = None;
         if !input.is_finite() {
             return self.net.fallback(input, SolveStatus::NumericalError, 0, 0);
         }
         let yaw_bias = self.bias.update(input);
+        if prepared {
+            return self.feedback_step(input, yaw_bias);
+        }
         let carried = self.problem.feedback_at(&input.estimate);
         self.problem.set_disturbance(&input.disturbance);
         self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
@@ -314,6 +372,104 @@ impl Controller for Nmpc {
         let clock = Stopwatch::start();
         let (status, iterations) = self.solve(input);
         let solve_ns = clock.elapsed_ns();
+        self.finish(input, yaw_bias, status, iterations, solve_ns)
+    }
+
+    /// The preparation phase (`nmpc.method = "sqp_rti_split"` or `"sqp_advanced_step"`;
+    /// nothing for the other methods): after tick k's command is out, the next tick is
+    /// predicted — x̂⁻ = f_d(x̂(k), τ(k)) by the controller's model with d̂(k), the reference
+    /// moved one interval on if it moves, u(k−1)⁻ = τ(k) — and the shifted plan is linearized
+    /// there (the advanced step first solves the problem there to convergence, from the shifted
+    /// plan, and linearizes at its solution with its multipliers), with the sensitivities the
+    /// feedback phase moves it by ([`problem`]'s `rebase`). Only after a tick whose own command
+    /// was applied (a fallback leaves the next tick to a whole iteration).
+    fn prepare(&mut self) -> bool {
+        self.prepared = false;
+        let Some((input, command, yaw_bias)) = self.last_tick.take() else { return false };
+        if !self.nmpc.method.prepares() || !self.has_previous {
+            return false;
+        }
+        let clock = Stopwatch::start();
+        let s = self.settings;
+        // d̂(k), the newest estimate: the prediction and the prepared model use it.
+        self.problem.set_disturbance(&input.disturbance);
+        let predicted = crate::model::process::ProcessModel::step(
+            self.problem.model(),
+            &input.estimate,
+            &command,
+            s.ts,
+            s.substeps,
+        );
+        let reference = if s.moving_reference {
+            crate::model::state::reference_ahead(&input.reference, s.ts)
+        } else {
+            input.reference
+        };
+        let carried = self.problem.feedback_at(&predicted);
+        self.problem.set_tick(predicted, reference, command, yaw_bias);
+        self.initial_guess(&input, &carried);
+        self.start.copy_from(&self.decision);
+        let solved_there = self.nmpc.method == NmpcMethod::SqpAdvancedStep
+            && self.sqp.solve(&mut self.problem, &mut self.decision, &self.lower, &self.upper).cost.is_finite();
+        if !solved_there {
+            self.decision.copy_from(&self.start);
+        }
+        let (lower, upper) = (&self.lower, &self.upper);
+        self.prepared = self.sqp.prepare(&mut self.problem, &mut self.decision, lower, upper, solved_there).is_ok()
+            && self.problem.prepare_rebase(&self.decision, self.sqp.output_multipliers());
+        self.preparations += 1;
+        self.prepare_ns = clock.elapsed_ns();
+        true
+    }
+
+    fn reset(&mut self) {
+        self.has_previous = false;
+        self.prepared = false;
+        self.last_tick = None;
+        self.net.forget();
+        self.bias.reset();
+    }
+}
+
+impl Nmpc {
+    /// The feedback phase on a prepared tick: the prepared model moved to this tick's data,
+    /// one QP, its step — or, where one rollout shows the tick too far from the prediction for
+    /// the prepared model (`nmpc.feedback_tolerance`), the tick solved whole (counted:
+    /// [`Nmpc::rejected_feedbacks`]).
+    fn feedback_step(&mut self, input: &ControlInput, yaw_bias: f64) -> ControlOutput {
+        let clock = Stopwatch::start();
+        self.problem.rebase(input.estimate, input.reference, input.applied_previous, yaw_bias);
+        self.sqp.observe_tick(&mut self.problem, &self.decision);
+        let shift = self.problem.shift();
+        let fed_back = self.sqp.feedback(&mut self.decision, &self.lower, &self.upper, shift);
+        let (status, iterations) = match fed_back {
+            Some(report) => {
+                self.last_sqp = Some(report);
+                (report.status, report.iterations)
+            }
+            None => {
+                self.rejected_feedbacks += 1;
+                let carried = self.problem.feedback_at(&input.estimate);
+                self.problem.set_disturbance(&input.disturbance);
+                self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
+                self.initial_guess(input, &carried);
+                self.start.copy_from(&self.decision);
+                self.solve(input)
+            }
+        };
+        let solve_ns = clock.elapsed_ns();
+        self.finish(input, yaw_bias, status, iterations, solve_ns)
+    }
+
+    /// After the solve: the command, or the fallback chain if the solve gave none.
+    fn finish(
+        &mut self,
+        input: &ControlInput,
+        yaw_bias: f64,
+        status: SolveStatus,
+        iterations: u32,
+        solve_ns: u64,
+    ) -> ControlOutput {
         // The real-time iteration's step is applied as the scheme's own command, uncertified.
         let applied = matches!(status, SolveStatus::Solved | SolveStatus::RealTimeIteration);
         let solved = applied && self.decision.iter().all(|u| u.is_finite());
@@ -332,12 +488,7 @@ impl Controller for Nmpc {
             self.decision[1],
             self.decision[2],
         ));
+        self.last_tick = Some((*input, command, yaw_bias));
         ControlOutput { command, iterations, status, fallback: Fallback::None, solve_ns }
-    }
-
-    fn reset(&mut self) {
-        self.has_previous = false;
-        self.net.forget();
-        self.bias.reset();
     }
 }

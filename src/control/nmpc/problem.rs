@@ -26,6 +26,9 @@
 //! forward differences as an option.
 
 mod adjoint;
+mod rebase;
+
+pub use rebase::Shift;
 
 use super::lm::LeastSquares;
 use crate::control::MpcSettings;
@@ -85,6 +88,8 @@ pub struct TrackingResiduals {
     terminal_active: bool,
     /// The reverse-mode gradient's record of a rollout ([`adjoint`]).
     adjoint: adjoint::AdjointWorkspace,
+    /// The real-time iteration's prepared tick and its sensitivities ([`rebase`]).
+    rebase: rebase::RebaseWorkspace,
 }
 
 impl TrackingResiduals {
@@ -128,6 +133,7 @@ impl TrackingResiduals {
             terminal: TerminalCost::new(&settings, &model),
             terminal_active: false,
             adjoint: adjoint::AdjointWorkspace::new(settings.horizon.prediction, settings.substeps),
+            rebase: rebase::RebaseWorkspace::new(n, m, settings.horizon.prediction),
         }
     }
 

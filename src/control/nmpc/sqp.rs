@@ -69,6 +69,8 @@
 //! certificate). Its report then says `real_time_iteration` (applied, not certified) unless the
 //! starting point was already certified: the point returned was not checked.
 
+mod rti;
+
 use crate::control::SolveStatus;
 use crate::control::nmpc::lm::{LeastSquares, OutputLimit};
 use crate::control::qp::{ActiveSetSettings, ActiveSetSolver, DenseQp};
@@ -87,6 +89,10 @@ pub struct SqpSettings {
     pub accept_ratio: f64,
     /// The subproblem's Hessian.
     pub hessian: Hessian,
+    /// The split real-time iteration's and the advanced step's gate: the feedback phase runs
+    /// only where the prepared model predicts the tick's residuals within this relative error
+    /// (`rti` module docs), else the tick is solved whole. > 0.
+    pub feedback_tolerance: f64,
 }
 
 /// The Hessian W of the SQP subproblem (`nmpc.hessian`).
@@ -108,7 +114,13 @@ pub enum Hessian {
 
 impl Default for SqpSettings {
     fn default() -> Self {
-        Self { max_iterations: 200, kkt_tolerance: 1e-8, accept_ratio: 1e-4, hessian: Hessian::Newton }
+        Self {
+            max_iterations: 200,
+            kkt_tolerance: 1e-8,
+            accept_ratio: 1e-4,
+            hessian: Hessian::Newton,
+            feedback_tolerance: 0.05,
+        }
     }
 }
 
@@ -236,6 +248,11 @@ impl Sqp {
     /// The settings.
     pub fn settings(&self) -> &SqpSettings {
         &self.settings
+    }
+
+    /// The last subproblem: its W, c, rows and bounds (for cross-checks).
+    pub fn subproblem(&self) -> &DenseQp {
+        &self.subproblem
     }
 
     /// Φ = ‖ρ‖² + Σ φ(v_i).
