@@ -232,6 +232,25 @@ impl TrackingResiduals {
         applied_previous: InputVector,
         yaw_bias: f64,
     ) {
+        self.set_tick_data(estimate, reference, applied_previous, yaw_bias);
+        let disturbance = *self.model.disturbance();
+        self.terminal_active =
+            self.terminal.as_mut().is_some_and(|t| t.update(&reference, estimate[PSI], &disturbance));
+        let l = &self.settings.limits;
+        self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
+    }
+
+    /// What every tick sets: x̂(k), the references it is compared with, u(k−1), the yaw-rate
+    /// bias and the pre-stabilizing gain at ψ̂ (not the terminal cost's anchor nor the
+    /// divergence bound, which [`Self::set_tick`] adds and the real-time iteration's feedback
+    /// keeps from its preparation).
+    fn set_tick_data(
+        &mut self,
+        estimate: StateVector,
+        reference: StateVector,
+        applied_previous: InputVector,
+        yaw_bias: f64,
+    ) {
         self.estimate = estimate;
         self.reference = reference_near(&reference, &estimate);
         if self.settings.moving_reference {
@@ -244,11 +263,6 @@ impl TrackingResiduals {
         if let Some(f) = &self.feedback {
             self.gain = f.at_heading(estimate[PSI]);
         }
-        let disturbance = *self.model.disturbance();
-        self.terminal_active =
-            self.terminal.as_mut().is_some_and(|t| t.update(&reference, estimate[PSI], &disturbance));
-        let l = &self.settings.limits;
-        self.divergence = self.model.rollout_bound(&estimate, &l.lower, &l.upper);
     }
 
     /// The settings the problem was built for.

@@ -31,7 +31,7 @@
 //! tick carries it) and the rollout's divergence bound.
 
 use super::TrackingResiduals;
-use crate::model::state::{InputVector, PSI, StateVector, reference_near, state_difference};
+use crate::model::state::{InputVector, PSI, StateVector, state_difference};
 use nalgebra::{DMatrix, DVector};
 
 /// The prepared tick and its sensitivities, sized once for the horizon.
@@ -178,18 +178,7 @@ impl TrackingResiduals {
         applied_previous: InputVector,
         yaw_bias: f64,
     ) {
-        self.estimate = estimate;
-        self.reference = reference_near(&reference, &estimate);
-        if self.settings.moving_reference {
-            for (i, slot) in self.references.iter_mut().enumerate() {
-                *slot = self.settings.reference_for_step(&reference, &estimate, i + 1);
-            }
-        }
-        self.applied_previous = applied_previous;
-        self.yaw_bias = yaw_bias;
-        if let Some(f) = &self.feedback {
-            self.gain = f.at_heading(estimate[PSI]);
-        }
+        self.set_tick_data(estimate, reference, applied_previous, yaw_bias);
         let w = &mut self.rebase;
         let moved = state_difference(&estimate, &w.estimate);
         let shift = &mut w.shift;
