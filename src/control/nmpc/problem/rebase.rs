@@ -20,8 +20,11 @@
 //! prepared point: zero for the real-time iteration, the solution's for the advanced step)
 //! — not its Gauss–Newton part 2J_UᵀJ_x alone,
 //! which far from the set-point (large ρ) makes the feedback's step wrong to first order in
-//! Δx̂. J_x, G_x and ∂(2J_Uᵀρ)/∂x̂ come from forward differences of one reverse-mode gradient
-//! per component of x̂ in the preparation (six rollouts; none in the feedback). W and J_U
+//! Δx̂. J_x, G_x and ∂(∇_U L)/∂x̂ come from forward differences of one reverse-mode gradient
+//! per component of x̂ in the preparation (six rollouts and sweeps). The feedback itself does
+//! one rollout at the tick: its ρ and g replace the first-order ones in the subproblem, and
+//! their distance from them decides whether the prepared model may be used at all
+//! ([`crate::control::nmpc::Sqp::feedback`]). W and J_U
 //! stay the preparation's, so the feedback's step differs from the whole iteration's at the
 //! tick by O(|Δx̂|·|δ| + |Δx̂|²): the tangential predictor (Diehl et al. 2002, §4.2), exact to
 //! first order where the prepared point is a solution.
@@ -37,7 +40,7 @@ use nalgebra::{DMatrix, DVector};
 /// The prepared tick and its sensitivities, sized once for the horizon.
 #[derive(Debug, Clone)]
 pub(super) struct RebaseWorkspace {
-    /// J_x = ∂ρ/∂x̂ (m × 6), G_x = ∂g/∂x̂ (p × 6) and ∂(2J_Uᵀρ)/∂x̂ (n × 6) at the prepared U
+    /// J_x = ∂ρ/∂x̂ (m × 6), G_x = ∂g/∂x̂ (p × 6) and ∂(∇_U L)/∂x̂ (n × 6) at the prepared U
     /// and x̂⁻.
     residual_sensitivity: DMatrix<f64>,
     limited_sensitivity: DMatrix<f64>,
@@ -71,7 +74,7 @@ pub struct Shift {
     pub residual: DVector<f64>,
     /// Δg = G_x Δx̂ + Δb (p).
     pub limited: DVector<f64>,
-    /// Δc = ∂(2J_Uᵀρ)/∂x̂ · Δx̂ without the exact parts' 2J_UᵀΔρ_exact (n).
+    /// Δc = ∂(∇_U L)/∂x̂ · Δx̂, without the exact parts' 2J_UᵀΔρ_exact (n).
     pub gradient: DVector<f64>,
     /// Δρ_exact, the parts linear in the tick's data (m): the caller adds 2J_UᵀΔρ_exact.
     pub exact: DVector<f64>,
@@ -109,7 +112,7 @@ impl RebaseWorkspace {
 
 impl TrackingResiduals {
     /// Preparation: keeps the tick set last (by [`Self::set_tick`]) as the prepared one and
-    /// computes J_x, G_x and ∂(2J_Uᵀρ)/∂x̂ at `u` by forward differences in each component of
+    /// computes J_x, G_x and ∂(∇_U L)/∂x̂ at `u` (y = `multipliers`) by forward differences in each component of
     /// x̂, step h = √ε·max(1, |x̂_j|) (the references, the terminal anchor and u(k−1) held; the
     /// pre-stabilizing feedback re-anchored, as a tick at that estimate would). False if a
     /// rollout diverged (then no feedback phase may use it).

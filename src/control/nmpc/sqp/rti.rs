@@ -3,12 +3,15 @@
 //! need the tick's estimate — the rollout, the Jacobian, the Hessian, the QP's matrix — is
 //! done before it arrives, so the tick itself waits for one gradient update and one QP.
 //!
-//! The problem moves the prepared linearization to the tick that arrives
-//! ([`crate::control::nmpc::TrackingResiduals::rebase`]: Δρ, Δg to first order); here the
-//! subproblem's vector data are rebuilt from ρ + Δρ, g + Δg and solved once. The step is the
+//! The problem says how the prepared linearization moves to the tick that arrives
+//! ([`crate::control::nmpc::TrackingResiduals::rebase`]: Δρ, Δg, Δc to first order). Here one
+//! rollout at the tick gives its own ρ and g: if the first-order ones are within
+//! `feedback_tolerance` of them, the subproblem is rebuilt from the tick's ρ and g with the
+//! gradient moved to first order and the prepared W, and solved once; if not, the prepared
+//! model is too far from the tick to use and the caller solves the tick whole. The step is the
 //! full step, as in the real-time iteration without the split, and no point is certified:
-//! the KKT residual of the shifted data is not one of the tick's problem, so the status is
-//! always `real_time_iteration` (or the subproblem's failure).
+//! the subproblem is not the tick's own linearization, so the status is always
+//! `real_time_iteration` (or the subproblem's failure).
 
 use super::{Sqp, SqpReport, UNCHECKED};
 use crate::control::SolveStatus;
