@@ -21,6 +21,11 @@ fn bad_configurations_exit_2_with_one_line_and_write_nothing() {
         ("weights.toml", "[mpc]\nstate_weight = [1, 1, 1, 1, 1, -1]\n", ":2:1: mpc.state_weight:"),
         ("limits.toml", "[plant]\ntau_min = [-1, 400, -1]\n", ":2:1: plant.tau_max:"),
         ("feedback.toml", "[nmpc]\nfeedback_tolerance = 0\n", ":2:1: nmpc.feedback_tolerance:"),
+        (
+            "differenced.toml",
+            "[nmpc]\nmethod = \"sqp\"\njacobian = \"forward_difference\"\n",
+            " (default value): nmpc.kkt_tolerance:",
+        ),
     ];
     for (name, text, expected) in cases {
         let file = tmp.path().join(name);

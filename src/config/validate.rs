@@ -504,6 +504,23 @@ fn check_nmpc(k: &mut Checker, c: &Config) {
             n.feedback_tolerance
         )
     });
+    // Forward-difference Jacobians are off by ~1e-6 relative (step 1e-6·max(1, |U_j|)), and the
+    // KKT residual scales gradients by the actuator range: measured on the envelope's loop
+    // (seed 2), `sqp` certified 12 of 200 ticks at 1e-8, 72 at 1e-6, 178 at 1e-5 and 199 at
+    // 1e-4 — below 1e-4 the vehicle brakes on most ticks for want of a certificate.
+    let certifies =
+        matches!(n.method, crate::control::nmpc::NmpcMethod::Sqp | crate::control::nmpc::NmpcMethod::SqpAdvancedStep);
+    k.check(
+        !(certifies && n.jacobian == crate::control::nmpc::JacobianMethod::ForwardDifference && n.kkt_tolerance < 1e-4),
+        "nmpc.kkt_tolerance",
+        || {
+            format!(
+                "must be at least 1e-4 with nmpc.jacobian = \"forward_difference\" and nmpc.method = \"{}\" (a differenced Jacobian cannot certify a tighter KKT residual, and an uncertified tick brakes), got {}; or use nmpc.jacobian = \"analytic\"",
+                n.method.name(),
+                n.kkt_tolerance
+            )
+        },
+    );
     if let crate::config::schema::InitialDamping::Value(tau) = n.initial_damping {
         k.positive("nmpc.initial_damping", &[tau]);
     }
