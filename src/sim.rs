@@ -473,7 +473,7 @@ pub fn run_to_directory(
     let mut rows = Vec::with_capacity(config.scenario.ticks as usize);
     let mut compute = Vec::with_capacity(rows.capacity());
     let mut solve = Vec::with_capacity(rows.capacity());
-    let mut prepare = Vec::new();
+    let mut prepare = Vec::with_capacity(rows.capacity());
     while !closed_loop.finished() {
         if let Some(by) = crate::signals::termination() {
             return Err(SimError::Interrupted {
