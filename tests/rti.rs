@@ -135,7 +135,7 @@ fn the_split_and_the_advanced_step_arrive_where_the_whole_iteration_does_with_an
             let outcome = auvmpc::metrics::outcome(&config, &rows);
             assert!(outcome.success, "{method:?} seed {seed}: {outcome:?}");
             let AnyController::Nmpc(nmpc) = closed_loop.controller() else { unreachable!() };
-            let (preparations, _) = nmpc.preparations();
+            let preparations = nmpc.preparations();
             if !method.prepares() {
                 assert_eq!(preparations, 0, "{method:?}");
                 continue;

@@ -126,13 +126,12 @@ pub struct Nmpc {
     last_report: Option<LmReport>,
     last_sqp: Option<SqpReport>,
     /// The real-time iteration's split ([`Nmpc::prepare`]): the last applied tick's input,
-    /// command and yaw-rate bias, whether the next tick is prepared, and the preparations'
-    /// count and last time.
+    /// command and yaw-rate bias, whether the next tick is prepared, the preparations' count
+    /// and the prepared ticks the feedback refused.
     last_tick: Option<(ControlInput, InputVector, f64)>,
     prepared: bool,
     preparations: u64,
     rejected_feedbacks: u64,
-    prepare_ns: u64,
 }
 
 impl Nmpc {
@@ -179,14 +178,13 @@ impl Nmpc {
             prepared: false,
             preparations: 0,
             rejected_feedbacks: 0,
-            prepare_ns: 0,
         }
     }
 
-    /// Preparation phases run so far (`sqp_rti_split`, `sqp_advanced_step`) and the last
-    /// one's time (ns).
-    pub fn preparations(&self) -> (u64, u64) {
-        (self.preparations, self.prepare_ns)
+    /// Preparation phases run so far (`sqp_rti_split`, `sqp_advanced_step`; their times are
+    /// the callers', who time [`Controller::prepare`]).
+    pub fn preparations(&self) -> u64 {
+        self.preparations
     }
 
     /// True if the method prepares each next tick (`sqp_rti_split`, `sqp_advanced_step`).
@@ -389,7 +387,6 @@ impl Controller for Nmpc {
         if !self.nmpc.method.prepares() || !self.has_previous {
             return false;
         }
-        let clock = Stopwatch::start();
         let s = self.settings;
         // d̂(k), the newest estimate: the prediction and the prepared model use it.
         self.problem.set_disturbance(&input.disturbance);
@@ -418,7 +415,6 @@ impl Controller for Nmpc {
         self.prepared = self.sqp.prepare(&mut self.problem, &mut self.decision, lower, upper, solved_there).is_ok()
             && self.problem.prepare_rebase(&self.decision, self.sqp.output_multipliers());
         self.preparations += 1;
-        self.prepare_ns = clock.elapsed_ns();
         true
     }
 
