@@ -230,6 +230,98 @@ fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
 }
 
 #[test]
+fn the_exact_lagrangian_hessian_is_the_central_difference_of_its_gradient() {
+    // SQP's Newton W is 2JᵀJ + S with S from the second-order adjoint; it must be the
+    // derivative of the reverse-mode ∇L (itself checked against the Jacobians above), for the
+    // same cases: held and pre-stabilized rollouts (saturated channels included), both models,
+    // an estimated disturbance (its ψ-curvature), the DARE terminal rows, 2 RK4 substeps and
+    // nonzero yaw-rate multipliers. Central differences with h = 1e-3 N on inputs of O(100) N
+    // have truncation h²·∂³(∇L)/6 and rounding ~ε·Σ|terms of ∇L|/h; measured, the worst of the
+    // ~540 columns is 2e-6 of the column's largest entry (1e-7 at h = 1e-4, where rounding
+    // dominates), so the bound is 1e-5 of it. A wrong curvature term would be off by O(|S|),
+    // and S is above 1e-3 of the column in most columns (asserted). A column whose one-sided
+    // differences disagree (the step straddles a saturation kink, where ∇L is not
+    // differentiable) is skipped and counted.
+    use auvmpc::config::{ModelStructure, Prestabilize};
+    use auvmpc::control::TerminalCostKind;
+    let config = calm_config();
+    let (rows, _) = run_loop(&config, Scheme::Nmpc, 3);
+    let inputs = recorded_inputs(&config, &rows);
+    let (mut compared, mut skipped, mut curved) = (0, 0, 0);
+    for (n, nu, prestabilize) in [(9, 1, false), (11, 5, false), (20, 3, true), (50, 10, true)] {
+        for (structure, terminal, substeps, disturbed) in [
+            (ModelStructure::Diagonal, TerminalCostKind::None, 1, false),
+            (ModelStructure::Coupled, TerminalCostKind::Dare, 1, true),
+            (ModelStructure::Coupled, TerminalCostKind::Dare, 2, false),
+        ] {
+            let mut c = config.clone();
+            (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
+            c.mpc.prestabilize = if prestabilize { Prestabilize::Feedback } else { Prestabilize::None };
+            c.model.structure = structure;
+            c.model.substeps = substeps;
+            c.mpc.terminal_cost = terminal;
+            let mut problem = TrackingResiduals::new(c.mpc_settings(), c.control_model(), JacobianMethod::Analytic);
+            if disturbed {
+                problem.set_disturbance(&auvmpc::model::InputVector::new(4.0, -3.0, 0.5));
+            }
+            let (m, k, d) = (problem.residual_count(), problem.limit_count(), problem.dimension());
+            for (t, input) in inputs.iter().enumerate().step_by(23) {
+                problem.set_tick(input.estimate, input.reference, input.applied_previous, 0.01);
+                let u = DVector::from_fn(d, |i, _| {
+                    (input.applied_previous[i % 3] + 90.0 * ((i + t) % 7) as f64 - 250.0).clamp(-399.0, 399.0)
+                });
+                let y = DVector::from_fn(k, |i, _| 1e3 * ((i * 7 + t) % 5) as f64 - 2e3);
+                let (mut r, mut g, mut jac, mut gj) =
+                    (DVector::zeros(m), DVector::zeros(k), DMatrix::zeros(m, d), DMatrix::zeros(k, d));
+                problem.residual_and_jacobian(&u, &mut r, &mut jac, &mut g, &mut gj);
+                if r.iter().any(|v| !v.is_finite()) {
+                    continue;
+                }
+                let mut curvature = DMatrix::zeros(d, d);
+                let (mut r2, mut g2) = (DVector::zeros(m), DVector::zeros(k));
+                assert!(problem.lagrangian_curvature(&u, &y, &mut r2, &mut g2, &mut curvature));
+                let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                let case = format!("N {n} Nu {nu} {structure:?} {terminal:?} substeps {substeps} tick {t}");
+                assert_eq!(bits(&r2), bits(&r), "{case}: ρ");
+                assert_eq!(curvature, curvature.transpose(), "{case}: S is symmetric");
+                let hessian = 2.0 * jac.transpose() * &jac + &curvature;
+                let mut gradient_at = |u: &DVector<f64>| {
+                    let mut gradient = DVector::zeros(d);
+                    problem.lagrangian_gradient(u, &y, &mut r2, &mut g2, &mut gradient);
+                    gradient
+                };
+                let base = gradient_at(&u);
+                let h = 1e-3;
+                for j in 0..d {
+                    let (mut plus, mut minus) = (u.clone(), u.clone());
+                    plus[j] += h;
+                    minus[j] -= h;
+                    let (up, down) = (gradient_at(&plus), gradient_at(&minus));
+                    let forward = (&up - &base) / h;
+                    let backward = (&base - &down) / h;
+                    let central = (&up - &down) / (2.0 * h);
+                    let scale = central.amax().max(hessian.column(j).amax()).max(f64::MIN_POSITIVE);
+                    if (&forward - &backward).amax() > 1e-3 * scale {
+                        skipped += 1;
+                        continue;
+                    }
+                    let error = (&central - hessian.column(j)).amax();
+                    assert!(error <= 1e-5 * scale, "{case}: column {j} of ∇²L off by {error:e} of {scale:e}");
+                    curved += usize::from(curvature.column(j).amax() > 1e-3 * scale);
+                    compared += 1;
+                }
+            }
+        }
+    }
+    assert!(compared >= 200, "only {compared} columns compared ({skipped} skipped)");
+    assert!(skipped * 10 <= compared, "{skipped} of {} columns straddled a kink", compared + skipped);
+    assert!(
+        curved * 2 >= compared,
+        "S is negligible in most columns ({curved} of {compared}): the test would not see it"
+    );
+}
+
+#[test]
 fn an_uncertified_sqp_solve_returns_its_cheapest_point() {
     // The far first tick at Nu = 3 with r_max = 0.05 rad/s, where SQP's (nonmonotone) merit
     // accepts a step that doubles Φ (7.9e6 → 1.4e7 at the second accepted point). The solve is

@@ -723,7 +723,8 @@ pub struct NmpcConfig {
     /// SQP's iteration cap (subproblems per tick, or per preparation for
     /// `sqp_advanced_step`), 1 ≤ n ≤ 10⁴ (`sqp_rti` and `sqp_rti_split` take one).
     pub sqp_max_iterations: u32,
-    /// SQP's Hessian: `newton` (the Lagrangian's, by differences of its analytic gradient) or
+    /// SQP's Hessian: `newton` (the Lagrangian's: exact with `jacobian = "analytic"`, by
+    /// differences of its analytic gradient with `forward_difference`) or
     /// `gauss_newton` (2JᵀJ: converges only linearly far from the set-point).
     pub hessian: crate::control::nmpc::Hessian,
     /// `sqp_rti_split` and `sqp_advanced_step`: the feedback phase runs only where the

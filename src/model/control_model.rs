@@ -361,6 +361,60 @@ impl ControlModel {
     }
 }
 
+/// Indices (ψ, u, v, r) of the state: the only components f depends on nonlinearly, so the
+/// rows and columns of the weighted Hessian [`ControlModel::weighted_hessian`] covers.
+pub const CURVED: [usize; 4] = [PSI, U, V, R];
+
+impl ControlModel {
+    /// ∇²ₓ(λᵀf(x, τ)) over the components [`CURVED`] (ψ, u, v, r): the curvature of f weighted
+    /// by λ (6 entries, one per state equation), exact. f is affine in τ and in (x, y), so
+    /// this is all of ∇²(λᵀf) and it does not depend on τ. With p = M⁻ᵀλ_ν:
+    /// - kinematics, λ_x (u cos ψ − v sin ψ) + λ_y (u sin ψ + v cos ψ): the (ψ, ψ), (ψ, u) and
+    ///   (ψ, v) entries;
+    /// - −pᵀC(ν)ν: constant in ν, from C(ν)ν = (−a r, b r, a u − b v) (module docs), whose
+    ///   pᵀ-weighted second derivatives are ∂²/∂u∂v = p_r(m₂₂ − m₁₁), ∂²/∂u∂r = p_v m₁₁ +
+    ///   p_r m₂₃, ∂²/∂v∂r = −p_u m₂₂, ∂²/∂r² = −2 p_u m₂₃ (the diagonal model: m₂₂ = m_v,
+    ///   m₁₁ = m_u, m₂₃ = 0, the same terms of eq. 3.19d–f);
+    /// - pᵀΓ(ψ)d̂: ∂²/∂ψ² = −p_u (cos ψ d_X + sin ψ d_Y) − p_v (−sin ψ d_X + cos ψ d_Y).
+    ///
+    /// −pᵀDν is linear and adds nothing. Used by the NMPC's exact Newton Hessian
+    /// (`control::nmpc::problem`).
+    pub fn weighted_hessian(&self, x: &StateVector, lambda: &StateVector) -> nalgebra::Matrix4<f64> {
+        let (s, c) = x[PSI].sin_cos();
+        let (u, v) = (x[U], x[V]);
+        let (lx, ly) = (lambda[X], lambda[Y]);
+        let velocity = Vector3::new(lambda[U], lambda[V], lambda[R]);
+        let (p, m11, m22, m23) = match &self.coupled {
+            Some(coupled) => {
+                let m = &coupled.mass;
+                (coupled.mass_inverse.transpose() * velocity, m[(0, 0)], m[(1, 1)], m[(1, 2)])
+            }
+            None => {
+                let [mu, mv, mr] = self.p.mass;
+                (Vector3::new(velocity[0] / mu, velocity[1] / mv, velocity[2] / mr), mu, mv, 0.0)
+            }
+        };
+        let mut psi_psi = lx * (-u * c + v * s) + ly * (-u * s - v * c);
+        if self.disturbed {
+            let d = &self.disturbance;
+            psi_psi -= p[0] * (c * d[0] + s * d[1]) + p[1] * (-s * d[0] + c * d[1]);
+        }
+        let psi_u = -lx * s + ly * c;
+        let psi_v = -lx * c - ly * s;
+        // −pᵀC(ν)ν.
+        let u_v = -p[2] * (m22 - m11);
+        let u_r = -(p[1] * m11 + p[2] * m23);
+        let v_r = p[0] * m22;
+        let r_r = 2.0 * p[0] * m23;
+        nalgebra::Matrix4::new(
+            psi_psi, psi_u, psi_v, 0.0, //
+            psi_u, 0.0, u_v, u_r, //
+            psi_v, u_v, 0.0, v_r, //
+            0.0, u_r, v_r, r_r,
+        )
+    }
+}
+
 impl ProcessModel for ControlModel {
     /// f(x, τ) of eq. 3.19 (diagonal) or of the plant's M, C(ν), D (coupled).
     #[inline]
@@ -714,6 +768,41 @@ mod tests {
     /// ‖a − b‖∞ with the heading difference wrapped.
     fn state_difference_abs(a: &StateVector, b: &StateVector) -> f64 {
         crate::model::state::state_difference(a, b).amax()
+    }
+
+    #[test]
+    fn the_weighted_hessian_is_the_central_difference_of_the_weighted_jacobian() {
+        // ∇²(λᵀf) = ∂(A_cᵀλ)/∂x; f is quadratic in ν and trigonometric in ψ, so the central
+        // difference of the analytic Jacobian is exact to FD_TOL (its docs).
+        let lambda = StateVector::from_column_slice(&[0.7, -1.3, 0.4, 2.1, -0.9, 1.6]);
+        for model in models() {
+            for disturbed in [false, true] {
+                let model = if disturbed { model.with_disturbance(&InputVector::new(4.0, -6.0, 0.8)) } else { model };
+                for x in sample_states() {
+                    let h = model.weighted_hessian(&x, &lambda);
+                    assert_eq!(h, h.transpose());
+                    for (a, &i) in CURVED.iter().enumerate() {
+                        let column = central(|x| model.state_jacobian(x).transpose() * lambda, &x, i, 1e-6);
+                        for (b, &j) in CURVED.iter().enumerate() {
+                            assert!(
+                                (h[(b, a)] - column[j]).abs() < FD_TOL,
+                                "({j}, {i}): {} vs {}",
+                                h[(b, a)],
+                                column[j]
+                            );
+                        }
+                        for j in [X, Y] {
+                            assert!(column[j].abs() < FD_TOL, "x and y enter f linearly");
+                        }
+                    }
+                    // The x and y columns of ∂(A_cᵀλ)/∂x are zero: f does not depend on them.
+                    for i in [X, Y] {
+                        let column = central(|x| model.state_jacobian(x).transpose() * lambda, &x, i, 1e-6);
+                        assert!(column.amax() < FD_TOL);
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -69,6 +69,20 @@ pub trait LeastSquares {
     ) -> bool {
         false
     }
+    /// S of ∇²L = 2JᵀJ + S (L = ‖ρ‖² − yᵀg, y = `multipliers`): the curvature beyond
+    /// Gauss–Newton's, exactly, into `curvature` (n×n, symmetric), with ρ(x) and g(x) into
+    /// `residual` and `limited`. False if the problem has no such evaluation (then the
+    /// solver differentiates ∇L instead).
+    fn lagrangian_curvature(
+        &mut self,
+        _x: &DVector<f64>,
+        _multipliers: &DVector<f64>,
+        _residual: &mut DVector<f64>,
+        _limited: &mut DVector<f64>,
+        _curvature: &mut DMatrix<f64>,
+    ) -> bool {
+        false
+    }
 }
 
 /// How the limited outputs enter: |g_i| ≤ `max`, softly (exact penalty) or hard.

@@ -26,6 +26,7 @@
 //! forward differences as an option.
 
 mod adjoint;
+mod hessian;
 mod rebase;
 
 pub use rebase::Shift;
@@ -132,7 +133,7 @@ impl TrackingResiduals {
             step_derivatives: vec![Matrix3::zeros(); nu],
             terminal: TerminalCost::new(&settings, &model),
             terminal_active: false,
-            adjoint: adjoint::AdjointWorkspace::new(settings.horizon.prediction, settings.substeps),
+            adjoint: adjoint::AdjointWorkspace::new(settings.horizon.prediction, settings.substeps, nu),
             rebase: rebase::RebaseWorkspace::new(n, m, settings.horizon.prediction),
         }
     }
@@ -631,6 +632,22 @@ impl LeastSquares for TrackingResiduals {
             return false;
         }
         self.adjoint_gradient(u, multipliers, r, g, gradient);
+        true
+    }
+
+    /// Exactly, by the second-order adjoint ([`hessian`]), with analytic derivatives.
+    fn lagrangian_curvature(
+        &mut self,
+        u: &DVector<f64>,
+        multipliers: &DVector<f64>,
+        r: &mut DVector<f64>,
+        g: &mut DVector<f64>,
+        curvature: &mut DMatrix<f64>,
+    ) -> bool {
+        if self.jacobian_method != JacobianMethod::Analytic {
+            return false;
+        }
+        self.exact_curvature(u, multipliers, r, g, curvature);
         true
     }
 }

@@ -1,11 +1,13 @@
-//! Sequential quadratic programming with a Gauss–Newton Hessian for box-constrained nonlinear
-//! least squares with limited outputs — the same problem [`super::lm`] solves,
+//! Sequential quadratic programming (exact Newton or Gauss–Newton Hessian, [`Hessian`]) for
+//! box-constrained nonlinear least squares with limited outputs — the same problem
+//! [`super::lm`] solves,
 //!   min Φ(x) = ‖ρ(x)‖² + Σ_i φ(v_i(x))  subject to  lower ≤ x ≤ upper,
 //! v_i = max(0, |g_i(x)| − g_max) and φ(v) = ρ₁v + ρ₂v² the exact penalty of the excess (hard
 //! limits |g_i| ≤ g_max are rows of the subproblem instead, judged by the merit with the
 //! `merit` weights).
 //!
-//! **Subproblem** (generalized Gauss–Newton, Bock 1983; Sℓ1QP, Fletcher 1987 §14.5): at x,
+//! **Subproblem** (generalized Gauss–Newton, Bock 1983; Sℓ1QP, Fletcher 1987 §14.5; with the
+//! Newton Hessian W = ∇²L in place of 2JᵀJ): at x,
 //!   min_δ ½δᵀ(2JᵀJ)δ + (2Jᵀρ)ᵀδ + Σ_i φ(dist(g_i + ∇g_iᵀδ, [−g_max, g_max]))
 //!   s.t. lower − x ≤ δ ≤ upper − x,
 //! solved exactly by the dense dual active-set solver ([`crate::control::qp::ActiveSetSolver`]):
@@ -103,10 +105,11 @@ pub enum Hessian {
     /// outputs' curvature, so far from the set-point (large residuals) SQP converges only
     /// linearly (measured: a factor ≈ 0.64 per iteration at the chapter's first tick).
     GaussNewton,
-    /// W = ∇²L, the Lagrangian's Hessian with the last subproblem's multipliers, by forward
-    /// differences of its analytic gradient 2Jᵀρ − Gᵀy (n extra gradients per iteration, in
-    /// reverse mode where the problem has it, else n extra Jacobians;
-    /// Nocedal & Wright 2006, §8.1), symmetrized and made positive definite by adding τI
+    /// W = ∇²L, the Lagrangian's Hessian with the last subproblem's multipliers: exactly where
+    /// the problem has its curvature ([`LeastSquares::lagrangian_curvature`]; the tracking
+    /// problem's second-order adjoint, one rollout with tangents and one sweep per iteration),
+    /// else by forward differences of its analytic gradient 2Jᵀρ − Gᵀy (n extra gradients per
+    /// iteration; Nocedal & Wright 2006, §8.1); made positive definite by adding τI
     /// (Nocedal & Wright, Algorithm 3.3): superlinear convergence near a solution.
     #[default]
     Newton,
@@ -567,15 +570,68 @@ impl Sqp {
         out.gemv_tr(-1.0, limited_jacobian, y, 1.0);
     }
 
-    /// W = ∇²L(x) by forward differences of ∇L with the outputs' multipliers of the last
-    /// subproblem (box rows are linear and add no curvature), symmetrized, plus τI if it is
-    /// not positive definite (τ from 1e-8·max|W_ii|, ×10 until a Cholesky factor exists).
+    /// W = ∇²L(x) with the outputs' multipliers of the last subproblem (box rows are linear
+    /// and add no curvature), symmetrized, plus τI if it is not positive definite (τ from
+    /// 1e-8·max|W_ii|, ×10 until a Cholesky factor exists).
     ///
-    /// Each ∇L comes from the problem's reverse mode where it has one
-    /// ([`LeastSquares::lagrangian_gradient`]: O(N) per gradient for the tracking problem instead
-    /// of a Jacobian's O(N·Nu)), the base point's too, so that both sides of each difference are
-    /// the same computation; otherwise from Jacobians.
+    /// ∇²L is 2JᵀJ plus the problem's exact curvature where it has one
+    /// ([`LeastSquares::lagrangian_curvature`]: the tracking problem's second-order adjoint, one
+    /// rollout and one sweep); otherwise forward differences of ∇L
+    /// ([`Self::differenced_hessian`]).
     fn newton_hessian(&mut self, problem: &mut impl LeastSquares, x: &DVector<f64>) {
+        let n = x.len();
+        let gauss_newton_scale = (0..n).map(|i| self.subproblem.w[(i, i)].abs()).fold(0.0, f64::max);
+        let exact = problem.lagrangian_curvature(
+            x,
+            &self.output_multipliers,
+            &mut self.trial_residual,
+            &mut self.trial_limited,
+            &mut self.factor,
+        );
+        if exact {
+            // W = 2JᵀJ (in the subproblem) + S.
+            self.factor += &self.subproblem.w;
+        } else {
+            self.differenced_hessian(problem, x);
+        }
+        let finite = self.factor.iter().all(|v| v.is_finite());
+        if !finite {
+            // Keep Gauss–Newton's W (already in the subproblem).
+            return;
+        }
+        let qp = &mut self.subproblem;
+        for a in 0..n {
+            for b in a..n {
+                let v = 0.5 * (self.factor[(a, b)] + self.factor[(b, a)]);
+                qp.w[(a, b)] = v;
+                qp.w[(b, a)] = v;
+            }
+        }
+        let mut tau = 0.0;
+        let scale = (0..n).map(|i| qp.w[(i, i)].abs()).fold(gauss_newton_scale, f64::max).max(f64::MIN_POSITIVE);
+        loop {
+            self.factor.copy_from(&qp.w);
+            for i in 0..n {
+                self.factor[(i, i)] += tau;
+            }
+            if crate::linalg::cholesky_in_place(&mut self.factor) {
+                break;
+            }
+            tau = if tau == 0.0 { 1e-8 * scale } else { 10.0 * tau };
+            if !tau.is_finite() || tau > 1e8 * scale {
+                return;
+            }
+        }
+        for i in 0..n {
+            qp.w[(i, i)] += tau;
+        }
+    }
+
+    /// ∇²L by forward differences of ∇L into `factor` (unsymmetrized; see
+    /// [`Self::newton_hessian`]). Each ∇L comes from the problem's reverse mode where it has one
+    /// ([`LeastSquares::lagrangian_gradient`]), the base point's too, so that both sides of each
+    /// difference are the same computation; otherwise from Jacobians.
+    fn differenced_hessian(&mut self, problem: &mut impl LeastSquares, x: &DVector<f64>) {
         let n = x.len();
         let reverse = problem.lagrangian_gradient(
             x,
@@ -593,8 +649,6 @@ impl Sqp {
                 &mut self.lagrangian_gradient,
             );
         }
-        let qp = &mut self.subproblem;
-        let gauss_newton_scale = (0..n).map(|i| qp.w[(i, i)].abs()).fold(0.0, f64::max);
         self.trial.copy_from(x);
         for j in 0..n {
             // h ≈ √ε·max(1, |x_j|): the forward difference's truncation and rounding balance.
@@ -628,36 +682,6 @@ impl Sqp {
             for i in 0..n {
                 self.factor[(i, j)] = (self.perturbed_gradient[i] - self.lagrangian_gradient[i]) / h;
             }
-        }
-        let finite = self.factor.iter().all(|v| v.is_finite());
-        if !finite {
-            // Keep Gauss–Newton's W (already in the subproblem).
-            return;
-        }
-        for a in 0..n {
-            for b in a..n {
-                let v = 0.5 * (self.factor[(a, b)] + self.factor[(b, a)]);
-                qp.w[(a, b)] = v;
-                qp.w[(b, a)] = v;
-            }
-        }
-        let mut tau = 0.0;
-        let scale = (0..n).map(|i| qp.w[(i, i)].abs()).fold(gauss_newton_scale, f64::max).max(f64::MIN_POSITIVE);
-        loop {
-            self.factor.copy_from(&qp.w);
-            for i in 0..n {
-                self.factor[(i, i)] += tau;
-            }
-            if crate::linalg::cholesky_in_place(&mut self.factor) {
-                break;
-            }
-            tau = if tau == 0.0 { 1e-8 * scale } else { 10.0 * tau };
-            if !tau.is_finite() || tau > 1e8 * scale {
-                return;
-            }
-        }
-        for i in 0..n {
-            qp.w[(i, i)] += tau;
         }
     }
 

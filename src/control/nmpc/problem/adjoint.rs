@@ -12,8 +12,8 @@
 
 use super::TrackingResiduals;
 use crate::model::process::ProcessModel;
-use crate::model::state::{InputVector, R, StateMatrix, StateVector};
-use nalgebra::DVector;
+use crate::model::state::{InputMatrix, InputVector, R, StateMatrix, StateVector};
+use nalgebra::{DVector, Matrix3};
 
 /// The rollout's record for the backward sweep, sized once for the horizon.
 #[derive(Debug, Clone)]
@@ -26,15 +26,33 @@ pub(super) struct AdjointWorkspace {
     saturated: Vec<[bool; 3]>,
     /// ∂L/∂u_i through the rate and terminal rows (pre-stabilized u_j, j < Nu; u_{N−1}).
     input_adjoints: Vec<InputVector>,
+    /// k̄ = ∂L/∂k at every stage, in rollout order (written by every backward sweep).
+    pub(super) stage_adjoints: Vec<StateVector>,
+    /// With tangents ([`TrackingResiduals::record_rollout`]): every stage's state s and its
+    /// tangents ∂s/∂U_l (stage-major, then block l), for the exact Hessian ([`super::hessian`]).
+    pub(super) stage_states: Vec<StateVector>,
+    pub(super) stage_tangents: Vec<InputMatrix>,
+    /// The running ∂x_i/∂U_l and this step's ∂u_i/∂U_l, per block.
+    tangents: Vec<InputMatrix>,
+    input_tangents: Vec<Matrix3<f64>>,
+    /// W_q Ṡ_q's (ψ, u, v, r) rows per block: the exact Hessian's scratch.
+    pub(super) weighted: Vec<nalgebra::SMatrix<f64, 4, 3>>,
 }
 
 impl AdjointWorkspace {
-    pub(super) fn new(prediction: usize, substeps: usize) -> Self {
+    pub(super) fn new(prediction: usize, substeps: usize, control: usize) -> Self {
+        let stages = 4 * prediction * substeps.max(1);
         Self {
-            stage_jacobians: vec![StateMatrix::zeros(); 4 * prediction * substeps.max(1)],
+            stage_jacobians: vec![StateMatrix::zeros(); stages],
             inputs: vec![InputVector::zeros(); prediction],
             saturated: vec![[false; 3]; prediction],
             input_adjoints: vec![InputVector::zeros(); prediction],
+            stage_adjoints: vec![StateVector::zeros(); stages],
+            stage_states: vec![StateVector::zeros(); stages],
+            stage_tangents: vec![InputMatrix::zeros(); stages * control],
+            tangents: vec![InputMatrix::zeros(); control],
+            input_tangents: vec![Matrix3::zeros(); control],
+            weighted: vec![nalgebra::SMatrix::zeros(); control],
         }
     }
 }
@@ -51,7 +69,7 @@ impl TrackingResiduals {
         g: &mut DVector<f64>,
         gradient: &mut DVector<f64>,
     ) {
-        if !self.record_rollout(u, r, g) {
+        if !self.record_rollout(u, r, g, false) {
             gradient.fill(f64::NAN);
             return;
         }
@@ -59,12 +77,23 @@ impl TrackingResiduals {
     }
 
     /// The forward pass: the rollout of [`Self::residual`] (the same formula, stage by stage),
-    /// keeping what the sweep needs. False if it diverged.
-    fn record_rollout(&mut self, u: &DVector<f64>, r: &mut DVector<f64>, g: &mut DVector<f64>) -> bool {
+    /// keeping what the sweep needs; `with_tangents` also keeps every stage's state and its
+    /// forward-mode tangents ∂s/∂U_l (the chain rule of [`ProcessModel::step_with_tangents`]
+    /// and, pre-stabilized, of `step_with_input_tangents`, stage by stage). False if it diverged.
+    pub(super) fn record_rollout(
+        &mut self,
+        u: &DVector<f64>,
+        r: &mut DVector<f64>,
+        g: &mut DVector<f64>,
+        with_tangents: bool,
+    ) -> bool {
         let s = self.settings;
         let (steps, nu, substeps) = (s.horizon.prediction, s.horizon.control, s.substeps);
         let h = s.ts / substeps as f64;
         let mut x = self.estimate;
+        if with_tangents {
+            self.adjoint.tangents.fill(InputMatrix::zeros());
+        }
         for i in 0..steps {
             let (ui, saturated) =
                 if self.feedback.is_some() { self.fed_back(u, i, &x) } else { (self.input(u, i), [false; 3]) };
@@ -73,13 +102,24 @@ impl TrackingResiduals {
             }
             self.adjoint.inputs[i] = ui;
             self.adjoint.saturated[i] = saturated;
+            if with_tangents {
+                self.input_tangents(i, &saturated);
+            }
             for sub in 0..substeps {
-                let stages = &mut self.adjoint.stage_jacobians[4 * (i * substeps + sub)..][..4];
-                let (k1, a1) = self.model.derivative_and_jacobian(&x, &ui);
-                let (k2, a2) = self.model.derivative_and_jacobian(&(x + k1 * (0.5 * h)), &ui);
-                let (k3, a3) = self.model.derivative_and_jacobian(&(x + k2 * (0.5 * h)), &ui);
-                let (k4, a4) = self.model.derivative_and_jacobian(&(x + k3 * h), &ui);
-                stages.copy_from_slice(&[a1, a2, a3, a4]);
+                let base = 4 * (i * substeps + sub);
+                let s1 = x;
+                let (k1, a1) = self.model.derivative_and_jacobian(&s1, &ui);
+                let s2 = x + k1 * (0.5 * h);
+                let (k2, a2) = self.model.derivative_and_jacobian(&s2, &ui);
+                let s3 = x + k2 * (0.5 * h);
+                let (k3, a3) = self.model.derivative_and_jacobian(&s3, &ui);
+                let s4 = x + k3 * h;
+                let (k4, a4) = self.model.derivative_and_jacobian(&s4, &ui);
+                self.adjoint.stage_jacobians[base..][..4].copy_from_slice(&[a1, a2, a3, a4]);
+                if with_tangents {
+                    self.adjoint.stage_states[base..][..4].copy_from_slice(&[s1, s2, s3, s4]);
+                    self.stage_tangents(base, i.min(nu - 1), h);
+                }
                 x += (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0);
             }
             if self.diverged(&x) {
@@ -95,9 +135,53 @@ impl TrackingResiduals {
         true
     }
 
+    /// ∂u_i/∂U_l for the blocks l ≤ block(i) that can have acted by step i (the others are
+    /// zero): held, [l = block(i)] I; pre-stabilized, that minus K ∂x_i/∂U_l, with the
+    /// saturated channels' rows zero.
+    fn input_tangents(&mut self, i: usize, saturated: &[bool; 3]) {
+        let block = i.min(self.settings.horizon.control - 1);
+        for l in 0..=block {
+            let mut d =
+                if self.feedback.is_some() { -(self.gain * self.adjoint.tangents[l]) } else { Matrix3::zeros() };
+            if l == block {
+                d += Matrix3::identity();
+            }
+            for (c, &sat) in saturated.iter().enumerate() {
+                if sat {
+                    d.row_mut(c).fill(0.0);
+                }
+            }
+            self.adjoint.input_tangents[l] = d;
+        }
+    }
+
+    /// The stage tangents of one RK4 substep (stages `base`…`base + 3`, their Jacobians
+    /// recorded) for the blocks l ≤ `block`, and the state tangents moved across it:
+    /// ṡ₁ = ẋ, ṡ_q = ẋ + c_q k̇_{q−1}, k̇_q = A_q ṡ_q + B u̇, ẋ⁺ = ẋ + h/6 (k̇₁ + 2k̇₂ + 2k̇₃ + k̇₄).
+    fn stage_tangents(&mut self, base: usize, block: usize, h: f64) {
+        let nu = self.settings.horizon.control;
+        let a = &self.adjoint.stage_jacobians[base..][..4];
+        for l in 0..=block {
+            let t = self.adjoint.tangents[l];
+            let input = self.model.input_product(&self.adjoint.input_tangents[l]);
+            let t1 = t;
+            let d1 = self.model.jacobian_product(&a[0], &t1) + input;
+            let t2 = t + d1 * (0.5 * h);
+            let d2 = self.model.jacobian_product(&a[1], &t2) + input;
+            let t3 = t + d2 * (0.5 * h);
+            let d3 = self.model.jacobian_product(&a[2], &t3) + input;
+            let t4 = t + d3 * h;
+            let d4 = self.model.jacobian_product(&a[3], &t4) + input;
+            for (q, tq) in [t1, t2, t3, t4].into_iter().enumerate() {
+                self.adjoint.stage_tangents[(base + q) * nu + l] = tq;
+            }
+            self.adjoint.tangents[l] = t + (d1 + (d2 + d3) * 2.0 + d4) * (h / 6.0);
+        }
+    }
+
     /// The backward sweep: x̄_i = ∂L/∂x_i from x_N back to x_0, each step's ū_i into the
     /// gradient of the block that drives it (through the mask and −K when pre-stabilized).
-    fn sweep_back(&mut self, r: &DVector<f64>, y: &DVector<f64>, gradient: &mut DVector<f64>) {
+    pub(super) fn sweep_back(&mut self, r: &DVector<f64>, y: &DVector<f64>, gradient: &mut DVector<f64>) {
         let s = self.settings;
         let (steps, substeps) = (s.horizon.prediction, s.substeps);
         let h = s.ts / substeps as f64;
@@ -132,6 +216,8 @@ impl TrackingResiduals {
                 let s1 = stages[0].tr_mul(&kbar1);
                 ubar += b.tr_mul(&kbar1);
                 xbar += s1 + s2 + s3 + s4;
+                let base = 4 * (i * substeps + sub);
+                self.adjoint.stage_adjoints[base..][..4].copy_from_slice(&[kbar1, kbar2, kbar3, kbar4]);
             }
             let block = i.min(s.horizon.control - 1);
             if self.feedback.is_some() {
