@@ -216,7 +216,8 @@ fn nmpc_costs_match_ipopt_on_recorded_problems() {
         println!("LM, worse than IPOPT (expected far from the set-point):\n  {}", listed(&worse));
     } else {
         // SQP. Issue 26 asks for every tick within 1e-6 of IPOPT in every cell; measured
-        // 2026-12-24 (this grid, r_max = 0.05 rad/s): 75 of 222 ticks worse and 101 not solved,
+        // 2026-12-24 (this grid, r_max = 0.05 rad/s; the exact Newton Hessian): 73 of 222 ticks
+        // worse and 107 not solved,
         // all in the 3× and 5× cells of N = 9, where the trust region stays at 1–4 % of the
         // actuator range and 200 iterations do not reach the KKT tolerance (the README's SQP
         // section). What holds, and is asserted: inside the chapter's envelope (1×) every tick
