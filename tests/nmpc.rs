@@ -153,23 +153,28 @@ fn residuals_alone_equal_those_evaluated_with_the_jacobian_bit_for_bit_and_j_is_
     }
 }
 
-#[test]
-fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
-    // SQP's Newton Hessian differences ∇L = 2Jᵀρ − Gᵀy computed in reverse mode; it must be
-    // the forward-mode Jacobians' product, for held and pre-stabilized rollouts (with inputs on
-    // their bounds, whose derivative is zero), the diagonal and the coupled model, an estimated
-    // disturbance, the DARE terminal rows and 2 RK4 substeps. Tolerance: each entry is a sum of
-    // O(N) products in another order, so it may differ by a few ε times the sum of the terms'
-    // magnitudes; 1e-11 of that sum is ~10⁴ ε. The residuals come from the same rollout formula
-    // as `residual`: equal bit for bit.
+/// One point of the derivative checks below: the problem set to a recorded tick, a move U and
+/// multipliers y, and the case's name.
+struct DerivativeCase<'a> {
+    problem: &'a mut TrackingResiduals,
+    u: DVector<f64>,
+    y: DVector<f64>,
+    name: String,
+    prestabilized: bool,
+}
+
+/// Every `stride`-th tick of a recorded calm loop, in every case the derivative checks cover:
+/// held and pre-stabilized rollouts at four (N, Nu), × the diagonal model, the coupled one with
+/// an estimated disturbance and the DARE terminal rows, and the coupled one with 2 RK4
+/// substeps. U is a large move per channel (pre-stabilized, K(x − x̂) drives some channels onto
+/// their ±400 N bounds) clamped to ±`bound`; y is nonzero on most yaw-rate rows.
+fn for_each_derivative_case(stride: usize, bound: f64, mut check: impl FnMut(DerivativeCase)) {
     use auvmpc::config::{ModelStructure, Prestabilize};
     use auvmpc::control::TerminalCostKind;
     let config = calm_config();
     let (rows, _) = run_loop(&config, Scheme::Nmpc, 3);
     let inputs = recorded_inputs(&config, &rows);
-    let mut compared = 0;
-    let mut saturated = 0;
-    for (n, nu, prestabilize) in [(9, 1, false), (11, 5, false), (20, 3, true), (50, 10, true)] {
+    for (n, nu, prestabilized) in [(9, 1, false), (11, 5, false), (20, 3, true), (50, 10, true)] {
         for (structure, terminal, substeps, disturbed) in [
             (ModelStructure::Diagonal, TerminalCostKind::None, 1, false),
             (ModelStructure::Coupled, TerminalCostKind::Dare, 1, true),
@@ -177,7 +182,7 @@ fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
         ] {
             let mut c = config.clone();
             (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
-            c.mpc.prestabilize = if prestabilize { Prestabilize::Feedback } else { Prestabilize::None };
+            c.mpc.prestabilize = if prestabilized { Prestabilize::Feedback } else { Prestabilize::None };
             c.model.structure = structure;
             c.model.substeps = substeps;
             c.mpc.terminal_cost = terminal;
@@ -185,46 +190,75 @@ fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
             if disturbed {
                 problem.set_disturbance(&auvmpc::model::InputVector::new(4.0, -3.0, 0.5));
             }
-            let (m, k, d) = (problem.residual_count(), problem.limit_count(), problem.dimension());
-            for (t, input) in inputs.iter().enumerate().step_by(11) {
+            let (k, d) = (problem.limit_count(), problem.dimension());
+            for (t, input) in inputs.iter().enumerate().step_by(stride) {
                 problem.set_tick(input.estimate, input.reference, input.applied_previous, 0.01);
-                // Large moves: pre-stabilized, K(x − x̂) drives some channels onto ±400 N.
                 let u = DVector::from_fn(d, |i, _| {
-                    (input.applied_previous[i % 3] + 90.0 * ((i + t) % 7) as f64 - 250.0).clamp(-400.0, 400.0)
+                    (input.applied_previous[i % 3] + 90.0 * ((i + t) % 7) as f64 - 250.0).clamp(-bound, bound)
                 });
                 let y = DVector::from_fn(k, |i, _| 1e3 * ((i * 7 + t) % 5) as f64 - 2e3);
-                let (mut r, mut g, mut jac, mut gj) =
-                    (DVector::zeros(m), DVector::zeros(k), DMatrix::zeros(m, d), DMatrix::zeros(k, d));
-                problem.residual_and_jacobian(&u, &mut r, &mut jac, &mut g, &mut gj);
-                if r.iter().any(|v| !v.is_finite()) {
-                    continue;
-                }
-                let expected = 2.0 * jac.transpose() * &r - gj.transpose() * &y;
-                let magnitude = 2.0 * jac.abs().transpose() * r.abs() + gj.abs().transpose() * y.abs();
-                let (mut r_rev, mut g_rev, mut gradient) = (DVector::zeros(m), DVector::zeros(k), DVector::zeros(d));
-                assert!(problem.lagrangian_gradient(&u, &y, &mut r_rev, &mut g_rev, &mut gradient));
-                let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                let case = format!("N {n} Nu {nu} {structure:?} {terminal:?} substeps {substeps} tick {t}");
-                assert_eq!(bits(&r_rev), bits(&r), "{case}: ρ");
-                assert_eq!(bits(&g_rev), bits(&g), "{case}: g");
-                for i in 0..d {
-                    let error = (gradient[i] - expected[i]).abs();
-                    assert!(
-                        error <= 1e-11 * magnitude[i].max(f64::MIN_POSITIVE),
-                        "{case}: ∇L[{i}] = {} by reverse mode, {} from J (error {error:e} of {:e})",
-                        gradient[i],
-                        expected[i],
-                        magnitude[i]
-                    );
-                }
-                // Fed back, an input on its bound (among the first Nu steps') was masked.
-                let mut planned = vec![0.0; d];
-                problem.planned_inputs(&u, &mut planned);
-                saturated += usize::from(prestabilize && planned.iter().any(|v| v.abs() == 400.0 || v.abs() == 100.0));
-                compared += 1;
+                let name = format!("N {n} Nu {nu} {structure:?} {terminal:?} substeps {substeps} tick {t}");
+                check(DerivativeCase { problem: &mut problem, u, y, name, prestabilized });
             }
         }
     }
+}
+
+/// ρ, J, g and G.
+type Linearization = (DVector<f64>, DMatrix<f64>, DVector<f64>, DMatrix<f64>);
+
+/// ρ, J, g and G at the case's U, or `None` if the rollout diverged there.
+fn residuals_and_jacobians(case: &mut DerivativeCase) -> Option<Linearization> {
+    let problem = &mut *case.problem;
+    let (m, k, d) = (problem.residual_count(), problem.limit_count(), problem.dimension());
+    let (mut r, mut g, mut jac, mut gj) =
+        (DVector::zeros(m), DVector::zeros(k), DMatrix::zeros(m, d), DMatrix::zeros(k, d));
+    problem.residual_and_jacobian(&case.u, &mut r, &mut jac, &mut g, &mut gj);
+    r.iter().all(|v| v.is_finite()).then_some((r, jac, g, gj))
+}
+
+fn bits(v: &DVector<f64>) -> Vec<u64> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
+    // SQP's differenced Newton Hessian and the real-time iteration's rebase use ∇L = 2Jᵀρ − Gᵀy
+    // computed in reverse mode; it must be the forward-mode Jacobians' product, for held and
+    // pre-stabilized rollouts (with inputs on their bounds, whose derivative is zero), the
+    // diagonal and the coupled model, an estimated disturbance, the DARE terminal rows and 2
+    // RK4 substeps. Tolerance: each entry is a sum of O(N) products in another order, so it may
+    // differ by a few ε times the sum of the terms' magnitudes; 1e-11 of that sum is ~10⁴ ε.
+    // The residuals come from the same rollout formula as `residual`: equal bit for bit.
+    let mut compared = 0;
+    let mut saturated = 0;
+    for_each_derivative_case(11, 400.0, |mut case| {
+        let Some((r, jac, g, gj)) = residuals_and_jacobians(&mut case) else { return };
+        let (u, y, name) = (&case.u, &case.y, &case.name);
+        let expected = 2.0 * jac.transpose() * &r - gj.transpose() * y;
+        let magnitude = 2.0 * jac.abs().transpose() * r.abs() + gj.abs().transpose() * y.abs();
+        let d = u.len();
+        let (mut r_rev, mut g_rev, mut gradient) =
+            (DVector::zeros(r.len()), DVector::zeros(g.len()), DVector::zeros(d));
+        assert!(case.problem.lagrangian_gradient(u, y, &mut r_rev, &mut g_rev, &mut gradient));
+        assert_eq!(bits(&r_rev), bits(&r), "{name}: ρ");
+        assert_eq!(bits(&g_rev), bits(&g), "{name}: g");
+        for i in 0..d {
+            let error = (gradient[i] - expected[i]).abs();
+            assert!(
+                error <= 1e-11 * magnitude[i].max(f64::MIN_POSITIVE),
+                "{name}: ∇L[{i}] = {} by reverse mode, {} from J (error {error:e} of {:e})",
+                gradient[i],
+                expected[i],
+                magnitude[i]
+            );
+        }
+        // Fed back, an input on its bound (among the first Nu steps') was masked.
+        let mut planned = vec![0.0; d];
+        case.problem.planned_inputs(u, &mut planned);
+        saturated += usize::from(case.prestabilized && planned.iter().any(|v| v.abs() == 400.0 || v.abs() == 100.0));
+        compared += 1;
+    });
     assert!(compared >= 60, "only {compared} points compared");
     assert!(saturated > 0, "no saturated channel: the mask of the fed-back rollout was not exercised");
 }
@@ -232,87 +266,51 @@ fn the_reverse_mode_gradient_is_two_j_transpose_rho_minus_g_transpose_y() {
 #[test]
 fn the_exact_lagrangian_hessian_is_the_central_difference_of_its_gradient() {
     // SQP's Newton W is 2JᵀJ + S with S from the second-order adjoint; it must be the
-    // derivative of the reverse-mode ∇L (itself checked against the Jacobians above), for the
-    // same cases: held and pre-stabilized rollouts (saturated channels included), both models,
-    // an estimated disturbance (its ψ-curvature), the DARE terminal rows, 2 RK4 substeps and
-    // nonzero yaw-rate multipliers. Central differences with h = 1e-3 N on inputs of O(100) N
-    // have truncation h²·∂³(∇L)/6 and rounding ~ε·Σ|terms of ∇L|/h; measured, the worst of the
-    // ~540 columns is 2e-6 of the column's largest entry (1e-7 at h = 1e-4, where rounding
-    // dominates), so the bound is 1e-5 of it. A wrong curvature term would be off by O(|S|),
-    // and S is above 1e-3 of the column in most columns (asserted). A column whose one-sided
-    // differences disagree (the step straddles a saturation kink, where ∇L is not
-    // differentiable) is skipped and counted.
-    use auvmpc::config::{ModelStructure, Prestabilize};
-    use auvmpc::control::TerminalCostKind;
-    let config = calm_config();
-    let (rows, _) = run_loop(&config, Scheme::Nmpc, 3);
-    let inputs = recorded_inputs(&config, &rows);
+    // derivative of the reverse-mode ∇L (itself checked against the Jacobians above), in the
+    // same cases, with nonzero yaw-rate multipliers. Central differences with h = 1e-3 N on
+    // inputs of O(100) N have truncation h²·∂³(∇L)/6 and rounding ~ε·Σ|terms of ∇L|/h;
+    // measured, the worst of the ~540 columns is 2e-6 of the column's largest entry (1e-7 at
+    // h = 1e-4, where rounding dominates), so the bound is 1e-5 of it. A wrong curvature term
+    // would be off by O(|S|), and S is above 1e-3 of the column in most columns (asserted). A
+    // column whose one-sided differences disagree (the step straddles a saturation kink, where
+    // ∇L is not differentiable) is skipped and counted.
     let (mut compared, mut skipped, mut curved) = (0, 0, 0);
-    for (n, nu, prestabilize) in [(9, 1, false), (11, 5, false), (20, 3, true), (50, 10, true)] {
-        for (structure, terminal, substeps, disturbed) in [
-            (ModelStructure::Diagonal, TerminalCostKind::None, 1, false),
-            (ModelStructure::Coupled, TerminalCostKind::Dare, 1, true),
-            (ModelStructure::Coupled, TerminalCostKind::Dare, 2, false),
-        ] {
-            let mut c = config.clone();
-            (c.mpc.horizon, c.mpc.control_horizon) = (n, nu);
-            c.mpc.prestabilize = if prestabilize { Prestabilize::Feedback } else { Prestabilize::None };
-            c.model.structure = structure;
-            c.model.substeps = substeps;
-            c.mpc.terminal_cost = terminal;
-            let mut problem = TrackingResiduals::new(c.mpc_settings(), c.control_model(), JacobianMethod::Analytic);
-            if disturbed {
-                problem.set_disturbance(&auvmpc::model::InputVector::new(4.0, -3.0, 0.5));
+    for_each_derivative_case(23, 399.0, |mut case| {
+        let Some((r, jac, _, _)) = residuals_and_jacobians(&mut case) else { return };
+        let (u, y, name) = (&case.u, &case.y, &case.name);
+        let d = u.len();
+        let mut curvature = DMatrix::zeros(d, d);
+        let (mut r2, mut g2) = (DVector::zeros(r.len()), DVector::zeros(y.len()));
+        assert!(case.problem.lagrangian_curvature(u, y, &mut r2, &mut g2, &mut curvature));
+        assert_eq!(bits(&r2), bits(&r), "{name}: ρ");
+        assert_eq!(curvature, curvature.transpose(), "{name}: S is symmetric");
+        let hessian = 2.0 * jac.transpose() * &jac + &curvature;
+        let mut gradient_at = |u: &DVector<f64>| {
+            let mut gradient = DVector::zeros(d);
+            case.problem.lagrangian_gradient(u, y, &mut r2, &mut g2, &mut gradient);
+            gradient
+        };
+        let base = gradient_at(u);
+        let h = 1e-3;
+        for j in 0..d {
+            let (mut plus, mut minus) = (u.clone(), u.clone());
+            plus[j] += h;
+            minus[j] -= h;
+            let (up, down) = (gradient_at(&plus), gradient_at(&minus));
+            let forward = (&up - &base) / h;
+            let backward = (&base - &down) / h;
+            let central = (&up - &down) / (2.0 * h);
+            let scale = central.amax().max(hessian.column(j).amax()).max(f64::MIN_POSITIVE);
+            if (&forward - &backward).amax() > 1e-3 * scale {
+                skipped += 1;
+                continue;
             }
-            let (m, k, d) = (problem.residual_count(), problem.limit_count(), problem.dimension());
-            for (t, input) in inputs.iter().enumerate().step_by(23) {
-                problem.set_tick(input.estimate, input.reference, input.applied_previous, 0.01);
-                let u = DVector::from_fn(d, |i, _| {
-                    (input.applied_previous[i % 3] + 90.0 * ((i + t) % 7) as f64 - 250.0).clamp(-399.0, 399.0)
-                });
-                let y = DVector::from_fn(k, |i, _| 1e3 * ((i * 7 + t) % 5) as f64 - 2e3);
-                let (mut r, mut g, mut jac, mut gj) =
-                    (DVector::zeros(m), DVector::zeros(k), DMatrix::zeros(m, d), DMatrix::zeros(k, d));
-                problem.residual_and_jacobian(&u, &mut r, &mut jac, &mut g, &mut gj);
-                if r.iter().any(|v| !v.is_finite()) {
-                    continue;
-                }
-                let mut curvature = DMatrix::zeros(d, d);
-                let (mut r2, mut g2) = (DVector::zeros(m), DVector::zeros(k));
-                assert!(problem.lagrangian_curvature(&u, &y, &mut r2, &mut g2, &mut curvature));
-                let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                let case = format!("N {n} Nu {nu} {structure:?} {terminal:?} substeps {substeps} tick {t}");
-                assert_eq!(bits(&r2), bits(&r), "{case}: ρ");
-                assert_eq!(curvature, curvature.transpose(), "{case}: S is symmetric");
-                let hessian = 2.0 * jac.transpose() * &jac + &curvature;
-                let mut gradient_at = |u: &DVector<f64>| {
-                    let mut gradient = DVector::zeros(d);
-                    problem.lagrangian_gradient(u, &y, &mut r2, &mut g2, &mut gradient);
-                    gradient
-                };
-                let base = gradient_at(&u);
-                let h = 1e-3;
-                for j in 0..d {
-                    let (mut plus, mut minus) = (u.clone(), u.clone());
-                    plus[j] += h;
-                    minus[j] -= h;
-                    let (up, down) = (gradient_at(&plus), gradient_at(&minus));
-                    let forward = (&up - &base) / h;
-                    let backward = (&base - &down) / h;
-                    let central = (&up - &down) / (2.0 * h);
-                    let scale = central.amax().max(hessian.column(j).amax()).max(f64::MIN_POSITIVE);
-                    if (&forward - &backward).amax() > 1e-3 * scale {
-                        skipped += 1;
-                        continue;
-                    }
-                    let error = (&central - hessian.column(j)).amax();
-                    assert!(error <= 1e-5 * scale, "{case}: column {j} of ∇²L off by {error:e} of {scale:e}");
-                    curved += usize::from(curvature.column(j).amax() > 1e-3 * scale);
-                    compared += 1;
-                }
-            }
+            let error = (&central - hessian.column(j)).amax();
+            assert!(error <= 1e-5 * scale, "{name}: column {j} of ∇²L off by {error:e} of {scale:e}");
+            curved += usize::from(curvature.column(j).amax() > 1e-3 * scale);
+            compared += 1;
         }
-    }
+    });
     assert!(compared >= 200, "only {compared} columns compared ({skipped} skipped)");
     assert!(skipped * 10 <= compared, "{skipped} of {} columns straddled a kink", compared + skipped);
     assert!(
