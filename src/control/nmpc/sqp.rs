@@ -108,7 +108,7 @@ pub enum Hessian {
     /// W = ∇²L, the Lagrangian's Hessian with the last subproblem's multipliers: exactly where
     /// the problem has its curvature ([`LeastSquares::lagrangian_curvature`]; the tracking
     /// problem's second-order adjoint, one rollout with tangents and one sweep per iteration),
-    /// else by forward differences of its analytic gradient 2Jᵀρ − Gᵀy (n extra gradients per
+    /// else by forward differences of its analytic gradient 2Jᵀρ − Gᵀy (n extra Jacobians per
     /// iteration; Nocedal & Wright 2006, §8.1); made positive definite by adding τI
     /// (Nocedal & Wright, Algorithm 3.3): superlinear convergence near a solution.
     #[default]
@@ -627,57 +627,37 @@ impl Sqp {
         }
     }
 
-    /// ∇²L by forward differences of ∇L into `factor` (unsymmetrized; see
-    /// [`Self::newton_hessian`]). Each ∇L comes from the problem's reverse mode where it has one
-    /// ([`LeastSquares::lagrangian_gradient`]), the base point's too, so that both sides of each
-    /// difference are the same computation; otherwise from Jacobians.
+    /// ∇²L by forward differences of ∇L = 2Jᵀρ − Gᵀy into `factor` (unsymmetrized; see
+    /// [`Self::newton_hessian`]), each ∇L from the Jacobians at its point: for problems
+    /// without an exact curvature (the tracking problem with `jacobian = forward_difference`).
     fn differenced_hessian(&mut self, problem: &mut impl LeastSquares, x: &DVector<f64>) {
         let n = x.len();
-        let reverse = problem.lagrangian_gradient(
-            x,
+        Self::lagrangian_gradient_of(
+            &self.jacobian,
+            &self.residual,
+            &self.limited_jacobian,
             &self.output_multipliers,
-            &mut self.trial_residual,
-            &mut self.trial_limited,
             &mut self.lagrangian_gradient,
         );
-        if !reverse {
-            Self::lagrangian_gradient_of(
-                &self.jacobian,
-                &self.residual,
-                &self.limited_jacobian,
-                &self.output_multipliers,
-                &mut self.lagrangian_gradient,
-            );
-        }
         self.trial.copy_from(x);
         for j in 0..n {
             // h ≈ √ε·max(1, |x_j|): the forward difference's truncation and rounding balance.
             let h = 1.5e-8 * x[j].abs().max(1.0);
             self.trial[j] = x[j] + h;
-            if reverse {
-                problem.lagrangian_gradient(
-                    &self.trial,
-                    &self.output_multipliers,
-                    &mut self.trial_residual,
-                    &mut self.trial_limited,
-                    &mut self.perturbed_gradient,
-                );
-            } else {
-                problem.residual_and_jacobian(
-                    &self.trial,
-                    &mut self.trial_residual,
-                    &mut self.trial_jacobian,
-                    &mut self.trial_limited,
-                    &mut self.trial_limited_jacobian,
-                );
-                Self::lagrangian_gradient_of(
-                    &self.trial_jacobian,
-                    &self.trial_residual,
-                    &self.trial_limited_jacobian,
-                    &self.output_multipliers,
-                    &mut self.perturbed_gradient,
-                );
-            }
+            problem.residual_and_jacobian(
+                &self.trial,
+                &mut self.trial_residual,
+                &mut self.trial_jacobian,
+                &mut self.trial_limited,
+                &mut self.trial_limited_jacobian,
+            );
+            Self::lagrangian_gradient_of(
+                &self.trial_jacobian,
+                &self.trial_residual,
+                &self.trial_limited_jacobian,
+                &self.output_multipliers,
+                &mut self.perturbed_gradient,
+            );
             self.trial[j] = x[j];
             for i in 0..n {
                 self.factor[(i, j)] = (self.perturbed_gradient[i] - self.lagrangian_gradient[i]) / h;

@@ -4,10 +4,11 @@
 //! *Evaluating Derivatives*, 2nd ed., 2008, §3.2 — the reverse mode of the same map whose
 //! forward mode [`ProcessModel::step_with_tangents`] is).
 //!
-//! Why: SQP's Newton Hessian is the forward difference of ∇L in each of the n = 3·Nu
-//! variables. From the Jacobian each ∇L costs the forward tangents of all Nu blocks
-//! (O(N·Nu) 6×6·6×3 products); in reverse mode it costs one rollout and O(N) 6×6
-//! matrix–vector products, whatever Nu is, so the Hessian costs O(N·n) instead of O(N·n·Nu).
+//! Why: the real-time iteration's preparation differences ∇L in each component of x̂
+//! ([`super::rebase`]), and the sweep's stage adjoints k̄ are what SQP's exact Hessian weights
+//! the model's curvature by ([`super::hessian`]). From the Jacobian each ∇L costs the forward
+//! tangents of all Nu blocks (O(N·Nu) 6×6·6×3 products); in reverse mode it costs one rollout
+//! and O(N) 6×6 matrix–vector products, whatever Nu is.
 //! The result is the same derivative of the same discrete predictor, to rounding.
 
 use super::TrackingResiduals;
