@@ -114,8 +114,9 @@ pub enum SolveStatus {
     NumericalError,
     /// No valid command arrived in time; the plant held τ(k−1) (pipeline only).
     Held,
-    /// One real-time SQP iteration (`nmpc.method = "sqp_rti"`, or the feedback phase of `sqp_rti_split` and `sqp_advanced_step`) was applied as the scheme's
-    /// command without a convergence check: not a failure (no fallback acted), not certified.
+    /// One real-time SQP iteration (`nmpc.method = "sqp_rti"`, or the feedback phase of
+    /// `sqp_rti_split` and `sqp_advanced_step`) was applied as the scheme's command without a
+    /// convergence check: not a failure (no fallback acted), not certified.
     RealTimeIteration,
 }
 

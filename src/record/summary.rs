@@ -87,8 +87,8 @@ pub struct FailureCounts {
     pub numerical_error: u64,
     /// No command in time: τ(k−1) held by the plant (pipeline runs).
     pub held: u64,
-    /// One real-time SQP iteration applied uncertified (`nmpc.method = "sqp_rti"` and the feedback of `sqp_rti_split`, `sqp_advanced_step`; not a
-    /// failure: no fallback acted).
+    /// One real-time SQP iteration applied uncertified (`nmpc.method = "sqp_rti"`, and the
+    /// feedback of `sqp_rti_split` and `sqp_advanced_step`; not a failure: no fallback acted).
     #[serde(default)]
     pub real_time_iteration: u64,
 }
@@ -163,7 +163,8 @@ pub struct RunSummary {
     /// Solver only (µs).
     pub solve_us: LatencySummary,
     /// The real-time iteration's preparation phase (µs), run after each command is out and
-    /// not part of the compute or solver times (`nmpc.method = "sqp_rti_split"` or `"sqp_advanced_step"`).
+    /// not part of the compute or solver times (`nmpc.method = "sqp_rti_split"` or
+    /// `"sqp_advanced_step"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prepare_us: Option<LatencySummary>,
     /// What only a run through the process pipeline has (absent for `auvctl sim`).

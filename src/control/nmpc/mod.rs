@@ -362,11 +362,7 @@ impl Controller for Nmpc {
         if prepared {
             return self.feedback_step(input, yaw_bias);
         }
-        let carried = self.problem.feedback_at(&input.estimate);
-        self.problem.set_disturbance(&input.disturbance);
-        self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
-        self.initial_guess(input, &carried);
-        self.start.copy_from(&self.decision);
+        self.set_up_tick(input, yaw_bias);
         let clock = Stopwatch::start();
         let (status, iterations) = self.solve(input);
         let solve_ns = clock.elapsed_ns();
@@ -428,6 +424,16 @@ impl Controller for Nmpc {
 }
 
 impl Nmpc {
+    /// The problem set to this tick (d̂, x̂, x_ref, u(k−1), the yaw-rate bias) and the solve's
+    /// start: the warm start (kept in `start`) for a whole solve.
+    fn set_up_tick(&mut self, input: &ControlInput, yaw_bias: f64) {
+        let carried = self.problem.feedback_at(&input.estimate);
+        self.problem.set_disturbance(&input.disturbance);
+        self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
+        self.initial_guess(input, &carried);
+        self.start.copy_from(&self.decision);
+    }
+
     /// The feedback phase on a prepared tick: the prepared model moved to this tick's data,
     /// one QP, its step — or, where one rollout shows the tick too far from the prediction for
     /// the prepared model (`nmpc.feedback_tolerance`), the tick solved whole (counted:
@@ -445,11 +451,7 @@ impl Nmpc {
             }
             None => {
                 self.rejected_feedbacks += 1;
-                let carried = self.problem.feedback_at(&input.estimate);
-                self.problem.set_disturbance(&input.disturbance);
-                self.problem.set_tick(input.estimate, input.reference, input.applied_previous, yaw_bias);
-                self.initial_guess(input, &carried);
-                self.start.copy_from(&self.decision);
+                self.set_up_tick(input, yaw_bias);
                 self.solve(input)
             }
         };
